@@ -1,0 +1,24 @@
+# scanclean_core: point sets, ids, edits, selections, brushes, spatial indices, normals,
+# file formats. No gRPC, protobuf, spdlog, OpenVDB or SQLite here.
+include(${CMAKE_CURRENT_SOURCE_DIR}/io/sources.cmake)  # sets SCANCLEAN_CORE_IO_SOURCES
+
+scanclean_library(scanclean_core
+  SOURCES
+    types.cc
+    point_set.cc
+    edit.cc
+    brush.cc
+    selection.cc
+    hash_grid.cc
+    kd_index.cc
+    knn_graph.cc
+    normals.cc
+    splat_radii.cc
+    sample_scan.cc
+    ${SCANCLEAN_CORE_IO_SOURCES}
+  PUBLIC
+    Eigen3::Eigen absl::status absl::statusor absl::strings absl::str_format absl::span
+  PRIVATE
+    TBB::tbb liblzf::liblzf absl::flat_hash_map
+)
+target_include_directories(scanclean_core PRIVATE ${NANOFLANN_INCLUDE_DIR} ${FAST_FLOAT_INCLUDE_DIR})

@@ -1,0 +1,93 @@
+// HashGrid: the dynamic spatial hash of paper §4.1, the session's live index.
+#ifndef SCANCLEAN_SERVER_CORE_HASH_GRID_H_
+#define SCANCLEAN_SERVER_CORE_HASH_GRID_H_
+
+#include <cstdint>
+#include <memory>
+#include <span>
+#include <vector>
+
+#include <Eigen/Core>
+#include <Eigen/Geometry>
+
+#include "server/core/point_set.h"
+#include "server/core/types.h"
+
+namespace scanclean {
+
+// A query result: a slot of the indexed PointSet and its squared distance to the query.
+struct Neighbor {
+  Slot slot = kNoSlot;
+  float dist2 = 0.0f;
+};
+
+// Maps cubic cells of side `cell_size` (local frame) to the slots inside them. Insert, erase
+// and move are O(1) (each slot remembers its cell and its index there; erase swaps with the
+// cell's last entry). Radius and bounded-kNN queries up to `cell_size` visit 27 cells; larger
+// radii visit proportionally more. A box query visits the cells the box overlaps, or every
+// non-empty cell when that is fewer.
+//
+// The grid stores slots, not positions: queries read positions from the PointSet passed in,
+// which must be the set the grid indexes. Not thread-safe for mutation; concurrent queries
+// are fine.
+class HashGrid {
+ public:
+  explicit HashGrid(float cell_size = 1.0f);
+  ~HashGrid();
+  HashGrid(HashGrid&&) noexcept;
+  HashGrid& operator=(HashGrid&&) noexcept;
+
+  float cell_size() const;
+  // Indexed slots.
+  std::size_t size() const;
+  std::size_t cell_count() const;
+
+  // Clears and indexes every live slot of `set`.
+  void Build(const PointSet& set);
+  void Clear();
+  // Adds `slot` at `position`; the slot must not be indexed already.
+  void Insert(Slot slot, const Eigen::Vector3f& position);
+  // Removes `slot`; no-op if not indexed.
+  void Erase(Slot slot);
+  // Updates the cell of `slot` after its position changed.
+  void Move(Slot slot, const Eigen::Vector3f& new_position);
+  bool Indexed(Slot slot) const;
+
+  // Calls `fn(slot)` for every indexed slot whose position lies in `box` (closed).
+  template <typename Fn>
+  void ForEachInBox(const PointSet& set, const Eigen::AlignedBox3f& box, Fn&& fn) const;
+  // Slots within `radius` of `query` (dist <= radius), unsorted.
+  void RadiusSearch(const PointSet& set, const Eigen::Vector3f& query, float radius,
+                    std::vector<Neighbor>* out) const;
+  // Up to `k` nearest slots within `max_radius`, sorted by distance (ties by slot).
+  void KnnSearch(const PointSet& set, const Eigen::Vector3f& query, int k, float max_radius,
+                 std::vector<Neighbor>* out) const;
+
+  // Bytes held (capacity), for memory accounting.
+  std::size_t MemoryBytes() const;
+
+  // Implementation detail exposed for the template below.
+  struct Impl;
+
+ private:
+  void CellsInBox(const Eigen::AlignedBox3f& box, std::vector<std::uint32_t>* cells) const;
+  std::span<const Slot> CellSlots(std::uint32_t cell) const;
+
+  std::unique_ptr<Impl> impl_;
+};
+
+template <typename Fn>
+void HashGrid::ForEachInBox(const PointSet& set, const Eigen::AlignedBox3f& box, Fn&& fn) const {
+  std::vector<std::uint32_t> cells;
+  CellsInBox(box, &cells);
+  const auto positions = set.positions();
+  for (std::uint32_t cell : cells) {
+    for (Slot slot : CellSlots(cell)) {
+      if (box.contains(positions[slot])) fn(slot);
+    }
+  }
+}
+
+}  // namespace scanclean
+
+#endif  // SCANCLEAN_SERVER_CORE_HASH_GRID_H_

@@ -1,0 +1,133 @@
+// Session: one scan being cleaned — the only mutator of its points (DESIGN.md §5).
+#ifndef SCANCLEAN_SERVER_SESSION_SESSION_H_
+#define SCANCLEAN_SERVER_SESSION_SESSION_H_
+
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "server/core/brush.h"
+#include "server/core/edit.h"
+#include "server/core/hash_grid.h"
+#include "server/core/point_set.h"
+#include "server/core/selection.h"
+
+namespace scanclean {
+
+class SessionStore;
+
+// Read-only view handed to tools: the points, their live hash grid and the caller's
+// selection. Valid only inside the callback that receives it.
+struct SessionView {
+  const PointSet& points;
+  const HashGrid& grid;
+  const Selection& selection;
+};
+
+// What a committed edit (tool, undo or redo) reports to its caller.
+struct ApplyResult {
+  std::uint64_t version = 0;  // version after the edit (unchanged if the edit was empty)
+  std::size_t removed = 0;
+  std::size_t changed = 0;
+  std::size_t added = 0;
+  std::size_t points = 0;     // live points after the edit
+  double milliseconds = 0.0;  // tool + apply + store
+};
+
+enum class SelectOp { kAdd, kSubtract };
+
+// Summary of a session for listings.
+struct SessionSummary {
+  std::string id;
+  std::string name;
+  std::uint64_t version = 0;
+  std::size_t points = 0;
+  Eigen::AlignedBox3d world_bounds;
+  std::vector<AttributeSpec> attributes;
+  bool has_normals = false;
+  bool has_colors = false;
+  bool has_radii = false;
+  std::size_t undo_depth = 0;
+  std::size_t redo_depth = 0;
+};
+
+// Called after each committed delta, in version order, on the applying thread. Must not block
+// and must not call back into the session's mutating methods.
+using DeltaListener = std::function<void(const std::shared_ptr<const Delta>&)>;
+using SubscriberId = std::uint64_t;
+
+// Every mutation goes through Apply/ApplyTool/Undo/Redo, serialised by one writer lock, so a
+// session has one edit order. Each non-empty committed edit bumps the version by one, goes to
+// the history (undo/redo, bounded by a byte budget), to the delta log (a bounded window),
+// to the store (durable before the call returns) and then to subscribers. Undo and redo are
+// edits too: they produce new versions. Reads take a shared lock.
+class Session {
+ public:
+  struct Options {
+    std::size_t history_budget_bytes = 512u << 20;  // undo history memory budget
+    std::size_t delta_log_max_deltas = 1024;         // delta log window (count)
+    std::size_t delta_log_budget_bytes = 256u << 20; // delta log window (bytes)
+    double compact_tombstone_ratio = 0.25;           // compact slots above this share
+  };
+
+  // Creates a session over `points` at version `version`. `store` may be null (in-memory).
+  static std::unique_ptr<Session> Create(std::string id, std::string name, PointSet points,
+                                         std::uint64_t version, SessionStore* store,
+                                         const Options& options);
+  static std::unique_ptr<Session> Create(std::string id, std::string name, PointSet points,
+                                         std::uint64_t version = 0, SessionStore* store = nullptr);
+  ~Session();
+
+  const std::string& id() const;
+  const std::string& name() const;
+  std::uint64_t version() const;
+  SessionSummary Summary() const;
+
+  // Validates and commits `edit` (`tool` and `client` are recorded in the journal).
+  absl::StatusOr<ApplyResult> Apply(const Edit& edit, std::string_view tool = "edit",
+                                    std::string_view client = "");
+  // Runs `tool_fn` on the current state under the writer lock and commits the Edit it returns,
+  // so that no other edit can interleave between reading and applying.
+  using ToolFn = std::function<absl::StatusOr<Edit>(const SessionView&)>;
+  absl::StatusOr<ApplyResult> ApplyTool(std::string_view tool, std::string_view client,
+                                        const ToolFn& tool_fn);
+  // Undo/redo the last edit; FailedPrecondition when there is nothing to undo/redo.
+  absl::StatusOr<ApplyResult> Undo(std::string_view client = "");
+  absl::StatusOr<ApplyResult> Redo(std::string_view client = "");
+
+  // Calls `fn(view)` under a shared lock with the caller's selection.
+  void Read(std::string_view client, const std::function<void(const SessionView&)>& fn) const;
+  // A copy of the points and the version they are at (a consistent snapshot).
+  std::pair<PointSet, std::uint64_t> Snapshot() const;
+
+  // Per-client selections (not versioned, not journaled).
+  absl::StatusOr<std::size_t> SelectBrush(std::string_view client, const Brush& brush, SelectOp op);
+  std::size_t ClearSelection(std::string_view client);
+  std::size_t InvertSelection(std::string_view client);
+  Selection GetSelection(std::string_view client) const;
+
+  // Deltas with version > from_version, oldest first. Returns false when the log no longer
+  // holds all of them (the caller must resync from a snapshot).
+  bool DeltasSince(std::uint64_t from_version,
+                   std::vector<std::shared_ptr<const Delta>>* out) const;
+
+  SubscriberId Subscribe(DeltaListener listener);
+  void Unsubscribe(SubscriberId id);
+
+  // Bytes held by points, grid, history and delta log.
+  std::size_t MemoryBytes() const;
+
+  class Impl;
+
+ private:
+  explicit Session(std::unique_ptr<Impl> impl);
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace scanclean
+
+#endif  // SCANCLEAN_SERVER_SESSION_SESSION_H_

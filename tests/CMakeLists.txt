@@ -1,0 +1,8 @@
+add_subdirectory(core)
+add_subdirectory(tools)
+add_subdirectory(session)
+add_subdirectory(cli)
+add_subdirectory(fuzz)
+if(SCANCLEAN_BUILD_BENCH)
+  add_subdirectory(bench)
+endif()

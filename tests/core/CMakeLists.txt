@@ -1,0 +1,10 @@
+# Data model tests.
+scanclean_test(core_model_test
+  SOURCES point_set_test.cc edit_test.cc brush_test.cc selection_test.cc
+  LIBS scanclean_core)
+
+# Spatial structures, normals and splat radii, each against a brute-force oracle.
+include(${CMAKE_CURRENT_SOURCE_DIR}/spatial_tests.cmake)
+
+# File formats.
+include(${CMAKE_CURRENT_SOURCE_DIR}/io/tests.cmake)
