@@ -50,8 +50,8 @@ PointBatch GatherPoints(const PointSet& set, std::span<const PointId> ids) {
 
 namespace {
 
-absl::Status CheckBatchSchema(const PointSet& set, const PointBatch& batch, const char* what,
-                              bool need_ids) {
+absl::Status CheckBatchSchema(const PointSet& set, unsigned add_columns,
+                              const PointBatch& batch, const char* what, bool need_ids) {
   const std::size_t n = batch.size();
   if (need_ids && batch.ids.size() != n) {
     return absl::InvalidArgumentError(
@@ -68,9 +68,12 @@ absl::Status CheckBatchSchema(const PointSet& set, const PointBatch& batch, cons
     }
     return absl::OkStatus();
   };
-  if (auto s = column(batch.normals.size(), set.has_normals(), "normal"); !s.ok()) return s;
-  if (auto s = column(batch.colors.size(), set.has_colors(), "colour"); !s.ok()) return s;
-  if (auto s = column(batch.radii.size(), set.has_radii(), "radius"); !s.ok()) return s;
+  const bool normals = set.has_normals() || (add_columns & kNormalColumn);
+  const bool colors = set.has_colors() || (add_columns & kColorColumn);
+  const bool radii = set.has_radii() || (add_columns & kRadiusColumn);
+  if (auto s = column(batch.normals.size(), normals, "normal"); !s.ok()) return s;
+  if (auto s = column(batch.colors.size(), colors, "colour"); !s.ok()) return s;
+  if (auto s = column(batch.radii.size(), radii, "radius"); !s.ok()) return s;
   if (n > 0 || !batch.attributes.empty()) {
     if (batch.attributes.size() != set.attributes().size()) {
       return absl::InvalidArgumentError(absl::StrCat(what, ": ", batch.attributes.size(),
@@ -93,11 +96,25 @@ absl::Status CheckBatchSchema(const PointSet& set, const PointBatch& batch, cons
   return absl::OkStatus();
 }
 
+void EnableColumns(unsigned bits, PointSet* set) {
+  if (bits & kNormalColumn) set->EnableNormals();
+  if (bits & kColorColumn) set->EnableColors();
+  if (bits & kRadiusColumn) set->EnableRadii();
+}
+
+void DropColumns(unsigned bits, PointSet* set) {
+  if (bits & kNormalColumn) set->DisableNormals();
+  if (bits & kColorColumn) set->DisableColors();
+  if (bits & kRadiusColumn) set->DisableRadii();
+}
+
 void SetPoint(const PointBatch& batch, std::size_t i, Slot slot, PointSet* set) {
   set->mutable_positions()[slot] = batch.positions[i];
-  if (set->has_normals()) set->mutable_normals()[slot] = batch.normals[i];
-  if (set->has_colors()) set->mutable_colors()[slot] = batch.colors[i];
-  if (set->has_radii()) set->mutable_radii()[slot] = batch.radii[i];
+  // A column may be missing from the batch only in the inverse of a column-adding delta,
+  // where the column is dropped right after.
+  if (set->has_normals() && !batch.normals.empty()) set->mutable_normals()[slot] = batch.normals[i];
+  if (set->has_colors() && !batch.colors.empty()) set->mutable_colors()[slot] = batch.colors[i];
+  if (set->has_radii() && !batch.radii.empty()) set->mutable_radii()[slot] = batch.radii[i];
   for (std::size_t a = 0; a < batch.attributes.size(); ++a) {
     set->mutable_attribute(static_cast<int>(a))[slot] = batch.attributes[a][i];
   }
@@ -106,8 +123,23 @@ void SetPoint(const PointBatch& batch, std::size_t i, Slot slot, PointSet* set) 
 }  // namespace
 
 absl::StatusOr<Delta> MakeDelta(const PointSet& set, const Edit& edit) {
-  if (auto s = CheckBatchSchema(set, edit.changed, "changed points", true); !s.ok()) return s;
-  if (auto s = CheckBatchSchema(set, edit.added, "added points", false); !s.ok()) return s;
+  if ((edit.add_columns & kNormalColumn) && set.has_normals()) {
+    return absl::InvalidArgumentError("edit adds a normal column the session already has");
+  }
+  if ((edit.add_columns & kColorColumn) && set.has_colors()) {
+    return absl::InvalidArgumentError("edit adds a colour column the session already has");
+  }
+  if ((edit.add_columns & kRadiusColumn) && set.has_radii()) {
+    return absl::InvalidArgumentError("edit adds a radius column the session already has");
+  }
+  if (auto s = CheckBatchSchema(set, edit.add_columns, edit.changed, "changed points", true);
+      !s.ok()) {
+    return s;
+  }
+  if (auto s = CheckBatchSchema(set, edit.add_columns, edit.added, "added points", false);
+      !s.ok()) {
+    return s;
+  }
   std::unordered_set<PointId> seen;
   seen.reserve(edit.removed.size() + edit.changed.size());
   for (PointId id : edit.removed) {
@@ -133,6 +165,7 @@ absl::StatusOr<Delta> MakeDelta(const PointSet& set, const Edit& edit) {
   }
 
   Delta delta;
+  delta.add_columns = edit.add_columns;
   delta.removed = GatherPoints(set, edit.removed);
   delta.changed_before = GatherPoints(set, edit.changed.ids);
   delta.changed_after = edit.changed;
@@ -145,6 +178,7 @@ absl::StatusOr<Delta> MakeDelta(const PointSet& set, const Edit& edit) {
 }
 
 absl::Status ApplyDelta(const Delta& delta, PointSet* set) {
+  EnableColumns(delta.add_columns, set);
   for (PointId id : delta.removed.ids) {
     if (!set->Erase(id)) {
       return absl::FailedPreconditionError(absl::StrCat("delta removes unknown point ", id));
@@ -167,6 +201,7 @@ absl::Status ApplyDelta(const Delta& delta, PointSet* set) {
     }
     SetPoint(delta.added, i, slot, set);
   }
+  DropColumns(delta.drop_columns, set);
   return absl::OkStatus();
 }
 
@@ -176,6 +211,8 @@ Delta InvertDelta(const Delta& delta) {
   inverse.added = delta.removed;
   inverse.changed_before = delta.changed_after;
   inverse.changed_after = delta.changed_before;
+  inverse.add_columns = delta.drop_columns;
+  inverse.drop_columns = delta.add_columns;
   return inverse;
 }
 

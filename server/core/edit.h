@@ -35,6 +35,13 @@ PointBatch MakeBatchFor(const PointSet& set, std::size_t n);
 // Appends the point at `slot` of `set` to `batch` (which has `set`'s schema).
 void AppendPoint(const PointSet& set, Slot slot, PointBatch* batch);
 
+// Optional columns an edit can add to a session (bit mask).
+enum ColumnBits : unsigned {
+  kNormalColumn = 1u << 0,
+  kColorColumn = 1u << 1,
+  kRadiusColumn = 1u << 2,
+};
+
 // What a mutating tool returns; it never touches the session itself. Applying it is the
 // session's job (Session::Apply), which validates it against the current state.
 struct Edit {
@@ -44,8 +51,13 @@ struct Edit {
   PointBatch changed;
   // New points; `added.ids` is ignored: the session assigns fresh ids.
   PointBatch added;
+  // Columns (ColumnBits) the session lacks and this edit creates, e.g. normal estimation on a
+  // scan without normals. `changed` and `added` then carry those columns.
+  unsigned add_columns = 0;
 
-  bool empty() const { return removed.empty() && changed.empty() && added.empty(); }
+  bool empty() const {
+    return removed.empty() && changed.empty() && added.empty() && add_columns == 0;
+  }
 };
 
 // An edit as applied at one version, with everything needed to invert it. Deltas are what
@@ -56,8 +68,13 @@ struct Delta {
   PointBatch changed_before;  // old values of changed points
   PointBatch changed_after;   // new values, same ids and order as changed_before
   PointBatch added;           // new points with their assigned ids
+  unsigned add_columns = 0;   // ColumnBits enabled before the changes are applied
+  unsigned drop_columns = 0;  // ColumnBits dropped after the changes (inverse of add_columns)
 
-  bool empty() const { return removed.empty() && changed_after.empty() && added.empty(); }
+  bool empty() const {
+    return removed.empty() && changed_after.empty() && added.empty() && add_columns == 0 &&
+           drop_columns == 0;
+  }
   std::size_t point_count() const { return removed.size() + changed_after.size() + added.size(); }
 };
 
@@ -67,7 +84,8 @@ struct Delta {
 absl::StatusOr<Delta> MakeDelta(const PointSet& set, const Edit& edit);
 // Applies a delta made by MakeDelta (or its inverse) to `set`. The caller guarantees it
 // matches the set's state (the session does; a replica applies deltas in version order).
-// Removals happen first, then changes, then additions.
+// Columns in add_columns are enabled first, then removals, changes and additions happen, then
+// columns in drop_columns are dropped.
 absl::Status ApplyDelta(const Delta& delta, PointSet* set);
 // The delta that undoes `delta` (version left for the caller to set).
 Delta InvertDelta(const Delta& delta);

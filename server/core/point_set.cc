@@ -31,6 +31,18 @@ void PointSet::DisableNormals() {
   normals_.shrink_to_fit();
 }
 
+void PointSet::DisableColors() {
+  has_colors_ = false;
+  colors_.clear();
+  colors_.shrink_to_fit();
+}
+
+void PointSet::DisableRadii() {
+  has_radii_ = false;
+  radii_.clear();
+  radii_.shrink_to_fit();
+}
+
 int PointSet::FindAttribute(std::string_view name) const {
   for (std::size_t i = 0; i < attribute_specs_.size(); ++i) {
     if (attribute_specs_[i].name == name) return static_cast<int>(i);

@@ -52,7 +52,10 @@ class PointSet {
   void EnableNormals();
   void EnableColors();
   void EnableRadii();
+  // Drops the column (undo of an edit that added it).
   void DisableNormals();
+  void DisableColors();
+  void DisableRadii();
 
   const std::vector<AttributeSpec>& attributes() const { return attribute_specs_; }
   // Index of the attribute called `name`, or -1.

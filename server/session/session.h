@@ -14,19 +14,15 @@
 #include "server/core/edit.h"
 #include "server/core/hash_grid.h"
 #include "server/core/point_set.h"
+#include "server/core/point_view.h"
 #include "server/core/selection.h"
 
 namespace scanclean {
 
 class SessionStore;
 
-// Read-only view handed to tools: the points, their live hash grid and the caller's
-// selection. Valid only inside the callback that receives it.
-struct SessionView {
-  const PointSet& points;
-  const HashGrid& grid;
-  const Selection& selection;
-};
+// Read-only view handed to tools (points, live hash grid, the caller's selection).
+using SessionView = PointView;
 
 // What a committed edit (tool, undo or redo) reports to its caller.
 struct ApplyResult {
