@@ -23,15 +23,22 @@ struct Neighbor {
 
 // Maps cubic cells of side `cell_size` (local frame) to the slots inside them. Insert, erase
 // and move are O(1) (each slot remembers its cell and its index there; erase swaps with the
-// cell's last entry). Radius and bounded-kNN queries up to `cell_size` visit 27 cells; larger
-// radii visit proportionally more. A box query visits the cells the box overlaps, or every
-// non-empty cell when that is fewer.
+// cell's last entry). Radius and bounded-kNN queries up to `cell_size` visit at most 27 cells
+// (only those the query ball overlaps); larger radii visit proportionally more. A box query
+// visits the cells the box overlaps, or every non-empty cell when that is fewer.
+//
+// Memory: about 12-14 bytes per indexed point (an 8-byte slot record, a 4-byte entry in one
+// shared slot pool, plus the per-cell record and hash entry amortised over the points of the
+// cell). Cells are keyed by packed 21-bit integer coordinates; coordinates beyond +-2^20 cells
+// clamp to the outermost cell, which keeps queries exact (just slower out there). Points with
+// non-finite coordinates are indexed but never returned by a query.
 //
 // The grid stores slots, not positions: queries read positions from the PointSet passed in,
 // which must be the set the grid indexes. Not thread-safe for mutation; concurrent queries
 // are fine.
 class HashGrid {
  public:
+  // A non-positive or non-finite `cell_size` is replaced by 1.
   explicit HashGrid(float cell_size = 1.0f);
   ~HashGrid();
   HashGrid(HashGrid&&) noexcept;
@@ -66,6 +73,9 @@ class HashGrid {
   // Bytes held (capacity), for memory accounting.
   std::size_t MemoryBytes() const;
 
+  // Releases spare capacity (e.g. after a large erase).
+  void ShrinkToFit();
+
   // Implementation detail exposed for the template below.
   struct Impl;
 
@@ -87,6 +97,16 @@ void HashGrid::ForEachInBox(const PointSet& set, const Eigen::AlignedBox3f& box,
     }
   }
 }
+
+// A cell edge for a session grid: `kCellSizeFactor` times the median nearest-neighbour distance
+// of up to `samples` evenly strided live points, so that a cell of a scanned surface holds a
+// few tens of points (about kCellSizeFactor^2 ~ 25 on a flat, evenly sampled patch).
+// Zero distances (duplicate positions) are skipped: each sample uses its nearest neighbour at
+// a positive distance, and samples without one are ignored. Returns 1 for sets with fewer than
+// two distinct finite positions. Never smaller than the extent of the set / 2^20 (the range of
+// the packed cell coordinates).
+inline constexpr float kCellSizeFactor = 5.0f;
+float EstimateCellSize(const PointSet& set, int samples = 2048);
 
 }  // namespace scanclean
 

@@ -1,1 +1,12 @@
-# being written
+# scanclean_tools: one pure function per tool over a read-only PointView, plus the explicit
+# registry. No gRPC, protobuf, spdlog, OpenVDB or SQLite here.
+scanclean_library(scanclean_tools
+  SOURCES
+    registry.cc
+    scope.cc
+    eraser.cc
+    normals_tool.cc
+    radii_tool.cc
+  PUBLIC
+    scanclean_core absl::status absl::statusor absl::strings
+)

@@ -1,0 +1,282 @@
+#include "server/core/io/io_util.h"
+
+#include <algorithm>
+#include <charconv>
+#include <cmath>
+
+#include "absl/strings/escaping.h"
+#include "absl/strings/str_cat.h"
+#include "fast_float/fast_float.h"
+#include "server/core/status_util.h"
+
+namespace scanclean::io_internal {
+
+absl::Status ErrorAtByte(std::string_view name, std::uint64_t offset, std::string_view what) {
+  return absl::InvalidArgumentError(
+      absl::StrCat(AbslView(name), ": byte ", offset, ": ", AbslView(what)));
+}
+
+absl::Status ErrorAtLine(std::string_view name, std::uint64_t line, std::string_view what) {
+  return absl::InvalidArgumentError(
+      absl::StrCat(AbslView(name), ": line ", line, ": ", AbslView(what)));
+}
+
+absl::Status LimitError(std::string_view name, std::string_view what) {
+  return absl::ResourceExhaustedError(absl::StrCat(AbslView(name), ": ", AbslView(what)));
+}
+
+absl::Status FileError(std::string_view name, std::string_view what) {
+  return absl::InvalidArgumentError(absl::StrCat(AbslView(name), ": ", AbslView(what)));
+}
+
+absl::Status CancelledRead(std::string_view name) {
+  return absl::CancelledError(absl::StrCat(AbslView(name), ": read cancelled"));
+}
+
+absl::Status CheckPointCount(const ReadContext& ctx, std::uint64_t count) {
+  if (count > ctx.options->limits.max_points) {
+    return LimitError(ctx.name, absl::StrCat("header declares ", count,
+                                             " points, more than the limit of ",
+                                             ctx.options->limits.max_points));
+  }
+  return absl::OkStatus();
+}
+
+absl::Status CheckAttributeCount(const ReadContext& ctx, std::size_t count) {
+  if (count > static_cast<std::size_t>(std::max(0, ctx.options->limits.max_attributes))) {
+    return LimitError(ctx.name, absl::StrCat(count, " extra attributes, more than the limit of ",
+                                             ctx.options->limits.max_attributes));
+  }
+  return absl::OkStatus();
+}
+
+namespace {
+
+template <typename T>
+T SaturateRound(double value) {
+  if (std::isnan(value)) return 0;
+  const double r = std::nearbyint(value);
+  if (r <= static_cast<double>(std::numeric_limits<T>::lowest())) {
+    return std::numeric_limits<T>::lowest();
+  }
+  if (r >= static_cast<double>(std::numeric_limits<T>::max())) {
+    return std::numeric_limits<T>::max();
+  }
+  return static_cast<T>(r);
+}
+
+template <typename T>
+void AppendRaw(T value, std::string* out) {
+  char buf[sizeof(T)];
+  std::memcpy(buf, &value, sizeof(T));
+  out->append(buf, sizeof(T));
+}
+
+}  // namespace
+
+double QuantizeToType(ScalarType type, double value) {
+  switch (type) {
+    case ScalarType::kInt8: return SaturateRound<std::int8_t>(value);
+    case ScalarType::kUInt8: return SaturateRound<std::uint8_t>(value);
+    case ScalarType::kInt16: return SaturateRound<std::int16_t>(value);
+    case ScalarType::kUInt16: return SaturateRound<std::uint16_t>(value);
+    case ScalarType::kInt32: return SaturateRound<std::int32_t>(value);
+    case ScalarType::kUInt32: return SaturateRound<std::uint32_t>(value);
+    case ScalarType::kInt64: return static_cast<double>(SaturateRound<std::int64_t>(value));
+    case ScalarType::kUInt64: return static_cast<double>(SaturateRound<std::uint64_t>(value));
+    case ScalarType::kFloat32: return static_cast<float>(value);
+    case ScalarType::kFloat64: return value;
+  }
+  return value;
+}
+
+void AppendScalar(ScalarType type, double value, std::string* out) {
+  switch (type) {
+    case ScalarType::kInt8: return AppendRaw(SaturateRound<std::int8_t>(value), out);
+    case ScalarType::kUInt8: return AppendRaw(SaturateRound<std::uint8_t>(value), out);
+    case ScalarType::kInt16: return AppendRaw(SaturateRound<std::int16_t>(value), out);
+    case ScalarType::kUInt16: return AppendRaw(SaturateRound<std::uint16_t>(value), out);
+    case ScalarType::kInt32: return AppendRaw(SaturateRound<std::int32_t>(value), out);
+    case ScalarType::kUInt32: return AppendRaw(SaturateRound<std::uint32_t>(value), out);
+    case ScalarType::kInt64: return AppendRaw(SaturateRound<std::int64_t>(value), out);
+    case ScalarType::kUInt64: return AppendRaw(SaturateRound<std::uint64_t>(value), out);
+    case ScalarType::kFloat32: return AppendRaw(static_cast<float>(value), out);
+    case ScalarType::kFloat64: return AppendRaw(value, out);
+  }
+}
+
+void AppendDouble(double value, std::string* out) {
+  char buf[40];
+  if (std::isnan(value)) {
+    out->append("nan");
+    return;
+  }
+  const auto result = std::to_chars(buf, buf + sizeof(buf), value);
+  out->append(buf, result.ptr - buf);
+}
+
+void AppendFloat(float value, std::string* out) {
+  char buf[40];
+  if (std::isnan(value)) {
+    out->append("nan");
+    return;
+  }
+  const auto result = std::to_chars(buf, buf + sizeof(buf), value);
+  out->append(buf, result.ptr - buf);
+}
+
+void AppendInt(std::int64_t value, std::string* out) {
+  char buf[24];
+  const auto result = std::to_chars(buf, buf + sizeof(buf), value);
+  out->append(buf, result.ptr - buf);
+}
+
+void AppendNumber(ScalarType type, double value, std::string* out) {
+  switch (type) {
+    case ScalarType::kFloat32: return AppendFloat(static_cast<float>(value), out);
+    case ScalarType::kFloat64: return AppendDouble(value, out);
+    case ScalarType::kUInt64: {
+      char buf[24];
+      const auto result = std::to_chars(buf, buf + sizeof(buf), SaturateRound<std::uint64_t>(value));
+      out->append(buf, result.ptr - buf);
+      return;
+    }
+    default: return AppendInt(static_cast<std::int64_t>(QuantizeToType(type, value)), out);
+  }
+}
+
+const char* ParseDouble(const char* p, const char* end, double* value) {
+  if (p >= end) return nullptr;
+  const char* start = p;
+  if (*p == '+' && p + 1 < end && *(p + 1) != '-' && *(p + 1) != '+') start = p + 1;
+  const auto result = fast_float::from_chars(start, end, *value);
+  if (result.ec != std::errc() || result.ptr == start) return nullptr;
+  return result.ptr;
+}
+
+std::vector<std::string_view> SplitWords(std::string_view line) {
+  std::vector<std::string_view> words;
+  std::size_t i = 0;
+  while (i < line.size()) {
+    while (i < line.size() && TextScanner::IsSpace(line[i])) ++i;
+    std::size_t j = i;
+    while (j < line.size() && !TextScanner::IsSpace(line[j])) ++j;
+    if (j > i) words.push_back(line.substr(i, j - i));
+    i = j;
+  }
+  return words;
+}
+
+bool ReadHeaderLine(std::span<const std::uint8_t> bytes, std::size_t* pos, std::string_view* line,
+                    std::size_t max_len) {
+  const std::size_t start = *pos;
+  if (start >= bytes.size()) return false;
+  const std::size_t limit = std::min(bytes.size(), start + max_len);
+  const void* nl = std::memchr(bytes.data() + start, '\n', limit - start);
+  if (nl == nullptr) return false;
+  std::size_t stop = static_cast<const std::uint8_t*>(nl) - bytes.data();
+  *pos = stop + 1;
+  if (stop > start && bytes[stop - 1] == '\r') --stop;
+  *line = std::string_view(reinterpret_cast<const char*>(bytes.data()) + start, stop - start);
+  return true;
+}
+
+absl::Status PointBuilder::AddAttribute(std::string_view file, AttributeSpec spec, int* index) {
+  for (const AttributeSpec& existing : specs) {
+    if (existing.name == spec.name) {
+      return FileError(file, absl::StrCat("duplicate attribute '", spec.name, "'"));
+    }
+  }
+  if (spec.name.empty()) return FileError(file, "empty attribute name");
+  specs.push_back(std::move(spec));
+  attributes.emplace_back();
+  *index = static_cast<int>(specs.size() - 1);
+  return absl::OkStatus();
+}
+
+void PointBuilder::Reserve(std::size_t n) {
+  xyz.reserve(3 * n);
+  if (has_normals) normals.reserve(n);
+  if (has_colors) colors.reserve(n);
+  if (has_radii) radii.reserve(n);
+  for (auto& column : attributes) column.reserve(n);
+}
+
+Eigen::Vector3d ChooseOrigin(std::span<const double> xyz) {
+  Eigen::Vector3d origin = Eigen::Vector3d::Zero();
+  const std::size_t n = xyz.size() / 3;
+  if (n == 0) return origin;
+  for (int axis = 0; axis < 3; ++axis) {
+    double lo = xyz[axis];
+    double hi = xyz[axis];
+    for (std::size_t i = 1; i < n; ++i) {
+      const double v = xyz[3 * i + axis];
+      lo = std::min(lo, v);
+      hi = std::max(hi, v);
+    }
+    const double centre = 0.5 * (lo + hi);
+    const double half = 0.5 * (hi - lo);
+    if (std::abs(centre) >= 1.0 && std::abs(centre) > 4.0 * half) origin[axis] = std::round(centre);
+  }
+  return origin;
+}
+
+absl::StatusOr<PointSet> FinishPoints(std::string_view name, PointBuilder&& builder) {
+  const std::size_t n = builder.size();
+  const Eigen::Vector3d origin = ChooseOrigin(builder.xyz);
+  constexpr double kMaxLocal = 1e30;
+  PointSet set(origin);
+  if (builder.has_normals) set.EnableNormals();
+  if (builder.has_colors) set.EnableColors();
+  if (builder.has_radii) set.EnableRadii();
+  for (const AttributeSpec& spec : builder.specs) {
+    absl::Status status = set.AddAttribute(spec);
+    if (!status.ok()) return FileError(name, status.message());
+  }
+  set.Reserve(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    const double x = builder.xyz[3 * i] - origin.x();
+    const double y = builder.xyz[3 * i + 1] - origin.y();
+    const double z = builder.xyz[3 * i + 2] - origin.z();
+    if (!(std::abs(x) < kMaxLocal && std::abs(y) < kMaxLocal && std::abs(z) < kMaxLocal)) {
+      return FileError(name, absl::StrCat("point ", i, " lies too far from the others (",
+                                          builder.xyz[3 * i], ", ", builder.xyz[3 * i + 1], ", ",
+                                          builder.xyz[3 * i + 2],
+                                          ") to be held as float32 offsets"));
+    }
+    set.Add(Eigen::Vector3f(static_cast<float>(x), static_cast<float>(y), static_cast<float>(z)));
+  }
+  builder.xyz.clear();
+  builder.xyz.shrink_to_fit();
+  if (builder.has_normals) std::copy(builder.normals.begin(), builder.normals.begin() + n,
+                                     set.mutable_normals().begin());
+  if (builder.has_colors) std::copy(builder.colors.begin(), builder.colors.begin() + n,
+                                    set.mutable_colors().begin());
+  if (builder.has_radii) std::copy(builder.radii.begin(), builder.radii.begin() + n,
+                                   set.mutable_radii().begin());
+  for (std::size_t a = 0; a < builder.attributes.size(); ++a) {
+    std::copy(builder.attributes[a].begin(), builder.attributes[a].begin() + n,
+              set.mutable_attribute(static_cast<int>(a)).begin());
+  }
+  set.metadata() = std::move(builder.metadata);
+  return set;
+}
+
+std::string Base64Encode(std::string_view bytes) {
+  return absl::Base64Escape(absl::string_view(bytes.data(), bytes.size()));
+}
+
+bool Base64Decode(std::string_view text, std::string* bytes) {
+  return absl::Base64Unescape(absl::string_view(text.data(), text.size()), bytes);
+}
+
+std::vector<Slot> LiveSlots(const PointSet& set) {
+  std::vector<Slot> slots;
+  slots.reserve(set.size());
+  for (Slot s = 0; s < set.slot_count(); ++s) {
+    if (set.is_live(s)) slots.push_back(s);
+  }
+  return slots;
+}
+
+}  // namespace scanclean::io_internal

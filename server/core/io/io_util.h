@@ -1,0 +1,266 @@
+// Internal pieces shared by the point file readers and writers: error messages that name the
+// file and position, bounded byte access, scalar decoding, a fast text scanner and the builder
+// that turns parsed columns into a PointSet with a well-chosen origin. Not a public API.
+#ifndef SCANCLEAN_SERVER_CORE_IO_IO_UTIL_H_
+#define SCANCLEAN_SERVER_CORE_IO_IO_UTIL_H_
+
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <limits>
+#include <map>
+#include <span>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "server/core/interrupter.h"
+#include "server/core/io/point_file.h"
+#include "server/core/point_set.h"
+#include "server/core/types.h"
+
+namespace scanclean::io_internal {
+
+// Input handed to one format reader.
+struct ReadContext {
+  std::span<const std::uint8_t> bytes;
+  std::string_view name;  // for messages
+  const ReadOptions* options = nullptr;
+  ReadReport* report = nullptr;  // never null inside readers
+  const Interrupter* interrupter = nullptr;
+};
+
+// --- Errors ---------------------------------------------------------------------------------
+// "<name>: byte <offset>: <what>" as InvalidArgument.
+absl::Status ErrorAtByte(std::string_view name, std::uint64_t offset, std::string_view what);
+// "<name>: line <line>: <what>" as InvalidArgument.
+absl::Status ErrorAtLine(std::string_view name, std::uint64_t line, std::string_view what);
+// "<name>: <what>" as ResourceExhausted.
+absl::Status LimitError(std::string_view name, std::string_view what);
+// "<name>: <what>" as InvalidArgument.
+absl::Status FileError(std::string_view name, std::string_view what);
+// "<name>: read cancelled" as Cancelled.
+absl::Status CancelledRead(std::string_view name);
+
+// Checks a point count from a header against the limits (ResourceExhausted).
+absl::Status CheckPointCount(const ReadContext& ctx, std::uint64_t count);
+// Checks the number of extra attributes against the limits (ResourceExhausted).
+absl::Status CheckAttributeCount(const ReadContext& ctx, std::size_t count);
+
+// Polls cancellation and reports progress every few MB of input; cheap to call per record.
+class ReadProgress {
+ public:
+  ReadProgress(const ReadContext& ctx, std::string_view stage = "read")
+      : ctx_(ctx), stage_(stage), next_(kStep) {}
+  // `position` is the current byte offset into the input. Returns false when cancelled.
+  bool Update(std::uint64_t position) {
+    if (position < next_) return true;
+    next_ = position + kStep;
+    if (WasCancelled(ctx_.interrupter)) return false;
+    const double total = static_cast<double>(ctx_.bytes.size());
+    ReportProgress(ctx_.interrupter, stage_, total > 0 ? position / total : 1.0);
+    return true;
+  }
+  static constexpr std::uint64_t kStep = 4u << 20;
+
+ private:
+  const ReadContext& ctx_;
+  std::string_view stage_;
+  std::uint64_t next_;
+};
+
+// Same for writers, counted in points.
+class WriteProgress {
+ public:
+  WriteProgress(const Interrupter* interrupter, std::size_t total)
+      : interrupter_(interrupter), total_(total) {}
+  // Returns false when cancelled; polls every 64K points.
+  bool Update(std::size_t done) {
+    if ((done & 0xFFFF) != 0) return true;
+    if (WasCancelled(interrupter_)) return false;
+    ReportProgress(interrupter_, "write", total_ == 0 ? 1.0 : static_cast<double>(done) / total_);
+    return true;
+  }
+
+ private:
+  const Interrupter* interrupter_;
+  std::size_t total_;
+};
+
+// --- Scalars --------------------------------------------------------------------------------
+inline bool HostIsLittleEndian() {
+  const std::uint16_t probe = 1;
+  std::uint8_t first;
+  std::memcpy(&first, &probe, 1);
+  return first == 1;
+}
+
+template <typename T>
+inline T LoadLE(const std::uint8_t* p) {
+  T value;
+  std::memcpy(&value, p, sizeof(T));
+  return value;
+}
+
+// Decodes one value of `type` at `p`; `swap` reverses the byte order first.
+inline double LoadScalar(ScalarType type, const std::uint8_t* p, bool swap) {
+  std::uint8_t tmp[8];
+  if (swap) {
+    const int n = ScalarTypeSize(type);
+    for (int i = 0; i < n; ++i) tmp[i] = p[n - 1 - i];
+    p = tmp;
+  }
+  switch (type) {
+    case ScalarType::kInt8: return LoadLE<std::int8_t>(p);
+    case ScalarType::kUInt8: return LoadLE<std::uint8_t>(p);
+    case ScalarType::kInt16: return LoadLE<std::int16_t>(p);
+    case ScalarType::kUInt16: return LoadLE<std::uint16_t>(p);
+    case ScalarType::kInt32: return LoadLE<std::int32_t>(p);
+    case ScalarType::kUInt32: return LoadLE<std::uint32_t>(p);
+    case ScalarType::kInt64: return static_cast<double>(LoadLE<std::int64_t>(p));
+    case ScalarType::kUInt64: return static_cast<double>(LoadLE<std::uint64_t>(p));
+    case ScalarType::kFloat32: return LoadLE<float>(p);
+    case ScalarType::kFloat64: return LoadLE<double>(p);
+  }
+  return 0.0;
+}
+
+// Appends `value` converted to `type` (little endian; integers saturate and round).
+void AppendScalar(ScalarType type, double value, std::string* out);
+// Converts `value` to what a `type` column can hold (rounding and saturating integers,
+// narrowing float32), so that in-memory values equal what a reader gets back.
+double QuantizeToType(ScalarType type, double value);
+// Appends `value` as text: shortest round-trip form for floats, plain digits for integers.
+void AppendNumber(ScalarType type, double value, std::string* out);
+void AppendDouble(double value, std::string* out);
+void AppendFloat(float value, std::string* out);
+void AppendInt(std::int64_t value, std::string* out);
+
+inline bool IsIntegerType(ScalarType type) {
+  return type != ScalarType::kFloat32 && type != ScalarType::kFloat64;
+}
+
+// --- Text -----------------------------------------------------------------------------------
+// Parses a number at [p, end): optional sign, digits, fraction, exponent, nan/inf. Returns the
+// position after it, or nullptr when there is no number there.
+const char* ParseDouble(const char* p, const char* end, double* value);
+
+// Splits a header line into whitespace-separated words.
+std::vector<std::string_view> SplitWords(std::string_view line);
+
+// Scans whitespace-separated numbers with line counting, for ascii bodies.
+class TextScanner {
+ public:
+  TextScanner(const std::uint8_t* begin, const std::uint8_t* end, std::uint64_t base_offset,
+              std::uint64_t first_line)
+      : begin_(reinterpret_cast<const char*>(begin)),
+        p_(begin_),
+        end_(reinterpret_cast<const char*>(end)),
+        base_offset_(base_offset),
+        line_(first_line) {}
+
+  // Skips spaces, tabs, CR and newlines (counting lines). Returns false at the end.
+  bool SkipSpace() {
+    while (p_ < end_) {
+      const char c = *p_;
+      if (c == '\n') {
+        ++line_;
+      } else if (c != ' ' && c != '\t' && c != '\r' && c != '\f' && c != '\v') {
+        return true;
+      }
+      ++p_;
+    }
+    return false;
+  }
+  // Reads the next number (skipping whitespace). False at the end or on a non-number, with
+  // `error()` describing it.
+  bool Next(double* value) {
+    if (!SkipSpace()) {
+      error_ = "unexpected end of file";
+      return false;
+    }
+    const char* q = ParseDouble(p_, end_, value);
+    if (q == nullptr || (q < end_ && !IsSpace(*q))) {
+      error_ = "expected a number, found '" + std::string(Token()) + "'";
+      return false;
+    }
+    p_ = q;
+    return true;
+  }
+  // The token at the current position (up to whitespace, at most 32 chars).
+  std::string_view Token() const {
+    const char* q = p_;
+    while (q < end_ && !IsSpace(*q) && q - p_ < 32) ++q;
+    return std::string_view(p_, q - p_);
+  }
+  std::uint64_t line() const { return line_; }
+  std::uint64_t offset() const { return base_offset_ + (p_ - begin_); }
+  const std::string& error() const { return error_; }
+
+  static bool IsSpace(char c) {
+    return c == ' ' || c == '\t' || c == '\n' || c == '\r' || c == '\f' || c == '\v';
+  }
+
+ private:
+  const char* begin_;
+  const char* p_;
+  const char* end_;
+  std::uint64_t base_offset_;
+  std::uint64_t line_;
+  std::string error_;
+};
+
+// Reads one header line starting at `*pos` (bounded by `bytes`), without the line end.
+// Returns false if no newline is found before `max_len` bytes or the end.
+bool ReadHeaderLine(std::span<const std::uint8_t> bytes, std::size_t* pos, std::string_view* line,
+                    std::size_t max_len = 1 << 16);
+
+// --- Building the point set -----------------------------------------------------------------
+// Parsed columns in world coordinates; `Finish` picks the origin and moves them into a
+// PointSet. Readers push to the vectors directly (reserve only after checking counts).
+struct PointBuilder {
+  std::vector<double> xyz;  // world coordinates, 3 per point
+  bool has_normals = false;
+  bool has_colors = false;
+  bool has_radii = false;
+  std::vector<Eigen::Vector3f> normals;
+  std::vector<Rgba> colors;
+  std::vector<float> radii;
+  std::vector<AttributeSpec> specs;
+  std::vector<std::vector<double>> attributes;
+  std::map<std::string, std::string> metadata;
+
+  std::size_t size() const { return xyz.size() / 3; }
+  // Adds an attribute column; InvalidArgument when the name is taken.
+  absl::Status AddAttribute(std::string_view file, AttributeSpec spec, int* index);
+  // Reserves room for `n` points in every enabled column.
+  void Reserve(std::size_t n);
+};
+
+// Chooses the origin: per axis, the centre of the bounds rounded to an integer when the data
+// lie far from zero compared with their extent (|centre| > 4 * half extent and >= 1), else 0.
+Eigen::Vector3d ChooseOrigin(std::span<const double> xyz);
+
+// Builds the PointSet (ids 0..n-1 in order). InvalidArgument when coordinates cannot be held
+// as float32 offsets from any origin.
+absl::StatusOr<PointSet> FinishPoints(std::string_view name, PointBuilder&& builder);
+
+// True when all three coordinates are finite.
+inline bool FiniteXyz(double x, double y, double z) {
+  return std::isfinite(x) && std::isfinite(y) && std::isfinite(z);
+}
+
+// --- Base64 for binary metadata (LAS VLRs) -----------------------------------------------------
+std::string Base64Encode(std::string_view bytes);
+bool Base64Decode(std::string_view text, std::string* bytes);
+
+// Slots of the live points of `set`, in slot order.
+std::vector<Slot> LiveSlots(const PointSet& set);
+
+}  // namespace scanclean::io_internal
+
+#endif  // SCANCLEAN_SERVER_CORE_IO_IO_UTIL_H_

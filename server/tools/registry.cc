@@ -1,0 +1,306 @@
+#include "server/tools/registry.h"
+
+#include <algorithm>
+#include <cmath>
+#include <functional>
+#include <optional>
+#include <set>
+#include <utility>
+
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
+#include "absl/strings/str_split.h"
+#include "server/core/status_util.h"
+#include "server/tools/eraser.h"
+#include "server/tools/normals_tool.h"
+#include "server/tools/radii_tool.h"
+
+namespace scanclean {
+namespace {
+
+using RunFn = std::function<absl::StatusOr<Edit>(const ToolParams&, const PointView&,
+                                                 std::span<const Slot>, const Interrupter*)>;
+using CheckFn = std::function<absl::Status(const ToolParams&)>;
+
+struct ToolDef {
+  ToolInfo info;
+  CheckFn check;  // parses and validates the parameters
+  RunFn run;
+};
+
+constexpr char kScopeKey[] = "scope";
+constexpr char kBrushKey[] = "brush";
+
+absl::Status BadValue(const std::string& tool, const std::string& key, const std::string& value,
+                      std::string_view accepted) {
+  return absl::InvalidArgumentError(absl::StrCat(tool, ": ", key, "='", value, "' is invalid; ",
+                                                 key, " must be ", AbslView(accepted)));
+}
+
+// Adds the tool name to a Validate() message ("k must be in ..." -> "normals: k must ...").
+absl::Status Prefixed(const std::string& tool, const absl::Status& status) {
+  if (status.ok()) return status;
+  return absl::Status(status.code(), absl::StrCat(tool, ": ", status.message()));
+}
+
+absl::Status ParseInt(const std::string& tool, const ToolParams& params, const std::string& key,
+                      int lo, int hi, int* out) {
+  auto it = params.find(key);
+  if (it == params.end()) return absl::OkStatus();
+  int value = 0;
+  const std::string accepted = absl::StrCat("an integer in [", lo, ", ", hi, "]");
+  if (!absl::SimpleAtoi(it->second, &value) || value < lo || value > hi) {
+    return BadValue(tool, key, it->second, accepted);
+  }
+  *out = value;
+  return absl::OkStatus();
+}
+
+absl::Status ParseFloat(const std::string& tool, const ToolParams& params,
+                        const std::string& key, std::string_view accepted, float* out) {
+  auto it = params.find(key);
+  if (it == params.end()) return absl::OkStatus();
+  float value = 0;
+  if (!absl::SimpleAtof(it->second, &value) || !std::isfinite(value)) {
+    return BadValue(tool, key, it->second, accepted);
+  }
+  *out = value;
+  return absl::OkStatus();
+}
+
+absl::Status ParseVector(const std::string& tool, const ToolParams& params,
+                         const std::string& key, std::optional<Eigen::Vector3d>* out) {
+  auto it = params.find(key);
+  if (it == params.end()) return absl::OkStatus();
+  std::vector<std::string> parts = absl::StrSplit(it->second, ',');
+  constexpr std::string_view kAccepted = "three finite numbers x,y,z (world coordinates)";
+  if (parts.size() != 3) return BadValue(tool, key, it->second, kAccepted);
+  Eigen::Vector3d v;
+  for (int i = 0; i < 3; ++i) {
+    if (!absl::SimpleAtod(parts[i], &v[i]) || !std::isfinite(v[i])) {
+      return BadValue(tool, key, it->second, kAccepted);
+    }
+  }
+  *out = v;
+  return absl::OkStatus();
+}
+
+absl::Status CheckKeys(const ToolInfo& info, const ToolParams& params) {
+  std::vector<std::string> names;
+  for (const ParamInfo& p : info.params) names.push_back(p.name);
+  for (const auto& [key, value] : params) {
+    if (std::find(names.begin(), names.end(), key) == names.end()) {
+      return absl::InvalidArgumentError(absl::StrCat(info.name, ": unknown parameter '", key,
+                                                     "' (accepted: ", absl::StrJoin(names, ", "),
+                                                     ")"));
+    }
+  }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<NormalsToolOptions> ParseNormalsOptions(const ToolParams& params) {
+  const std::string tool = "normals";
+  NormalsToolOptions options;
+  if (auto s = ParseInt(tool, params, "k", NormalsToolOptions::kMinK, NormalsToolOptions::kMaxK,
+                        &options.k);
+      !s.ok()) {
+    return s;
+  }
+  if (auto s = ParseVector(tool, params, "viewpoint", &options.viewpoint); !s.ok()) return s;
+  if (auto s = ParseInt(tool, params, "threads", 0, 1024, &options.threads); !s.ok()) return s;
+  if (auto s = Validate(options); !s.ok()) return Prefixed(tool, s);
+  return options;
+}
+
+absl::StatusOr<RadiiToolOptions> ParseRadiiOptions(const ToolParams& params) {
+  const std::string tool = "radii";
+  RadiiToolOptions options;
+  if (auto s = ParseInt(tool, params, "k", RadiiToolOptions::kMinK, RadiiToolOptions::kMaxK,
+                        &options.k);
+      !s.ok()) {
+    return s;
+  }
+  const std::string scale_range =
+      absl::StrCat("a number in (0, ", RadiiToolOptions::kMaxScale, "]");
+  if (auto s = ParseFloat(tool, params, "scale", scale_range, &options.scale); !s.ok()) return s;
+  if (options.scale <= 0.0f || options.scale > RadiiToolOptions::kMaxScale) {
+    return BadValue(tool, "scale", params.at("scale"), scale_range);
+  }
+  if (auto s = ParseInt(tool, params, "threads", 0, 1024, &options.threads); !s.ok()) return s;
+  if (auto s = Validate(options); !s.ok()) return Prefixed(tool, s);
+  return options;
+}
+
+std::vector<ParamInfo> ScopeParams() {
+  return {
+      {kScopeKey, "all", "where the tool applies: all, brush or selection"},
+      {kBrushKey, "",
+       "brush volume box|ellipsoid:cx,cy,cz,hx,hy,hz[,qw,qx,qy,qz] (world units); implies "
+       "scope=brush"},
+  };
+}
+
+std::vector<ParamInfo> WithScope(std::vector<ParamInfo> params) {
+  for (ParamInfo& p : ScopeParams()) params.push_back(std::move(p));
+  return params;
+}
+
+const std::vector<ToolDef>& Tools() {
+  static const std::vector<ToolDef>* const tools = [] {
+    auto* defs = new std::vector<ToolDef>();
+    defs->push_back(ToolDef{
+        ToolInfo{"erase", "removes every point of the scope (paper 5.2)", WithScope({})},
+        [](const ToolParams&) { return absl::OkStatus(); },
+        [](const ToolParams&, const PointView& view, std::span<const Slot> slots,
+           const Interrupter* interrupter) {
+          return ErasePoints(view, slots, EraseOptions{}, interrupter);
+        }});
+    defs->push_back(ToolDef{
+        ToolInfo{"normals",
+                 "re-estimates normals by PCA of the k nearest neighbours (paper 4.2); adds the "
+                 "normal column when missing",
+                 WithScope({
+                     {"k", "16", "neighbours per fit, 3..256"},
+                     {"viewpoint", "", "x,y,z (world): orient normals towards this point"},
+                     {"threads", "0", "worker threads, 0 = all cores"},
+                 })},
+        [](const ToolParams& params) { return ParseNormalsOptions(params).status(); },
+        [](const ToolParams& params, const PointView& view, std::span<const Slot> slots,
+           const Interrupter* interrupter) -> absl::StatusOr<Edit> {
+          absl::StatusOr<NormalsToolOptions> options = ParseNormalsOptions(params);
+          if (!options.ok()) return options.status();
+          return RecomputeNormals(view, slots, *options, interrupter);
+        }});
+    defs->push_back(ToolDef{
+        ToolInfo{"radii",
+                 "re-estimates splat radii from the spacing of the k nearest neighbours (paper "
+                 "5.6); adds the radius column when missing",
+                 WithScope({
+                     {"k", "8", "neighbours, 1..256"},
+                     {"scale", "1", "factor on the spacing-derived radius, (0, 100]"},
+                     {"threads", "0", "worker threads, 0 = all cores"},
+                 })},
+        [](const ToolParams& params) { return ParseRadiiOptions(params).status(); },
+        [](const ToolParams& params, const PointView& view, std::span<const Slot> slots,
+           const Interrupter* interrupter) -> absl::StatusOr<Edit> {
+          absl::StatusOr<RadiiToolOptions> options = ParseRadiiOptions(params);
+          if (!options.ok()) return options.status();
+          return RecomputeSplatRadii(view, slots, *options, interrupter);
+        }});
+    return defs;
+  }();
+  return *tools;
+}
+
+const ToolDef* FindTool(std::string_view name) {
+  for (const ToolDef& def : Tools()) {
+    if (def.info.name == name) return &def;
+  }
+  return nullptr;
+}
+
+absl::Status UnknownTool(std::string_view name) {
+  std::vector<std::string> names;
+  for (const ToolDef& def : Tools()) names.push_back(def.info.name);
+  return absl::InvalidArgumentError(absl::StrCat("unknown tool '", AbslView(name),
+                                                 "' (tools: ", absl::StrJoin(names, ", "), ")"));
+}
+
+}  // namespace
+
+const std::vector<ToolInfo>& ListTools() {
+  static const std::vector<ToolInfo>* const infos = [] {
+    auto* out = new std::vector<ToolInfo>();
+    for (const ToolDef& def : Tools()) out->push_back(def.info);
+    return out;
+  }();
+  return *infos;
+}
+
+absl::StatusOr<ToolRequest> MakeToolRequest(std::string tool, ToolParams params) {
+  const ToolDef* def = FindTool(tool);
+  if (def == nullptr) return UnknownTool(tool);
+  if (auto s = CheckKeys(def->info, params); !s.ok()) return s;
+
+  ToolRequest request;
+  request.tool = std::move(tool);
+  std::optional<ToolScope::Kind> kind;
+  if (auto it = params.find(kScopeKey); it != params.end()) {
+    if (it->second == "all") {
+      kind = ToolScope::Kind::kAll;
+    } else if (it->second == "brush") {
+      kind = ToolScope::Kind::kBrush;
+    } else if (it->second == "selection") {
+      kind = ToolScope::Kind::kSelection;
+    } else {
+      return BadValue(request.tool, kScopeKey, it->second, "all, brush or selection");
+    }
+    params.erase(it);
+  }
+  if (auto it = params.find(kBrushKey); it != params.end()) {
+    absl::StatusOr<Brush> brush = ParseBrush(it->second);
+    if (!brush.ok()) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(request.tool, ": brush: ", brush.status().message()));
+    }
+    if (kind.has_value() && *kind != ToolScope::Kind::kBrush) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          request.tool, ": brush= given with scope=", ScopeKindName(*kind),
+          " (a brush implies scope=brush)"));
+    }
+    kind = ToolScope::Kind::kBrush;
+    request.scope.brush = *brush;
+    params.erase(it);
+  } else if (kind == ToolScope::Kind::kBrush) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(request.tool, ": scope=brush needs brush=box|ellipsoid:..."));
+  }
+  request.scope.kind = kind.value_or(ToolScope::Kind::kAll);
+  if (auto s = def->check(params); !s.ok()) return s;
+  request.params = std::move(params);
+  return request;
+}
+
+absl::StatusOr<ToolRequest> ParseToolStep(std::string_view step) {
+  std::vector<std::string> tokens =
+      absl::StrSplit(AbslView(step), absl::ByAnyChar(" \t\r\n"), absl::SkipEmpty());
+  if (tokens.empty()) return absl::InvalidArgumentError("empty tool step");
+  std::string tool = tokens[0];
+  if (FindTool(tool) == nullptr) return UnknownTool(tool);
+  ToolParams params;
+  for (std::size_t i = 1; i < tokens.size(); ++i) {
+    const std::size_t eq = tokens[i].find('=');
+    if (eq == std::string::npos || eq == 0) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(tool, ": expected key=value, got '", tokens[i], "'"));
+    }
+    std::string key = tokens[i].substr(0, eq);
+    std::string value = tokens[i].substr(eq + 1);
+    if (params.contains(key)) {
+      return absl::InvalidArgumentError(absl::StrCat(tool, ": parameter '", key, "' given twice"));
+    }
+    params.emplace(std::move(key), std::move(value));
+  }
+  return MakeToolRequest(std::move(tool), std::move(params));
+}
+
+absl::StatusOr<Edit> RunTool(const ToolRequest& request, const PointView& view,
+                             const Interrupter* interrupter) {
+  if (WasCancelled(interrupter)) return absl::CancelledError(absl::StrCat(request.tool, " cancelled"));
+  const ToolDef* def = FindTool(request.tool);
+  if (def == nullptr) return UnknownTool(request.tool);
+  if (auto s = CheckKeys(def->info, request.params); !s.ok()) return s;
+  if (request.params.contains(kScopeKey) || request.params.contains(kBrushKey)) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        request.tool, ": scope keys belong in ToolRequest::scope (use MakeToolRequest)"));
+  }
+  if (auto s = def->check(request.params); !s.ok()) return s;
+  if (auto s = Validate(request.scope); !s.ok()) {
+    return absl::InvalidArgumentError(absl::StrCat(request.tool, ": ", s.message()));
+  }
+  const std::vector<Slot> slots = ResolveScope(view, request.scope);
+  return def->run(request.params, view, slots, interrupter);
+}
+
+}  // namespace scanclean
