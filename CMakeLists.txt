@@ -49,6 +49,13 @@ add_subdirectory(server/tools)
 add_subdirectory(server/session)
 add_subdirectory(client/render)
 add_subdirectory(client/cli)
+# The gRPC service, its server binary and client library (skipped by fuzzing builds).
+if(NOT SCANCLEAN_BUILD_FUZZ)
+  add_subdirectory(proto)
+  add_subdirectory(server/service)
+  add_subdirectory(server)
+  add_subdirectory(client/lib)
+endif()
 
 if(SCANCLEAN_BUILD_TESTS)
   enable_testing()

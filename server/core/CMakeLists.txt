@@ -15,6 +15,8 @@ scanclean_library(scanclean_core
     normals.cc
     splat_radii.cc
     sample_scan.cc
+    miniball.cc
+    plane_fit.cc
     ${SCANCLEAN_CORE_IO_SOURCES}
   PUBLIC
     Eigen3::Eigen absl::status absl::statusor absl::strings absl::str_format absl::span

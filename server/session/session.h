@@ -20,6 +20,7 @@
 namespace scanclean {
 
 class SessionStore;
+struct RecoveredSession;
 
 // Read-only view handed to tools (points, live hash grid, the caller's selection).
 using SessionView = PointView;
@@ -76,6 +77,10 @@ class Session {
                                          const Options& options);
   static std::unique_ptr<Session> Create(std::string id, std::string name, PointSet points,
                                          std::uint64_t version = 0, SessionStore* store = nullptr);
+  // Resumes a session recovered from `store` (points, version, history and selections).
+  // A `store` given to Create must already hold the session (SessionManager registers it).
+  static std::unique_ptr<Session> Create(RecoveredSession state, SessionStore* store,
+                                         const Options& options);
   ~Session();
 
   const std::string& id() const;
@@ -116,6 +121,10 @@ class Session {
 
   // Bytes held by points, grid, history and delta log.
   std::size_t MemoryBytes() const;
+
+  // Detaches the session from its store (the session was deleted or its manager closed):
+  // later edits and selection changes fail with FailedPrecondition; reads still work.
+  void Close();
 
   class Impl;
 

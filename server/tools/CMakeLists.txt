@@ -7,6 +7,7 @@ scanclean_library(scanclean_tools
     eraser.cc
     normals_tool.cc
     radii_tool.cc
+    outliers.cc
   PUBLIC
     scanclean_core absl::status absl::statusor absl::strings
 )

@@ -8,3 +8,6 @@ include(${CMAKE_CURRENT_SOURCE_DIR}/spatial_tests.cmake)
 
 # File formats.
 include(${CMAKE_CURRENT_SOURCE_DIR}/io/tests.cmake)
+
+# Geometry kernels (smallest enclosing sphere, plane fit), against brute force.
+include(${CMAKE_CURRENT_SOURCE_DIR}/kernels.cmake)

@@ -66,10 +66,8 @@ T SaturateRound(double value) {
 }
 
 template <typename T>
-void AppendRaw(T value, std::string* out) {
-  char buf[sizeof(T)];
-  std::memcpy(buf, &value, sizeof(T));
-  out->append(buf, sizeof(T));
+void StoreRaw(T value, std::uint8_t* dst) {
+  std::memcpy(dst, &value, sizeof(T));
 }
 
 }  // namespace
@@ -90,19 +88,25 @@ double QuantizeToType(ScalarType type, double value) {
   return value;
 }
 
-void AppendScalar(ScalarType type, double value, std::string* out) {
+void StoreScalar(ScalarType type, double value, std::uint8_t* dst) {
   switch (type) {
-    case ScalarType::kInt8: return AppendRaw(SaturateRound<std::int8_t>(value), out);
-    case ScalarType::kUInt8: return AppendRaw(SaturateRound<std::uint8_t>(value), out);
-    case ScalarType::kInt16: return AppendRaw(SaturateRound<std::int16_t>(value), out);
-    case ScalarType::kUInt16: return AppendRaw(SaturateRound<std::uint16_t>(value), out);
-    case ScalarType::kInt32: return AppendRaw(SaturateRound<std::int32_t>(value), out);
-    case ScalarType::kUInt32: return AppendRaw(SaturateRound<std::uint32_t>(value), out);
-    case ScalarType::kInt64: return AppendRaw(SaturateRound<std::int64_t>(value), out);
-    case ScalarType::kUInt64: return AppendRaw(SaturateRound<std::uint64_t>(value), out);
-    case ScalarType::kFloat32: return AppendRaw(static_cast<float>(value), out);
-    case ScalarType::kFloat64: return AppendRaw(value, out);
+    case ScalarType::kInt8: return StoreRaw(SaturateRound<std::int8_t>(value), dst);
+    case ScalarType::kUInt8: return StoreRaw(SaturateRound<std::uint8_t>(value), dst);
+    case ScalarType::kInt16: return StoreRaw(SaturateRound<std::int16_t>(value), dst);
+    case ScalarType::kUInt16: return StoreRaw(SaturateRound<std::uint16_t>(value), dst);
+    case ScalarType::kInt32: return StoreRaw(SaturateRound<std::int32_t>(value), dst);
+    case ScalarType::kUInt32: return StoreRaw(SaturateRound<std::uint32_t>(value), dst);
+    case ScalarType::kInt64: return StoreRaw(SaturateRound<std::int64_t>(value), dst);
+    case ScalarType::kUInt64: return StoreRaw(SaturateRound<std::uint64_t>(value), dst);
+    case ScalarType::kFloat32: return StoreRaw(static_cast<float>(value), dst);
+    case ScalarType::kFloat64: return StoreRaw(value, dst);
   }
+}
+
+void AppendScalar(ScalarType type, double value, std::string* out) {
+  std::uint8_t buf[8];
+  StoreScalar(type, value, buf);
+  out->append(reinterpret_cast<const char*>(buf), ScalarTypeSize(type));
 }
 
 void AppendDouble(double value, std::string* out) {
@@ -202,23 +206,46 @@ void PointBuilder::Reserve(std::size_t n) {
   for (auto& column : attributes) column.reserve(n);
 }
 
-Eigen::Vector3d ChooseOrigin(std::span<const double> xyz) {
+Eigen::Vector3d OriginFromBounds(const double lo[3], const double hi[3]) {
   Eigen::Vector3d origin = Eigen::Vector3d::Zero();
-  const std::size_t n = xyz.size() / 3;
-  if (n == 0) return origin;
   for (int axis = 0; axis < 3; ++axis) {
-    double lo = xyz[axis];
-    double hi = xyz[axis];
-    for (std::size_t i = 1; i < n; ++i) {
-      const double v = xyz[3 * i + axis];
-      lo = std::min(lo, v);
-      hi = std::max(hi, v);
-    }
-    const double centre = 0.5 * (lo + hi);
-    const double half = 0.5 * (hi - lo);
+    const double centre = 0.5 * lo[axis] + 0.5 * hi[axis];
+    const double half = 0.5 * hi[axis] - 0.5 * lo[axis];
     if (std::abs(centre) >= 1.0 && std::abs(centre) > 4.0 * half) origin[axis] = std::round(centre);
   }
   return origin;
+}
+
+Eigen::Vector3d ChooseOrigin(std::span<const double> xyz) {
+  BoundsPass bounds;
+  for (std::size_t i = 0; i + 2 < xyz.size(); i += 3) bounds.Add(&xyz[i]);
+  if (bounds.valid == 0) return Eigen::Vector3d::Zero();
+  return OriginFromBounds(bounds.lo, bounds.hi);
+}
+
+absl::StatusOr<PointSet> MakeDirectSet(std::string_view name, PointBuilder& builder,
+                                       const BoundsPass& bounds) {
+  Eigen::Vector3d origin = Eigen::Vector3d::Zero();
+  if (bounds.valid > 0) {
+    origin = OriginFromBounds(bounds.lo, bounds.hi);
+    for (int k = 0; k < 3; ++k) {
+      if (!(std::max(std::abs(bounds.lo[k] - origin[k]), std::abs(bounds.hi[k] - origin[k])) <
+            1e30)) {
+        return FileError(name, "coordinates span too wide a range to be held as float32 offsets");
+      }
+    }
+  }
+  PointSet set(origin);
+  if (builder.has_normals) set.EnableNormals();
+  if (builder.has_colors) set.EnableColors();
+  if (builder.has_radii) set.EnableRadii();
+  for (const AttributeSpec& spec : builder.specs) {
+    absl::Status status = set.AddAttribute(spec);
+    if (!status.ok()) return FileError(name, std::string(status.message()));
+  }
+  set.Reserve(bounds.valid);
+  set.metadata() = std::move(builder.metadata);
+  return set;
 }
 
 absl::StatusOr<PointSet> FinishPoints(std::string_view name, PointBuilder&& builder) {
@@ -231,7 +258,7 @@ absl::StatusOr<PointSet> FinishPoints(std::string_view name, PointBuilder&& buil
   if (builder.has_radii) set.EnableRadii();
   for (const AttributeSpec& spec : builder.specs) {
     absl::Status status = set.AddAttribute(spec);
-    if (!status.ok()) return FileError(name, status.message());
+    if (!status.ok()) return FileError(name, std::string(status.message()));
   }
   set.Reserve(n);
   for (std::size_t i = 0; i < n; ++i) {

@@ -4,6 +4,7 @@
 #ifndef SCANCLEAN_SERVER_CORE_IO_IO_UTIL_H_
 #define SCANCLEAN_SERVER_CORE_IO_IO_UTIL_H_
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
@@ -129,7 +130,9 @@ inline double LoadScalar(ScalarType type, const std::uint8_t* p, bool swap) {
   return 0.0;
 }
 
-// Appends `value` converted to `type` (little endian; integers saturate and round).
+// Stores `value` converted to `type` at `dst` (little endian; integers saturate and round).
+void StoreScalar(ScalarType type, double value, std::uint8_t* dst);
+// Same, appended to `out`.
 void AppendScalar(ScalarType type, double value, std::string* out);
 // Converts `value` to what a `type` column can hold (rounding and saturating integers,
 // narrowing float32), so that in-memory values equal what a reader gets back.
@@ -244,6 +247,27 @@ struct PointBuilder {
 // Chooses the origin: per axis, the centre of the bounds rounded to an integer when the data
 // lie far from zero compared with their extent (|centre| > 4 * half extent and >= 1), else 0.
 Eigen::Vector3d ChooseOrigin(std::span<const double> xyz);
+
+// Same rule from bounds.
+Eigen::Vector3d OriginFromBounds(const double lo[3], const double hi[3]);
+// Tracks the bounds of valid positions during a first pass over binary records.
+struct BoundsPass {
+  double lo[3] = {0, 0, 0};
+  double hi[3] = {0, 0, 0};
+  std::size_t valid = 0;
+  void Add(const double* xyz) {
+    for (int k = 0; k < 3; ++k) {
+      lo[k] = valid == 0 ? xyz[k] : std::min(lo[k], xyz[k]);
+      hi[k] = valid == 0 ? xyz[k] : std::max(hi[k], xyz[k]);
+    }
+    ++valid;
+  }
+};
+// Creates the set with `builder`'s schema (columns, attributes, metadata) and an origin from
+// `bounds`, reserved for bounds.valid points; readers then Add points and fill the columns
+// directly. InvalidArgument when the bounds are too wide for float32 offsets.
+absl::StatusOr<PointSet> MakeDirectSet(std::string_view name, PointBuilder& builder,
+                                       const BoundsPass& bounds);
 
 // Builds the PointSet (ids 0..n-1 in order). InvalidArgument when coordinates cannot be held
 // as float32 offsets from any origin.

@@ -39,6 +39,10 @@ struct ReadOptions {
   ReadLimits limits;
   // Format override; kUnknown picks by extension (then by content sniffing for buffers).
   PointFormat format = PointFormat::kUnknown;
+  // Formats other than PCD reject points with a NaN/inf coordinate (an error naming the
+  // point); set this to drop and count them in ReadReport::dropped_invalid instead. PCD always
+  // drops them (organised clouds mark missing pixels that way).
+  bool drop_invalid_points = false;
 };
 
 // Reads a whole file. Errors are InvalidArgument (malformed), ResourceExhausted (over a

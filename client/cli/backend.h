@@ -1,0 +1,123 @@
+// Backend: what the `scanclean` commands ask of a scan-cleaning engine, independent of where
+// it runs. The embedded backend drives a SessionManager in this process; a remote backend
+// would speak the wire API. Commands format the result structs (output.h), so both modes
+// print the same lines.
+#ifndef SCANCLEAN_CLIENT_CLI_BACKEND_H_
+#define SCANCLEAN_CLIENT_CLI_BACKEND_H_
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "server/core/brush.h"
+#include "server/core/interrupter.h"
+#include "server/core/point_set.h"
+#include "server/tools/registry.h"
+
+namespace scanclean::cli {
+
+// The client name under which the command line keeps its selection in a session.
+inline constexpr char kCliClient[] = "cli";
+
+struct ImportResult {
+  std::string session;  // id
+  std::string name;
+  std::size_t points = 0;
+  std::uint64_t version = 0;
+  std::uint64_t dropped_invalid = 0;
+  std::string format;   // reader's detail, e.g. "ply ascii"
+  double ms = 0.0;
+};
+
+struct ExportResult {
+  std::string session;
+  std::string file;
+  std::size_t points = 0;
+  std::uint64_t bytes = 0;
+  double ms = 0.0;
+};
+
+struct SessionEntry {
+  std::string id;
+  std::string name;
+  std::size_t points = 0;
+  std::uint64_t version = 0;
+};
+
+struct InfoResult {
+  std::string id;
+  std::string name;
+  std::size_t points = 0;
+  std::uint64_t version = 0;
+  Eigen::AlignedBox3d bounds;  // world
+  std::vector<AttributeSpec> attributes;
+  bool has_normals = false;
+  bool has_colors = false;
+  bool has_radii = false;
+  std::size_t undo_depth = 0;
+  std::size_t redo_depth = 0;
+  std::size_t selected = 0;
+  double ms = 0.0;
+};
+
+// A committed edit: a tool, an undo or a redo.
+struct EditResult {
+  std::string session;
+  std::string tool;  // "erase", "normals", ..., "undo", "redo"
+  std::uint64_t version = 0;
+  std::size_t removed = 0;
+  std::size_t changed = 0;
+  std::size_t added = 0;
+  std::size_t points = 0;
+  double ms = 0.0;
+};
+
+struct SelectRequest {
+  enum class Op { kAdd, kSubtract, kClear, kInvert };
+  Op op = Op::kAdd;
+  Brush brush;  // kAdd, kSubtract
+};
+
+struct SelectResult {
+  std::string session;
+  std::size_t selected = 0;
+  double ms = 0.0;
+};
+
+// The points of a session as of one version, with the command line's selection.
+struct FetchResult {
+  std::string session;
+  PointSet points;
+  std::uint64_t version = 0;
+  std::vector<PointId> selection;
+  double ms = 0.0;
+};
+
+class Backend {
+ public:
+  virtual ~Backend() = default;
+
+  // `name` empty: the file's stem, made unique with a suffix when taken.
+  virtual absl::StatusOr<ImportResult> Import(const std::string& file, const std::string& name,
+                                              const Interrupter* interrupter) = 0;
+  virtual absl::StatusOr<ExportResult> Export(const std::string& session, const std::string& file,
+                                              bool ascii, const Interrupter* interrupter) = 0;
+  virtual absl::StatusOr<std::vector<SessionEntry>> ListSessions() = 0;
+  virtual absl::Status DeleteSession(const std::string& session) = 0;
+  virtual absl::StatusOr<InfoResult> Info(const std::string& session) = 0;
+  // Runs a registry tool on the session and commits its edit.
+  virtual absl::StatusOr<EditResult> ApplyTool(const std::string& session,
+                                               const ToolRequest& request,
+                                               const Interrupter* interrupter) = 0;
+  virtual absl::StatusOr<SelectResult> Select(const std::string& session,
+                                              const SelectRequest& request) = 0;
+  virtual absl::StatusOr<EditResult> Undo(const std::string& session) = 0;
+  virtual absl::StatusOr<EditResult> Redo(const std::string& session) = 0;
+  virtual absl::StatusOr<FetchResult> Fetch(const std::string& session) = 0;
+};
+
+}  // namespace scanclean::cli
+
+#endif  // SCANCLEAN_CLIENT_CLI_BACKEND_H_

@@ -1,0 +1,222 @@
+#include "client/cli/embedded_backend.h"
+
+#include <chrono>
+#include <filesystem>
+#include <system_error>
+#include <utility>
+
+#include "absl/strings/str_cat.h"
+#include "server/core/io/point_file.h"
+#include "server/session/session_manager.h"
+
+namespace scanclean::cli {
+namespace {
+
+class Stopwatch {
+ public:
+  double ms() const {
+    return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start_).count();
+  }
+
+ private:
+  std::chrono::steady_clock::time_point start_ = std::chrono::steady_clock::now();
+};
+
+EditResult ToEditResult(const Session& session, std::string tool, const ApplyResult& r,
+                        double ms) {
+  EditResult out;
+  out.session = session.id();
+  out.tool = std::move(tool);
+  out.version = r.version;
+  out.removed = r.removed;
+  out.changed = r.changed;
+  out.added = r.added;
+  out.points = r.points;
+  out.ms = ms;
+  return out;
+}
+
+class EmbeddedBackend : public Backend {
+ public:
+  explicit EmbeddedBackend(std::unique_ptr<SessionManager> manager) : manager_(std::move(manager)) {}
+
+  absl::StatusOr<ImportResult> Import(const std::string& file, const std::string& name,
+                                      const Interrupter* interrupter) override {
+    const Stopwatch watch;
+    ReadReport report;
+    absl::StatusOr<PointSet> points = ReadPointFile(file, {}, &report, interrupter);
+    if (!points.ok()) return points.status();
+    std::string chosen = name;
+    if (chosen.empty()) {
+      const std::string stem = std::filesystem::path(file).stem().string();
+      chosen = stem.empty() ? "scan" : stem;
+      for (int suffix = 2; NameTaken(chosen); ++suffix) chosen = absl::StrCat(stem, "-", suffix);
+    }
+    absl::StatusOr<std::shared_ptr<Session>> session = manager_->Create(chosen, *std::move(points));
+    if (!session.ok()) return session.status();
+    ImportResult out;
+    out.session = (*session)->id();
+    out.name = (*session)->name();
+    const SessionSummary summary = (*session)->Summary();
+    out.points = summary.points;
+    out.version = summary.version;
+    out.dropped_invalid = report.dropped_invalid;
+    out.format = report.format_detail;
+    out.ms = watch.ms();
+    return out;
+  }
+
+  absl::StatusOr<ExportResult> Export(const std::string& session_name, const std::string& file,
+                                      bool ascii, const Interrupter* interrupter) override {
+    const Stopwatch watch;
+    absl::StatusOr<std::shared_ptr<Session>> session = manager_->Get(session_name);
+    if (!session.ok()) return session.status();
+    auto [points, version] = (*session)->Snapshot();
+    WriteOptions options;
+    options.binary = !ascii;
+    if (absl::Status s = WritePointFile(points, file, options, interrupter); !s.ok()) return s;
+    ExportResult out;
+    out.session = (*session)->id();
+    out.file = file;
+    out.points = points.size();
+    std::error_code ec;
+    out.bytes = std::filesystem::file_size(file, ec);
+    out.ms = watch.ms();
+    return out;
+  }
+
+  absl::StatusOr<std::vector<SessionEntry>> ListSessions() override {
+    std::vector<SessionEntry> out;
+    for (const SessionSummary& s : manager_->List()) {
+      out.push_back({s.id, s.name, s.points, s.version});
+    }
+    return out;
+  }
+
+  absl::Status DeleteSession(const std::string& session) override {
+    return manager_->Delete(session);
+  }
+
+  absl::StatusOr<InfoResult> Info(const std::string& session_name) override {
+    const Stopwatch watch;
+    absl::StatusOr<std::shared_ptr<Session>> session = manager_->Get(session_name);
+    if (!session.ok()) return session.status();
+    const SessionSummary s = (*session)->Summary();
+    InfoResult out;
+    out.id = s.id;
+    out.name = s.name;
+    out.points = s.points;
+    out.version = s.version;
+    out.bounds = s.world_bounds;
+    out.attributes = s.attributes;
+    out.has_normals = s.has_normals;
+    out.has_colors = s.has_colors;
+    out.has_radii = s.has_radii;
+    out.undo_depth = s.undo_depth;
+    out.redo_depth = s.redo_depth;
+    out.selected = (*session)->GetSelection(kCliClient).size();
+    out.ms = watch.ms();
+    return out;
+  }
+
+  absl::StatusOr<EditResult> ApplyTool(const std::string& session_name, const ToolRequest& request,
+                                       const Interrupter* interrupter) override {
+    const Stopwatch watch;
+    absl::StatusOr<std::shared_ptr<Session>> session = manager_->Get(session_name);
+    if (!session.ok()) return session.status();
+    absl::StatusOr<ApplyResult> r = (*session)->ApplyTool(
+        request.tool, kCliClient,
+        [&](const SessionView& view) { return RunTool(request, view, interrupter); });
+    if (!r.ok()) return r.status();
+    return ToEditResult(**session, request.tool, *r, watch.ms());
+  }
+
+  absl::StatusOr<SelectResult> Select(const std::string& session_name,
+                                      const SelectRequest& request) override {
+    const Stopwatch watch;
+    absl::StatusOr<std::shared_ptr<Session>> session = manager_->Get(session_name);
+    if (!session.ok()) return session.status();
+    SelectResult out;
+    out.session = (*session)->id();
+    switch (request.op) {
+      case SelectRequest::Op::kAdd:
+      case SelectRequest::Op::kSubtract: {
+        absl::StatusOr<std::size_t> n = (*session)->SelectBrush(
+            kCliClient, request.brush,
+            request.op == SelectRequest::Op::kAdd ? SelectOp::kAdd : SelectOp::kSubtract);
+        if (!n.ok()) return n.status();
+        out.selected = *n;
+        break;
+      }
+      case SelectRequest::Op::kClear:
+        out.selected = (*session)->ClearSelection(kCliClient);
+        break;
+      case SelectRequest::Op::kInvert:
+        out.selected = (*session)->InvertSelection(kCliClient);
+        break;
+    }
+    out.ms = watch.ms();
+    return out;
+  }
+
+  absl::StatusOr<EditResult> Undo(const std::string& session_name) override {
+    return UndoRedo(session_name, /*undo=*/true);
+  }
+  absl::StatusOr<EditResult> Redo(const std::string& session_name) override {
+    return UndoRedo(session_name, /*undo=*/false);
+  }
+
+  absl::StatusOr<FetchResult> Fetch(const std::string& session_name) override {
+    const Stopwatch watch;
+    absl::StatusOr<std::shared_ptr<Session>> session = manager_->Get(session_name);
+    if (!session.ok()) return session.status();
+    FetchResult out;
+    out.session = (*session)->id();
+    auto [points, version] = (*session)->Snapshot();
+    out.points = std::move(points);
+    out.version = version;
+    const Selection selection = (*session)->GetSelection(kCliClient);
+    out.selection.assign(selection.ids().begin(), selection.ids().end());
+    out.ms = watch.ms();
+    return out;
+  }
+
+ private:
+  bool NameTaken(const std::string& name) const {
+    for (const SessionSummary& s : manager_->List()) {
+      if (s.name == name) return true;
+    }
+    return false;
+  }
+
+  absl::StatusOr<EditResult> UndoRedo(const std::string& session_name, bool undo) {
+    const Stopwatch watch;
+    absl::StatusOr<std::shared_ptr<Session>> session = manager_->Get(session_name);
+    if (!session.ok()) return session.status();
+    absl::StatusOr<ApplyResult> r = undo ? (*session)->Undo(kCliClient) : (*session)->Redo(kCliClient);
+    if (!r.ok()) return r.status();
+    return ToEditResult(**session, undo ? "undo" : "redo", *r, watch.ms());
+  }
+
+  std::unique_ptr<SessionManager> manager_;
+};
+
+}  // namespace
+
+absl::StatusOr<std::unique_ptr<Backend>> OpenEmbeddedBackend(const std::string& data_dir) {
+  if (!data_dir.empty()) {
+    std::error_code ec;
+    std::filesystem::create_directories(data_dir, ec);
+    if (ec) {
+      return absl::FailedPreconditionError(
+          absl::StrCat("data dir '", data_dir, "': cannot create it: ", ec.message()));
+    }
+  }
+  SessionManager::Options options;
+  options.data_dir = data_dir;
+  absl::StatusOr<std::unique_ptr<SessionManager>> manager = SessionManager::Open(options);
+  if (!manager.ok()) return manager.status();
+  return std::unique_ptr<Backend>(new EmbeddedBackend(*std::move(manager)));
+}
+
+}  // namespace scanclean::cli

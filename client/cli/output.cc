@@ -1,0 +1,172 @@
+#include "client/cli/output.h"
+
+#include <cmath>
+#include <cstdio>
+#include <iostream>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
+
+namespace scanclean::cli {
+
+double RoundMs(double ms) { return std::round(ms * 1000.0) / 1000.0; }
+
+std::string DumpLine(const nlohmann::json& object) {
+  // Invalid UTF-8 (a file name, a message quoting bad input) is replaced, never thrown.
+  return object.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
+}
+
+nlohmann::json ToJson(const ImportResult& r) {
+  return {{"session", r.session},         {"name", r.name},
+          {"points", r.points},           {"version", r.version},
+          {"dropped_invalid", r.dropped_invalid}, {"format", r.format},
+          {"ms", RoundMs(r.ms)}};
+}
+
+nlohmann::json ToJson(const ExportResult& r) {
+  return {{"session", r.session}, {"file", r.file},   {"points", r.points},
+          {"bytes", r.bytes},     {"ms", RoundMs(r.ms)}};
+}
+
+nlohmann::json ToJson(const std::vector<SessionEntry>& sessions) {
+  nlohmann::json list = nlohmann::json::array();
+  for (const SessionEntry& s : sessions) {
+    list.push_back({{"id", s.id}, {"name", s.name}, {"points", s.points}, {"version", s.version}});
+  }
+  return {{"sessions", list}};
+}
+
+namespace {
+
+nlohmann::json Vec(const Eigen::Vector3d& v) { return nlohmann::json::array({v.x(), v.y(), v.z()}); }
+
+}  // namespace
+
+nlohmann::json ToJson(const InfoResult& r) {
+  nlohmann::json attributes = nlohmann::json::array();
+  for (const AttributeSpec& a : r.attributes) {
+    attributes.push_back({{"name", a.name}, {"type", std::string(ScalarTypeName(a.type))}});
+  }
+  nlohmann::json bounds = nullptr;
+  if (!r.bounds.isEmpty()) bounds = {{"min", Vec(r.bounds.min())}, {"max", Vec(r.bounds.max())}};
+  return {{"session", r.id},
+          {"name", r.name},
+          {"points", r.points},
+          {"version", r.version},
+          {"bounds", bounds},
+          {"attributes", attributes},
+          {"has_normals", r.has_normals},
+          {"has_colors", r.has_colors},
+          {"has_radii", r.has_radii},
+          {"undo_depth", r.undo_depth},
+          {"redo_depth", r.redo_depth},
+          {"selected", r.selected},
+          {"ms", RoundMs(r.ms)}};
+}
+
+nlohmann::json ToJson(const EditResult& r) {
+  return {{"session", r.session}, {"tool", r.tool},       {"version", r.version},
+          {"removed", r.removed}, {"changed", r.changed}, {"added", r.added},
+          {"points", r.points},   {"ms", RoundMs(r.ms)}};
+}
+
+nlohmann::json ToJson(const SelectResult& r) {
+  return {{"session", r.session}, {"selected", r.selected}, {"ms", RoundMs(r.ms)}};
+}
+
+nlohmann::json ToolsToJson(const std::vector<ToolInfo>& tools) {
+  nlohmann::json list = nlohmann::json::array();
+  for (const ToolInfo& t : tools) {
+    nlohmann::json params = nlohmann::json::array();
+    for (const ParamInfo& p : t.params) {
+      params.push_back({{"name", p.name}, {"default", p.default_value}, {"help", p.help}});
+    }
+    list.push_back({{"name", t.name}, {"summary", t.summary}, {"params", params}});
+  }
+  return {{"tools", list}};
+}
+
+std::string HumanLine(const ImportResult& r) {
+  return absl::StrFormat("imported %d points as session %s (%s), version %d%s (%.1f ms)", r.points,
+                         r.session, r.name, r.version,
+                         r.dropped_invalid > 0 ? absl::StrCat(", ", r.dropped_invalid, " invalid dropped") : "",
+                         r.ms);
+}
+
+std::string HumanLine(const ExportResult& r) {
+  return absl::StrFormat("wrote %d points to %s (%d bytes, %.1f ms)", r.points, r.file, r.bytes, r.ms);
+}
+
+std::string HumanLine(const std::vector<SessionEntry>& sessions) {
+  if (sessions.empty()) return "no sessions";
+  std::vector<std::string> lines;
+  for (const SessionEntry& s : sessions) {
+    lines.push_back(absl::StrFormat("%s  %-24s %10d points  version %d", s.id, s.name, s.points, s.version));
+  }
+  return absl::StrJoin(lines, "\n");
+}
+
+std::string HumanLine(const InfoResult& r) {
+  std::vector<std::string> lines;
+  lines.push_back(absl::StrFormat("session %s (%s): %d points, version %d", r.id, r.name, r.points, r.version));
+  if (!r.bounds.isEmpty()) {
+    lines.push_back(absl::StrFormat("bounds  [%.6g, %.6g, %.6g] .. [%.6g, %.6g, %.6g]", r.bounds.min().x(),
+                                    r.bounds.min().y(), r.bounds.min().z(), r.bounds.max().x(),
+                                    r.bounds.max().y(), r.bounds.max().z()));
+  }
+  std::vector<std::string> columns;
+  if (r.has_normals) columns.push_back("normals");
+  if (r.has_colors) columns.push_back("colors");
+  if (r.has_radii) columns.push_back("radii");
+  for (const AttributeSpec& a : r.attributes) {
+    columns.push_back(absl::StrCat(a.name, ":", std::string(ScalarTypeName(a.type))));
+  }
+  lines.push_back(absl::StrCat("columns ", columns.empty() ? "(positions only)" : absl::StrJoin(columns, " ")));
+  lines.push_back(absl::StrFormat("undo %d, redo %d, selected %d", r.undo_depth, r.redo_depth, r.selected));
+  return absl::StrJoin(lines, "\n");
+}
+
+std::string HumanLine(const EditResult& r) {
+  return absl::StrFormat("%s: version %d, removed %d, changed %d, added %d, %d points (%.1f ms)", r.tool,
+                         r.version, r.removed, r.changed, r.added, r.points, r.ms);
+}
+
+std::string HumanLine(const SelectResult& r) {
+  return absl::StrFormat("%d points selected (%.1f ms)", r.selected, r.ms);
+}
+
+std::string ToolsHuman(const std::vector<ToolInfo>& tools) {
+  std::vector<std::string> lines;
+  for (const ToolInfo& t : tools) {
+    lines.push_back(absl::StrCat(t.name, " - ", t.summary));
+    for (const ParamInfo& p : t.params) {
+      lines.push_back(absl::StrFormat("    %s=%s  %s", p.name, p.default_value.empty() ? "-" : p.default_value, p.help));
+    }
+  }
+  return absl::StrJoin(lines, "\n");
+}
+
+void Printer::Result(const nlohmann::json& object, const std::string& human) const {
+  if (json_) {
+    std::cout << DumpLine(object) << std::endl;
+  } else if (!quiet_) {
+    std::cout << human << std::endl;
+  }
+}
+
+int ExitCodeFor(const absl::Status& status) {
+  return status.code() == absl::StatusCode::kInvalidArgument ? 2 : 1;
+}
+
+int Printer::Error(const absl::Status& status) const {
+  const std::string code = absl::StatusCodeToString(status.code());
+  const std::string message(status.message());
+  if (json_) {
+    std::cout << DumpLine({{"error", {{"code", code}, {"message", message}}}}) << std::endl;
+  }
+  std::cerr << "scanclean: " << code << ": " << message << std::endl;
+  return ExitCodeFor(status);
+}
+
+}  // namespace scanclean::cli

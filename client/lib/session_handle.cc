@@ -1,0 +1,329 @@
+#include "client/lib/session_handle.h"
+
+#include <algorithm>
+#include <fstream>
+#include <iterator>
+#include <sstream>
+#include <utility>
+
+#include "absl/strings/str_cat.h"
+#include "proto/wire/wire_codec.h"
+#include "server/core/status_util.h"
+
+namespace scanclean::client {
+
+namespace {
+
+ToolResult FromResponse(const v1::ToolResponse& r) {
+  ToolResult out;
+  out.version = r.version();
+  out.removed = r.removed();
+  out.changed = r.changed();
+  out.added = r.added();
+  out.points = r.point_count();
+  out.milliseconds = r.milliseconds();
+  return out;
+}
+
+}  // namespace
+
+std::shared_ptr<grpc::Channel> Connect(const std::string& target) {
+  grpc::ChannelArguments args;
+  args.SetMaxReceiveMessageSize(64 << 20);
+  args.SetMaxSendMessageSize(64 << 20);
+  return grpc::CreateCustomChannel(target, grpc::InsecureChannelCredentials(), args);
+}
+
+absl::Status FromGrpcStatus(const grpc::Status& status) {
+  if (status.ok()) return absl::OkStatus();
+  return absl::Status(static_cast<absl::StatusCode>(status.error_code()), status.error_message());
+}
+
+SessionHandle::SessionHandle(std::shared_ptr<grpc::Channel> channel, const v1::SessionInfo& info)
+    : channel_(std::move(channel)),
+      stub_(v1::ScanClean::NewStub(channel_)),
+      id_(info.id()),
+      name_(info.name()) {}
+
+absl::StatusOr<SessionHandle> SessionHandle::Create(std::shared_ptr<grpc::Channel> channel,
+                                                    std::string name,
+                                                    const v1::SampleScan* sample) {
+  auto stub = v1::ScanClean::NewStub(channel);
+  v1::CreateSessionRequest request;
+  request.set_name(std::move(name));
+  if (sample != nullptr) *request.mutable_sample() = *sample;
+  v1::SessionInfo info;
+  grpc::ClientContext context;
+  if (grpc::Status s = stub->CreateSession(&context, request, &info); !s.ok()) {
+    return FromGrpcStatus(s);
+  }
+  return SessionHandle(std::move(channel), info);
+}
+
+absl::StatusOr<SessionHandle> SessionHandle::UploadBytes(std::shared_ptr<grpc::Channel> channel,
+                                                         std::string_view bytes,
+                                                         std::string file_name,
+                                                         std::string name,
+                                                         std::size_t chunk_bytes) {
+  auto stub = v1::ScanClean::NewStub(channel);
+  grpc::ClientContext context;
+  v1::UploadResponse response;
+  std::unique_ptr<grpc::ClientWriter<v1::UploadRequest>> writer =
+      stub->Upload(&context, &response);
+  v1::UploadRequest header;
+  header.mutable_header()->set_name(std::move(name));
+  header.mutable_header()->set_file_name(std::move(file_name));
+  header.mutable_header()->set_total_bytes(bytes.size());
+  bool ok = writer->Write(header);
+  chunk_bytes = std::max<std::size_t>(1, chunk_bytes);
+  for (std::size_t offset = 0; ok && offset < bytes.size(); offset += chunk_bytes) {
+    v1::UploadRequest part;
+    part.set_data(std::string(bytes.substr(offset, chunk_bytes)));
+    ok = writer->Write(part);
+  }
+  writer->WritesDone();
+  if (grpc::Status s = writer->Finish(); !s.ok()) return FromGrpcStatus(s);
+  return SessionHandle(std::move(channel), response.session());
+}
+
+absl::StatusOr<SessionHandle> SessionHandle::UploadFile(std::shared_ptr<grpc::Channel> channel,
+                                                        const std::string& path,
+                                                        std::string name,
+                                                        std::size_t chunk_bytes) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) return absl::NotFoundError(absl::StrCat("cannot open ", path));
+  std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  const std::size_t slash = path.find_last_of('/');
+  std::string file_name = slash == std::string::npos ? path : path.substr(slash + 1);
+  return UploadBytes(std::move(channel), bytes, std::move(file_name), std::move(name),
+                     chunk_bytes);
+}
+
+absl::StatusOr<SessionHandle> SessionHandle::Open(std::shared_ptr<grpc::Channel> channel,
+                                                  std::string id_or_name) {
+  auto stub = v1::ScanClean::NewStub(channel);
+  v1::GetSessionRequest request;
+  request.set_session(std::move(id_or_name));
+  v1::SessionInfo info;
+  grpc::ClientContext context;
+  if (grpc::Status s = stub->GetSession(&context, request, &info); !s.ok()) {
+    return FromGrpcStatus(s);
+  }
+  return SessionHandle(std::move(channel), info);
+}
+
+absl::StatusOr<v1::SessionInfo> SessionHandle::Info() const {
+  v1::GetSessionRequest request;
+  request.set_session(id_);
+  v1::SessionInfo info;
+  grpc::ClientContext context;
+  if (grpc::Status s = stub_->GetSession(&context, request, &info); !s.ok()) {
+    return FromGrpcStatus(s);
+  }
+  return info;
+}
+
+void FillToolRequest(std::string_view session, std::uint64_t request_id, const std::string& tool,
+                     const SessionHandle::Params& params, const Scope& scope,
+                     std::string_view client, v1::ToolRequest* out) {
+  out->set_session(std::string(session));
+  out->set_request_id(request_id);
+  out->set_tool(tool);
+  for (const auto& [k, v] : params) (*out->mutable_params())[k] = v;
+  switch (scope.kind) {
+    case Scope::Kind::kParams: break;
+    case Scope::Kind::kAll: out->mutable_scope()->set_all(true); break;
+    case Scope::Kind::kSelection: out->mutable_scope()->set_selection(true); break;
+    case Scope::Kind::kBrush: wire::ToProto(scope.brush, out->mutable_scope()->mutable_brush()); break;
+  }
+  out->set_client(std::string(client));
+}
+
+absl::StatusOr<ToolResult> SessionHandle::Apply(const std::string& tool, const Params& params,
+                                                const Scope& scope) const {
+  v1::ToolRequest request;
+  FillToolRequest(id_, 0, tool, params, scope, client_, &request);
+  v1::ToolResponse response;
+  grpc::ClientContext context;
+  if (grpc::Status s = stub_->Apply(&context, request, &response); !s.ok()) {
+    return FromGrpcStatus(s);
+  }
+  return FromResponse(response);
+}
+
+absl::StatusOr<ToolResult> SessionHandle::Undo() const {
+  v1::UndoRequest request;
+  request.set_session(id_);
+  request.set_client(client_);
+  v1::ToolResponse response;
+  grpc::ClientContext context;
+  if (grpc::Status s = stub_->Undo(&context, request, &response); !s.ok()) {
+    return FromGrpcStatus(s);
+  }
+  return FromResponse(response);
+}
+
+absl::StatusOr<ToolResult> SessionHandle::Redo() const {
+  v1::UndoRequest request;
+  request.set_session(id_);
+  request.set_client(client_);
+  v1::ToolResponse response;
+  grpc::ClientContext context;
+  if (grpc::Status s = stub_->Redo(&context, request, &response); !s.ok()) {
+    return FromGrpcStatus(s);
+  }
+  return FromResponse(response);
+}
+
+absl::StatusOr<std::uint64_t> SessionHandle::Select(SelectAction action, const Brush& brush) const {
+  v1::SelectRequest request;
+  request.set_session(id_);
+  request.set_client(client_);
+  switch (action) {
+    case SelectAction::kAdd: request.set_op(v1::SELECT_OP_ADD); break;
+    case SelectAction::kSubtract: request.set_op(v1::SELECT_OP_SUBTRACT); break;
+    case SelectAction::kClear: request.set_op(v1::SELECT_OP_CLEAR); break;
+    case SelectAction::kInvert: request.set_op(v1::SELECT_OP_INVERT); break;
+  }
+  if (action == SelectAction::kAdd || action == SelectAction::kSubtract) {
+    wire::ToProto(brush, request.mutable_brush());
+  }
+  v1::SelectResponse response;
+  grpc::ClientContext context;
+  if (grpc::Status s = stub_->Select(&context, request, &response); !s.ok()) {
+    return FromGrpcStatus(s);
+  }
+  return response.selected();
+}
+
+absl::StatusOr<std::string> SessionHandle::DownloadBytes(PointFormat format, bool ascii) const {
+  v1::DownloadRequest request;
+  request.set_session(id_);
+  request.set_format(wire::ToProto(format));
+  request.set_ascii(ascii);
+  grpc::ClientContext context;
+  std::unique_ptr<grpc::ClientReader<v1::DownloadChunk>> reader =
+      stub_->Download(&context, request);
+  std::string data;
+  v1::DownloadChunk chunk;
+  bool first = true;
+  while (reader->Read(&chunk)) {
+    if (first) data.reserve(chunk.total_bytes());
+    first = false;
+    data.append(chunk.data());
+  }
+  if (grpc::Status s = reader->Finish(); !s.ok()) return FromGrpcStatus(s);
+  return data;
+}
+
+absl::Status SessionHandle::DownloadToFile(const std::string& path, PointFormat format,
+                                           bool ascii) const {
+  if (format == PointFormat::kUnknown) format = FormatFromPath(path);
+  if (format == PointFormat::kUnknown) {
+    return absl::InvalidArgumentError(absl::StrCat(path, ": unknown file extension"));
+  }
+  absl::StatusOr<std::string> data = DownloadBytes(format, ascii);
+  if (!data.ok()) return data.status();
+  std::ofstream out(path, std::ios::binary);
+  out.write(data->data(), static_cast<std::streamsize>(data->size()));
+  if (!out) return absl::InternalError(absl::StrCat("cannot write ", path));
+  return absl::OkStatus();
+}
+
+absl::Status SessionHandle::Delete() const {
+  v1::DeleteSessionRequest request;
+  request.set_session(id_);
+  v1::DeleteSessionResponse response;
+  grpc::ClientContext context;
+  return FromGrpcStatus(stub_->DeleteSession(&context, request, &response));
+}
+
+// --- WatchStream ---------------------------------------------------------------------------
+
+WatchStream::WatchStream(std::shared_ptr<grpc::Channel> channel, std::string session,
+                         std::uint64_t from_version)
+    : stub_(v1::ScanClean::NewStub(channel)),
+      session_(std::move(session)),
+      from_version_(from_version) {
+  thread_ = std::thread([this] { Run(); });
+}
+
+WatchStream::~WatchStream() {
+  Cancel();
+  if (thread_.joinable()) thread_.join();
+}
+
+void WatchStream::Cancel() {
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    paused_ = false;
+  }
+  cv_.notify_all();
+  context_.TryCancel();
+}
+
+void WatchStream::Pause() {
+  std::lock_guard<std::mutex> lock(mu_);
+  paused_ = true;
+}
+
+void WatchStream::Resume() {
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    paused_ = false;
+  }
+  cv_.notify_all();
+}
+
+void WatchStream::Run() {
+  v1::WatchRequest request;
+  request.set_session(session_);
+  request.set_from_version(from_version_);
+  std::unique_ptr<grpc::ClientReader<v1::WatchEvent>> reader = stub_->Watch(&context_, request);
+  v1::WatchEvent event;
+  for (;;) {
+    {
+      std::unique_lock<std::mutex> lock(mu_);
+      cv_.wait(lock, [this] { return !paused_; });
+    }
+    if (!reader->Read(&event)) break;
+    std::lock_guard<std::mutex> lock(mu_);
+    if (event.has_delta()) delta_versions_.push_back(event.delta().version());
+    absl::Status s = replica_.Apply(event);
+    if (!s.ok() && status_.ok()) status_ = s;
+    cv_.notify_all();
+  }
+  grpc::Status final_status = reader->Finish();
+  std::lock_guard<std::mutex> lock(mu_);
+  if (status_.ok()) status_ = FromGrpcStatus(final_status);
+  ended_ = true;
+  cv_.notify_all();
+}
+
+bool WatchStream::WaitForVersion(std::uint64_t version, std::chrono::milliseconds timeout) {
+  std::unique_lock<std::mutex> lock(mu_);
+  return cv_.wait_for(lock, timeout, [&] { return replica_.Matches(version) || ended_; }) &&
+         replica_.Matches(version);
+}
+
+void WatchStream::WithReplica(const std::function<void(const Replica&)>& fn) const {
+  std::lock_guard<std::mutex> lock(mu_);
+  fn(replica_);
+}
+
+std::vector<std::uint64_t> WatchStream::delta_versions() const {
+  std::lock_guard<std::mutex> lock(mu_);
+  return delta_versions_;
+}
+
+absl::Status WatchStream::status() const {
+  std::lock_guard<std::mutex> lock(mu_);
+  return status_;
+}
+
+bool WatchStream::ended() const {
+  std::lock_guard<std::mutex> lock(mu_);
+  return ended_;
+}
+
+}  // namespace scanclean::client

@@ -1,0 +1,155 @@
+// Client library over the scanclean.v1 wire API: a session handle and a watch stream that
+// keeps a Replica current.
+#ifndef SCANCLEAN_CLIENT_LIB_SESSION_HANDLE_H_
+#define SCANCLEAN_CLIENT_LIB_SESSION_HANDLE_H_
+
+#include <chrono>
+#include <condition_variable>
+#include <cstdint>
+#include <functional>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <string>
+#include <string_view>
+#include <thread>
+#include <vector>
+
+#include <grpcpp/grpcpp.h>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "client/lib/replica.h"
+#include "scanclean/v1/scanclean.grpc.pb.h"
+#include "server/core/brush.h"
+#include "server/core/io/point_file.h"
+
+namespace scanclean::client {
+
+// An insecure channel to "host:port" (the server accepts those on loopback only).
+std::shared_ptr<grpc::Channel> Connect(const std::string& target);
+// The grpc::Status as an absl::Status (same code, same message).
+absl::Status FromGrpcStatus(const grpc::Status& status);
+
+struct ToolResult {
+  std::uint64_t version = 0;
+  std::uint64_t removed = 0;
+  std::uint64_t changed = 0;
+  std::uint64_t added = 0;
+  std::uint64_t points = 0;
+  double milliseconds = 0.0;
+};
+
+// Where a tool applies; kParams leaves it to the tool parameters (scope=, brush=).
+struct Scope {
+  enum class Kind { kParams, kAll, kBrush, kSelection };
+  Kind kind = Kind::kParams;
+  Brush brush;
+  static Scope All() { return {Kind::kAll, {}}; }
+  static Scope InBrush(const Brush& b) { return {Kind::kBrush, b}; }
+  static Scope Selected() { return {Kind::kSelection, {}}; }
+};
+
+enum class SelectAction { kAdd, kSubtract, kClear, kInvert };
+
+// One session on a server. Cheap to copy (shares the channel and stub). Calls block; each
+// takes an optional deadline.
+class SessionHandle {
+ public:
+  using Params = std::map<std::string, std::string>;
+
+  // A new empty session, or a generated test scan when `sample` is given.
+  static absl::StatusOr<SessionHandle> Create(std::shared_ptr<grpc::Channel> channel,
+                                              std::string name,
+                                              const v1::SampleScan* sample = nullptr);
+  // Streams a file's bytes (chunks of `chunk_bytes`) into a new session.
+  static absl::StatusOr<SessionHandle> UploadFile(std::shared_ptr<grpc::Channel> channel,
+                                                  const std::string& path, std::string name,
+                                                  std::size_t chunk_bytes = 1u << 20);
+  static absl::StatusOr<SessionHandle> UploadBytes(std::shared_ptr<grpc::Channel> channel,
+                                                   std::string_view bytes,
+                                                   std::string file_name, std::string name,
+                                                   std::size_t chunk_bytes = 1u << 20);
+  static absl::StatusOr<SessionHandle> Open(std::shared_ptr<grpc::Channel> channel,
+                                            std::string id_or_name);
+
+  const std::string& id() const { return id_; }
+  const std::string& name() const { return name_; }
+  // Selection owner sent with tool and selection calls (default: the server uses the peer).
+  void set_client(std::string client) { client_ = std::move(client); }
+  const std::string& client() const { return client_; }
+  v1::ScanClean::Stub* stub() const { return stub_.get(); }
+  const std::shared_ptr<grpc::Channel>& channel() const { return channel_; }
+
+  absl::StatusOr<v1::SessionInfo> Info() const;
+  absl::StatusOr<ToolResult> Apply(const std::string& tool, const Params& params = {},
+                                   const Scope& scope = {}) const;
+  absl::StatusOr<ToolResult> Undo() const;
+  absl::StatusOr<ToolResult> Redo() const;
+  // Returns the selection's size after the action.
+  absl::StatusOr<std::uint64_t> Select(SelectAction action, const Brush& brush = {}) const;
+  // kUnknown picks the format from the path's extension.
+  absl::Status DownloadToFile(const std::string& path, PointFormat format = PointFormat::kUnknown,
+                              bool ascii = false) const;
+  absl::StatusOr<std::string> DownloadBytes(PointFormat format, bool ascii = false) const;
+  absl::Status Delete() const;
+
+ private:
+  SessionHandle(std::shared_ptr<grpc::Channel> channel, const v1::SessionInfo& info);
+
+  std::shared_ptr<grpc::Channel> channel_;
+  std::shared_ptr<v1::ScanClean::Stub> stub_;
+  std::string id_;
+  std::string name_;
+  std::string client_;
+};
+
+// The wire form of a tool request.
+void FillToolRequest(std::string_view session, std::uint64_t request_id, const std::string& tool,
+                     const SessionHandle::Params& params, const Scope& scope,
+                     std::string_view client, v1::ToolRequest* out);
+
+// A Watch stream read on a background thread into a Replica.
+class WatchStream {
+ public:
+  WatchStream(std::shared_ptr<grpc::Channel> channel, std::string session,
+              std::uint64_t from_version = 0);
+  ~WatchStream();  // cancels and joins
+  WatchStream(const WatchStream&) = delete;
+  WatchStream& operator=(const WatchStream&) = delete;
+
+  // Waits until the replica is ready at `version` (false on timeout or stream end).
+  bool WaitForVersion(std::uint64_t version, std::chrono::milliseconds timeout);
+  // Stops reading (the server's queue for this watcher then fills up) / reads again.
+  void Pause();
+  void Resume();
+  void Cancel();
+
+  // Runs `fn` with the replica under the stream's lock.
+  void WithReplica(const std::function<void(const Replica&)>& fn) const;
+  // Versions of the deltas received, in arrival order (each strictly +1 while live).
+  std::vector<std::uint64_t> delta_versions() const;
+  // The first error applying an event, or the stream's final status once it ended.
+  absl::Status status() const;
+  bool ended() const;
+
+ private:
+  void Run();
+
+  std::unique_ptr<v1::ScanClean::Stub> stub_;
+  std::string session_;
+  std::uint64_t from_version_;
+  grpc::ClientContext context_;
+  mutable std::mutex mu_;
+  std::condition_variable cv_;
+  Replica replica_;
+  std::vector<std::uint64_t> delta_versions_;
+  absl::Status status_;
+  bool ended_ = false;
+  bool paused_ = false;
+  std::thread thread_;
+};
+
+}  // namespace scanclean::client
+
+#endif  // SCANCLEAN_CLIENT_LIB_SESSION_HANDLE_H_

@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# Builds the benchmarks in Release mode and runs them, writing JSON results to out/bench/.
+# The figures in docs/benchmarks.md come from this script on a 2-core machine.
+# Usage: bash scripts/bench.sh [benchmark-name-filter-regex]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/bootstrap.sh
+filter=${1:-.}
+cmake -S . -B build-release -G Ninja -DCMAKE_BUILD_TYPE=Release -DSCANCLEAN_BUILD_BENCH=ON >/dev/null
+targets=()
+for t in spatial_bench io_bench session_bench service_bench; do
+  if ninja -C build-release -t targets all 2>/dev/null | grep -q "^$t:"; then targets+=("$t"); fi
+done
+cmake --build build-release --target "${targets[@]}" -j"$(nproc)"
+mkdir -p out/bench
+for t in "${targets[@]}"; do
+  exe=$(find build-release/tests/bench -maxdepth 1 -type f -name "$t" | head -1)
+  echo "== $t"
+  "$exe" --benchmark_filter="$filter" --benchmark_out="out/bench/$t.json" \
+         --benchmark_out_format=json --benchmark_counters_tabular=true
+done

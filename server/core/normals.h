@@ -1,0 +1,58 @@
+// Normal estimation by local PCA, with orientation towards a viewpoint or by propagation
+// (paper §4.2 needs oriented normals; Hoppe et al. 1992 "Surface reconstruction from
+// unorganized points" for the propagation).
+#ifndef SCANCLEAN_SERVER_CORE_NORMALS_H_
+#define SCANCLEAN_SERVER_CORE_NORMALS_H_
+
+#include <optional>
+#include <span>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "server/core/interrupter.h"
+#include "server/core/point_set.h"
+#include "server/core/types.h"
+
+namespace scanclean {
+
+struct NormalOptions {
+  int k = 16;  // neighbours of the PCA (the point itself is added), 2..1024
+  // Orient every normal towards this point (world coordinates, e.g. the scanner position).
+  // Without it, orientation is propagated over the kNN graph.
+  std::optional<Eigen::Vector3d> viewpoint;
+  int threads = 0;  // worker threads; 0 = all cores
+};
+
+// InvalidArgument naming the field and its bound.
+absl::Status Validate(const NormalOptions& options);
+
+// One unit normal per entry of `slots` (live slots, else InvalidArgument), from the k nearest
+// live points of the whole set plus the point itself.
+//
+// Estimation: the eigenvector of the smallest eigenvalue of the neighbourhood covariance.
+// Degenerate neighbourhoods never give NaN:
+//  - fewer than 3 points, all positions equal, or a non-finite query: the point's previous
+//    normal when the set has a finite, non-zero one, else (0, 0, 1);
+//  - collinear points (second eigenvalue ~ 0): the unit vector perpendicular to the line
+//    closest to that same fallback normal.
+// Orientation:
+//  - with `viewpoint`: n is flipped so that n . (viewpoint - p) >= 0;
+//  - otherwise: a best-first traversal (Prim's minimum spanning tree) over the symmetrised
+//    kNN graph of the `slots` points with edge cost 1 - |n_i . n_j|, flipping each newly
+//    reached normal to agree with its parent (Hoppe et al. 1992). Each connected component
+//    is seeded at its point of largest z (ties: first in `slots`), whose normal is turned
+//    to n.z >= 0. On a closed surface such as a sphere this gives outward normals.
+//
+// Threading: the neighbour search and PCA are parallel, the propagation sequential; the
+// result does not depend on `threads`. Cancellation returns kCancelled.
+absl::StatusOr<std::vector<Eigen::Vector3f>> EstimateNormals(const PointSet& set,
+                                                             std::span<const Slot> slots,
+                                                             const NormalOptions& options,
+                                                             const Interrupter* interrupter = nullptr);
+
+}  // namespace scanclean
+
+#endif  // SCANCLEAN_SERVER_CORE_NORMALS_H_

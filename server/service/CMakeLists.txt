@@ -1,0 +1,18 @@
+# scanclean_service: the gRPC service over the session layer. The only server code that
+# includes generated *.pb.h files; no geometry here (tools and the session do the work).
+find_package(Protobuf REQUIRED)
+find_package(gRPC CONFIG REQUIRED)
+
+scanclean_library(scanclean_service
+  SOURCES
+    status_map.cc
+    worker_pool.cc
+    scanclean_service.cc
+    edit_reactor.cc
+    watch_reactor.cc
+  PUBLIC
+    scanclean_session scanclean_tools scanclean_wire scanclean_proto gRPC::grpc++
+    absl::status absl::statusor
+  PRIVATE
+    spdlog::spdlog absl::strings Threads::Threads
+)

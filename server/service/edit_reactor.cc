@@ -1,0 +1,243 @@
+// The Edit stream: tool requests in, responses out in request order, one write in flight.
+#include <chrono>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <string>
+
+#include <spdlog/spdlog.h>
+
+#include "absl/strings/str_cat.h"
+#include "server/service/service_core.h"
+
+namespace scanclean::service {
+namespace {
+
+class EditReactor;
+
+// Everything the stream's tasks touch; it outlives the reactor when tasks are still queued.
+struct EditState {
+  ServiceCore* core = nullptr;
+  std::string peer;
+  std::chrono::system_clock::time_point deadline;
+
+  std::mutex mu;
+  EditReactor* reactor = nullptr;  // null once the call is done
+  bool read_pending = false;       // a StartRead is outstanding
+  bool reads_done = false;         // the client half-closed (or the stream broke)
+  bool write_in_flight = false;
+  bool finished = false;           // Finish was called (or is about to be)
+  grpc::Status final_status = grpc::Status::OK;
+  std::uint64_t next_seq = 0;      // sequence number of the next request read
+  std::uint64_t next_to_send = 0;  // sequence number of the next response to write
+  std::map<std::uint64_t, v1::ToolResponse> ready;  // completed, waiting for their turn
+  std::map<std::uint64_t, std::shared_ptr<Interrupter>> running;
+  // Sessions this stream has used, by the name the client gave.
+  std::map<std::string, std::shared_ptr<Session>, std::less<>> sessions;
+};
+
+class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResponse> {
+ public:
+  EditReactor(ServiceCore* core, grpc::CallbackServerContext* context)
+      : state_(std::make_shared<EditState>()) {
+    state_->core = core;
+    state_->peer = context->peer();
+    state_->deadline = context->deadline();
+    state_->reactor = this;
+    if (grpc::Status s = core->CheckAccepting(); !s.ok()) {
+      state_->finished = true;
+      Finish(s);
+      return;
+    }
+    state_->read_pending = true;
+    StartRead(&request_);
+  }
+
+  void OnReadDone(bool ok) override {
+    std::shared_ptr<EditState> st = state_;
+    if (!ok) {
+      {
+        std::lock_guard<std::mutex> lock(st->mu);
+        st->read_pending = false;
+        st->reads_done = true;
+      }
+      Pump(st);
+      return;
+    }
+    std::uint64_t seq;
+    {
+      std::lock_guard<std::mutex> lock(st->mu);
+      st->read_pending = false;
+      seq = st->next_seq++;
+    }
+    Dispatch(st, seq, request_);
+    Pump(st);  // also restarts reading when the window allows
+  }
+
+  void OnWriteDone(bool ok) override {
+    std::shared_ptr<EditState> st = state_;
+    {
+      std::lock_guard<std::mutex> lock(st->mu);
+      st->write_in_flight = false;
+      if (!ok && !st->finished) {
+        st->reads_done = true;
+        st->final_status = grpc::Status(grpc::StatusCode::CANCELLED, "the client went away");
+        CancelAllLocked(*st);
+      }
+    }
+    Pump(st);
+  }
+
+  void OnCancel() override {
+    std::shared_ptr<EditState> st = state_;
+    {
+      std::lock_guard<std::mutex> lock(st->mu);
+      CancelAllLocked(*st);
+      st->reads_done = true;
+      st->final_status = grpc::Status(grpc::StatusCode::CANCELLED, "the call was cancelled");
+      // Do not wait for queued tools: their responses can no longer be delivered.
+      st->ready.clear();
+      st->next_to_send = st->next_seq;
+    }
+    Pump(st);
+  }
+
+  void OnDone() override {
+    {
+      std::lock_guard<std::mutex> lock(state_->mu);
+      state_->reactor = nullptr;
+      CancelAllLocked(*state_);
+    }
+    delete this;
+  }
+
+  // Writes the next response in order, resumes reading, or finishes the stream.
+  static void Pump(const std::shared_ptr<EditState>& st) {
+    EditReactor* reactor = nullptr;
+    bool write = false, read = false, finish = false;
+    grpc::Status status;
+    {
+      std::lock_guard<std::mutex> lock(st->mu);
+      if (st->reactor == nullptr || st->finished) return;
+      reactor = st->reactor;
+      if (!st->write_in_flight) {
+        auto it = st->ready.find(st->next_to_send);
+        if (it != st->ready.end()) {
+          reactor->response_ = std::move(it->second);
+          st->ready.erase(it);
+          ++st->next_to_send;
+          st->write_in_flight = write = true;
+        }
+      }
+      const std::uint64_t outstanding = st->next_seq - st->next_to_send;
+      if (!st->reads_done && !st->read_pending &&
+          outstanding < static_cast<std::uint64_t>(std::max(1, st->core->options.edit_max_in_flight))) {
+        st->read_pending = read = true;
+      }
+      if (!write && !st->write_in_flight && st->reads_done && !st->read_pending &&
+          st->next_to_send == st->next_seq) {
+        st->finished = finish = true;
+        status = st->final_status;
+      }
+    }
+    if (write) reactor->StartWrite(&reactor->response_);
+    if (read) reactor->StartRead(&reactor->request_);
+    if (finish) reactor->Finish(status);
+  }
+
+ private:
+  static void CancelAllLocked(EditState& st) {
+    for (auto& [seq, interrupter] : st.running) interrupter->Cancel();
+  }
+
+  static void Complete(const std::shared_ptr<EditState>& st, std::uint64_t seq,
+                       v1::ToolResponse response) {
+    {
+      std::lock_guard<std::mutex> lock(st->mu);
+      st->running.erase(seq);
+      if (seq >= st->next_to_send) st->ready.emplace(seq, std::move(response));
+    }
+    Pump(st);
+  }
+
+  static v1::ToolResponse ErrorResponse(std::uint64_t request_id, const absl::Status& status) {
+    v1::ToolResponse response;
+    response.set_request_id(request_id);
+    response.set_error_code(static_cast<int>(ToGrpcStatus(status).error_code()));
+    response.set_error_message(CapMessage(std::string_view(status.message().data(),
+                                                           status.message().size())));
+    return response;
+  }
+
+  // Validates the request here and hands the tool work to the session's strand.
+  static void Dispatch(const std::shared_ptr<EditState>& st, std::uint64_t seq,
+                       const v1::ToolRequest& request) {
+    ServiceCore* core = st->core;
+    const std::uint64_t request_id = request.request_id();
+    if (core->shutting_down.load()) {
+      Complete(st, seq, ErrorResponse(request_id, absl::UnavailableError(
+                                                      "the server is shutting down")));
+      return;
+    }
+    std::shared_ptr<Session> session;
+    {
+      std::lock_guard<std::mutex> lock(st->mu);
+      auto it = st->sessions.find(request.session());
+      if (it != st->sessions.end()) session = it->second;
+    }
+    if (session == nullptr) {
+      absl::StatusOr<std::shared_ptr<Session>> found =
+          core->FindSession(request.session(), "session");
+      if (!found.ok()) {
+        Complete(st, seq, ErrorResponse(request_id, found.status()));
+        return;
+      }
+      session = *found;
+      std::lock_guard<std::mutex> lock(st->mu);
+      if (st->sessions.size() < 64) st->sessions.emplace(request.session(), session);
+    }
+    absl::StatusOr<ToolRequest> tool = ToToolRequest(request);
+    if (!tool.ok()) {
+      Complete(st, seq, ErrorResponse(request_id, tool.status()));
+      return;
+    }
+    auto interrupter = std::make_shared<Interrupter>();
+    {
+      std::lock_guard<std::mutex> lock(st->mu);
+      st->running.emplace(seq, interrupter);
+    }
+    const std::string client = request.client().empty() ? st->peer : request.client();
+    core->strands.Get(session->id())
+        ->Post([st, seq, request_id, session, tool = std::move(*tool), client, interrupter] {
+          absl::StatusOr<ApplyResult> result =
+              RunToolRequest(session.get(), tool, client, interrupter.get(), st->deadline);
+          if (!result.ok()) {
+            spdlog::info("session {} tool {} client {}: request {}: {}", session->id(),
+                         tool.tool, client, request_id, std::string(result.status().message()));
+            Complete(st, seq, ErrorResponse(request_id, result.status()));
+            return;
+          }
+          st->core->edits.fetch_add(1);
+          spdlog::info("session {} tool {} client {}: request {}: version {} -{} ~{} +{} in "
+                       "{:.1f} ms",
+                       session->id(), tool.tool, client, request_id, result->version,
+                       result->removed, result->changed, result->added, result->milliseconds);
+          v1::ToolResponse response;
+          FillToolResponse(*result, request_id, &response);
+          Complete(st, seq, std::move(response));
+        });
+  }
+
+  std::shared_ptr<EditState> state_;
+  v1::ToolRequest request_;
+  v1::ToolResponse response_;
+};
+
+}  // namespace
+
+grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResponse>* NewEditReactor(
+    ServiceCore* core, grpc::CallbackServerContext* context) {
+  return new EditReactor(core, context);
+}
+
+}  // namespace scanclean::service

@@ -1,0 +1,90 @@
+// State shared by the reactors of ScanCleanService (internal to server/service).
+#ifndef SCANCLEAN_SERVER_SERVICE_SERVICE_CORE_H_
+#define SCANCLEAN_SERVER_SERVICE_SERVICE_CORE_H_
+
+#include <atomic>
+#include <chrono>
+#include <cstdint>
+#include <list>
+#include <memory>
+#include <mutex>
+#include <string>
+#include <string_view>
+
+#include <grpcpp/grpcpp.h>
+
+#include "absl/status/statusor.h"
+#include "scanclean/v1/scanclean.pb.h"
+#include "server/service/scanclean_service.h"
+#include "server/service/status_map.h"
+#include "server/service/worker_pool.h"
+#include "server/session/session_manager.h"
+#include "server/tools/registry.h"
+
+namespace scanclean::service {
+
+class WatchState;
+
+struct ServiceCore {
+  ServiceCore(SessionManager* m, const ServiceOptions& o);
+
+  SessionManager* manager;
+  ServiceOptions options;
+  WorkerPool edit_pool;  // tool work, uploads, downloads, session lookups
+  WorkerPool io_pool;    // watch streams: snapshots and delta packing
+  StrandMap strands;     // one per session id, over edit_pool
+
+  std::atomic<bool> shutting_down{false};
+
+  std::atomic<std::size_t> watch_queued_bytes{0};
+  std::atomic<std::size_t> watch_queued_peak_bytes{0};
+  std::atomic<std::uint64_t> resyncs{0};
+  std::atomic<std::uint64_t> edits{0};
+
+  std::mutex watchers_mu;
+  std::list<std::weak_ptr<WatchState>> watchers;
+
+  void AddQueuedBytes(std::size_t bytes);
+  void SubQueuedBytes(std::size_t bytes);
+
+  // UNAVAILABLE while shutting down.
+  grpc::Status CheckAccepting() const;
+
+  // The session named by `field`, or NOT_FOUND / INVALID_ARGUMENT (empty).
+  absl::StatusOr<std::shared_ptr<Session>> FindSession(std::string_view id_or_name,
+                                                       std::string_view field) const;
+};
+
+// Fills `info` from a session (takes its read lock).
+void FillSessionInfo(const Session& session, v1::SessionInfo* info);
+void FillSessionInfo(const SessionSummary& summary, v1::SessionInfo* info);
+
+// The tool request of a wire ToolRequest: tool name and params through the registry, then the
+// wire scope (when set) on top. INVALID_ARGUMENT names the field.
+absl::StatusOr<ToolRequest> ToToolRequest(const v1::ToolRequest& request);
+
+// The selection owner of a call: the request's client, else the peer address.
+std::string ClientName(std::string_view requested, const grpc::CallbackServerContext* context);
+
+void FillToolResponse(const ApplyResult& result, std::uint64_t request_id,
+                      v1::ToolResponse* response);
+
+// Runs one tool request on the calling thread (a strand), honouring the interrupter and the
+// deadline.
+absl::StatusOr<ApplyResult> RunToolRequest(Session* session, const ToolRequest& request,
+                                           std::string_view client,
+                                           const Interrupter* interrupter,
+                                           std::chrono::system_clock::time_point deadline);
+
+// Reactors for the streaming calls (each deletes itself in OnDone).
+grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResponse>* NewEditReactor(
+    ServiceCore* core, grpc::CallbackServerContext* context);
+grpc::ServerWriteReactor<v1::WatchEvent>* NewWatchReactor(ServiceCore* core,
+                                                          grpc::CallbackServerContext* context,
+                                                          const v1::WatchRequest* request);
+// Finishes every open watch stream with `status`.
+void FinishAllWatchers(ServiceCore* core, const grpc::Status& status);
+
+}  // namespace scanclean::service
+
+#endif  // SCANCLEAN_SERVER_SERVICE_SERVICE_CORE_H_

@@ -1,0 +1,434 @@
+// The Watch stream: a snapshot in chunks, then every delta in version order, with a bounded
+// queue per watcher; a watcher that falls behind gets a ResyncEvent and a fresh snapshot.
+#include <algorithm>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <string>
+
+#include <spdlog/spdlog.h>
+
+#include "absl/strings/str_cat.h"
+#include "proto/wire/wire_codec.h"
+#include "server/service/service_core.h"
+
+namespace scanclean::service {
+
+class WatchReactor;
+
+// State of one watcher, shared by the reactor, the session subscription and io tasks.
+class WatchState : public std::enable_shared_from_this<WatchState> {
+ public:
+  WatchState(ServiceCore* core, std::shared_ptr<Session> session, std::string peer)
+      : core_(core), session_(std::move(session)), peer_(std::move(peer)) {}
+
+  ~WatchState() { core_->SubQueuedBytes(pending_bytes_); }
+
+  // Called once the reactor exists.
+  void Start(WatchReactor* reactor, std::uint64_t from_version);
+  // From the reactor callbacks.
+  void OnWriteDone(bool ok);
+  void OnCancel();
+  void OnDone();
+  // Ends the stream with `status` after the write in flight (shutdown).
+  void RequestFinish(const grpc::Status& status);
+
+ private:
+  enum class Phase {
+    kStarting,      // subscribed, nothing decided yet
+    kNeedSnapshot,  // the next message starts a snapshot
+    kSnapshot,      // streaming snapshot chunks
+    kLive,          // sending deltas
+  };
+
+  // Subscriber callback: runs on the applying thread under the session's writer lock; only
+  // queues and schedules.
+  void OnDelta(const std::shared_ptr<const Delta>& delta);
+  void SchedulePumpLocked();
+  // Sends the next message if the stream is free (runs on the io pool).
+  void Pump();
+  void ClearPendingLocked();
+  void DropPendingUpToLocked(std::uint64_t version);
+  void ResyncLocked(std::string reason);
+  // Builds the next snapshot message (begin, points, end).
+  void NextSnapshotMessageLocked(v1::WatchEvent* event);
+
+  ServiceCore* const core_;
+  const std::shared_ptr<Session> session_;
+  const std::string peer_;
+
+  std::mutex mu_;
+  WatchReactor* reactor_ = nullptr;  // null once done
+  SubscriberId subscription_ = 0;
+  bool subscribed_ = false;
+  Phase phase_ = Phase::kStarting;
+  bool write_in_flight_ = false;  // also set while a message is being prepared
+  bool pump_scheduled_ = false;
+  bool finished_ = false;
+  bool finish_requested_ = false;
+  grpc::Status finish_status_;
+
+  std::map<std::uint64_t, std::shared_ptr<const Delta>> pending_;
+  std::size_t pending_bytes_ = 0;
+  std::uint64_t sent_version_ = 0;  // the version the client holds after what was sent
+  bool resync_due_ = false;
+  std::string resync_reason_;
+
+  std::shared_ptr<const PointSet> snapshot_;
+  std::uint64_t snapshot_version_ = 0;
+  Slot snapshot_cursor_ = 0;
+  bool snapshot_begun_ = false;
+
+  v1::WatchEvent event_;  // the message being written
+};
+
+class WatchReactor : public grpc::ServerWriteReactor<v1::WatchEvent> {
+ public:
+  explicit WatchReactor(std::shared_ptr<WatchState> state) : state_(std::move(state)) {}
+  void OnWriteDone(bool ok) override { state_->OnWriteDone(ok); }
+  void OnCancel() override { state_->OnCancel(); }
+  void OnDone() override {
+    state_->OnDone();
+    delete this;
+  }
+
+ private:
+  std::shared_ptr<WatchState> state_;
+};
+
+void WatchState::Start(WatchReactor* reactor, std::uint64_t from_version) {
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    reactor_ = reactor;
+  }
+  // Subscribe first, then look at the session: every delta after the snapshot (or after
+  // from_version) is then either in the log or delivered to OnDelta.
+  std::weak_ptr<WatchState> weak = weak_from_this();
+  const SubscriberId id = session_->Subscribe([weak](const std::shared_ptr<const Delta>& delta) {
+    if (auto self = weak.lock()) self->OnDelta(delta);
+  });
+  bool ahead = false;
+  std::uint64_t current = 0;
+  std::vector<std::shared_ptr<const Delta>> since;
+  bool have_log = false;
+  if (from_version > 0) {
+    current = session_->version();
+    ahead = from_version > current;
+    if (!ahead) have_log = session_->DeltasSince(from_version, &since);
+  }
+  bool unsubscribe = false;
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    subscription_ = id;
+    subscribed_ = true;
+    if (finished_ || reactor_ == nullptr) {
+      unsubscribe = true;
+    } else if (ahead) {
+      finish_requested_ = true;
+      finish_status_ = grpc::Status(
+          grpc::StatusCode::INVALID_ARGUMENT,
+          absl::StrCat("from_version: ", from_version, " is ahead of the session's version ",
+                       current));
+    } else if (from_version == 0) {
+      phase_ = Phase::kNeedSnapshot;
+      resync_due_ = false;
+    } else if (!have_log) {
+      sent_version_ = from_version;
+      phase_ = Phase::kLive;
+      ResyncLocked(absl::StrCat("the delta log no longer reaches back to version ",
+                                from_version));
+    } else {
+      sent_version_ = from_version;
+      phase_ = Phase::kLive;
+      // Merge with what the subscription delivered meanwhile (keyed by version).
+      for (auto& delta : since) {
+        if (delta->version <= sent_version_ || pending_.contains(delta->version)) continue;
+        const std::size_t bytes = wire::DeltaBytes(*delta);
+        pending_.emplace(delta->version, std::move(delta));
+        pending_bytes_ += bytes;
+        core_->AddQueuedBytes(bytes);
+      }
+      DropPendingUpToLocked(sent_version_);
+    }
+    SchedulePumpLocked();
+  }
+  if (unsubscribe) session_->Unsubscribe(id);
+  spdlog::debug("session {} tool watch client {}: from version {}", session_->id(), peer_,
+                from_version);
+}
+
+void WatchState::OnDelta(const std::shared_ptr<const Delta>& delta) {
+  std::lock_guard<std::mutex> lock(mu_);
+  if (finished_ || reactor_ == nullptr) return;
+  const std::uint64_t floor = phase_ == Phase::kSnapshot ? snapshot_version_
+                              : phase_ == Phase::kLive   ? sent_version_
+                                                         : 0;
+  if (delta->version <= floor) return;
+  if (pending_.contains(delta->version)) return;
+  const std::size_t bytes = wire::DeltaBytes(*delta);
+  pending_.emplace(delta->version, delta);
+  pending_bytes_ += bytes;
+  core_->AddQueuedBytes(bytes);
+  if (pending_.size() > core_->options.watch_queue_max_deltas ||
+      pending_bytes_ > core_->options.watch_queue_max_bytes) {
+    if (phase_ == Phase::kNeedSnapshot) {
+      // The snapshot about to be taken holds these deltas anyway.
+      ClearPendingLocked();
+    } else {
+      ResyncLocked(absl::StrCat("the watcher fell behind: ", pending_.size(), " deltas (",
+                                pending_bytes_, " bytes) unsent"));
+    }
+  }
+  SchedulePumpLocked();
+}
+
+void WatchState::DropPendingUpToLocked(std::uint64_t version) {
+  for (auto it = pending_.begin(); it != pending_.end() && it->first <= version;) {
+    const std::size_t bytes = wire::DeltaBytes(*it->second);
+    pending_bytes_ -= bytes;
+    core_->SubQueuedBytes(bytes);
+    it = pending_.erase(it);
+  }
+}
+
+void WatchState::ClearPendingLocked() {
+  core_->SubQueuedBytes(pending_bytes_);
+  pending_.clear();
+  pending_bytes_ = 0;
+}
+
+void WatchState::ResyncLocked(std::string reason) {
+  ClearPendingLocked();
+  if (!resync_due_) {
+    resync_due_ = true;
+    resync_reason_ = std::move(reason);
+  }
+}
+
+void WatchState::SchedulePumpLocked() {
+  if (pump_scheduled_ || write_in_flight_ || finished_) return;
+  pump_scheduled_ = true;
+  core_->io_pool.Post([self = shared_from_this()] { self->Pump(); });
+}
+
+void WatchState::NextSnapshotMessageLocked(v1::WatchEvent* event) {
+  event->Clear();
+  if (!snapshot_begun_) {
+    snapshot_begun_ = true;
+    v1::SnapshotBegin* begin = event->mutable_snapshot_begin();
+    begin->set_version(snapshot_version_);
+    wire::FillSchema(*snapshot_, begin->mutable_schema());
+    begin->set_point_count(snapshot_->size());
+    return;
+  }
+  if (snapshot_cursor_ < snapshot_->slot_count()) {
+    // Enough slots for one chunk of live points (tombstones are skipped).
+    const std::size_t want = std::max<std::size_t>(1, core_->options.snapshot_chunk_points);
+    Slot end = snapshot_cursor_;
+    std::size_t live = 0;
+    while (end < snapshot_->slot_count() && live < want) {
+      if (snapshot_->is_live(end)) ++live;
+      ++end;
+    }
+    wire::PackSlotRange(*snapshot_, snapshot_cursor_, end, event->mutable_snapshot_points());
+    snapshot_cursor_ = end;
+    return;
+  }
+  event->mutable_snapshot_end()->set_version(snapshot_version_);
+  snapshot_.reset();
+  sent_version_ = snapshot_version_;
+  phase_ = Phase::kLive;
+}
+
+void WatchState::Pump() {
+  WatchReactor* reactor = nullptr;
+  bool finish_now = false;
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    pump_scheduled_ = false;
+    if (finished_ || reactor_ == nullptr || write_in_flight_) return;
+    reactor = reactor_;
+    if (finish_requested_) {
+      finished_ = true;
+      ClearPendingLocked();
+      finish_now = true;
+    } else {
+      write_in_flight_ = true;  // claim the stream while preparing
+    }
+  }
+  if (finish_now) {
+    reactor->Finish(finish_status_);
+    return;
+  }
+  bool need_snapshot = false;
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    need_snapshot = phase_ == Phase::kNeedSnapshot;
+  }
+  // Copy the points outside our lock (the session's subscriber callback takes it).
+  std::pair<PointSet, std::uint64_t> snap;
+  if (need_snapshot) snap = session_->Snapshot();
+
+  std::unique_lock<std::mutex> lock(mu_);
+  if (finished_ || reactor_ == nullptr) {
+    write_in_flight_ = false;
+    return;
+  }
+  bool event_ready = true;
+  if (need_snapshot) {
+    snapshot_ = std::make_shared<const PointSet>(std::move(snap.first));
+    snapshot_version_ = snap.second;
+    snapshot_cursor_ = 0;
+    snapshot_begun_ = false;
+    phase_ = Phase::kSnapshot;
+    resync_due_ = false;  // the fresh snapshot is the resync
+    DropPendingUpToLocked(snapshot_version_);  // the snapshot already holds them
+    NextSnapshotMessageLocked(&event_);
+  } else if (phase_ == Phase::kSnapshot) {
+    NextSnapshotMessageLocked(&event_);
+  } else if (phase_ == Phase::kLive) {
+    DropPendingUpToLocked(sent_version_);  // late notifications the client already holds
+    if (!resync_due_ && !pending_.empty() && pending_.begin()->first != sent_version_ + 1) {
+      // Cannot happen with subscribe-then-read; recover rather than send a gap.
+      ResyncLocked(absl::StrCat("missing delta ", sent_version_ + 1));
+    }
+    if (resync_due_) {
+      resync_due_ = false;
+      event_.Clear();
+      event_.mutable_resync()->set_version(sent_version_);
+      event_.mutable_resync()->set_reason(resync_reason_);
+      core_->resyncs.fetch_add(1);
+      spdlog::info("session {} tool watch client {}: resync at version {}: {}", session_->id(),
+                   peer_, sent_version_, resync_reason_);
+      phase_ = Phase::kNeedSnapshot;
+    } else if (!pending_.empty()) {
+      auto it = pending_.begin();
+      std::shared_ptr<const Delta> delta = std::move(it->second);
+      const std::size_t bytes = wire::DeltaBytes(*delta);
+      pending_bytes_ -= bytes;
+      core_->SubQueuedBytes(bytes);
+      pending_.erase(it);
+      sent_version_ = delta->version;
+      lock.unlock();  // we hold the stream (write_in_flight_), so packing can run unlocked
+      event_.Clear();
+      wire::PackDelta(*delta, event_.mutable_delta());
+      lock.lock();
+    } else {
+      event_ready = false;
+    }
+  } else {
+    event_ready = false;
+  }
+  if (!event_ready) {
+    write_in_flight_ = false;
+    if (finish_requested_ && !finished_) {
+      finished_ = true;
+      ClearPendingLocked();
+      reactor = reactor_;
+      const grpc::Status status = finish_status_;
+      lock.unlock();
+      reactor->Finish(status);
+    }
+    return;
+  }
+  reactor = reactor_;
+  lock.unlock();
+  reactor->StartWrite(&event_);
+}
+
+void WatchState::OnWriteDone(bool ok) {
+  WatchReactor* reactor = nullptr;
+  grpc::Status status;
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    write_in_flight_ = false;
+    if (finished_) return;
+    if (!ok || finish_requested_) {
+      finished_ = true;
+      reactor = reactor_;
+      status = ok ? finish_status_
+                  : grpc::Status(grpc::StatusCode::CANCELLED, "the watcher went away");
+      ClearPendingLocked();
+    } else {
+      SchedulePumpLocked();
+    }
+  }
+  if (reactor != nullptr) reactor->Finish(status);
+}
+
+void WatchState::RequestFinish(const grpc::Status& status) {
+  WatchReactor* reactor = nullptr;
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    if (finished_ || finish_requested_) return;
+    finish_requested_ = true;
+    finish_status_ = status;
+    if (!write_in_flight_ && !pump_scheduled_ && reactor_ != nullptr) {
+      finished_ = true;
+      reactor = reactor_;
+      ClearPendingLocked();
+    }
+  }
+  if (reactor != nullptr) reactor->Finish(status);
+}
+
+void WatchState::OnCancel() {
+  RequestFinish(grpc::Status(grpc::StatusCode::CANCELLED, "the watch was cancelled"));
+}
+
+void WatchState::OnDone() {
+  SubscriberId id = 0;
+  bool unsubscribe = false;
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    reactor_ = nullptr;
+    finished_ = true;
+    ClearPendingLocked();
+    snapshot_.reset();
+    unsubscribe = subscribed_;
+    subscribed_ = false;
+    id = subscription_;
+  }
+  if (unsubscribe) session_->Unsubscribe(id);
+  spdlog::debug("session {} tool watch client {}: done", session_->id(), peer_);
+}
+
+grpc::ServerWriteReactor<v1::WatchEvent>* NewWatchReactor(ServiceCore* core,
+                                                          grpc::CallbackServerContext* context,
+                                                          const v1::WatchRequest* request) {
+  auto fail = [](const grpc::Status& status) {
+    // A reactor that only finishes.
+    class Failed : public grpc::ServerWriteReactor<v1::WatchEvent> {
+     public:
+      explicit Failed(const grpc::Status& s) { Finish(s); }
+      void OnDone() override { delete this; }
+    };
+    return new Failed(status);
+  };
+  if (grpc::Status s = core->CheckAccepting(); !s.ok()) return fail(s);
+  absl::StatusOr<std::shared_ptr<Session>> session =
+      core->FindSession(request->session(), "session");
+  if (!session.ok()) return fail(ToGrpcStatus(session.status()));
+  auto state = std::make_shared<WatchState>(core, *session, context->peer());
+  auto* reactor = new WatchReactor(state);
+  {
+    std::lock_guard<std::mutex> lock(core->watchers_mu);
+    core->watchers.remove_if([](const std::weak_ptr<WatchState>& w) { return w.expired(); });
+    core->watchers.push_back(state);
+  }
+  state->Start(reactor, request->from_version());
+  return reactor;
+}
+
+void FinishAllWatchers(ServiceCore* core, const grpc::Status& status) {
+  std::vector<std::shared_ptr<WatchState>> live;
+  {
+    std::lock_guard<std::mutex> lock(core->watchers_mu);
+    for (const auto& w : core->watchers) {
+      if (auto s = w.lock()) live.push_back(std::move(s));
+    }
+  }
+  for (const auto& s : live) s->RequestFinish(status);
+}
+
+}  // namespace scanclean::service

@@ -1,0 +1,637 @@
+#include "server/session/session.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <deque>
+#include <map>
+#include <mutex>
+#include <shared_mutex>
+#include <unordered_set>
+#include <utility>
+
+#include <spdlog/spdlog.h>
+
+#include "absl/strings/str_cat.h"
+#include "server/core/status_util.h"
+#include "server/session/delta_codec.h"
+#include "server/session/session_store.h"
+#include "server/tools/scope.h"
+
+namespace scanclean {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+using DeltaPtr = std::shared_ptr<const Delta>;
+
+double MillisecondsSince(Clock::time_point start) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - start).count();
+}
+
+enum class Action { kEdit, kUndo, kRedo };
+
+struct Entry {
+  DeltaPtr delta;
+  std::size_t bytes = 0;
+};
+
+Eigen::AlignedBox3d ToWorld(const Eigen::AlignedBox3f& local, const Eigen::Vector3d& origin) {
+  if (local.isEmpty()) return Eigen::AlignedBox3d();
+  return Eigen::AlignedBox3d(origin + local.min().cast<double>(), origin + local.max().cast<double>());
+}
+
+float CellSizeFor(const PointSet& points) {
+  const float cell = points.empty() ? 1.0f : EstimateCellSize(points);
+  return std::isfinite(cell) && cell > 0.0f ? cell : 1.0f;
+}
+
+}  // namespace
+
+class Session::Impl {
+ public:
+  Impl(std::string id, std::string name, PointSet points, std::uint64_t version,
+       SessionStore* store, const Options& options)
+      : id_(std::move(id)),
+        name_(std::move(name)),
+        options_(options),
+        store_(store),
+        points_(std::move(points)),
+        grid_(CellSizeFor(points_)),
+        version_(version) {
+    grid_.Build(points_);
+    local_bounds_ = points_.LocalBounds();
+    reserved_slots_ = points_.slot_count();
+  }
+
+  // Mutation (callers hold mu_ exclusively).
+  absl::StatusOr<ApplyResult> ApplyEditLocked(const Edit& edit, std::string_view tool,
+                                              std::string_view client, Clock::time_point start);
+  absl::StatusOr<ApplyResult> CommitLocked(Delta delta, Action action, std::string_view tool,
+                                           std::string_view client, Clock::time_point start);
+  void UpdateGridAndPoints(const Delta& delta);
+  void TrimHistoryToBudget();
+
+  SessionSummary SummaryLocked() const;
+  std::shared_ptr<const Selection> SelectionOf(std::string_view client) const;
+  absl::Status StoreSelection(std::string_view client, Selection selection);
+  absl::Status CheckOpen() const {
+    if (closed_) {
+      return absl::FailedPreconditionError(
+          absl::StrCat("session '", id_, "' is closed (deleted or its manager shut down)"));
+    }
+    return absl::OkStatus();
+  }
+
+  const std::string id_;
+  const std::string name_;
+  const Options options_;
+  SessionStore* store_;
+  bool closed_ = false;
+
+  mutable std::shared_mutex mu_;  // points_, grid_, version_, history, log
+  PointSet points_;
+  HashGrid grid_;
+  std::uint64_t version_;
+  Eigen::AlignedBox3f local_bounds_;  // covers every live point; may be loose after erasures
+  std::size_t reserved_slots_ = 0;
+
+  std::deque<Entry> undo_;  // back = most recent
+  std::deque<Entry> redo_;
+  std::size_t undo_bytes_ = 0;
+  std::size_t redo_bytes_ = 0;
+  std::deque<Entry> log_;
+  std::size_t log_bytes_ = 0;
+
+  mutable std::mutex selections_mu_;
+  std::map<std::string, std::shared_ptr<const Selection>, std::less<>> selections_;
+
+  std::recursive_mutex subscribers_mu_;
+  std::map<SubscriberId, std::shared_ptr<DeltaListener>> subscribers_;
+  SubscriberId next_subscriber_ = 1;
+};
+
+SessionSummary Session::Impl::SummaryLocked() const {
+  SessionSummary s;
+  s.id = id_;
+  s.name = name_;
+  s.version = version_;
+  s.points = points_.size();
+  s.world_bounds = ToWorld(local_bounds_, points_.origin());
+  s.attributes = points_.attributes();
+  s.has_normals = points_.has_normals();
+  s.has_colors = points_.has_colors();
+  s.has_radii = points_.has_radii();
+  s.undo_depth = undo_.size();
+  s.redo_depth = redo_.size();
+  return s;
+}
+
+std::shared_ptr<const Selection> Session::Impl::SelectionOf(std::string_view client) const {
+  static const auto* const kEmpty = new std::shared_ptr<const Selection>(std::make_shared<Selection>());
+  std::lock_guard lock(selections_mu_);
+  auto it = selections_.find(client);
+  return it == selections_.end() ? *kEmpty : it->second;
+}
+
+// Caller holds selections_mu_.
+absl::Status Session::Impl::StoreSelection(std::string_view client, Selection selection) {
+  if (store_ != nullptr) {
+    if (auto s = store_->SaveSelection(id_, client, selection); !s.ok()) {
+      spdlog::warn("session {} client {}: saving the selection failed: {}", id_, client,
+                   std::string(s.message()));
+      return s;
+    }
+  }
+  auto shared = std::make_shared<const Selection>(std::move(selection));
+  auto it = selections_.find(client);
+  if (it == selections_.end()) {
+    selections_.emplace(std::string(client), std::move(shared));
+  } else {
+    it->second = std::move(shared);
+  }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<ApplyResult> Session::Impl::ApplyEditLocked(const Edit& edit,
+                                                           std::string_view tool,
+                                                           std::string_view client,
+                                                           Clock::time_point start) {
+  if (edit.empty()) {
+    ApplyResult result;
+    result.version = version_;
+    result.points = points_.size();
+    result.milliseconds = MillisecondsSince(start);
+    return result;
+  }
+  absl::StatusOr<Delta> delta = MakeDelta(points_, edit);
+  if (!delta.ok()) {
+    spdlog::debug("session {} tool {} client {}: edit rejected: {}", id_, tool, client,
+                  std::string(delta.status().message()));
+    return delta.status();
+  }
+  if (delta->empty()) {
+    ApplyResult result;
+    result.version = version_;
+    result.points = points_.size();
+    result.milliseconds = MillisecondsSince(start);
+    return result;
+  }
+  return CommitLocked(*std::move(delta), Action::kEdit, tool, client, start);
+}
+
+void Session::Impl::UpdateGridAndPoints(const Delta& delta) {
+  std::vector<Slot> removed_slots;
+  removed_slots.reserve(delta.removed.size());
+  for (PointId id : delta.removed.ids) removed_slots.push_back(points_.SlotOf(id));
+  const Slot first_new = static_cast<Slot>(points_.slot_count());
+  // Grow the columns geometrically: ApplyDelta reserves exactly what it needs, which would
+  // reallocate every column on each edit that adds points.
+  const std::size_t needed = points_.slot_count() + delta.added.size();
+  if (needed > reserved_slots_) {
+    reserved_slots_ = std::max(needed, reserved_slots_ + reserved_slots_ / 2 + 1024);
+    points_.Reserve(reserved_slots_);
+  }
+  absl::Status status = ApplyDelta(delta, &points_);
+  if (!status.ok()) {
+    // MakeDelta and the history guarantee a matching state; reaching this is a bug. Keep the
+    // index consistent with whatever was applied and refuse further edits.
+    spdlog::error("session {}: delta {} failed to apply: {}", id_, delta.version,
+                  std::string(status.message()));
+    grid_.Build(points_);
+    local_bounds_ = points_.LocalBounds();
+    closed_ = true;
+    return;
+  }
+  for (Slot slot : removed_slots) grid_.Erase(slot);
+  for (std::size_t i = 0; i < delta.changed_after.size(); ++i) {
+    const Eigen::Vector3f& p = delta.changed_after.positions[i];
+    if (p != delta.changed_before.positions[i]) {
+      grid_.Move(points_.SlotOf(delta.changed_after.ids[i]), p);
+      local_bounds_.extend(p);
+    }
+  }
+  for (std::size_t i = 0; i < delta.added.size(); ++i) {
+    grid_.Insert(first_new + static_cast<Slot>(i), delta.added.positions[i]);
+    local_bounds_.extend(delta.added.positions[i]);
+  }
+  if (points_.empty()) local_bounds_.setEmpty();
+}
+
+absl::StatusOr<ApplyResult> Session::Impl::CommitLocked(Delta delta_in, Action action,
+                                                        std::string_view tool,
+                                                        std::string_view client,
+                                                        Clock::time_point start) {
+  if (auto s = CheckOpen(); !s.ok()) return s;
+  delta_in.version = version_ + 1;
+  const DeltaPtr delta = std::make_shared<const Delta>(std::move(delta_in));
+  const Delta& d = *delta;
+  const std::size_t bytes = DeltaMemoryBytes(d);
+
+  // Plan the history change first, so that the store sees it in the same transaction and a
+  // failed write leaves everything as it was.
+  HistoryChange change;
+  std::size_t undo_keep = undo_.size();
+  std::size_t redo_keep = redo_.size();
+  std::size_t total = undo_bytes_ + redo_bytes_;
+  switch (action) {
+    case Action::kEdit:
+      change.clear_redo = !redo_.empty();
+      redo_keep = 0;
+      total -= redo_bytes_;
+      break;
+    case Action::kUndo:
+      --undo_keep;
+      change.unstacked.push_back(undo_.back().delta->version);
+      total -= undo_.back().bytes;
+      break;
+    case Action::kRedo:
+      --redo_keep;
+      change.unstacked.push_back(redo_.back().delta->version);
+      total -= redo_.back().bytes;
+      break;
+  }
+  const bool onto_undo = action != Action::kUndo;
+  change.stack = onto_undo ? HistoryStack::kUndo : HistoryStack::kRedo;
+  total += bytes;
+  // Drop the oldest entries (undo first, then redo) while over budget.
+  std::size_t evict_undo = 0;
+  std::size_t evict_redo = 0;
+  const std::size_t undo_len = undo_keep + (onto_undo ? 1 : 0);
+  const std::size_t redo_len = redo_keep + (onto_undo ? 0 : 1);
+  while (total > options_.history_budget_bytes && evict_undo < undo_len) {
+    if (evict_undo < undo_keep) {
+      total -= undo_[evict_undo].bytes;
+      change.unstacked.push_back(undo_[evict_undo].delta->version);
+    } else {
+      total -= bytes;
+      change.stack = HistoryStack::kNone;
+    }
+    ++evict_undo;
+  }
+  while (total > options_.history_budget_bytes && evict_redo < redo_len) {
+    if (evict_redo < redo_keep) {
+      total -= redo_[evict_redo].bytes;
+      change.unstacked.push_back(redo_[evict_redo].delta->version);
+    } else {
+      total -= bytes;
+      change.stack = HistoryStack::kNone;
+    }
+    ++evict_redo;
+  }
+
+  const bool has_normals =
+      (points_.has_normals() || (d.add_columns & kNormalColumn)) && !(d.drop_columns & kNormalColumn);
+  const bool has_colors =
+      (points_.has_colors() || (d.add_columns & kColorColumn)) && !(d.drop_columns & kColorColumn);
+  const bool has_radii =
+      (points_.has_radii() || (d.add_columns & kRadiusColumn)) && !(d.drop_columns & kRadiusColumn);
+  if (store_ != nullptr) {
+    SessionSummary after = SummaryLocked();
+    after.version = d.version;
+    after.points = points_.size() - d.removed.size() + d.added.size();
+    Eigen::AlignedBox3f bounds = local_bounds_;
+    for (const auto& p : d.changed_after.positions) bounds.extend(p);
+    for (const auto& p : d.added.positions) bounds.extend(p);
+    if (after.points == 0) bounds.setEmpty();
+    after.world_bounds = ToWorld(bounds, points_.origin());
+    after.has_normals = has_normals;
+    after.has_colors = has_colors;
+    after.has_radii = has_radii;
+    after.undo_depth = undo_len - evict_undo;
+    after.redo_depth = redo_len - evict_redo;
+    bool snapshot_due = false;
+    if (auto s = store_->AppendDelta(after, d, tool, client, change, &snapshot_due); !s.ok()) {
+      spdlog::warn("session {} tool {} client {}: journaling version {} failed: {}", id_, tool,
+                   client, d.version, std::string(s.message()));
+      return s;
+    }
+    UpdateGridAndPoints(d);
+    if (snapshot_due && !closed_) {
+      // Written after the in-memory state has the delta; a failure only delays compaction.
+      SessionSummary now = SummaryLocked();
+      now.version = d.version;
+      now.undo_depth = after.undo_depth;
+      now.redo_depth = after.redo_depth;
+      if (auto s = store_->WriteSnapshot(now, points_); !s.ok()) {
+        spdlog::warn("session {}: snapshot at version {} failed: {}", id_, d.version,
+                     std::string(s.message()));
+      } else {
+        spdlog::debug("session {} tool {}: snapshot at version {}", id_, tool, d.version);
+      }
+    }
+  } else {
+    UpdateGridAndPoints(d);
+  }
+  if (closed_) return absl::InternalError(absl::StrCat("session '", id_, "' failed to apply version ", d.version));
+  version_ = d.version;
+
+  // History.
+  switch (action) {
+    case Action::kEdit:
+      redo_.clear();
+      redo_bytes_ = 0;
+      break;
+    case Action::kUndo:
+      undo_bytes_ -= undo_.back().bytes;
+      undo_.pop_back();
+      break;
+    case Action::kRedo:
+      redo_bytes_ -= redo_.back().bytes;
+      redo_.pop_back();
+      break;
+  }
+  if (onto_undo) {
+    undo_.push_back({delta, bytes});
+    undo_bytes_ += bytes;
+  } else {
+    redo_.push_back({delta, bytes});
+    redo_bytes_ += bytes;
+  }
+  for (std::size_t i = 0; i < evict_undo; ++i) {
+    undo_bytes_ -= undo_.front().bytes;
+    undo_.pop_front();
+  }
+  for (std::size_t i = 0; i < evict_redo; ++i) {
+    redo_bytes_ -= redo_.front().bytes;
+    redo_.pop_front();
+  }
+
+  // Delta log window.
+  log_.push_back({delta, bytes});
+  log_bytes_ += bytes;
+  while (!log_.empty() && (log_.size() > options_.delta_log_max_deltas ||
+                           log_bytes_ > options_.delta_log_budget_bytes)) {
+    log_bytes_ -= log_.front().bytes;
+    log_.pop_front();
+  }
+
+  // Squeeze tombstones out once they take too large a share (ids stay, slots change).
+  if (points_.tombstone_ratio() > options_.compact_tombstone_ratio) {
+    const std::size_t before = points_.slot_count();
+    points_.Compact();
+    grid_.Build(points_);
+    local_bounds_ = points_.LocalBounds();
+    spdlog::debug("session {} tool {}: compacted {} slots to {}", id_, tool, before,
+                  points_.slot_count());
+  }
+
+  ApplyResult result;
+  result.version = version_;
+  result.removed = d.removed.size();
+  result.changed = d.changed_after.size();
+  result.added = d.added.size();
+  result.points = points_.size();
+  result.milliseconds = MillisecondsSince(start);
+  spdlog::debug("session {} tool {} client {}: version {} (-{} ~{} +{}) {} points, {:.2f} ms", id_,
+                tool, client, version_, result.removed, result.changed, result.added,
+                result.points, result.milliseconds);
+
+  // Subscribers, in version order (we still hold the writer lock).
+  std::lock_guard sub_lock(subscribers_mu_);
+  if (!subscribers_.empty()) {
+    std::vector<std::pair<SubscriberId, std::shared_ptr<DeltaListener>>> listeners(
+        subscribers_.begin(), subscribers_.end());
+    for (const auto& [sid, listener] : listeners) {
+      if (subscribers_.contains(sid)) (*listener)(delta);
+    }
+  }
+  return result;
+}
+
+void Session::Impl::TrimHistoryToBudget() {
+  std::vector<std::uint64_t> dropped;
+  while (undo_bytes_ + redo_bytes_ > options_.history_budget_bytes && !undo_.empty()) {
+    dropped.push_back(undo_.front().delta->version);
+    undo_bytes_ -= undo_.front().bytes;
+    undo_.pop_front();
+  }
+  while (undo_bytes_ + redo_bytes_ > options_.history_budget_bytes && !redo_.empty()) {
+    dropped.push_back(redo_.front().delta->version);
+    redo_bytes_ -= redo_.front().bytes;
+    redo_.pop_front();
+  }
+  if (!dropped.empty() && store_ != nullptr) {
+    if (auto s = store_->UnstackHistory(id_, dropped); !s.ok()) {
+      spdlog::warn("session {}: trimming the stored history failed: {}", id_,
+                   std::string(s.message()));
+    }
+  }
+}
+
+// --- Session -------------------------------------------------------------------------------
+
+Session::Session(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
+Session::~Session() = default;
+
+std::unique_ptr<Session> Session::Create(std::string id, std::string name, PointSet points,
+                                         std::uint64_t version, SessionStore* store,
+                                         const Options& options) {
+  auto impl = std::make_unique<Impl>(std::move(id), std::move(name), std::move(points), version,
+                                     store, options);
+  spdlog::debug("session {}: opened '{}' with {} points at version {}", impl->id_, impl->name_,
+                impl->points_.size(), version);
+  return std::unique_ptr<Session>(new Session(std::move(impl)));
+}
+
+std::unique_ptr<Session> Session::Create(std::string id, std::string name, PointSet points,
+                                         std::uint64_t version, SessionStore* store) {
+  return Create(std::move(id), std::move(name), std::move(points), version, store, Options{});
+}
+
+std::unique_ptr<Session> Session::Create(RecoveredSession state, SessionStore* store,
+                                         const Options& options) {
+  auto impl = std::make_unique<Impl>(state.summary.id, state.summary.name,
+                                     std::move(state.points), state.version, store, options);
+  for (auto& delta : state.undo) {
+    const std::size_t bytes = DeltaMemoryBytes(*delta);
+    impl->undo_bytes_ += bytes;
+    impl->undo_.push_back({std::move(delta), bytes});
+  }
+  for (auto& delta : state.redo) {
+    const std::size_t bytes = DeltaMemoryBytes(*delta);
+    impl->redo_bytes_ += bytes;
+    impl->redo_.push_back({std::move(delta), bytes});
+  }
+  impl->TrimHistoryToBudget();
+  for (auto& [client, selection] : state.selections) {
+    impl->selections_.emplace(client, std::make_shared<const Selection>(std::move(selection)));
+  }
+  spdlog::debug("session {}: recovered '{}' at version {} ({} points, undo {}, redo {})",
+                impl->id_, impl->name_, impl->version_, impl->points_.size(), impl->undo_.size(),
+                impl->redo_.size());
+  return std::unique_ptr<Session>(new Session(std::move(impl)));
+}
+
+const std::string& Session::id() const { return impl_->id_; }
+const std::string& Session::name() const { return impl_->name_; }
+
+std::uint64_t Session::version() const {
+  std::shared_lock lock(impl_->mu_);
+  return impl_->version_;
+}
+
+SessionSummary Session::Summary() const {
+  std::shared_lock lock(impl_->mu_);
+  return impl_->SummaryLocked();
+}
+
+absl::StatusOr<ApplyResult> Session::Apply(const Edit& edit, std::string_view tool,
+                                           std::string_view client) {
+  const auto start = Clock::now();
+  std::unique_lock lock(impl_->mu_);
+  if (auto s = impl_->CheckOpen(); !s.ok()) return s;
+  return impl_->ApplyEditLocked(edit, tool, client, start);
+}
+
+absl::StatusOr<ApplyResult> Session::ApplyTool(std::string_view tool, std::string_view client,
+                                               const ToolFn& tool_fn) {
+  const auto start = Clock::now();
+  std::unique_lock lock(impl_->mu_);
+  if (auto s = impl_->CheckOpen(); !s.ok()) return s;
+  const std::shared_ptr<const Selection> selection = impl_->SelectionOf(client);
+  const SessionView view{impl_->points_, impl_->grid_, *selection};
+  absl::StatusOr<Edit> edit = tool_fn(view);
+  if (!edit.ok()) {
+    spdlog::debug("session {} tool {} client {}: {}", impl_->id_, tool, client,
+                  edit.status().ToString());
+    return edit.status();
+  }
+  return impl_->ApplyEditLocked(*edit, tool, client, start);
+}
+
+absl::StatusOr<ApplyResult> Session::Undo(std::string_view client) {
+  const auto start = Clock::now();
+  std::unique_lock lock(impl_->mu_);
+  if (auto s = impl_->CheckOpen(); !s.ok()) return s;
+  if (impl_->undo_.empty()) {
+    return absl::FailedPreconditionError(absl::StrCat("session '", impl_->id_, "': nothing to undo"));
+  }
+  return impl_->CommitLocked(InvertDelta(*impl_->undo_.back().delta), Action::kUndo, "undo",
+                             client, start);
+}
+
+absl::StatusOr<ApplyResult> Session::Redo(std::string_view client) {
+  const auto start = Clock::now();
+  std::unique_lock lock(impl_->mu_);
+  if (auto s = impl_->CheckOpen(); !s.ok()) return s;
+  if (impl_->redo_.empty()) {
+    return absl::FailedPreconditionError(absl::StrCat("session '", impl_->id_, "': nothing to redo"));
+  }
+  return impl_->CommitLocked(InvertDelta(*impl_->redo_.back().delta), Action::kRedo, "redo",
+                             client, start);
+}
+
+void Session::Read(std::string_view client,
+                   const std::function<void(const SessionView&)>& fn) const {
+  std::shared_lock lock(impl_->mu_);
+  const std::shared_ptr<const Selection> selection = impl_->SelectionOf(client);
+  fn(SessionView{impl_->points_, impl_->grid_, *selection});
+}
+
+std::pair<PointSet, std::uint64_t> Session::Snapshot() const {
+  std::shared_lock lock(impl_->mu_);
+  PointSet copy = impl_->points_;
+  if (copy.slot_count() != copy.size()) copy.Compact();
+  copy.ShrinkToFit();
+  return {std::move(copy), impl_->version_};
+}
+
+absl::StatusOr<std::size_t> Session::SelectBrush(std::string_view client, const Brush& brush,
+                                                 SelectOp op) {
+  if (auto s = Validate(brush); !s.ok()) return s;
+  std::shared_lock lock(impl_->mu_);
+  if (auto s = impl_->CheckOpen(); !s.ok()) return s;
+  const BrushVolume volume(brush, impl_->points_.origin());
+  const std::vector<Slot> slots = SlotsInBrush(impl_->points_, impl_->grid_, volume);
+  std::vector<PointId> ids;
+  ids.reserve(slots.size());
+  for (Slot slot : slots) ids.push_back(impl_->points_.id(slot));
+  std::lock_guard sel_lock(impl_->selections_mu_);
+  auto it = impl_->selections_.find(client);
+  Selection next = it == impl_->selections_.end() ? Selection() : *it->second;
+  next.Prune(impl_->points_);
+  if (op == SelectOp::kAdd) {
+    next.Add(ids);
+  } else {
+    next.Subtract(ids);
+  }
+  const std::size_t size = next.size();
+  if (auto s = impl_->StoreSelection(client, std::move(next)); !s.ok()) return s;
+  return size;
+}
+
+std::size_t Session::ClearSelection(std::string_view client) {
+  std::shared_lock lock(impl_->mu_);
+  if (!impl_->CheckOpen().ok()) return 0;
+  std::lock_guard sel_lock(impl_->selections_mu_);
+  impl_->StoreSelection(client, Selection()).IgnoreError();  // logged inside
+  return 0;
+}
+
+std::size_t Session::InvertSelection(std::string_view client) {
+  std::shared_lock lock(impl_->mu_);
+  std::lock_guard sel_lock(impl_->selections_mu_);
+  auto it = impl_->selections_.find(client);
+  Selection next = it == impl_->selections_.end() ? Selection() : *it->second;
+  if (!impl_->CheckOpen().ok()) return next.size();
+  next.Invert(impl_->points_);
+  const std::size_t size = next.size();
+  impl_->StoreSelection(client, std::move(next)).IgnoreError();  // logged inside
+  return size;
+}
+
+Selection Session::GetSelection(std::string_view client) const {
+  std::shared_lock lock(impl_->mu_);
+  Selection selection = *impl_->SelectionOf(client);
+  selection.Prune(impl_->points_);
+  return selection;
+}
+
+bool Session::DeltasSince(std::uint64_t from_version,
+                          std::vector<std::shared_ptr<const Delta>>* out) const {
+  std::shared_lock lock(impl_->mu_);
+  out->clear();
+  if (from_version >= impl_->version_) return true;
+  const auto& log = impl_->log_;
+  if (log.empty() || log.front().delta->version > from_version + 1) return false;
+  const std::size_t first = static_cast<std::size_t>(from_version + 1 - log.front().delta->version);
+  out->reserve(log.size() - first);
+  for (std::size_t i = first; i < log.size(); ++i) out->push_back(log[i].delta);
+  return true;
+}
+
+SubscriberId Session::Subscribe(DeltaListener listener) {
+  std::lock_guard lock(impl_->subscribers_mu_);
+  const SubscriberId id = impl_->next_subscriber_++;
+  impl_->subscribers_.emplace(id, std::make_shared<DeltaListener>(std::move(listener)));
+  return id;
+}
+
+void Session::Unsubscribe(SubscriberId id) {
+  std::lock_guard lock(impl_->subscribers_mu_);
+  impl_->subscribers_.erase(id);
+}
+
+std::size_t Session::MemoryBytes() const {
+  std::shared_lock lock(impl_->mu_);
+  std::size_t bytes = impl_->points_.MemoryBytes() + impl_->grid_.MemoryBytes();
+  std::unordered_set<const Delta*> counted;
+  for (const auto* entries : {&impl_->undo_, &impl_->redo_, &impl_->log_}) {
+    for (const Entry& e : *entries) {
+      if (counted.insert(e.delta.get()).second) bytes += e.bytes;
+    }
+  }
+  std::lock_guard sel_lock(impl_->selections_mu_);
+  for (const auto& [client, selection] : impl_->selections_) {
+    bytes += selection->size() * sizeof(PointId);
+  }
+  return bytes;
+}
+
+void Session::Close() {
+  std::unique_lock lock(impl_->mu_);
+  impl_->closed_ = true;
+  impl_->store_ = nullptr;
+}
+
+}  // namespace scanclean

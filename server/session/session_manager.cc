@@ -1,0 +1,161 @@
+#include "server/session/session_manager.h"
+
+#include <filesystem>
+#include <random>
+#include <system_error>
+
+#include <spdlog/spdlog.h>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "server/core/status_util.h"
+
+namespace scanclean {
+
+namespace {
+constexpr std::size_t kMaxNameLength = 256;
+}  // namespace
+
+absl::StatusOr<std::unique_ptr<SessionManager>> SessionManager::Open(const Options& options) {
+  std::unique_ptr<SessionManager> manager(new SessionManager(options));
+  if (!options.data_dir.empty()) {
+    std::error_code ec;
+    std::filesystem::create_directories(options.data_dir, ec);
+    if (ec) {
+      return absl::UnavailableError(absl::StrCat("cannot create the data directory '",
+                                                 options.data_dir, "': ", ec.message()));
+    }
+    const std::string path = (std::filesystem::path(options.data_dir) / "scanclean.db").string();
+    absl::StatusOr<std::unique_ptr<SessionStore>> store = SessionStore::Open(path, options.store);
+    if (!store.ok()) return store.status();
+    manager->store_ = *std::move(store);
+    spdlog::debug("session store opened at {}", path);
+  }
+  return manager;
+}
+
+SessionManager::~SessionManager() {
+  std::lock_guard lock(mu_);
+  for (auto& [id, session] : sessions_) session->Close();
+}
+
+std::string SessionManager::NewIdLocked() {
+  static std::random_device device;
+  for (;;) {
+    const std::uint64_t bits =
+        (static_cast<std::uint64_t>(device()) << 32 | device()) & 0xffffffffffffull;
+    std::string id = absl::StrFormat("s-%012x", bits);
+    if (sessions_.contains(id)) continue;
+    if (store_ != nullptr && store_->FindSession(id).ok()) continue;
+    return id;
+  }
+}
+
+std::shared_ptr<Session> SessionManager::FindLoadedLocked(std::string_view id_or_name) const {
+  if (auto it = sessions_.find(id_or_name); it != sessions_.end()) return it->second;
+  for (const auto& [id, session] : sessions_) {
+    if (session->name() == id_or_name) return session;
+  }
+  return nullptr;
+}
+
+absl::StatusOr<std::shared_ptr<Session>> SessionManager::Create(std::string name,
+                                                                PointSet points) {
+  if (name.empty() || name.size() > kMaxNameLength) {
+    return absl::InvalidArgumentError(absl::StrCat("session name must have 1..", kMaxNameLength,
+                                                   " characters, got ", name.size()));
+  }
+  std::lock_guard lock(mu_);
+  for (const auto& [id, session] : sessions_) {
+    if (session->name() == name) {
+      return absl::AlreadyExistsError(absl::StrCat("a session named '", name, "' exists"));
+    }
+  }
+  std::string id = NewIdLocked();
+  if (store_ != nullptr) {
+    SessionSummary summary;
+    summary.id = id;
+    summary.name = name;
+    summary.version = 0;
+    summary.points = points.size();
+    const Eigen::AlignedBox3f local = points.LocalBounds();
+    if (!local.isEmpty()) {
+      summary.world_bounds = Eigen::AlignedBox3d(points.origin() + local.min().cast<double>(),
+                                                 points.origin() + local.max().cast<double>());
+    }
+    if (auto s = store_->CreateSession(summary, points); !s.ok()) {
+      spdlog::warn("session {}: creating '{}' failed: {}", id, name, std::string(s.message()));
+      return s;
+    }
+  }
+  std::shared_ptr<Session> session =
+      Session::Create(id, name, std::move(points), 0, store_.get(), options_.session);
+  spdlog::info("session {}: created '{}' with {} points", id, name, session->Summary().points);
+  sessions_.emplace(id, session);
+  creation_order_.push_back(id);
+  return session;
+}
+
+absl::StatusOr<std::shared_ptr<Session>> SessionManager::Get(std::string_view id_or_name) {
+  std::lock_guard lock(mu_);
+  if (auto session = FindLoadedLocked(id_or_name)) return session;
+  if (store_ == nullptr) {
+    return absl::NotFoundError(absl::StrCat("no session '", AbslView(id_or_name), "'"));
+  }
+  absl::StatusOr<RecoveredSession> recovered = store_->LoadSession(id_or_name);
+  if (!recovered.ok()) {
+    if (!absl::IsNotFound(recovered.status())) {
+      spdlog::error("session {}: recovery failed: {}", std::string(id_or_name),
+                    std::string(recovered.status().message()));
+    }
+    return recovered.status();
+  }
+  const std::string id = recovered->summary.id;
+  std::shared_ptr<Session> session =
+      Session::Create(*std::move(recovered), store_.get(), options_.session);
+  spdlog::debug("session {}: loaded '{}' at version {}", id, session->name(), session->version());
+  sessions_.emplace(id, session);
+  creation_order_.push_back(id);
+  return session;
+}
+
+std::vector<SessionSummary> SessionManager::List() const {
+  std::lock_guard lock(mu_);
+  if (store_ != nullptr) {
+    absl::StatusOr<std::vector<SessionSummary>> listed = store_->ListSessions();
+    if (listed.ok()) return *std::move(listed);
+    spdlog::error("listing sessions failed: {}", std::string(listed.status().message()));
+    return {};
+  }
+  std::vector<SessionSummary> out;
+  for (const std::string& id : creation_order_) {
+    if (auto it = sessions_.find(id); it != sessions_.end()) out.push_back(it->second->Summary());
+  }
+  return out;
+}
+
+absl::Status SessionManager::Delete(std::string_view id_or_name) {
+  std::lock_guard lock(mu_);
+  std::string id;
+  if (auto session = FindLoadedLocked(id_or_name)) {
+    id = session->id();
+  } else if (store_ != nullptr) {
+    absl::StatusOr<SessionSummary> found = store_->FindSession(id_or_name);
+    if (!found.ok()) return found.status();
+    id = found->id;
+  } else {
+    return absl::NotFoundError(absl::StrCat("no session '", AbslView(id_or_name), "'"));
+  }
+  if (store_ != nullptr) {
+    if (auto s = store_->DeleteSession(id); !s.ok() && !absl::IsNotFound(s)) return s;
+  }
+  if (auto it = sessions_.find(id); it != sessions_.end()) {
+    it->second->Close();
+    sessions_.erase(it);
+  }
+  std::erase(creation_order_, id);
+  spdlog::info("session {}: deleted", id);
+  return absl::OkStatus();
+}
+
+}  // namespace scanclean

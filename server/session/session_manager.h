@@ -1,0 +1,62 @@
+// SessionManager: creates, finds, lists and deletes sessions over one store (DESIGN.md §5, §7).
+#ifndef SCANCLEAN_SERVER_SESSION_SESSION_MANAGER_H_
+#define SCANCLEAN_SERVER_SESSION_SESSION_MANAGER_H_
+
+#include <map>
+#include <memory>
+#include <mutex>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "server/core/point_set.h"
+#include "server/session/session.h"
+#include "server/session/session_store.h"
+
+namespace scanclean {
+
+// Owns the store and the loaded sessions. Sessions are loaded lazily on Get (snapshot +
+// journal replay) and stay loaded until Delete or destruction; destroying the manager closes
+// every session it handed out (their later edits fail). Thread-safe.
+class SessionManager {
+ public:
+  struct Options {
+    std::string data_dir;  // empty = in memory only; else <data_dir>/scanclean.db
+    Session::Options session;
+    SessionStore::Options store;
+  };
+
+  static absl::StatusOr<std::unique_ptr<SessionManager>> Open(const Options& options);
+  ~SessionManager();
+  SessionManager(const SessionManager&) = delete;
+  SessionManager& operator=(const SessionManager&) = delete;
+
+  // A new session called `name` (unique, 1..256 characters) over `points`, at version 0, with
+  // a fresh id "s-" followed by 12 hex digits. AlreadyExists when the name is taken.
+  absl::StatusOr<std::shared_ptr<Session>> Create(std::string name, PointSet points);
+  // The session with this id, or else this name; NotFound otherwise.
+  absl::StatusOr<std::shared_ptr<Session>> Get(std::string_view id_or_name);
+  // Summaries from the catalog (no point data is loaded), in creation order.
+  std::vector<SessionSummary> List() const;
+  // Removes the session and its stored data; NotFound when unknown.
+  absl::Status Delete(std::string_view id_or_name);
+
+  // The store, or null for an in-memory manager.
+  SessionStore* store() const { return store_.get(); }
+
+ private:
+  explicit SessionManager(const Options& options) : options_(options) {}
+  std::shared_ptr<Session> FindLoadedLocked(std::string_view id_or_name) const;
+  std::string NewIdLocked();
+
+  const Options options_;
+  std::unique_ptr<SessionStore> store_;
+  mutable std::mutex mu_;
+  std::map<std::string, std::shared_ptr<Session>, std::less<>> sessions_;  // by id
+  std::vector<std::string> creation_order_;  // ids, for in-memory listings
+};
+
+}  // namespace scanclean
+
+#endif  // SCANCLEAN_SERVER_SESSION_SESSION_MANAGER_H_

@@ -1,0 +1,460 @@
+#include "server/tools/outliers.h"
+
+#include <algorithm>
+#include <atomic>
+#include <cfloat>
+#include <cmath>
+#include <limits>
+#include <numeric>
+
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
+#include <tbb/task_arena.h>
+
+#include "absl/strings/str_cat.h"
+#include "server/core/knn_graph.h"
+#include "server/core/miniball.h"
+#include "server/core/plane_fit.h"
+#include "server/tools/tool_util.h"
+
+namespace scanclean {
+namespace {
+
+// Points per parallel block; cancellation is polled once per block.
+constexpr std::size_t kBlock = 1024;
+// Rows longer than this are searched through a slot-sorted copy (binary search) instead of a
+// linear scan in the reciprocity check.
+constexpr int kLinearScanMaxK = 32;
+// 1.4826 * MAD estimates the standard deviation of a normal distribution.
+constexpr double kMadToSigma = 1.482602218505602;
+// Mean absolute deviation of a normal distribution, in units of its standard deviation.
+constexpr double kMeanAbsDeviation = 0.7978845608028654;  // sqrt(2 / pi)
+// Lower bound of the log-spacing spread (a 1e-6 relative spacing change is rounding).
+constexpr double kMinLogSigma = 1e-6;
+// Distances up to this many float epsilons of the largest coordinate magnitude involved are
+// rounding noise of the stored positions.
+constexpr double kRoundingUlps = 8.0;
+
+absl::Status CheckWeight(const char* name, double w) {
+  if (!std::isfinite(w) || w < 0.0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(name, " must be finite and >= 0, got ", w));
+  }
+  return absl::OkStatus();
+}
+
+// a / (a + b) for a, b >= 0, with 0/0 = 0 and infinities mapped to the limit.
+inline float Ratio(double a, double b) {
+  if (!(a > 0.0)) return 0.0f;
+  if (std::isinf(a)) return 1.0f;
+  const double r = a / (a + b);
+  return static_cast<float>(std::clamp(r, 0.0, 1.0));
+}
+
+// Finds the graph row of a slot among the scope rows and the rows of the extra (boundary)
+// points, and tells whether a row contains a given slot.
+class RowFinder {
+ public:
+  RowFinder(const PointSet& points, std::span<const Slot> scope, const KnnGraph& scope_graph,
+            std::span<const Slot> extra, const KnnGraph& extra_graph)
+      : scope_(scope), scope_graph_(scope_graph), extra_(extra), extra_graph_(extra_graph) {
+    const std::size_t rows = scope.size() + extra.size();
+    if (rows * 8 >= points.slot_count()) {
+      dense_.assign(points.slot_count(), kNone);
+      for (std::size_t i = 0; i < scope.size(); ++i) dense_[scope[i]] = static_cast<std::uint32_t>(i);
+      for (std::size_t i = 0; i < extra.size(); ++i) {
+        dense_[extra[i]] = static_cast<std::uint32_t>(scope.size() + i);
+      }
+    }
+  }
+
+  // Combined row index (scope rows first, then extra rows), or kNone.
+  std::uint32_t Find(Slot slot) const {
+    if (!dense_.empty()) return slot < dense_.size() ? dense_[slot] : kNone;
+    auto it = std::lower_bound(scope_.begin(), scope_.end(), slot);
+    if (it != scope_.end() && *it == slot) return static_cast<std::uint32_t>(it - scope_.begin());
+    it = std::lower_bound(extra_.begin(), extra_.end(), slot);
+    if (it != extra_.end() && *it == slot) {
+      return static_cast<std::uint32_t>(scope_.size() + (it - extra_.begin()));
+    }
+    return kNone;
+  }
+
+  std::span<const Slot> Row(std::uint32_t row) const {
+    return row < scope_.size() ? scope_graph_.Neighbors(row)
+                               : extra_graph_.Neighbors(row - scope_.size());
+  }
+
+  static constexpr std::uint32_t kNone = 0xffffffffu;
+
+ private:
+  std::span<const Slot> scope_;
+  const KnnGraph& scope_graph_;
+  std::span<const Slot> extra_;
+  const KnnGraph& extra_graph_;
+  std::vector<std::uint32_t> dense_;
+};
+
+bool RowContains(std::span<const Slot> row, Slot slot) {
+  bool found = false;
+  for (Slot s : row) found |= (s == slot);
+  return found;
+}
+
+// Robust statistics of the finite entries of `values`: median and spread (see the header).
+void RobustLocationScale(std::vector<double> values, double* median, double* sigma) {
+  const std::size_t n = values.size();
+  if (n == 0) {
+    *median = 0.0;
+    *sigma = kMinLogSigma;
+    return;
+  }
+  auto median_of = [](std::vector<double>& v) {
+    const std::size_t mid = v.size() / 2;
+    std::nth_element(v.begin(), v.begin() + mid, v.end());
+    double m = v[mid];
+    if (v.size() % 2 == 0) {
+      m = 0.5 * (m + *std::max_element(v.begin(), v.begin() + mid));
+    }
+    return m;
+  };
+  const double med = median_of(values);
+  double abs_sum = 0.0;
+  for (double& v : values) {
+    v = std::abs(v - med);
+    abs_sum += v;
+  }
+  double s = kMadToSigma * median_of(values);
+  if (!(s >= kMinLogSigma)) {
+    // More than half the points share one spacing (a regular grid): fall back on the mean
+    // absolute deviation, which is consistent with sigma for a normal distribution.
+    s = std::max(abs_sum / static_cast<double>(n) / kMeanAbsDeviation, kMinLogSigma);
+  }
+  *median = med;
+  *sigma = s;
+}
+
+}  // namespace
+
+bool ParseOutlierCombineMode(std::string_view name, OutlierCombineMode* mode) {
+  if (name == "linear") {
+    *mode = OutlierCombineMode::kLinear;
+    return true;
+  }
+  if (name == "max") {
+    *mode = OutlierCombineMode::kMax;
+    return true;
+  }
+  return false;
+}
+
+std::string_view OutlierCombineModeName(OutlierCombineMode mode) {
+  return mode == OutlierCombineMode::kLinear ? "linear" : "max";
+}
+
+absl::Status Validate(const OutlierCombination& c) {
+  if (auto s = CheckWeight("w_plane", c.w_plane); !s.ok()) return s;
+  if (auto s = CheckWeight("w_miniball", c.w_miniball); !s.ok()) return s;
+  if (auto s = CheckWeight("w_reciprocity", c.w_reciprocity); !s.ok()) return s;
+  if (auto s = CheckWeight("w_statistical", c.w_statistical); !s.ok()) return s;
+  if (c.w_plane + c.w_miniball + c.w_reciprocity + c.w_statistical <= 0.0) {
+    return absl::InvalidArgumentError(
+        "w_plane, w_miniball, w_reciprocity and w_statistical are all 0: at least one weight "
+        "must be > 0");
+  }
+  if (c.mode != OutlierCombineMode::kLinear && c.mode != OutlierCombineMode::kMax) {
+    return absl::InvalidArgumentError("mode must be linear or max");
+  }
+  return absl::OkStatus();
+}
+
+absl::Status Validate(const OutlierOptions& options) {
+  if (options.k < OutlierOptions::kMinK || options.k > OutlierOptions::kMaxK) {
+    return absl::InvalidArgumentError(absl::StrCat("k must be in [", OutlierOptions::kMinK, ", ",
+                                                   OutlierOptions::kMaxK, "], got ", options.k));
+  }
+  if (options.skip < 0 || options.skip > OutlierOptions::kMaxSkip) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "skip must be in [0, ", OutlierOptions::kMaxSkip, "], got ", options.skip));
+  }
+  if (options.threads < 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("threads must be >= 0 (0 = all cores), got ", options.threads));
+  }
+  if (auto s = Validate(options.combination); !s.ok()) return s;
+  if (options.threshold.has_value() && options.percent.has_value()) {
+    return absl::InvalidArgumentError("threshold and percent are exclusive: set one of them");
+  }
+  if (options.threshold.has_value() &&
+      !(*options.threshold >= 0.0 && *options.threshold <= 1.0)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("threshold must be in [0, 1], got ", *options.threshold));
+  }
+  if (options.percent.has_value() && !(*options.percent >= 0.0 && *options.percent <= 100.0)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("percent must be in [0, 100], got ", *options.percent));
+  }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<OutlierScores> ClassifyOutliers(const PointView& view,
+                                               std::span<const Slot> scope_slots,
+                                               const OutlierOptions& options,
+                                               const Interrupter* interrupter) {
+  if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
+  if (auto status = Validate(options); !status.ok()) return status;
+  const PointSet& points = view.points;
+  OutlierScores scores;
+  scores.k = options.k;
+  scores.skip = options.skip;
+  scores.slots = LiveSortedSlots(points, scope_slots);
+  const std::size_t n = scores.slots.size();
+  scores.ids.resize(n);
+  for (std::size_t i = 0; i < n; ++i) scores.ids[i] = points.id(scores.slots[i]);
+  scores.plane.assign(n, 0.0f);
+  scores.miniball.assign(n, 0.0f);
+  scores.reciprocity.assign(n, 0.0f);
+  scores.statistical.assign(n, 0.0f);
+  if (n == 0) return scores;
+
+  KnnGraphOptions graph_options;
+  graph_options.k = options.k;
+  graph_options.skip = options.skip;
+  graph_options.threads = options.threads;
+  absl::StatusOr<KnnGraph> graph = BuildKnnGraph(points, scores.slots, graph_options, interrupter);
+  if (!graph.ok()) return graph.status();
+  ReportProgress(interrupter, "outliers", 0.4);
+
+  // Reciprocity needs N_q for neighbours q outside the scope (brush-confined classification):
+  // their rows come from a second graph over exactly those points.
+  std::vector<Slot> extra;
+  if (n < points.size()) {
+    std::vector<bool> in_scope;
+    if (n * 8 >= points.slot_count()) {
+      in_scope.assign(points.slot_count(), false);
+      for (Slot s : scores.slots) in_scope[s] = true;
+    }
+    for (std::size_t i = 0; i < n; ++i) {
+      for (Slot q : graph->Neighbors(i)) {
+        const bool inside =
+            in_scope.empty() ? std::binary_search(scores.slots.begin(), scores.slots.end(), q)
+                             : static_cast<bool>(in_scope[q]);
+        if (!inside) extra.push_back(q);
+      }
+    }
+    std::sort(extra.begin(), extra.end());
+    extra.erase(std::unique(extra.begin(), extra.end()), extra.end());
+  }
+  KnnGraph extra_graph;
+  if (!extra.empty()) {
+    absl::StatusOr<KnnGraph> g = BuildKnnGraph(points, extra, graph_options, interrupter);
+    if (!g.ok()) return g.status();
+    extra_graph = std::move(*g);
+  }
+  if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
+  const RowFinder finder(points, scores.slots, *graph, extra, extra_graph);
+
+  // With long rows, a slot-sorted copy of every row makes "p in N_q" a binary search.
+  const int k = options.k;
+  std::vector<Slot> sorted_rows;
+  const bool use_sorted = k > kLinearScanMaxK;
+  const std::size_t total_rows = n + extra.size();
+
+  const auto positions = points.positions();
+  std::vector<double> log_spacing(n, std::numeric_limits<double>::quiet_NaN());
+  std::atomic<bool> cancelled{false};
+  tbb::task_arena arena(ResolveThreads(options.threads));
+  arena.execute([&] {
+    if (use_sorted) {
+      sorted_rows.assign(total_rows * static_cast<std::size_t>(k), kNoSlot);
+      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, total_rows, kBlock),
+                        [&](const tbb::blocked_range<std::size_t>& range) {
+                          for (std::size_t r = range.begin(); r != range.end(); ++r) {
+                            const std::span<const Slot> row =
+                                finder.Row(static_cast<std::uint32_t>(r));
+                            Slot* out = sorted_rows.data() + r * static_cast<std::size_t>(k);
+                            std::copy(row.begin(), row.end(), out);
+                            std::sort(out, out + row.size());
+                          }
+                        });
+    }
+    auto row_contains = [&](std::uint32_t r, Slot slot) {
+      if (!use_sorted) return RowContains(finder.Row(r), slot);
+      const std::size_t count = finder.Row(r).size();
+      const Slot* begin = sorted_rows.data() + static_cast<std::size_t>(r) * k;
+      return std::binary_search(begin, begin + count, slot);
+    };
+
+    tbb::parallel_for(
+        tbb::blocked_range<std::size_t>(0, n, kBlock),
+        [&](const tbb::blocked_range<std::size_t>& range) {
+          if (cancelled.load(std::memory_order_relaxed)) return;
+          if (WasCancelled(interrupter)) {
+            cancelled.store(true, std::memory_order_relaxed);
+            return;
+          }
+          MiniballSolver solver;
+          std::vector<Eigen::Vector3d> local;
+          local.reserve(k);
+          for (std::size_t i = range.begin(); i != range.end(); ++i) {
+            const Slot slot = scores.slots[i];
+            const Eigen::Vector3f& pf = positions[slot];
+            if (!pf.allFinite()) {
+              scores.plane[i] = scores.miniball[i] = scores.reciprocity[i] = 1.0f;
+              scores.statistical[i] = 1.0f;
+              continue;
+            }
+            const std::span<const Slot> neighbors = graph->Neighbors(i);
+            const std::span<const float> dist2 = graph->Dist2(i);
+            const std::size_t count = neighbors.size();
+            if (count == 0) continue;  // no evidence: every criterion 0
+            const Eigen::Vector3d p = pf.cast<double>();
+            local.clear();
+            double spacing = 0.0;
+            float magnitude = pf.cwiseAbs().maxCoeff();
+            for (std::size_t j = 0; j < count; ++j) {
+              const Eigen::Vector3f& q = positions[neighbors[j]];
+              magnitude = std::max(magnitude, q.cwiseAbs().maxCoeff());
+              local.push_back(q.cast<double>() - p);
+              spacing += std::sqrt(static_cast<double>(dist2[j]));
+            }
+            // Distances below the rounding of the float coordinates carry no information:
+            // they count as 0 (so that exactly planar, collinear or coincident input is
+            // scored as such).
+            const double tol = kRoundingUlps * FLT_EPSILON * static_cast<double>(magnitude);
+            auto clean = [tol](double x) { return x <= tol ? 0.0 : x; };
+            spacing /= static_cast<double>(count);
+            log_spacing[i] = std::log(std::max(spacing, static_cast<double>(FLT_MIN)));
+
+            // Plane fit (eq. 2-3); p is the origin of `local`.
+            const PlaneFit fit = FitPlane(local);
+            double dbar = 0.0;
+            for (const Eigen::Vector3d& q : local) dbar += clean(fit.DistanceToHull(q));
+            dbar /= static_cast<double>(count);
+            scores.plane[i] = Ratio(clean(fit.DistanceToHull(Eigen::Vector3d::Zero())), dbar);
+
+            // Miniball (eq. 4).
+            const EnclosingSphere sphere = solver.Solve(std::span<const Eigen::Vector3d>(local));
+            scores.miniball[i] =
+                Ratio(clean(sphere.center.norm()),
+                      2.0 * clean(sphere.radius) / std::sqrt(static_cast<double>(count)));
+
+            // Reciprocity (eq. 5).
+            int unidirectional = 0;
+            for (Slot q : neighbors) {
+              const std::uint32_t r = finder.Find(q);
+              if (r == RowFinder::kNone || !row_contains(r, slot)) ++unidirectional;
+            }
+            scores.reciprocity[i] =
+                static_cast<float>(unidirectional) / static_cast<float>(count);
+          }
+        });
+  });
+  if (cancelled.load() || WasCancelled(interrupter)) {
+    return absl::CancelledError("outlier classification cancelled");
+  }
+  ReportProgress(interrupter, "outliers", 0.9);
+
+  // Statistical criterion: log mean spacing against the scope's robust distribution.
+  std::vector<double> finite_logs;
+  finite_logs.reserve(n);
+  for (double v : log_spacing) {
+    if (std::isfinite(v)) finite_logs.push_back(v);
+  }
+  double median = 0.0, sigma = kMinLogSigma;
+  RobustLocationScale(std::move(finite_logs), &median, &sigma);
+  const double unit = kMeanAbsDeviation * sigma;
+  for (std::size_t i = 0; i < n; ++i) {
+    const double v = log_spacing[i];
+    if (!std::isfinite(v)) continue;  // keeps 1 (non-finite p) or 0 (no neighbours)
+    const double s = std::max(0.0, (v - median) / unit);
+    scores.statistical[i] = static_cast<float>(s / (1.0 + s));
+  }
+  ReportProgress(interrupter, "outliers", 1.0);
+  return scores;
+}
+
+std::vector<float> CombineScores(const OutlierScores& scores,
+                                 const OutlierCombination& combination) {
+  const std::size_t n = scores.size();
+  std::vector<float> out(n, 0.0f);
+  if (!Validate(combination).ok()) return out;
+  const double w[4] = {combination.w_plane, combination.w_miniball, combination.w_reciprocity,
+                       combination.w_statistical};
+  const bool linear = combination.mode == OutlierCombineMode::kLinear;
+  const double norm = linear ? w[0] + w[1] + w[2] + w[3] : std::max({w[0], w[1], w[2], w[3]});
+  const float a = static_cast<float>(w[0] / norm);
+  const float b = static_cast<float>(w[1] / norm);
+  const float c = static_cast<float>(w[2] / norm);
+  const float d = static_cast<float>(w[3] / norm);
+  const float* pl = scores.plane.data();
+  const float* mb = scores.miniball.data();
+  const float* bi = scores.reciprocity.data();
+  const float* st = scores.statistical.data();
+  float* o = out.data();
+  if (linear) {
+    for (std::size_t i = 0; i < n; ++i) {
+      o[i] = std::min(1.0f, a * pl[i] + b * mb[i] + c * bi[i] + d * st[i]);
+    }
+  } else {
+    for (std::size_t i = 0; i < n; ++i) {
+      o[i] = std::max(std::max(a * pl[i], b * mb[i]), std::max(c * bi[i], d * st[i]));
+    }
+  }
+  return out;
+}
+
+std::vector<PointId> SelectOutliers(const OutlierScores& scores, std::span<const float> combined,
+                                    const OutlierOptions& options) {
+  const std::size_t n = std::min(scores.size(), combined.size());
+  std::vector<PointId> out;
+  if (options.percent.has_value()) {
+    const double want = std::round(*options.percent / 100.0 * static_cast<double>(n));
+    const std::size_t count = want <= 0.0 ? 0 : std::min(n, static_cast<std::size_t>(want));
+    if (count == 0) return out;
+    std::vector<std::uint32_t> order(n);
+    std::iota(order.begin(), order.end(), 0u);
+    auto key = [&](std::uint32_t i) { return std::isnan(combined[i]) ? -1.0f : combined[i]; };
+    auto before = [&](std::uint32_t x, std::uint32_t y) {
+      const float kx = key(x), ky = key(y);
+      if (kx != ky) return kx > ky;
+      return scores.ids[x] < scores.ids[y];
+    };
+    if (count < n) std::nth_element(order.begin(), order.begin() + count, order.end(), before);
+    out.reserve(count);
+    for (std::size_t i = 0; i < count; ++i) out.push_back(scores.ids[order[i]]);
+  } else {
+    const float threshold =
+        static_cast<float>(options.threshold.value_or(OutlierOptions::kDefaultThreshold));
+    for (std::size_t i = 0; i < n; ++i) {
+      if (combined[i] > threshold) out.push_back(scores.ids[i]);
+    }
+  }
+  std::sort(out.begin(), out.end());
+  return out;
+}
+
+absl::StatusOr<Edit> RemoveOutliers(const PointView& view, std::span<const Slot> scope_slots,
+                                    const OutlierOptions& options,
+                                    const Interrupter* interrupter) {
+  absl::StatusOr<OutlierScores> scores =
+      ClassifyOutliers(view, scope_slots, options, interrupter);
+  if (!scores.ok()) return scores.status();
+  const std::vector<float> combined = CombineScores(*scores, options.combination);
+  Edit edit;
+  edit.removed = SelectOutliers(*scores, combined, options);
+  if (WasCancelled(interrupter)) return absl::CancelledError("outlier removal cancelled");
+  return edit;
+}
+
+std::vector<std::uint16_t> QuantizeScores(std::span<const float> scores) {
+  std::vector<std::uint16_t> out(scores.size());
+  for (std::size_t i = 0; i < scores.size(); ++i) {
+    const float x = scores[i];
+    const float c = std::isnan(x) ? 0.0f : std::clamp(x, 0.0f, 1.0f);
+    out[i] = static_cast<std::uint16_t>(std::lround(c * 65535.0f));
+  }
+  return out;
+}
+
+}  // namespace scanclean

@@ -1,0 +1,178 @@
+// Benchmarks of the spatial structures (docs/spatial.md quotes the numbers).
+//
+//   spatial_bench --benchmark_filter=Knn
+//
+// The surface: 1M points of a noisy height field, either in raster order (like a scan) or
+// shuffled. Arguments: {order (0 raster, 1 shuffled), threads}.
+#include <algorithm>
+#include <cmath>
+#include <map>
+#include <random>
+#include <vector>
+
+#include <benchmark/benchmark.h>
+#include <nanoflann.hpp>
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
+#include <tbb/task_arena.h>
+
+#include "server/core/hash_grid.h"
+#include "server/core/knn_graph.h"
+#include "server/core/point_set.h"
+
+namespace scanclean {
+namespace {
+
+constexpr int kSide = 1000;  // kSide^2 points
+constexpr int kK = 16;
+
+const PointSet& Surface(int order) {
+  static std::map<int, PointSet> cache;
+  auto it = cache.find(order);
+  if (it != cache.end()) return it->second;
+  std::mt19937 rng(42);
+  std::normal_distribution<float> noise(0.0f, 0.0005f);
+  std::uniform_real_distribution<float> jitter(-0.3f, 0.3f);
+  const float h = 0.01f;
+  std::vector<Eigen::Vector3f> pts;
+  pts.reserve(kSide * kSide);
+  for (int i = 0; i < kSide; ++i) {
+    for (int j = 0; j < kSide; ++j) {
+      const float x = (i + jitter(rng)) * h, y = (j + jitter(rng)) * h;
+      pts.emplace_back(x, y, 0.5f * std::sin(0.7f * x) * std::cos(0.4f * y) + noise(rng));
+    }
+  }
+  if (order == 1) std::shuffle(pts.begin(), pts.end(), rng);
+  PointSet set;
+  set.Reserve(pts.size());
+  for (const auto& p : pts) set.Add(p);
+  return cache.emplace(order, std::move(set)).first->second;
+}
+
+std::vector<Slot> AllSlots(const PointSet& set) {
+  std::vector<Slot> out(set.slot_count());
+  for (Slot s = 0; s < out.size(); ++s) out[s] = s;
+  return out;
+}
+
+void BM_KnnGraph(benchmark::State& state) {
+  const PointSet& set = Surface(static_cast<int>(state.range(0)));
+  const std::vector<Slot> slots = AllSlots(set);
+  KnnGraphOptions options;
+  options.k = kK;
+  options.threads = static_cast<int>(state.range(1));
+  for (auto _ : state) {
+    absl::StatusOr<KnnGraph> graph = BuildKnnGraph(set, slots, options);
+    if (!graph.ok()) state.SkipWithError("graph failed");
+    benchmark::DoNotOptimize(graph->Neighbors(0).data());
+  }
+  state.SetItemsProcessed(state.iterations() * static_cast<int64_t>(slots.size()));
+}
+
+// The reference: nanoflann written directly, one knnSearch per point in file order.
+struct Cloud {
+  std::span<const Eigen::Vector3f> pts;
+  std::size_t kdtree_get_point_count() const { return pts.size(); }
+  float kdtree_get_pt(std::uint32_t i, std::size_t d) const { return pts[i][d]; }
+  template <class B>
+  bool kdtree_get_bbox(B&) const {
+    return false;
+  }
+};
+using PlainTree = nanoflann::KDTreeSingleIndexAdaptor<nanoflann::L2_Simple_Adaptor<float, Cloud>,
+                                                      Cloud, 3, std::uint32_t>;
+
+void BM_PlainNanoflann(benchmark::State& state) {
+  const PointSet& set = Surface(static_cast<int>(state.range(0)));
+  const int threads = static_cast<int>(state.range(1));
+  const std::size_t n = set.size();
+  std::vector<std::uint32_t> index(n * kK);
+  std::vector<float> dist2(n * kK);
+  for (auto _ : state) {
+    Cloud cloud{set.positions()};
+    PlainTree tree(3, cloud, nanoflann::KDTreeSingleIndexAdaptorParams(10));
+    tbb::task_arena arena(threads);
+    arena.execute([&] {
+      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, n, 512), [&](const auto& range) {
+        std::uint32_t ids[kK + 1];
+        float d[kK + 1];
+        for (std::size_t i = range.begin(); i != range.end(); ++i) {
+          const std::size_t found = tree.knnSearch(set.positions()[i].data(), kK + 1, ids, d);
+          // Drop the point itself (first at distance 0), as the graph does.
+          for (std::size_t j = 1; j < found; ++j) {
+            index[i * kK + j - 1] = ids[j];
+            dist2[i * kK + j - 1] = d[j];
+          }
+        }
+      }, tbb::simple_partitioner());
+    });
+    benchmark::DoNotOptimize(index.data());
+  }
+  state.SetItemsProcessed(state.iterations() * static_cast<int64_t>(n));
+}
+
+void GraphArgs(benchmark::internal::Benchmark* b) {
+  for (int order : {0, 1}) {
+    for (int threads : {1, 2}) b->Args({order, threads});
+  }
+  b->ArgNames({"shuffled", "threads"})->Unit(benchmark::kMillisecond)->Iterations(3)->UseRealTime();
+}
+BENCHMARK(BM_KnnGraph)->Apply(GraphArgs);
+BENCHMARK(BM_PlainNanoflann)->Apply(GraphArgs);
+
+// Hash grid: queries at every 97th point, radius = one cell; memory per point as a counter.
+void GridQueries(benchmark::State& state, bool knn) {
+  const PointSet& set = Surface(static_cast<int>(state.range(0)));
+  HashGrid grid(EstimateCellSize(set));
+  grid.Build(set);
+  const float radius = grid.cell_size();
+  std::vector<Neighbor> found;
+  std::size_t i = 0, results = 0;
+  for (auto _ : state) {
+    const Eigen::Vector3f& q = set.positions()[i];
+    if (knn) {
+      grid.KnnSearch(set, q, kK, radius, &found);
+    } else {
+      grid.RadiusSearch(set, q, radius, &found);
+    }
+    results += found.size();
+    i = (i + 97) % set.size();
+  }
+  state.SetItemsProcessed(state.iterations());
+  state.counters["bytes_per_point"] = static_cast<double>(grid.MemoryBytes()) / set.size();
+  state.counters["points_per_cell"] = static_cast<double>(set.size()) / grid.cell_count();
+  state.counters["results"] = static_cast<double>(results) / state.iterations();
+}
+void BM_GridRadius(benchmark::State& state) { GridQueries(state, false); }
+void BM_GridKnn(benchmark::State& state) { GridQueries(state, true); }
+BENCHMARK(BM_GridRadius)->Arg(0)->Arg(1)->ArgName("shuffled");
+BENCHMARK(BM_GridKnn)->Arg(0)->Arg(1)->ArgName("shuffled");
+
+void BM_GridBuild(benchmark::State& state) {
+  const PointSet& set = Surface(static_cast<int>(state.range(0)));
+  HashGrid grid(EstimateCellSize(set));
+  for (auto _ : state) grid.Build(set);
+  state.SetItemsProcessed(state.iterations() * static_cast<int64_t>(set.size()));
+  state.counters["bytes_per_point"] = static_cast<double>(grid.MemoryBytes()) / set.size();
+}
+BENCHMARK(BM_GridBuild)->Arg(0)->Arg(1)->ArgName("shuffled")->Unit(benchmark::kMillisecond);
+
+void BM_GridMove(benchmark::State& state) {
+  PointSet set = Surface(0);
+  HashGrid grid(EstimateCellSize(set));
+  grid.Build(set);
+  std::mt19937 rng(1);
+  std::uniform_real_distribution<float> step(-0.01f, 0.01f);
+  Slot s = 0;
+  for (auto _ : state) {
+    Eigen::Vector3f& p = set.mutable_positions()[s];
+    p += Eigen::Vector3f(step(rng), step(rng), 0.0f);
+    grid.Move(s, p);
+    s = (s + 7919) % set.slot_count();
+  }
+  state.SetItemsProcessed(state.iterations());
+}
+BENCHMARK(BM_GridMove);
+
+}  // namespace
+}  // namespace scanclean

@@ -1,0 +1,17 @@
+# Integration tests: the real scanclean-server binary driven from Python over gRPC.
+# They need Debian's python3-grpcio and python3-protobuf, i.e. the system interpreter.
+set(SCANCLEAN_SYSTEM_PYTHON /usr/bin/python3 CACHE FILEPATH "Python with grpcio and protobuf")
+
+if(TARGET scanclean_proto_python AND TARGET scanclean-server AND EXISTS ${SCANCLEAN_SYSTEM_PYTHON})
+  set(_script ${CMAKE_CURRENT_SOURCE_DIR}/test_service.py)
+  add_test(NAME integration_service_generated
+    COMMAND ${SCANCLEAN_SYSTEM_PYTHON} ${_script}
+      --server $<TARGET_FILE:scanclean-server> --stubs ${SCANCLEAN_PROTO_PYTHON_DIR}
+      --generated)
+  add_test(NAME integration_service_bunny
+    COMMAND ${SCANCLEAN_SYSTEM_PYTHON} ${_script}
+      --server $<TARGET_FILE:scanclean-server> --stubs ${SCANCLEAN_PROTO_PYTHON_DIR}
+      --scan ${PROJECT_SOURCE_DIR}/../shared/data/scans/bun000.ply)
+  set_tests_properties(integration_service_generated integration_service_bunny PROPERTIES
+    TIMEOUT 600 SKIP_RETURN_CODE 77 LABELS integration)
+endif()

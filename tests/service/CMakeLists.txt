@@ -1,0 +1,7 @@
+# Service tests: a real server on 127.0.0.1:0 in the test process, real stubs.
+find_package(Protobuf REQUIRED)
+find_package(gRPC CONFIG REQUIRED)
+
+scanclean_test(service_test
+  SOURCES service_test.cc
+  LIBS scanclean_service scanclean_client scanclean_session scanclean_core)

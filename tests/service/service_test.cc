@@ -1,0 +1,658 @@
+// End-to-end tests of the gRPC service: a real server on 127.0.0.1:0 in this process, real
+// stubs, the client library's replicas checked against the session's own state.
+#include <chrono>
+#include <cmath>
+#include <cstdint>
+#include <memory>
+#include <random>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include <grpcpp/grpcpp.h>
+#include <gtest/gtest.h>
+
+#include "absl/status/status.h"
+#include "client/lib/replica.h"
+#include "client/lib/session_handle.h"
+#include "proto/wire/wire_codec.h"
+#include "server/core/brush.h"
+#include "server/core/io/point_file.h"
+#include "server/core/sample_scan.h"
+#include "server/service/scanclean_service.h"
+#include "server/service/service_core.h"
+#include "server/service/status_map.h"
+#include "server/session/session_manager.h"
+
+namespace scanclean {
+namespace {
+
+using client::Scope;
+using client::SessionHandle;
+using client::WatchStream;
+using std::chrono::milliseconds;
+using std::chrono::seconds;
+
+constexpr milliseconds kWait = std::chrono::duration_cast<milliseconds>(seconds(60));
+
+class TestServer {
+ public:
+  explicit TestServer(const service::ServiceOptions& options = MakeOptions()) {
+    auto manager = SessionManager::Open({});
+    EXPECT_TRUE(manager.ok()) << manager.status();
+    manager_ = std::move(*manager);
+    service_ = std::make_unique<service::ScanCleanService>(manager_.get(), options);
+    grpc::ServerBuilder builder;
+    builder.AddListeningPort("127.0.0.1:0", grpc::InsecureServerCredentials(), &port_);
+    builder.SetMaxReceiveMessageSize(16 << 20);
+    builder.RegisterService(service_.get());
+    server_ = builder.BuildAndStart();
+    EXPECT_NE(server_, nullptr);
+    EXPECT_NE(port_, 0);
+    channel_ = client::Connect("127.0.0.1:" + std::to_string(port_));
+  }
+
+  ~TestServer() { Shutdown(); }
+
+  void Shutdown() {
+    if (server_ == nullptr) return;
+    service_->BeginShutdown();
+    server_->Shutdown(std::chrono::system_clock::now() + seconds(5));
+    service_->Stop();
+    server_.reset();
+  }
+
+  static service::ServiceOptions MakeOptions() {
+    service::ServiceOptions o;
+    o.edit_threads = 2;
+    o.io_threads = 1;
+    return o;
+  }
+
+  const std::shared_ptr<grpc::Channel>& channel() const { return channel_; }
+  std::unique_ptr<v1::ScanClean::Stub> stub() const { return v1::ScanClean::NewStub(channel_); }
+  SessionManager& manager() { return *manager_; }
+  service::ScanCleanService& service() { return *service_; }
+
+  // The session's points and version, straight from the session layer.
+  std::pair<PointSet, std::uint64_t> State(const std::string& id) {
+    auto session = manager_->Get(id);
+    EXPECT_TRUE(session.ok()) << session.status();
+    return (*session)->Snapshot();
+  }
+
+ private:
+  std::unique_ptr<SessionManager> manager_;
+  std::unique_ptr<service::ScanCleanService> service_;
+  std::unique_ptr<grpc::Server> server_;
+  std::shared_ptr<grpc::Channel> channel_;
+  int port_ = 0;
+};
+
+v1::SampleScan Sample(std::uint64_t points, std::uint64_t seed) {
+  v1::SampleScan s;
+  s.set_shape(v1::SampleScan::SHAPE_SPHERE);
+  s.set_points(points);
+  s.set_noise(0.002);
+  s.set_uniform_outliers(0.01);
+  s.set_seed(seed);
+  return s;
+}
+
+// Live points of `set` inside `brush` (the oracle for erase counts).
+std::size_t CountInBrush(const PointSet& set, const Brush& brush) {
+  const BrushVolume volume(brush, set.origin());
+  std::size_t n = 0;
+  for (Slot s = 0; s < set.slot_count(); ++s) {
+    if (set.is_live(s) && volume.Contains(set.positions()[s])) ++n;
+  }
+  return n;
+}
+
+// A random brush centred on a random live point.
+Brush RandomBrush(const PointSet& set, std::mt19937_64& rng, double min_r, double max_r) {
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  std::vector<Slot> live;
+  for (Slot s = 0; s < set.slot_count(); ++s) {
+    if (set.is_live(s)) live.push_back(s);
+  }
+  Brush b;
+  b.shape = u(rng) < 0.5 ? BrushShape::kBox : BrushShape::kEllipsoid;
+  const Slot pick = live.empty() ? 0 : live[static_cast<std::size_t>(u(rng) * live.size()) % live.size()];
+  b.center = live.empty() ? Eigen::Vector3d::Zero() : set.ToWorld(set.positions()[pick]);
+  b.half_extents = Eigen::Vector3d(min_r + (max_r - min_r) * u(rng), min_r + (max_r - min_r) * u(rng),
+                                   min_r + (max_r - min_r) * u(rng));
+  b.rotation = Eigen::Quaterniond(u(rng) - 0.5, u(rng) - 0.5, u(rng) - 0.5, u(rng) - 0.5).normalized();
+  return b;
+}
+
+void ExpectContiguous(const std::vector<std::uint64_t>& versions, std::uint64_t first,
+                      std::uint64_t last) {
+  ASSERT_EQ(versions.size(), last - first + 1);
+  for (std::size_t i = 0; i < versions.size(); ++i) EXPECT_EQ(versions[i], first + i);
+}
+
+TEST(StatusMapTest, KeepsEveryCodeAndCapsTheMessage) {
+  const absl::StatusCode codes[] = {
+      absl::StatusCode::kCancelled,         absl::StatusCode::kUnknown,
+      absl::StatusCode::kInvalidArgument,   absl::StatusCode::kDeadlineExceeded,
+      absl::StatusCode::kNotFound,          absl::StatusCode::kAlreadyExists,
+      absl::StatusCode::kPermissionDenied,  absl::StatusCode::kResourceExhausted,
+      absl::StatusCode::kFailedPrecondition, absl::StatusCode::kAborted,
+      absl::StatusCode::kOutOfRange,        absl::StatusCode::kUnimplemented,
+      absl::StatusCode::kInternal,          absl::StatusCode::kUnavailable,
+      absl::StatusCode::kDataLoss,          absl::StatusCode::kUnauthenticated};
+  const grpc::StatusCode expected[] = {
+      grpc::StatusCode::CANCELLED,          grpc::StatusCode::UNKNOWN,
+      grpc::StatusCode::INVALID_ARGUMENT,   grpc::StatusCode::DEADLINE_EXCEEDED,
+      grpc::StatusCode::NOT_FOUND,          grpc::StatusCode::ALREADY_EXISTS,
+      grpc::StatusCode::PERMISSION_DENIED,  grpc::StatusCode::RESOURCE_EXHAUSTED,
+      grpc::StatusCode::FAILED_PRECONDITION, grpc::StatusCode::ABORTED,
+      grpc::StatusCode::OUT_OF_RANGE,       grpc::StatusCode::UNIMPLEMENTED,
+      grpc::StatusCode::INTERNAL,           grpc::StatusCode::UNAVAILABLE,
+      grpc::StatusCode::DATA_LOSS,          grpc::StatusCode::UNAUTHENTICATED};
+  for (std::size_t i = 0; i < std::size(codes); ++i) {
+    const grpc::Status s = service::ToGrpcStatus(absl::Status(codes[i], "why"));
+    EXPECT_EQ(s.error_code(), expected[i]) << i;
+    EXPECT_EQ(s.error_message(), "why");
+  }
+  EXPECT_TRUE(service::ToGrpcStatus(absl::OkStatus()).ok());
+  // Capped on a UTF-8 boundary: "é" is two bytes.
+  std::string long_message;
+  for (int i = 0; i < 2000; ++i) long_message += "\xC3\xA9";
+  const grpc::Status capped =
+      service::ToGrpcStatus(absl::InvalidArgumentError(long_message), 101);
+  EXPECT_LE(capped.error_message().size(), 101u);
+  EXPECT_EQ(capped.error_message().substr(capped.error_message().size() - 3), "...");
+  const std::string body = capped.error_message().substr(0, capped.error_message().size() - 3);
+  EXPECT_EQ(body.size() % 2, 0u);
+  EXPECT_EQ(body, long_message.substr(0, body.size()));
+}
+
+TEST(ServiceTest, CancelledToolIsNotAppliedAndMapsToCancelled) {
+  auto manager = SessionManager::Open({});
+  ASSERT_TRUE(manager.ok());
+  auto points = MakeSampleScan({.points = 1000});
+  ASSERT_TRUE(points.ok());
+  auto session = (*manager)->Create("c", std::move(*points));
+  ASSERT_TRUE(session.ok());
+  auto request = MakeToolRequest("erase", {{"scope", "all"}});
+  ASSERT_TRUE(request.ok());
+  Interrupter interrupter;
+  interrupter.Cancel();
+  auto result = service::RunToolRequest(session->get(), *request, "t", &interrupter,
+                                        std::chrono::system_clock::time_point::max());
+  ASSERT_FALSE(result.ok());
+  EXPECT_EQ(service::ToGrpcStatus(result.status()).error_code(), grpc::StatusCode::CANCELLED);
+  EXPECT_EQ((*session)->version(), 0u);
+  // A deadline in the past: DEADLINE_EXCEEDED, nothing applied.
+  Interrupter fresh;
+  result = service::RunToolRequest(session->get(), *request, "t", &fresh,
+                                   std::chrono::system_clock::now() - seconds(1));
+  ASSERT_FALSE(result.ok());
+  EXPECT_EQ(service::ToGrpcStatus(result.status()).error_code(),
+            grpc::StatusCode::DEADLINE_EXCEEDED);
+  EXPECT_EQ((*session)->version(), 0u);
+}
+
+TEST(ServiceTest, UploadDownloadRoundTrip) {
+  TestServer server;
+  SampleScanOptions o;
+  o.points = 30000;
+  o.normals = true;
+  o.seed = 7;
+  auto original = MakeSampleScan(o);
+  ASSERT_TRUE(original.ok());
+  auto bytes = WritePointBuffer(*original, PointFormat::kPly);
+  ASSERT_TRUE(bytes.ok()) << bytes.status();
+  // Small chunks: many data messages.
+  auto session = SessionHandle::UploadBytes(server.channel(), *bytes, "scan.ply", "round", 50000);
+  ASSERT_TRUE(session.ok()) << session.status();
+  auto info = session->Info();
+  ASSERT_TRUE(info.ok());
+  EXPECT_EQ(info->point_count(), original->size());
+  EXPECT_TRUE(info->schema().has_normals());
+  EXPECT_TRUE(info->schema().has_colors());
+  ASSERT_EQ(info->schema().attributes_size(), 1);
+  EXPECT_EQ(info->schema().attributes(0).name(), "label");
+
+  // What the server holds equals what a local reader makes of the same bytes.
+  auto local = ReadPointBuffer(
+      std::span<const std::uint8_t>(reinterpret_cast<const std::uint8_t*>(bytes->data()),
+                                    bytes->size()),
+      "scan.ply");
+  ASSERT_TRUE(local.ok());
+  EXPECT_TRUE(SamePoints(server.State(session->id()).first, *local));
+
+  for (PointFormat format : {PointFormat::kPly, PointFormat::kPcd}) {
+    auto down = session->DownloadBytes(format);
+    ASSERT_TRUE(down.ok()) << down.status();
+    EXPECT_GT(down->size(), 2u << 20);  // several 1 MiB chunks
+    auto back = ReadPointBuffer(
+        std::span<const std::uint8_t>(reinterpret_cast<const std::uint8_t*>(down->data()),
+                                      down->size()),
+        format == PointFormat::kPly ? "back.ply" : "back.pcd");
+    ASSERT_TRUE(back.ok()) << back.status();
+    EXPECT_TRUE(SamePoints(*back, *local, 1e-6f)) << FormatName(format);
+  }
+}
+
+// One editor (Edit stream for erases, unary undo/redo), two watchers from the start.
+TEST(ServiceTest, TwoWatchersFollowOneEditorExactly) {
+  TestServer server;
+  v1::SampleScan sample = Sample(20000, 3);
+  auto session = SessionHandle::Create(server.channel(), "edit", &sample);
+  ASSERT_TRUE(session.ok()) << session.status();
+  session->set_client("editor");
+  WatchStream w1(server.channel(), session->id());
+  WatchStream w2(server.channel(), session->id());
+  ASSERT_TRUE(w1.WaitForVersion(0, kWait));
+  ASSERT_TRUE(w2.WaitForVersion(0, kWait));
+
+  auto stub = server.stub();
+  grpc::ClientContext context;
+  auto stream = stub->Edit(&context);
+  std::mt19937_64 rng(11);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  std::uint64_t version = 0;
+  int erases = 0, undos = 0, redos = 0;
+  for (int step = 0; step < 100; ++step) {
+    const double r = u(rng);
+    if (r < 0.6 || version == 0) {
+      auto [before, v] = server.State(session->id());
+      ASSERT_EQ(v, version);
+      const Brush brush = RandomBrush(before, rng, 0.05, 0.2);
+      const std::size_t expected = CountInBrush(before, brush);
+      v1::ToolRequest request;
+      client::FillToolRequest(session->id(), 1000 + step, "erase", {}, Scope::InBrush(brush),
+                              "editor", &request);
+      ASSERT_TRUE(stream->Write(request));
+      v1::ToolResponse response;
+      ASSERT_TRUE(stream->Read(&response));
+      ASSERT_EQ(response.error_code(), 0) << response.error_message();
+      EXPECT_EQ(response.request_id(), 1000u + step);
+      EXPECT_EQ(response.removed(), expected);
+      if (expected > 0) {
+        EXPECT_EQ(response.version(), version + 1);
+        version = response.version();
+      } else {
+        EXPECT_EQ(response.version(), version);
+      }
+      ++erases;
+    } else if (r < 0.8) {
+      auto result = session->Undo();
+      if (result.ok()) {
+        EXPECT_EQ(result->version, version + 1);
+        version = result->version;
+        ++undos;
+      } else {
+        EXPECT_EQ(result.status().code(), absl::StatusCode::kFailedPrecondition);
+      }
+    } else {
+      auto result = session->Redo();
+      if (result.ok()) {
+        EXPECT_EQ(result->version, version + 1);
+        version = result->version;
+        ++redos;
+      } else {
+        EXPECT_EQ(result.status().code(), absl::StatusCode::kFailedPrecondition);
+      }
+    }
+  }
+  stream->WritesDone();
+  EXPECT_TRUE(stream->Finish().ok());
+  EXPECT_GT(undos, 0);
+  EXPECT_GT(redos, 0);
+  EXPECT_GT(version, 50u);
+
+  auto [state, final_version] = server.State(session->id());
+  ASSERT_EQ(final_version, version);
+  for (WatchStream* w : {&w1, &w2}) {
+    ASSERT_TRUE(w->WaitForVersion(version, kWait)) << w->status();
+    EXPECT_TRUE(w->status().ok()) << w->status();
+    w->WithReplica([&](const client::Replica& replica) {
+      EXPECT_TRUE(replica.Matches(version));
+      EXPECT_TRUE(SamePoints(replica.points(), state));
+      EXPECT_EQ(replica.points().size(), state.size());
+      EXPECT_EQ(replica.snapshots(), 1u);
+      EXPECT_EQ(replica.resyncs(), 0u);
+    });
+    ExpectContiguous(w->delta_versions(), 1, version);
+  }
+}
+
+TEST(ServiceTest, LateJoinerCatchesUpFromASnapshot) {
+  TestServer server;
+  v1::SampleScan sample = Sample(10000, 5);
+  auto session = SessionHandle::Create(server.channel(), "late", &sample);
+  ASSERT_TRUE(session.ok()) << session.status();
+  std::mt19937_64 rng(2);
+  std::uint64_t version = 0;
+  auto erase = [&] {
+    auto [before, v] = server.State(session->id());
+    Brush brush = RandomBrush(before, rng, 0.1, 0.2);
+    auto result = session->Apply("erase", {}, Scope::InBrush(brush));
+    ASSERT_TRUE(result.ok()) << result.status();
+    version = result->version;
+  };
+  for (int i = 0; i < 10; ++i) erase();
+  ASSERT_GT(version, 5u);
+
+  WatchStream late(server.channel(), session->id());
+  ASSERT_TRUE(late.WaitForVersion(version, kWait)) << late.status();
+  const std::uint64_t joined_at = version;
+  for (int i = 0; i < 5; ++i) erase();
+  ASSERT_TRUE(late.WaitForVersion(version, kWait)) << late.status();
+  auto [state, v] = server.State(session->id());
+  late.WithReplica([&](const client::Replica& r) {
+    EXPECT_TRUE(SamePoints(r.points(), state));
+    EXPECT_EQ(r.snapshots(), 1u);
+  });
+  ExpectContiguous(late.delta_versions(), joined_at + 1, version);
+
+  // A viewer that already holds version - 3 gets just the three deltas, no snapshot.
+  auto stub = server.stub();
+  grpc::ClientContext context;
+  v1::WatchRequest request;
+  request.set_session(session->id());
+  request.set_from_version(version - 3);
+  auto reader = stub->Watch(&context, request);
+  for (std::uint64_t expect = version - 2; expect <= version; ++expect) {
+    v1::WatchEvent event;
+    ASSERT_TRUE(reader->Read(&event));
+    ASSERT_TRUE(event.has_delta()) << event.DebugString().substr(0, 200);
+    EXPECT_EQ(event.delta().version(), expect);
+  }
+  context.TryCancel();
+  reader->Finish();
+}
+
+TEST(ServiceTest, StalledWatcherIsResyncedWithBoundedMemory) {
+  service::ServiceOptions options = TestServer::MakeOptions();
+  options.watch_queue_max_bytes = 512u << 10;
+  options.watch_queue_max_deltas = 10000;
+  TestServer server(options);
+  v1::SampleScan sample = Sample(60000, 9);
+  auto session = SessionHandle::Create(server.channel(), "slow", &sample);
+  ASSERT_TRUE(session.ok()) << session.status();
+
+  WatchStream slow(server.channel(), session->id());
+  ASSERT_TRUE(slow.WaitForVersion(0, kWait));
+  slow.Pause();
+
+  // Big erases and their undos: every undo delta carries the restored points' values.
+  auto [initial, v0] = server.State(session->id());
+  Brush brush;
+  brush.shape = BrushShape::kBox;
+  brush.center = Eigen::Vector3d(0.0, 0.0, 0.5);
+  brush.half_extents = Eigen::Vector3d(1.2, 1.2, 0.6);
+  const std::size_t per_erase = CountInBrush(initial, brush);
+  ASSERT_GT(per_erase, 10000u);
+  std::uint64_t version = 0;
+  std::size_t largest_delta = 0;
+  for (int i = 0; i < 60; ++i) {
+    auto erased = session->Apply("erase", {}, Scope::InBrush(brush));
+    ASSERT_TRUE(erased.ok()) << erased.status();
+    ASSERT_EQ(erased->removed, per_erase);
+    auto undone = session->Undo();
+    ASSERT_TRUE(undone.ok()) << undone.status();
+    version = undone->version;
+  }
+  {
+    auto s = server.manager().Get(session->id());
+    ASSERT_TRUE(s.ok());
+    std::vector<std::shared_ptr<const Delta>> recent;
+    (*s)->DeltasSince(version - 2, &recent);
+    for (const auto& d : recent) largest_delta = std::max(largest_delta, wire::DeltaBytes(*d));
+  }
+  // 120 deltas of ~largest_delta bytes were produced while the watcher read nothing.
+  const service::ServiceStats stats = server.service().stats();
+  EXPECT_GT(120 * largest_delta / 2, 4 * (options.watch_queue_max_bytes + largest_delta));
+  EXPECT_LE(stats.watch_queued_peak_bytes, options.watch_queue_max_bytes + largest_delta);
+  EXPECT_GE(stats.resyncs, 1u);
+
+  slow.Resume();
+  ASSERT_TRUE(slow.WaitForVersion(version, kWait)) << slow.status();
+  auto [state, v] = server.State(session->id());
+  slow.WithReplica([&](const client::Replica& r) {
+    EXPECT_GE(r.resyncs(), 1u);
+    EXPECT_GE(r.snapshots(), 2u);
+    EXPECT_TRUE(SamePoints(r.points(), state));
+  });
+  EXPECT_TRUE(slow.status().ok()) << slow.status();
+  // Nothing stays queued once the watcher caught up.
+  EXPECT_EQ(server.service().stats().watch_queued_bytes, 0u);
+}
+
+TEST(ServiceTest, EditStreamAnswersInOrderWithPerRequestErrors) {
+  TestServer server;
+  v1::SampleScan sample = Sample(5000, 1);
+  auto session = SessionHandle::Create(server.channel(), "errs", &sample);
+  ASSERT_TRUE(session.ok());
+  auto stub = server.stub();
+  grpc::ClientContext context;
+  auto stream = stub->Edit(&context);
+  Brush brush;
+  brush.center = Eigen::Vector3d(0, 0, 1);
+  brush.half_extents = Eigen::Vector3d(0.3, 0.3, 0.3);
+  Brush flat = brush;
+  flat.half_extents = Eigen::Vector3d(0.3, 0.0, 0.3);
+  std::vector<v1::ToolRequest> requests(5);
+  client::FillToolRequest(session->id(), 1, "erase", {}, Scope::InBrush(brush), "", &requests[0]);
+  client::FillToolRequest(session->id(), 2, "no-such-tool", {}, Scope::All(), "", &requests[1]);
+  client::FillToolRequest("missing", 3, "erase", {}, Scope::All(), "", &requests[2]);
+  client::FillToolRequest(session->id(), 4, "erase", {}, Scope::InBrush(flat), "", &requests[3]);
+  brush.center = Eigen::Vector3d(0, 0, -1);
+  client::FillToolRequest(session->id(), 5, "erase", {}, Scope::InBrush(brush), "", &requests[4]);
+  // Pipelined: all written before any response is read.
+  for (const auto& r : requests) ASSERT_TRUE(stream->Write(r));
+  stream->WritesDone();
+  std::vector<v1::ToolResponse> responses;
+  v1::ToolResponse response;
+  while (stream->Read(&response)) responses.push_back(response);
+  ASSERT_TRUE(stream->Finish().ok());
+  ASSERT_EQ(responses.size(), 5u);
+  for (std::size_t i = 0; i < 5; ++i) EXPECT_EQ(responses[i].request_id(), i + 1);
+  EXPECT_EQ(responses[0].error_code(), 0);
+  EXPECT_EQ(responses[0].version(), 1u);
+  EXPECT_EQ(responses[1].error_code(), static_cast<int>(grpc::StatusCode::INVALID_ARGUMENT));
+  EXPECT_NE(responses[1].error_message().find("no-such-tool"), std::string::npos);
+  EXPECT_EQ(responses[2].error_code(), static_cast<int>(grpc::StatusCode::NOT_FOUND));
+  EXPECT_EQ(responses[3].error_code(), static_cast<int>(grpc::StatusCode::INVALID_ARGUMENT));
+  EXPECT_NE(responses[3].error_message().find("scope.brush"), std::string::npos);
+  EXPECT_EQ(responses[4].error_code(), 0);
+  EXPECT_EQ(responses[4].version(), 2u);
+}
+
+TEST(ServiceTest, ErrorCodes) {
+  service::ServiceOptions options = TestServer::MakeOptions();
+  options.max_upload_bytes = 100000;
+  TestServer server(options);
+  auto stub = server.stub();
+  v1::SampleScan sample = Sample(2000, 1);
+  auto session = SessionHandle::Create(server.channel(), "codes", &sample);
+  ASSERT_TRUE(session.ok());
+
+  // NOT_FOUND: unknown session.
+  {
+    grpc::ClientContext c;
+    v1::GetSessionRequest r;
+    r.set_session("nope");
+    v1::SessionInfo info;
+    EXPECT_EQ(stub->GetSession(&c, r, &info).error_code(), grpc::StatusCode::NOT_FOUND);
+    auto handle = SessionHandle::Open(server.channel(), "nope");
+    EXPECT_EQ(handle.status().code(), absl::StatusCode::kNotFound);
+  }
+  // INVALID_ARGUMENT naming the field.
+  {
+    grpc::ClientContext c;
+    v1::GetSessionRequest r;
+    v1::SessionInfo info;
+    grpc::Status s = stub->GetSession(&c, r, &info);
+    EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+    EXPECT_NE(s.error_message().find("session"), std::string::npos);
+  }
+  {
+    auto result = session->Apply("erase", {{"bogus", "1"}});
+    EXPECT_EQ(result.status().code(), absl::StatusCode::kInvalidArgument);
+    EXPECT_NE(result.status().message().find("bogus"), std::string::npos);
+  }
+  {
+    grpc::ClientContext c;
+    v1::DownloadRequest r;
+    r.set_session(session->id());
+    auto reader = stub->Download(&c, r);
+    v1::DownloadChunk chunk;
+    EXPECT_FALSE(reader->Read(&chunk));
+    grpc::Status s = reader->Finish();
+    EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+    EXPECT_NE(s.error_message().find("format"), std::string::npos);
+  }
+  {
+    grpc::ClientContext c;
+    v1::SelectRequest r;
+    r.set_session(session->id());
+    v1::SelectResponse resp;
+    grpc::Status s = stub->Select(&c, r, &resp);
+    EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+    EXPECT_NE(s.error_message().find("op"), std::string::npos);
+  }
+  {
+    // Malformed file: INVALID_ARGUMENT from the reader, nothing created.
+    auto bad = SessionHandle::UploadBytes(server.channel(), "ply\nformat nonsense\n", "x.ply", "bad");
+    EXPECT_EQ(bad.status().code(), absl::StatusCode::kInvalidArgument) << bad.status();
+  }
+  // FAILED_PRECONDITION: nothing to undo / redo.
+  EXPECT_EQ(session->Undo().status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_EQ(session->Redo().status().code(), absl::StatusCode::kFailedPrecondition);
+  // RESOURCE_EXHAUSTED: over the upload limit, announced or not.
+  {
+    std::string big(150000, ' ');
+    auto over = SessionHandle::UploadBytes(server.channel(), big, "big.xyz", "big", 10000);
+    EXPECT_EQ(over.status().code(), absl::StatusCode::kResourceExhausted) << over.status();
+    grpc::ClientContext c;
+    v1::UploadResponse resp;
+    auto writer = stub->Upload(&c, &resp);
+    v1::UploadRequest header;
+    header.mutable_header()->set_file_name("big.xyz");  // no total_bytes announced
+    writer->Write(header);
+    v1::UploadRequest part;
+    part.set_data(std::string(60000, ' '));
+    writer->Write(part);
+    writer->Write(part);
+    writer->WritesDone();
+    EXPECT_EQ(writer->Finish().error_code(), grpc::StatusCode::RESOURCE_EXHAUSTED);
+  }
+  // ALREADY_EXISTS from the manager passes through.
+  EXPECT_EQ(SessionHandle::Create(server.channel(), "codes").status().code(),
+            absl::StatusCode::kAlreadyExists);
+  // UNAVAILABLE: an open watch is ended by shutdown, and new calls are refused.
+  WatchStream watch(server.channel(), session->id());
+  ASSERT_TRUE(watch.WaitForVersion(0, kWait));
+  server.service().BeginShutdown();
+  for (int i = 0; i < 600 && !watch.ended(); ++i) std::this_thread::sleep_for(milliseconds(50));
+  ASSERT_TRUE(watch.ended());
+  EXPECT_EQ(watch.status().code(), absl::StatusCode::kUnavailable) << watch.status();
+  EXPECT_EQ(session->Info().status().code(), absl::StatusCode::kUnavailable);
+  EXPECT_EQ(session->Apply("erase", {}, Scope::All()).status().code(),
+            absl::StatusCode::kUnavailable);
+  EXPECT_EQ(SessionHandle::Open(server.channel(), session->id()).status().code(),
+            absl::StatusCode::kUnavailable);
+}
+
+TEST(ServiceTest, CancellingAnEditStreamEndsItCancelled) {
+  TestServer server;
+  v1::SampleScan sample = Sample(50000, 4);
+  auto session = SessionHandle::Create(server.channel(), "cancel", &sample);
+  ASSERT_TRUE(session.ok());
+  auto stub = server.stub();
+  grpc::ClientContext context;
+  auto stream = stub->Edit(&context);
+  for (int i = 0; i < 8; ++i) {
+    v1::ToolRequest r;
+    client::FillToolRequest(session->id(), i, "normals", {{"k", "16"}}, Scope::All(), "", &r);
+    stream->Write(r);
+  }
+  context.TryCancel();
+  v1::ToolResponse response;
+  while (stream->Read(&response)) {
+  }
+  EXPECT_EQ(stream->Finish().error_code(), grpc::StatusCode::CANCELLED);
+  // The session stays usable (this call queues behind whatever the stream left on the
+  // session's strand), and the runs still queued at the cancel were dropped.
+  auto result = session->Apply("erase", {}, Scope::All());
+  ASSERT_TRUE(result.ok()) << result.status();
+  EXPECT_EQ(result->points, 0u);
+  EXPECT_LT(result->version, 9u);
+}
+
+TEST(ServiceTest, SelectionScopedErase) {
+  TestServer server;
+  v1::SampleScan sample = Sample(8000, 6);
+  auto session = SessionHandle::Create(server.channel(), "sel", &sample);
+  ASSERT_TRUE(session.ok());
+  session->set_client("alice");
+  Brush a;
+  a.center = Eigen::Vector3d(0, 0, 1);
+  a.half_extents = Eigen::Vector3d(0.4, 0.4, 0.4);
+  Brush b = a;
+  b.center = Eigen::Vector3d(0, 0, -1);
+  auto [state, v] = server.State(session->id());
+  const std::size_t in_a = CountInBrush(state, a), in_b = CountInBrush(state, b);
+  ASSERT_GT(in_a, 0u);
+  auto n = session->Select(client::SelectAction::kAdd, a);
+  ASSERT_TRUE(n.ok()) << n.status();
+  EXPECT_EQ(*n, in_a);
+  n = session->Select(client::SelectAction::kAdd, b);
+  ASSERT_TRUE(n.ok());
+  EXPECT_EQ(*n, in_a + in_b);
+  n = session->Select(client::SelectAction::kSubtract, b);
+  ASSERT_TRUE(n.ok());
+  EXPECT_EQ(*n, in_a);
+  // Another client's selection is separate (empty): nothing erased for bob.
+  SessionHandle bob = *session;
+  bob.set_client("bob");
+  auto erased = bob.Apply("erase", {}, Scope::Selected());
+  ASSERT_TRUE(erased.ok()) << erased.status();
+  EXPECT_EQ(erased->removed, 0u);
+  erased = session->Apply("erase", {}, Scope::Selected());
+  ASSERT_TRUE(erased.ok()) << erased.status();
+  EXPECT_EQ(erased->removed, in_a);
+  EXPECT_EQ(erased->points, state.size() - in_a);
+}
+
+TEST(ServiceTest, ListAndDeleteSessions) {
+  TestServer server;
+  auto a = SessionHandle::Create(server.channel(), "a");
+  auto b = SessionHandle::Create(server.channel(), "b");
+  ASSERT_TRUE(a.ok() && b.ok());
+  auto stub = server.stub();
+  {
+    grpc::ClientContext c;
+    v1::ListSessionsResponse list;
+    ASSERT_TRUE(stub->ListSessions(&c, {}, &list).ok());
+    ASSERT_EQ(list.sessions_size(), 2);
+    EXPECT_EQ(list.sessions(0).name(), "a");
+    EXPECT_EQ(list.sessions(1).name(), "b");
+  }
+  ASSERT_TRUE(a->Delete().ok());
+  EXPECT_EQ(a->Delete().code(), absl::StatusCode::kNotFound);
+  {
+    grpc::ClientContext c;
+    v1::ListSessionsResponse list;
+    ASSERT_TRUE(stub->ListSessions(&c, {}, &list).ok());
+    ASSERT_EQ(list.sessions_size(), 1);
+    EXPECT_EQ(list.sessions(0).id(), b->id());
+  }
+  {
+    grpc::ClientContext c;
+    v1::ListToolsResponse tools;
+    ASSERT_TRUE(stub->ListTools(&c, {}, &tools).ok());
+    bool has_erase = false;
+    for (const auto& t : tools.tools()) has_erase = has_erase || t.name() == "erase";
+    EXPECT_TRUE(has_erase);
+  }
+}
+
+}  // namespace
+}  // namespace scanclean
