@@ -44,6 +44,13 @@ function(scanclean_library name)
   target_link_libraries(${name} PUBLIC ${ARG_PUBLIC} PRIVATE ${ARG_PRIVATE})
 endfunction()
 
+if(SCANCLEAN_BUILD_FUZZ)
+  # libFuzzer build (scripts/fuzz.sh, clang): instrument every library for coverage and the
+  # sanitizers; the fuzz targets add the libFuzzer main at link time.
+  add_compile_options(-fsanitize=fuzzer-no-link,address,undefined -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+
 add_subdirectory(server/core)
 add_subdirectory(server/tools)
 add_subdirectory(server/session)
@@ -72,4 +79,7 @@ if(SCANCLEAN_BUILD_TESTS)
     gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
   endfunction()
   add_subdirectory(tests)
+endif()
+if(SCANCLEAN_BUILD_FUZZ AND NOT SCANCLEAN_BUILD_TESTS)
+  add_subdirectory(tests/fuzz)
 endif()

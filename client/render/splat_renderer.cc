@@ -296,6 +296,9 @@ absl::StatusOr<Image> RenderPoints(const PointSet& set, const RenderOptions& o,
   // --- Splat radius from the projected spacing --------------------------------------------
   const double max_radius = std::max(1.0, std::min(o.width, o.height) / 20.0);
   double estimated_radius = 0.75;
+  // Per point: the radius its own screen cell's occupancy suggests (sparser regions get
+  // larger discs), within [0.5, 2.5] times the global estimate.
+  std::vector<float> local_radius;
   {
     std::size_t on_screen = 0;
     for (const Projected& p : projected) {
@@ -331,6 +334,17 @@ absl::StatusOr<Image> RenderPoints(const PointSet& set, const RenderOptions& o,
         if (per_cell >= 4.0 || g >= 64) {
           // Discs of one spacing close the gaps of irregular (random) sampling as well.
           estimated_radius = g * std::sqrt(2.0 / per_cell);
+          local_radius.resize(projected.size());
+          for (std::size_t i = 0; i < projected.size(); ++i) {
+            const Projected& p = projected[i];
+            double r = estimated_radius;
+            if (p.x >= 0 && p.y >= 0 && p.x < o.width && p.y < o.height) {
+              const std::uint32_t c =
+                  counts[static_cast<std::size_t>(p.y / g) * gw + static_cast<std::size_t>(p.x / g)];
+              r = std::clamp(g * std::sqrt(2.0 / c), 0.5 * estimated_radius, 2.5 * estimated_radius);
+            }
+            local_radius[i] = static_cast<float>(r);
+          }
           break;
         }
       }
@@ -450,8 +464,9 @@ absl::StatusOr<Image> RenderPoints(const PointSet& set, const RenderOptions& o,
                              -std::numeric_limits<float>::infinity());
   std::size_t drawn = 0;
   double radius_sum = 0.0;
-  for (const Projected& p : projected) {
-    double r = estimated_radius;
+  for (std::size_t i = 0; i < projected.size(); ++i) {
+    const Projected& p = projected[i];
+    double r = local_radius.empty() ? estimated_radius : local_radius[i];
     if (o.point_size_px > 0.0) {
       r = o.point_size_px;
     } else if (use_radii && radii[p.slot] > 0.0f) {

@@ -343,6 +343,11 @@ absl::StatusOr<PointBatch> UnpackChunk(const v1::PointChunk& chunk, const ChunkL
     return s;
   }
   if (auto s = optional(chunk.radii(), layout.radii, "radii", &batch.radii); !s.ok()) return s;
+  // An empty batch may leave out its (empty) attribute arrays.
+  if (n == 0 && chunk.attributes_size() == 0) {
+    batch.attributes.resize(layout.attributes);
+    return batch;
+  }
   if (static_cast<std::size_t>(chunk.attributes_size()) != layout.attributes) {
     return FieldError(field, absl::StrCat("holds ", chunk.attributes_size(),
                                           " attribute arrays, the schema has ",

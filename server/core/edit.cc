@@ -192,7 +192,6 @@ absl::Status ApplyDelta(const Delta& delta, PointSet* set) {
     }
     SetPoint(delta.changed_after, i, slot, set);
   }
-  set->Reserve(set->slot_count() + delta.added.size());
   for (std::size_t i = 0; i < delta.added.size(); ++i) {
     const Slot slot = set->Restore(delta.added.ids[i], delta.added.positions[i]);
     if (slot == kNoSlot) {

@@ -100,12 +100,13 @@ void HashGrid::ForEachInBox(const PointSet& set, const Eigen::AlignedBox3f& box,
 
 // A cell edge for a session grid: `kCellSizeFactor` times the median nearest-neighbour distance
 // of up to `samples` evenly strided live points, so that a cell of a scanned surface holds a
-// few tens of points (about kCellSizeFactor^2 ~ 25 on a flat, evenly sampled patch).
+// few tens of points (kCellSizeFactor^2 = 36 on a flat, regular grid; about 20 on irregular
+// scans, whose median nearest-neighbour distance is below their mean spacing).
 // Zero distances (duplicate positions) are skipped: each sample uses its nearest neighbour at
 // a positive distance, and samples without one are ignored. Returns 1 for sets with fewer than
 // two distinct finite positions. Never smaller than the extent of the set / 2^20 (the range of
 // the packed cell coordinates).
-inline constexpr float kCellSizeFactor = 5.0f;
+inline constexpr float kCellSizeFactor = 6.0f;
 float EstimateCellSize(const PointSet& set, int samples = 2048);
 
 }  // namespace scanclean

@@ -12,9 +12,8 @@
 namespace scanclean {
 namespace {
 
-// Leaf size of the tree: a little above nanoflann's default, which suits k = 8..32 queries
-// over contiguous (tree-ordered) leaves.
-constexpr std::size_t kLeafSize = 12;
+// Leaf size of the tree (nanoflann's default; 12 measured no faster for k = 16).
+constexpr std::size_t kLeafSize = 10;
 
 // nanoflann's view of a contiguous array of positions.
 struct Dataset {
@@ -204,8 +203,17 @@ void KdIndex::Knn(const Eigen::Vector3f& query, int k, std::vector<Neighbor>* ou
   impl_->tree->findNeighbors(result, query.data(), nanoflann::SearchParams());
   out->resize(result.size());
   for (Neighbor& n : *out) n.slot = impl_->IdOf(n.slot);
-  // Equal distances come out in tree order; make them canonical.
-  std::sort(out->begin(), out->end(), ByDistanceThenSlot);
+  // Sorted by distance already; equal distances come out in tree order: order them by slot
+  // (insertion sort, linear on sorted input).
+  for (std::size_t i = 1; i < out->size(); ++i) {
+    const Neighbor n = (*out)[i];
+    std::size_t j = i;
+    while (j > 0 && ByDistanceThenSlot(n, (*out)[j - 1])) {
+      (*out)[j] = (*out)[j - 1];
+      --j;
+    }
+    (*out)[j] = n;
+  }
 }
 
 void KdIndex::Radius(const Eigen::Vector3f& query, float radius, std::vector<Neighbor>* out) const {

@@ -88,6 +88,7 @@ void PointSet::Reserve(std::size_t slots) {
 }
 
 Slot PointSet::AppendSlot(PointId id, const Eigen::Vector3f& position) {
+  if (ids_.size() >= kErasedBit) return kNoSlot;  // 2^31 slots: compact first.
   const Slot slot = static_cast<Slot>(ids_.size());
   positions_.push_back(position);
   ids_.push_back(id);
@@ -113,6 +114,20 @@ Slot PointSet::Add(const Eigen::Vector3f& position) {
 Slot PointSet::Restore(PointId id, const Eigen::Vector3f& position) {
   if (id == kInvalidPointId || Contains(id)) return kNoSlot;
   if (id >= next_id_) next_id_ = id + 1;
+  if (id < slot_of_id_.size() && slot_of_id_[id] != kNoSlot) {
+    const Slot old = slot_of_id_[id] & ~kErasedBit;
+    if (old < ids_.size() && ids_[old] == kInvalidPointId) {
+      ids_[old] = id;
+      positions_[old] = position;
+      if (has_normals_) normals_[old] = Eigen::Vector3f::Zero();
+      if (has_colors_) colors_[old] = Rgba{};
+      if (has_radii_) radii_[old] = 0.0f;
+      for (auto& column : attribute_values_) column[old] = 0.0;
+      slot_of_id_[id] = old;
+      ++live_count_;
+      return old;
+    }
+  }
   return AppendSlot(id, position);
 }
 
@@ -120,7 +135,7 @@ bool PointSet::Erase(PointId id) {
   const Slot slot = SlotOf(id);
   if (slot == kNoSlot) return false;
   ids_[slot] = kInvalidPointId;
-  slot_of_id_[id] = kNoSlot;
+  slot_of_id_[id] = slot | kErasedBit;
   --live_count_;
   return true;
 }
@@ -148,6 +163,9 @@ void PointSet::Compact(std::vector<Slot>* old_slot_of_new) {
   CompactColumn(radii_, map);
   for (auto& column : attribute_values_) CompactColumn(column, map);
   CompactColumn(ids_, map);
+  for (Slot& entry : slot_of_id_) {
+    if (entry & kErasedBit) entry = kNoSlot;  // old slots of erased ids are gone
+  }
   for (Slot s = 0; s < ids_.size(); ++s) slot_of_id_[ids_[s]] = s;
   if (old_slot_of_new != nullptr) *old_slot_of_new = std::move(map);
 }

@@ -78,7 +78,9 @@ class PointSet {
   PointId id(Slot slot) const { return ids_[slot]; }
   // Current slot of `id`, or kNoSlot if the id is unknown or erased.
   Slot SlotOf(PointId id) const {
-    return id < slot_of_id_.size() ? slot_of_id_[id] : kNoSlot;
+    if (id >= slot_of_id_.size()) return kNoSlot;
+    const Slot s = slot_of_id_[id];
+    return (s & kErasedBit) ? kNoSlot : s;
   }
   bool Contains(PointId id) const { return SlotOf(id) != kNoSlot; }
   // The id the next `Add` will use; all ids ever issued are below it.
@@ -104,8 +106,11 @@ class PointSet {
   // Appends a point with a fresh id at local `position`; other columns get defaults.
   // Returns the new slot.
   Slot Add(const Eigen::Vector3f& position);
-  // Appends a point under a given id that is not live (undo of an erase, replica deltas).
-  // Ids at or above next_id() advance next_id(). Returns kNoSlot if `id` is live or invalid.
+  // Brings back a point under a given id that is not live (undo of an erase, replica deltas).
+  // If the id's old slot is still a tombstone (no compaction since the erase) the point goes
+  // back into it, so erase/undo cycles leave no tombstones behind; otherwise it is appended.
+  // Other columns get defaults. Ids at or above next_id() advance next_id(). Returns kNoSlot
+  // if `id` is live or invalid.
   Slot Restore(PointId id, const Eigen::Vector3f& position);
   // Tombstones the point; returns false if the id is not live.
   bool Erase(PointId id);
@@ -125,6 +130,9 @@ class PointSet {
   std::size_t MemoryBytes() const;
 
  private:
+  // slot_of_id_ entries of erased ids keep their old slot with this bit set, until Compact.
+  static constexpr Slot kErasedBit = Slot{1} << 31;
+
   Slot AppendSlot(PointId id, const Eigen::Vector3f& position);
 
   Eigen::Vector3d origin_;

@@ -237,7 +237,7 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadRequest> {
  public:
   UploadReactor(ServiceCore* core, grpc::CallbackServerContext* context,
                 v1::UploadResponse* response)
-      : core_(core), response_(response), start_(Clock::now()) {
+      : core_(core), context_(context), response_(response), start_(Clock::now()) {
     if (grpc::Status s = core_->CheckAccepting(); !s.ok()) {
       FinishOnce(s);
       return;
@@ -247,8 +247,18 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadRequest> {
 
   void OnReadDone(bool ok) override {
     if (!ok) {
+      if (context_->IsCancelled()) {
+        FinishOnce(grpc::Status(grpc::StatusCode::CANCELLED, "upload cancelled"));
+        return;
+      }
       if (!have_header_) {
         FinishOnce(InvalidArgument("header", "the stream ended before the header message"));
+        return;
+      }
+      if (header_.total_bytes() != 0 && bytes_.size() != header_.total_bytes()) {
+        FinishOnce(InvalidArgument(
+            "header.total_bytes", absl::StrCat("announced ", header_.total_bytes(),
+                                               " bytes, received ", bytes_.size())));
         return;
       }
       core_->edit_pool.Post([this] { Parse(); });
@@ -324,6 +334,10 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadRequest> {
       FinishOnce(ToGrpcStatus(points.status()));
       return;
     }
+    if (interrupter_.cancelled()) {
+      FinishOnce(grpc::Status(grpc::StatusCode::CANCELLED, "upload cancelled"));
+      return;
+    }
     const std::string name =
         header_.name().empty() ? NewSessionName(Stem(file_name)) : header_.name();
     const std::size_t count = points->size();
@@ -348,6 +362,7 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadRequest> {
   }
 
   ServiceCore* core_;
+  grpc::CallbackServerContext* context_;
   v1::UploadResponse* response_;
   Clock::time_point start_;
   v1::UploadRequest request_;

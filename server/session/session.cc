@@ -40,8 +40,8 @@ Eigen::AlignedBox3d ToWorld(const Eigen::AlignedBox3f& local, const Eigen::Vecto
   return Eigen::AlignedBox3d(origin + local.min().cast<double>(), origin + local.max().cast<double>());
 }
 
-float CellSizeFor(const PointSet& points) {
-  const float cell = points.empty() ? 1.0f : EstimateCellSize(points);
+float CellSizeFor(const PointSet& points, float factor) {
+  const float cell = points.empty() ? 1.0f : EstimateCellSize(points) * factor;
   return std::isfinite(cell) && cell > 0.0f ? cell : 1.0f;
 }
 
@@ -56,7 +56,7 @@ class Session::Impl {
         options_(options),
         store_(store),
         points_(std::move(points)),
-        grid_(CellSizeFor(points_)),
+        grid_(CellSizeFor(points_, options.grid_cell_factor)),
         version_(version) {
     grid_.Build(points_);
     local_bounds_ = points_.LocalBounds();
@@ -183,7 +183,6 @@ void Session::Impl::UpdateGridAndPoints(const Delta& delta) {
   std::vector<Slot> removed_slots;
   removed_slots.reserve(delta.removed.size());
   for (PointId id : delta.removed.ids) removed_slots.push_back(points_.SlotOf(id));
-  const Slot first_new = static_cast<Slot>(points_.slot_count());
   // Grow the columns geometrically: ApplyDelta reserves exactly what it needs, which would
   // reallocate every column on each edit that adds points.
   const std::size_t needed = points_.slot_count() + delta.added.size();
@@ -211,7 +210,8 @@ void Session::Impl::UpdateGridAndPoints(const Delta& delta) {
     }
   }
   for (std::size_t i = 0; i < delta.added.size(); ++i) {
-    grid_.Insert(first_new + static_cast<Slot>(i), delta.added.positions[i]);
+    // Restored points may return to their old (tombstoned) slot: ask the set.
+    grid_.Insert(points_.SlotOf(delta.added.ids[i]), delta.added.positions[i]);
     local_bounds_.extend(delta.added.positions[i]);
   }
   if (points_.empty()) local_bounds_.setEmpty();

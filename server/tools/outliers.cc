@@ -6,9 +6,13 @@
 #include <cmath>
 #include <limits>
 #include <numeric>
+#include <utility>
+
+#include <Eigen/Geometry>
 
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
+#include <tbb/parallel_sort.h>
 #include <tbb/task_arena.h>
 
 #include "absl/strings/str_cat.h"
@@ -132,6 +136,50 @@ void RobustLocationScale(std::vector<double> values, double* median, double* sig
   }
   *median = med;
   *sigma = s;
+}
+
+// Spreads the low 21 bits of `v` to every third bit.
+inline std::uint64_t SpreadBits(std::uint64_t v) {
+  v &= 0x1fffffULL;
+  v = (v | v << 32) & 0x1f00000000ffffULL;
+  v = (v | v << 16) & 0x1f0000ff0000ffULL;
+  v = (v | v << 8) & 0x100f00f00f00f00fULL;
+  v = (v | v << 4) & 0x10c30c30c30c30c3ULL;
+  v = (v | v << 2) & 0x1249249249249249ULL;
+  return v;
+}
+
+// The rows in Morton (Z-curve) order of their positions, so that consecutive points share
+// most neighbours and their positions and graph rows stay in cache. Only changes the order
+// of work, never a result.
+std::vector<std::uint32_t> SpatialOrder(std::span<const Eigen::Vector3f> positions,
+                                        std::span<const Slot> slots) {
+  Eigen::AlignedBox3f box;
+  for (Slot s : slots) {
+    if (positions[s].allFinite()) box.extend(positions[s]);
+  }
+  std::vector<std::pair<std::uint64_t, std::uint32_t>> keyed(slots.size());
+  const Eigen::Vector3f lo = box.isEmpty() ? Eigen::Vector3f::Zero() : box.min();
+  const float extent = box.isEmpty() ? 0.0f : box.sizes().maxCoeff();
+  const float scale = extent > 0.0f ? 2097151.0f / extent : 0.0f;
+  tbb::parallel_for(tbb::blocked_range<std::size_t>(0, slots.size(), 1 << 14),
+                    [&](const tbb::blocked_range<std::size_t>& range) {
+                      for (std::size_t i = range.begin(); i != range.end(); ++i) {
+                        const Eigen::Vector3f& p = positions[slots[i]];
+                        std::uint64_t code = ~0ULL;
+                        if (p.allFinite()) {
+                          const Eigen::Vector3f q = ((p - lo) * scale).cwiseMax(0.0f);
+                          code = SpreadBits(static_cast<std::uint64_t>(q.x())) |
+                                 SpreadBits(static_cast<std::uint64_t>(q.y())) << 1 |
+                                 SpreadBits(static_cast<std::uint64_t>(q.z())) << 2;
+                        }
+                        keyed[i] = {code, static_cast<std::uint32_t>(i)};
+                      }
+                    });
+  tbb::parallel_sort(keyed.begin(), keyed.end());
+  std::vector<std::uint32_t> order(slots.size());
+  for (std::size_t i = 0; i < keyed.size(); ++i) order[i] = keyed[i].second;
+  return order;
 }
 
 }  // namespace
@@ -285,6 +333,7 @@ absl::StatusOr<OutlierScores> ClassifyOutliers(const PointView& view,
       return std::binary_search(begin, begin + count, slot);
     };
 
+    const std::vector<std::uint32_t> order = SpatialOrder(positions, scores.slots);
     tbb::parallel_for(
         tbb::blocked_range<std::size_t>(0, n, kBlock),
         [&](const tbb::blocked_range<std::size_t>& range) {
@@ -296,7 +345,8 @@ absl::StatusOr<OutlierScores> ClassifyOutliers(const PointView& view,
           MiniballSolver solver;
           std::vector<Eigen::Vector3d> local;
           local.reserve(k);
-          for (std::size_t i = range.begin(); i != range.end(); ++i) {
+          for (std::size_t o = range.begin(); o != range.end(); ++o) {
+            const std::size_t i = order[o];
             const Slot slot = scores.slots[i];
             const Eigen::Vector3f& pf = positions[slot];
             if (!pf.allFinite()) {

@@ -14,6 +14,7 @@
 #include "server/core/status_util.h"
 #include "server/tools/eraser.h"
 #include "server/tools/normals_tool.h"
+#include "server/tools/outliers.h"
 #include "server/tools/radii_tool.h"
 
 namespace scanclean {
@@ -132,6 +133,55 @@ absl::StatusOr<RadiiToolOptions> ParseRadiiOptions(const ToolParams& params) {
   return options;
 }
 
+absl::Status ParseDouble(const std::string& tool, const ToolParams& params,
+                         const std::string& key, std::string_view accepted, double* out) {
+  auto it = params.find(key);
+  if (it == params.end()) return absl::OkStatus();
+  double value = 0;
+  if (!absl::SimpleAtod(it->second, &value) || !std::isfinite(value)) {
+    return BadValue(tool, key, it->second, accepted);
+  }
+  *out = value;
+  return absl::OkStatus();
+}
+
+absl::StatusOr<OutlierOptions> ParseOutlierOptions(const ToolParams& params) {
+  const std::string tool = "outliers";
+  OutlierOptions options;
+  if (auto s = ParseInt(tool, params, "k", OutlierOptions::kMinK, OutlierOptions::kMaxK,
+                        &options.k);
+      !s.ok()) {
+    return s;
+  }
+  if (auto s = ParseInt(tool, params, "skip", 0, OutlierOptions::kMaxSkip, &options.skip);
+      !s.ok()) {
+    return s;
+  }
+  OutlierCombination& c = options.combination;
+  for (auto [key, field] : {std::pair<const char*, double*>{"w_plane", &c.w_plane},
+                            {"w_miniball", &c.w_miniball},
+                            {"w_reciprocity", &c.w_reciprocity},
+                            {"w_statistical", &c.w_statistical}}) {
+    if (auto s = ParseDouble(tool, params, key, "a finite number >= 0", field); !s.ok()) return s;
+  }
+  if (auto it = params.find("mode"); it != params.end()) {
+    if (!ParseOutlierCombineMode(it->second, &c.mode)) {
+      return BadValue(tool, "mode", it->second, "linear (paper eq. 6) or max");
+    }
+  }
+  for (auto [key, field] : {std::pair<const char*, std::optional<double>*>{"threshold",
+                                                                           &options.threshold},
+                            {"percent", &options.percent}}) {
+    if (params.count(key) == 0) continue;
+    double value = 0;
+    if (auto s = ParseDouble(tool, params, key, "a finite number", &value); !s.ok()) return s;
+    *field = value;
+  }
+  if (auto s = ParseInt(tool, params, "threads", 0, 1024, &options.threads); !s.ok()) return s;
+  if (auto s = Validate(options); !s.ok()) return Prefixed(tool, s);
+  return options;
+}
+
 std::vector<ParamInfo> ScopeParams() {
   return {
       {kScopeKey, "all", "where the tool applies: all, brush or selection"},
@@ -187,6 +237,29 @@ const std::vector<ToolDef>& Tools() {
           absl::StatusOr<RadiiToolOptions> options = ParseRadiiOptions(params);
           if (!options.ok()) return options.status();
           return RecomputeSplatRadii(view, slots, *options, interrupter);
+        }});
+    defs->push_back(ToolDef{
+        ToolInfo{"outliers",
+                 "removes outliers scored by plane fit, miniball, kNN reciprocity and a "
+                 "spacing statistic (paper 5.3)",
+                 WithScope({
+                     {"k", "16", "neighbours per point, 3..256"},
+                     {"skip", "0", "cluster skip l: ignore the l nearest neighbours, 0..256"},
+                     {"w_plane", "1", "weight of the plane-fit criterion, >= 0"},
+                     {"w_miniball", "0", "weight of the miniball criterion, >= 0"},
+                     {"w_reciprocity", "0", "weight of the reciprocity criterion, >= 0"},
+                     {"w_statistical", "1", "weight of the spacing statistic, >= 0"},
+                     {"mode", "max", "combination: linear (paper eq. 6) or max"},
+                     {"threshold", "0.9", "remove combined scores above this, [0, 1]"},
+                     {"percent", "", "remove exactly this share of the scope, [0, 100]"},
+                     {"threads", "0", "worker threads, 0 = all cores"},
+                 })},
+        [](const ToolParams& params) { return ParseOutlierOptions(params).status(); },
+        [](const ToolParams& params, const PointView& view, std::span<const Slot> slots,
+           const Interrupter* interrupter) -> absl::StatusOr<Edit> {
+          absl::StatusOr<OutlierOptions> options = ParseOutlierOptions(params);
+          if (!options.ok()) return options.status();
+          return RemoveOutliers(view, slots, *options, interrupter);
         }});
     return defs;
   }();

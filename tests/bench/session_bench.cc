@@ -4,16 +4,22 @@
 //  - BM_EraseStroke/<points>/<store>: one eraser stroke (brush scope resolution, tool and
 //    Session::Apply, plus the SQLite journal when store = 1) on a brush holding ~10k points of
 //    a noisy unit sphere with 200k or 2M points. Each stroke is undone outside the timed
-//    region, so every iteration erases from the same full surface.
+//    region, so every iteration erases from the same full surface. Counters: median_ms and
+//    worst_ms (wall), stroke_cpu_ms (thread CPU time of the stroke, mean, including the
+//    amortised tombstone compaction), tool_ms (scope resolution + eraser only).
+#include <time.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <map>
 #include <memory>
 #include <random>
+#include <vector>
 
 #include <benchmark/benchmark.h>
 
@@ -35,6 +41,13 @@ std::size_t ResidentBytes() {
   const int read = std::fscanf(f, "%lu %lu", &size, &resident);
   std::fclose(f);
   return read == 2 ? resident * static_cast<std::size_t>(sysconf(_SC_PAGESIZE)) : 0;
+}
+
+// CPU time of the calling thread (robust against other processes sharing the cores).
+double ThreadCpuSeconds() {
+  timespec ts{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return static_cast<double>(ts.tv_sec) + 1e-9 * static_cast<double>(ts.tv_nsec);
 }
 
 // `n` points on the unit sphere with Gaussian radial noise (sigma 0.002), with normals,
@@ -92,6 +105,9 @@ Fixture* GetFixture(std::size_t n, bool store) {
   fixtures.clear();
   auto fixture = std::make_unique<Fixture>();
   SessionManager::Options options;
+  if (const char* factor = std::getenv("SCANCLEAN_BENCH_CELL_FACTOR")) {
+    options.session.grid_cell_factor = std::strtof(factor, nullptr);
+  }
   if (store) {
     fixture->dir = (std::filesystem::temp_directory_path() /
                     ("scanclean_session_bench_" + std::to_string(getpid())))
@@ -125,8 +141,10 @@ void BM_EraseStroke(benchmark::State& state) {
   std::mt19937_64 rng(99);
   std::normal_distribution<double> gauss(0.0, 1.0);
   std::size_t erased = 0;
+  std::vector<double> stroke_ms;
   double worst_ms = 0.0;
   double tool_seconds = 0.0;
+  double stroke_cpu_seconds = 0.0;
   for (auto _ : state) {
     const Eigen::Vector3d dir = Eigen::Vector3d(gauss(rng), gauss(rng), gauss(rng)).normalized();
     ToolRequest request;
@@ -135,6 +153,7 @@ void BM_EraseStroke(benchmark::State& state) {
     request.scope.brush.shape = BrushShape::kEllipsoid;
     request.scope.brush.center = origin + dir;
     request.scope.brush.half_extents = Eigen::Vector3d::Constant(r);
+    const double cpu_start = ThreadCpuSeconds();
     const auto start = std::chrono::steady_clock::now();
     absl::StatusOr<ApplyResult> result =
         session.ApplyTool("erase", "bench", [&](const SessionView& view) {
@@ -145,12 +164,14 @@ void BM_EraseStroke(benchmark::State& state) {
         });
     const double seconds =
         std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    stroke_cpu_seconds += ThreadCpuSeconds() - cpu_start;
     if (!result.ok()) {
       state.SkipWithError(result.status().ToString().c_str());
       return;
     }
     state.SetIterationTime(seconds);
     worst_ms = std::max(worst_ms, seconds * 1e3);
+    stroke_ms.push_back(seconds * 1e3);
     erased += result->removed;
     if (!session.Undo("bench").ok()) {
       state.SkipWithError("undo failed");
@@ -160,6 +181,12 @@ void BM_EraseStroke(benchmark::State& state) {
   state.counters["points_per_stroke"] =
       static_cast<double>(erased) / static_cast<double>(std::max<std::int64_t>(1, state.iterations()));
   state.counters["worst_ms"] = worst_ms;
+  if (!stroke_ms.empty()) {
+    std::nth_element(stroke_ms.begin(), stroke_ms.begin() + stroke_ms.size() / 2, stroke_ms.end());
+    state.counters["median_ms"] = stroke_ms[stroke_ms.size() / 2];
+  }
+  state.counters["stroke_cpu_ms"] =
+      stroke_cpu_seconds * 1e3 / static_cast<double>(std::max<std::int64_t>(1, state.iterations()));
   state.counters["tool_ms"] =
       tool_seconds * 1e3 / static_cast<double>(std::max<std::int64_t>(1, state.iterations()));
 }

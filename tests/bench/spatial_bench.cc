@@ -86,9 +86,10 @@ void BM_PlainNanoflann(benchmark::State& state) {
   const PointSet& set = Surface(static_cast<int>(state.range(0)));
   const int threads = static_cast<int>(state.range(1));
   const std::size_t n = set.size();
-  std::vector<std::uint32_t> index(n * kK);
-  std::vector<float> dist2(n * kK);
   for (auto _ : state) {
+    // Like the graph, each run produces a fresh n x k table.
+    std::vector<std::uint32_t> index(n * kK);
+    std::vector<float> dist2(n * kK);
     Cloud cloud{set.positions()};
     PlainTree tree(3, cloud, nanoflann::KDTreeSingleIndexAdaptorParams(10));
     tbb::task_arena arena(threads);

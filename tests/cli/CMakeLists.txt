@@ -1,1 +1,12 @@
-# being written
+# Command-line tests: python3 (standard library only) driving the real `scanclean` binary.
+find_package(Python3 COMPONENTS Interpreter REQUIRED)
+
+add_test(NAME cli_generated
+  COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/cli_generated_test.py
+          --scanclean $<TARGET_FILE:scanclean>)
+set_tests_properties(cli_generated PROPERTIES TIMEOUT 600)
+
+add_test(NAME cli_real_scan
+  COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/cli_real_scan_test.py
+          --scanclean $<TARGET_FILE:scanclean> --shared ${PROJECT_SOURCE_DIR}/../shared)
+set_tests_properties(cli_real_scan PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 600)

@@ -145,8 +145,9 @@ class BrushOracle:
         return min(abs(self.radius(p) - 1.0) for p in points)
 
 
-def away_from_ties(shape, center, half, quat, points, margin=2e-4):
-    """Grows the brush slightly until no point lies within `margin` of its boundary."""
+def away_from_ties(shape, center, half, quat, points, margin=2e-5):
+    """Grows the brush slightly until no point lies within `margin` (in units of the brush size)
+    of its boundary; float32 storage moves points by ~1e-6 of that at most."""
     scale = 1.0
     for _ in range(200):
         brush = BrushOracle(shape, center, [h * scale for h in half], quat)

@@ -48,6 +48,28 @@ TEST(PointSetTest, RestoreBringsBackAnErasedIdAndRefusesLiveOnes) {
   EXPECT_EQ(set.next_id(), 11u);
 }
 
+TEST(PointSetTest, RestoreRefillsTheTombstoneUntilCompaction) {
+  PointSet set;
+  set.EnableColors();
+  for (int i = 0; i < 6; ++i) set.Add(Eigen::Vector3f(i, 0, 0));
+  ASSERT_TRUE(set.Erase(2));
+  EXPECT_EQ(set.SlotOf(2), kNoSlot);
+  EXPECT_EQ(set.Restore(2, Eigen::Vector3f(2, 0, 0)), 2u);  // back into its own slot
+  EXPECT_EQ(set.slot_count(), 6u);
+  EXPECT_DOUBLE_EQ(set.tombstone_ratio(), 0.0);
+  EXPECT_EQ(set.colors()[2], Rgba{});  // columns reset to defaults for the caller to fill
+
+  ASSERT_TRUE(set.Erase(1));
+  ASSERT_TRUE(set.Erase(4));
+  set.Compact();  // slot numbers change: old slots of erased ids are forgotten
+  EXPECT_EQ(set.slot_count(), 4u);
+  const Slot s = set.Restore(4, Eigen::Vector3f(4, 0, 0));
+  EXPECT_EQ(s, 4u);  // appended
+  EXPECT_EQ(set.SlotOf(4), 4u);
+  EXPECT_EQ(set.id(3), 5u);
+  EXPECT_EQ(set.SlotOf(1), kNoSlot);
+}
+
 TEST(PointSetTest, CompactKeepsIdsOrderAndEveryColumn) {
   PointSet set(Eigen::Vector3d(1000.0, 2000.0, 0.0));
   set.EnableNormals();

@@ -175,6 +175,11 @@ def main():
             print("FAIL:", what)
 
     with tempfile.TemporaryDirectory() as tmp:
+        # Non-loopback addresses need --insecure (no TLS or auth yet).
+        refused = subprocess.run([args.server, "--listen", "0.0.0.0:0"],
+                                 capture_output=True, timeout=60)
+        check(refused.returncode == 2 and b"--insecure" in refused.stderr,
+              f"non-loopback listen refused (exit {refused.returncode})")
         port_file = os.path.join(tmp, "port")
         server = subprocess.Popen(
             [args.server, "--listen", "127.0.0.1:0", "--port-file", port_file,
@@ -199,6 +204,13 @@ def main():
                                          request_serializer=lambda b: b,
                                          response_deserializer=lambda b: b)
             check(health(b"", timeout=10) == b"\x08\x01", "health check reports SERVING")
+
+            # Reflection lists the service: ServerReflectionRequest{list_services: ""}.
+            reflection = channel.stream_stream(
+                "/grpc.reflection.v1alpha.ServerReflection/ServerReflectionInfo",
+                request_serializer=lambda b: b, response_deserializer=lambda b: b)
+            listing = b"".join(reflection(iter([b"\x3a\x00"]), timeout=10))
+            check(b"scanclean.v1.ScanClean" in listing, "reflection lists scanclean.v1.ScanClean")
 
             # Upload in 256 KiB pieces.
             def upload_parts():

@@ -198,7 +198,7 @@ TEST(ServiceTest, CancelledToolIsNotAppliedAndMapsToCancelled) {
 TEST(ServiceTest, UploadDownloadRoundTrip) {
   TestServer server;
   SampleScanOptions o;
-  o.points = 30000;
+  o.points = 90000;
   o.normals = true;
   o.seed = 7;
   auto original = MakeSampleScan(o);
@@ -521,6 +521,23 @@ TEST(ServiceTest, ErrorCodes) {
     // Malformed file: INVALID_ARGUMENT from the reader, nothing created.
     auto bad = SessionHandle::UploadBytes(server.channel(), "ply\nformat nonsense\n", "x.ply", "bad");
     EXPECT_EQ(bad.status().code(), absl::StatusCode::kInvalidArgument) << bad.status();
+  }
+  {
+    // A stream that ends short of its announced size is not parsed.
+    grpc::ClientContext c;
+    v1::UploadResponse resp;
+    auto writer = stub->Upload(&c, &resp);
+    v1::UploadRequest header;
+    header.mutable_header()->set_file_name("short.xyz");
+    header.mutable_header()->set_total_bytes(1000);
+    writer->Write(header);
+    v1::UploadRequest part;
+    part.set_data("0 0 0\n1 1 1\n");
+    writer->Write(part);
+    writer->WritesDone();
+    grpc::Status s = writer->Finish();
+    EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+    EXPECT_NE(s.error_message().find("header.total_bytes"), std::string::npos);
   }
   // FAILED_PRECONDITION: nothing to undo / redo.
   EXPECT_EQ(session->Undo().status().code(), absl::StatusCode::kFailedPrecondition);

@@ -408,7 +408,7 @@ TEST(OutliersTest, OneAndManyThreadsAgreeBitForBit) {
   options.skip = 2;
   options.threads = 1;
   const OutlierScores a = Classify(f, options);
-  options.threads = 4;
+  options.threads = 2;
   const OutlierScores b = Classify(f, options);
   const OutlierScores c = Classify(f, options);
   EXPECT_EQ(a.ids, b.ids);

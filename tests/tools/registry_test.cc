@@ -12,10 +12,11 @@ using ::testing::HasSubstr;
 
 TEST(RegistryTest, ListsTheToolsWithTheirParameters) {
   const std::vector<ToolInfo>& tools = ListTools();
-  ASSERT_EQ(tools.size(), 3u);
+  ASSERT_EQ(tools.size(), 4u);
   EXPECT_EQ(tools[0].name, "erase");
   EXPECT_EQ(tools[1].name, "normals");
   EXPECT_EQ(tools[2].name, "radii");
+  EXPECT_EQ(tools[3].name, "outliers");
   auto has_param = [](const ToolInfo& info, const std::string& name) {
     for (const ParamInfo& p : info.params) {
       if (p.name == name) return true;
@@ -25,6 +26,8 @@ TEST(RegistryTest, ListsTheToolsWithTheirParameters) {
   EXPECT_TRUE(has_param(tools[1], "k"));
   EXPECT_TRUE(has_param(tools[1], "viewpoint"));
   EXPECT_TRUE(has_param(tools[2], "scale"));
+  EXPECT_TRUE(has_param(tools[3], "skip"));
+  EXPECT_TRUE(has_param(tools[3], "percent"));
   for (const ToolInfo& info : tools) {
     EXPECT_TRUE(has_param(info, "scope")) << info.name;
     EXPECT_TRUE(has_param(info, "brush")) << info.name;
@@ -95,6 +98,12 @@ TEST(RegistryTest, RejectsBadStepsNamingTheCulprit) {
   ExpectInvalid("erase scope=brush", {"brush="});
   ExpectInvalid("erase scope=all brush=box:0,0,0,1,1,1", {"brush", "scope=all"});
   ExpectInvalid("erase brush=box:0,0,0,1,1", {"brush"});
+  ExpectInvalid("outliers w_plane=-1", {"w_plane"});
+  ExpectInvalid("outliers w_plane=0 w_statistical=0", {"weight"});
+  ExpectInvalid("outliers mode=median", {"mode", "linear"});
+  ExpectInvalid("outliers threshold=0.5 percent=3", {"percent"});
+  ExpectInvalid("outliers percent=101", {"percent"});
+  ExpectInvalid("outliers skip=300", {"skip", "[0, 256]"});
 }
 
 TEST(RegistryTest, RunToolRejectsUnparsedRequests) {

@@ -297,6 +297,16 @@ bool Base64Decode(std::string_view text, std::string* bytes) {
   return absl::Base64Unescape(absl::string_view(text.data(), text.size()), bytes);
 }
 
+bool WorldFitsFloat32(const PointSet& set, std::span<const Slot> slots) {
+  if (set.origin().isZero()) return true;  // local positions are float32 already
+  constexpr double kMax = 3.0e38;
+  for (Slot s : slots) {
+    const Eigen::Vector3d w = set.ToWorld(set.positions()[s]);
+    if (!(w.cwiseAbs().maxCoeff() < kMax)) return false;
+  }
+  return true;
+}
+
 std::vector<Slot> LiveSlots(const PointSet& set) {
   std::vector<Slot> slots;
   slots.reserve(set.size());

@@ -282,6 +282,9 @@ inline bool FiniteXyz(double x, double y, double z) {
 std::string Base64Encode(std::string_view bytes);
 bool Base64Decode(std::string_view text, std::string* bytes);
 
+// True when every world coordinate of the given points is finite as a float32.
+bool WorldFitsFloat32(const PointSet& set, std::span<const Slot> slots);
+
 // Slots of the live points of `set`, in slot order.
 std::vector<Slot> LiveSlots(const PointSet& set);
 

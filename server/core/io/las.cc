@@ -471,7 +471,7 @@ absl::StatusOr<std::string> WriteLas(const PointSet& set, const Interrupter* int
   }
   double scale[3] = {0.001, 0.001, 0.001};
   double offset[3];
-  for (int k = 0; k < 3; ++k) offset[k] = std::round(0.5 * (lo[k] + hi[k]));
+  for (int k = 0; k < 3; ++k) offset[k] = std::round(0.5 * lo[k] + 0.5 * hi[k]);
   double meta_scale[3], meta_offset[3];
   if (ParseTriple(meta, "las.scale", meta_scale) && meta_scale[0] > 0 && meta_scale[1] > 0 &&
       meta_scale[2] > 0) {
@@ -484,8 +484,16 @@ absl::StatusOr<std::string> WriteLas(const PointSet& set, const Interrupter* int
       return std::abs((lo[k] - offset[k]) / scale[k]) < kMaxInt &&
              std::abs((hi[k] - offset[k]) / scale[k]) < kMaxInt;
     };
-    if (!fits()) offset[k] = std::round(0.5 * (lo[k] + hi[k]));
-    while (!fits()) scale[k] *= 10.0;
+    if (!fits()) offset[k] = std::round(0.5 * lo[k] + 0.5 * hi[k]);
+    if (!fits()) {
+      // Coarsen the scale to the next power of ten that covers the extent.
+      const double extent = std::max(std::abs(lo[k] - offset[k]), std::abs(hi[k] - offset[k]));
+      scale[k] = std::pow(10.0, std::ceil(std::log10(extent / 2.0e9)));
+    }
+    if (!fits() || !std::isfinite(scale[k]) || scale[k] <= 0.0) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "coordinates from ", lo[k], " to ", hi[k], " cannot be stored as LAS integers"));
+    }
   }
 
   // Variable length records from the source file.

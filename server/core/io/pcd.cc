@@ -542,6 +542,9 @@ absl::StatusOr<std::string> WritePcd(const PointSet& set, bool binary,
     if (it->second == "F4") position_type = ScalarType::kFloat32;
     if (it->second == "F8") position_type = ScalarType::kFloat64;
   }
+  if (position_type == ScalarType::kFloat32 && !WorldFitsFloat32(set, slots)) {
+    position_type = ScalarType::kFloat64;
+  }
   std::string color_field = "rgb";
   char color_letter = 'F';
   if (set.has_colors()) {

@@ -686,6 +686,9 @@ absl::StatusOr<std::string> WritePly(const PointSet& set, bool binary,
     }
   }
   const std::vector<Slot> slots = LiveSlots(set);
+  if (position_type == ScalarType::kFloat32 && !WorldFitsFloat32(set, slots)) {
+    position_type = ScalarType::kFloat64;
+  }
   bool alpha = meta.count("ply.color_alpha") > 0;
   if (set.has_colors() && !alpha) {
     for (Slot s : slots) {

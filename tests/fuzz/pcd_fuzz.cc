@@ -1,0 +1,9 @@
+// libFuzzer target for the PCD reader (and the writer on whatever it accepts).
+#include <cstddef>
+#include <cstdint>
+
+#include "tests/fuzz/fuzz_common.h"
+
+extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {
+  return scanclean::fuzz::RunReadTarget(data, size, scanclean::PointFormat::kPcd, "fuzz.pcd");
+}
