@@ -40,8 +40,9 @@ echo "$imported"
 # 3. Erase the junk with a box brush placed over it.
 run erase demo --brush "$junk_brush"
 
-# 4. Outlier removal joins here once its tool is in the registry, e.g.
-#    run apply demo outliers ...
+# 4. Outlier removal (paper 5.3): plane fit and the spacing statistic over k = 16 neighbours,
+#    looking past clusters of up to 24 points (the skip l); scores above 0.9 go.
+run outliers demo k=16 skip=24
 
 # 5. Normals (oriented away from the sphere's centre region above the plate) and splat radii.
 run normals demo k=16 viewpoint=0,0,6

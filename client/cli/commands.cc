@@ -284,7 +284,7 @@ int RunScanclean(int argc, char** argv) {
   });
   redo_cmd->add_option("session", session, "session id or name")->required();
 
-  // Tools from the registry: `normals`, `radii`, and `apply TOOL` for any of them.
+  // Tools from the registry: `normals`, `radii`, `outliers`, and `apply TOOL` for any of them.
   std::vector<std::string> words;
   std::string tool_name;
   auto run_tool = [&](Context& ctx, const std::string& tool) -> absl::Status {
@@ -298,11 +298,16 @@ int RunScanclean(int argc, char** argv) {
       return Print(ctx, b.ApplyTool(session, *request, progress.interrupter()));
     });
   };
-  for (const char* tool : {"normals", "radii"}) {
+  const std::pair<const char*, const char*> tool_commands[] = {
+      {"normals", "estimate normals (key=value: k=16 viewpoint=x,y,z)"},
+      {"radii", "estimate splat radii (key=value: k=8 scale=1)"},
+      {"outliers",
+       "remove outliers (key=value: k=16 skip=0 w_plane=1 w_miniball=0 w_reciprocity=0 "
+       "w_statistical=1 mode=max threshold=0.9 | percent=P)"},
+  };
+  for (const auto& [tool, help] : tool_commands) {
     const std::string t = tool;
-    CLI::App* sub = command(t, t == "normals" ? "estimate normals (key=value: k=16 viewpoint=x,y,z)"
-                                              : "estimate splat radii (key=value: k=8 scale=1)",
-                            [&, t](Context& ctx) { return run_tool(ctx, t); });
+    CLI::App* sub = command(t, help, [&, t](Context& ctx) { return run_tool(ctx, t); });
     sub->add_option("session", session, "session id or name")->required();
     sub->add_option("params", words, "tool parameters, key=value");
     sub->add_option("--brush", brush, "only inside this brush");

@@ -91,7 +91,9 @@ inline void ExpectSameCloud(const PointSet& a, const PointSet& b, double positio
   ASSERT_EQ(a.attributes().size(), b.attributes().size());
   for (std::size_t k = 0; k < a.attributes().size(); ++k) {
     EXPECT_EQ(a.attributes()[k].name, b.attributes()[k].name);
-    if (compare_attribute_types) EXPECT_EQ(a.attributes()[k].type, b.attributes()[k].type);
+    if (compare_attribute_types) {
+      EXPECT_EQ(a.attributes()[k].type, b.attributes()[k].type);
+    }
   }
   for (Slot s = 0; s < a.size(); ++s) {
     const Eigen::Vector3d wa = a.ToWorld(a.positions()[s]);
@@ -100,8 +102,12 @@ inline void ExpectSameCloud(const PointSet& a, const PointSet& b, double positio
     if (a.has_normals()) {
       ASSERT_EQ(a.normals()[s], b.normals()[s]) << "point " << s;
     }
-    if (a.has_colors()) ASSERT_EQ(a.colors()[s], b.colors()[s]) << "point " << s;
-    if (a.has_radii()) ASSERT_EQ(a.radii()[s], b.radii()[s]) << "point " << s;
+    if (a.has_colors()) {
+      ASSERT_EQ(a.colors()[s], b.colors()[s]) << "point " << s;
+    }
+    if (a.has_radii()) {
+      ASSERT_EQ(a.radii()[s], b.radii()[s]) << "point " << s;
+    }
     for (std::size_t k = 0; k < a.attributes().size(); ++k) {
       ASSERT_EQ(a.attribute(static_cast<int>(k))[s], b.attribute(static_cast<int>(k))[s])
           << a.attributes()[k].name << " of point " << s;
