@@ -21,6 +21,8 @@
 #include "client/cli/local_commands.h"
 #include "client/cli/output.h"
 #include "client/cli/progress.h"
+#include "client/cli/remote_backend.h"
+#include "client/cli/watch_command.h"
 #include "server/core/io/point_file.h"
 #include "server/tools/registry.h"
 
@@ -29,6 +31,7 @@ namespace {
 
 struct GlobalFlags {
   std::string data_dir;
+  std::string server;  // HOST:PORT: remote mode
   bool json = false;
   bool quiet = false;
   int verbose = 0;
@@ -41,12 +44,29 @@ class Context {
 
   const Printer& printer() const { return printer_; }
   absl::StatusOr<Backend*> backend() {
+    if (backend_ == nullptr && !Server().empty()) {
+      std::unique_ptr<RemoteBackend> remote = OpenRemoteBackend(Server());
+      remote_ = remote.get();
+      backend_ = std::move(remote);
+    }
     if (backend_ == nullptr) {
       absl::StatusOr<std::unique_ptr<Backend>> opened = OpenEmbeddedBackend(DataDir());
       if (!opened.ok()) return opened.status();
       backend_ = *std::move(opened);
     }
     return backend_.get();
+  }
+  // The remote backend, or null in embedded mode.
+  RemoteBackend* remote() {
+    if (Server().empty()) return nullptr;
+    if (!backend().ok()) return nullptr;
+    return remote_;
+  }
+  // --server, else $SCANCLEAN_SERVER; empty: embedded mode.
+  std::string Server() const {
+    if (!flags_.server.empty()) return flags_.server;
+    if (const char* env = std::getenv("SCANCLEAN_SERVER"); env != nullptr && *env != '\0') return env;
+    return "";
   }
   std::string DataDir() const {
     if (!flags_.data_dir.empty()) return flags_.data_dir;
@@ -60,6 +80,7 @@ class Context {
   const GlobalFlags& flags_;
   Printer printer_;
   std::unique_ptr<Backend> backend_;
+  RemoteBackend* remote_ = nullptr;
 };
 
 // Splits "key=value" words into parameters.
@@ -177,6 +198,8 @@ int RunScanclean(int argc, char** argv) {
   app.fallthrough();
   app.add_option("--data-dir", flags.data_dir,
                  "where sessions are kept (default: $SCANCLEAN_DATA_DIR, else ./scanclean-data)");
+  app.add_option("--server", flags.server,
+                 "HOST:PORT of a scanclean-server: remote mode (default: $SCANCLEAN_SERVER)");
   app.add_flag("--json", flags.json, "print one JSON object per result on stdout");
   app.add_flag("-q,--quiet", flags.quiet, "print nothing but errors (and --json results)");
   app.add_flag("-v,--verbose", flags.verbose, "more log output on stderr (repeat for more)");
@@ -321,10 +344,34 @@ int RunScanclean(int argc, char** argv) {
   apply_cmd->add_option("--brush", brush, "only inside this brush");
   apply_cmd->add_flag("--selection", use_selection, "only the selected points");
 
-  command("tools", "list the tools and their parameters", [&](Context& ctx) {
+  command("tools", "list the tools and their parameters", [&](Context& ctx) -> absl::Status {
+    if (RemoteBackend* remote = ctx.remote(); remote != nullptr) {
+      absl::StatusOr<std::vector<ToolInfo>> tools = remote->Tools();
+      if (!tools.ok()) return tools.status();
+      ctx.printer().Result(ToolsToJson(*tools), ToolsHuman(*tools));
+      return absl::OkStatus();
+    }
     ctx.printer().Result(ToolsToJson(ListTools()), ToolsHuman(ListTools()));
     return absl::OkStatus();
   });
+
+  WatchArgs watch;
+  std::uint64_t until_version = 0;
+  CLI::Option* until_opt = nullptr;
+  CLI::App* watch_cmd = command("watch", "follow a session on a server, one line per change", [&](Context& ctx) {
+    if (ctx.Server().empty()) {
+      return absl::FailedPreconditionError(
+          "watch needs a server: give --server HOST:PORT or set SCANCLEAN_SERVER");
+    }
+    if (until_opt != nullptr && until_opt->count() > 0) watch.until_version = until_version;
+    return RunWatch(ctx.Server(), watch, ctx.printer());
+  });
+  watch_cmd->add_option("session", watch.session, "session id or name")->required();
+  until_opt = watch_cmd->add_option("--until-version", until_version, "stop once the replica holds this version");
+  watch_cmd->add_option("--from-version", watch.from_version,
+                        "the version already held: deltas after it, no snapshot");
+  watch_cmd->add_option("--out", watch.out, "write the replica to this point file at the end");
+  watch_cmd->add_flag("--ascii", watch.ascii, "ascii PLY/PCD for --out");
 
   // --- Files ------------------------------------------------------------------------------
   CleanArgs clean;

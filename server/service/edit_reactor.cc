@@ -201,7 +201,8 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
       Complete(st, seq, ErrorResponse(request_id, tool.status()));
       return;
     }
-    auto interrupter = std::make_shared<Interrupter>();
+    auto interrupter = std::make_shared<Interrupter>(
+        MakeProgressSink(core, session->id(), request_id, request.tool()));
     {
       std::lock_guard<std::mutex> lock(st->mu);
       st->running.emplace(seq, interrupter);

@@ -60,15 +60,18 @@ std::string Stem(std::string_view file_name) {
 // A unary reactor whose work runs on a worker thread and can be cancelled by the client.
 class CancellableUnary : public grpc::ServerUnaryReactor {
  public:
-  const std::shared_ptr<Interrupter> interrupter = std::make_shared<Interrupter>();
+  explicit CancellableUnary(Interrupter::ProgressSink sink = {})
+      : interrupter(std::make_shared<Interrupter>(std::move(sink))) {}
+  const std::shared_ptr<Interrupter> interrupter;
   void OnCancel() override { interrupter->Cancel(); }
   void OnDone() override { delete this; }
 };
 
 // Runs `fn(interrupter)` -> grpc::Status on `post`'s executor and finishes the call with it.
 template <typename Post, typename Fn>
-grpc::ServerUnaryReactor* RunUnary(ServiceCore* core, Post post, Fn fn) {
-  auto* reactor = new CancellableUnary();
+grpc::ServerUnaryReactor* RunUnary(ServiceCore* core, Post post, Fn fn,
+                                   Interrupter::ProgressSink sink = {}) {
+  auto* reactor = new CancellableUnary(std::move(sink));
   if (grpc::Status s = core->CheckAccepting(); !s.ok()) {
     reactor->Finish(s);
     return reactor;
@@ -204,6 +207,65 @@ void FillToolResponse(const ApplyResult& result, std::uint64_t request_id,
   response->set_added(result.added);
   response->set_point_count(result.points);
   response->set_milliseconds(result.milliseconds);
+}
+
+namespace {
+
+// Thinning state of one request's progress (see MakeProgressSink).
+struct ProgressThrottle {
+  ServiceCore* core = nullptr;
+  std::string session_id;
+  std::uint64_t request_id = 0;
+  std::string tool;
+  std::chrono::steady_clock::duration min_interval{};
+  double min_step = 0.0;
+
+  std::mutex mu;  // only ever try-locked
+  std::string stage;
+  double fraction = -1.0;  // last published fraction of `stage`
+  std::chrono::steady_clock::time_point published{};
+
+  void Report(std::string_view report_stage, double report_fraction) {
+    if (!(report_fraction >= 0.0)) report_fraction = 0.0;  // also NaN
+    report_fraction = std::min(report_fraction, 1.0);
+    std::unique_lock<std::mutex> lock(mu, std::try_to_lock);
+    if (!lock.owns_lock()) return;  // another report is being published: drop this one
+    const auto now = std::chrono::steady_clock::now();
+    const bool new_stage = report_stage != stage;
+    if (!new_stage) {
+      if (report_fraction <= fraction) return;  // late or repeated report
+      const bool done = report_fraction >= 1.0;
+      if (!done && report_fraction - fraction < min_step && now - published < min_interval) {
+        return;
+      }
+    } else {
+      stage.assign(report_stage.data(), report_stage.size());
+    }
+    fraction = report_fraction;
+    published = now;
+    v1::ProgressEvent event;
+    event.set_request_id(request_id);
+    event.set_tool(tool);
+    event.set_stage(stage);
+    event.set_fraction(report_fraction);
+    core->progress_events.fetch_add(1, std::memory_order_relaxed);
+    PublishProgress(core, session_id, event);
+  }
+};
+
+}  // namespace
+
+Interrupter::ProgressSink MakeProgressSink(ServiceCore* core, std::string session_id,
+                                           std::uint64_t request_id, std::string tool) {
+  auto throttle = std::make_shared<ProgressThrottle>();
+  throttle->core = core;
+  throttle->session_id = std::move(session_id);
+  throttle->request_id = request_id;
+  throttle->tool = std::move(tool);
+  throttle->min_interval = std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+      std::chrono::duration<double, std::milli>(std::max(0.0, core->options.progress_min_interval_ms)));
+  throttle->min_step = std::max(0.0, core->options.progress_min_step);
+  return [throttle](std::string_view stage, double fraction) { throttle->Report(stage, fraction); };
 }
 
 absl::StatusOr<ApplyResult> RunToolRequest(Session* session, const ToolRequest& request,
@@ -488,6 +550,7 @@ ServiceStats ScanCleanService::stats() const {
   s.watch_queued_peak_bytes = core_->watch_queued_peak_bytes.load();
   s.resyncs = core_->resyncs.load();
   s.edits = core_->edits.load();
+  s.progress_events = core_->progress_events.load();
   return s;
 }
 
@@ -633,7 +696,8 @@ grpc::ServerUnaryReactor* ScanCleanService::Apply(grpc::CallbackServerContext* c
                      session->id(), tool.tool, client, result->version, result->removed,
                      result->changed, result->added, result->milliseconds);
         return grpc::Status::OK;
-      });
+      },
+      MakeProgressSink(core, (*session)->id(), request->request_id(), request->tool()));
 }
 
 grpc::ServerUnaryReactor* ScanCleanService::ListTools(grpc::CallbackServerContext* context,

@@ -22,6 +22,8 @@ struct ServiceOptions {
   int edit_max_in_flight = 16;                     // requests per Edit stream not yet answered
   int edit_threads = 0;                            // tool workers; 0 = hardware threads
   int io_threads = 2;                              // snapshot / delta packing workers
+  double progress_min_interval_ms = 50.0;          // ProgressEvents per stage at most this often
+  double progress_min_step = 0.05;                 // ... unless the fraction grew this much
 };
 
 // Counters for tests and monitoring.
@@ -31,6 +33,7 @@ struct ServiceStats {
   std::size_t watch_queued_peak_bytes = 0;  // the largest value watch_queued_bytes reached
   std::uint64_t resyncs = 0;                // ResyncEvents sent
   std::uint64_t edits = 0;                  // committed tool edits, undos and redos
+  std::uint64_t progress_events = 0;        // ProgressEvents published (before coalescing)
 };
 
 struct ServiceCore;

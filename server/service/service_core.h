@@ -15,6 +15,7 @@
 
 #include "absl/status/statusor.h"
 #include "scanclean/v1/scanclean.pb.h"
+#include "server/core/interrupter.h"
 #include "server/service/scanclean_service.h"
 #include "server/service/status_map.h"
 #include "server/service/worker_pool.h"
@@ -43,6 +44,8 @@ struct ServiceCore {
 
   std::mutex watchers_mu;
   std::list<std::weak_ptr<WatchState>> watchers;
+
+  std::atomic<std::uint64_t> progress_events{0};  // ProgressEvents handed to watchers
 
   void AddQueuedBytes(std::size_t bytes);
   void SubQueuedBytes(std::size_t bytes);
@@ -75,6 +78,18 @@ absl::StatusOr<ApplyResult> RunToolRequest(Session* session, const ToolRequest& 
                                            std::string_view client,
                                            const Interrupter* interrupter,
                                            std::chrono::system_clock::time_point deadline);
+
+// Progress of one running tool request, for the session's watchers. Reports (from the tool
+// thread or its parallel workers) are clamped to [0, 1], kept non-decreasing per stage and
+// thinned to one per `progress_min_interval` unless the fraction advanced by
+// `progress_min_step`, a stage changed or the stage completed. A report that races another
+// one being published is dropped: the sink never waits for a lock and never for the network.
+// Watchers keep only the latest event (coalesced) and drop it when the next delta arrives.
+Interrupter::ProgressSink MakeProgressSink(ServiceCore* core, std::string session_id,
+                                           std::uint64_t request_id, std::string tool);
+// Hands `event` to every live watcher of `session_id` (never blocks on a stream).
+void PublishProgress(ServiceCore* core, std::string_view session_id,
+                     const v1::ProgressEvent& event);
 
 // Reactors for the streaming calls (each deletes itself in OnDone).
 grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResponse>* NewEditReactor(

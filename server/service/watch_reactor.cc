@@ -4,7 +4,9 @@
 #include <map>
 #include <memory>
 #include <mutex>
+#include <optional>
 #include <string>
+#include <vector>
 
 #include <spdlog/spdlog.h>
 
@@ -32,6 +34,9 @@ class WatchState : public std::enable_shared_from_this<WatchState> {
   void OnDone();
   // Ends the stream with `status` after the write in flight (shutdown).
   void RequestFinish(const grpc::Status& status);
+  // Progress of the tool running on the session: replaces any unsent progress event.
+  void OnProgress(const v1::ProgressEvent& event);
+  const Session& session() const { return *session_; }
 
  private:
   enum class Phase {
@@ -73,6 +78,10 @@ class WatchState : public std::enable_shared_from_this<WatchState> {
   std::uint64_t sent_version_ = 0;  // the version the client holds after what was sent
   bool resync_due_ = false;
   std::string resync_reason_;
+  // The latest unsent progress event. Sent only when no delta is waiting, and dropped when a
+  // delta arrives (the tool that reported it has committed), so progress never delays or
+  // reorders deltas.
+  std::optional<v1::ProgressEvent> progress_;
 
   std::shared_ptr<const PointSet> snapshot_;
   std::uint64_t snapshot_version_ = 0;
@@ -163,6 +172,7 @@ void WatchState::OnDelta(const std::shared_ptr<const Delta>& delta) {
   const std::uint64_t floor = phase_ == Phase::kSnapshot ? snapshot_version_
                               : phase_ == Phase::kLive   ? sent_version_
                                                          : 0;
+  progress_.reset();
   if (delta->version <= floor) return;
   if (pending_.contains(delta->version)) return;
   const std::size_t bytes = wire::DeltaBytes(*delta);
@@ -179,6 +189,13 @@ void WatchState::OnDelta(const std::shared_ptr<const Delta>& delta) {
                                 pending_bytes_, " bytes) unsent"));
     }
   }
+  SchedulePumpLocked();
+}
+
+void WatchState::OnProgress(const v1::ProgressEvent& event) {
+  std::lock_guard<std::mutex> lock(mu_);
+  if (finished_ || finish_requested_ || reactor_ == nullptr) return;
+  progress_ = event;
   SchedulePumpLocked();
 }
 
@@ -313,6 +330,10 @@ void WatchState::Pump() {
       event_.Clear();
       wire::PackDelta(*delta, event_.mutable_delta());
       lock.lock();
+    } else if (progress_.has_value()) {
+      event_.Clear();
+      *event_.mutable_progress() = std::move(*progress_);
+      progress_.reset();
     } else {
       event_ready = false;
     }
@@ -418,6 +439,20 @@ grpc::ServerWriteReactor<v1::WatchEvent>* NewWatchReactor(ServiceCore* core,
   }
   state->Start(reactor, request->from_version());
   return reactor;
+}
+
+void PublishProgress(ServiceCore* core, std::string_view session_id,
+                     const v1::ProgressEvent& event) {
+  std::vector<std::shared_ptr<WatchState>> targets;
+  {
+    std::lock_guard<std::mutex> lock(core->watchers_mu);
+    for (const auto& w : core->watchers) {
+      if (auto s = w.lock(); s != nullptr && s->session().id() == session_id) {
+        targets.push_back(std::move(s));
+      }
+    }
+  }
+  for (const auto& s : targets) s->OnProgress(event);
 }
 
 void FinishAllWatchers(ServiceCore* core, const grpc::Status& status) {

@@ -10,3 +10,9 @@ add_test(NAME cli_real_scan
   COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/cli_real_scan_test.py
           --scanclean $<TARGET_FILE:scanclean> --shared ${PROJECT_SOURCE_DIR}/../shared)
 set_tests_properties(cli_real_scan PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 600)
+
+# Remote mode and `watch` against a real scanclean-server on 127.0.0.1 (a free port).
+add_test(NAME cli_remote
+  COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/cli_remote_test.py
+          --scanclean $<TARGET_FILE:scanclean> --server $<TARGET_FILE:scanclean-server>)
+set_tests_properties(cli_remote PROPERTIES TIMEOUT 900)

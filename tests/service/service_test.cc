@@ -3,6 +3,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstdint>
+#include <map>
 #include <memory>
 #include <random>
 #include <string>
@@ -669,6 +670,137 @@ TEST(ServiceTest, ListAndDeleteSessions) {
     for (const auto& t : tools.tools()) has_erase = has_erase || t.name() == "erase";
     EXPECT_TRUE(has_erase);
   }
+}
+
+// The thinning of tool progress, driven directly: exact binary fractions and an interval long
+// enough that only the step, a stage change and completion let reports through.
+TEST(ProgressSinkTest, ThinsClampsAndKeepsFractionsIncreasingPerStage) {
+  service::ServiceOptions options = TestServer::MakeOptions();
+  options.progress_min_interval_ms = 1e9;
+  options.progress_min_step = 0.25;
+  service::ServiceCore core(nullptr, options);
+  Interrupter interrupter(service::MakeProgressSink(&core, "s-none", 7, "normals"));
+  const auto published = [&] { return core.progress_events.load(); };
+  ReportProgress(&interrupter, "knn", 0.125);  // a new stage: published
+  EXPECT_EQ(published(), 1u);
+  ReportProgress(&interrupter, "knn", 0.25);   // +0.125 < step
+  ReportProgress(&interrupter, "knn", 0.125);  // not increasing
+  EXPECT_EQ(published(), 1u);
+  ReportProgress(&interrupter, "knn", 0.375);  // +0.25
+  EXPECT_EQ(published(), 2u);
+  ReportProgress(&interrupter, "knn", 0.5);
+  ReportProgress(&interrupter, "knn", 0.5);
+  EXPECT_EQ(published(), 2u);
+  ReportProgress(&interrupter, "knn", 0.625);  // +0.25 from 0.375
+  EXPECT_EQ(published(), 3u);
+  ReportProgress(&interrupter, "knn", 1.0);    // completion always goes out
+  EXPECT_EQ(published(), 4u);
+  ReportProgress(&interrupter, "knn", 1.0);    // but only once
+  ReportProgress(&interrupter, "knn", 0.75);
+  EXPECT_EQ(published(), 4u);
+  ReportProgress(&interrupter, "fit", std::nan(""));  // new stage, NaN clamps to 0
+  EXPECT_EQ(published(), 5u);
+  ReportProgress(&interrupter, "fit", -3.0);   // clamps to 0: not increasing
+  EXPECT_EQ(published(), 5u);
+  ReportProgress(&interrupter, "fit", 7.0);    // clamps to 1: completion
+  EXPECT_EQ(published(), 6u);
+  ReportProgress(&interrupter, "fit", 1.5);
+  EXPECT_EQ(published(), 6u);
+}
+
+// A watcher sees the progress of a long normals run between the delta before it and its own
+// delta, and deltas stay contiguous and in order around it.
+TEST(ServiceTest, WatchersSeeProgressOfALongToolBetweenDeltas) {
+  TestServer server;
+  v1::SampleScan sample = Sample(200000, 7);
+  auto session = SessionHandle::Create(server.channel(), "progress", &sample);
+  ASSERT_TRUE(session.ok()) << session.status();
+  WatchStream follower(server.channel(), session->id());
+  ASSERT_TRUE(follower.WaitForVersion(0, kWait)) << follower.status();
+
+  auto stub = server.stub();
+  grpc::ClientContext watch_context;
+  v1::WatchRequest watch_request;
+  watch_request.set_session(session->id());
+  auto reader = stub->Watch(&watch_context, watch_request);
+  v1::WatchEvent event;
+  bool snapshot_done = false;
+  while (!snapshot_done && reader->Read(&event)) snapshot_done = event.has_snapshot_end();
+  ASSERT_TRUE(snapshot_done);
+
+  Brush top;
+  top.center = Eigen::Vector3d(0, 0, 1);
+  top.half_extents = Eigen::Vector3d(0.2, 0.2, 0.2);
+  Brush bottom = top;
+  bottom.center = Eigen::Vector3d(0, 0, -1);
+  grpc::ClientContext edit_context;
+  auto edits = stub->Edit(&edit_context);
+  std::vector<v1::ToolRequest> requests(3);
+  client::FillToolRequest(session->id(), 1, "erase", {}, Scope::InBrush(top), "", &requests[0]);
+  client::FillToolRequest(session->id(), 2, "normals", {}, Scope::All(), "", &requests[1]);
+  client::FillToolRequest(session->id(), 3, "erase", {}, Scope::InBrush(bottom), "",
+                          &requests[2]);
+  for (const auto& r : requests) ASSERT_TRUE(edits->Write(r));  // pipelined
+  edits->WritesDone();
+  v1::ToolResponse response;
+  std::vector<v1::ToolResponse> responses;
+  while (edits->Read(&response)) responses.push_back(response);
+  ASSERT_TRUE(edits->Finish().ok());
+  ASSERT_EQ(responses.size(), 3u);
+  for (std::size_t i = 0; i < 3; ++i) {
+    ASSERT_EQ(responses[i].error_code(), 0) << responses[i].error_message();
+    ASSERT_EQ(responses[i].version(), i + 1);
+  }
+
+  // Events up to the last delta, in arrival order.
+  std::vector<v1::WatchEvent> events;
+  while (reader->Read(&event)) {
+    events.push_back(event);
+    if (event.has_delta() && event.delta().version() == 3) break;
+  }
+  watch_context.TryCancel();
+  reader->Finish();
+
+  std::vector<std::uint64_t> delta_versions;
+  std::size_t progress_seen = 0;
+  std::map<std::string, double> last_fraction;
+  for (const v1::WatchEvent& e : events) {
+    ASSERT_TRUE(e.has_delta() || e.has_progress()) << e.DebugString();
+    if (e.has_delta()) {
+      delta_versions.push_back(e.delta().version());
+      continue;
+    }
+    const v1::ProgressEvent& p = e.progress();
+    // Only the normals run reports, and only after the first erase's delta and before its
+    // own delta.
+    EXPECT_EQ(delta_versions, std::vector<std::uint64_t>{1}) << p.DebugString();
+    EXPECT_EQ(p.request_id(), 2u);
+    EXPECT_EQ(p.tool(), "normals");
+    EXPECT_FALSE(p.stage().empty());
+    EXPECT_GE(p.fraction(), 0.0);
+    EXPECT_LE(p.fraction(), 1.0);
+    auto [it, first] = last_fraction.emplace(p.stage(), p.fraction());
+    if (!first) {
+      EXPECT_GT(p.fraction(), it->second) << p.stage();
+      it->second = p.fraction();
+    }
+    ++progress_seen;
+  }
+  EXPECT_EQ(delta_versions, (std::vector<std::uint64_t>{1, 2, 3}));
+  EXPECT_GE(progress_seen, 1u);
+  EXPECT_GE(server.service().stats().progress_events, progress_seen);
+
+  // A replica following the same stream (progress events in between) ends exact.
+  auto [state, version] = server.State(session->id());
+  ASSERT_EQ(version, 3u);
+  ASSERT_TRUE(follower.WaitForVersion(3, kWait)) << follower.status();
+  EXPECT_TRUE(follower.status().ok()) << follower.status();
+  follower.WithReplica([&](const client::Replica& replica) {
+    EXPECT_TRUE(replica.Matches(3));
+    EXPECT_TRUE(SamePoints(replica.points(), state));
+    EXPECT_TRUE(replica.points().has_normals());
+  });
+  ExpectContiguous(follower.delta_versions(), 1, 3);
 }
 
 }  // namespace

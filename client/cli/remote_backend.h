@@ -1,0 +1,35 @@
+// The remote backend: the same commands over the scanclean.v1 wire API (`--server HOST:PORT`).
+// Results are filled so that the printed JSON has the same keys and meaning as in embedded
+// mode; "ms" is the wall time seen by the command line. Errors are the call's gRPC status
+// (code and message) as an absl::Status.
+#ifndef SCANCLEAN_CLIENT_CLI_REMOTE_BACKEND_H_
+#define SCANCLEAN_CLIENT_CLI_REMOTE_BACKEND_H_
+
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "client/cli/backend.h"
+#include "server/tools/registry.h"
+
+namespace scanclean::cli {
+
+class RemoteBackend : public Backend {
+ public:
+  // The server's tool list (ListTools), in the server's order.
+  virtual absl::StatusOr<std::vector<ToolInfo>> Tools() = 0;
+  // "host:port" this backend talks to.
+  virtual const std::string& target() const = 0;
+};
+
+// Connects lazily: a server that is not there shows up as UNAVAILABLE on the first call.
+std::unique_ptr<RemoteBackend> OpenRemoteBackend(const std::string& target);
+
+// What `import` reports as "format" for a file, from its first bytes (the same words the
+// readers report, e.g. "ply binary_little_endian", "las 1.2 pdf 3"); empty when unknown.
+std::string SniffFormatDetail(const std::string& path);
+
+}  // namespace scanclean::cli
+
+#endif  // SCANCLEAN_CLIENT_CLI_REMOTE_BACKEND_H_

@@ -1,0 +1,561 @@
+// Service benchmarks: a real server in this process on 127.0.0.1, real stubs over TCP, every
+// client on its own connection. Prints one table per measurement and a summary with targets.
+//
+//   stroke latency   an eraser brush of ~10k points sent on one client's Edit stream, timed
+//                    until a second client's Watch stream has received the delta; erase and
+//                    undo alternate so every stroke hits a fresh region of an unchanged scan;
+//                    200k- and 2M-point sessions.
+//   edits/second     pipelined erase strokes (~500 points, disjoint regions) on one session
+//                    with 1, 4 and 16 watchers, until every watcher holds every delta.
+//   upload/download  a binary PLY of ~1.5M points through Upload and Download.
+//
+// Flags: --quick (fewer strokes, smaller sessions), --store (SQLite store in a temporary
+// directory instead of memory only), --strokes N.
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <condition_variable>
+#include <cstdint>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <random>
+#include <span>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include <grpcpp/grpcpp.h>
+#include <spdlog/spdlog.h>
+
+#include "client/lib/replica.h"
+#include "client/lib/session_handle.h"
+#include "server/core/brush.h"
+#include "server/core/io/point_file.h"
+#include "server/core/sample_scan.h"
+#include "server/service/scanclean_service.h"
+#include "server/session/session_manager.h"
+
+namespace scanclean {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+using client::Scope;
+using client::SessionHandle;
+
+double Ms(Clock::duration d) { return std::chrono::duration<double, std::milli>(d).count(); }
+
+[[noreturn]] void Die(const std::string& what) {
+  std::fprintf(stderr, "service_bench: %s\n", what.c_str());
+  std::exit(1);
+}
+
+template <typename T>
+T Check(absl::StatusOr<T> v, const char* what) {
+  if (!v.ok()) Die(std::string(what) + ": " + std::string(v.status().message()));
+  return std::move(*v);
+}
+
+// --- Server ---------------------------------------------------------------------------------
+
+class BenchServer {
+ public:
+  explicit BenchServer(const std::string& data_dir) {
+    SessionManager::Options mo;
+    mo.data_dir = data_dir;
+    manager_ = Check(SessionManager::Open(mo), "open the session manager");
+    service::ServiceOptions so;  // the server's defaults (as scanclean-server)
+    service_ = std::make_unique<service::ScanCleanService>(manager_.get(), so);
+    grpc::ServerBuilder builder;
+    builder.AddListeningPort("127.0.0.1:0", grpc::InsecureServerCredentials(), &port_);
+    builder.SetMaxReceiveMessageSize(16 << 20);
+    builder.SetMaxSendMessageSize(64 << 20);
+    builder.RegisterService(service_.get());
+    server_ = builder.BuildAndStart();
+    if (server_ == nullptr || port_ == 0) Die("cannot start the server");
+  }
+  ~BenchServer() {
+    service_->BeginShutdown();
+    server_->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(5));
+    service_->Stop();
+  }
+
+  // A new TCP connection (channels with equal arguments would otherwise share one).
+  std::shared_ptr<grpc::Channel> Connection() const {
+    grpc::ChannelArguments args;
+    args.SetMaxReceiveMessageSize(64 << 20);
+    args.SetMaxSendMessageSize(64 << 20);
+    args.SetInt(GRPC_ARG_USE_LOCAL_SUBCHANNEL_POOL, 1);
+    auto channel = grpc::CreateCustomChannel("127.0.0.1:" + std::to_string(port_),
+                                             grpc::InsecureChannelCredentials(), args);
+    if (!channel->WaitForConnected(std::chrono::system_clock::now() + std::chrono::seconds(10))) {
+      Die("cannot connect");
+    }
+    return channel;
+  }
+  service::ScanCleanService& service() { return *service_; }
+
+ private:
+  std::unique_ptr<SessionManager> manager_;
+  std::unique_ptr<service::ScanCleanService> service_;
+  std::unique_ptr<grpc::Server> server_;
+  int port_ = 0;
+};
+
+// --- A watching client ------------------------------------------------------------------------
+
+// Reads one Watch stream on its own thread and notes when each delta arrived (the moment its
+// message was read, before the replica applies it). Optionally keeps a Replica current.
+class Watcher {
+ public:
+  Watcher(std::shared_ptr<grpc::Channel> channel, const std::string& session, bool apply)
+      : stub_(v1::ScanClean::NewStub(channel)), apply_(apply) {
+    request_.set_session(session);
+    thread_ = std::thread([this] { Run(); });
+  }
+  ~Watcher() {
+    context_.TryCancel();
+    thread_.join();
+  }
+
+  bool WaitReady(std::chrono::seconds timeout) {
+    std::unique_lock<std::mutex> lock(mu_);
+    return cv_.wait_for(lock, timeout, [&] { return ready_ || ended_; }) && ready_;
+  }
+  // Arrival time of `version`'s delta (waits); false on timeout or end of stream.
+  bool WaitVersion(std::uint64_t version, Clock::time_point* at,
+                   std::chrono::seconds timeout = std::chrono::seconds(60)) {
+    std::unique_lock<std::mutex> lock(mu_);
+    const bool ok = cv_.wait_for(lock, timeout, [&] { return arrivals_.contains(version) || ended_; });
+    auto it = arrivals_.find(version);
+    if (!ok || it == arrivals_.end()) return false;
+    if (at != nullptr) *at = it->second;
+    return true;
+  }
+  // Deltas received so far are exactly base+1 .. base+n, and no resync happened.
+  bool Contiguous(std::uint64_t base, std::uint64_t n) const {
+    std::lock_guard<std::mutex> lock(mu_);
+    if (resyncs_ != 0 || order_.size() != n) return false;
+    for (std::uint64_t i = 0; i < n; ++i) {
+      if (order_[i] != base + 1 + i) return false;
+    }
+    return true;
+  }
+  std::uint64_t progress_events() const {
+    std::lock_guard<std::mutex> lock(mu_);
+    return progress_;
+  }
+  void ResetLog() {
+    std::lock_guard<std::mutex> lock(mu_);
+    order_.clear();
+    arrivals_.clear();
+  }
+
+ private:
+  void Run() {
+    auto reader = stub_->Watch(&context_, request_);
+    v1::WatchEvent event;
+    while (reader->Read(&event)) {
+      const Clock::time_point now = Clock::now();
+      if (apply_) {
+        if (absl::Status s = replica_.Apply(event); !s.ok()) Die("replica: " + std::string(s.message()));
+      }
+      std::lock_guard<std::mutex> lock(mu_);
+      switch (event.event_case()) {
+        case v1::WatchEvent::kSnapshotEnd: ready_ = true; break;
+        case v1::WatchEvent::kDelta:
+          arrivals_[event.delta().version()] = now;
+          order_.push_back(event.delta().version());
+          break;
+        case v1::WatchEvent::kResync: ++resyncs_; break;
+        case v1::WatchEvent::kProgress: ++progress_; break;
+        default: break;
+      }
+      cv_.notify_all();
+    }
+    reader->Finish();
+    std::lock_guard<std::mutex> lock(mu_);
+    ended_ = true;
+    cv_.notify_all();
+  }
+
+  std::unique_ptr<v1::ScanClean::Stub> stub_;
+  v1::WatchRequest request_;
+  grpc::ClientContext context_;
+  const bool apply_;
+  client::Replica replica_;  // touched by the reader thread only
+  mutable std::mutex mu_;
+  std::condition_variable cv_;
+  bool ready_ = false;
+  bool ended_ = false;
+  std::uint64_t resyncs_ = 0;
+  std::uint64_t progress_ = 0;
+  std::map<std::uint64_t, Clock::time_point> arrivals_;
+  std::vector<std::uint64_t> order_;
+  std::thread thread_;
+};
+
+// --- Helpers ---------------------------------------------------------------------------------
+
+v1::SampleScan Sample(std::uint64_t points, std::uint64_t seed) {
+  v1::SampleScan s;
+  s.set_shape(v1::SampleScan::SHAPE_SPHERE);  // unit sphere
+  s.set_points(points);
+  s.set_noise(0.002);
+  s.set_uniform_outliers(0.01);
+  s.set_seed(seed);
+  return s;
+}
+
+// An ellipsoid brush of radius r centred on the unit sphere at direction `d`.
+Brush BallOnSphere(const Eigen::Vector3d& d, double r) {
+  Brush b;
+  b.shape = BrushShape::kEllipsoid;
+  b.center = d.normalized();
+  b.half_extents = Eigen::Vector3d::Constant(r);
+  return b;
+}
+
+// Radius of a ball centred on the unit sphere that holds about `want` of `n` surface points
+// (the cap it cuts has area ~ pi r^2 of the sphere's 4 pi).
+double RadiusFor(double want, double n) { return std::sqrt(4.0 * want / n); }
+
+// `n` directions spread evenly over the sphere (a Fibonacci lattice).
+std::vector<Eigen::Vector3d> SpreadDirections(int n) {
+  std::vector<Eigen::Vector3d> out;
+  const double golden = M_PI * (3.0 - std::sqrt(5.0));
+  for (int i = 0; i < n; ++i) {
+    const double z = 1.0 - 2.0 * (i + 0.5) / n;
+    const double rho = std::sqrt(1.0 - z * z);
+    out.emplace_back(rho * std::cos(golden * i), rho * std::sin(golden * i), z);
+  }
+  return out;
+}
+
+struct Percentiles {
+  double p50 = 0, p90 = 0, p99 = 0, max = 0, mean = 0;
+};
+
+Percentiles Summarise(std::vector<double> v) {
+  Percentiles p;
+  if (v.empty()) return p;
+  std::sort(v.begin(), v.end());
+  auto at = [&](double q) {
+    const std::size_t i = static_cast<std::size_t>(std::ceil(q * v.size())) - 1;
+    return v[std::min(i, v.size() - 1)];
+  };
+  p.p50 = at(0.50);
+  p.p90 = at(0.90);
+  p.p99 = at(0.99);
+  p.max = v.back();
+  double sum = 0;
+  for (double x : v) sum += x;
+  p.mean = sum / v.size();
+  return p;
+}
+
+void PrintRow(const char* what, const Percentiles& p) {
+  std::printf("  %-34s %8.2f %8.2f %8.2f %8.2f %8.2f\n", what, p.p50, p.p90, p.p99, p.max, p.mean);
+}
+
+// --- Stroke latency --------------------------------------------------------------------------
+
+struct StrokeResult {
+  Percentiles erase;        // Edit request written -> the watcher read the delta
+  Percentiles undo;         // Undo call started -> the watcher read the delta
+  Percentiles erase_reply;  // Edit request written -> its response read by the editor
+  Percentiles server_ms;    // the server's own tool + apply + store time
+  double removed_mean = 0;
+};
+
+StrokeResult StrokeLatency(BenchServer& server, std::uint64_t points, int strokes, int warmup) {
+  std::printf("\nstroke latency, %llu-point session: creating...\n",
+              static_cast<unsigned long long>(points));
+  std::fflush(stdout);
+  auto editor_channel = server.Connection();
+  const v1::SampleScan sample = Sample(points, 42);
+  const Clock::time_point t_create = Clock::now();
+  SessionHandle session =
+      Check(SessionHandle::Create(editor_channel, "stroke-" + std::to_string(points), &sample),
+            "create the session");
+  session.set_client("editor");
+  const double create_ms = Ms(Clock::now() - t_create);
+  const Clock::time_point t_snap = Clock::now();
+  Watcher watcher(server.Connection(), session.id(), /*apply=*/true);
+  if (!watcher.WaitReady(std::chrono::seconds(120))) Die("the watcher got no snapshot");
+  std::printf("  created in %.0f ms, watcher snapshot in %.0f ms\n", create_ms,
+              Ms(Clock::now() - t_snap));
+
+  auto stub = v1::ScanClean::NewStub(editor_channel);
+  grpc::ClientContext context;
+  auto stream = stub->Edit(&context);
+  const double r = RadiusFor(10000, points);
+  std::mt19937_64 rng(7);
+  std::normal_distribution<double> gauss;
+  std::vector<double> erase, undo, reply, server_ms;
+  double removed = 0;
+  std::uint64_t version = 0;
+  for (int i = 0; i < warmup + strokes; ++i) {
+    const Brush brush = BallOnSphere(Eigen::Vector3d(gauss(rng), gauss(rng), gauss(rng)), r);
+    v1::ToolRequest request;
+    client::FillToolRequest(session.id(), i + 1, "erase", {}, Scope::InBrush(brush), "editor",
+                            &request);
+    const Clock::time_point t0 = Clock::now();
+    if (!stream->Write(request)) Die("edit stream write");
+    v1::ToolResponse response;
+    if (!stream->Read(&response)) Die("edit stream read");
+    const Clock::time_point t_reply = Clock::now();
+    if (response.error_code() != 0) Die("erase: " + response.error_message());
+    if (response.version() != version + 1) Die("the erase removed nothing");
+    version = response.version();
+    Clock::time_point t_delta;
+    if (!watcher.WaitVersion(version, &t_delta)) Die("the watcher missed a delta");
+    const Clock::time_point t1 = Clock::now();
+    absl::StatusOr<client::ToolResult> undone = session.Undo();
+    if (!undone.ok() || undone->version != version + 1) Die("undo failed");
+    version = undone->version;
+    Clock::time_point t_undo;
+    if (!watcher.WaitVersion(version, &t_undo)) Die("the watcher missed an undo delta");
+    if (i < warmup) continue;
+    erase.push_back(Ms(t_delta - t0));
+    reply.push_back(Ms(t_reply - t0));
+    server_ms.push_back(response.milliseconds());
+    undo.push_back(Ms(t_undo - t1));
+    removed += response.removed();
+  }
+  stream->WritesDone();
+  stream->Finish();
+  session.Delete().IgnoreError();
+  StrokeResult result;
+  result.erase = Summarise(erase);
+  result.undo = Summarise(undo);
+  result.erase_reply = Summarise(reply);
+  result.server_ms = Summarise(server_ms);
+  result.removed_mean = removed / std::max(1, strokes);
+  std::printf("  %d strokes (+%d warm-up), brush radius %.3f, %.0f points erased per stroke\n",
+              strokes, warmup, r, result.removed_mean);
+  std::printf("  %-34s %8s %8s %8s %8s %8s\n", "milliseconds", "p50", "p90", "p99", "max", "mean");
+  PrintRow("erase: request -> watcher delta", result.erase);
+  PrintRow("erase: request -> editor reply", result.erase_reply);
+  PrintRow("erase: server tool+apply+store", result.server_ms);
+  PrintRow("undo:  call -> watcher delta", result.undo);
+  return result;
+}
+
+// --- Edits per second ------------------------------------------------------------------------
+
+struct ThroughputResult {
+  int watchers = 0;
+  int edits = 0;
+  double seconds = 0;
+  double per_second = 0;
+  bool all_delivered = false;
+};
+
+ThroughputResult EditsPerSecond(BenchServer& server, std::uint64_t points, int watchers,
+                                int edits) {
+  auto editor_channel = server.Connection();
+  const v1::SampleScan sample = Sample(points, 100 + watchers);
+  SessionHandle session = Check(
+      SessionHandle::Create(editor_channel, "rate-" + std::to_string(watchers), &sample),
+      "create the session");
+  std::vector<std::unique_ptr<Watcher>> ws;
+  for (int i = 0; i < watchers; ++i) {
+    ws.push_back(std::make_unique<Watcher>(server.Connection(), session.id(), /*apply=*/false));
+  }
+  for (auto& w : ws) {
+    if (!w->WaitReady(std::chrono::seconds(120))) Die("a watcher got no snapshot");
+  }
+  // Disjoint regions: one stroke per lattice direction, ~500 points each.
+  const std::vector<Eigen::Vector3d> dirs = SpreadDirections(edits);
+  const double r = 0.45 * std::sqrt(4.0 * M_PI / edits);
+  std::vector<v1::ToolRequest> requests(edits);
+  for (int i = 0; i < edits; ++i) {
+    client::FillToolRequest(session.id(), i + 1, "erase", {},
+                            Scope::InBrush(BallOnSphere(dirs[i], r)), "editor", &requests[i]);
+  }
+  auto stub = v1::ScanClean::NewStub(editor_channel);
+  grpc::ClientContext context;
+  auto stream = stub->Edit(&context);
+  const Clock::time_point t0 = Clock::now();
+  std::thread writer([&] {
+    for (const auto& request : requests) {
+      if (!stream->Write(request)) break;
+    }
+    stream->WritesDone();
+  });
+  std::uint64_t last = 0;
+  int answered = 0;
+  v1::ToolResponse response;
+  while (stream->Read(&response)) {
+    if (response.error_code() != 0) Die("erase: " + response.error_message());
+    last = std::max<std::uint64_t>(last, response.version());
+    ++answered;
+  }
+  writer.join();
+  stream->Finish();
+  if (answered != edits || last != static_cast<std::uint64_t>(edits)) {
+    Die("not every stroke committed a delta");
+  }
+  Clock::time_point t_end = t0;
+  for (auto& w : ws) {
+    Clock::time_point at;
+    if (!w->WaitVersion(last, &at)) Die("a watcher missed the last delta");
+    t_end = std::max(t_end, at);
+  }
+  ThroughputResult result;
+  result.watchers = watchers;
+  result.edits = edits;
+  result.seconds = std::chrono::duration<double>(t_end - t0).count();
+  result.per_second = edits / result.seconds;
+  result.all_delivered = true;
+  for (auto& w : ws) result.all_delivered = result.all_delivered && w->Contiguous(0, last);
+  ws.clear();
+  session.Delete().IgnoreError();
+  std::printf("  %2d watcher(s): %d edits (r %.3f) in %.3f s = %7.1f edits/s, every delta to "
+              "every watcher: %s\n",
+              watchers, edits, r, result.seconds, result.per_second,
+              result.all_delivered ? "yes" : "NO");
+  std::fflush(stdout);
+  return result;
+}
+
+// --- Upload and download ---------------------------------------------------------------------
+
+struct TransferResult {
+  double megabytes = 0;
+  double upload_mb_s = 0;    // best of the runs, client-side wall time
+  double download_mb_s = 0;
+  double upload_server_ms = 0;
+  double parse_ms = 0;       // in-process reference: parsing the same bytes
+  double encode_ms = 0;      // in-process reference: writing them
+};
+
+TransferResult Transfer(BenchServer& server, std::uint64_t points, int runs) {
+  SampleScanOptions o;
+  o.points = points;
+  o.noise = 0.002;
+  o.uniform_outliers = 0.01;
+  o.seed = 9;
+  const PointSet set = Check(MakeSampleScan(o), "generate the scan");
+  WriteOptions wo;
+  wo.format = PointFormat::kPly;
+  Clock::time_point t = Clock::now();
+  const std::string ply = Check(WritePointBuffer(set, PointFormat::kPly, wo), "write the PLY");
+  TransferResult result;
+  result.encode_ms = Ms(Clock::now() - t);
+  t = Clock::now();
+  ReadOptions ro;
+  ro.format = PointFormat::kPly;
+  Check(ReadPointBuffer(std::span<const std::uint8_t>(
+                            reinterpret_cast<const std::uint8_t*>(ply.data()), ply.size()),
+                        "bench.ply", ro),
+        "parse the PLY");
+  result.parse_ms = Ms(Clock::now() - t);
+  result.megabytes = ply.size() / 1e6;
+  std::printf("\nupload/download: binary PLY of %zu points, %.1f MB (in-process: write %.0f ms, "
+              "parse %.0f ms)\n",
+              set.size(), result.megabytes, result.encode_ms, result.parse_ms);
+  auto channel = server.Connection();
+  for (int i = 0; i < runs; ++i) {
+    t = Clock::now();
+    SessionHandle session = Check(
+        SessionHandle::UploadBytes(channel, ply, "bench.ply", "upload-" + std::to_string(i)),
+        "upload");
+    const double up = Ms(Clock::now() - t);
+    t = Clock::now();
+    const std::string back = Check(session.DownloadBytes(PointFormat::kPly), "download");
+    const double down = Ms(Clock::now() - t);
+    if (back.size() < ply.size() / 2) Die("the download is too short");
+    std::printf("  run %d: upload %.0f ms = %.0f MB/s, download %.1f MB in %.0f ms = %.0f MB/s\n",
+                i + 1, up, result.megabytes / (up / 1e3), back.size() / 1e6, down,
+                back.size() / 1e6 / (down / 1e3));
+    result.upload_mb_s = std::max(result.upload_mb_s, result.megabytes / (up / 1e3));
+    result.download_mb_s = std::max(result.download_mb_s, back.size() / 1e6 / (down / 1e3));
+    session.Delete().IgnoreError();
+  }
+  return result;
+}
+
+const char* Verdict(bool ok) { return ok ? "ok" : "MISSED"; }
+
+int Main(int argc, char** argv) {
+  bool quick = false, store = false;
+  int strokes = 200;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    if (a == "--quick") {
+      quick = true;
+      strokes = 40;
+    } else if (a == "--store") {
+      store = true;
+    } else if (a == "--strokes" && i + 1 < argc) {
+      strokes = std::max(1, std::atoi(argv[++i]));
+    } else {
+      std::fprintf(stderr, "usage: service_bench [--quick] [--store] [--strokes N]\n");
+      return 2;
+    }
+  }
+  spdlog::set_level(spdlog::level::warn);
+  std::string data_dir;
+  if (store) {
+    data_dir = (std::filesystem::temp_directory_path() /
+                ("scanclean-service-bench-" + std::to_string(::getpid())))
+                   .string();
+    std::filesystem::create_directories(data_dir);
+  }
+  const Clock::time_point start = Clock::now();
+  std::printf("service_bench: in-process server on 127.0.0.1 (TCP), store: %s, %u hardware "
+              "threads\n",
+              store ? "SQLite (temporary directory)" : "memory",
+              std::thread::hardware_concurrency());
+  StrokeResult small, large;
+  ThroughputResult rate[3];
+  TransferResult transfer;
+  {
+    BenchServer server(data_dir);
+    const std::uint64_t small_n = 200000, large_n = quick ? 1000000 : 2000000;
+    small = StrokeLatency(server, small_n, strokes, 10);
+    large = StrokeLatency(server, large_n, strokes, 10);
+    std::printf("\nedits per second, one %llu-point session, pipelined erase strokes:\n",
+                static_cast<unsigned long long>(small_n));
+    const int counts[3] = {1, 4, 16};
+    for (int i = 0; i < 3; ++i) {
+      rate[i] = EditsPerSecond(server, small_n, counts[i], quick ? 100 : 300);
+    }
+    transfer = Transfer(server, quick ? 1000000 : 1500000, 3);
+  }
+  if (store) std::filesystem::remove_all(data_dir);
+
+  const double ratio = large.erase.p50 / std::max(1e-9, small.erase.p50);
+  const double rate_ratio = rate[2].per_second / std::max(1e-9, rate[0].per_second);
+  std::printf("\n==== summary (%.0f s) ====\n", std::chrono::duration<double>(Clock::now() - start).count());
+  std::printf("  stroke 200k  p50 %6.2f ms  p90 %6.2f  p99 %6.2f   target p50 < 10, p99 < 25: %s\n",
+              small.erase.p50, small.erase.p90, small.erase.p99,
+              Verdict(small.erase.p50 < 10 && small.erase.p99 < 25));
+  std::printf("  stroke %s   p50 %6.2f ms  p90 %6.2f  p99 %6.2f   target p50 < 10, p99 < 25: %s\n",
+              quick ? "1M " : "2M ", large.erase.p50, large.erase.p90, large.erase.p99,
+              Verdict(large.erase.p50 < 10 && large.erase.p99 < 25));
+  std::printf("  stroke large/200k p50 ratio %.2f                      target <= 1.5: %s\n", ratio,
+              Verdict(ratio <= 1.5));
+  std::printf("  edits/s  1 watcher %.0f, 4 watchers %.0f, 16 watchers %.0f; 16/1 = %.2f   "
+              "target >= 0.5: %s%s\n",
+              rate[0].per_second, rate[1].per_second, rate[2].per_second, rate_ratio,
+              Verdict(rate_ratio >= 0.5),
+              rate[0].all_delivered && rate[1].all_delivered && rate[2].all_delivered
+                  ? ""
+                  : "  (a watcher missed deltas!)");
+  std::printf("  upload %.0f MB/s, download %.0f MB/s (%.1f MB PLY)       target >= 200: %s / %s\n",
+              transfer.upload_mb_s, transfer.download_mb_s, transfer.megabytes,
+              Verdict(transfer.upload_mb_s >= 200), Verdict(transfer.download_mb_s >= 200));
+  return 0;
+}
+
+}  // namespace
+}  // namespace scanclean
+
+int main(int argc, char** argv) { return scanclean::Main(argc, argv); }
