@@ -12,6 +12,7 @@ scanclean_library(scanclean_core
     hash_grid.cc
     kd_index.cc
     knn_graph.cc
+    parallel.cc
     normals.cc
     splat_radii.cc
     sample_scan.cc

@@ -23,12 +23,6 @@ constexpr std::uint32_t kNotInTree = std::numeric_limits<std::uint32_t>::max();
 
 }  // namespace
 
-int ResolveThreads(int threads) {
-  if (threads > 0) return threads;
-  const unsigned hw = std::thread::hardware_concurrency();
-  return hw == 0 ? 1 : static_cast<int>(hw);
-}
-
 absl::Status Validate(const KnnGraphOptions& options) {
   if (options.k < 1 || options.k > kMaxK) {
     return absl::InvalidArgumentError(absl::StrCat("k must be in [1, ", kMaxK, "], got ", options.k));

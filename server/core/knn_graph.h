@@ -10,6 +10,7 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "server/core/interrupter.h"
+#include "server/core/parallel.h"
 #include "server/core/point_set.h"
 #include "server/core/types.h"
 
@@ -74,9 +75,6 @@ class KnnGraph {
 absl::StatusOr<KnnGraph> BuildKnnGraph(const PointSet& set, std::span<const Slot> query_slots,
                                        const KnnGraphOptions& options,
                                        const Interrupter* interrupter = nullptr);
-
-// Number of worker threads for a `threads` option (0 = all cores), at least 1.
-int ResolveThreads(int threads);
 
 }  // namespace scanclean
 

@@ -1,16 +1,11 @@
 #include "server/core/normals.h"
 
+#include <Eigen/Eigenvalues>
 #include <algorithm>
-#include <atomic>
 #include <cmath>
 #include <limits>
 #include <numeric>
 #include <queue>
-
-#include <Eigen/Eigenvalues>
-#include <tbb/blocked_range.h>
-#include <tbb/parallel_for.h>
-#include <tbb/task_arena.h>
 
 #include "absl/strings/str_cat.h"
 #include "server/core/knn_graph.h"
@@ -20,7 +15,8 @@ namespace {
 
 constexpr int kMaxK = 1024;
 constexpr std::uint32_t kNoRow = std::numeric_limits<std::uint32_t>::max();
-// Second eigenvalue below this share of the largest: the neighbourhood is a line.
+// Second eigenvalue below this share of the largest: the neighbourhood is a
+// line.
 constexpr double kCollinear = 1e-10;
 
 // The normal used when the neighbourhood does not define one.
@@ -39,7 +35,8 @@ Eigen::Vector3f PcaNormal(const PointSet& set, Slot self, std::span<const Slot> 
   const Eigen::Vector3d fallback = FallbackNormal(set, self);
   const Eigen::Vector3f p0f = positions[self];
   if (!p0f.allFinite() || neighbors.size() < 2) return fallback.cast<float>();
-  // Coordinates relative to the query point keep the covariance well conditioned.
+  // Coordinates relative to the query point keep the covariance well
+  // conditioned.
   const Eigen::Vector3d p0 = p0f.cast<double>();
   Eigen::Vector3d sum = Eigen::Vector3d::Zero();
   Eigen::Matrix3d outer = Eigen::Matrix3d::Zero();
@@ -57,7 +54,8 @@ Eigen::Vector3f PcaNormal(const PointSet& set, Slot self, std::span<const Slot> 
   if (!(lambda[2] > 0.0) || !std::isfinite(lambda[2])) return fallback.cast<float>();
   Eigen::Vector3d n;
   if (lambda[1] <= kCollinear * lambda[2]) {
-    // A line: any perpendicular is a normal; take the one closest to the fallback.
+    // A line: any perpendicular is a normal; take the one closest to the
+    // fallback.
     const Eigen::Vector3d dir = solver.eigenvectors().col(2).normalized();
     n = fallback - fallback.dot(dir) * dir;
     if (n.norm() < 1e-6) {
@@ -103,7 +101,8 @@ absl::Status PropagateOrientation(const PointSet& set, std::span<const Slot> slo
     }
   }
 
-  // Seeds: by decreasing z (ties by row), the first unvisited row is the top of its component.
+  // Seeds: by decreasing z (ties by row), the first unvisited row is the top of
+  // its component.
   const auto positions = set.positions();
   std::vector<std::uint32_t> by_height(rows);
   std::iota(by_height.begin(), by_height.end(), 0u);
@@ -173,7 +172,8 @@ absl::Status PropagateOrientation(const PointSet& set, std::span<const Slot> slo
 
 absl::Status Validate(const NormalOptions& options) {
   if (options.k < 2 || options.k > kMaxK) {
-    return absl::InvalidArgumentError(absl::StrCat("k must be in [2, ", kMaxK, "], got ", options.k));
+    return absl::InvalidArgumentError(
+        absl::StrCat("k must be in [2, ", kMaxK, "], got ", options.k));
   }
   if (options.viewpoint.has_value() && !options.viewpoint->allFinite()) {
     return absl::InvalidArgumentError("viewpoint must be finite");
@@ -197,25 +197,12 @@ absl::StatusOr<std::vector<Eigen::Vector3f>> EstimateNormals(const PointSet& set
   if (!graph.ok()) return graph.status();
 
   std::vector<Eigen::Vector3f> normals(slots.size());
-  std::atomic<bool> cancelled{false};
-  auto run = [&](const tbb::blocked_range<std::size_t>& range) {
-    if (WasCancelled(interrupter)) {
-      cancelled.store(true, std::memory_order_relaxed);
-      return;
-    }
-    for (std::size_t r = range.begin(); r != range.end(); ++r) {
-      normals[r] = PcaNormal(set, slots[r], graph->Neighbors(r));
-    }
-  };
-  const int threads = ResolveThreads(options.threads);
-  const tbb::blocked_range<std::size_t> all(0, slots.size(), 1024);
-  if (threads == 1) {
-    run(all);
-  } else {
-    tbb::task_arena arena(threads);
-    arena.execute([&] { tbb::parallel_for(all, run); });
-  }
-  if (cancelled.load() || WasCancelled(interrupter)) {
+  const bool finished = ParallelFor(slots.size(), 1024, options.threads, interrupter,
+                                    [&](std::size_t b, std::size_t e) {
+                                      for (std::size_t r = b; r != e; ++r)
+                                        normals[r] = PcaNormal(set, slots[r], graph->Neighbors(r));
+                                    });
+  if (!finished) {
     return absl::CancelledError("normal estimation cancelled");
   }
 

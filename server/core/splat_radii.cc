@@ -1,12 +1,7 @@
 #include "server/core/splat_radii.h"
 
 #include <algorithm>
-#include <atomic>
 #include <cmath>
-
-#include <tbb/blocked_range.h>
-#include <tbb/parallel_for.h>
-#include <tbb/task_arena.h>
 
 #include "absl/strings/str_cat.h"
 #include "server/core/kd_index.h"
@@ -16,11 +11,13 @@ namespace scanclean {
 namespace {
 
 constexpr int kMaxK = 1024;
-// How many extra neighbours (copies of positions) a query looks past before giving up.
+// How many extra neighbours (copies of positions) a query looks past before
+// giving up.
 constexpr int kMaxDuplicates = 1024;
 
-// Mean distance from `p` to its k nearest distinct positions other than p itself, or a
-// negative value when there is none. Copies of a position count once.
+// Mean distance from `p` to its k nearest distinct positions other than p
+// itself, or a negative value when there is none. Copies of a position count
+// once.
 float MeanSpacing(const KdIndex& index, const PointSet& set, const Eigen::Vector3f& p, int k,
                   std::vector<Neighbor>* found, std::vector<Neighbor>* distinct) {
   const auto positions = set.positions();
@@ -30,7 +27,8 @@ float MeanSpacing(const KdIndex& index, const PointSet& set, const Eigen::Vector
     distinct->clear();
     for (const Neighbor& n : *found) {
       if (!(n.dist2 > 0.0f)) continue;
-      // Copies have equal distances, so only the tail run with the same dist2 can hold one.
+      // Copies have equal distances, so only the tail run with the same dist2
+      // can hold one.
       bool copy = false;
       for (auto it = distinct->rbegin(); it != distinct->rend() && it->dist2 == n.dist2; ++it) {
         if (positions[it->slot] == positions[n.slot]) {
@@ -57,7 +55,8 @@ float MeanSpacing(const KdIndex& index, const PointSet& set, const Eigen::Vector
 
 absl::Status Validate(const SplatRadiusOptions& options) {
   if (options.k < 1 || options.k > kMaxK) {
-    return absl::InvalidArgumentError(absl::StrCat("k must be in [1, ", kMaxK, "], got ", options.k));
+    return absl::InvalidArgumentError(
+        absl::StrCat("k must be in [1, ", kMaxK, "], got ", options.k));
   }
   if (!(options.scale > 0.0f) || !std::isfinite(options.scale)) {
     return absl::InvalidArgumentError(
@@ -70,7 +69,8 @@ absl::Status Validate(const SplatRadiusOptions& options) {
   return absl::OkStatus();
 }
 
-absl::StatusOr<std::vector<float>> EstimateSplatRadii(const PointSet& set, std::span<const Slot> slots,
+absl::StatusOr<std::vector<float>> EstimateSplatRadii(const PointSet& set,
+                                                      std::span<const Slot> slots,
                                                       const SplatRadiusOptions& options,
                                                       const Interrupter* interrupter) {
   if (absl::Status status = Validate(options); !status.ok()) return status;
@@ -86,29 +86,17 @@ absl::StatusOr<std::vector<float>> EstimateSplatRadii(const PointSet& set, std::
   KdIndex index;
   if (absl::Status status = index.Build(set); !status.ok()) return status;
   const auto positions = set.positions();
-  std::atomic<bool> cancelled{false};
-  auto run = [&](const tbb::blocked_range<std::size_t>& range) {
-    if (WasCancelled(interrupter)) {
-      cancelled.store(true, std::memory_order_relaxed);
-      return;
-    }
-    std::vector<Neighbor> found, distinct;
-    for (std::size_t r = range.begin(); r != range.end(); ++r) {
-      const Eigen::Vector3f& p = positions[slots[r]];
-      if (!p.allFinite()) continue;
-      const float mean = MeanSpacing(index, set, p, options.k, &found, &distinct);
-      if (mean > 0.0f) radii[r] = options.scale * mean;
-    }
-  };
-  const int threads = ResolveThreads(options.threads);
-  const tbb::blocked_range<std::size_t> all(0, slots.size(), 1024);
-  if (threads == 1) {
-    run(all);
-  } else {
-    tbb::task_arena arena(threads);
-    arena.execute([&] { tbb::parallel_for(all, run); });
-  }
-  if (cancelled.load() || WasCancelled(interrupter)) {
+  const bool finished = ParallelFor(
+      slots.size(), 1024, options.threads, interrupter, [&](std::size_t b, std::size_t e) {
+        std::vector<Neighbor> found, distinct;
+        for (std::size_t r = b; r != e; ++r) {
+          const Eigen::Vector3f& p = positions[slots[r]];
+          if (!p.allFinite()) continue;
+          const float mean = MeanSpacing(index, set, p, options.k, &found, &distinct);
+          if (mean > 0.0f) radii[r] = options.scale * mean;
+        }
+      });
+  if (!finished) {
     return absl::CancelledError("splat radii cancelled");
   }
 

@@ -433,6 +433,7 @@ struct TransferResult {
   double upload_server_ms = 0;
   double parse_ms = 0;       // in-process reference: parsing the same bytes
   double encode_ms = 0;      // in-process reference: writing them
+  double create_ms = 0;      // in-process reference: a session over the parsed points
 };
 
 TransferResult Transfer(BenchServer& server, std::uint64_t points, int runs) {
@@ -457,23 +458,72 @@ TransferResult Transfer(BenchServer& server, std::uint64_t points, int runs) {
         "parse the PLY");
   result.parse_ms = Ms(Clock::now() - t);
   result.megabytes = ply.size() / 1e6;
-  std::printf("\nupload/download: binary PLY of %zu points, %.1f MB (in-process: write %.0f ms, "
-              "parse %.0f ms)\n",
-              set.size(), result.megabytes, result.encode_ms, result.parse_ms);
+  {
+    // In-process reference for the server's work after the bytes arrived: a session over the
+    // parsed points (hash grid and all) in a memory-only manager.
+    auto manager = Check(SessionManager::Open({}), "open a reference manager");
+    PointSet copy = set;
+    t = Clock::now();
+    Check(manager->Create("reference", std::move(copy)), "create a reference session");
+    result.create_ms = Ms(Clock::now() - t);
+  }
+  std::printf("\nupload/download: binary PLY of %zu points, %.1f MB (in-process reference: write "
+              "%.0f ms, parse %.0f ms, session create %.0f ms)\n",
+              set.size(), result.megabytes, result.encode_ms, result.parse_ms, result.create_ms);
   auto channel = server.Connection();
+  auto stub = v1::ScanClean::NewStub(channel);
+  const std::size_t piece = 1u << 20;
   for (int i = 0; i < runs; ++i) {
-    t = Clock::now();
-    SessionHandle session = Check(
-        SessionHandle::UploadBytes(channel, ply, "bench.ply", "upload-" + std::to_string(i)),
-        "upload");
-    const double up = Ms(Clock::now() - t);
-    t = Clock::now();
-    const std::string back = Check(session.DownloadBytes(PointFormat::kPly), "download");
-    const double down = Ms(Clock::now() - t);
+    // Upload: time until the last piece is handed to gRPC, and until the session exists.
+    const Clock::time_point t0 = Clock::now();
+    grpc::ClientContext up_context;
+    v1::UploadResponse up_response;
+    auto writer = stub->Upload(&up_context, &up_response);
+    v1::UploadRequest header;
+    header.mutable_header()->set_name("upload-" + std::to_string(i));
+    header.mutable_header()->set_file_name("bench.ply");
+    header.mutable_header()->set_total_bytes(ply.size());
+    bool ok = writer->Write(header);
+    v1::UploadRequest part;
+    for (std::size_t offset = 0; ok && offset < ply.size(); offset += piece) {
+      part.set_data(ply.data() + offset, std::min(piece, ply.size() - offset));
+      ok = writer->Write(part);
+    }
+    writer->WritesDone();
+    const Clock::time_point t_sent = Clock::now();
+    if (grpc::Status st = writer->Finish(); !st.ok()) Die("upload: " + st.error_message());
+    const Clock::time_point t_up = Clock::now();
+    SessionHandle session = Check(SessionHandle::Open(channel, up_response.session().id()), "open");
+
+    // Download: time to the first chunk (snapshot + encode on the server), then the rest.
+    grpc::ClientContext down_context;
+    v1::DownloadRequest down_request;
+    down_request.set_session(session.id());
+    down_request.set_format(v1::FILE_FORMAT_PLY);
+    const Clock::time_point d0 = Clock::now();
+    auto reader = stub->Download(&down_context, down_request);
+    std::string back;
+    v1::DownloadChunk chunk;
+    Clock::time_point d_first = d0;
+    bool first = true;
+    while (reader->Read(&chunk)) {
+      if (first) {
+        d_first = Clock::now();
+        back.reserve(chunk.total_bytes());
+        first = false;
+      }
+      back.append(chunk.data());
+    }
+    if (grpc::Status st = reader->Finish(); !st.ok()) Die("download: " + st.error_message());
+    const Clock::time_point d_end = Clock::now();
     if (back.size() < ply.size() / 2) Die("the download is too short");
-    std::printf("  run %d: upload %.0f ms = %.0f MB/s, download %.1f MB in %.0f ms = %.0f MB/s\n",
-                i + 1, up, result.megabytes / (up / 1e3), back.size() / 1e6, down,
-                back.size() / 1e6 / (down / 1e3));
+    const double up = Ms(t_up - t0), down = Ms(d_end - d0);
+    std::printf("  run %d: upload %.0f ms = %.0f MB/s (pieces sent %.0f ms, server total %.0f ms); "
+                "download %.1f MB in %.0f ms = %.0f MB/s (first chunk %.0f ms)\n",
+                i + 1, up, result.megabytes / (up / 1e3), Ms(t_sent - t0),
+                up_response.milliseconds(), back.size() / 1e6, down,
+                back.size() / 1e6 / (down / 1e3), Ms(d_first - d0));
+    std::fflush(stdout);
     result.upload_mb_s = std::max(result.upload_mb_s, result.megabytes / (up / 1e3));
     result.download_mb_s = std::max(result.download_mb_s, back.size() / 1e6 / (down / 1e3));
     session.Delete().IgnoreError();
