@@ -151,7 +151,10 @@ class RemoteBackendImpl : public RemoteBackend {
       ok = writer->Write(part);
       sent += static_cast<std::uint64_t>(got);
       if (total > 0) ReportProgress(interrupter, "upload", static_cast<double>(sent) / static_cast<double>(total));
-      if (WasCancelled(interrupter)) break;
+      if (WasCancelled(interrupter)) {
+        context.TryCancel();  // before WritesDone: the server must not parse a cut-off file
+        break;
+      }
     }
     if (ok && in.bad()) {
       context.TryCancel();

@@ -2,6 +2,8 @@
 // with UNIMPLEMENTED instead of the build needing the client library.
 #include <memory>
 #include <string>
+#include <utility>
+#include <vector>
 
 #include "absl/status/status.h"
 #include "client/cli/remote_backend.h"

@@ -101,6 +101,7 @@ absl::Status RunWatch(const std::string& target, const WatchArgs& args, const Pr
   bool holds = args.from_version > 0;
   bool snapshot_started = false;
   std::string reason = "stream_end";
+  std::string last_stage;
   absl::Status failure;
   v1::WatchEvent event;
   while (reader->Read(&event)) {
@@ -165,7 +166,14 @@ absl::Status RunWatch(const std::string& target, const WatchArgs& args, const Pr
                 {"tool", p.tool()},
                 {"stage", p.stage()},
                 {"fraction", p.fraction()}};
-        human = absl::StrFormat("%s %s %.0f%%", p.tool(), p.stage(), 100.0 * p.fraction());
+        // People get one line per stage; --json gets every event.
+        const std::string stage = absl::StrCat(p.request_id(), " ", p.tool(), " ", p.stage());
+        if (printer.json() || stage != last_stage) {
+          human = absl::StrFormat("%s: %s ...", p.tool(), p.stage());
+        } else {
+          line = nullptr;
+        }
+        last_stage = stage;
         break;
       }
       case v1::WatchEvent::EVENT_NOT_SET:

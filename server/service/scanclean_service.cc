@@ -477,18 +477,32 @@ class DownloadReactor : public grpc::ServerWriteReactor<v1::DownloadChunk> {
       Finish(InvalidArgument("format", "required"));
       return;
     }
-    auto [points, version] = (*session)->Snapshot();
     WriteOptions options;
     options.format = *format;
     options.binary = !request_.ascii();
-    absl::StatusOr<std::string> data = WritePointBuffer(points, *format, options, &interrupter_);
+    absl::StatusOr<std::string> data = absl::InternalError("not written");
+    std::size_t points = 0;
+    if (options.binary) {
+      // Binary: encode straight from the session's points under its read lock. A copy first
+      // would hold the lock about as long (both are one linear pass) and fault in as many
+      // fresh pages again, which costs more than the encoding itself on large sessions.
+      (*session)->Read("", [&](const SessionView& view) {
+        points = view.points.size();
+        data = WritePointBuffer(view.points, *format, options, &interrupter_);
+      });
+    } else {
+      // Text is several times slower to write: do it on a copy so edits are not held up.
+      PointSet copy = (*session)->Snapshot().first;
+      points = copy.size();
+      data = WritePointBuffer(copy, *format, options, &interrupter_);
+    }
     if (!data.ok()) {
       Finish(ToGrpcStatus(data.status()));
       return;
     }
     data_ = std::move(*data);
-    spdlog::info("session {} tool download: {} points at version {} as {} ({} bytes) in {:.1f} ms",
-                 (*session)->id(), points.size(), version, FormatName(*format), data_.size(),
+    spdlog::info("session {} tool download: {} points as {} ({} bytes) in {:.1f} ms",
+                 (*session)->id(), points, FormatName(*format), data_.size(),
                  MillisecondsSince(start));
     Next();
   }

@@ -16,6 +16,9 @@
 
 namespace scanclean::service {
 
+// Deltas up to this size are packed on the gRPC thread that completed the previous write.
+constexpr std::size_t kPackInlineBytes = 256u << 10;
+
 class WatchReactor;
 
 // State of one watcher, shared by the reactor, the session subscription and io tasks.
@@ -353,13 +356,19 @@ void WatchState::Pump() {
     return;
   }
   reactor = reactor_;
+  // More deltas are already waiting: let gRPC coalesce this message with the next ones into
+  // fewer socket writes (the last message of a burst goes without the hint and flushes).
+  const bool more = phase_ == Phase::kLive && !resync_due_ && !pending_.empty();
   lock.unlock();
-  reactor->StartWrite(&event_);
+  grpc::WriteOptions write_options;
+  if (more) write_options.set_buffer_hint();
+  reactor->StartWrite(&event_, write_options);
 }
 
 void WatchState::OnWriteDone(bool ok) {
   WatchReactor* reactor = nullptr;
   grpc::Status status;
+  bool pump_here = false;
   {
     std::lock_guard<std::mutex> lock(mu_);
     write_in_flight_ = false;
@@ -370,11 +379,20 @@ void WatchState::OnWriteDone(bool ok) {
       status = ok ? finish_status_
                   : grpc::Status(grpc::StatusCode::CANCELLED, "the watcher went away");
       ClearPendingLocked();
+    } else if (!pump_scheduled_ && phase_ == Phase::kLive && !resync_due_ &&
+               (pending_.empty() ||
+                wire::DeltaBytes(*pending_.begin()->second) <= kPackInlineBytes)) {
+      // The next message is a small delta (or a progress event, or nothing): pack it on this
+      // thread rather than paying a hop to the io pool per message. Snapshots, resyncs and
+      // large deltas still go through the pool.
+      pump_scheduled_ = true;  // claims the pump; Pump() clears it
+      pump_here = true;
     } else {
       SchedulePumpLocked();
     }
   }
   if (reactor != nullptr) reactor->Finish(status);
+  if (pump_here) Pump();
 }
 
 void WatchState::RequestFinish(const grpc::Status& status) {

@@ -35,6 +35,7 @@
 #include "client/lib/replica.h"
 #include "client/lib/session_handle.h"
 #include "server/core/brush.h"
+#include "server/core/hash_grid.h"
 #include "server/core/io/point_file.h"
 #include "server/core/sample_scan.h"
 #include "server/service/scanclean_service.h"
@@ -272,79 +273,103 @@ struct StrokeResult {
   double removed_mean = 0;
 };
 
-StrokeResult StrokeLatency(BenchServer& server, std::uint64_t points, int strokes, int warmup) {
-  std::printf("\nstroke latency, %llu-point session: creating...\n",
-              static_cast<unsigned long long>(points));
-  std::fflush(stdout);
-  auto editor_channel = server.Connection();
-  const v1::SampleScan sample = Sample(points, 42);
-  const Clock::time_point t_create = Clock::now();
-  SessionHandle session =
-      Check(SessionHandle::Create(editor_channel, "stroke-" + std::to_string(points), &sample),
-            "create the session");
-  session.set_client("editor");
-  const double create_ms = Ms(Clock::now() - t_create);
-  const Clock::time_point t_snap = Clock::now();
-  Watcher watcher(server.Connection(), session.id(), /*apply=*/true);
-  if (!watcher.WaitReady(std::chrono::seconds(120))) Die("the watcher got no snapshot");
-  std::printf("  created in %.0f ms, watcher snapshot in %.0f ms\n", create_ms,
-              Ms(Clock::now() - t_snap));
+// One session with its editor (Edit stream) and its watcher, each on its own connection.
+class StrokeRig {
+ public:
+  StrokeRig(BenchServer& server, std::uint64_t points) : points_(points) {
+    std::printf("\nstroke latency, %llu-point session: creating...\n",
+                static_cast<unsigned long long>(points));
+    std::fflush(stdout);
+    auto channel = server.Connection();
+    const v1::SampleScan sample = Sample(points, 42);
+    const Clock::time_point t_create = Clock::now();
+    session_ = std::make_unique<SessionHandle>(
+        Check(SessionHandle::Create(channel, "stroke-" + std::to_string(points), &sample),
+              "create the session"));
+    session_->set_client("editor");
+    const double create_ms = Ms(Clock::now() - t_create);
+    const Clock::time_point t_snap = Clock::now();
+    watcher_ = std::make_unique<Watcher>(server.Connection(), session_->id(), /*apply=*/true);
+    if (!watcher_->WaitReady(std::chrono::seconds(120))) Die("the watcher got no snapshot");
+    std::printf("  created in %.0f ms, watcher snapshot in %.0f ms\n", create_ms,
+                Ms(Clock::now() - t_snap));
+    stub_ = v1::ScanClean::NewStub(channel);
+    stream_ = stub_->Edit(&context_);
+    radius_ = RadiusFor(10000, points);
+  }
+  ~StrokeRig() {
+    stream_->WritesDone();
+    stream_->Finish();
+    watcher_.reset();
+    session_->Delete().IgnoreError();
+  }
 
-  auto stub = v1::ScanClean::NewStub(editor_channel);
-  grpc::ClientContext context;
-  auto stream = stub->Edit(&context);
-  const double r = RadiusFor(10000, points);
-  std::mt19937_64 rng(7);
-  std::normal_distribution<double> gauss;
-  std::vector<double> erase, undo, reply, server_ms;
-  double removed = 0;
-  std::uint64_t version = 0;
-  for (int i = 0; i < warmup + strokes; ++i) {
-    const Brush brush = BallOnSphere(Eigen::Vector3d(gauss(rng), gauss(rng), gauss(rng)), r);
+  // One erase at a random place, then its undo (the scan is whole again afterwards).
+  void Stroke(bool record) {
+    const Brush brush = BallOnSphere(Eigen::Vector3d(gauss_(rng_), gauss_(rng_), gauss_(rng_)),
+                                     radius_);
     v1::ToolRequest request;
-    client::FillToolRequest(session.id(), i + 1, "erase", {}, Scope::InBrush(brush), "editor",
-                            &request);
+    client::FillToolRequest(session_->id(), ++request_id_, "erase", {}, Scope::InBrush(brush),
+                            "editor", &request);
     const Clock::time_point t0 = Clock::now();
-    if (!stream->Write(request)) Die("edit stream write");
+    if (!stream_->Write(request)) Die("edit stream write");
     v1::ToolResponse response;
-    if (!stream->Read(&response)) Die("edit stream read");
+    if (!stream_->Read(&response)) Die("edit stream read");
     const Clock::time_point t_reply = Clock::now();
     if (response.error_code() != 0) Die("erase: " + response.error_message());
-    if (response.version() != version + 1) Die("the erase removed nothing");
-    version = response.version();
+    if (response.version() != version_ + 1) Die("the erase removed nothing");
+    version_ = response.version();
     Clock::time_point t_delta;
-    if (!watcher.WaitVersion(version, &t_delta)) Die("the watcher missed a delta");
+    if (!watcher_->WaitVersion(version_, &t_delta)) Die("the watcher missed a delta");
     const Clock::time_point t1 = Clock::now();
-    absl::StatusOr<client::ToolResult> undone = session.Undo();
-    if (!undone.ok() || undone->version != version + 1) Die("undo failed");
-    version = undone->version;
+    absl::StatusOr<client::ToolResult> undone = session_->Undo();
+    if (!undone.ok() || undone->version != version_ + 1) Die("undo failed");
+    version_ = undone->version;
     Clock::time_point t_undo;
-    if (!watcher.WaitVersion(version, &t_undo)) Die("the watcher missed an undo delta");
-    if (i < warmup) continue;
-    erase.push_back(Ms(t_delta - t0));
-    reply.push_back(Ms(t_reply - t0));
-    server_ms.push_back(response.milliseconds());
-    undo.push_back(Ms(t_undo - t1));
-    removed += response.removed();
+    if (!watcher_->WaitVersion(version_, &t_undo)) Die("the watcher missed an undo delta");
+    if (!record) return;
+    erase_.push_back(Ms(t_delta - t0));
+    reply_.push_back(Ms(t_reply - t0));
+    server_ms_.push_back(response.milliseconds());
+    undo_.push_back(Ms(t_undo - t1));
+    removed_ += response.removed();
   }
-  stream->WritesDone();
-  stream->Finish();
-  session.Delete().IgnoreError();
-  StrokeResult result;
-  result.erase = Summarise(erase);
-  result.undo = Summarise(undo);
-  result.erase_reply = Summarise(reply);
-  result.server_ms = Summarise(server_ms);
-  result.removed_mean = removed / std::max(1, strokes);
-  std::printf("  %d strokes (+%d warm-up), brush radius %.3f, %.0f points erased per stroke\n",
-              strokes, warmup, r, result.removed_mean);
-  std::printf("  %-34s %8s %8s %8s %8s %8s\n", "milliseconds", "p50", "p90", "p99", "max", "mean");
-  PrintRow("erase: request -> watcher delta", result.erase);
-  PrintRow("erase: request -> editor reply", result.erase_reply);
-  PrintRow("erase: server tool+apply+store", result.server_ms);
-  PrintRow("undo:  call -> watcher delta", result.undo);
-  return result;
-}
+
+  StrokeResult Report(int warmup) const {
+    StrokeResult result;
+    result.erase = Summarise(erase_);
+    result.undo = Summarise(undo_);
+    result.erase_reply = Summarise(reply_);
+    result.server_ms = Summarise(server_ms_);
+    result.removed_mean = removed_ / std::max<std::size_t>(1, erase_.size());
+    std::printf("\nstroke latency, %llu-point session: %zu strokes (+%d warm-up), brush radius "
+                "%.3f, %.0f points erased per stroke\n",
+                static_cast<unsigned long long>(points_), erase_.size(), warmup, radius_,
+                result.removed_mean);
+    std::printf("  %-34s %8s %8s %8s %8s %8s\n", "milliseconds", "p50", "p90", "p99", "max",
+                "mean");
+    PrintRow("erase: request -> watcher delta", result.erase);
+    PrintRow("erase: request -> editor reply", result.erase_reply);
+    PrintRow("erase: server tool+apply+store", result.server_ms);
+    PrintRow("undo:  call -> watcher delta", result.undo);
+    return result;
+  }
+
+ private:
+  const std::uint64_t points_;
+  std::unique_ptr<SessionHandle> session_;
+  std::unique_ptr<Watcher> watcher_;
+  std::unique_ptr<v1::ScanClean::Stub> stub_;
+  grpc::ClientContext context_;
+  std::unique_ptr<grpc::ClientReaderWriter<v1::ToolRequest, v1::ToolResponse>> stream_;
+  double radius_ = 0;
+  std::mt19937_64 rng_{7};
+  std::normal_distribution<double> gauss_;
+  std::uint64_t request_id_ = 0;
+  std::uint64_t version_ = 0;
+  std::vector<double> erase_, undo_, reply_, server_ms_;
+  double removed_ = 0;
+};
 
 // --- Edits per second ------------------------------------------------------------------------
 
@@ -357,11 +382,13 @@ struct ThroughputResult {
 };
 
 ThroughputResult EditsPerSecond(BenchServer& server, std::uint64_t points, int watchers,
-                                int edits) {
+                                int edits, int round) {
   auto editor_channel = server.Connection();
   const v1::SampleScan sample = Sample(points, 100 + watchers);
   SessionHandle session = Check(
-      SessionHandle::Create(editor_channel, "rate-" + std::to_string(watchers), &sample),
+      SessionHandle::Create(editor_channel,
+                            "rate-" + std::to_string(watchers) + "-" + std::to_string(round),
+                            &sample),
       "create the session");
   std::vector<std::unique_ptr<Watcher>> ws;
   for (int i = 0; i < watchers; ++i) {
@@ -428,12 +455,17 @@ ThroughputResult EditsPerSecond(BenchServer& server, std::uint64_t points, int w
 
 struct TransferResult {
   double megabytes = 0;
-  double upload_mb_s = 0;    // best of the runs, client-side wall time
+  // Medians of the runs.
+  double upload_wire_mb_s = 0;  // bytes into the server's buffer
+  double upload_mb_s = 0;       // client-side wall time until the session exists
   double download_mb_s = 0;
   double upload_server_ms = 0;
   double parse_ms = 0;       // in-process reference: parsing the same bytes
   double encode_ms = 0;      // in-process reference: writing them
   double create_ms = 0;      // in-process reference: a session over the parsed points
+  double cell_estimate_ms = 0;  // ... of which: EstimateCellSize
+  double grid_build_ms = 0;     // ... and HashGrid::Build
+  double copy_ms = 0;           // copying the PointSet (what a snapshot costs at least)
 };
 
 TransferResult Transfer(BenchServer& server, std::uint64_t points, int runs) {
@@ -466,14 +498,56 @@ TransferResult Transfer(BenchServer& server, std::uint64_t points, int runs) {
     t = Clock::now();
     Check(manager->Create("reference", std::move(copy)), "create a reference session");
     result.create_ms = Ms(Clock::now() - t);
+    t = Clock::now();
+    const float cell = EstimateCellSize(set);
+    result.cell_estimate_ms = Ms(Clock::now() - t);
+    HashGrid grid(2.0f * cell);
+    t = Clock::now();
+    grid.Build(set);
+    result.grid_build_ms = Ms(Clock::now() - t);
+    t = Clock::now();
+    PointSet again = set;
+    result.copy_ms = Ms(Clock::now() - t);
   }
   std::printf("\nupload/download: binary PLY of %zu points, %.1f MB (in-process reference: write "
-              "%.0f ms, parse %.0f ms, session create %.0f ms)\n",
-              set.size(), result.megabytes, result.encode_ms, result.parse_ms, result.create_ms);
+              "%.0f ms, parse %.0f ms, session create %.0f ms = cell size estimate %.0f + grid "
+              "build %.0f + rest; point set copy %.0f ms)\n",
+              set.size(), result.megabytes, result.encode_ms, result.parse_ms, result.create_ms,
+              result.cell_estimate_ms, result.grid_build_ms, result.copy_ms);
   auto channel = server.Connection();
   auto stub = v1::ScanClean::NewStub(channel);
   const std::size_t piece = 1u << 20;
+  std::vector<double> wire_rates, up_rates, down_rates;
   for (int i = 0; i < runs; ++i) {
+    // Upload, wire only: the same bytes under a header announcing one byte more. The server
+    // buffers every piece and rejects the upload once the stream ends, before parsing, so the
+    // call's time is the transfer into the server's buffer.
+    double wire_ms = 0;
+    {
+      const Clock::time_point w0 = Clock::now();
+      grpc::ClientContext context;
+      v1::UploadResponse response;
+      auto writer = stub->Upload(&context, &response);
+      v1::UploadRequest header;
+      header.mutable_header()->set_name("wire-" + std::to_string(i));
+      header.mutable_header()->set_file_name("bench.ply");
+      header.mutable_header()->set_total_bytes(ply.size() + 1);
+      bool ok = writer->Write(header);
+      v1::UploadRequest part;
+      for (std::size_t offset = 0; ok && offset < ply.size(); offset += piece) {
+        part.set_data(ply.data() + offset, std::min(piece, ply.size() - offset));
+        ok = writer->Write(part);
+      }
+      writer->WritesDone();
+      const grpc::Status st = writer->Finish();
+      wire_ms = Ms(Clock::now() - w0);
+      if (st.error_code() != grpc::StatusCode::INVALID_ARGUMENT ||
+          st.error_message().find("announced") == std::string::npos) {
+        Die("the size-mismatch upload was not rejected as expected: " + st.error_message());
+      }
+    }
+    wire_rates.push_back(result.megabytes / (wire_ms / 1e3));
+
     // Upload: time until the last piece is handed to gRPC, and until the session exists.
     const Clock::time_point t0 = Clock::now();
     grpc::ClientContext up_context;
@@ -518,16 +592,21 @@ TransferResult Transfer(BenchServer& server, std::uint64_t points, int runs) {
     const Clock::time_point d_end = Clock::now();
     if (back.size() < ply.size() / 2) Die("the download is too short");
     const double up = Ms(t_up - t0), down = Ms(d_end - d0);
-    std::printf("  run %d: upload %.0f ms = %.0f MB/s (pieces sent %.0f ms, server total %.0f ms); "
-                "download %.1f MB in %.0f ms = %.0f MB/s (first chunk %.0f ms)\n",
-                i + 1, up, result.megabytes / (up / 1e3), Ms(t_sent - t0),
+    std::printf("  run %d: upload wire %.0f ms = %.0f MB/s; upload with parse + session %.0f ms = "
+                "%.0f MB/s (pieces sent %.0f ms, server total %.0f ms); download %.1f MB in %.0f ms "
+                "= %.0f MB/s (first chunk %.0f ms)\n",
+                i + 1, wire_ms, result.megabytes / (wire_ms / 1e3), up,
+                result.megabytes / (up / 1e3), Ms(t_sent - t0),
                 up_response.milliseconds(), back.size() / 1e6, down,
                 back.size() / 1e6 / (down / 1e3), Ms(d_first - d0));
     std::fflush(stdout);
-    result.upload_mb_s = std::max(result.upload_mb_s, result.megabytes / (up / 1e3));
-    result.download_mb_s = std::max(result.download_mb_s, back.size() / 1e6 / (down / 1e3));
+    up_rates.push_back(result.megabytes / (up / 1e3));
+    down_rates.push_back(back.size() / 1e6 / (down / 1e3));
     session.Delete().IgnoreError();
   }
+  result.upload_wire_mb_s = Summarise(wire_rates).p50;
+  result.upload_mb_s = Summarise(up_rates).p50;
+  result.download_mb_s = Summarise(down_rates).p50;
   return result;
 }
 
@@ -550,7 +629,10 @@ int Main(int argc, char** argv) {
       return 2;
     }
   }
-  spdlog::set_level(spdlog::level::warn);
+  // The server logs every edit at info; SCANCLEAN_BENCH_LOG=info shows them.
+  const char* log_level = std::getenv("SCANCLEAN_BENCH_LOG");
+  spdlog::set_level(log_level != nullptr ? spdlog::level::from_str(log_level)
+                                         : spdlog::level::warn);
   std::string data_dir;
   if (store) {
     data_dir = (std::filesystem::temp_directory_path() /
@@ -569,15 +651,41 @@ int Main(int argc, char** argv) {
   {
     BenchServer server(data_dir);
     const std::uint64_t small_n = 200000, large_n = quick ? 1000000 : 2000000;
-    small = StrokeLatency(server, small_n, strokes, 10);
-    large = StrokeLatency(server, large_n, strokes, 10);
-    std::printf("\nedits per second, one %llu-point session, pipelined erase strokes:\n",
+    {
+      // Both sessions live side by side and their strokes alternate, so that load from
+      // elsewhere on the machine affects both alike.
+      StrokeRig small_rig(server, small_n);
+      StrokeRig large_rig(server, large_n);
+      const int warmup = 10;
+      for (int i = 0; i < warmup + strokes; ++i) {
+        small_rig.Stroke(i >= warmup);
+        large_rig.Stroke(i >= warmup);
+      }
+      small = small_rig.Report(warmup);
+      large = large_rig.Report(warmup);
+    }
+    std::printf("\nedits per second, one %llu-point session, pipelined erase strokes (median of "
+                "the rounds is used):\n",
                 static_cast<unsigned long long>(small_n));
     const int counts[3] = {1, 4, 16};
-    for (int i = 0; i < 3; ++i) {
-      rate[i] = EditsPerSecond(server, small_n, counts[i], quick ? 100 : 300);
+    const int rounds = quick ? 1 : 7;
+    // Rounds interleave the watcher counts (1, 4, 16, 1, 4, 16, ...) for the same reason.
+    std::vector<ThroughputResult> runs[3];
+    for (int k = 0; k < rounds; ++k) {
+      for (int i = 0; i < 3; ++i) {
+        runs[i].push_back(EditsPerSecond(server, small_n, counts[i], quick ? 100 : 300, k));
+      }
     }
-    transfer = Transfer(server, quick ? 1000000 : 1500000, 3);
+    for (int i = 0; i < 3; ++i) {
+      std::sort(runs[i].begin(), runs[i].end(), [](const auto& a, const auto& b) {
+        return a.per_second < b.per_second;
+      });
+      rate[i] = runs[i][runs[i].size() / 2];  // the median round
+      for (const auto& r : runs[i]) {
+        rate[i].all_delivered = rate[i].all_delivered && r.all_delivered;
+      }
+    }
+    transfer = Transfer(server, quick ? 1000000 : 1500000, 5);
   }
   if (store) std::filesystem::remove_all(data_dir);
 
@@ -599,9 +707,13 @@ int Main(int argc, char** argv) {
               rate[0].all_delivered && rate[1].all_delivered && rate[2].all_delivered
                   ? ""
                   : "  (a watcher missed deltas!)");
-  std::printf("  upload %.0f MB/s, download %.0f MB/s (%.1f MB PLY)       target >= 200: %s / %s\n",
-              transfer.upload_mb_s, transfer.download_mb_s, transfer.megabytes,
-              Verdict(transfer.upload_mb_s >= 200), Verdict(transfer.download_mb_s >= 200));
+  std::printf("  upload (wire) %.0f MB/s, download %.0f MB/s (%.1f MB PLY, medians)  target >= 200: "
+              "%s / %s\n",
+              transfer.upload_wire_mb_s, transfer.download_mb_s, transfer.megabytes,
+              Verdict(transfer.upload_wire_mb_s >= 200), Verdict(transfer.download_mb_s >= 200));
+  std::printf("  upload incl. parse + session creation %.0f MB/s (no target; session creation "
+              "%.0f ms of it in-process, %.0f ms of that EstimateCellSize)\n",
+              transfer.upload_mb_s, transfer.create_ms, transfer.cell_estimate_ms);
   return 0;
 }
 

@@ -88,6 +88,14 @@ def compare_runs(embedded, remote):
         for a, b in zip(lines_e, lines_r):
             check(sorted(a.keys()) == sorted(b.keys()), "%s: keys %s vs %s" % (cmd_e, sorted(a), sorted(b)))
             na, nb = normalise(a), normalise(b)
+            if cmd_e == "info" and na["bounds"] and nb["bounds"]:
+                # A long-lived session's bounds may be loose after erasures (the session layer
+                # grows them on edits and recomputes them on load); they must still cover the
+                # live points, whose exact bounds the freshly loaded embedded session reports.
+                be, br = na.pop("bounds"), nb.pop("bounds")
+                for i in range(3):
+                    check(br["min"][i] <= be["min"][i] and br["max"][i] >= be["max"][i],
+                          "info: remote bounds %r do not cover %r" % (br, be))
             check(na == nb, "%s: embedded %s\n  remote %s" % (cmd_e, json.dumps(na), json.dumps(nb)))
     return len(embedded.results)
 

@@ -95,7 +95,9 @@ TEST(PointSetTest, CompactKeepsIdsOrderAndEveryColumn) {
   for (Slot s = 0; s < set.slot_count(); ++s) {
     const PointId id = set.id(s);
     EXPECT_NE(id % 3, 0u);
-    if (s > 0) EXPECT_GT(id, last);  // order preserved
+    if (s > 0) {
+      EXPECT_GT(id, last);  // order preserved
+    }
     last = id;
     const Slot b = before.SlotOf(id);
     EXPECT_EQ(old_of_new[s], b);
