@@ -16,6 +16,11 @@ mkdir -p out/bench
 for t in "${targets[@]}"; do
   exe=$(find build-release/tests/bench -maxdepth 1 -type f -name "$t" | head -1)
   echo "== $t"
-  "$exe" --benchmark_filter="$filter" --benchmark_out="out/bench/$t.json" \
-         --benchmark_out_format=json --benchmark_counters_tabular=true
+  if [ "$t" = service_bench ]; then
+    # A plain program (real server, real sockets) printing its own table.
+    "$exe" | tee "out/bench/$t.txt"
+  else
+    "$exe" --benchmark_filter="$filter" --benchmark_out="out/bench/$t.json" \
+           --benchmark_out_format=json --benchmark_counters_tabular=true
+  fi
 done

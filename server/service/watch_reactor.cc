@@ -356,12 +356,10 @@ void WatchState::Pump() {
     return;
   }
   reactor = reactor_;
-  // More deltas are already waiting: let gRPC coalesce this message with the next ones into
-  // fewer socket writes (the last message of a burst goes without the hint and flushes).
-  const bool more = phase_ == Phase::kLive && !resync_due_ && !pending_.empty();
   lock.unlock();
+  // No buffer hint even when more deltas wait: a hinted write may be held back until a later
+  // write flushes it, and the next write only starts once this one is done.
   grpc::WriteOptions write_options;
-  if (more) write_options.set_buffer_hint();
   reactor->StartWrite(&event_, write_options);
 }
 

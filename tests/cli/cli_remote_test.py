@@ -128,12 +128,24 @@ class Server:
         return self.proc.returncode
 
 
+def _default_signals():
+    """Gives the child the SIGINT/SIGTERM dispositions of a foreground job in a terminal.
+
+    A test runner started in the background of a non-interactive shell hands SIGINT down as
+    ignored, and an ignored signal never reaches the program: reset it so that the Ctrl-C check
+    means the same everywhere."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 class Watcher:
     """`scanclean watch` in the background; its stdout lines are collected by a thread."""
 
     def __init__(self, cli, *args):
-        cmd = cli.base() + ["watch"] + [str(a) for a in args]
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.args = [str(a) for a in args]
+        cmd = cli.base() + ["watch"] + self.args
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                     preexec_fn=_default_signals)
         self.lines = []
         self.cond = threading.Condition()
         self.thread = threading.Thread(target=self._read, daemon=True)
@@ -164,8 +176,8 @@ class Watcher:
             code = self.proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
             self.proc.kill()
-            self.proc.wait()
-            raise cli_flow.Failure("watch did not end: %r" % self.lines)
+            _, stderr = self.proc.communicate()
+            raise cli_flow.Failure("watch %s did not end: %r; stderr: %s" % (self.args, self.lines, stderr))
         self.thread.join(timeout=10)
         return code, self.proc.stderr.read()
 
