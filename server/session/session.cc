@@ -60,7 +60,6 @@ class Session::Impl {
         version_(version) {
     grid_.Build(points_);
     local_bounds_ = points_.LocalBounds();
-    reserved_slots_ = points_.slot_count();
   }
 
   // Mutation (callers hold mu_ exclusively).
@@ -93,7 +92,6 @@ class Session::Impl {
   HashGrid grid_;
   std::uint64_t version_;
   Eigen::AlignedBox3f local_bounds_;  // covers every live point; may be loose after erasures
-  std::size_t reserved_slots_ = 0;
 
   std::deque<Entry> undo_;  // back = most recent
   std::deque<Entry> redo_;
@@ -183,13 +181,6 @@ void Session::Impl::UpdateGridAndPoints(const Delta& delta) {
   std::vector<Slot> removed_slots;
   removed_slots.reserve(delta.removed.size());
   for (PointId id : delta.removed.ids) removed_slots.push_back(points_.SlotOf(id));
-  // Grow the columns geometrically: ApplyDelta reserves exactly what it needs, which would
-  // reallocate every column on each edit that adds points.
-  const std::size_t needed = points_.slot_count() + delta.added.size();
-  if (needed > reserved_slots_) {
-    reserved_slots_ = std::max(needed, reserved_slots_ + reserved_slots_ / 2 + 1024);
-    points_.Reserve(reserved_slots_);
-  }
   absl::Status status = ApplyDelta(delta, &points_);
   if (!status.ok()) {
     // MakeDelta and the history guarantee a matching state; reaching this is a bug. Keep the
