@@ -316,4 +316,28 @@ std::vector<Slot> LiveSlots(const PointSet& set) {
   return slots;
 }
 
+std::uint8_t* StoreRadiusAndAttributes(const PointSet& set, Slot slot, std::uint8_t* dst) {
+  if (set.has_radii()) {
+    std::memcpy(dst, &set.radii()[slot], 4);
+    dst += 4;
+  }
+  for (std::size_t a = 0; a < set.attributes().size(); ++a) {
+    const ScalarType type = set.attributes()[a].type;
+    StoreScalar(type, set.attribute(static_cast<int>(a))[slot], dst);
+    dst += ScalarTypeSize(type);
+  }
+  return dst;
+}
+
+void AppendRadiusAndAttributes(const PointSet& set, Slot slot, std::string* out) {
+  if (set.has_radii()) {
+    *out += ' ';
+    AppendFloat(set.radii()[slot], out);
+  }
+  for (std::size_t a = 0; a < set.attributes().size(); ++a) {
+    *out += ' ';
+    AppendNumber(set.attributes()[a].type, set.attribute(static_cast<int>(a))[slot], out);
+  }
+}
+
 }  // namespace scanclean::io_internal

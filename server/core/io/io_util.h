@@ -132,6 +132,11 @@ inline double LoadScalar(ScalarType type, const std::uint8_t* p, bool swap) {
 
 // Stores `value` converted to `type` at `dst` (little endian; integers saturate and round).
 void StoreScalar(ScalarType type, double value, std::uint8_t* dst);
+// The last columns of a point record, shared by the PLY and PCD writers: the splat radius
+// (float32, when the set has radii) and every extra attribute in its source type. Binary:
+// stores them at `dst` and returns the position after them. Ascii: appends " value" each.
+std::uint8_t* StoreRadiusAndAttributes(const PointSet& set, Slot slot, std::uint8_t* dst);
+void AppendRadiusAndAttributes(const PointSet& set, Slot slot, std::string* out);
 // Same, appended to `out`.
 void AppendScalar(ScalarType type, double value, std::string* out);
 // Converts `value` to what a `type` column can hold (rounding and saturating integers,

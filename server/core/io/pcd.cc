@@ -609,7 +609,6 @@ absl::StatusOr<std::string> WritePcd(const PointSet& set, bool binary,
                   "\nPOINTS ", slots.size(), "\nDATA ", binary ? "binary" : "ascii", "\n");
 
   const Eigen::Vector3d origin = set.origin();
-  const int attribute_count = static_cast<int>(set.attributes().size());
   auto color_bits = [&](Rgba c) {
     const std::uint8_t a = color_field == "rgba" ? c.a : 255;
     return (static_cast<std::uint32_t>(a) << 24) | (static_cast<std::uint32_t>(c.r) << 16) |
@@ -639,15 +638,7 @@ absl::StatusOr<std::string> WritePcd(const PointSet& set, bool binary,
         std::memcpy(dst, &bits, 4);
         dst += 4;
       }
-      if (set.has_radii()) {
-        std::memcpy(dst, &set.radii()[s], 4);
-        dst += 4;
-      }
-      for (int a = 0; a < attribute_count; ++a) {
-        const ScalarType type = set.attributes()[a].type;
-        StoreScalar(type, set.attribute(a)[s], dst);
-        dst += ScalarTypeSize(type);
-      }
+      dst = StoreRadiusAndAttributes(set, s, dst);
     }
   } else {
     for (std::size_t i = 0; i < slots.size(); ++i) {
@@ -667,14 +658,7 @@ absl::StatusOr<std::string> WritePcd(const PointSet& set, bool binary,
         out += ' ';
         AppendInt(color_bits(set.colors()[s]), &out);
       }
-      if (set.has_radii()) {
-        out += ' ';
-        AppendFloat(set.radii()[s], &out);
-      }
-      for (int a = 0; a < attribute_count; ++a) {
-        out += ' ';
-        AppendNumber(set.attributes()[a].type, set.attribute(a)[s], &out);
-      }
+      AppendRadiusAndAttributes(set, s, &out);
       out += '\n';
     }
   }

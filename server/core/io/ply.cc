@@ -748,7 +748,6 @@ absl::StatusOr<std::string> WritePly(const PointSet& set, bool binary,
   if (set.has_colors()) record += (alpha ? 4 : 3) * color_size;
   if (set.has_radii()) record += 4;
   for (const AttributeSpec& spec : set.attributes()) record += ScalarTypeSize(spec.type);
-  const int attribute_count = static_cast<int>(set.attributes().size());
 
   WriteProgress progress(interrupter, slots.size());
   if (binary) {
@@ -786,15 +785,7 @@ absl::StatusOr<std::string> WritePly(const PointSet& set, bool binary,
           }
         }
       }
-      if (set.has_radii()) {
-        std::memcpy(dst, &set.radii()[s], 4);
-        dst += 4;
-      }
-      for (int a = 0; a < attribute_count; ++a) {
-        const ScalarType type = set.attributes()[a].type;
-        StoreScalar(type, set.attribute(a)[s], dst);
-        dst += ScalarTypeSize(type);
-      }
+      dst = StoreRadiusAndAttributes(set, s, dst);
     }
     ReportProgress(interrupter, "write", 1.0);
     return out;
@@ -822,14 +813,7 @@ absl::StatusOr<std::string> WritePly(const PointSet& set, bool binary,
         AppendNumber(color_type, ValueFromColor(color_type, channels[k]), &out);
       }
     }
-    if (set.has_radii()) {
-      out += ' ';
-      AppendFloat(set.radii()[s], &out);
-    }
-    for (int a = 0; a < attribute_count; ++a) {
-      out += ' ';
-      AppendNumber(set.attributes()[a].type, set.attribute(a)[s], &out);
-    }
+    AppendRadiusAndAttributes(set, s, &out);
     out += '\n';
   }
   ReportProgress(interrupter, "write", 1.0);
