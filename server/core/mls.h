@@ -1,0 +1,139 @@
+// MLS projection (paper §4.2): the moving-least-squares surface of a point sample and the
+// projection of arbitrary points onto it. One operator serves the smoother (§5.4), point
+// relaxation (§4.3, §5.5) and the spray can (§5.6).
+#ifndef SCANCLEAN_SERVER_CORE_MLS_H_
+#define SCANCLEAN_SERVER_CORE_MLS_H_
+
+#include <cstddef>
+#include <cstdint>
+#include <memory>
+#include <optional>
+#include <span>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "server/core/interrupter.h"
+#include "server/core/hash_grid.h"
+#include "server/core/kd_index.h"
+#include "server/core/point_set.h"
+#include "server/core/types.h"
+
+namespace scanclean {
+
+struct MlsOptions {
+  // Degree of the bivariate polynomial fitted over the reference plane: 2 (paper default) or
+  // 1 (the reference plane itself).
+  int degree = 2;
+  // Gaussian scale h of w_i = exp(-|x_r - p_i|^2 / h^2), in the scan's units. > 0: one global
+  // h. 0: adaptive, h = h_scale * (mean distance from x to its k nearest samples), as the
+  // k-neighbourhood spacing estimate of Pauly et al. that the paper cites.
+  double h = 0.0;
+  // Factor on the adaptive spacing (dimensionless, (0, 100]); ignored when h > 0.
+  double h_scale = 2.0;
+  // Neighbours for the adaptive spacing estimate, in [3, 256].
+  int k = 16;
+  // Samples farther than cutoff * h from x_r are ignored (their weight is below
+  // exp(-cutoff^2)); in [1, 6].
+  double cutoff = 3.0;
+  // Reference-plane iteration: stop when x_r moves by less than tolerance * h between two
+  // iterations (converged), or after max_iterations (counted as not converged).
+  int max_iterations = 20;
+  double tolerance = 1e-4;
+
+  static constexpr int kMinK = 3;
+  static constexpr int kMaxK = 256;
+};
+
+// InvalidArgument naming the field and its accepted range.
+absl::Status Validate(const MlsOptions& options);
+
+// How one projection ended. Every outcome yields finite values.
+enum class MlsOutcome : std::uint8_t {
+  kProjected,      // polynomial of the requested degree; converged
+  kNotConverged,   // polynomial fitted, but the plane iteration hit max_iterations
+  kPlaneFallback,  // degree 2 requested, but fewer than 6 weighted samples or an
+                   // ill-conditioned fit (one-sided or collinear in the plane): projected onto
+                   // the reference plane instead
+  kUnchanged,      // fewer than 3 samples within the cutoff, or a degenerate (collinear or
+                   // coincident) neighbourhood: x returned unchanged, normal = hint (or zero)
+};
+
+// The projection of one point.
+struct MlsProjection {
+  Eigen::Vector3f position = Eigen::Vector3f::Zero();  // local frame, like the input
+  Eigen::Vector3f normal = Eigen::Vector3f::Zero();    // unit (or zero when kUnchanged)
+  float h = 0.0f;                                      // the scale used
+  int samples = 0;                                     // samples within the cutoff
+  int iterations = 0;                                  // reference-plane iterations
+  MlsOutcome outcome = MlsOutcome::kUnchanged;
+};
+
+// Outcome counts of a batch, reported by the tools.
+struct MlsStats {
+  std::size_t projected = 0;
+  std::size_t not_converged = 0;
+  std::size_t plane_fallback = 0;
+  std::size_t unchanged = 0;
+
+  void Add(MlsOutcome outcome);
+  void Merge(const MlsStats& other);
+  std::size_t total() const { return projected + not_converged + plane_fallback + unchanged; }
+};
+
+// The MLS surface of a fixed sample (a snapshot: positions and, when present, normals are
+// copied and indexed by a k-d tree). Build it over the live slots near the region a tool
+// works on (see SlotsNear); projecting points far from every sample yields kUnchanged.
+// Thread-safe for concurrent Project calls.
+class MlsSurface {
+ public:
+  MlsSurface();
+  ~MlsSurface();
+  MlsSurface(MlsSurface&&) noexcept;
+  MlsSurface& operator=(MlsSurface&&) noexcept;
+
+  // Samples: the live slots of `points` in `slots` with finite positions (others skipped).
+  // Sample normals (when the set has them) only orient the result (see Project).
+  static absl::StatusOr<MlsSurface> Build(const PointSet& points, std::span<const Slot> slots,
+                                          const MlsOptions& options);
+
+  const MlsOptions& options() const;
+  std::size_t size() const;  // samples
+
+  // Projects `x` (local frame) onto the surface. The normal is oriented to agree with
+  // `hint` when given and non-zero, else with the weighted mean of the sample normals, else
+  // left as the fit's (sign arbitrary but deterministic).
+  MlsProjection Project(const Eigen::Vector3f& x,
+                        const std::optional<Eigen::Vector3f>& hint = std::nullopt) const;
+
+  // The k-d index over the samples (`Neighbor::slot` is the slot in the PointSet).
+  const KdIndex& index() const;
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+// Projects every point of `xs` (hints optional: empty or xs.size()), in parallel
+// (`threads`, 0 = all cores; the result does not depend on it). Cancellation, polled between
+// blocks, yields absl::CancelledError.
+absl::StatusOr<std::vector<MlsProjection>> ProjectAll(
+    const MlsSurface& surface, std::span<const Eigen::Vector3f> xs,
+    std::span<const Eigen::Vector3f> hints, int threads = 0,
+    const Interrupter* interrupter = nullptr, MlsStats* stats = nullptr);
+
+// The live slots of `points` inside `box` (local frame) grown by `margin` on every side,
+// ascending, from the hash grid (O(points near the box)).
+std::vector<Slot> SlotsNear(const PointSet& points, const HashGrid& grid,
+                            const Eigen::AlignedBox3f& box, float margin);
+
+// A margin large enough for MLS support around a region whose samples are ~`spacing` apart:
+// cutoff * h for a global h, else cutoff * h_scale * (spacing of the k-th neighbour on a
+// surface, ~ sqrt(k / pi) * spacing).
+float MlsSupportMargin(const MlsOptions& options, float spacing);
+
+}  // namespace scanclean
+
+#endif  // SCANCLEAN_SERVER_CORE_MLS_H_
