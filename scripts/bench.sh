@@ -5,6 +5,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/bootstrap.sh
+# The outlier evaluation's peers (PCL, Open3D): not build dependencies, installed when missing.
+bash scripts/eval-outliers.sh --install-peers
 filter=${1:-.}
 cmake -S . -B build-release -G Ninja -DCMAKE_BUILD_TYPE=Release -DSCANCLEAN_BUILD_BENCH=ON >/dev/null
 targets=()
@@ -12,6 +14,10 @@ for t in spatial_bench io_bench session_bench service_bench; do
   if ninja -C build-release -t targets all 2>/dev/null | grep -q "^$t:"; then targets+=("$t"); fi
 done
 cmake --build build-release --target "${targets[@]}" -j"$(nproc)"
+# outlier_eval (PCL and Open3D side by side) is a separate program: scripts/eval-outliers.sh.
+cmake --build build-release --target outlier_eval -j"$(nproc)"
+# mls_eval (PCL MLS and CGAL jet smoothing side by side) runs from scripts/eval-mls.sh.
+cmake --build build-release --target mls_eval -j"$(nproc)"
 mkdir -p out/bench
 for t in "${targets[@]}"; do
   exe=$(find build-release/tests/bench -maxdepth 1 -type f -name "$t" | head -1)

@@ -8,6 +8,7 @@ add_executable(scanclean
   local_commands.cc
   output.cc
   progress.cc
+  scored_points.cc
 )
 # Remote mode needs the gRPC client library, which fuzzing builds leave out.
 if(SCANCLEAN_BUILD_FUZZ)

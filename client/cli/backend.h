@@ -6,6 +6,7 @@
 #define SCANCLEAN_CLIENT_CLI_BACKEND_H_
 
 #include <cstdint>
+#include <map>
 #include <string>
 #include <vector>
 
@@ -72,6 +73,7 @@ struct EditResult {
   std::size_t added = 0;
   std::size_t points = 0;
   double ms = 0.0;
+  std::map<std::string, double> stats;  // the tool's counters (Edit::stats), if any
 };
 
 struct SelectRequest {
@@ -95,6 +97,21 @@ struct FetchResult {
   double ms = 0.0;
 };
 
+// An outlier classification for a preview (paper §5.3.4); nothing is removed.
+struct ClassifyResult {
+  std::string session;
+  std::uint64_t version = 0;     // the session version the scores belong to
+  std::size_t points = 0;        // scope points scored
+  std::size_t would_remove = 0;  // points the cut (threshold or percent) selects
+  bool cached = false;           // the session's cached scores were reused
+  double ms = 0.0;
+  std::string file;              // where the scored points were written, if anywhere
+  // With `with_points`: the scope's points with every column of the session plus the float
+  // attributes outlier_plane, outlier_miniball, outlier_reciprocity, outlier_statistical and
+  // outlier_score (the combined score).
+  PointSet scored;
+};
+
 class Backend {
  public:
   virtual ~Backend() = default;
@@ -116,6 +133,10 @@ class Backend {
   virtual absl::StatusOr<EditResult> Undo(const std::string& session) = 0;
   virtual absl::StatusOr<EditResult> Redo(const std::string& session) = 0;
   virtual absl::StatusOr<FetchResult> Fetch(const std::string& session) = 0;
+  // Scores the scope of an `outliers` request without removing anything.
+  virtual absl::StatusOr<ClassifyResult> Classify(const std::string& session,
+                                                  const ToolRequest& request, bool with_points,
+                                                  const Interrupter* interrupter) = 0;
 };
 
 }  // namespace scanclean::cli

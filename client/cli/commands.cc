@@ -325,8 +325,17 @@ int RunScanclean(int argc, char** argv) {
       {"normals", "estimate normals (key=value: k=16 viewpoint=x,y,z)"},
       {"radii", "estimate splat radii (key=value: k=8 scale=1)"},
       {"outliers",
-       "remove outliers (key=value: k=16 skip=0 w_plane=1 w_miniball=0 w_reciprocity=0 "
+       "remove outliers (key=value: k=16 skip=0 w_plane=1 w_miniball=1 w_reciprocity=1 "
        "w_statistical=1 mode=max threshold=0.9 | percent=P)"},
+      {"smooth",
+       "MLS smoother, p = (1-alpha) p + alpha p' (key=value: alpha=1 degree=2 h=0 h_scale=2 "
+       "k=16 border=0)"},
+      {"relax",
+       "even out the point distribution (key=value: iterations=10 radius=0 radius_factor=1.5 "
+       "step=0.1 fixed_k=16 attribute_k=4 degree=2 h=0 h_scale=2 k=16)"},
+      {"spray",
+       "MLS spray can, needs --brush (key=value: count=256 k=8 seed=0 test=guarded degree=2 h=0 "
+       "h_scale=1)"},
   };
   for (const auto& [tool, help] : tool_commands) {
     const std::string t = tool;
@@ -343,6 +352,48 @@ int RunScanclean(int argc, char** argv) {
   apply_cmd->add_option("params", words, "tool parameters, key=value");
   apply_cmd->add_option("--brush", brush, "only inside this brush");
   apply_cmd->add_flag("--selection", use_selection, "only the selected points");
+
+  std::string classify_out;
+  CLI::App* classify_cmd = command(
+      "classify",
+      "score outliers without removing them (key=value as for outliers); --out writes the "
+      "scope's points with the scores",
+      [&](Context& ctx) -> absl::Status {
+        absl::StatusOr<ToolParams> params = ParseParams(words);
+        if (!params.ok()) return params.status();
+        if (absl::Status s = AddScope(brush, use_selection, &*params); !s.ok()) return s;
+        absl::StatusOr<ToolRequest> request = MakeToolRequest("outliers", *params);
+        if (!request.ok()) return request.status();
+        if (!classify_out.empty() && FormatFromPath(classify_out) == PointFormat::kUnknown) {
+          return absl::InvalidArgumentError(
+              absl::StrCat("--out ", classify_out, ": unknown file extension"));
+        }
+        return WithBackend(ctx, [&](Backend& b) -> absl::Status {
+          Progress progress(ctx.ShowProgress());
+          absl::StatusOr<ClassifyResult> result =
+              b.Classify(session, *request, !classify_out.empty(), progress.interrupter());
+          if (result.ok() && !classify_out.empty()) {
+            WriteOptions options;
+            options.binary = !ascii;
+            if (absl::Status s =
+                    WritePointFile(result->scored, classify_out, options, progress.interrupter());
+                !s.ok()) {
+              return s;
+            }
+            result->file = classify_out;
+          }
+          return Print(ctx, result);
+        });
+      });
+  classify_cmd->add_option("session", session, "session id or name")->required();
+  classify_cmd->add_option("params", words,
+                           "outliers parameters, key=value (k skip w_* mode threshold|percent)");
+  classify_cmd->add_option("--brush", brush, "only inside this brush");
+  classify_cmd->add_flag("--selection", use_selection, "only the selected points");
+  classify_cmd->add_option("--out", classify_out,
+                           "write the scored points here (outlier_* attributes); the extension "
+                           "picks the format");
+  classify_cmd->add_flag("--ascii", ascii, "ascii PLY/PCD for --out");
 
   command("tools", "list the tools and their parameters", [&](Context& ctx) -> absl::Status {
     if (RemoteBackend* remote = ctx.remote(); remote != nullptr) {

@@ -6,8 +6,11 @@
 #include <utility>
 
 #include "absl/strings/str_cat.h"
+#include "client/cli/scored_points.h"
 #include "server/core/io/point_file.h"
+#include "server/session/outlier_cache.h"
 #include "server/session/session_manager.h"
+#include "server/tools/outliers.h"
 
 namespace scanclean::cli {
 namespace {
@@ -33,6 +36,7 @@ EditResult ToEditResult(const Session& session, std::string tool, const ApplyRes
   out.added = r.added;
   out.points = r.points;
   out.ms = ms;
+  out.stats = r.stats;
   return out;
 }
 
@@ -124,9 +128,12 @@ class EmbeddedBackend : public Backend {
     const Stopwatch watch;
     absl::StatusOr<std::shared_ptr<Session>> session = manager_->Get(session_name);
     if (!session.ok()) return session.status();
-    absl::StatusOr<ApplyResult> r = (*session)->ApplyTool(
-        request.tool, kCliClient,
-        [&](const SessionView& view) { return RunTool(request, view, interrupter); });
+    Session& target = **session;
+    absl::StatusOr<ApplyResult> r = target.ApplyTool(
+        request.tool, kCliClient, [&](const SessionView& view) {
+          return RunToolWithOutlierCache(request, view, target.outlier_cache(), kCliClient,
+                                         interrupter);
+        });
     if (!r.ok()) return r.status();
     return ToEditResult(**session, request.tool, *r, watch.ms());
   }
@@ -164,6 +171,45 @@ class EmbeddedBackend : public Backend {
   }
   absl::StatusOr<EditResult> Redo(const std::string& session_name) override {
     return UndoRedo(session_name, /*undo=*/false);
+  }
+
+  absl::StatusOr<ClassifyResult> Classify(const std::string& session_name,
+                                          const ToolRequest& request, bool with_points,
+                                          const Interrupter* interrupter) override {
+    const Stopwatch watch;
+    absl::StatusOr<std::shared_ptr<Session>> session = manager_->Get(session_name);
+    if (!session.ok()) return session.status();
+    absl::StatusOr<OutlierOptions> options = ParseOutlierParams(request.params);
+    if (!options.ok()) return options.status();
+    ClassifyResult out;
+    out.session = (*session)->id();
+    absl::Status status;
+    Session& target = **session;
+    target.ReadAt(kCliClient, [&](const SessionView& view, std::uint64_t version) {
+      absl::StatusOr<CachedOutlierScores> scores = ClassifyOutliersCached(
+          target.outlier_cache(), view, kCliClient, request.scope, *options, interrupter);
+      if (!scores.ok()) {
+        status = scores.status();
+        return;
+      }
+      const OutlierScores& s = *scores->scores;
+      const std::vector<float> combined = CombineScores(s, options->combination);
+      out.version = version;
+      out.points = s.size();
+      out.would_remove = SelectOutliers(s, combined, *options).size();
+      out.cached = scores->cached;
+      if (!with_points) return;
+      absl::StatusOr<PointSet> scored = ScoredPoints(
+          view.points, s.slots, {s.plane, s.miniball, s.reciprocity, s.statistical, combined});
+      if (!scored.ok()) {
+        status = scored.status();
+        return;
+      }
+      out.scored = *std::move(scored);
+    });
+    if (!status.ok()) return status;
+    out.ms = watch.ms();
+    return out;
   }
 
   absl::StatusOr<FetchResult> Fetch(const std::string& session_name) override {

@@ -58,13 +58,12 @@ absl::Status RunClean(const CleanArgs& args, const Printer& printer, const Inter
                           absl::StrCat("step ", i + 1, " (", request.tool, "): ", r.status().message()));
     }
     const double ms = MsSince(step_start);
-    printer.Result({{"step", i + 1},
-                    {"tool", request.tool},
-                    {"removed", r->removed},
-                    {"changed", r->changed},
-                    {"added", r->added},
-                    {"points", r->points},
-                    {"ms", RoundMs(ms)}},
+    nlohmann::json step_json = {{"step", i + 1},           {"tool", request.tool},
+                                {"removed", r->removed},   {"changed", r->changed},
+                                {"added", r->added},       {"points", r->points},
+                                {"ms", RoundMs(ms)}};
+    if (!r->stats.empty()) step_json["stats"] = r->stats;
+    printer.Result(step_json,
                    absl::StrFormat("step %d %s: removed %d, changed %d, added %d, %d points (%.1f ms)",
                                    i + 1, request.tool, r->removed, r->changed, r->added, r->points, ms));
   }

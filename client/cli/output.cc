@@ -66,13 +66,23 @@ nlohmann::json ToJson(const InfoResult& r) {
 }
 
 nlohmann::json ToJson(const EditResult& r) {
-  return {{"session", r.session}, {"tool", r.tool},       {"version", r.version},
-          {"removed", r.removed}, {"changed", r.changed}, {"added", r.added},
-          {"points", r.points},   {"ms", RoundMs(r.ms)}};
+  nlohmann::json out = {{"session", r.session}, {"tool", r.tool},       {"version", r.version},
+                        {"removed", r.removed}, {"changed", r.changed}, {"added", r.added},
+                        {"points", r.points},   {"ms", RoundMs(r.ms)}};
+  if (!r.stats.empty()) out["stats"] = r.stats;
+  return out;
 }
 
 nlohmann::json ToJson(const SelectResult& r) {
   return {{"session", r.session}, {"selected", r.selected}, {"ms", RoundMs(r.ms)}};
+}
+
+nlohmann::json ToJson(const ClassifyResult& r) {
+  nlohmann::json out = {{"session", r.session},           {"version", r.version},
+                        {"points", r.points},             {"would_remove", r.would_remove},
+                        {"cached", r.cached},             {"ms", RoundMs(r.ms)}};
+  if (!r.file.empty()) out["file"] = r.file;
+  return out;
 }
 
 nlohmann::json ToolsToJson(const std::vector<ToolInfo>& tools) {
@@ -128,12 +138,22 @@ std::string HumanLine(const InfoResult& r) {
 }
 
 std::string HumanLine(const EditResult& r) {
-  return absl::StrFormat("%s: version %d, removed %d, changed %d, added %d, %d points (%.1f ms)", r.tool,
-                         r.version, r.removed, r.changed, r.added, r.points, r.ms);
+  std::string line = absl::StrFormat("%s: version %d, removed %d, changed %d, added %d, %d points (%.1f ms)",
+                                     r.tool, r.version, r.removed, r.changed, r.added, r.points, r.ms);
+  for (const auto& [key, value] : r.stats) absl::StrAppend(&line, ", ", key, " ", value);
+  return line;
 }
 
 std::string HumanLine(const SelectResult& r) {
   return absl::StrFormat("%d points selected (%.1f ms)", r.selected, r.ms);
+}
+
+std::string HumanLine(const ClassifyResult& r) {
+  std::string line = absl::StrFormat("%d points scored at version %d, %d over the cut%s (%.1f ms)",
+                                     r.points, r.version, r.would_remove,
+                                     r.cached ? ", cached scores" : "", r.ms);
+  if (!r.file.empty()) absl::StrAppend(&line, " -> ", r.file);
+  return line;
 }
 
 std::string ToolsHuman(const std::vector<ToolInfo>& tools) {

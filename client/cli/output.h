@@ -20,6 +20,7 @@ nlohmann::json ToJson(const std::vector<SessionEntry>& sessions);
 nlohmann::json ToJson(const InfoResult& r);
 nlohmann::json ToJson(const EditResult& r);
 nlohmann::json ToJson(const SelectResult& r);
+nlohmann::json ToJson(const ClassifyResult& r);
 nlohmann::json ToolsToJson(const std::vector<ToolInfo>& tools);
 
 std::string HumanLine(const ImportResult& r);
@@ -28,6 +29,7 @@ std::string HumanLine(const std::vector<SessionEntry>& sessions);
 std::string HumanLine(const InfoResult& r);
 std::string HumanLine(const EditResult& r);
 std::string HumanLine(const SelectResult& r);
+std::string HumanLine(const ClassifyResult& r);
 std::string ToolsHuman(const std::vector<ToolInfo>& tools);
 
 // One line of JSON (invalid UTF-8 replaced).

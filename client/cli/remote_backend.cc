@@ -17,11 +17,13 @@
 #include "absl/strings/ascii.h"
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
+#include "client/cli/scored_points.h"
 #include "client/lib/replica.h"
 #include "client/lib/session_handle.h"
 #include "proto/wire/wire_codec.h"
 #include "scanclean/v1/scanclean.grpc.pb.h"
 #include "server/core/io/point_file.h"
+#include "server/tools/outliers.h"
 
 namespace scanclean::cli {
 namespace {
@@ -386,6 +388,75 @@ class RemoteBackendImpl : public RemoteBackend {
     out.points = replica.points();
     out.ms = watch.ms();
     return out;
+  }
+
+  // ClassifyOutliers over the wire; the scored points come from a snapshot of the same
+  // version (Fetch), matched by id. Scores arrive quantised to 16 bits (1/65535 steps).
+  absl::StatusOr<ClassifyResult> Classify(const std::string& session, const ToolRequest& request,
+                                          bool with_points, const Interrupter* interrupter) override {
+    const Stopwatch watch;
+    absl::StatusOr<v1::SessionInfo> info = GetInfo(session);
+    if (!info.ok()) return info.status();
+    absl::StatusOr<client::SessionHandle> handle = client::SessionHandle::Open(channel_, info->id());
+    if (!handle.ok()) return handle.status();
+    handle->set_client(kCliClient);
+    client::Scope scope;
+    switch (request.scope.kind) {
+      case ToolScope::Kind::kAll: scope = client::Scope::All(); break;
+      case ToolScope::Kind::kBrush: scope = client::Scope::InBrush(request.scope.brush); break;
+      case ToolScope::Kind::kSelection: scope = client::Scope::Selected(); break;
+    }
+    const client::SessionHandle::Params params(request.params.begin(), request.params.end());
+    // The snapshot must be of the version the scores belong to: an edit by someone else in
+    // between means classifying again (cheap when it did not touch the scope: cached).
+    constexpr int kAttempts = 4;
+    for (int attempt = 0; attempt < kAttempts; ++attempt) {
+      if (WasCancelled(interrupter)) return absl::CancelledError("cancelled");
+      absl::StatusOr<client::OutlierPreview> preview =
+          handle->ClassifyOutliers(params, scope, /*with_combined=*/with_points);
+      if (!preview.ok()) return preview.status();
+      ClassifyResult out;
+      out.session = info->id();
+      out.version = preview->version;
+      out.points = preview->ids.size();
+      out.would_remove = preview->would_remove;
+      out.cached = preview->cached;
+      if (!with_points) {
+        out.ms = watch.ms();
+        return out;
+      }
+      absl::StatusOr<FetchResult> fetched = Fetch(info->id());
+      if (!fetched.ok()) return fetched.status();
+      if (fetched->version != preview->version) continue;
+      const PointSet& points = fetched->points;
+      std::vector<Slot> slots(preview->ids.size());
+      for (std::size_t i = 0; i < slots.size(); ++i) {
+        slots[i] = points.SlotOf(preview->ids[i]);
+        if (slots[i] == kNoSlot) {
+          return absl::DataLossError(absl::StrCat("classify: point id ", preview->ids[i],
+                                                  " is not in the snapshot of version ",
+                                                  fetched->version));
+        }
+      }
+      const auto dequantize = [](const std::vector<std::uint16_t>& q) {
+        std::vector<float> v(q.size());
+        for (std::size_t i = 0; i < q.size(); ++i) v[i] = DequantizeScore(q[i]);
+        return v;
+      };
+      const std::vector<float> plane = dequantize(preview->plane);
+      const std::vector<float> miniball = dequantize(preview->miniball);
+      const std::vector<float> reciprocity = dequantize(preview->reciprocity);
+      const std::vector<float> statistical = dequantize(preview->statistical);
+      const std::vector<float> combined = dequantize(preview->combined);
+      absl::StatusOr<PointSet> scored =
+          ScoredPoints(points, slots, {plane, miniball, reciprocity, statistical, combined});
+      if (!scored.ok()) return scored.status();
+      out.scored = *std::move(scored);
+      out.ms = watch.ms();
+      return out;
+    }
+    return absl::AbortedError(absl::StrCat("classify: session '", session,
+                                           "' kept changing while its points were fetched"));
   }
 
   absl::StatusOr<std::vector<ToolInfo>> Tools() override {

@@ -36,6 +36,10 @@ class UnavailableBackend : public RemoteBackend {
   absl::StatusOr<EditResult> Undo(const std::string&) override { return NoRemote(); }
   absl::StatusOr<EditResult> Redo(const std::string&) override { return NoRemote(); }
   absl::StatusOr<FetchResult> Fetch(const std::string&) override { return NoRemote(); }
+  absl::StatusOr<ClassifyResult> Classify(const std::string&, const ToolRequest&, bool,
+                                          const Interrupter*) override {
+    return NoRemote();
+  }
   absl::StatusOr<std::vector<ToolInfo>> Tools() override { return NoRemote(); }
 
  private:

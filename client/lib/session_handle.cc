@@ -1,6 +1,8 @@
 #include "client/lib/session_handle.h"
 
 #include <algorithm>
+#include <bit>
+#include <cstring>
 #include <fstream>
 #include <iterator>
 #include <sstream>
@@ -173,6 +175,97 @@ absl::StatusOr<ToolResult> SessionHandle::Redo() const {
     return FromGrpcStatus(s);
   }
   return FromResponse(response);
+}
+
+namespace {
+
+// Appends `bytes` (LE values of T) to `out`, which must then hold `expected` values.
+template <typename T>
+absl::Status AppendPacked(const std::string& bytes, std::size_t points, const char* field,
+                          std::vector<T>* out) {
+  if (bytes.size() != points * sizeof(T)) {
+    return absl::DataLossError(absl::StrCat("ClassifyOutliersChunk.", field, ": ", bytes.size(),
+                                            " bytes for ", points, " points"));
+  }
+  const std::size_t at = out->size();
+  out->resize(at + points);
+  if (points > 0) std::memcpy(out->data() + at, bytes.data(), bytes.size());
+  return absl::OkStatus();
+}
+
+}  // namespace
+
+absl::Status AppendOutlierChunk(const v1::ClassifyOutliersChunk& chunk, bool first,
+                                OutlierPreview* preview) {
+  static_assert(std::endian::native == std::endian::little,
+                "the score chunks are memcpy'd from the little-endian wire layout");
+  if (first) {
+    preview->version = chunk.version();
+    preview->would_remove = chunk.would_remove();
+    preview->cached = chunk.cached();
+    preview->milliseconds = chunk.milliseconds();
+    preview->ids.reserve(chunk.count());
+  }
+  if (chunk.offset() != preview->ids.size()) {
+    return absl::DataLossError(absl::StrCat("ClassifyOutliersChunk.offset: ", chunk.offset(),
+                                            ", expected ", preview->ids.size()));
+  }
+  const std::size_t n = chunk.points();
+  if (auto s = AppendPacked(chunk.ids(), n, "ids", &preview->ids); !s.ok()) return s;
+  if (auto s = AppendPacked(chunk.plane(), n, "plane", &preview->plane); !s.ok()) return s;
+  if (auto s = AppendPacked(chunk.miniball(), n, "miniball", &preview->miniball); !s.ok()) return s;
+  if (auto s = AppendPacked(chunk.reciprocity(), n, "reciprocity", &preview->reciprocity); !s.ok()) {
+    return s;
+  }
+  if (auto s = AppendPacked(chunk.statistical(), n, "statistical", &preview->statistical); !s.ok()) {
+    return s;
+  }
+  if (!chunk.combined().empty() || !preview->combined.empty()) {
+    if (auto s = AppendPacked(chunk.combined(), n, "combined", &preview->combined); !s.ok()) return s;
+  }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<OutlierPreview> SessionHandle::ClassifyOutliers(const Params& params,
+                                                               const Scope& scope,
+                                                               bool with_combined) const {
+  v1::ToolRequest as_tool;
+  FillToolRequest(id_, 0, "outliers", params, scope, client_, &as_tool);
+  v1::ClassifyOutliersRequest request;
+  request.set_session(id_);
+  request.set_client(client_);
+  *request.mutable_params() = as_tool.params();
+  if (as_tool.has_scope()) *request.mutable_scope() = as_tool.scope();
+  request.set_with_combined(with_combined);
+  grpc::ClientContext context;
+  std::unique_ptr<grpc::ClientReader<v1::ClassifyOutliersChunk>> reader =
+      stub_->ClassifyOutliers(&context, request);
+  OutlierPreview preview;
+  v1::ClassifyOutliersChunk chunk;
+  std::uint64_t count = 0;
+  bool first = true;
+  absl::Status status;
+  while (reader->Read(&chunk)) {
+    if (first) count = chunk.count();
+    status = AppendOutlierChunk(chunk, first, &preview);
+    first = false;
+    if (!status.ok()) {
+      context.TryCancel();
+      break;
+    }
+  }
+  const grpc::Status final_status = reader->Finish();
+  if (!status.ok()) return status;
+  if (!final_status.ok()) return FromGrpcStatus(final_status);
+  if (first) return absl::DataLossError("ClassifyOutliers: the stream ended without an answer");
+  if (preview.ids.size() != count) {
+    return absl::DataLossError(absl::StrCat("ClassifyOutliers: ", preview.ids.size(),
+                                            " points received, ", count, " announced"));
+  }
+  if (with_combined && preview.combined.size() != count) {
+    return absl::DataLossError("ClassifyOutliers: the combined scores are missing");
+  }
+  return preview;
 }
 
 absl::StatusOr<std::uint64_t> SessionHandle::Select(SelectAction action, const Brush& brush) const {

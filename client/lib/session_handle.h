@@ -52,6 +52,18 @@ struct Scope {
 
 enum class SelectAction { kAdd, kSubtract, kClear, kInvert };
 
+// A ClassifyOutliers answer, reassembled from its chunks. Scores are the wire's 16-bit fixed
+// point (DequantizeScore in server/tools/outliers.h gives the value in [0, 1]).
+struct OutlierPreview {
+  std::uint64_t version = 0;       // session version the scores belong to
+  std::uint64_t would_remove = 0;  // points the cut selects
+  bool cached = false;             // answered from the session's score cache
+  double milliseconds = 0.0;       // server time
+  std::vector<std::uint32_t> ids;  // the scope's points, in the server's order
+  std::vector<std::uint16_t> plane, miniball, reciprocity, statistical;
+  std::vector<std::uint16_t> combined;  // empty unless asked for
+};
+
 // One session on a server. Cheap to copy (shares the channel and stub). Calls block; each
 // takes an optional deadline.
 class SessionHandle {
@@ -86,6 +98,12 @@ class SessionHandle {
                                    const Scope& scope = {}) const;
   absl::StatusOr<ToolResult> Undo() const;
   absl::StatusOr<ToolResult> Redo() const;
+  // The outlier criteria of `scope` (the `outliers` tool's parameters: k, skip, weights,
+  // mode, threshold | percent); nothing is removed. `with_combined` also fetches the
+  // combined score. Every chunk's lengths are checked (DATA_LOSS otherwise).
+  absl::StatusOr<OutlierPreview> ClassifyOutliers(const Params& params = {},
+                                                  const Scope& scope = {},
+                                                  bool with_combined = false) const;
   // Returns the selection's size after the action.
   absl::StatusOr<std::uint64_t> Select(SelectAction action, const Brush& brush = {}) const;
   // kUnknown picks the format from the path's extension.
@@ -103,6 +121,10 @@ class SessionHandle {
   std::string name_;
   std::string client_;
 };
+
+// Appends one ClassifyOutliers message to `preview` (the first sets the header fields).
+absl::Status AppendOutlierChunk(const v1::ClassifyOutliersChunk& chunk, bool first,
+                                OutlierPreview* preview);
 
 // The wire form of a tool request.
 void FillToolRequest(std::string_view session, std::uint64_t request_id, const std::string& tool,

@@ -18,6 +18,8 @@ scanclean_library(scanclean_core
     sample_scan.cc
     miniball.cc
     plane_fit.cc
+    mls.cc
+    interpolate.cc
     ${SCANCLEAN_CORE_IO_SOURCES}
   PUBLIC
     Eigen3::Eigen absl::status absl::statusor absl::strings absl::str_format absl::span

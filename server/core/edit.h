@@ -3,7 +3,9 @@
 #define SCANCLEAN_SERVER_CORE_EDIT_H_
 
 #include <cstdint>
+#include <map>
 #include <span>
+#include <string>
 #include <vector>
 
 #include <Eigen/Core>
@@ -54,6 +56,9 @@ struct Edit {
   // Columns (ColumnBits) the session lacks and this edit creates, e.g. normal estimation on a
   // scan without normals. `changed` and `added` then carry those columns.
   unsigned add_columns = 0;
+  // Counters the tool reports to the client (e.g. the smoother's "projected" and
+  // "plane_fallback"), passed through ApplyResult; not applied, not part of the Delta.
+  std::map<std::string, double> stats;
 
   bool empty() const {
     return removed.empty() && changed.empty() && added.empty() && add_columns == 0;

@@ -2,8 +2,10 @@
 
 #include <algorithm>
 #include <array>
+#include <bit>
 #include <cmath>
 #include <limits>
+#include <memory>
 #include <utility>
 
 #include "absl/container/flat_hash_map.h"
@@ -36,12 +38,14 @@ CellCoord UnpackKey(std::uint64_t key) {
           static_cast<std::int64_t>((key >> (2 * kKeyBits)) & mask) - kCoordBias};
 }
 
-// floor(v * inv_cell) clamped to the key range; NaN maps to the lowest cell.
+// floor(v * inv_cell) clamped to the key range; NaN maps to the lowest cell. (Truncation
+// plus a correction instead of std::floor, which is a library call without SSE4.1.)
 std::int64_t CoordOf(float v, float inv_cell) {
-  const double c = std::floor(static_cast<double>(v) * inv_cell);
-  if (!(c >= static_cast<double>(kCoordMin))) return kCoordMin;
-  if (c > static_cast<double>(kCoordMax)) return kCoordMax;
-  return static_cast<std::int64_t>(c);
+  const double x = static_cast<double>(v) * inv_cell;
+  if (!(x >= static_cast<double>(kCoordMin))) return kCoordMin;
+  if (x >= static_cast<double>(kCoordMax) + 1.0) return kCoordMax;
+  const std::int64_t t = static_cast<std::int64_t>(x);
+  return t - static_cast<std::int64_t>(static_cast<double>(t) > x);
 }
 
 // Squared distance from `q` to the closed cell `c`.
@@ -418,36 +422,382 @@ std::span<const Slot> HashGrid::CellSlots(std::uint32_t cell) const {
   return std::span<const Slot>(impl_->pool.data() + c.begin, c.size);
 }
 
+namespace {
+
+// --- SpatialSlotOrder ----------------------------------------------------------------------
+
+// Spreads the low 21 bits of `v` to every third bit.
+std::uint64_t SpreadBits(std::uint64_t v) {
+  v &= 0x1fffff;
+  v = (v | (v << 32)) & 0x1f00000000ffffull;
+  v = (v | (v << 16)) & 0x1f0000ff0000ffull;
+  v = (v | (v << 8)) & 0x100f00f00f00f00full;
+  v = (v | (v << 4)) & 0x10c30c30c30c30c3ull;
+  v = (v | (v << 2)) & 0x1249249249249249ull;
+  return v;
+}
+
+// Stable LSD radix sort of `items` by the bits [first_bit, first_bit + bits) of key(item)
+// (8-bit digits; digits equal for every item are skipped). The scratch buffer is left
+// uninitialised: zeroing memory that is overwritten anyway costs as much as a pass.
+template <typename Item, typename KeyFn>
+void RadixSort(std::vector<Item>* items, int first_bit, int bits, KeyFn key) {
+  constexpr int kDigitBits = 8;
+  constexpr std::size_t kBuckets = std::size_t{1} << kDigitBits;
+  const std::size_t n = items->size();
+  const int digits = (bits + kDigitBits - 1) / kDigitBits;
+  std::vector<std::array<std::size_t, kBuckets>> counts(digits);
+  for (auto& c : counts) c.fill(0);
+  for (const Item& item : *items) {
+    const std::uint64_t k = key(item) >> first_bit;
+    for (int d = 0; d < digits; ++d) ++counts[d][(k >> (d * kDigitBits)) & (kBuckets - 1)];
+  }
+  std::unique_ptr<Item[]> scratch;
+  Item* from = items->data();
+  Item* to = nullptr;
+  for (int d = 0; d < digits; ++d) {
+    auto& c = counts[d];
+    if (std::any_of(c.begin(), c.end(), [n](std::size_t v) { return v == n; })) continue;
+    if (to == nullptr) {
+      scratch.reset(new Item[n]);
+      to = scratch.get();
+    }
+    std::size_t offset = 0;
+    for (std::size_t& v : c) offset += std::exchange(v, offset);
+    const int shift = first_bit + d * kDigitBits;
+    for (std::size_t i = 0; i < n; ++i) {
+      to[c[(key(from[i]) >> shift) & (kBuckets - 1)]++] = from[i];
+    }
+    std::swap(from, to);
+  }
+  if (from != items->data()) std::copy(from, from + n, items->data());
+}
+
+// Z-order (Morton) code of the cell of `p`, relative to the cell `lo`.
+std::uint64_t MortonCode(const Eigen::Vector3f& p, float inv_cell, const CellCoord& lo) {
+  const auto x = static_cast<std::uint64_t>(CoordOf(p.x(), inv_cell) - lo[0]);
+  const auto y = static_cast<std::uint64_t>(CoordOf(p.y(), inv_cell) - lo[1]);
+  const auto z = static_cast<std::uint64_t>(CoordOf(p.z(), inv_cell) - lo[2]);
+  return SpreadBits(x) | (SpreadBits(y) << 1) | (SpreadBits(z) << 2);
+}
+
+// --- EstimateCellSize ----------------------------------------------------------------------
+
+// Finds, for a few sample points, the exact distance to their nearest neighbour at a positive
+// distance, visiting every point of the set only a few times and without a spatial index over
+// all of them. Each sample has a search cell edge c (a power of two times a first guess); a
+// round indexes the 3x3x3 block of cells of edge c around each pending sample in a small hash
+// map, makes one pass over all points to collect those falling into such a block, and then
+// checks each sample against its block: a neighbour at distance d <= c is exact (every point
+// within c lies in the block); none means c doubles; a block too crowded to scan means c
+// halves (unless that level is known to hold nothing, then the block is scanned anyway).
+class NearestSpacing {
+ public:
+  NearestSpacing(const PointSet& set, const Eigen::AlignedBox3f& bounds)
+      : set_(set), min_(bounds.min().cast<double>()), extent_(bounds.sizes().maxCoeff()) {
+    // Search cells never get finer than extent / 2^20, so block coordinates fit 21 bits.
+    search_min_ = extent_ / static_cast<float>(std::int64_t{1} << (kKeyBits - 1));
+  }
+
+  // Nearest positive distance of each of `samples` (negative when a sample has none).
+  std::vector<float> Run(std::span<const Slot> samples, float first_cell) {
+    first_cell_ = first_cell;
+    std::vector<Sample> state(samples.size());
+    for (std::size_t i = 0; i < samples.size(); ++i) state[i].slot = samples[i];
+    std::vector<std::uint32_t> pending;
+    for (int round = 0; round <= kMaxRounds; ++round) {
+      pending.clear();
+      for (std::uint32_t i = 0; i < state.size(); ++i) {
+        if (state[i].result == Result::kPending) pending.push_back(i);
+      }
+      if (pending.empty() || round == kMaxRounds) break;
+      RunRound(&state, pending);
+    }
+    // Whatever the rounds did not settle (rare: extreme gaps in density) is scanned in full.
+    const auto positions = set_.positions();
+    for (std::uint32_t i : pending) {
+      Sample& sample = state[i];
+      const Eigen::Vector3f& p = positions[sample.slot];
+      float best = kInfinity;
+      for (Slot s = 0; s < set_.slot_count(); ++s) {
+        if (!set_.is_live(s)) continue;
+        const float d2 = (positions[s] - p).squaredNorm();
+        if (d2 > 0.0f && d2 < best) best = d2;  // false for NaN
+      }
+      sample.result = best < kInfinity ? Result::kFound : Result::kNoNeighbour;
+      sample.distance = std::sqrt(best);
+    }
+    std::vector<float> out(state.size(), -1.0f);
+    for (std::size_t i = 0; i < state.size(); ++i) {
+      if (state[i].result == Result::kFound) out[i] = state[i].distance;
+    }
+    return out;
+  }
+
+ private:
+  static constexpr int kMaxRounds = 12;
+  // Levels skipped when a block holds nothing but the sample (and its duplicates).
+  static constexpr int kEmptyBlockJump = 4;
+  // Blocks with more points than this are searched at a finer level instead.
+  static constexpr std::size_t kMaxBlockPoints = 4096;
+  static constexpr int kFilterBits = 20;
+  enum class Result { kPending, kFound, kNoNeighbour };
+
+  struct Sample {
+    Slot slot = kNoSlot;
+    int level = 0;
+    int known_empty = std::numeric_limits<int>::min();  // levels <= this hold no neighbour
+    int crowded = std::numeric_limits<int>::max();      // levels >= this overflowed
+    bool scan_anyway = false;
+    Result result = Result::kPending;
+    float distance = 0.0f;
+  };
+
+  float CellOf(int level) const {
+    const float cell = std::ldexp(first_cell_, level);
+    return std::clamp(cell, search_min_, extent_);
+  }
+
+  std::array<std::int64_t, 3> BlockCoords(const Eigen::Vector3f& p, double inv_cell) const {
+    std::array<std::int64_t, 3> c;
+    constexpr double kMax = static_cast<double>((std::int64_t{1} << kKeyBits) - 1);
+    for (int a = 0; a < 3; ++a) {
+      // p >= min_ (both floats, the difference is exact), so truncation is floor.
+      const double v = (static_cast<double>(p[a]) - min_[a]) * inv_cell;
+      c[a] = static_cast<std::int64_t>(std::clamp(v, 0.0, kMax));
+    }
+    return c;
+  }
+
+  static std::uint64_t Pack(const std::array<std::int64_t, 3>& c) {
+    return static_cast<std::uint64_t>(c[0]) | (static_cast<std::uint64_t>(c[1]) << kKeyBits) |
+           (static_cast<std::uint64_t>(c[2]) << (2 * kKeyBits));
+  }
+
+  static std::size_t FilterIndex(std::uint64_t key, std::size_t level_index) {
+    const std::uint64_t h = (key + 0x632be59bd9b4e019ull * (level_index + 1)) * 0x9e3779b97f4a7c15ull;
+    return static_cast<std::size_t>(h >> (64 - kFilterBits));
+  }
+
+  void RunRound(std::vector<Sample>* state, std::span<const std::uint32_t> pending) {
+    const auto positions = set_.positions();
+    // The levels searched this round, each with its map from block cell to bucket.
+    struct Level {
+      int level;
+      double inv_cell;
+      absl::flat_hash_map<std::uint64_t, std::uint32_t> bucket_of_key;
+    };
+    std::vector<Level> levels;
+    std::vector<bool> filter(std::size_t{1} << kFilterBits, false);
+    std::vector<std::uint32_t> blocks(pending.size() * 27, kNone);
+    std::uint32_t bucket_count = 0;
+    for (std::size_t i = 0; i < pending.size(); ++i) {
+      const Sample& sample = (*state)[pending[i]];
+      std::size_t li = 0;
+      while (li < levels.size() && levels[li].level != sample.level) ++li;
+      if (li == levels.size()) levels.push_back(Level{sample.level, 1.0 / CellOf(sample.level), {}});
+      Level& level = levels[li];
+      const auto center = BlockCoords(positions[sample.slot], level.inv_cell);
+      int k = 0;
+      for (int dz = -1; dz <= 1; ++dz) {
+        for (int dy = -1; dy <= 1; ++dy) {
+          for (int dx = -1; dx <= 1; ++dx, ++k) {
+            const std::array<std::int64_t, 3> c{center[0] + dx, center[1] + dy, center[2] + dz};
+            if (c[0] < 0 || c[1] < 0 || c[2] < 0) continue;
+            const std::uint64_t key = Pack(c);
+            auto [it, inserted] = level.bucket_of_key.try_emplace(key, bucket_count);
+            if (inserted) {
+              ++bucket_count;
+              filter[FilterIndex(key, li)] = true;
+            }
+            blocks[i * 27 + k] = it->second;
+          }
+        }
+      }
+    }
+
+    // One pass over every point: which buckets do they fall into?
+    std::vector<std::uint32_t> counts(bucket_count, 0);
+    std::vector<std::pair<std::uint32_t, Slot>> hits;
+    for (Slot s = 0; s < set_.slot_count(); ++s) {
+      if (!set_.is_live(s)) continue;
+      const Eigen::Vector3f& p = positions[s];
+      if (!p.allFinite()) continue;
+      for (std::size_t li = 0; li < levels.size(); ++li) {
+        const std::uint64_t key = Pack(BlockCoords(p, levels[li].inv_cell));
+        if (!filter[FilterIndex(key, li)]) continue;
+        const auto it = levels[li].bucket_of_key.find(key);
+        if (it == levels[li].bucket_of_key.end()) continue;
+        ++counts[it->second];
+        hits.emplace_back(it->second, s);
+      }
+    }
+    // Group the hits by bucket.
+    std::vector<std::uint32_t> begin(bucket_count + 1, 0);
+    for (std::uint32_t b = 0; b < bucket_count; ++b) begin[b + 1] = begin[b] + counts[b];
+    std::vector<Slot> members(hits.size());
+    {
+      std::vector<std::uint32_t> fill(begin.begin(), begin.end() - 1);
+      for (const auto& [bucket, slot] : hits) members[fill[bucket]++] = slot;
+    }
+
+    for (std::size_t i = 0; i < pending.size(); ++i) {
+      Sample& sample = (*state)[pending[i]];
+      const float cell = CellOf(sample.level);
+      const bool covers_all = cell >= extent_;
+      std::size_t total = 0;
+      for (int k = 0; k < 27; ++k) {
+        if (blocks[i * 27 + k] != kNone) total += counts[blocks[i * 27 + k]];
+      }
+      if (total > kMaxBlockPoints && !sample.scan_anyway && !covers_all) {
+        sample.crowded = sample.level;
+        if (sample.level - 1 > sample.known_empty && CellOf(sample.level - 1) < cell) {
+          --sample.level;
+          continue;
+        }
+        // The finer level holds nothing (or there is none): scan this crowded block.
+      }
+      const Eigen::Vector3f& p = positions[sample.slot];
+      float best = kInfinity;
+      for (int k = 0; k < 27; ++k) {
+        const std::uint32_t b = blocks[i * 27 + k];
+        if (b == kNone) continue;
+        for (std::uint32_t j = begin[b]; j < begin[b + 1]; ++j) {
+          const float d2 = (positions[members[j]] - p).squaredNorm();
+          if (d2 > 0.0f && d2 < best) best = d2;
+        }
+      }
+      const float d = std::sqrt(best);
+      if (best < kInfinity && (covers_all || d <= cell * (1.0f - 1e-4f))) {
+        sample.result = Result::kFound;
+        sample.distance = d;
+        continue;
+      }
+      if (covers_all) {
+        sample.result = Result::kNoNeighbour;  // no other position anywhere
+        continue;
+      }
+      // Nothing within `cell`: go coarser, in a jump when the block is empty, but never onto
+      // a level known to be crowded (that one is then scanned anyway).
+      sample.known_empty = sample.level;
+      const int step = best < kInfinity ? 1 : kEmptyBlockJump;
+      sample.level = std::min(sample.level + step, sample.crowded);
+      sample.scan_anyway = sample.level >= sample.crowded;
+    }
+  }
+
+  const PointSet& set_;
+  const Eigen::Vector3d min_;
+  const float extent_;
+  float search_min_ = 0.0f;
+  float first_cell_ = 1.0f;
+};
+
+}  // namespace
+
+std::vector<Slot> SpatialSlotOrder(const PointSet& set, float cell_size) {
+  if (!(cell_size > 0.0f) || !std::isfinite(cell_size)) cell_size = 1.0f;
+  const float inv_cell = 1.0f / cell_size;
+  const auto positions = set.positions();
+  // Cell coordinates relative to the lowest occupied cell, so that the codes use few bits.
+  CellCoord lo{kCoordMax, kCoordMax, kCoordMax};
+  for (Slot s = 0; s < set.slot_count(); ++s) {
+    if (!set.is_live(s)) continue;
+    for (int a = 0; a < 3; ++a) lo[a] = std::min(lo[a], CoordOf(positions[s][a], inv_cell));
+  }
+  std::uint64_t all_bits = 0;
+  for (Slot s = 0; s < set.slot_count(); ++s) {
+    if (set.is_live(s)) all_bits |= MortonCode(positions[s], inv_cell, lo);
+  }
+  const int code_bits = std::bit_width(all_bits);
+  std::vector<Slot> order;
+  order.reserve(set.size());
+  if (code_bits <= 32) {
+    // Common case: code and slot packed in 8 bytes (ties stay in slot order).
+    std::vector<std::uint64_t> items;
+    items.reserve(set.size());
+    for (Slot s = 0; s < set.slot_count(); ++s) {
+      if (set.is_live(s)) items.push_back(MortonCode(positions[s], inv_cell, lo) << 32 | s);
+    }
+    RadixSort(&items, 32, code_bits, [](std::uint64_t item) { return item; });
+    for (std::uint64_t item : items) order.push_back(static_cast<Slot>(item));
+  } else {
+    struct Keyed {
+      std::uint64_t code;
+      Slot slot;
+    };
+    std::vector<Keyed> items;
+    items.reserve(set.size());
+    for (Slot s = 0; s < set.slot_count(); ++s) {
+      if (set.is_live(s)) items.push_back(Keyed{MortonCode(positions[s], inv_cell, lo), s});
+    }
+    RadixSort(&items, 0, code_bits, [](const Keyed& item) { return item.code; });
+    for (const Keyed& item : items) order.push_back(item.slot);
+  }
+  return order;
+}
+
 float EstimateCellSize(const PointSet& set, int samples) {
   constexpr float kFallback = 1.0f;
   if (set.size() < 2) return kFallback;
-  KdIndex index;
-  if (!index.Build(set).ok() || index.size() < 2) return kFallback;
-  const std::span<const Slot> slots = index.SlotsInTreeOrder();
   const auto positions = set.positions();
   Eigen::AlignedBox3f bounds;
-  for (Slot s : slots) bounds.extend(positions[s]);
+  std::size_t finite = 0;
+  for (Slot s = 0; s < set.slot_count(); ++s) {
+    if (!set.is_live(s) || !positions[s].allFinite()) continue;
+    bounds.extend(positions[s]);
+    ++finite;
+  }
+  if (finite < 2) return kFallback;
   const float extent = bounds.sizes().maxCoeff();
-  if (!(extent > 0.0f)) return kFallback;
+  if (!(extent > 0.0f) || !std::isfinite(extent)) return kFallback;
 
-  // Evenly strided samples (tree order spreads them over the whole set).
-  const std::size_t n = slots.size();
+  // Evenly strided candidates over the finite live points, in slot order.
   const std::size_t wanted = static_cast<std::size_t>(std::max(1, samples));
-  const std::size_t stride = std::max<std::size_t>(1, n / wanted);
-  std::vector<float> spacing;
-  std::vector<Neighbor> nn;
-  for (std::size_t i = 0; i < n && spacing.size() < wanted; i += stride) {
-    const Eigen::Vector3f& p = positions[slots[i]];
-    // Nearest neighbour at a positive distance; widen the query past runs of duplicates.
-    for (int k = 8; k <= 512; k *= 4) {
-      index.Knn(p, k, &nn);
-      auto it = std::find_if(nn.begin(), nn.end(), [](const Neighbor& m) { return m.dist2 > 0.0f; });
-      if (it != nn.end()) {
-        spacing.push_back(std::sqrt(it->dist2));
-        break;
+  const std::size_t stride = std::max<std::size_t>(1, finite / wanted);
+  std::vector<Slot> candidates;
+  candidates.reserve(finite / stride + 1);
+  std::size_t index = 0;
+  for (Slot s = 0; s < set.slot_count(); ++s) {
+    if (!set.is_live(s) || !positions[s].allFinite()) continue;
+    if (index++ % stride == 0) candidates.push_back(s);
+  }
+
+  // First guess of the spacing: the candidates' spacing among themselves, scaled to the full
+  // density as on a surface (spacing ~ 1/sqrt(density)). The search corrects a wrong guess.
+  float first_cell = extent / std::sqrt(static_cast<float>(finite));
+  if (candidates.size() >= 2) {
+    KdIndex index_of_candidates;
+    if (index_of_candidates.Build(set, candidates).ok()) {
+      std::vector<float> among;
+      std::vector<Neighbor> nn;
+      for (Slot s : candidates) {
+        index_of_candidates.Knn(positions[s], 8, &nn);
+        for (const Neighbor& m : nn) {
+          if (m.dist2 > 0.0f) {
+            among.push_back(std::sqrt(m.dist2));
+            break;
+          }
+        }
       }
-      if (nn.size() < static_cast<std::size_t>(k)) break;  // whole set seen
+      if (!among.empty()) {
+        auto mid = among.begin() + among.size() / 2;
+        std::nth_element(among.begin(), mid, among.end());
+        const float scaled = 3.0f * *mid *
+                             std::sqrt(static_cast<float>(candidates.size()) / static_cast<float>(finite));
+        if (scaled > 0.0f && std::isfinite(scaled)) first_cell = scaled;
+      }
     }
+  }
+
+  NearestSpacing search(set, bounds);
+  const std::vector<float> nearest = search.Run(candidates, first_cell);
+  // The first `wanted` candidates (in slot order) that have a neighbour at a positive distance.
+  std::vector<float> spacing;
+  spacing.reserve(wanted);
+  for (float d : nearest) {
+    if (spacing.size() == wanted) break;
+    if (d > 0.0f) spacing.push_back(d);
   }
   if (spacing.empty()) return kFallback;
   auto mid = spacing.begin() + spacing.size() / 2;

@@ -22,7 +22,10 @@ namespace scanclean {
 // integer-typed attributes (classification, return numbers, intensity, ...) take the nearest
 // neighbour's value, since a blend of class codes means nothing. With no neighbours the
 // columns get defaults (white, radius 0, attribute 0). The normal column (when the set has
-// one) gets `normal`.
+// one) gets `normal`. Neighbours that are not live or have a non-finite distance are skipped;
+// when every neighbour is coincident with `position` they weigh equally. Integer attributes
+// break distance ties by the lower slot. `batch->ids` gets kInvalidPointId: the session
+// assigns ids to added points, and a tool changing an existing point overwrites it.
 void AppendInterpolated(const PointSet& set, std::span<const Neighbor> neighbors,
                         const Eigen::Vector3f& position, const Eigen::Vector3f& normal,
                         PointBatch* batch);

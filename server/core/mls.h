@@ -104,7 +104,10 @@ class MlsSurface {
 
   // Projects `x` (local frame) onto the surface. The normal is oriented to agree with
   // `hint` when given and non-zero, else with the weighted mean of the sample normals, else
-  // left as the fit's (sign arbitrary but deterministic).
+  // left as the fit's (sign arbitrary but deterministic). A non-finite `x` comes back as it
+  // is (kUnchanged); every other input yields finite values. Allocation-free once the calling
+  // thread's scratch buffers have grown to the support size; the support is gathered from a
+  // cell grid private to the surface.
   MlsProjection Project(const Eigen::Vector3f& x,
                         const std::optional<Eigen::Vector3f>& hint = std::nullopt) const;
 

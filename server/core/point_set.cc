@@ -78,6 +78,15 @@ std::vector<PointId> PointSet::LiveIds() const {
   return out;
 }
 
+std::vector<Slot> PointSet::SlotsInIdOrder() const {
+  std::vector<Slot> out;
+  out.reserve(live_count_);
+  for (Slot s : slot_of_id_) {
+    if (s != kNoSlot && !(s & kErasedBit)) out.push_back(s);
+  }
+  return out;
+}
+
 void PointSet::Reserve(std::size_t slots) {
   positions_.reserve(slots);
   ids_.reserve(slots);
@@ -151,6 +160,85 @@ void CompactColumn(std::vector<T>& column, const std::vector<Slot>& old_slot_of_
 
 }  // namespace
 
+namespace {
+
+template <typename T>
+std::vector<T> GatherColumn(const std::vector<T>& column, std::span<const Slot> order) {
+  std::vector<T> out;
+  if (column.empty()) return out;
+  out.resize(order.size());
+  for (std::size_t i = 0; i < order.size(); ++i) out[i] = column[order[i]];
+  return out;
+}
+
+// Gathers in place (one column of scratch at a time).
+template <typename T>
+void PermuteColumn(std::vector<T>& column, std::span<const Slot> order) {
+  if (column.empty()) return;
+  std::vector<T> out = GatherColumn(column, order);
+  column.swap(out);
+}
+
+}  // namespace
+
+bool PointSet::IsLiveSlotOrder(std::span<const Slot> order) const {
+  if (order.size() != live_count_) return false;
+  std::vector<bool> seen(ids_.size(), false);
+  for (Slot s : order) {
+    if (s >= ids_.size() || ids_[s] == kInvalidPointId || seen[s]) return false;
+    seen[s] = true;
+  }
+  return true;
+}
+
+void PointSet::ReindexIds() {
+  for (Slot& entry : slot_of_id_) {
+    if (entry & kErasedBit) entry = kNoSlot;  // old slots of erased ids are gone
+  }
+  for (Slot s = 0; s < ids_.size(); ++s) slot_of_id_[ids_[s]] = s;
+}
+
+absl::Status PointSet::Permute(std::span<const Slot> order) {
+  if (!IsLiveSlotOrder(order)) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "a slot order must list each of the ", live_count_, " live slots exactly once (got ",
+        order.size(), " entries)"));
+  }
+  PermuteColumn(positions_, order);
+  PermuteColumn(normals_, order);
+  PermuteColumn(colors_, order);
+  PermuteColumn(radii_, order);
+  for (auto& column : attribute_values_) PermuteColumn(column, order);
+  PermuteColumn(ids_, order);
+  ReindexIds();
+  return absl::OkStatus();
+}
+
+PointSet PointSet::InIdOrder() const { return Gathered(SlotsInIdOrder()); }
+
+PointSet PointSet::Gathered(std::span<const Slot> order) const {
+  PointSet out(origin_);
+  out.has_normals_ = has_normals_;
+  out.has_colors_ = has_colors_;
+  out.has_radii_ = has_radii_;
+  out.attribute_specs_ = attribute_specs_;
+  out.attribute_values_.resize(attribute_values_.size());
+  out.next_id_ = next_id_;
+  out.metadata_ = metadata_;
+  out.positions_ = GatherColumn(positions_, order);
+  out.normals_ = GatherColumn(normals_, order);
+  out.colors_ = GatherColumn(colors_, order);
+  out.radii_ = GatherColumn(radii_, order);
+  for (std::size_t i = 0; i < attribute_values_.size(); ++i) {
+    out.attribute_values_[i] = GatherColumn(attribute_values_[i], order);
+  }
+  out.ids_ = GatherColumn(ids_, order);
+  out.slot_of_id_.assign(slot_of_id_.size(), kNoSlot);
+  for (Slot s = 0; s < out.ids_.size(); ++s) out.slot_of_id_[out.ids_[s]] = s;
+  out.live_count_ = live_count_;
+  return out;
+}
+
 void PointSet::Compact(std::vector<Slot>* old_slot_of_new) {
   std::vector<Slot> map;
   map.reserve(live_count_);
@@ -163,10 +251,7 @@ void PointSet::Compact(std::vector<Slot>* old_slot_of_new) {
   CompactColumn(radii_, map);
   for (auto& column : attribute_values_) CompactColumn(column, map);
   CompactColumn(ids_, map);
-  for (Slot& entry : slot_of_id_) {
-    if (entry & kErasedBit) entry = kNoSlot;  // old slots of erased ids are gone
-  }
-  for (Slot s = 0; s < ids_.size(); ++s) slot_of_id_[ids_[s]] = s;
+  ReindexIds();
   if (old_slot_of_new != nullptr) *old_slot_of_new = std::move(map);
 }
 

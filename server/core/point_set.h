@@ -87,6 +87,8 @@ class PointSet {
   PointId next_id() const { return next_id_; }
   // Live ids in slot order.
   std::vector<PointId> LiveIds() const;
+  // Live slots in ascending id order (one pass over the id table, no sort).
+  std::vector<Slot> SlotsInIdOrder() const;
 
   // --- Columns (slot-indexed; tombstoned slots hold stale values) ---------------------------
   std::span<const Eigen::Vector3f> positions() const { return positions_; }
@@ -117,6 +119,15 @@ class PointSet {
   // Removes tombstones, preserving the order of live points. If `old_slot_of_new` is given
   // it receives, for each new slot, the slot it came from.
   void Compact(std::vector<Slot>* old_slot_of_new = nullptr);
+  // Reorders the slots: new slot i holds the point of old slot `order[i]`, with every column
+  // and its id (ids never change; `SlotOf` follows). `order` must list each live slot exactly
+  // once; tombstones are dropped, as by `Compact`. InvalidArgument (and nothing changed)
+  // otherwise. O(slot_count()); peak extra memory is one column.
+  absl::Status Permute(std::span<const Slot> order);
+  // A compacted copy whose slots hold the live points in ascending id order (for a set read
+  // from a file and not edited since: file order). Every column is gathered once, so this
+  // costs about as much as a plain copy followed by `Compact`.
+  PointSet InIdOrder() const;
   // Tombstoned share of slots; the session compacts above a threshold.
   double tombstone_ratio() const {
     return ids_.empty() ? 0.0 : 1.0 - static_cast<double>(live_count_) / ids_.size();
@@ -134,6 +145,12 @@ class PointSet {
   static constexpr Slot kErasedBit = Slot{1} << 31;
 
   Slot AppendSlot(PointId id, const Eigen::Vector3f& position);
+  // A copy holding the slots of `order` (each live slot exactly once), in that order.
+  PointSet Gathered(std::span<const Slot> order) const;
+  // True when `order` lists each live slot exactly once.
+  bool IsLiveSlotOrder(std::span<const Slot> order) const;
+  // Rebuilds slot_of_id_ from ids_ (erased ids forget their old slot).
+  void ReindexIds();
 
   Eigen::Vector3d origin_;
   bool has_normals_ = false;

@@ -10,6 +10,7 @@ scanclean_library(scanclean_service
     scanclean_service.cc
     edit_reactor.cc
     watch_reactor.cc
+    classify_reactor.cc
   PUBLIC
     scanclean_session scanclean_tools scanclean_wire scanclean_proto gRPC::grpc++
     absl::status absl::statusor

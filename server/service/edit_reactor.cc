@@ -210,8 +210,9 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
     const std::string client = request.client().empty() ? st->peer : request.client();
     core->strands.Get(session->id())
         ->Post([st, seq, request_id, session, tool = std::move(*tool), client, interrupter] {
-          absl::StatusOr<ApplyResult> result =
-              RunToolRequest(session.get(), tool, client, interrupter.get(), st->deadline);
+          bool cached = false;
+          absl::StatusOr<ApplyResult> result = RunToolRequest(
+              session.get(), tool, client, interrupter.get(), st->deadline, &cached);
           if (!result.ok()) {
             spdlog::info("session {} tool {} client {}: request {}: {}", session->id(),
                          tool.tool, client, request_id, std::string(result.status().message()));
@@ -219,12 +220,14 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
             return;
           }
           st->core->edits.fetch_add(1);
+          CountOutlierRun(st->core, tool.tool, cached);
           spdlog::info("session {} tool {} client {}: request {}: version {} -{} ~{} +{} in "
                        "{:.1f} ms",
                        session->id(), tool.tool, client, request_id, result->version,
                        result->removed, result->changed, result->added, result->milliseconds);
           v1::ToolResponse response;
           FillToolResponse(*result, request_id, &response);
+          response.set_cached(cached);
           Complete(st, seq, std::move(response));
         });
   }

@@ -16,6 +16,7 @@
 #include "server/core/sample_scan.h"
 #include "server/core/status_util.h"
 #include "server/service/service_core.h"
+#include "server/session/outlier_cache.h"
 
 namespace scanclean::service {
 
@@ -198,6 +199,11 @@ std::string ClientName(std::string_view requested, const grpc::CallbackServerCon
   return context->peer();
 }
 
+void CountOutlierRun(ServiceCore* core, std::string_view tool, bool cached) {
+  if (tool != "outliers") return;
+  (cached ? core->outlier_scores_reused : core->outlier_classifications).fetch_add(1);
+}
+
 void FillToolResponse(const ApplyResult& result, std::uint64_t request_id,
                       v1::ToolResponse* response) {
   response->set_request_id(request_id);
@@ -271,7 +277,9 @@ Interrupter::ProgressSink MakeProgressSink(ServiceCore* core, std::string sessio
 absl::StatusOr<ApplyResult> RunToolRequest(Session* session, const ToolRequest& request,
                                            std::string_view client,
                                            const Interrupter* interrupter,
-                                           std::chrono::system_clock::time_point deadline) {
+                                           std::chrono::system_clock::time_point deadline,
+                                           bool* cached_scores) {
+  if (cached_scores != nullptr) *cached_scores = false;
   const auto past_deadline = [&] { return std::chrono::system_clock::now() > deadline; };
   if (past_deadline()) {
     return absl::DeadlineExceededError(
@@ -280,10 +288,13 @@ absl::StatusOr<ApplyResult> RunToolRequest(Session* session, const ToolRequest& 
   if (WasCancelled(interrupter)) {
     return absl::CancelledError(absl::StrCat("tool '", request.tool, "': cancelled"));
   }
+  bool cached = false;
   absl::StatusOr<ApplyResult> result = session->ApplyTool(
       request.tool, client, [&](const SessionView& view) -> absl::StatusOr<Edit> {
-        return RunTool(request, view, interrupter);
+        return RunToolWithOutlierCache(request, view, session->outlier_cache(), client,
+                                       interrupter, &cached);
       });
+  if (result.ok() && cached_scores != nullptr) *cached_scores = cached;
   if (!result.ok() && result.status().code() == absl::StatusCode::kCancelled && past_deadline()) {
     return absl::DeadlineExceededError(
         absl::StrCat("tool '", request.tool, "': the deadline passed while it ran"));
@@ -482,16 +493,10 @@ class DownloadReactor : public grpc::ServerWriteReactor<v1::DownloadChunk> {
     options.binary = !request_.ascii();
     absl::StatusOr<std::string> data = absl::InternalError("not written");
     std::size_t points = 0;
-    if (options.binary) {
-      // Binary: encode straight from the session's points under its read lock. A copy first
-      // would hold the lock about as long (both are one linear pass) and fault in as many
-      // fresh pages again, which costs more than the encoding itself on large sessions.
-      (*session)->Read("", [&](const SessionView& view) {
-        points = view.points.size();
-        data = WritePointBuffer(view.points, *format, options, &interrupter_);
-      });
-    } else {
-      // Text is several times slower to write: do it on a copy so edits are not held up.
+    // Encode a snapshot: it holds the points in ascending id order (the file order of an
+    // import; the session itself stores them in spatial order), and edits are not held up
+    // while a large or text file is written.
+    {
       PointSet copy = (*session)->Snapshot().first;
       points = copy.size();
       data = WritePointBuffer(copy, *format, options, &interrupter_);
@@ -565,6 +570,8 @@ ServiceStats ScanCleanService::stats() const {
   s.resyncs = core_->resyncs.load();
   s.edits = core_->edits.load();
   s.progress_events = core_->progress_events.load();
+  s.outlier_classifications = core_->outlier_classifications.load();
+  s.outlier_scores_reused = core_->outlier_scores_reused.load();
   return s;
 }
 
@@ -697,15 +704,18 @@ grpc::ServerUnaryReactor* ScanCleanService::Apply(grpc::CallbackServerContext* c
       core, [strand](auto task) { strand->Post(std::move(task)); },
       [core, session = *session, tool = std::move(*tool), client, deadline, request,
        response](const Interrupter* interrupter) -> grpc::Status {
+        bool cached = false;
         absl::StatusOr<ApplyResult> result =
-            RunToolRequest(session.get(), tool, client, interrupter, deadline);
+            RunToolRequest(session.get(), tool, client, interrupter, deadline, &cached);
         if (!result.ok()) {
           spdlog::info("session {} tool {} client {}: {}", session->id(), tool.tool, client,
                        std::string(result.status().message()));
           return ToGrpcStatus(result.status());
         }
         core->edits.fetch_add(1);
+        CountOutlierRun(core, tool.tool, cached);
         FillToolResponse(*result, request->request_id(), response);
+        response->set_cached(cached);
         spdlog::info("session {} tool {} client {}: version {} -{} ~{} +{} in {:.1f} ms",
                      session->id(), tool.tool, client, result->version, result->removed,
                      result->changed, result->added, result->milliseconds);
@@ -826,6 +836,11 @@ grpc::ServerUnaryReactor* ScanCleanService::Select(grpc::CallbackServerContext* 
 grpc::ServerWriteReactor<v1::WatchEvent>* ScanCleanService::Watch(
     grpc::CallbackServerContext* context, const v1::WatchRequest* request) {
   return NewWatchReactor(core_.get(), context, request);
+}
+
+grpc::ServerWriteReactor<v1::ClassifyOutliersChunk>* ScanCleanService::ClassifyOutliers(
+    grpc::CallbackServerContext* context, const v1::ClassifyOutliersRequest* request) {
+  return NewClassifyReactor(core_.get(), context, request);
 }
 
 }  // namespace scanclean::service

@@ -34,6 +34,10 @@ struct ServiceStats {
   std::uint64_t resyncs = 0;                // ResyncEvents sent
   std::uint64_t edits = 0;                  // committed tool edits, undos and redos
   std::uint64_t progress_events = 0;        // ProgressEvents published (before coalescing)
+  // ClassifyOutliers calls and `outliers` tool runs that classified (a neighbour search) and
+  // that reused a session's cached scores instead.
+  std::uint64_t outlier_classifications = 0;
+  std::uint64_t outlier_scores_reused = 0;
 };
 
 struct ServiceCore;
@@ -89,6 +93,9 @@ class ScanCleanService final : public scanclean::v1::ScanClean::CallbackService 
                                    v1::SelectResponse* response) override;
   grpc::ServerWriteReactor<v1::WatchEvent>* Watch(grpc::CallbackServerContext* context,
                                                   const v1::WatchRequest* request) override;
+  grpc::ServerWriteReactor<v1::ClassifyOutliersChunk>* ClassifyOutliers(
+      grpc::CallbackServerContext* context,
+      const v1::ClassifyOutliersRequest* request) override;
 
  private:
   std::unique_ptr<ServiceCore> core_;

@@ -46,6 +46,8 @@ struct ServiceCore {
   std::list<std::weak_ptr<WatchState>> watchers;
 
   std::atomic<std::uint64_t> progress_events{0};  // ProgressEvents handed to watchers
+  std::atomic<std::uint64_t> outlier_classifications{0};  // neighbour searches for outliers
+  std::atomic<std::uint64_t> outlier_scores_reused{0};    // answered from a session's cache
 
   void AddQueuedBytes(std::size_t bytes);
   void SubQueuedBytes(std::size_t bytes);
@@ -71,13 +73,22 @@ std::string ClientName(std::string_view requested, const grpc::CallbackServerCon
 
 void FillToolResponse(const ApplyResult& result, std::uint64_t request_id,
                       v1::ToolResponse* response);
+// Counts a committed `outliers` run as a classification or a reuse of cached scores.
+void CountOutlierRun(ServiceCore* core, std::string_view tool, bool cached);
 
 // Runs one tool request on the calling thread (a strand), honouring the interrupter and the
-// deadline.
+// deadline. The `outliers` tool reuses the session's cached scores when they are valid;
+// `*cached_scores` (if given) tells whether it did.
 absl::StatusOr<ApplyResult> RunToolRequest(Session* session, const ToolRequest& request,
                                            std::string_view client,
                                            const Interrupter* interrupter,
-                                           std::chrono::system_clock::time_point deadline);
+                                           std::chrono::system_clock::time_point deadline,
+                                           bool* cached_scores = nullptr);
+
+// The ClassifyOutliers stream (deletes itself in OnDone).
+grpc::ServerWriteReactor<v1::ClassifyOutliersChunk>* NewClassifyReactor(
+    ServiceCore* core, grpc::CallbackServerContext* context,
+    const v1::ClassifyOutliersRequest* request);
 
 // Progress of one running tool request, for the session's watchers. Reports (from the tool
 // thread or its parallel workers) are clamped to [0, 1], kept non-decreasing per stage and

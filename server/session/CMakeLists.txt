@@ -6,6 +6,7 @@ find_library(XXHASH_LIBRARY xxhash REQUIRED)
 scanclean_library(scanclean_session
   SOURCES
     delta_codec.cc
+    outlier_cache.cc
     session.cc
     session_manager.cc
     session_store.cc

@@ -15,6 +15,7 @@
 #include "absl/strings/str_cat.h"
 #include "server/core/status_util.h"
 #include "server/session/delta_codec.h"
+#include "server/session/outlier_cache.h"
 #include "server/session/session_store.h"
 #include "server/tools/scope.h"
 
@@ -45,6 +46,16 @@ float CellSizeFor(const PointSet& points, float factor) {
   return std::isfinite(cell) && cell > 0.0f ? cell : 1.0f;
 }
 
+// Stores the slots in the Z-order of the grid's cells (SpatialSlotOrder), so that a brush
+// reads a few compact ranges of the columns whatever the order of the import. Ids stay.
+void OrderSlotsSpatially(PointSet* points, float cell_size) {
+  const std::vector<Slot> order = SpatialSlotOrder(*points, cell_size);
+  bool identity = order.size() == points->slot_count();
+  for (std::size_t i = 0; identity && i < order.size(); ++i) identity = order[i] == i;
+  if (identity) return;
+  points->Permute(order).IgnoreError();  // a permutation of the live slots by construction
+}
+
 }  // namespace
 
 class Session::Impl {
@@ -58,6 +69,7 @@ class Session::Impl {
         points_(std::move(points)),
         grid_(CellSizeFor(points_, options.grid_cell_factor)),
         version_(version) {
+    OrderSlotsSpatially(&points_, grid_.cell_size());
     grid_.Build(points_);
     local_bounds_ = points_.LocalBounds();
   }
@@ -106,6 +118,8 @@ class Session::Impl {
   std::recursive_mutex subscribers_mu_;
   std::map<SubscriberId, std::shared_ptr<DeltaListener>> subscribers_;
   SubscriberId next_subscriber_ = 1;
+
+  mutable OutlierCache outlier_cache_;  // carried or pruned by each commit (under mu_)
 };
 
 SessionSummary Session::Impl::SummaryLocked() const {
@@ -315,6 +329,7 @@ absl::StatusOr<ApplyResult> Session::Impl::CommitLocked(Delta delta_in, Action a
   }
   if (closed_) return absl::InternalError(absl::StrCat("session '", id_, "' failed to apply version ", d.version));
   version_ = d.version;
+  outlier_cache_.OnDelta(d);
 
   // History.
   switch (action) {
@@ -487,7 +502,9 @@ absl::StatusOr<ApplyResult> Session::ApplyTool(std::string_view tool, std::strin
                   edit.status().ToString());
     return edit.status();
   }
-  return impl_->ApplyEditLocked(*edit, tool, client, start);
+  absl::StatusOr<ApplyResult> result = impl_->ApplyEditLocked(*edit, tool, client, start);
+  if (result.ok()) result->stats = std::move(edit->stats);
+  return result;
 }
 
 absl::StatusOr<ApplyResult> Session::Undo(std::string_view client) {
@@ -519,12 +536,20 @@ void Session::Read(std::string_view client,
   fn(SessionView{impl_->points_, impl_->grid_, *selection});
 }
 
+void Session::ReadAt(
+    std::string_view client,
+    const std::function<void(const SessionView&, std::uint64_t version)>& fn) const {
+  std::shared_lock lock(impl_->mu_);
+  const std::shared_ptr<const Selection> selection = impl_->SelectionOf(client);
+  fn(SessionView{impl_->points_, impl_->grid_, *selection}, impl_->version_);
+}
+
+OutlierCache& Session::outlier_cache() const { return impl_->outlier_cache_; }
+
 std::pair<PointSet, std::uint64_t> Session::Snapshot() const {
   std::shared_lock lock(impl_->mu_);
-  PointSet copy = impl_->points_;
-  if (copy.slot_count() != copy.size()) copy.Compact();
-  copy.ShrinkToFit();
-  return {std::move(copy), impl_->version_};
+  // Ascending ids, not the session's spatial slot order: exports keep the file order.
+  return {impl_->points_.InIdOrder(), impl_->version_};
 }
 
 absl::StatusOr<std::size_t> Session::SelectBrush(std::string_view client, const Brush& brush,
@@ -605,7 +630,8 @@ void Session::Unsubscribe(SubscriberId id) {
 
 std::size_t Session::MemoryBytes() const {
   std::shared_lock lock(impl_->mu_);
-  std::size_t bytes = impl_->points_.MemoryBytes() + impl_->grid_.MemoryBytes();
+  std::size_t bytes = impl_->points_.MemoryBytes() + impl_->grid_.MemoryBytes() +
+                      impl_->outlier_cache_.MemoryBytes();
   std::unordered_set<const Delta*> counted;
   for (const auto* entries : {&impl_->undo_, &impl_->redo_, &impl_->log_}) {
     for (const Entry& e : *entries) {

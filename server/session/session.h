@@ -4,6 +4,7 @@
 
 #include <cstdint>
 #include <functional>
+#include <map>
 #include <memory>
 #include <string>
 #include <string_view>
@@ -19,6 +20,7 @@
 
 namespace scanclean {
 
+class OutlierCache;
 class SessionStore;
 struct RecoveredSession;
 
@@ -33,6 +35,8 @@ struct ApplyResult {
   std::size_t added = 0;
   std::size_t points = 0;     // live points after the edit
   double milliseconds = 0.0;  // tool + apply + store
+  // The tool's counters (Edit::stats), e.g. the smoother's "projected"; empty for undo/redo.
+  std::map<std::string, double> stats;
 };
 
 enum class SelectOp { kAdd, kSubtract };
@@ -76,6 +80,9 @@ class Session {
   };
 
   // Creates a session over `points` at version `version`. `store` may be null (in-memory).
+  // Both Create overloads store the slots in spatial order (Z-order of the grid cells, see
+  // SpatialSlotOrder) before building the grid; ids never change, so the slot of a point in
+  // the session is not its index in the input.
   static std::unique_ptr<Session> Create(std::string id, std::string name, PointSet points,
                                          std::uint64_t version, SessionStore* store,
                                          const Options& options);
@@ -106,7 +113,15 @@ class Session {
 
   // Calls `fn(view)` under a shared lock with the caller's selection.
   void Read(std::string_view client, const std::function<void(const SessionView&)>& fn) const;
-  // A copy of the points and the version they are at (a consistent snapshot).
+  // The same, with the version the view is at.
+  void ReadAt(std::string_view client,
+              const std::function<void(const SessionView&, std::uint64_t version)>& fn) const;
+  // Raw outlier scores of recent classifications (server/session/outlier_cache.h). Each
+  // committed edit carries or drops its entries; use it under Read/ReadAt or in ApplyTool.
+  OutlierCache& outlier_cache() const;
+  // A copy of the points and the version they are at (a consistent snapshot), compacted,
+  // with the live points in ascending id order: a scan not edited yet comes back in the
+  // order of the file it was read from (the session itself keeps its slots in spatial order).
   std::pair<PointSet, std::uint64_t> Snapshot() const;
 
   // Per-client selections (not versioned, not journaled).

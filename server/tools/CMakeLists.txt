@@ -8,6 +8,9 @@ scanclean_library(scanclean_tools
     normals_tool.cc
     radii_tool.cc
     outliers.cc
+    smoother.cc
+    relax.cc
+    spray.cc
   PUBLIC
     scanclean_core absl::status absl::statusor absl::strings
 )

@@ -182,6 +182,21 @@ std::vector<std::uint32_t> SpatialOrder(std::span<const Eigen::Vector3f> positio
   return order;
 }
 
+// The largest neighbour distance over the rows of `graph` whose query point is finite, or
+// +inf when such a row is shorter than k (see OutlierScores::reach).
+float GraphReach(const KnnGraph& graph, std::span<const Eigen::Vector3f> positions) {
+  float max_dist2 = 0.0f;
+  for (std::size_t r = 0; r < graph.size(); ++r) {
+    const int count = graph.Count(r);
+    if (count < graph.k()) {
+      if (positions[graph.query_slot(r)].allFinite()) return std::numeric_limits<float>::infinity();
+      continue;
+    }
+    max_dist2 = std::max(max_dist2, graph.Dist2(r)[static_cast<std::size_t>(count) - 1]);
+  }
+  return std::sqrt(max_dist2);
+}
+
 }  // namespace
 
 bool ParseOutlierCombineMode(std::string_view name, OutlierCombineMode* mode) {
@@ -245,13 +260,13 @@ absl::Status Validate(const OutlierOptions& options) {
   return absl::OkStatus();
 }
 
-absl::StatusOr<OutlierScores> ClassifyOutliers(const PointView& view,
-                                               std::span<const Slot> scope_slots,
-                                               const OutlierOptions& options,
-                                               const Interrupter* interrupter) {
-  if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
-  if (auto status = Validate(options); !status.ok()) return status;
-  const PointSet& points = view.points;
+namespace {
+
+// The classification with neighbours drawn from every live point of `points` (options valid).
+absl::StatusOr<OutlierScores> ClassifyOver(const PointSet& points,
+                                           std::span<const Slot> scope_slots,
+                                           const OutlierOptions& options,
+                                           const Interrupter* interrupter) {
   OutlierScores scores;
   scores.k = options.k;
   scores.skip = options.skip;
@@ -300,6 +315,8 @@ absl::StatusOr<OutlierScores> ClassifyOutliers(const PointView& view,
     extra_graph = std::move(*g);
   }
   if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
+  scores.reach = GraphReach(*graph, points.positions()) +
+                 (extra.empty() ? 0.0f : GraphReach(extra_graph, points.positions()));
   const RowFinder finder(points, scores.slots, *graph, extra, extra_graph);
 
   // With long rows, a slot-sorted copy of every row makes "p in N_q" a binary search.
@@ -422,6 +439,84 @@ absl::StatusOr<OutlierScores> ClassifyOutliers(const PointView& view,
   }
   ReportProgress(interrupter, "outliers", 1.0);
   return scores;
+}
+
+// A scope much smaller than the set is classified over a copy of the points near it, so
+// that the kNN trees cover those instead of the whole session (a brush of 10k points in a
+// session of millions). The copy keeps the slot order, so neighbour ties break the same way.
+// The result is exactly ClassifyOver's: every row read comes from a point within the scope's
+// bounds grown by the reach, and the kNN distances of a subset are never shorter than those
+// of the whole set, so when the copy holds every point within that grown box (checked on the
+// reach it reports, with a margin), each row, and with it every score, is the same as over
+// the whole set. Otherwise the box is grown and tried again, or the whole set is used.
+// Returns nullopt when the whole set should be used.
+std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& view,
+                                                               std::span<const Slot> scope_slots,
+                                                               const OutlierOptions& options,
+                                                               const Interrupter* interrupter) {
+  const PointSet& points = view.points;
+  if (view.grid.size() != points.size() || points.size() < 4096) return std::nullopt;
+  const std::vector<Slot> scope = LiveSortedSlots(points, scope_slots);
+  if (scope.empty() || scope.size() * 4 > points.size()) return std::nullopt;
+  const auto positions = points.positions();
+  Eigen::AlignedBox3f bounds;
+  for (Slot s : scope) {
+    if (positions[s].allFinite()) bounds.extend(positions[s]);
+  }
+  if (bounds.isEmpty()) return std::nullopt;
+  const float magnitude =
+      std::max(bounds.min().cwiseAbs().maxCoeff(), bounds.max().cwiseAbs().maxCoeff());
+  float margin = view.grid.cell_size();
+  std::vector<Slot> near;
+  for (int attempt = 0; attempt < 4 && std::isfinite(margin); ++attempt) {
+    const Eigen::AlignedBox3f box((bounds.min().array() - margin).matrix(),
+                                 (bounds.max().array() + margin).matrix());
+    near.clear();
+    view.grid.ForEachInBox(points, box, [&](Slot slot) { near.push_back(slot); });
+    near.insert(near.end(), scope.begin(), scope.end());  // non-finite scope points too
+    std::sort(near.begin(), near.end());
+    near.erase(std::unique(near.begin(), near.end()), near.end());
+    if (near.size() * 2 > points.size()) return std::nullopt;
+    PointSet copy(points.origin());
+    copy.Reserve(near.size());
+    for (Slot s : near) copy.Add(positions[s]);
+    std::vector<Slot> local_scope(scope.size());
+    for (std::size_t i = 0; i < scope.size(); ++i) {
+      local_scope[i] = static_cast<Slot>(std::lower_bound(near.begin(), near.end(), scope[i]) -
+                                         near.begin());
+    }
+    absl::StatusOr<OutlierScores> scores = ClassifyOver(copy, local_scope, options, interrupter);
+    if (!scores.ok()) return scores;
+    const float reach = scores->reach;
+    // Distances are float computations on the same coordinates: allow for their rounding.
+    const float needed =
+        reach * (1.0f + 1e-5f) + 16.0f * FLT_EPSILON * (magnitude + reach);
+    if (std::isfinite(reach) && needed < margin) {
+      for (std::size_t i = 0; i < scores->size(); ++i) {
+        scores->slots[i] = near[scores->slots[i]];
+        scores->ids[i] = points.id(scores->slots[i]);
+      }
+      return scores;
+    }
+    margin = std::isfinite(reach) ? std::max(2.0f * margin, 1.25f * needed) : margin * 4.0f;
+  }
+  return std::nullopt;
+}
+
+}  // namespace
+
+absl::StatusOr<OutlierScores> ClassifyOutliers(const PointView& view,
+                                               std::span<const Slot> scope_slots,
+                                               const OutlierOptions& options,
+                                               const Interrupter* interrupter) {
+  if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
+  if (auto status = Validate(options); !status.ok()) return status;
+  if (std::optional<absl::StatusOr<OutlierScores>> near =
+          ClassifyNearScope(view, scope_slots, options, interrupter);
+      near.has_value()) {
+    return *std::move(near);
+  }
+  return ClassifyOver(view.points, scope_slots, options, interrupter);
 }
 
 std::vector<float> CombineScores(const OutlierScores& scores,

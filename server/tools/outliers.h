@@ -37,8 +37,8 @@ std::string_view OutlierCombineModeName(OutlierCombineMode mode);
 // (max). A zero weight switches a criterion off.
 struct OutlierCombination {
   double w_plane = 1.0;        // plane fit, eq. 2-3
-  double w_miniball = 0.0;     // miniball, eq. 4
-  double w_reciprocity = 0.0;  // kNN reciprocity, eq. 5
+  double w_miniball = 1.0;     // miniball, eq. 4
+  double w_reciprocity = 1.0;  // kNN reciprocity, eq. 5
   double w_statistical = 1.0;  // robust mean-kNN-distance statistic (not in the paper)
   OutlierCombineMode mode = OutlierCombineMode::kMax;
 };
@@ -84,6 +84,12 @@ struct OutlierScores {
   std::vector<float> statistical;  // chi_st (docs/tools/outliers.md)
   int k = 0;                       // the neighbourhood the scores were computed with
   int skip = 0;
+  // Reach of the neighbourhoods (scan units): the largest distance from a scored point to a
+  // member of its N_p, plus the largest such distance of the points outside the scope whose
+  // rows the reciprocity criterion read. Adding, removing or moving a point farther than this
+  // from every scored point (and outside the scope) changes no score. +inf when a row is
+  // shorter than k (fewer than l + k + 1 points: any new point joins every neighbourhood).
+  float reach = 0.0f;
 
   std::size_t size() const { return slots.size(); }
   bool empty() const { return slots.empty(); }

@@ -16,6 +16,9 @@
 #include "server/tools/normals_tool.h"
 #include "server/tools/outliers.h"
 #include "server/tools/radii_tool.h"
+#include "server/tools/relax.h"
+#include "server/tools/smoother.h"
+#include "server/tools/spray.h"
 
 namespace scanclean {
 namespace {
@@ -23,11 +26,15 @@ namespace {
 using RunFn = std::function<absl::StatusOr<Edit>(const ToolParams&, const PointView&,
                                                  std::span<const Slot>, const Interrupter*)>;
 using CheckFn = std::function<absl::Status(const ToolParams&)>;
+// For tools that need the scope itself (the spray can fills a brush volume, not its points).
+using ScopedRunFn = std::function<absl::StatusOr<Edit>(const ToolParams&, const PointView&,
+                                                       const ToolScope&, const Interrupter*)>;
 
 struct ToolDef {
   ToolInfo info;
   CheckFn check;  // parses and validates the parameters
   RunFn run;
+  ScopedRunFn run_scoped = nullptr;  // used instead of `run` when set
 };
 
 constexpr char kScopeKey[] = "scope";
@@ -182,6 +189,122 @@ absl::StatusOr<OutlierOptions> ParseOutlierOptions(const ToolParams& params) {
   return options;
 }
 
+absl::StatusOr<SmoothOptions> ParseSmoothOptions(const ToolParams& params) {
+  const std::string tool = "smooth";
+  SmoothOptions options;
+  if (auto s = ParseDouble(tool, params, "alpha", "a number in [-2, 2]", &options.alpha);
+      !s.ok()) {
+    return s;
+  }
+  if (auto s = ParseDouble(tool, params, "border", "a finite distance >= 0 (0 = off)",
+                           &options.border);
+      !s.ok()) {
+    return s;
+  }
+  if (auto s = ParseInt(tool, params, "degree", 1, 2, &options.mls.degree); !s.ok()) return s;
+  if (auto s = ParseDouble(tool, params, "h", "a finite number >= 0 (0 = adaptive)",
+                           &options.mls.h);
+      !s.ok()) {
+    return s;
+  }
+  if (auto s = ParseDouble(tool, params, "h_scale", "a number in (0, 100]", &options.mls.h_scale);
+      !s.ok()) {
+    return s;
+  }
+  if (auto s = ParseInt(tool, params, "k", MlsOptions::kMinK, MlsOptions::kMaxK, &options.mls.k);
+      !s.ok()) {
+    return s;
+  }
+  if (auto s = ParseInt(tool, params, "threads", 0, 1024, &options.threads); !s.ok()) return s;
+  if (auto s = Validate(options); !s.ok()) return Prefixed(tool, s);
+  return options;
+}
+
+absl::StatusOr<RelaxOptions> ParseRelaxOptions(const ToolParams& params) {
+  const std::string tool = "relax";
+  RelaxOptions options;
+  if (auto s = ParseInt(tool, params, "iterations", 1, RelaxOptions::kMaxIterations,
+                        &options.iterations);
+      !s.ok()) {
+    return s;
+  }
+  if (auto s = ParseDouble(tool, params, "radius", "a finite number >= 0 (0 = from the spacing)",
+                           &options.radius);
+      !s.ok()) {
+    return s;
+  }
+  if (auto s = ParseDouble(tool, params, "radius_factor", "a number in (0, 10]",
+                           &options.radius_factor);
+      !s.ok()) {
+    return s;
+  }
+  if (auto s = ParseDouble(tool, params, "step", "a number in (0, 0.5]", &options.step); !s.ok()) {
+    return s;
+  }
+  if (auto s = ParseInt(tool, params, "fixed_k", 1, RelaxOptions::kMaxFixedK, &options.fixed_k);
+      !s.ok()) {
+    return s;
+  }
+  if (auto s = ParseInt(tool, params, "attribute_k", 1, RelaxOptions::kMaxAttributeK,
+                        &options.attribute_k);
+      !s.ok()) {
+    return s;
+  }
+  if (auto s = ParseInt(tool, params, "degree", 1, 2, &options.mls.degree); !s.ok()) return s;
+  if (auto s = ParseDouble(tool, params, "h", "a finite number >= 0 (0 = adaptive)",
+                           &options.mls.h);
+      !s.ok()) {
+    return s;
+  }
+  if (auto s = ParseDouble(tool, params, "h_scale", "a number in (0, 100]", &options.mls.h_scale);
+      !s.ok()) {
+    return s;
+  }
+  if (auto s = ParseInt(tool, params, "k", MlsOptions::kMinK, MlsOptions::kMaxK, &options.mls.k);
+      !s.ok()) {
+    return s;
+  }
+  if (auto s = ParseInt(tool, params, "threads", 0, 1024, &options.threads); !s.ok()) return s;
+  if (auto s = Validate(options); !s.ok()) return Prefixed(tool, s);
+  return options;
+}
+
+absl::StatusOr<SprayOptions> ParseSprayOptions(const ToolParams& params) {
+  const std::string tool = "spray";
+  SprayOptions options;
+  if (auto s = ParseInt(tool, params, "count", 1, SprayOptions::kMaxCount, &options.count);
+      !s.ok()) {
+    return s;
+  }
+  if (auto s = ParseInt(tool, params, "k", SprayOptions::kMinK, SprayOptions::kMaxK, &options.k);
+      !s.ok()) {
+    return s;
+  }
+  if (auto it = params.find("seed"); it != params.end()) {
+    if (!absl::SimpleAtoi(it->second, &options.seed)) {
+      return BadValue(tool, "seed", it->second, "an integer in [0, 2^64) (0 = from the input)");
+    }
+  }
+  if (auto it = params.find("test"); it != params.end()) {
+    if (!ParseSprayCoverageTest(it->second, &options.test)) {
+      return BadValue(tool, "test", it->second, "guarded or mean (paper eq. 8 alone)");
+    }
+  }
+  if (auto s = ParseInt(tool, params, "degree", 1, 2, &options.mls.degree); !s.ok()) return s;
+  if (auto s = ParseDouble(tool, params, "h", "a finite number >= 0 (0 = adaptive)",
+                           &options.mls.h);
+      !s.ok()) {
+    return s;
+  }
+  if (auto s = ParseDouble(tool, params, "h_scale", "a number in (0, 100]", &options.mls.h_scale);
+      !s.ok()) {
+    return s;
+  }
+  if (auto s = ParseInt(tool, params, "threads", 0, 1024, &options.threads); !s.ok()) return s;
+  if (auto s = Validate(options); !s.ok()) return Prefixed(tool, s);
+  return options;
+}
+
 std::vector<ParamInfo> ScopeParams() {
   return {
       {kScopeKey, "all", "where the tool applies: all, brush or selection"},
@@ -246,8 +369,8 @@ const std::vector<ToolDef>& Tools() {
                      {"k", "16", "neighbours per point, 3..256"},
                      {"skip", "0", "cluster skip l: ignore the l nearest neighbours, 0..256"},
                      {"w_plane", "1", "weight of the plane-fit criterion, >= 0"},
-                     {"w_miniball", "0", "weight of the miniball criterion, >= 0"},
-                     {"w_reciprocity", "0", "weight of the reciprocity criterion, >= 0"},
+                     {"w_miniball", "1", "weight of the miniball criterion, >= 0"},
+                     {"w_reciprocity", "1", "weight of the reciprocity criterion, >= 0"},
                      {"w_statistical", "1", "weight of the spacing statistic, >= 0"},
                      {"mode", "max", "combination: linear (paper eq. 6) or max"},
                      {"threshold", "0.9", "remove combined scores above this, [0, 1]"},
@@ -260,6 +383,85 @@ const std::vector<ToolDef>& Tools() {
           absl::StatusOr<OutlierOptions> options = ParseOutlierOptions(params);
           if (!options.ok()) return options.status();
           return RemoveOutliers(view, slots, *options, interrupter);
+        }});
+    defs->push_back(ToolDef{
+        ToolInfo{"smooth",
+                 "MLS smoother: p = (1 - alpha) p + alpha p', p' the MLS projection (paper 5.4, "
+                 "eq. 7); alpha < 0 enhances detail",
+                 WithScope({
+                     {"alpha", "1", "blend towards the MLS surface, [-2, 2]; < 0 enhances detail"},
+                     {"degree", "2", "MLS polynomial degree, 1 or 2"},
+                     {"h", "0", "MLS Gaussian scale (world units); 0 = adaptive"},
+                     {"h_scale", "2", "adaptive h as a multiple of the k-neighbour spacing, "
+                                      "(0, 100]"},
+                     {"k", "16", "MLS neighbours for the adaptive h, 3..256"},
+                     {"border", "0", "attenuation distance D to the scope border (world "
+                                     "units); 0 = off"},
+                     {"threads", "0", "worker threads, 0 = all cores"},
+                 })},
+        [](const ToolParams& params) { return ParseSmoothOptions(params).status(); },
+        [](const ToolParams& params, const PointView& view, std::span<const Slot> slots,
+           const Interrupter* interrupter) -> absl::StatusOr<Edit> {
+          absl::StatusOr<SmoothOptions> options = ParseSmoothOptions(params);
+          if (!options.ok()) return options.status();
+          return SmoothMls(view, slots, *options, interrupter);
+        }});
+    defs->push_back(ToolDef{
+        ToolInfo{"relax",
+                 "evens out the point distribution by repulsion and MLS re-projection (paper "
+                 "4.3, 5.5); non-selected neighbours repel but stay fixed",
+                 WithScope({
+                     {"iterations", "10", "Euler steps, each followed by an MLS projection, "
+                                          "1..1000"},
+                     {"radius", "0", "repulsion radius r (world units); 0 = radius_factor x "
+                                     "the scope's spacing"},
+                     {"radius_factor", "1.5", "r as a multiple of the spacing, (0, 10]"},
+                     {"step", "0.1", "force constant x time step, (0, 0.5]; a step moves a "
+                                     "point by at most r/4"},
+                     {"fixed_k", "16", "n nearest neighbours searched for fixed points, 1..256"},
+                     {"attribute_k", "4", "original points blended into attributes, 1..64"},
+                     {"degree", "2", "MLS polynomial degree, 1 or 2"},
+                     {"h", "0", "MLS Gaussian scale (world units); 0 = adaptive"},
+                     {"h_scale", "2", "adaptive h as a multiple of the k-neighbour spacing"},
+                     {"k", "16", "MLS neighbours for the adaptive h, 3..256"},
+                     {"threads", "0", "worker threads, 0 = all cores"},
+                 })},
+        [](const ToolParams& params) { return ParseRelaxOptions(params).status(); },
+        [](const ToolParams& params, const PointView& view, std::span<const Slot> slots,
+           const Interrupter* interrupter) -> absl::StatusOr<Edit> {
+          absl::StatusOr<RelaxOptions> options = ParseRelaxOptions(params);
+          if (!options.ok()) return options.status();
+          return RelaxPoints(view, slots, *options, interrupter);
+        }});
+    defs->push_back(ToolDef{
+        ToolInfo{"spray",
+                 "MLS spray can: adds points inside the brush on the MLS surface where splat "
+                 "coverage is low, r/d < 1 (paper 5.6); needs brush=",
+                 WithScope({
+                     {"count", "256", "random candidates per request, 1..65536"},
+                     {"k", "8", "neighbours of the coverage test, 1..64"},
+                     {"seed", "0", "candidate seed; 0 = derived from the brush and the set"},
+                     {"test", "guarded",
+                      "coverage test: guarded (eq. 8 and outside every neighbour's splat) or "
+                      "mean (eq. 8 alone)"},
+                     {"degree", "2", "MLS polynomial degree, 1 or 2"},
+                     {"h", "0", "MLS Gaussian scale (world units); 0 = adaptive"},
+                     {"h_scale", "1", "adaptive h as a multiple of the k-neighbour spacing"},
+                     {"threads", "0", "worker threads, 0 = all cores"},
+                 })},
+        [](const ToolParams& params) { return ParseSprayOptions(params).status(); },
+        nullptr,
+        [](const ToolParams& params, const PointView& view, const ToolScope& scope,
+           const Interrupter* interrupter) -> absl::StatusOr<Edit> {
+          if (scope.kind != ToolScope::Kind::kBrush) {
+            return absl::InvalidArgumentError(absl::StrCat(
+                "spray: needs a brush (brush=box|ellipsoid:...): it adds points inside a "
+                "volume, and scope=",
+                ScopeKindName(scope.kind), " has none"));
+          }
+          absl::StatusOr<SprayOptions> options = ParseSprayOptions(params);
+          if (!options.ok()) return options.status();
+          return SprayPoints(view, scope.brush, *options, interrupter);
         }});
     return defs;
   }();
@@ -358,6 +560,16 @@ absl::StatusOr<ToolRequest> ParseToolStep(std::string_view step) {
   return MakeToolRequest(std::move(tool), std::move(params));
 }
 
+absl::StatusOr<OutlierOptions> ParseOutlierParams(const ToolParams& params) {
+  const ToolDef* def = FindTool("outliers");
+  if (auto s = CheckKeys(def->info, params); !s.ok()) return s;
+  if (params.contains(kScopeKey) || params.contains(kBrushKey)) {
+    return absl::InvalidArgumentError(
+        "outliers: scope keys belong in ToolRequest::scope (use MakeToolRequest)");
+  }
+  return ParseOutlierOptions(params);
+}
+
 absl::StatusOr<Edit> RunTool(const ToolRequest& request, const PointView& view,
                              const Interrupter* interrupter) {
   if (WasCancelled(interrupter)) return absl::CancelledError(absl::StrCat(request.tool, " cancelled"));
@@ -372,6 +584,7 @@ absl::StatusOr<Edit> RunTool(const ToolRequest& request, const PointView& view,
   if (auto s = Validate(request.scope); !s.ok()) {
     return absl::InvalidArgumentError(absl::StrCat(request.tool, ": ", s.message()));
   }
+  if (def->run_scoped) return def->run_scoped(request.params, view, request.scope, interrupter);
   const std::vector<Slot> slots = ResolveScope(view, request.scope);
   return def->run(request.params, view, slots, interrupter);
 }

@@ -11,6 +11,7 @@
 #include "server/core/edit.h"
 #include "server/core/interrupter.h"
 #include "server/core/point_view.h"
+#include "server/tools/outliers.h"
 #include "server/tools/scope.h"
 
 namespace scanclean {
@@ -36,7 +37,8 @@ struct ToolInfo {
   std::vector<ParamInfo> params;  // includes the scope keys `scope` and `brush`
 };
 
-// Every tool, in a fixed order: "erase" (paper §5.2), "normals" (§4.2), "radii" (§5.6).
+// Every tool, in a fixed order: "erase" (paper §5.2), "normals" (§4.2), "radii" (§5.6),
+// "outliers" (§5.3), "smooth" (§5.4), "relax" (§4.3, §5.5), "spray" (§5.6).
 const std::vector<ToolInfo>& ListTools();
 
 // Parses one step such as "erase brush=box:1,2,3,0.1,0.1,0.1", "normals k=16 viewpoint=0,0,0"
@@ -49,6 +51,11 @@ const std::vector<ToolInfo>& ListTools();
 absl::StatusOr<ToolRequest> ParseToolStep(std::string_view step);
 // The same for an already split request (`params` may contain `scope` and `brush`).
 absl::StatusOr<ToolRequest> MakeToolRequest(std::string tool, ToolParams params);
+
+// The options of the `outliers` tool from its parameters, checked as RunTool checks them
+// (unknown keys, ranges, threshold with percent); scope keys are rejected (they belong in
+// ToolRequest::scope). For callers that classify without removing (previews).
+absl::StatusOr<OutlierOptions> ParseOutlierParams(const ToolParams& params);
 
 // Resolves the request's scope over `view` and runs the tool, returning its Edit. Never
 // touches a session. A cancelled `interrupter` yields absl::CancelledError and no Edit.

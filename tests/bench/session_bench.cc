@@ -6,7 +6,10 @@
 //    a noisy unit sphere with 200k or 2M points. Each stroke is undone outside the timed
 //    region, so every iteration erases from the same full surface. Counters: median_ms and
 //    worst_ms (wall), stroke_cpu_ms (thread CPU time of the stroke, mean, including the
-//    amortised tombstone compaction), tool_ms (scope resolution + eraser only).
+//    amortised tombstone compaction), tool_ms (scope resolution + eraser only);
+//  - BM_CreateSession/<points>: Session::Create (in memory) over a noisy unit sphere in random
+//    order, i.e. the cell-size estimate, the spatial slot order and the grid build; counter
+//    estimate_ms is EstimateCellSize alone on the same points.
 #include <time.h>
 #include <unistd.h>
 
@@ -23,6 +26,7 @@
 
 #include <benchmark/benchmark.h>
 
+#include "server/core/hash_grid.h"
 #include "server/core/point_set.h"
 #include "server/session/session.h"
 #include "server/session/session_manager.h"
@@ -85,6 +89,29 @@ void BM_SessionResidentMemory(benchmark::State& state) {
   }
 }
 BENCHMARK(BM_SessionResidentMemory)->Arg(2000000)->Iterations(1)->Unit(benchmark::kMillisecond);
+
+void BM_CreateSession(benchmark::State& state) {
+  const std::size_t n = static_cast<std::size_t>(state.range(0));
+  const PointSet points = NoisySphere(n);
+  double estimate_seconds = 0.0;
+  for (auto _ : state) {
+    state.PauseTiming();
+    PointSet copy = points;
+    state.ResumeTiming();
+    std::unique_ptr<Session> session = Session::Create("s-bench", "bench", std::move(copy));
+    benchmark::DoNotOptimize(session.get());
+    state.PauseTiming();
+    const auto start = std::chrono::steady_clock::now();
+    benchmark::DoNotOptimize(EstimateCellSize(points));
+    estimate_seconds +=
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    session.reset();
+    state.ResumeTiming();
+  }
+  state.counters["estimate_ms"] =
+      estimate_seconds * 1e3 / static_cast<double>(std::max<std::int64_t>(1, state.iterations()));
+}
+BENCHMARK(BM_CreateSession)->Arg(1500000)->Iterations(3)->Unit(benchmark::kMillisecond);
 
 struct Fixture {
   std::string dir;

@@ -16,3 +16,9 @@ add_test(NAME cli_remote
   COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/cli_remote_test.py
           --scanclean $<TARGET_FILE:scanclean> --server $<TARGET_FILE:scanclean-server>)
 set_tests_properties(cli_remote PROPERTIES TIMEOUT 900)
+
+# `classify` (outlier preview) embedded and remote, its --out file and the server's score cache.
+add_test(NAME cli_classify
+  COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/cli_classify_test.py
+          --scanclean $<TARGET_FILE:scanclean> --server $<TARGET_FILE:scanclean-server>)
+set_tests_properties(cli_classify PROPERTIES TIMEOUT 600)

@@ -11,3 +11,13 @@ include(${CMAKE_CURRENT_SOURCE_DIR}/io/tests.cmake)
 
 # Geometry kernels (smallest enclosing sphere, plane fit), against brute force.
 include(${CMAKE_CURRENT_SOURCE_DIR}/kernels.cmake)
+
+# Attribute interpolation for created and moved points (paper §5.5, §5.6).
+scanclean_test(interpolate_test
+  SOURCES interpolate_test.cc
+  LIBS scanclean_core)
+
+# MLS projection (paper §4.2): analytic surfaces, fallbacks, determinism.
+scanclean_test(mls_test
+  SOURCES mls_test.cc
+  LIBS scanclean_core)

@@ -1,9 +1,11 @@
 #include "server/core/hash_grid.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <random>
 #include <set>
+#include <span>
 #include <vector>
 
 #include <gtest/gtest.h>
@@ -303,6 +305,182 @@ TEST(EstimateCellSizeTest, TinyAndDegenerateSets) {
   EXPECT_NEAR(cell, kCellSizeFactor * 0.5f, 1e-5f);
   set.Add(Eigen::Vector3f(NAN, 0, 0));
   EXPECT_NEAR(EstimateCellSize(set), kCellSizeFactor * 0.5f, 1e-5f);
+}
+
+// The oracle for EstimateCellSize: the documented samples (every (m / samples)-th finite live
+// point in slot order), each with its nearest positive distance by brute force; the first
+// `samples` that have one; kCellSizeFactor times their (upper) median.
+float BruteCellSize(const PointSet& set, int samples) {
+  const auto positions = set.positions();
+  std::vector<Slot> finite;
+  for (Slot s = 0; s < set.slot_count(); ++s) {
+    if (set.is_live(s) && positions[s].allFinite()) finite.push_back(s);
+  }
+  const std::size_t wanted = static_cast<std::size_t>(samples);
+  const std::size_t stride = std::max<std::size_t>(1, finite.size() / wanted);
+  std::vector<float> spacing;
+  for (std::size_t i = 0; i < finite.size() && spacing.size() < wanted; i += stride) {
+    float best = INFINITY;
+    for (Slot t : finite) {
+      const float d2 = (positions[t] - positions[finite[i]]).squaredNorm();
+      if (d2 > 0.0f) best = std::min(best, d2);
+    }
+    if (best < INFINITY) spacing.push_back(std::sqrt(best));
+  }
+  if (spacing.empty()) return 1.0f;
+  std::nth_element(spacing.begin(), spacing.begin() + spacing.size() / 2, spacing.end());
+  Eigen::AlignedBox3f bounds;
+  for (Slot s : finite) bounds.extend(positions[s]);
+  return std::max(kCellSizeFactor * spacing[spacing.size() / 2],
+                  bounds.sizes().maxCoeff() / static_cast<float>(1 << 21));
+}
+
+// Every cloud shape the estimate's search has to adapt to: surfaces, volumes, curves, tight
+// clusters far apart, heavy duplicates, isolated points next to dense patches.
+std::vector<std::pair<const char*, PointSet>> EstimateClouds() {
+  std::vector<std::pair<const char*, PointSet>> clouds;
+  clouds.emplace_back("surface", Surface(120, 0.01f, 3));
+  clouds.emplace_back("uniform volume", MakeSet(MakeCloud(CloudKind::kUniform, 12000, 4)));
+  clouds.emplace_back("clusters", MakeSet(MakeCloud(CloudKind::kClustered, 12000, 5)));
+  clouds.emplace_back("duplicates", MakeSet(MakeCloud(CloudKind::kDuplicates, 12000, 6)));
+  {
+    std::mt19937 rng(7);
+    std::uniform_real_distribution<float> uni(0.0f, 1.0f);
+    PointSet line;
+    for (int i = 0; i < 12000; ++i) line.Add(Eigen::Vector3f(uni(rng) * 50.0f, 0.0f, 0.0f));
+    clouds.emplace_back("line", std::move(line));
+  }
+  {
+    // A dense patch, a sparse scatter around it and points a long way off (bounds far larger
+    // than the spacing).
+    std::mt19937 rng(8);
+    std::uniform_real_distribution<float> uni(0.0f, 1.0f);
+    PointSet mixed;
+    for (int i = 0; i < 15000; ++i) mixed.Add(Eigen::Vector3f(uni(rng) * 0.05f, uni(rng) * 0.05f, 0));
+    for (int i = 0; i < 3000; ++i) mixed.Add(Eigen::Vector3f(uni(rng), uni(rng), uni(rng)));
+    for (int i = 0; i < 20; ++i) mixed.Add(Eigen::Vector3f(1000.0f + i, -500.0f, 20.0f * i));
+    clouds.emplace_back("dense patch, scatter and far points", std::move(mixed));
+  }
+  {
+    // Each position repeated 40 times, on a line of very uneven spacing.
+    PointSet stacked;
+    float x = 0.0f;
+    for (int i = 0; i < 300; ++i) {
+      x += (i % 10 == 0) ? 5.0f : 0.001f * static_cast<float>(1 + i % 7);
+      for (int c = 0; c < 40; ++c) stacked.Add(Eigen::Vector3f(x, 1.0f, 2.0f));
+    }
+    clouds.emplace_back("stacked duplicates", std::move(stacked));
+  }
+  {
+    // A regular grid in scan order, erased in part, with non-finite points.
+    PointSet scan;
+    for (int i = 0; i < 150; ++i) {
+      for (int j = 0; j < 150; ++j) scan.Add(Eigen::Vector3f(i * 0.02f, j * 0.03f, 0.001f * i));
+    }
+    for (PointId id = 0; id < scan.next_id(); id += 3) scan.Erase(id);
+    scan.Add(Eigen::Vector3f(NAN, 0, 0));
+    scan.Add(Eigen::Vector3f(0, INFINITY, 0));
+    clouds.emplace_back("scan with tombstones and non-finite points", std::move(scan));
+  }
+  return clouds;
+}
+
+TEST(EstimateCellSizeTest, MatchesBruteForceNearestNeighbours) {
+  for (const auto& [name, set] : EstimateClouds()) {
+    for (int samples : {1, 2, 7, 31, 300, 2048}) {
+      EXPECT_FLOAT_EQ(EstimateCellSize(set, samples), BruteCellSize(set, samples))
+          << name << ", " << samples << " samples";
+    }
+  }
+}
+
+TEST(EstimateCellSizeTest, IsDeterministic) {
+  const PointSet set = MakeSet(MakeCloud(CloudKind::kClustered, 30000, 9));
+  const float first = EstimateCellSize(set);
+  for (int i = 0; i < 3; ++i) EXPECT_EQ(EstimateCellSize(set), first);
+}
+
+// The grid cell of `p` (computed as the grid does).
+std::array<long, 3> CellOf(const Eigen::Vector3f& p, float cell) {
+  const double inv = 1.0f / cell;
+  return {static_cast<long>(std::floor(p.x() * inv)), static_cast<long>(std::floor(p.y() * inv)),
+          static_cast<long>(std::floor(p.z() * inv))};
+}
+
+// Slots of `order` in cell-major order: each cell's slots form one run.
+bool CellsAreContiguous(const PointSet& set, std::span<const Slot> order, float cell) {
+  std::set<std::array<long, 3>> finished;
+  std::array<long, 3> current{};
+  for (std::size_t i = 0; i < order.size(); ++i) {
+    const std::array<long, 3> c = CellOf(set.positions()[order[i]], cell);
+    if (i > 0 && c != current) {
+      if (!finished.insert(current).second) return false;
+      if (finished.contains(c)) return false;
+    }
+    current = c;
+  }
+  return true;
+}
+
+TEST(SpatialSlotOrderTest, IsAPermutationOfTheLiveSlotsWithContiguousCells) {
+  PointSet set = Surface(80, 0.01f, 12);  // random order
+  for (PointId id = 5; id < set.next_id(); id += 7) set.Erase(id);
+  const float cell = 0.05f;
+  const std::vector<Slot> order = SpatialSlotOrder(set, cell);
+  ASSERT_EQ(order.size(), set.size());
+  std::vector<Slot> sorted = order;
+  std::sort(sorted.begin(), sorted.end());
+  EXPECT_EQ(std::adjacent_find(sorted.begin(), sorted.end()), sorted.end());
+  for (Slot s : order) EXPECT_TRUE(set.is_live(s));
+  EXPECT_TRUE(CellsAreContiguous(set, order, cell));
+  EXPECT_FALSE(CellsAreContiguous(set, set.SlotsInIdOrder(), cell));  // the check can fail
+  // Within a cell, slots keep their order.
+  for (std::size_t i = 1; i < order.size(); ++i) {
+    if (CellOf(set.positions()[order[i]], cell) == CellOf(set.positions()[order[i - 1]], cell)) {
+      EXPECT_LT(order[i - 1], order[i]);
+    }
+  }
+}
+
+TEST(SpatialSlotOrderTest, FollowsTheZOrderOfTheCells) {
+  // One point per cell on a 4 x 4 x 4 block of cells, inserted in reverse order.
+  PointSet set;
+  for (int i = 63; i >= 0; --i) {
+    set.Add(Eigen::Vector3f(((i >> 0) & 1) + 2 * ((i >> 3) & 1), ((i >> 1) & 1) + 2 * ((i >> 4) & 1),
+                            ((i >> 2) & 1) + 2 * ((i >> 5) & 1)) +
+            Eigen::Vector3f::Constant(0.5f));
+  }
+  // Point i (Morton code i) sits in slot 63 - i.
+  const std::vector<Slot> order = SpatialSlotOrder(set, 1.0f);
+  ASSERT_EQ(order.size(), 64u);
+  for (int i = 0; i < 64; ++i) EXPECT_EQ(order[i], static_cast<Slot>(63 - i)) << i;
+}
+
+TEST(SpatialSlotOrderTest, EdgeCases) {
+  PointSet set;
+  EXPECT_TRUE(SpatialSlotOrder(set, 0.1f).empty());
+  set.Add(Eigen::Vector3f(NAN, 0, 0));
+  set.Add(Eigen::Vector3f(1, 1, 1));
+  set.Add(Eigen::Vector3f(-1e30f, 0, 0));  // clamped to the outermost cell
+  set.Add(Eigen::Vector3f(1, 1, 1));
+  set.Erase(1);
+  for (float cell : {0.1f, 0.0f, -1.0f, NAN}) {
+    std::vector<Slot> order = SpatialSlotOrder(set, cell);
+    std::sort(order.begin(), order.end());
+    EXPECT_EQ(order, (std::vector<Slot>{0, 2, 3})) << cell;
+  }
+}
+
+TEST(SpatialSlotOrderTest, GridOverPermutedSetMatchesBruteForce) {
+  for (CloudKind kind : {CloudKind::kUniform, CloudKind::kClustered, CloudKind::kDuplicates}) {
+    PointSet set = MakeSet(MakeCloud(kind, 3000, 21));
+    const PointSet before = set;
+    ASSERT_TRUE(set.Permute(SpatialSlotOrder(set, 0.07f)).ok());
+    EXPECT_TRUE(SamePoints(set, before));
+    HashGrid grid(0.07f);
+    grid.Build(set);
+    ExpectMatchesBruteForce(set, grid, 31);
+  }
 }
 
 }  // namespace

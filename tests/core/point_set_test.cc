@@ -1,6 +1,7 @@
 #include "server/core/point_set.h"
 
 #include <random>
+#include <vector>
 
 #include <gtest/gtest.h>
 
@@ -172,6 +173,123 @@ TEST(PointSetTest, ColumnsCanBeAddedAndDropped) {
   set.DisableNormals();
   EXPECT_FALSE(set.has_normals());
   EXPECT_TRUE(set.normals().empty());
+}
+
+// 50 points with every column and an attribute; the values derive from the id.
+PointSet FullSet() {
+  PointSet set(Eigen::Vector3d(1000.0, 2000.0, 0.0));
+  set.EnableNormals();
+  set.EnableColors();
+  set.EnableRadii();
+  int intensity = -1;
+  EXPECT_TRUE(set.AddAttribute({"intensity", ScalarType::kUInt16}, &intensity).ok());
+  set.metadata()["las.scale"] = "0.001";
+  for (int i = 0; i < 50; ++i) {
+    const Slot s = set.Add(Eigen::Vector3f(i, 2 * i, 3 * i));
+    set.mutable_normals()[s] = Eigen::Vector3f(0, 1, 0) * static_cast<float>(i);
+    set.mutable_colors()[s] = Rgba{static_cast<std::uint8_t>(i), 0, 0, 255};
+    set.mutable_radii()[s] = 0.5f * i;
+    set.mutable_attribute(intensity)[s] = 10.0 * i;
+  }
+  return set;
+}
+
+// Every column of slot `s` in `a` equals that of the same id in `b`.
+void ExpectSamePointAt(const PointSet& a, Slot s, const PointSet& b) {
+  const Slot t = b.SlotOf(a.id(s));
+  ASSERT_NE(t, kNoSlot);
+  EXPECT_EQ(a.positions()[s], b.positions()[t]);
+  EXPECT_EQ(a.normals()[s], b.normals()[t]);
+  EXPECT_EQ(a.colors()[s], b.colors()[t]);
+  EXPECT_EQ(a.radii()[s], b.radii()[t]);
+  EXPECT_EQ(a.attribute(0)[s], b.attribute(0)[t]);
+}
+
+TEST(PointSetTest, PermuteMovesEveryColumnWithItsIdAndDropsTombstones) {
+  PointSet set = FullSet();
+  for (PointId id = 0; id < 50; id += 4) ASSERT_TRUE(set.Erase(id));
+  const PointSet before = set;
+  // The live slots, reversed.
+  std::vector<Slot> order;
+  for (Slot s = set.slot_count(); s-- > 0;) {
+    if (set.is_live(s)) order.push_back(s);
+  }
+  ASSERT_TRUE(set.Permute(order).ok());
+  EXPECT_EQ(set.slot_count(), set.size());
+  EXPECT_EQ(set.size(), before.size());
+  EXPECT_EQ(set.next_id(), before.next_id());
+  EXPECT_EQ(set.metadata(), before.metadata());
+  EXPECT_TRUE(SamePoints(set, before));
+  for (Slot s = 0; s < set.slot_count(); ++s) {
+    EXPECT_EQ(set.id(s), before.id(order[s]));  // ids are not renumbered
+    EXPECT_EQ(set.SlotOf(set.id(s)), s);
+    ExpectSamePointAt(set, s, before);
+  }
+  for (PointId id = 0; id < 50; id += 4) EXPECT_EQ(set.SlotOf(id), kNoSlot);
+  // Erased ids come back (appended: their tombstones are gone) under the same id.
+  const Slot back = set.Restore(8, Eigen::Vector3f(8, 16, 24));
+  EXPECT_EQ(back, set.slot_count() - 1);
+  EXPECT_EQ(set.SlotOf(8), back);
+  const Slot fresh = set.Add(Eigen::Vector3f::Zero());
+  EXPECT_EQ(fresh, set.slot_count() - 1);
+  EXPECT_EQ(set.id(fresh), 50u);  // fresh ids continue after the old ones
+}
+
+TEST(PointSetTest, PermuteRefusesOrdersThatAreNotAPermutationOfTheLiveSlots) {
+  PointSet set = FullSet();
+  ASSERT_TRUE(set.Erase(3));
+  const PointSet before = set;
+  std::vector<Slot> live;
+  for (Slot s = 0; s < set.slot_count(); ++s) {
+    if (set.is_live(s)) live.push_back(s);
+  }
+  std::vector<Slot> missing(live.begin() + 1, live.end());
+  std::vector<Slot> repeated = live;
+  repeated[0] = repeated[1];
+  std::vector<Slot> tombstone = live;
+  tombstone[0] = 3;
+  std::vector<Slot> out_of_range = live;
+  out_of_range[0] = 1000;
+  for (const auto& order : {missing, repeated, tombstone, out_of_range}) {
+    EXPECT_EQ(set.Permute(order).code(), absl::StatusCode::kInvalidArgument);
+    EXPECT_EQ(set.slot_count(), before.slot_count());
+    for (Slot s = 0; s < set.slot_count(); ++s) EXPECT_EQ(set.id(s), before.id(s));
+  }
+  PointSet empty;
+  EXPECT_TRUE(empty.Permute({}).ok());
+  EXPECT_TRUE(empty.empty());
+}
+
+TEST(PointSetTest, InIdOrderUndoesAPermutation) {
+  PointSet set = FullSet();
+  std::vector<Slot> order(set.slot_count());
+  for (Slot s = 0; s < order.size(); ++s) order[s] = (s * 17) % 50;  // 17 is prime to 50
+  ASSERT_TRUE(set.Permute(order).ok());
+  ASSERT_NE(set.id(1), 1u);
+  ASSERT_TRUE(set.Erase(20));
+  set.Restore(20, Eigen::Vector3f(20, 40, 60));  // back into its tombstone
+  set.Add(Eigen::Vector3f(7, 7, 7));             // id 50
+  ASSERT_TRUE(set.Erase(31));
+  const std::vector<Slot> by_id = set.SlotsInIdOrder();
+  ASSERT_EQ(by_id.size(), set.size());
+  for (std::size_t i = 1; i < by_id.size(); ++i) EXPECT_LT(set.id(by_id[i - 1]), set.id(by_id[i]));
+
+  const PointSet ordered = set.InIdOrder();
+  EXPECT_TRUE(SamePoints(ordered, set));
+  EXPECT_EQ(ordered.slot_count(), set.size());
+  EXPECT_EQ(ordered.next_id(), set.next_id());
+  EXPECT_EQ(ordered.origin(), set.origin());
+  EXPECT_EQ(ordered.attributes(), set.attributes());
+  EXPECT_EQ(ordered.metadata(), set.metadata());
+  PointId expected = 0;
+  for (Slot s = 0; s < ordered.slot_count(); ++s, ++expected) {
+    if (expected == 31) ++expected;
+    EXPECT_EQ(ordered.id(s), expected);
+    EXPECT_EQ(ordered.SlotOf(expected), s);
+    ExpectSamePointAt(ordered, s, set);
+  }
+  EXPECT_EQ(ordered.SlotOf(31), kNoSlot);
+  EXPECT_TRUE(PointSet().InIdOrder().empty());
 }
 
 }  // namespace

@@ -15,3 +15,16 @@ if(TARGET scanclean_proto_python AND TARGET scanclean-server AND EXISTS ${SCANCL
   set_tests_properties(integration_service_generated integration_service_bunny PROPERTIES
     TIMEOUT 600 SKIP_RETURN_CODE 77 LABELS integration)
 endif()
+
+# The paper's Fig. 12 (hole filling) and Fig. 13 (bump removal) workflows through the
+# `scanclean` command line on a real range scan (skipped when the shared scans are absent).
+if(TARGET scanclean AND EXISTS ${SCANCLEAN_SYSTEM_PYTHON})
+  foreach(_fig fig12_hole_fill fig13_bump_removal)
+    add_test(NAME integration_${_fig}
+      COMMAND ${SCANCLEAN_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/${_fig}.py
+        --scanclean $<TARGET_FILE:scanclean>
+        --scan ${PROJECT_SOURCE_DIR}/../shared/data/scans/bun000.ply)
+    set_tests_properties(integration_${_fig} PROPERTIES
+      TIMEOUT 120 SKIP_RETURN_CODE 77 LABELS integration)
+  endforeach()
+endif()

@@ -5,3 +5,7 @@ find_package(gRPC CONFIG REQUIRED)
 scanclean_test(service_test
   SOURCES service_test.cc
   LIBS scanclean_service scanclean_client scanclean_session scanclean_core)
+
+scanclean_test(outliers_service_test
+  SOURCES outliers_service_test.cc
+  LIBS scanclean_service scanclean_client scanclean_session scanclean_core)

@@ -5,4 +5,5 @@ scanclean_test(session_test
     session_test.cc
     manager_test.cc
     codec_test.cc
+    outlier_cache_test.cc
   LIBS scanclean_session SQLite::SQLite3)

@@ -185,6 +185,71 @@ TEST(SessionManagerTest, JournalCompactionKeepsStateAndHistory) {
   std::filesystem::remove_all(dir);
 }
 
+// The session keeps its slots in spatial order, the store snapshot of a new session is in
+// import order and later snapshots are in the session's order: recovery (snapshot + journal
+// replay by id) must give the same points, and exports stay in import (id) order.
+TEST(SessionManagerTest, RecoveryAfterSpatialReorderGivesIdenticalPoints) {
+  const std::string dir = TestDir();
+  const PointSet input = testing::ShuffledSurface(40, 9);
+  for (int snapshot_every : {1000, 2}) {
+    SessionStore::Options store;
+    store.snapshot_every_deltas = snapshot_every;  // never, or from the reordered points
+    store.snapshot_chunk_points = 300;
+    PointSet expected;
+    std::vector<PointSet> history;  // the points before each undoable step
+    const std::string name = "scan" + std::to_string(snapshot_every);
+    {
+      auto manager = OpenManager(dir, store);
+      auto created = manager->Create(name, input);
+      ASSERT_TRUE(created.ok()) << created.status();
+      Session& s = **created;
+      history.push_back(s.Snapshot().first);
+      ASSERT_TRUE(RunStep(s, "erase brush=sphere:350000.1,5800000.1,120,0.06").ok());
+      history.push_back(s.Snapshot().first);
+      ASSERT_LT(history.back().size(), input.size());
+      const std::vector<PointId> live = history.back().LiveIds();  // ascending
+      ASSERT_GE(live.size(), 10u);
+      ASSERT_TRUE(s.Apply(MoveEdit(history.back(), {live[0], live[5], live.back()},
+                                   {0.0f, 0.01f, 0.0f}))
+                      .ok());
+      history.push_back(s.Snapshot().first);
+      ASSERT_TRUE(s.Apply(AddEdit(input, 4, {0.2f, 0.2f, 0.3f})).ok());
+      history.push_back(s.Snapshot().first);
+      ASSERT_TRUE(s.Apply(RemoveEdit({live[1], live[2], 1600})).ok());
+      history.push_back(s.Snapshot().first);
+      ASSERT_TRUE(RunStep(s, "erase brush=sphere:350000.3,5800000.3,120.09,0.05").ok());
+      expected = s.Snapshot().first;
+      ASSERT_LT(expected.size(), history.back().size());
+      ASSERT_EQ(s.version(), 5u);
+    }
+    auto manager = OpenManager(dir, store);
+    auto s = manager->Get(name);
+    ASSERT_TRUE(s.ok()) << s.status();
+    testing::ExpectIdenticalSlots((*s)->Snapshot().first, expected);
+    // The recovered session is spatially ordered too, and its grid matches its points.
+    (*s)->Read("", [&](const SessionView& view) {
+      std::size_t moved = 0;
+      for (Slot slot = 0; slot < view.points.slot_count(); ++slot) {
+        moved += view.points.id(slot) != slot ? 1 : 0;
+      }
+      EXPECT_GT(moved, view.points.size() / 2);
+      std::size_t indexed = 0;
+      view.grid.ForEachInBox(view.points,
+                             Eigen::AlignedBox3f(Eigen::Vector3f::Constant(-1e9f),
+                                                 Eigen::Vector3f::Constant(1e9f)),
+                             [&](Slot slot) { indexed += view.points.is_live(slot) ? 1 : 0; });
+      EXPECT_EQ(indexed, view.points.size());
+    });
+    // Undo step by step through the recovered history.
+    for (std::size_t i = history.size(); i-- > 0;) {
+      ASSERT_TRUE((*s)->Undo().ok()) << i;
+      testing::ExpectIdenticalSlots((*s)->Snapshot().first, history[i]);
+    }
+    testing::ExpectIdenticalSlots((*s)->Snapshot().first, input);
+  }
+  std::filesystem::remove_all(dir);
+}
+
 TEST(SessionManagerTest, SnapshotCorruptionIsDetected) {
   const std::string dir = TestDir();
   {

@@ -1,7 +1,10 @@
 #include "server/session/session.h"
 
+#include <array>
 #include <atomic>
+#include <cmath>
 #include <mutex>
+#include <set>
 #include <thread>
 
 #include <gtest/gtest.h>
@@ -261,6 +264,52 @@ TEST(SessionTest, CompactionKeepsIdsAndTheGrid) {
   ASSERT_TRUE(session->Undo().ok());
   EXPECT_TRUE(SamePoints(PointsOf(*session), FullLattice(10)));
   EXPECT_EQ(CountThroughGrid(*session), 1000u);
+}
+
+// Creation stores the slots in the Z-order of the grid cells (each cell one run of slots)
+// without renumbering ids, and Snapshot gives the points back in id order, i.e. as imported.
+TEST(SessionTest, SlotsAreSpatialAndSnapshotsAreInIdOrder) {
+  const PointSet input = testing::ShuffledSurface(60, 3);
+  auto session = NewSession(input);
+  session->Read("", [&](const SessionView& view) {
+    const PointSet& points = view.points;
+    ASSERT_EQ(points.size(), input.size());
+    std::size_t moved = 0;
+    for (Slot s = 0; s < points.slot_count(); ++s) moved += points.id(s) != s ? 1 : 0;
+    EXPECT_GT(moved, points.size() / 2);
+    // Each grid cell's slots are one contiguous run.
+    const float cell = view.grid.cell_size();
+    const double inv = 1.0f / cell;
+    std::set<std::array<long, 3>> done;
+    std::array<long, 3> current{};
+    for (Slot s = 0; s < points.slot_count(); ++s) {
+      const Eigen::Vector3f& p = points.positions()[s];
+      const std::array<long, 3> c{static_cast<long>(std::floor(p.x() * inv)),
+                                  static_cast<long>(std::floor(p.y() * inv)),
+                                  static_cast<long>(std::floor(p.z() * inv))};
+      if (s > 0 && c != current) {
+        EXPECT_TRUE(done.insert(current).second) << "cell split at slot " << s;
+      }
+      current = c;
+    }
+    EXPECT_GT(done.size(), 10u);
+  });
+  EXPECT_EQ(CountThroughGrid(*session), input.size());
+  testing::ExpectIdenticalSlots(PointsOf(*session), input);
+
+  // Edits by id still hit the right points; undo brings back the input exactly.
+  std::vector<PointId> some;
+  for (PointId id = 0; id < input.size(); id += 5) some.push_back(id);
+  ASSERT_TRUE(session->Apply(RemoveEdit(some)).ok());
+  ASSERT_TRUE(session->Apply(MoveEdit(PointsOf(*session), {1, 2, 3}, {0, 0, 0.5f})).ok());
+  const PointSet edited = PointsOf(*session);
+  EXPECT_FALSE(edited.Contains(0) || edited.Contains(5));
+  EXPECT_EQ(edited.positions()[edited.SlotOf(2)],
+            input.positions()[input.SlotOf(2)] + Eigen::Vector3f(0, 0, 0.5f));
+  ASSERT_TRUE(session->Undo().ok());
+  ASSERT_TRUE(session->Undo().ok());
+  testing::ExpectIdenticalSlots(PointsOf(*session), input);
+  EXPECT_EQ(CountThroughGrid(*session), input.size());
 }
 
 TEST(SessionTest, ColumnAddingToolUndoes) {

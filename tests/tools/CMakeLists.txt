@@ -12,3 +12,18 @@ scanclean_test(tools_test
 scanclean_test(outliers_test
   SOURCES outliers_test.cc
   LIBS scanclean_tools)
+
+# MLS smoother (paper §5.4).
+scanclean_test(smoother_test
+  SOURCES smoother_test.cc
+  LIBS scanclean_tools)
+
+# Point relaxation (paper §4.3, §5.5).
+scanclean_test(relax_test
+  SOURCES relax_test.cc
+  LIBS scanclean_tools)
+
+# MLS spray can (paper §5.6).
+scanclean_test(spray_test
+  SOURCES spray_test.cc
+  LIBS scanclean_tools GTest::gmock)

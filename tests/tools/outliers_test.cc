@@ -209,9 +209,18 @@ TEST(OutliersTest, CombinedScoreRanksUniformOutliersAboveTheSurface) {
   ExpectAllInUnitInterval(s);
   std::vector<bool> truth(s.size());
   for (std::size_t i = 0; i < s.size(); ++i) truth[i] = s.ids[i] >= surface;
-  // Defaults (max of plane fit and statistical).
-  const double auc_default = RocAuc(CombineScores(s, OutlierCombination{}), truth);
+  // Defaults: the maximum of all four criteria, equal weights (docs/tools/outliers.md).
+  const OutlierCombination defaults;
+  EXPECT_EQ(defaults.mode, OutlierCombineMode::kMax);
+  EXPECT_EQ(defaults.w_plane, 1.0);
+  EXPECT_EQ(defaults.w_miniball, 1.0);
+  EXPECT_EQ(defaults.w_reciprocity, 1.0);
+  EXPECT_EQ(defaults.w_statistical, 1.0);
+  const double auc_default = RocAuc(CombineScores(s, defaults), truth);
   EXPECT_GT(auc_default, 0.95);
+  // The default combination is not worse than the maximum of plane fit and statistical alone.
+  const double auc_two = RocAuc(CombineScores(s, OutlierCombination{1, 0, 0, 1, OutlierCombineMode::kMax}), truth);
+  EXPECT_GE(auc_default, auc_two - 0.01) << "two-criterion max " << auc_two;
   // The paper's linear combination with all three classifiers.
   OutlierCombination linear;
   linear.mode = OutlierCombineMode::kLinear;
@@ -242,7 +251,7 @@ TEST(OutliersTest, ClusterSkipRaisesPlaneFitRecallOnClusters) {
     OutlierOptions options;
     options.skip = skip;
     options.percent = 100.0 * 300 / f.points.size();
-    options.combination.w_statistical = 0.0;  // plane fit alone
+    options.combination = OutlierCombination{1, 0, 0, 0, OutlierCombineMode::kLinear};  // plane fit alone
     const OutlierScores s = Classify(f, options);
     const std::vector<PointId> removed = SelectOutliers(s, CombineScores(s, options.combination), options);
     EXPECT_EQ(removed.size(), 300u);

@@ -12,11 +12,14 @@ using ::testing::HasSubstr;
 
 TEST(RegistryTest, ListsTheToolsWithTheirParameters) {
   const std::vector<ToolInfo>& tools = ListTools();
-  ASSERT_EQ(tools.size(), 4u);
+  ASSERT_EQ(tools.size(), 7u);
   EXPECT_EQ(tools[0].name, "erase");
   EXPECT_EQ(tools[1].name, "normals");
   EXPECT_EQ(tools[2].name, "radii");
   EXPECT_EQ(tools[3].name, "outliers");
+  EXPECT_EQ(tools[4].name, "smooth");
+  EXPECT_EQ(tools[5].name, "relax");
+  EXPECT_EQ(tools[6].name, "spray");
   auto has_param = [](const ToolInfo& info, const std::string& name) {
     for (const ParamInfo& p : info.params) {
       if (p.name == name) return true;
@@ -79,7 +82,7 @@ void ExpectInvalid(std::string_view step, const std::vector<std::string>& words)
 
 TEST(RegistryTest, RejectsBadStepsNamingTheCulprit) {
   ExpectInvalid("", {"empty"});
-  ExpectInvalid("smooth alpha=1", {"unknown tool", "smooth", "erase"});
+  ExpectInvalid("sharpen amount=1", {"unknown tool", "sharpen", "erase", "spray"});
   ExpectInvalid("normals kk=3", {"unknown parameter", "kk", "viewpoint"});
   ExpectInvalid("normals k=abc", {"k", "[3, 256]"});
   ExpectInvalid("normals k=2", {"k", "[3, 256]"});
@@ -99,7 +102,7 @@ TEST(RegistryTest, RejectsBadStepsNamingTheCulprit) {
   ExpectInvalid("erase scope=all brush=box:0,0,0,1,1,1", {"brush", "scope=all"});
   ExpectInvalid("erase brush=box:0,0,0,1,1", {"brush"});
   ExpectInvalid("outliers w_plane=-1", {"w_plane"});
-  ExpectInvalid("outliers w_plane=0 w_statistical=0", {"weight"});
+  ExpectInvalid("outliers w_plane=0 w_miniball=0 w_reciprocity=0 w_statistical=0", {"weight"});
   ExpectInvalid("outliers mode=median", {"mode", "linear"});
   ExpectInvalid("outliers threshold=0.5 percent=3", {"percent"});
   ExpectInvalid("outliers percent=101", {"percent"});

@@ -1,0 +1,412 @@
+#include "server/tools/relax.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <numbers>
+#include <optional>
+#include <utility>
+#include <vector>
+
+#include <Eigen/Geometry>
+
+#include "absl/strings/str_cat.h"
+#include "server/core/interpolate.h"
+#include "server/core/kd_index.h"
+#include "server/core/parallel.h"
+#include "server/core/splat_radii.h"
+#include "server/tools/tool_util.h"
+
+namespace scanclean {
+namespace {
+
+// Particles per parallel block; cancellation is polled once per block.
+constexpr std::size_t kBlock = 256;
+// Neighbours of the k-neighbourhood spacing estimate (the splat-radius default).
+constexpr int kSpacingK = 8;
+// Neighbours of the splat-radius re-estimate (EstimateSplatRadii's default).
+constexpr int kRadiusK = 8;
+// The fixed neighbours are searched within this many repulsion radii.
+constexpr float kFixedSearchRadii = 3.0f;
+// Particles closer than this fraction of r count as coincident: eq. 1 gives no direction.
+constexpr float kCoincidentFraction = 1e-6f;
+// Bounds of the radius scale carried over from the old radii.
+constexpr double kMinRadiusScale = 1e-3;
+constexpr double kMaxRadiusScale = 1e3;
+
+absl::Status Cancelled() { return absl::CancelledError("relax cancelled"); }
+
+// SplitMix64 finaliser: a well-mixed 64-bit hash.
+std::uint64_t Mix(std::uint64_t x) {
+  x += 0x9e3779b97f4a7c15ULL;
+  x = (x ^ (x >> 30)) * 0xbf58476d1ce4e5b9ULL;
+  x = (x ^ (x >> 27)) * 0x94d049bb133111ebULL;
+  return x ^ (x >> 31);
+}
+
+// A unit direction for the coincident pair (a, b), antisymmetric: PairDirection(a, b) ==
+// -PairDirection(b, a), so the two particles move apart. Depends only on the ids.
+Eigen::Vector3f PairDirection(PointId a, PointId b) {
+  const PointId lo = std::min(a, b), hi = std::max(a, b);
+  std::uint64_t h = Mix((static_cast<std::uint64_t>(lo) << 32) | hi);
+  Eigen::Vector3f u;
+  for (int c = 0; c < 3; ++c) {
+    h = Mix(h);
+    u[c] = static_cast<float>(static_cast<double>(h >> 11) * 0x1.0p-53 * 2.0 - 1.0);
+  }
+  const float norm = u.norm();
+  u = norm > 1e-3f ? Eigen::Vector3f(u / norm) : Eigen::Vector3f::UnitX();
+  return a == lo ? Eigen::Vector3f(-u) : u;
+}
+
+// Membership in a sorted slot list: a bitmap when the list is a large share of the set,
+// else a binary search.
+class SlotMembership {
+ public:
+  SlotMembership(const PointSet& points, std::span<const Slot> sorted) : sorted_(sorted) {
+    if (sorted.size() * 8 >= points.slot_count()) {
+      dense_.assign(points.slot_count(), false);
+      for (Slot s : sorted) dense_[s] = true;
+    }
+  }
+  bool Contains(Slot s) const {
+    if (!dense_.empty()) return s < dense_.size() && dense_[s];
+    return std::binary_search(sorted_.begin(), sorted_.end(), s);
+  }
+
+ private:
+  std::span<const Slot> sorted_;
+  std::vector<bool> dense_;
+};
+
+// The mean sample spacing s = sqrt(area per point) around `slots`, from the k-neighbourhood
+// density estimate pi d_k^2 / k (unbiased for the area per point of a uniform random
+// sample), averaged over the points that have a neighbour at a positive distance within the
+// grid's cell size. 0 when none has; nullopt when cancelled.
+std::optional<double> EstimateSpacing(const PointView& view, std::span<const Slot> slots,
+                                      int threads, const Interrupter* interrupter) {
+  const PointSet& points = view.points;
+  const auto positions = points.positions();
+  std::vector<double> area(slots.size(), -1.0);
+  const float reach = view.grid.cell_size();
+  const bool finished =
+      ParallelFor(slots.size(), kBlock, threads, interrupter, [&](std::size_t b, std::size_t e) {
+        std::vector<Neighbor> found;
+        for (std::size_t i = b; i != e; ++i) {
+          view.grid.KnnSearch(points, positions[slots[i]], kSpacingK + 1, reach, &found);
+          int count = 0;
+          float last = 0.0f;
+          for (const Neighbor& n : found) {
+            if (n.slot == slots[i]) continue;
+            if (count == kSpacingK) break;
+            ++count;
+            last = n.dist2;
+          }
+          if (count > 0 && last > 0.0f) {
+            area[i] = std::numbers::pi * static_cast<double>(last) / count;
+          }
+        }
+      });
+  if (!finished) return std::nullopt;
+  double sum = 0.0;
+  std::size_t defined = 0;
+  for (double a : area) {
+    if (a > 0.0) {
+      sum += a;
+      ++defined;
+    }
+  }
+  return defined == 0 ? 0.0 : std::sqrt(sum / static_cast<double>(defined));
+}
+
+// The median of the positive, finite values of `values`, or `fallback`.
+double MedianOr(std::vector<double> values, double fallback) {
+  std::erase_if(values, [](double v) { return !(v > 0.0) || !std::isfinite(v); });
+  if (values.empty()) return fallback;
+  const auto mid = values.begin() + static_cast<std::ptrdiff_t>(values.size() / 2);
+  std::nth_element(values.begin(), mid, values.end());
+  return *mid;
+}
+
+// Splat radii of the relaxed points: EstimateSplatRadii over a copy of the vicinity with the
+// moving points at `relaxed`, scaled by the median old-radius / estimate ratio on the original
+// configuration. `moving_in_vicinity[i]` is the index of moving point i in `vicinity`.
+absl::StatusOr<std::vector<float>> RelaxedRadii(const PointSet& points,
+                                                std::span<const Slot> vicinity,
+                                                std::span<const Slot> moving,
+                                                std::span<const std::size_t> moving_in_vicinity,
+                                                std::span<const Eigen::Vector3f> relaxed,
+                                                int threads, const Interrupter* interrupter) {
+  PointSet before, after;
+  before.Reserve(vicinity.size());
+  after.Reserve(vicinity.size());
+  for (Slot s : vicinity) {
+    before.Add(points.positions()[s]);
+    after.Add(points.positions()[s]);
+  }
+  std::vector<Slot> local(moving.size());
+  for (std::size_t i = 0; i < moving.size(); ++i) {
+    local[i] = static_cast<Slot>(moving_in_vicinity[i]);
+    after.mutable_positions()[local[i]] = relaxed[i];
+  }
+  SplatRadiusOptions estimate;
+  estimate.k = kRadiusK;
+  estimate.threads = threads;
+  absl::StatusOr<std::vector<float>> old_estimate =
+      EstimateSplatRadii(before, local, estimate, interrupter);
+  if (!old_estimate.ok()) return old_estimate.status();
+  std::vector<double> ratios(moving.size());
+  for (std::size_t i = 0; i < moving.size(); ++i) {
+    ratios[i] = static_cast<double>(points.radii()[moving[i]]) / (*old_estimate)[i];
+  }
+  const double scale = std::clamp(MedianOr(std::move(ratios), 1.0), kMinRadiusScale,
+                                  kMaxRadiusScale);
+  estimate.scale = static_cast<float>(scale);
+  return EstimateSplatRadii(after, local, estimate, interrupter);
+}
+
+}  // namespace
+
+absl::Status Validate(const RelaxOptions& options) {
+  if (options.iterations < 1 || options.iterations > RelaxOptions::kMaxIterations) {
+    return absl::InvalidArgumentError(absl::StrCat("iterations must be in [1, ",
+                                                   RelaxOptions::kMaxIterations, "], got ",
+                                                   options.iterations));
+  }
+  if (!std::isfinite(options.radius) || options.radius < 0.0) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "radius must be finite and >= 0 (0 = derived from the spacing), got ", options.radius));
+  }
+  if (!(options.radius_factor > 0.0 && options.radius_factor <= RelaxOptions::kMaxRadiusFactor)) {
+    return absl::InvalidArgumentError(absl::StrCat("radius_factor must be in (0, ",
+                                                   RelaxOptions::kMaxRadiusFactor, "], got ",
+                                                   options.radius_factor));
+  }
+  if (!(options.step > 0.0 && options.step <= RelaxOptions::kMaxStep)) {
+    return absl::InvalidArgumentError(absl::StrCat("step must be in (0, ", RelaxOptions::kMaxStep,
+                                                   "], got ", options.step));
+  }
+  if (options.fixed_k < 1 || options.fixed_k > RelaxOptions::kMaxFixedK) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "fixed_k must be in [1, ", RelaxOptions::kMaxFixedK, "], got ", options.fixed_k));
+  }
+  if (options.attribute_k < 1 || options.attribute_k > RelaxOptions::kMaxAttributeK) {
+    return absl::InvalidArgumentError(absl::StrCat("attribute_k must be in [1, ",
+                                                   RelaxOptions::kMaxAttributeK, "], got ",
+                                                   options.attribute_k));
+  }
+  if (options.threads < 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("threads must be >= 0 (0 = all cores), got ", options.threads));
+  }
+  return Validate(options.mls);
+}
+
+absl::StatusOr<Edit> RelaxPoints(const PointView& view, std::span<const Slot> scope_slots,
+                                 const RelaxOptions& options, const Interrupter* interrupter,
+                                 RelaxStats* stats) {
+  if (WasCancelled(interrupter)) return Cancelled();
+  if (auto status = Validate(options); !status.ok()) return status;
+  RelaxStats local_stats;
+  RelaxStats& st = stats != nullptr ? *stats : local_stats;
+  st = RelaxStats{};
+  const PointSet& points = view.points;
+  const auto positions = points.positions();
+  const std::vector<Slot> scope = LiveSortedSlots(points, scope_slots);
+  std::vector<Slot> moving;
+  moving.reserve(scope.size());
+  for (Slot s : scope) {
+    if (positions[s].allFinite()) moving.push_back(s);
+  }
+  st.skipped = scope.size() - moving.size();
+  st.moved = moving.size();
+  const std::size_t m = moving.size();
+  if (m == 0) return Edit{};
+
+  // Repulsion radius r: given, or radius_factor times the scope's spacing.
+  const std::optional<double> spacing =
+      EstimateSpacing(view, moving, options.threads, interrupter);
+  if (!spacing.has_value()) return Cancelled();
+  st.spacing = *spacing;
+  const float r = static_cast<float>(options.radius > 0.0 ? options.radius
+                                                          : options.radius_factor * *spacing);
+  st.radius = r;
+  Edit edit;
+  edit.changed = MakeBatchFor(points, m);
+  if (!(r > 0.0f) || !std::isfinite(r)) {
+    // Nothing to derive a radius from (every neighbour coincident, or none): unchanged.
+    for (Slot s : moving) AppendPoint(points, s, &edit.changed);
+    return edit;
+  }
+
+  // Fixed points (§4.3): the non-selected among the fixed_k nearest neighbours of each
+  // selected point, from the session's hash grid.
+  const SlotMembership in_scope(points, scope);
+  const std::size_t per = static_cast<std::size_t>(options.fixed_k) + 1;
+  std::vector<Slot> candidates(m * per, kNoSlot);
+  if (!ParallelFor(m, kBlock, options.threads, interrupter, [&](std::size_t b, std::size_t e) {
+        std::vector<Neighbor> found;
+        for (std::size_t i = b; i != e; ++i) {
+          view.grid.KnnSearch(points, positions[moving[i]], static_cast<int>(per),
+                              kFixedSearchRadii * r, &found);
+          std::size_t c = 0;
+          for (const Neighbor& n : found) {
+            if (!in_scope.Contains(n.slot) && positions[n.slot].allFinite()) {
+              candidates[i * per + c++] = n.slot;
+            }
+          }
+        }
+      })) {
+    return Cancelled();
+  }
+  std::erase(candidates, kNoSlot);
+  std::sort(candidates.begin(), candidates.end());
+  candidates.erase(std::unique(candidates.begin(), candidates.end()), candidates.end());
+  const std::vector<Slot>& fixed = candidates;
+  st.fixed = fixed.size();
+
+  // The MLS surface of the original points around the scope (and its fixed ring).
+  Eigen::AlignedBox3f box;
+  for (Slot s : moving) box.extend(positions[s]);
+  for (Slot s : fixed) box.extend(positions[s]);
+  const float support_spacing = *spacing > 0.0 ? static_cast<float>(*spacing) : r;
+  const float margin = MlsSupportMargin(options.mls, support_spacing) + r;
+  const std::vector<Slot> vicinity = SlotsNear(points, view.grid, box, margin);
+  absl::StatusOr<MlsSurface> surface = MlsSurface::Build(points, vicinity, options.mls);
+  if (!surface.ok()) return surface.status();
+  if (WasCancelled(interrupter)) return Cancelled();
+
+  // Particles: the moving ones first, then the fixed ones (which never change).
+  const std::size_t total = m + fixed.size();
+  std::vector<Eigen::Vector3f> pos(total);
+  std::vector<PointId> ids(total);
+  for (std::size_t i = 0; i < m; ++i) {
+    pos[i] = positions[moving[i]];
+    ids[i] = points.id(moving[i]);
+  }
+  for (std::size_t j = 0; j < fixed.size(); ++j) {
+    pos[m + j] = positions[fixed[j]];
+    ids[m + j] = points.id(fixed[j]);
+  }
+  // Per-particle normal: the orientation hint of the next projection and, at the end, the
+  // normal written (the old normal until the MLS surface supplies one).
+  std::vector<Eigen::Vector3f> normals(m, Eigen::Vector3f::Zero());
+  if (points.has_normals()) {
+    for (std::size_t i = 0; i < m; ++i) {
+      const Eigen::Vector3f& n = points.normals()[moving[i]];
+      if (n.allFinite()) normals[i] = n;
+    }
+  }
+  bool have_hints = points.has_normals();
+
+  const float step = static_cast<float>(options.step);
+  const float max_move = static_cast<float>(RelaxOptions::kMaxMoveFraction) * r;
+  const float coincident = kCoincidentFraction * r;
+  std::vector<Eigen::Vector3f> next(m);
+  for (int iteration = 0; iteration < options.iterations; ++iteration) {
+    if (WasCancelled(interrupter)) return Cancelled();
+    // 1-2. Repulsion (eq. 1) from the previous positions, explicit Euler step.
+    KdIndex tree;
+    if (auto status = tree.Build(std::span<const Eigen::Vector3f>(pos)); !status.ok()) {
+      return status;
+    }
+    if (!ParallelFor(m, kBlock, options.threads, interrupter, [&](std::size_t b, std::size_t e) {
+          std::vector<Neighbor> found;
+          for (std::size_t i = b; i != e; ++i) {
+            tree.Radius(pos[i], r, &found);
+            Eigen::Vector3f force = Eigen::Vector3f::Zero();
+            for (const Neighbor& n : found) {
+              if (n.slot == i) continue;
+              const float d = std::sqrt(n.dist2);
+              if (!(d < r)) continue;
+              const Eigen::Vector3f dir = d > coincident
+                                              ? Eigen::Vector3f((pos[i] - pos[n.slot]) / d)
+                                              : PairDirection(ids[i], ids[n.slot]);
+              force += (r - d) * dir;
+            }
+            Eigen::Vector3f move = step * force;
+            const float length = move.norm();
+            if (length > max_move) move *= max_move / length;
+            next[i] = pos[i] + move;
+          }
+        })) {
+      return Cancelled();
+    }
+    // 3. Back onto the MLS surface of the original points.
+    MlsStats iteration_stats;
+    absl::StatusOr<std::vector<MlsProjection>> projected =
+        ProjectAll(*surface, next,
+                   have_hints ? std::span<const Eigen::Vector3f>(normals)
+                              : std::span<const Eigen::Vector3f>(),
+                   options.threads, interrupter, &iteration_stats);
+    if (!projected.ok()) return projected.status();
+    for (std::size_t i = 0; i < m; ++i) {
+      const MlsProjection& p = (*projected)[i];
+      if (p.outcome == MlsOutcome::kUnchanged) {
+        pos[i] = next[i];  // no surface here: keep the Euler position
+      } else {
+        pos[i] = p.position;
+        normals[i] = p.normal;
+      }
+    }
+    have_hints = true;
+    st.mls = iteration_stats;
+    ReportProgress(interrupter, "relax", 0.9 * (iteration + 1) / options.iterations);
+  }
+
+  // Attributes from the attribute_k nearest original points (§5.5), normals from the surface.
+  const std::size_t ak = static_cast<std::size_t>(options.attribute_k);
+  std::vector<Neighbor> sources(m * ak);
+  std::vector<std::uint8_t> source_count(m, 0);
+  if (!ParallelFor(m, kBlock, options.threads, interrupter, [&](std::size_t b, std::size_t e) {
+        std::vector<Neighbor> found;
+        for (std::size_t i = b; i != e; ++i) {
+          surface->index().Knn(pos[i], options.attribute_k, &found);
+          std::copy(found.begin(), found.end(), sources.begin() + i * ak);
+          source_count[i] = static_cast<std::uint8_t>(found.size());
+        }
+      })) {
+    return Cancelled();
+  }
+  for (std::size_t i = 0; i < m; ++i) {
+    const Eigen::Vector3f normal =
+        normals[i].squaredNorm() > 0.0f ? normals[i]
+        : points.has_normals()          ? points.normals()[moving[i]]
+                                        : Eigen::Vector3f::Zero();
+    AppendInterpolated(points,
+                       std::span<const Neighbor>(sources.data() + i * ak, source_count[i]),
+                       pos[i], normal, &edit.changed);
+    edit.changed.ids.back() = ids[i];
+  }
+
+  if (points.has_radii()) {
+    std::vector<std::size_t> moving_in_vicinity(m);
+    for (std::size_t i = 0; i < m; ++i) {
+      const auto it = std::lower_bound(vicinity.begin(), vicinity.end(), moving[i]);
+      if (it == vicinity.end() || *it != moving[i]) {
+        return absl::InternalError("relax: a scope point is missing from its vicinity");
+      }
+      moving_in_vicinity[i] = static_cast<std::size_t>(it - vicinity.begin());
+    }
+    absl::StatusOr<std::vector<float>> radii =
+        RelaxedRadii(points, vicinity, moving, moving_in_vicinity,
+                     std::span<const Eigen::Vector3f>(pos.data(), m), options.threads,
+                     interrupter);
+    if (!radii.ok()) return radii.status();
+    edit.changed.radii = std::move(*radii);
+  }
+  if (WasCancelled(interrupter)) return Cancelled();
+  edit.stats["moved"] = static_cast<double>(st.moved);
+  edit.stats["fixed"] = static_cast<double>(st.fixed);
+  edit.stats["skipped"] = static_cast<double>(st.skipped);
+  edit.stats["radius"] = st.radius;
+  edit.stats["spacing"] = st.spacing;
+  edit.stats["projected"] = static_cast<double>(st.mls.projected);
+  edit.stats["not_converged"] = static_cast<double>(st.mls.not_converged);
+  edit.stats["plane_fallback"] = static_cast<double>(st.mls.plane_fallback);
+  edit.stats["unchanged"] = static_cast<double>(st.mls.unchanged);
+  ReportProgress(interrupter, "relax", 1.0);
+  return edit;
+}
+
+}  // namespace scanclean

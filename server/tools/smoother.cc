@@ -1,0 +1,194 @@
+#include "server/tools/smoother.h"
+
+#include <algorithm>
+#include <cmath>
+#include <iterator>
+#include <optional>
+#include <vector>
+
+#include <Eigen/Geometry>
+
+#include "absl/strings/str_cat.h"
+#include "server/core/kd_index.h"
+#include "server/core/parallel.h"
+#include "server/tools/tool_util.h"
+
+namespace scanclean {
+namespace {
+
+// Probes for the support margin of an adaptive h.
+constexpr std::size_t kMarginProbes = 256;
+// The margin covers this multiple of the 90th percentile of the probes' adaptive h.
+constexpr double kMarginSafety = 1.25;
+
+// The smooth step 3t^2 - 2t^3 of t clamped to [0, 1]: 0 at the border, 1 at depth D, with zero
+// slope at both ends.
+double SmoothStep(double t) {
+  t = std::clamp(t, 0.0, 1.0);
+  return t * t * (3.0 - 2.0 * t);
+}
+
+// How far (local units) MLS support reaches beyond the scope: cutoff * h for a global h, else
+// cutoff * h of the probed adaptive scales (90th percentile, with a safety factor).
+float SupportMargin(const PointView& view, std::span<const Slot> slots, const MlsOptions& mls) {
+  if (mls.h > 0.0) return static_cast<float>(mls.cutoff * mls.h);
+  const PointSet& points = view.points;
+  const std::size_t stride = std::max<std::size_t>(1, slots.size() / kMarginProbes);
+  std::vector<double> hs;
+  std::vector<Neighbor> neighbors;
+  const float cell = view.grid.cell_size();
+  for (std::size_t i = 0; i < slots.size(); i += stride) {
+    const Eigen::Vector3f& p = points.positions()[slots[i]];
+    if (!p.allFinite()) continue;
+    for (float reach : {cell, 4.0f * cell, 16.0f * cell}) {
+      view.grid.KnnSearch(points, p, mls.k, reach, &neighbors);
+      if (static_cast<int>(neighbors.size()) >= mls.k) break;
+    }
+    if (neighbors.empty()) continue;
+    double sum = 0.0;
+    for (const Neighbor& nb : neighbors) sum += std::sqrt(static_cast<double>(nb.dist2));
+    hs.push_back(mls.h_scale * sum / static_cast<double>(neighbors.size()));
+  }
+  if (hs.empty()) return cell;
+  const std::size_t p90 = std::min(hs.size() - 1, hs.size() * 9 / 10);
+  std::nth_element(hs.begin(), hs.begin() + p90, hs.end());
+  return static_cast<float>(kMarginSafety * mls.cutoff * hs[p90]);
+}
+
+}  // namespace
+
+absl::Status Validate(const SmoothOptions& options) {
+  if (!std::isfinite(options.alpha) || options.alpha < SmoothOptions::kMinAlpha ||
+      options.alpha > SmoothOptions::kMaxAlpha) {
+    return absl::InvalidArgumentError(absl::StrCat("alpha must be in [", SmoothOptions::kMinAlpha,
+                                                   ", ", SmoothOptions::kMaxAlpha, "], got ",
+                                                   options.alpha));
+  }
+  if (!std::isfinite(options.border) || options.border < 0.0) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "border must be a finite distance >= 0 (0 = off), got ", options.border));
+  }
+  if (options.threads < 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("threads must be >= 0 (0 = all cores), got ", options.threads));
+  }
+  return Validate(options.mls);
+}
+
+absl::StatusOr<Edit> SmoothMls(const PointView& view, std::span<const Slot> scope_slots,
+                               const SmoothOptions& options, const Interrupter* interrupter,
+                               SmoothStats* stats) {
+  if (WasCancelled(interrupter)) return absl::CancelledError("smooth cancelled");
+  if (auto status = Validate(options); !status.ok()) return status;
+  const PointSet& points = view.points;
+  const std::vector<Slot> slots = LiveSortedSlots(points, scope_slots);
+  SmoothStats result;
+  auto finish = [&](Edit edit) -> Edit {
+    edit.stats["projected"] = static_cast<double>(result.mls.projected);
+    edit.stats["not_converged"] = static_cast<double>(result.mls.not_converged);
+    edit.stats["plane_fallback"] = static_cast<double>(result.mls.plane_fallback);
+    edit.stats["unchanged"] = static_cast<double>(result.mls.unchanged);
+    edit.stats["moved"] = static_cast<double>(result.moved);
+    edit.stats["attenuated"] = static_cast<double>(result.attenuated);
+    if (stats != nullptr) *stats = result;
+    return edit;
+  };
+  if (slots.empty()) return finish(Edit{});
+
+  const auto positions = points.positions();
+  Eigen::AlignedBox3f box;
+  for (Slot slot : slots) {
+    if (positions[slot].allFinite()) box.extend(positions[slot]);
+  }
+  if (box.isEmpty()) {  // only non-finite positions: nothing to project
+    result.mls.unchanged = slots.size();
+    return finish(Edit{});
+  }
+
+  // The MLS surface of the original points around the scope.
+  const float margin = SupportMargin(view, slots, options.mls);
+  const std::vector<Slot> vicinity = SlotsNear(points, view.grid, box, margin);
+  absl::StatusOr<MlsSurface> surface = MlsSurface::Build(points, vicinity, options.mls);
+  if (!surface.ok()) return surface.status();
+  if (WasCancelled(interrupter)) return absl::CancelledError("smooth cancelled");
+
+  std::vector<Eigen::Vector3f> xs(slots.size());
+  std::vector<Eigen::Vector3f> hints;
+  for (std::size_t i = 0; i < slots.size(); ++i) xs[i] = positions[slots[i]];
+  if (points.has_normals()) {
+    hints.resize(slots.size());
+    for (std::size_t i = 0; i < slots.size(); ++i) hints[i] = points.normals()[slots[i]];
+  }
+  absl::StatusOr<std::vector<MlsProjection>> projected =
+      ProjectAll(*surface, xs, hints, options.threads, interrupter, &result.mls);
+  if (!projected.ok()) return projected.status();
+
+  // Border attenuation: the distance of each scope point to the nearest live point outside
+  // the scope, searched up to D among the points near the scope.
+  std::vector<float> factor(slots.size(), 1.0f);
+  if (options.border > 0.0) {
+    const float d = static_cast<float>(options.border);
+    const std::vector<Slot> near = SlotsNear(points, view.grid, box, d);
+    std::vector<Slot> outside;
+    std::set_difference(near.begin(), near.end(), slots.begin(), slots.end(),
+                        std::back_inserter(outside));
+    if (!outside.empty()) {
+      KdIndex index;
+      if (auto status = index.Build(points, outside); !status.ok()) return status;
+      const bool ok = ParallelFor(
+          slots.size(), 1024, options.threads, interrupter,
+          [&](std::size_t begin, std::size_t end) {
+            std::vector<Neighbor> nearest;
+            for (std::size_t i = begin; i < end; ++i) {
+              if (!xs[i].allFinite()) continue;
+              index.Knn(xs[i], 1, &nearest);
+              if (nearest.empty()) continue;
+              const double distance = std::sqrt(static_cast<double>(nearest[0].dist2));
+              if (distance < options.border) {
+                factor[i] = static_cast<float>(SmoothStep(distance / options.border));
+              }
+            }
+          });
+      if (!ok) return absl::CancelledError("smooth cancelled");
+      for (float f : factor) result.attenuated += f < 1.0f ? 1 : 0;
+    }
+  }
+
+  // Paper eq. 7 for positions and normals.
+  const bool with_normals = points.has_normals();
+  Edit edit;
+  edit.changed = MakeBatchFor(points, 0);
+  for (std::size_t i = 0; i < slots.size(); ++i) {
+    const MlsProjection& proj = (*projected)[i];
+    if (proj.outcome == MlsOutcome::kUnchanged) continue;
+    const double a = options.alpha * static_cast<double>(factor[i]);
+    if (a == 0.0) continue;
+    const Slot slot = slots[i];
+    const Eigen::Vector3d p = xs[i].cast<double>();
+    const Eigen::Vector3f moved =
+        ((1.0 - a) * p + a * proj.position.cast<double>()).cast<float>();
+    if (!moved.allFinite()) continue;
+    Eigen::Vector3f normal = Eigen::Vector3f::Zero();
+    if (with_normals) {
+      const Eigen::Vector3f& n0 = points.normals()[slot];
+      normal = n0;
+      if (!n0.allFinite() || n0.squaredNorm() == 0.0f) {
+        if (a > 0.0) normal = proj.normal;
+      } else {
+        const Eigen::Vector3d blend =
+            (1.0 - a) * n0.cast<double>() + a * proj.normal.cast<double>();
+        const double length = blend.norm();
+        if (length > 1e-12 && std::isfinite(length)) normal = (blend / length).cast<float>();
+      }
+    }
+    if (moved == xs[i] && (!with_normals || normal == points.normals()[slot])) continue;
+    AppendPoint(points, slot, &edit.changed);
+    edit.changed.positions.back() = moved;
+    if (with_normals) edit.changed.normals.back() = normal;
+    ++result.moved;
+  }
+  if (WasCancelled(interrupter)) return absl::CancelledError("smooth cancelled");
+  return finish(std::move(edit));
+}
+
+}  // namespace scanclean

@@ -1,0 +1,364 @@
+#include "server/tools/spray.h"
+
+#include <Eigen/Geometry>
+#include <algorithm>
+#include <bit>
+#include <cmath>
+#include <limits>
+#include <numbers>
+#include <random>
+#include <utility>
+#include <vector>
+
+#include "absl/strings/str_cat.h"
+#include "server/core/hash_grid.h"
+#include "server/core/interpolate.h"
+#include "server/core/kd_index.h"
+#include "server/core/splat_radii.h"
+
+namespace scanclean {
+namespace {
+
+// Points near the brush whose spacing sizes the vicinity.
+constexpr std::size_t kProbes = 32;
+// Neighbours of the spacing estimates, as the `radii` tool's default (paper §5.6 radii).
+constexpr int kSpacingK = 8;
+// Radii above this multiple of the vicinity's median radius count as the cap in the guarded
+// coverage test (rim points of a hole; docs/tools/spray.md).
+constexpr float kRadiusCap = 1.3f;
+// Candidates between two cancellation polls of the acceptance loop.
+constexpr std::size_t kPollEvery = 64;
+
+// splitmix64 step: a well-mixed 64-bit value from a running state.
+std::uint64_t Mix(std::uint64_t x) {
+  x += 0x9e3779b97f4a7c15ull;
+  x = (x ^ (x >> 30)) * 0xbf58476d1ce4e5b9ull;
+  x = (x ^ (x >> 27)) * 0x94d049bb133111ebull;
+  return x ^ (x >> 31);
+}
+
+std::uint64_t MixIn(std::uint64_t state, std::uint64_t value) { return Mix(state ^ Mix(value)); }
+
+// The seed of a request: the given one, or one derived from the brush and the set's state.
+std::uint64_t RequestSeed(const SprayOptions& options, const Brush& brush, const PointSet& set) {
+  if (options.seed != 0) return options.seed;
+  std::uint64_t s = MixIn(0x5350524159ull, static_cast<std::uint64_t>(brush.shape));
+  for (int i = 0; i < 3; ++i) {
+    s = MixIn(s, std::bit_cast<std::uint64_t>(brush.center[i]));
+    s = MixIn(s, std::bit_cast<std::uint64_t>(brush.half_extents[i]));
+  }
+  for (double q :
+       {brush.rotation.w(), brush.rotation.x(), brush.rotation.y(), brush.rotation.z()}) {
+    s = MixIn(s, std::bit_cast<std::uint64_t>(q));
+  }
+  s = MixIn(s, set.next_id());
+  s = MixIn(s, set.size());
+  return s == 0 ? 1 : s;
+}
+
+// Uniform in [-1, 1) from the raw generator (std:: distributions are implementation-defined).
+double Symmetric(std::mt19937_64& rng) {
+  return 2.0 * (static_cast<double>(rng() >> 11) * 0x1.0p-53) - 1.0;
+}
+
+// `count` candidates uniform in the brush volume, in the local frame of `origin`.
+std::vector<Eigen::Vector3f> DrawCandidates(const Brush& brush, const Eigen::Vector3d& origin,
+                                            int count, std::uint64_t seed) {
+  std::mt19937_64 rng(seed);
+  const Eigen::Matrix3d rotation = brush.rotation.normalized().toRotationMatrix();
+  std::vector<Eigen::Vector3f> out;
+  out.reserve(static_cast<std::size_t>(count));
+  for (int i = 0; i < count; ++i) {
+    Eigen::Vector3d u;
+    do {
+      u = Eigen::Vector3d(Symmetric(rng), Symmetric(rng), Symmetric(rng));
+    } while (brush.shape == BrushShape::kEllipsoid && u.squaredNorm() > 1.0);
+    const Eigen::Vector3d world = brush.center + rotation * u.cwiseProduct(brush.half_extents);
+    out.push_back((world - origin).cast<float>());
+  }
+  return out;
+}
+
+float Median(std::vector<float> values) {
+  if (values.empty()) return 0.0f;
+  auto mid = values.begin() + static_cast<std::ptrdiff_t>(values.size() / 2);
+  std::nth_element(values.begin(), mid, values.end());
+  return *mid;
+}
+
+// Mean distance to the up to kSpacingK nearest points at a positive distance, from the grid
+// (within `max_radius`), or a negative value when there is none.
+float GridSpacing(const PointSet& points, const HashGrid& grid, const Eigen::Vector3f& p,
+                  float max_radius, std::vector<Neighbor>* nn) {
+  grid.KnnSearch(points, p, kSpacingK + 1, max_radius, nn);
+  double sum = 0.0;
+  int n = 0;
+  for (const Neighbor& m : *nn) {
+    if (!(m.dist2 > 0.0f) || n == kSpacingK) continue;
+    sum += std::sqrt(static_cast<double>(m.dist2));
+    ++n;
+  }
+  return n == 0 ? -1.0f : static_cast<float>(sum / n);
+}
+
+}  // namespace
+
+bool ParseSprayCoverageTest(std::string_view name, SprayCoverageTest* test) {
+  if (name == "guarded") {
+    *test = SprayCoverageTest::kGuarded;
+  } else if (name == "mean") {
+    *test = SprayCoverageTest::kMean;
+  } else {
+    return false;
+  }
+  return true;
+}
+
+std::string_view SprayCoverageTestName(SprayCoverageTest test) {
+  return test == SprayCoverageTest::kMean ? "mean" : "guarded";
+}
+
+absl::Status Validate(const SprayOptions& options) {
+  if (options.count < 1 || options.count > SprayOptions::kMaxCount) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("count must be in [1, ", SprayOptions::kMaxCount, "], got ", options.count));
+  }
+  if (options.k < SprayOptions::kMinK || options.k > SprayOptions::kMaxK) {
+    return absl::InvalidArgumentError(absl::StrCat("k must be in [", SprayOptions::kMinK, ", ",
+                                                   SprayOptions::kMaxK, "], got ", options.k));
+  }
+  if (options.test != SprayCoverageTest::kGuarded && options.test != SprayCoverageTest::kMean) {
+    return absl::InvalidArgumentError("test must be guarded or mean");
+  }
+  if (options.threads < 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("threads must be >= 0 (0 = all cores), got ", options.threads));
+  }
+  if (absl::Status s = Validate(options.mls); !s.ok()) {
+    return absl::InvalidArgumentError(absl::StrCat("mls.", s.message()));
+  }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<Edit> SprayPoints(const PointView& view, const Brush& brush,
+                                 const SprayOptions& options, const Interrupter* interrupter,
+                                 SprayReport* report) {
+  if (WasCancelled(interrupter)) return absl::CancelledError("spray cancelled");
+  if (absl::Status s = Validate(options); !s.ok()) return s;
+  if (absl::Status s = Validate(brush); !s.ok()) {
+    return absl::InvalidArgumentError(absl::StrCat("brush: ", s.message()));
+  }
+  SprayReport local_report;
+  SprayReport& rep = report != nullptr ? *report : local_report;
+  rep = SprayReport{};
+
+  const PointSet& points = view.points;
+  const HashGrid& grid = view.grid;
+  const auto positions = points.positions();
+  Edit edit;
+  if (points.empty()) return edit;
+
+  const BrushVolume volume(brush, points.origin());
+  const Eigen::AlignedBox3f& box = volume.local_bounds();
+  const Eigen::Vector3f center = box.center();
+  const float cell = grid.cell_size();
+
+  // 1. The local spacing, from the points nearest to the brush centre.
+  std::vector<Slot> near;
+  for (Slot s : SlotsNear(points, grid, box, 2.0f * cell)) {
+    if (positions[s].allFinite()) near.push_back(s);
+  }
+  if (near.empty()) return edit;  // nothing near the brush: vicinity 0
+  auto closer = [&](Slot a, Slot b) {
+    const float da = (positions[a] - center).squaredNorm();
+    const float db = (positions[b] - center).squaredNorm();
+    return da < db || (da == db && a < b);
+  };
+  const std::size_t probe_count = std::min(kProbes, near.size());
+  std::partial_sort(near.begin(), near.begin() + static_cast<std::ptrdiff_t>(probe_count),
+                    near.end(), closer);
+  near.resize(probe_count);
+  std::sort(near.begin(), near.end());
+  std::vector<float> probe_spacing;
+  {
+    std::vector<Neighbor> nn;
+    for (Slot s : near) {
+      const float d = GridSpacing(points, grid, positions[s], cell, &nn);
+      if (d > 0.0f) probe_spacing.push_back(d);
+    }
+  }
+  float spacing = Median(probe_spacing);
+  if (!(spacing > 0.0f) || !std::isfinite(spacing)) spacing = cell / kCellSizeFactor;
+  rep.spacing = spacing;
+
+  // 2. The vicinity: MLS support around the brush, and room for the coverage neighbourhoods.
+  const float reach =
+      2.0f *
+      std::sqrt(static_cast<float>(std::max(options.k, kSpacingK)) / std::numbers::pi_v<float>) *
+      spacing;
+  const float margin = std::max(MlsSupportMargin(options.mls, spacing), 2.0f * reach);
+  std::vector<Slot> vicinity;
+  for (Slot s : SlotsNear(points, grid, box, margin)) {
+    if (positions[s].allFinite()) vicinity.push_back(s);
+  }
+  absl::StatusOr<MlsSurface> surface = MlsSurface::Build(points, vicinity, options.mls);
+  if (!surface.ok()) return surface.status();
+  rep.vicinity = surface->size();
+  if (surface->size() == 0) return edit;
+  auto vicinity_index = [&](Slot s) {
+    return static_cast<std::size_t>(std::lower_bound(vicinity.begin(), vicinity.end(), s) -
+                                    vicinity.begin());
+  };
+  if (WasCancelled(interrupter)) return absl::CancelledError("spray cancelled");
+
+  // 3. Splat radii of the vicinity: the set's where defined, else estimated over the vicinity.
+  // The spacing of the probes relates the set's radii to the spacing (their scale).
+  PointSet vicinity_set;
+  vicinity_set.Reserve(vicinity.size());
+  for (Slot s : vicinity) vicinity_set.Add(positions[s]);
+  std::vector<float> radius(vicinity.size(), 0.0f);
+  std::vector<bool> estimated(vicinity.size(), false);
+  std::vector<Slot> to_estimate;
+  for (std::size_t i = 0; i < vicinity.size(); ++i) {
+    const float r = points.has_radii() ? points.radii()[vicinity[i]] : 0.0f;
+    if (r > 0.0f && std::isfinite(r)) {
+      radius[i] = r;
+    } else {
+      estimated[i] = true;
+      to_estimate.push_back(static_cast<Slot>(i));
+    }
+  }
+  rep.radii_estimated = to_estimate.size();
+  std::vector<Slot> probe_rows;
+  for (Slot s : near) {
+    const std::size_t i = vicinity_index(s);
+    if (i < vicinity.size() && vicinity[i] == s && !estimated[i]) {
+      probe_rows.push_back(static_cast<Slot>(i));
+    }
+  }
+  SplatRadiusOptions spacing_options;
+  spacing_options.k = kSpacingK;
+  spacing_options.scale = 1.0f;
+  spacing_options.threads = options.threads;
+  float radius_scale = 1.0f;  // radius / spacing of the set's points near the brush
+  {
+    std::vector<Slot> rows = to_estimate;
+    rows.insert(rows.end(), probe_rows.begin(), probe_rows.end());
+    std::sort(rows.begin(), rows.end());
+    if (!rows.empty()) {
+      absl::StatusOr<std::vector<float>> est =
+          EstimateSplatRadii(vicinity_set, rows, spacing_options, interrupter);
+      if (!est.ok()) return est.status();
+      std::vector<float> ratios;
+      for (std::size_t j = 0; j < rows.size(); ++j) {
+        const std::size_t i = rows[j];
+        if (estimated[i]) {
+          radius[i] = (*est)[j];
+        } else if ((*est)[j] > 0.0f) {
+          ratios.push_back(radius[i] / (*est)[j]);
+        }
+      }
+      if (!ratios.empty()) radius_scale = Median(std::move(ratios));
+    }
+  }
+
+  // The guarded test caps the radii at kRadiusCap x their median over the vicinity: a point on
+  // the rim of a hole has all its neighbours on one side, so its spacing-based radius is
+  // inflated and its splat reaches into the hole although nothing there is sampled.
+  if (options.test == SprayCoverageTest::kGuarded && !radius.empty()) {
+    const float cap = kRadiusCap * Median(radius);
+    for (float& r : radius) r = std::min(r, cap);
+  }
+
+  // 4. Candidates, projected in parallel.
+  const std::vector<Eigen::Vector3f> candidates =
+      DrawCandidates(brush, points.origin(), options.count, RequestSeed(options, brush, points));
+  rep.candidates = candidates.size();
+  absl::StatusOr<std::vector<MlsProjection>> projected =
+      ProjectAll(*surface, candidates, {}, options.threads, interrupter, &rep.mls);
+  if (!projected.ok()) return projected.status();
+
+  // 5. Acceptance in candidate order; accepted points join the neighbourhoods at once.
+  PointSet accepted;
+  HashGrid accepted_grid(std::max(4.0f * spacing, std::numeric_limits<float>::min()));
+  std::vector<float> accepted_radius;
+  const float far = box.diagonal().norm() + 2.0f * margin;
+  edit.added = MakeBatchFor(points, 0);
+  std::vector<Neighbor> original, fresh;
+  for (std::size_t c = 0; c < projected->size(); ++c) {
+    if (c % kPollEvery == 0 && WasCancelled(interrupter)) {
+      return absl::CancelledError("spray cancelled");
+    }
+    const MlsProjection& proj = (*projected)[c];
+    const Eigen::Vector3f& p = proj.position;
+    if (proj.outcome == MlsOutcome::kUnchanged || !p.allFinite()) {
+      ++rep.unprojected;
+      continue;
+    }
+    if (!volume.Contains(p)) {
+      ++rep.outside;
+      continue;
+    }
+    surface->index().Knn(p, options.k, &original);
+    const float bound = original.size() == static_cast<std::size_t>(options.k)
+                            ? std::sqrt(original.back().dist2)
+                            : far;
+    fresh.clear();
+    if (accepted.size() > 0) accepted_grid.KnnSearch(accepted, p, options.k, bound, &fresh);
+
+    bool uncovered = true;  // outside every original neighbour's splat (kGuarded)
+    double original_radius_sum = 0.0;
+    for (const Neighbor& n : original) {
+      const float r = radius[vicinity_index(n.slot)];
+      original_radius_sum += r;
+      if (!(n.dist2 > r * r)) uncovered = false;
+    }
+    // Eq. 8 over the k nearest of both lists.
+    double distance_sum = 0.0, radius_sum = 0.0;
+    std::size_t used = 0, i = 0, j = 0;
+    while (used < static_cast<std::size_t>(options.k) &&
+           (i < original.size() || j < fresh.size())) {
+      const bool take_original =
+          j >= fresh.size() || (i < original.size() && original[i].dist2 <= fresh[j].dist2);
+      if (take_original) {
+        distance_sum += std::sqrt(static_cast<double>(original[i].dist2));
+        radius_sum += radius[vicinity_index(original[i].slot)];
+        ++i;
+      } else {
+        distance_sum += std::sqrt(static_cast<double>(fresh[j].dist2));
+        radius_sum += accepted_radius[fresh[j].slot];
+        ++j;
+      }
+      ++used;
+    }
+    const bool sparse = distance_sum > 0.0 && radius_sum < distance_sum;  // r̄/d̄ < 1
+    const bool accept = sparse && (options.test == SprayCoverageTest::kMean || uncovered);
+    if (!accept) {
+      ++rep.covered;
+      continue;
+    }
+    const Slot slot = accepted.Add(p);
+    accepted_grid.Insert(slot, p);
+    accepted_radius.push_back(
+        original.empty() ? 0.0f : static_cast<float>(original_radius_sum / original.size()));
+    AppendInterpolated(points, original, p, proj.normal, &edit.added);
+  }
+  rep.added = edit.added.size();
+
+  // 6. Radii of the new points from their spacing among the vicinity and each other.
+  if (points.has_radii() && !edit.added.empty()) {
+    PointSet combined;
+    combined.Reserve(vicinity.size() + accepted.size());
+    for (const Eigen::Vector3f& q : vicinity_set.positions()) combined.Add(q);
+    std::vector<Slot> rows;
+    for (const Eigen::Vector3f& q : accepted.positions()) rows.push_back(combined.Add(q));
+    absl::StatusOr<std::vector<float>> est =
+        EstimateSplatRadii(combined, rows, spacing_options, interrupter);
+    if (!est.ok()) return est.status();
+    for (std::size_t a = 0; a < rows.size(); ++a) edit.added.radii[a] = radius_scale * (*est)[a];
+  }
+  if (WasCancelled(interrupter)) return absl::CancelledError("spray cancelled");
+  return edit;
+}
+
+}  // namespace scanclean

@@ -1,0 +1,109 @@
+// The MLS spray can (paper §5.6): random points inside a brush, projected onto the MLS surface
+// of the brush's vicinity and kept where the surface is not yet covered by splats.
+#ifndef SCANCLEAN_SERVER_TOOLS_SPRAY_H_
+#define SCANCLEAN_SERVER_TOOLS_SPRAY_H_
+
+#include <cstddef>
+#include <cstdint>
+#include <string_view>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "server/core/brush.h"
+#include "server/core/edit.h"
+#include "server/core/interrupter.h"
+#include "server/core/mls.h"
+#include "server/core/point_view.h"
+
+namespace scanclean {
+
+// How a projected candidate p is judged, from its k nearest neighbours (original points and
+// points accepted earlier in the same request), d̄ their mean distance to p and r̄ their mean
+// splat radius.
+enum class SprayCoverageTest {
+  // Paper eq. 8, r̄/d̄ < 1, and in addition p lies outside the splat of each of its k nearest
+  // original points (|p - q| > r_q). The guard stops the tool from filling the random gaps
+  // of an irregular but complete sampling, where r̄/d̄ scatters around 1. Radii are capped at
+  // 1.3 x their median over the vicinity here, since a hole's rim points have inflated
+  // spacing-based radii (docs/tools/spray.md).
+  kGuarded,
+  // Paper eq. 8 alone, as written.
+  kMean,
+};
+
+// "guarded" or "mean"; false when unknown.
+bool ParseSprayCoverageTest(std::string_view name, SprayCoverageTest* test);
+std::string_view SprayCoverageTestName(SprayCoverageTest test);
+
+struct SprayOptions {
+  // Random candidates drawn in the brush per request (points), in [1, kMaxCount]. The default
+  // fills a brush a few spacings wide in one request.
+  int count = 256;
+  // Neighbours of the coverage test (points), in [kMinK, kMaxK].
+  int k = 8;
+  // Seed of the candidate stream. 0 derives one from the brush and the set's next point id, so
+  // that repeated strokes at one spot draw fresh candidates while replaying a request on the
+  // same state gives the same points; any other value is used as given.
+  std::uint64_t seed = 0;
+  SprayCoverageTest test = SprayCoverageTest::kGuarded;
+  // The MLS surface the candidates are projected onto (paper §4.2): degree, h, h_scale, ...
+  // The adaptive h widens by itself over a hole (the k nearest samples lie beyond its rim),
+  // so h_scale defaults to 1 rather than the smoother's 2: a quarter of the samples per
+  // projection, the same surface within the noise (docs/tools/spray.md).
+  MlsOptions mls = {.h_scale = 1.0};
+  // Worker threads for the projections and radius estimates; 0 uses every core.
+  int threads = 0;
+
+  static constexpr int kMaxCount = 65536;
+  static constexpr int kMinK = 1;
+  static constexpr int kMaxK = 64;
+};
+
+// InvalidArgument naming the field and its bound (MLS fields as "mls.<field>").
+absl::Status Validate(const SprayOptions& options);
+
+// What one request did with its candidates; every drawn candidate lands in exactly one of
+// unprojected, outside, covered and added.
+struct SprayReport {
+  std::size_t vicinity = 0;         // samples of the MLS surface (0: no points near the brush)
+  std::size_t candidates = 0;       // candidates drawn
+  std::size_t unprojected = 0;      // too far from every sample to be projected (MLS kUnchanged)
+  std::size_t outside = 0;          // projected to a point outside the brush
+  std::size_t covered = 0;          // rejected by the coverage test
+  std::size_t added = 0;            // new points in the Edit
+  std::size_t radii_estimated = 0;  // vicinity points without a radius, estimated on the fly
+  float spacing = 0.0f;             // local sample spacing used to size the vicinity (local units)
+  MlsStats mls;                     // outcomes of the candidate projections
+};
+
+// Sprays points into `brush` (world coordinates) and returns an Edit that only adds points.
+// Paper §5.6:
+//  1. `count` candidates uniform in the brush volume (seeded, see SprayOptions::seed);
+//  2. each is projected onto the MLS surface (§4.2) of the live points within the brush's
+//     bounds grown by the MLS support (SlotsNear + MlsSupportMargin);
+//  3. a projection that leaves the brush is dropped: the brush bounds where points appear;
+//  4. the survivors are tested in candidate order (SprayCoverageTest); accepted points count
+//     as neighbours of the later candidates, with the mean radius of their k nearest original
+//     points as their provisional radius, so one request does not pile points on one spot.
+// New points get the MLS normal (oriented like the neighbouring sample normals), colours and
+// attributes interpolated from their k nearest original points (AppendInterpolated), and a
+// splat radius from their spacing among the original and new points (EstimateSplatRadii,
+// k = 8), times the ratio of radius to spacing of the original points near the brush.
+//
+// Splat radii: points of the vicinity without a radius (no radius column, or radius <= 0) get
+// one estimated on the fly with the `radii` tool's defaults (k = 8, scale 1) over the vicinity;
+// the Edit then carries radii only when the set has the column.
+//
+// Empty input is not an error: an empty set, or a brush with no points near it, yields an
+// empty Edit with report->vicinity == 0; candidates too far from the samples count as
+// unprojected. Threading: the projections and radius estimates run on `threads` workers; the
+// acceptance is sequential in candidate order, so the result does not depend on the thread
+// count. Cancellation yields absl::CancelledError and no Edit (nothing changed).
+absl::StatusOr<Edit> SprayPoints(const PointView& view, const Brush& brush,
+                                 const SprayOptions& options,
+                                 const Interrupter* interrupter = nullptr,
+                                 SprayReport* report = nullptr);
+
+}  // namespace scanclean
+
+#endif  // SCANCLEAN_SERVER_TOOLS_SPRAY_H_

@@ -1,0 +1,1152 @@
+// MLS tools on surfaces with known geometry (paper §4.2 MLS projection, §4.3/§5.5 point
+// relaxation, §5.4 MLS smoother, §5.6 MLS spray can), side by side with the peers a user would
+// otherwise reach for: PCL's pcl::MovingLeastSquares and CGAL's jet_smooth_point_set.
+//
+// Every cloud comes from server/core/sample_scan.h (sphere, bumpy height field, the stepped
+// block with its chamfer) with Gaussian depth noise along the true normal. Distances to the
+// true surface are exact: analytic for the sphere, a foot-point iteration on the height
+// field's own formula, and point-to-triangle distances for the block's polyhedron. Our tools
+// run through the registry (MakeToolRequest / RunTool over a PointView), exactly as the CLI and
+// the service call them, so only the tool names and documented keys appear here.
+//
+// Sections (all by default; --sections smooth,scale,relax,spray picks some):
+//   smooth  RMS / maximum distance to the true surface before and after smoothing, time, and
+//           the RMS near the block's creases against its flat parts; ours with the default
+//           kernel and with the peers' neighbourhood, PCL MLS (degree 2) and CGAL jet
+//           smoothing at the same neighbourhood size.
+//   scale   full-scope smoothing of a large cloud against PCL MLS (same radius, degree 2, all
+//           cores), and the time of one brush application over ~10k points.
+//   relax   coefficient of variation of the nearest-neighbour spacing and RMS distance to the
+//           surface before and after relaxation, on unevenly sampled surfaces.
+//   spray   disc holes of radius 5 spacings: coverage of the true hole area, share of added
+//           points outside the hole, their RMS distance to the surface, time per request.
+// Flags: --points N (clouds of the accuracy tables, default 50000), --big N (the scale
+// section, default 1000000), --neighbours N (the equal neighbourhood, default 32),
+// --threads T (0 = every core), --quick (10k / 200k points), --params TOOL "k=v ..." (extra
+// parameters for one of our tools, e.g. --params smooth "h_scale=1.5").
+// Output: markdown tables on stdout, progress on stderr.
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <functional>
+#include <limits>
+#include <map>
+#include <memory>
+#include <numbers>
+#include <optional>
+#include <set>
+#include <span>
+#include <sstream>
+#include <string>
+#include <thread>
+#include <ctime>
+#include <vector>
+
+#include <Eigen/Core>
+#include <Eigen/Geometry>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "absl/strings/str_split.h"
+#include "server/core/brush.h"
+#include "server/core/edit.h"
+#include "server/core/hash_grid.h"
+#include "server/core/kd_index.h"
+#include "server/core/point_set.h"
+#include "server/core/point_view.h"
+#include "server/core/sample_scan.h"
+#include "server/core/selection.h"
+#include "server/core/status_util.h"
+#include "server/tools/registry.h"
+#include "server/tools/scope.h"
+#include "tests/bench/mls_eval_peers.h"
+
+namespace scanclean::bench {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+constexpr double kPi = std::numbers::pi;
+constexpr double kInf = std::numeric_limits<double>::infinity();
+
+double MsSince(Clock::time_point start) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - start).count();
+}
+
+void Progress(const std::string& what) { std::fprintf(stderr, "[mls_eval] %s\n", what.c_str()); }
+
+// ---------------------------------------------------------------------------------------------
+// The true surfaces.
+
+class TrueSurface {
+ public:
+  virtual ~TrueSurface() = default;
+  // The closest point of the surface to `p`.
+  virtual Eigen::Vector3d Foot(const Eigen::Vector3d& p) const = 0;
+  // The unit normal at a surface point (outward where the shape is closed).
+  virtual Eigen::Vector3d Normal(const Eigen::Vector3d& on_surface) const = 0;
+  // Distance of a surface point to the nearest crease; infinite on smooth shapes.
+  virtual double CreaseDistance(const Eigen::Vector3d& on_surface) const { return kInf; }
+  double Distance(const Eigen::Vector3d& p) const { return (p - Foot(p)).norm(); }
+};
+
+class TrueSphere : public TrueSurface {
+ public:
+  explicit TrueSphere(double radius) : radius_(radius) {}
+  Eigen::Vector3d Foot(const Eigen::Vector3d& p) const override {
+    const double n = p.norm();
+    return n > 0 ? Eigen::Vector3d(p * (radius_ / n)) : Eigen::Vector3d(radius_, 0, 0);
+  }
+  Eigen::Vector3d Normal(const Eigen::Vector3d& q) const override { return q.normalized(); }
+
+ private:
+  double radius_;
+};
+
+// z = h(x, y) over [-s, s]^2, the formula of sample_scan.cc's height field.
+class TrueHeightField : public TrueSurface {
+ public:
+  explicit TrueHeightField(double s) : s_(s) {}
+
+  double Height(double x, double y) const {
+    const double u = x / s_;
+    const double v = y / s_;
+    const double du = u - 0.3;
+    const double dv = v + 0.2;
+    return s_ * (0.12 * std::sin(3.0 * u) * std::cos(2.0 * v) +
+                 0.2 * std::exp(-(du * du + dv * dv) / 0.15));
+  }
+  Eigen::Vector2d Gradient(double x, double y) const {
+    const double u = x / s_;
+    const double v = y / s_;
+    const double du = u - 0.3;
+    const double dv = v + 0.2;
+    const double hill = 0.2 * std::exp(-(du * du + dv * dv) / 0.15);
+    return {0.36 * std::cos(3.0 * u) * std::cos(2.0 * v) - hill * 2.0 * du / 0.15,
+            -0.24 * std::sin(3.0 * u) * std::sin(2.0 * v) - hill * 2.0 * dv / 0.15};
+  }
+  Eigen::Vector3d At(const Eigen::Vector2d& u) const { return {u.x(), u.y(), Height(u.x(), u.y())}; }
+
+  // The foot point q(u) satisfies p - q = ((p - q) . n) n. Iterating u <- xy(p - ((p - q) . n) n)
+  // has exactly those fixed points and contracts while the distance is small against the
+  // radius of curvature (always so for depth noise); u stays inside the square.
+  Eigen::Vector3d Foot(const Eigen::Vector3d& p) const override {
+    auto clamp = [&](Eigen::Vector2d u) {
+      return Eigen::Vector2d(std::clamp(u.x(), -s_, s_), std::clamp(u.y(), -s_, s_));
+    };
+    Eigen::Vector2d u = clamp(p.head<2>());
+    for (int it = 0; it < 100; ++it) {
+      const Eigen::Vector3d q = At(u);
+      const Eigen::Vector3d n = Normal(q);
+      const Eigen::Vector2d next = clamp((p - ((p - q).dot(n)) * n).head<2>());
+      const double step = (next - u).norm();
+      u = next;
+      if (step < 1e-13 * s_) break;
+    }
+    return At(u);
+  }
+  Eigen::Vector3d Normal(const Eigen::Vector3d& q) const override {
+    const Eigen::Vector2d g = Gradient(q.x(), q.y());
+    return Eigen::Vector3d(-g.x(), -g.y(), 1.0).normalized();
+  }
+
+ private:
+  double s_;
+};
+
+// The block of sample_scan.cc: an L-shaped profile in xz with a chamfer on the upper left
+// edge, extruded along y, base on z = 0; as triangles (closest point by projection or, when
+// the projection falls outside, the nearest edge point) and its crease segments.
+class TrueBlock : public TrueSurface {
+ public:
+  explicit TrueBlock(double s) {
+    const double h1 = 0.8 * s;
+    const double h2 = 0.4 * s;
+    const double c = 0.2 * s;
+    const double d = 0.6 * s;
+    const std::vector<Eigen::Vector2d> profile = {
+        {-s, 0.0}, {s, 0.0}, {s, h2}, {0.0, h2}, {0.0, h1}, {-s + c, h1}, {-s, h1 - c}};
+    auto at = [](const Eigen::Vector2d& q, double y) { return Eigen::Vector3d(q.x(), y, q.y()); };
+    for (std::size_t i = 0; i < profile.size(); ++i) {
+      const Eigen::Vector2d& p = profile[i];
+      const Eigen::Vector2d& q = profile[(i + 1) % profile.size()];
+      AddPolygon({at(p, -d), at(p, d), at(q, d), at(q, -d)});
+      creases_.push_back({at(p, -d), at(p, d)});  // edge between two side faces
+      creases_.push_back({at(p, -d), at(q, -d)});  // side face against an end cap
+      creases_.push_back({at(p, d), at(q, d)});
+    }
+    const std::vector<Eigen::Vector2d> lower = {{-s, 0.0}, {s, 0.0}, {s, h2}, {-s, h2}};
+    const std::vector<Eigen::Vector2d> upper = {
+        {-s, h2}, {0.0, h2}, {0.0, h1}, {-s + c, h1}, {-s, h1 - c}};
+    for (const auto* piece : {&lower, &upper}) {
+      std::vector<Eigen::Vector3d> front;
+      std::vector<Eigen::Vector3d> back;
+      for (const auto& q : *piece) front.push_back(at(q, -d));
+      for (auto it = piece->rbegin(); it != piece->rend(); ++it) back.push_back(at(*it, d));
+      AddPolygon(front);
+      AddPolygon(back);
+    }
+  }
+
+  Eigen::Vector3d Foot(const Eigen::Vector3d& p) const override {
+    return triangles_[Nearest(p)].Closest(p);
+  }
+  Eigen::Vector3d Normal(const Eigen::Vector3d& q) const override {
+    return triangles_[Nearest(q)].n;
+  }
+  double CreaseDistance(const Eigen::Vector3d& q) const override {
+    double best = kInf;
+    for (const auto& [a, b] : creases_) best = std::min(best, (q - ClosestOnSegment(q, a, b)).norm());
+    return best;
+  }
+
+ private:
+  static Eigen::Vector3d ClosestOnSegment(const Eigen::Vector3d& p, const Eigen::Vector3d& a,
+                                          const Eigen::Vector3d& b) {
+    const Eigen::Vector3d ab = b - a;
+    const double t = std::clamp((p - a).dot(ab) / ab.squaredNorm(), 0.0, 1.0);
+    return a + t * ab;
+  }
+  struct Triangle {
+    Eigen::Vector3d a, b, c, n;  // counter-clockwise around the outward normal n
+    Eigen::Vector3d Closest(const Eigen::Vector3d& p) const {
+      const Eigen::Vector3d q = p - (p - a).dot(n) * n;
+      if ((b - a).cross(q - a).dot(n) >= 0 && (c - b).cross(q - b).dot(n) >= 0 &&
+          (a - c).cross(q - c).dot(n) >= 0) {
+        return q;
+      }
+      Eigen::Vector3d best = ClosestOnSegment(p, a, b);
+      for (const Eigen::Vector3d& e : {ClosestOnSegment(p, b, c), ClosestOnSegment(p, c, a)}) {
+        if ((p - e).squaredNorm() < (p - best).squaredNorm()) best = e;
+      }
+      return best;
+    }
+  };
+  void AddPolygon(const std::vector<Eigen::Vector3d>& v) {
+    for (std::size_t i = 1; i + 1 < v.size(); ++i) {
+      const Eigen::Vector3d cross = (v[i] - v[0]).cross(v[i + 1] - v[0]);
+      if (cross.norm() <= 0) continue;
+      triangles_.push_back({v[0], v[i], v[i + 1], cross.normalized()});
+    }
+  }
+  std::size_t Nearest(const Eigen::Vector3d& p) const {
+    std::size_t best = 0;
+    double best_d2 = kInf;
+    for (std::size_t i = 0; i < triangles_.size(); ++i) {
+      const double d2 = (p - triangles_[i].Closest(p)).squaredNorm();
+      if (d2 < best_d2) {
+        best_d2 = d2;
+        best = i;
+      }
+    }
+    return best;
+  }
+
+  std::vector<Triangle> triangles_;
+  std::vector<std::pair<Eigen::Vector3d, Eigen::Vector3d>> creases_;
+};
+
+std::unique_ptr<TrueSurface> MakeTrueSurface(SampleShape shape, double size) {
+  switch (shape) {
+    case SampleShape::kSphere:
+      return std::make_unique<TrueSphere>(size);
+    case SampleShape::kHeightField:
+      return std::make_unique<TrueHeightField>(size);
+    case SampleShape::kBlock:
+      return std::make_unique<TrueBlock>(size);
+    case SampleShape::kTorus:
+      break;
+  }
+  return nullptr;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Clouds and our tools through the registry.
+
+struct Cloud {
+  SampleShape shape = SampleShape::kSphere;
+  PointSet points;
+  HashGrid grid;
+  Selection selection;
+  SampleScanReport report;
+  double diagonal = 1.0;  // of the clean shape's bounding box
+  std::unique_ptr<TrueSurface> truth;
+
+  PointView view() const { return PointView{points, grid, selection}; }
+  void Reindex() {
+    grid = HashGrid(EstimateCellSize(points));
+    grid.Build(points);
+  }
+};
+
+std::unique_ptr<Cloud> MakeCloud(SampleShape shape, std::size_t n, double noise,
+                                 double density_variation = 1.0, std::uint64_t seed = 7) {
+  SampleScanOptions o;
+  o.shape = shape;
+  o.points = n;
+  o.noise = noise;
+  o.density_variation = density_variation;
+  o.colors = false;
+  o.seed = seed;
+  auto cloud = std::make_unique<Cloud>();
+  cloud->shape = shape;
+  absl::StatusOr<PointSet> set = MakeSampleScan(o, &cloud->report);
+  if (!set.ok()) {
+    std::fprintf(stderr, "sample scan: %s\n", std::string(set.status().message()).c_str());
+    std::exit(1);
+  }
+  cloud->points = *std::move(set);
+  // The generator reports sigma = noise * diagonal; a noise-free cloud gets the diagonal
+  // from a tiny noisy twin.
+  if (noise > 0) {
+    cloud->diagonal = cloud->report.noise_sigma / noise;
+  } else {
+    SampleScanOptions twin = o;
+    twin.points = 1;
+    twin.noise = 0.5;
+    SampleScanReport r;
+    (void)MakeSampleScan(twin, &r);
+    cloud->diagonal = r.noise_sigma / 0.5;
+  }
+  cloud->truth = MakeTrueSurface(shape, o.size);
+  cloud->Reindex();
+  return cloud;
+}
+
+std::vector<Eigen::Vector3f> LivePositions(const PointSet& set) {
+  std::vector<Eigen::Vector3f> out;
+  out.reserve(set.size());
+  for (Slot s = 0; s < set.slot_count(); ++s) {
+    if (set.is_live(s)) out.push_back(set.positions()[s]);
+  }
+  return out;
+}
+
+struct ToolRun {
+  absl::Status status;
+  Edit edit;
+  double ms = 0.0;      // wall
+  double cpu_ms = 0.0;  // CPU time of the process (every thread) during the call
+};
+
+double ProcessCpuMs() {
+  timespec t{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
+  return 1e3 * static_cast<double>(t.tv_sec) + 1e-6 * static_cast<double>(t.tv_nsec);
+}
+
+// Extra key=value parameters per tool from the command line (--params TOOL "k=v ..."), for
+// trying settings without a rebuild; keys a section sets itself win.
+std::map<std::string, ToolParams>& ExtraParams() {
+  static auto* const extra = new std::map<std::string, ToolParams>();
+  return *extra;
+}
+
+ToolRun RunOurs(const Cloud& cloud, const std::string& tool, ToolParams params) {
+  ToolRun run;
+  if (auto it = ExtraParams().find(tool); it != ExtraParams().end()) {
+    for (const auto& [k, v] : it->second) params.emplace(k, v);
+  }
+  absl::StatusOr<ToolRequest> request = MakeToolRequest(tool, std::move(params));
+  if (!request.ok()) {
+    run.status = request.status();
+    return run;
+  }
+  const auto start = Clock::now();
+  const double cpu_start = ProcessCpuMs();
+  absl::StatusOr<Edit> edit = RunTool(*request, cloud.view());
+  run.ms = MsSince(start);
+  run.cpu_ms = ProcessCpuMs() - cpu_start;
+  if (!edit.ok()) {
+    run.status = edit.status();
+    return run;
+  }
+  run.edit = *std::move(edit);
+  return run;
+}
+
+// Live positions (slot order, as LivePositions) with the edit's changes applied.
+std::vector<Eigen::Vector3f> ChangedPositions(const PointSet& set, const Edit& edit) {
+  std::vector<Eigen::Vector3f> by_slot(set.positions().begin(), set.positions().end());
+  for (std::size_t i = 0; i < edit.changed.ids.size(); ++i) {
+    const Slot s = set.SlotOf(edit.changed.ids[i]);
+    if (s != kNoSlot) by_slot[s] = edit.changed.positions[i];
+  }
+  std::vector<Eigen::Vector3f> out;
+  out.reserve(set.size());
+  for (Slot s = 0; s < set.slot_count(); ++s) {
+    if (set.is_live(s)) out.push_back(by_slot[s]);
+  }
+  return out;
+}
+
+// Applies an edit as a session would (MakeDelta + ApplyDelta) and rebuilds the grid; returns
+// the slots of the added points.
+absl::StatusOr<std::vector<Slot>> ApplyEdit(Cloud* cloud, const Edit& edit) {
+  absl::StatusOr<Delta> delta = MakeDelta(cloud->points, edit);
+  if (!delta.ok()) return delta.status();
+  if (absl::Status s = ApplyDelta(*delta, &cloud->points); !s.ok()) return s;
+  std::vector<Slot> added;
+  for (PointId id : delta->added.ids) added.push_back(cloud->points.SlotOf(id));
+  cloud->Reindex();
+  return added;
+}
+
+std::string StatusText(const absl::Status& s) { return std::string(s.message()); }
+
+// ---------------------------------------------------------------------------------------------
+// Metrics.
+
+struct ErrorStats {
+  double rms = 0.0;
+  double max = 0.0;
+  std::size_t n = 0;
+};
+
+// Distances to the true surface of the points `keep` accepts (by index; all when empty).
+ErrorStats SurfaceError(std::span<const Eigen::Vector3f> points, const TrueSurface& truth,
+                        const std::function<bool(std::size_t)>& keep = {}) {
+  ErrorStats e;
+  double sum2 = 0.0;
+  for (std::size_t i = 0; i < points.size(); ++i) {
+    if (keep && !keep(i)) continue;
+    const double d = truth.Distance(points[i].cast<double>());
+    sum2 += d * d;
+    e.max = std::max(e.max, d);
+    ++e.n;
+  }
+  e.rms = e.n > 0 ? std::sqrt(sum2 / static_cast<double>(e.n)) : 0.0;
+  return e;
+}
+
+// Nearest-neighbour distance of every point to the others.
+std::vector<double> NearestSpacing(std::span<const Eigen::Vector3f> points) {
+  KdIndex index;
+  std::vector<double> out(points.size(), 0.0);
+  if (!index.Build(points).ok()) return out;
+  std::vector<Neighbor> nn;
+  for (std::size_t i = 0; i < points.size(); ++i) {
+    index.Knn(points[i], 2, &nn);
+    double d2 = kInf;
+    for (const Neighbor& n : nn) {
+      if (n.slot != static_cast<Slot>(i)) d2 = std::min<double>(d2, n.dist2);
+    }
+    out[i] = std::sqrt(d2);
+  }
+  return out;
+}
+
+double CoefficientOfVariation(std::span<const double> v) {
+  if (v.empty()) return 0.0;
+  double mean = 0.0;
+  for (double x : v) mean += x;
+  mean /= static_cast<double>(v.size());
+  double var = 0.0;
+  for (double x : v) var += (x - mean) * (x - mean);
+  var /= static_cast<double>(v.size());
+  return mean > 0 ? std::sqrt(var) / mean : 0.0;
+}
+
+// Mean of the CVs within `bins` slabs along x: the evenness that remains once the density
+// gradient itself is discounted.
+double SlabCoefficientOfVariation(std::span<const Eigen::Vector3f> points,
+                                  std::span<const double> spacing, int bins) {
+  if (points.empty()) return 0.0;
+  float lo = points[0].x(), hi = points[0].x();
+  for (const auto& p : points) {
+    lo = std::min(lo, p.x());
+    hi = std::max(hi, p.x());
+  }
+  std::vector<std::vector<double>> slabs(bins);
+  for (std::size_t i = 0; i < points.size(); ++i) {
+    const int b = std::clamp(static_cast<int>((points[i].x() - lo) / (hi - lo + 1e-9f) * bins), 0,
+                             bins - 1);
+    slabs[b].push_back(spacing[i]);
+  }
+  double sum = 0.0;
+  int used = 0;
+  for (const auto& s : slabs) {
+    if (s.size() < 10) continue;
+    sum += CoefficientOfVariation(s);
+    ++used;
+  }
+  return used > 0 ? sum / used : 0.0;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Output helpers.
+
+std::string Pct(double distance, double diagonal) {
+  return absl::StrFormat("%.3f %%", 100.0 * distance / diagonal);
+}
+std::string Ms(double ms) {
+  if (ms >= 10000) return absl::StrFormat("%.1f s", ms / 1000.0);
+  if (ms >= 100) return absl::StrFormat("%.0f ms", ms);
+  return absl::StrFormat("%.1f ms", ms);
+}
+std::string Ratio(double a, double b) {
+  if (!(b > 0) || !std::isfinite(a)) return "–";
+  return absl::StrFormat("%.2f", a / b);
+}
+
+struct Options {
+  std::size_t points = 50000;
+  std::size_t big = 1000000;
+  int neighbours = 32;
+  int threads = 0;
+  std::set<std::string> sections = {"smooth", "scale", "relax", "spray"};
+};
+
+int Threads(const Options& o) {
+  return o.threads > 0 ? o.threads : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+}
+
+// Radius holding `neighbours` samples on a surface sampled `spacing` apart.
+double NeighbourhoodRadius(double spacing, int neighbours) {
+  return spacing * std::sqrt(neighbours / kPi);
+}
+
+std::string Num(double v) { return absl::StrFormat("%.6g", v); }
+
+// Our smoother with alpha = 1 and the default kernel, or h = the peers' radius.
+ToolRun OurSmooth(const Cloud& cloud, std::optional<double> h, const std::string& brush = "") {
+  ToolParams p = {{"alpha", "1"}};
+  if (h) p["h"] = Num(*h);
+  if (!brush.empty()) p["brush"] = brush;
+  return RunOurs(cloud, "smooth", p);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Section: smoother accuracy.
+
+struct Method {
+  std::string name;
+  bool ok = false;
+  std::string error;
+  std::vector<Eigen::Vector3f> positions;
+  double ms = 0.0;
+  double cpu_ms = 0.0;
+};
+
+// Runs a peer and measures the process CPU time around it (every thread of the peer).
+PeerResult TimedPeer(const std::function<PeerResult()>& call, double* cpu_ms) {
+  const double start = ProcessCpuMs();
+  PeerResult r = call();
+  *cpu_ms = ProcessCpuMs() - start;
+  return r;
+}
+
+struct SmoothRow {
+  std::string shape;
+  double noise = 0.0;
+  double diagonal = 1.0;
+  double spacing = 0.0;
+  ErrorStats before;
+  ErrorStats before_crease, before_flat;
+  std::vector<Method> methods;       // ours default, ours matched, PCL, CGAL
+  std::vector<ErrorStats> error;     // per method
+  std::vector<ErrorStats> crease;    // per method, near the creases (block only)
+  std::vector<ErrorStats> flat;      // per method, away from the creases
+};
+
+void SmoothSection(const Options& opt, std::string* out) {
+  const int threads = Threads(opt);
+  std::vector<SmoothRow> rows;
+  const std::vector<SampleShape> shapes = {SampleShape::kSphere, SampleShape::kHeightField,
+                                           SampleShape::kBlock};
+  for (SampleShape shape : shapes) {
+    for (double noise : {0.0025, 0.005, 0.01}) {
+      Progress(absl::StrCat("smooth: ", AbslView(SampleShapeName(shape)), " noise ", noise));
+      std::unique_ptr<Cloud> cloud = MakeCloud(shape, opt.points, noise);
+      SmoothRow row;
+      row.shape = std::string(SampleShapeName(shape));
+      row.noise = noise;
+      row.diagonal = cloud->diagonal;
+      row.spacing = cloud->report.spacing;
+      const std::vector<Eigen::Vector3f> input = LivePositions(cloud->points);
+      const double radius = NeighbourhoodRadius(row.spacing, opt.neighbours);
+
+      auto from_ours = [&](const std::string& name, std::optional<double> h) {
+        Method m;
+        m.name = name;
+        ToolRun run = OurSmooth(*cloud, h);
+        m.ok = run.status.ok();
+        m.error = StatusText(run.status);
+        m.ms = run.ms;
+        m.cpu_ms = run.cpu_ms;
+        if (m.ok) m.positions = ChangedPositions(cloud->points, run.edit);
+        return m;
+      };
+      auto from_peer = [&](const std::string& name, const std::function<PeerResult()>& call) {
+        Method m;
+        m.name = name;
+        PeerResult r = TimedPeer(call, &m.cpu_ms);
+        m.ok = r.ok;
+        m.error = r.error;
+        m.ms = r.ms;
+        m.positions = std::move(r.positions);
+        if (r.dropped > 0) Progress(absl::StrCat("  ", name, " dropped ", r.dropped, " points"));
+        return m;
+      };
+      row.methods.push_back(from_ours("ours (default h)", std::nullopt));
+      row.methods.push_back(from_ours("ours (h = R)", radius));
+      row.methods.push_back(from_peer(
+          "PCL MLS", [&] { return SmoothWithPclMls(input, radius, threads); }));
+      row.methods.push_back(from_peer(
+          "CGAL jet", [&] { return SmoothWithCgalJet(input, opt.neighbours); }));
+
+      // Crease bands of the block: "near" within R of a crease (the kernel straddles it),
+      // "flat" farther than 2R.
+      std::vector<double> crease_distance(input.size(), kInf);
+      if (shape == SampleShape::kBlock) {
+        for (std::size_t i = 0; i < input.size(); ++i) {
+          crease_distance[i] =
+              cloud->truth->CreaseDistance(cloud->truth->Foot(input[i].cast<double>()));
+        }
+      }
+      auto near = [&](std::size_t i) { return crease_distance[i] <= radius; };
+      auto flat = [&](std::size_t i) { return crease_distance[i] > 2 * radius; };
+      row.before = SurfaceError(input, *cloud->truth);
+      if (shape == SampleShape::kBlock) {
+        row.before_crease = SurfaceError(input, *cloud->truth, near);
+        row.before_flat = SurfaceError(input, *cloud->truth, flat);
+      }
+      for (const Method& m : row.methods) {
+        if (!m.ok) {
+          row.error.push_back({kInf, kInf, 0});
+          row.crease.push_back({kInf, kInf, 0});
+          row.flat.push_back({kInf, kInf, 0});
+          Progress(absl::StrCat("  ", m.name, ": ", m.error));
+          continue;
+        }
+        row.error.push_back(SurfaceError(m.positions, *cloud->truth));
+        if (shape == SampleShape::kBlock) {
+          row.crease.push_back(SurfaceError(m.positions, *cloud->truth, near));
+          row.flat.push_back(SurfaceError(m.positions, *cloud->truth, flat));
+        }
+        Progress(absl::StrFormat("  %s: rms %.3g%% in %s", m.name,
+                                 100 * row.error.back().rms / row.diagonal, Ms(m.ms)));
+      }
+      rows.push_back(std::move(row));
+    }
+  }
+  if (rows.empty()) return;
+
+  const std::vector<Method>& names = rows[0].methods;
+  auto val = [](const ErrorStats& e, double diag, bool max) {
+    return std::isfinite(e.rms) ? Pct(max ? e.max : e.rms, diag) : std::string("n/a");
+  };
+  absl::StrAppend(out, "### Smoother: distance to the true surface (alpha = 1)\n\n");
+  absl::StrAppend(out, absl::StrFormat(
+      "%zu points per cloud; noise sigma and distances in %% of the bounding-box diagonal. "
+      "Equal neighbourhood: N = %d samples, R = spacing * sqrt(N / pi); PCL MLS degree 2 with "
+      "search radius R (weight exp(-d^2/R^2) inside R), CGAL jet smoothing with k = N, ours "
+      "with h = R (the same Gaussian; our support is cut at 3h). `ours (default h)` is the "
+      "tool's adaptive kernel. Ratios: ours (h = R) / peer, < 1 means ours is closer.\n\n",
+      opt.points, opt.neighbours));
+  absl::StrAppend(out, "| shape | noise | spacing | RMS before |");
+  for (const Method& m : names) absl::StrAppend(out, " ", m.name, " |");
+  absl::StrAppend(out, " ours/PCL | ours/CGAL |\n|");
+  for (std::size_t i = 0; i < 6 + names.size(); ++i) absl::StrAppend(out, " --- |");
+  absl::StrAppend(out, "\n");
+  for (const SmoothRow& r : rows) {
+    absl::StrAppend(out, "| ", r.shape, " | ", absl::StrFormat("%.2f %%", 100 * r.noise), " | ",
+                    Pct(r.spacing, r.diagonal), " | ", val(r.before, r.diagonal, false), " |");
+    for (const ErrorStats& e : r.error) absl::StrAppend(out, " ", val(e, r.diagonal, false), " |");
+    absl::StrAppend(out, " ", Ratio(r.error[1].rms, r.error[2].rms), " | ",
+                    Ratio(r.error[1].rms, r.error[3].rms), " |\n");
+  }
+  absl::StrAppend(out, "\nMaximum distance to the true surface:\n\n| shape | noise | before |");
+  for (const Method& m : names) absl::StrAppend(out, " ", m.name, " |");
+  absl::StrAppend(out, " ours/PCL | ours/CGAL |\n|");
+  for (std::size_t i = 0; i < 5 + names.size(); ++i) absl::StrAppend(out, " --- |");
+  absl::StrAppend(out, "\n");
+  for (const SmoothRow& r : rows) {
+    absl::StrAppend(out, "| ", r.shape, " | ", absl::StrFormat("%.2f %%", 100 * r.noise), " | ",
+                    val(r.before, r.diagonal, true), " |");
+    for (const ErrorStats& e : r.error) absl::StrAppend(out, " ", val(e, r.diagonal, true), " |");
+    absl::StrAppend(out, " ", Ratio(r.error[1].max, r.error[2].max), " | ",
+                    Ratio(r.error[1].max, r.error[3].max), " |\n");
+  }
+  absl::StrAppend(out, absl::StrFormat(
+      "\nTime, wall / CPU (%d threads for every method; CPU is the process time of all "
+      "threads, the fairer figure on a shared machine; the peers' times include their own "
+      "search structures, ours the registry call). Speed-ups are peer CPU / ours (h = R) "
+      "CPU:\n\n| shape | noise |", threads));
+  for (const Method& m : names) absl::StrAppend(out, " ", m.name, " |");
+  absl::StrAppend(out, " PCL/ours | CGAL/ours |\n|");
+  for (std::size_t i = 0; i < 4 + names.size(); ++i) absl::StrAppend(out, " --- |");
+  absl::StrAppend(out, "\n");
+  for (const SmoothRow& r : rows) {
+    absl::StrAppend(out, "| ", r.shape, " | ", absl::StrFormat("%.2f %%", 100 * r.noise), " |");
+    for (const Method& m : r.methods) {
+      absl::StrAppend(out, " ", m.ok ? Ms(m.ms) + " / " + Ms(m.cpu_ms) : "n/a", " |");
+    }
+    auto speedup = [&](const Method& peer) {
+      return peer.ok && r.methods[1].ok
+                 ? absl::StrFormat("%.2fx", peer.cpu_ms / r.methods[1].cpu_ms)
+                 : std::string("–");
+    };
+    absl::StrAppend(out, " ", speedup(r.methods[2]), " | ", speedup(r.methods[3]), " |\n");
+  }
+  absl::StrAppend(out,
+                  "\nBlock creases: RMS distance of the points whose true foot point lies "
+                  "within R of a crease, and of those farther than 2R (flat):\n\n"
+                  "| noise | before crease / flat |");
+  for (const Method& m : names) absl::StrAppend(out, " ", m.name, " crease / flat |");
+  absl::StrAppend(out, "\n|");
+  for (std::size_t i = 0; i < 2 + names.size(); ++i) absl::StrAppend(out, " --- |");
+  absl::StrAppend(out, "\n");
+  for (const SmoothRow& r : rows) {
+    if (r.crease.empty() || r.shape != "block") continue;
+    absl::StrAppend(out, "| ", absl::StrFormat("%.2f %%", 100 * r.noise), " | ",
+                    val(r.before_crease, r.diagonal, false), " / ",
+                    val(r.before_flat, r.diagonal, false), " |");
+    for (std::size_t m = 0; m < r.crease.size(); ++m) {
+      absl::StrAppend(out, " ", val(r.crease[m], r.diagonal, false), " / ",
+                      val(r.flat[m], r.diagonal, false), " |");
+    }
+    absl::StrAppend(out, "\n");
+  }
+  absl::StrAppend(out, "\n");
+}
+
+// ---------------------------------------------------------------------------------------------
+// Section: scale (full scope on a large cloud, one brush of ~10k points).
+
+void ScaleSection(const Options& opt, std::string* out) {
+  const int threads = Threads(opt);
+  Progress(absl::StrCat("scale: generating ", opt.big, " points"));
+  // Noise 0.05 % of the diagonal: about 0.8 spacings at 1M points, the regime of the
+  // accuracy tables (at 0.5 % the noise would be 8 spacings thick and no kernel of a few
+  // spacings would smooth it).
+  constexpr double kNoise = 0.0005;
+  std::unique_ptr<Cloud> cloud = MakeCloud(SampleShape::kHeightField, opt.big, kNoise);
+  const double spacing = cloud->report.spacing;
+  const double radius = NeighbourhoodRadius(spacing, opt.neighbours);
+  const std::vector<Eigen::Vector3f> input = LivePositions(cloud->points);
+  auto error_of = [&](std::span<const Eigen::Vector3f> pts) {
+    // Every 10th point is enough for the RMS of a million.
+    return SurfaceError(pts, *cloud->truth, [](std::size_t i) { return i % 10 == 0; });
+  };
+  const ErrorStats before = error_of(input);
+
+  struct Row {
+    std::string name;
+    bool ok = false;
+    std::string error;
+    double ms = 0;
+    ErrorStats err;
+    double cpu_ms = 0;
+  };
+  std::vector<Row> rows;
+  for (const auto& [name, h] : std::vector<std::pair<std::string, std::optional<double>>>{
+           {"ours (default h)", std::nullopt}, {"ours (h = R)", radius}}) {
+    Progress("scale: " + name);
+    ToolRun run = OurSmooth(*cloud, h);
+    Row r{name, run.status.ok(), StatusText(run.status), run.ms, {}, run.cpu_ms};
+    if (r.ok) r.err = error_of(ChangedPositions(cloud->points, run.edit));
+    rows.push_back(r);
+  }
+  Progress("scale: PCL MLS");
+  {
+    double cpu = 0;
+    PeerResult p = TimedPeer([&] { return SmoothWithPclMls(input, radius, threads); }, &cpu);
+    Row r{"PCL MLS", p.ok, p.error, p.ms, {}, cpu};
+    if (r.ok) r.err = error_of(p.positions);
+    rows.push_back(r);
+  }
+
+  absl::StrAppend(out, absl::StrFormat(
+      "### Smoother at scale: full scope, %zu points\n\nHeight field, noise %.2f %%, alpha = 1, "
+      "%d threads; R = spacing * sqrt(%d / pi) = %.4g (spacing %.4g). PCL MLS: degree 2, "
+      "search radius R. Target: ours >= 10x faster than PCL.\n\n"
+      "| method | wall time | CPU time | PCL / this (wall) | PCL / this (CPU) | RMS before | "
+      "RMS after |\n| --- | --- | --- | --- | --- | --- | --- |\n",
+      input.size(), 100 * kNoise, threads, opt.neighbours, radius, spacing));
+  const Row& pcl = rows.back();
+  for (const Row& r : rows) {
+    absl::StrAppend(out, "| ", r.name, " | ", r.ok ? Ms(r.ms) : "n/a (" + r.error + ")", " | ",
+                    r.ok ? Ms(r.cpu_ms) : "n/a", " | ",
+                    r.ok && pcl.ok ? absl::StrFormat("%.1fx", pcl.ms / r.ms) : "–", " | ",
+                    r.ok && pcl.ok ? absl::StrFormat("%.1fx", pcl.cpu_ms / r.cpu_ms) : "–", " | ",
+                    Pct(before.rms, cloud->diagonal), " | ",
+                    r.ok ? Pct(r.err.rms, cloud->diagonal) : "n/a", " |\n");
+  }
+
+  // One brush application over ~10k points of the same cloud (the tool's work, without the
+  // session's bookkeeping), median of 7.
+  const double area = static_cast<double>(input.size()) * spacing * spacing;
+  const double half = 0.5 * std::sqrt(10000.0 / static_cast<double>(input.size()) * area);
+  const TrueHeightField field(1.0);
+  const Eigen::Vector3d centre(-0.45, 0.35, field.Height(-0.45, 0.35));
+  Brush brush;
+  brush.shape = BrushShape::kBox;
+  brush.center = centre;
+  brush.half_extents = Eigen::Vector3d(half, half, 0.3);
+  const std::string spec = FormatBrush(brush);
+  ToolScope scope;
+  scope.kind = ToolScope::Kind::kBrush;
+  scope.brush = brush;
+  const std::size_t in_brush = ResolveScope(cloud->view(), scope).size();
+  absl::StrAppend(out, absl::StrFormat(
+      "\nOne brush application (`smooth alpha=1 brush=box`, %zu points in the brush, in the "
+      "%zu-point cloud; the tool call alone, median and minimum of 7). Target < 15 ms.\n\n"
+      "| kernel | median (wall) | min (wall) | median (CPU) | changed |\n"
+      "| --- | --- | --- | --- | --- |\n",
+      in_brush, input.size()));
+  for (const auto& [name, h] : std::vector<std::pair<std::string, std::optional<double>>>{
+           {"default h", std::nullopt}, {"h = R", radius}}) {
+    std::vector<double> times;
+    std::vector<double> cpu_times;
+    std::size_t changed = 0;
+    std::string error;
+    for (int i = 0; i < 7; ++i) {
+      ToolRun run = OurSmooth(*cloud, h, spec);
+      if (!run.status.ok()) {
+        error = StatusText(run.status);
+        break;
+      }
+      times.push_back(run.ms);
+      cpu_times.push_back(run.cpu_ms);
+      changed = run.edit.changed.size();
+    }
+    if (times.empty()) {
+      absl::StrAppend(out, "| ", name, " | n/a (", error, ") | | | |\n");
+      continue;
+    }
+    std::sort(times.begin(), times.end());
+    std::sort(cpu_times.begin(), cpu_times.end());
+    absl::StrAppend(out, "| ", name, " | ", Ms(times[times.size() / 2]), " | ", Ms(times[0]),
+                    " | ", Ms(cpu_times[cpu_times.size() / 2]), " | ", changed, " |\n");
+  }
+  absl::StrAppend(out, "\n");
+}
+
+// ---------------------------------------------------------------------------------------------
+// Section: relaxation.
+
+void RelaxSection(const Options& opt, std::string* out) {
+  const std::size_t n = std::min<std::size_t>(opt.points, 20000);
+  absl::StrAppend(out, absl::StrFormat(
+      "### Point relaxation (`relax`, default parameters, scope all)\n\n%zu points, density "
+      "falling 4x from -x to +x (`density_variation = 4`). CV: coefficient of variation of the "
+      "nearest-neighbour spacing over the whole cloud (and the mean of the CVs in 8 slabs "
+      "along x, which discounts the density gradient). RMS: distance to the true surface in "
+      "%% of the diagonal (interior: the height field without the 5 spacings along its open "
+      "border). Targets: CV down >= 50 %%, RMS up <= 10 %%.\n\n"
+      "| shape | noise | CV before | CV after | CV change | slab CV before / after | RMS before "
+      "| RMS after | RMS change | RMS after, interior | time (wall / CPU) |\n| --- | --- | --- | --- | --- "
+      "| --- | --- | --- | --- | --- | --- |\n",
+      n));
+  for (SampleShape shape : {SampleShape::kHeightField, SampleShape::kSphere}) {
+    for (double noise : {0.0, 0.0025}) {
+      Progress(absl::StrCat("relax: ", AbslView(SampleShapeName(shape)), " noise ", noise));
+      std::unique_ptr<Cloud> cloud = MakeCloud(shape, n, noise, 4.0);
+      const std::vector<Eigen::Vector3f> input = LivePositions(cloud->points);
+      const std::vector<double> sp0 = NearestSpacing(input);
+      const double cv0 = CoefficientOfVariation(sp0);
+      const double slab0 = SlabCoefficientOfVariation(input, sp0, 8);
+      const ErrorStats e0 = SurfaceError(input, *cloud->truth);
+      ToolRun run = RunOurs(*cloud, "relax", {});
+      const std::string head = absl::StrCat("| ", AbslView(SampleShapeName(shape)), " | ",
+                                            absl::StrFormat("%.2f %%", 100 * noise), " | ");
+      if (!run.status.ok()) {
+        absl::StrAppend(out, head, "n/a (", StatusText(run.status), ") | | | | | | | |\n");
+        continue;
+      }
+      const std::vector<Eigen::Vector3f> after = ChangedPositions(cloud->points, run.edit);
+      const std::vector<double> sp1 = NearestSpacing(after);
+      const double cv1 = CoefficientOfVariation(sp1);
+      const double slab1 = SlabCoefficientOfVariation(after, sp1, 8);
+      const ErrorStats e1 = SurfaceError(after, *cloud->truth);
+      // Noise-free input has only float rounding to start from: the change is then given
+      // in spacings rather than as a ratio.
+      const double spacing = cloud->report.spacing;
+      const std::string rms_change =
+          e0.rms > 1e-3 * spacing ? absl::StrFormat("%+.0f %%", 100 * (e1.rms / e0.rms - 1))
+                                  : absl::StrFormat("+%.3f spacings", e1.rms / spacing);
+      // The height field's open border: points within 5 spacings of the square's edge.
+      auto interior = [&](std::size_t i) {
+        return shape != SampleShape::kHeightField ||
+               (std::abs(after[i].x()) < 1 - 5 * spacing && std::abs(after[i].y()) < 1 - 5 * spacing);
+      };
+      const ErrorStats e1_interior = SurfaceError(after, *cloud->truth, interior);
+      absl::StrAppend(out, head, absl::StrFormat("%.3f | %.3f | %+.0f %% | %.3f / %.3f | ", cv0,
+                                                 cv1, 100 * (cv1 / cv0 - 1), slab0, slab1),
+                      Pct(e0.rms, cloud->diagonal), " | ", Pct(e1.rms, cloud->diagonal), " | ",
+                      rms_change, " | ", Pct(e1_interior.rms, cloud->diagonal), " | ",
+                      Ms(run.ms), " / ", Ms(run.cpu_ms), " |\n");
+    }
+  }
+  absl::StrAppend(out, "\n");
+}
+
+// ---------------------------------------------------------------------------------------------
+// Section: spray can.
+
+// Hole centres on the true surface, on smooth parts (block: on faces, away from creases).
+std::vector<Eigen::Vector3d> HoleCentres(SampleShape shape) {
+  switch (shape) {
+    case SampleShape::kSphere:
+      return {Eigen::Vector3d(1, 0.2, 0.3).normalized(), Eigen::Vector3d(-0.3, 1, -0.2).normalized(),
+              Eigen::Vector3d(0.1, -0.4, 1).normalized(), Eigen::Vector3d(-1, -0.5, -0.6).normalized()};
+    case SampleShape::kHeightField: {
+      const TrueHeightField f(1.0);
+      std::vector<Eigen::Vector3d> c;
+      for (const auto& [x, y] : std::vector<std::pair<double, double>>{
+               {0.3, -0.2}, {-0.5, 0.4}, {0.55, 0.5}, {-0.45, -0.55}}) {
+        c.push_back(f.At({x, y}));
+      }
+      return c;
+    }
+    case SampleShape::kBlock:
+      return {{-0.4, 0.0, 0.8}, {0.5, 0.1, 0.4}, {0.5, -0.6, 0.2}, {-0.9, 0.0, 0.7}};
+    case SampleShape::kTorus:
+      break;
+  }
+  return {};
+}
+
+// Where each hole of HoleCentres lies.
+std::string HoleSite(SampleShape shape, std::size_t i) {
+  static const char* const kBlock[] = {"top face", "step face", "front face", "chamfer"};
+  static const char* const kField[] = {"hill", "slope", "wave", "wave"};
+  if (shape == SampleShape::kBlock && i < 4) return kBlock[i];
+  if (shape == SampleShape::kHeightField && i < 4) return kField[i];
+  return "smooth";
+}
+
+struct Coverage {
+  double by_new = 0.0;  // share of hole samples with a new point within 1.5 spacings
+  double by_any = 0.0;  // ... with any point
+};
+
+// Samples of the true hole: a grid of step spacing / 4 over the tangent disc at `centre`,
+// projected to the surface, kept where the projection lies inside the hole ball.
+std::vector<Eigen::Vector3d> HoleSamples(const TrueSurface& truth, const Eigen::Vector3d& centre,
+                                         double radius, double spacing) {
+  const Eigen::Vector3d n = truth.Normal(centre);
+  const Eigen::Vector3d t1 = n.unitOrthogonal();
+  const Eigen::Vector3d t2 = n.cross(t1);
+  const double step = spacing / 4;
+  std::vector<Eigen::Vector3d> out;
+  for (double u = -radius; u <= radius; u += step) {
+    for (double v = -radius; v <= radius; v += step) {
+      if (u * u + v * v > radius * radius) continue;
+      const Eigen::Vector3d q = truth.Foot(centre + u * t1 + v * t2);
+      if ((q - centre).norm() < radius) out.push_back(q);
+    }
+  }
+  return out;
+}
+
+Coverage MeasureCoverage(std::span<const Eigen::Vector3d> samples,
+                         std::span<const Eigen::Vector3f> added, const PointSet& all,
+                         double reach) {
+  Coverage c;
+  if (samples.empty()) return c;
+  KdIndex fresh;
+  KdIndex any;
+  const bool has_new = !added.empty() && fresh.Build(added).ok();
+  const bool has_any = any.Build(all).ok();
+  std::vector<Neighbor> nn;
+  std::size_t covered_new = 0;
+  std::size_t covered_any = 0;
+  const double reach2 = reach * reach;
+  for (const Eigen::Vector3d& s : samples) {
+    const Eigen::Vector3f q = s.cast<float>();
+    if (has_new) {
+      fresh.Knn(q, 1, &nn);
+      if (!nn.empty() && nn[0].dist2 <= reach2) ++covered_new;
+    }
+    if (has_any) {
+      any.Knn(q, 1, &nn);
+      if (!nn.empty() && nn[0].dist2 <= reach2) ++covered_any;
+    }
+  }
+  c.by_new = static_cast<double>(covered_new) / static_cast<double>(samples.size());
+  c.by_any = static_cast<double>(covered_any) / static_cast<double>(samples.size());
+  return c;
+}
+
+void SpraySection(const Options& opt, std::string* out) {
+  constexpr int kMaxRequests = 12;
+  constexpr double kHoleSpacings = 5.0;
+  constexpr double kBrushFactor = 1.5;
+  const std::size_t n = std::min<std::size_t>(opt.points, 40000);
+  absl::StrAppend(out, absl::StrFormat(
+      "### MLS spray can (`spray`, default parameters)\n\n%zu points, noise 0.25 %%, splat "
+      "radii from `radii` first. Four holes per shape: every point within 5 spacings of a "
+      "centre on the true surface removed. Each hole gets spray requests with a spherical "
+      "brush of %.1fx the hole radius until a request adds nothing or after %d requests. "
+      "Coverage: share of the true hole area (a grid of spacing/4 over the tangent disc, "
+      "projected to the surface) with a new point within 1.5 spacings (and with any point, "
+      "which includes the rim's original points). Outside: share of the added points whose "
+      "foot point lies outside the hole. RMS of the added points' distance to the true "
+      "surface, in spacings (RMS input: the same for the scan's own points). Time per request: "
+      "wall (mean / max) and CPU of the process (all threads) per request. Target: < 10 ms "
+      "per request.\n\n"
+      "| hole | requests | added | coverage after 1 request | coverage (new) | coverage (any) "
+      "| outside | RMS added | RMS input | wall ms | CPU ms |\n"
+      "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
+      n, kBrushFactor, kMaxRequests));
+  for (SampleShape shape : {SampleShape::kHeightField, SampleShape::kSphere, SampleShape::kBlock}) {
+    Progress(absl::StrCat("spray: ", AbslView(SampleShapeName(shape))));
+    std::unique_ptr<Cloud> base = MakeCloud(shape, n, 0.0025);
+    const double spacing = base->report.spacing;
+    const double hole_radius = kHoleSpacings * spacing;
+    const std::vector<Eigen::Vector3d> centres = HoleCentres(shape);
+    // Cut the holes: a fresh set of the points outside every ball.
+    auto cloud = std::make_unique<Cloud>();
+    cloud->shape = shape;
+    cloud->report = base->report;
+    cloud->diagonal = base->diagonal;
+    cloud->truth = std::move(base->truth);
+    for (Slot s = 0; s < base->points.slot_count(); ++s) {
+      const Eigen::Vector3d p = base->points.positions()[s].cast<double>();
+      bool inside = false;
+      for (const auto& c : centres) inside = inside || (p - c).norm() < hole_radius;
+      if (!inside) cloud->points.Add(base->points.positions()[s]);
+    }
+    cloud->Reindex();
+    const ErrorStats input_error = SurfaceError(LivePositions(cloud->points), *cloud->truth);
+    const std::string head = absl::StrCat("| ", AbslView(SampleShapeName(shape)), " | ");
+    ToolRun radii = RunOurs(*cloud, "radii", {});
+    if (!radii.status.ok()) {
+      absl::StrAppend(out, head, "n/a (radii: ", StatusText(radii.status), ") |\n");
+      continue;
+    }
+    if (absl::StatusOr<std::vector<Slot>> a = ApplyEdit(cloud.get(), radii.edit); !a.ok()) {
+      absl::StrAppend(out, head, "n/a (radii: ", StatusText(a.status()), ") |\n");
+      continue;
+    }
+    for (std::size_t h = 0; h < centres.size(); ++h) {
+      const Eigen::Vector3d& centre = centres[h];
+      const std::string label = absl::StrFormat("| %s %zu (%s) | ", SampleShapeName(shape), h + 1,
+                                                HoleSite(shape, h));
+      const std::vector<Eigen::Vector3d> samples =
+          HoleSamples(*cloud->truth, centre, hole_radius, spacing);
+      Brush brush;
+      brush.shape = BrushShape::kEllipsoid;
+      brush.center = centre;
+      brush.half_extents = Eigen::Vector3d::Constant(kBrushFactor * hole_radius);
+      std::vector<Eigen::Vector3f> added;
+      int requests = 0;
+      double cov_first = 0, ms_sum = 0, ms_max = 0, cpu_sum = 0;
+      std::string error;
+      for (int r = 0; r < kMaxRequests; ++r) {
+        ToolRun run = RunOurs(*cloud, "spray", {{"brush", FormatBrush(brush)}});
+        if (!run.status.ok()) {
+          error = StatusText(run.status);
+          break;
+        }
+        ++requests;
+        ms_sum += run.ms;
+        cpu_sum += run.cpu_ms;
+        ms_max = std::max(ms_max, run.ms);
+        for (const Eigen::Vector3f& p : run.edit.added.positions) added.push_back(p);
+        const bool nothing = run.edit.added.empty();
+        if (absl::StatusOr<std::vector<Slot>> a = ApplyEdit(cloud.get(), run.edit); !a.ok()) {
+          error = StatusText(a.status());
+          break;
+        }
+        if (r == 0) cov_first = MeasureCoverage(samples, added, cloud->points, 1.5 * spacing).by_new;
+        if (nothing) break;
+      }
+      if (!error.empty()) {
+        absl::StrAppend(out, label, "n/a (spray: ", error, ") |\n");
+        continue;
+      }
+      const Coverage cov = MeasureCoverage(samples, added, cloud->points, 1.5 * spacing);
+      double outside = 0, sum2 = 0;
+      for (const Eigen::Vector3f& p : added) {
+        const Eigen::Vector3d foot = cloud->truth->Foot(p.cast<double>());
+        if ((foot - centre).norm() > hole_radius) outside += 1;
+        sum2 += (p.cast<double>() - foot).squaredNorm();
+      }
+      const double n_added = static_cast<double>(added.size());
+      absl::StrAppend(
+          out, label,
+          absl::StrFormat("%d | %zu | %.2f | %.2f | %.2f | %.1f %% | %.2f | %.2f | %.1f / %.1f | "
+                          "%.1f |\n",
+                          requests, added.size(), cov_first, cov.by_new, cov.by_any,
+                          n_added > 0 ? 100 * outside / n_added : 0.0,
+                          n_added > 0 ? std::sqrt(sum2 / n_added) / spacing : 0.0,
+                          input_error.rms / spacing, requests > 0 ? ms_sum / requests : 0.0,
+                          ms_max, requests > 0 ? cpu_sum / requests : 0.0));
+    }
+  }
+  absl::StrAppend(out, "\n");
+}
+
+int Main(int argc, char** argv) {
+  Options opt;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    auto value = [&]() -> std::string {
+      if (i + 1 >= argc) {
+        std::fprintf(stderr, "%s needs a value\n", a.c_str());
+        std::exit(2);
+      }
+      return argv[++i];
+    };
+    if (a == "--points") {
+      opt.points = std::stoul(value());
+    } else if (a == "--big") {
+      opt.big = std::stoul(value());
+    } else if (a == "--neighbours") {
+      opt.neighbours = std::stoi(value());
+    } else if (a == "--threads") {
+      opt.threads = std::stoi(value());
+    } else if (a == "--params") {
+      const std::string tool = value();
+      for (absl::string_view kv : absl::StrSplit(value(), ' ', absl::SkipEmpty())) {
+        std::pair<std::string, std::string> pair = absl::StrSplit(kv, absl::MaxSplits('=', 1));
+        ExtraParams()[tool][pair.first] = pair.second;
+      }
+    } else if (a == "--quick") {
+      opt.points = 10000;
+      opt.big = 200000;
+    } else if (a == "--sections") {
+      opt.sections.clear();
+      for (absl::string_view s : absl::StrSplit(value(), ',')) opt.sections.insert(std::string(s));
+    } else {
+      std::fprintf(stderr,
+                   "usage: mls_eval [--points N] [--big N] [--neighbours N] [--threads T] "
+                   "[--quick] [--sections smooth,scale,relax,spray] [--params TOOL \"k=v ...\"]\n");
+      return 2;
+    }
+  }
+  std::string out;
+  const std::string pcl = PclVersion();
+  const std::string cgal = CgalVersion();
+  absl::StrAppend(&out, absl::StrFormat(
+      "Peers: PCL %s, CGAL %s; %d threads.\n\n", pcl.empty() ? "not found" : pcl,
+      cgal.empty() ? "not found" : cgal, Threads(opt)));
+  for (const auto& [tool, params] : ExtraParams()) {
+    absl::StrAppend(&out, "Extra parameters for `", tool, "`:");
+    for (const auto& [k, v] : params) absl::StrAppend(&out, " ", k, "=", v);
+    absl::StrAppend(&out, "\n\n");
+  }
+  // Each section's tables go out as soon as they are complete.
+  auto flush = [&out] {
+    std::fputs(out.c_str(), stdout);
+    std::fflush(stdout);
+    out.clear();
+  };
+  flush();
+  if (opt.sections.count("smooth")) SmoothSection(opt, &out), flush();
+  if (opt.sections.count("scale")) ScaleSection(opt, &out), flush();
+  if (opt.sections.count("relax")) RelaxSection(opt, &out), flush();
+  if (opt.sections.count("spray")) SpraySection(opt, &out), flush();
+  return 0;
+}
+
+}  // namespace
+}  // namespace scanclean::bench
+
+int main(int argc, char** argv) { return scanclean::bench::Main(argc, argv); }

@@ -1,0 +1,461 @@
+#include "server/core/mls.h"
+
+#include <cmath>
+#include <limits>
+#include <random>
+#include <vector>
+
+#include <Eigen/Geometry>
+
+#include "gtest/gtest.h"
+#include "server/core/hash_grid.h"
+#include "server/core/interrupter.h"
+#include "server/core/point_set.h"
+
+namespace scanclean {
+namespace {
+
+using Vec = Eigen::Vector3f;
+
+PointSet SetOf(const std::vector<Vec>& points) {
+  PointSet set;
+  for (const Vec& p : points) set.Add(p);
+  return set;
+}
+
+std::vector<Slot> AllSlots(const PointSet& set) {
+  std::vector<Slot> slots;
+  for (Slot s = 0; s < set.slot_count(); ++s) {
+    if (set.is_live(s)) slots.push_back(s);
+  }
+  return slots;
+}
+
+MlsSurface SurfaceOf(const PointSet& set, const MlsOptions& options = {}) {
+  absl::StatusOr<MlsSurface> surface = MlsSurface::Build(set, AllSlots(set), options);
+  EXPECT_TRUE(surface.ok()) << surface.status();
+  return std::move(surface).value();
+}
+
+// A (2n+1)^2 grid of spacing `s` centred on the origin, lifted by z = f(x, y).
+template <typename F>
+std::vector<Vec> GridSurface(int n, float s, F&& f) {
+  std::vector<Vec> out;
+  for (int i = -n; i <= n; ++i) {
+    for (int j = -n; j <= n; ++j) {
+      const float x = i * s;
+      const float y = j * s;
+      out.emplace_back(x, y, f(x, y));
+    }
+  }
+  return out;
+}
+
+// `n` points evenly spread over the sphere of radius `r` about the origin (Fibonacci lattice).
+std::vector<Vec> Sphere(int n, float r) {
+  std::vector<Vec> out;
+  const double golden = M_PI * (3.0 - std::sqrt(5.0));
+  for (int i = 0; i < n; ++i) {
+    const double z = 1.0 - (2.0 * i + 1.0) / n;
+    const double rho = std::sqrt(1.0 - z * z);
+    const double phi = golden * i;
+    out.emplace_back(static_cast<float>(r * rho * std::cos(phi)),
+                     static_cast<float>(r * rho * std::sin(phi)), static_cast<float>(r * z));
+  }
+  return out;
+}
+
+TEST(MlsOptionsTest, ValidateNamesFieldAndBound) {
+  EXPECT_TRUE(Validate(MlsOptions{}).ok());
+  auto expect_invalid = [](MlsOptions o, const char* field) {
+    const absl::Status status = Validate(o);
+    EXPECT_EQ(status.code(), absl::StatusCode::kInvalidArgument) << field;
+    EXPECT_NE(status.message().find(field), std::string::npos) << status.message();
+  };
+  MlsOptions o;
+  o.degree = 3;
+  expect_invalid(o, "degree");
+  o = {};
+  o.degree = 0;
+  expect_invalid(o, "degree");
+  o = {};
+  o.h = -1.0;
+  expect_invalid(o, "h ");
+  o = {};
+  o.h = std::numeric_limits<double>::quiet_NaN();
+  expect_invalid(o, "h ");
+  o = {};
+  o.h_scale = 0.0;
+  expect_invalid(o, "h_scale");
+  o = {};
+  o.h_scale = 101.0;
+  expect_invalid(o, "h_scale");
+  o = {};
+  o.k = 2;
+  expect_invalid(o, "k ");
+  o = {};
+  o.k = 257;
+  expect_invalid(o, "k ");
+  o = {};
+  o.cutoff = 0.5;
+  expect_invalid(o, "cutoff");
+  o = {};
+  o.cutoff = 7.0;
+  expect_invalid(o, "cutoff");
+  o = {};
+  o.max_iterations = 0;
+  expect_invalid(o, "max_iterations");
+  o = {};
+  o.tolerance = 0.0;
+  expect_invalid(o, "tolerance");
+  o = {};
+  o.tolerance = 1.0;
+  expect_invalid(o, "tolerance");
+
+  PointSet set = SetOf({Vec(0, 0, 0)});
+  o = {};
+  o.k = 1;
+  EXPECT_EQ(MlsSurface::Build(set, AllSlots(set), o).status().code(),
+            absl::StatusCode::kInvalidArgument);
+}
+
+TEST(MlsTest, PlaneProjectsOrthogonallyOntoThePlane) {
+  // The plane z = 0.3 x - 0.2 y + 1, sampled on a grid.
+  const Vec n = Vec(-0.3f, 0.2f, 1.0f).normalized();
+  const PointSet set = SetOf(GridSurface(20, 0.05f, [](float x, float y) {
+    return 0.3f * x - 0.2f * y + 1.0f;
+  }));
+  for (int degree : {1, 2}) {
+    MlsOptions options;
+    options.degree = degree;
+    const MlsSurface surface = SurfaceOf(set, options);
+    EXPECT_EQ(surface.size(), set.size());
+    const Vec on_plane(0.1f, -0.15f, 0.3f * 0.1f + 0.2f * 0.15f + 1.0f);
+    for (float offset : {0.0f, 0.01f, -0.04f, 0.1f}) {
+      const Vec x = on_plane + offset * n;
+      const MlsProjection p = surface.Project(x, n);
+      EXPECT_EQ(p.outcome, MlsOutcome::kProjected) << degree << " " << offset;
+      EXPECT_LT((p.position - on_plane).norm(), 1e-5f) << degree << " " << offset;
+      EXPECT_GT(p.normal.dot(n), 1.0f - 1e-6f);
+      EXPECT_GE(p.samples, 6);
+      EXPECT_GT(p.h, 0.0f);
+    }
+    // The hint chooses the side.
+    EXPECT_LT(surface.Project(on_plane, Vec(-n)).normal.dot(n), -0.999f);
+  }
+}
+
+TEST(MlsTest, GlobalAndAdaptiveScale) {
+  const PointSet set = SetOf(GridSurface(10, 0.1f, [](float, float) { return 0.0f; }));
+  MlsOptions global;
+  global.h = 0.25;
+  EXPECT_FLOAT_EQ(SurfaceOf(set, global).Project(Vec(0, 0, 0.01f)).h, 0.25f);
+  // Adaptive: h_scale times the mean distance to the k nearest samples. At a grid node of
+  // spacing 0.1 the 9 nearest (k = 9) are the node (0), 4 edge neighbours (0.1) and 4 diagonals.
+  MlsOptions adaptive;
+  adaptive.k = 9;
+  adaptive.h_scale = 2.0;
+  const float mean = (4 * 0.1f + 4 * 0.1f * std::sqrt(2.0f)) / 9.0f;
+  EXPECT_NEAR(SurfaceOf(set, adaptive).Project(Vec(0, 0, 0)).h, 2.0f * mean, 1e-5f);
+  EXPECT_FLOAT_EQ(MlsSupportMargin(global, 0.1f), 0.75f);
+  EXPECT_NEAR(MlsSupportMargin(adaptive, 0.1f), 3.0 * 2.0 * std::sqrt(9.0 / M_PI) * 0.1, 1e-5);
+}
+
+TEST(MlsTest, SphereExactSamplesStayPut) {
+  constexpr float kRadius = 1.0f;
+  const std::vector<Vec> points = Sphere(20000, kRadius);
+  const PointSet set = SetOf(points);
+  const MlsSurface surface = SurfaceOf(set);
+  double worst = 0.0;
+  double worst_angle = 0.0;
+  for (std::size_t i = 0; i < points.size(); i += 37) {
+    const MlsProjection p = surface.Project(points[i]);
+    ASSERT_EQ(p.outcome, MlsOutcome::kProjected);
+    worst = std::max(worst, static_cast<double>((p.position - points[i]).norm()));
+    const Vec radial = points[i].normalized();
+    worst_angle = std::max(worst_angle, 1.0 - std::abs(static_cast<double>(p.normal.dot(radial))));
+  }
+  EXPECT_LT(worst, 1e-5 * kRadius);
+  EXPECT_LT(worst_angle, 1e-6);
+}
+
+TEST(MlsTest, SphereNoisyProjectionFallsWellBelowTheNoise) {
+  constexpr float kRadius = 2.0f;
+  constexpr float kSigma = 0.005f * kRadius;
+  std::vector<Vec> points = Sphere(20000, kRadius);
+  std::mt19937 rng(7);
+  std::normal_distribution<float> noise(0.0f, kSigma);
+  double before = 0.0;
+  for (Vec& p : points) {
+    p += noise(rng) * p.normalized();
+    before += std::pow(p.norm() - kRadius, 2.0);
+  }
+  before = std::sqrt(before / points.size());
+  const PointSet set = SetOf(points);
+  const MlsSurface surface = SurfaceOf(set);
+  std::vector<Vec> xs;
+  for (std::size_t i = 0; i < points.size(); i += 7) xs.push_back(points[i]);
+  MlsStats stats;
+  const absl::StatusOr<std::vector<MlsProjection>> projected =
+      ProjectAll(surface, xs, {}, 2, nullptr, &stats);
+  ASSERT_TRUE(projected.ok()) << projected.status();
+  EXPECT_EQ(stats.total(), xs.size());
+  EXPECT_EQ(stats.projected, xs.size());
+  double after = 0.0;
+  for (const MlsProjection& p : *projected) after += std::pow(p.position.norm() - kRadius, 2.0);
+  after = std::sqrt(after / xs.size());
+  EXPECT_NEAR(before, kSigma, 0.05 * kSigma);
+  EXPECT_LT(after, 0.4 * before) << "before " << before << " after " << after;
+}
+
+TEST(MlsTest, ParaboloidIsReproducedByDegreeTwoOnly) {
+  // z = a x^2 + b x y + c y^2 on a grid symmetric about the apex: the reference plane above
+  // the apex is horizontal, so the quadratic over it is the paraboloid itself.
+  auto f = [](float x, float y) { return 0.8f * x * x + 0.3f * x * y + 0.5f * y * y; };
+  const PointSet set = SetOf(GridSurface(20, 0.02f, f));
+  MlsOptions quadratic;
+  quadratic.h = 0.06;
+  MlsOptions linear = quadratic;
+  linear.degree = 1;
+  const MlsSurface q = SurfaceOf(set, quadratic);
+  const MlsSurface l = SurfaceOf(set, linear);
+  for (float dz : {0.0f, 0.01f, -0.02f}) {
+    const Vec x(0, 0, dz);
+    const MlsProjection pq = q.Project(x, Vec::UnitZ());
+    const MlsProjection pl = l.Project(x, Vec::UnitZ());
+    EXPECT_EQ(pq.outcome, MlsOutcome::kProjected);
+    EXPECT_EQ(pl.outcome, MlsOutcome::kProjected);
+    EXPECT_LT(pq.position.norm(), 1e-6f) << dz;
+    EXPECT_GT(pq.normal.z(), 1.0f - 1e-6f);
+    // The plane lies at the weighted mean height, about (a + c) h^2 / 2 above the apex.
+    EXPECT_GT(pl.position.z(), 0.25f * 1.3f * 0.06f * 0.06f) << dz;
+    EXPECT_LT(std::abs(pl.position.x()) + std::abs(pl.position.y()), 1e-6f);
+  }
+  // Away from the apex the quadratic still follows the surface much more closely.
+  double err_q = 0.0;
+  double err_l = 0.0;
+  for (float x0 : {-0.1f, 0.05f, 0.12f}) {
+    for (float y0 : {-0.08f, 0.03f}) {
+      const Vec x(x0, y0, f(x0, y0) + 0.005f);
+      const MlsProjection pq = q.Project(x);
+      const MlsProjection pl = l.Project(x);
+      err_q = std::max<double>(err_q, std::abs(pq.position.z() -
+                                               f(pq.position.x(), pq.position.y())));
+      err_l = std::max<double>(err_l, std::abs(pl.position.z() -
+                                               f(pl.position.x(), pl.position.y())));
+    }
+  }
+  EXPECT_LT(err_q, 0.05 * err_l) << err_q << " vs " << err_l;
+}
+
+TEST(MlsTest, FallbacksAreFiniteAndDocumented) {
+  MlsOptions options;
+  options.h = 0.1;
+  const Vec x(0.01f, 0.02f, 0.03f);
+  const Vec hint(0, 0, 2);
+
+  // Empty surface.
+  PointSet empty;
+  MlsSurface none = SurfaceOf(empty, options);
+  EXPECT_EQ(none.size(), 0u);
+  MlsProjection p = none.Project(x, hint);
+  EXPECT_EQ(p.outcome, MlsOutcome::kUnchanged);
+  EXPECT_EQ(p.position, x);
+  EXPECT_EQ(p.normal, Vec::UnitZ());
+  EXPECT_EQ(none.Project(x).normal, Vec::Zero());
+
+  // One and two points.
+  for (int n : {1, 2}) {
+    std::vector<Vec> pts;
+    for (int i = 0; i < n; ++i) pts.emplace_back(0.02f * i, 0, 0);
+    const PointSet set = SetOf(pts);
+    p = SurfaceOf(set, options).Project(x, hint);
+    EXPECT_EQ(p.outcome, MlsOutcome::kUnchanged) << n;
+    EXPECT_EQ(p.position, x);
+  }
+
+  // Collinear samples: no plane.
+  {
+    std::vector<Vec> line;
+    for (int i = -10; i <= 10; ++i) line.push_back(Vec(1, 2, 0.5f).normalized() * 0.01f * i);
+    const PointSet set = SetOf(line);
+    p = SurfaceOf(set, options).Project(x, hint);
+    EXPECT_EQ(p.outcome, MlsOutcome::kUnchanged);
+    EXPECT_EQ(p.position, x);
+    MlsOptions adaptive;
+    EXPECT_EQ(SurfaceOf(set, adaptive).Project(x).outcome, MlsOutcome::kUnchanged);
+  }
+
+  // Coincident duplicates, with the global and the adaptive scale (h = 0 at the duplicates).
+  {
+    const PointSet set = SetOf(std::vector<Vec>(20, Vec(0, 0, 0)));
+    p = SurfaceOf(set, options).Project(x);
+    EXPECT_EQ(p.outcome, MlsOutcome::kUnchanged);
+    EXPECT_EQ(p.position, x);
+    p = SurfaceOf(set, MlsOptions{}).Project(Vec(0, 0, 0));
+    EXPECT_EQ(p.outcome, MlsOutcome::kUnchanged);
+    EXPECT_TRUE(p.position.allFinite());
+    EXPECT_EQ(p.h, 0.0f);
+  }
+
+  // Five coplanar samples: enough for the plane, too few for the quadratic.
+  {
+    const PointSet set = SetOf({Vec(0, 0, 0), Vec(0.05f, 0, 0), Vec(0, 0.05f, 0),
+                                Vec(-0.05f, 0, 0), Vec(0, -0.05f, 0)});
+    p = SurfaceOf(set, options).Project(x, hint);
+    EXPECT_EQ(p.outcome, MlsOutcome::kPlaneFallback);
+    EXPECT_NEAR(p.position.z(), 0.0f, 1e-6f);
+    EXPECT_NEAR(p.position.x(), x.x(), 1e-6f);
+    EXPECT_GT(p.normal.z(), 0.999f);
+  }
+
+  // Far from every sample.
+  {
+    const PointSet set = SetOf(GridSurface(5, 0.02f, [](float, float) { return 0.0f; }));
+    p = SurfaceOf(set, options).Project(Vec(5, 5, 5), hint);
+    EXPECT_EQ(p.outcome, MlsOutcome::kUnchanged);
+    EXPECT_EQ(p.position, Vec(5, 5, 5));
+  }
+
+  // Non-finite samples are skipped; a non-finite x comes back as it is.
+  {
+    std::vector<Vec> pts = GridSurface(5, 0.02f, [](float, float) { return 0.0f; });
+    pts.push_back(Vec(std::numeric_limits<float>::quiet_NaN(), 0, 0));
+    pts.push_back(Vec(0, std::numeric_limits<float>::infinity(), 0));
+    const PointSet set = SetOf(pts);
+    const MlsSurface surface = SurfaceOf(set, options);
+    EXPECT_EQ(surface.size(), pts.size() - 2);
+    p = surface.Project(Vec(0.01f, 0.01f, 0.01f));
+    EXPECT_EQ(p.outcome, MlsOutcome::kProjected);
+    EXPECT_TRUE(p.position.allFinite());
+    p = surface.Project(Vec(std::numeric_limits<float>::quiet_NaN(), 0, 0), hint);
+    EXPECT_EQ(p.outcome, MlsOutcome::kUnchanged);
+    EXPECT_EQ(p.normal, Vec::UnitZ());
+  }
+}
+
+TEST(MlsTest, OneSidedNeighbourhoodAtABorder) {
+  // The half plane x >= 0 of z = 0.
+  std::vector<Vec> pts;
+  for (int i = 0; i <= 20; ++i) {
+    for (int j = -20; j <= 20; ++j) pts.emplace_back(0.02f * i, 0.02f * j, 0.0f);
+  }
+  const PointSet set = SetOf(pts);
+  MlsOptions options;
+  options.h = 0.06;
+  const MlsSurface surface = SurfaceOf(set, options);
+  // On the border: still on the plane, whichever way it was fitted.
+  MlsProjection p = surface.Project(Vec(0, 0.01f, 0.01f));
+  EXPECT_NE(p.outcome, MlsOutcome::kUnchanged);
+  EXPECT_NEAR(p.position.z(), 0.0f, 1e-6f);
+  EXPECT_NEAR(p.position.x(), 0.0f, 1e-6f);
+  // Beyond the border the samples are all on one side: the quadratic would extrapolate, so
+  // the point goes onto the reference plane.
+  p = surface.Project(Vec(-0.1f, 0.01f, 0.01f), Vec::UnitZ());
+  EXPECT_EQ(p.outcome, MlsOutcome::kPlaneFallback);
+  EXPECT_NEAR(p.position.z(), 0.0f, 1e-6f);
+  EXPECT_NEAR(p.position.x(), -0.1f, 1e-6f);
+  EXPECT_GT(p.normal.z(), 0.999f);
+}
+
+TEST(MlsTest, NormalsOrientBySampleNormalsWithoutHint) {
+  PointSet set = SetOf(GridSurface(10, 0.02f, [](float x, float) { return 0.2f * x; }));
+  set.EnableNormals();
+  const Vec down = -Vec(-0.2f, 0.0f, 1.0f).normalized();
+  for (Slot s = 0; s < set.slot_count(); ++s) set.mutable_normals()[s] = down;
+  const MlsSurface surface = SurfaceOf(set);
+  const MlsProjection p = surface.Project(Vec(0.01f, 0, 0.05f));
+  EXPECT_EQ(p.outcome, MlsOutcome::kProjected);
+  EXPECT_GT(p.normal.dot(down), 0.999f);
+  // A hint overrides the sample normals.
+  EXPECT_LT(surface.Project(Vec(0.01f, 0, 0.05f), Vec(0, 0, 1)).normal.dot(down), -0.999f);
+}
+
+TEST(MlsTest, ProjectAllIsDeterministicAcrossThreads) {
+  std::vector<Vec> points = Sphere(5000, 1.0f);
+  std::mt19937 rng(11);
+  std::normal_distribution<float> noise(0.0f, 0.01f);
+  for (Vec& p : points) p += Vec(noise(rng), noise(rng), noise(rng));
+  const PointSet set = SetOf(points);
+  const MlsSurface surface = SurfaceOf(set);
+  std::vector<Vec> hints;
+  for (const Vec& p : points) hints.push_back(p.normalized());
+  MlsStats s1;
+  MlsStats s4;
+  const auto one = ProjectAll(surface, points, hints, 1, nullptr, &s1);
+  const auto four = ProjectAll(surface, points, hints, 4, nullptr, &s4);
+  ASSERT_TRUE(one.ok());
+  ASSERT_TRUE(four.ok());
+  ASSERT_EQ(one->size(), points.size());
+  for (std::size_t i = 0; i < points.size(); ++i) {
+    ASSERT_EQ((*one)[i].position, (*four)[i].position) << i;
+    ASSERT_EQ((*one)[i].normal, (*four)[i].normal) << i;
+    ASSERT_EQ((*one)[i].outcome, (*four)[i].outcome) << i;
+    ASSERT_GT((*one)[i].normal.dot(hints[i]), 0.0f);
+  }
+  EXPECT_EQ(s1.projected, s4.projected);
+  EXPECT_EQ(s1.total(), points.size());
+  // ProjectAll agrees with Project.
+  EXPECT_EQ((*one)[123].position, surface.Project(points[123], hints[123]).position);
+}
+
+TEST(MlsTest, ProjectAllCancelsAndChecksHints) {
+  const PointSet set = SetOf(GridSurface(10, 0.02f, [](float, float) { return 0.0f; }));
+  const MlsSurface surface = SurfaceOf(set);
+  const std::vector<Vec> xs(100, Vec(0, 0, 0.01f));
+  Interrupter cancelled;
+  cancelled.Cancel();
+  MlsStats stats;
+  EXPECT_EQ(ProjectAll(surface, xs, {}, 2, &cancelled, &stats).status().code(),
+            absl::StatusCode::kCancelled);
+  EXPECT_EQ(stats.total(), 0u);
+  const std::vector<Vec> two_hints(2, Vec::UnitZ());
+  EXPECT_EQ(ProjectAll(surface, xs, two_hints).status().code(),
+            absl::StatusCode::kInvalidArgument);
+  const auto empty = ProjectAll(surface, {}, {});
+  ASSERT_TRUE(empty.ok());
+  EXPECT_TRUE(empty->empty());
+}
+
+TEST(MlsTest, IndexReportsPointSetSlots) {
+  PointSet set = SetOf(GridSurface(5, 0.1f, [](float, float) { return 0.0f; }));
+  // Use only every other slot.
+  std::vector<Slot> slots;
+  for (Slot s = 0; s < set.slot_count(); s += 2) slots.push_back(s);
+  const auto surface = MlsSurface::Build(set, slots, MlsOptions{});
+  ASSERT_TRUE(surface.ok());
+  EXPECT_EQ(surface->size(), slots.size());
+  std::vector<Neighbor> nb;
+  surface->index().Knn(set.positions()[8], 1, &nb);
+  ASSERT_EQ(nb.size(), 1u);
+  EXPECT_EQ(nb[0].slot, 8u);
+  surface->index().Knn(set.positions()[9], 1, &nb);
+  ASSERT_EQ(nb.size(), 1u);
+  EXPECT_NE(nb[0].slot, 9u);
+  EXPECT_EQ(nb[0].slot % 2, 0u);
+}
+
+TEST(MlsTest, SlotsNearMatchesBruteForce) {
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<float> uni(0.0f, 1.0f);
+  PointSet set;
+  for (int i = 0; i < 3000; ++i) set.Add(Vec(uni(rng), uni(rng), uni(rng)));
+  for (PointId id = 0; id < 3000; id += 5) set.Erase(id);
+  HashGrid grid(0.07f);
+  grid.Build(set);
+  const Eigen::AlignedBox3f box(Vec(0.2f, 0.3f, 0.1f), Vec(0.4f, 0.35f, 0.6f));
+  const float margin = 0.05f;
+  const std::vector<Slot> near = SlotsNear(set, grid, box, margin);
+  std::vector<Slot> brute;
+  const Eigen::AlignedBox3f grown(box.min() - Vec::Constant(margin),
+                                  box.max() + Vec::Constant(margin));
+  for (Slot s = 0; s < set.slot_count(); ++s) {
+    if (set.is_live(s) && grown.contains(set.positions()[s])) brute.push_back(s);
+  }
+  EXPECT_FALSE(brute.empty());
+  EXPECT_EQ(near, brute);
+  EXPECT_TRUE(SlotsNear(set, grid, Eigen::AlignedBox3f(), 1.0f).empty());
+}
+
+}  // namespace
+}  // namespace scanclean
