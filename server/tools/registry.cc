@@ -189,6 +189,23 @@ absl::StatusOr<OutlierOptions> ParseOutlierOptions(const ToolParams& params) {
   return options;
 }
 
+// The MLS keys shared by smooth, relax and spray: degree, h, h_scale and (unless the tool
+// uses `k` for something else) k.
+absl::Status ParseMlsParams(const std::string& tool, const ToolParams& params, bool with_k,
+                            MlsOptions* mls) {
+  if (auto s = ParseInt(tool, params, "degree", 1, 2, &mls->degree); !s.ok()) return s;
+  if (auto s = ParseDouble(tool, params, "h", "a finite number >= 0 (0 = adaptive)", &mls->h);
+      !s.ok()) {
+    return s;
+  }
+  if (auto s = ParseDouble(tool, params, "h_scale", "a number in (0, 100]", &mls->h_scale);
+      !s.ok()) {
+    return s;
+  }
+  if (!with_k) return absl::OkStatus();
+  return ParseInt(tool, params, "k", MlsOptions::kMinK, MlsOptions::kMaxK, &mls->k);
+}
+
 absl::StatusOr<SmoothOptions> ParseSmoothOptions(const ToolParams& params) {
   const std::string tool = "smooth";
   SmoothOptions options;
@@ -201,20 +218,7 @@ absl::StatusOr<SmoothOptions> ParseSmoothOptions(const ToolParams& params) {
       !s.ok()) {
     return s;
   }
-  if (auto s = ParseInt(tool, params, "degree", 1, 2, &options.mls.degree); !s.ok()) return s;
-  if (auto s = ParseDouble(tool, params, "h", "a finite number >= 0 (0 = adaptive)",
-                           &options.mls.h);
-      !s.ok()) {
-    return s;
-  }
-  if (auto s = ParseDouble(tool, params, "h_scale", "a number in (0, 100]", &options.mls.h_scale);
-      !s.ok()) {
-    return s;
-  }
-  if (auto s = ParseInt(tool, params, "k", MlsOptions::kMinK, MlsOptions::kMaxK, &options.mls.k);
-      !s.ok()) {
-    return s;
-  }
+  if (auto s = ParseMlsParams(tool, params, /*with_k=*/true, &options.mls); !s.ok()) return s;
   if (auto s = ParseInt(tool, params, "threads", 0, 1024, &options.threads); !s.ok()) return s;
   if (auto s = Validate(options); !s.ok()) return Prefixed(tool, s);
   return options;
@@ -250,20 +254,7 @@ absl::StatusOr<RelaxOptions> ParseRelaxOptions(const ToolParams& params) {
       !s.ok()) {
     return s;
   }
-  if (auto s = ParseInt(tool, params, "degree", 1, 2, &options.mls.degree); !s.ok()) return s;
-  if (auto s = ParseDouble(tool, params, "h", "a finite number >= 0 (0 = adaptive)",
-                           &options.mls.h);
-      !s.ok()) {
-    return s;
-  }
-  if (auto s = ParseDouble(tool, params, "h_scale", "a number in (0, 100]", &options.mls.h_scale);
-      !s.ok()) {
-    return s;
-  }
-  if (auto s = ParseInt(tool, params, "k", MlsOptions::kMinK, MlsOptions::kMaxK, &options.mls.k);
-      !s.ok()) {
-    return s;
-  }
+  if (auto s = ParseMlsParams(tool, params, /*with_k=*/true, &options.mls); !s.ok()) return s;
   if (auto s = ParseInt(tool, params, "threads", 0, 1024, &options.threads); !s.ok()) return s;
   if (auto s = Validate(options); !s.ok()) return Prefixed(tool, s);
   return options;
@@ -290,16 +281,7 @@ absl::StatusOr<SprayOptions> ParseSprayOptions(const ToolParams& params) {
       return BadValue(tool, "test", it->second, "guarded or mean (paper eq. 8 alone)");
     }
   }
-  if (auto s = ParseInt(tool, params, "degree", 1, 2, &options.mls.degree); !s.ok()) return s;
-  if (auto s = ParseDouble(tool, params, "h", "a finite number >= 0 (0 = adaptive)",
-                           &options.mls.h);
-      !s.ok()) {
-    return s;
-  }
-  if (auto s = ParseDouble(tool, params, "h_scale", "a number in (0, 100]", &options.mls.h_scale);
-      !s.ok()) {
-    return s;
-  }
+  if (auto s = ParseMlsParams(tool, params, /*with_k=*/false, &options.mls); !s.ok()) return s;
   if (auto s = ParseInt(tool, params, "threads", 0, 1024, &options.threads); !s.ok()) return s;
   if (auto s = Validate(options); !s.ok()) return Prefixed(tool, s);
   return options;
