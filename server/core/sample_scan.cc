@@ -164,25 +164,8 @@ class HeightFieldSurface : public Surface {
   }
 
  private:
-  double Height(double x, double y) const {
-    const double u = x / s_;
-    const double v = y / s_;
-    const double du = u - 0.3;
-    const double dv = v + 0.2;
-    return s_ * (0.12 * std::sin(3.0 * u) * std::cos(2.0 * v) +
-                 0.2 * std::exp(-(du * du + dv * dv) / 0.15));
-  }
-  Eigen::Vector2d Gradient(double x, double y) const {
-    const double u = x / s_;
-    const double v = y / s_;
-    const double du = u - 0.3;
-    const double dv = v + 0.2;
-    const double hill = 0.2 * std::exp(-(du * du + dv * dv) / 0.15);
-    // d/dx of s * f(x / s) is f'(u).
-    const double gx = 0.36 * std::cos(3.0 * u) * std::cos(2.0 * v) - hill * 2.0 * du / 0.15;
-    const double gy = -0.24 * std::sin(3.0 * u) * std::sin(2.0 * v) - hill * 2.0 * dv / 0.15;
-    return {gx, gy};
-  }
+  double Height(double x, double y) const { return HeightFieldHeight(s_, x, y); }
+  Eigen::Vector2d Gradient(double x, double y) const { return HeightFieldGradient(s_, x, y); }
 
   double s_;
   double area_ = 0.0;
@@ -568,6 +551,27 @@ PointSet MakeDemoScan(std::uint64_t seed, SampleScanReport* report) {
   ++r.clusters;
   if (report != nullptr) *report = r;
   return sink.Build(Eigen::Vector3d::Zero(), true, false);
+}
+
+double HeightFieldHeight(double size, double x, double y) {
+  const double u = x / size;
+  const double v = y / size;
+  const double du = u - 0.3;
+  const double dv = v + 0.2;
+  return size * (0.12 * std::sin(3.0 * u) * std::cos(2.0 * v) +
+                 0.2 * std::exp(-(du * du + dv * dv) / 0.15));
+}
+
+Eigen::Vector2d HeightFieldGradient(double size, double x, double y) {
+  const double u = x / size;
+  const double v = y / size;
+  const double du = u - 0.3;
+  const double dv = v + 0.2;
+  const double hill = 0.2 * std::exp(-(du * du + dv * dv) / 0.15);
+  // d/dx of s * f(x / s) is f'(u).
+  const double gx = 0.36 * std::cos(3.0 * u) * std::cos(2.0 * v) - hill * 2.0 * du / 0.15;
+  const double gy = -0.24 * std::sin(3.0 * u) * std::sin(2.0 * v) - hill * 2.0 * dv / 0.15;
+  return {gx, gy};
 }
 
 }  // namespace scanclean

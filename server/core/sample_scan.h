@@ -76,6 +76,13 @@ struct SampleScanOptions {
 // InvalidArgument naming the field and bound.
 absl::Status Validate(const SampleScanOptions& options);
 
+// The height field of SampleShape::kHeightField with characteristic size `size` (before the
+// `center` translation): z = HeightFieldHeight(size, x, y) over [-size, size]^2, and its
+// gradient (dz/dx, dz/dy). Exposed so that evaluations can measure distances to the true
+// surface.
+double HeightFieldHeight(double size, double x, double y);
+Eigen::Vector2d HeightFieldGradient(double size, double x, double y);
+
 // What a generator produced (all counts are of points in the returned set).
 struct SampleScanReport {
   std::size_t surface = 0;

@@ -106,28 +106,14 @@ class TrueSphere : public TrueSurface {
   double radius_;
 };
 
-// z = h(x, y) over [-s, s]^2, the formula of sample_scan.cc's height field.
+// z = h(x, y) over [-s, s]^2: the generator's own height field (HeightFieldHeight).
 class TrueHeightField : public TrueSurface {
  public:
   explicit TrueHeightField(double s) : s_(s) {}
 
-  double Height(double x, double y) const {
-    const double u = x / s_;
-    const double v = y / s_;
-    const double du = u - 0.3;
-    const double dv = v + 0.2;
-    return s_ * (0.12 * std::sin(3.0 * u) * std::cos(2.0 * v) +
-                 0.2 * std::exp(-(du * du + dv * dv) / 0.15));
-  }
-  Eigen::Vector2d Gradient(double x, double y) const {
-    const double u = x / s_;
-    const double v = y / s_;
-    const double du = u - 0.3;
-    const double dv = v + 0.2;
-    const double hill = 0.2 * std::exp(-(du * du + dv * dv) / 0.15);
-    return {0.36 * std::cos(3.0 * u) * std::cos(2.0 * v) - hill * 2.0 * du / 0.15,
-            -0.24 * std::sin(3.0 * u) * std::sin(2.0 * v) - hill * 2.0 * dv / 0.15};
-  }
+  double Height(double x, double y) const { return HeightFieldHeight(s_, x, y); }
+  Eigen::Vector2d Gradient(double x, double y) const { return HeightFieldGradient(s_, x, y); }
+
   Eigen::Vector3d At(const Eigen::Vector2d& u) const { return {u.x(), u.y(), Height(u.x(), u.y())}; }
 
   // The foot point q(u) satisfies p - q = ((p - q) . n) n. Iterating u <- xy(p - ((p - q) . n) n)
