@@ -482,7 +482,9 @@ int RunScanclean(int argc, char** argv) {
   render_cmd->add_option("-o,--output", render_args.output, "PNG file to write")->required();
   render_cmd->add_option("--view", view, "front|back|left|right|top|bottom|iso or AZ,EL degrees");
   render_cmd->add_option("--size", size, "WxH of each panel");
-  render_cmd->add_option("--color-by", color_by, "auto|rgb|normal|height|attribute:NAME|label|selection");
+  render_cmd->add_option("--color-by", color_by,
+                         "auto|rgb|normal|height|label[:NAME]|selection|attribute:NAME, or a "
+                         "bare attribute NAME");
   render_cmd->add_option("--compare", compare_input, "a second session or file, drawn side by side");
   render_cmd->add_option("--captions", captions, "comma-separated panel captions");
   render_cmd->add_option("--shading", shading, "auto|lambert|depth|flat");

@@ -94,6 +94,7 @@ EditResult ToEditResult(const std::string& session, std::string tool, const v1::
   out.added = r.added();
   out.points = r.point_count();
   out.ms = ms;
+  out.stats.insert(r.stats().begin(), r.stats().end());
   return out;
 }
 
@@ -357,7 +358,8 @@ class RemoteBackendImpl : public RemoteBackend {
   absl::StatusOr<EditResult> Redo(const std::string& session) override { return UndoRedo(session, false); }
 
   // The points through a Watch snapshot (ids and every column, exactly as the server holds
-  // them). The wire API has no call that returns a selection's ids, so `selection` is empty.
+  // them), in id order like the embedded backend's, so that renders and --out files match.
+  // The wire API has no call that returns a selection's ids, so `selection` is empty.
   absl::StatusOr<FetchResult> Fetch(const std::string& session) override {
     const Stopwatch watch;
     absl::StatusOr<v1::SessionInfo> info = GetInfo(session);
@@ -365,6 +367,7 @@ class RemoteBackendImpl : public RemoteBackend {
     v1::WatchRequest request;
     request.set_session(info->id());
     request.set_from_version(0);
+    request.set_id_order(true);
     grpc::ClientContext context;
     std::unique_ptr<grpc::ClientReader<v1::WatchEvent>> reader = stub_->Watch(&context, request);
     client::Replica replica;

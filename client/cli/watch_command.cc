@@ -92,6 +92,9 @@ absl::Status RunWatch(const std::string& target, const WatchArgs& args, const Pr
   v1::WatchRequest request;
   request.set_session(args.session);
   request.set_from_version(args.from_version);
+  // A file keeps the session's id (import) order; a watcher without one takes the faster
+  // slot-order snapshot.
+  request.set_id_order(!args.out.empty());
   std::unique_ptr<grpc::ClientReader<v1::WatchEvent>> reader = stub->Watch(&context, request);
 
   client::Replica replica;

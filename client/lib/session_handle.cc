@@ -24,6 +24,7 @@ ToolResult FromResponse(const v1::ToolResponse& r) {
   out.added = r.added();
   out.points = r.point_count();
   out.milliseconds = r.milliseconds();
+  out.stats.insert(r.stats().begin(), r.stats().end());
   return out;
 }
 

@@ -38,6 +38,8 @@ struct ToolResult {
   std::uint64_t added = 0;
   std::uint64_t points = 0;
   double milliseconds = 0.0;
+  // The tool's counters as the server reported them (ToolResponse.stats), by name.
+  std::map<std::string, double> stats;
 };
 
 // Where a tool applies; kParams leaves it to the tool parameters (scope=, brush=).

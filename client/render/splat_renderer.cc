@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <array>
+#include <cctype>
 #include <chrono>
 #include <cmath>
 #include <limits>
@@ -136,6 +137,20 @@ absl::StatusOr<UpAxis> ParseUpAxis(std::string_view spec) {
   return absl::InvalidArgumentError(absl::StrCat("up axis '", AbslView(spec), "': expected z or y"));
 }
 
+namespace {
+
+// The colourings ParseColorBy knows by name, for error messages.
+constexpr char kColorings[] = "auto, rgb, normal, height, label, selection";
+
+// A name that may stand for attribute:NAME on its own: non-empty, no ':' or spaces.
+bool IsBareAttributeName(const std::string& name) {
+  return !name.empty() && std::all_of(name.begin(), name.end(), [](char ch) {
+    return std::isalnum(static_cast<unsigned char>(ch)) || ch == '_' || ch == '-' || ch == '.';
+  });
+}
+
+}  // namespace
+
 absl::StatusOr<ColorBy> ParseColorBy(std::string_view spec_in) {
   const std::string spec(spec_in);
   ColorBy c;
@@ -158,10 +173,14 @@ absl::StatusOr<ColorBy> ParseColorBy(std::string_view spec_in) {
   } else if (spec.rfind("label:", 0) == 0 && spec.size() > 6) {
     c.kind = ColorBy::Kind::kLabel;
     c.attribute = spec.substr(6);
+  } else if (IsBareAttributeName(spec)) {
+    c.kind = ColorBy::Kind::kAttribute;
+    c.attribute = spec;
+    c.bare_name = true;
   } else {
     return absl::InvalidArgumentError(absl::StrCat(
-        "color-by '", spec,
-        "': expected auto, rgb, normal, height, attribute:NAME, label[:NAME] or selection"));
+        "color-by '", spec, "': expected ", kColorings,
+        ", attribute:NAME, label:NAME or the NAME of an attribute (letters, digits, _ - .)"));
   }
   return c;
 }
@@ -237,6 +256,12 @@ absl::StatusOr<Image> RenderPoints(const PointSet& set, const RenderOptions& o,
     if (attribute < 0) {
       std::vector<std::string> names;
       for (const AttributeSpec& a : set.attributes()) names.push_back(a.name);
+      if (o.color_by.bare_name) {
+        return absl::InvalidArgumentError(absl::StrCat(
+            "render: color-by '", o.color_by.attribute, "' is neither a colouring (", kColorings,
+            ") nor an attribute of the points (they have: ",
+            names.empty() ? std::string("none") : absl::StrJoin(names, ", "), ")"));
+      }
       return absl::InvalidArgumentError(absl::StrCat(
           "render: no attribute '", o.color_by.attribute, "' (the points have: ",
           names.empty() ? std::string("none") : absl::StrJoin(names, ", "), ")"));

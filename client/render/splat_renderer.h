@@ -44,8 +44,13 @@ struct ColorBy {
   enum class Kind { kAuto, kRgb, kNormal, kHeight, kAttribute, kLabel, kSelection };
   Kind kind = Kind::kAuto;
   std::string attribute;  // kAttribute: the scalar's name; kLabel: "label"
+  // kAttribute given as a bare NAME rather than attribute:NAME: when the points have no such
+  // attribute, the error lists the built-in colourings as well as the attributes.
+  bool bare_name = false;
 };
-// "auto", "rgb", "normal", "height", "attribute:NAME", "label", "selection".
+// "auto", "rgb", "normal", "height", "attribute:NAME", "label", "label:NAME", "selection", or
+// a bare NAME (letters, digits, '_', '-', '.') that is none of these: the same as
+// attribute:NAME, e.g. "outlier_score".
 absl::StatusOr<ColorBy> ParseColorBy(std::string_view spec);
 
 enum class Shading { kAuto, kLambert, kDepth, kFlat };

@@ -9,6 +9,8 @@
 
 #include <nanoflann.hpp>
 
+#include "absl/strings/str_format.h"
+
 namespace scanclean {
 namespace {
 
@@ -37,17 +39,26 @@ class KnnResult {
   using DistanceType = float;
   using IndexType = std::uint32_t;
 
-  KnnResult(Neighbor* out, std::size_t capacity) : out_(out), capacity_(capacity) {}
+  // `ids` maps tree indices to slots (nullptr: the index is the slot). Candidates are ranked
+  // by (squared distance, slot), so that of several points tied at the k-th distance the
+  // lowest slots are kept, whatever the tree's shape: a subset's index and the whole set's
+  // then agree on every row whose members the subset holds.
+  KnnResult(Neighbor* out, std::size_t capacity, const Slot* ids)
+      : out_(out), capacity_(capacity), ids_(ids) {}
 
   std::size_t size() const { return count_; }
   bool full() const { return count_ == capacity_; }
+  // The tree offers only candidates strictly below worstDist(): one ulp above the k-th
+  // distance, so that points tied with it are offered too and ranked by slot.
   float worstDist() const {
-    return count_ < capacity_ ? std::numeric_limits<float>::max() : out_[capacity_ - 1].dist2;
+    return count_ < capacity_
+               ? std::numeric_limits<float>::max()
+               : std::nextafter(out_[capacity_ - 1].dist2, std::numeric_limits<float>::infinity());
   }
   bool addPoint(float dist2, std::uint32_t index) {
     std::size_t i = count_ < capacity_ ? count_ : capacity_ - 1;
-    if (count_ == capacity_ && !(dist2 < out_[i].dist2)) return true;
-    while (i > 0 && out_[i - 1].dist2 > dist2) {
+    if (count_ == capacity_ && !Before(dist2, index, out_[i])) return true;
+    while (i > 0 && Before(dist2, index, out_[i - 1])) {
       out_[i] = out_[i - 1];
       --i;
     }
@@ -57,8 +68,14 @@ class KnnResult {
   }
 
  private:
+  Slot SlotOf(std::uint32_t index) const { return ids_ == nullptr ? index : ids_[index]; }
+  bool Before(float dist2, std::uint32_t index, const Neighbor& other) const {
+    return dist2 < other.dist2 || (dist2 == other.dist2 && SlotOf(index) < SlotOf(other.slot));
+  }
+
   Neighbor* out_;
   std::size_t capacity_;
+  const Slot* ids_;
   std::size_t count_ = 0;
 };
 
@@ -192,6 +209,24 @@ absl::Status KdIndex::Build(const PointSet& set, std::span<const Slot> slots) {
   return impl_->BuildTree(/*reorder=*/true);
 }
 
+absl::Status KdIndex::Build(std::span<const Eigen::Vector3f> points,
+                            std::span<const Slot> ids) {
+  Clear();
+  if (points.size() != ids.size()) {
+    return absl::InvalidArgumentError(absl::StrFormat(
+        "KdIndex::Build: %d points but %d ids", points.size(), ids.size()));
+  }
+  impl_->copy.reserve(points.size());
+  impl_->ids.reserve(points.size());
+  for (std::size_t i = 0; i < points.size(); ++i) {
+    if (!IsFinite(points[i])) continue;
+    impl_->copy.push_back(points[i]);
+    impl_->ids.push_back(ids[i]);
+  }
+  impl_->dataset = Dataset{impl_->copy.data(), impl_->copy.size()};
+  return impl_->BuildTree(/*reorder=*/true);
+}
+
 std::size_t KdIndex::size() const { return impl_->dataset.count; }
 
 void KdIndex::Knn(const Eigen::Vector3f& query, int k, std::vector<Neighbor>* out) const {
@@ -199,21 +234,11 @@ void KdIndex::Knn(const Eigen::Vector3f& query, int k, std::vector<Neighbor>* ou
   if (k <= 0 || !impl_->tree || !IsFinite(query)) return;
   const std::size_t capacity = std::min<std::size_t>(static_cast<std::size_t>(k), size());
   out->resize(capacity);
-  KnnResult result(out->data(), capacity);
+  KnnResult result(out->data(), capacity, impl_->ids.empty() ? nullptr : impl_->ids.data());
   impl_->tree->findNeighbors(result, query.data(), nanoflann::SearchParams());
   out->resize(result.size());
+  // Already ordered by (distance, slot).
   for (Neighbor& n : *out) n.slot = impl_->IdOf(n.slot);
-  // Sorted by distance already; equal distances come out in tree order: order them by slot
-  // (insertion sort, linear on sorted input).
-  for (std::size_t i = 1; i < out->size(); ++i) {
-    const Neighbor n = (*out)[i];
-    std::size_t j = i;
-    while (j > 0 && ByDistanceThenSlot(n, (*out)[j - 1])) {
-      (*out)[j] = (*out)[j - 1];
-      --j;
-    }
-    (*out)[j] = n;
-  }
 }
 
 void KdIndex::Radius(const Eigen::Vector3f& query, float radius, std::vector<Neighbor>* out) const {

@@ -40,13 +40,18 @@ class KdIndex {
   absl::Status Build(const PointSet& set);
   // Indexes only `slots` of `set` (live slots with finite positions; others are skipped).
   absl::Status Build(const PointSet& set, std::span<const Slot> slots);
+  // Indexes `points` (finite ones) under the given ids: Neighbor::slot is ids[i] for
+  // points[i]. InvalidArgument when the spans differ in length.
+  absl::Status Build(std::span<const Eigen::Vector3f> points, std::span<const Slot> ids);
   void Clear();
 
   // Indexed points.
   std::size_t size() const;
   bool empty() const { return size() == 0; }
 
-  // The min(k, size()) nearest points to `query`.
+  // The min(k, size()) nearest points to `query`, ordered by distance, then slot. Of points
+  // tied at the k-th distance the lowest slots are kept, so the result does not depend on the
+  // tree's shape (an index over a subset returns the same neighbours whenever it holds them).
   void Knn(const Eigen::Vector3f& query, int k, std::vector<Neighbor>* out) const;
   // The points within `radius` of `query` (distance <= radius).
   void Radius(const Eigen::Vector3f& query, float radius, std::vector<Neighbor>* out) const;

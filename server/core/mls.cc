@@ -5,6 +5,7 @@
 #include <cmath>
 #include <limits>
 #include <mutex>
+#include <numeric>
 #include <utility>
 
 #include <Eigen/Cholesky>
@@ -28,6 +29,8 @@ constexpr double kDirectSolverFloor = 1e-5;
 // Samples are gathered once within this multiple of the cutoff radius and reused while the
 // reference point x_r stays inside the gathered ball.
 constexpr float kGatherSlack = 1.15f;
+// Aitken steps of the reference-plane iteration: at most this many times the last step.
+constexpr double kMaxAitkenFactor = 4.0;
 // Polynomial fit: smallest pivot of the (scaled) normal equations relative to the largest
 // below which the fit counts as ill-conditioned.
 constexpr double kPivotRatio = 1e-7;
@@ -45,15 +48,35 @@ Eigen::Vector3d CanonicalSign(const Eigen::Vector3d& v) {
   return v[axis] < 0.0 ? Eigen::Vector3d(-v) : v;
 }
 
+// The candidate block of one grid cell: the samples of the 3x3x3 cells around it, in cell key
+// order (z, then y, then x) and storage order within a cell, i.e. the order of Gather.
+struct Block {
+  std::uint64_t surface_id = 0;  // 0: empty
+  std::uint64_t key = 0;
+  // Every sample within the box [lo, hi] is in the block (the centre cell grown by one cell).
+  Eigen::Vector3f lo = Eigen::Vector3f::Zero();
+  Eigen::Vector3f hi = Eigen::Vector3f::Zero();
+  std::vector<std::uint32_t> index;
+  std::vector<float> px, py, pz;
+  std::vector<float> d2;  // per query: squared distances to x
+};
+
+// The squared length of (dx, dy, dz), in one fixed evaluation order for every gather path.
+inline float Dist2(float dx, float dy, float dz) { return dx * dx + dy * dy + dz * dz; }
+
+// Ids that tell the surfaces apart in the thread-local block cache.
+std::atomic<std::uint64_t> next_surface_id{1};
+
 // Per-thread scratch of Project, so that a projection allocates nothing once warm.
 // The gathered support is kept as structure-of-arrays offsets from the gather centre, so that
 // the weight and moment passes run as vectorised Eigen array expressions.
 struct Scratch {
-  std::vector<Neighbor> neighbors;
   std::vector<std::uint32_t> index;  // sample indices of the current gather
   std::vector<float> gx, gy, gz;     // their offsets from the gather centre
   std::vector<float> dx, dy, dz, w;  // per pass: offsets from x_r, then weights
   std::vector<float> u, v, f;        // the polynomial pass: plane coordinates
+  std::vector<float> knn;            // candidate squared distances of the adaptive h
+  Block block;
 
   std::size_t size() const { return index.size(); }
   void Clear() {
@@ -143,19 +166,25 @@ void MlsStats::Merge(const MlsStats& other) {
 
 struct MlsSurface::Impl {
   MlsOptions options;
-  // Samples sorted by grid cell (ties by the order of the slots given to Build), so that a
-  // cell's samples are contiguous.
+  std::uint64_t id = 0;
+  std::once_flag index_once;
+  // Samples sorted by grid cell (ties in a fixed order), so that a cell's samples are
+  // contiguous.
   std::vector<Eigen::Vector3f> positions;
   std::vector<Eigen::Vector3f> normals;  // empty when the set has none
   std::vector<Slot> slots;
   // The samples under their PointSet slots (Neighbor::slot = slot): the adaptive-h queries
   // and index().
-  KdIndex slot_index;
+  KdIndex slot_index;  // built by index() on first use
   // A uniform grid over the samples for the support gathers: cell c holds
   // positions[cell_begin[c], cell_begin[c + 1]).
+  Eigen::AlignedBox3f bounds;
   Eigen::Vector3f grid_origin = Eigen::Vector3f::Zero();
   float cell_size = 1.0f;
   float inv_cell_size = 1.0f;
+  // Adaptive h: a radius that usually holds the k nearest samples (1.5x the median distance
+  // of the probes' k-th neighbour), tried first; 0 when unknown.
+  float knn_reach = 0.0f;
   absl::flat_hash_map<std::uint64_t, std::uint32_t> cell_of_key;
   std::vector<std::uint32_t> cell_begin;
 
@@ -171,6 +200,14 @@ struct MlsSurface::Impl {
   void BuildGrid(float cell);
   // The samples within `radius` of `center`, in a fixed order, into the scratch buffers.
   void Gather(const Eigen::Vector3f& center, float radius, Scratch* scratch) const;
+  // The candidate block of x's cell into scratch->block (kept when it is already there);
+  // returns the radius of the ball around x whose samples are all in the block (<= 0: none).
+  float BlockFor(const Eigen::Vector3f& x, Scratch* scratch) const;
+  // The mean distance from x to its min(k, samples) nearest samples (0 without samples), from
+  // the block when its guaranteed ball holds k of them, else from widening gathers. With
+  // `kth`, the distance of the k-th (or farthest) of them.
+  double MeanKnnDistance(const Eigen::Vector3f& x, float covered, Scratch* scratch,
+                         float* kth = nullptr) const;
   MlsProjection Project(const Eigen::Vector3f& x, const std::optional<Eigen::Vector3f>& hint) const;
 
   static constexpr int kKeyBits = 21;
@@ -179,7 +216,7 @@ struct MlsSurface::Impl {
 
 void MlsSurface::Impl::BuildGrid(float cell) {
   const std::size_t n = positions.size();
-  Eigen::AlignedBox3f bounds;
+  bounds.setEmpty();
   for (const Eigen::Vector3f& p : positions) bounds.extend(p);
   grid_origin = bounds.min();
   const float extent = bounds.sizes().maxCoeff();
@@ -238,7 +275,7 @@ void MlsSurface::Impl::Gather(const Eigen::Vector3f& center, float radius,
       gx[kept] = d.x();
       gy[kept] = d.y();
       gz[kept] = d.z();
-      kept += d.squaredNorm() <= r2 ? 1 : 0;
+      kept += Dist2(d.x(), d.y(), d.z()) <= r2 ? 1 : 0;
     }
     scratch->index.resize(kept);
     scratch->gx.resize(kept);
@@ -295,37 +332,157 @@ absl::StatusOr<MlsSurface> MlsSurface::Build(const PointSet& points, std::span<c
       impl.normals.push_back(n.allFinite() ? n : Eigen::Vector3f::Zero());
     }
   }
+  impl.id = next_surface_id.fetch_add(1);
   if (impl.positions.empty()) return surface;
-  if (absl::Status status = impl.slot_index.Build(points, impl.slots); !status.ok()) {
-    return status;
-  }
-  // Grid cells as large as a typical support gather: the global h, or the median adaptive h
-  // of evenly strided samples.
+  // Grid cells as wide as the gathered ball of a typical projection, so that the 3x3x3 block
+  // around a query's cell holds its support: the global h, or the 90th percentile of the
+  // adaptive h of evenly strided samples (their k nearest found on a provisional grid of
+  // about four spacings of a surface filling the bounding box).
   double h = options.h;
   if (!(h > 0.0)) {
+    Eigen::AlignedBox3f box;
+    for (const Eigen::Vector3f& p : impl.positions) box.extend(p);
+    const float extent = box.sizes().maxCoeff();
+    impl.BuildGrid(4.0f * extent / std::sqrt(static_cast<float>(impl.positions.size())));
     constexpr std::size_t kProbes = 256;
     const std::size_t stride = std::max<std::size_t>(1, impl.positions.size() / kProbes);
     std::vector<double> hs;
-    std::vector<Neighbor> neighbors;
+    std::vector<float> kths;
+    Scratch& scratch = ThreadScratch();
     for (std::size_t i = 0; i < impl.positions.size(); i += stride) {
-      impl.slot_index.Knn(impl.positions[i], options.k, &neighbors);
-      double sum = 0.0;
-      for (const Neighbor& nb : neighbors) sum += std::sqrt(static_cast<double>(nb.dist2));
-      if (sum > 0.0) hs.push_back(options.h_scale * sum / static_cast<double>(neighbors.size()));
+      float kth = 0.0f;
+      const double mean = impl.MeanKnnDistance(impl.positions[i], 0.0f, &scratch, &kth);
+      if (mean > 0.0) hs.push_back(options.h_scale * mean);
+      if (kth > 0.0f) kths.push_back(kth);
+    }
+    if (!kths.empty()) {
+      std::nth_element(kths.begin(), kths.begin() + kths.size() / 2, kths.end());
+      impl.knn_reach = 1.5f * kths[kths.size() / 2];
     }
     h = 0.0;
     if (!hs.empty()) {
-      std::nth_element(hs.begin(), hs.begin() + hs.size() / 2, hs.end());
-      h = hs[hs.size() / 2];
+      const std::size_t p90 = std::min(hs.size() - 1, hs.size() * 9 / 10);
+      std::nth_element(hs.begin(), hs.begin() + p90, hs.end());
+      h = hs[p90];
     }
   }
-  impl.BuildGrid(static_cast<float>(kGatherSlack * options.cutoff * h));
+  // 5 % wider than the gathered ball, so that a query near its cell's face still has the
+  // whole ball inside the block.
+  impl.BuildGrid(static_cast<float>(1.05 * kGatherSlack * options.cutoff * h));
   return surface;
 }
 
 const MlsOptions& MlsSurface::options() const { return impl_->options; }
 std::size_t MlsSurface::size() const { return impl_->positions.size(); }
-const KdIndex& MlsSurface::index() const { return impl_->slot_index; }
+const KdIndex& MlsSurface::index() const {
+  Impl& impl = *impl_;
+  std::call_once(impl.index_once, [&impl] {
+    if (impl.slots.empty()) return;
+    // The surface's own copy of the samples under their slots (the spans have one length).
+    if (!impl.slot_index.Build(impl.positions, impl.slots).ok()) impl.slot_index.Clear();
+  });
+  return impl.slot_index;
+}
+
+std::vector<std::uint32_t> MlsSurface::SpatialOrder(std::span<const Eigen::Vector3f> xs) const {
+  const Impl& impl = *impl_;
+  std::vector<std::pair<std::uint64_t, std::uint32_t>> keyed(xs.size());
+  for (std::size_t i = 0; i < xs.size(); ++i) {
+    const Eigen::Vector3f& x = xs[i];
+    const std::uint64_t key =
+        x.allFinite() ? impl.KeyOf(impl.CellCoord(x.x(), 0), impl.CellCoord(x.y(), 1),
+                                   impl.CellCoord(x.z(), 2))
+                      : 0;
+    keyed[i] = {key, static_cast<std::uint32_t>(i)};
+  }
+  std::sort(keyed.begin(), keyed.end());
+  std::vector<std::uint32_t> order(xs.size());
+  for (std::size_t i = 0; i < xs.size(); ++i) order[i] = keyed[i].second;
+  return order;
+}
+
+float MlsSurface::Impl::BlockFor(const Eigen::Vector3f& x, Scratch* scratch) const {
+  Block& block = scratch->block;
+  const std::int64_t c[3] = {CellCoord(x.x(), 0), CellCoord(x.y(), 1), CellCoord(x.z(), 2)};
+  const std::uint64_t key = KeyOf(c[0], c[1], c[2]);
+  if (block.surface_id != id || block.key != key) {
+    block.surface_id = id;
+    block.key = key;
+    block.index.clear();
+    block.px.clear();
+    block.py.clear();
+    block.pz.clear();
+    for (std::int64_t iz = c[2] - 1; iz <= c[2] + 1; ++iz) {
+      for (std::int64_t iy = c[1] - 1; iy <= c[1] + 1; ++iy) {
+        for (std::int64_t ix = c[0] - 1; ix <= c[0] + 1; ++ix) {
+          if (std::min({ix, iy, iz}) < 0 || std::max({ix, iy, iz}) > kMaxCoord) continue;
+          const auto it = cell_of_key.find(KeyOf(ix, iy, iz));
+          if (it == cell_of_key.end()) continue;
+          for (std::uint32_t i = cell_begin[it->second]; i < cell_begin[it->second + 1]; ++i) {
+            block.index.push_back(i);
+            block.px.push_back(positions[i].x());
+            block.py.push_back(positions[i].y());
+            block.pz.push_back(positions[i].z());
+          }
+        }
+      }
+    }
+    for (int a = 0; a < 3; ++a) {
+      block.lo[a] = grid_origin[a] + static_cast<float>(c[a] - 1) * cell_size;
+      block.hi[a] = grid_origin[a] + static_cast<float>(c[a] + 2) * cell_size;
+    }
+  }
+  // A query clamped into the grid (outside it) lies outside the box: no guaranteed ball. The
+  // cell bounds are shrunk by 1 % of a cell against the rounding of the cell coordinates.
+  const float slack = 0.01f * cell_size;
+  return std::min((x - block.lo).minCoeff(), (block.hi - x).minCoeff()) - slack;
+}
+
+double MlsSurface::Impl::MeanKnnDistance(const Eigen::Vector3f& x, float covered,
+                                         Scratch* scratch, float* kth) const {
+  const std::size_t k = static_cast<std::size_t>(options.k);
+  std::vector<float>& knn = scratch->knn;
+  knn.clear();
+  // The samples of the block within a radius r <= covered: every sample within r of x, so the
+  // k nearest when there are at least k. First the usual reach, then the whole ball.
+  auto from_block = [&](float r) {
+    const Block& block = scratch->block;
+    const float r2 = r * r;
+    const std::size_t n = block.d2.size();
+    knn.resize(n);
+    std::size_t kept = 0;
+    for (std::size_t i = 0; i < n; ++i) {
+      knn[kept] = block.d2[i];
+      kept += block.d2[i] <= r2 ? 1 : 0;
+    }
+    knn.resize(kept);
+  };
+  if (covered > 0.0f) {
+    if (knn_reach > 0.0f && knn_reach < covered) from_block(knn_reach);
+    if (knn.size() < k) from_block(covered);
+  }
+  if (knn.size() < k) {
+    // Widening gathers until the ball holds k samples or every sample.
+    const float reach = (x - bounds.center()).norm() + 0.5f * bounds.diagonal().norm();
+    float radius = std::max(covered, cell_size);
+    for (;;) {
+      Gather(x, radius, scratch);
+      if (scratch->size() >= k || radius >= reach) break;
+      radius *= 2.0f;
+    }
+    knn.clear();
+    for (std::size_t i = 0; i < scratch->size(); ++i) {
+      knn.push_back(Dist2(scratch->gx[i], scratch->gy[i], scratch->gz[i]));
+    }
+  }
+  if (knn.empty()) return 0.0;
+  const std::size_t m = std::min(k, knn.size());
+  std::partial_sort(knn.begin(), knn.begin() + static_cast<std::ptrdiff_t>(m), knn.end());
+  double sum = 0.0;
+  for (std::size_t i = 0; i < m; ++i) sum += std::sqrt(static_cast<double>(knn[i]));
+  if (kth != nullptr) *kth = std::sqrt(knn[m - 1]);
+  return sum / static_cast<double>(m);
+}
 
 MlsProjection MlsSurface::Project(const Eigen::Vector3f& x,
                                   const std::optional<Eigen::Vector3f>& hint) const {
@@ -347,17 +504,19 @@ int WeighPass(const Eigen::Vector3f& o, float cutoff2, float neg_inv_h2, Scratch
   dy = ArrayOf(scratch->gy) - o.y();
   dz = ArrayOf(scratch->gz) - o.z();
   w = dx.square() + dy.square() + dz.square();
-  // Only the samples within the cutoff count; the others get weight 0 (a branch-free select
-  // is not vectorised by Eigen 3.4, so the exponentials are taken first and masked after).
+  // Only the samples within the cutoff count; the others get weight 0 (exp(-inf)). A plain
+  // loop of selects, which the compiler turns into branch-free code (Eigen 3.4 does not
+  // vectorise a select).
   int samples = 0;
-  for (float& d2 : scratch->w) {
-    if (d2 <= cutoff2) {
-      ++samples;
-    } else {
-      d2 = std::numeric_limits<float>::infinity();
-    }
+  constexpr float kInf = std::numeric_limits<float>::infinity();
+  float* d2 = scratch->w.data();
+  const std::size_t n = scratch->w.size();
+  for (std::size_t i = 0; i < n; ++i) {
+    const bool inside = d2[i] <= cutoff2;
+    samples += inside ? 1 : 0;
+    d2[i] = inside ? d2[i] * neg_inv_h2 : -kInf;
   }
-  w = (w * neg_inv_h2).exp();
+  w = w.exp();
   return samples;
 }
 
@@ -376,15 +535,20 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
 
   Scratch& scratch = ThreadScratch();
 
+  // The candidate block of x's cell and the squared distances of its samples to x.
+  const float covered = BlockFor(x, &scratch);
+  {
+    Block& block = scratch.block;
+    const std::size_t n = block.index.size();
+    block.d2.resize(n);
+    for (std::size_t i = 0; i < n; ++i) {
+      block.d2[i] = Dist2(block.px[i] - x.x(), block.py[i] - x.y(), block.pz[i] - x.z());
+    }
+  }
+
   // Scale h: global, or h_scale times the mean distance to the k nearest samples.
   double h = options.h;
-  if (!(h > 0.0)) {
-    slot_index.Knn(x, options.k, &scratch.neighbors);
-    double sum = 0.0;
-    for (const Neighbor& nb : scratch.neighbors) sum += std::sqrt(static_cast<double>(nb.dist2));
-    if (scratch.neighbors.empty()) return result;
-    h = options.h_scale * sum / static_cast<double>(scratch.neighbors.size());
-  }
+  if (!(h > 0.0)) h = options.h_scale * MeanKnnDistance(x, covered, &scratch);
   if (!(h > 0.0) || !std::isfinite(h)) return result;  // all k nearest coincide with x
   result.h = static_cast<float>(h);
   const float neg_inv_h2 = static_cast<float>(-1.0 / (h * h));
@@ -392,13 +556,45 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
   const float cutoff2 = cutoff * cutoff;
   const float gather_radius = kGatherSlack * cutoff;
 
-  // The support is gathered once around x and again only when x_r leaves the gathered ball.
+  // The support is gathered once around x and again only when x_r leaves the gathered ball:
+  // from the block when its guaranteed ball around the centre holds the gathered one (the
+  // same samples in the same order as Gather), else from the grid.
+  auto gather = [&](const Eigen::Vector3f& center) {
+    const Block& block = scratch.block;
+    const float cover = std::min((center - block.lo).minCoeff(), (block.hi - center).minCoeff()) -
+                        0.01f * cell_size;
+    if (gather_radius > cover) {
+      Gather(center, gather_radius, &scratch);
+      return;
+    }
+    const float r2 = gather_radius * gather_radius;
+    const std::size_t n = block.index.size();
+    scratch.index.resize(n);
+    scratch.gx.resize(n);
+    scratch.gy.resize(n);
+    scratch.gz.resize(n);
+    std::size_t kept = 0;
+    for (std::size_t i = 0; i < n; ++i) {
+      const float dx = block.px[i] - center.x();
+      const float dy = block.py[i] - center.y();
+      const float dz = block.pz[i] - center.z();
+      scratch.index[kept] = block.index[i];
+      scratch.gx[kept] = dx;
+      scratch.gy[kept] = dy;
+      scratch.gz[kept] = dz;
+      kept += Dist2(dx, dy, dz) <= r2 ? 1 : 0;
+    }
+    scratch.index.resize(kept);
+    scratch.gx.resize(kept);
+    scratch.gy.resize(kept);
+    scratch.gz.resize(kept);
+  };
   Eigen::Vector3d gather_center = x.cast<double>();
-  Gather(x, gather_radius, &scratch);
+  gather(x);
   auto offset_from_gather = [&](const Eigen::Vector3d& xr) -> Eigen::Vector3f {
     if ((xr - gather_center).norm() + cutoff > gather_radius) {
       gather_center = xr;
-      Gather(xr.cast<float>(), gather_radius, &scratch);
+      gather(xr.cast<float>());
     }
     return (xr - gather_center).cast<float>();
   };
@@ -407,6 +603,13 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
   // projection of x onto H, iterated from x_r = x until x_r stops moving. H passes through
   // the weighted mean of the samples; its normal is the weighted covariance's smallest
   // eigenvector.
+  //
+  // The iteration converges linearly: with noise comparable to h the distance d of x from H
+  // shrinks its error by a nearly constant factor q per step (0.6 for noise sigma ~ h), which
+  // would take 10-15 planes. After every two plain steps from x_r = x - d0 n, giving d1 and
+  // d2, x_r jumps to Aitken's extrapolation d2 + (d2 - d1) q / (1 - q), q = (d2 - d1) /
+  // (d1 - d0), when 0 < q < 1 (the factor q / (1 - q) capped at kMaxAitkenFactor). Convergence
+  // is only ever declared on a plain step, so the result is the same fixed point.
   const Eigen::Vector3d xd = x.cast<double>();
   Eigen::Vector3d xr = xd;
   Eigen::Vector3d normal = Eigen::Vector3d::UnitZ();
@@ -414,6 +617,8 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
   // Where the weights in the scratch buffers are centred, and how many samples they hold.
   Eigen::Vector3d weighed_at = xr;
   int weighed_samples = 0;
+  double history[3] = {0.0, 0.0, 0.0};  // d of the last plain steps, from the last jump
+  int plain_steps = 0;
   for (int iteration = 1; iteration <= options.max_iterations; ++iteration) {
     const Eigen::Vector3f o = offset_from_gather(xr);
     const int samples = WeighPass(o, cutoff2, neg_inv_h2, &scratch);
@@ -452,12 +657,27 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
     normal = CanonicalSign(solver.eigenvectors().col(0).normalized());
     if (!normal.allFinite()) return result;
     const Eigen::Vector3d centroid = xr + mean;
-    const Eigen::Vector3d next = xd - normal.dot(xd - centroid) * normal;
+    const double d = normal.dot(xd - centroid);
+    const Eigen::Vector3d next = xd - d * normal;
     const double move = (next - xr).norm();
     xr = next;
     if (move < options.tolerance * h) {
       converged = true;
       break;
+    }
+    history[++plain_steps] = d;
+    if (plain_steps == 2) {
+      const double step1 = history[1] - history[0];
+      const double step2 = history[2] - history[1];
+      const double q = step1 != 0.0 ? step2 / step1 : 0.0;
+      if (q > -1.0 && q < 1.0) {
+        const double jump = history[2] + step2 * std::min(q / (1.0 - q), kMaxAitkenFactor);
+        xr = xd - jump * normal;
+        history[0] = jump;
+      } else {
+        history[0] = history[2];
+      }
+      plain_steps = 0;
     }
   }
 
@@ -606,6 +826,8 @@ absl::StatusOr<std::vector<MlsProjection>> ProjectAll(const MlsSurface& surface,
   }
   if (WasCancelled(interrupter)) return absl::CancelledError("mls projection cancelled");
   std::vector<MlsProjection> out(xs.size());
+  // Cell by cell, so that the queries of a cell share its candidate block.
+  const std::vector<std::uint32_t> order = surface.SpatialOrder(xs);
   std::mutex stats_mutex;
   MlsStats total;
   std::atomic<std::size_t> done{0};
@@ -613,7 +835,8 @@ absl::StatusOr<std::vector<MlsProjection>> ProjectAll(const MlsSurface& surface,
   const bool ok = ParallelFor(xs.size(), kGrain, threads, interrupter,
                               [&](std::size_t begin, std::size_t end) {
                                 MlsStats local;
-                                for (std::size_t i = begin; i < end; ++i) {
+                                for (std::size_t j = begin; j < end; ++j) {
+                                  const std::size_t i = order[j];
                                   std::optional<Eigen::Vector3f> hint;
                                   if (!hints.empty()) hint = hints[i];
                                   out[i] = surface.Project(xs[i], hint);

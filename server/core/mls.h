@@ -36,10 +36,14 @@ struct MlsOptions {
   // Neighbours for the adaptive spacing estimate, in [3, 256].
   int k = 16;
   // Samples farther than cutoff * h from x_r are ignored (their weight is below
-  // exp(-cutoff^2)); in [1, 6].
+  // exp(-cutoff^2)); in [1, 6]. A cut of the paper's Gaussian; the default 3 drops weights
+  // below e^-9. The smoother uses 2 (weights below e^-4 = 1.8 %, 2.25x fewer samples; see
+  // SmoothOptions).
   double cutoff = 3.0;
-  // Reference-plane iteration: stop when x_r moves by less than tolerance * h between two
-  // iterations (converged), or after max_iterations (counted as not converged).
+  // Reference-plane iteration (paper §4.2): stop when x_r moves by less than tolerance * h
+  // between two iterations (converged), or after max_iterations (counted as not converged).
+  // After every two plain steps x_r jumps to Aitken's extrapolation of the plane distances;
+  // convergence is only declared on a plain step, so the fixed point is the paper's.
   int max_iterations = 20;
   double tolerance = 1e-4;
 
@@ -106,13 +110,26 @@ class MlsSurface {
   // `hint` when given and non-zero, else with the weighted mean of the sample normals, else
   // left as the fit's (sign arbitrary but deterministic). A non-finite `x` comes back as it
   // is (kUnchanged); every other input yields finite values. Allocation-free once the calling
-  // thread's scratch buffers have grown to the support size; the support is gathered from a
-  // cell grid private to the surface.
+  // thread's scratch buffers have grown to the support size.
+  //
+  // The support comes from a cell grid private to the surface (cells about as wide as the
+  // gathered ball): the calling thread keeps the samples of the 3x3x3 cells around the last
+  // query's cell as a candidate block and filters it for every query in the same cell. The
+  // adaptive h takes the k nearest samples from that block when the k-th lies inside the
+  // block's guaranteed ball (else from a widening grid search): both ways give the same
+  // samples in the same order, so results are bitwise identical whatever the call order.
   MlsProjection Project(const Eigen::Vector3f& x,
                         const std::optional<Eigen::Vector3f>& hint = std::nullopt) const;
 
-  // The k-d index over the samples (`Neighbor::slot` is the slot in the PointSet).
+  // The k-d index over the samples (`Neighbor::slot` is the slot in the PointSet). Built on
+  // the first call (thread-safe) from the surface's own copy of the samples; projections do
+  // not need it.
   const KdIndex& index() const;
+
+  // A permutation of [0, xs.size()) that visits the points cell by cell of the surface's
+  // support grid, so that consecutive Project calls share one gathered candidate block (see
+  // Project); ProjectAll uses it. The result of each projection does not depend on the order.
+  std::vector<std::uint32_t> SpatialOrder(std::span<const Eigen::Vector3f> xs) const;
 
  private:
   struct Impl;

@@ -213,6 +213,7 @@ void FillToolResponse(const ApplyResult& result, std::uint64_t request_id,
   response->set_added(result.added);
   response->set_point_count(result.points);
   response->set_milliseconds(result.milliseconds);
+  response->mutable_stats()->insert(result.stats.begin(), result.stats.end());
 }
 
 namespace {

@@ -24,8 +24,13 @@ class WatchReactor;
 // State of one watcher, shared by the reactor, the session subscription and io tasks.
 class WatchState : public std::enable_shared_from_this<WatchState> {
  public:
-  WatchState(ServiceCore* core, std::shared_ptr<Session> session, std::string peer)
-      : core_(core), session_(std::move(session)), peer_(std::move(peer)) {}
+  // `snapshot_order`: the order of the points in this watcher's snapshots (WatchRequest.id_order).
+  WatchState(ServiceCore* core, std::shared_ptr<Session> session, std::string peer,
+             Session::SnapshotOrder snapshot_order)
+      : core_(core),
+        session_(std::move(session)),
+        peer_(std::move(peer)),
+        snapshot_order_(snapshot_order) {}
 
   ~WatchState() { core_->SubQueuedBytes(pending_bytes_); }
 
@@ -64,6 +69,7 @@ class WatchState : public std::enable_shared_from_this<WatchState> {
   ServiceCore* const core_;
   const std::shared_ptr<Session> session_;
   const std::string peer_;
+  const Session::SnapshotOrder snapshot_order_;
 
   std::mutex mu_;
   WatchReactor* reactor_ = nullptr;  // null once done
@@ -287,7 +293,7 @@ void WatchState::Pump() {
   }
   // Copy the points outside our lock (the session's subscriber callback takes it).
   std::pair<PointSet, std::uint64_t> snap;
-  if (need_snapshot) snap = session_->Snapshot();
+  if (need_snapshot) snap = session_->Snapshot(snapshot_order_);
 
   std::unique_lock<std::mutex> lock(mu_);
   if (finished_ || reactor_ == nullptr) {
@@ -446,7 +452,9 @@ grpc::ServerWriteReactor<v1::WatchEvent>* NewWatchReactor(ServiceCore* core,
   absl::StatusOr<std::shared_ptr<Session>> session =
       core->FindSession(request->session(), "session");
   if (!session.ok()) return fail(ToGrpcStatus(session.status()));
-  auto state = std::make_shared<WatchState>(core, *session, context->peer());
+  auto state = std::make_shared<WatchState>(
+      core, *session, context->peer(),
+      request->id_order() ? Session::SnapshotOrder::kIds : Session::SnapshotOrder::kSlots);
   auto* reactor = new WatchReactor(state);
   {
     std::lock_guard<std::mutex> lock(core->watchers_mu);

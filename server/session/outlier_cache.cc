@@ -35,6 +35,21 @@ bool CoversExactly(const OutlierScores& scores, const PointSet& points,
   return true;
 }
 
+// True when `scores` covers every live point of `points`, in ascending slot order with the
+// current slots: the whole-session scope needs no resolution into a slot list then.
+bool CoversAllLive(const OutlierScores& scores, const PointSet& points) {
+  const std::size_t n = scores.size();
+  if (n != points.size() || scores.ids.size() != n) return false;
+  const std::size_t slot_count = points.slot_count();
+  bool same = true;
+  for (std::size_t i = 0; i < n; ++i) {
+    const Slot slot = scores.slots[i];
+    if (slot >= slot_count || (i > 0 && slot <= scores.slots[i - 1])) return false;
+    same &= points.id(slot) == scores.ids[i] && scores.ids[i] != kInvalidPointId;  // live
+  }
+  return same;
+}
+
 // Grows `box` by `margin` plus the rounding of float coordinates of its magnitude, so that a
 // point at exactly the reach (a tie in the neighbour order) counts as inside.
 Eigen::AlignedBox3f Grown(const Eigen::AlignedBox3f& box, float margin) {
@@ -49,7 +64,8 @@ Eigen::AlignedBox3f Grown(const Eigen::AlignedBox3f& box, float margin) {
 }  // namespace
 
 bool SameOutlierCacheKey(const OutlierCacheKey& a, const OutlierCacheKey& b) {
-  return a.client == b.client && a.k == b.k && a.skip == b.skip && SameScope(a.scope, b.scope);
+  return a.client == b.client && a.k == b.k && a.skip == b.skip &&
+         a.plane_scale == b.plane_scale && SameScope(a.scope, b.scope);
 }
 
 std::size_t OutlierScoresBytes(const OutlierScores& s) {
@@ -192,13 +208,20 @@ absl::StatusOr<CachedOutlierScores> ClassifyOutliersCached(
   if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
   if (auto s = Validate(options); !s.ok()) return s;
   if (auto s = Validate(scope); !s.ok()) return s;
-  const std::vector<Slot> slots = ResolveScope(view, scope);
   OutlierCacheKey key;
   key.client = std::string(client);
   key.scope = scope;
   key.k = options.k;
   key.skip = options.skip;
-  if (std::shared_ptr<const OutlierScores> found = cache.Find(key); found != nullptr) {
+  key.plane_scale = options.plane_scale;
+  std::shared_ptr<const OutlierScores> found = cache.Find(key);
+  if (found != nullptr && scope.kind == ToolScope::Kind::kAll &&
+      CoversAllLive(*found, view.points)) {
+    cache.CountHit();
+    return CachedOutlierScores{std::move(found), true};
+  }
+  const std::vector<Slot> slots = ResolveScope(view, scope);
+  if (found != nullptr) {
     bool same_slots = true;
     if (CoversExactly(*found, view.points, slots, &same_slots)) {
       if (!same_slots) {

@@ -29,6 +29,7 @@ struct OutlierCacheKey {
   ToolScope scope;
   int k = 0;
   int skip = 0;
+  OutlierPlaneScale plane_scale = OutlierPlaneScale::kNeighbourhood;
 };
 
 bool SameOutlierCacheKey(const OutlierCacheKey& a, const OutlierCacheKey& b);

@@ -546,10 +546,16 @@ void Session::ReadAt(
 
 OutlierCache& Session::outlier_cache() const { return impl_->outlier_cache_; }
 
-std::pair<PointSet, std::uint64_t> Session::Snapshot() const {
+std::pair<PointSet, std::uint64_t> Session::Snapshot(SnapshotOrder order) const {
   std::shared_lock lock(impl_->mu_);
-  // Ascending ids, not the session's spatial slot order: exports keep the file order.
-  return {impl_->points_.InIdOrder(), impl_->version_};
+  if (order == SnapshotOrder::kIds) {
+    // Ascending ids, not the session's spatial slot order: exports keep the file order.
+    return {impl_->points_.InIdOrder(), impl_->version_};
+  }
+  PointSet copy = impl_->points_;
+  if (copy.slot_count() != copy.size()) copy.Compact();
+  copy.ShrinkToFit();
+  return {std::move(copy), impl_->version_};
 }
 
 absl::StatusOr<std::size_t> Session::SelectBrush(std::string_view client, const Brush& brush,

@@ -119,10 +119,16 @@ class Session {
   // Raw outlier scores of recent classifications (server/session/outlier_cache.h). Each
   // committed edit carries or drops its entries; use it under Read/ReadAt or in ApplyTool.
   OutlierCache& outlier_cache() const;
-  // A copy of the points and the version they are at (a consistent snapshot), compacted,
-  // with the live points in ascending id order: a scan not edited yet comes back in the
-  // order of the file it was read from (the session itself keeps its slots in spatial order).
-  std::pair<PointSet, std::uint64_t> Snapshot() const;
+  // Order of the live points in a Snapshot.
+  enum class SnapshotOrder {
+    kIds,    // ascending ids: a scan not edited yet comes back in the order of its file
+    kSlots,  // the session's own slot order (spatial, SpatialSlotOrder): a plain copy
+  };
+  // A copy of the points and the version they are at (a consistent snapshot), compacted.
+  // kIds, for anything that feeds a file (export, download), gathers every column once in id
+  // order; kSlots, for viewers that key points by id (Watch), copies the columns as they are,
+  // which for a spatially ordered session avoids reading them at random.
+  std::pair<PointSet, std::uint64_t> Snapshot(SnapshotOrder order = SnapshotOrder::kIds) const;
 
   // Per-client selections (not versioned, not journaled).
   absl::StatusOr<std::size_t> SelectBrush(std::string_view client, const Brush& brush, SelectOp op);

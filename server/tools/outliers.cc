@@ -4,6 +4,7 @@
 #include <atomic>
 #include <cfloat>
 #include <cmath>
+#include <iterator>
 #include <limits>
 #include <numeric>
 #include <utility>
@@ -16,9 +17,11 @@
 #include <tbb/task_arena.h>
 
 #include "absl/strings/str_cat.h"
+#include "server/core/kd_index.h"
 #include "server/core/knn_graph.h"
 #include "server/core/miniball.h"
 #include "server/core/plane_fit.h"
+#include "server/tools/outlier_select.h"
 #include "server/tools/tool_util.h"
 
 namespace scanclean {
@@ -53,6 +56,35 @@ inline float Ratio(double a, double b) {
   if (std::isinf(a)) return 1.0f;
   const double r = a / (a + b);
   return static_cast<float>(std::clamp(r, 0.0, 1.0));
+}
+
+// Plane fit of §5.3.1 (eq. 2-3) with p at the origin of `local` (q - p for q in N_p):
+// d = dist(p, H) and dbar = mean_{q in N_p} dist(q, H), each distance below the rounding of
+// coordinates of magnitude `magnitude` counted as 0 (docs/tools/outliers.md, degenerate
+// neighbourhoods). One function for scope rows and boundary rows, so both give identical bits.
+struct PlaneDistances {
+  double d = 0.0;
+  double dbar = 0.0;
+};
+
+PlaneDistances FitPlaneDistances(std::span<const Eigen::Vector3d> local, float magnitude) {
+  const double tol = kRoundingUlps * FLT_EPSILON * static_cast<double>(magnitude);
+  auto clean = [tol](double x) { return x <= tol ? 0.0 : x; };
+  const PlaneFit fit = FitPlane(local);
+  PlaneDistances out;
+  for (const Eigen::Vector3d& q : local) out.dbar += clean(fit.DistanceToHull(q));
+  out.dbar /= static_cast<double>(local.size());
+  out.d = clean(fit.DistanceToHull(Eigen::Vector3d::Zero()));
+  return out;
+}
+
+// The median of `v` (the mean of the two middle values for an even count); reorders `v`.
+double MedianInPlace(std::span<double> v) {
+  const std::size_t mid = v.size() / 2;
+  std::nth_element(v.begin(), v.begin() + mid, v.end());
+  double m = v[mid];
+  if (v.size() % 2 == 0) m = 0.5 * (m + *std::max_element(v.begin(), v.begin() + mid));
+  return m;
 }
 
 // Finds the graph row of a slot among the scope rows and the rows of the extra (boundary)
@@ -215,6 +247,22 @@ std::string_view OutlierCombineModeName(OutlierCombineMode mode) {
   return mode == OutlierCombineMode::kLinear ? "linear" : "max";
 }
 
+bool ParseOutlierPlaneScale(std::string_view name, OutlierPlaneScale* scale) {
+  if (name == "local") {
+    *scale = OutlierPlaneScale::kLocal;
+    return true;
+  }
+  if (name == "neighbourhood") {
+    *scale = OutlierPlaneScale::kNeighbourhood;
+    return true;
+  }
+  return false;
+}
+
+std::string_view OutlierPlaneScaleName(OutlierPlaneScale scale) {
+  return scale == OutlierPlaneScale::kLocal ? "local" : "neighbourhood";
+}
+
 absl::Status Validate(const OutlierCombination& c) {
   if (auto s = CheckWeight("w_plane", c.w_plane); !s.ok()) return s;
   if (auto s = CheckWeight("w_miniball", c.w_miniball); !s.ok()) return s;
@@ -244,6 +292,10 @@ absl::Status Validate(const OutlierOptions& options) {
     return absl::InvalidArgumentError(
         absl::StrCat("threads must be >= 0 (0 = all cores), got ", options.threads));
   }
+  if (options.plane_scale != OutlierPlaneScale::kLocal &&
+      options.plane_scale != OutlierPlaneScale::kNeighbourhood) {
+    return absl::InvalidArgumentError("plane_scale must be local or neighbourhood");
+  }
   if (auto s = Validate(options.combination); !s.ok()) return s;
   if (options.threshold.has_value() && options.percent.has_value()) {
     return absl::InvalidArgumentError("threshold and percent are exclusive: set one of them");
@@ -270,6 +322,7 @@ absl::StatusOr<OutlierScores> ClassifyOver(const PointSet& points,
   OutlierScores scores;
   scores.k = options.k;
   scores.skip = options.skip;
+  scores.plane_scale = options.plane_scale;
   scores.slots = LiveSortedSlots(points, scope_slots);
   const std::size_t n = scores.slots.size();
   scores.ids.resize(n);
@@ -327,6 +380,13 @@ absl::StatusOr<OutlierScores> ClassifyOver(const PointSet& points,
 
   const auto positions = points.positions();
   std::vector<double> log_spacing(n, std::numeric_limits<double>::quiet_NaN());
+  // Plane fit distances per row (scope rows, then boundary rows) for the neighbourhood scale.
+  const bool pooled_plane = options.plane_scale == OutlierPlaneScale::kNeighbourhood;
+  std::vector<double> plane_d, plane_dbar;
+  if (pooled_plane) {
+    plane_d.assign(n, 0.0);
+    plane_dbar.assign(total_rows, 0.0);
+  }
   std::atomic<bool> cancelled{false};
   tbb::task_arena arena(ResolveThreads(options.threads));
   arena.execute([&] {
@@ -393,12 +453,15 @@ absl::StatusOr<OutlierScores> ClassifyOver(const PointSet& points,
             spacing /= static_cast<double>(count);
             log_spacing[i] = std::log(std::max(spacing, static_cast<double>(FLT_MIN)));
 
-            // Plane fit (eq. 2-3); p is the origin of `local`.
-            const PlaneFit fit = FitPlane(local);
-            double dbar = 0.0;
-            for (const Eigen::Vector3d& q : local) dbar += clean(fit.DistanceToHull(q));
-            dbar /= static_cast<double>(count);
-            scores.plane[i] = Ratio(clean(fit.DistanceToHull(Eigen::Vector3d::Zero())), dbar);
+            // Plane fit (eq. 2-3); p is the origin of `local`. With the neighbourhood scale the
+            // score is set below, once every row's dbar is known.
+            const PlaneDistances plane =
+                FitPlaneDistances(std::span<const Eigen::Vector3d>(local), magnitude);
+            scores.plane[i] = Ratio(plane.d, plane.dbar);
+            if (pooled_plane) {
+              plane_d[i] = plane.d;
+              plane_dbar[i] = plane.dbar;
+            }
 
             // Miniball (eq. 4).
             const EnclosingSphere sphere = solver.Solve(std::span<const Eigen::Vector3d>(local));
@@ -414,6 +477,44 @@ absl::StatusOr<OutlierScores> ClassifyOver(const PointSet& points,
             }
             scores.reciprocity[i] =
                 static_cast<float>(unidirectional) / static_cast<float>(count);
+          }
+        });
+    if (!pooled_plane || cancelled.load()) return;
+    // dbar of the boundary rows (neighbours outside the scope), as if they were scored.
+    tbb::parallel_for(
+        tbb::blocked_range<std::size_t>(n, total_rows, kBlock),
+        [&](const tbb::blocked_range<std::size_t>& range) {
+          std::vector<Eigen::Vector3d> local;
+          for (std::size_t r = range.begin(); r != range.end(); ++r) {
+            const Eigen::Vector3f& pf = positions[extra[r - n]];
+            const std::span<const Slot> neighbors = extra_graph.Neighbors(r - n);
+            if (neighbors.empty() || !pf.allFinite()) continue;
+            const Eigen::Vector3d p = pf.cast<double>();
+            float magnitude = pf.cwiseAbs().maxCoeff();
+            local.clear();
+            for (Slot q : neighbors) {
+              magnitude = std::max(magnitude, positions[q].cwiseAbs().maxCoeff());
+              local.push_back(positions[q].cast<double>() - p);
+            }
+            plane_dbar[r] =
+                FitPlaneDistances(std::span<const Eigen::Vector3d>(local), magnitude).dbar;
+          }
+        });
+    // Neighbourhood scale: d / (d + sqrt(dbar_p * median of dbar over p and N_p)).
+    tbb::parallel_for(
+        tbb::blocked_range<std::size_t>(0, n, kBlock),
+        [&](const tbb::blocked_range<std::size_t>& range) {
+          std::vector<double> pool;
+          for (std::size_t i = range.begin(); i != range.end(); ++i) {
+            const std::span<const Slot> neighbors = graph->Neighbors(i);
+            if (neighbors.empty() || !positions[scores.slots[i]].allFinite()) continue;
+            pool.assign(1, plane_dbar[i]);
+            for (Slot q : neighbors) {
+              const std::uint32_t r = finder.Find(q);
+              if (r != RowFinder::kNone) pool.push_back(plane_dbar[r]);
+            }
+            const double scale = std::sqrt(plane_dbar[i] * MedianInPlace(std::span<double>(pool)));
+            scores.plane[i] = Ratio(plane_d[i], scale);
           }
         });
   });
@@ -441,15 +542,62 @@ absl::StatusOr<OutlierScores> ClassifyOver(const PointSet& points,
   return scores;
 }
 
+// Grows a distance `r` from a point of coordinate magnitude up to `magnitude` by the rounding
+// of float distance computations, so that every point whose computed distance is at most `r`
+// lies within the returned radius (and within the radius of any other rounding of it).
+inline float SafeRadius(float r, float magnitude) {
+  return r * (1.0f + 1e-5f) + 16.0f * FLT_EPSILON * (magnitude + r);
+}
+
+bool BallInBox(const Eigen::Vector3f& c, float r, const Eigen::AlignedBox3f& box) {
+  return (c.array() - r >= box.min().array()).all() && (c.array() + r <= box.max().array()).all();
+}
+
+// Calls `fn(slot)` for every point of the session within `r` of `c` (and some in its
+// bounding box beyond) that lies outside `inner`: the ball's bounding box minus `inner`, cut
+// into at most six boxes queried on the session grid, so that a wide ball mostly inside
+// `inner` visits only the cells of its protruding part.
+template <typename Fn>
+void ForEachInBallOutside(const PointView& view, const Eigen::Vector3f& c, float r,
+                          const Eigen::AlignedBox3f& inner, Fn&& fn) {
+  const auto positions = view.points.positions();
+  const double r2 = static_cast<double>(r) * static_cast<double>(r);
+  const Eigen::Vector3d cd = c.cast<double>();
+  auto visit = [&](const Eigen::AlignedBox3f& part) {
+    if (part.isEmpty()) return;
+    view.grid.ForEachInBox(view.points, part, [&](Slot slot) {
+      if ((positions[slot].cast<double>() - cd).squaredNorm() <= r2) fn(slot);
+    });
+  };
+  Eigen::AlignedBox3f rest((c.array() - r).matrix(), (c.array() + r).matrix());
+  for (int a = 0; a < 3 && !rest.isEmpty(); ++a) {
+    Eigen::AlignedBox3f below = rest;
+    below.max()[a] = std::min(rest.max()[a], inner.min()[a]);
+    visit(below);
+    Eigen::AlignedBox3f above = rest;
+    above.min()[a] = std::max(rest.min()[a], inner.max()[a]);
+    visit(above);
+    rest.min()[a] = std::max(rest.min()[a], inner.min()[a]);
+    rest.max()[a] = std::min(rest.max()[a], inner.max()[a]);
+  }
+}
+
 // A scope much smaller than the set is classified over a copy of the points near it, so
 // that the kNN trees cover those instead of the whole session (a brush of 10k points in a
-// session of millions). The copy keeps the slot order, so neighbour ties break the same way.
-// The result is exactly ClassifyOver's: every row read comes from a point within the scope's
-// bounds grown by the reach, and the kNN distances of a subset are never shorter than those
-// of the whole set, so when the copy holds every point within that grown box (checked on the
-// reach it reports, with a margin), each row, and with it every score, is the same as over
-// the whole set. Otherwise the box is grown and tried again, or the whole set is used.
-// Returns nullopt when the whole set should be used.
+// session of millions). The copy keeps the slot order, so neighbour ties break the same way,
+// and the result is exactly ClassifyOver's over the whole set.
+//
+// Why. A row over a subset C is the whole set's row whenever C holds every point of the set
+// within the row's (l+k)-th distance over C (distances over a subset are never shorter).
+// ClassifyOver reads the rows of the scope points and of their neighbours outside the scope.
+// So the copy is built per row instead of as one box grown by the largest reach: C0 = the
+// points in the scope's bounds grown by a margin of a few rows' radii; every scope point p
+// gets an upper bound of its (l+k)-th distance from the l+k+1 nearest of C0; when that ball
+// leaves the box, the session's points in its protruding part join the copy. The rows' members
+// outside the scope (a superset: the l+k+1 nearest of C0 and the fetched points in the ball)
+// get the same treatment. A scattered outlier, whose row reaches far, then adds only the few
+// points of its own ball instead of growing the copy around the whole scope.
+// Returns nullopt when the whole set should be used (too large a scope, too few points).
 std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& view,
                                                                std::span<const Slot> scope_slots,
                                                                const OutlierOptions& options,
@@ -466,41 +614,118 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
   if (bounds.isEmpty()) return std::nullopt;
   const float magnitude =
       std::max(bounds.min().cwiseAbs().maxCoeff(), bounds.max().cwiseAbs().maxCoeff());
-  float margin = view.grid.cell_size();
+  // l + k neighbours plus the query point itself (when it is in C0): the last of them bounds
+  // the (l+k)-th distance. A grid cell holds a few tens of surface points, so a surface row
+  // of 16 neighbours spans about one cell (longer rows grow as the square root of their
+  // length); a margin of two keeps the rows of the points just outside the scope inside the
+  // box as well, and only far-reaching rows fetch.
+  const int wanted = options.k + options.skip + 1;
+  const float margin =
+      2.0f * view.grid.cell_size() * std::sqrt(std::max(1.0f, static_cast<float>(wanted) / 17.0f));
+  const Eigen::AlignedBox3f box((bounds.min().array() - margin).matrix(),
+                               (bounds.max().array() + margin).matrix());
   std::vector<Slot> near;
-  for (int attempt = 0; attempt < 4 && std::isfinite(margin); ++attempt) {
-    const Eigen::AlignedBox3f box((bounds.min().array() - margin).matrix(),
-                                 (bounds.max().array() + margin).matrix());
-    near.clear();
-    view.grid.ForEachInBox(points, box, [&](Slot slot) { near.push_back(slot); });
-    near.insert(near.end(), scope.begin(), scope.end());  // non-finite scope points too
-    std::sort(near.begin(), near.end());
-    near.erase(std::unique(near.begin(), near.end()), near.end());
-    if (near.size() * 2 > points.size()) return std::nullopt;
-    PointSet copy(points.origin());
-    copy.Reserve(near.size());
-    for (Slot s : near) copy.Add(positions[s]);
-    std::vector<Slot> local_scope(scope.size());
-    for (std::size_t i = 0; i < scope.size(); ++i) {
-      local_scope[i] = static_cast<Slot>(std::lower_bound(near.begin(), near.end(), scope[i]) -
-                                         near.begin());
-    }
-    absl::StatusOr<OutlierScores> scores = ClassifyOver(copy, local_scope, options, interrupter);
-    if (!scores.ok()) return scores;
-    const float reach = scores->reach;
-    // Distances are float computations on the same coordinates: allow for their rounding.
-    const float needed =
-        reach * (1.0f + 1e-5f) + 16.0f * FLT_EPSILON * (magnitude + reach);
-    if (std::isfinite(reach) && needed < margin) {
-      for (std::size_t i = 0; i < scores->size(); ++i) {
-        scores->slots[i] = near[scores->slots[i]];
-        scores->ids[i] = points.id(scores->slots[i]);
-      }
-      return scores;
-    }
-    margin = std::isfinite(reach) ? std::max(2.0f * margin, 1.25f * needed) : margin * 4.0f;
+  view.grid.ForEachInBox(points, box, [&](Slot slot) { near.push_back(slot); });
+  near.insert(near.end(), scope.begin(), scope.end());  // non-finite scope points too
+  std::sort(near.begin(), near.end());
+  near.erase(std::unique(near.begin(), near.end()), near.end());
+  if (near.size() * 2 > points.size()) return std::nullopt;
+  std::vector<Eigen::Vector3f> near_positions(near.size());
+  for (std::size_t i = 0; i < near.size(); ++i) near_positions[i] = positions[near[i]];
+  KdIndex index;
+  if (!index.Build(near_positions).ok() || index.size() < static_cast<std::size_t>(wanted)) {
+    return std::nullopt;
   }
-  return std::nullopt;
+  if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
+
+  // Which points of C0 are scope points (both lists are sorted).
+  std::vector<std::uint8_t> in_scope(near.size(), 0);
+  for (std::size_t i = 0, j = 0; i < scope.size(); ++i) {
+    while (near[j] != scope[i]) ++j;
+    in_scope[j] = 1;
+  }
+  // Upper bounds of the (l+k)-th distance over C0 of `queries`, with those of their l+k+1
+  // nearest that are not scope points (global slots) in `members` (row-major, `wanted` per
+  // query, kNoSlot elsewhere) when asked for.
+  const std::size_t stride = static_cast<std::size_t>(wanted);
+  auto bound_rows = [&](const std::vector<Slot>& queries, std::vector<float>* radius,
+                        std::vector<Slot>* members) {
+    radius->assign(queries.size(), 0.0f);
+    if (members != nullptr) members->assign(queries.size() * stride, kNoSlot);
+    tbb::task_arena arena(ResolveThreads(options.threads));
+    arena.execute([&] {
+      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, queries.size(), kBlock),
+                        [&](const tbb::blocked_range<std::size_t>& range) {
+                          std::vector<Neighbor> found;
+                          found.reserve(stride);
+                          for (std::size_t i = range.begin(); i != range.end(); ++i) {
+                            const Eigen::Vector3f& p = positions[queries[i]];
+                            if (!p.allFinite()) continue;  // no row
+                            index.Knn(p, wanted, &found);
+                            (*radius)[i] = std::sqrt(found.back().dist2);
+                            if (members == nullptr) continue;
+                            for (std::size_t j = 0; j < found.size(); ++j) {
+                              const Slot local = found[j].slot;
+                              if (in_scope[local] == 0) (*members)[i * stride + j] = near[local];
+                            }
+                          }
+                        });
+    });
+  };
+  std::vector<Slot> fetched;  // points of the session outside the box that join the copy
+  std::vector<Slot> outside;  // points outside the scope whose rows may be read
+  auto cover = [&](Slot slot, float r, bool collect) {
+    const Eigen::Vector3f& p = positions[slot];
+    if (!p.allFinite()) return;
+    const float safe = SafeRadius(r, std::max(magnitude, p.cwiseAbs().maxCoeff()));
+    if (BallInBox(p, safe, box)) return;
+    ForEachInBallOutside(view, p, safe, box, [&](Slot s) {
+      fetched.push_back(s);
+      if (collect) outside.push_back(s);
+    });
+  };
+  std::vector<float> radius;
+  std::vector<Slot> members;
+  bound_rows(scope, &radius, &members);
+  for (std::size_t i = 0; i < scope.size(); ++i) {
+    cover(scope[i], radius[i], true);
+    for (std::size_t j = 0; j < stride; ++j) {
+      const Slot s = members[i * stride + j];
+      if (s != kNoSlot) outside.push_back(s);
+    }
+  }
+  std::sort(outside.begin(), outside.end());
+  outside.erase(std::unique(outside.begin(), outside.end()), outside.end());
+  {
+    std::vector<Slot> rest;
+    rest.reserve(outside.size());
+    std::set_difference(outside.begin(), outside.end(), scope.begin(), scope.end(),
+                        std::back_inserter(rest));
+    outside.swap(rest);
+  }
+  if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
+  bound_rows(outside, &radius, nullptr);
+  for (std::size_t i = 0; i < outside.size(); ++i) cover(outside[i], radius[i], false);
+
+  near.insert(near.end(), fetched.begin(), fetched.end());
+  std::sort(near.begin(), near.end());
+  near.erase(std::unique(near.begin(), near.end()), near.end());
+  if (near.size() * 2 > points.size()) return std::nullopt;
+  PointSet copy(points.origin());
+  copy.Reserve(near.size());
+  for (Slot s : near) copy.Add(positions[s]);
+  std::vector<Slot> local_scope(scope.size());
+  for (std::size_t i = 0; i < scope.size(); ++i) {
+    local_scope[i] = static_cast<Slot>(std::lower_bound(near.begin(), near.end(), scope[i]) -
+                                       near.begin());
+  }
+  absl::StatusOr<OutlierScores> scores = ClassifyOver(copy, local_scope, options, interrupter);
+  if (!scores.ok()) return scores;
+  for (std::size_t i = 0; i < scores->size(); ++i) {
+    scores->slots[i] = near[scores->slots[i]];
+    scores->ids[i] = points.id(scores->slots[i]);
+  }
+  return scores;
 }
 
 }  // namespace
@@ -551,32 +776,8 @@ std::vector<float> CombineScores(const OutlierScores& scores,
 
 std::vector<PointId> SelectOutliers(const OutlierScores& scores, std::span<const float> combined,
                                     const OutlierOptions& options) {
-  const std::size_t n = std::min(scores.size(), combined.size());
-  std::vector<PointId> out;
-  if (options.percent.has_value()) {
-    const double want = std::round(*options.percent / 100.0 * static_cast<double>(n));
-    const std::size_t count = want <= 0.0 ? 0 : std::min(n, static_cast<std::size_t>(want));
-    if (count == 0) return out;
-    std::vector<std::uint32_t> order(n);
-    std::iota(order.begin(), order.end(), 0u);
-    auto key = [&](std::uint32_t i) { return std::isnan(combined[i]) ? -1.0f : combined[i]; };
-    auto before = [&](std::uint32_t x, std::uint32_t y) {
-      const float kx = key(x), ky = key(y);
-      if (kx != ky) return kx > ky;
-      return scores.ids[x] < scores.ids[y];
-    };
-    if (count < n) std::nth_element(order.begin(), order.begin() + count, order.end(), before);
-    out.reserve(count);
-    for (std::size_t i = 0; i < count; ++i) out.push_back(scores.ids[order[i]]);
-  } else {
-    const float threshold =
-        static_cast<float>(options.threshold.value_or(OutlierOptions::kDefaultThreshold));
-    for (std::size_t i = 0; i < n; ++i) {
-      if (combined[i] > threshold) out.push_back(scores.ids[i]);
-    }
-  }
-  std::sort(out.begin(), out.end());
-  return out;
+  const std::span<const PointId> ids(scores.ids);
+  return SelectOutlierIds(ids.first(std::min(scores.size(), ids.size())), combined, options);
 }
 
 absl::StatusOr<Edit> RemoveOutliers(const PointView& view, std::span<const Slot> scope_slots,
@@ -594,10 +795,15 @@ absl::StatusOr<Edit> RemoveOutliers(const PointView& view, std::span<const Slot>
 
 std::vector<std::uint16_t> QuantizeScores(std::span<const float> scores) {
   std::vector<std::uint16_t> out(scores.size());
+  const float* in = scores.data();
+  std::uint16_t* q = out.data();
   for (std::size_t i = 0; i < scores.size(); ++i) {
-    const float x = scores[i];
-    const float c = std::isnan(x) ? 0.0f : std::clamp(x, 0.0f, 1.0f);
-    out[i] = static_cast<std::uint16_t>(std::lround(c * 65535.0f));
+    const float x = in[i];
+    const float c = x > 0.0f ? std::min(x, 1.0f) : 0.0f;  // NaN fails x > 0: 0
+    // lround of the float product, branch-free: in double, p + 0.5 is exact and truncation
+    // of a non-negative value is floor, which rounds halves up (away from zero).
+    const float p = c * 65535.0f;
+    q[i] = static_cast<std::uint16_t>(static_cast<std::int32_t>(static_cast<double>(p) + 0.5));
   }
   return out;
 }

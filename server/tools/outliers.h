@@ -32,6 +32,19 @@ enum class OutlierCombineMode {
 bool ParseOutlierCombineMode(std::string_view name, OutlierCombineMode* mode);
 std::string_view OutlierCombineModeName(OutlierCombineMode mode);
 
+// The noise scale the plane fit (eq. 3) compares d with.
+enum class OutlierPlaneScale {
+  // Paper eq. 3: dbar, the mean distance of N_p to H.
+  kLocal,
+  // sqrt(dbar * dbar_N), dbar_N the median of dbar over p and its neighbours: the same ratio
+  // with a noise estimate pooled over the neighbourhood (docs/tools/outliers.md).
+  kNeighbourhood,
+};
+
+// "local" or "neighbourhood"; false when unknown.
+bool ParseOutlierPlaneScale(std::string_view name, OutlierPlaneScale* scale);
+std::string_view OutlierPlaneScaleName(OutlierPlaneScale scale);
+
 // Weights of the four criteria (dimensionless, finite, >= 0, not all zero) and the mode.
 // Only the ratios matter: they are normalised to sum 1 (linear) or to a largest weight of 1
 // (max). A zero weight switches a criterion off.
@@ -52,6 +65,8 @@ struct OutlierOptions {
   // Cluster skip l of §5.3.4 (points): the l nearest neighbours are passed over, so N_p holds
   // the (l+1)-th to (l+k)-th nearest; in [0, kMaxSkip].
   int skip = 0;
+  // Noise scale of the plane fit; kLocal is the paper's eq. 3.
+  OutlierPlaneScale plane_scale = OutlierPlaneScale::kNeighbourhood;
   OutlierCombination combination;
   // Remove points whose combined score exceeds this value, in [0, 1]. Exclusive with
   // `percent`; when neither is set, kDefaultThreshold applies.
@@ -78,12 +93,13 @@ absl::Status Validate(const OutlierOptions& options);
 struct OutlierScores {
   std::vector<Slot> slots;
   std::vector<PointId> ids;
-  std::vector<float> plane;        // chi_pl, eq. 3
+  std::vector<float> plane;        // chi_pl, eq. 3 (noise scale per plane_scale)
   std::vector<float> miniball;     // chi_mb, eq. 4
   std::vector<float> reciprocity;  // chi_bi, eq. 5
   std::vector<float> statistical;  // chi_st (docs/tools/outliers.md)
   int k = 0;                       // the neighbourhood the scores were computed with
   int skip = 0;
+  OutlierPlaneScale plane_scale = OutlierPlaneScale::kNeighbourhood;
   // Reach of the neighbourhoods (scan units): the largest distance from a scored point to a
   // member of its N_p, plus the largest such distance of the points outside the scope whose
   // rows the reciprocity criterion read. Adding, removing or moving a point farther than this
@@ -100,7 +116,8 @@ struct OutlierScores {
 // p itself excluded, drawn from the whole set (not only the scope). Paper §5.3.1-5.3.3 with
 // these definitions (details, degenerate cases and the deviations in docs/tools/outliers.md):
 //   plane fit     chi_pl = d / (d + dbar), d = dist(p, H), dbar = mean dist of N_p to H, H the
-//                 least-squares plane of N_p;
+//                 least-squares plane of N_p (plane_scale = kLocal); with kNeighbourhood,
+//                 dbar is replaced by sqrt(dbar * median of dbar over p and N_p);
 //   miniball      chi_mb = d / (d + 2 r / sqrt(|N_p|)), d = |p - c|, (c, r) the exact smallest
 //                 sphere enclosing N_p;
 //   reciprocity   chi_bi = |{q in N_p : p not in N_q}| / |N_p|;
@@ -111,8 +128,8 @@ struct OutlierScores {
 // 0; a point with a non-finite position scores 1 on every criterion.
 //
 // Parallel over points (TBB, `options.threads`); the result does not depend on the thread
-// count. Only options.k, skip and threads are used (weights and the cut are not, so the
-// scores can be cached across slider moves). Cancellation, polled between blocks of points,
+// count. Only options.k, skip, plane_scale and threads are used (weights and the cut are not,
+// so the scores can be cached across slider moves). Cancellation, polled between blocks of points,
 // yields absl::CancelledError. Never modifies anything.
 absl::StatusOr<OutlierScores> ClassifyOutliers(const PointView& view,
                                                std::span<const Slot> scope_slots,

@@ -171,6 +171,11 @@ absl::StatusOr<OutlierOptions> ParseOutlierOptions(const ToolParams& params) {
                             {"w_statistical", &c.w_statistical}}) {
     if (auto s = ParseDouble(tool, params, key, "a finite number >= 0", field); !s.ok()) return s;
   }
+  if (auto it = params.find("plane_scale"); it != params.end()) {
+    if (!ParseOutlierPlaneScale(it->second, &options.plane_scale)) {
+      return BadValue(tool, "plane_scale", it->second, "local (paper eq. 3) or neighbourhood");
+    }
+  }
   if (auto it = params.find("mode"); it != params.end()) {
     if (!ParseOutlierCombineMode(it->second, &c.mode)) {
       return BadValue(tool, "mode", it->second, "linear (paper eq. 6) or max");
@@ -219,6 +224,10 @@ absl::StatusOr<SmoothOptions> ParseSmoothOptions(const ToolParams& params) {
     return s;
   }
   if (auto s = ParseMlsParams(tool, params, /*with_k=*/true, &options.mls); !s.ok()) return s;
+  if (auto s = ParseDouble(tool, params, "cutoff", "a number in [1, 6]", &options.mls.cutoff);
+      !s.ok()) {
+    return s;
+  }
   if (auto s = ParseInt(tool, params, "threads", 0, 1024, &options.threads); !s.ok()) return s;
   if (auto s = Validate(options); !s.ok()) return Prefixed(tool, s);
   return options;
@@ -350,6 +359,8 @@ const std::vector<ToolDef>& Tools() {
                  WithScope({
                      {"k", "16", "neighbours per point, 3..256"},
                      {"skip", "0", "cluster skip l: ignore the l nearest neighbours, 0..256"},
+                     {"plane_scale", "neighbourhood",
+                      "plane-fit noise scale: local (paper eq. 3) or neighbourhood"},
                      {"w_plane", "1", "weight of the plane-fit criterion, >= 0"},
                      {"w_miniball", "1", "weight of the miniball criterion, >= 0"},
                      {"w_reciprocity", "1", "weight of the reciprocity criterion, >= 0"},
@@ -377,6 +388,7 @@ const std::vector<ToolDef>& Tools() {
                      {"h_scale", "2", "adaptive h as a multiple of the k-neighbour spacing, "
                                       "(0, 100]"},
                      {"k", "16", "MLS neighbours for the adaptive h, 3..256"},
+                     {"cutoff", "2", "MLS support radius in units of h, [1, 6]"},
                      {"border", "0", "attenuation distance D to the scope border (world "
                                      "units); 0 = off"},
                      {"threads", "0", "worker threads, 0 = all cores"},

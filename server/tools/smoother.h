@@ -25,7 +25,10 @@ struct SmoothOptions {
   // alpha is scaled by the smooth step 3t^2 - 2t^3 of t = distance / D.
   double border = 0.0;
   // The MLS surface (paper §4.2): degree, Gaussian scale h (0 = adaptive), h_scale, k, ...
-  MlsOptions mls;
+  // Smoothing defaults: support cut at 2h (weights below e^-4 dropped) and the plane
+  // iteration stopped at moves below 1e-3 h, far below the residual noise of a smoothed scan
+  // (docs/tools/smooth.md).
+  MlsOptions mls = {.cutoff = 2.0, .tolerance = 1e-3};
   // Worker threads; 0 uses every core.
   int threads = 0;
 

@@ -1,5 +1,6 @@
 #include "server/tools/spray.h"
 
+#include <Eigen/Eigenvalues>
 #include <Eigen/Geometry>
 #include <algorithm>
 #include <bit>
@@ -7,6 +8,7 @@
 #include <limits>
 #include <numbers>
 #include <random>
+#include <span>
 #include <utility>
 #include <vector>
 
@@ -101,6 +103,39 @@ float GridSpacing(const PointSet& points, const HashGrid& grid, const Eigen::Vec
   return n == 0 ? -1.0f : static_cast<float>(sum / n);
 }
 
+// Moves every candidate along the normal of the least-squares plane of the samples inside
+// the brush onto that plane (no change with fewer than 3 such samples or a degenerate
+// spread). The MLS projection (§4.2) then starts next to the sheet the brush touches: from a
+// candidate deep inside a thin part, the reference-plane iteration can settle on a spurious
+// sheet between two faces, whose support it sees on both sides. The candidates' density along
+// the surface stays that of the brush volume seen along the plane's normal.
+void PlaceOnSamplePlane(std::span<const Eigen::Vector3f> samples, const BrushVolume& volume,
+                        std::vector<Eigen::Vector3f>* candidates) {
+  Eigen::Vector3d sum = Eigen::Vector3d::Zero();
+  std::size_t n = 0;
+  for (const Eigen::Vector3f& q : samples) {
+    if (!volume.Contains(q)) continue;
+    sum += q.cast<double>();
+    ++n;
+  }
+  if (n < 3) return;
+  const Eigen::Vector3d mean = sum / static_cast<double>(n);
+  Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
+  for (const Eigen::Vector3f& q : samples) {
+    if (!volume.Contains(q)) continue;
+    const Eigen::Vector3d d = q.cast<double>() - mean;
+    cov += d * d.transpose();
+  }
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(cov);
+  if (eig.info() != Eigen::Success || !(eig.eigenvalues()[1] > 0.0)) return;
+  const Eigen::Vector3d normal = eig.eigenvectors().col(0);
+  if (!normal.allFinite()) return;
+  for (Eigen::Vector3f& c : *candidates) {
+    const Eigen::Vector3d x = c.cast<double>();
+    c = (x - normal.dot(x - mean) * normal).cast<float>();
+  }
+}
+
 }  // namespace
 
 bool ParseSprayCoverageTest(std::string_view name, SprayCoverageTest* test) {
@@ -191,17 +226,25 @@ absl::StatusOr<Edit> SprayPoints(const PointView& view, const Brush& brush,
   if (!(spacing > 0.0f) || !std::isfinite(spacing)) spacing = cell / kCellSizeFactor;
   rep.spacing = spacing;
 
+  // One Gaussian scale for the whole request (paper §4.2 allows a global h): h_scale times
+  // the spacing of the brush's vicinity, unless the caller fixed h. A per-candidate adaptive
+  // h would grow to the hole's radius at a candidate inside a hole, and its support would
+  // then reach across the creases around the hole (docs/tools/spray.md).
+  MlsOptions mls = options.mls;
+  if (!(mls.h > 0.0)) mls.h = mls.h_scale * static_cast<double>(spacing);
+  rep.h = static_cast<float>(mls.h);
+
   // 2. The vicinity: MLS support around the brush, and room for the coverage neighbourhoods.
   const float reach =
       2.0f *
       std::sqrt(static_cast<float>(std::max(options.k, kSpacingK)) / std::numbers::pi_v<float>) *
       spacing;
-  const float margin = std::max(MlsSupportMargin(options.mls, spacing), 2.0f * reach);
+  const float margin = std::max(MlsSupportMargin(mls, spacing), 2.0f * reach);
   std::vector<Slot> vicinity;
   for (Slot s : SlotsNear(points, grid, box, margin)) {
     if (positions[s].allFinite()) vicinity.push_back(s);
   }
-  absl::StatusOr<MlsSurface> surface = MlsSurface::Build(points, vicinity, options.mls);
+  absl::StatusOr<MlsSurface> surface = MlsSurface::Build(points, vicinity, mls);
   if (!surface.ok()) return surface.status();
   rep.vicinity = surface->size();
   if (surface->size() == 0) return edit;
@@ -270,10 +313,11 @@ absl::StatusOr<Edit> SprayPoints(const PointView& view, const Brush& brush,
     for (float& r : radius) r = std::min(r, cap);
   }
 
-  // 4. Candidates, projected in parallel.
-  const std::vector<Eigen::Vector3f> candidates =
+  // 4. Candidates, placed on the plane of the samples in the brush and projected in parallel.
+  std::vector<Eigen::Vector3f> candidates =
       DrawCandidates(brush, points.origin(), options.count, RequestSeed(options, brush, points));
   rep.candidates = candidates.size();
+  PlaceOnSamplePlane(vicinity_set.positions(), volume, &candidates);
   absl::StatusOr<std::vector<MlsProjection>> projected =
       ProjectAll(*surface, candidates, {}, options.threads, interrupter, &rep.mls);
   if (!projected.ok()) return projected.status();

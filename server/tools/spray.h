@@ -47,10 +47,14 @@ struct SprayOptions {
   std::uint64_t seed = 0;
   SprayCoverageTest test = SprayCoverageTest::kGuarded;
   // The MLS surface the candidates are projected onto (paper §4.2): degree, h, h_scale, ...
-  // The adaptive h widens by itself over a hole (the k nearest samples lie beyond its rim),
-  // so h_scale defaults to 1 rather than the smoother's 2: a quarter of the samples per
-  // projection, the same surface within the noise (docs/tools/spray.md).
-  MlsOptions mls = {.h_scale = 1.0};
+  // With h = 0 the tool uses one global h for the whole request, h_scale times the spacing
+  // of the brush's vicinity (SprayReport::spacing, measured at the rim when the brush is over
+  // a hole), instead of the per-point adaptive h: at a candidate inside a hole that one grows
+  // to the hole's radius and its support reaches across the creases around the hole
+  // (docs/tools/spray.md); mls.k is then unused. The cutoff stays at 3 h here: a candidate in
+  // the middle of a hole is a hole radius away from the nearest sample, and the support must
+  // still reach the ring of samples around it.
+  MlsOptions mls = {.h_scale = 2.5, .cutoff = 3.0};
   // Worker threads for the projections and radius estimates; 0 uses every core.
   int threads = 0;
 
@@ -73,14 +77,17 @@ struct SprayReport {
   std::size_t added = 0;            // new points in the Edit
   std::size_t radii_estimated = 0;  // vicinity points without a radius, estimated on the fly
   float spacing = 0.0f;             // local sample spacing used to size the vicinity (local units)
+  float h = 0.0f;                   // the MLS Gaussian scale of the request (local units)
   MlsStats mls;                     // outcomes of the candidate projections
 };
 
 // Sprays points into `brush` (world coordinates) and returns an Edit that only adds points.
 // Paper §5.6:
 //  1. `count` candidates uniform in the brush volume (seeded, see SprayOptions::seed);
-//  2. each is projected onto the MLS surface (§4.2) of the live points within the brush's
-//     bounds grown by the MLS support (SlotsNear + MlsSupportMargin);
+//  2. each is moved onto the least-squares plane of the samples inside the brush (when there
+//     are at least 3) and projected from there onto the MLS surface (§4.2) of the live points
+//     within the brush's bounds grown by the MLS support (SlotsNear + MlsSupportMargin), with
+//     one Gaussian scale h for the request (SprayOptions::mls, SprayReport::h);
 //  3. a projection that leaves the brush is dropped: the brush bounds where points appear;
 //  4. the survivors are tested in candidate order (SprayCoverageTest); accepted points count
 //     as neighbours of the later candidates, with the mean radius of their k nearest original

@@ -1,5 +1,5 @@
 // MLS benchmarks (paper §4.2, §5.4), on a 1M-point noisy height field from MakeSampleScan
-// (noise 0.1 % of the diagonal) with the default MlsOptions (adaptive h):
+// (noise 0.05 % of the diagonal, ~0.7 spacings: the regime of mls_eval's scale section) with the default MlsOptions (adaptive h):
 //  - BM_MlsProject: one MlsSurface::Project of a sample of the set, surface over all points;
 //  - BM_SmoothBrush10k: the `smooth` tool (RunTool) over a ball brush holding ~10k points,
 //    on a PointView with a hash grid like a session's;
@@ -46,7 +46,7 @@ Fixture& GetFixture() {
     SampleScanOptions options;
     options.shape = SampleShape::kHeightField;
     options.points = kPoints;
-    options.noise = 0.001;
+    options.noise = 0.0005;
     options.colors = false;
     options.seed = 7;
     SampleScanReport report;
@@ -66,14 +66,29 @@ std::vector<Slot> LiveSlots(const PointSet& set) {
   return slots;
 }
 
+// PCL's search radius at the evaluation's equal neighbourhood (32 samples within
+// R = spacing * sqrt(32 / pi)); with cutoff 1 and h = R ours has the same weights in the same
+// support (mls_eval's "ours (h = R)").
+double SupportRadius() {
+  return GetFixture().report.spacing * std::sqrt(32.0 / 3.14159265358979323846);
+}
+
+// state.range(0): 0 = the default (adaptive) kernel, 1 = h = R, cutoff 1 (SupportRadius).
 void BM_MlsProject(benchmark::State& state) {
   Fixture& fixture = GetFixture();
-  static std::unique_ptr<MlsSurface> surface = [&] {
+  static std::unique_ptr<MlsSurface> surfaces[2];
+  std::unique_ptr<MlsSurface>& surface = surfaces[state.range(0) == 1 ? 1 : 0];
+  if (surface == nullptr) {
+    MlsOptions options;
+    if (state.range(0) == 1) {
+      options.h = SupportRadius();
+      options.cutoff = 1.0;
+    }
     absl::StatusOr<MlsSurface> built =
-        MlsSurface::Build(fixture.points, LiveSlots(fixture.points), MlsOptions{});
+        MlsSurface::Build(fixture.points, LiveSlots(fixture.points), options);
     if (!built.ok()) std::abort();
-    return std::make_unique<MlsSurface>(*std::move(built));
-  }();
+    surface = std::make_unique<MlsSurface>(*std::move(built));
+  }
   const auto positions = fixture.points.positions();
   std::mt19937_64 rng(3);
   std::vector<Eigen::Vector3f> queries(4096);
@@ -81,23 +96,31 @@ void BM_MlsProject(benchmark::State& state) {
   std::size_t i = 0;
   double samples = 0.0;
   double iterations = 0.0;
+  double not_converged = 0.0;
   for (auto _ : state) {
     const MlsProjection p = surface->Project(queries[i++ % queries.size()]);
     benchmark::DoNotOptimize(p.position);
     samples += p.samples;
     iterations += p.iterations;
+    not_converged += p.outcome == MlsOutcome::kNotConverged ? 1.0 : 0.0;
   }
   const double n = static_cast<double>(std::max<std::int64_t>(1, state.iterations()));
   state.counters["samples"] = samples / n;
   state.counters["iterations"] = iterations / n;
+  state.counters["not_converged"] = not_converged / n;
 }
-BENCHMARK(BM_MlsProject)->Unit(benchmark::kMicrosecond);
+BENCHMARK(BM_MlsProject)->Arg(0)->Arg(1)->Unit(benchmark::kMicrosecond);
 
+// state.range(0): 0 = the default (adaptive) kernel, 1 = h = R, cutoff 1 (SupportRadius).
 void RunSmooth(benchmark::State& state, const ToolScope& scope) {
   Fixture& fixture = GetFixture();
   ToolRequest request;
   request.tool = "smooth";
   request.scope = scope;
+  if (state.range(0) == 1) {
+    request.params["h"] = std::to_string(SupportRadius());
+    request.params["cutoff"] = "1";
+  }
   std::size_t moved = 0;
   for (auto _ : state) {
     absl::StatusOr<Edit> edit = RunTool(request, fixture.view());
@@ -123,14 +146,14 @@ void BM_SmoothBrush10k(benchmark::State& state) {
   scope.brush.half_extents = Eigen::Vector3d::Constant(r);
   RunSmooth(state, scope);
 }
-BENCHMARK(BM_SmoothBrush10k)->Unit(benchmark::kMillisecond)->MeasureProcessCPUTime()->UseRealTime();
+BENCHMARK(BM_SmoothBrush10k)->Arg(0)->Arg(1)->Unit(benchmark::kMillisecond)->MeasureProcessCPUTime()->UseRealTime();
 
 void BM_SmoothAll1M(benchmark::State& state) {
   ToolScope scope;
   scope.kind = ToolScope::Kind::kAll;
   RunSmooth(state, scope);
 }
-BENCHMARK(BM_SmoothAll1M)->Unit(benchmark::kMillisecond)->Iterations(1)->MeasureProcessCPUTime()->UseRealTime();
+BENCHMARK(BM_SmoothAll1M)->Arg(0)->Arg(1)->Unit(benchmark::kMillisecond)->Iterations(1)->MeasureProcessCPUTime()->UseRealTime();
 
 }  // namespace
 }  // namespace scanclean

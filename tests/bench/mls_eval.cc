@@ -483,6 +483,9 @@ struct Options {
   std::size_t big = 1000000;
   int neighbours = 32;
   int threads = 0;
+  // Timed runs of each spray request on the same state (the median is reported; the state
+  // advances with the last run's edit, which every run reproduces: the seed derives from it).
+  int spray_repeat = 5;
   std::set<std::string> sections = {"smooth", "scale", "relax", "spray"};
 };
 
@@ -497,10 +500,15 @@ double NeighbourhoodRadius(double spacing, int neighbours) {
 
 std::string Num(double v) { return absl::StrFormat("%.6g", v); }
 
-// Our smoother with alpha = 1 and the default kernel, or h = the peers' radius.
-ToolRun OurSmooth(const Cloud& cloud, std::optional<double> h, const std::string& brush = "") {
+// The equal-neighbourhood run uses cutoff 1 and h = R: PCL's own weights exp(-d^2/R^2)
+// inside R, so both fit the same samples with the same weights.
+ToolRun OurSmooth(const Cloud& cloud, std::optional<double> support,
+                  const std::string& brush = "") {
   ToolParams p = {{"alpha", "1"}};
-  if (h) p["h"] = Num(*h);
+  if (support) {
+    p["h"] = Num(*support);
+    p["cutoff"] = "1";
+  }
   if (!brush.empty()) p["brush"] = brush;
   return RunOurs(cloud, "smooth", p);
 }
@@ -630,8 +638,8 @@ void SmoothSection(const Options& opt, std::string* out) {
       "%zu points per cloud; noise sigma and distances in %% of the bounding-box diagonal. "
       "Equal neighbourhood: N = %d samples, R = spacing * sqrt(N / pi); PCL MLS degree 2 with "
       "search radius R (weight exp(-d^2/R^2) inside R), CGAL jet smoothing with k = N, ours "
-      "with h = R (the same Gaussian; our support is cut at 3h). `ours (default h)` is the "
-      "tool's adaptive kernel. Ratios: ours (h = R) / peer, < 1 means ours is closer.\n\n",
+      "with h = R and cutoff 1 (the same weights inside the same radius R). `ours (default "
+      "h)` is the tool's adaptive kernel. Ratios: ours (h = R) / peer, < 1 means ours is closer.\n\n",
       opt.points, opt.neighbours));
   absl::StrAppend(out, "| shape | noise | spacing | RMS before |");
   for (const Method& m : names) absl::StrAppend(out, " ", m.name, " |");
@@ -819,53 +827,59 @@ void RelaxSection(const Options& opt, std::string* out) {
   const std::size_t n = std::min<std::size_t>(opt.points, 20000);
   absl::StrAppend(out, absl::StrFormat(
       "### Point relaxation (`relax`, default parameters, scope all)\n\n%zu points, density "
-      "falling 4x from -x to +x (`density_variation = 4`). CV: coefficient of variation of the "
+      "falling 4x from -x to +x (`density_variation = 4`, density 4x) or uniform random "
+      "(density 1x). CV: coefficient of variation of the "
       "nearest-neighbour spacing over the whole cloud (and the mean of the CVs in 8 slabs "
       "along x, which discounts the density gradient). RMS: distance to the true surface in "
       "%% of the diagonal (interior: the height field without the 5 spacings along its open "
       "border). Targets: CV down >= 50 %%, RMS up <= 10 %%.\n\n"
-      "| shape | noise | CV before | CV after | CV change | slab CV before / after | RMS before "
-      "| RMS after | RMS change | RMS after, interior | time (wall / CPU) |\n| --- | --- | --- | --- | --- "
-      "| --- | --- | --- | --- | --- | --- |\n",
+      "| shape | density | noise | CV before | CV after | CV change | slab CV before / after | "
+      "RMS before | RMS after | RMS change | RMS after, interior | time (wall / CPU) |\n| --- | "
+      "--- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
       n));
-  for (SampleShape shape : {SampleShape::kHeightField, SampleShape::kSphere}) {
-    for (double noise : {0.0, 0.0025}) {
-      Progress(absl::StrCat("relax: ", AbslView(SampleShapeName(shape)), " noise ", noise));
-      std::unique_ptr<Cloud> cloud = MakeCloud(shape, n, noise, 4.0);
-      const std::vector<Eigen::Vector3f> input = LivePositions(cloud->points);
-      const std::vector<double> sp0 = NearestSpacing(input);
-      const double cv0 = CoefficientOfVariation(sp0);
-      const double slab0 = SlabCoefficientOfVariation(input, sp0, 8);
-      const ErrorStats e0 = SurfaceError(input, *cloud->truth);
-      ToolRun run = RunOurs(*cloud, "relax", {});
-      const std::string head = absl::StrCat("| ", AbslView(SampleShapeName(shape)), " | ",
-                                            absl::StrFormat("%.2f %%", 100 * noise), " | ");
-      if (!run.status.ok()) {
-        absl::StrAppend(out, head, "n/a (", StatusText(run.status), ") | | | | | | | |\n");
-        continue;
+  for (double density : {4.0, 1.0}) {
+    for (SampleShape shape : {SampleShape::kHeightField, SampleShape::kSphere}) {
+      for (double noise : {0.0, 0.0025}) {
+        Progress(absl::StrCat("relax: ", AbslView(SampleShapeName(shape)), " density ", density,
+                              " noise ", noise));
+        std::unique_ptr<Cloud> cloud = MakeCloud(shape, n, noise, density);
+        const std::vector<Eigen::Vector3f> input = LivePositions(cloud->points);
+        const std::vector<double> sp0 = NearestSpacing(input);
+        const double cv0 = CoefficientOfVariation(sp0);
+        const double slab0 = SlabCoefficientOfVariation(input, sp0, 8);
+        const ErrorStats e0 = SurfaceError(input, *cloud->truth);
+        ToolRun run = RunOurs(*cloud, "relax", {});
+        const std::string head =
+            absl::StrCat("| ", AbslView(SampleShapeName(shape)), " | ",
+                         absl::StrFormat("%.0fx | %.2f %%", density, 100 * noise), " | ");
+        if (!run.status.ok()) {
+          absl::StrAppend(out, head, "n/a (", StatusText(run.status), ") | | | | | | | |\n");
+          continue;
+        }
+        const std::vector<Eigen::Vector3f> after = ChangedPositions(cloud->points, run.edit);
+        const std::vector<double> sp1 = NearestSpacing(after);
+        const double cv1 = CoefficientOfVariation(sp1);
+        const double slab1 = SlabCoefficientOfVariation(after, sp1, 8);
+        const ErrorStats e1 = SurfaceError(after, *cloud->truth);
+        // Noise-free input has only float rounding to start from: the change is then given
+        // in spacings rather than as a ratio.
+        const double spacing = cloud->report.spacing;
+        const std::string rms_change =
+            e0.rms > 1e-3 * spacing ? absl::StrFormat("%+.0f %%", 100 * (e1.rms / e0.rms - 1))
+                                    : absl::StrFormat("+%.3f spacings", e1.rms / spacing);
+        // The height field's open border: points within 5 spacings of the square's edge.
+        auto interior = [&](std::size_t i) {
+          return shape != SampleShape::kHeightField ||
+                 (std::abs(after[i].x()) < 1 - 5 * spacing &&
+                  std::abs(after[i].y()) < 1 - 5 * spacing);
+        };
+        const ErrorStats e1_interior = SurfaceError(after, *cloud->truth, interior);
+        absl::StrAppend(out, head, absl::StrFormat("%.3f | %.3f | %+.0f %% | %.3f / %.3f | ", cv0,
+                                                   cv1, 100 * (cv1 / cv0 - 1), slab0, slab1),
+                        Pct(e0.rms, cloud->diagonal), " | ", Pct(e1.rms, cloud->diagonal), " | ",
+                        rms_change, " | ", Pct(e1_interior.rms, cloud->diagonal), " | ",
+                        Ms(run.ms), " / ", Ms(run.cpu_ms), " |\n");
       }
-      const std::vector<Eigen::Vector3f> after = ChangedPositions(cloud->points, run.edit);
-      const std::vector<double> sp1 = NearestSpacing(after);
-      const double cv1 = CoefficientOfVariation(sp1);
-      const double slab1 = SlabCoefficientOfVariation(after, sp1, 8);
-      const ErrorStats e1 = SurfaceError(after, *cloud->truth);
-      // Noise-free input has only float rounding to start from: the change is then given
-      // in spacings rather than as a ratio.
-      const double spacing = cloud->report.spacing;
-      const std::string rms_change =
-          e0.rms > 1e-3 * spacing ? absl::StrFormat("%+.0f %%", 100 * (e1.rms / e0.rms - 1))
-                                  : absl::StrFormat("+%.3f spacings", e1.rms / spacing);
-      // The height field's open border: points within 5 spacings of the square's edge.
-      auto interior = [&](std::size_t i) {
-        return shape != SampleShape::kHeightField ||
-               (std::abs(after[i].x()) < 1 - 5 * spacing && std::abs(after[i].y()) < 1 - 5 * spacing);
-      };
-      const ErrorStats e1_interior = SurfaceError(after, *cloud->truth, interior);
-      absl::StrAppend(out, head, absl::StrFormat("%.3f | %.3f | %+.0f %% | %.3f / %.3f | ", cv0,
-                                                 cv1, 100 * (cv1 / cv0 - 1), slab0, slab1),
-                      Pct(e0.rms, cloud->diagonal), " | ", Pct(e1.rms, cloud->diagonal), " | ",
-                      rms_change, " | ", Pct(e1_interior.rms, cloud->diagonal), " | ",
-                      Ms(run.ms), " / ", Ms(run.cpu_ms), " |\n");
     }
   }
   absl::StrAppend(out, "\n");
@@ -974,12 +988,13 @@ void SpraySection(const Options& opt, std::string* out) {
       "which includes the rim's original points). Outside: share of the added points whose "
       "foot point lies outside the hole. RMS of the added points' distance to the true "
       "surface, in spacings (RMS input: the same for the scan's own points). Time per request: "
-      "wall (mean / max) and CPU of the process (all threads) per request. Target: < 10 ms "
-      "per request.\n\n"
+      "the median of %d timed runs of each request on the same state, wall (mean / max over "
+      "the requests) and CPU of the process (all threads, mean). Target: < 10 ms per "
+      "request.\n\n"
       "| hole | requests | added | coverage after 1 request | coverage (new) | coverage (any) "
       "| outside | RMS added | RMS input | wall ms | CPU ms |\n"
       "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
-      n, kBrushFactor, kMaxRequests));
+      n, kBrushFactor, kMaxRequests, std::max(1, opt.spray_repeat)));
   for (SampleShape shape : {SampleShape::kHeightField, SampleShape::kSphere, SampleShape::kBlock}) {
     Progress(absl::StrCat("spray: ", AbslView(SampleShapeName(shape))));
     std::unique_ptr<Cloud> base = MakeCloud(shape, n, 0.0025);
@@ -1025,15 +1040,25 @@ void SpraySection(const Options& opt, std::string* out) {
       double cov_first = 0, ms_sum = 0, ms_max = 0, cpu_sum = 0;
       std::string error;
       for (int r = 0; r < kMaxRequests; ++r) {
-        ToolRun run = RunOurs(*cloud, "spray", {{"brush", FormatBrush(brush)}});
+        std::vector<double> wall_runs, cpu_runs;
+        ToolRun run;
+        for (int t = 0; t < std::max(1, opt.spray_repeat); ++t) {
+          run = RunOurs(*cloud, "spray", {{"brush", FormatBrush(brush)}});
+          if (!run.status.ok()) break;
+          wall_runs.push_back(run.ms);
+          cpu_runs.push_back(run.cpu_ms);
+        }
         if (!run.status.ok()) {
           error = StatusText(run.status);
           break;
         }
+        std::sort(wall_runs.begin(), wall_runs.end());
+        std::sort(cpu_runs.begin(), cpu_runs.end());
+        const double wall = wall_runs[wall_runs.size() / 2];
         ++requests;
-        ms_sum += run.ms;
-        cpu_sum += run.cpu_ms;
-        ms_max = std::max(ms_max, run.ms);
+        ms_sum += wall;
+        cpu_sum += cpu_runs[cpu_runs.size() / 2];
+        ms_max = std::max(ms_max, wall);
         for (const Eigen::Vector3f& p : run.edit.added.positions) added.push_back(p);
         const bool nothing = run.edit.added.empty();
         if (absl::StatusOr<std::vector<Slot>> a = ApplyEdit(cloud.get(), run.edit); !a.ok()) {
@@ -1094,6 +1119,8 @@ int Main(int argc, char** argv) {
         std::pair<std::string, std::string> pair = absl::StrSplit(kv, absl::MaxSplits('=', 1));
         ExtraParams()[tool][pair.first] = pair.second;
       }
+    } else if (a == "--spray-repeat") {
+      opt.spray_repeat = std::stoi(value());
     } else if (a == "--quick") {
       opt.points = 10000;
       opt.big = 200000;
@@ -1103,7 +1130,8 @@ int Main(int argc, char** argv) {
     } else {
       std::fprintf(stderr,
                    "usage: mls_eval [--points N] [--big N] [--neighbours N] [--threads T] "
-                   "[--quick] [--sections smooth,scale,relax,spray] [--params TOOL \"k=v ...\"]\n");
+                   "[--quick] [--sections smooth,scale,relax,spray] [--params TOOL \"k=v ...\"] "
+                   "[--spray-repeat N]\n");
       return 2;
     }
   }

@@ -20,7 +20,8 @@
 // Options: --points N (surface points per synthetic set, default 100000), --work DIR (PLY and
 // mask files for the Open3D runs, default a temporary directory), --sets a,b (synthetic sets
 // by name), --python EXE (default
-// /usr/bin/python3), --open3d-script FILE (default tests/bench/outlier_eval_open3d.py of the
+// /usr/bin/python3), --dump DIR (raw score columns and labels per set, see g_dump_dir),
+// --open3d-script FILE (default tests/bench/outlier_eval_open3d.py of the
 // source tree), --no-open3d, --repeats N (speed mode, default 3), --camera-frame (fig15: the
 // scan is in a camera frame with y down; the panels are turned upright).
 #include <algorithm>
@@ -30,6 +31,7 @@
 #include <cstdint>
 #include <cstdio>
 #include <cstdlib>
+#include <ctime>
 #include <filesystem>
 #include <fstream>
 #include <map>
@@ -96,7 +98,14 @@ struct Args {
   int repeats = 3;
   bool camera_frame = false;  // fig15: the scan is in a camera frame (y down)
   std::set<std::string> sets;  // synthetic sets to run (empty: all)
+  std::string dump;             // when set: raw score columns and labels are written here
 };
+
+// Set by --dump: each classification writes DIR/NAME.lSKIP.bin (uint64 n, n label bytes, then
+// the plane, miniball, reciprocity and statistical columns as n floats each, then n xyz
+// positions as floats), for analysis of
+// combinations outside this program.
+std::string g_dump_dir;
 
 // ---------------------------------------------------------------------------------------------
 // Labelled sets.
@@ -426,11 +435,34 @@ std::vector<Row> EvaluateOurs(const LabelledSet& set, int cluster_skip, std::vec
     const auto start = Clock::now();
     const OutlierScores scores = Check(ClassifyOutliers(view, slots, options), "ClassifyOutliers");
     if (ms_out != nullptr) ms_out->push_back(MsSince(start));
+    // The paper's plane fit (eq. 3, local noise scale); the other columns are the same.
+    OutlierOptions paper_options = options;
+    paper_options.plane_scale = OutlierPlaneScale::kLocal;
+    const OutlierScores paper =
+        Check(ClassifyOutliers(view, slots, paper_options), "ClassifyOutliers (local scale)");
     std::vector<std::uint8_t> label(scores.size());
     for (std::size_t i = 0; i < scores.size(); ++i) label[i] = set.label[scores.slots[i]];
+    if (!g_dump_dir.empty()) {
+      std::ofstream out(std::filesystem::path(g_dump_dir) / absl::StrCat(set.name, ".l", skip, ".bin"),
+                        std::ios::binary);
+      const std::uint64_t count = scores.size();
+      out.write(reinterpret_cast<const char*>(&count), sizeof(count));
+      out.write(reinterpret_cast<const char*>(label.data()), static_cast<std::streamsize>(count));
+      for (const std::vector<float>* c : {&scores.plane, &scores.miniball, &scores.reciprocity,
+                                          &scores.statistical}) {
+        out.write(reinterpret_cast<const char*>(c->data()),
+                  static_cast<std::streamsize>(count * sizeof(float)));
+      }
+      for (Slot slot : scores.slots) {
+        out.write(reinterpret_cast<const char*>(set.points.positions()[slot].data()),
+                  3 * sizeof(float));
+      }
+      if (!out) Die("cannot write the score dump in " + g_dump_dir);
+    }
     const std::string l = absl::StrCat("l = ", skip);
     const std::pair<const char*, const std::vector<float>*> columns[] = {
-        {"plane fit (eq. 3)", &scores.plane},
+        {"plane fit (eq. 3)", &paper.plane},
+        {"plane fit, neighbourhood scale", &scores.plane},
         {"miniball (eq. 4)", &scores.miniball},
         {"reciprocity (eq. 5)", &scores.reciprocity},
         {"statistical", &scores.statistical}};
@@ -439,20 +471,22 @@ std::vector<Row> EvaluateOurs(const LabelledSet& set, int cluster_skip, std::vec
       rows.push_back(row);
     }
     const OutlierCombination defaults;
-    const std::vector<std::pair<std::string, OutlierCombination>> combos = {
-        {"eq. 6 linear", Weights(1, 1, 1, 0, OutlierCombineMode::kLinear)},
-        {"eq. 6 linear", Weights(1, 1, 1, 1, OutlierCombineMode::kLinear)},
-        {"eq. 6 linear", Weights(1, 0, 0, 1, OutlierCombineMode::kLinear)},
-        {"max", Weights(1, 0, 0, 1, OutlierCombineMode::kMax)},
-        {absl::StrCat(std::string(OutlierCombineModeName(defaults.mode)), " (default weights)"), defaults},
+    // Rows on the paper's columns (eq. 3 plane fit), then the default (neighbourhood scale).
+    const std::vector<std::tuple<std::string, OutlierCombination, const OutlierScores*>> combos = {
+        {"eq. 6 linear", Weights(1, 1, 1, 0, OutlierCombineMode::kLinear), &paper},
+        {"eq. 6 linear", Weights(1, 1, 1, 1, OutlierCombineMode::kLinear), &paper},
+        {"eq. 6 linear", Weights(1, 0, 0, 1, OutlierCombineMode::kLinear), &paper},
+        {"max", Weights(1, 0, 0, 1, OutlierCombineMode::kMax), &paper},
+        {"max, plane_scale = local (previous default)", defaults, &paper},
+        {absl::StrCat(std::string(OutlierCombineModeName(defaults.mode)), " (default weights)"), defaults, &scores},
     };
-    for (const auto& [name, combo] : combos) {
-      const std::vector<float> combined = CombineScores(scores, combo);
+    for (const auto& [name, combo, source] : combos) {
+      const std::vector<float> combined = CombineScores(*source, combo);
       Row row{name, absl::StrCat(l, ", ", WeightsText(combo)), ScoreAtBestCut(combined, label),
               Kind::kCombined};
-      row.primary = skip == cluster_skip && &combo == &combos.back().second;
+      row.primary = skip == cluster_skip && &combo == &std::get<1>(combos.back());
       rows.push_back(row);
-      if (&combo == &combos.back().second) {
+      if (&combo == &std::get<1>(combos.back())) {
         // The same at the fixed default threshold: what a user gets without tuning.
         std::vector<std::uint8_t> removed(combined.size());
         for (std::size_t i = 0; i < combined.size(); ++i) {
@@ -776,16 +810,22 @@ int RunSpeed(const Args& args) {
   const std::vector<float> xyz = Xyz(points);
   OutlierOptions options;
   options.k = 16;
-  std::vector<double> ours, pcl;
+  std::vector<double> ours, pcl, ours_cpu, pcl_cpu;
+  // Process CPU time (all threads) in ms, next to the wall time: the machine may be shared.
+  auto cpu_ms = [] { return 1000.0 * static_cast<double>(std::clock()) / CLOCKS_PER_SEC; };
   for (int r = 0; r < args.repeats; ++r) {
     auto start = Clock::now();
+    double cpu_start = cpu_ms();
     const OutlierScores scores = Check(ClassifyOutliers(view, slots, options), "ClassifyOutliers");
     ours.push_back(MsSince(start));
+    ours_cpu.push_back(cpu_ms() - cpu_start);
     if (scores.size() != points.size()) Die("short scores");
     if (HavePcl()) {
       start = Clock::now();
+      cpu_start = cpu_ms();
       const std::vector<std::uint8_t> removed = PclStatisticalRemoved(xyz, 16, 1.0);
       pcl.push_back(MsSince(start));
+      pcl_cpu.push_back(cpu_ms() - cpu_start);
       if (removed.size() != points.size()) Die("short PCL mask");
     }
   }
@@ -798,12 +838,12 @@ int RunSpeed(const Args& args) {
               points.size());
   absl::PrintF("%u hardware threads; ours with threads = 0 (%d workers); %d repeats, alternating.\n\n",
               std::thread::hardware_concurrency(), ResolveThreads(0), args.repeats);
-  absl::PrintF("| method | best wall time |\n| --- | --- |\n");
-  absl::PrintF("| ours: ClassifyOutliers, all four criteria, k = 16, l = 0 (kNN graph included) | %s |\n",
-              stats(ours).c_str());
+  absl::PrintF("| method | best wall time | process CPU time |\n| --- | --- | --- |\n");
+  absl::PrintF("| ours: ClassifyOutliers, all four criteria, k = 16, l = 0 (kNN graph included) | %s | %s |\n",
+              stats(ours).c_str(), stats(ours_cpu).c_str());
   if (HavePcl()) {
-    absl::PrintF("| %s StatisticalOutlierRemoval, mean_k = 16 (k-d tree build included) | %s |\n",
-                PclVersion().c_str(), stats(pcl).c_str());
+    absl::PrintF("| %s StatisticalOutlierRemoval, mean_k = 16 (k-d tree build included) | %s | %s |\n",
+                PclVersion().c_str(), stats(pcl).c_str(), stats(pcl_cpu).c_str());
     const double a = *std::min_element(ours.begin(), ours.end());
     const double b = *std::min_element(pcl.begin(), pcl.end());
     absl::PrintF("\nRatio ours / PCL (best runs): %.2f (target <= 1).\n", a / b);
@@ -825,6 +865,7 @@ int RunFig15(const Args& args) {
   const std::vector<Slot> slots = AllSlots(points);
   OutlierOptions options;
   options.k = 16;
+  options.plane_scale = OutlierPlaneScale::kLocal;  // the paper's criteria as printed
   const OutlierScores scores = Check(ClassifyOutliers(view, slots, options), "ClassifyOutliers");
   const std::size_t n = scores.size();
 
@@ -964,6 +1005,8 @@ Args ParseArgs(int argc, char** argv) {
     } else if (s == "--sets") {
       const std::vector<std::string> names = absl::StrSplit(value(), ',');
       a.sets.insert(names.begin(), names.end());
+    } else if (s == "--dump") {
+      a.dump = value();
     } else if (s == "--camera-frame") {
       a.camera_frame = true;
     } else if (s == "--repeats") {
@@ -978,6 +1021,10 @@ Args ParseArgs(int argc, char** argv) {
     a.work = (std::filesystem::temp_directory_path() / "scanclean-outlier-eval").string();
   }
   std::filesystem::create_directories(a.work);
+  if (!a.dump.empty()) {
+    std::filesystem::create_directories(a.dump);
+    g_dump_dir = a.dump;
+  }
   if (a.open3d && !std::filesystem::exists(a.open3d_script)) {
     std::fprintf(stderr, "outlier_eval: %s not found: Open3D rows skipped\n", a.open3d_script.c_str());
     a.open3d = false;

@@ -6,6 +6,8 @@
 //  - BM_BrushClassify/<points>: a brush-confined classification of ~10k points in that
 //    session, as a preview right after an edit (cache miss): scope resolution, kNN graph(s),
 //    the four criteria.
+// total_ms, total_cpu_ms, median_cpu_ms and worst_cpu_ms are the wall and process CPU times of
+// one whole iteration.
 // The sessions are built once per size (the 1M-point classification in the fixture takes
 // seconds, outside the timed loops).
 #include <benchmark/benchmark.h>
@@ -17,6 +19,8 @@
 #include <memory>
 #include <random>
 #include <vector>
+
+#include <time.h>
 
 #include "server/core/point_set.h"
 #include "server/session/outlier_cache.h"
@@ -31,6 +35,14 @@ using Clock = std::chrono::steady_clock;
 
 double Ms(Clock::time_point start) {
   return std::chrono::duration<double, std::milli>(Clock::now() - start).count();
+}
+
+// CPU time of the whole process (every thread), ms: on a loaded machine the wall times above
+// include waiting for a core, this does not.
+double ProcessCpuMs() {
+  timespec t{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
+  return static_cast<double>(t.tv_sec) * 1e3 + static_cast<double>(t.tv_nsec) * 1e-6;
 }
 
 // `n` points on the unit sphere with Gaussian radial noise (sigma 0.002) and 1 % scattered
@@ -80,7 +92,7 @@ void BM_ReweightCached(benchmark::State& state) {
   });
   std::mt19937_64 rng(3);
   std::uniform_real_distribution<double> w(0.0, 1.0);
-  double lookup = 0, combine = 0, threshold = 0, percent = 0, quantise = 0;
+  double lookup = 0, combine = 0, threshold = 0, percent = 0, quantise = 0, total = 0, cpu = 0;
   std::size_t removed = 0;
   for (auto _ : state) {
     OutlierOptions o = BaseOptions();
@@ -90,7 +102,9 @@ void BM_ReweightCached(benchmark::State& state) {
     o.combination.w_statistical = 0.1 + w(rng);
     o.combination.mode = w(rng) < 0.5 ? OutlierCombineMode::kLinear : OutlierCombineMode::kMax;
     session.Read("bench", [&](const SessionView& view) {
-      auto t = Clock::now();
+      const auto begin = Clock::now();
+      const double cpu_begin = ProcessCpuMs();
+      auto t = begin;
       absl::StatusOr<CachedOutlierScores> r =
           ClassifyOutliersCached(session.outlier_cache(), view, "bench", all, o);
       lookup += Ms(t);
@@ -113,6 +127,8 @@ void BM_ReweightCached(benchmark::State& state) {
       t = Clock::now();
       benchmark::DoNotOptimize(QuantizeScores(combined));
       quantise += Ms(t);
+      total += Ms(begin);
+      cpu += ProcessCpuMs() - cpu_begin;
     });
   }
   const double iterations = static_cast<double>(std::max<std::int64_t>(1, state.iterations()));
@@ -123,6 +139,8 @@ void BM_ReweightCached(benchmark::State& state) {
   state.counters["percent_ms"] = percent / iterations;
   state.counters["quantise_ms"] = quantise / iterations;
   state.counters["removed"] = static_cast<double>(removed) / iterations;
+  state.counters["total_ms"] = total / iterations;
+  state.counters["total_cpu_ms"] = cpu / iterations;
 }
 BENCHMARK(BM_ReweightCached)->Arg(1000000)->Unit(benchmark::kMillisecond)->MinTime(2.0);
 
@@ -135,7 +153,7 @@ void BM_BrushClassify(benchmark::State& state) {
   std::mt19937_64 rng(99);
   std::normal_distribution<double> gauss(0.0, 1.0);
   std::size_t scored = 0;
-  std::vector<double> ms;
+  std::vector<double> ms, cpu_ms;
   for (auto _ : state) {
     ToolScope scope;
     scope.kind = ToolScope::Kind::kBrush;
@@ -144,9 +162,11 @@ void BM_BrushClassify(benchmark::State& state) {
     scope.brush.half_extents = Eigen::Vector3d::Constant(r);
     session.Read("bench", [&](const SessionView& view) {
       const auto start = Clock::now();
+      const double cpu_start = ProcessCpuMs();
       absl::StatusOr<OutlierScores> s =
           ClassifyOutliers(view, ResolveScope(view, scope), BaseOptions());
       const double t = Ms(start);
+      cpu_ms.push_back(ProcessCpuMs() - cpu_start);
       state.SetIterationTime(t / 1e3);
       ms.push_back(t);
       if (!s.ok()) {
@@ -157,10 +177,13 @@ void BM_BrushClassify(benchmark::State& state) {
     });
   }
   std::sort(ms.begin(), ms.end());
+  std::sort(cpu_ms.begin(), cpu_ms.end());
   state.counters["points"] =
       static_cast<double>(scored) / static_cast<double>(std::max<std::size_t>(1, ms.size()));
   state.counters["median_ms"] = ms.empty() ? 0.0 : ms[ms.size() / 2];
   state.counters["worst_ms"] = ms.empty() ? 0.0 : ms.back();
+  state.counters["median_cpu_ms"] = cpu_ms.empty() ? 0.0 : cpu_ms[cpu_ms.size() / 2];
+  state.counters["worst_cpu_ms"] = cpu_ms.empty() ? 0.0 : cpu_ms.back();
 }
 BENCHMARK(BM_BrushClassify)
     ->Arg(1000000)

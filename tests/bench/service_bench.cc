@@ -7,10 +7,12 @@
 //                    200k- and 2M-point sessions.
 //   edits/second     pipelined erase strokes (~500 points, disjoint regions) on one session
 //                    with 1, 4 and 16 watchers, until every watcher holds every delta.
-//   upload/download  a binary PLY of ~1.5M points through Upload and Download.
+//   upload/download  a binary PLY of ~1.5M points through Upload and Download, and the same
+//                    session's Watch snapshot in slot order (what viewers get) and in id order.
+//                    Wall and process CPU time (server and client share the process).
 //
 // Flags: --quick (fewer strokes, smaller sessions), --store (SQLite store in a temporary
-// directory instead of memory only), --strokes N.
+// directory instead of memory only), --strokes N, --transfer-only (just upload/download).
 #include <algorithm>
 #include <atomic>
 #include <chrono>
@@ -49,6 +51,13 @@ using client::Scope;
 using client::SessionHandle;
 
 double Ms(Clock::duration d) { return std::chrono::duration<double, std::milli>(d).count(); }
+
+// CPU time of this process (every thread: the server's and the client's), in ms.
+double ProcessCpuMs() {
+  timespec ts{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+  return ts.tv_sec * 1e3 + ts.tv_nsec / 1e6;
+}
 
 [[noreturn]] void Die(const std::string& what) {
   std::fprintf(stderr, "service_bench: %s\n", what.c_str());
@@ -466,7 +475,49 @@ struct TransferResult {
   double cell_estimate_ms = 0;  // ... of which: EstimateCellSize
   double grid_build_ms = 0;     // ... and HashGrid::Build
   double copy_ms = 0;           // copying the PointSet (what a snapshot costs at least)
+  double download_cpu_ms = 0;   // process CPU per download
+  // Watch snapshots of the uploaded session (point chunk bytes over wall time), medians.
+  double watch_megabytes = 0;
+  double watch_slot_mb_s = 0, watch_slot_cpu_ms = 0;  // WatchRequest.id_order = false
+  double watch_id_mb_s = 0, watch_id_cpu_ms = 0;      // id_order = true
 };
+
+struct SnapshotTiming {
+  double ms = 0;
+  double cpu_ms = 0;
+  double megabytes = 0;  // serialized size of the point chunks
+  std::size_t points = 0;
+};
+
+// Reads one Watch stream from version 0 until its snapshot has ended.
+SnapshotTiming TimeWatchSnapshot(v1::ScanClean::Stub* stub, const std::string& session,
+                                 bool id_order) {
+  grpc::ClientContext context;
+  v1::WatchRequest request;
+  request.set_session(session);
+  request.set_id_order(id_order);
+  SnapshotTiming out;
+  const double cpu0 = ProcessCpuMs();
+  const Clock::time_point t0 = Clock::now();
+  auto reader = stub->Watch(&context, request);
+  v1::WatchEvent event;
+  std::size_t bytes = 0;
+  bool ended = false;
+  while (!ended && reader->Read(&event)) {
+    if (event.has_snapshot_points()) {
+      bytes += event.snapshot_points().ByteSizeLong();
+      out.points += event.snapshot_points().count();
+    }
+    ended = event.has_snapshot_end();
+  }
+  out.ms = Ms(Clock::now() - t0);
+  out.cpu_ms = ProcessCpuMs() - cpu0;
+  out.megabytes = bytes / 1e6;
+  context.TryCancel();
+  reader->Finish();
+  if (!ended) Die("the watch stream ended before its snapshot did");
+  return out;
+}
 
 TransferResult Transfer(BenchServer& server, std::uint64_t points, int runs) {
   SampleScanOptions o;
@@ -496,8 +547,21 @@ TransferResult Transfer(BenchServer& server, std::uint64_t points, int runs) {
     auto manager = Check(SessionManager::Open({}), "open a reference manager");
     PointSet copy = set;
     t = Clock::now();
-    Check(manager->Create("reference", std::move(copy)), "create a reference session");
+    auto reference =
+        Check(manager->Create("reference", std::move(copy)), "create a reference session");
     result.create_ms = Ms(Clock::now() - t);
+    // What a snapshot costs in each order (the session is in spatial slot order), 3 times each.
+    for (int rep = 0; rep < 3; ++rep) {
+      for (Session::SnapshotOrder order :
+           {Session::SnapshotOrder::kIds, Session::SnapshotOrder::kSlots}) {
+        const double cpu0 = ProcessCpuMs();
+        t = Clock::now();
+        const std::size_t n = reference->Snapshot(order).first.size();
+        std::printf("  in-process Snapshot(%s) of %zu points: %.0f ms wall, %.0f ms CPU\n",
+                    order == Session::SnapshotOrder::kIds ? "kIds" : "kSlots", n,
+                    Ms(Clock::now() - t), ProcessCpuMs() - cpu0);
+      }
+    }
     t = Clock::now();
     const float cell = EstimateCellSize(set);
     result.cell_estimate_ms = Ms(Clock::now() - t);
@@ -517,7 +581,8 @@ TransferResult Transfer(BenchServer& server, std::uint64_t points, int runs) {
   auto channel = server.Connection();
   auto stub = v1::ScanClean::NewStub(channel);
   const std::size_t piece = 1u << 20;
-  std::vector<double> wire_rates, up_rates, down_rates;
+  std::vector<double> wire_rates, up_rates, down_rates, down_cpu;
+  std::vector<double> slot_rates, slot_cpu, id_rates, id_cpu;
   for (int i = 0; i < runs; ++i) {
     // Upload, wire only: the same bytes under a header announcing one byte more. The server
     // buffers every piece and rejects the upload once the stream ends, before parsing, so the
@@ -575,6 +640,7 @@ TransferResult Transfer(BenchServer& server, std::uint64_t points, int runs) {
     down_request.set_session(session.id());
     down_request.set_format(v1::FILE_FORMAT_PLY);
     const Clock::time_point d0 = Clock::now();
+    const double down_cpu0 = ProcessCpuMs();
     auto reader = stub->Download(&down_context, down_request);
     std::string back;
     v1::DownloadChunk chunk;
@@ -590,6 +656,7 @@ TransferResult Transfer(BenchServer& server, std::uint64_t points, int runs) {
     }
     if (grpc::Status st = reader->Finish(); !st.ok()) Die("download: " + st.error_message());
     const Clock::time_point d_end = Clock::now();
+    down_cpu.push_back(ProcessCpuMs() - down_cpu0);
     if (back.size() < ply.size() / 2) Die("the download is too short");
     const double up = Ms(t_up - t0), down = Ms(d_end - d0);
     std::printf("  run %d: upload wire %.0f ms = %.0f MB/s; upload with parse + session %.0f ms = "
@@ -602,18 +669,36 @@ TransferResult Transfer(BenchServer& server, std::uint64_t points, int runs) {
     std::fflush(stdout);
     up_rates.push_back(result.megabytes / (up / 1e3));
     down_rates.push_back(back.size() / 1e6 / (down / 1e3));
+    // Watch snapshots of the same session, the two orders alternating between runs.
+    for (bool id_order : {i % 2 == 1, i % 2 == 0}) {
+      const SnapshotTiming w = TimeWatchSnapshot(stub.get(), session.id(), id_order);
+      if (w.points != set.size()) Die("the watch snapshot is incomplete");
+      result.watch_megabytes = w.megabytes;
+      (id_order ? id_rates : slot_rates).push_back(w.megabytes / (w.ms / 1e3));
+      (id_order ? id_cpu : slot_cpu).push_back(w.cpu_ms);
+      std::printf("  run %d: watch snapshot in %s order, %.1f MB in %.0f ms = %.0f MB/s, process "
+                  "CPU %.0f ms\n",
+                  i + 1, id_order ? "id" : "slot", w.megabytes, w.ms, w.megabytes / (w.ms / 1e3),
+                  w.cpu_ms);
+    }
+    std::fflush(stdout);
     session.Delete().IgnoreError();
   }
   result.upload_wire_mb_s = Summarise(wire_rates).p50;
   result.upload_mb_s = Summarise(up_rates).p50;
   result.download_mb_s = Summarise(down_rates).p50;
+  result.download_cpu_ms = Summarise(down_cpu).p50;
+  result.watch_slot_mb_s = Summarise(slot_rates).p50;
+  result.watch_slot_cpu_ms = Summarise(slot_cpu).p50;
+  result.watch_id_mb_s = Summarise(id_rates).p50;
+  result.watch_id_cpu_ms = Summarise(id_cpu).p50;
   return result;
 }
 
 const char* Verdict(bool ok) { return ok ? "ok" : "MISSED"; }
 
 int Main(int argc, char** argv) {
-  bool quick = false, store = false;
+  bool quick = false, store = false, transfer_only = false;
   int strokes = 200;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
@@ -622,10 +707,13 @@ int Main(int argc, char** argv) {
       strokes = 40;
     } else if (a == "--store") {
       store = true;
+    } else if (a == "--transfer-only") {
+      transfer_only = true;
     } else if (a == "--strokes" && i + 1 < argc) {
       strokes = std::max(1, std::atoi(argv[++i]));
     } else {
-      std::fprintf(stderr, "usage: service_bench [--quick] [--store] [--strokes N]\n");
+      std::fprintf(stderr,
+                   "usage: service_bench [--quick] [--store] [--strokes N] [--transfer-only]\n");
       return 2;
     }
   }
@@ -651,7 +739,7 @@ int Main(int argc, char** argv) {
   {
     BenchServer server(data_dir);
     const std::uint64_t small_n = 200000, large_n = quick ? 1000000 : 2000000;
-    {
+    if (!transfer_only) {
       // Both sessions live side by side and their strokes alternate, so that load from
       // elsewhere on the machine affects both alike.
       StrokeRig small_rig(server, small_n);
@@ -664,11 +752,13 @@ int Main(int argc, char** argv) {
       small = small_rig.Report(warmup);
       large = large_rig.Report(warmup);
     }
-    std::printf("\nedits per second, one %llu-point session, pipelined erase strokes (median of "
-                "the rounds is used):\n",
-                static_cast<unsigned long long>(small_n));
+    if (!transfer_only) {
+      std::printf("\nedits per second, one %llu-point session, pipelined erase strokes (median "
+                  "of the rounds is used):\n",
+                  static_cast<unsigned long long>(small_n));
+    }
     const int counts[3] = {1, 4, 16};
-    const int rounds = quick ? 1 : 7;
+    const int rounds = transfer_only ? 0 : quick ? 1 : 7;
     // Rounds interleave the watcher counts (1, 4, 16, 1, 4, 16, ...) for the same reason.
     std::vector<ThroughputResult> runs[3];
     for (int k = 0; k < rounds; ++k) {
@@ -680,6 +770,7 @@ int Main(int argc, char** argv) {
       std::sort(runs[i].begin(), runs[i].end(), [](const auto& a, const auto& b) {
         return a.per_second < b.per_second;
       });
+      if (runs[i].empty()) continue;
       rate[i] = runs[i][runs[i].size() / 2];  // the median round
       for (const auto& r : runs[i]) {
         rate[i].all_delivered = rate[i].all_delivered && r.all_delivered;
@@ -692,21 +783,23 @@ int Main(int argc, char** argv) {
   const double ratio = large.erase.p50 / std::max(1e-9, small.erase.p50);
   const double rate_ratio = rate[2].per_second / std::max(1e-9, rate[0].per_second);
   std::printf("\n==== summary (%.0f s) ====\n", std::chrono::duration<double>(Clock::now() - start).count());
-  std::printf("  stroke 200k  p50 %6.2f ms  p90 %6.2f  p99 %6.2f   target p50 < 10, p99 < 25: %s\n",
-              small.erase.p50, small.erase.p90, small.erase.p99,
-              Verdict(small.erase.p50 < 10 && small.erase.p99 < 25));
-  std::printf("  stroke %s   p50 %6.2f ms  p90 %6.2f  p99 %6.2f   target p50 < 10, p99 < 25: %s\n",
-              quick ? "1M " : "2M ", large.erase.p50, large.erase.p90, large.erase.p99,
-              Verdict(large.erase.p50 < 10 && large.erase.p99 < 25));
-  std::printf("  stroke large/200k p50 ratio %.2f                      target <= 1.5: %s\n", ratio,
-              Verdict(ratio <= 1.5));
-  std::printf("  edits/s  1 watcher %.0f, 4 watchers %.0f, 16 watchers %.0f; 16/1 = %.2f   "
-              "target >= 0.5: %s%s\n",
-              rate[0].per_second, rate[1].per_second, rate[2].per_second, rate_ratio,
-              Verdict(rate_ratio >= 0.5),
-              rate[0].all_delivered && rate[1].all_delivered && rate[2].all_delivered
-                  ? ""
-                  : "  (a watcher missed deltas!)");
+  if (!transfer_only) {
+    std::printf("  stroke 200k  p50 %6.2f ms  p90 %6.2f  p99 %6.2f   target p50 < 10, p99 < 25: %s\n",
+                small.erase.p50, small.erase.p90, small.erase.p99,
+                Verdict(small.erase.p50 < 10 && small.erase.p99 < 25));
+    std::printf("  stroke %s   p50 %6.2f ms  p90 %6.2f  p99 %6.2f   target p50 < 10, p99 < 25: %s\n",
+                quick ? "1M " : "2M ", large.erase.p50, large.erase.p90, large.erase.p99,
+                Verdict(large.erase.p50 < 10 && large.erase.p99 < 25));
+    std::printf("  stroke large/200k p50 ratio %.2f                      target <= 1.5: %s\n", ratio,
+                Verdict(ratio <= 1.5));
+    std::printf("  edits/s  1 watcher %.0f, 4 watchers %.0f, 16 watchers %.0f; 16/1 = %.2f   "
+                "target >= 0.5: %s%s\n",
+                rate[0].per_second, rate[1].per_second, rate[2].per_second, rate_ratio,
+                Verdict(rate_ratio >= 0.5),
+                rate[0].all_delivered && rate[1].all_delivered && rate[2].all_delivered
+                    ? ""
+                    : "  (a watcher missed deltas!)");
+  }
   std::printf("  upload (wire) %.0f MB/s, download %.0f MB/s (%.1f MB PLY, medians)  target >= 200: "
               "%s / %s\n",
               transfer.upload_wire_mb_s, transfer.download_mb_s, transfer.megabytes,
@@ -714,6 +807,10 @@ int Main(int argc, char** argv) {
   std::printf("  upload incl. parse + session creation %.0f MB/s (no target; session creation "
               "%.0f ms of it in-process, %.0f ms of that EstimateCellSize)\n",
               transfer.upload_mb_s, transfer.create_ms, transfer.cell_estimate_ms);
+  std::printf("  download process CPU %.0f ms; watch snapshot (%.1f MB of chunks) slot order %.0f "
+              "MB/s (CPU %.0f ms), id order %.0f MB/s (CPU %.0f ms), medians\n",
+              transfer.download_cpu_ms, transfer.watch_megabytes, transfer.watch_slot_mb_s,
+              transfer.watch_slot_cpu_ms, transfer.watch_id_mb_s, transfer.watch_id_cpu_ms);
   return 0;
 }
 

@@ -123,6 +123,16 @@ def main():
                 r = cli.one("render", out, "-o", png, "--color-by", "attribute:outlier_score", "--size", "160x120")
                 check(r["panels"][0]["points"] == len(points) and r["panels"][0]["covered_pixels"] > 100,
                       "%s: render by score %r" % (mode, r))
+                # The bare attribute name colours the same picture; an unknown one lists the choices.
+                bare_png = os.path.join(work, "%s-bare.png" % mode)
+                b = cli.one("render", out, "-o", bare_png, "--color-by", "outlier_score", "--size", "160x120")
+                check(b["panels"][0]["color"] == r["panels"][0]["color"], "%s: bare name colour %r vs %r" % (mode, b, r))
+                with open(png, "rb") as f1, open(bare_png, "rb") as f2:
+                    check(f1.read() == f2.read(), "%s: --color-by outlier_score differs from attribute:outlier_score" % mode)
+                err = cli.error("INVALID_ARGUMENT", "render", out, "-o", bare_png, "--color-by", "outlier_scor")
+                for word in ("outlier_scor", "height", "selection", "outlier_score"):
+                    check(word in err["message"], "%s: unknown colouring error %r lacks %r" % (mode, err["message"], word))
+                cli.error("INVALID_ARGUMENT", "render", out, "-o", bare_png, "--color-by", "score:x")
 
                 cli.error("INVALID_ARGUMENT", "classify", "scan", "k=2")
                 cli.error("INVALID_ARGUMENT", "classify", "scan", "threshold=0.5", "percent=3")

@@ -5,7 +5,8 @@ The edit flow of cli_flow runs once embedded and once remote on the same generat
 count is checked against the brute-force oracle, and the two runs must print the same JSON keys
 and values step by step (apart from "ms", session ids and file paths). Then `watch` follows the
 session while another process erases, and its --out file must equal a download of the session;
-Ctrl-C ends a watch cleanly; errors carry the gRPC code names.
+Ctrl-C ends a watch cleanly; errors carry the gRPC code names. A tool's counters ("stats",
+e.g. the smoother's MLS outcomes) are printed alike in both modes.
 """
 
 import argparse
@@ -290,6 +291,11 @@ def main():
                 cli.one("radii", "torus", "k=8", "--selection")
                 cli.one("outliers", "torus", "percent=5")
                 cli.one("apply", "torus", "radii", "k=6")
+                # The tool's counters come back in both modes (compare_runs: the same values).
+                r = cli.one("smooth", "torus")
+                check(r.get("stats", {}).get("projected", 0) > 0, "%s smooth: no stats in %r" % (sub, r))
+                check(sum(r["stats"][k] for k in ("projected", "not_converged", "plane_fallback", "unchanged"))
+                      == r["points"], "%s smooth: outcome counts %r do not add up to %d points" % (sub, r["stats"], r["points"]))
                 cli.one("info", "torus")
                 cli.one("tools")
                 cli.one("delete", "torus-again")

@@ -126,6 +126,72 @@ TEST(KdIndexTest, DuplicatesComeOutBySlot) {
   }
 }
 
+TEST(KdIndexTest, BuildWithIdsReportsTheIds) {
+  // Four points tied around the origin, given with descending ids: the two kept are the
+  // lowest ids, reported as ids; a NaN point is skipped with its id; mismatched spans fail.
+  const std::vector<Eigen::Vector3f> pts{{1, 0, 0}, {-1, 0, 0}, {0, 1, 0}, {NAN, 0, 0}, {0, -1, 0}};
+  const std::vector<Slot> ids{40, 30, 20, 15, 10};
+  KdIndex index;
+  ASSERT_TRUE(index.Build(std::span<const Eigen::Vector3f>(pts), std::span<const Slot>(ids)).ok());
+  EXPECT_EQ(index.size(), 4u);
+  std::vector<Neighbor> found;
+  index.Knn(Eigen::Vector3f::Zero(), 2, &found);
+  ASSERT_EQ(found.size(), 2u);
+  EXPECT_EQ(found[0].slot, 10u);
+  EXPECT_EQ(found[1].slot, 20u);
+  const std::vector<Slot> short_ids{1, 2};
+  EXPECT_FALSE(
+      index.Build(std::span<const Eigen::Vector3f>(pts), std::span<const Slot>(short_ids)).ok());
+}
+
+TEST(KdIndexTest, TiesAtTheKthDistanceKeepTheLowestSlots) {
+  // A regular grid: every query has many neighbours tied at its k-th distance. Whatever the
+  // tree's shape (whole set, subsets, shuffled input order), the k nearest are the lowest
+  // slots among the tied ones.
+  PointSet set;
+  for (int i = 0; i < 24; ++i) {
+    for (int j = 0; j < 24; ++j) set.Add(Eigen::Vector3f(0.25f * i, 0.25f * j, 0.0f));
+  }
+  const auto positions = set.positions();
+  std::vector<Slot> every(set.slot_count());
+  for (Slot s = 0; s < set.slot_count(); ++s) every[s] = s;
+  std::vector<Slot> half;  // a subset holding a band around the queries
+  for (Slot s = 0; s < set.slot_count(); ++s) {
+    if (std::abs(positions[s].x() - 3.0f) <= 1.6f) half.push_back(s);
+  }
+  std::vector<Slot> shuffled = every;
+  std::shuffle(shuffled.begin(), shuffled.end(), std::mt19937(7));
+  KdIndex whole, subset, unordered;
+  ASSERT_TRUE(whole.Build(set).ok());
+  ASSERT_TRUE(subset.Build(set, half).ok());
+  ASSERT_TRUE(unordered.Build(set, shuffled).ok());
+  for (int k : {4, 5, 9, 12, 13, 21}) {
+    for (Slot q : {Slot{12 * 24 + 12}, Slot{13 * 24 + 11}, Slot{11 * 24 + 10}}) {
+      std::vector<Neighbor> a, b, c;
+      whole.Knn(positions[q], k, &a);
+      subset.Knn(positions[q], k, &b);
+      unordered.Knn(positions[q], k, &c);
+      // The brute-force answer ranked by (distance, slot).
+      std::vector<Neighbor> brute;
+      for (Slot s : every) {
+        brute.push_back(Neighbor{s, (positions[s] - positions[q]).squaredNorm()});
+      }
+      std::sort(brute.begin(), brute.end(), [](const Neighbor& x, const Neighbor& y) {
+        return x.dist2 < y.dist2 || (x.dist2 == y.dist2 && x.slot < y.slot);
+      });
+      brute.resize(static_cast<std::size_t>(k));
+      ASSERT_EQ(a.size(), brute.size());
+      ASSERT_EQ(b.size(), brute.size());
+      ASSERT_EQ(c.size(), brute.size());
+      for (std::size_t i = 0; i < brute.size(); ++i) {
+        EXPECT_EQ(a[i].slot, brute[i].slot) << "k " << k << " query " << q << " rank " << i;
+        EXPECT_EQ(b[i].slot, brute[i].slot) << "k " << k << " query " << q << " rank " << i;
+        EXPECT_EQ(c[i].slot, brute[i].slot) << "k " << k << " query " << q << " rank " << i;
+      }
+    }
+  }
+}
+
 TEST(KdIndexTest, NonFinitePointsAreLeftOut) {
   const std::vector<Eigen::Vector3f> pts{{0, 0, 0}, {NAN, 0, 0}, {1, 0, 0}, {0, INFINITY, 0}};
   KdIndex index;

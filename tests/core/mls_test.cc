@@ -1,5 +1,6 @@
 #include "server/core/mls.h"
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <random>
@@ -159,6 +160,69 @@ TEST(MlsTest, GlobalAndAdaptiveScale) {
   EXPECT_NEAR(SurfaceOf(set, adaptive).Project(Vec(0, 0, 0)).h, 2.0f * mean, 1e-5f);
   EXPECT_FLOAT_EQ(MlsSupportMargin(global, 0.1f), 0.75f);
   EXPECT_NEAR(MlsSupportMargin(adaptive, 0.1f), 3.0 * 2.0 * std::sqrt(9.0 / M_PI) * 0.1, 1e-5);
+}
+
+// The adaptive h comes from the candidate block of the query's cell when the k nearest lie
+// inside it, else from widening gathers: both must equal h_scale times the brute-force mean
+// distance to the k nearest samples, for queries on, near and far from the samples.
+TEST(MlsTest, AdaptiveScaleMatchesBruteForceKnn) {
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<float> uni(-1.0f, 1.0f);
+  std::vector<Vec> points;
+  for (int i = 0; i < 3000; ++i) {
+    const float x = uni(rng), y = uni(rng);
+    // Denser on one side, so that h varies and some queries leave the block.
+    const float xs = x < 0.0f ? 0.3f * x : x;
+    points.emplace_back(xs, y, 0.1f * std::sin(3.0f * xs));
+  }
+  const PointSet set = SetOf(points);
+  MlsOptions options;
+  options.k = 12;
+  const MlsSurface surface = SurfaceOf(set, options);
+  std::vector<Vec> queries;
+  for (int i = 0; i < 300; ++i) queries.push_back(points[rng() % points.size()]);
+  for (int i = 0; i < 50; ++i) queries.emplace_back(uni(rng), uni(rng), 0.3f * uni(rng));
+  queries.emplace_back(5.0f, 5.0f, 5.0f);  // far outside the grid
+  for (const Vec& q : queries) {
+    std::vector<float> d;
+    for (const Vec& p : points) d.push_back((p - q).norm());
+    std::sort(d.begin(), d.end());
+    double sum = 0.0;
+    for (int j = 0; j < options.k; ++j) sum += d[j];
+    const double expected = options.h_scale * sum / options.k;
+    EXPECT_NEAR(surface.Project(q).h, expected, 1e-5 * expected) << q.transpose();
+  }
+}
+
+// ProjectAll visits the points cell by cell and shares candidate blocks; every result must be
+// bitwise the one of a lone Project call, for the default adaptive and a global h.
+TEST(MlsTest, ProjectAllMatchesProjectBitwise) {
+  std::vector<Vec> points = Sphere(4000, 1.0f);
+  std::mt19937 rng(17);
+  std::normal_distribution<float> noise(0.0f, 0.02f);
+  for (Vec& p : points) p += Vec(noise(rng), noise(rng), noise(rng));
+  const PointSet set = SetOf(points);
+  for (double h : {0.0, 0.06}) {
+    MlsOptions options;
+    options.h = h;
+    const MlsSurface surface = SurfaceOf(set, options);
+    const auto all = ProjectAll(surface, points, {}, 2);
+    ASSERT_TRUE(all.ok());
+    // Lone calls in reverse order, so that no call finds the block its predecessor in
+    // ProjectAll left.
+    for (std::size_t i = points.size(); i-- > 0;) {
+      const MlsProjection p = surface.Project(points[i]);
+      ASSERT_EQ(p.position, (*all)[i].position) << h << " " << i;
+      ASSERT_EQ(p.normal, (*all)[i].normal) << h << " " << i;
+      ASSERT_EQ(p.outcome, (*all)[i].outcome) << h << " " << i;
+      ASSERT_EQ(p.iterations, (*all)[i].iterations) << h << " " << i;
+    }
+  }
+  // The spatial order is a permutation.
+  const MlsSurface surface = SurfaceOf(set);
+  std::vector<std::uint32_t> order = surface.SpatialOrder(points);
+  std::sort(order.begin(), order.end());
+  for (std::size_t i = 0; i < order.size(); ++i) ASSERT_EQ(order[i], i);
 }
 
 TEST(MlsTest, SphereExactSamplesStayPut) {

@@ -139,6 +139,23 @@ TEST(SplatRendererTest, AttributeMapsThroughTheRampOverItsRange) {
 
   o.color_by = *ParseColorBy("attribute:missing");
   EXPECT_EQ(RenderPoints(set, o).status().code(), absl::StatusCode::kInvalidArgument);
+
+  // A bare attribute name colours exactly like attribute:NAME.
+  o.color_by = *ParseColorBy("intensity");
+  EXPECT_EQ(o.color_by.kind, ColorBy::Kind::kAttribute);
+  absl::StatusOr<Image> bare = RenderPoints(set, o);
+  ASSERT_TRUE(bare.ok()) << bare.status();
+  EXPECT_EQ(bare->At(12, 20), image->At(12, 20));
+  EXPECT_EQ(bare->At(60, 20), image->At(60, 20));
+  EXPECT_EQ(bare->At(108, 20), image->At(108, 20));
+
+  // A bare name that is neither a colouring nor an attribute names both kinds of choice.
+  o.color_by = *ParseColorBy("plaid");
+  const absl::Status missing = RenderPoints(set, o).status();
+  EXPECT_EQ(missing.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(missing.message().find("'plaid'"), absl::string_view::npos) << missing;
+  EXPECT_NE(missing.message().find("height"), absl::string_view::npos) << missing;
+  EXPECT_NE(missing.message().find("intensity"), absl::string_view::npos) << missing;
 }
 
 TEST(SplatRendererTest, SelectedPointsAreHighlighted) {
@@ -231,7 +248,15 @@ TEST(SplatRendererTest, ParsersRejectNonsense) {
   EXPECT_FALSE(ParseSize("0x10").ok());
   EXPECT_EQ(ParseColorBy("attribute:intensity")->attribute, "intensity");
   EXPECT_FALSE(ParseColorBy("attribute:").ok());
-  EXPECT_FALSE(ParseColorBy("plaid").ok());
+  // Built-in colourings win over attributes of the same name; bare names parse as attributes.
+  EXPECT_EQ(ParseColorBy("height")->kind, ColorBy::Kind::kHeight);
+  EXPECT_EQ(ParseColorBy("outlier_score")->kind, ColorBy::Kind::kAttribute);
+  EXPECT_EQ(ParseColorBy("outlier_score")->attribute, "outlier_score");
+  EXPECT_TRUE(ParseColorBy("outlier_score")->bare_name);
+  EXPECT_FALSE(ParseColorBy("attribute:outlier_score")->bare_name);
+  EXPECT_FALSE(ParseColorBy("").ok());
+  EXPECT_FALSE(ParseColorBy("plaid:stripes").ok());
+  EXPECT_FALSE(ParseColorBy("two words").ok());
   EXPECT_FALSE(ParseShading("phong").ok());
   EXPECT_FALSE(ParseUpAxis("x").ok());
 }

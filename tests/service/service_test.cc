@@ -1,5 +1,6 @@
 // End-to-end tests of the gRPC service: a real server on 127.0.0.1:0 in this process, real
 // stubs, the client library's replicas checked against the session's own state.
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdint>
@@ -24,6 +25,7 @@
 #include "server/service/service_core.h"
 #include "server/service/status_map.h"
 #include "server/session/session_manager.h"
+#include "server/tools/registry.h"
 
 namespace scanclean {
 namespace {
@@ -368,6 +370,79 @@ TEST(ServiceTest, LateJoinerCatchesUpFromASnapshot) {
   reader->Finish();
 }
 
+// The ids of a Watch snapshot in the order they were streamed, and its version.
+std::pair<std::vector<PointId>, std::uint64_t> SnapshotIds(v1::ScanClean::Stub* stub,
+                                                          const std::string& session,
+                                                          bool id_order) {
+  grpc::ClientContext context;
+  v1::WatchRequest request;
+  request.set_session(session);
+  request.set_id_order(id_order);
+  auto reader = stub->Watch(&context, request);
+  std::vector<PointId> ids;
+  std::uint64_t version = 0;
+  v1::WatchEvent event;
+  while (reader->Read(&event)) {
+    if (event.has_snapshot_points()) {
+      const std::string& bytes = event.snapshot_points().ids();
+      EXPECT_EQ(bytes.size(), 4u * event.snapshot_points().count());
+      for (std::size_t i = 0; i + 4 <= bytes.size(); i += 4) {
+        std::uint32_t id = 0;
+        for (int b = 3; b >= 0; --b) id = (id << 8) | static_cast<std::uint8_t>(bytes[i + b]);
+        ids.push_back(id);
+      }
+    }
+    if (event.has_snapshot_end()) {
+      version = event.snapshot_end().version();
+      break;
+    }
+  }
+  context.TryCancel();
+  reader->Finish();
+  return {ids, version};
+}
+
+// Watchers get the session's slot order unless they ask for id order; both hold the same
+// points, and the replica built from the slot-order snapshot equals the session.
+TEST(ServiceTest, WatchSnapshotsComeInSlotOrderUnlessIdOrderIsAsked) {
+  TestServer server;
+  v1::SampleScan sample = Sample(20000, 9);
+  auto session = SessionHandle::Create(server.channel(), "order", &sample);
+  ASSERT_TRUE(session.ok()) << session.status();
+  Brush brush;
+  brush.center = Eigen::Vector3d(0, 0, 1);
+  brush.half_extents = Eigen::Vector3d(0.3, 0.3, 0.3);
+  ASSERT_TRUE(session->Apply("erase", {}, Scope::InBrush(brush)).ok());  // tombstones
+
+  auto stub = server.stub();
+  auto [slot_ids, slot_version] = SnapshotIds(stub.get(), session->id(), /*id_order=*/false);
+  auto [sorted_ids, id_version] = SnapshotIds(stub.get(), session->id(), /*id_order=*/true);
+  EXPECT_EQ(slot_version, 1u);
+  EXPECT_EQ(id_version, 1u);
+
+  auto live = server.manager().Get(session->id());
+  ASSERT_TRUE(live.ok());
+  auto [slots, version] = (*live)->Snapshot(Session::SnapshotOrder::kSlots);
+  EXPECT_EQ(version, 1u);
+  std::vector<PointId> expect_slot_ids;
+  for (Slot s = 0; s < slots.slot_count(); ++s) {
+    if (slots.is_live(s)) expect_slot_ids.push_back(slots.id(s));
+  }
+  ASSERT_GT(expect_slot_ids.size(), 10000u);
+  EXPECT_EQ(slot_ids, expect_slot_ids);
+  // A sample session is spatially ordered, so slot order is not id order.
+  EXPECT_FALSE(std::is_sorted(slot_ids.begin(), slot_ids.end()));
+  EXPECT_TRUE(std::is_sorted(sorted_ids.begin(), sorted_ids.end()));
+  std::vector<PointId> resorted = slot_ids;
+  std::sort(resorted.begin(), resorted.end());
+  EXPECT_EQ(resorted, sorted_ids);
+
+  WatchStream viewer(server.channel(), session->id());
+  ASSERT_TRUE(viewer.WaitForVersion(1, kWait)) << viewer.status();
+  auto [state, v] = server.State(session->id());
+  viewer.WithReplica([&](const client::Replica& r) { EXPECT_TRUE(SamePoints(r.points(), state)); });
+}
+
 TEST(ServiceTest, StalledWatcherIsResyncedWithBoundedMemory) {
   service::ServiceOptions options = TestServer::MakeOptions();
   options.watch_queue_max_bytes = 512u << 10;
@@ -463,6 +538,54 @@ TEST(ServiceTest, EditStreamAnswersInOrderWithPerRequestErrors) {
   EXPECT_NE(responses[3].error_message().find("scope.brush"), std::string::npos);
   EXPECT_EQ(responses[4].error_code(), 0);
   EXPECT_EQ(responses[4].version(), 2u);
+}
+
+// The tool's counters (ApplyResult::stats) reach the client unchanged, from Apply and from
+// the Edit stream, and equal those of the same tool run in-process on an identical session.
+TEST(ServiceTest, ToolStatsTravelWithTheResponse) {
+  TestServer server;
+  v1::SampleScan sample = Sample(4000, 11);
+  auto remote = SessionHandle::Create(server.channel(), "stats-remote", &sample);
+  auto local = SessionHandle::Create(server.channel(), "stats-local", &sample);
+  ASSERT_TRUE(remote.ok()) << remote.status();
+  ASSERT_TRUE(local.ok()) << local.status();
+
+  auto smoothed = remote->Apply("smooth", {}, Scope::All());
+  ASSERT_TRUE(smoothed.ok()) << smoothed.status();
+  auto session = server.manager().Get(local->id());
+  ASSERT_TRUE(session.ok()) << session.status();
+  auto request = MakeToolRequest("smooth", {});
+  ASSERT_TRUE(request.ok()) << request.status();
+  auto direct = service::RunToolRequest(session->get(), *request, "direct", nullptr,
+                                        std::chrono::system_clock::now() + seconds(60));
+  ASSERT_TRUE(direct.ok()) << direct.status();
+  ASSERT_FALSE(direct->stats.empty());
+  EXPECT_EQ(smoothed->stats, direct->stats);
+  EXPECT_EQ(smoothed->changed, direct->changed);
+  ASSERT_TRUE(smoothed->stats.contains("projected"));
+  EXPECT_GT(smoothed->stats.at("projected"), 0.0);
+  EXPECT_EQ(smoothed->stats.at("projected") + smoothed->stats.at("not_converged") +
+                smoothed->stats.at("plane_fallback") + smoothed->stats.at("unchanged"),
+            static_cast<double>(smoothed->points));
+
+  // The Edit stream fills the same map; undo has no tool counters.
+  auto stub = server.stub();
+  grpc::ClientContext context;
+  auto stream = stub->Edit(&context);
+  v1::ToolRequest wire_request;
+  client::FillToolRequest(remote->id(), 7, "smooth", {}, Scope::All(), "", &wire_request);
+  ASSERT_TRUE(stream->Write(wire_request));
+  stream->WritesDone();
+  v1::ToolResponse response;
+  ASSERT_TRUE(stream->Read(&response));
+  ASSERT_TRUE(stream->Finish().ok());
+  EXPECT_EQ(response.error_code(), 0) << response.error_message();
+  EXPECT_EQ(response.request_id(), 7u);
+  ASSERT_TRUE(response.stats().contains("projected"));
+  EXPECT_EQ(response.stats().size(), direct->stats.size());
+  auto undone = remote->Undo();
+  ASSERT_TRUE(undone.ok()) << undone.status();
+  EXPECT_TRUE(undone->stats.empty());
 }
 
 TEST(ServiceTest, ErrorCodes) {

@@ -443,6 +443,87 @@ TEST(ClassifyNearScopeTest, BrushScopesScoreAsOverTheWholeSet) {
   }
 }
 
+TEST(ClassifyNearScopeTest, FarReachingRowsOfScatteredOutliersScoreAsOverTheWholeSet) {
+  // Sparse outliers far off the surface have rows reaching much farther than the brush; so do
+  // their neighbours outside the brush. Brushes centred on outliers, on the surface beneath
+  // them and across a whole cap, thin and wide, for several k, skip and plane scales: the
+  // scores, slots and reach must be those of the whole-set search.
+  PointSet set = NoisySphere(30000, 300, 11);
+  std::mt19937_64 rng(13);
+  std::uniform_real_distribution<float> wide(-3.0f, 3.0f);
+  std::vector<Eigen::Vector3f> far;
+  for (int i = 0; i < 60; ++i) {
+    far.emplace_back(wide(rng), wide(rng), wide(rng));
+    set.Add(far.back());
+  }
+  // A tight pair off the surface: each is the other's nearest, the rest of the row is far.
+  set.Add(Eigen::Vector3f(0.0f, 0.0f, 1.25f));
+  set.Add(Eigen::Vector3f(0.0f, 0.001f, 1.25f));
+  std::unique_ptr<Session> session = Session::Create("s", "s", std::move(set));
+  std::uniform_real_distribution<double> unit(0.0, 1.0);
+  const OutlierPlaneScale scales[] = {OutlierPlaneScale::kLocal, OutlierPlaneScale::kNeighbourhood};
+  for (int round = 0; round < 14; ++round) {
+    Eigen::Vector3d centre;
+    if (round == 0) {
+      centre = Eigen::Vector3d(0.0, 0.0, 1.0);  // the cap below the pair, and the pair
+    } else if (round % 2 == 1) {
+      centre = far[static_cast<std::size_t>(round) % far.size()].cast<double>();
+      if (round % 4 == 1) centre = centre.normalized();  // the surface beneath it
+    } else {
+      centre = Eigen::Vector3d(unit(rng) - 0.5, unit(rng) - 0.5, unit(rng) - 0.5).normalized();
+    }
+    const double half = round == 0 ? 0.3 : (round % 3 == 0 ? 0.02 : 0.05 + 0.3 * unit(rng));
+    const ToolScope scope = BrushScope(centre, half);
+    OutlierOptions o = Options(round % 5 == 0 ? 40 : 8 + round, round % 3 == 1 ? 5 : 0);
+    o.plane_scale = scales[round % 2];
+    OutlierScores near;
+    session->Read("a", [&](const SessionView& view) {
+      absl::StatusOr<OutlierScores> r = ClassifyOutliers(view, ResolveScope(view, scope), o);
+      ASSERT_TRUE(r.ok()) << r.status();
+      near = *std::move(r);
+    });
+    const OutlierScores whole = Fresh(*session, scope, o);
+    EXPECT_TRUE(SameScores(near, whole)) << "round " << round << ", " << whole.size() << " points";
+    EXPECT_EQ(near.slots, whole.slots) << "round " << round;
+    EXPECT_EQ(near.reach, whole.reach) << "round " << round;
+  }
+}
+
+TEST(ClassifyNearScopeTest, NeighboursBeyondTheCopiedBoxAreFetchedPerRow) {
+  // A dense plane (grid cells of 0.06) and, far above it, a vertical column of points 0.01
+  // apart; the brush holds the column only. The lowest column point's row reaches 0.16 up
+  // the column, farther than the box of the scope's bounds grown by two cells (0.12), and
+  // a pair of points 0.14 below it, outside that box, belong to its true row: only the
+  // per-row fetch puts them into the copy.
+  PointSet set;
+  for (int i = 0; i < 200; ++i) {
+    for (int j = 0; j < 200; ++j) set.Add(Eigen::Vector3f(0.01f * i, 0.01f * j, 0.0f));
+  }
+  for (int i = 0; i < 30; ++i) set.Add(Eigen::Vector3f(1.0f, 1.0f, 0.5f + 0.01f * i));
+  set.Add(Eigen::Vector3f(1.0f, 1.0f, 0.36f));
+  set.Add(Eigen::Vector3f(1.002f, 1.0f, 0.36f));
+  std::unique_ptr<Session> session = Session::Create("s", "s", std::move(set));
+  ToolScope scope;
+  scope.kind = ToolScope::Kind::kBrush;
+  scope.brush.shape = BrushShape::kBox;
+  scope.brush.center = Eigen::Vector3d(1.0, 1.0, 0.645);
+  scope.brush.half_extents = Eigen::Vector3d(0.005, 0.005, 0.15);
+  for (int k : {16, 20}) {
+    const OutlierOptions o = Options(k, 0);
+    OutlierScores near;
+    session->Read("a", [&](const SessionView& view) {
+      absl::StatusOr<OutlierScores> r = ClassifyOutliers(view, ResolveScope(view, scope), o);
+      ASSERT_TRUE(r.ok()) << r.status();
+      near = *std::move(r);
+    });
+    const OutlierScores whole = Fresh(*session, scope, o);
+    ASSERT_EQ(whole.size(), 30u);
+    EXPECT_TRUE(SameScores(near, whole)) << "k " << k;
+    EXPECT_EQ(near.slots, whole.slots) << "k " << k;
+    EXPECT_EQ(near.reach, whole.reach) << "k " << k;
+  }
+}
+
 TEST(OutlierScoresReachTest, IsTheScopeReachPlusTheBoundaryReach) {
   // Ten points on a line, one unit apart; the scope is the point at x = 5, k = 3.
   PointSet line;

@@ -13,6 +13,11 @@ scanclean_test(outliers_test
   SOURCES outliers_test.cc
   LIBS scanclean_tools)
 
+# The removal cut of outlier removal (paper §5.3.4) against a sorting oracle.
+scanclean_test(outlier_select_test
+  SOURCES outlier_select_test.cc
+  LIBS scanclean_tools)
+
 # MLS smoother (paper §5.4).
 scanclean_test(smoother_test
   SOURCES smoother_test.cc

@@ -8,6 +8,7 @@
 
 #include <gtest/gtest.h>
 
+#include "server/core/plane_fit.h"
 #include "server/tools/scope.h"
 #include "tests/tools/tool_test_util.h"
 
@@ -97,6 +98,7 @@ TEST(OutliersTest, PlaneFitMatchesEquation3OnACheckerboard) {
     const PointId p = set.Add({0.0f, 0.0f, D});
     ViewFixture f(std::move(set));
     OutlierOptions options;
+    options.plane_scale = OutlierPlaneScale::kLocal;  // eq. 3 as printed
     const OutlierScores s = Classify(f, options);
     EXPECT_NEAR(s.plane[RowOf(s, p)], D / (D + h), 1e-6) << "D=" << D;
   }
@@ -197,6 +199,67 @@ TEST(OutliersTest, ReciprocityAndStatisticalMatchABruteForceOracle) {
       const double z = std::max(0.0, (logs[i] - med) / unit);
       EXPECT_NEAR(s.statistical[r], z / (1 + z), 1e-5) << i;
     }
+  }
+}
+
+TEST(OutliersTest, NeighbourhoodPlaneScaleMatchesABruteForceOracle) {
+  // chi_pl = d / (d + sqrt(dbar_p * median of dbar over p and N_p)), every dbar from the
+  // least-squares plane of that point's own neighbours (docs/tools/outliers.md).
+  std::mt19937_64 rng(9);
+  std::uniform_real_distribution<float> u(-1, 1);
+  PointSet set;
+  for (int i = 0; i < 250; ++i) set.Add({u(rng), u(rng), 0.05f * u(rng)});
+  for (int i = 0; i < 10; ++i) set.Add({u(rng), u(rng), 0.3f + 0.5f * u(rng)});
+  ViewFixture f(std::move(set));
+  const int n = static_cast<int>(f.points.size());
+  const auto pos = f.points.positions();
+  for (int skip : {0, 4}) {
+    OutlierOptions options;
+    options.k = 10;
+    options.skip = skip;
+    const OutlierScores s = Classify(f, options);
+    options.plane_scale = OutlierPlaneScale::kLocal;
+    const OutlierScores local = Classify(f, options);
+    EXPECT_EQ(s.plane_scale, OutlierPlaneScale::kNeighbourhood);
+    EXPECT_EQ(local.plane_scale, OutlierPlaneScale::kLocal);
+    std::vector<std::vector<int>> nn(n);
+    std::vector<double> d(n), dbar(n);
+    for (int i = 0; i < n; ++i) {
+      std::vector<std::pair<double, int>> dist;
+      for (int j = 0; j < n; ++j) {
+        if (j != i) dist.push_back({(pos[i] - pos[j]).cast<double>().squaredNorm(), j});
+      }
+      std::sort(dist.begin(), dist.end());
+      std::vector<Eigen::Vector3d> local_points;
+      for (int j = skip; j < skip + options.k; ++j) {
+        nn[i].push_back(dist[j].second);
+        local_points.push_back((pos[dist[j].second] - pos[i]).cast<double>());
+      }
+      const PlaneFit fit = FitPlane(local_points);
+      for (const Eigen::Vector3d& q : local_points) dbar[i] += fit.DistanceToHull(q);
+      dbar[i] /= options.k;
+      d[i] = fit.DistanceToHull(Eigen::Vector3d::Zero());
+    }
+    int higher = 0;
+    for (int i = 0; i < n; ++i) {
+      std::vector<double> pool = {dbar[i]};
+      for (int q : nn[i]) pool.push_back(dbar[q]);
+      std::sort(pool.begin(), pool.end());
+      const std::size_t m = pool.size();
+      const double median = m % 2 ? pool[m / 2] : 0.5 * (pool[m / 2 - 1] + pool[m / 2]);
+      const double scale = std::sqrt(dbar[i] * median);
+      const std::size_t r = RowOf(s, f.points.id(i));
+      EXPECT_NEAR(s.plane[r], d[i] / (d[i] + scale), 1e-5) << i;
+      EXPECT_NEAR(local.plane[r], d[i] / (d[i] + dbar[i]), 1e-5) << i;
+      // The other criteria do not depend on the plane scale.
+      EXPECT_EQ(s.miniball[r], local.miniball[r]);
+      EXPECT_EQ(s.reciprocity[r], local.reciprocity[r]);
+      EXPECT_EQ(s.statistical[r], local.statistical[r]);
+      higher += s.plane[r] > local.plane[r];
+    }
+    // The oracle is not trivially the local one: the scales differ on most points.
+    EXPECT_GT(higher, n / 10);
+    EXPECT_LT(higher, n - n / 10);
   }
 }
 
@@ -401,6 +464,16 @@ TEST(OutliersTest, InvalidOptionsAreRejectedNamingTheField) {
   o.percent = 5;
   o.threshold = 0.5;
   expect_invalid(o, "exclusive");
+  o = {};
+  o.plane_scale = static_cast<OutlierPlaneScale>(7);
+  expect_invalid(o, "plane_scale");
+  OutlierPlaneScale scale;
+  EXPECT_TRUE(ParseOutlierPlaneScale("local", &scale));
+  EXPECT_EQ(scale, OutlierPlaneScale::kLocal);
+  EXPECT_TRUE(ParseOutlierPlaneScale("neighbourhood", &scale));
+  EXPECT_EQ(scale, OutlierPlaneScale::kNeighbourhood);
+  EXPECT_EQ(OutlierPlaneScaleName(scale), "neighbourhood");
+  EXPECT_FALSE(ParseOutlierPlaneScale("pooled", &scale));
   OutlierCombineMode mode;
   EXPECT_TRUE(ParseOutlierCombineMode("linear", &mode));
   EXPECT_EQ(mode, OutlierCombineMode::kLinear);
@@ -462,16 +535,21 @@ TEST(OutliersTest, BrushScopeRemovesOnlyScopePointsAndKeepsNeighbourDefinitions)
   const std::vector<Slot> slots = ResolveScope(f.view(), scope);
   ASSERT_GT(slots.size(), 200u);
   ASSERT_LT(slots.size(), f.points.size() / 2);
-  absl::StatusOr<OutlierScores> part = ClassifyOutliers(f.view(), slots, OutlierOptions{});
-  ASSERT_TRUE(part.ok());
-  const OutlierScores all = Classify(f, OutlierOptions{});
-  // Neighbourhoods come from the whole set, so the local criteria agree with a full run
-  // (reciprocity included: the rows of neighbours outside the scope are computed too).
-  for (std::size_t i = 0; i < part->size(); ++i) {
-    const std::size_t r = RowOf(all, part->ids[i]);
-    EXPECT_EQ(part->plane[i], all.plane[r]);
-    EXPECT_EQ(part->miniball[i], all.miniball[r]);
-    EXPECT_EQ(part->reciprocity[i], all.reciprocity[r]);
+  for (OutlierPlaneScale scale : {OutlierPlaneScale::kNeighbourhood, OutlierPlaneScale::kLocal}) {
+    OutlierOptions o;
+    o.plane_scale = scale;
+    absl::StatusOr<OutlierScores> part = ClassifyOutliers(f.view(), slots, o);
+    ASSERT_TRUE(part.ok());
+    const OutlierScores all = Classify(f, o);
+    // Neighbourhoods come from the whole set, so the local criteria agree with a full run
+    // (reciprocity and the neighbourhood plane scale included: the rows of neighbours outside
+    // the scope are computed too).
+    for (std::size_t i = 0; i < part->size(); ++i) {
+      const std::size_t r = RowOf(all, part->ids[i]);
+      EXPECT_EQ(part->plane[i], all.plane[r]);
+      EXPECT_EQ(part->miniball[i], all.miniball[r]);
+      EXPECT_EQ(part->reciprocity[i], all.reciprocity[r]);
+    }
   }
   OutlierOptions options;
   options.percent = 10;

@@ -223,6 +223,112 @@ TEST(SprayTest, FillsACapHoleInASphere) {
   EXPECT_LT(worst, 3.0 * sigma);
 }
 
+// Random samples (mean spacing kSpacing, noise `sigma` along z) of the rectangle
+// [x0, x1] x [-half, half] at height z, skipping the disc of radius `hole` around the origin.
+void AddFace(PointSet* set, double x0, double x1, double half, double z, double sigma,
+             double hole, std::mt19937_64* rng) {
+  std::uniform_real_distribution<double> ux(x0, x1), uy(-half, half);
+  std::normal_distribution<double> gauss(0.0, 1.0);
+  const int n = static_cast<int>(std::lround((x1 - x0) * 2.0 * half / (kSpacing * kSpacing)));
+  for (int i = 0; i < n; ++i) {
+    const double x = ux(*rng), y = uy(*rng);
+    if (x * x + y * y < hole * hole) continue;
+    set->Add(Eigen::Vector3f(x, y, z + sigma * gauss(*rng)));
+  }
+}
+
+TEST(SprayTest, AHoleInAThinPlateFillsItsOwnFace) {
+  // Two faces 12 spacings apart, the hole in the upper one, a ball brush of 1.5 hole radii
+  // reaching 7.5 spacings into the plate. Candidates drawn deep inside the plate see both
+  // faces in their support, and the MLS iteration can settle between them; the tool starts
+  // them on the plane of the samples in the brush. (With the faces 8 spacings apart the lower
+  // one is nearer to the hole's middle than the far rim, and the surface itself sags.)
+  const double sigma = 0.05 * kSpacing;
+  const double top = 6 * kSpacing;
+  PointSet set(kOrigin);
+  std::mt19937_64 rng(21);
+  AddFace(&set, -25 * kSpacing, 25 * kSpacing, 25 * kSpacing, top, sigma, kHole, &rng);
+  AddFace(&set, -25 * kSpacing, 25 * kSpacing, 25 * kSpacing, -top, sigma, 0.0, &rng);
+  AddRadii(&set);
+  ViewFixture f(std::move(set));
+  const PointId first_new = f.points.next_id();
+  const Brush brush = Ellipsoid(Eigen::Vector3d(0, 0, top), 1.5 * kHole, 1.5 * kHole, 1.5 * kHole);
+  for (int request = 0; request < 3; ++request) {
+    absl::StatusOr<Edit> edit = Spray(f, brush, Options());
+    ASSERT_TRUE(edit.ok()) << edit.status();
+    Apply(&f, *edit);
+  }
+  const std::vector<Eigen::Vector3f> fresh = NewPoints(f.points, first_new);
+  ASSERT_FALSE(fresh.empty());
+  double worst = 0.0;
+  for (const Eigen::Vector3f& p : fresh) worst = std::max(worst, std::abs(p.z() - top));
+  auto on_top = [&](double x, double y) { return Eigen::Vector3d(x, y, top); };
+  const double coverage = HoleCoverage(fresh, kHole, 1.5 * kSpacing, on_top);
+  std::printf("plate: %zu added, coverage %.4f, max distance to the upper face %.3f spacings\n",
+              fresh.size(), coverage, worst / kSpacing);
+  EXPECT_GE(coverage, 0.95);
+  EXPECT_LT(worst, 0.5 * kSpacing);
+}
+
+TEST(SprayTest, AHoleNextToACreaseStaysOnItsFace) {
+  // The floor z = 0 with a hole, and a wall x = 8 spacings rising 10 spacings from it: the
+  // crease is 3 spacings beyond the hole's rim, outside the brush but inside an MLS support
+  // as wide as the hole. The request's h comes from the spacing at the rim.
+  const double sigma = 0.05 * kSpacing;
+  const double wall = 8 * kSpacing;
+  PointSet set(kOrigin);
+  std::mt19937_64 rng(23);
+  AddFace(&set, -25 * kSpacing, wall, 25 * kSpacing, 0.0, sigma, kHole, &rng);
+  {
+    std::uniform_real_distribution<double> uy(-25 * kSpacing, 25 * kSpacing), uz(0, 10 * kSpacing);
+    std::normal_distribution<double> gauss(0.0, 1.0);
+    const int n = static_cast<int>(std::lround(50.0 * 10.0));
+    for (int i = 0; i < n; ++i) {
+      set.Add(Eigen::Vector3f(wall + sigma * gauss(rng), uy(rng), uz(rng)));
+    }
+  }
+  AddRadii(&set);
+  ViewFixture f(std::move(set));
+  const PointId first_new = f.points.next_id();
+  const Brush brush = Ellipsoid(Eigen::Vector3d::Zero(), 1.5 * kHole, 1.5 * kHole, 1.5 * kHole);
+  for (int request = 0; request < 3; ++request) {
+    absl::StatusOr<Edit> edit = Spray(f, brush, Options());
+    ASSERT_TRUE(edit.ok()) << edit.status();
+    Apply(&f, *edit);
+  }
+  const std::vector<Eigen::Vector3f> fresh = NewPoints(f.points, first_new);
+  ASSERT_FALSE(fresh.empty());
+  double sum2 = 0.0, worst = 0.0;
+  for (const Eigen::Vector3f& p : fresh) {
+    sum2 += static_cast<double>(p.z()) * p.z();
+    worst = std::max(worst, std::abs(static_cast<double>(p.z())));
+  }
+  const double rms = std::sqrt(sum2 / fresh.size());
+  auto on_floor = [](double x, double y) { return Eigen::Vector3d(x, y, 0.0); };
+  const double coverage = HoleCoverage(fresh, kHole, 1.5 * kSpacing, on_floor);
+  std::printf("crease: %zu added, coverage %.4f, |z| RMS %.3f, max %.3f spacings\n",
+              fresh.size(), coverage, rms / kSpacing, worst / kSpacing);
+  EXPECT_GE(coverage, 0.95);
+  // The wall's samples still weigh in a little (measured: 0.24 spacings RMS, 0.6 at most).
+  EXPECT_LT(rms, 0.35 * kSpacing);
+  EXPECT_LT(worst, 1.0 * kSpacing);
+}
+
+TEST(SprayTest, OneKernelWidthPerRequestFromTheVicinitySpacing) {
+  ViewFixture f(NoisyPlane(25 * kSpacing, 0.05 * kSpacing, kHole, /*radii=*/true, 3));
+  SprayReport report;
+  ASSERT_TRUE(Spray(f, HoleBrush(), Options(), &report).ok());
+  // Over a hole the spacing is the rim's: above the plane's mean spacing, below 2x.
+  EXPECT_GT(report.spacing, 1.0 * kSpacing);
+  EXPECT_LT(report.spacing, 2.0 * kSpacing);
+  EXPECT_FLOAT_EQ(report.h, static_cast<float>(Options().mls.h_scale * report.spacing));
+  // A global h given by the caller is used as it is.
+  SprayOptions fixed = Options();
+  fixed.mls.h = 0.03;
+  ASSERT_TRUE(Spray(f, HoleBrush(), fixed, &report).ok());
+  EXPECT_FLOAT_EQ(report.h, 0.03f);
+}
+
 // --- 2. Properties -------------------------------------------------------------------------
 
 TEST(SprayTest, AFullyCoveredAreaGetsAlmostNothing) {
