@@ -24,6 +24,6 @@ scanclean_library(scanclean_core
   PUBLIC
     Eigen3::Eigen absl::status absl::statusor absl::strings absl::str_format absl::span
   PRIVATE
-    TBB::tbb liblzf::liblzf absl::flat_hash_map
+    TBB::tbb liblzf::liblzf absl::flat_hash_map absl::flat_hash_set
 )
 target_include_directories(scanclean_core PRIVATE ${NANOFLANN_INCLUDE_DIR} ${FAST_FLOAT_INCLUDE_DIR})

@@ -1,8 +1,8 @@
 #include "server/core/edit.h"
 
 #include <cmath>
-#include <unordered_set>
 
+#include "absl/container/flat_hash_set.h"
 #include "absl/strings/str_cat.h"
 
 namespace scanclean {
@@ -140,7 +140,7 @@ absl::StatusOr<Delta> MakeDelta(const PointSet& set, const Edit& edit) {
       !s.ok()) {
     return s;
   }
-  std::unordered_set<PointId> seen;
+  absl::flat_hash_set<PointId> seen;
   seen.reserve(edit.removed.size() + edit.changed.size());
   for (PointId id : edit.removed) {
     if (!set.Contains(id)) {

@@ -17,6 +17,7 @@
 #include "server/core/status_util.h"
 #include "server/service/service_core.h"
 #include "server/session/outlier_cache.h"
+#include "server/tools/outlier_select.h"
 #include "server/tools/outliers.h"
 
 namespace scanclean::service {
@@ -117,7 +118,7 @@ class ClassifyReactor : public grpc::ServerWriteReactor<v1::ClassifyOutliersChun
     const OutlierScores& scores = *result->scores;
     (result->cached ? core_->outlier_scores_reused : core_->outlier_classifications).fetch_add(1);
     const std::vector<float> combined = CombineScores(scores, options_.combination);
-    const std::size_t would_remove = SelectOutliers(scores, combined, options_).size();
+    const std::size_t would_remove = CountOutliers(scores, combined, options_);
     ids_ = scores.ids;
     plane_ = QuantizeScores(scores.plane);
     miniball_ = QuantizeScores(scores.miniball);
