@@ -1,6 +1,7 @@
 #include "server/core/kd_index.h"
 
 #include <algorithm>
+#include <bit>
 #include <cmath>
 #include <cstdint>
 #include <limits>
@@ -50,11 +51,7 @@ class KnnResult {
   bool full() const { return count_ == capacity_; }
   // The tree offers only candidates strictly below worstDist(): one ulp above the k-th
   // distance, so that points tied with it are offered too and ranked by slot.
-  float worstDist() const {
-    return count_ < capacity_
-               ? std::numeric_limits<float>::max()
-               : std::nextafter(out_[capacity_ - 1].dist2, std::numeric_limits<float>::infinity());
-  }
+  float worstDist() const { return bound_; }
   bool addPoint(float dist2, std::uint32_t index) {
     std::size_t i = count_ < capacity_ ? count_ : capacity_ - 1;
     if (count_ == capacity_ && !Before(dist2, index, out_[i])) return true;
@@ -64,10 +61,17 @@ class KnnResult {
     }
     out_[i] = Neighbor{index, dist2};
     if (count_ < capacity_) ++count_;
+    if (count_ == capacity_) bound_ = NextUp(out_[capacity_ - 1].dist2);
     return true;
   }
 
  private:
+  // The next float above x >= 0 (a squared distance; an overflowed +inf stays).
+  static float NextUp(float x) {
+    return x < std::numeric_limits<float>::max()
+               ? std::bit_cast<float>(std::bit_cast<std::uint32_t>(x) + 1u)
+               : x;
+  }
   Slot SlotOf(std::uint32_t index) const { return ids_ == nullptr ? index : ids_[index]; }
   bool Before(float dist2, std::uint32_t index, const Neighbor& other) const {
     return dist2 < other.dist2 || (dist2 == other.dist2 && SlotOf(index) < SlotOf(other.slot));
@@ -77,6 +81,7 @@ class KnnResult {
   std::size_t capacity_;
   const Slot* ids_;
   std::size_t count_ = 0;
+  float bound_ = std::numeric_limits<float>::max();
 };
 
 // Everything within a squared radius (inclusive), unsorted.
