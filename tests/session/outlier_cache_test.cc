@@ -89,6 +89,23 @@ bool SameScores(const OutlierScores& a, const OutlierScores& b) {
          a.reciprocity == b.reciprocity && a.statistical == b.statistical;
 }
 
+// The session's brush-scoped classification (its near-scope path) must give exactly the
+// whole-set search's scores, slots and reach. Returns the whole-set result.
+OutlierScores ExpectNearEqualsWhole(const Session& session, const ToolScope& scope,
+                                    const OutlierOptions& o, const std::string& label) {
+  OutlierScores near;
+  session.Read("a", [&](const SessionView& view) {
+    absl::StatusOr<OutlierScores> r = ClassifyOutliers(view, ResolveScope(view, scope), o);
+    ASSERT_TRUE(r.ok()) << r.status();
+    near = *std::move(r);
+  });
+  OutlierScores whole = Fresh(session, scope, o);
+  EXPECT_TRUE(SameScores(near, whole)) << label << ", " << whole.size() << " points";
+  EXPECT_EQ(near.slots, whole.slots) << label;
+  EXPECT_EQ(near.reach, whole.reach) << label;
+  return whole;
+}
+
 Edit AddAt(const std::vector<Eigen::Vector3f>& positions) {
   Edit edit;
   for (const Eigen::Vector3f& p : positions) edit.added.positions.push_back(p);
@@ -430,16 +447,7 @@ TEST(ClassifyNearScopeTest, BrushScopesScoreAsOverTheWholeSet) {
         (round % 3 == 0 ? 1.3 : 1.0);
     const ToolScope scope = BrushScope(centre, 0.05 + 0.25 * unit(rng));
     const OutlierOptions o = Options(3 + round * 7, round % 4 == 0 ? 0 : round);
-    OutlierScores near;
-    session->Read("a", [&](const SessionView& view) {
-      absl::StatusOr<OutlierScores> r = ClassifyOutliers(view, ResolveScope(view, scope), o);
-      ASSERT_TRUE(r.ok()) << r.status();
-      near = *std::move(r);
-    });
-    const OutlierScores whole = Fresh(*session, scope, o);
-    EXPECT_TRUE(SameScores(near, whole)) << "round " << round << ", " << whole.size() << " points";
-    EXPECT_EQ(near.slots, whole.slots);
-    EXPECT_EQ(near.reach, whole.reach);
+    ExpectNearEqualsWhole(*session, scope, o, "round " + std::to_string(round));
   }
 }
 
@@ -476,16 +484,7 @@ TEST(ClassifyNearScopeTest, FarReachingRowsOfScatteredOutliersScoreAsOverTheWhol
     const ToolScope scope = BrushScope(centre, half);
     OutlierOptions o = Options(round % 5 == 0 ? 40 : 8 + round, round % 3 == 1 ? 5 : 0);
     o.plane_scale = scales[round % 2];
-    OutlierScores near;
-    session->Read("a", [&](const SessionView& view) {
-      absl::StatusOr<OutlierScores> r = ClassifyOutliers(view, ResolveScope(view, scope), o);
-      ASSERT_TRUE(r.ok()) << r.status();
-      near = *std::move(r);
-    });
-    const OutlierScores whole = Fresh(*session, scope, o);
-    EXPECT_TRUE(SameScores(near, whole)) << "round " << round << ", " << whole.size() << " points";
-    EXPECT_EQ(near.slots, whole.slots) << "round " << round;
-    EXPECT_EQ(near.reach, whole.reach) << "round " << round;
+    ExpectNearEqualsWhole(*session, scope, o, "round " + std::to_string(round));
   }
 }
 
@@ -510,17 +509,8 @@ TEST(ClassifyNearScopeTest, NeighboursBeyondTheCopiedBoxAreFetchedPerRow) {
   scope.brush.half_extents = Eigen::Vector3d(0.005, 0.005, 0.15);
   for (int k : {16, 20}) {
     const OutlierOptions o = Options(k, 0);
-    OutlierScores near;
-    session->Read("a", [&](const SessionView& view) {
-      absl::StatusOr<OutlierScores> r = ClassifyOutliers(view, ResolveScope(view, scope), o);
-      ASSERT_TRUE(r.ok()) << r.status();
-      near = *std::move(r);
-    });
-    const OutlierScores whole = Fresh(*session, scope, o);
+    const OutlierScores whole = ExpectNearEqualsWhole(*session, scope, o, "k " + std::to_string(k));
     ASSERT_EQ(whole.size(), 30u);
-    EXPECT_TRUE(SameScores(near, whole)) << "k " << k;
-    EXPECT_EQ(near.slots, whole.slots) << "k " << k;
-    EXPECT_EQ(near.reach, whole.reach) << "k " << k;
   }
 }
 
