@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <atomic>
 #include <cmath>
+#include <cstring>
 #include <limits>
 #include <mutex>
 #include <numeric>
@@ -21,8 +22,10 @@ namespace {
 // A neighbourhood whose spread (largest covariance eigenvalue) is below this fraction of h^2
 // is treated as coincident samples.
 constexpr double kCoincidentRatio = 1e-12;
-// Middle eigenvalue below this fraction of the largest: collinear samples, no plane.
-constexpr double kCollinearRatio = 1e-10;
+// Middle eigenvalue below this fraction of the largest: collinear samples, no plane (a strip
+// a thousandth as wide as it is long). Well above the rounding of the float moments (relative
+// ~1e-7), which gives exactly collinear samples a middle eigenvalue of that order.
+constexpr double kCollinearRatio = 1e-6;
 // Below this ratio of the middle to the largest eigenvalue the closed-form 3x3 solver is not
 // trusted and the iterative one is used (cf. plane_fit.cc).
 constexpr double kDirectSolverFloor = 1e-5;
@@ -67,36 +70,146 @@ inline float Dist2(float dx, float dy, float dz) { return dx * dx + dy * dy + dz
 // Ids that tell the surfaces apart in the thread-local block cache.
 std::atomic<std::uint64_t> next_surface_id{1};
 
+// An allocator whose value-less construct leaves the element uninitialised, so that growing a
+// scratch buffer before filling it does not first zero it.
+template <typename T>
+struct UninitializedAllocator : std::allocator<T> {
+  template <typename U>
+  struct rebind {
+    using other = UninitializedAllocator<U>;
+  };
+  UninitializedAllocator() = default;
+  template <typename U>
+  UninitializedAllocator(const UninitializedAllocator<U>&) noexcept {}
+  template <typename U>
+  void construct(U* p) noexcept {
+    ::new (static_cast<void*>(p)) U;
+  }
+  template <typename U, typename... Args>
+  void construct(U* p, Args&&... args) {
+    ::new (static_cast<void*>(p)) U(std::forward<Args>(args)...);
+  }
+};
+template <typename T>
+using Buffer = std::vector<T, UninitializedAllocator<T>>;
+
+// The gathered samples are padded to a multiple of this many (the widest pass's lanes).
+constexpr std::size_t kLanes = 8;
+
 // Per-thread scratch of Project, so that a projection allocates nothing once warm.
-// The gathered support is kept as structure-of-arrays offsets from the gather centre, so that
-// the weight and moment passes run as vectorised Eigen array expressions.
+// The gathered support is kept as structure-of-arrays offsets from the gather centre, padded
+// to a multiple of kLanes with far-off offsets (outside every cutoff ball the passes use), so
+// that the fused weight and moment passes run over whole vectors.
 struct Scratch {
-  std::vector<std::uint32_t> index;  // sample indices of the current gather
-  std::vector<float> gx, gy, gz;     // their offsets from the gather centre
-  std::vector<float> dx, dy, dz, w;  // per pass: offsets from x_r, then weights
-  std::vector<float> u, v, f;        // the polynomial pass: plane coordinates
-  std::vector<float> knn;            // candidate squared distances of the adaptive h
+  Buffer<std::uint32_t> index;  // sample indices of the current gather (unpadded)
+  Buffer<float> gx, gy, gz;     // their offsets from the gather centre (padded)
+  Buffer<float> w;              // the weights of the last pass (padded; pads 0)
+  Buffer<float> knn;            // candidate squared distances of the adaptive h
   Block block;
 
   std::size_t size() const { return index.size(); }
+  std::size_t padded() const { return gx.size(); }
   void Clear() {
     index.clear();
     gx.clear();
     gy.clear();
     gz.clear();
   }
-  void ResizePass(std::size_t n) {
-    dx.resize(n);
-    dy.resize(n);
-    dz.resize(n);
-    w.resize(n);
+  // Pads the offsets with `far` (componentwise) up to a multiple of kLanes.
+  void Pad(float far) {
+    const std::size_t n = index.size();
+    const std::size_t m = (n + kLanes - 1) / kLanes * kLanes;
+    gx.resize(n);
+    gy.resize(n);
+    gz.resize(n);
+    gx.resize(m, far);
+    gy.resize(m, far);
+    gz.resize(m, far);
   }
 };
 
-using FloatArray = Eigen::Map<Eigen::ArrayXf>;
+// Vectors of four (SSE) and eight (AVX2) floats (GCC/Clang vector extension) and their lane
+// masks. The fused passes below are written once over the vector type and take eight lanes
+// where the processor has AVX2 (chosen once per process) and four elsewhere, so a process's
+// results never depend on the order or the thread count. The
+// helpers are only ever inlined, so the eight-lane ones run with AVX2 enabled; GCC's note
+// that a 32-byte vector changes the calling convention without AVX (-Wpsabi) does not apply
+// and is silenced for the rest of the file (templates are instantiated at its end).
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic ignored "-Wpsabi"
+#endif
+using F4 = float __attribute__((vector_size(16)));
+using I4 = std::int32_t __attribute__((vector_size(16)));
+using F8 = float __attribute__((vector_size(32)));
+using I8 = std::int32_t __attribute__((vector_size(32)));
+template <typename V>
+struct MaskOf;
+template <>
+struct MaskOf<F4> {
+  using type = I4;
+};
+template <>
+struct MaskOf<F8> {
+  using type = I8;
+};
+template <typename V>
+constexpr std::size_t kLanesOf = sizeof(V) / sizeof(float);
 
-FloatArray ArrayOf(std::vector<float>& v) {
-  return FloatArray(v.data(), static_cast<Eigen::Index>(v.size()));
+template <typename V>
+[[gnu::always_inline]] inline V Splat(float v) {
+  return V{} + v;
+}
+template <typename V>
+[[gnu::always_inline]] inline V Load(const float* p) {
+  V r;
+  std::memcpy(&r, p, sizeof(r));
+  return r;
+}
+template <typename V>
+[[gnu::always_inline]] inline void Store(float* p, V v) {
+  std::memcpy(p, &v, sizeof(v));
+}
+// The lanes' sum, in lane order.
+template <typename V>
+[[gnu::always_inline]] inline float Sum(V v) {
+  float s = v[0];
+  for (std::size_t lane = 1; lane < kLanesOf<V>; ++lane) s += v[lane];
+  return s;
+}
+template <typename V, typename M = typename MaskOf<V>::type>
+[[gnu::always_inline]] inline V Select(M mask, V v) {
+  M bits;
+  std::memcpy(&bits, &v, sizeof(bits));
+  bits &= mask;
+  V r;
+  std::memcpy(&r, &bits, sizeof(r));
+  return r;
+}
+
+// exp(x) for x <= 0 per lane (results below exp(-87) flush to about 1e-38): Cody-Waite
+// reduction x = k ln 2 + r, |r| <= ln 2 / 2, and Cephes' degree-7 polynomial for exp(r),
+// the scheme of Eigen's vectorised exp (relative error about 2e-7). A pure function of x, so
+// every call order gives the same bits.
+template <typename V, typename M = typename MaskOf<V>::type>
+[[gnu::always_inline]] inline V ExpNonPositive(V x) {
+  const V lo = Splat<V>(-87.0f);
+  x = x < lo ? lo : x;
+  const V magic = Splat<V>(12582912.0f);  // 1.5 * 2^23: adding it rounds to an integer
+  V k = x * Splat<V>(1.44269504088896341f) + magic;
+  k = k - magic;
+  V r = x - k * Splat<V>(0.693359375f);
+  r = r - k * Splat<V>(-2.12194440e-4f);
+  V p = Splat<V>(1.9875691500e-4f);
+  p = p * r + Splat<V>(1.3981999507e-3f);
+  p = p * r + Splat<V>(8.3334519073e-3f);
+  p = p * r + Splat<V>(4.1665795894e-2f);
+  p = p * r + Splat<V>(1.6666665459e-1f);
+  p = p * r + Splat<V>(5.0000001201e-1f);
+  const V e = p * (r * r) + r + Splat<V>(1.0f);
+  const M bits = (__builtin_convertvector(k, M) + 127) << 23;
+  V scale;
+  std::memcpy(&scale, &bits, sizeof(scale));
+  return e * scale;
 }
 
 Scratch& ThreadScratch() {
@@ -206,8 +319,10 @@ struct MlsSurface::Impl {
   // The mean distance from x to its min(k, samples) nearest samples (0 without samples), from
   // the block when its guaranteed ball holds k of them, else from widening gathers. With
   // `kth`, the distance of the k-th (or farthest) of them.
+  // With `prefiltered`, scratch->knn already holds the block's squared distances within
+  // knn_reach (knn_reach < covered), in block order.
   double MeanKnnDistance(const Eigen::Vector3f& x, float covered, Scratch* scratch,
-                         float* kth = nullptr) const;
+                         float* kth = nullptr, bool prefiltered = false) const;
   MlsProjection Project(const Eigen::Vector3f& x, const std::optional<Eigen::Vector3f>& hint) const;
 
   static constexpr int kKeyBits = 21;
@@ -292,6 +407,7 @@ void MlsSurface::Impl::Gather(const Eigen::Vector3f& center, float radius,
   }
   if (visits > static_cast<double>(cell_begin.size())) {
     take(0, static_cast<std::uint32_t>(positions.size()));
+    scratch->Pad(3.0f * radius);
     return;
   }
   for (std::int64_t iz = lo[2]; iz <= hi[2]; ++iz) {
@@ -303,6 +419,9 @@ void MlsSurface::Impl::Gather(const Eigen::Vector3f& center, float radius,
       }
     }
   }
+  // Pads lie 3 radii from the centre on every axis: outside the cutoff ball of every pass,
+  // whose centre stays within the gathered ball.
+  scratch->Pad(3.0f * radius);
 }
 
 MlsSurface::MlsSurface() : impl_(std::make_unique<Impl>()) {}
@@ -386,18 +505,36 @@ const KdIndex& MlsSurface::index() const {
 
 std::vector<std::uint32_t> MlsSurface::SpatialOrder(std::span<const Eigen::Vector3f> xs) const {
   const Impl& impl = *impl_;
-  std::vector<std::pair<std::uint64_t, std::uint32_t>> keyed(xs.size());
+  // A counting sort by the index of the point's grid cell (cells are numbered in key order),
+  // points in empty cells or with non-finite coordinates after them, sorted by cell key.
+  // Linear in the points; any order gives the same projections.
+  const std::size_t cells = impl.cell_begin.empty() ? 0 : impl.cell_begin.size() - 1;
+  constexpr std::uint32_t kNoCell = std::numeric_limits<std::uint32_t>::max();
+  std::vector<std::uint32_t> cell_of(xs.size(), kNoCell);
+  std::vector<std::uint32_t> start(cells + 1, 0);
+  std::vector<std::pair<std::uint64_t, std::uint32_t>> rest;
   for (std::size_t i = 0; i < xs.size(); ++i) {
     const Eigen::Vector3f& x = xs[i];
     const std::uint64_t key =
         x.allFinite() ? impl.KeyOf(impl.CellCoord(x.x(), 0), impl.CellCoord(x.y(), 1),
                                    impl.CellCoord(x.z(), 2))
                       : 0;
-    keyed[i] = {key, static_cast<std::uint32_t>(i)};
+    const auto it = x.allFinite() ? impl.cell_of_key.find(key) : impl.cell_of_key.end();
+    if (it == impl.cell_of_key.end()) {
+      rest.emplace_back(key, static_cast<std::uint32_t>(i));
+      continue;
+    }
+    cell_of[i] = it->second;
+    ++start[it->second + 1];
   }
-  std::sort(keyed.begin(), keyed.end());
+  for (std::size_t c = 0; c < cells; ++c) start[c + 1] += start[c];
   std::vector<std::uint32_t> order(xs.size());
-  for (std::size_t i = 0; i < xs.size(); ++i) order[i] = keyed[i].second;
+  for (std::size_t i = 0; i < xs.size(); ++i) {
+    if (cell_of[i] != kNoCell) order[start[cell_of[i]]++] = static_cast<std::uint32_t>(i);
+  }
+  std::sort(rest.begin(), rest.end());
+  const std::size_t placed = xs.size() - rest.size();
+  for (std::size_t i = 0; i < rest.size(); ++i) order[placed + i] = rest[i].second;
   return order;
 }
 
@@ -439,10 +576,10 @@ float MlsSurface::Impl::BlockFor(const Eigen::Vector3f& x, Scratch* scratch) con
 }
 
 double MlsSurface::Impl::MeanKnnDistance(const Eigen::Vector3f& x, float covered,
-                                         Scratch* scratch, float* kth) const {
+                                         Scratch* scratch, float* kth, bool prefiltered) const {
   const std::size_t k = static_cast<std::size_t>(options.k);
-  std::vector<float>& knn = scratch->knn;
-  knn.clear();
+  Buffer<float>& knn = scratch->knn;
+  if (!prefiltered) knn.clear();
   // The samples of the block within a radius r <= covered: every sample within r of x, so the
   // k nearest when there are at least k. First the usual reach, then the whole ball.
   auto from_block = [&](float r) {
@@ -458,7 +595,7 @@ double MlsSurface::Impl::MeanKnnDistance(const Eigen::Vector3f& x, float covered
     knn.resize(kept);
   };
   if (covered > 0.0f) {
-    if (knn_reach > 0.0f && knn_reach < covered) from_block(knn_reach);
+    if (!prefiltered && knn_reach > 0.0f && knn_reach < covered) from_block(knn_reach);
     if (knn.size() < k) from_block(covered);
   }
   if (knn.size() < k) {
@@ -491,33 +628,220 @@ MlsProjection MlsSurface::Project(const Eigen::Vector3f& x,
 
 namespace {
 
-// Weights of the gathered samples for a pass centred at `xr` (offset `o` from the gather
-// centre): scratch dx/dy/dz receive the offsets from x_r, w the Gaussian weights (0 beyond the
-// cutoff). Returns the number of samples within the cutoff.
-int WeighPass(const Eigen::Vector3f& o, float cutoff2, float neg_inv_h2, Scratch* scratch) {
-  scratch->ResizePass(scratch->size());
-  FloatArray dx = ArrayOf(scratch->dx);
-  FloatArray dy = ArrayOf(scratch->dy);
-  FloatArray dz = ArrayOf(scratch->dz);
-  FloatArray w = ArrayOf(scratch->w);
-  dx = ArrayOf(scratch->gx) - o.x();
-  dy = ArrayOf(scratch->gy) - o.y();
-  dz = ArrayOf(scratch->gz) - o.z();
-  w = dx.square() + dy.square() + dz.square();
-  // Only the samples within the cutoff count; the others get weight 0 (exp(-inf)). A plain
-  // loop of selects, which the compiler turns into branch-free code (Eigen 3.4 does not
-  // vectorise a select).
-  int samples = 0;
-  constexpr float kInf = std::numeric_limits<float>::infinity();
-  float* d2 = scratch->w.data();
-  const std::size_t n = scratch->w.size();
-  for (std::size_t i = 0; i < n; ++i) {
-    const bool inside = d2[i] <= cutoff2;
-    samples += inside ? 1 : 0;
-    d2[i] = inside ? d2[i] * neg_inv_h2 : -kInf;
+// The unit eigenvector of the smallest eigenvalue of the symmetric positive semi-definite
+// `a` (largest entry 1 in magnitude, so its largest eigenvalue lies in [1, 3]), without the
+// trigonometry of the closed-form solver: the smallest root l0 of the characteristic
+// polynomial by Newton's method from 0 (on [0, l0] the polynomial is decreasing and convex,
+// so the steps rise monotonically to l0, quadratically near it), then the longest cross
+// product of two rows of a - l0 I. False (no answer) when the two smallest eigenvalues lie
+// within kEigenGap of each other (the vector is ill-determined, or the neighbourhood is
+// collinear or coincident) or Newton does not settle: the caller then asks the general
+// solver, which decides those cases.
+bool SmallestEigenvector(const Eigen::Matrix3d& a, Eigen::Vector3d* out) {
+  constexpr double kEigenGap = 1e-3;
+  constexpr int kMaxNewtonSteps = 32;
+  const double a00 = a(0, 0), a01 = a(0, 1), a02 = a(0, 2);
+  const double a11 = a(1, 1), a12 = a(1, 2), a22 = a(2, 2);
+  // det(a - l I) = -l^3 + c2 l^2 - c1 l + c0.
+  const double c2 = a00 + a11 + a22;
+  const double c1 = (a00 * a11 - a01 * a01) + (a00 * a22 - a02 * a02) + (a11 * a22 - a12 * a12);
+  const double c0 = a00 * (a11 * a22 - a12 * a12) - a01 * (a01 * a22 - a12 * a02) +
+                    a02 * (a01 * a12 - a11 * a02);
+  if (!(c0 >= 0.0) || !(c1 > 0.0) || !std::isfinite(c0 + c1 + c2)) return false;
+  double l = 0.0;
+  bool settled = false;
+  for (int step = 0; step < kMaxNewtonSteps; ++step) {
+    const double p = ((-l + c2) * l - c1) * l + c0;
+    const double dp = (-3.0 * l + 2.0 * c2) * l - c1;  // < 0 below l0
+    if (!(dp < 0.0)) break;
+    const double delta = -p / dp;
+    if (!(delta > 1e-6)) {  // the remaining error is about delta^2 / l1: negligible
+      settled = true;
+      break;
+    }
+    l += delta;
   }
-  w = w.exp();
-  return samples;
+  if (!settled) return false;
+  // The other two eigenvalues: the roots of l^2 - (c2 - l0) l + c1 - l0 (c2 - l0).
+  const double sum = c2 - l;
+  const double product = c1 - l * sum;
+  const double discriminant = sum * sum - 4.0 * product;
+  const double l1 = 0.5 * (sum - std::sqrt(std::max(0.0, discriminant)));
+  if (!(l1 - l > kEigenGap)) return false;
+  const Eigen::Vector3d r0(a00 - l, a01, a02);
+  const Eigen::Vector3d r1(a01, a11 - l, a12);
+  const Eigen::Vector3d r2(a02, a12, a22 - l);
+  const Eigen::Vector3d x01 = r0.cross(r1);
+  const Eigen::Vector3d x02 = r0.cross(r2);
+  const Eigen::Vector3d x12 = r1.cross(r2);
+  const double n01 = x01.squaredNorm(), n02 = x02.squaredNorm(), n12 = x12.squaredNorm();
+  const Eigen::Vector3d& best = n01 >= n02 ? (n01 >= n12 ? x01 : x12) : (n02 >= n12 ? x02 : x12);
+  const double length2 = std::max({n01, n02, n12});
+  if (!(length2 > 0.0) || !std::isfinite(length2)) return false;
+  *out = best / std::sqrt(length2);
+  return true;
+}
+
+// The weighted moments of one reference-plane pass: sums of w, w d and w d d^T over the
+// gathered samples, d the offset from x_r.
+struct PlaneMoments {
+  float w = 0.0f;
+  float x = 0.0f, y = 0.0f, z = 0.0f;
+  float xx = 0.0f, xy = 0.0f, xz = 0.0f, yy = 0.0f, yz = 0.0f, zz = 0.0f;
+  int samples = 0;  // within the cutoff
+};
+
+// WeighPass over vectors V.
+template <typename V, typename M = typename MaskOf<V>::type>
+[[gnu::always_inline]] inline PlaneMoments WeighPassOf(const Eigen::Vector3f& o, float cutoff2,
+                                                       float neg_inv_h2, Scratch* scratch) {
+  constexpr std::size_t kStep = kLanesOf<V>;
+  const std::size_t n = scratch->padded();
+  scratch->w.resize(n);
+  const float* gx = scratch->gx.data();
+  const float* gy = scratch->gy.data();
+  const float* gz = scratch->gz.data();
+  float* wp = scratch->w.data();
+  const V ox = Splat<V>(o.x()), oy = Splat<V>(o.y()), oz = Splat<V>(o.z());
+  const V c2 = Splat<V>(cutoff2), scale = Splat<V>(neg_inv_h2);
+  V sw{}, sx{}, sy{}, sz{}, sxx{}, sxy{}, sxz{}, syy{}, syz{}, szz{};
+  M count{};
+  for (std::size_t i = 0; i < n; i += kStep) {
+    const V dx = Load<V>(gx + i) - ox;
+    const V dy = Load<V>(gy + i) - oy;
+    const V dz = Load<V>(gz + i) - oz;
+    const V d2 = dx * dx + dy * dy + dz * dz;
+    const M inside = d2 <= c2;
+    const V w = Select(inside, ExpNonPositive(d2 * scale));
+    count -= inside;
+    Store(wp + i, w);
+    const V wx = w * dx, wy = w * dy, wz = w * dz;
+    sw += w;
+    sx += wx;
+    sy += wy;
+    sz += wz;
+    sxx += wx * dx;
+    sxy += wx * dy;
+    sxz += wx * dz;
+    syy += wy * dy;
+    syz += wy * dz;
+    szz += wz * dz;
+  }
+  PlaneMoments m;
+  m.w = Sum(sw);
+  m.x = Sum(sx);
+  m.y = Sum(sy);
+  m.z = Sum(sz);
+  m.xx = Sum(sxx);
+  m.xy = Sum(sxy);
+  m.xz = Sum(sxz);
+  m.yy = Sum(syy);
+  m.yz = Sum(syz);
+  m.zz = Sum(szz);
+  m.samples = 0;
+  for (std::size_t lane = 0; lane < kStep; ++lane) m.samples += count[lane];
+  return m;
+}
+
+// The moments of the degree-2 fit in one fused pass: with (u, v) = (d . eu, d . ev) / h - (u0,
+// v0) and f = d . n - f0 for the offset d of each sample from the weight centre (offset `o`
+// from the gather centre), sums of w u^a v^b (a + b <= 4, in `uv`, order 1, u, v, uu, uv, vv,
+// uuu, uuv, uvv, vvv, u4, u3v, u2v2, uv3, v4) and of w f u^a v^b (a + b <= 2, in `fuv`, order
+// 1, u, v, uu, uv, vv).
+template <typename V>
+[[gnu::always_inline]] inline void PolynomialPassOf(const Eigen::Vector3f& o,
+                                                    const Eigen::Vector3f& euh,
+                                                    const Eigen::Vector3f& evh,
+                                                    const Eigen::Vector3f& nf, float u0,
+                                                    float v0, float f0, const Scratch& scratch,
+                                                    double uv[15], double fuv[6]) {
+  constexpr std::size_t kStep = kLanesOf<V>;
+  const std::size_t n = scratch.padded();
+  const float* gx = scratch.gx.data();
+  const float* gy = scratch.gy.data();
+  const float* gz = scratch.gz.data();
+  const float* wp = scratch.w.data();
+  const V ox = Splat<V>(o.x()), oy = Splat<V>(o.y()), oz = Splat<V>(o.z());
+  V s[15] = {};
+  V t[6] = {};
+  for (std::size_t i = 0; i < n; i += kStep) {
+    const V dx = Load<V>(gx + i) - ox;
+    const V dy = Load<V>(gy + i) - oy;
+    const V dz = Load<V>(gz + i) - oz;
+    const V w = Load<V>(wp + i);
+    const V u = dx * Splat<V>(euh.x()) + dy * Splat<V>(euh.y()) + dz * Splat<V>(euh.z()) - Splat<V>(u0);
+    const V v = dx * Splat<V>(evh.x()) + dy * Splat<V>(evh.y()) + dz * Splat<V>(evh.z()) - Splat<V>(v0);
+    const V f = dx * Splat<V>(nf.x()) + dy * Splat<V>(nf.y()) + dz * Splat<V>(nf.z()) - Splat<V>(f0);
+    const V wu = w * u, wv = w * v;
+    const V wuu = wu * u, wuv = wu * v, wvv = wv * v;
+    s[0] += w;
+    s[1] += wu;
+    s[2] += wv;
+    s[3] += wuu;
+    s[4] += wuv;
+    s[5] += wvv;
+    s[6] += wuu * u;
+    s[7] += wuu * v;
+    s[8] += wuv * v;
+    s[9] += wvv * v;
+    s[10] += wuu * (u * u);
+    s[11] += wuu * (u * v);
+    s[12] += wuu * (v * v);
+    s[13] += wuv * (v * v);
+    s[14] += wvv * (v * v);
+    t[0] += w * f;
+    t[1] += wu * f;
+    t[2] += wv * f;
+    t[3] += wuu * f;
+    t[4] += wuv * f;
+    t[5] += wvv * f;
+  }
+  for (int j = 0; j < 15; ++j) uv[j] = Sum(s[j]);
+  for (int j = 0; j < 6; ++j) fuv[j] = Sum(t[j]);
+}
+
+[[gnu::target("avx2")]] PlaneMoments WeighPass8(const Eigen::Vector3f& o, float cutoff2,
+                                                float neg_inv_h2, Scratch* scratch) {
+  return WeighPassOf<F8>(o, cutoff2, neg_inv_h2, scratch);
+}
+PlaneMoments WeighPass4(const Eigen::Vector3f& o, float cutoff2, float neg_inv_h2,
+                        Scratch* scratch) {
+  return WeighPassOf<F4>(o, cutoff2, neg_inv_h2, scratch);
+}
+[[gnu::target("avx2")]] void PolynomialPass8(const Eigen::Vector3f& o, const Eigen::Vector3f& euh,
+                                             const Eigen::Vector3f& evh,
+                                             const Eigen::Vector3f& nf, float u0, float v0,
+                                             float f0, const Scratch& scratch, double uv[15],
+                                             double fuv[6]) {
+  PolynomialPassOf<F8>(o, euh, evh, nf, u0, v0, f0, scratch, uv, fuv);
+}
+void PolynomialPass4(const Eigen::Vector3f& o, const Eigen::Vector3f& euh,
+                     const Eigen::Vector3f& evh, const Eigen::Vector3f& nf, float u0, float v0,
+                     float f0, const Scratch& scratch, double uv[15], double fuv[6]) {
+  PolynomialPassOf<F4>(o, euh, evh, nf, u0, v0, f0, scratch, uv, fuv);
+}
+
+// Eight lanes where the processor has AVX2 (decided once per process).
+const bool kWideLanes = __builtin_cpu_supports("avx2");
+
+// One fused pass over the gathered samples for weights centred at x_r (offset `o` from the
+// gather centre): scratch w receives the Gaussian weights (0 beyond the cutoff and for pads),
+// the result the moments of the reference plane.
+PlaneMoments WeighPass(const Eigen::Vector3f& o, float cutoff2, float neg_inv_h2,
+                       Scratch* scratch) {
+  return kWideLanes ? WeighPass8(o, cutoff2, neg_inv_h2, scratch)
+                    : WeighPass4(o, cutoff2, neg_inv_h2, scratch);
+}
+
+// The moments of the degree-2 fit (see PolynomialPassOf).
+void PolynomialPass(const Eigen::Vector3f& o, const Eigen::Vector3f& euh,
+                    const Eigen::Vector3f& evh, const Eigen::Vector3f& nf, float u0, float v0,
+                    float f0, const Scratch& scratch, double uv[15], double fuv[6]) {
+  if (kWideLanes) {
+    PolynomialPass8(o, euh, evh, nf, u0, v0, f0, scratch, uv, fuv);
+  } else {
+    PolynomialPass4(o, euh, evh, nf, u0, v0, f0, scratch, uv, fuv);
+  }
 }
 
 }  // namespace
@@ -537,18 +861,36 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
 
   // The candidate block of x's cell and the squared distances of its samples to x.
   const float covered = BlockFor(x, &scratch);
+  // With an adaptive h the same pass keeps the distances within the usual k-th neighbour
+  // reach for MeanKnnDistance.
+  const bool adaptive = !(options.h > 0.0);
+  const bool prefilter = adaptive && covered > 0.0f && knn_reach > 0.0f && knn_reach < covered;
   {
     Block& block = scratch.block;
     const std::size_t n = block.index.size();
     block.d2.resize(n);
-    for (std::size_t i = 0; i < n; ++i) {
-      block.d2[i] = Dist2(block.px[i] - x.x(), block.py[i] - x.y(), block.pz[i] - x.z());
+    if (prefilter) {
+      Buffer<float>& knn = scratch.knn;
+      knn.resize(n);
+      const float r2 = knn_reach * knn_reach;
+      std::size_t kept = 0;
+      for (std::size_t i = 0; i < n; ++i) {
+        const float d2 = Dist2(block.px[i] - x.x(), block.py[i] - x.y(), block.pz[i] - x.z());
+        block.d2[i] = d2;
+        knn[kept] = d2;
+        kept += d2 <= r2 ? 1 : 0;
+      }
+      knn.resize(kept);
+    } else {
+      for (std::size_t i = 0; i < n; ++i) {
+        block.d2[i] = Dist2(block.px[i] - x.x(), block.py[i] - x.y(), block.pz[i] - x.z());
+      }
     }
   }
 
   // Scale h: global, or h_scale times the mean distance to the k nearest samples.
   double h = options.h;
-  if (!(h > 0.0)) h = options.h_scale * MeanKnnDistance(x, covered, &scratch);
+  if (adaptive) h = options.h_scale * MeanKnnDistance(x, covered, &scratch, nullptr, prefilter);
   if (!(h > 0.0) || !std::isfinite(h)) return result;  // all k nearest coincide with x
   result.h = static_cast<float>(h);
   const float neg_inv_h2 = static_cast<float>(-1.0 / (h * h));
@@ -585,9 +927,7 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
       kept += Dist2(dx, dy, dz) <= r2 ? 1 : 0;
     }
     scratch.index.resize(kept);
-    scratch.gx.resize(kept);
-    scratch.gy.resize(kept);
-    scratch.gz.resize(kept);
+    scratch.Pad(3.0f * gather_radius);
   };
   Eigen::Vector3d gather_center = x.cast<double>();
   gather(x);
@@ -616,45 +956,50 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
   bool converged = false;
   // Where the weights in the scratch buffers are centred, and how many samples they hold.
   Eigen::Vector3d weighed_at = xr;
+  Eigen::Vector3f weighed_offset = Eigen::Vector3f::Zero();  // from the gather centre
   int weighed_samples = 0;
+  double weighed_total = 0.0;
   double history[3] = {0.0, 0.0, 0.0};  // d of the last plain steps, from the last jump
   int plain_steps = 0;
   for (int iteration = 1; iteration <= options.max_iterations; ++iteration) {
     const Eigen::Vector3f o = offset_from_gather(xr);
-    const int samples = WeighPass(o, cutoff2, neg_inv_h2, &scratch);
+    const PlaneMoments m = WeighPass(o, cutoff2, neg_inv_h2, &scratch);
+    const int samples = m.samples;
     weighed_at = xr;
+    weighed_offset = o;
     weighed_samples = samples;
     result.iterations = iteration;
     result.samples = samples;
     if (samples < 3) return result;
-    const FloatArray dx = ArrayOf(scratch.dx);
-    const FloatArray dy = ArrayOf(scratch.dy);
-    const FloatArray dz = ArrayOf(scratch.dz);
-    const FloatArray w = ArrayOf(scratch.w);
-    const double total = w.sum();
+    const double total = m.w;
+    weighed_total = total;
     if (!(total > 0.0)) return result;
-    const Eigen::Vector3d mean =
-        Eigen::Vector3d((w * dx).sum(), (w * dy).sum(), (w * dz).sum()) / total;
-    const double sxx = (w * dx * dx).sum();
-    const double sxy = (w * dx * dy).sum();
-    const double sxz = (w * dx * dz).sum();
-    const double syy = (w * dy * dy).sum();
-    const double syz = (w * dy * dz).sum();
-    const double szz = (w * dz * dz).sum();
+    const Eigen::Vector3d mean = Eigen::Vector3d(m.x, m.y, m.z) / total;
+    const double sxx = m.xx;
+    const double sxy = m.xy;
+    const double sxz = m.xz;
+    const double syy = m.yy;
+    const double syz = m.yz;
+    const double szz = m.zz;
     Eigen::Matrix3d cov;
     cov << sxx, sxy, sxz, sxy, syy, syz, sxz, syz, szz;
     cov = cov / total - mean * mean.transpose();
     const double scale = cov.cwiseAbs().maxCoeff();
     if (!(scale > kCoincidentRatio * h * h) || !std::isfinite(scale)) return result;
     const Eigen::Matrix3d scaled = cov / scale;
-    Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> solver;
-    solver.computeDirect(scaled);
-    if (!(solver.eigenvalues()[1] > kDirectSolverFloor * solver.eigenvalues()[2])) {
-      solver.compute(scaled);
+    Eigen::Vector3d smallest;
+    if (SmallestEigenvector(scaled, &smallest)) {
+      normal = CanonicalSign(smallest);
+    } else {
+      Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> solver;
+      solver.computeDirect(scaled);
+      if (!(solver.eigenvalues()[1] > kDirectSolverFloor * solver.eigenvalues()[2])) {
+        solver.compute(scaled);
+      }
+      const Eigen::Vector3d eig = solver.eigenvalues().cwiseMax(0.0);
+      if (!(eig[1] > kCollinearRatio * eig[2])) return result;  // collinear: no plane
+      normal = CanonicalSign(solver.eigenvectors().col(0).normalized());
     }
-    const Eigen::Vector3d eig = solver.eigenvalues().cwiseMax(0.0);
-    if (!(eig[1] > kCollinearRatio * eig[2])) return result;  // collinear: no plane
-    normal = CanonicalSign(solver.eigenvectors().col(0).normalized());
     if (!normal.allFinite()) return result;
     const Eigen::Vector3d centroid = xr + mean;
     const double d = normal.dot(xd - centroid);
@@ -696,15 +1041,17 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
   // shifts the weight centre by at most tolerance * h and saves a pass. Otherwise the samples
   // are weighed again at the final x_r.
   int samples = weighed_samples;
+  double total = weighed_total;
   if (!converged) {
     const Eigen::Vector3f o = offset_from_gather(xr);
-    samples = WeighPass(o, cutoff2, neg_inv_h2, &scratch);
+    const PlaneMoments m = WeighPass(o, cutoff2, neg_inv_h2, &scratch);
+    samples = m.samples;
+    total = samples > 0 ? static_cast<double>(m.w) : 0.0;
     weighed_at = xr;
+    weighed_offset = o;
   }
   const Eigen::Vector3d shift = xr - weighed_at;  // final x_r relative to the weight centre
   result.samples = samples;
-  const FloatArray w = ArrayOf(scratch.w);
-  const double total = samples > 0 ? static_cast<double>(w.sum()) : 0.0;
   if (samples < 3 || !(total > 0.0)) {
     // The final x_r moved away from every sample (a far-off x): keep x.
     result.position = x;
@@ -736,30 +1083,20 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
   }
   if (samples < 6) return plane_result(MlsOutcome::kPlaneFallback);
 
-  // Plane coordinates (u, v) / h and heights f of the samples.
-  const std::size_t n = scratch.size();
-  scratch.u.resize(n);
-  scratch.v.resize(n);
-  scratch.f.resize(n);
-  FloatArray u = ArrayOf(scratch.u);
-  FloatArray v = ArrayOf(scratch.v);
-  FloatArray f = ArrayOf(scratch.f);
-  const FloatArray dx = ArrayOf(scratch.dx);
-  const FloatArray dy = ArrayOf(scratch.dy);
-  const FloatArray dz = ArrayOf(scratch.dz);
+  // Plane coordinates (u, v) / h and heights f of the samples, and their moments.
   const Eigen::Vector3f euh = (eu / h).cast<float>();
   const Eigen::Vector3f evh = (ev / h).cast<float>();
   const Eigen::Vector3f nf = normal.cast<float>();
   const float u0 = static_cast<float>(shift.dot(eu) / h);
   const float v0 = static_cast<float>(shift.dot(ev) / h);
   const float f0 = static_cast<float>(shift.dot(normal));
-  u = dx * euh.x() + dy * euh.y() + dz * euh.z() - u0;
-  v = dx * evh.x() + dy * evh.y() + dz * evh.z() - v0;
-  f = dx * nf.x() + dy * nf.y() + dz * nf.z() - f0;
+  double mom[15];
+  double fmom[6];
+  PolynomialPass(weighed_offset, euh, evh, nf, u0, v0, f0, scratch, mom, fmom);
 
   // Moments sum w u^a v^b (a + b <= 4) and sum w f u^a v^b (a + b <= 2).
-  const double m_u = (w * u).sum(), m_v = (w * v).sum();
-  const double m_uu = (w * u * u).sum(), m_uv = (w * u * v).sum(), m_vv = (w * v * v).sum();
+  const double m_u = mom[1], m_v = mom[2];
+  const double m_uu = mom[3], m_uv = mom[4], m_vv = mom[5];
 
   // One-sided neighbourhood: the origin is far from the weighted (u, v) distribution.
   const Eigen::Vector2d uv_mean = Eigen::Vector2d(m_u, m_v) / total;
@@ -772,16 +1109,15 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
     return plane_result(MlsOutcome::kPlaneFallback);
   }
 
-  const double m_uuu = (w * u * u * u).sum(), m_uuv = (w * u * u * v).sum();
-  const double m_uvv = (w * u * v * v).sum(), m_vvv = (w * v * v * v).sum();
-  const double m_u4 = (w * u.square() * u.square()).sum();
-  const double m_u3v = (w * u.square() * u * v).sum();
-  const double m_u2v2 = (w * u.square() * v.square()).sum();
-  const double m_uv3 = (w * u * v * v.square()).sum();
-  const double m_v4 = (w * v.square() * v.square()).sum();
+  const double m_uuu = mom[6], m_uuv = mom[7];
+  const double m_uvv = mom[8], m_vvv = mom[9];
+  const double m_u4 = mom[10];
+  const double m_u3v = mom[11];
+  const double m_u2v2 = mom[12];
+  const double m_uv3 = mom[13];
+  const double m_v4 = mom[14];
   Eigen::Matrix<double, 6, 1> rhs;
-  rhs << (w * f).sum(), (w * f * u).sum(), (w * f * v).sum(), (w * f * u * u).sum(),
-      (w * f * u * v).sum(), (w * f * v * v).sum();
+  rhs << fmom[0], fmom[1], fmom[2], fmom[3], fmom[4], fmom[5];
 
   // Normal equations of g(u, v) = c0 + c1 u + c2 v + c3 u^2 + c4 u v + c5 v^2.
   Eigen::Matrix<double, 6, 6> a;
@@ -836,6 +1172,13 @@ absl::StatusOr<std::vector<MlsProjection>> ProjectAll(const MlsSurface& surface,
                               [&](std::size_t begin, std::size_t end) {
                                 MlsStats local;
                                 for (std::size_t j = begin; j < end; ++j) {
+                                  // The points are visited out of storage order: fetch
+                                  // a few ahead.
+                                  constexpr std::size_t kAhead = 8;
+                                  if (j + kAhead < end) {
+                                    __builtin_prefetch(&xs[order[j + kAhead]]);
+                                    __builtin_prefetch(&out[order[j + kAhead]], 1);
+                                  }
                                   const std::size_t i = order[j];
                                   std::optional<Eigen::Vector3f> hint;
                                   if (!hints.empty()) hint = hints[i];

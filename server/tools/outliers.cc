@@ -1,7 +1,9 @@
 #include "server/tools/outliers.h"
 
 #include <algorithm>
+#include <array>
 #include <atomic>
+#include <bit>
 #include <cfloat>
 #include <cmath>
 #include <iterator>
@@ -36,6 +38,14 @@ constexpr int kLinearScanMaxK = 32;
 constexpr double kMadToSigma = 1.482602218505602;
 // Mean absolute deviation of a normal distribution, in units of its standard deviation.
 constexpr double kMeanAbsDeviation = 0.7978845608028654;  // sqrt(2 / pi)
+// Median of |x| for a standard normal x: the median absolute residual divided by this and
+// multiplied by kMeanAbsDeviation estimates the mean absolute residual of Gaussian noise.
+constexpr double kHalfNormalMedian = 0.6744897501960817;
+// Tuning constant of Tukey's biweight (in units of the residuals' robust sigma): 95 %
+// efficiency at Gaussian noise.
+constexpr double kBiweightC = 4.685;
+// Reweighting passes of the consensus scale's robust plane fit.
+constexpr int kRobustFitPasses = 3;
 // Lower bound of the log-spacing spread (a 1e-6 relative spacing change is rounding).
 constexpr double kMinLogSigma = 1e-6;
 // Distances up to this many float epsilons of the largest coordinate magnitude involved are
@@ -58,6 +68,30 @@ inline float Ratio(double a, double b) {
   return static_cast<float>(std::clamp(r, 0.0, 1.0));
 }
 
+// The median of `v` (the mean of the two middle values for an even count); reorders `v`.
+double MedianInPlace(std::span<double> v) {
+  const std::size_t mid = v.size() / 2;
+  std::nth_element(v.begin(), v.begin() + mid, v.end());
+  double m = v[mid];
+  if (v.size() % 2 == 0) m = 0.5 * (m + *std::max_element(v.begin(), v.begin() + mid));
+  return m;
+}
+
+// The affine hull of a fitted neighbourhood (PlaneFit::DistanceToHull) in scan coordinates:
+// what the consensus plane scale keeps of every row's fit.
+struct RowHull {
+  Eigen::Vector3d centroid = Eigen::Vector3d::Zero();
+  Eigen::Vector3d axis = Eigen::Vector3d::UnitZ();  // the normal (plane) or the line direction
+  int dimension = -1;
+
+  double Distance(const Eigen::Vector3d& x) const {
+    const Eigen::Vector3d d = x - centroid;
+    if (dimension == 2) return std::abs(axis.dot(d));
+    if (dimension == 1) return (d - axis.dot(d) * axis).norm();
+    return d.norm();
+  }
+};
+
 // Plane fit of §5.3.1 (eq. 2-3) with p at the origin of `local` (q - p for q in N_p):
 // d = dist(p, H) and dbar = mean_{q in N_p} dist(q, H), each distance below the rounding of
 // coordinates of magnitude `magnitude` counted as 0 (docs/tools/outliers.md, degenerate
@@ -78,25 +112,134 @@ PlaneDistances FitPlaneDistances(std::span<const Eigen::Vector3d> local, float m
   return out;
 }
 
-// The median of `v` (the mean of the two middle values for an even count); reorders `v`.
-double MedianInPlace(std::span<double> v) {
-  const std::size_t mid = v.size() / 2;
-  std::nth_element(v.begin(), v.begin() + mid, v.end());
-  double m = v[mid];
-  if (v.size() % 2 == 0) m = 0.5 * (m + *std::max_element(v.begin(), v.begin() + mid));
-  return m;
+// The consensus scale's fit of one row (p at the origin of `local`, at most kMaxK points):
+// the least-squares plane refined by kRobustFitPasses passes of Tukey's biweight
+// (weights (1 - (r / (kBiweightC s))^2)^2 for r < kBiweightC s, s = 1.4826 * the median
+// residual of the previous pass), so that a minority of points off the surface (cluster
+// mates, outliers) neither tilts the plane nor inflates the noise estimate. A degenerate
+// least-squares fit (dimension < 2), or a pass that would make it one, is kept as it is.
+struct RobustRowFit {
+  double d = 0.0;       // dist(p, hull), rounding counted as 0
+  double noise = 0.0;   // kMeanAbsDeviation / kHalfNormalMedian * median residual
+  RowHull hull;         // relative to the origin of `local`
+};
+
+RobustRowFit FitRowRobust(std::span<const Eigen::Vector3d> local, float magnitude) {
+  const double tol = kRoundingUlps * FLT_EPSILON * static_cast<double>(magnitude);
+  auto clean = [tol](double x) { return x <= tol ? 0.0 : x; };
+  const std::size_t count = std::min<std::size_t>(local.size(), OutlierOptions::kMaxK);
+  std::array<double, OutlierOptions::kMaxK> residuals, sorted, weights;
+  PlaneFit fit = FitPlane(local.first(count));
+  auto residuals_of = [&](const PlaneFit& f) {
+    for (std::size_t j = 0; j < count; ++j) residuals[j] = clean(f.DistanceToHull(local[j]));
+  };
+  auto median_residual = [&] {
+    std::copy_n(residuals.begin(), count, sorted.begin());
+    return MedianInPlace(std::span<double>(sorted.data(), count));
+  };
+  residuals_of(fit);
+  for (int pass = 0; pass < kRobustFitPasses && fit.dimension == 2 && count > 0; ++pass) {
+    const double limit = kBiweightC * std::max(kMadToSigma * median_residual(), tol);
+    for (std::size_t j = 0; j < count; ++j) {
+      const double u = residuals[j] / limit;
+      weights[j] = u < 1.0 ? (1.0 - u * u) * (1.0 - u * u) : 0.0;
+    }
+    const PlaneFit refit =
+        FitPlaneWeighted(local.first(count), std::span<const double>(weights.data(), count));
+    if (refit.dimension != 2) break;
+    fit = refit;
+    residuals_of(fit);
+  }
+  RobustRowFit out;
+  out.d = clean(fit.DistanceToHull(Eigen::Vector3d::Zero()));
+  out.noise = count > 0 ? kMeanAbsDeviation / kHalfNormalMedian * median_residual() : 0.0;
+  out.hull.centroid = fit.centroid;
+  out.hull.axis = fit.dimension == 1 ? fit.major_axis : fit.normal;
+  out.hull.dimension = fit.dimension;
+  return out;
 }
 
-// Finds the graph row of a slot among the scope rows and the rows of the extra (boundary)
-// points, and tells whether a row contains a given slot.
+// Row index meaning "no row" (RowFinder::Find).
+constexpr std::uint32_t kNoRow = 0xffffffffu;
+
+// Neighbour rows in KnnGraph's layout (row r holds up to k slots and squared distances), filled
+// directly from nearest-neighbour lists instead of a graph build (the brush-scoped path).
+class RowTable {
+ public:
+  RowTable() = default;
+  RowTable(int k, std::size_t rows)
+      : k_(k),
+        query_(rows, kNoSlot),
+        neighbors_(rows * static_cast<std::size_t>(k), kNoSlot),
+        dist2_(rows * static_cast<std::size_t>(k), 0.0f),
+        counts_(rows, 0) {}
+
+  std::size_t size() const { return counts_.size(); }
+  int k() const { return k_; }
+  Slot query_slot(std::size_t row) const { return query_[row]; }
+  int Count(std::size_t row) const { return counts_[row]; }
+  std::span<const Slot> Neighbors(std::size_t row) const {
+    return {neighbors_.data() + row * static_cast<std::size_t>(k_),
+            static_cast<std::size_t>(counts_[row])};
+  }
+  std::span<const float> Dist2(std::size_t row) const {
+    return {dist2_.data() + row * static_cast<std::size_t>(k_),
+            static_cast<std::size_t>(counts_[row])};
+  }
+
+  // Row `row` of the point at slot `self` from its l+k+1 nearest (ordered by distance, then
+  // slot, as KdIndex::Knn gives them), exactly as BuildKnnGraph derives a row: the query
+  // point itself is dropped (when more duplicates than l+k+1 hide it, the last one instead),
+  // then the l nearest are skipped and the next k kept. Reorders nothing; erases from `found`.
+  void Set(std::size_t row, Slot self, std::vector<Neighbor>& found, int skip) {
+    query_[row] = self;
+    auto it = std::find_if(found.begin(), found.end(),
+                           [self](const Neighbor& nb) { return nb.slot == self; });
+    if (it != found.end()) {
+      found.erase(it);
+    } else if (static_cast<int>(found.size()) == k_ + skip + 1) {
+      found.pop_back();
+    }
+    const std::size_t first = std::min<std::size_t>(static_cast<std::size_t>(skip), found.size());
+    const std::size_t count =
+        std::min<std::size_t>(static_cast<std::size_t>(k_), found.size() - first);
+    Slot* slots = neighbors_.data() + row * static_cast<std::size_t>(k_);
+    float* dist2 = dist2_.data() + row * static_cast<std::size_t>(k_);
+    for (std::size_t j = 0; j < count; ++j) {
+      slots[j] = found[first + j].slot;
+      dist2[j] = found[first + j].dist2;
+    }
+    counts_[row] = static_cast<std::uint16_t>(count);
+  }
+
+  // Row `row` becomes a copy of row `from_row` of `from`.
+  void Copy(std::size_t row, const RowTable& from, std::size_t from_row) {
+    query_[row] = from.query_[from_row];
+    const std::size_t k = static_cast<std::size_t>(k_);
+    std::copy_n(from.neighbors_.data() + from_row * k, k, neighbors_.data() + row * k);
+    std::copy_n(from.dist2_.data() + from_row * k, k, dist2_.data() + row * k);
+    counts_[row] = from.counts_[from_row];
+  }
+
+ private:
+  int k_ = 0;
+  std::vector<Slot> query_;
+  std::vector<Slot> neighbors_;
+  std::vector<float> dist2_;
+  std::vector<std::uint16_t> counts_;
+};
+
+// Finds the row of a slot among the scope rows and the rows of the extra (boundary) points,
+// and tells whether a row contains a given slot. `Rows` is KnnGraph or RowTable.
+template <typename Rows>
 class RowFinder {
  public:
-  RowFinder(const PointSet& points, std::span<const Slot> scope, const KnnGraph& scope_graph,
-            std::span<const Slot> extra, const KnnGraph& extra_graph)
-      : scope_(scope), scope_graph_(scope_graph), extra_(extra), extra_graph_(extra_graph) {
+  RowFinder(std::size_t slot_count, std::span<const Slot> scope, const Rows& scope_rows,
+            std::span<const Slot> extra, const Rows& extra_rows)
+      : scope_(scope), scope_rows_(scope_rows), extra_(extra), extra_rows_(extra_rows) {
     const std::size_t rows = scope.size() + extra.size();
-    if (rows * 8 >= points.slot_count()) {
-      dense_.assign(points.slot_count(), kNone);
+    if (rows * 8 >= slot_count) {
+      dense_.assign(slot_count, kNoRow);
       for (std::size_t i = 0; i < scope.size(); ++i) dense_[scope[i]] = static_cast<std::uint32_t>(i);
       for (std::size_t i = 0; i < extra.size(); ++i) {
         dense_[extra[i]] = static_cast<std::uint32_t>(scope.size() + i);
@@ -104,30 +247,28 @@ class RowFinder {
     }
   }
 
-  // Combined row index (scope rows first, then extra rows), or kNone.
+  // Combined row index (scope rows first, then extra rows), or kNoRow.
   std::uint32_t Find(Slot slot) const {
-    if (!dense_.empty()) return slot < dense_.size() ? dense_[slot] : kNone;
+    if (!dense_.empty()) return slot < dense_.size() ? dense_[slot] : kNoRow;
     auto it = std::lower_bound(scope_.begin(), scope_.end(), slot);
     if (it != scope_.end() && *it == slot) return static_cast<std::uint32_t>(it - scope_.begin());
     it = std::lower_bound(extra_.begin(), extra_.end(), slot);
     if (it != extra_.end() && *it == slot) {
       return static_cast<std::uint32_t>(scope_.size() + (it - extra_.begin()));
     }
-    return kNone;
+    return kNoRow;
   }
 
   std::span<const Slot> Row(std::uint32_t row) const {
-    return row < scope_.size() ? scope_graph_.Neighbors(row)
-                               : extra_graph_.Neighbors(row - scope_.size());
+    return row < scope_.size() ? scope_rows_.Neighbors(row)
+                               : extra_rows_.Neighbors(row - scope_.size());
   }
-
-  static constexpr std::uint32_t kNone = 0xffffffffu;
 
  private:
   std::span<const Slot> scope_;
-  const KnnGraph& scope_graph_;
+  const Rows& scope_rows_;
   std::span<const Slot> extra_;
-  const KnnGraph& extra_graph_;
+  const Rows& extra_rows_;
   std::vector<std::uint32_t> dense_;
 };
 
@@ -216,7 +357,8 @@ std::vector<std::uint32_t> SpatialOrder(std::span<const Eigen::Vector3f> positio
 
 // The largest neighbour distance over the rows of `graph` whose query point is finite, or
 // +inf when such a row is shorter than k (see OutlierScores::reach).
-float GraphReach(const KnnGraph& graph, std::span<const Eigen::Vector3f> positions) {
+template <typename Rows>
+float GraphReach(const Rows& graph, std::span<const Eigen::Vector3f> positions) {
   float max_dist2 = 0.0f;
   for (std::size_t r = 0; r < graph.size(); ++r) {
     const int count = graph.Count(r);
@@ -256,11 +398,23 @@ bool ParseOutlierPlaneScale(std::string_view name, OutlierPlaneScale* scale) {
     *scale = OutlierPlaneScale::kNeighbourhood;
     return true;
   }
+  if (name == "consensus") {
+    *scale = OutlierPlaneScale::kConsensus;
+    return true;
+  }
   return false;
 }
 
 std::string_view OutlierPlaneScaleName(OutlierPlaneScale scale) {
-  return scale == OutlierPlaneScale::kLocal ? "local" : "neighbourhood";
+  switch (scale) {
+    case OutlierPlaneScale::kLocal:
+      return "local";
+    case OutlierPlaneScale::kNeighbourhood:
+      return "neighbourhood";
+    case OutlierPlaneScale::kConsensus:
+      return "consensus";
+  }
+  return "consensus";
 }
 
 absl::Status Validate(const OutlierCombination& c) {
@@ -293,8 +447,9 @@ absl::Status Validate(const OutlierOptions& options) {
         absl::StrCat("threads must be >= 0 (0 = all cores), got ", options.threads));
   }
   if (options.plane_scale != OutlierPlaneScale::kLocal &&
-      options.plane_scale != OutlierPlaneScale::kNeighbourhood) {
-    return absl::InvalidArgumentError("plane_scale must be local or neighbourhood");
+      options.plane_scale != OutlierPlaneScale::kNeighbourhood &&
+      options.plane_scale != OutlierPlaneScale::kConsensus) {
+    return absl::InvalidArgumentError("plane_scale must be local, neighbourhood or consensus");
   }
   if (auto s = Validate(options.combination); !s.ok()) return s;
   if (options.threshold.has_value() && options.percent.has_value()) {
@@ -313,6 +468,240 @@ absl::Status Validate(const OutlierOptions& options) {
 }
 
 namespace {
+
+// The four criteria of the scope points `result->slots` (ascending; columns already sized) from
+// their rows (`rows` row i for slot i) and the rows of their neighbours outside the scope
+// (`extra`, ascending; `extra_rows` row j for extra[j]), every slot indexing `positions`.
+// Sets the columns and the reach. `Rows` is KnnGraph or RowTable: one body for both paths,
+// so that equal rows give identical bits.
+template <typename Rows>
+absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const Rows& rows,
+                       std::span<const Slot> extra, const Rows& extra_rows,
+                       const OutlierOptions& options, const Interrupter* interrupter,
+                       OutlierScores* result) {
+  OutlierScores& scores = *result;
+  const std::size_t n = scores.slots.size();
+  scores.reach = GraphReach(rows, positions) +
+                 (extra.empty() ? 0.0f : GraphReach(extra_rows, positions));
+  const RowFinder<Rows> finder(positions.size(), scores.slots, rows, extra, extra_rows);
+  // Blocks of at most kBlock points, smaller for a small scope so that both cores stay busy
+  // to the end (each point is scored on its own: the blocks never change a result).
+  const std::size_t block = std::clamp<std::size_t>(n / 64, 64, kBlock);
+
+  // With long rows, a slot-sorted copy of every row makes "p in N_q" a binary search.
+  const int k = options.k;
+  std::vector<Slot> sorted_rows;
+  const bool use_sorted = k > kLinearScanMaxK;
+  const std::size_t total_rows = n + extra.size();
+
+  std::vector<double> log_spacing(n, std::numeric_limits<double>::quiet_NaN());
+  // Plane fit distances per row (scope rows, then boundary rows) for the neighbourhood and
+  // consensus scales; the consensus scale also keeps every row's fitted hull (scan
+  // coordinates) and uses the robust noise estimate as the row's dbar.
+  const bool pooled_plane = options.plane_scale != OutlierPlaneScale::kLocal;
+  const bool consensus = options.plane_scale == OutlierPlaneScale::kConsensus;
+  std::vector<double> plane_d, plane_dbar;
+  std::vector<RowHull> plane_hull;
+  if (pooled_plane) {
+    plane_d.assign(n, 0.0);
+    plane_dbar.assign(total_rows, 0.0);
+  }
+  if (consensus) plane_hull.assign(total_rows, RowHull());
+  std::atomic<bool> cancelled{false};
+  tbb::task_arena arena(ResolveThreads(options.threads));
+  arena.execute([&] {
+    if (use_sorted) {
+      sorted_rows.assign(total_rows * static_cast<std::size_t>(k), kNoSlot);
+      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, total_rows, kBlock),
+                        [&](const tbb::blocked_range<std::size_t>& range) {
+                          for (std::size_t r = range.begin(); r != range.end(); ++r) {
+                            const std::span<const Slot> row =
+                                finder.Row(static_cast<std::uint32_t>(r));
+                            Slot* out = sorted_rows.data() + r * static_cast<std::size_t>(k);
+                            std::copy(row.begin(), row.end(), out);
+                            std::sort(out, out + row.size());
+                          }
+                        });
+    }
+    auto row_contains = [&](std::uint32_t r, Slot slot) {
+      if (!use_sorted) return RowContains(finder.Row(r), slot);
+      const std::size_t count = finder.Row(r).size();
+      const Slot* begin = sorted_rows.data() + static_cast<std::size_t>(r) * k;
+      return std::binary_search(begin, begin + count, slot);
+    };
+
+    const std::vector<std::uint32_t> order = SpatialOrder(positions, scores.slots);
+    tbb::parallel_for(
+        tbb::blocked_range<std::size_t>(0, n, block),
+        [&](const tbb::blocked_range<std::size_t>& range) {
+          if (cancelled.load(std::memory_order_relaxed)) return;
+          if (WasCancelled(interrupter)) {
+            cancelled.store(true, std::memory_order_relaxed);
+            return;
+          }
+          MiniballSolver solver;
+          std::vector<Eigen::Vector3d> local;
+          local.reserve(k);
+          for (std::size_t o = range.begin(); o != range.end(); ++o) {
+            const std::size_t i = order[o];
+            const Slot slot = scores.slots[i];
+            const Eigen::Vector3f& pf = positions[slot];
+            if (!pf.allFinite()) {
+              scores.plane[i] = scores.miniball[i] = scores.reciprocity[i] = 1.0f;
+              scores.statistical[i] = 1.0f;
+              continue;
+            }
+            const std::span<const Slot> neighbors = rows.Neighbors(i);
+            const std::span<const float> dist2 = rows.Dist2(i);
+            const std::size_t count = neighbors.size();
+            if (count == 0) continue;  // no evidence: every criterion 0
+            const Eigen::Vector3d p = pf.cast<double>();
+            local.clear();
+            double spacing = 0.0;
+            float magnitude = pf.cwiseAbs().maxCoeff();
+            for (std::size_t j = 0; j < count; ++j) {
+              const Eigen::Vector3f& q = positions[neighbors[j]];
+              magnitude = std::max(magnitude, q.cwiseAbs().maxCoeff());
+              local.push_back(q.cast<double>() - p);
+              spacing += std::sqrt(static_cast<double>(dist2[j]));
+            }
+            // Distances below the rounding of the float coordinates carry no information:
+            // they count as 0 (so that exactly planar, collinear or coincident input is
+            // scored as such).
+            const double tol = kRoundingUlps * FLT_EPSILON * static_cast<double>(magnitude);
+            auto clean = [tol](double x) { return x <= tol ? 0.0 : x; };
+            spacing /= static_cast<double>(count);
+            log_spacing[i] = std::log(std::max(spacing, static_cast<double>(FLT_MIN)));
+
+            // Plane fit (eq. 2-3); p is the origin of `local`. With the neighbourhood and
+            // consensus scales the score is set below, once every row's fit is known.
+            if (consensus) {
+              const RobustRowFit fit =
+                  FitRowRobust(std::span<const Eigen::Vector3d>(local), magnitude);
+              plane_d[i] = fit.d;
+              plane_dbar[i] = fit.noise;
+              plane_hull[i] = fit.hull;
+              plane_hull[i].centroid += p;
+            } else {
+              const PlaneDistances plane =
+                  FitPlaneDistances(std::span<const Eigen::Vector3d>(local), magnitude);
+              scores.plane[i] = Ratio(plane.d, plane.dbar);
+              if (pooled_plane) {
+                plane_d[i] = plane.d;
+                plane_dbar[i] = plane.dbar;
+              }
+            }
+
+            // Miniball (eq. 4).
+            const EnclosingSphere sphere = solver.Solve(std::span<const Eigen::Vector3d>(local));
+            scores.miniball[i] =
+                Ratio(clean(sphere.center.norm()),
+                      2.0 * clean(sphere.radius) / std::sqrt(static_cast<double>(count)));
+
+            // Reciprocity (eq. 5).
+            int unidirectional = 0;
+            for (Slot q : neighbors) {
+              const std::uint32_t r = finder.Find(q);
+              if (r == kNoRow || !row_contains(r, slot)) ++unidirectional;
+            }
+            scores.reciprocity[i] =
+                static_cast<float>(unidirectional) / static_cast<float>(count);
+          }
+        });
+    if (!pooled_plane || cancelled.load()) return;
+    // dbar of the boundary rows (neighbours outside the scope), as if they were scored.
+    tbb::parallel_for(
+        tbb::blocked_range<std::size_t>(n, total_rows, block),
+        [&](const tbb::blocked_range<std::size_t>& range) {
+          std::vector<Eigen::Vector3d> local;
+          for (std::size_t r = range.begin(); r != range.end(); ++r) {
+            const Eigen::Vector3f& pf = positions[extra[r - n]];
+            const std::span<const Slot> neighbors = extra_rows.Neighbors(r - n);
+            if (neighbors.empty() || !pf.allFinite()) continue;
+            const Eigen::Vector3d p = pf.cast<double>();
+            float magnitude = pf.cwiseAbs().maxCoeff();
+            local.clear();
+            for (Slot q : neighbors) {
+              magnitude = std::max(magnitude, positions[q].cwiseAbs().maxCoeff());
+              local.push_back(positions[q].cast<double>() - p);
+            }
+            if (consensus) {
+              const RobustRowFit fit =
+                  FitRowRobust(std::span<const Eigen::Vector3d>(local), magnitude);
+              plane_dbar[r] = fit.noise;
+              plane_hull[r] = fit.hull;
+              plane_hull[r].centroid += p;
+            } else {
+              plane_dbar[r] =
+                  FitPlaneDistances(std::span<const Eigen::Vector3d>(local), magnitude).dbar;
+            }
+          }
+        });
+    // Neighbourhood scale: d / (d + sqrt(dbar_p * median of dbar over p and N_p)).
+    // Consensus scale: median over q in {p} u N_p of dist(p, H_q), against the median of the
+    // robust dbar of the same rows.
+    tbb::parallel_for(
+        tbb::blocked_range<std::size_t>(0, n, block),
+        [&](const tbb::blocked_range<std::size_t>& range) {
+          std::vector<double> pool, dist;
+          for (std::size_t o = range.begin(); o != range.end(); ++o) {
+            const std::size_t i = order[o];  // spatial order: neighbours' rows stay in cache
+            const std::span<const Slot> neighbors = rows.Neighbors(i);
+            const Eigen::Vector3f& pf = positions[scores.slots[i]];
+            if (neighbors.empty() || !pf.allFinite()) continue;
+            pool.assign(1, plane_dbar[i]);
+            for (Slot q : neighbors) {
+              const std::uint32_t r = finder.Find(q);
+              if (r != kNoRow) pool.push_back(plane_dbar[r]);
+            }
+            if (!consensus) {
+              const double scale =
+                  std::sqrt(plane_dbar[i] * MedianInPlace(std::span<double>(pool)));
+              scores.plane[i] = Ratio(plane_d[i], scale);
+              continue;
+            }
+            // Distances to the neighbours' hulls, rounding counted as 0 as in the row fits.
+            const Eigen::Vector3d p = pf.cast<double>();
+            float magnitude = pf.cwiseAbs().maxCoeff();
+            for (Slot q : neighbors) {
+              magnitude = std::max(magnitude, positions[q].cwiseAbs().maxCoeff());
+            }
+            const double tol = kRoundingUlps * FLT_EPSILON * static_cast<double>(magnitude);
+            dist.assign(1, plane_d[i]);
+            for (Slot q : neighbors) {
+              const std::uint32_t r = finder.Find(q);
+              if (r == kNoRow) continue;
+              const double x = plane_hull[r].Distance(p);
+              dist.push_back(x <= tol ? 0.0 : x);
+            }
+            scores.plane[i] = Ratio(MedianInPlace(std::span<double>(dist)),
+                                    MedianInPlace(std::span<double>(pool)));
+          }
+        });
+  });
+  if (cancelled.load() || WasCancelled(interrupter)) {
+    return absl::CancelledError("outlier classification cancelled");
+  }
+  ReportProgress(interrupter, "outliers", 0.9);
+
+  // Statistical criterion: log mean spacing against the scope's robust distribution.
+  std::vector<double> finite_logs;
+  finite_logs.reserve(n);
+  for (double v : log_spacing) {
+    if (std::isfinite(v)) finite_logs.push_back(v);
+  }
+  double median = 0.0, sigma = kMinLogSigma;
+  RobustLocationScale(std::move(finite_logs), &median, &sigma);
+  const double unit = kMeanAbsDeviation * sigma;
+  for (std::size_t i = 0; i < n; ++i) {
+    const double v = log_spacing[i];
+    if (!std::isfinite(v)) continue;  // keeps 1 (non-finite p) or 0 (no neighbours)
+    const double s = std::max(0.0, (v - median) / unit);
+    scores.statistical[i] = static_cast<float>(s / (1.0 + s));
+  }
+  ReportProgress(interrupter, "outliers", 1.0);
+  return absl::OkStatus();
+}
 
 // The classification with neighbours drawn from every live point of `points` (options valid).
 absl::StatusOr<OutlierScores> ClassifyOver(const PointSet& points,
@@ -368,178 +757,35 @@ absl::StatusOr<OutlierScores> ClassifyOver(const PointSet& points,
     extra_graph = std::move(*g);
   }
   if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
-  scores.reach = GraphReach(*graph, points.positions()) +
-                 (extra.empty() ? 0.0f : GraphReach(extra_graph, points.positions()));
-  const RowFinder finder(points, scores.slots, *graph, extra, extra_graph);
-
-  // With long rows, a slot-sorted copy of every row makes "p in N_q" a binary search.
-  const int k = options.k;
-  std::vector<Slot> sorted_rows;
-  const bool use_sorted = k > kLinearScanMaxK;
-  const std::size_t total_rows = n + extra.size();
-
-  const auto positions = points.positions();
-  std::vector<double> log_spacing(n, std::numeric_limits<double>::quiet_NaN());
-  // Plane fit distances per row (scope rows, then boundary rows) for the neighbourhood scale.
-  const bool pooled_plane = options.plane_scale == OutlierPlaneScale::kNeighbourhood;
-  std::vector<double> plane_d, plane_dbar;
-  if (pooled_plane) {
-    plane_d.assign(n, 0.0);
-    plane_dbar.assign(total_rows, 0.0);
+  if (absl::Status status = ScoreRows(points.positions(), *graph, extra, extra_graph, options,
+                                      interrupter, &scores);
+      !status.ok()) {
+    return status;
   }
-  std::atomic<bool> cancelled{false};
-  tbb::task_arena arena(ResolveThreads(options.threads));
-  arena.execute([&] {
-    if (use_sorted) {
-      sorted_rows.assign(total_rows * static_cast<std::size_t>(k), kNoSlot);
-      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, total_rows, kBlock),
-                        [&](const tbb::blocked_range<std::size_t>& range) {
-                          for (std::size_t r = range.begin(); r != range.end(); ++r) {
-                            const std::span<const Slot> row =
-                                finder.Row(static_cast<std::uint32_t>(r));
-                            Slot* out = sorted_rows.data() + r * static_cast<std::size_t>(k);
-                            std::copy(row.begin(), row.end(), out);
-                            std::sort(out, out + row.size());
-                          }
-                        });
-    }
-    auto row_contains = [&](std::uint32_t r, Slot slot) {
-      if (!use_sorted) return RowContains(finder.Row(r), slot);
-      const std::size_t count = finder.Row(r).size();
-      const Slot* begin = sorted_rows.data() + static_cast<std::size_t>(r) * k;
-      return std::binary_search(begin, begin + count, slot);
-    };
-
-    const std::vector<std::uint32_t> order = SpatialOrder(positions, scores.slots);
-    tbb::parallel_for(
-        tbb::blocked_range<std::size_t>(0, n, kBlock),
-        [&](const tbb::blocked_range<std::size_t>& range) {
-          if (cancelled.load(std::memory_order_relaxed)) return;
-          if (WasCancelled(interrupter)) {
-            cancelled.store(true, std::memory_order_relaxed);
-            return;
-          }
-          MiniballSolver solver;
-          std::vector<Eigen::Vector3d> local;
-          local.reserve(k);
-          for (std::size_t o = range.begin(); o != range.end(); ++o) {
-            const std::size_t i = order[o];
-            const Slot slot = scores.slots[i];
-            const Eigen::Vector3f& pf = positions[slot];
-            if (!pf.allFinite()) {
-              scores.plane[i] = scores.miniball[i] = scores.reciprocity[i] = 1.0f;
-              scores.statistical[i] = 1.0f;
-              continue;
-            }
-            const std::span<const Slot> neighbors = graph->Neighbors(i);
-            const std::span<const float> dist2 = graph->Dist2(i);
-            const std::size_t count = neighbors.size();
-            if (count == 0) continue;  // no evidence: every criterion 0
-            const Eigen::Vector3d p = pf.cast<double>();
-            local.clear();
-            double spacing = 0.0;
-            float magnitude = pf.cwiseAbs().maxCoeff();
-            for (std::size_t j = 0; j < count; ++j) {
-              const Eigen::Vector3f& q = positions[neighbors[j]];
-              magnitude = std::max(magnitude, q.cwiseAbs().maxCoeff());
-              local.push_back(q.cast<double>() - p);
-              spacing += std::sqrt(static_cast<double>(dist2[j]));
-            }
-            // Distances below the rounding of the float coordinates carry no information:
-            // they count as 0 (so that exactly planar, collinear or coincident input is
-            // scored as such).
-            const double tol = kRoundingUlps * FLT_EPSILON * static_cast<double>(magnitude);
-            auto clean = [tol](double x) { return x <= tol ? 0.0 : x; };
-            spacing /= static_cast<double>(count);
-            log_spacing[i] = std::log(std::max(spacing, static_cast<double>(FLT_MIN)));
-
-            // Plane fit (eq. 2-3); p is the origin of `local`. With the neighbourhood scale the
-            // score is set below, once every row's dbar is known.
-            const PlaneDistances plane =
-                FitPlaneDistances(std::span<const Eigen::Vector3d>(local), magnitude);
-            scores.plane[i] = Ratio(plane.d, plane.dbar);
-            if (pooled_plane) {
-              plane_d[i] = plane.d;
-              plane_dbar[i] = plane.dbar;
-            }
-
-            // Miniball (eq. 4).
-            const EnclosingSphere sphere = solver.Solve(std::span<const Eigen::Vector3d>(local));
-            scores.miniball[i] =
-                Ratio(clean(sphere.center.norm()),
-                      2.0 * clean(sphere.radius) / std::sqrt(static_cast<double>(count)));
-
-            // Reciprocity (eq. 5).
-            int unidirectional = 0;
-            for (Slot q : neighbors) {
-              const std::uint32_t r = finder.Find(q);
-              if (r == RowFinder::kNone || !row_contains(r, slot)) ++unidirectional;
-            }
-            scores.reciprocity[i] =
-                static_cast<float>(unidirectional) / static_cast<float>(count);
-          }
-        });
-    if (!pooled_plane || cancelled.load()) return;
-    // dbar of the boundary rows (neighbours outside the scope), as if they were scored.
-    tbb::parallel_for(
-        tbb::blocked_range<std::size_t>(n, total_rows, kBlock),
-        [&](const tbb::blocked_range<std::size_t>& range) {
-          std::vector<Eigen::Vector3d> local;
-          for (std::size_t r = range.begin(); r != range.end(); ++r) {
-            const Eigen::Vector3f& pf = positions[extra[r - n]];
-            const std::span<const Slot> neighbors = extra_graph.Neighbors(r - n);
-            if (neighbors.empty() || !pf.allFinite()) continue;
-            const Eigen::Vector3d p = pf.cast<double>();
-            float magnitude = pf.cwiseAbs().maxCoeff();
-            local.clear();
-            for (Slot q : neighbors) {
-              magnitude = std::max(magnitude, positions[q].cwiseAbs().maxCoeff());
-              local.push_back(positions[q].cast<double>() - p);
-            }
-            plane_dbar[r] =
-                FitPlaneDistances(std::span<const Eigen::Vector3d>(local), magnitude).dbar;
-          }
-        });
-    // Neighbourhood scale: d / (d + sqrt(dbar_p * median of dbar over p and N_p)).
-    tbb::parallel_for(
-        tbb::blocked_range<std::size_t>(0, n, kBlock),
-        [&](const tbb::blocked_range<std::size_t>& range) {
-          std::vector<double> pool;
-          for (std::size_t i = range.begin(); i != range.end(); ++i) {
-            const std::span<const Slot> neighbors = graph->Neighbors(i);
-            if (neighbors.empty() || !positions[scores.slots[i]].allFinite()) continue;
-            pool.assign(1, plane_dbar[i]);
-            for (Slot q : neighbors) {
-              const std::uint32_t r = finder.Find(q);
-              if (r != RowFinder::kNone) pool.push_back(plane_dbar[r]);
-            }
-            const double scale = std::sqrt(plane_dbar[i] * MedianInPlace(std::span<double>(pool)));
-            scores.plane[i] = Ratio(plane_d[i], scale);
-          }
-        });
-  });
-  if (cancelled.load() || WasCancelled(interrupter)) {
-    return absl::CancelledError("outlier classification cancelled");
-  }
-  ReportProgress(interrupter, "outliers", 0.9);
-
-  // Statistical criterion: log mean spacing against the scope's robust distribution.
-  std::vector<double> finite_logs;
-  finite_logs.reserve(n);
-  for (double v : log_spacing) {
-    if (std::isfinite(v)) finite_logs.push_back(v);
-  }
-  double median = 0.0, sigma = kMinLogSigma;
-  RobustLocationScale(std::move(finite_logs), &median, &sigma);
-  const double unit = kMeanAbsDeviation * sigma;
-  for (std::size_t i = 0; i < n; ++i) {
-    const double v = log_spacing[i];
-    if (!std::isfinite(v)) continue;  // keeps 1 (non-finite p) or 0 (no neighbours)
-    const double s = std::max(0.0, (v - median) / unit);
-    scores.statistical[i] = static_cast<float>(s / (1.0 + s));
-  }
-  ReportProgress(interrupter, "outliers", 1.0);
   return scores;
+}
+
+// Sorts `slots` ascending and drops repeats: through a bitmap over their range when it is
+// at most 64 slots per entry (one pass setting bits, one scanning words), else by sorting.
+void SortUniqueSlots(std::vector<Slot>* slots) {
+  if (slots->empty()) return;
+  const auto [lo_it, hi_it] = std::minmax_element(slots->begin(), slots->end());
+  const Slot lo = *lo_it;
+  const std::uint64_t range = std::uint64_t{*hi_it} - lo + 1;
+  if (range > 64 * std::uint64_t{slots->size()} + 4096) {
+    std::sort(slots->begin(), slots->end());
+    slots->erase(std::unique(slots->begin(), slots->end()), slots->end());
+    return;
+  }
+  std::vector<std::uint64_t> bits(static_cast<std::size_t>((range + 63) / 64), 0);
+  for (Slot s : *slots) bits[(s - lo) >> 6] |= std::uint64_t{1} << ((s - lo) & 63);
+  slots->clear();
+  for (std::size_t w = 0; w < bits.size(); ++w) {
+    for (std::uint64_t word = bits[w]; word != 0; word &= word - 1) {
+      const std::size_t bit = static_cast<std::size_t>(std::countr_zero(word));
+      slots->push_back(lo + static_cast<Slot>(w * 64 + bit));
+    }
+  }
 }
 
 // Grows a distance `r` from a point of coordinate magnitude up to `magnitude` by the rounding
@@ -582,21 +828,25 @@ void ForEachInBallOutside(const PointView& view, const Eigen::Vector3f& c, float
   }
 }
 
-// A scope much smaller than the set is classified over a copy of the points near it, so
-// that the kNN trees cover those instead of the whole session (a brush of 10k points in a
-// session of millions). The copy keeps the slot order, so neighbour ties break the same way,
-// and the result is exactly ClassifyOver's over the whole set.
+// A scope much smaller than the set is classified from rows found over the points near it, so
+// that the kNN tree covers those instead of the whole session (a brush of 10k points in a
+// session of millions), and the result is exactly ClassifyOver's over the whole set.
 //
 // Why. A row over a subset C is the whole set's row whenever C holds every point of the set
-// within the row's (l+k)-th distance over C (distances over a subset are never shorter).
-// ClassifyOver reads the rows of the scope points and of their neighbours outside the scope.
-// So the copy is built per row instead of as one box grown by the largest reach: C0 = the
-// points in the scope's bounds grown by a margin of a few rows' radii; every scope point p
-// gets an upper bound of its (l+k)-th distance from the l+k+1 nearest of C0; when that ball
-// leaves the box, the session's points in its protruding part join the copy. The rows' members
-// outside the scope (a superset: the l+k+1 nearest of C0 and the fetched points in the ball)
-// get the same treatment. A scattered outlier, whose row reaches far, then adds only the few
-// points of its own ball instead of growing the copy around the whole scope.
+// within the row's (l+k)-th distance over C (distances over a subset are never shorter), and
+// KdIndex::Knn breaks ties by slot whatever the tree. The rows needed are those of the scope
+// points and of their neighbours outside the scope. C0 = the points in the scope's bounds
+// grown by a margin of a few rows' radii; one query per needed row over C0 gives its l+k+1
+// nearest there, whose last distance bounds the true row. When that ball lies in the box, or
+// the session has no point in its protruding part, the C0 list is the row. Otherwise the
+// session grid supplies the points of the protruding part, and the row is the merge of the C0
+// list with the nearest of those fetched points (a small second tree). Every list is then the
+// whole set's list, ties included, and each point is queried once. A scattered outlier, whose
+// row reaches far, costs the few points of its own ball instead of growing C0 around the whole
+// scope. The rows' members outside the scope are a subset of the C0 lists' members outside the
+// scope and of the points fetched for scope rows: their rows are found the same way.
+// Work is numbered over C (C0 and the fetched points, ascending slots): the numbering keeps the
+// slot order, so ties break as over the whole set, and the row lookups are dense arrays.
 // Returns nullopt when the whole set should be used (too large a scope, too few points).
 std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& view,
                                                                std::span<const Slot> scope_slots,
@@ -620,22 +870,26 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
   // length); a margin of two keeps the rows of the points just outside the scope inside the
   // box as well, and only far-reaching rows fetch.
   const int wanted = options.k + options.skip + 1;
+  const std::size_t stride = static_cast<std::size_t>(wanted);
   const float margin =
       2.0f * view.grid.cell_size() * std::sqrt(std::max(1.0f, static_cast<float>(wanted) / 17.0f));
   const Eigen::AlignedBox3f box((bounds.min().array() - margin).matrix(),
                                (bounds.max().array() + margin).matrix());
-  std::vector<Slot> near;
+  std::vector<Slot> near;  // C0, ascending slots
   view.grid.ForEachInBox(points, box, [&](Slot slot) { near.push_back(slot); });
-  near.insert(near.end(), scope.begin(), scope.end());  // non-finite scope points too
-  std::sort(near.begin(), near.end());
-  near.erase(std::unique(near.begin(), near.end()), near.end());
+  for (Slot s : scope) {
+    if (!positions[s].allFinite()) near.push_back(s);  // the finite ones are in the box
+  }
+  SortUniqueSlots(&near);
   if (near.size() * 2 > points.size()) return std::nullopt;
   std::vector<Eigen::Vector3f> near_positions(near.size());
   for (std::size_t i = 0; i < near.size(); ++i) near_positions[i] = positions[near[i]];
+  // Neighbor::slot: the index into `near`. Built over the positions with those indices as
+  // ids, so that the tree keeps its own copy in leaf order (each leaf one contiguous run).
+  std::vector<Slot> near_index(near.size());
+  std::iota(near_index.begin(), near_index.end(), Slot{0});
   KdIndex index;
-  if (!index.Build(near_positions).ok() || index.size() < static_cast<std::size_t>(wanted)) {
-    return std::nullopt;
-  }
+  if (!index.Build(near_positions, near_index).ok() || index.size() < stride) return std::nullopt;
   if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
 
   // Which points of C0 are scope points (both lists are sorted).
@@ -644,58 +898,73 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
     while (near[j] != scope[i]) ++j;
     in_scope[j] = 1;
   }
-  // Upper bounds of the (l+k)-th distance over C0 of `queries`, with those of their l+k+1
-  // nearest that are not scope points (global slots) in `members` (row-major, `wanted` per
-  // query, kNoSlot elsewhere) when asked for.
-  const std::size_t stride = static_cast<std::size_t>(wanted);
-  auto bound_rows = [&](const std::vector<Slot>& queries, std::vector<float>* radius,
-                        std::vector<Slot>* members) {
-    radius->assign(queries.size(), 0.0f);
-    if (members != nullptr) members->assign(queries.size() * stride, kNoSlot);
-    tbb::task_arena arena(ResolveThreads(options.threads));
+  tbb::task_arena arena(ResolveThreads(options.threads));
+  // The l+k+1 nearest over C0 of each query, `stride` per query (none for a non-finite one).
+  struct Nearest {
+    std::size_t stride = 0;
+    std::vector<Neighbor> found;
+    std::vector<std::uint16_t> count;
+    std::span<const Neighbor> Of(std::size_t i) const {
+      return {found.data() + i * stride, count[i]};
+    }
+  };
+  // Queries run in Morton order of their positions, so that consecutive ones visit the same
+  // leaves (the order of work only, never a result).
+  auto nearest_in_c0 = [&](const std::vector<Slot>& queries, Nearest* out) {
+    out->stride = stride;
+    out->found.assign(queries.size() * stride, Neighbor{});
+    out->count.assign(queries.size(), 0);
     arena.execute([&] {
-      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, queries.size(), kBlock),
+      const std::vector<std::uint32_t> order = SpatialOrder(positions, queries);
+      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, queries.size(), 256),
                         [&](const tbb::blocked_range<std::size_t>& range) {
                           std::vector<Neighbor> found;
                           found.reserve(stride);
-                          for (std::size_t i = range.begin(); i != range.end(); ++i) {
+                          for (std::size_t o = range.begin(); o != range.end(); ++o) {
+                            const std::size_t i = order[o];
                             const Eigen::Vector3f& p = positions[queries[i]];
                             if (!p.allFinite()) continue;  // no row
                             index.Knn(p, wanted, &found);
-                            (*radius)[i] = std::sqrt(found.back().dist2);
-                            if (members == nullptr) continue;
-                            for (std::size_t j = 0; j < found.size(); ++j) {
-                              const Slot local = found[j].slot;
-                              if (in_scope[local] == 0) (*members)[i * stride + j] = near[local];
-                            }
+                            std::copy(found.begin(), found.end(),
+                                      out->found.begin() + static_cast<std::ptrdiff_t>(i * stride));
+                            out->count[i] = static_cast<std::uint16_t>(found.size());
                           }
                         });
     });
   };
-  std::vector<Slot> fetched;  // points of the session outside the box that join the copy
+  std::vector<Slot> fetched;  // points of the session outside the box within some row's bound
   std::vector<Slot> outside;  // points outside the scope whose rows may be read
+  // Fetches the points of the session within the bound `r` of the row of `slot` that lie
+  // outside the box; true when there are any (the C0 list is then not known to be the row).
   auto cover = [&](Slot slot, float r, bool collect) {
     const Eigen::Vector3f& p = positions[slot];
-    if (!p.allFinite()) return;
+    if (!p.allFinite()) return false;
     const float safe = SafeRadius(r, std::max(magnitude, p.cwiseAbs().maxCoeff()));
-    if (BallInBox(p, safe, box)) return;
+    if (BallInBox(p, safe, box)) return false;
+    bool any = false;
     ForEachInBallOutside(view, p, safe, box, [&](Slot s) {
       fetched.push_back(s);
       if (collect) outside.push_back(s);
+      any = true;
     });
+    return any;
   };
-  std::vector<float> radius;
-  std::vector<Slot> members;
-  bound_rows(scope, &radius, &members);
+  auto bound_of = [](std::span<const Neighbor> found) {
+    return found.empty() ? 0.0f : std::sqrt(found.back().dist2);
+  };
+
+  Nearest scope_near;
+  nearest_in_c0(scope, &scope_near);
+  std::vector<std::uint8_t> scope_fetched(scope.size(), 0);
   for (std::size_t i = 0; i < scope.size(); ++i) {
-    cover(scope[i], radius[i], true);
-    for (std::size_t j = 0; j < stride; ++j) {
-      const Slot s = members[i * stride + j];
-      if (s != kNoSlot) outside.push_back(s);
+    const std::span<const Neighbor> found = scope_near.Of(i);
+    if (found.empty()) continue;
+    scope_fetched[i] = cover(scope[i], bound_of(found), true) ? 1 : 0;
+    for (const Neighbor& nb : found) {
+      if (in_scope[nb.slot] == 0) outside.push_back(near[nb.slot]);
     }
   }
-  std::sort(outside.begin(), outside.end());
-  outside.erase(std::unique(outside.begin(), outside.end()), outside.end());
+  SortUniqueSlots(&outside);
   {
     std::vector<Slot> rest;
     rest.reserve(outside.size());
@@ -704,28 +973,128 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
     outside.swap(rest);
   }
   if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
-  bound_rows(outside, &radius, nullptr);
-  for (std::size_t i = 0; i < outside.size(); ++i) cover(outside[i], radius[i], false);
+  Nearest outside_near;
+  nearest_in_c0(outside, &outside_near);
+  std::vector<std::uint8_t> outside_fetched(outside.size(), 0);
+  for (std::size_t i = 0; i < outside.size(); ++i) {
+    const std::span<const Neighbor> found = outside_near.Of(i);
+    if (!found.empty()) outside_fetched[i] = cover(outside[i], bound_of(found), false) ? 1 : 0;
+  }
 
-  near.insert(near.end(), fetched.begin(), fetched.end());
-  std::sort(near.begin(), near.end());
-  near.erase(std::unique(near.begin(), near.end()), near.end());
-  if (near.size() * 2 > points.size()) return std::nullopt;
-  PointSet copy(points.origin());
-  copy.Reserve(near.size());
-  for (Slot s : near) copy.Add(positions[s]);
+  // C = C0 and the fetched points (a fetched point on the box's boundary is in C0 already).
+  std::sort(fetched.begin(), fetched.end());
+  fetched.erase(std::unique(fetched.begin(), fetched.end()), fetched.end());
+  std::vector<Slot> extra_points;
+  std::set_difference(fetched.begin(), fetched.end(), near.begin(), near.end(),
+                      std::back_inserter(extra_points));
+  std::vector<Slot> all;
+  all.reserve(near.size() + extra_points.size());
+  std::merge(near.begin(), near.end(), extra_points.begin(), extra_points.end(),
+             std::back_inserter(all));
+  if (all.size() * 2 > points.size()) return std::nullopt;
+  auto local_of = [&all](Slot slot) {
+    return static_cast<Slot>(std::lower_bound(all.begin(), all.end(), slot) - all.begin());
+  };
+  std::vector<Slot> near_local(near.size());
+  for (std::size_t i = 0, c = 0; i < near.size(); ++i) {
+    while (all[c] != near[i]) ++c;
+    near_local[i] = static_cast<Slot>(c);
+  }
+  std::vector<Eigen::Vector3f> local_positions(all.size());
+  for (std::size_t c = 0; c < all.size(); ++c) local_positions[c] = positions[all[c]];
+  KdIndex fetched_index;  // Neighbor::slot: the index into `all`
+  if (!extra_points.empty()) {
+    std::vector<Eigen::Vector3f> extra_positions(extra_points.size());
+    std::vector<Slot> extra_local(extra_points.size());
+    for (std::size_t i = 0; i < extra_points.size(); ++i) {
+      extra_positions[i] = positions[extra_points[i]];
+      extra_local[i] = local_of(extra_points[i]);
+    }
+    if (!fetched_index.Build(extra_positions, extra_local).ok()) return std::nullopt;
+  }
+
+  // The rows of `queries` in C's numbering: the C0 lists, merged with the nearest fetched
+  // points where the row's bound reached some.
+  auto rows_of = [&](const std::vector<Slot>& queries, const Nearest& near_c0,
+                     const std::vector<std::uint8_t>& fetched_for, RowTable* table) {
+    *table = RowTable(options.k, queries.size());
+    arena.execute([&] {
+      tbb::parallel_for(
+          tbb::blocked_range<std::size_t>(0, queries.size(), 256),
+          [&](const tbb::blocked_range<std::size_t>& range) {
+            std::vector<Neighbor> found, more, merged;
+            for (std::size_t i = range.begin(); i != range.end(); ++i) {
+              const std::span<const Neighbor> c0 = near_c0.Of(i);
+              found.assign(c0.begin(), c0.end());
+              for (Neighbor& nb : found) nb.slot = near_local[nb.slot];
+              if (fetched_for[i] != 0 && !fetched_index.empty()) {
+                fetched_index.Knn(positions[queries[i]], wanted, &more);
+                merged.clear();
+                std::merge(found.begin(), found.end(), more.begin(), more.end(),
+                           std::back_inserter(merged), [](const Neighbor& a, const Neighbor& b) {
+                             return a.dist2 < b.dist2 || (a.dist2 == b.dist2 && a.slot < b.slot);
+                           });
+                if (merged.size() > stride) merged.resize(stride);
+                found.swap(merged);
+              }
+              table->Set(i, local_of(queries[i]), found, options.skip);
+            }
+          });
+    });
+  };
+  RowTable scope_rows, outside_rows;
+  rows_of(scope, scope_near, scope_fetched, &scope_rows);
+  rows_of(outside, outside_near, outside_fetched, &outside_rows);
+  if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
+
+  // The boundary rows: those of the scope rows' members outside the scope, exactly as
+  // ClassifyOver collects them (the reach counts only these).
   std::vector<Slot> local_scope(scope.size());
+  std::vector<std::uint8_t> local_in_scope(all.size(), 0);
   for (std::size_t i = 0; i < scope.size(); ++i) {
-    local_scope[i] = static_cast<Slot>(std::lower_bound(near.begin(), near.end(), scope[i]) -
-                                       near.begin());
+    local_scope[i] = local_of(scope[i]);
+    local_in_scope[local_scope[i]] = 1;
   }
-  absl::StatusOr<OutlierScores> scores = ClassifyOver(copy, local_scope, options, interrupter);
-  if (!scores.ok()) return scores;
-  for (std::size_t i = 0; i < scores->size(); ++i) {
-    scores->slots[i] = near[scores->slots[i]];
-    scores->ids[i] = points.id(scores->slots[i]);
+  std::vector<Slot> extra;
+  for (std::size_t i = 0; i < scope.size(); ++i) {
+    for (Slot q : scope_rows.Neighbors(i)) {
+      if (local_in_scope[q] == 0) extra.push_back(q);
+    }
   }
-  return scores;
+  SortUniqueSlots(&extra);
+  RowTable extra_rows(options.k, extra.size());
+  {
+    std::vector<Slot> outside_local(outside.size());
+    for (std::size_t i = 0; i < outside.size(); ++i) outside_local[i] = local_of(outside[i]);
+    for (std::size_t j = 0; j < extra.size(); ++j) {
+      auto it = std::lower_bound(outside_local.begin(), outside_local.end(), extra[j]);
+      // Cannot happen (see above); the whole set answers should it ever.
+      if (it == outside_local.end() || *it != extra[j]) return std::nullopt;
+      extra_rows.Copy(j, outside_rows, static_cast<std::size_t>(it - outside_local.begin()));
+    }
+  }
+
+  OutlierScores scores;
+  scores.k = options.k;
+  scores.skip = options.skip;
+  scores.plane_scale = options.plane_scale;
+  scores.slots = std::move(local_scope);
+  const std::size_t n = scores.slots.size();
+  scores.plane.assign(n, 0.0f);
+  scores.miniball.assign(n, 0.0f);
+  scores.reciprocity.assign(n, 0.0f);
+  scores.statistical.assign(n, 0.0f);
+  if (absl::Status status = ScoreRows(std::span<const Eigen::Vector3f>(local_positions),
+                                      scope_rows, extra, extra_rows, options, interrupter, &scores);
+      !status.ok()) {
+    return absl::StatusOr<OutlierScores>(status);
+  }
+  scores.ids.resize(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    scores.slots[i] = all[scores.slots[i]];
+    scores.ids[i] = points.id(scores.slots[i]);
+  }
+  return absl::StatusOr<OutlierScores>(std::move(scores));
 }
 
 }  // namespace

@@ -32,16 +32,22 @@ enum class OutlierCombineMode {
 bool ParseOutlierCombineMode(std::string_view name, OutlierCombineMode* mode);
 std::string_view OutlierCombineModeName(OutlierCombineMode mode);
 
-// The noise scale the plane fit (eq. 3) compares d with.
+// How the plane fit (eq. 3) measures p's distance d and the noise scale it compares d with.
 enum class OutlierPlaneScale {
-  // Paper eq. 3: dbar, the mean distance of N_p to H.
+  // Paper eq. 3: d = dist(p, H) against dbar, the mean distance of N_p to H.
   kLocal,
-  // sqrt(dbar * dbar_N), dbar_N the median of dbar over p and its neighbours: the same ratio
-  // with a noise estimate pooled over the neighbourhood (docs/tools/outliers.md).
+  // eq. 3's d against sqrt(dbar * dbar_N), dbar_N the median of dbar over p and its
+  // neighbours: the same ratio with a noise estimate pooled over the neighbourhood.
   kNeighbourhood,
+  // The neighbourhood's consensus: d = the median over q in {p} u N_p of dist(p, H_q), H_q the
+  // plane of q's own neighbourhood refined by Tukey's biweight, against the median over the
+  // same q of q's robust noise (the median distance of N_q to H_q, scaled to a mean absolute
+  // deviation). Neither a cluster mate nor an outlier among the neighbours tilts H_q or moves
+  // the medians (docs/tools/outliers.md).
+  kConsensus,
 };
 
-// "local" or "neighbourhood"; false when unknown.
+// "local", "neighbourhood" or "consensus"; false when unknown.
 bool ParseOutlierPlaneScale(std::string_view name, OutlierPlaneScale* scale);
 std::string_view OutlierPlaneScaleName(OutlierPlaneScale scale);
 
@@ -65,8 +71,8 @@ struct OutlierOptions {
   // Cluster skip l of §5.3.4 (points): the l nearest neighbours are passed over, so N_p holds
   // the (l+1)-th to (l+k)-th nearest; in [0, kMaxSkip].
   int skip = 0;
-  // Noise scale of the plane fit; kLocal is the paper's eq. 3.
-  OutlierPlaneScale plane_scale = OutlierPlaneScale::kNeighbourhood;
+  // Distance and noise scale of the plane fit; kLocal is the paper's eq. 3.
+  OutlierPlaneScale plane_scale = OutlierPlaneScale::kConsensus;
   OutlierCombination combination;
   // Remove points whose combined score exceeds this value, in [0, 1]. Exclusive with
   // `percent`; when neither is set, kDefaultThreshold applies.
@@ -93,13 +99,13 @@ absl::Status Validate(const OutlierOptions& options);
 struct OutlierScores {
   std::vector<Slot> slots;
   std::vector<PointId> ids;
-  std::vector<float> plane;        // chi_pl, eq. 3 (noise scale per plane_scale)
+  std::vector<float> plane;        // chi_pl, eq. 3 (distance and noise scale per plane_scale)
   std::vector<float> miniball;     // chi_mb, eq. 4
   std::vector<float> reciprocity;  // chi_bi, eq. 5
   std::vector<float> statistical;  // chi_st (docs/tools/outliers.md)
   int k = 0;                       // the neighbourhood the scores were computed with
   int skip = 0;
-  OutlierPlaneScale plane_scale = OutlierPlaneScale::kNeighbourhood;
+  OutlierPlaneScale plane_scale = OutlierPlaneScale::kConsensus;
   // Reach of the neighbourhoods (scan units): the largest distance from a scored point to a
   // member of its N_p, plus the largest such distance of the points outside the scope whose
   // rows the reciprocity criterion read. Adding, removing or moving a point farther than this
@@ -117,7 +123,10 @@ struct OutlierScores {
 // these definitions (details, degenerate cases and the deviations in docs/tools/outliers.md):
 //   plane fit     chi_pl = d / (d + dbar), d = dist(p, H), dbar = mean dist of N_p to H, H the
 //                 least-squares plane of N_p (plane_scale = kLocal); with kNeighbourhood,
-//                 dbar is replaced by sqrt(dbar * median of dbar over p and N_p);
+//                 dbar is replaced by sqrt(dbar * median of dbar over p and N_p); with
+//                 kConsensus (the default), d is the median over q in {p} u N_p of
+//                 dist(p, H_q) and dbar the median of q's robust noise, H_q a biweight-
+//                 refined plane of N_q;
 //   miniball      chi_mb = d / (d + 2 r / sqrt(|N_p|)), d = |p - c|, (c, r) the exact smallest
 //                 sphere enclosing N_p;
 //   reciprocity   chi_bi = |{q in N_p : p not in N_q}| / |N_p|;

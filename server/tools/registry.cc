@@ -173,7 +173,8 @@ absl::StatusOr<OutlierOptions> ParseOutlierOptions(const ToolParams& params) {
   }
   if (auto it = params.find("plane_scale"); it != params.end()) {
     if (!ParseOutlierPlaneScale(it->second, &options.plane_scale)) {
-      return BadValue(tool, "plane_scale", it->second, "local (paper eq. 3) or neighbourhood");
+      return BadValue(tool, "plane_scale", it->second,
+                      "local (paper eq. 3), neighbourhood or consensus");
     }
   }
   if (auto it = params.find("mode"); it != params.end()) {
@@ -248,6 +249,11 @@ absl::StatusOr<RelaxOptions> ParseRelaxOptions(const ToolParams& params) {
   }
   if (auto s = ParseDouble(tool, params, "radius_factor", "a number in (0, 10]",
                            &options.radius_factor);
+      !s.ok()) {
+    return s;
+  }
+  if (auto s = ParseDouble(tool, params, "radius_start", "a number in [1, 3]",
+                           &options.radius_start);
       !s.ok()) {
     return s;
   }
@@ -359,8 +365,9 @@ const std::vector<ToolDef>& Tools() {
                  WithScope({
                      {"k", "16", "neighbours per point, 3..256"},
                      {"skip", "0", "cluster skip l: ignore the l nearest neighbours, 0..256"},
-                     {"plane_scale", "neighbourhood",
-                      "plane-fit noise scale: local (paper eq. 3) or neighbourhood"},
+                     {"plane_scale", "consensus",
+                      "plane-fit distance and noise scale: local (paper eq. 3), "
+                      "neighbourhood or consensus"},
                      {"w_plane", "1", "weight of the plane-fit criterion, >= 0"},
                      {"w_miniball", "1", "weight of the miniball criterion, >= 0"},
                      {"w_reciprocity", "1", "weight of the reciprocity criterion, >= 0"},
@@ -410,9 +417,11 @@ const std::vector<ToolDef>& Tools() {
                      {"radius", "0", "repulsion radius r (world units); 0 = radius_factor x "
                                      "the scope's spacing"},
                      {"radius_factor", "1.5", "r as a multiple of the spacing, (0, 10]"},
+                     {"radius_start", "1.45", "radius of the first iteration as a multiple of "
+                                              "r, shrinking to r at the last, [1, 3]"},
                      {"step", "0.1", "force constant x time step, (0, 0.5]; a step moves a "
                                      "point by at most r/4"},
-                     {"fixed_k", "16", "n nearest neighbours searched for fixed points, 1..256"},
+                     {"fixed_k", "32", "n nearest neighbours searched for fixed points, 1..256"},
                      {"attribute_k", "4", "original points blended into attributes, 1..64"},
                      {"degree", "2", "MLS polynomial degree, 1 or 2"},
                      {"h", "0", "MLS Gaussian scale (world units); 0 = adaptive"},

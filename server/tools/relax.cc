@@ -182,6 +182,11 @@ absl::Status Validate(const RelaxOptions& options) {
                                                    RelaxOptions::kMaxRadiusFactor, "], got ",
                                                    options.radius_factor));
   }
+  if (!(options.radius_start >= 1.0 && options.radius_start <= RelaxOptions::kMaxRadiusStart)) {
+    return absl::InvalidArgumentError(absl::StrCat("radius_start must be in [1, ",
+                                                   RelaxOptions::kMaxRadiusStart, "], got ",
+                                                   options.radius_start));
+  }
   if (!(options.step > 0.0 && options.step <= RelaxOptions::kMaxStep)) {
     return absl::InvalidArgumentError(absl::StrCat("step must be in (0, ", RelaxOptions::kMaxStep,
                                                    "], got ", options.step));
@@ -300,7 +305,6 @@ absl::StatusOr<Edit> RelaxPoints(const PointView& view, std::span<const Slot> sc
   bool have_hints = points.has_normals();
 
   const float step = static_cast<float>(options.step);
-  const float max_move = static_cast<float>(RelaxOptions::kMaxMoveFraction) * r;
   const float coincident = kCoincidentFraction * r;
   std::vector<Eigen::Vector3f> next(m);
   for (int iteration = 0; iteration < options.iterations; ++iteration) {
@@ -310,19 +314,26 @@ absl::StatusOr<Edit> RelaxPoints(const PointView& view, std::span<const Slot> sc
     if (auto status = tree.Build(std::span<const Eigen::Vector3f>(pos)); !status.ok()) {
       return status;
     }
+    // This iteration's radius: radius_start * r at the first, shrinking linearly to r.
+    const float ri = options.iterations > 1
+                         ? r * static_cast<float>(options.radius_start +
+                                                  (1.0 - options.radius_start) * iteration /
+                                                      (options.iterations - 1))
+                         : r;
+    const float max_move = static_cast<float>(RelaxOptions::kMaxMoveFraction) * ri;
     if (!ParallelFor(m, kBlock, options.threads, interrupter, [&](std::size_t b, std::size_t e) {
           std::vector<Neighbor> found;
           for (std::size_t i = b; i != e; ++i) {
-            tree.Radius(pos[i], r, &found);
+            tree.Radius(pos[i], ri, &found);
             Eigen::Vector3f force = Eigen::Vector3f::Zero();
             for (const Neighbor& n : found) {
               if (n.slot == i) continue;
               const float d = std::sqrt(n.dist2);
-              if (!(d < r)) continue;
+              if (!(d < ri)) continue;
               const Eigen::Vector3f dir = d > coincident
                                               ? Eigen::Vector3f((pos[i] - pos[n.slot]) / d)
                                               : PairDirection(ids[i], ids[n.slot]);
-              force += (r - d) * dir;
+              force += (ri - d) * dir;
             }
             Eigen::Vector3f move = step * force;
             const float length = move.norm();

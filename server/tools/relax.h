@@ -26,13 +26,18 @@ struct RelaxOptions {
   // ignored when `radius` > 0. On a uniform triangular packing of spacing ~1.07 s, 1.5 lets
   // every particle feel its first ring of neighbours and not the second.
   double radius_factor = 1.5;
+  // The repulsion radius of the first iteration as a multiple of r (dimensionless), in
+  // [1, kMaxRadiusStart]; the radius shrinks linearly to r at the last iteration. A wider
+  // radius at first reaches the second ring of neighbours and carries points down a density
+  // gradient; the last iterations at r even out the first ring.
+  double radius_start = 1.45;
   // Force constant times Euler time step, k * dt (dimensionless, since eq. 1's force is a
   // length), in (0, kMaxStep]. A particle moves by step * sum_i (r - d_i) u_i per iteration,
-  // and never by more than kMaxMoveFraction * r.
+  // and never by more than kMaxMoveFraction * r_t (this iteration's radius, see radius_start).
   double step = 0.1;
   // n of §4.3: the non-selected points among the n nearest neighbours of each selected point
   // repel but stay fixed; in [1, kMaxFixedK].
-  int fixed_k = 16;
+  int fixed_k = 32;
   // Original points whose attributes are interpolated at a relaxed position (§5.5), in
   // [1, kMaxAttributeK].
   int attribute_k = 4;
@@ -43,6 +48,7 @@ struct RelaxOptions {
 
   static constexpr int kMaxIterations = 1000;
   static constexpr double kMaxRadiusFactor = 10.0;
+  static constexpr double kMaxRadiusStart = 3.0;
   static constexpr double kMaxStep = 0.5;
   static constexpr int kMaxFixedK = 256;
   static constexpr int kMaxAttributeK = 64;
@@ -65,10 +71,11 @@ struct RelaxStats {
 
 // Relaxes the live points of `scope_slots` (paper §4.3, §5.5) and returns an Edit changing
 // exactly those points (ids kept; every other point untouched). Each iteration:
-//   1. every selected particle p_i sums the repulsion of eq. 1, f_i(p) = k (r - |p - p_i|)
-//      (p_i - p) / |p_i - p|, over the particles p within r: the other selected particles at
-//      their positions of the previous iteration (Jacobi update) and the fixed points;
-//   2. explicit Euler: p_i += step * sum f, the displacement clamped to kMaxMoveFraction * r;
+//   1. every selected particle p_i sums the repulsion of eq. 1, f_i(p) = k (r_t - |p - p_i|)
+//      (p_i - p) / |p_i - p|, over the particles p within r_t: the other selected particles at
+//      their positions of the previous iteration (Jacobi update) and the fixed points; r_t
+//      goes linearly from radius_start * r at the first iteration to r at the last;
+//   2. explicit Euler: p_i += step * sum f, the displacement clamped to kMaxMoveFraction * r_t;
 //   3. p_i is projected onto the MLS surface of the ORIGINAL points near the scope.
 // Coincident particles are pushed apart along a direction derived from their two ids (eq. 1
 // has no direction for them), so duplicates separate and never yield NaN. Fixed points

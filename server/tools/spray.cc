@@ -28,6 +28,14 @@ constexpr int kSpacingK = 8;
 // Radii above this multiple of the vicinity's median radius count as the cap in the guarded
 // coverage test (rim points of a hole; docs/tools/spray.md).
 constexpr float kRadiusCap = 1.3f;
+// The splat guard of the guarded test, as a multiple of each original neighbour's radius: for
+// a candidate in the open (beyond a boundary of the sampling, see OpenSide) and for one
+// surrounded by samples (docs/tools/spray.md).
+constexpr float kOpenGuard = 0.8f;
+constexpr float kClosedGuard = 1.3f;
+// How far (in median splat radii) a candidate must lie in front of every original neighbour,
+// along the middle of their largest angular gap, to count as in the open.
+constexpr float kOpenDepth = 0.3f;
 // Candidates between two cancellation polls of the acceptance loop.
 constexpr std::size_t kPollEvery = 64;
 
@@ -134,6 +142,43 @@ void PlaceOnSamplePlane(std::span<const Eigen::Vector3f> samples, const BrushVol
     const Eigen::Vector3d x = c.cast<double>();
     c = (x - normal.dot(x - mean) * normal).cast<float>();
   }
+}
+
+// Whether p lies in the open beyond the sampled surface: its neighbours `q`, seen in the tangent
+// plane of `normal`, leave an angular gap of at least 180 degrees (all of them in one half
+// plane: p is past a boundary, e.g. a hole's rim), and p lies at least `depth` in front of every
+// one of them along the middle of that gap. A candidate in a random gap of a complete sampling
+// has neighbours all around; one in a notch of a hole's ragged rim has rim points beside it,
+// level with it along the gap's middle.
+bool OpenSide(const Eigen::Vector3f& p, const Eigen::Vector3f& normal,
+              std::span<const Eigen::Vector3f> q, float depth, std::vector<float>* angles) {
+  if (q.size() < 2) return true;
+  const Eigen::Vector3f n =
+      normal.squaredNorm() > 0.0f ? Eigen::Vector3f(normal.normalized()) : Eigen::Vector3f::UnitZ();
+  const Eigen::Vector3f t1 = n.unitOrthogonal();
+  const Eigen::Vector3f t2 = n.cross(t1);
+  angles->clear();
+  for (const Eigen::Vector3f& x : q) {
+    const Eigen::Vector3f d = x - p;
+    angles->push_back(std::atan2(d.dot(t2), d.dot(t1)));
+  }
+  std::sort(angles->begin(), angles->end());
+  constexpr float kTwoPi = 2.0f * std::numbers::pi_v<float>;
+  float gap = angles->front() + kTwoPi - angles->back();
+  float start = angles->back();
+  for (std::size_t a = 1; a < angles->size(); ++a) {
+    if ((*angles)[a] - (*angles)[a - 1] > gap) {
+      gap = (*angles)[a] - (*angles)[a - 1];
+      start = (*angles)[a - 1];
+    }
+  }
+  if (gap < std::numbers::pi_v<float>) return false;
+  const float mid = start + 0.5f * gap;
+  const Eigen::Vector3f u = std::cos(mid) * t1 + std::sin(mid) * t2;
+  for (const Eigen::Vector3f& x : q) {
+    if ((x - p).dot(u) > -depth) return false;
+  }
+  return true;
 }
 
 }  // namespace
@@ -308,8 +353,9 @@ absl::StatusOr<Edit> SprayPoints(const PointView& view, const Brush& brush,
   // The guarded test caps the radii at kRadiusCap x their median over the vicinity: a point on
   // the rim of a hole has all its neighbours on one side, so its spacing-based radius is
   // inflated and its splat reaches into the hole although nothing there is sampled.
+  const float median_radius = radius.empty() ? 0.0f : Median(radius);
   if (options.test == SprayCoverageTest::kGuarded && !radius.empty()) {
-    const float cap = kRadiusCap * Median(radius);
+    const float cap = kRadiusCap * median_radius;
     for (float& r : radius) r = std::min(r, cap);
   }
 
@@ -329,8 +375,29 @@ absl::StatusOr<Edit> SprayPoints(const PointView& view, const Brush& brush,
   const float far = box.diagonal().norm() + 2.0f * margin;
   edit.added = MakeBatchFor(points, 0);
   std::vector<Neighbor> original, fresh;
-  for (std::size_t c = 0; c < projected->size(); ++c) {
-    if (c % kPollEvery == 0 && WasCancelled(interrupter)) {
+  std::vector<Eigen::Vector3f> neighbour_positions;
+  std::vector<float> angles;
+  // The most uncovered candidates first: descending distance to the nearest original sample
+  // (ties in candidate order), so a hole fills from its middle and the rim band is judged
+  // with the points already added inside it.
+  std::vector<std::size_t> order(projected->size());
+  {
+    std::vector<float> key(projected->size(), -1.0f);
+    std::vector<Neighbor> nearest;
+    for (std::size_t c = 0; c < key.size(); ++c) {
+      const MlsProjection& proj = (*projected)[c];
+      if (proj.outcome == MlsOutcome::kUnchanged || !proj.position.allFinite()) continue;
+      surface->index().Knn(proj.position, 1, &nearest);
+      if (!nearest.empty()) key[c] = nearest[0].dist2;
+    }
+    for (std::size_t c = 0; c < order.size(); ++c) order[c] = c;
+    std::stable_sort(order.begin(), order.end(),
+                     [&](std::size_t a, std::size_t b) { return key[a] > key[b]; });
+  }
+  if (WasCancelled(interrupter)) return absl::CancelledError("spray cancelled");
+  for (std::size_t oc = 0; oc < order.size(); ++oc) {
+    const std::size_t c = order[oc];
+    if (oc % kPollEvery == 0 && WasCancelled(interrupter)) {
       return absl::CancelledError("spray cancelled");
     }
     const MlsProjection& proj = (*projected)[c];
@@ -350,12 +417,22 @@ absl::StatusOr<Edit> SprayPoints(const PointView& view, const Brush& brush,
     fresh.clear();
     if (accepted.size() > 0) accepted_grid.KnnSearch(accepted, p, options.k, bound, &fresh);
 
+    // The guard's multiple of the neighbours' radii: lower in the open past a boundary of the
+    // sampling, where the rim's splats reach into the hole over nothing sampled.
+    float guard = kClosedGuard;
+    if (options.test == SprayCoverageTest::kGuarded) {
+      neighbour_positions.clear();
+      for (const Neighbor& n : original) {
+        neighbour_positions.push_back(vicinity_set.positions()[vicinity_index(n.slot)]);
+      }
+      if (OpenSide(p, proj.normal, neighbour_positions, kOpenDepth * median_radius, &angles)) {
+        guard = kOpenGuard;
+      }
+    }
     bool uncovered = true;  // outside every original neighbour's splat (kGuarded)
-    double original_radius_sum = 0.0;
     for (const Neighbor& n : original) {
       const float r = radius[vicinity_index(n.slot)];
-      original_radius_sum += r;
-      if (!(n.dist2 > r * r)) uncovered = false;
+      if (!(n.dist2 > guard * guard * r * r)) uncovered = false;
     }
     // Eq. 8 over the k nearest of both lists.
     double distance_sum = 0.0, radius_sum = 0.0;
@@ -383,8 +460,7 @@ absl::StatusOr<Edit> SprayPoints(const PointView& view, const Brush& brush,
     }
     const Slot slot = accepted.Add(p);
     accepted_grid.Insert(slot, p);
-    accepted_radius.push_back(
-        original.empty() ? 0.0f : static_cast<float>(original_radius_sum / original.size()));
+    accepted_radius.push_back(median_radius);
     AppendInterpolated(points, original, p, proj.normal, &edit.added);
   }
   rep.added = edit.added.size();

@@ -21,11 +21,14 @@ namespace scanclean {
 // points accepted earlier in the same request), d̄ their mean distance to p and r̄ their mean
 // splat radius.
 enum class SprayCoverageTest {
-  // Paper eq. 8, r̄/d̄ < 1, and in addition p lies outside the splat of each of its k nearest
-  // original points (|p - q| > r_q). The guard stops the tool from filling the random gaps
-  // of an irregular but complete sampling, where r̄/d̄ scatters around 1. Radii are capped at
-  // 1.3 x their median over the vicinity here, since a hole's rim points have inflated
-  // spacing-based radii (docs/tools/spray.md).
+  // Paper eq. 8, r̄/d̄ < 1, and in addition p keeps clear of the splat of each of its k
+  // nearest original points: |p - q| > g r_q. The guard stops the tool from filling the random
+  // gaps of an irregular but complete sampling, where r̄/d̄ scatters around 1. g = 1.3 where
+  // the neighbours surround p, and 0.8 where p lies in the open past a boundary of the
+  // sampling (its neighbours all in one half plane, p at least 0.3 median radii in front of
+  // each along the middle of their angular gap): there the rim's splats reach into a hole
+  // over nothing sampled. Radii are capped at 1.3 x their median over the vicinity here,
+  // since a hole's rim points have inflated spacing-based radii (docs/tools/spray.md).
   kGuarded,
   // Paper eq. 8 alone, as written.
   kMean,
@@ -89,9 +92,11 @@ struct SprayReport {
 //     within the brush's bounds grown by the MLS support (SlotsNear + MlsSupportMargin), with
 //     one Gaussian scale h for the request (SprayOptions::mls, SprayReport::h);
 //  3. a projection that leaves the brush is dropped: the brush bounds where points appear;
-//  4. the survivors are tested in candidate order (SprayCoverageTest); accepted points count
-//     as neighbours of the later candidates, with the mean radius of their k nearest original
-//     points as their provisional radius, so one request does not pile points on one spot.
+//  4. the survivors are tested (SprayCoverageTest) in descending order of their distance to
+//     the nearest original point (ties in candidate order), so a hole fills from its middle
+//     outwards; accepted points count as neighbours of the later candidates, with the median
+//     splat radius of the vicinity as their provisional radius, so one request does not pile
+//     points on one spot and fills at the density around it.
 // New points get the MLS normal (oriented like the neighbouring sample normals), colours and
 // attributes interpolated from their k nearest original points (AppendInterpolated), and a
 // splat radius from their spacing among the original and new points (EstimateSplatRadii,
@@ -104,7 +109,7 @@ struct SprayReport {
 // Empty input is not an error: an empty set, or a brush with no points near it, yields an
 // empty Edit with report->vicinity == 0; candidates too far from the samples count as
 // unprojected. Threading: the projections and radius estimates run on `threads` workers; the
-// acceptance is sequential in candidate order, so the result does not depend on the thread
+// acceptance is sequential in its fixed order, so the result does not depend on the thread
 // count. Cancellation yields absl::CancelledError and no Edit (nothing changed).
 absl::StatusOr<Edit> SprayPoints(const PointView& view, const Brush& brush,
                                  const SprayOptions& options,

@@ -11,7 +11,8 @@
 //   real FILE GROUND
 //               an airborne LiDAR tile and its reference ground subset; low outliers are
 //               labelled by the rule in LabelLowOutliers (documented in the output).
-//   speed       all four criteria for 1M points (k = 16) vs PCL StatisticalOutlierRemoval.
+//   speed       all four criteria for 1M points (k = 16; default plane scale and the previous
+//               default, neighbourhood) vs PCL StatisticalOutlierRemoval.
 //   fig15 FILE OUTDIR
 //               the paper's Fig. 15 on a real scan: each criterion alone thresholded to remove
 //               7 %, one PLY per panel (attribute "label": 1 = removed) for `scanclean render`,
@@ -440,6 +441,11 @@ std::vector<Row> EvaluateOurs(const LabelledSet& set, int cluster_skip, std::vec
     paper_options.plane_scale = OutlierPlaneScale::kLocal;
     const OutlierScores paper =
         Check(ClassifyOutliers(view, slots, paper_options), "ClassifyOutliers (local scale)");
+    // The neighbourhood noise scale (the default before the consensus scale).
+    OutlierOptions pooled_options = options;
+    pooled_options.plane_scale = OutlierPlaneScale::kNeighbourhood;
+    const OutlierScores pooled = Check(ClassifyOutliers(view, slots, pooled_options),
+                                       "ClassifyOutliers (neighbourhood scale)");
     std::vector<std::uint8_t> label(scores.size());
     for (std::size_t i = 0; i < scores.size(); ++i) label[i] = set.label[scores.slots[i]];
     if (!g_dump_dir.empty()) {
@@ -462,7 +468,8 @@ std::vector<Row> EvaluateOurs(const LabelledSet& set, int cluster_skip, std::vec
     const std::string l = absl::StrCat("l = ", skip);
     const std::pair<const char*, const std::vector<float>*> columns[] = {
         {"plane fit (eq. 3)", &paper.plane},
-        {"plane fit, neighbourhood scale", &scores.plane},
+        {"plane fit, neighbourhood scale", &pooled.plane},
+        {"plane fit, consensus scale", &scores.plane},
         {"miniball (eq. 4)", &scores.miniball},
         {"reciprocity (eq. 5)", &scores.reciprocity},
         {"statistical", &scores.statistical}};
@@ -471,13 +478,15 @@ std::vector<Row> EvaluateOurs(const LabelledSet& set, int cluster_skip, std::vec
       rows.push_back(row);
     }
     const OutlierCombination defaults;
-    // Rows on the paper's columns (eq. 3 plane fit), then the default (neighbourhood scale).
+    // Rows on the paper's columns (eq. 3 plane fit), the neighbourhood scale, then the default
+    // (consensus scale).
     const std::vector<std::tuple<std::string, OutlierCombination, const OutlierScores*>> combos = {
         {"eq. 6 linear", Weights(1, 1, 1, 0, OutlierCombineMode::kLinear), &paper},
         {"eq. 6 linear", Weights(1, 1, 1, 1, OutlierCombineMode::kLinear), &paper},
         {"eq. 6 linear", Weights(1, 0, 0, 1, OutlierCombineMode::kLinear), &paper},
         {"max", Weights(1, 0, 0, 1, OutlierCombineMode::kMax), &paper},
-        {"max, plane_scale = local (previous default)", defaults, &paper},
+        {"max, plane_scale = local", defaults, &paper},
+        {"max, plane_scale = neighbourhood (previous default)", defaults, &pooled},
         {absl::StrCat(std::string(OutlierCombineModeName(defaults.mode)), " (default weights)"), defaults, &scores},
     };
     for (const auto& [name, combo, source] : combos) {
@@ -810,7 +819,10 @@ int RunSpeed(const Args& args) {
   const std::vector<float> xyz = Xyz(points);
   OutlierOptions options;
   options.k = 16;
-  std::vector<double> ours, pcl, ours_cpu, pcl_cpu;
+  std::vector<double> ours, pcl, ours_cpu, pcl_cpu, pooled, pooled_cpu;
+  // The previous default (neighbourhood plane scale), for the cost of the consensus scale.
+  OutlierOptions pooled_options = options;
+  pooled_options.plane_scale = OutlierPlaneScale::kNeighbourhood;
   // Process CPU time (all threads) in ms, next to the wall time: the machine may be shared.
   auto cpu_ms = [] { return 1000.0 * static_cast<double>(std::clock()) / CLOCKS_PER_SEC; };
   for (int r = 0; r < args.repeats; ++r) {
@@ -820,6 +832,13 @@ int RunSpeed(const Args& args) {
     ours.push_back(MsSince(start));
     ours_cpu.push_back(cpu_ms() - cpu_start);
     if (scores.size() != points.size()) Die("short scores");
+    start = Clock::now();
+    cpu_start = cpu_ms();
+    const OutlierScores pooled_scores =
+        Check(ClassifyOutliers(view, slots, pooled_options), "ClassifyOutliers (neighbourhood)");
+    pooled.push_back(MsSince(start));
+    pooled_cpu.push_back(cpu_ms() - cpu_start);
+    if (pooled_scores.size() != points.size()) Die("short scores");
     if (HavePcl()) {
       start = Clock::now();
       cpu_start = cpu_ms();
@@ -841,6 +860,8 @@ int RunSpeed(const Args& args) {
   absl::PrintF("| method | best wall time | process CPU time |\n| --- | --- | --- |\n");
   absl::PrintF("| ours: ClassifyOutliers, all four criteria, k = 16, l = 0 (kNN graph included) | %s | %s |\n",
               stats(ours).c_str(), stats(ours_cpu).c_str());
+  absl::PrintF("| ours, plane_scale = neighbourhood (previous default) | %s | %s |\n",
+              stats(pooled).c_str(), stats(pooled_cpu).c_str());
   if (HavePcl()) {
     absl::PrintF("| %s StatisticalOutlierRemoval, mean_k = 16 (k-d tree build included) | %s | %s |\n",
                 PclVersion().c_str(), stats(pcl).c_str(), stats(pcl_cpu).c_str());

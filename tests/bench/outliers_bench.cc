@@ -4,8 +4,8 @@
 //    check), CombineScores with new weights, the threshold cut, the percent cut and the
 //    quantisation of the combined score for the wire. Counters split the parts (ms, mean).
 //  - BM_BrushClassify/<points>: a brush-confined classification of ~10k points in that
-//    session, as a preview right after an edit (cache miss): scope resolution, kNN graph(s),
-//    the four criteria.
+//    session, as a preview right after an edit (cache miss): scope resolution, the kNN rows
+//    over the points near the brush, the four criteria.
 // total_ms, total_cpu_ms, median_cpu_ms and worst_cpu_ms are the wall and process CPU times of
 // one whole iteration.
 // The sessions are built once per size (the 1M-point classification in the fixture takes

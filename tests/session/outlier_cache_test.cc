@@ -469,7 +469,8 @@ TEST(ClassifyNearScopeTest, FarReachingRowsOfScatteredOutliersScoreAsOverTheWhol
   set.Add(Eigen::Vector3f(0.0f, 0.001f, 1.25f));
   std::unique_ptr<Session> session = Session::Create("s", "s", std::move(set));
   std::uniform_real_distribution<double> unit(0.0, 1.0);
-  const OutlierPlaneScale scales[] = {OutlierPlaneScale::kLocal, OutlierPlaneScale::kNeighbourhood};
+  const OutlierPlaneScale scales[] = {OutlierPlaneScale::kLocal, OutlierPlaneScale::kNeighbourhood,
+                                      OutlierPlaneScale::kConsensus};
   for (int round = 0; round < 14; ++round) {
     Eigen::Vector3d centre;
     if (round == 0) {
@@ -483,17 +484,17 @@ TEST(ClassifyNearScopeTest, FarReachingRowsOfScatteredOutliersScoreAsOverTheWhol
     const double half = round == 0 ? 0.3 : (round % 3 == 0 ? 0.02 : 0.05 + 0.3 * unit(rng));
     const ToolScope scope = BrushScope(centre, half);
     OutlierOptions o = Options(round % 5 == 0 ? 40 : 8 + round, round % 3 == 1 ? 5 : 0);
-    o.plane_scale = scales[round % 2];
+    o.plane_scale = scales[round % 3];
     ExpectNearEqualsWhole(*session, scope, o, "round " + std::to_string(round));
   }
 }
 
 TEST(ClassifyNearScopeTest, NeighboursBeyondTheCopiedBoxAreFetchedPerRow) {
-  // A dense plane (grid cells of 0.06) and, far above it, a vertical column of points 0.01
-  // apart; the brush holds the column only. The lowest column point's row reaches 0.16 up
-  // the column, farther than the box of the scope's bounds grown by two cells (0.12), and
-  // a pair of points 0.14 below it, outside that box, belong to its true row: only the
-  // per-row fetch puts them into the copy.
+  // A dense plane and, far above it, a vertical column of points 0.01 apart; the brush holds
+  // the column only. The lowest column point's row reaches 0.16 up the column, and a pair of
+  // points 0.14 below it belong to its true row. Whether the pair lies outside the box of the
+  // scope's bounds grown by two cells depends on the grid's cell estimate (0.12 today: inside);
+  // the next test lays its points out in cell units so that it always does.
   PointSet set;
   for (int i = 0; i < 200; ++i) {
     for (int j = 0; j < 200; ++j) set.Add(Eigen::Vector3f(0.01f * i, 0.01f * j, 0.0f));
@@ -510,6 +511,44 @@ TEST(ClassifyNearScopeTest, NeighboursBeyondTheCopiedBoxAreFetchedPerRow) {
   for (int k : {16, 20}) {
     const OutlierOptions o = Options(k, 0);
     const OutlierScores whole = ExpectNearEqualsWhole(*session, scope, o, "k " + std::to_string(k));
+    ASSERT_EQ(whole.size(), 30u);
+  }
+}
+
+TEST(ClassifyNearScopeTest, RowsReachingPastTheBoxTakeTheFetchedPointsIntoTheirRows) {
+  // Laid out in units of the session's grid cell (cs), so that the box of the scope's bounds
+  // grown by two cells leaves out points of a true row whatever the cell estimate: a dense
+  // plane, far above it a column of points cs / 2 apart (the scope), and a pair 3 cs below
+  // the column's lowest point, outside the box but inside that point's row (16 neighbours up
+  // the column reach 8 cs). Only the merge of the fetched points gives the whole-set rows.
+  auto plane = [] {
+    PointSet set;
+    for (int i = 0; i < 200; ++i) {
+      for (int j = 0; j < 200; ++j) set.Add(Eigen::Vector3f(0.01f * i, 0.01f * j, 0.0f));
+    }
+    return set;
+  };
+  float cs = 0.0f;
+  {
+    std::unique_ptr<Session> probe = Session::Create("s", "s", plane());
+    probe->Read("a", [&](const SessionView& view) { cs = view.grid.cell_size(); });
+  }
+  ASSERT_GT(cs, 0.0f);
+  PointSet set = plane();
+  const float z0 = 20.0f * cs;  // the column's rows stay far from the plane
+  for (int i = 0; i < 30; ++i) set.Add(Eigen::Vector3f(1.0f, 1.0f, z0 + 0.5f * cs * i));
+  set.Add(Eigen::Vector3f(1.0f, 1.0f, z0 - 3.0f * cs));
+  set.Add(Eigen::Vector3f(1.0f + 0.1f * cs, 1.0f, z0 - 3.0f * cs));
+  std::unique_ptr<Session> session = Session::Create("s", "s", std::move(set));
+  session->Read("a", [&](const SessionView& view) { ASSERT_EQ(view.grid.cell_size(), cs); });
+  ToolScope scope;
+  scope.kind = ToolScope::Kind::kBrush;
+  scope.brush.shape = BrushShape::kBox;
+  scope.brush.center = Eigen::Vector3d(1.0, 1.0, z0 + 0.25 * cs * 29);
+  scope.brush.half_extents = Eigen::Vector3d(0.001, 0.001, 0.25 * cs * 29 + 0.1 * cs);
+  for (int k : {16, 20}) {
+    const OutlierScores whole =
+        ExpectNearEqualsWhole(*session, scope, Options(k, 0), "k " + std::to_string(k));
     ASSERT_EQ(whole.size(), 30u);
   }
 }

@@ -1,6 +1,7 @@
 // The removal cut of outlier removal (paper §5.3.4) and the preview quantisation, against
 // straightforward oracles: a full sort by (score desc, id asc) for the percent cut, a filter
-// and a sort for the threshold, std::lround for the 16-bit scores.
+// and a sort for the threshold, std::lround for the 16-bit scores; large inputs on arenas of
+// one and of several threads.
 #include "server/tools/outlier_select.h"
 
 #include <algorithm>
@@ -12,6 +13,7 @@
 #include <vector>
 
 #include <gtest/gtest.h>
+#include <tbb/task_arena.h>
 
 #include "server/tools/outliers.h"
 
@@ -176,6 +178,95 @@ TEST(OutlierSelectTest, QuantizationIsTheRoundedProduct) {
   for (std::size_t i = 0; i < v.size(); ++i) {
     const float c = std::isnan(v[i]) ? 0.0f : std::clamp(v[i], 0.0f, 1.0f);
     EXPECT_EQ(q[i], static_cast<std::uint16_t>(std::lround(c * 65535.0f))) << v[i];
+  }
+}
+
+
+// Runs `fn` on an arena of `threads` threads and returns its result.
+template <typename Fn>
+auto OnThreads(int threads, Fn fn) {
+  tbb::task_arena arena(threads);
+  return arena.execute(fn);
+}
+
+TEST(OutlierSelectTest, LargeInputsMatchTheOracleOnOneAndOnSeveralThreads) {
+  // A few hundred thousand entries, as a slider move sees them, with ascending ids, shuffled
+  // dense ids (the bitmap) and shuffled sparse ids (the sort), on one and on four threads.
+  std::mt19937_64 rng(17);
+  const std::size_t n = 300000;
+  for (int layout = 0; layout < 3; ++layout) {
+    OutlierScores s;
+    for (std::size_t i = 0; i < n; ++i) {
+      s.slots.push_back(static_cast<Slot>(i));
+      s.ids.push_back(static_cast<PointId>(layout == 2 ? 7 + 97 * i : 3 + 2 * i));
+    }
+    if (layout > 0) std::shuffle(s.ids.begin(), s.ids.end(), rng);
+    const std::vector<float> c = Scores(n, rng);
+    for (double p : {0.5, 12.5, 60.0}) {
+      OutlierOptions o;
+      o.percent = p;
+      const std::vector<PointId> expect = OraclePercent(s, c, p);
+      EXPECT_EQ(OnThreads(1, [&] { return SelectOutliers(s, c, o); }), expect)
+          << "layout " << layout << " percent " << p;
+      EXPECT_EQ(OnThreads(4, [&] { return SelectOutliers(s, c, o); }), expect)
+          << "layout " << layout << " percent " << p;
+    }
+    for (double t : {0.0625, 0.5, 0.99}) {
+      OutlierOptions o;
+      o.threshold = t;
+      const std::vector<PointId> expect = OracleThreshold(s, c, t);
+      EXPECT_EQ(OnThreads(1, [&] { return SelectOutliers(s, c, o); }), expect)
+          << "layout " << layout << " threshold " << t;
+      EXPECT_EQ(OnThreads(4, [&] { return SelectOutliers(s, c, o); }), expect)
+          << "layout " << layout << " threshold " << t;
+      EXPECT_EQ(OnThreads(4, [&] { return CountOutliers(s, c, o); }), expect.size());
+    }
+  }
+}
+
+TEST(OutlierSelectTest, CombinationAndQuantizationDoNotDependOnTheThreadCount) {
+  std::mt19937_64 rng(23);
+  const std::size_t n = 250000;
+  std::uniform_real_distribution<float> u(0.0f, 1.0f);
+  OutlierScores s;
+  for (std::size_t i = 0; i < n; ++i) {
+    s.slots.push_back(static_cast<Slot>(i));
+    s.ids.push_back(static_cast<PointId>(i));
+    s.plane.push_back(u(rng));
+    s.miniball.push_back(u(rng));
+    s.reciprocity.push_back(u(rng));
+    s.statistical.push_back(u(rng));
+  }
+  for (OutlierCombineMode mode : {OutlierCombineMode::kLinear, OutlierCombineMode::kMax}) {
+    OutlierCombination w;
+    w.w_plane = 0.7;
+    w.w_miniball = 0.2;
+    w.w_reciprocity = 1.3;
+    w.w_statistical = 0.4;
+    w.mode = mode;
+    const std::vector<float> one = OnThreads(1, [&] { return CombineScores(s, w); });
+    const std::vector<float> four = OnThreads(4, [&] { return CombineScores(s, w); });
+    ASSERT_EQ(one.size(), n);
+    EXPECT_EQ(one, four);
+    // Each entry is the formula of the header.
+    const double sum = w.w_plane + w.w_miniball + w.w_reciprocity + w.w_statistical;
+    const double top = std::max({w.w_plane, w.w_miniball, w.w_reciprocity, w.w_statistical});
+    const double norm = mode == OutlierCombineMode::kLinear ? sum : top;
+    const float a = static_cast<float>(w.w_plane / norm);
+    const float b = static_cast<float>(w.w_miniball / norm);
+    const float c = static_cast<float>(w.w_reciprocity / norm);
+    const float d = static_cast<float>(w.w_statistical / norm);
+    for (std::size_t i = 0; i < n; i += 997) {
+      const float expect =
+          mode == OutlierCombineMode::kLinear
+              ? std::min(1.0f, a * s.plane[i] + b * s.miniball[i] + c * s.reciprocity[i] +
+                                   d * s.statistical[i])
+              : std::max(std::max(a * s.plane[i], b * s.miniball[i]),
+                         std::max(c * s.reciprocity[i], d * s.statistical[i]));
+      EXPECT_EQ(one[i], expect) << i;
+    }
+    EXPECT_EQ(OnThreads(1, [&] { return QuantizeScores(one); }),
+              OnThreads(4, [&] { return QuantizeScores(one); }));
   }
 }
 

@@ -217,6 +217,7 @@ TEST(OutliersTest, NeighbourhoodPlaneScaleMatchesABruteForceOracle) {
     OutlierOptions options;
     options.k = 10;
     options.skip = skip;
+    options.plane_scale = OutlierPlaneScale::kNeighbourhood;
     const OutlierScores s = Classify(f, options);
     options.plane_scale = OutlierPlaneScale::kLocal;
     const OutlierScores local = Classify(f, options);
@@ -258,6 +259,89 @@ TEST(OutliersTest, NeighbourhoodPlaneScaleMatchesABruteForceOracle) {
       higher += s.plane[r] > local.plane[r];
     }
     // The oracle is not trivially the local one: the scales differ on most points.
+    EXPECT_GT(higher, n / 10);
+    EXPECT_LT(higher, n - n / 10);
+  }
+}
+
+TEST(OutliersTest, ConsensusPlaneScaleMatchesABruteForceOracle) {
+  // chi_pl = med_q dist(p, H_q) / (med_q dist(p, H_q) + med_q dbar*_q) over q in {p} u N_p,
+  // H_q the plane of q's own neighbours refined by three passes of Tukey's biweight
+  // (c = 4.685 robust sigmas, sigma = 1.4826 * the median residual) and dbar*_q =
+  // sqrt(2/pi) / 0.6745 times the median distance of those neighbours to H_q
+  // (docs/tools/outliers.md).
+  std::mt19937_64 rng(10);
+  std::uniform_real_distribution<float> u(-1, 1);
+  PointSet set;
+  for (int i = 0; i < 250; ++i) set.Add({u(rng), u(rng), 0.05f * u(rng)});
+  for (int i = 0; i < 10; ++i) set.Add({u(rng), u(rng), 0.3f + 0.5f * u(rng)});
+  ViewFixture f(std::move(set));
+  const int n = static_cast<int>(f.points.size());
+  const auto pos = f.points.positions();
+  auto median = [](std::vector<double> v) {
+    std::sort(v.begin(), v.end());
+    const std::size_t m = v.size();
+    return m % 2 ? v[m / 2] : 0.5 * (v[m / 2 - 1] + v[m / 2]);
+  };
+  for (int skip : {0, 4}) {
+    OutlierOptions options;
+    options.k = 10;
+    options.skip = skip;
+    options.plane_scale = OutlierPlaneScale::kConsensus;
+    const OutlierScores s = Classify(f, options);
+    options.plane_scale = OutlierPlaneScale::kNeighbourhood;
+    const OutlierScores pooled = Classify(f, options);
+    EXPECT_EQ(s.plane_scale, OutlierPlaneScale::kConsensus);
+    std::vector<std::vector<int>> nn(n);
+    std::vector<PlaneFit> fit(n);
+    std::vector<double> robust(n);
+    for (int i = 0; i < n; ++i) {
+      std::vector<std::pair<double, int>> dist;
+      for (int j = 0; j < n; ++j) {
+        if (j != i) dist.push_back({(pos[i] - pos[j]).cast<double>().squaredNorm(), j});
+      }
+      std::sort(dist.begin(), dist.end());
+      std::vector<Eigen::Vector3d> points;
+      for (int j = skip; j < skip + options.k; ++j) {
+        nn[i].push_back(dist[j].second);
+        points.push_back(pos[dist[j].second].cast<double>());
+      }
+      fit[i] = FitPlane(points);
+      auto residuals = [&] {
+        std::vector<double> r;
+        for (const Eigen::Vector3d& q : points) r.push_back(fit[i].DistanceToHull(q));
+        return r;
+      };
+      for (int pass = 0; pass < 3; ++pass) {
+        const std::vector<double> r = residuals();
+        const double limit = 4.685 * 1.482602218505602 * median(r);
+        std::vector<double> w;
+        for (double x : r) {
+          w.push_back(x < limit ? std::pow(1.0 - (x / limit) * (x / limit), 2) : 0.0);
+        }
+        const PlaneFit refit = FitPlaneWeighted(points, w);
+        ASSERT_EQ(refit.dimension, 2);
+        fit[i] = refit;
+      }
+      robust[i] = std::sqrt(2.0 / M_PI) / 0.6744897501960817 * median(residuals());
+    }
+    int higher = 0;
+    for (int i = 0; i < n; ++i) {
+      const Eigen::Vector3d p = pos[i].cast<double>();
+      std::vector<double> d = {fit[i].DistanceToHull(p)}, scale = {robust[i]};
+      for (int q : nn[i]) {
+        d.push_back(fit[q].DistanceToHull(p));
+        scale.push_back(robust[q]);
+      }
+      const double dm = median(d), sm = median(scale);
+      const std::size_t r = RowOf(s, f.points.id(i));
+      EXPECT_NEAR(s.plane[r], dm / (dm + sm), 1e-5) << i;
+      EXPECT_EQ(s.miniball[r], pooled.miniball[r]);
+      EXPECT_EQ(s.reciprocity[r], pooled.reciprocity[r]);
+      EXPECT_EQ(s.statistical[r], pooled.statistical[r]);
+      higher += s.plane[r] > pooled.plane[r];
+    }
+    // Not the neighbourhood scale under another name: the scores differ on most points.
     EXPECT_GT(higher, n / 10);
     EXPECT_LT(higher, n - n / 10);
   }
@@ -315,6 +399,7 @@ TEST(OutliersTest, ClusterSkipRaisesPlaneFitRecallOnClusters) {
     options.skip = skip;
     options.percent = 100.0 * 300 / f.points.size();
     options.combination = OutlierCombination{1, 0, 0, 0, OutlierCombineMode::kLinear};  // plane fit alone
+    options.plane_scale = OutlierPlaneScale::kLocal;  // eq. 3, which the skip was made for
     const OutlierScores s = Classify(f, options);
     const std::vector<PointId> removed = SelectOutliers(s, CombineScores(s, options.combination), options);
     EXPECT_EQ(removed.size(), 300u);
@@ -326,6 +411,58 @@ TEST(OutliersTest, ClusterSkipRaisesPlaneFitRecallOnClusters) {
   const double with = recall(5);
   EXPECT_GT(with, without + 0.3) << "without " << without << " with " << with;
   EXPECT_GT(with, 0.6);
+}
+
+TEST(OutliersTest, ConsensusPlaneScaleIsNotTiltedByClusterMates) {
+  // Clusters of 8 points hovering 2-3 spacings above a noisy plane, skip 10 >= cluster size:
+  // the rows of a cluster point and of the surface points under it still hold cluster mates,
+  // which tilt eq. 3's plane and inflate its noise reference; the medians over the
+  // neighbourhood of the consensus scale are not moved by that minority.
+  std::mt19937_64 rng(31);
+  std::normal_distribution<double> gauss;
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  PointSet set;
+  const int side = 90;
+  const double spacing = 1.0 / side;
+  for (int y = 0; y < side; ++y) {
+    for (int x = 0; x < side; ++x) {
+      set.Add(Eigen::Vector3d((x + 0.3 * u(rng)) * spacing, (y + 0.3 * u(rng)) * spacing,
+                              0.25 * spacing * gauss(rng))
+                  .cast<float>());
+    }
+  }
+  const PointId first_outlier = set.next_id();
+  const int clusters = 40, size = 8;
+  for (int c = 0; c < clusters; ++c) {
+    const Eigen::Vector3d centre(0.1 + 0.8 * u(rng), 0.1 + 0.8 * u(rng),
+                                 (2.0 + u(rng)) * spacing);
+    for (int j = 0; j < size; ++j) {
+      set.Add((centre + 0.6 * spacing * Eigen::Vector3d(gauss(rng), gauss(rng), gauss(rng)))
+                  .cast<float>());
+    }
+  }
+  ViewFixture f(std::move(set));
+  auto recall = [&](OutlierPlaneScale scale) {
+    OutlierOptions options;
+    options.skip = 10;
+    options.plane_scale = scale;
+    options.percent = 100.0 * clusters * size / f.points.size();
+    options.combination = OutlierCombination{1, 0, 0, 0, OutlierCombineMode::kLinear};
+    const OutlierScores s = Classify(f, options);
+    const std::vector<PointId> removed =
+        SelectOutliers(s, CombineScores(s, options.combination), options);
+    int hits = 0;
+    for (PointId id : removed) hits += id >= first_outlier;
+    return hits / static_cast<double>(clusters * size);
+  };
+  const double local = recall(OutlierPlaneScale::kLocal);
+  const double pooled = recall(OutlierPlaneScale::kNeighbourhood);
+  const double consensus = recall(OutlierPlaneScale::kConsensus);
+  RecordProperty("recall_local", std::to_string(local));
+  RecordProperty("recall_neighbourhood", std::to_string(pooled));
+  RecordProperty("recall_consensus", std::to_string(consensus));
+  EXPECT_GT(consensus, pooled + 0.05) << "local " << local << " neighbourhood " << pooled;
+  EXPECT_GT(consensus, local + 0.05) << "local " << local << " neighbourhood " << pooled;
 }
 
 // --- 3. Edge cases ------------------------------------------------------------------------
@@ -383,22 +520,33 @@ TEST(OutliersTest, DuplicatesCollinearAndNonFinitePositions) {
       EXPECT_EQ(s.miniball[i], 0.0f);
     }
   }
-  // Points on a line, and one beside it.
+  // Points on a line, and one beside it (eq. 3's rule; the consensus scale judges p by its
+  // neighbours' hulls, which here are planes through the line and p: see the next block).
   PointSet line;
   for (int i = 0; i < 30; ++i) line.Add({0.1f * i, 0.2f * i, -0.1f * i});
   const PointId beside = line.Add({1.5f, 3.0f, 0.0f});
   ViewFixture fl(std::move(line));
-  s = Classify(fl, OutlierOptions{});
-  ExpectAllInUnitInterval(s);
-  const std::size_t rb = RowOf(s, beside);
-  EXPECT_EQ(s.plane[rb], 1.0f);
-  for (std::size_t i = 0; i < s.size(); ++i) {
-    if (i != rb && s.plane[i] != 0.0f) {
-      // Line points whose neighbourhood contains the side point are not degenerate.
-      bool near_beside = (fl.points.positions()[s.slots[i]] - fl.points.positions()[s.slots[rb]]).norm() < 3.0f;
-      EXPECT_TRUE(near_beside) << i;
+  for (OutlierPlaneScale scale : {OutlierPlaneScale::kLocal, OutlierPlaneScale::kNeighbourhood}) {
+    OutlierOptions o;
+    o.plane_scale = scale;
+    s = Classify(fl, o);
+    ExpectAllInUnitInterval(s);
+    const std::size_t rb = RowOf(s, beside);
+    EXPECT_EQ(s.plane[rb], 1.0f);
+    for (std::size_t i = 0; i < s.size(); ++i) {
+      if (i != rb && s.plane[i] != 0.0f) {
+        // Line points whose neighbourhood contains the side point are not degenerate.
+        const auto pos = fl.points.positions();
+        const bool near_beside = (pos[s.slots[i]] - pos[s.slots[rb]]).norm() < 3.0f;
+        EXPECT_TRUE(near_beside) << i;
+      }
     }
   }
+  // Consensus: the side point is in most of its neighbours' rows, whose hulls (a line and one
+  // point span a plane exactly) contain it, so the median distance is 0.
+  s = Classify(fl, OutlierOptions{});
+  ExpectAllInUnitInterval(s);
+  EXPECT_EQ(s.plane[RowOf(s, beside)], 0.0f);
   // A non-finite position is an outlier on every criterion; the others stay finite.
   PointSet bad = testing::RandomCube(50, 3, Eigen::Vector3d::Zero());
   const PointId nan_id = bad.Add({std::nanf(""), 0.0f, 0.0f});
@@ -473,6 +621,9 @@ TEST(OutliersTest, InvalidOptionsAreRejectedNamingTheField) {
   EXPECT_TRUE(ParseOutlierPlaneScale("neighbourhood", &scale));
   EXPECT_EQ(scale, OutlierPlaneScale::kNeighbourhood);
   EXPECT_EQ(OutlierPlaneScaleName(scale), "neighbourhood");
+  EXPECT_TRUE(ParseOutlierPlaneScale("consensus", &scale));
+  EXPECT_EQ(scale, OutlierPlaneScale::kConsensus);
+  EXPECT_EQ(OutlierPlaneScaleName(scale), "consensus");
   EXPECT_FALSE(ParseOutlierPlaneScale("pooled", &scale));
   OutlierCombineMode mode;
   EXPECT_TRUE(ParseOutlierCombineMode("linear", &mode));
@@ -535,7 +686,8 @@ TEST(OutliersTest, BrushScopeRemovesOnlyScopePointsAndKeepsNeighbourDefinitions)
   const std::vector<Slot> slots = ResolveScope(f.view(), scope);
   ASSERT_GT(slots.size(), 200u);
   ASSERT_LT(slots.size(), f.points.size() / 2);
-  for (OutlierPlaneScale scale : {OutlierPlaneScale::kNeighbourhood, OutlierPlaneScale::kLocal}) {
+  for (OutlierPlaneScale scale : {OutlierPlaneScale::kConsensus, OutlierPlaneScale::kNeighbourhood,
+                                  OutlierPlaneScale::kLocal}) {
     OutlierOptions o;
     o.plane_scale = scale;
     absl::StatusOr<OutlierScores> part = ClassifyOutliers(f.view(), slots, o);

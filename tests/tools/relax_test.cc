@@ -386,6 +386,12 @@ TEST(RelaxTest, InvalidOptionsAreRejectedNamingTheField) {
   o.radius_factor = 0;
   expect_invalid(o, "radius_factor");
   o = {};
+  o.radius_start = 0.9;
+  expect_invalid(o, "radius_start");
+  o = {};
+  o.radius_start = RelaxOptions::kMaxRadiusStart + 0.5;
+  expect_invalid(o, "radius_start");
+  o = {};
   o.step = 0;
   expect_invalid(o, "step");
   o = {};
@@ -408,6 +414,9 @@ TEST(RelaxTest, InvalidOptionsAreRejectedNamingTheField) {
   expect_invalid(o, "degree");
   // The registry parses the same bounds.
   EXPECT_TRUE(ParseToolStep("relax iterations=5 step=0.2 radius=0.05").ok());
+  EXPECT_TRUE(ParseToolStep("relax radius_start=1").ok());
+  EXPECT_EQ(ParseToolStep("relax radius_start=4").status().code(),
+            absl::StatusCode::kInvalidArgument);
   EXPECT_EQ(ParseToolStep("relax step=2").status().code(), absl::StatusCode::kInvalidArgument);
   EXPECT_EQ(ParseToolStep("relax iterations=-1").status().code(),
             absl::StatusCode::kInvalidArgument);

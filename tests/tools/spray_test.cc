@@ -185,6 +185,42 @@ TEST(SprayTest, FillsADiscHoleInANoisyPlane) {
   EXPECT_LT(added, 160u);  // not piled up
 }
 
+TEST(SprayTest, OneRequestReachesTheRimOfAHole) {
+  // The band of the hole along its rim (the outer spacing) is where the rim's splats reach in
+  // over nothing sampled: one request covers it from the open side without stepping past the
+  // rim into the sampled surface.
+  for (std::uint64_t seed : {3u, 4u, 5u}) {
+    ViewFixture f(NoisyPlane(25 * kSpacing, 0.05 * kSpacing, kHole, /*radii=*/true, seed));
+    absl::StatusOr<Edit> edit = Spray(f, HoleBrush(), Options());
+    ASSERT_TRUE(edit.ok()) << edit.status();
+    const std::vector<Eigen::Vector3f>& fresh = edit->added.positions;
+    const double pitch = kSpacing / 10, reach = 1.5 * kSpacing;
+    int band = 0, covered = 0;
+    for (double x = -kHole; x <= kHole; x += pitch) {
+      for (double y = -kHole; y <= kHole; y += pitch) {
+        const double rho = std::hypot(x, y);
+        if (rho > kHole || rho < kHole - kSpacing) continue;
+        ++band;
+        for (const Eigen::Vector3f& p : fresh) {
+          if (std::hypot(p.x() - x, p.y() - y) <= reach) {
+            ++covered;
+            break;
+          }
+        }
+      }
+    }
+    int beyond = 0;
+    for (const Eigen::Vector3f& p : fresh) {
+      if (std::hypot(p.x(), p.y()) > kHole + 0.5 * kSpacing) ++beyond;
+    }
+    const double share = static_cast<double>(covered) / band;
+    std::printf("rim band, seed %d: %zu added, band coverage %.4f, %d beyond the rim\n",
+                static_cast<int>(seed), fresh.size(), share, beyond);
+    EXPECT_GE(share, 0.95) << seed;
+    EXPECT_LE(beyond, 1) << seed;
+  }
+}
+
 TEST(SprayTest, FillsACapHoleInASphere) {
   const double sigma = 0.004;
   const int n = 12000;
