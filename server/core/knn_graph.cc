@@ -38,6 +38,43 @@ absl::Status Validate(const KnnGraphOptions& options) {
   return absl::OkStatus();
 }
 
+KnnGraph::KnnGraph(int k, int skip, std::size_t rows)
+    : k_(k),
+      skip_(skip),
+      query_slots_(rows, kNoSlot),
+      neighbors_(rows * static_cast<std::size_t>(k), kNoSlot),
+      dist2_(rows * static_cast<std::size_t>(k), 0.0f),
+      counts_(rows, 0) {}
+
+void KnnGraph::SetRow(std::size_t row, Slot self, std::vector<Neighbor>* found) {
+  query_slots_[row] = self;
+  auto it = std::find_if(found->begin(), found->end(),
+                         [self](const Neighbor& n) { return n.slot == self; });
+  if (it != found->end()) {
+    found->erase(it);
+  } else if (static_cast<int>(found->size()) == k_ + skip_ + 1) {
+    found->pop_back();
+  }
+  const std::size_t k = static_cast<std::size_t>(k_);
+  const std::size_t first = std::min<std::size_t>(static_cast<std::size_t>(skip_), found->size());
+  const std::size_t count = std::min<std::size_t>(k, found->size() - first);
+  Slot* out_slots = neighbors_.data() + row * k;
+  float* out_dist2 = dist2_.data() + row * k;
+  for (std::size_t j = 0; j < count; ++j) {
+    out_slots[j] = (*found)[first + j].slot;
+    out_dist2[j] = (*found)[first + j].dist2;
+  }
+  counts_[row] = static_cast<std::uint16_t>(count);
+}
+
+void KnnGraph::CopyRow(std::size_t row, const KnnGraph& from, std::size_t from_row) {
+  query_slots_[row] = from.query_slots_[from_row];
+  const std::size_t k = static_cast<std::size_t>(k_);
+  std::copy_n(from.neighbors_.data() + from_row * k, k, neighbors_.data() + row * k);
+  std::copy_n(from.dist2_.data() + from_row * k, k, dist2_.data() + row * k);
+  counts_[row] = from.counts_[from_row];
+}
+
 absl::StatusOr<KnnGraph> BuildKnnGraph(const PointSet& set, std::span<const Slot> query_slots,
                                        const KnnGraphOptions& options,
                                        const Interrupter* interrupter) {
@@ -49,15 +86,9 @@ absl::StatusOr<KnnGraph> BuildKnnGraph(const PointSet& set, std::span<const Slot
   }
   if (WasCancelled(interrupter)) return absl::CancelledError("kNN graph cancelled");
 
-  KnnGraph graph;
-  const std::size_t k = static_cast<std::size_t>(options.k);
   const std::size_t rows = query_slots.size();
-  graph.k_ = options.k;
-  graph.skip_ = options.skip;
+  KnnGraph graph(options.k, options.skip, rows);
   graph.query_slots_.assign(query_slots.begin(), query_slots.end());
-  graph.neighbors_.assign(rows * k, kNoSlot);
-  graph.dist2_.assign(rows * k, 0.0f);
-  graph.counts_.assign(rows, 0);
   if (rows == 0) return graph;
 
   KdIndex index;
@@ -103,24 +134,7 @@ absl::StatusOr<KnnGraph> BuildKnnGraph(const PointSet& set, std::span<const Slot
       const std::size_t row = order[i];
       const Slot self = query_slots[row];
       index.Knn(positions[self], wanted, &found);
-      // Drop the query point itself; when more duplicates than `wanted` hide it, drop the
-      // last one instead (at the same, zero, distance).
-      auto it = std::find_if(found.begin(), found.end(),
-                             [self](const Neighbor& n) { return n.slot == self; });
-      if (it != found.end()) {
-        found.erase(it);
-      } else if (static_cast<int>(found.size()) == wanted) {
-        found.pop_back();
-      }
-      const std::size_t first = std::min<std::size_t>(options.skip, found.size());
-      const std::size_t count = std::min<std::size_t>(k, found.size() - first);
-      Slot* out_slots = graph.neighbors_.data() + row * k;
-      float* out_dist2 = graph.dist2_.data() + row * k;
-      for (std::size_t j = 0; j < count; ++j) {
-        out_slots[j] = found[first + j].slot;
-        out_dist2[j] = found[first + j].dist2;
-      }
-      graph.counts_[row] = static_cast<std::uint16_t>(count);
+      graph.SetRow(row, self, &found);
     }
     const std::size_t total = done.fetch_add(range.size(), std::memory_order_relaxed) + range.size();
     if (interrupter != nullptr) ReportProgress(interrupter, "knn", static_cast<double>(total) / in_tree);

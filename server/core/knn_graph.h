@@ -9,6 +9,7 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "server/core/hash_grid.h"
 #include "server/core/interrupter.h"
 #include "server/core/parallel.h"
 #include "server/core/point_set.h"
@@ -31,6 +32,17 @@ absl::Status Validate(const KnnGraphOptions& options);
 class KnnGraph {
  public:
   KnnGraph() = default;
+  // `rows` empty rows of up to k neighbours after skipping l, to be filled by SetRow/CopyRow
+  // (callers that find the neighbour lists themselves, e.g. the brush-scoped outlier path).
+  KnnGraph(int k, int skip, std::size_t rows);
+
+  // Row `row` of the point at slot `self` from its l+k+1 nearest (ordered by distance, then
+  // slot, as KdIndex::Knn gives them): the query point itself is dropped (when more
+  // duplicates than l+k+1 hide it, the last one instead), then the l nearest are skipped and
+  // the next k kept. Erases from `found`, reorders nothing. BuildKnnGraph fills its rows so.
+  void SetRow(std::size_t row, Slot self, std::vector<Neighbor>* found);
+  // Row `row` becomes a copy of row `from_row` of `from` (same k).
+  void CopyRow(std::size_t row, const KnnGraph& from, std::size_t from_row);
 
   // Rows (= query slots).
   std::size_t size() const { return query_slots_.size(); }

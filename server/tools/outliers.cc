@@ -162,80 +162,12 @@ RobustRowFit FitRowRobust(std::span<const Eigen::Vector3d> local, float magnitud
 // Row index meaning "no row" (RowFinder::Find).
 constexpr std::uint32_t kNoRow = 0xffffffffu;
 
-// Neighbour rows in KnnGraph's layout (row r holds up to k slots and squared distances), filled
-// directly from nearest-neighbour lists instead of a graph build (the brush-scoped path).
-class RowTable {
- public:
-  RowTable() = default;
-  RowTable(int k, std::size_t rows)
-      : k_(k),
-        query_(rows, kNoSlot),
-        neighbors_(rows * static_cast<std::size_t>(k), kNoSlot),
-        dist2_(rows * static_cast<std::size_t>(k), 0.0f),
-        counts_(rows, 0) {}
-
-  std::size_t size() const { return counts_.size(); }
-  int k() const { return k_; }
-  Slot query_slot(std::size_t row) const { return query_[row]; }
-  int Count(std::size_t row) const { return counts_[row]; }
-  std::span<const Slot> Neighbors(std::size_t row) const {
-    return {neighbors_.data() + row * static_cast<std::size_t>(k_),
-            static_cast<std::size_t>(counts_[row])};
-  }
-  std::span<const float> Dist2(std::size_t row) const {
-    return {dist2_.data() + row * static_cast<std::size_t>(k_),
-            static_cast<std::size_t>(counts_[row])};
-  }
-
-  // Row `row` of the point at slot `self` from its l+k+1 nearest (ordered by distance, then
-  // slot, as KdIndex::Knn gives them), exactly as BuildKnnGraph derives a row: the query
-  // point itself is dropped (when more duplicates than l+k+1 hide it, the last one instead),
-  // then the l nearest are skipped and the next k kept. Reorders nothing; erases from `found`.
-  void Set(std::size_t row, Slot self, std::vector<Neighbor>& found, int skip) {
-    query_[row] = self;
-    auto it = std::find_if(found.begin(), found.end(),
-                           [self](const Neighbor& nb) { return nb.slot == self; });
-    if (it != found.end()) {
-      found.erase(it);
-    } else if (static_cast<int>(found.size()) == k_ + skip + 1) {
-      found.pop_back();
-    }
-    const std::size_t first = std::min<std::size_t>(static_cast<std::size_t>(skip), found.size());
-    const std::size_t count =
-        std::min<std::size_t>(static_cast<std::size_t>(k_), found.size() - first);
-    Slot* slots = neighbors_.data() + row * static_cast<std::size_t>(k_);
-    float* dist2 = dist2_.data() + row * static_cast<std::size_t>(k_);
-    for (std::size_t j = 0; j < count; ++j) {
-      slots[j] = found[first + j].slot;
-      dist2[j] = found[first + j].dist2;
-    }
-    counts_[row] = static_cast<std::uint16_t>(count);
-  }
-
-  // Row `row` becomes a copy of row `from_row` of `from`.
-  void Copy(std::size_t row, const RowTable& from, std::size_t from_row) {
-    query_[row] = from.query_[from_row];
-    const std::size_t k = static_cast<std::size_t>(k_);
-    std::copy_n(from.neighbors_.data() + from_row * k, k, neighbors_.data() + row * k);
-    std::copy_n(from.dist2_.data() + from_row * k, k, dist2_.data() + row * k);
-    counts_[row] = from.counts_[from_row];
-  }
-
- private:
-  int k_ = 0;
-  std::vector<Slot> query_;
-  std::vector<Slot> neighbors_;
-  std::vector<float> dist2_;
-  std::vector<std::uint16_t> counts_;
-};
-
 // Finds the row of a slot among the scope rows and the rows of the extra (boundary) points,
-// and tells whether a row contains a given slot. `Rows` is KnnGraph or RowTable.
-template <typename Rows>
+// and tells whether a row contains a given slot.
 class RowFinder {
  public:
-  RowFinder(std::size_t slot_count, std::span<const Slot> scope, const Rows& scope_rows,
-            std::span<const Slot> extra, const Rows& extra_rows)
+  RowFinder(std::size_t slot_count, std::span<const Slot> scope, const KnnGraph& scope_rows,
+            std::span<const Slot> extra, const KnnGraph& extra_rows)
       : scope_(scope), scope_rows_(scope_rows), extra_(extra), extra_rows_(extra_rows) {
     const std::size_t rows = scope.size() + extra.size();
     if (rows * 8 >= slot_count) {
@@ -266,9 +198,9 @@ class RowFinder {
 
  private:
   std::span<const Slot> scope_;
-  const Rows& scope_rows_;
+  const KnnGraph& scope_rows_;
   std::span<const Slot> extra_;
-  const Rows& extra_rows_;
+  const KnnGraph& extra_rows_;
   std::vector<std::uint32_t> dense_;
 };
 
@@ -357,8 +289,7 @@ std::vector<std::uint32_t> SpatialOrder(std::span<const Eigen::Vector3f> positio
 
 // The largest neighbour distance over the rows of `graph` whose query point is finite, or
 // +inf when such a row is shorter than k (see OutlierScores::reach).
-template <typename Rows>
-float GraphReach(const Rows& graph, std::span<const Eigen::Vector3f> positions) {
+float GraphReach(const KnnGraph& graph, std::span<const Eigen::Vector3f> positions) {
   float max_dist2 = 0.0f;
   for (std::size_t r = 0; r < graph.size(); ++r) {
     const int count = graph.Count(r);
@@ -472,18 +403,17 @@ namespace {
 // The four criteria of the scope points `result->slots` (ascending; columns already sized) from
 // their rows (`rows` row i for slot i) and the rows of their neighbours outside the scope
 // (`extra`, ascending; `extra_rows` row j for extra[j]), every slot indexing `positions`.
-// Sets the columns and the reach. `Rows` is KnnGraph or RowTable: one body for both paths,
+// Sets the columns and the reach. One body for the graph build and the brush path's rows,
 // so that equal rows give identical bits.
-template <typename Rows>
-absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const Rows& rows,
-                       std::span<const Slot> extra, const Rows& extra_rows,
+absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGraph& rows,
+                       std::span<const Slot> extra, const KnnGraph& extra_rows,
                        const OutlierOptions& options, const Interrupter* interrupter,
                        OutlierScores* result) {
   OutlierScores& scores = *result;
   const std::size_t n = scores.slots.size();
   scores.reach = GraphReach(rows, positions) +
                  (extra.empty() ? 0.0f : GraphReach(extra_rows, positions));
-  const RowFinder<Rows> finder(positions.size(), scores.slots, rows, extra, extra_rows);
+  const RowFinder finder(positions.size(), scores.slots, rows, extra, extra_rows);
   // Blocks of at most kBlock points, smaller for a small scope so that both cores stay busy
   // to the end (each point is scored on its own: the blocks never change a result).
   const std::size_t block = std::clamp<std::size_t>(n / 64, 64, kBlock);
@@ -1016,8 +946,8 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
   // The rows of `queries` in C's numbering: the C0 lists, merged with the nearest fetched
   // points where the row's bound reached some.
   auto rows_of = [&](const std::vector<Slot>& queries, const Nearest& near_c0,
-                     const std::vector<std::uint8_t>& fetched_for, RowTable* table) {
-    *table = RowTable(options.k, queries.size());
+                     const std::vector<std::uint8_t>& fetched_for, KnnGraph* table) {
+    *table = KnnGraph(options.k, options.skip, queries.size());
     arena.execute([&] {
       tbb::parallel_for(
           tbb::blocked_range<std::size_t>(0, queries.size(), 256),
@@ -1037,12 +967,12 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
                 if (merged.size() > stride) merged.resize(stride);
                 found.swap(merged);
               }
-              table->Set(i, local_of(queries[i]), found, options.skip);
+              table->SetRow(i, local_of(queries[i]), &found);
             }
           });
     });
   };
-  RowTable scope_rows, outside_rows;
+  KnnGraph scope_rows, outside_rows;
   rows_of(scope, scope_near, scope_fetched, &scope_rows);
   rows_of(outside, outside_near, outside_fetched, &outside_rows);
   if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
@@ -1062,7 +992,7 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
     }
   }
   SortUniqueSlots(&extra);
-  RowTable extra_rows(options.k, extra.size());
+  KnnGraph extra_rows(options.k, options.skip, extra.size());
   {
     std::vector<Slot> outside_local(outside.size());
     for (std::size_t i = 0; i < outside.size(); ++i) outside_local[i] = local_of(outside[i]);
@@ -1070,7 +1000,7 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
       auto it = std::lower_bound(outside_local.begin(), outside_local.end(), extra[j]);
       // Cannot happen (see above); the whole set answers should it ever.
       if (it == outside_local.end() || *it != extra[j]) return std::nullopt;
-      extra_rows.Copy(j, outside_rows, static_cast<std::size_t>(it - outside_local.begin()));
+      extra_rows.CopyRow(j, outside_rows, static_cast<std::size_t>(it - outside_local.begin()));
     }
   }
 
