@@ -4,6 +4,7 @@
 #include <cmath>
 #include <limits>
 #include <random>
+#include <span>
 #include <vector>
 
 #include <gtest/gtest.h>
@@ -85,6 +86,39 @@ double RocAuc(const std::vector<float>& score, const std::vector<bool>& is_outli
 }
 
 // --- 1. Analytic references -------------------------------------------------------------
+
+// 250 points in a thin slab |z| <= 0.05 over [-1, 1]^2 and 10 points 0.3 +- 0.5 above it
+// (random floats: no distance ties), for the brute-force plane-scale oracles.
+PointSet SlabWithPointsAbove(std::uint64_t seed) {
+  std::mt19937_64 rng(seed);
+  std::uniform_real_distribution<float> u(-1, 1);
+  PointSet set;
+  for (int i = 0; i < 250; ++i) set.Add({u(rng), u(rng), 0.05f * u(rng)});
+  for (int i = 0; i < 10; ++i) set.Add({u(rng), u(rng), 0.3f + 0.5f * u(rng)});
+  return set;
+}
+
+// Brute force: the (skip+1)-th to (skip+k)-th nearest other points of every point.
+std::vector<std::vector<int>> BruteForceRows(std::span<const Eigen::Vector3f> pos, int k,
+                                             int skip) {
+  const int n = static_cast<int>(pos.size());
+  std::vector<std::vector<int>> nn(n);
+  for (int i = 0; i < n; ++i) {
+    std::vector<std::pair<double, int>> dist;
+    for (int j = 0; j < n; ++j) {
+      if (j != i) dist.push_back({(pos[i] - pos[j]).cast<double>().squaredNorm(), j});
+    }
+    std::sort(dist.begin(), dist.end());
+    for (int j = skip; j < skip + k; ++j) nn[i].push_back(dist[j].second);
+  }
+  return nn;
+}
+
+double MedianOf(std::vector<double> v) {
+  std::sort(v.begin(), v.end());
+  const std::size_t m = v.size();
+  return m % 2 ? v[m / 2] : 0.5 * (v[m / 2 - 1] + v[m / 2]);
+}
 
 TEST(OutliersTest, PlaneFitMatchesEquation3OnACheckerboard) {
   // 16 neighbours on a 4x4 checkerboard at heights +-h: the least-squares plane is z = 0 and
@@ -205,12 +239,7 @@ TEST(OutliersTest, ReciprocityAndStatisticalMatchABruteForceOracle) {
 TEST(OutliersTest, NeighbourhoodPlaneScaleMatchesABruteForceOracle) {
   // chi_pl = d / (d + sqrt(dbar_p * median of dbar over p and N_p)), every dbar from the
   // least-squares plane of that point's own neighbours (docs/tools/outliers.md).
-  std::mt19937_64 rng(9);
-  std::uniform_real_distribution<float> u(-1, 1);
-  PointSet set;
-  for (int i = 0; i < 250; ++i) set.Add({u(rng), u(rng), 0.05f * u(rng)});
-  for (int i = 0; i < 10; ++i) set.Add({u(rng), u(rng), 0.3f + 0.5f * u(rng)});
-  ViewFixture f(std::move(set));
+  ViewFixture f(SlabWithPointsAbove(9));
   const int n = static_cast<int>(f.points.size());
   const auto pos = f.points.positions();
   for (int skip : {0, 4}) {
@@ -223,19 +252,11 @@ TEST(OutliersTest, NeighbourhoodPlaneScaleMatchesABruteForceOracle) {
     const OutlierScores local = Classify(f, options);
     EXPECT_EQ(s.plane_scale, OutlierPlaneScale::kNeighbourhood);
     EXPECT_EQ(local.plane_scale, OutlierPlaneScale::kLocal);
-    std::vector<std::vector<int>> nn(n);
+    const std::vector<std::vector<int>> nn = BruteForceRows(pos, options.k, skip);
     std::vector<double> d(n), dbar(n);
     for (int i = 0; i < n; ++i) {
-      std::vector<std::pair<double, int>> dist;
-      for (int j = 0; j < n; ++j) {
-        if (j != i) dist.push_back({(pos[i] - pos[j]).cast<double>().squaredNorm(), j});
-      }
-      std::sort(dist.begin(), dist.end());
       std::vector<Eigen::Vector3d> local_points;
-      for (int j = skip; j < skip + options.k; ++j) {
-        nn[i].push_back(dist[j].second);
-        local_points.push_back((pos[dist[j].second] - pos[i]).cast<double>());
-      }
+      for (int q : nn[i]) local_points.push_back((pos[q] - pos[i]).cast<double>());
       const PlaneFit fit = FitPlane(local_points);
       for (const Eigen::Vector3d& q : local_points) dbar[i] += fit.DistanceToHull(q);
       dbar[i] /= options.k;
@@ -245,10 +266,7 @@ TEST(OutliersTest, NeighbourhoodPlaneScaleMatchesABruteForceOracle) {
     for (int i = 0; i < n; ++i) {
       std::vector<double> pool = {dbar[i]};
       for (int q : nn[i]) pool.push_back(dbar[q]);
-      std::sort(pool.begin(), pool.end());
-      const std::size_t m = pool.size();
-      const double median = m % 2 ? pool[m / 2] : 0.5 * (pool[m / 2 - 1] + pool[m / 2]);
-      const double scale = std::sqrt(dbar[i] * median);
+      const double scale = std::sqrt(dbar[i] * MedianOf(pool));
       const std::size_t r = RowOf(s, f.points.id(i));
       EXPECT_NEAR(s.plane[r], d[i] / (d[i] + scale), 1e-5) << i;
       EXPECT_NEAR(local.plane[r], d[i] / (d[i] + dbar[i]), 1e-5) << i;
@@ -270,19 +288,9 @@ TEST(OutliersTest, ConsensusPlaneScaleMatchesABruteForceOracle) {
   // (c = 4.685 robust sigmas, sigma = 1.4826 * the median residual) and dbar*_q =
   // sqrt(2/pi) / 0.6745 times the median distance of those neighbours to H_q
   // (docs/tools/outliers.md).
-  std::mt19937_64 rng(10);
-  std::uniform_real_distribution<float> u(-1, 1);
-  PointSet set;
-  for (int i = 0; i < 250; ++i) set.Add({u(rng), u(rng), 0.05f * u(rng)});
-  for (int i = 0; i < 10; ++i) set.Add({u(rng), u(rng), 0.3f + 0.5f * u(rng)});
-  ViewFixture f(std::move(set));
+  ViewFixture f(SlabWithPointsAbove(10));
   const int n = static_cast<int>(f.points.size());
   const auto pos = f.points.positions();
-  auto median = [](std::vector<double> v) {
-    std::sort(v.begin(), v.end());
-    const std::size_t m = v.size();
-    return m % 2 ? v[m / 2] : 0.5 * (v[m / 2 - 1] + v[m / 2]);
-  };
   for (int skip : {0, 4}) {
     OutlierOptions options;
     options.k = 10;
@@ -292,20 +300,12 @@ TEST(OutliersTest, ConsensusPlaneScaleMatchesABruteForceOracle) {
     options.plane_scale = OutlierPlaneScale::kNeighbourhood;
     const OutlierScores pooled = Classify(f, options);
     EXPECT_EQ(s.plane_scale, OutlierPlaneScale::kConsensus);
-    std::vector<std::vector<int>> nn(n);
+    const std::vector<std::vector<int>> nn = BruteForceRows(pos, options.k, skip);
     std::vector<PlaneFit> fit(n);
     std::vector<double> robust(n);
     for (int i = 0; i < n; ++i) {
-      std::vector<std::pair<double, int>> dist;
-      for (int j = 0; j < n; ++j) {
-        if (j != i) dist.push_back({(pos[i] - pos[j]).cast<double>().squaredNorm(), j});
-      }
-      std::sort(dist.begin(), dist.end());
       std::vector<Eigen::Vector3d> points;
-      for (int j = skip; j < skip + options.k; ++j) {
-        nn[i].push_back(dist[j].second);
-        points.push_back(pos[dist[j].second].cast<double>());
-      }
+      for (int q : nn[i]) points.push_back(pos[q].cast<double>());
       fit[i] = FitPlane(points);
       auto residuals = [&] {
         std::vector<double> r;
@@ -314,7 +314,7 @@ TEST(OutliersTest, ConsensusPlaneScaleMatchesABruteForceOracle) {
       };
       for (int pass = 0; pass < 3; ++pass) {
         const std::vector<double> r = residuals();
-        const double limit = 4.685 * 1.482602218505602 * median(r);
+        const double limit = 4.685 * 1.482602218505602 * MedianOf(r);
         std::vector<double> w;
         for (double x : r) {
           w.push_back(x < limit ? std::pow(1.0 - (x / limit) * (x / limit), 2) : 0.0);
@@ -323,7 +323,7 @@ TEST(OutliersTest, ConsensusPlaneScaleMatchesABruteForceOracle) {
         ASSERT_EQ(refit.dimension, 2);
         fit[i] = refit;
       }
-      robust[i] = std::sqrt(2.0 / M_PI) / 0.6744897501960817 * median(residuals());
+      robust[i] = std::sqrt(2.0 / M_PI) / 0.6744897501960817 * MedianOf(residuals());
     }
     int higher = 0;
     for (int i = 0; i < n; ++i) {
@@ -333,7 +333,7 @@ TEST(OutliersTest, ConsensusPlaneScaleMatchesABruteForceOracle) {
         d.push_back(fit[q].DistanceToHull(p));
         scale.push_back(robust[q]);
       }
-      const double dm = median(d), sm = median(scale);
+      const double dm = MedianOf(d), sm = MedianOf(scale);
       const std::size_t r = RowOf(s, f.points.id(i));
       EXPECT_NEAR(s.plane[r], dm / (dm + sm), 1e-5) << i;
       EXPECT_EQ(s.miniball[r], pooled.miniball[r]);
