@@ -12,6 +12,7 @@ scanclean_library(scanclean_core
     hash_grid.cc
     kd_index.cc
     knn_graph.cc
+    grid_knn.cc
     parallel.cc
     normals.cc
     splat_radii.cc

@@ -103,18 +103,6 @@ PlaneFit Fit(std::size_t n, Get&& get) {
 
 }  // namespace
 
-double PlaneFit::DistanceToHull(const Eigen::Vector3d& x) const {
-  const Eigen::Vector3d d = x - centroid;
-  switch (dimension) {
-    case 2:
-      return std::abs(normal.dot(d));
-    case 1:
-      return (d - major_axis.dot(d) * major_axis).norm();
-    default:
-      return d.norm();
-  }
-}
-
 PlaneFit FitPlane(std::span<const Eigen::Vector3d> points) {
   return Fit(points.size(), [&](std::size_t i, Eigen::Vector3d* p, double* w) {
     if (!points[i].allFinite()) return false;

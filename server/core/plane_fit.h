@@ -3,6 +3,7 @@
 #ifndef SCANCLEAN_SERVER_CORE_PLANE_FIT_H_
 #define SCANCLEAN_SERVER_CORE_PLANE_FIT_H_
 
+#include <cmath>
 #include <span>
 
 #include <Eigen/Core>
@@ -38,7 +39,12 @@ struct PlaneFit {
   double SignedDistance(const Eigen::Vector3d& x) const { return normal.dot(x - centroid); }
   // Distance of `x` from the affine hull the set determines: the plane for dimension 2, the
   // line through the centroid along `major_axis` for dimension 1, the centroid for 0.
-  double DistanceToHull(const Eigen::Vector3d& x) const;
+  double DistanceToHull(const Eigen::Vector3d& x) const {
+    const Eigen::Vector3d d = x - centroid;
+    if (dimension == 2) return std::abs(normal.dot(d));
+    if (dimension == 1) return (d - major_axis.dot(d) * major_axis).norm();
+    return d.norm();
+  }
 };
 
 // Unweighted fit. Non-finite points are ignored.

@@ -17,8 +17,10 @@
 #include <tbb/parallel_for.h>
 #include <tbb/parallel_sort.h>
 #include <tbb/task_arena.h>
+#include <tbb/task_group.h>
 
 #include "absl/strings/str_cat.h"
+#include "server/core/grid_knn.h"
 #include "server/core/kd_index.h"
 #include "server/core/knn_graph.h"
 #include "server/core/miniball.h"
@@ -46,6 +48,10 @@ constexpr double kHalfNormalMedian = 0.6744897501960817;
 constexpr double kBiweightC = 4.685;
 // Reweighting passes of the consensus scale's robust plane fit.
 constexpr int kRobustFitPasses = 3;
+// The brush path's grid over the points near the scope: cells of this fraction of the session
+// grid's cell (about one 16-neighbour row's radius), scanned up to kGridKnnRings rings.
+constexpr float kGridKnnCellRatio = 1.0f;
+constexpr int kGridKnnRings = 2;
 // Lower bound of the log-spacing spread (a 1e-6 relative spacing change is rounding).
 constexpr double kMinLogSigma = 1e-6;
 // Distances up to this many float epsilons of the largest coordinate magnitude involved are
@@ -68,9 +74,73 @@ inline float Ratio(double a, double b) {
   return static_cast<float>(std::clamp(r, 0.0, 1.0));
 }
 
-// The median of `v` (the mean of the two middle values for an even count); reorders `v`.
+// Batcher's odd-even merge sorting network on 16 inputs (63 compare-exchanges), built at
+// compile time from the iterative formulation.
+struct CompareExchange {
+  std::uint8_t a, b;
+};
+template <typename Visit>
+constexpr void ForEachComparator16(Visit&& visit) {
+  for (int p = 1; p < 16; p <<= 1) {
+    for (int k = p; k >= 1; k >>= 1) {
+      for (int j = k % p; j + k < 16; j += 2 * k) {
+        for (int i = 0; i < std::min(k, 16 - j - k); ++i) {
+          if ((i + j) / (2 * p) == (i + j + k) / (2 * p)) visit(i + j, i + j + k);
+        }
+      }
+    }
+  }
+}
+constexpr int kNetwork16Size = [] {
+  int count = 0;
+  ForEachComparator16([&](int, int) { ++count; });
+  return count;
+}();
+constexpr std::array<CompareExchange, kNetwork16Size> kNetwork16 = [] {
+  std::array<CompareExchange, kNetwork16Size> out{};
+  int c = 0;
+  ForEachComparator16([&](int a, int b) {
+    out[c++] = CompareExchange{static_cast<std::uint8_t>(a), static_cast<std::uint8_t>(b)};
+  });
+  return out;
+}();
+
+// Sorts 16 NaN-free values ascending without a branch.
+inline void SortNetwork16(double* v) {
+#pragma GCC unroll 64
+  for (int c = 0; c < kNetwork16Size; ++c) {
+    const double a = v[kNetwork16[c].a];
+    const double b = v[kNetwork16[c].b];
+    v[kNetwork16[c].a] = std::min(a, b);
+    v[kNetwork16[c].b] = std::max(a, b);
+  }
+}
+
+// The median of `v` (the mean of the two middle values for an even count); reorders `v`
+// unless it holds at most 17 values; 0 when empty.
 double MedianInPlace(std::span<double> v) {
-  const std::size_t mid = v.size() / 2;
+  const std::size_t n = v.size();
+  const std::size_t mid = n / 2;
+  if (n == 0) return 0.0;
+  if (n <= 17) {
+    // A row's residuals and its neighbours' noise values (k = 16): a sorting network on the
+    // first 16, padded with +inf, then the 17th merged by a clamp, picks exactly the values a
+    // selection would (nth_element mispredicts most of its comparisons on such short
+    // inputs: about 25 times slower). NaNs do not sort: the selection answers for them.
+    std::array<double, 16> s;
+    bool nan = false;
+    const std::size_t head = std::min<std::size_t>(n, 16);
+    for (std::size_t i = 0; i < 16; ++i) {
+      s[i] = i < head ? v[i] : std::numeric_limits<double>::infinity();
+      nan |= std::isnan(s[i]);
+    }
+    if (n == 17) nan |= std::isnan(v[16]);
+    if (!nan) {
+      SortNetwork16(s.data());
+      if (n == 17) return std::max(s[7], std::min(v[16], s[8]));  // the 9th of 17
+      return n % 2 == 0 ? 0.5 * (s[mid] + s[mid - 1]) : s[mid];
+    }
+  }
   std::nth_element(v.begin(), v.begin() + mid, v.end());
   double m = v[mid];
   if (v.size() % 2 == 0) m = 0.5 * (m + *std::max_element(v.begin(), v.begin() + mid));
@@ -818,8 +888,15 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
   // ids, so that the tree keeps its own copy in leaf order (each leaf one contiguous run).
   std::vector<Slot> near_index(near.size());
   std::iota(near_index.begin(), near_index.end(), Slot{0});
+  // Most rows are answered by a grid over C0 (exactly the tree's lists, see GridKnn); a tree
+  // over C0 answers the rest (far-reaching rows, queries off the grid). The tree is built
+  // while the first queries run on the grid.
+  GridKnn grid_knn;
+  grid_knn.Build(near_positions, kGridKnnCellRatio * view.grid.cell_size() *
+                                     std::sqrt(std::max(1.0f, static_cast<float>(wanted) / 17.0f)));
+  if (grid_knn.size() < stride) return std::nullopt;
   KdIndex index;
-  if (!index.Build(near_positions, near_index).ok() || index.size() < stride) return std::nullopt;
+  bool index_built = false;
   if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
 
   // Which points of C0 are scope points (both lists are sorted).
@@ -844,23 +921,62 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
     out->stride = stride;
     out->found.assign(queries.size() * stride, Neighbor{});
     out->count.assign(queries.size(), 0);
+    std::vector<std::uint8_t> on_tree(queries.size(), 0);  // left to the tree
+    bool build_ok = true;
     arena.execute([&] {
       const std::vector<std::uint32_t> order = SpatialOrder(positions, queries);
+      tbb::task_group build;
+      if (!index_built) build.run([&] { build_ok = index.Build(near_positions, near_index).ok(); });
       tbb::parallel_for(tbb::blocked_range<std::size_t>(0, queries.size(), 256),
                         [&](const tbb::blocked_range<std::size_t>& range) {
                           std::vector<Neighbor> found;
                           found.reserve(stride);
+                          // The previous query's list bounds this one's last distance by
+                          // |p - previous| + its last distance (consecutive queries are close).
+                          Eigen::Vector3f previous = Eigen::Vector3f::Zero();
+                          float previous_reach = -1.0f;
                           for (std::size_t o = range.begin(); o != range.end(); ++o) {
                             const std::size_t i = order[o];
                             const Eigen::Vector3f& p = positions[queries[i]];
                             if (!p.allFinite()) continue;  // no row
-                            index.Knn(p, wanted, &found);
+                            float bound = std::numeric_limits<float>::infinity();
+                            if (previous_reach >= 0.0f) {
+                              const double r = (static_cast<double>(previous_reach) +
+                                                (p - previous).cast<double>().norm()) *
+                                                   (1.0 + 1e-4) +
+                                               1e-6 * static_cast<double>(magnitude);
+                              bound = static_cast<float>(r * r);
+                            }
+                            previous_reach = -1.0f;
+                            if (!grid_knn.Knn(p, wanted, kGridKnnRings, &found, bound)) {
+                              on_tree[i] = 1;
+                              continue;
+                            }
+                            if (found.size() == stride) {
+                              previous = p;
+                              previous_reach = std::sqrt(found.back().dist2);
+                            }
+                            std::copy(found.begin(), found.end(),
+                                      out->found.begin() + static_cast<std::ptrdiff_t>(i * stride));
+                            out->count[i] = static_cast<std::uint16_t>(found.size());
+                          }
+                        });
+      build.wait();
+      index_built = true;
+      if (!build_ok) return;
+      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, queries.size(), 1024),
+                        [&](const tbb::blocked_range<std::size_t>& range) {
+                          std::vector<Neighbor> found;
+                          for (std::size_t i = range.begin(); i != range.end(); ++i) {
+                            if (on_tree[i] == 0) continue;
+                            index.Knn(positions[queries[i]], wanted, &found);
                             std::copy(found.begin(), found.end(),
                                       out->found.begin() + static_cast<std::ptrdiff_t>(i * stride));
                             out->count[i] = static_cast<std::uint16_t>(found.size());
                           }
                         });
     });
+    return build_ok;
   };
   std::vector<Slot> fetched;  // points of the session outside the box within some row's bound
   std::vector<Slot> outside;  // points outside the scope whose rows may be read
@@ -884,7 +1000,7 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
   };
 
   Nearest scope_near;
-  nearest_in_c0(scope, &scope_near);
+  if (!nearest_in_c0(scope, &scope_near)) return std::nullopt;
   std::vector<std::uint8_t> scope_fetched(scope.size(), 0);
   for (std::size_t i = 0; i < scope.size(); ++i) {
     const std::span<const Neighbor> found = scope_near.Of(i);
@@ -904,7 +1020,7 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
   }
   if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
   Nearest outside_near;
-  nearest_in_c0(outside, &outside_near);
+  if (!nearest_in_c0(outside, &outside_near)) return std::nullopt;
   std::vector<std::uint8_t> outside_fetched(outside.size(), 0);
   for (std::size_t i = 0; i < outside.size(); ++i) {
     const std::span<const Neighbor> found = outside_near.Of(i);

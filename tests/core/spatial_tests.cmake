@@ -4,6 +4,7 @@ scanclean_test(spatial_test
     hash_grid_test.cc
     kd_index_test.cc
     knn_graph_test.cc
+    grid_knn_test.cc
     normals_test.cc
     splat_radii_test.cc
   LIBS scanclean_core)

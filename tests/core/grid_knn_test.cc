@@ -1,0 +1,133 @@
+#include "server/core/grid_knn.h"
+
+#include <cmath>
+#include <limits>
+#include <random>
+#include <vector>
+
+#include <gtest/gtest.h>
+
+#include "server/core/kd_index.h"
+#include "tests/core/spatial_test_clouds.h"
+
+namespace scanclean {
+namespace {
+
+using testing::CloudKind;
+using testing::MakeCloud;
+
+// Every resolved query must return KdIndex::Knn's list over the same array bit for bit
+// (indices, squared distances, order); returns how many of the queries were resolved.
+int ExpectSameAsTree(const std::vector<Eigen::Vector3f>& points, float cell,
+                     const std::vector<Eigen::Vector3f>& queries, int k, int max_ring) {
+  KdIndex tree;
+  EXPECT_TRUE(tree.Build(points).ok());
+  GridKnn grid;
+  grid.Build(points, cell);
+  std::vector<Neighbor> expected, found;
+  int resolved = 0;
+  for (std::size_t q = 0; q < queries.size(); ++q) {
+    if (!grid.Knn(queries[q], k, max_ring, &found)) continue;
+    ++resolved;
+    tree.Knn(queries[q], k, &expected);
+    EXPECT_EQ(found.size(), expected.size()) << "query " << q << " k " << k;
+    for (std::size_t j = 0; j < std::min(found.size(), expected.size()); ++j) {
+      EXPECT_EQ(found[j].slot, expected[j].slot) << "query " << q << " k " << k << " j " << j;
+      EXPECT_EQ(found[j].dist2, expected[j].dist2) << "query " << q << " k " << k << " j " << j;
+    }
+  }
+  return resolved;
+}
+
+TEST(GridKnnTest, ResolvedQueriesEqualTheTree) {
+  for (CloudKind kind : {CloudKind::kUniform, CloudKind::kClustered, CloudKind::kDuplicates}) {
+    const std::vector<Eigen::Vector3f> points = MakeCloud(kind, 4000, 7);
+    std::vector<Eigen::Vector3f> queries(points.begin(), points.begin() + 300);
+    std::mt19937 rng(11);
+    std::uniform_real_distribution<float> uni(-0.2f, 1.2f);
+    for (int i = 0; i < 200; ++i) queries.emplace_back(uni(rng), uni(rng), uni(rng));
+    for (int k : {1, 7, 17, 32}) {
+      for (int ring : {0, 1, 2, 3}) {
+        for (float cell : {0.02f, 0.05f, 0.15f}) {
+          const int resolved = ExpectSameAsTree(points, cell, queries, k, ring);
+          if (kind == CloudKind::kUniform && ring >= 1 && cell == 0.15f && k <= 17) {
+            EXPECT_GT(resolved, 250) << "k " << k << " ring " << ring;
+          }
+        }
+      }
+    }
+  }
+}
+
+// Points on a coarse lattice: many neighbours tie at the k-th distance, and the ties must be
+// broken by index as the tree does.
+TEST(GridKnnTest, TiesBreakByIndex) {
+  std::vector<Eigen::Vector3f> points;
+  for (int z = 0; z < 6; ++z) {
+    for (int y = 0; y < 12; ++y) {
+      for (int x = 0; x < 12; ++x) points.emplace_back(0.1f * x, 0.1f * y, 0.1f * z);
+    }
+  }
+  // Reversed, so that index order and position order differ.
+  std::vector<Eigen::Vector3f> reversed(points.rbegin(), points.rend());
+  for (int k : {4, 7, 19}) {
+    EXPECT_GT(ExpectSameAsTree(points, 0.1f, points, k, 3), 0);
+    EXPECT_GT(ExpectSameAsTree(reversed, 0.13f, reversed, k, 3), 0);
+  }
+}
+
+TEST(GridKnnTest, NonFinitePointsAndQueries) {
+  std::vector<Eigen::Vector3f> points = MakeCloud(CloudKind::kUniform, 500, 3);
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  points[10] = Eigen::Vector3f(nan, 0.5f, 0.5f);
+  points[20] = Eigen::Vector3f(std::numeric_limits<float>::infinity(), 0.5f, 0.5f);
+  GridKnn grid;
+  grid.Build(points, 0.1f);
+  EXPECT_EQ(grid.size(), 498u);
+  std::vector<Neighbor> found;
+  EXPECT_FALSE(grid.Knn(Eigen::Vector3f(nan, 0.0f, 0.0f), 5, 3, &found));
+  EXPECT_FALSE(grid.Knn(Eigen::Vector3f(5.0f, 5.0f, 5.0f), 5, 3, &found));  // off the grid
+  EXPECT_GT(ExpectSameAsTree(points, 0.1f, points, 9, 2), 400);
+  for (const Eigen::Vector3f& q : points) {
+    if (!grid.Knn(q, 9, 2, &found)) continue;
+    for (const Neighbor& n : found) EXPECT_TRUE(n.slot != 10 && n.slot != 20);
+  }
+}
+
+// A bound on the k-th distance only prunes: a valid one gives the same answers, a too small
+// one leaves the query unresolved, never a wrong list.
+TEST(GridKnnTest, DistanceBoundNeverChangesAnAnswer) {
+  const std::vector<Eigen::Vector3f> points = MakeCloud(CloudKind::kDuplicates, 3000, 5);
+  KdIndex tree;
+  ASSERT_TRUE(tree.Build(points).ok());
+  GridKnn grid;
+  grid.Build(points, 0.1f);
+  std::vector<Neighbor> expected, found;
+  int resolved_valid = 0, resolved_small = 0;
+  for (std::size_t q = 0; q < 400; ++q) {
+    tree.Knn(points[q], 17, &expected);
+    const float kth = expected.back().dist2;
+    for (float factor : {1.0f, 1.5f, 0.999f, 0.5f}) {
+      if (!grid.Knn(points[q], 17, 2, &found, kth * factor)) continue;
+      if (factor >= 1.0f) ++resolved_valid;
+      if (factor < 1.0f) ++resolved_small;
+      ASSERT_EQ(found.size(), expected.size());
+      for (std::size_t j = 0; j < found.size(); ++j) {
+        EXPECT_EQ(found[j].slot, expected[j].slot) << q << " " << factor;
+        EXPECT_EQ(found[j].dist2, expected[j].dist2) << q << " " << factor;
+      }
+    }
+  }
+  EXPECT_GT(resolved_valid, 600);
+  // Below the k-th distance fewer than k points pass (ties at it aside): hardly any resolve.
+  EXPECT_LT(resolved_small, resolved_valid / 4);
+}
+
+TEST(GridKnnTest, FewerPointsThanK) {
+  const std::vector<Eigen::Vector3f> points = MakeCloud(CloudKind::kUniform, 5, 2);
+  // Every cell is scanned within the rings: the whole set, sorted.
+  EXPECT_EQ(ExpectSameAsTree(points, 0.5f, points, 8, 3), 5);
+}
+
+}  // namespace
+}  // namespace scanclean
