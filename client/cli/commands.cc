@@ -334,7 +334,7 @@ int RunScanclean(int argc, char** argv) {
        "even out the point distribution (key=value: iterations=10 radius=0 radius_factor=1.5 "
        "radius_start=1.45 step=0.1 fixed_k=32 attribute_k=4 degree=2 h=0 h_scale=2 k=16)"},
       {"spray",
-       "MLS spray can, needs --brush (key=value: count=256 k=8 seed=0 test=guarded degree=2 h=0 "
+       "MLS spray can, needs --brush (key=value: count=512 k=8 seed=0 test=guarded degree=2 h=0 "
        "h_scale=1)"},
   };
   for (const auto& [tool, help] : tool_commands) {

@@ -441,7 +441,7 @@ const std::vector<ToolDef>& Tools() {
                  "MLS spray can: adds points inside the brush on the MLS surface where splat "
                  "coverage is low, r/d < 1 (paper 5.6); needs brush=",
                  WithScope({
-                     {"count", "256", "random candidates per request, 1..65536"},
+                     {"count", "512", "random candidates per request, 1..65536"},
                      {"k", "8", "neighbours of the coverage test, 1..64"},
                      {"seed", "0", "candidate seed; 0 = derived from the brush and the set"},
                      {"test", "guarded",

@@ -16,6 +16,7 @@
 #include "server/core/hash_grid.h"
 #include "server/core/interpolate.h"
 #include "server/core/kd_index.h"
+#include "server/core/parallel.h"
 #include "server/core/splat_radii.h"
 
 namespace scanclean {
@@ -29,13 +30,17 @@ constexpr int kSpacingK = 8;
 // coverage test (rim points of a hole; docs/tools/spray.md).
 constexpr float kRadiusCap = 1.3f;
 // The splat guard of the guarded test, as a multiple of each original neighbour's radius: for
-// a candidate in the open (beyond a boundary of the sampling, see OpenSide) and for one
-// surrounded by samples (docs/tools/spray.md).
+// a candidate well in the open (beyond a boundary of the sampling, see FrontDepth) and for one
+// level with or behind the boundary, or surrounded by samples (docs/tools/spray.md).
 constexpr float kOpenGuard = 0.8f;
-constexpr float kClosedGuard = 1.3f;
-// How far (in median splat radii) a candidate must lie in front of every original neighbour,
-// along the middle of their largest angular gap, to count as in the open.
-constexpr float kOpenDepth = 0.3f;
+constexpr float kClosedGuard = 1.4f;
+// How far (in median splat radii) a candidate must lie in front of every one of its nearest
+// original points, along the middle of their largest angular gap, for the open guard; the
+// guard falls linearly from kClosedGuard at depth 0 to kOpenGuard at this depth.
+constexpr float kOpenDepth = 0.6f;
+// The boundary test looks at this many times the coverage test's k nearest original points:
+// enough to see the rim points beside a notch of a ragged rim.
+constexpr int kRimNeighbourFactor = 2;
 // Candidates between two cancellation polls of the acceptance loop.
 constexpr std::size_t kPollEvery = 64;
 
@@ -144,15 +149,16 @@ void PlaceOnSamplePlane(std::span<const Eigen::Vector3f> samples, const BrushVol
   }
 }
 
-// Whether p lies in the open beyond the sampled surface: its neighbours `q`, seen in the tangent
-// plane of `normal`, leave an angular gap of at least 180 degrees (all of them in one half
-// plane: p is past a boundary, e.g. a hole's rim), and p lies at least `depth` in front of every
-// one of them along the middle of that gap. A candidate in a random gap of a complete sampling
-// has neighbours all around; one in a notch of a hole's ragged rim has rim points beside it,
-// level with it along the gap's middle.
-bool OpenSide(const Eigen::Vector3f& p, const Eigen::Vector3f& normal,
-              std::span<const Eigen::Vector3f> q, float depth, std::vector<float>* angles) {
-  if (q.size() < 2) return true;
+// How far p lies in the open beyond the sampled surface: seen in the tangent plane of
+// `normal`, its neighbours `q` leave an angular gap of at least 180 degrees (all of them in one
+// half plane: p is past a boundary, e.g. a hole's rim), and the result is how far p lies in
+// front of the nearest of them along the middle of that gap (negative: behind some). -inf
+// when the neighbours surround p (no such gap), +inf with fewer than 2. A candidate in a random
+// gap of a complete sampling has neighbours all around; one in a notch of a hole's ragged rim
+// has rim points beside it, level with it along the gap's middle.
+float FrontDepth(const Eigen::Vector3f& p, const Eigen::Vector3f& normal,
+                 std::span<const Eigen::Vector3f> q, std::vector<float>* angles) {
+  if (q.size() < 2) return std::numeric_limits<float>::infinity();
   const Eigen::Vector3f n =
       normal.squaredNorm() > 0.0f ? Eigen::Vector3f(normal.normalized()) : Eigen::Vector3f::UnitZ();
   const Eigen::Vector3f t1 = n.unitOrthogonal();
@@ -172,13 +178,20 @@ bool OpenSide(const Eigen::Vector3f& p, const Eigen::Vector3f& normal,
       start = (*angles)[a - 1];
     }
   }
-  if (gap < std::numbers::pi_v<float>) return false;
+  if (gap < std::numbers::pi_v<float>) return -std::numeric_limits<float>::infinity();
   const float mid = start + 0.5f * gap;
   const Eigen::Vector3f u = std::cos(mid) * t1 + std::sin(mid) * t2;
-  for (const Eigen::Vector3f& x : q) {
-    if ((x - p).dot(u) > -depth) return false;
-  }
-  return true;
+  float depth = std::numeric_limits<float>::infinity();
+  for (const Eigen::Vector3f& x : q) depth = std::min(depth, -(x - p).dot(u));
+  return depth;
+}
+
+// The guard multiple for a candidate `depth` in front of its nearest original points (see
+// FrontDepth), with `full` the depth of the fully open guard.
+float GuardFor(float depth, float full) {
+  if (!(depth > 0.0f)) return kClosedGuard;
+  if (!(full > 0.0f) || depth >= full) return kOpenGuard;
+  return kClosedGuard + (kOpenGuard - kClosedGuard) * (depth / full);
 }
 
 }  // namespace
@@ -368,38 +381,69 @@ absl::StatusOr<Edit> SprayPoints(const PointView& view, const Brush& brush,
       ProjectAll(*surface, candidates, {}, options.threads, interrupter, &rep.mls);
   if (!projected.ok()) return projected.status();
 
-  // 5. Acceptance in candidate order; accepted points join the neighbourhoods at once.
+  // 5. Acceptance, most uncovered first; accepted points join the neighbourhoods at once.
   PointSet accepted;
   HashGrid accepted_grid(std::max(4.0f * spacing, std::numeric_limits<float>::min()));
   std::vector<float> accepted_radius;
   const float far = box.diagonal().norm() + 2.0f * margin;
   edit.added = MakeBatchFor(points, 0);
-  std::vector<Neighbor> original, fresh;
+  std::vector<Neighbor> fresh, interpolated;
   std::vector<Eigen::Vector3f> neighbour_positions;
   std::vector<float> angles;
-  // The most uncovered candidates first: descending distance to the nearest original sample
-  // (ties in candidate order), so a hole fills from its middle and the rim band is judged
-  // with the points already added inside it.
-  std::vector<std::size_t> order(projected->size());
-  {
-    std::vector<float> key(projected->size(), -1.0f);
-    std::vector<Neighbor> nearest;
-    for (std::size_t c = 0; c < key.size(); ++c) {
-      const MlsProjection& proj = (*projected)[c];
-      if (proj.outcome == MlsOutcome::kUnchanged || !proj.position.allFinite()) continue;
-      surface->index().Knn(proj.position, 1, &nearest);
-      if (!nearest.empty()) key[c] = nearest[0].dist2;
-    }
-    for (std::size_t c = 0; c < order.size(); ++c) order[c] = c;
-    std::stable_sort(order.begin(), order.end(),
-                     [&](std::size_t a, std::size_t b) { return key[a] > key[b]; });
+  // The most uncovered candidate first, farthest-point style: each step takes the remaining
+  // candidate farthest from every original point and every point accepted so far (ties to the
+  // lower candidate index), so a hole fills from its middle outwards, its rim band is judged
+  // with the points already added inside it, and the new points spread evenly. Keys only
+  // shrink, so a max-heap with stale entries re-pushed on pop gives that order exactly.
+  // Every projected candidate's rim_k nearest original points (in parallel), over a tree of
+  // the vicinity (Neighbor::slot: the vicinity index; the vicinity is in slot order, so ties
+  // break as over the set); their first k are the coverage test's neighbours.
+  const std::size_t rim_k = static_cast<std::size_t>(kRimNeighbourFactor * options.k);
+  KdIndex vicinity_tree;
+  if (absl::Status s = vicinity_tree.Build(vicinity_set.positions()); !s.ok()) return s;
+  std::vector<Neighbor> rims(projected->size() * rim_k);
+  std::vector<std::uint32_t> rim_count(projected->size(), 0);
+  std::vector<float> key(projected->size(), -1.0f);  // squared distance; -1: not projected
+  if (!ParallelFor(projected->size(), 64, options.threads, interrupter,
+                   [&](std::size_t begin, std::size_t end) {
+                     std::vector<Neighbor> found;
+                     for (std::size_t c = begin; c < end; ++c) {
+                       const MlsProjection& proj = (*projected)[c];
+                       if (proj.outcome == MlsOutcome::kUnchanged || !proj.position.allFinite()) {
+                         continue;
+                       }
+                       vicinity_tree.Knn(proj.position, static_cast<int>(rim_k), &found);
+                       std::copy(found.begin(), found.end(), rims.begin() + c * rim_k);
+                       rim_count[c] = static_cast<std::uint32_t>(found.size());
+                       if (!found.empty()) key[c] = found[0].dist2;
+                     }
+                   })) {
+    return absl::CancelledError("spray cancelled");
   }
+  using Entry = std::pair<float, std::uint32_t>;
+  auto later = [](const Entry& a, const Entry& b) {
+    return a.first < b.first || (a.first == b.first && a.second > b.second);
+  };
+  std::vector<Entry> heap;
+  heap.reserve(key.size());
+  for (std::size_t c = 0; c < key.size(); ++c) heap.emplace_back(key[c], static_cast<std::uint32_t>(c));
+  std::make_heap(heap.begin(), heap.end(), later);
+  std::vector<std::uint8_t> done(key.size(), 0);
   if (WasCancelled(interrupter)) return absl::CancelledError("spray cancelled");
-  for (std::size_t oc = 0; oc < order.size(); ++oc) {
-    const std::size_t c = order[oc];
-    if (oc % kPollEvery == 0 && WasCancelled(interrupter)) {
+  for (std::size_t popped = 0; !heap.empty(); ++popped) {
+    if (popped % kPollEvery == 0 && WasCancelled(interrupter)) {
       return absl::CancelledError("spray cancelled");
     }
+    std::pop_heap(heap.begin(), heap.end(), later);
+    const auto [entry_key, entry_c] = heap.back();
+    heap.pop_back();
+    const std::size_t c = entry_c;
+    if (entry_key != key[c]) {  // the key shrank since this entry was pushed
+      heap.emplace_back(key[c], entry_c);
+      std::push_heap(heap.begin(), heap.end(), later);
+      continue;
+    }
+    done[c] = 1;
     const MlsProjection& proj = (*projected)[c];
     const Eigen::Vector3f& p = proj.position;
     if (proj.outcome == MlsOutcome::kUnchanged || !p.allFinite()) {
@@ -410,7 +454,9 @@ absl::StatusOr<Edit> SprayPoints(const PointView& view, const Brush& brush,
       ++rep.outside;
       continue;
     }
-    surface->index().Knn(p, options.k, &original);
+    const std::span<const Neighbor> rim(rims.data() + c * rim_k, rim_count[c]);
+    const std::span<const Neighbor> original =
+        rim.first(std::min(rim.size(), static_cast<std::size_t>(options.k)));
     const float bound = original.size() == static_cast<std::size_t>(options.k)
                             ? std::sqrt(original.back().dist2)
                             : far;
@@ -422,16 +468,15 @@ absl::StatusOr<Edit> SprayPoints(const PointView& view, const Brush& brush,
     float guard = kClosedGuard;
     if (options.test == SprayCoverageTest::kGuarded) {
       neighbour_positions.clear();
-      for (const Neighbor& n : original) {
-        neighbour_positions.push_back(vicinity_set.positions()[vicinity_index(n.slot)]);
+      for (const Neighbor& n : rim) {
+        neighbour_positions.push_back(vicinity_set.positions()[n.slot]);
       }
-      if (OpenSide(p, proj.normal, neighbour_positions, kOpenDepth * median_radius, &angles)) {
-        guard = kOpenGuard;
-      }
+      guard = GuardFor(FrontDepth(p, proj.normal, neighbour_positions, &angles),
+                       kOpenDepth * median_radius);
     }
     bool uncovered = true;  // outside every original neighbour's splat (kGuarded)
     for (const Neighbor& n : original) {
-      const float r = radius[vicinity_index(n.slot)];
+      const float r = radius[n.slot];
       if (!(n.dist2 > guard * guard * r * r)) uncovered = false;
     }
     // Eq. 8 over the k nearest of both lists.
@@ -443,7 +488,7 @@ absl::StatusOr<Edit> SprayPoints(const PointView& view, const Brush& brush,
           j >= fresh.size() || (i < original.size() && original[i].dist2 <= fresh[j].dist2);
       if (take_original) {
         distance_sum += std::sqrt(static_cast<double>(original[i].dist2));
-        radius_sum += radius[vicinity_index(original[i].slot)];
+        radius_sum += radius[original[i].slot];
         ++i;
       } else {
         distance_sum += std::sqrt(static_cast<double>(fresh[j].dist2));
@@ -458,10 +503,17 @@ absl::StatusOr<Edit> SprayPoints(const PointView& view, const Brush& brush,
       ++rep.covered;
       continue;
     }
+    for (std::size_t other = 0; other < key.size(); ++other) {
+      if (done[other] == 0 && key[other] > 0.0f) {
+        key[other] = std::min(key[other], ((*projected)[other].position - p).squaredNorm());
+      }
+    }
     const Slot slot = accepted.Add(p);
     accepted_grid.Insert(slot, p);
     accepted_radius.push_back(median_radius);
-    AppendInterpolated(points, original, p, proj.normal, &edit.added);
+    interpolated.assign(original.begin(), original.end());
+    for (Neighbor& n : interpolated) n.slot = vicinity[n.slot];  // back to the set's slots
+    AppendInterpolated(points, interpolated, p, proj.normal, &edit.added);
   }
   rep.added = edit.added.size();
 

@@ -23,11 +23,11 @@ namespace scanclean {
 enum class SprayCoverageTest {
   // Paper eq. 8, r̄/d̄ < 1, and in addition p keeps clear of the splat of each of its k
   // nearest original points: |p - q| > g r_q. The guard stops the tool from filling the random
-  // gaps of an irregular but complete sampling, where r̄/d̄ scatters around 1. g = 1.3 where
-  // the neighbours surround p, and 0.8 where p lies in the open past a boundary of the
-  // sampling (its neighbours all in one half plane, p at least 0.3 median radii in front of
-  // each along the middle of their angular gap): there the rim's splats reach into a hole
-  // over nothing sampled. Radii are capped at 1.3 x their median over the vicinity here,
+  // gaps of an irregular but complete sampling, where r̄/d̄ scatters around 1. g = 1.4 where
+  // the neighbours surround p or p is level with a boundary of the sampling, falling linearly
+  // to 0.8 where p lies 0.6 median radii or more in the open past it (its 2k nearest original
+  // points all in one half plane, p that far in front of each along the middle of their
+  // angular gap): there the rim's splats reach into a hole over nothing sampled. Radii are capped at 1.3 x their median over the vicinity here,
   // since a hole's rim points have inflated spacing-based radii (docs/tools/spray.md).
   kGuarded,
   // Paper eq. 8 alone, as written.
@@ -41,7 +41,7 @@ std::string_view SprayCoverageTestName(SprayCoverageTest test);
 struct SprayOptions {
   // Random candidates drawn in the brush per request (points), in [1, kMaxCount]. The default
   // fills a brush a few spacings wide in one request.
-  int count = 256;
+  int count = 512;
   // Neighbours of the coverage test (points), in [kMinK, kMaxK].
   int k = 8;
   // Seed of the candidate stream. 0 derives one from the brush and the set's next point id, so
@@ -92,9 +92,9 @@ struct SprayReport {
 //     within the brush's bounds grown by the MLS support (SlotsNear + MlsSupportMargin), with
 //     one Gaussian scale h for the request (SprayOptions::mls, SprayReport::h);
 //  3. a projection that leaves the brush is dropped: the brush bounds where points appear;
-//  4. the survivors are tested (SprayCoverageTest) in descending order of their distance to
-//     the nearest original point (ties in candidate order), so a hole fills from its middle
-//     outwards; accepted points count as neighbours of the later candidates, with the median
+//  4. the survivors are tested (SprayCoverageTest) in farthest-point order: next the one
+//     farthest from every original and every accepted point (ties to the lower candidate
+//     index), so a hole fills from its middle outwards and evenly; accepted points count as neighbours of the later candidates, with the median
 //     splat radius of the vicinity as their provisional radius, so one request does not pile
 //     points on one spot and fills at the density around it.
 // New points get the MLS normal (oriented like the neighbouring sample normals), colours and

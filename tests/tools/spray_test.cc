@@ -221,6 +221,37 @@ TEST(SprayTest, OneRequestReachesTheRimOfAHole) {
   }
 }
 
+TEST(SprayTest, HolesFillWithoutSpillingPastTheirRim) {
+  // The rim of a randomly sampled hole is ragged: notches a spacing deep open onto the hole,
+  // and a candidate in one is as far from the samples as one inside the hole. Over ten holes
+  // (a brush 1.5 hole radii wide, sprayed until a request adds nothing), fewer than 2 % of
+  // each hole's new points may lie past the cut radius, and every hole is covered.
+  int spilling = 0;
+  for (std::uint64_t seed = 11; seed < 21; ++seed) {
+    ViewFixture f(NoisyPlane(25 * kSpacing, 0.05 * kSpacing, kHole, /*radii=*/true, seed));
+    const PointId first_new = f.points.next_id();
+    const Brush brush = Ellipsoid(Eigen::Vector3d::Zero(), 1.5 * kHole, 1.5 * kHole, 3 * kSpacing);
+    for (int request = 0; request < 6; ++request) {
+      absl::StatusOr<Edit> edit = Spray(f, brush, Options());
+      ASSERT_TRUE(edit.ok()) << edit.status();
+      if (edit->added.empty()) break;
+      Apply(&f, *edit);
+    }
+    const std::vector<Eigen::Vector3f> fresh = NewPoints(f.points, first_new);
+    ASSERT_FALSE(fresh.empty());
+    int past = 0;
+    for (const Eigen::Vector3f& p : fresh) past += std::hypot(p.x(), p.y()) > kHole ? 1 : 0;
+    const double share = static_cast<double>(past) / static_cast<double>(fresh.size());
+    auto on_plane = [](double x, double y) { return Eigen::Vector3d(x, y, 0.0); };
+    const double coverage = HoleCoverage(fresh, kHole, 1.5 * kSpacing, on_plane);
+    std::printf("seed %d: %zu added, %d past the rim (%.1f %%), coverage %.3f\n",
+                static_cast<int>(seed), fresh.size(), past, 100.0 * share, coverage);
+    spilling += share >= 0.02 ? 1 : 0;
+    EXPECT_GE(coverage, 0.95) << seed;
+  }
+  EXPECT_EQ(spilling, 0);
+}
+
 TEST(SprayTest, FillsACapHoleInASphere) {
   const double sigma = 0.004;
   const int n = 12000;
