@@ -44,7 +44,7 @@ run erase demo --brush "$junk_brush"
 #    looking past clusters of up to 24 points (the skip l); scores above 0.9 go. Reciprocity
 #    and the miniball (on by default) are switched off here: the plate's open border is long,
 #    and reciprocity flags border points (docs/tools/outliers.md, Fig. 15).
-run outliers demo k=16 skip=24 w_plane=1 w_statistical=1 w_miniball=0 w_reciprocity=0
+run outliers demo k=16 skip=24 w_plane=1 w_statistical=1 w_miniball=0 w_reciprocity=0 threshold=0.9
 
 # 5. Normals (oriented away from the sphere's centre region above the plate) and splat radii.
 run normals demo k=16 viewpoint=0,0,6

@@ -325,8 +325,8 @@ int RunScanclean(int argc, char** argv) {
       {"normals", "estimate normals (key=value: k=16 viewpoint=x,y,z)"},
       {"radii", "estimate splat radii (key=value: k=8 scale=1)"},
       {"outliers",
-       "remove outliers (key=value: k=16 skip=0 w_plane=1 w_miniball=1 w_reciprocity=1 "
-       "w_statistical=1 mode=max threshold=0.9 | percent=P)"},
+       "remove outliers (key=value: k=16 skip=0 w_plane=1 w_miniball=1 w_reciprocity=0.9 "
+       "w_statistical=1 mode=max threshold=0.85 | percent=P)"},
       {"smooth",
        "MLS smoother, p = (1-alpha) p + alpha p' (key=value: alpha=1 degree=2 h=0 h_scale=2 "
        "k=16 border=0)"},

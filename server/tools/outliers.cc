@@ -14,6 +14,7 @@
 #include <Eigen/Geometry>
 
 #include <tbb/blocked_range.h>
+#include <tbb/enumerable_thread_specific.h>
 #include <tbb/parallel_for.h>
 #include <tbb/parallel_sort.h>
 #include <tbb/task_arena.h>
@@ -145,6 +146,19 @@ double MedianInPlace(std::span<double> v) {
   double m = v[mid];
   if (v.size() % 2 == 0) m = 0.5 * (m + *std::max_element(v.begin(), v.begin() + mid));
   return m;
+}
+
+// The median of `v` (the mean of the two middle values for an even count, in double);
+// reorders `v`; 0 when empty.
+double MedianOfFloats(std::span<float> v) {
+  const std::size_t n = v.size();
+  if (n == 0) return 0.0;
+  const std::size_t mid = n / 2;
+  std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(mid), v.end());
+  const double m = v[mid];
+  if (n % 2 != 0) return m;
+  const float below = *std::max_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(mid));
+  return 0.5 * (m + static_cast<double>(below));
 }
 
 // The affine hull of a fitted neighbourhood (PlaneFit::DistanceToHull) in scan coordinates:
@@ -481,8 +495,15 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
                        OutlierScores* result) {
   OutlierScores& scores = *result;
   const std::size_t n = scores.slots.size();
-  scores.reach = GraphReach(rows, positions) +
-                 (extra.empty() ? 0.0f : GraphReach(extra_rows, positions));
+  // A scope row reaches R0 from the scope; a boundary row (first ring) R1 from a point within
+  // R0 of it. The consensus scale also reads the rows of the members of the first ring's rows
+  // (second ring, within R0 + R1, rows reaching at most max(R0, R1)).
+  const float scope_reach = GraphReach(rows, positions);
+  const float boundary_reach = extra.empty() ? 0.0f : GraphReach(extra_rows, positions);
+  scores.reach = scope_reach + boundary_reach;
+  if (options.plane_scale == OutlierPlaneScale::kConsensus && !extra.empty()) {
+    scores.reach += std::max(scope_reach, boundary_reach);
+  }
   const RowFinder finder(positions.size(), scores.slots, rows, extra, extra_rows);
   // Blocks of at most kBlock points, smaller for a small scope so that both cores stay busy
   // to the end (each point is scored on its own: the blocks never change a result).
@@ -639,20 +660,79 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
         });
     // Neighbourhood scale: d / (d + sqrt(dbar_p * median of dbar over p and N_p)).
     // Consensus scale: median over q in {p} u N_p of dist(p, H_q), against the median of the
-    // robust dbar of the same rows.
+    // robust dbar of the distinct rows of {p} u N_p u (N_q for q in N_p): the noise of the
+    // surface around p from about 80 rows instead of 17, so that where half of p's own
+    // neighbourhood is unusual (a thin fin, a crease) the scale still is the surface's.
+    // The rows of every row's members (kNoRow where a member has none), found once instead of
+    // once per appearance in a neighbour's row; each thread keeps a copy of the rows' noise
+    // beside its marks of the rows already pooled for its current point (mark = point + 1),
+    // so that pooling a row is one random access.
+    std::vector<std::uint32_t> member_rows;
+    if (consensus) {
+      member_rows.assign(total_rows * static_cast<std::size_t>(k), kNoRow);
+      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, total_rows, kBlock),
+                        [&](const tbb::blocked_range<std::size_t>& range) {
+                          for (std::size_t r = range.begin(); r != range.end(); ++r) {
+                            const std::span<const Slot> row =
+                                finder.Row(static_cast<std::uint32_t>(r));
+                            std::uint32_t* out = member_rows.data() + r * static_cast<std::size_t>(k);
+                            for (std::size_t j = 0; j < row.size(); ++j) out[j] = finder.Find(row[j]);
+                          }
+                        });
+    }
+    // Entry total_rows stands for kNoRow: it is written to but never counted.
+    struct PoolEntry {
+      std::uint32_t mark = 0;
+      float noise = 0.0f;
+    };
+    tbb::enumerable_thread_specific<std::vector<PoolEntry>> pool_entries([&] {
+      std::vector<PoolEntry> entries(consensus ? total_rows + 1 : 0);
+      for (std::size_t r = 0; r < total_rows && consensus; ++r) {
+        entries[r].noise = static_cast<float>(plane_dbar[r]);
+      }
+      return entries;
+    });
+    const std::size_t pooled_max =
+        1 + static_cast<std::size_t>(k) * (1 + static_cast<std::size_t>(k));
     tbb::parallel_for(
         tbb::blocked_range<std::size_t>(0, n, block),
         [&](const tbb::blocked_range<std::size_t>& range) {
           std::vector<double> pool, dist;
+          std::vector<float> noise_pool(consensus ? pooled_max : 0);
+          std::vector<PoolEntry>& entry = pool_entries.local();
           for (std::size_t o = range.begin(); o != range.end(); ++o) {
             const std::size_t i = order[o];  // spatial order: neighbours' rows stay in cache
             const std::span<const Slot> neighbors = rows.Neighbors(i);
             const Eigen::Vector3f& pf = positions[scores.slots[i]];
             if (neighbors.empty() || !pf.allFinite()) continue;
-            pool.assign(1, plane_dbar[i]);
-            for (Slot q : neighbors) {
-              const std::uint32_t r = finder.Find(q);
-              if (r != kNoRow) pool.push_back(plane_dbar[r]);
+            std::size_t pooled = 0;
+            if (consensus) {
+              const std::uint32_t mark = static_cast<std::uint32_t>(i) + 1;
+              const std::uint32_t none = static_cast<std::uint32_t>(total_rows);
+              // Branch-free: most rows recur (about 80 distinct of 273), so a branch on "seen"
+              // would mispredict often.
+              auto add = [&](std::uint32_t r) {
+                const std::uint32_t e = r == kNoRow ? none : r;
+                noise_pool[pooled] = entry[e].noise;
+                pooled += static_cast<std::size_t>((entry[e].mark != mark) & (e != none));
+                entry[e].mark = mark;
+              };
+              add(static_cast<std::uint32_t>(i));
+              const std::uint32_t* ring1 = member_rows.data() + i * static_cast<std::size_t>(k);
+              for (std::size_t j = 0; j < neighbors.size(); ++j) add(ring1[j]);
+              for (std::size_t j = 0; j < neighbors.size(); ++j) {
+                const std::uint32_t r = ring1[j];
+                if (r == kNoRow) continue;
+                const std::uint32_t* ring2 = member_rows.data() + r * static_cast<std::size_t>(k);
+                const std::size_t count = finder.Row(r).size();
+                for (std::size_t m = 0; m < count; ++m) add(ring2[m]);
+              }
+            } else {
+              pool.assign(1, plane_dbar[i]);
+              for (Slot q : neighbors) {
+                const std::uint32_t r = finder.Find(q);
+                if (r != kNoRow) pool.push_back(plane_dbar[r]);
+              }
             }
             if (!consensus) {
               const double scale =
@@ -674,8 +754,9 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
               const double x = plane_hull[r].Distance(p);
               dist.push_back(x <= tol ? 0.0 : x);
             }
-            scores.plane[i] = Ratio(MedianInPlace(std::span<double>(dist)),
-                                    MedianInPlace(std::span<double>(pool)));
+            scores.plane[i] =
+                Ratio(MedianInPlace(std::span<double>(dist)),
+                      MedianOfFloats(std::span<float>(noise_pool.data(), pooled)));
           }
         });
   });
@@ -755,6 +836,40 @@ absl::StatusOr<OutlierScores> ClassifyOver(const PointSet& points,
     absl::StatusOr<KnnGraph> g = BuildKnnGraph(points, extra, graph_options, interrupter);
     if (!g.ok()) return g.status();
     extra_graph = std::move(*g);
+  }
+  // The consensus scale pools the noise of the neighbours' rows' members as well: the members
+  // of the boundary rows outside the scope and the boundary need rows too: the boundary then
+  // holds both rings.
+  if (!extra.empty() && options.plane_scale == OutlierPlaneScale::kConsensus) {
+    std::vector<Slot> second;
+    for (std::size_t j = 0; j < extra.size(); ++j) {
+      for (Slot q : extra_graph.Neighbors(j)) {
+        if (!std::binary_search(scores.slots.begin(), scores.slots.end(), q) &&
+            !std::binary_search(extra.begin(), extra.end(), q)) {
+          second.push_back(q);
+        }
+      }
+    }
+    if (!second.empty()) {
+      std::sort(second.begin(), second.end());
+      second.erase(std::unique(second.begin(), second.end()), second.end());
+      absl::StatusOr<KnnGraph> g = BuildKnnGraph(points, second, graph_options, interrupter);
+      if (!g.ok()) return g.status();
+      std::vector<Slot> both;
+      both.reserve(extra.size() + second.size());
+      std::merge(extra.begin(), extra.end(), second.begin(), second.end(),
+                 std::back_inserter(both));
+      KnnGraph merged(options.k, options.skip, both.size());
+      for (std::size_t b = 0, i = 0, j = 0; b < both.size(); ++b) {
+        if (i < extra.size() && extra[i] == both[b]) {
+          merged.CopyRow(b, extra_graph, i++);
+        } else {
+          merged.CopyRow(b, *g, j++);
+        }
+      }
+      extra.swap(both);
+      extra_graph = std::move(merged);
+    }
   }
   if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
   if (absl::Status status = ScoreRows(points.positions(), *graph, extra, extra_graph, options,
@@ -982,7 +1097,8 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
   std::vector<Slot> outside;  // points outside the scope whose rows may be read
   // Fetches the points of the session within the bound `r` of the row of `slot` that lie
   // outside the box; true when there are any (the C0 list is then not known to be the row).
-  auto cover = [&](Slot slot, float r, bool collect) {
+  // Fetched points are also appended to `collect` when given.
+  auto cover = [&](Slot slot, float r, std::vector<Slot>* collect) {
     const Eigen::Vector3f& p = positions[slot];
     if (!p.allFinite()) return false;
     const float safe = SafeRadius(r, std::max(magnitude, p.cwiseAbs().maxCoeff()));
@@ -990,7 +1106,7 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
     bool any = false;
     ForEachInBallOutside(view, p, safe, box, [&](Slot s) {
       fetched.push_back(s);
-      if (collect) outside.push_back(s);
+      if (collect != nullptr) collect->push_back(s);
       any = true;
     });
     return any;
@@ -1005,7 +1121,7 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
   for (std::size_t i = 0; i < scope.size(); ++i) {
     const std::span<const Neighbor> found = scope_near.Of(i);
     if (found.empty()) continue;
-    scope_fetched[i] = cover(scope[i], bound_of(found), true) ? 1 : 0;
+    scope_fetched[i] = cover(scope[i], bound_of(found), &outside) ? 1 : 0;
     for (const Neighbor& nb : found) {
       if (in_scope[nb.slot] == 0) outside.push_back(near[nb.slot]);
     }
@@ -1021,10 +1137,39 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
   if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
   Nearest outside_near;
   if (!nearest_in_c0(outside, &outside_near)) return std::nullopt;
+  // The consensus scale also reads the rows of the members of the boundary rows (the second
+  // ring): those members are among the C0 lists' members and the points fetched for `outside`,
+  // and their rows are found the same way.
+  const bool two_rings = options.plane_scale == OutlierPlaneScale::kConsensus;
+  std::vector<Slot> second;  // points outside the scope and `outside` whose rows may be read
   std::vector<std::uint8_t> outside_fetched(outside.size(), 0);
   for (std::size_t i = 0; i < outside.size(); ++i) {
     const std::span<const Neighbor> found = outside_near.Of(i);
-    if (!found.empty()) outside_fetched[i] = cover(outside[i], bound_of(found), false) ? 1 : 0;
+    if (found.empty()) continue;
+    outside_fetched[i] = cover(outside[i], bound_of(found), two_rings ? &second : nullptr) ? 1 : 0;
+    if (!two_rings) continue;
+    for (const Neighbor& nb : found) {
+      if (in_scope[nb.slot] == 0) second.push_back(near[nb.slot]);
+    }
+  }
+  Nearest second_near;
+  std::vector<std::uint8_t> second_fetched;
+  if (two_rings) {
+    SortUniqueSlots(&second);
+    std::vector<Slot> rest;
+    rest.reserve(second.size());
+    std::set_difference(second.begin(), second.end(), scope.begin(), scope.end(),
+                        std::back_inserter(rest));
+    second.clear();
+    std::set_difference(rest.begin(), rest.end(), outside.begin(), outside.end(),
+                        std::back_inserter(second));
+    if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
+    if (!nearest_in_c0(second, &second_near)) return std::nullopt;
+    second_fetched.assign(second.size(), 0);
+    for (std::size_t i = 0; i < second.size(); ++i) {
+      const std::span<const Neighbor> found = second_near.Of(i);
+      if (!found.empty()) second_fetched[i] = cover(second[i], bound_of(found), nullptr) ? 1 : 0;
+    }
   }
 
   // C = C0 and the fetched points (a fetched point on the box's boundary is in C0 already).
@@ -1088,13 +1233,15 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
           });
     });
   };
-  KnnGraph scope_rows, outside_rows;
+  KnnGraph scope_rows, outside_rows, second_rows;
   rows_of(scope, scope_near, scope_fetched, &scope_rows);
   rows_of(outside, outside_near, outside_fetched, &outside_rows);
+  if (two_rings) rows_of(second, second_near, second_fetched, &second_rows);
   if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
 
-  // The boundary rows: those of the scope rows' members outside the scope, exactly as
-  // ClassifyOver collects them (the reach counts only these).
+  // The boundary rows: those of the scope rows' members outside the scope and, for the
+  // consensus scale, of their rows' members outside both, exactly as ClassifyOver collects
+  // them (the reach counts only these).
   std::vector<Slot> local_scope(scope.size());
   std::vector<std::uint8_t> local_in_scope(all.size(), 0);
   for (std::size_t i = 0; i < scope.size(); ++i) {
@@ -1108,16 +1255,46 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
     }
   }
   SortUniqueSlots(&extra);
-  KnnGraph extra_rows(options.k, options.skip, extra.size());
-  {
-    std::vector<Slot> outside_local(outside.size());
-    for (std::size_t i = 0; i < outside.size(); ++i) outside_local[i] = local_of(outside[i]);
-    for (std::size_t j = 0; j < extra.size(); ++j) {
-      auto it = std::lower_bound(outside_local.begin(), outside_local.end(), extra[j]);
-      // Cannot happen (see above); the whole set answers should it ever.
-      if (it == outside_local.end() || *it != extra[j]) return std::nullopt;
-      extra_rows.CopyRow(j, outside_rows, static_cast<std::size_t>(it - outside_local.begin()));
+  std::vector<Slot> outside_local(outside.size()), second_local(second.size());
+  for (std::size_t i = 0; i < outside.size(); ++i) outside_local[i] = local_of(outside[i]);
+  for (std::size_t i = 0; i < second.size(); ++i) second_local[i] = local_of(second[i]);
+  // Where the row of a boundary point is: (table, row), or table nullptr. Cannot fail (see
+  // above); the whole set answers should it ever.
+  auto row_source = [&](Slot local) -> std::pair<const KnnGraph*, std::size_t> {
+    auto it = std::lower_bound(outside_local.begin(), outside_local.end(), local);
+    if (it != outside_local.end() && *it == local) {
+      return {&outside_rows, static_cast<std::size_t>(it - outside_local.begin())};
     }
+    it = std::lower_bound(second_local.begin(), second_local.end(), local);
+    if (it != second_local.end() && *it == local) {
+      return {&second_rows, static_cast<std::size_t>(it - second_local.begin())};
+    }
+    return {nullptr, 0};
+  };
+  if (two_rings) {
+    std::vector<Slot> ring2;
+    for (Slot q : extra) {
+      const auto [table, row] = row_source(q);
+      if (table != &outside_rows) return std::nullopt;
+      for (Slot u : table->Neighbors(row)) {
+        if (local_in_scope[u] == 0 && !std::binary_search(extra.begin(), extra.end(), u)) {
+          ring2.push_back(u);
+        }
+      }
+    }
+    if (!ring2.empty()) {
+      SortUniqueSlots(&ring2);
+      std::vector<Slot> both;
+      both.reserve(extra.size() + ring2.size());
+      std::merge(extra.begin(), extra.end(), ring2.begin(), ring2.end(), std::back_inserter(both));
+      extra.swap(both);
+    }
+  }
+  KnnGraph extra_rows(options.k, options.skip, extra.size());
+  for (std::size_t j = 0; j < extra.size(); ++j) {
+    const auto [table, row] = row_source(extra[j]);
+    if (table == nullptr) return std::nullopt;
+    extra_rows.CopyRow(j, *table, row);
   }
 
   OutlierScores scores;

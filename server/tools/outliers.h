@@ -53,11 +53,13 @@ std::string_view OutlierPlaneScaleName(OutlierPlaneScale scale);
 
 // Weights of the four criteria (dimensionless, finite, >= 0, not all zero) and the mode.
 // Only the ratios matter: they are normalised to sum 1 (linear) or to a largest weight of 1
-// (max). A zero weight switches a criterion off.
+// (max). A zero weight switches a criterion off. The default damps reciprocity, which fires
+// at thin features and borders, slightly, so that in max mode a point there needs a little
+// more evidence (docs/tools/outliers.md).
 struct OutlierCombination {
   double w_plane = 1.0;        // plane fit, eq. 2-3
   double w_miniball = 1.0;     // miniball, eq. 4
-  double w_reciprocity = 1.0;  // kNN reciprocity, eq. 5
+  double w_reciprocity = 0.9;  // kNN reciprocity, eq. 5
   double w_statistical = 1.0;  // robust mean-kNN-distance statistic (not in the paper)
   OutlierCombineMode mode = OutlierCombineMode::kMax;
 };
@@ -86,7 +88,7 @@ struct OutlierOptions {
   static constexpr int kMinK = 3;
   static constexpr int kMaxK = 256;
   static constexpr int kMaxSkip = 256;
-  static constexpr double kDefaultThreshold = 0.9;
+  static constexpr double kDefaultThreshold = 0.85;
 };
 
 // InvalidArgument naming the field and its bound (including the combination's weights, and

@@ -486,7 +486,8 @@ std::vector<Row> EvaluateOurs(const LabelledSet& set, int cluster_skip, std::vec
         {"eq. 6 linear", Weights(1, 0, 0, 1, OutlierCombineMode::kLinear), &paper},
         {"max", Weights(1, 0, 0, 1, OutlierCombineMode::kMax), &paper},
         {"max, plane_scale = local", defaults, &paper},
-        {"max, plane_scale = neighbourhood (previous default)", defaults, &pooled},
+        {"max, plane_scale = neighbourhood", defaults, &pooled},
+        {"max, equal weights", Weights(1, 1, 1, 1, OutlierCombineMode::kMax), &scores},
         {absl::StrCat(std::string(OutlierCombineModeName(defaults.mode)), " (default weights)"), defaults, &scores},
     };
     for (const auto& [name, combo, source] : combos) {

@@ -45,10 +45,10 @@ def check_scores(scores, line, tol, what):
         check(all(0.0 <= v <= 1.0 for v in s), "%s: score out of [0, 1] at %r: %r" % (what, p, s))
         # WEIGHTS: mode=max over w_plane = w_statistical = 1 (miniball, reciprocity off).
         check(abs(s[4] - max(s[0], s[3])) <= tol, "%s: combined %r is not max(plane, statistical)" % (what, s))
-    over = sum(1 for s in scores.values() if s[4] > 0.9 + tol)
-    maybe = sum(1 for s in scores.values() if s[4] > 0.9 - tol)
+    over = sum(1 for s in scores.values() if s[4] > 0.85 + tol)
+    maybe = sum(1 for s in scores.values() if s[4] > 0.85 - tol)
     check(over <= line["would_remove"] <= maybe,
-          "%s: would_remove %d, the file has %d..%d scores above 0.9" % (what, line["would_remove"], over, maybe))
+          "%s: would_remove %d, the file has %d..%d scores above 0.85" % (what, line["would_remove"], over, maybe))
 
 
 def main():

@@ -553,6 +553,47 @@ TEST(ClassifyNearScopeTest, RowsReachingPastTheBoxTakeTheFetchedPointsIntoTheirR
   }
 }
 
+TEST(ClassifyNearScopeTest, SecondRingRowsPastTheBoxAreFetchedToo) {
+  // The consensus scale pools the noise of the rows of the scope rows' members outside the
+  // scope (first ring) and of their rows' members (second ring). As above, in cell units: a
+  // column (the scope, k = 8), a pair A 2.9 cs below its lowest point (in that point's row,
+  // outside the box), and a pair B 3 cs below A: in A's row, in no scope row, and with a row
+  // of its own (A, B's mate, the column's lowest points) that lies wholly outside the box.
+  auto plane = [] {
+    PointSet set;
+    for (int i = 0; i < 200; ++i) {
+      for (int j = 0; j < 200; ++j) set.Add(Eigen::Vector3f(0.01f * i, 0.01f * j, 0.0f));
+    }
+    return set;
+  };
+  float cs = 0.0f;
+  {
+    std::unique_ptr<Session> probe = Session::Create("s", "s", plane());
+    probe->Read("a", [&](const SessionView& view) { cs = view.grid.cell_size(); });
+  }
+  ASSERT_GT(cs, 0.0f);
+  PointSet set = plane();
+  const float z0 = 30.0f * cs;
+  for (int i = 0; i < 30; ++i) set.Add(Eigen::Vector3f(1.0f, 1.0f, z0 + 0.5f * cs * i));
+  for (float dz : {2.9f, 5.9f}) {
+    set.Add(Eigen::Vector3f(1.0f, 1.0f, z0 - dz * cs));
+    set.Add(Eigen::Vector3f(1.0f + 0.1f * cs, 1.0f, z0 - dz * cs));
+  }
+  std::unique_ptr<Session> session = Session::Create("s", "s", std::move(set));
+  ToolScope scope;
+  scope.kind = ToolScope::Kind::kBrush;
+  scope.brush.shape = BrushShape::kBox;
+  scope.brush.center = Eigen::Vector3d(1.0, 1.0, z0 + 0.25 * cs * 29);
+  scope.brush.half_extents = Eigen::Vector3d(0.001, 0.001, 0.25 * cs * 29 + 0.1 * cs);
+  for (OutlierPlaneScale scale : {OutlierPlaneScale::kConsensus, OutlierPlaneScale::kNeighbourhood}) {
+    OutlierOptions o = Options(8, 0);
+    o.plane_scale = scale;
+    const OutlierScores whole =
+        ExpectNearEqualsWhole(*session, scope, o, std::string(OutlierPlaneScaleName(scale)));
+    ASSERT_EQ(whole.size(), 30u);
+  }
+}
+
 TEST(OutlierScoresReachTest, IsTheScopeReachPlusTheBoundaryReach) {
   // Ten points on a line, one unit apart; the scope is the point at x = 5, k = 3.
   PointSet line;
@@ -563,12 +604,32 @@ TEST(OutlierScoresReachTest, IsTheScopeReachPlusTheBoundaryReach) {
   const PointView view{line, grid, none};
   OutlierOptions o;
   o.k = 3;
+  o.plane_scale = OutlierPlaneScale::kNeighbourhood;
   const std::vector<Slot> scope = {5};
   absl::StatusOr<OutlierScores> s = ClassifyOutliers(view, scope, o);
   ASSERT_TRUE(s.ok());
   // N_5 = {4, 6, 3} (the tie at distance 2 goes to the lower slot): reach 2. Rows of 4, 6
   // and 3 reach 2 as well.
   EXPECT_FLOAT_EQ(s->reach, 4.0f);
+  // The consensus scale also reads the rows of the second ring (N_4, N_6 and N_3 hold 2, 7
+  // and 1 outside the first), which reach 2 from points up to 4 away.
+  o.plane_scale = OutlierPlaneScale::kConsensus;
+  s = ClassifyOutliers(view, scope, o);
+  ASSERT_TRUE(s.ok());
+  EXPECT_FLOAT_EQ(s->reach, 6.0f);
+  // A point added 6.5 away, beyond the second ring's rows, changes no score.
+  {
+    PointSet moved = line;
+    moved.Add(Eigen::Vector3f(11.5f, 0.0f, 0.0f));
+    HashGrid moved_grid(1.0f);
+    moved_grid.Build(moved);
+    const PointView moved_view{moved, moved_grid, none};
+    absl::StatusOr<OutlierScores> t = ClassifyOutliers(moved_view, scope, o);
+    ASSERT_TRUE(t.ok());
+    EXPECT_EQ(t->plane, s->plane);
+    EXPECT_EQ(t->miniball, s->miniball);
+    EXPECT_EQ(t->reciprocity, s->reciprocity);
+  }
   // Every point in the scope: no boundary rows.
   const std::vector<Slot> all = {0, 1, 2, 3, 4, 5, 6, 7, 8, 9};
   s = ClassifyOutliers(view, all, o);

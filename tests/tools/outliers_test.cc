@@ -4,6 +4,7 @@
 #include <cmath>
 #include <limits>
 #include <random>
+#include <set>
 #include <span>
 #include <vector>
 
@@ -283,11 +284,11 @@ TEST(OutliersTest, NeighbourhoodPlaneScaleMatchesABruteForceOracle) {
 }
 
 TEST(OutliersTest, ConsensusPlaneScaleMatchesABruteForceOracle) {
-  // chi_pl = med_q dist(p, H_q) / (med_q dist(p, H_q) + med_q dbar*_q) over q in {p} u N_p,
-  // H_q the plane of q's own neighbours refined by three passes of Tukey's biweight
-  // (c = 4.685 robust sigmas, sigma = 1.4826 * the median residual) and dbar*_q =
-  // sqrt(2/pi) / 0.6745 times the median distance of those neighbours to H_q
-  // (docs/tools/outliers.md).
+  // chi_pl = med_q dist(p, H_q) / (med_q dist(p, H_q) + med_u dbar*_u), q over {p} u N_p and u
+  // over the distinct points of {p} u N_p u (N_q for q in N_p), H_q the plane of q's own
+  // neighbours refined by three passes of Tukey's biweight (c = 4.685 robust sigmas, sigma =
+  // 1.4826 * the median residual) and dbar*_u = sqrt(2/pi) / 0.6745 times the median distance
+  // of u's neighbours to H_u (docs/tools/outliers.md).
   ViewFixture f(SlabWithPointsAbove(10));
   const int n = static_cast<int>(f.points.size());
   const auto pos = f.points.positions();
@@ -328,11 +329,15 @@ TEST(OutliersTest, ConsensusPlaneScaleMatchesABruteForceOracle) {
     int higher = 0;
     for (int i = 0; i < n; ++i) {
       const Eigen::Vector3d p = pos[i].cast<double>();
-      std::vector<double> d = {fit[i].DistanceToHull(p)}, scale = {robust[i]};
+      std::vector<double> d = {fit[i].DistanceToHull(p)};
+      std::set<int> ring = {i};
       for (int q : nn[i]) {
         d.push_back(fit[q].DistanceToHull(p));
-        scale.push_back(robust[q]);
+        ring.insert(q);
+        ring.insert(nn[q].begin(), nn[q].end());
       }
+      std::vector<double> scale;
+      for (int u : ring) scale.push_back(robust[u]);
       const double dm = MedianOf(d), sm = MedianOf(scale);
       const std::size_t r = RowOf(s, f.points.id(i));
       EXPECT_NEAR(s.plane[r], dm / (dm + sm), 1e-5) << i;
@@ -356,12 +361,13 @@ TEST(OutliersTest, CombinedScoreRanksUniformOutliersAboveTheSurface) {
   ExpectAllInUnitInterval(s);
   std::vector<bool> truth(s.size());
   for (std::size_t i = 0; i < s.size(); ++i) truth[i] = s.ids[i] >= surface;
-  // Defaults: the maximum of all four criteria, equal weights (docs/tools/outliers.md).
+  // Defaults: the weighted maximum of all four criteria, reciprocity slightly damped
+  // (docs/tools/outliers.md).
   const OutlierCombination defaults;
   EXPECT_EQ(defaults.mode, OutlierCombineMode::kMax);
   EXPECT_EQ(defaults.w_plane, 1.0);
   EXPECT_EQ(defaults.w_miniball, 1.0);
-  EXPECT_EQ(defaults.w_reciprocity, 1.0);
+  EXPECT_EQ(defaults.w_reciprocity, 0.9);
   EXPECT_EQ(defaults.w_statistical, 1.0);
   const double auc_default = RocAuc(CombineScores(s, defaults), truth);
   EXPECT_GT(auc_default, 0.95);
