@@ -9,6 +9,10 @@
 #include <numeric>
 #include <utility>
 
+#if defined(__x86_64__)
+#include <immintrin.h>
+#endif
+
 #include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 
@@ -62,6 +66,10 @@ struct Block {
   std::vector<std::uint32_t> index;
   std::vector<float> px, py, pz;
   std::vector<float> d2;  // per query: squared distances to x
+  // Per row of cells (dz, dy in -1..1, row 3 (dz + 1) + dy + 1): the first occupied cell
+  // (in key order) at or after the row's first block cell, where the next block's search
+  // for the row starts when the next query is in a later cell of the same row.
+  std::uint32_t row_cursor[9] = {};
 };
 
 // The squared length of (dx, dy, dz), in one fixed evaluation order for every gather path.
@@ -130,8 +138,8 @@ struct Scratch {
 
 // Vectors of four (SSE) and eight (AVX2) floats (GCC/Clang vector extension) and their lane
 // masks. The fused passes below are written once over the vector type and take eight lanes
-// where the processor has AVX2 (chosen once per process) and four elsewhere, so a process's
-// results never depend on the order or the thread count. The
+// where the processor has AVX2 and FMA (chosen once per process; see MulAdd) and four
+// elsewhere, so a process's results never depend on the order or the thread count. The
 // helpers are only ever inlined, so the eight-lane ones run with AVX2 enabled; GCC's note
 // that a 32-byte vector changes the calling convention without AVX (-Wpsabi) does not apply
 // and is silenced for the rest of the file (templates are instantiated at its end).
@@ -186,6 +194,14 @@ template <typename V, typename M = typename MaskOf<V>::type>
   return r;
 }
 
+// a * b + c per lane: two roundings in the four-lane passes, one (a fused multiply-add) in
+// the eight-lane ones, which run only where the processor has FMA with AVX2 and are compiled
+// to contract it (SCANCLEAN_WIDE_PASS below).
+template <typename V>
+[[gnu::always_inline]] inline V MulAdd(V a, V b, V c) {
+  return a * b + c;
+}
+
 // exp(x) for x <= 0 per lane (results below exp(-87) flush to about 1e-38): Cody-Waite
 // reduction x = k ln 2 + r, |r| <= ln 2 / 2, and Cephes' degree-7 polynomial for exp(r),
 // the scheme of Eigen's vectorised exp (relative error about 2e-7). A pure function of x, so
@@ -195,22 +211,182 @@ template <typename V, typename M = typename MaskOf<V>::type>
   const V lo = Splat<V>(-87.0f);
   x = x < lo ? lo : x;
   const V magic = Splat<V>(12582912.0f);  // 1.5 * 2^23: adding it rounds to an integer
-  V k = x * Splat<V>(1.44269504088896341f) + magic;
+  V k = MulAdd(x, Splat<V>(1.44269504088896341f), magic);
   k = k - magic;
-  V r = x - k * Splat<V>(0.693359375f);
-  r = r - k * Splat<V>(-2.12194440e-4f);
+  V r = MulAdd(k, Splat<V>(-0.693359375f), x);
+  r = MulAdd(k, Splat<V>(2.12194440e-4f), r);
   V p = Splat<V>(1.9875691500e-4f);
-  p = p * r + Splat<V>(1.3981999507e-3f);
-  p = p * r + Splat<V>(8.3334519073e-3f);
-  p = p * r + Splat<V>(4.1665795894e-2f);
-  p = p * r + Splat<V>(1.6666665459e-1f);
-  p = p * r + Splat<V>(5.0000001201e-1f);
-  const V e = p * (r * r) + r + Splat<V>(1.0f);
+  p = MulAdd(p, r, Splat<V>(1.3981999507e-3f));
+  p = MulAdd(p, r, Splat<V>(8.3334519073e-3f));
+  p = MulAdd(p, r, Splat<V>(4.1665795894e-2f));
+  p = MulAdd(p, r, Splat<V>(1.6666665459e-1f));
+  p = MulAdd(p, r, Splat<V>(5.0000001201e-1f));
+  const V e = MulAdd(p, r * r, r) + Splat<V>(1.0f);
   const M bits = (__builtin_convertvector(k, M) + 127) << 23;
   V scale;
   std::memcpy(&scale, &bits, sizeof(scale));
   return e * scale;
 }
+
+// The candidate-block filter of a gather: the block samples [0, n) within sqrt(r2) of c, in
+// block order, as their indices and offsets from c written from out_index, out_x, out_y,
+// out_z (which have room for n + 8). With d2, the squared distances to c are taken from
+// it (they were computed with Dist2 of the same offsets). Returns the number kept.
+std::size_t FilterBlockScalar(const Block& block, std::size_t n, const Eigen::Vector3f& c,
+                              float r2, const float* d2, std::uint32_t* out_index,
+                              float* out_x, float* out_y, float* out_z) {
+  std::size_t kept = 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    const float dx = block.px[i] - c.x();
+    const float dy = block.py[i] - c.y();
+    const float dz = block.pz[i] - c.z();
+    out_index[kept] = block.index[i];
+    out_x[kept] = dx;
+    out_y[kept] = dy;
+    out_z[kept] = dz;
+    const float dist2 = d2 != nullptr ? d2[i] : Dist2(dx, dy, dz);
+    kept += dist2 <= r2 ? 1 : 0;
+  }
+  return kept;
+}
+
+// Eight lanes where the processor has AVX2 and FMA (decided once per process).
+const bool kWideLanes = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+
+#if defined(__x86_64__)
+// For each 8-bit lane mask, the lanes set in it in ascending order (the rest 0), so that one
+// permutation moves the kept lanes of eight samples to the front.
+struct CompactTable {
+  alignas(8) std::uint8_t lanes[256][8];
+  constexpr CompactTable() : lanes() {
+    for (int mask = 0; mask < 256; ++mask) {
+      int k = 0;
+      for (int lane = 0; lane < 8; ++lane) {
+        if (mask & (1 << lane)) lanes[mask][k++] = static_cast<std::uint8_t>(lane);
+      }
+    }
+  }
+};
+constexpr CompactTable kCompact;
+
+// FilterBlockScalar eight samples at a time (the same offsets, distances and order).
+[[gnu::target("avx2")]] std::size_t FilterBlock8(const Block& block, std::size_t n,
+                                                 const Eigen::Vector3f& c, float r2,
+                                                 const float* d2, std::uint32_t* out_index,
+                                                 float* out_x, float* out_y, float* out_z) {
+  const __m256 cx = _mm256_set1_ps(c.x()), cy = _mm256_set1_ps(c.y()),
+               cz = _mm256_set1_ps(c.z());
+  const __m256 radius2 = _mm256_set1_ps(r2);
+  const float* px = block.px.data();
+  const float* py = block.py.data();
+  const float* pz = block.pz.data();
+  const std::uint32_t* index = block.index.data();
+  std::size_t kept = 0;
+  std::size_t i = 0;
+  for (; i + 8 <= n; i += 8) {
+    const __m256 dx = _mm256_sub_ps(_mm256_loadu_ps(px + i), cx);
+    const __m256 dy = _mm256_sub_ps(_mm256_loadu_ps(py + i), cy);
+    const __m256 dz = _mm256_sub_ps(_mm256_loadu_ps(pz + i), cz);
+    // Dist2's order: (dx dx + dy dy) + dz dz, no fused multiply-add.
+    const __m256 dist2 =
+        d2 != nullptr
+            ? _mm256_loadu_ps(d2 + i)
+            : _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy)),
+                            _mm256_mul_ps(dz, dz));
+    const int mask = _mm256_movemask_ps(_mm256_cmp_ps(dist2, radius2, _CMP_LE_OQ));
+    if (mask == 0) continue;
+    const __m256i perm = _mm256_cvtepu8_epi32(
+        _mm_loadl_epi64(reinterpret_cast<const __m128i*>(kCompact.lanes[mask])));
+    _mm256_storeu_ps(out_x + kept, _mm256_permutevar8x32_ps(dx, perm));
+    _mm256_storeu_ps(out_y + kept, _mm256_permutevar8x32_ps(dy, perm));
+    _mm256_storeu_ps(out_z + kept, _mm256_permutevar8x32_ps(dz, perm));
+    const __m256i ids = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(index + i));
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(out_index + kept),
+                        _mm256_permutevar8x32_epi32(ids, perm));
+    kept += static_cast<std::size_t>(__builtin_popcount(static_cast<unsigned>(mask)));
+  }
+  for (; i < n; ++i) {
+    const float dx = px[i] - c.x();
+    const float dy = py[i] - c.y();
+    const float dz = pz[i] - c.z();
+    out_index[kept] = index[i];
+    out_x[kept] = dx;
+    out_y[kept] = dy;
+    out_z[kept] = dz;
+    const float dist2 = d2 != nullptr ? d2[i] : Dist2(dx, dy, dz);
+    kept += dist2 <= r2 ? 1 : 0;
+  }
+  return kept;
+}
+
+// The block's squared distances to x into d2 (Dist2 of the same offsets), and those within
+// sqrt(r2), in block order, into `near` (room for n + 8); returns how many are near.
+[[gnu::target("avx2")]] std::size_t DistancePass8(const Block& block, std::size_t n,
+                                                  const Eigen::Vector3f& x, float r2, float* d2,
+                                                  float* near) {
+  const __m256 cx = _mm256_set1_ps(x.x()), cy = _mm256_set1_ps(x.y()),
+               cz = _mm256_set1_ps(x.z());
+  const __m256 radius2 = _mm256_set1_ps(r2);
+  const float* px = block.px.data();
+  const float* py = block.py.data();
+  const float* pz = block.pz.data();
+  std::size_t kept = 0;
+  std::size_t i = 0;
+  for (; i + 8 <= n; i += 8) {
+    const __m256 dx = _mm256_sub_ps(_mm256_loadu_ps(px + i), cx);
+    const __m256 dy = _mm256_sub_ps(_mm256_loadu_ps(py + i), cy);
+    const __m256 dz = _mm256_sub_ps(_mm256_loadu_ps(pz + i), cz);
+    const __m256 dist2 = _mm256_add_ps(
+        _mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy)), _mm256_mul_ps(dz, dz));
+    _mm256_storeu_ps(d2 + i, dist2);
+    const int mask = _mm256_movemask_ps(_mm256_cmp_ps(dist2, radius2, _CMP_LE_OQ));
+    if (mask == 0) continue;
+    const __m256i perm = _mm256_cvtepu8_epi32(
+        _mm_loadl_epi64(reinterpret_cast<const __m128i*>(kCompact.lanes[mask])));
+    _mm256_storeu_ps(near + kept, _mm256_permutevar8x32_ps(dist2, perm));
+    kept += static_cast<std::size_t>(__builtin_popcount(static_cast<unsigned>(mask)));
+  }
+  for (; i < n; ++i) {
+    const float dist2 = Dist2(px[i] - x.x(), py[i] - x.y(), pz[i] - x.z());
+    d2[i] = dist2;
+    near[kept] = dist2;
+    kept += dist2 <= r2 ? 1 : 0;
+  }
+  return kept;
+}
+
+// The m smallest of d[0, n) ascending into out (m <= n <= kRankMax), by rank: d[i]'s rank is
+// the number of entries below it, ties ordered by index, so the ranks are distinct and the
+// entries of rank < m are the m smallest. `d` has room for a multiple of 8 entries; the
+// pads are set to +inf here (they rank above every entry).
+constexpr std::size_t kRankMax = 64;
+[[gnu::target("avx2")]] void SmallestByRank8(float* d, std::size_t n, std::size_t m,
+                                             float* out) {
+  const std::size_t padded = (n + 7) / 8 * 8;
+  for (std::size_t j = n; j < padded; ++j) d[j] = std::numeric_limits<float>::infinity();
+  const __m256i lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+  for (std::size_t i = 0; i < n; ++i) {
+    const __m256 v = _mm256_set1_ps(d[i]);
+    const __m256i at = _mm256_set1_epi32(static_cast<int>(i));
+    __m256i rank = _mm256_setzero_si256();
+    for (std::size_t j = 0; j < padded; j += 8) {
+      const __m256 dj = _mm256_loadu_ps(d + j);
+      // Entries before i count when <= d[i], entries after it when < d[i].
+      const __m256i before =
+          _mm256_cmpgt_epi32(at, _mm256_add_epi32(lane, _mm256_set1_epi32(static_cast<int>(j))));
+      const __m256 lt = _mm256_cmp_ps(dj, v, _CMP_LT_OQ);
+      const __m256 le = _mm256_cmp_ps(dj, v, _CMP_LE_OQ);
+      const __m256 counted = _mm256_blendv_ps(lt, le, _mm256_castsi256_ps(before));
+      rank = _mm256_sub_epi32(rank, _mm256_castps_si256(counted));
+    }
+    __m128i r = _mm_add_epi32(_mm256_castsi256_si128(rank), _mm256_extracti128_si256(rank, 1));
+    r = _mm_add_epi32(r, _mm_shuffle_epi32(r, 0x4e));
+    r = _mm_add_epi32(r, _mm_shuffle_epi32(r, 0xb1));
+    const std::size_t place = static_cast<std::size_t>(_mm_cvtsi128_si32(r));
+    if (place < m) out[place] = d[i];
+  }
+}
+#endif
 
 Scratch& ThreadScratch() {
   thread_local Scratch scratch;
@@ -299,7 +475,10 @@ struct MlsSurface::Impl {
   // of the probes' k-th neighbour), tried first; 0 when unknown.
   float knn_reach = 0.0f;
   absl::flat_hash_map<std::uint64_t, std::uint32_t> cell_of_key;
+  std::vector<std::uint64_t> cell_keys;  // key of each cell, ascending
   std::vector<std::uint32_t> cell_begin;
+  // The positions again as structure of arrays (the candidate blocks copy from them).
+  std::vector<float> xs, ys, zs;
 
   std::uint64_t KeyOf(std::int64_t ix, std::int64_t iy, std::int64_t iz) const {
     return static_cast<std::uint64_t>(ix) | (static_cast<std::uint64_t>(iy) << kKeyBits) |
@@ -339,32 +518,65 @@ void MlsSurface::Impl::BuildGrid(float cell) {
   if (!(cell > 0.0f) || !std::isfinite(cell)) cell = extent > 0.0f ? extent / 64.0f : 1.0f;
   cell_size = std::max({cell, floor, std::numeric_limits<float>::min()});
   inv_cell_size = 1.0f / cell_size;
-  std::vector<std::pair<std::uint64_t, std::uint32_t>> keyed(n);
+  // A counting sort by cell: number the occupied cells in key order (a sort of the distinct
+  // keys only), then place the samples cell by cell, each cell's in storage order.
+  std::vector<std::uint32_t> cell_of(n);
+  std::vector<std::uint64_t> distinct;
+  cell_of_key.clear();
+  std::uint64_t previous = 0;
   for (std::size_t i = 0; i < n; ++i) {
     const Eigen::Vector3f& p = positions[i];
-    keyed[i] = {KeyOf(CellCoord(p.x(), 0), CellCoord(p.y(), 1), CellCoord(p.z(), 2)),
-                static_cast<std::uint32_t>(i)};
+    const std::uint64_t key = KeyOf(CellCoord(p.x(), 0), CellCoord(p.y(), 1), CellCoord(p.z(), 2));
+    // Runs of one cell are common in scan order: skip the lookup for them.
+    if (i > 0 && key == previous) {
+      cell_of[i] = cell_of[i - 1];
+    } else {
+      const auto [it, inserted] =
+          cell_of_key.try_emplace(key, static_cast<std::uint32_t>(distinct.size()));
+      if (inserted) distinct.push_back(key);
+      cell_of[i] = it->second;
+    }
+    previous = key;
   }
-  std::sort(keyed.begin(), keyed.end());
+  const std::size_t cells = distinct.size();
+  std::vector<std::uint32_t> by_key(cells);
+  std::iota(by_key.begin(), by_key.end(), 0u);
+  std::sort(by_key.begin(), by_key.end(),
+            [&](std::uint32_t a, std::uint32_t b) { return distinct[a] < distinct[b]; });
+  std::vector<std::uint32_t> rank(cells);
+  cell_keys.resize(cells);
+  for (std::size_t r = 0; r < cells; ++r) {
+    rank[by_key[r]] = static_cast<std::uint32_t>(r);
+    cell_keys[r] = distinct[by_key[r]];
+    cell_of_key[distinct[by_key[r]]] = static_cast<std::uint32_t>(r);
+  }
+  cell_begin.assign(cells + 1, 0);
+  for (std::size_t i = 0; i < n; ++i) {
+    cell_of[i] = rank[cell_of[i]];
+    ++cell_begin[cell_of[i] + 1];
+  }
+  for (std::size_t c = 0; c < cells; ++c) cell_begin[c + 1] += cell_begin[c];
+  std::vector<std::uint32_t> next(cell_begin.begin(), cell_begin.end() - 1);
   std::vector<Eigen::Vector3f> sorted_positions(n);
   std::vector<Eigen::Vector3f> sorted_normals(normals.empty() ? 0 : n);
   std::vector<Slot> sorted_slots(n);
-  cell_begin.clear();
-  cell_of_key.clear();
   for (std::size_t i = 0; i < n; ++i) {
-    const std::uint32_t from = keyed[i].second;
-    sorted_positions[i] = positions[from];
-    if (!normals.empty()) sorted_normals[i] = normals[from];
-    sorted_slots[i] = slots[from];
-    if (i == 0 || keyed[i].first != keyed[i - 1].first) {
-      cell_of_key.emplace(keyed[i].first, static_cast<std::uint32_t>(cell_begin.size()));
-      cell_begin.push_back(static_cast<std::uint32_t>(i));
-    }
+    const std::uint32_t to = next[cell_of[i]]++;
+    sorted_positions[to] = positions[i];
+    if (!normals.empty()) sorted_normals[to] = normals[i];
+    sorted_slots[to] = slots[i];
   }
-  cell_begin.push_back(static_cast<std::uint32_t>(n));
   positions.swap(sorted_positions);
   normals.swap(sorted_normals);
   slots.swap(sorted_slots);
+  xs.resize(n);
+  ys.resize(n);
+  zs.resize(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    xs[i] = positions[i].x();
+    ys[i] = positions[i].y();
+    zs[i] = positions[i].z();
+  }
 }
 
 void MlsSurface::Impl::Gather(const Eigen::Vector3f& center, float radius,
@@ -410,13 +622,17 @@ void MlsSurface::Impl::Gather(const Eigen::Vector3f& center, float radius,
     scratch->Pad(3.0f * radius);
     return;
   }
+  // Row by row (fixed y and z): the row's cells within [lo, hi] in x are a run of the
+  // key-ordered cells, their samples one run of the storage.
   for (std::int64_t iz = lo[2]; iz <= hi[2]; ++iz) {
     for (std::int64_t iy = lo[1]; iy <= hi[1]; ++iy) {
-      for (std::int64_t ix = lo[0]; ix <= hi[0]; ++ix) {
-        const auto it = cell_of_key.find(KeyOf(ix, iy, iz));
-        if (it == cell_of_key.end()) continue;
-        take(cell_begin[it->second], cell_begin[it->second + 1]);
-      }
+      const std::uint64_t first = KeyOf(lo[0], iy, iz);
+      const std::uint64_t last = KeyOf(hi[0], iy, iz);
+      auto at = std::lower_bound(cell_keys.begin(), cell_keys.end(), first);
+      auto end = at;
+      while (end != cell_keys.end() && *end <= last) ++end;
+      if (end == at) continue;
+      take(cell_begin[at - cell_keys.begin()], cell_begin[end - cell_keys.begin()]);
     }
   }
   // Pads lie 3 radii from the centre on every axis: outside the cutoff ball of every pass,
@@ -543,25 +759,58 @@ float MlsSurface::Impl::BlockFor(const Eigen::Vector3f& x, Scratch* scratch) con
   const std::int64_t c[3] = {CellCoord(x.x(), 0), CellCoord(x.y(), 1), CellCoord(x.z(), 2)};
   const std::uint64_t key = KeyOf(c[0], c[1], c[2]);
   if (block.surface_id != id || block.key != key) {
+    // Within a row of cells (fixed y and z) the keys ascend with x, so the block's cells of
+    // one row are a run of the key-ordered cells and their samples one run of the storage.
+    // The run is found from the row's cursor when x advances along the same rows (the usual
+    // case in SpatialOrder), else by binary search.
+    const bool same_rows = block.surface_id == id && (block.key >> kKeyBits) == (key >> kKeyBits) &&
+                           key > block.key;
     block.surface_id = id;
     block.key = key;
     block.index.clear();
     block.px.clear();
     block.py.clear();
     block.pz.clear();
-    for (std::int64_t iz = c[2] - 1; iz <= c[2] + 1; ++iz) {
-      for (std::int64_t iy = c[1] - 1; iy <= c[1] + 1; ++iy) {
-        for (std::int64_t ix = c[0] - 1; ix <= c[0] + 1; ++ix) {
-          if (std::min({ix, iy, iz}) < 0 || std::max({ix, iy, iz}) > kMaxCoord) continue;
-          const auto it = cell_of_key.find(KeyOf(ix, iy, iz));
-          if (it == cell_of_key.end()) continue;
-          for (std::uint32_t i = cell_begin[it->second]; i < cell_begin[it->second + 1]; ++i) {
-            block.index.push_back(i);
-            block.px.push_back(positions[i].x());
-            block.py.push_back(positions[i].y());
-            block.pz.push_back(positions[i].z());
+    const std::uint32_t cells = static_cast<std::uint32_t>(cell_keys.size());
+    const std::int64_t x_lo = std::max<std::int64_t>(c[0] - 1, 0);
+    const std::int64_t x_hi = std::min<std::int64_t>(c[0] + 1, kMaxCoord);
+    for (int dz = -1; dz <= 1; ++dz) {
+      for (int dy = -1; dy <= 1; ++dy) {
+        const std::int64_t iz = c[2] + dz;
+        const std::int64_t iy = c[1] + dy;
+        if (std::min(iy, iz) < 0 || std::max(iy, iz) > kMaxCoord) continue;
+        const std::uint64_t first = KeyOf(x_lo, iy, iz);
+        const std::uint64_t last = KeyOf(x_hi, iy, iz);
+        std::uint32_t& cursor = block.row_cursor[3 * (dz + 1) + dy + 1];
+        std::uint32_t at = 0;
+        if (same_rows && cursor <= cells && (cursor == 0 || cell_keys[cursor - 1] < first)) {
+          at = cursor;
+          for (int step = 0; at < cells && cell_keys[at] < first; ++step, ++at) {
+            if (step == 8) {
+              at = static_cast<std::uint32_t>(
+                  std::lower_bound(cell_keys.begin() + at, cell_keys.end(), first) -
+                  cell_keys.begin());
+              break;
+            }
           }
+        } else {
+          at = static_cast<std::uint32_t>(
+              std::lower_bound(cell_keys.begin(), cell_keys.end(), first) - cell_keys.begin());
         }
+        cursor = at;
+        std::uint32_t end = at;
+        while (end < cells && cell_keys[end] <= last) ++end;
+        if (end == at) continue;
+        const std::uint32_t begin_sample = cell_begin[at];
+        const std::uint32_t end_sample = cell_begin[end];
+        const std::size_t size = block.index.size();
+        const std::size_t count = end_sample - begin_sample;
+        block.index.resize(size + count);
+        std::iota(block.index.begin() + static_cast<std::ptrdiff_t>(size), block.index.end(),
+                  begin_sample);
+        block.px.insert(block.px.end(), xs.begin() + begin_sample, xs.begin() + end_sample);
+        block.py.insert(block.py.end(), ys.begin() + begin_sample, ys.begin() + end_sample);
+        block.pz.insert(block.pz.end(), zs.begin() + begin_sample, zs.begin() + end_sample);
       }
     }
     for (int a = 0; a < 3; ++a) {
@@ -614,10 +863,27 @@ double MlsSurface::Impl::MeanKnnDistance(const Eigen::Vector3f& x, float covered
   }
   if (knn.empty()) return 0.0;
   const std::size_t m = std::min(k, knn.size());
-  std::partial_sort(knn.begin(), knn.begin() + static_cast<std::ptrdiff_t>(m), knn.end());
+  // The m smallest, ascending (the same values whichever way they are found).
+  const float* nearest = knn.data();
+#if defined(__x86_64__)
+  if (kWideLanes && knn.size() <= kRankMax) {
+    const std::size_t n = knn.size();
+    knn.resize((n + 7) / 8 * 8 + m);
+    float* ranked = knn.data() + (n + 7) / 8 * 8;
+    SmallestByRank8(knn.data(), n, m, ranked);
+    nearest = ranked;
+  } else
+#endif
+  {
+    if (m < knn.size()) {
+      std::nth_element(knn.begin(), knn.begin() + static_cast<std::ptrdiff_t>(m - 1),
+                       knn.end());
+    }
+    std::sort(knn.begin(), knn.begin() + static_cast<std::ptrdiff_t>(m));
+  }
   double sum = 0.0;
-  for (std::size_t i = 0; i < m; ++i) sum += std::sqrt(static_cast<double>(knn[i]));
-  if (kth != nullptr) *kth = std::sqrt(knn[m - 1]);
+  for (std::size_t i = 0; i < m; ++i) sum += std::sqrt(static_cast<double>(nearest[i]));
+  if (kth != nullptr) *kth = std::sqrt(nearest[m - 1]);
   return sum / static_cast<double>(m);
 }
 
@@ -637,7 +903,13 @@ namespace {
 // within kEigenGap of each other (the vector is ill-determined, or the neighbourhood is
 // collinear or coincident) or Newton does not settle: the caller then asks the general
 // solver, which decides those cases.
-bool SmallestEigenvector(const Eigen::Matrix3d& a, Eigen::Vector3d* out) {
+//
+// `guess` (in a's units; <= 0: none) starts Newton nearer to l0, as the previous plane of
+// the same projection does: from where the polynomial is still convex and decreasing (left
+// of its inflection c2 / 3), a step from the right of l0 lands left of it, and the steps rise
+// to l0 from there; elsewhere Newton starts from 0. `*root` receives l0.
+bool SmallestEigenvector(const Eigen::Matrix3d& a, double guess, Eigen::Vector3d* out,
+                         double* root) {
   constexpr double kEigenGap = 1e-3;
   constexpr int kMaxNewtonSteps = 32;
   const double a00 = a(0, 0), a01 = a(0, 1), a02 = a(0, 2);
@@ -649,19 +921,23 @@ bool SmallestEigenvector(const Eigen::Matrix3d& a, Eigen::Vector3d* out) {
                     a02 * (a01 * a12 - a11 * a02);
   if (!(c0 >= 0.0) || !(c1 > 0.0) || !std::isfinite(c0 + c1 + c2)) return false;
   double l = 0.0;
+  if (guess > 0.0 && guess < c2 / 3.0 && (-3.0 * guess + 2.0 * c2) * guess - c1 < 0.0) {
+    l = guess;
+  }
   bool settled = false;
   for (int step = 0; step < kMaxNewtonSteps; ++step) {
     const double p = ((-l + c2) * l - c1) * l + c0;
     const double dp = (-3.0 * l + 2.0 * c2) * l - c1;  // < 0 below l0
     if (!(dp < 0.0)) break;
     const double delta = -p / dp;
-    if (!(delta > 1e-6)) {  // the remaining error is about delta^2 / l1: negligible
+    if (!(std::abs(delta) > 1e-6)) {  // the remaining error is about delta^2 / l1: negligible
       settled = true;
       break;
     }
     l += delta;
   }
   if (!settled) return false;
+  *root = l;
   // The other two eigenvalues: the roots of l^2 - (c2 - l0) l + c1 - l0 (c2 - l0).
   const double sum = c2 - l;
   const double product = c1 - l * sum;
@@ -710,7 +986,7 @@ template <typename V, typename M = typename MaskOf<V>::type>
     const V dx = Load<V>(gx + i) - ox;
     const V dy = Load<V>(gy + i) - oy;
     const V dz = Load<V>(gz + i) - oz;
-    const V d2 = dx * dx + dy * dy + dz * dz;
+    const V d2 = MulAdd(dz, dz, MulAdd(dy, dy, dx * dx));
     const M inside = d2 <= c2;
     const V w = Select(inside, ExpNonPositive(d2 * scale));
     count -= inside;
@@ -720,12 +996,12 @@ template <typename V, typename M = typename MaskOf<V>::type>
     sx += wx;
     sy += wy;
     sz += wz;
-    sxx += wx * dx;
-    sxy += wx * dy;
-    sxz += wx * dz;
-    syy += wy * dy;
-    syz += wy * dz;
-    szz += wz * dz;
+    sxx = MulAdd(wx, dx, sxx);
+    sxy = MulAdd(wx, dy, sxy);
+    sxz = MulAdd(wx, dz, sxz);
+    syy = MulAdd(wy, dy, syy);
+    syz = MulAdd(wy, dz, syz);
+    szz = MulAdd(wz, dz, szz);
   }
   PlaneMoments m;
   m.w = Sum(sw);
@@ -769,38 +1045,50 @@ template <typename V>
     const V dy = Load<V>(gy + i) - oy;
     const V dz = Load<V>(gz + i) - oz;
     const V w = Load<V>(wp + i);
-    const V u = dx * Splat<V>(euh.x()) + dy * Splat<V>(euh.y()) + dz * Splat<V>(euh.z()) - Splat<V>(u0);
-    const V v = dx * Splat<V>(evh.x()) + dy * Splat<V>(evh.y()) + dz * Splat<V>(evh.z()) - Splat<V>(v0);
-    const V f = dx * Splat<V>(nf.x()) + dy * Splat<V>(nf.y()) + dz * Splat<V>(nf.z()) - Splat<V>(f0);
+    const V u = MulAdd(dz, Splat<V>(euh.z()),
+                       MulAdd(dy, Splat<V>(euh.y()), MulAdd(dx, Splat<V>(euh.x()), Splat<V>(-u0))));
+    const V v = MulAdd(dz, Splat<V>(evh.z()),
+                       MulAdd(dy, Splat<V>(evh.y()), MulAdd(dx, Splat<V>(evh.x()), Splat<V>(-v0))));
+    const V f = MulAdd(dz, Splat<V>(nf.z()),
+                       MulAdd(dy, Splat<V>(nf.y()), MulAdd(dx, Splat<V>(nf.x()), Splat<V>(-f0))));
     const V wu = w * u, wv = w * v;
     const V wuu = wu * u, wuv = wu * v, wvv = wv * v;
+    const V uu = u * u, uv2 = u * v, vv = v * v;
     s[0] += w;
     s[1] += wu;
     s[2] += wv;
     s[3] += wuu;
     s[4] += wuv;
     s[5] += wvv;
-    s[6] += wuu * u;
-    s[7] += wuu * v;
-    s[8] += wuv * v;
-    s[9] += wvv * v;
-    s[10] += wuu * (u * u);
-    s[11] += wuu * (u * v);
-    s[12] += wuu * (v * v);
-    s[13] += wuv * (v * v);
-    s[14] += wvv * (v * v);
-    t[0] += w * f;
-    t[1] += wu * f;
-    t[2] += wv * f;
-    t[3] += wuu * f;
-    t[4] += wuv * f;
-    t[5] += wvv * f;
+    s[6] = MulAdd(wuu, u, s[6]);
+    s[7] = MulAdd(wuu, v, s[7]);
+    s[8] = MulAdd(wuv, v, s[8]);
+    s[9] = MulAdd(wvv, v, s[9]);
+    s[10] = MulAdd(wuu, uu, s[10]);
+    s[11] = MulAdd(wuu, uv2, s[11]);
+    s[12] = MulAdd(wuu, vv, s[12]);
+    s[13] = MulAdd(wuv, vv, s[13]);
+    s[14] = MulAdd(wvv, vv, s[14]);
+    t[0] = MulAdd(w, f, t[0]);
+    t[1] = MulAdd(wu, f, t[1]);
+    t[2] = MulAdd(wv, f, t[2]);
+    t[3] = MulAdd(wuu, f, t[3]);
+    t[4] = MulAdd(wuv, f, t[4]);
+    t[5] = MulAdd(wvv, f, t[5]);
   }
   for (int j = 0; j < 15; ++j) uv[j] = Sum(s[j]);
   for (int j = 0; j < 6; ++j) fuv[j] = Sum(t[j]);
 }
 
-[[gnu::target("avx2")]] PlaneMoments WeighPass8(const Eigen::Vector3f& o, float cutoff2,
+// The attributes of the eight-lane passes: AVX2 with FMA, and MulAdd contracted. GCC
+// contracts only with -ffp-contract=fast, which ISO C++ mode turns off; Clang contracts within
+// an expression by default (and has no optimize attribute).
+#if defined(__clang__)
+#define SCANCLEAN_WIDE_PASS gnu::target("avx2,fma")
+#else
+#define SCANCLEAN_WIDE_PASS gnu::target("avx2,fma"), gnu::optimize("fp-contract=fast")
+#endif
+[[SCANCLEAN_WIDE_PASS]] PlaneMoments WeighPass8(const Eigen::Vector3f& o, float cutoff2,
                                                 float neg_inv_h2, Scratch* scratch) {
   return WeighPassOf<F8>(o, cutoff2, neg_inv_h2, scratch);
 }
@@ -808,7 +1096,7 @@ PlaneMoments WeighPass4(const Eigen::Vector3f& o, float cutoff2, float neg_inv_h
                         Scratch* scratch) {
   return WeighPassOf<F4>(o, cutoff2, neg_inv_h2, scratch);
 }
-[[gnu::target("avx2")]] void PolynomialPass8(const Eigen::Vector3f& o, const Eigen::Vector3f& euh,
+[[SCANCLEAN_WIDE_PASS]] void PolynomialPass8(const Eigen::Vector3f& o, const Eigen::Vector3f& euh,
                                              const Eigen::Vector3f& evh,
                                              const Eigen::Vector3f& nf, float u0, float v0,
                                              float f0, const Scratch& scratch, double uv[15],
@@ -820,9 +1108,7 @@ void PolynomialPass4(const Eigen::Vector3f& o, const Eigen::Vector3f& euh,
                      float f0, const Scratch& scratch, double uv[15], double fuv[6]) {
   PolynomialPassOf<F4>(o, euh, evh, nf, u0, v0, f0, scratch, uv, fuv);
 }
-
-// Eight lanes where the processor has AVX2 (decided once per process).
-const bool kWideLanes = __builtin_cpu_supports("avx2");
+#undef SCANCLEAN_WIDE_PASS
 
 // One fused pass over the gathered samples for weights centred at x_r (offset `o` from the
 // gather centre): scratch w receives the Gaussian weights (0 beyond the cutoff and for pads),
@@ -859,7 +1145,8 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
 
   Scratch& scratch = ThreadScratch();
 
-  // The candidate block of x's cell and the squared distances of its samples to x.
+  // The candidate block of x's cell; with an adaptive h, the squared distances of its samples
+  // to x (the k-NN scale and the first gather use them).
   const float covered = BlockFor(x, &scratch);
   // With an adaptive h the same pass keeps the distances within the usual k-th neighbour
   // reach for MeanKnnDistance.
@@ -868,20 +1155,28 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
   {
     Block& block = scratch.block;
     const std::size_t n = block.index.size();
-    block.d2.resize(n);
+    if (adaptive) block.d2.resize(n);
     if (prefilter) {
       Buffer<float>& knn = scratch.knn;
-      knn.resize(n);
+      knn.resize(n + kLanes);
       const float r2 = knn_reach * knn_reach;
       std::size_t kept = 0;
-      for (std::size_t i = 0; i < n; ++i) {
-        const float d2 = Dist2(block.px[i] - x.x(), block.py[i] - x.y(), block.pz[i] - x.z());
-        block.d2[i] = d2;
-        knn[kept] = d2;
-        kept += d2 <= r2 ? 1 : 0;
+#if defined(__x86_64__)
+      if (kWideLanes) {
+        kept = DistancePass8(block, n, x, r2, block.d2.data(), knn.data());
+      } else
+#endif
+      {
+        for (std::size_t i = 0; i < n; ++i) {
+          const float d2 =
+              Dist2(block.px[i] - x.x(), block.py[i] - x.y(), block.pz[i] - x.z());
+          block.d2[i] = d2;
+          knn[kept] = d2;
+          kept += d2 <= r2 ? 1 : 0;
+        }
       }
       knn.resize(kept);
-    } else {
+    } else if (adaptive) {
       for (std::size_t i = 0; i < n; ++i) {
         block.d2[i] = Dist2(block.px[i] - x.x(), block.py[i] - x.y(), block.pz[i] - x.z());
       }
@@ -901,7 +1196,7 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
   // The support is gathered once around x and again only when x_r leaves the gathered ball:
   // from the block when its guaranteed ball around the centre holds the gathered one (the
   // same samples in the same order as Gather), else from the grid.
-  auto gather = [&](const Eigen::Vector3f& center) {
+  auto gather = [&](const Eigen::Vector3f& center, bool at_x) {
     const Block& block = scratch.block;
     const float cover = std::min((center - block.lo).minCoeff(), (block.hi - center).minCoeff()) -
                         0.01f * cell_size;
@@ -911,30 +1206,32 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
     }
     const float r2 = gather_radius * gather_radius;
     const std::size_t n = block.index.size();
-    scratch.index.resize(n);
-    scratch.gx.resize(n);
-    scratch.gy.resize(n);
-    scratch.gz.resize(n);
-    std::size_t kept = 0;
-    for (std::size_t i = 0; i < n; ++i) {
-      const float dx = block.px[i] - center.x();
-      const float dy = block.py[i] - center.y();
-      const float dz = block.pz[i] - center.z();
-      scratch.index[kept] = block.index[i];
-      scratch.gx[kept] = dx;
-      scratch.gy[kept] = dy;
-      scratch.gz[kept] = dz;
-      kept += Dist2(dx, dy, dz) <= r2 ? 1 : 0;
-    }
+    scratch.index.resize(n + kLanes);
+    scratch.gx.resize(n + kLanes);
+    scratch.gy.resize(n + kLanes);
+    scratch.gz.resize(n + kLanes);
+    // At x the block's distances are those of this centre.
+    const float* d2 = at_x && adaptive ? block.d2.data() : nullptr;
+#if defined(__x86_64__)
+    const std::size_t kept =
+        kWideLanes ? FilterBlock8(block, n, center, r2, d2, scratch.index.data(),
+                                  scratch.gx.data(), scratch.gy.data(), scratch.gz.data())
+                   : FilterBlockScalar(block, n, center, r2, d2, scratch.index.data(),
+                                       scratch.gx.data(), scratch.gy.data(), scratch.gz.data());
+#else
+    const std::size_t kept =
+        FilterBlockScalar(block, n, center, r2, d2, scratch.index.data(), scratch.gx.data(),
+                          scratch.gy.data(), scratch.gz.data());
+#endif
     scratch.index.resize(kept);
     scratch.Pad(3.0f * gather_radius);
   };
   Eigen::Vector3d gather_center = x.cast<double>();
-  gather(x);
+  gather(x, true);
   auto offset_from_gather = [&](const Eigen::Vector3d& xr) -> Eigen::Vector3f {
     if ((xr - gather_center).norm() + cutoff > gather_radius) {
       gather_center = xr;
-      gather(xr.cast<float>());
+      gather(xr.cast<float>(), false);
     }
     return (xr - gather_center).cast<float>();
   };
@@ -960,6 +1257,7 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
   int weighed_samples = 0;
   double weighed_total = 0.0;
   double history[3] = {0.0, 0.0, 0.0};  // d of the last plain steps, from the last jump
+  double last_eigenvalue = 0.0;  // the last plane's smallest covariance eigenvalue (0: none)
   int plain_steps = 0;
   for (int iteration = 1; iteration <= options.max_iterations; ++iteration) {
     const Eigen::Vector3f o = offset_from_gather(xr);
@@ -974,21 +1272,30 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
     const double total = m.w;
     weighed_total = total;
     if (!(total > 0.0)) return result;
-    const Eigen::Vector3d mean = Eigen::Vector3d(m.x, m.y, m.z) / total;
-    const double sxx = m.xx;
-    const double sxy = m.xy;
-    const double sxz = m.xz;
-    const double syy = m.yy;
-    const double syz = m.yz;
-    const double szz = m.zz;
-    Eigen::Matrix3d cov;
-    cov << sxx, sxy, sxz, sxy, syy, syz, sxz, syz, szz;
-    cov = cov / total - mean * mean.transpose();
-    const double scale = cov.cwiseAbs().maxCoeff();
+    // The weighted covariance about the weighted mean, by reciprocals (one division each for
+    // the weight sum and the scale).
+    const double inv_total = 1.0 / total;
+    const Eigen::Vector3d mean = Eigen::Vector3d(m.x, m.y, m.z) * inv_total;
+    const double cxx = m.xx * inv_total - mean.x() * mean.x();
+    const double cxy = m.xy * inv_total - mean.x() * mean.y();
+    const double cxz = m.xz * inv_total - mean.x() * mean.z();
+    const double cyy = m.yy * inv_total - mean.y() * mean.y();
+    const double cyz = m.yz * inv_total - mean.y() * mean.z();
+    const double czz = m.zz * inv_total - mean.z() * mean.z();
+    const double scale = std::max({std::abs(cxx), std::abs(cxy), std::abs(cxz), std::abs(cyy),
+                                   std::abs(cyz), std::abs(czz)});
     if (!(scale > kCoincidentRatio * h * h) || !std::isfinite(scale)) return result;
-    const Eigen::Matrix3d scaled = cov / scale;
+    const double inv_scale = 1.0 / scale;
+    Eigen::Matrix3d scaled;
+    scaled << cxx * inv_scale, cxy * inv_scale, cxz * inv_scale,  //
+        cxy * inv_scale, cyy * inv_scale, cyz * inv_scale,        //
+        cxz * inv_scale, cyz * inv_scale, czz * inv_scale;
     Eigen::Vector3d smallest;
-    if (SmallestEigenvector(scaled, &smallest)) {
+    double root = 0.0;
+    const double guess = last_eigenvalue > 0.0 ? last_eigenvalue / scale : 0.0;
+    last_eigenvalue = 0.0;
+    if (SmallestEigenvector(scaled, guess, &smallest, &root)) {
+      last_eigenvalue = root * scale;
       normal = CanonicalSign(smallest);
     } else {
       Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> solver;
@@ -1171,19 +1478,32 @@ absl::StatusOr<std::vector<MlsProjection>> ProjectAll(const MlsSurface& surface,
   const bool ok = ParallelFor(xs.size(), kGrain, threads, interrupter,
                               [&](std::size_t begin, std::size_t end) {
                                 MlsStats local;
-                                for (std::size_t j = begin; j < end; ++j) {
-                                  // The points are visited out of storage order: fetch
-                                  // a few ahead.
-                                  constexpr std::size_t kAhead = 8;
-                                  if (j + kAhead < end) {
-                                    __builtin_prefetch(&xs[order[j + kAhead]]);
-                                    __builtin_prefetch(&out[order[j + kAhead]], 1);
+                                // The points are visited out of storage order: read the
+                                // chunk's points (and hints) first and write its results
+                                // last, in loops whose memory accesses overlap.
+                                thread_local std::vector<Eigen::Vector3f> chunk_xs;
+                                thread_local std::vector<Eigen::Vector3f> chunk_hints;
+                                thread_local std::vector<MlsProjection> chunk_out;
+                                const std::size_t m = end - begin;
+                                chunk_xs.resize(m);
+                                chunk_out.resize(m);
+                                for (std::size_t j = 0; j < m; ++j) {
+                                  chunk_xs[j] = xs[order[begin + j]];
+                                }
+                                if (!hints.empty()) {
+                                  chunk_hints.resize(m);
+                                  for (std::size_t j = 0; j < m; ++j) {
+                                    chunk_hints[j] = hints[order[begin + j]];
                                   }
-                                  const std::size_t i = order[j];
+                                }
+                                for (std::size_t j = 0; j < m; ++j) {
                                   std::optional<Eigen::Vector3f> hint;
-                                  if (!hints.empty()) hint = hints[i];
-                                  out[i] = surface.Project(xs[i], hint);
-                                  local.Add(out[i].outcome);
+                                  if (!hints.empty()) hint = chunk_hints[j];
+                                  chunk_out[j] = surface.Project(chunk_xs[j], hint);
+                                  local.Add(chunk_out[j].outcome);
+                                }
+                                for (std::size_t j = 0; j < m; ++j) {
+                                  out[order[begin + j]] = chunk_out[j];
                                 }
                                 {
                                   std::lock_guard<std::mutex> lock(stats_mutex);
@@ -1200,6 +1520,33 @@ absl::StatusOr<std::vector<MlsProjection>> ProjectAll(const MlsSurface& surface,
   return out;
 }
 
+void SortSlots(std::vector<Slot>* slots) {
+  constexpr std::size_t kShort = 1024;
+  constexpr int kDigitBits = 11;
+  constexpr std::uint32_t kDigits = 1u << kDigitBits;
+  std::vector<Slot>& v = *slots;
+  if (v.size() < kShort) {
+    std::sort(v.begin(), v.end());
+    return;
+  }
+  Slot largest = 0;
+  for (Slot s : v) largest = std::max(largest, s);
+  std::vector<Slot> other(v.size());
+  std::vector<std::uint32_t> count(kDigits);
+  for (int shift = 0; shift < 32 && (largest >> shift) != 0; shift += kDigitBits) {
+    std::fill(count.begin(), count.end(), 0u);
+    for (Slot s : v) ++count[(s >> shift) & (kDigits - 1)];
+    std::uint32_t sum = 0;
+    for (std::uint32_t& c : count) {
+      const std::uint32_t n = c;
+      c = sum;
+      sum += n;
+    }
+    for (Slot s : v) other[count[(s >> shift) & (kDigits - 1)]++] = s;
+    v.swap(other);
+  }
+}
+
 std::vector<Slot> SlotsNear(const PointSet& points, const HashGrid& grid,
                             const Eigen::AlignedBox3f& box, float margin) {
   std::vector<Slot> slots;
@@ -1210,7 +1557,7 @@ std::vector<Slot> SlotsNear(const PointSet& points, const HashGrid& grid,
   grid.ForEachInBox(points, grown, [&](Slot slot) {
     if (points.is_live(slot)) slots.push_back(slot);
   });
-  std::sort(slots.begin(), slots.end());
+  SortSlots(&slots);
   return slots;
 }
 

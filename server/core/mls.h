@@ -144,6 +144,10 @@ absl::StatusOr<std::vector<MlsProjection>> ProjectAll(
     std::span<const Eigen::Vector3f> hints, int threads = 0,
     const Interrupter* interrupter = nullptr, MlsStats* stats = nullptr);
 
+// Sorts `slots` ascending: a least-significant-digit radix sort (11-bit digits, as many as
+// the largest slot needs) for long lists, std::sort for short ones.
+void SortSlots(std::vector<Slot>* slots);
+
 // The live slots of `points` inside `box` (local frame) grown by `margin` on every side,
 // ascending, from the hash grid (O(points near the box)).
 std::vector<Slot> SlotsNear(const PointSet& points, const HashGrid& grid,

@@ -2,6 +2,8 @@
 
 #include <algorithm>
 
+#include "server/core/mls.h"
+
 namespace scanclean {
 
 const char* ScopeKindName(ToolScope::Kind kind) {
@@ -28,7 +30,7 @@ std::vector<Slot> SlotsInBrush(const PointSet& points, const HashGrid& grid,
   grid.ForEachInBox(points, volume.local_bounds(), [&](Slot slot) {
     if (points.is_live(slot) && volume.Contains(positions[slot])) slots.push_back(slot);
   });
-  std::sort(slots.begin(), slots.end());
+  SortSlots(&slots);
   slots.erase(std::unique(slots.begin(), slots.end()), slots.end());
   return slots;
 }

@@ -106,9 +106,16 @@ absl::StatusOr<Edit> SmoothMls(const PointView& view, std::span<const Slot> scop
   }
 
   // The MLS surface of the original points around the scope.
-  const float margin = SupportMargin(view, slots, options.mls);
-  const std::vector<Slot> vicinity = SlotsNear(points, view.grid, box, margin);
-  absl::StatusOr<MlsSurface> surface = MlsSurface::Build(points, vicinity, options.mls);
+  // A scope of every live point is its own vicinity (the search would return it again).
+  const bool whole = slots.size() == points.size();
+  std::vector<Slot> vicinity;
+  if (!whole) {
+    const float margin = SupportMargin(view, slots, options.mls);
+    vicinity = SlotsNear(points, view.grid, box, margin);
+  }
+  absl::StatusOr<MlsSurface> surface = MlsSurface::Build(
+      points, whole ? std::span<const Slot>(slots) : std::span<const Slot>(vicinity),
+      options.mls);
   if (!surface.ok()) return surface.status();
   if (WasCancelled(interrupter)) return absl::CancelledError("smooth cancelled");
 
@@ -157,7 +164,7 @@ absl::StatusOr<Edit> SmoothMls(const PointView& view, std::span<const Slot> scop
   // Paper eq. 7 for positions and normals.
   const bool with_normals = points.has_normals();
   Edit edit;
-  edit.changed = MakeBatchFor(points, 0);
+  edit.changed = MakeBatchFor(points, slots.size());
   for (std::size_t i = 0; i < slots.size(); ++i) {
     const MlsProjection& proj = (*projected)[i];
     if (proj.outcome == MlsOutcome::kUnchanged) continue;
