@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <atomic>
 #include <cmath>
+#include <cstdlib>
 #include <cstring>
 #include <limits>
 #include <mutex>
@@ -250,8 +251,11 @@ std::size_t FilterBlockScalar(const Block& block, std::size_t n, const Eigen::Ve
   return kept;
 }
 
-// Eight lanes where the processor has AVX2 and FMA (decided once per process).
-const bool kWideLanes = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+// Eight lanes where the processor has AVX2 and FMA (decided once per process), unless the
+// environment sets SCANCLEAN_MLS_NARROW_LANES (so that tests cover the four-lane path on any
+// machine).
+const bool kWideLanes = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") &&
+                        std::getenv("SCANCLEAN_MLS_NARROW_LANES") == nullptr;
 
 #if defined(__x86_64__)
 // For each 8-bit lane mask, the lanes set in it in ascending order (the rest 0), so that one
@@ -1567,5 +1571,7 @@ float MlsSupportMargin(const MlsOptions& options, float spacing) {
                      std::max(0.0f, spacing);
   return static_cast<float>(options.cutoff * options.h_scale * kth);
 }
+
+bool MlsWideLanes() { return kWideLanes; }
 
 }  // namespace scanclean

@@ -144,6 +144,11 @@ absl::StatusOr<std::vector<MlsProjection>> ProjectAll(
     std::span<const Eigen::Vector3f> hints, int threads = 0,
     const Interrupter* interrupter = nullptr, MlsStats* stats = nullptr);
 
+// Whether the projection's passes run eight lanes wide (AVX2 and FMA; decided once per
+// process) or four. SCANCLEAN_MLS_NARROW_LANES in the environment forces four (tests). The
+// two agree to rounding, not bit for bit.
+bool MlsWideLanes();
+
 // Sorts `slots` ascending: a least-significant-digit radix sort (11-bit digits, as many as
 // the largest slot needs) for long lists, std::sort for short ones.
 void SortSlots(std::vector<Slot>* slots);

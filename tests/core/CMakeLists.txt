@@ -21,3 +21,7 @@ scanclean_test(interpolate_test
 scanclean_test(mls_test
   SOURCES mls_test.cc
   LIBS scanclean_core)
+
+# The MLS tests again on the four-lane passes (what a processor without AVX2 and FMA runs).
+gtest_discover_tests(mls_test TEST_SUFFIX .four_lanes DISCOVERY_TIMEOUT 60
+  PROPERTIES TIMEOUT 600 ENVIRONMENT SCANCLEAN_MLS_NARROW_LANES=1)

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
 #include <limits>
 #include <random>
 #include <vector>
@@ -118,6 +119,17 @@ TEST(MlsOptionsTest, ValidateNamesFieldAndBound) {
   o.k = 1;
   EXPECT_EQ(MlsSurface::Build(set, AllSlots(set), o).status().code(),
             absl::StatusCode::kInvalidArgument);
+}
+
+TEST(MlsTest, LaneWidthFollowsTheProcessorAndTheEnvironment) {
+  // The suite runs twice: as is, and with SCANCLEAN_MLS_NARROW_LANES set (the four-lane
+  // passes a processor without AVX2 and FMA runs; tests/core/CMakeLists.txt).
+  if (std::getenv("SCANCLEAN_MLS_NARROW_LANES") != nullptr) {
+    EXPECT_FALSE(MlsWideLanes());
+  } else {
+    EXPECT_EQ(MlsWideLanes(),
+              __builtin_cpu_supports("avx2") != 0 && __builtin_cpu_supports("fma") != 0);
+  }
 }
 
 TEST(MlsTest, PlaneProjectsOrthogonallyOntoThePlane) {
