@@ -13,6 +13,7 @@
 
 #include "server/core/edit.h"
 #include "server/core/point_set.h"
+#include "tests/temp_dir.h"
 
 namespace scanclean::testing {
 
@@ -119,14 +120,10 @@ inline Edit MoveEdit(const PointSet& set, const std::vector<PointId>& ids, const
   return edit;
 }
 
-// A fresh, empty directory for one test.
+// A fresh, empty directory for one test (in this process's own temp dir).
 inline std::string TestDir() {
   const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
-  std::filesystem::path dir = std::filesystem::path(::testing::TempDir()) /
-                              (std::string("scanclean_") + info->test_suite_name() + "_" + info->name());
-  std::filesystem::remove_all(dir);
-  std::filesystem::create_directories(dir);
-  return dir.string();
+  return FreshTempDir(std::string(info->test_suite_name()) + "_" + info->name()).string();
 }
 
 }  // namespace scanclean::testing

@@ -14,6 +14,7 @@
 
 #include "server/core/io/point_file.h"
 #include "server/core/point_set.h"
+#include "tests/temp_dir.h"
 
 namespace scanclean::testing_io {
 
@@ -115,12 +116,9 @@ inline void ExpectSameCloud(const PointSet& a, const PointSet& b, double positio
   }
 }
 
-// A fresh, empty directory under the test temp dir.
+// A fresh, empty directory in this process's own temp dir.
 inline std::filesystem::path TempDir(const std::string& name) {
-  const std::filesystem::path dir = std::filesystem::path(::testing::TempDir()) / name;
-  std::filesystem::remove_all(dir);
-  std::filesystem::create_directories(dir);
-  return dir;
+  return ::scanclean::testing::FreshTempDir(name);
 }
 
 // True when the status is an error whose message contains all of `parts`.

@@ -149,7 +149,7 @@ TEST(FormatTest, ExtensionsAndSniffing) {
     ASSERT_TRUE(ReadPointBuffer(Bytes(*bytes), "upload", {}, &report).ok());
     EXPECT_EQ(report.format_detail.substr(0, 3), FormatName(f));
   }
-  EXPECT_EQ(WritePointFile(cloud, testing::TempDir() + "/x.unknown").code(),
+  EXPECT_EQ(WritePointFile(cloud, ::testing::TempDir() + "/x.unknown").code(),
             absl::StatusCode::kInvalidArgument);
 }
 
