@@ -233,11 +233,11 @@ template <typename V, typename M = typename MaskOf<V>::type>
 // block order, as their indices and offsets from c written from out_index, out_x, out_y,
 // out_z (which have room for n + 8). With d2, the squared distances to c are taken from
 // it (they were computed with Dist2 of the same offsets). Returns the number kept.
-std::size_t FilterBlockScalar(const Block& block, std::size_t n, const Eigen::Vector3f& c,
-                              float r2, const float* d2, std::uint32_t* out_index,
-                              float* out_x, float* out_y, float* out_z) {
-  std::size_t kept = 0;
-  for (std::size_t i = 0; i < n; ++i) {
+// FilterRange does so for the samples [begin, n), appending after the first `kept` outputs.
+std::size_t FilterRange(const Block& block, std::size_t begin, std::size_t n,
+                        const Eigen::Vector3f& c, float r2, const float* d2, std::size_t kept,
+                        std::uint32_t* out_index, float* out_x, float* out_y, float* out_z) {
+  for (std::size_t i = begin; i < n; ++i) {
     const float dx = block.px[i] - c.x();
     const float dy = block.py[i] - c.y();
     const float dz = block.pz[i] - c.z();
@@ -249,6 +249,12 @@ std::size_t FilterBlockScalar(const Block& block, std::size_t n, const Eigen::Ve
     kept += dist2 <= r2 ? 1 : 0;
   }
   return kept;
+}
+
+std::size_t FilterBlockScalar(const Block& block, std::size_t n, const Eigen::Vector3f& c,
+                              float r2, const float* d2, std::uint32_t* out_index,
+                              float* out_x, float* out_y, float* out_z) {
+  return FilterRange(block, 0, n, c, r2, d2, 0, out_index, out_x, out_y, out_z);
 }
 
 // Eight lanes where the processor has AVX2 and FMA (decided once per process), unless the
@@ -309,18 +315,7 @@ constexpr CompactTable kCompact;
                         _mm256_permutevar8x32_epi32(ids, perm));
     kept += static_cast<std::size_t>(__builtin_popcount(static_cast<unsigned>(mask)));
   }
-  for (; i < n; ++i) {
-    const float dx = px[i] - c.x();
-    const float dy = py[i] - c.y();
-    const float dz = pz[i] - c.z();
-    out_index[kept] = index[i];
-    out_x[kept] = dx;
-    out_y[kept] = dy;
-    out_z[kept] = dz;
-    const float dist2 = d2 != nullptr ? d2[i] : Dist2(dx, dy, dz);
-    kept += dist2 <= r2 ? 1 : 0;
-  }
-  return kept;
+  return FilterRange(block, i, n, c, r2, d2, kept, out_index, out_x, out_y, out_z);
 }
 
 // The block's squared distances to x into d2 (Dist2 of the same offsets), and those within

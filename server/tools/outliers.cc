@@ -706,6 +706,9 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
             const Eigen::Vector3f& pf = positions[scores.slots[i]];
             if (neighbors.empty() || !pf.allFinite()) continue;
             std::size_t pooled = 0;
+            // The rows of p's neighbours (consensus scale).
+            const std::uint32_t* ring1 =
+                consensus ? member_rows.data() + i * static_cast<std::size_t>(k) : nullptr;
             if (consensus) {
               const std::uint32_t mark = static_cast<std::uint32_t>(i) + 1;
               const std::uint32_t none = static_cast<std::uint32_t>(total_rows);
@@ -718,7 +721,6 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
                 entry[e].mark = mark;
               };
               add(static_cast<std::uint32_t>(i));
-              const std::uint32_t* ring1 = member_rows.data() + i * static_cast<std::size_t>(k);
               for (std::size_t j = 0; j < neighbors.size(); ++j) add(ring1[j]);
               for (std::size_t j = 0; j < neighbors.size(); ++j) {
                 const std::uint32_t r = ring1[j];
@@ -748,8 +750,8 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
             }
             const double tol = kRoundingUlps * FLT_EPSILON * static_cast<double>(magnitude);
             dist.assign(1, plane_d[i]);
-            for (Slot q : neighbors) {
-              const std::uint32_t r = finder.Find(q);
+            for (std::size_t j = 0; j < neighbors.size(); ++j) {
+              const std::uint32_t r = ring1[j];
               if (r == kNoRow) continue;
               const double x = plane_hull[r].Distance(p);
               dist.push_back(x <= tol ? 0.0 : x);

@@ -7,6 +7,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <initializer_list>
 #include <memory>
 #include <random>
 #include <string>
@@ -515,12 +516,17 @@ TEST(ClassifyNearScopeTest, NeighboursBeyondTheCopiedBoxAreFetchedPerRow) {
   }
 }
 
-TEST(ClassifyNearScopeTest, RowsReachingPastTheBoxTakeTheFetchedPointsIntoTheirRows) {
-  // Laid out in units of the session's grid cell (cs), so that the box of the scope's bounds
-  // grown by two cells leaves out points of a true row whatever the cell estimate: a dense
-  // plane, far above it a column of points cs / 2 apart (the scope), and a pair 3 cs below
-  // the column's lowest point, outside the box but inside that point's row (16 neighbours up
-  // the column reach 8 cs). Only the merge of the fetched points gives the whole-set rows.
+// Laid out in units of the session's grid cell (cs), so that the box of the scope's bounds
+// grown by two cells leaves out chosen points whatever the cell estimate: a dense plane, at
+// `height` cells above it a column of 30 points cs / 2 apart (the scope, a thin box brush
+// around it), and for each of `pair_depths` a pair of points (0.1 cs apart) that many cells
+// below the column's lowest point.
+struct ColumnAbovePlane {
+  std::unique_ptr<Session> session;
+  ToolScope scope;
+};
+
+ColumnAbovePlane MakeColumnAbovePlane(float height, std::initializer_list<float> pair_depths) {
   auto plane = [] {
     PointSet set;
     for (int i = 0; i < 200; ++i) {
@@ -533,63 +539,48 @@ TEST(ClassifyNearScopeTest, RowsReachingPastTheBoxTakeTheFetchedPointsIntoTheirR
     std::unique_ptr<Session> probe = Session::Create("s", "s", plane());
     probe->Read("a", [&](const SessionView& view) { cs = view.grid.cell_size(); });
   }
-  ASSERT_GT(cs, 0.0f);
+  EXPECT_GT(cs, 0.0f);
   PointSet set = plane();
-  const float z0 = 20.0f * cs;  // the column's rows stay far from the plane
+  const float z0 = height * cs;
   for (int i = 0; i < 30; ++i) set.Add(Eigen::Vector3f(1.0f, 1.0f, z0 + 0.5f * cs * i));
-  set.Add(Eigen::Vector3f(1.0f, 1.0f, z0 - 3.0f * cs));
-  set.Add(Eigen::Vector3f(1.0f + 0.1f * cs, 1.0f, z0 - 3.0f * cs));
-  std::unique_ptr<Session> session = Session::Create("s", "s", std::move(set));
-  session->Read("a", [&](const SessionView& view) { ASSERT_EQ(view.grid.cell_size(), cs); });
-  ToolScope scope;
-  scope.kind = ToolScope::Kind::kBrush;
-  scope.brush.shape = BrushShape::kBox;
-  scope.brush.center = Eigen::Vector3d(1.0, 1.0, z0 + 0.25 * cs * 29);
-  scope.brush.half_extents = Eigen::Vector3d(0.001, 0.001, 0.25 * cs * 29 + 0.1 * cs);
+  for (float depth : pair_depths) {
+    set.Add(Eigen::Vector3f(1.0f, 1.0f, z0 - depth * cs));
+    set.Add(Eigen::Vector3f(1.0f + 0.1f * cs, 1.0f, z0 - depth * cs));
+  }
+  ColumnAbovePlane out;
+  out.session = Session::Create("s", "s", std::move(set));
+  out.session->Read("a", [&](const SessionView& view) { EXPECT_EQ(view.grid.cell_size(), cs); });
+  out.scope.kind = ToolScope::Kind::kBrush;
+  out.scope.brush.shape = BrushShape::kBox;
+  out.scope.brush.center = Eigen::Vector3d(1.0, 1.0, z0 + 0.25 * cs * 29);
+  out.scope.brush.half_extents = Eigen::Vector3d(0.001, 0.001, 0.25 * cs * 29 + 0.1 * cs);
+  return out;
+}
+
+TEST(ClassifyNearScopeTest, RowsReachingPastTheBoxTakeTheFetchedPointsIntoTheirRows) {
+  // The column 20 cells up (its rows stay far from the plane) and a pair 3 cs below its
+  // lowest point, outside the box but inside that point's row (16 neighbours up the column
+  // reach 8 cs). Only the merge of the fetched points gives the whole-set rows.
+  const ColumnAbovePlane f = MakeColumnAbovePlane(20.0f, {3.0f});
   for (int k : {16, 20}) {
     const OutlierScores whole =
-        ExpectNearEqualsWhole(*session, scope, Options(k, 0), "k " + std::to_string(k));
+        ExpectNearEqualsWhole(*f.session, f.scope, Options(k, 0), "k " + std::to_string(k));
     ASSERT_EQ(whole.size(), 30u);
   }
 }
 
 TEST(ClassifyNearScopeTest, SecondRingRowsPastTheBoxAreFetchedToo) {
   // The consensus scale pools the noise of the rows of the scope rows' members outside the
-  // scope (first ring) and of their rows' members (second ring). As above, in cell units: a
-  // column (the scope, k = 8), a pair A 2.9 cs below its lowest point (in that point's row,
-  // outside the box), and a pair B 3 cs below A: in A's row, in no scope row, and with a row
-  // of its own (A, B's mate, the column's lowest points) that lies wholly outside the box.
-  auto plane = [] {
-    PointSet set;
-    for (int i = 0; i < 200; ++i) {
-      for (int j = 0; j < 200; ++j) set.Add(Eigen::Vector3f(0.01f * i, 0.01f * j, 0.0f));
-    }
-    return set;
-  };
-  float cs = 0.0f;
-  {
-    std::unique_ptr<Session> probe = Session::Create("s", "s", plane());
-    probe->Read("a", [&](const SessionView& view) { cs = view.grid.cell_size(); });
-  }
-  ASSERT_GT(cs, 0.0f);
-  PointSet set = plane();
-  const float z0 = 30.0f * cs;
-  for (int i = 0; i < 30; ++i) set.Add(Eigen::Vector3f(1.0f, 1.0f, z0 + 0.5f * cs * i));
-  for (float dz : {2.9f, 5.9f}) {
-    set.Add(Eigen::Vector3f(1.0f, 1.0f, z0 - dz * cs));
-    set.Add(Eigen::Vector3f(1.0f + 0.1f * cs, 1.0f, z0 - dz * cs));
-  }
-  std::unique_ptr<Session> session = Session::Create("s", "s", std::move(set));
-  ToolScope scope;
-  scope.kind = ToolScope::Kind::kBrush;
-  scope.brush.shape = BrushShape::kBox;
-  scope.brush.center = Eigen::Vector3d(1.0, 1.0, z0 + 0.25 * cs * 29);
-  scope.brush.half_extents = Eigen::Vector3d(0.001, 0.001, 0.25 * cs * 29 + 0.1 * cs);
+  // scope (first ring) and of their rows' members (second ring). With k = 8: a pair A 2.9 cs
+  // below the column's lowest point (in that point's row, outside the box), and a pair B 3 cs
+  // below A: in A's row, in no scope row, and with a row of its own (A, B's mate, the
+  // column's lowest points) that lies wholly outside the box.
+  const ColumnAbovePlane f = MakeColumnAbovePlane(30.0f, {2.9f, 5.9f});
   for (OutlierPlaneScale scale : {OutlierPlaneScale::kConsensus, OutlierPlaneScale::kNeighbourhood}) {
     OutlierOptions o = Options(8, 0);
     o.plane_scale = scale;
     const OutlierScores whole =
-        ExpectNearEqualsWhole(*session, scope, o, std::string(OutlierPlaneScaleName(scale)));
+        ExpectNearEqualsWhole(*f.session, f.scope, o, std::string(OutlierPlaneScaleName(scale)));
     ASSERT_EQ(whole.size(), 30u);
   }
 }
