@@ -8,6 +8,10 @@
 
 #include <Eigen/Geometry>
 
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
+
 namespace scanclean {
 namespace {
 
@@ -37,7 +41,9 @@ inline float Dist2(const Eigen::Vector3f& a, const Eigen::Vector3f& b) {
 }  // namespace
 
 void GridKnn::Build(std::span<const Eigen::Vector3f> points, float cell) {
-  points_.clear();
+  xs_.clear();
+  ys_.clear();
+  zs_.clear();
   ids_.clear();
   start_.clear();
   dims_[0] = dims_[1] = dims_[2] = 0;
@@ -86,13 +92,18 @@ void GridKnn::Build(std::span<const Eigen::Vector3f> points, float cell) {
     ++start_[cell_index[i] + 1];
   }
   for (std::size_t c = 0; c < cells; ++c) start_[c + 1] += start_[c];
-  points_.resize(finite);
+  const float inf = std::numeric_limits<float>::infinity();
+  xs_.assign(finite + kPad, inf);
+  ys_.assign(finite + kPad, inf);
+  zs_.assign(finite + kPad, inf);
   ids_.resize(finite);
   std::vector<std::uint32_t> next(start_.begin(), start_.end() - 1);
   for (std::size_t i = 0; i < points.size(); ++i) {
     if (!points[i].allFinite()) continue;
     const std::uint32_t at = next[cell_index[i]]++;
-    points_[at] = points[i];
+    xs_[at] = points[i].x();
+    ys_[at] = points[i].y();
+    zs_[at] = points[i].z();
     ids_[at] = static_cast<Slot>(i);
   }
 }
@@ -101,11 +112,12 @@ bool GridKnn::Knn(const Eigen::Vector3f& query, int k, int max_ring, std::vector
                   float max_dist2) const {
   out->clear();
   if (k <= 0 || ids_.empty() || !query.allFinite()) return false;
+  // The query's cell, or the nearest cell of the grid for a query off it: the rings then grow
+  // from that cell, and the bounds below (distances to the scanned block's faces) hold as well.
   int c[3];
   for (int a = 0; a < 3; ++a) {
     const float t = (query[a] - lo_[a]) * inv_cell_;
-    if (!(t >= 0.0f) || !(t <= static_cast<float>(dims_[a]))) return false;  // off the grid
-    c[a] = std::min(static_cast<int>(t), dims_[a] - 1);
+    c[a] = t <= 0.0f ? 0 : t >= static_cast<float>(dims_[a] - 1) ? dims_[a] - 1 : static_cast<int>(t);
   }
   const std::size_t cap = std::min<std::size_t>(static_cast<std::size_t>(k), ids_.size());
   // The list as keys, ascending; `worst` is the last key once the list is full.
@@ -126,20 +138,54 @@ bool GridKnn::Knn(const Eigen::Vector3f& query, int k, int max_ring, std::vector
     worst = Key(max_dist2, 0xffffffffu) + 1;
   }
   auto worst_dist2 = [&] { return std::bit_cast<float>(static_cast<std::uint32_t>(worst >> 32)); };
+  auto insert = [&](float dist2, Slot id) {
+    const std::uint64_t key = Key(dist2, id);
+    if (key >= worst) return;
+    std::size_t i = count < cap ? count++ : cap - 1;
+    while (i > 0 && key < keys[i - 1]) {
+      keys[i] = keys[i - 1];
+      --i;
+    }
+    keys[i] = key;
+    if (count == cap) worst = keys[cap - 1];
+  };
+#if defined(__SSE2__)
+  // Four candidates at a time: their squared distances (the same float operations in the same
+  // order as Dist2, so the same bits), and only those not beyond the list's last distance go
+  // on to the exact key test. Most candidates of a dense query fail the first test.
+  const __m128 qx = _mm_set1_ps(query.x());
+  const __m128 qy = _mm_set1_ps(query.y());
+  const __m128 qz = _mm_set1_ps(query.z());
+  auto scan = [&](std::size_t first_cell, std::size_t last_cell) {
+    const std::uint32_t end = start_[last_cell + 1];
+    for (std::uint32_t e = start_[first_cell]; e < end; e += 4) {
+      const __m128 dx = _mm_sub_ps(qx, _mm_loadu_ps(xs_.data() + e));
+      const __m128 dy = _mm_sub_ps(qy, _mm_loadu_ps(ys_.data() + e));
+      const __m128 dz = _mm_sub_ps(qz, _mm_loadu_ps(zs_.data() + e));
+      const __m128 d2 = _mm_add_ps(_mm_add_ps(_mm_mul_ps(dx, dx), _mm_mul_ps(dy, dy)),
+                                   _mm_mul_ps(dz, dz));
+      const float limit = worst == ~std::uint64_t{0}
+                              ? std::numeric_limits<float>::infinity()
+                              : worst_dist2();
+      int mask = _mm_movemask_ps(_mm_cmple_ps(d2, _mm_set1_ps(limit)));
+      if (end - e < 4) mask &= (1 << (end - e)) - 1;
+      if (mask == 0) continue;
+      alignas(16) float lanes[4];
+      _mm_store_ps(lanes, d2);
+      for (; mask != 0; mask &= mask - 1) {
+        const int lane = std::countr_zero(static_cast<unsigned>(mask));
+        insert(lanes[lane], ids_[e + static_cast<std::uint32_t>(lane)]);
+      }
+    }
+  };
+#else
   auto scan = [&](std::size_t first_cell, std::size_t last_cell) {
     const std::uint32_t end = start_[last_cell + 1];
     for (std::uint32_t e = start_[first_cell]; e < end; ++e) {
-      const std::uint64_t key = Key(Dist2(query, points_[e]), ids_[e]);
-      if (key >= worst) continue;
-      std::size_t i = count < cap ? count++ : cap - 1;
-      while (i > 0 && key < keys[i - 1]) {
-        keys[i] = keys[i - 1];
-        --i;
-      }
-      keys[i] = key;
-      if (count == cap) worst = keys[cap - 1];
+      insert(Dist2(query, Eigen::Vector3f(xs_[e], ys_[e], zs_[e])), ids_[e]);
     }
   };
+#endif
   auto emit = [&] {
     out->resize(count);
     for (std::size_t i = 0; i < count; ++i) {
@@ -158,14 +204,13 @@ bool GridKnn::Knn(const Eigen::Vector3f& query, int k, int max_ring, std::vector
     const float shrunk = std::max(0.0f, g - margin_);
     return shrunk * shrunk;
   };
-  for (int r = 0; r <= max_ring; ++r) {
-    for (int dz = -r; dz <= r; ++dz) {
+  const int rings = std::min(max_ring, std::max({dims_[0], dims_[1], dims_[2]}));
+  for (int r = 0; r <= rings; ++r) {
+    for (int dz = std::max(-r, -c[2]); dz <= std::min(r, dims_[2] - 1 - c[2]); ++dz) {
       const int z = c[2] + dz;
-      if (z < 0 || z >= dims_[2]) continue;
       const float z2 = gap2(2, z);
-      for (int dy = -r; dy <= r; ++dy) {
+      for (int dy = std::max(-r, -c[1]); dy <= std::min(r, dims_[1] - 1 - c[1]); ++dy) {
         const int y = c[1] + dy;
-        if (y < 0 || y >= dims_[1]) continue;
         // Once the list is full, a row of cells whose slab lies beyond the k-th distance is
         // skipped: none of its points can enter or tie the list.
         if (worst != ~std::uint64_t{0} && z2 + gap2(1, y) > worst_dist2()) continue;
@@ -191,7 +236,8 @@ bool GridKnn::Knn(const Eigen::Vector3f& query, int k, int max_ring, std::vector
         bound = std::min(bound, static_cast<double>(face) - query[a]);
       }
     }
-    if (bound == inf) return emit();  // every cell scanned: count == cap
+    // Every cell scanned: the list is complete, unless the caller's bound was too small.
+    if (bound == inf) return count == cap ? emit() : false;
     if (count < cap) continue;
     const double b = bound - static_cast<double>(margin_);
     if (b > 0.0 && static_cast<double>(worst_dist2()) < b * b * (1.0 - kBoundSlack)) {

@@ -21,13 +21,18 @@ namespace scanclean {
 // outside the block can then enter or tie the list. The list is kept exactly as KdIndex keeps
 // it (squared distances summed in float over x, y, z as the tree's metric does, ranked by
 // distance, then index), so a resolved query returns KdIndex::Knn's answer over the same
-// points with Neighbor::slot the index into the array. A query whose k-th neighbour lies
-// beyond `max_ring` rings (a scattered outlier) or outside the grid is not resolved: the
-// caller asks the tree. For dense, spatially ordered queries in a small region (a brush's
-// neighbourhood, 17 neighbours) this costs 10-30 % less than the tree's descent, and needs no
-// tree build (docs/benchmarks.md, outlier preview).
+// points with Neighbor::slot the index into the array. A query off the grid starts from the
+// grid's nearest cell. A query whose k-th neighbour lies beyond `max_ring` rings (a scattered
+// outlier) is not resolved; with kAllRings every finite query is (each ring costs one
+// contiguous run per row of cells, so even a far query scans a few thousand runs at most).
+// For dense, spatially ordered queries in a small region (a brush's neighbourhood, 17
+// neighbours) this costs 10-30 % less than the tree's descent, and needs no tree build
+// (docs/benchmarks.md, outlier preview).
 class GridKnn {
  public:
+  // A `max_ring` that lets the rings grow until the list is known to be complete.
+  static constexpr int kAllRings = std::numeric_limits<int>::max();
+
   GridKnn() = default;
   // Indexes the finite entries of `points` (copied: the array may go away) in cells of side
   // `cell` (> 0; grown when the box would need more than about two cells per point).
@@ -39,7 +44,7 @@ class GridKnn {
 
   // The min(k, size()) nearest indexed points to `query` into `out`, ordered by squared
   // distance, then index; true when resolved (see the class comment), false otherwise (`out`
-  // then holds nothing meaningful). `max_dist2`, when finite, is a bound on the k-th squared
+  // then holds nothing meaningful; never for a finite query with kAllRings and no bound). `max_dist2`, when finite, is a bound on the k-th squared
   // distance (e.g. from a nearby query's list and the triangle inequality) that lets most
   // candidates be passed over; a wrong bound never changes an answer, it only leaves the
   // query unresolved. Thread-safe for concurrent queries.
@@ -60,7 +65,10 @@ class GridKnn {
   float margin_ = 0.0f;
   int dims_[3] = {0, 0, 0};
   std::vector<std::uint32_t> start_;     // per cell, its first entry; one past the end last
-  std::vector<Eigen::Vector3f> points_;  // in cell order
+  // Coordinates in cell order, one array per axis (padded by kPad entries of +inf so that
+  // the four-wide scan may read past the last run).
+  static constexpr std::size_t kPad = 4;
+  std::vector<float> xs_, ys_, zs_;
   std::vector<Slot> ids_;                // index into the input of each entry
 };
 

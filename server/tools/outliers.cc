@@ -9,6 +9,7 @@
 #include <iterator>
 #include <limits>
 #include <numeric>
+#include <optional>
 #include <utility>
 
 #include <Eigen/Geometry>
@@ -22,7 +23,6 @@
 
 #include "absl/strings/str_cat.h"
 #include "server/core/grid_knn.h"
-#include "server/core/kd_index.h"
 #include "server/core/knn_graph.h"
 #include "server/core/miniball.h"
 #include "server/core/plane_fit.h"
@@ -146,19 +146,6 @@ double MedianInPlace(std::span<double> v) {
   double m = v[mid];
   if (v.size() % 2 == 0) m = 0.5 * (m + *std::max_element(v.begin(), v.begin() + mid));
   return m;
-}
-
-// The median of `v` (the mean of the two middle values for an even count, in double);
-// reorders `v`; 0 when empty.
-double MedianOfFloats(std::span<float> v) {
-  const std::size_t n = v.size();
-  if (n == 0) return 0.0;
-  const std::size_t mid = n / 2;
-  std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(mid), v.end());
-  const double m = v[mid];
-  if (n % 2 != 0) return m;
-  const float below = *std::max_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(mid));
-  return 0.5 * (m + static_cast<double>(below));
 }
 
 // The affine hull of a fitted neighbourhood (PlaneFit::DistanceToHull) in scan coordinates:
@@ -293,6 +280,118 @@ bool RowContains(std::span<const Slot> row, Slot slot) {
   for (Slot s : row) found |= (s == slot);
   return found;
 }
+
+// The median of the noise values of sets of rows (each row at most once per set), for many
+// small sets over one table of rows. The rows are ranked once by value (ties by row); a set is
+// a bitmap over the ranks, so that adding a row twice is a no-op, and its median is found by
+// counting set bits (per block of words, then per word) instead of by selection
+// (nth_element on the ~80 distinct rows of a consensus pool mispredicts most of its
+// comparisons). The median of an even count is the mean of the two middle values, in double.
+class RankedRowMedian {
+ public:
+  // `values[r]`: the value of row r.
+  explicit RankedRowMedian(std::span<const float> values) {
+    const std::size_t n = values.size();
+    // Rows sorted by value: an LSD radix sort (11-bit digits) of (value bits, row), which
+    // orders as the values do (they are never negative nor NaN here).
+    std::vector<std::uint64_t> keys(n), scratch(n);
+    for (std::size_t r = 0; r < n; ++r) {
+      const float v = values[r] > 0.0f ? values[r] : 0.0f;
+      keys[r] = std::uint64_t{std::bit_cast<std::uint32_t>(v)} << 32 | r;
+    }
+    constexpr int kDigit = 11;
+    constexpr std::size_t kBuckets = std::size_t{1} << kDigit;
+    std::vector<std::uint32_t> count(kBuckets);
+    for (int shift = 32; shift < 64; shift += kDigit) {
+      std::fill(count.begin(), count.end(), 0u);
+      for (std::uint64_t key : keys) ++count[(key >> shift) & (kBuckets - 1)];
+      std::uint32_t total = 0;
+      for (std::uint32_t& c : count) total += std::exchange(c, total);
+      for (std::uint64_t key : keys) scratch[count[(key >> shift) & (kBuckets - 1)]++] = key;
+      keys.swap(scratch);
+    }
+    rank_.resize(n);
+    value_.resize(n);
+    for (std::size_t i = 0; i < n; ++i) {
+      const std::size_t r = static_cast<std::size_t>(keys[i] & 0xffffffffu);
+      rank_[r] = static_cast<std::uint32_t>(i);
+      value_[i] = values[r];
+    }
+    words_ = (n + 63) / 64;
+    // Blocks of about sqrt(words) words, so that both scans stay short.
+    block_shift_ = 0;
+    while ((std::size_t{1} << (2 * block_shift_)) < words_) ++block_shift_;
+  }
+
+  // One set at a time per thread.
+  class Set {
+   public:
+    // `max_adds`: a bound on the Add calls per set.
+    Set(const RankedRowMedian& table, std::size_t max_adds)
+        : table_(table),
+          bits_(table.words_, 0),
+          block_count_((table.words_ >> table.block_shift_) + 1, 0),
+          distinct_(std::max<std::size_t>(max_adds, 1)) {}
+
+    // Adds row `r` (no-op when present). Branch-free: most rows of a pool recur.
+    void Add(std::uint32_t r) {
+      const std::uint32_t rank = table_.rank_[r];
+      const std::uint64_t bit = std::uint64_t{1} << (rank & 63);
+      std::uint64_t& word = bits_[rank >> 6];
+      const std::size_t fresh = (word & bit) == 0 ? 1 : 0;
+      word |= bit;
+      distinct_[size_] = rank;
+      size_ += fresh;
+    }
+
+    // The median of the values of the rows added (0 for none), then empties the set.
+    double TakeMedian() {
+      double m = 0.0;
+      if (size_ > 0) {
+        const int shift = 6 + table_.block_shift_;
+        for (std::size_t i = 0; i < size_; ++i) ++block_count_[distinct_[i] >> shift];
+        const std::size_t mid = size_ / 2;
+        const double upper = table_.value_[Select(mid)];
+        m = size_ % 2 != 0 ? upper
+                           : 0.5 * (upper + static_cast<double>(table_.value_[Select(mid - 1)]));
+        for (std::size_t i = 0; i < size_; ++i) {
+          bits_[distinct_[i] >> 6] = 0;
+          block_count_[distinct_[i] >> shift] = 0;
+        }
+      }
+      size_ = 0;
+      return m;
+    }
+
+   private:
+    // The rank of the `index`-th smallest (0-based) rank in the set (index < size_).
+    std::uint32_t Select(std::size_t index) const {
+      std::size_t block = 0;
+      while (index >= block_count_[block]) index -= block_count_[block++];
+      std::size_t w = block << table_.block_shift_;
+      for (;; ++w) {
+        const std::size_t c = static_cast<std::size_t>(std::popcount(bits_[w]));
+        if (index < c) break;
+        index -= c;
+      }
+      std::uint64_t word = bits_[w];
+      for (; index > 0; --index) word &= word - 1;
+      return static_cast<std::uint32_t>(w * 64 + static_cast<std::size_t>(std::countr_zero(word)));
+    }
+
+    const RankedRowMedian& table_;
+    std::vector<std::uint64_t> bits_;
+    std::vector<std::uint32_t> block_count_;
+    std::vector<std::uint32_t> distinct_;  // the ranks in the set (room for every Add)
+    std::size_t size_ = 0;
+  };
+
+ private:
+  std::vector<std::uint32_t> rank_;  // per row
+  std::vector<float> value_;         // per rank
+  std::size_t words_ = 0;
+  int block_shift_ = 0;
+};
 
 // Robust statistics of the finite entries of `values`: median and spread (see the header).
 void RobustLocationScale(std::vector<double> values, double* median, double* sigma) {
@@ -680,54 +779,41 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
                           }
                         });
     }
-    // Entry total_rows stands for kNoRow: it is written to but never counted.
-    struct PoolEntry {
-      std::uint32_t mark = 0;
-      float noise = 0.0f;
-    };
-    tbb::enumerable_thread_specific<std::vector<PoolEntry>> pool_entries([&] {
-      std::vector<PoolEntry> entries(consensus ? total_rows + 1 : 0);
-      for (std::size_t r = 0; r < total_rows && consensus; ++r) {
-        entries[r].noise = static_cast<float>(plane_dbar[r]);
-      }
-      return entries;
-    });
+    std::optional<RankedRowMedian> ranked;
+    if (consensus) {
+      std::vector<float> noise(total_rows);
+      for (std::size_t r = 0; r < total_rows; ++r) noise[r] = static_cast<float>(plane_dbar[r]);
+      ranked.emplace(noise);
+    }
+    tbb::enumerable_thread_specific<std::optional<RankedRowMedian::Set>> pool_sets;
     const std::size_t pooled_max =
         1 + static_cast<std::size_t>(k) * (1 + static_cast<std::size_t>(k));
     tbb::parallel_for(
         tbb::blocked_range<std::size_t>(0, n, block),
         [&](const tbb::blocked_range<std::size_t>& range) {
           std::vector<double> pool, dist;
-          std::vector<float> noise_pool(consensus ? pooled_max : 0);
-          std::vector<PoolEntry>& entry = pool_entries.local();
+          std::optional<RankedRowMedian::Set>& pool_set = pool_sets.local();
+          if (consensus && !pool_set) pool_set.emplace(*ranked, pooled_max);
           for (std::size_t o = range.begin(); o != range.end(); ++o) {
             const std::size_t i = order[o];  // spatial order: neighbours' rows stay in cache
             const std::span<const Slot> neighbors = rows.Neighbors(i);
             const Eigen::Vector3f& pf = positions[scores.slots[i]];
             if (neighbors.empty() || !pf.allFinite()) continue;
-            std::size_t pooled = 0;
             // The rows of p's neighbours (consensus scale).
             const std::uint32_t* ring1 =
                 consensus ? member_rows.data() + i * static_cast<std::size_t>(k) : nullptr;
             if (consensus) {
-              const std::uint32_t mark = static_cast<std::uint32_t>(i) + 1;
-              const std::uint32_t none = static_cast<std::uint32_t>(total_rows);
-              // Branch-free: most rows recur (about 80 distinct of 273), so a branch on "seen"
-              // would mispredict often.
-              auto add = [&](std::uint32_t r) {
-                const std::uint32_t e = r == kNoRow ? none : r;
-                noise_pool[pooled] = entry[e].noise;
-                pooled += static_cast<std::size_t>((entry[e].mark != mark) & (e != none));
-                entry[e].mark = mark;
-              };
-              add(static_cast<std::uint32_t>(i));
-              for (std::size_t j = 0; j < neighbors.size(); ++j) add(ring1[j]);
+              RankedRowMedian::Set& rows_around = *pool_set;
+              rows_around.Add(static_cast<std::uint32_t>(i));
               for (std::size_t j = 0; j < neighbors.size(); ++j) {
                 const std::uint32_t r = ring1[j];
                 if (r == kNoRow) continue;
+                rows_around.Add(r);
                 const std::uint32_t* ring2 = member_rows.data() + r * static_cast<std::size_t>(k);
                 const std::size_t count = finder.Row(r).size();
-                for (std::size_t m = 0; m < count; ++m) add(ring2[m]);
+                for (std::size_t m = 0; m < count; ++m) {
+                  if (ring2[m] != kNoRow) rows_around.Add(ring2[m]);
+                }
               }
             } else {
               pool.assign(1, plane_dbar[i]);
@@ -757,8 +843,7 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
               dist.push_back(x <= tol ? 0.0 : x);
             }
             scores.plane[i] =
-                Ratio(MedianInPlace(std::span<double>(dist)),
-                      MedianOfFloats(std::span<float>(noise_pool.data(), pooled)));
+                Ratio(MedianInPlace(std::span<double>(dist)), pool_set->TakeMedian());
           }
         });
   });
@@ -912,6 +997,22 @@ inline float SafeRadius(float r, float magnitude) {
   return r * (1.0f + 1e-5f) + 16.0f * FLT_EPSILON * (magnitude + r);
 }
 
+// The squared distance as the k-d tree's metric (and GridKnn) computes it: float, summed over
+// x, y, z in that order.
+inline float TreeDist2(const Eigen::Vector3f& a, const Eigen::Vector3f& b) {
+  float result = 0.0f;
+  for (int i = 0; i < 3; ++i) {
+    const float diff = a[i] - b[i];
+    result += diff * diff;
+  }
+  return result;
+}
+
+// The order of a k-nearest list: by squared distance, then slot.
+inline bool NeighborBefore(const Neighbor& a, const Neighbor& b) {
+  return a.dist2 < b.dist2 || (a.dist2 == b.dist2 && a.slot < b.slot);
+}
+
 bool BallInBox(const Eigen::Vector3f& c, float r, const Eigen::AlignedBox3f& box) {
   return (c.array() - r >= box.min().array()).all() && (c.array() + r <= box.max().array()).all();
 }
@@ -957,13 +1058,15 @@ void ForEachInBallOutside(const PointView& view, const Eigen::Vector3f& c, float
 // nearest there, whose last distance bounds the true row. When that ball lies in the box, or
 // the session has no point in its protruding part, the C0 list is the row. Otherwise the
 // session grid supplies the points of the protruding part, and the row is the merge of the C0
-// list with the nearest of those fetched points (a small second tree). Every list is then the
-// whole set's list, ties included, and each point is queried once. A scattered outlier, whose
-// row reaches far, costs the few points of its own ball instead of growing C0 around the whole
-// scope. The rows' members outside the scope are a subset of the C0 lists' members outside the
-// scope and of the points fetched for scope rows: their rows are found the same way.
-// Work is numbered over C (C0 and the fetched points, ascending slots): the numbering keeps the
-// slot order, so ties break as over the whole set, and the row lookups are dense arrays.
+// list with the nearest of them (distances computed as the tree computes them, ties by slot).
+// Every list is then the whole set's list, ties included, and each point is queried once. A
+// scattered outlier, whose row reaches far, costs the points of its own ball instead of
+// growing C0 around the whole scope, and only its row's members join the work. The rows of
+// the rows' members outside the scope (and, for the consensus scale, of their rows' members)
+// are found the same way, over the same C0.
+// Work is numbered over C (C0 and the completed rows' members outside it, ascending slots):
+// the numbering keeps the slot order, so ties break as over the whole set, and the row
+// lookups are dense arrays.
 // Returns nullopt when the whole set should be used (too large a scope, too few points).
 std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& view,
                                                                std::span<const Slot> scope_slots,
@@ -1001,19 +1104,13 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
   if (near.size() * 2 > points.size()) return std::nullopt;
   std::vector<Eigen::Vector3f> near_positions(near.size());
   for (std::size_t i = 0; i < near.size(); ++i) near_positions[i] = positions[near[i]];
-  // Neighbor::slot: the index into `near`. Built over the positions with those indices as
-  // ids, so that the tree keeps its own copy in leaf order (each leaf one contiguous run).
-  std::vector<Slot> near_index(near.size());
-  std::iota(near_index.begin(), near_index.end(), Slot{0});
-  // Most rows are answered by a grid over C0 (exactly the tree's lists, see GridKnn); a tree
-  // over C0 answers the rest (far-reaching rows, queries off the grid). The tree is built
-  // while the first queries run on the grid.
+  // Rows are answered by a grid over C0 (exactly the tree's lists, see GridKnn): within a
+  // couple of rings for surface points, with every ring allowed for the few far-reaching rows
+  // (scattered outliers) and queries off C0.
   GridKnn grid_knn;
   grid_knn.Build(near_positions, kGridKnnCellRatio * view.grid.cell_size() *
                                      std::sqrt(std::max(1.0f, static_cast<float>(wanted) / 17.0f)));
   if (grid_knn.size() < stride) return std::nullopt;
-  KdIndex index;
-  bool index_built = false;
   if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
 
   // Which points of C0 are scope points (both lists are sorted).
@@ -1033,17 +1130,13 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
     }
   };
   // Queries run in Morton order of their positions, so that consecutive ones visit the same
-  // leaves (the order of work only, never a result).
+  // cells (the order of work only, never a result).
   auto nearest_in_c0 = [&](const std::vector<Slot>& queries, Nearest* out) {
     out->stride = stride;
     out->found.assign(queries.size() * stride, Neighbor{});
     out->count.assign(queries.size(), 0);
-    std::vector<std::uint8_t> on_tree(queries.size(), 0);  // left to the tree
-    bool build_ok = true;
     arena.execute([&] {
       const std::vector<std::uint32_t> order = SpatialOrder(positions, queries);
-      tbb::task_group build;
-      if (!index_built) build.run([&] { build_ok = index.Build(near_positions, near_index).ok(); });
       tbb::parallel_for(tbb::blocked_range<std::size_t>(0, queries.size(), 256),
                         [&](const tbb::blocked_range<std::size_t>& range) {
                           std::vector<Neighbor> found;
@@ -1066,10 +1159,8 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
                             }
                             previous_reach = -1.0f;
                             if (!grid_knn.Knn(p, wanted, kGridKnnRings, &found, bound)) {
-                              on_tree[i] = 1;
-                              continue;
-                            }
-                            if (found.size() == stride) {
+                              grid_knn.Knn(p, wanted, GridKnn::kAllRings, &found);
+                            } else if (found.size() == stride) {
                               previous = p;
                               previous_reach = std::sqrt(found.back().dist2);
                             }
@@ -1078,232 +1169,209 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
                             out->count[i] = static_cast<std::uint16_t>(found.size());
                           }
                         });
-      build.wait();
-      index_built = true;
-      if (!build_ok) return;
-      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, queries.size(), 1024),
-                        [&](const tbb::blocked_range<std::size_t>& range) {
-                          std::vector<Neighbor> found;
-                          for (std::size_t i = range.begin(); i != range.end(); ++i) {
-                            if (on_tree[i] == 0) continue;
-                            index.Knn(positions[queries[i]], wanted, &found);
-                            std::copy(found.begin(), found.end(),
-                                      out->found.begin() + static_cast<std::ptrdiff_t>(i * stride));
-                            out->count[i] = static_cast<std::uint16_t>(found.size());
-                          }
-                        });
     });
-    return build_ok;
   };
-  std::vector<Slot> fetched;  // points of the session outside the box within some row's bound
-  std::vector<Slot> outside;  // points outside the scope whose rows may be read
-  // Fetches the points of the session within the bound `r` of the row of `slot` that lie
-  // outside the box; true when there are any (the C0 list is then not known to be the row).
-  // Fetched points are also appended to `collect` when given.
-  auto cover = [&](Slot slot, float r, std::vector<Slot>* collect) {
+  // The rows whose C0 list is not known to be the whole set's (their ball leaves the box and
+  // the session has points there), completed over the session: per query the index of its
+  // completed row (kNoRow for none), the rows in global slots.
+  struct Completed {
+    std::vector<std::uint32_t> index;
+    std::vector<std::vector<Neighbor>> rows;
+    const std::vector<Neighbor>* Of(std::size_t i) const {
+      return index[i] == kNoRow ? nullptr : &rows[index[i]];
+    }
+  };
+  std::vector<Slot> fetched;  // members of completed rows outside the box
+  // Completes the row of query `i` (`slot`, C0 list `found`) when its bound's ball leaves the
+  // box: the nearest session points in the protruding part (squared distances as the tree
+  // computes them, ties by slot) merged with the C0 list.
+  auto complete = [&](std::size_t i, Slot slot, std::span<const Neighbor> found,
+                      Completed* out) -> const std::vector<Neighbor>* {
     const Eigen::Vector3f& p = positions[slot];
-    if (!p.allFinite()) return false;
+    if (found.empty() || !p.allFinite()) return nullptr;
+    const float r = std::sqrt(found.back().dist2);
     const float safe = SafeRadius(r, std::max(magnitude, p.cwiseAbs().maxCoeff()));
-    if (BallInBox(p, safe, box)) return false;
+    if (BallInBox(p, safe, box)) return nullptr;
+    std::vector<Neighbor> merged(found.begin(), found.end());
+    for (Neighbor& nb : merged) nb.slot = near[nb.slot];
     bool any = false;
     ForEachInBallOutside(view, p, safe, box, [&](Slot s) {
-      fetched.push_back(s);
-      if (collect != nullptr) collect->push_back(s);
+      if (box.contains(positions[s])) return;  // on the box's boundary: in C0 already
       any = true;
+      const Neighbor nb{s, TreeDist2(p, positions[s])};
+      if (merged.size() == stride && !NeighborBefore(nb, merged.back())) return;
+      if (merged.size() == stride) merged.pop_back();
+      merged.insert(std::upper_bound(merged.begin(), merged.end(), nb, NeighborBefore), nb);
     });
-    return any;
+    if (!any) return nullptr;
+    for (const Neighbor& nb : merged) {
+      if (!box.contains(positions[nb.slot])) fetched.push_back(nb.slot);
+    }
+    out->index[i] = static_cast<std::uint32_t>(out->rows.size());
+    out->rows.push_back(std::move(merged));
+    return &out->rows.back();
   };
-  auto bound_of = [](std::span<const Neighbor> found) {
-    return found.empty() ? 0.0f : std::sqrt(found.back().dist2);
+  // Completes the rows of `queries` (C0 lists `near_c0`) and appends their members outside
+  // the scope (and perhaps some inside) to `members` when given.
+  auto complete_all = [&](const std::vector<Slot>& queries, const Nearest& near_c0,
+                          Completed* completed, std::vector<Slot>* members) {
+    completed->index.assign(queries.size(), kNoRow);
+    for (std::size_t i = 0; i < queries.size(); ++i) {
+      const std::vector<Neighbor>* row = complete(i, queries[i], near_c0.Of(i), completed);
+      if (members == nullptr) continue;
+      if (row != nullptr) {
+        for (const Neighbor& nb : *row) members->push_back(nb.slot);
+        continue;
+      }
+      for (const Neighbor& nb : near_c0.Of(i)) {
+        if (in_scope[nb.slot] == 0) members->push_back(near[nb.slot]);
+      }
+    }
+  };
+  // Sorted, without repeats and without the points of `a` and `b` (both sorted).
+  auto distinct_outside = [](std::vector<Slot>* v, const std::vector<Slot>& a,
+                             const std::vector<Slot>& b) {
+    SortUniqueSlots(v);
+    std::vector<Slot> rest;
+    rest.reserve(v->size());
+    std::set_difference(v->begin(), v->end(), a.begin(), a.end(), std::back_inserter(rest));
+    v->clear();
+    std::set_difference(rest.begin(), rest.end(), b.begin(), b.end(), std::back_inserter(*v));
   };
 
+  std::vector<Slot> outside;  // the scope rows' members outside the scope
   Nearest scope_near;
-  if (!nearest_in_c0(scope, &scope_near)) return std::nullopt;
-  std::vector<std::uint8_t> scope_fetched(scope.size(), 0);
-  for (std::size_t i = 0; i < scope.size(); ++i) {
-    const std::span<const Neighbor> found = scope_near.Of(i);
-    if (found.empty()) continue;
-    scope_fetched[i] = cover(scope[i], bound_of(found), &outside) ? 1 : 0;
-    for (const Neighbor& nb : found) {
-      if (in_scope[nb.slot] == 0) outside.push_back(near[nb.slot]);
-    }
-  }
-  SortUniqueSlots(&outside);
-  {
-    std::vector<Slot> rest;
-    rest.reserve(outside.size());
-    std::set_difference(outside.begin(), outside.end(), scope.begin(), scope.end(),
-                        std::back_inserter(rest));
-    outside.swap(rest);
-  }
+  nearest_in_c0(scope, &scope_near);
+  Completed scope_completed;
+  complete_all(scope, scope_near, &scope_completed, &outside);
+  distinct_outside(&outside, scope, {});
   if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
-  Nearest outside_near;
-  if (!nearest_in_c0(outside, &outside_near)) return std::nullopt;
   // The consensus scale also reads the rows of the members of the boundary rows (the second
-  // ring): those members are among the C0 lists' members and the points fetched for `outside`,
-  // and their rows are found the same way.
+  // ring), found the same way.
   const bool two_rings = options.plane_scale == OutlierPlaneScale::kConsensus;
-  std::vector<Slot> second;  // points outside the scope and `outside` whose rows may be read
-  std::vector<std::uint8_t> outside_fetched(outside.size(), 0);
-  for (std::size_t i = 0; i < outside.size(); ++i) {
-    const std::span<const Neighbor> found = outside_near.Of(i);
-    if (found.empty()) continue;
-    outside_fetched[i] = cover(outside[i], bound_of(found), two_rings ? &second : nullptr) ? 1 : 0;
-    if (!two_rings) continue;
-    for (const Neighbor& nb : found) {
-      if (in_scope[nb.slot] == 0) second.push_back(near[nb.slot]);
-    }
-  }
+  Nearest outside_near;
+  nearest_in_c0(outside, &outside_near);
+  std::vector<Slot> second;  // the boundary rows' members outside the scope and `outside`
+  Completed outside_completed;
+  complete_all(outside, outside_near, &outside_completed, two_rings ? &second : nullptr);
   Nearest second_near;
-  std::vector<std::uint8_t> second_fetched;
+  Completed second_completed;
   if (two_rings) {
-    SortUniqueSlots(&second);
-    std::vector<Slot> rest;
-    rest.reserve(second.size());
-    std::set_difference(second.begin(), second.end(), scope.begin(), scope.end(),
-                        std::back_inserter(rest));
-    second.clear();
-    std::set_difference(rest.begin(), rest.end(), outside.begin(), outside.end(),
-                        std::back_inserter(second));
+    distinct_outside(&second, scope, outside);
     if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
-    if (!nearest_in_c0(second, &second_near)) return std::nullopt;
-    second_fetched.assign(second.size(), 0);
-    for (std::size_t i = 0; i < second.size(); ++i) {
-      const std::span<const Neighbor> found = second_near.Of(i);
-      if (!found.empty()) second_fetched[i] = cover(second[i], bound_of(found), nullptr) ? 1 : 0;
-    }
+    nearest_in_c0(second, &second_near);
+    complete_all(second, second_near, &second_completed, nullptr);
   }
 
-  // C = C0 and the fetched points (a fetched point on the box's boundary is in C0 already).
-  std::sort(fetched.begin(), fetched.end());
-  fetched.erase(std::unique(fetched.begin(), fetched.end()), fetched.end());
-  std::vector<Slot> extra_points;
-  std::set_difference(fetched.begin(), fetched.end(), near.begin(), near.end(),
-                      std::back_inserter(extra_points));
+  // C = C0 and the members of completed rows outside the box, ascending slots.
+  SortUniqueSlots(&fetched);
   std::vector<Slot> all;
-  all.reserve(near.size() + extra_points.size());
-  std::merge(near.begin(), near.end(), extra_points.begin(), extra_points.end(),
-             std::back_inserter(all));
+  all.reserve(near.size() + fetched.size());
+  std::merge(near.begin(), near.end(), fetched.begin(), fetched.end(), std::back_inserter(all));
   if (all.size() * 2 > points.size()) return std::nullopt;
+  // The indices into `all` of the ascending `slots` (each one in `all`), by one merge walk.
+  auto locals_of = [&all](const std::vector<Slot>& slots) {
+    std::vector<Slot> local(slots.size());
+    for (std::size_t i = 0, c = 0; i < slots.size(); ++i) {
+      while (all[c] != slots[i]) ++c;
+      local[i] = static_cast<Slot>(c);
+    }
+    return local;
+  };
   auto local_of = [&all](Slot slot) {
     return static_cast<Slot>(std::lower_bound(all.begin(), all.end(), slot) - all.begin());
   };
-  std::vector<Slot> near_local(near.size());
-  for (std::size_t i = 0, c = 0; i < near.size(); ++i) {
-    while (all[c] != near[i]) ++c;
-    near_local[i] = static_cast<Slot>(c);
-  }
+  const std::vector<Slot> near_local = locals_of(near);
   std::vector<Eigen::Vector3f> local_positions(all.size());
   for (std::size_t c = 0; c < all.size(); ++c) local_positions[c] = positions[all[c]];
-  KdIndex fetched_index;  // Neighbor::slot: the index into `all`
-  if (!extra_points.empty()) {
-    std::vector<Eigen::Vector3f> extra_positions(extra_points.size());
-    std::vector<Slot> extra_local(extra_points.size());
-    for (std::size_t i = 0; i < extra_points.size(); ++i) {
-      extra_positions[i] = positions[extra_points[i]];
-      extra_local[i] = local_of(extra_points[i]);
-    }
-    if (!fetched_index.Build(extra_positions, extra_local).ok()) return std::nullopt;
-  }
 
-  // The rows of `queries` in C's numbering: the C0 lists, merged with the nearest fetched
-  // points where the row's bound reached some.
-  auto rows_of = [&](const std::vector<Slot>& queries, const Nearest& near_c0,
-                     const std::vector<std::uint8_t>& fetched_for, KnnGraph* table) {
-    *table = KnnGraph(options.k, options.skip, queries.size());
+  // The rows of `queries` (local ids `local`) in C's numbering.
+  auto rows_of = [&](const std::vector<Slot>& local, const Nearest& near_c0,
+                     const Completed& completed, KnnGraph* table) {
+    *table = KnnGraph(options.k, options.skip, local.size());
     arena.execute([&] {
-      tbb::parallel_for(
-          tbb::blocked_range<std::size_t>(0, queries.size(), 256),
-          [&](const tbb::blocked_range<std::size_t>& range) {
-            std::vector<Neighbor> found, more, merged;
-            for (std::size_t i = range.begin(); i != range.end(); ++i) {
-              const std::span<const Neighbor> c0 = near_c0.Of(i);
-              found.assign(c0.begin(), c0.end());
-              for (Neighbor& nb : found) nb.slot = near_local[nb.slot];
-              if (fetched_for[i] != 0 && !fetched_index.empty()) {
-                fetched_index.Knn(positions[queries[i]], wanted, &more);
-                merged.clear();
-                std::merge(found.begin(), found.end(), more.begin(), more.end(),
-                           std::back_inserter(merged), [](const Neighbor& a, const Neighbor& b) {
-                             return a.dist2 < b.dist2 || (a.dist2 == b.dist2 && a.slot < b.slot);
-                           });
-                if (merged.size() > stride) merged.resize(stride);
-                found.swap(merged);
-              }
-              table->SetRow(i, local_of(queries[i]), &found);
-            }
-          });
+      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, local.size(), 256),
+                        [&](const tbb::blocked_range<std::size_t>& range) {
+                          std::vector<Neighbor> found;
+                          for (std::size_t i = range.begin(); i != range.end(); ++i) {
+                            if (const std::vector<Neighbor>* row = completed.Of(i)) {
+                              found.assign(row->begin(), row->end());
+                              for (Neighbor& nb : found) nb.slot = local_of(nb.slot);
+                            } else {
+                              const std::span<const Neighbor> c0 = near_c0.Of(i);
+                              found.assign(c0.begin(), c0.end());
+                              for (Neighbor& nb : found) nb.slot = near_local[nb.slot];
+                            }
+                            table->SetRow(i, local[i], &found);
+                          }
+                        });
     });
   };
+  const std::vector<Slot> scope_local = locals_of(scope);
+  const std::vector<Slot> outside_local = locals_of(outside);
+  const std::vector<Slot> second_local = locals_of(second);
   KnnGraph scope_rows, outside_rows, second_rows;
-  rows_of(scope, scope_near, scope_fetched, &scope_rows);
-  rows_of(outside, outside_near, outside_fetched, &outside_rows);
-  if (two_rings) rows_of(second, second_near, second_fetched, &second_rows);
+  rows_of(scope_local, scope_near, scope_completed, &scope_rows);
+  rows_of(outside_local, outside_near, outside_completed, &outside_rows);
+  if (two_rings) rows_of(second_local, second_near, second_completed, &second_rows);
   if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
 
   // The boundary rows: those of the scope rows' members outside the scope and, for the
   // consensus scale, of their rows' members outside both, exactly as ClassifyOver collects
-  // them (the reach counts only these).
-  std::vector<Slot> local_scope(scope.size());
-  std::vector<std::uint8_t> local_in_scope(all.size(), 0);
-  for (std::size_t i = 0; i < scope.size(); ++i) {
-    local_scope[i] = local_of(scope[i]);
-    local_in_scope[local_scope[i]] = 1;
+  // them (the reach counts only these). Per point of C: what it is (kScope, kBoundary for a
+  // boundary row already collected, else 0) and where its row is.
+  constexpr std::uint8_t kScope = 1, kBoundary = 2;
+  std::vector<std::uint8_t> role(all.size(), 0);
+  for (Slot c : scope_local) role[c] = kScope;
+  std::vector<std::uint32_t> row_at(all.size(), kNoRow);  // row of outside_rows / second_rows
+  constexpr std::uint32_t kSecondTable = 0x80000000u;
+  for (std::size_t i = 0; i < outside_local.size(); ++i) {
+    row_at[outside_local[i]] = static_cast<std::uint32_t>(i);
+  }
+  for (std::size_t i = 0; i < second_local.size(); ++i) {
+    row_at[second_local[i]] = static_cast<std::uint32_t>(i) | kSecondTable;
   }
   std::vector<Slot> extra;
-  for (std::size_t i = 0; i < scope.size(); ++i) {
+  for (std::size_t i = 0; i < scope_local.size(); ++i) {
     for (Slot q : scope_rows.Neighbors(i)) {
-      if (local_in_scope[q] == 0) extra.push_back(q);
+      if (role[q] == 0) {
+        role[q] = kBoundary;
+        extra.push_back(q);
+      }
     }
   }
-  SortUniqueSlots(&extra);
-  std::vector<Slot> outside_local(outside.size()), second_local(second.size());
-  for (std::size_t i = 0; i < outside.size(); ++i) outside_local[i] = local_of(outside[i]);
-  for (std::size_t i = 0; i < second.size(); ++i) second_local[i] = local_of(second[i]);
-  // Where the row of a boundary point is: (table, row), or table nullptr. Cannot fail (see
-  // above); the whole set answers should it ever.
-  auto row_source = [&](Slot local) -> std::pair<const KnnGraph*, std::size_t> {
-    auto it = std::lower_bound(outside_local.begin(), outside_local.end(), local);
-    if (it != outside_local.end() && *it == local) {
-      return {&outside_rows, static_cast<std::size_t>(it - outside_local.begin())};
-    }
-    it = std::lower_bound(second_local.begin(), second_local.end(), local);
-    if (it != second_local.end() && *it == local) {
-      return {&second_rows, static_cast<std::size_t>(it - second_local.begin())};
-    }
-    return {nullptr, 0};
-  };
+  // The first ring's rows are all in outside_rows (their points are `outside`); cannot fail,
+  // the whole set answers should it ever.
   if (two_rings) {
-    std::vector<Slot> ring2;
-    for (Slot q : extra) {
-      const auto [table, row] = row_source(q);
-      if (table != &outside_rows) return std::nullopt;
-      for (Slot u : table->Neighbors(row)) {
-        if (local_in_scope[u] == 0 && !std::binary_search(extra.begin(), extra.end(), u)) {
-          ring2.push_back(u);
+    const std::size_t first_ring = extra.size();
+    for (std::size_t j = 0; j < first_ring; ++j) {
+      const std::uint32_t at = row_at[extra[j]];
+      if (at == kNoRow || (at & kSecondTable) != 0) return std::nullopt;
+      for (Slot u : outside_rows.Neighbors(at)) {
+        if (role[u] == 0) {
+          role[u] = kBoundary;
+          extra.push_back(u);
         }
       }
     }
-    if (!ring2.empty()) {
-      SortUniqueSlots(&ring2);
-      std::vector<Slot> both;
-      both.reserve(extra.size() + ring2.size());
-      std::merge(extra.begin(), extra.end(), ring2.begin(), ring2.end(), std::back_inserter(both));
-      extra.swap(both);
-    }
   }
+  SortUniqueSlots(&extra);
   KnnGraph extra_rows(options.k, options.skip, extra.size());
   for (std::size_t j = 0; j < extra.size(); ++j) {
-    const auto [table, row] = row_source(extra[j]);
-    if (table == nullptr) return std::nullopt;
-    extra_rows.CopyRow(j, *table, row);
+    const std::uint32_t at = row_at[extra[j]];
+    if (at == kNoRow) return std::nullopt;
+    if ((at & kSecondTable) != 0) {
+      extra_rows.CopyRow(j, second_rows, at & ~kSecondTable);
+    } else {
+      extra_rows.CopyRow(j, outside_rows, at);
+    }
   }
 
   OutlierScores scores;
   scores.k = options.k;
   scores.skip = options.skip;
   scores.plane_scale = options.plane_scale;
-  scores.slots = std::move(local_scope);
+  scores.slots = scope_local;
   const std::size_t n = scores.slots.size();
   scores.plane.assign(n, 0.0f);
   scores.miniball.assign(n, 0.0f);

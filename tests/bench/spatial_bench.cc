@@ -4,8 +4,12 @@
 //
 // The surface: 1M points of a noisy height field, either in raster order (like a scan) or
 // shuffled. Arguments: {order (0 raster, 1 shuffled), threads}.
+// BM_GridKnnPatch: the 17 nearest of each of the ~30k points of a patch of that surface, by
+// a GridKnn over the patch in scan order, each query bounded by the previous one's list (as
+// the brush preview's rows are found, docs/benchmarks.md), one thread.
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <map>
 #include <random>
 #include <vector>
@@ -16,6 +20,7 @@
 #include <tbb/parallel_for.h>
 #include <tbb/task_arena.h>
 
+#include "server/core/grid_knn.h"
 #include "server/core/hash_grid.h"
 #include "server/core/knn_graph.h"
 #include "server/core/point_set.h"
@@ -148,6 +153,40 @@ void BM_GridRadius(benchmark::State& state) { GridQueries(state, false); }
 void BM_GridKnn(benchmark::State& state) { GridQueries(state, true); }
 BENCHMARK(BM_GridRadius)->Arg(0)->Arg(1)->ArgName("shuffled");
 BENCHMARK(BM_GridKnn)->Arg(0)->Arg(1)->ArgName("shuffled");
+
+void BM_GridKnnPatch(benchmark::State& state) {
+  const PointSet& set = Surface(0);
+  std::vector<Eigen::Vector3f> patch;
+  for (const Eigen::Vector3f& p : set.positions()) {
+    if (p.x() < 1.7f && p.y() < 1.7f) patch.push_back(p);
+  }
+  HashGrid probe(EstimateCellSize(set));
+  GridKnn grid;
+  grid.Build(patch, probe.cell_size());
+  std::vector<Neighbor> found;
+  std::size_t resolved = 0;
+  for (auto _ : state) {
+    resolved = 0;
+    // As the preview does: the previous query's list bounds this one's last distance.
+    const Eigen::Vector3f* previous = nullptr;
+    float reach = 0.0f;
+    for (const Eigen::Vector3f& q : patch) {
+      float bound = std::numeric_limits<float>::infinity();
+      if (previous != nullptr) {
+        const float r = (reach + (q - *previous).norm()) * 1.0001f;
+        bound = r * r;
+      }
+      const bool ok = grid.Knn(q, kK + 1, 2, &found, bound);
+      resolved += ok ? 1 : 0;
+      previous = ok ? &q : nullptr;
+      if (ok) reach = std::sqrt(found.back().dist2);
+    }
+    benchmark::DoNotOptimize(found.data());
+  }
+  state.SetItemsProcessed(state.iterations() * static_cast<int64_t>(patch.size()));
+  state.counters["resolved"] = static_cast<double>(resolved) / static_cast<double>(patch.size());
+}
+BENCHMARK(BM_GridKnnPatch)->Unit(benchmark::kMillisecond);
 
 void BM_GridBuild(benchmark::State& state) {
   const PointSet& set = Surface(static_cast<int>(state.range(0)));

@@ -86,7 +86,9 @@ TEST(GridKnnTest, NonFinitePointsAndQueries) {
   EXPECT_EQ(grid.size(), 498u);
   std::vector<Neighbor> found;
   EXPECT_FALSE(grid.Knn(Eigen::Vector3f(nan, 0.0f, 0.0f), 5, 3, &found));
-  EXPECT_FALSE(grid.Knn(Eigen::Vector3f(5.0f, 5.0f, 5.0f), 5, 3, &found));  // off the grid
+  // Far off the grid: not within three rings of the nearest cell.
+  EXPECT_FALSE(grid.Knn(Eigen::Vector3f(5.0f, 5.0f, 5.0f), 5, 3, &found));
+  EXPECT_FALSE(grid.Knn(Eigen::Vector3f(nan, 0.0f, 0.0f), 5, GridKnn::kAllRings, &found));
   EXPECT_GT(ExpectSameAsTree(points, 0.1f, points, 9, 2), 400);
   for (const Eigen::Vector3f& q : points) {
     if (!grid.Knn(q, 9, 2, &found)) continue;
@@ -121,6 +123,41 @@ TEST(GridKnnTest, DistanceBoundNeverChangesAnAnswer) {
   EXPECT_GT(resolved_valid, 600);
   // Below the k-th distance fewer than k points pass (ties at it aside): hardly any resolve.
   EXPECT_LT(resolved_small, resolved_valid / 4);
+}
+
+// With every ring allowed each finite query resolves, off the grid and far from every point
+// included, and the list is the tree's.
+TEST(GridKnnTest, AllRingsResolveEveryQuery) {
+  for (CloudKind kind : {CloudKind::kUniform, CloudKind::kClustered, CloudKind::kDuplicates}) {
+    const std::vector<Eigen::Vector3f> points = MakeCloud(kind, 3000, 9);
+    std::vector<Eigen::Vector3f> queries(points.begin(), points.begin() + 100);
+    std::mt19937 rng(13);
+    std::uniform_real_distribution<float> uni(-3.0f, 4.0f);
+    for (int i = 0; i < 200; ++i) queries.emplace_back(uni(rng), uni(rng), uni(rng));
+    queries.emplace_back(-40.0f, 0.5f, 0.5f);
+    queries.emplace_back(0.5f, 0.5f, 25.0f);
+    for (int k : {1, 17, 40}) {
+      for (float cell : {0.03f, 0.2f}) {
+        EXPECT_EQ(ExpectSameAsTree(points, cell, queries, k, GridKnn::kAllRings),
+                  static_cast<int>(queries.size()))
+            << "k " << k << " cell " << cell;
+      }
+    }
+  }
+}
+
+// A bound below the k-th distance of a query whose rings reach every cell leaves it
+// unresolved instead of returning a short list.
+TEST(GridKnnTest, TooSmallBoundOverTheWholeGridIsUnresolved) {
+  const std::vector<Eigen::Vector3f> points = MakeCloud(CloudKind::kUniform, 200, 4);
+  GridKnn grid;
+  grid.Build(points, 0.5f);
+  std::vector<Neighbor> found;
+  ASSERT_TRUE(grid.Knn(points[0], 20, GridKnn::kAllRings, &found));
+  const float kth = found.back().dist2;
+  EXPECT_FALSE(grid.Knn(points[0], 20, GridKnn::kAllRings, &found, 0.5f * kth));
+  EXPECT_TRUE(grid.Knn(points[0], 20, GridKnn::kAllRings, &found, kth));
+  EXPECT_EQ(found.size(), 20u);
 }
 
 TEST(GridKnnTest, FewerPointsThanK) {
