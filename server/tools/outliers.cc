@@ -997,53 +997,8 @@ inline float SafeRadius(float r, float magnitude) {
   return r * (1.0f + 1e-5f) + 16.0f * FLT_EPSILON * (magnitude + r);
 }
 
-// The squared distance as the k-d tree's metric (and GridKnn) computes it: float, summed over
-// x, y, z in that order.
-inline float TreeDist2(const Eigen::Vector3f& a, const Eigen::Vector3f& b) {
-  float result = 0.0f;
-  for (int i = 0; i < 3; ++i) {
-    const float diff = a[i] - b[i];
-    result += diff * diff;
-  }
-  return result;
-}
-
-// The order of a k-nearest list: by squared distance, then slot.
-inline bool NeighborBefore(const Neighbor& a, const Neighbor& b) {
-  return a.dist2 < b.dist2 || (a.dist2 == b.dist2 && a.slot < b.slot);
-}
-
 bool BallInBox(const Eigen::Vector3f& c, float r, const Eigen::AlignedBox3f& box) {
   return (c.array() - r >= box.min().array()).all() && (c.array() + r <= box.max().array()).all();
-}
-
-// Calls `fn(slot)` for every point of the session within `r` of `c` (and some in its
-// bounding box beyond) that lies outside `inner`: the ball's bounding box minus `inner`, cut
-// into at most six boxes queried on the session grid, so that a wide ball mostly inside
-// `inner` visits only the cells of its protruding part.
-template <typename Fn>
-void ForEachInBallOutside(const PointView& view, const Eigen::Vector3f& c, float r,
-                          const Eigen::AlignedBox3f& inner, Fn&& fn) {
-  const auto positions = view.points.positions();
-  const double r2 = static_cast<double>(r) * static_cast<double>(r);
-  const Eigen::Vector3d cd = c.cast<double>();
-  auto visit = [&](const Eigen::AlignedBox3f& part) {
-    if (part.isEmpty()) return;
-    view.grid.ForEachInBox(view.points, part, [&](Slot slot) {
-      if ((positions[slot].cast<double>() - cd).squaredNorm() <= r2) fn(slot);
-    });
-  };
-  Eigen::AlignedBox3f rest((c.array() - r).matrix(), (c.array() + r).matrix());
-  for (int a = 0; a < 3 && !rest.isEmpty(); ++a) {
-    Eigen::AlignedBox3f below = rest;
-    below.max()[a] = std::min(rest.max()[a], inner.min()[a]);
-    visit(below);
-    Eigen::AlignedBox3f above = rest;
-    above.min()[a] = std::max(rest.min()[a], inner.max()[a]);
-    visit(above);
-    rest.min()[a] = std::max(rest.min()[a], inner.min()[a]);
-    rest.max()[a] = std::min(rest.max()[a], inner.max()[a]);
-  }
 }
 
 // A scope much smaller than the set is classified from rows found over the points near it, so
@@ -1055,12 +1010,11 @@ void ForEachInBallOutside(const PointView& view, const Eigen::Vector3f& c, float
 // KdIndex::Knn breaks ties by slot whatever the tree. The rows needed are those of the scope
 // points and of their neighbours outside the scope. C0 = the points in the scope's bounds
 // grown by a margin of a few rows' radii; one query per needed row over C0 gives its l+k+1
-// nearest there, whose last distance bounds the true row. When that ball lies in the box, or
-// the session has no point in its protruding part, the C0 list is the row. Otherwise the
-// session grid supplies the points of the protruding part, and the row is the merge of the C0
-// list with the nearest of them (distances computed as the tree computes them, ties by slot).
-// Every list is then the whole set's list, ties included, and each point is queried once. A
-// scattered outlier, whose row reaches far, costs the points of its own ball instead of
+// nearest there, whose last distance bounds the true row. When that ball lies in the box,
+// the C0 list is the row. Otherwise the session grid answers the row within that ball
+// (nearest cells first; distances computed as the tree computes them, ties by slot). Every
+// list is then the whole set's list, ties included, and each point is queried once. A
+// scattered outlier, whose row reaches far, costs a search of its own ball instead of
 // growing C0 around the whole scope, and only its row's members join the work. The rows of
 // the rows' members outside the scope (and, for the consensus scale, of their rows' members)
 // are found the same way, over the same C0.
@@ -1183,8 +1137,9 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
   };
   std::vector<Slot> fetched;  // members of completed rows outside the box
   // Completes the row of query `i` (`slot`, C0 list `found`) when its bound's ball leaves the
-  // box: the nearest session points in the protruding part (squared distances as the tree
-  // computes them, ties by slot) merged with the C0 list.
+  // box: the ball holds at least the l+k+1 points of the C0 list, so the nearest l+k+1 session
+  // points within it (found on the session grid, nearest cells first, squared distances as the
+  // tree computes them, ties by slot) are the whole set's row.
   auto complete = [&](std::size_t i, Slot slot, std::span<const Neighbor> found,
                       Completed* out) -> const std::vector<Neighbor>* {
     const Eigen::Vector3f& p = positions[slot];
@@ -1192,23 +1147,13 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
     const float r = std::sqrt(found.back().dist2);
     const float safe = SafeRadius(r, std::max(magnitude, p.cwiseAbs().maxCoeff()));
     if (BallInBox(p, safe, box)) return nullptr;
-    std::vector<Neighbor> merged(found.begin(), found.end());
-    for (Neighbor& nb : merged) nb.slot = near[nb.slot];
-    bool any = false;
-    ForEachInBallOutside(view, p, safe, box, [&](Slot s) {
-      if (box.contains(positions[s])) return;  // on the box's boundary: in C0 already
-      any = true;
-      const Neighbor nb{s, TreeDist2(p, positions[s])};
-      if (merged.size() == stride && !NeighborBefore(nb, merged.back())) return;
-      if (merged.size() == stride) merged.pop_back();
-      merged.insert(std::upper_bound(merged.begin(), merged.end(), nb, NeighborBefore), nb);
-    });
-    if (!any) return nullptr;
-    for (const Neighbor& nb : merged) {
+    std::vector<Neighbor> row;
+    view.grid.KnnSearch(points, p, wanted, safe, &row);
+    for (const Neighbor& nb : row) {
       if (!box.contains(positions[nb.slot])) fetched.push_back(nb.slot);
     }
     out->index[i] = static_cast<std::uint32_t>(out->rows.size());
-    out->rows.push_back(std::move(merged));
+    out->rows.push_back(std::move(row));
     return &out->rows.back();
   };
   // Completes the rows of `queries` (C0 lists `near_c0`) and appends their members outside
