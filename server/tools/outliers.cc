@@ -27,37 +27,31 @@
 #include "server/core/miniball.h"
 #include "server/core/plane_fit.h"
 #include "server/tools/outlier_select.h"
+#include "server/tools/row_fit.h"
 #include "server/tools/tool_util.h"
 
 namespace scanclean {
 namespace {
+
+using row_fit::FitRowRobust;
+using row_fit::kMadToSigma;
+using row_fit::kMeanAbsDeviation;
+using row_fit::kRoundingUlps;
+using row_fit::MedianInPlace;
+using row_fit::RobustRowFit;
+using row_fit::RowHull;
 
 // Points per parallel block; cancellation is polled once per block.
 constexpr std::size_t kBlock = 1024;
 // Rows longer than this are searched through a slot-sorted copy (binary search) instead of a
 // linear scan in the reciprocity check.
 constexpr int kLinearScanMaxK = 32;
-// 1.4826 * MAD estimates the standard deviation of a normal distribution.
-constexpr double kMadToSigma = 1.482602218505602;
-// Mean absolute deviation of a normal distribution, in units of its standard deviation.
-constexpr double kMeanAbsDeviation = 0.7978845608028654;  // sqrt(2 / pi)
-// Median of |x| for a standard normal x: the median absolute residual divided by this and
-// multiplied by kMeanAbsDeviation estimates the mean absolute residual of Gaussian noise.
-constexpr double kHalfNormalMedian = 0.6744897501960817;
-// Tuning constant of Tukey's biweight (in units of the residuals' robust sigma): 95 %
-// efficiency at Gaussian noise.
-constexpr double kBiweightC = 4.685;
-// Reweighting passes of the consensus scale's robust plane fit.
-constexpr int kRobustFitPasses = 3;
 // The brush path's grid over the points near the scope: cells of this fraction of the session
 // grid's cell (about one 16-neighbour row's radius), scanned up to kGridKnnRings rings.
 constexpr float kGridKnnCellRatio = 1.0f;
 constexpr int kGridKnnRings = 2;
 // Lower bound of the log-spacing spread (a 1e-6 relative spacing change is rounding).
 constexpr double kMinLogSigma = 1e-6;
-// Distances up to this many float epsilons of the largest coordinate magnitude involved are
-// rounding noise of the stored positions.
-constexpr double kRoundingUlps = 8.0;
 
 absl::Status CheckWeight(const char* name, double w) {
   if (!std::isfinite(w) || w < 0.0) {
@@ -75,79 +69,6 @@ inline float Ratio(double a, double b) {
   return static_cast<float>(std::clamp(r, 0.0, 1.0));
 }
 
-// Batcher's odd-even merge sorting network on 16 inputs (63 compare-exchanges), built at
-// compile time from the iterative formulation.
-struct CompareExchange {
-  std::uint8_t a, b;
-};
-template <typename Visit>
-constexpr void ForEachComparator16(Visit&& visit) {
-  for (int p = 1; p < 16; p <<= 1) {
-    for (int k = p; k >= 1; k >>= 1) {
-      for (int j = k % p; j + k < 16; j += 2 * k) {
-        for (int i = 0; i < std::min(k, 16 - j - k); ++i) {
-          if ((i + j) / (2 * p) == (i + j + k) / (2 * p)) visit(i + j, i + j + k);
-        }
-      }
-    }
-  }
-}
-constexpr int kNetwork16Size = [] {
-  int count = 0;
-  ForEachComparator16([&](int, int) { ++count; });
-  return count;
-}();
-constexpr std::array<CompareExchange, kNetwork16Size> kNetwork16 = [] {
-  std::array<CompareExchange, kNetwork16Size> out{};
-  int c = 0;
-  ForEachComparator16([&](int a, int b) {
-    out[c++] = CompareExchange{static_cast<std::uint8_t>(a), static_cast<std::uint8_t>(b)};
-  });
-  return out;
-}();
-
-// Sorts 16 NaN-free values ascending without a branch.
-inline void SortNetwork16(double* v) {
-#pragma GCC unroll 64
-  for (int c = 0; c < kNetwork16Size; ++c) {
-    const double a = v[kNetwork16[c].a];
-    const double b = v[kNetwork16[c].b];
-    v[kNetwork16[c].a] = std::min(a, b);
-    v[kNetwork16[c].b] = std::max(a, b);
-  }
-}
-
-// The median of `v` (the mean of the two middle values for an even count); reorders `v`
-// unless it holds at most 17 values; 0 when empty.
-double MedianInPlace(std::span<double> v) {
-  const std::size_t n = v.size();
-  const std::size_t mid = n / 2;
-  if (n == 0) return 0.0;
-  if (n <= 17) {
-    // A row's residuals and its neighbours' noise values (k = 16): a sorting network on the
-    // first 16, padded with +inf, then the 17th merged by a clamp, picks exactly the values a
-    // selection would (nth_element mispredicts most of its comparisons on such short
-    // inputs: about 25 times slower). NaNs do not sort: the selection answers for them.
-    std::array<double, 16> s;
-    bool nan = false;
-    const std::size_t head = std::min<std::size_t>(n, 16);
-    for (std::size_t i = 0; i < 16; ++i) {
-      s[i] = i < head ? v[i] : std::numeric_limits<double>::infinity();
-      nan |= std::isnan(s[i]);
-    }
-    if (n == 17) nan |= std::isnan(v[16]);
-    if (!nan) {
-      SortNetwork16(s.data());
-      if (n == 17) return std::max(s[7], std::min(v[16], s[8]));  // the 9th of 17
-      return n % 2 == 0 ? 0.5 * (s[mid] + s[mid - 1]) : s[mid];
-    }
-  }
-  std::nth_element(v.begin(), v.begin() + mid, v.end());
-  double m = v[mid];
-  if (v.size() % 2 == 0) m = 0.5 * (m + *std::max_element(v.begin(), v.begin() + mid));
-  return m;
-}
-
 // The median of `v` (the mean of the two middle values for an even count, in double);
 // reorders `v`; 0 when empty.
 double MedianOfFloats(std::span<float> v) {
@@ -160,21 +81,6 @@ double MedianOfFloats(std::span<float> v) {
   const float below = *std::max_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(mid));
   return 0.5 * (m + static_cast<double>(below));
 }
-
-// The affine hull of a fitted neighbourhood (PlaneFit::DistanceToHull) in scan coordinates:
-// what the consensus plane scale keeps of every row's fit.
-struct RowHull {
-  Eigen::Vector3d centroid = Eigen::Vector3d::Zero();
-  Eigen::Vector3d axis = Eigen::Vector3d::UnitZ();  // the normal (plane) or the line direction
-  int dimension = -1;
-
-  double Distance(const Eigen::Vector3d& x) const {
-    const Eigen::Vector3d d = x - centroid;
-    if (dimension == 2) return std::abs(axis.dot(d));
-    if (dimension == 1) return (d - axis.dot(d) * axis).norm();
-    return d.norm();
-  }
-};
 
 // Plane fit of §5.3.1 (eq. 2-3) with p at the origin of `local` (q - p for q in N_p):
 // d = dist(p, H) and dbar = mean_{q in N_p} dist(q, H), each distance below the rounding of
@@ -193,53 +99,6 @@ PlaneDistances FitPlaneDistances(std::span<const Eigen::Vector3d> local, float m
   for (const Eigen::Vector3d& q : local) out.dbar += clean(fit.DistanceToHull(q));
   out.dbar /= static_cast<double>(local.size());
   out.d = clean(fit.DistanceToHull(Eigen::Vector3d::Zero()));
-  return out;
-}
-
-// The consensus scale's fit of one row (p at the origin of `local`, at most kMaxK points):
-// the least-squares plane refined by kRobustFitPasses passes of Tukey's biweight
-// (weights (1 - (r / (kBiweightC s))^2)^2 for r < kBiweightC s, s = 1.4826 * the median
-// residual of the previous pass), so that a minority of points off the surface (cluster
-// mates, outliers) neither tilts the plane nor inflates the noise estimate. A degenerate
-// least-squares fit (dimension < 2), or a pass that would make it one, is kept as it is.
-struct RobustRowFit {
-  double d = 0.0;       // dist(p, hull), rounding counted as 0
-  double noise = 0.0;   // kMeanAbsDeviation / kHalfNormalMedian * median residual
-  RowHull hull;         // relative to the origin of `local`
-};
-
-RobustRowFit FitRowRobust(std::span<const Eigen::Vector3d> local, float magnitude) {
-  const double tol = kRoundingUlps * FLT_EPSILON * static_cast<double>(magnitude);
-  auto clean = [tol](double x) { return x <= tol ? 0.0 : x; };
-  const std::size_t count = std::min<std::size_t>(local.size(), OutlierOptions::kMaxK);
-  std::array<double, OutlierOptions::kMaxK> residuals, sorted, weights;
-  PlaneFit fit = FitPlane(local.first(count));
-  auto residuals_of = [&](const PlaneFit& f) {
-    for (std::size_t j = 0; j < count; ++j) residuals[j] = clean(f.DistanceToHull(local[j]));
-  };
-  auto median_residual = [&] {
-    std::copy_n(residuals.begin(), count, sorted.begin());
-    return MedianInPlace(std::span<double>(sorted.data(), count));
-  };
-  residuals_of(fit);
-  for (int pass = 0; pass < kRobustFitPasses && fit.dimension == 2 && count > 0; ++pass) {
-    const double limit = kBiweightC * std::max(kMadToSigma * median_residual(), tol);
-    for (std::size_t j = 0; j < count; ++j) {
-      const double u = residuals[j] / limit;
-      weights[j] = u < 1.0 ? (1.0 - u * u) * (1.0 - u * u) : 0.0;
-    }
-    const PlaneFit refit =
-        FitPlaneWeighted(local.first(count), std::span<const double>(weights.data(), count));
-    if (refit.dimension != 2) break;
-    fit = refit;
-    residuals_of(fit);
-  }
-  RobustRowFit out;
-  out.d = clean(fit.DistanceToHull(Eigen::Vector3d::Zero()));
-  out.noise = count > 0 ? kMeanAbsDeviation / kHalfNormalMedian * median_residual() : 0.0;
-  out.hull.centroid = fit.centroid;
-  out.hull.axis = fit.dimension == 1 ? fit.major_axis : fit.normal;
-  out.hull.dimension = fit.dimension;
   return out;
 }
 
