@@ -5,6 +5,7 @@
 #include <cfloat>
 #include <cmath>
 #include <cstdint>
+#include <cstring>
 #include <limits>
 
 #include "server/core/plane_fit.h"
@@ -55,6 +56,300 @@ inline void SortNetwork16(double* v) {
   }
 }
 
+// The comparators of kNetwork16 that its two middle outputs (positions 7 and 8, the median of
+// 16) depend on, in network order, each with whether its min and its max output are read
+// afterwards: found by walking the network backwards from those two outputs (53 of the 63,
+// several of them keeping only their min or only their max).
+struct MiddleComparator {
+  std::uint8_t a, b;
+  bool min_used, max_used;
+};
+template <typename Visit>
+constexpr void ForEachMiddleComparatorReversed(Visit&& visit) {
+  std::array<bool, 16> needed{};
+  needed[7] = needed[8] = true;
+  for (int c = kNetwork16Size - 1; c >= 0; --c) {
+    const CompareExchange x = kNetwork16[c];
+    if (!needed[x.a] && !needed[x.b]) continue;
+    visit(MiddleComparator{x.a, x.b, needed[x.a], needed[x.b]});
+    needed[x.a] = needed[x.b] = true;
+  }
+}
+constexpr int kMiddle16Size = [] {
+  int count = 0;
+  ForEachMiddleComparatorReversed([&](MiddleComparator) { ++count; });
+  return count;
+}();
+constexpr std::array<MiddleComparator, kMiddle16Size> kMiddle16 = [] {
+  std::array<MiddleComparator, kMiddle16Size> out{};
+  int c = kMiddle16Size;
+  ForEachMiddleComparatorReversed([&](MiddleComparator x) { out[--c] = x; });
+  return out;
+}();
+
+// The median of 16 NaN-free values (the mean of the 8th and 9th smallest), by the part of
+// SortNetwork16 that places those two; reorders `v`.
+inline double MedianNetwork16(double* v) {
+#pragma GCC unroll 64
+  for (int c = 0; c < kMiddle16Size; ++c) {
+    const double a = v[kMiddle16[c].a];
+    const double b = v[kMiddle16[c].b];
+    if (kMiddle16[c].min_used) v[kMiddle16[c].a] = std::min(a, b);
+    if (kMiddle16[c].max_used) v[kMiddle16[c].b] = std::max(a, b);
+  }
+  return 0.5 * (v[8] + v[7]);
+}
+
+// ---------------------------------------------------------------------------------------------
+// The fixed-size kernel of TryFitRowRobustFast.
+//
+// Why it is faster than FitPlane / FitPlaneWeighted: those read the points through a callback
+// that tests every point and weight (finite? positive?), keep each sum in one dependency
+// chain, and solve the 3x3 eigenproblem completely (Eigen's closed form: atan2, cos and sin for
+// the three eigenvalues, then three eigenvectors). A row here is checked once, stored as three
+// coordinate arrays padded with weight-0 points to a fixed length, summed in two independent
+// lanes (one SSE2 register per sum), and only the smallest eigenpair is computed, without
+// trigonometry, starting from the previous pass's normal. Which passes it takes is decided by
+// margins far from FitPlane's thresholds, so that on every row it takes FitPlane would give
+// dimension 2 through its closed-form solver every time, and the results differ by rounding.
+
+// Two doubles, one SSE2 register: the lanes of the partial sums (GCC vector extension).
+using D2 = double __attribute__((vector_size(16)));
+constexpr std::size_t kLanes = 2;
+inline D2 Load2(const double* p) {
+  D2 v;
+  std::memcpy(&v, p, sizeof v);
+  return v;
+}
+inline void Store2(double* p, D2 v) { std::memcpy(p, &v, sizeof v); }
+// The lanes' sum, in a fixed order.
+inline double Sum2(D2 v) { return v[0] + v[1]; }
+
+// A pass is taken when (lambda_1 - lambda_0) (lambda_2 - lambda_0) > kFastGapRatio trace^2,
+// which makes the gap lambda_1 - lambda_0 at least kFastGapRatio of the largest eigenvalue
+// (FitPlane switches to its iterative solver when lambda_1 < 1e-5 lambda_2 and calls a set
+// collinear below 1e-10); the normal's rounding error is then at most about
+// 1e-16 / kFastGapRatio.
+constexpr double kFastGapRatio = 1e-4;
+// A pass is taken when the largest eigenvalue is above this fraction of the mean squared
+// coordinate (FitPlane's coincidence threshold is 1e-24).
+constexpr double kFastSpreadRatio = 1e-20;
+// Halley steps on the characteristic polynomial: stop when a step is below kRootTolerance of
+// the scaled matrix (the error after it is then about its cube over the gap squared: below
+// rounding unless the gap is small, and then the eigen-residual check declines the pass), give
+// up after kRootMaxSteps (from 0 noisy planar rows take 3-4 steps, from the previous pass's
+// normal 1-2).
+constexpr double kRootTolerance = 1e-6;
+constexpr int kRootMaxSteps = 40;
+// The normal n is accepted when |A n - (n'An) n| is below this, relative to the scaled matrix:
+// by the Davis-Kahan bound its angle to the true eigenvector is then below
+// kEigenResidualBound / kFastGapRatio = 1e-9 (typically the residual is about 1e-16).
+constexpr double kEigenResidualBound = 1e-13;
+
+// A row of at most N points as coordinate arrays; entries past the row are 0.
+template <std::size_t N>
+struct RowArrays {
+  static_assert(N % kLanes == 0);
+  alignas(16) std::array<double, N> x{}, y{}, z{};
+};
+
+// The plane of one pass: centroid and unit normal (canonical sign, as PlaneFit's).
+struct KernelPlane {
+  Eigen::Vector3d centroid;
+  Eigen::Vector3d normal;
+};
+
+// The weighted least-squares plane of `row` (weights `w`, 0 past the row), or false when the
+// fit is not well-conditioned planar (see kFastGapRatio, kFastSpreadRatio): the generic path
+// then decides. `guess`, when not null, is a unit vector near the normal (the previous pass's),
+// where the eigenvalue search starts.
+template <std::size_t N>
+bool FitKernel(const RowArrays<N>& row, const std::array<double, N>& w,
+               const Eigen::Vector3d* guess, KernelPlane* plane) {
+  // First pass: total weight, centroid, mean squared norm.
+  D2 st{}, sx{}, sy{}, sz{}, sn{};
+  for (std::size_t j = 0; j < N; j += kLanes) {
+    const D2 wj = Load2(&w[j]), x = Load2(&row.x[j]), y = Load2(&row.y[j]), z = Load2(&row.z[j]);
+    st += wj;
+    sx += wj * x;
+    sy += wj * y;
+    sz += wj * z;
+    sn += wj * (x * x + y * y + z * z);
+  }
+  const double total = Sum2(st);
+  if (!(total > 0.0)) return false;
+  const double inv_total = 1.0 / total;
+  const double cx = Sum2(sx) * inv_total, cy = Sum2(sy) * inv_total, cz = Sum2(sz) * inv_total;
+  // Second pass: covariance about the centroid (times the total weight).
+  D2 sxx{}, sxy{}, sxz{}, syy{}, syz{}, szz{};
+  for (std::size_t j = 0; j < N; j += kLanes) {
+    const D2 wj = Load2(&w[j]);
+    const D2 dx = Load2(&row.x[j]) - cx, dy = Load2(&row.y[j]) - cy, dz = Load2(&row.z[j]) - cz;
+    const D2 wx = wj * dx, wy = wj * dy;
+    sxx += wx * dx;
+    sxy += wx * dy;
+    sxz += wx * dz;
+    syy += wy * dy;
+    syz += wy * dz;
+    szz += wj * dz * dz;
+  }
+  double a00 = Sum2(sxx), a01 = Sum2(sxy), a02 = Sum2(sxz);
+  double a11 = Sum2(syy), a12 = Sum2(syz), a22 = Sum2(szz);
+  // Scaled to a largest coefficient of 1 (the total weight cancels); then the largest
+  // eigenvalue is in [1, 3].
+  const double scale = std::max({std::abs(a00), std::abs(a01), std::abs(a02), std::abs(a11),
+                                 std::abs(a12), std::abs(a22)});
+  if (!(scale > 0.0) || !std::isfinite(scale)) return false;
+  const double inv_scale = 1.0 / scale;
+  a00 *= inv_scale, a01 *= inv_scale, a02 *= inv_scale;
+  a11 *= inv_scale, a12 *= inv_scale, a22 *= inv_scale;
+
+  // The smallest eigenvalue: Halley's method on f(lambda) = det(lambda I - A) = lambda^3 -
+  // c2 lambda^2 + c1 lambda - c0, from 0 or from the Rayleigh quotient of `guess`. Below the
+  // mean eigenvalue c2 / 3 the cubic is concave, increasing from -inf up to its local maximum
+  // between lambda_0 and lambda_1, so from 0 (at or by rounding just above lambda_0, A being
+  // positive semi-definite) or from a Rayleigh quotient close to lambda_0 the iterates close in
+  // on lambda_0; a root found anywhere else fails the checks after the loop. A step whose
+  // Halley correction factor would exceed 2 (far from the root) is a plain Newton step.
+  const double m12 = a11 * a22 - a12 * a12;
+  const double c2 = a00 + a11 + a22;
+  const double c1 = m12 + (a00 * a11 - a01 * a01) + (a00 * a22 - a02 * a02);
+  const double c0 = a00 * m12 - a01 * (a01 * a22 - a12 * a02) + a02 * (a01 * a12 - a11 * a02);
+  double lambda = 0.0;
+  if (guess != nullptr) {
+    const Eigen::Vector3d& g = *guess;
+    const double rayleigh = a00 * g[0] * g[0] + a11 * g[1] * g[1] + a22 * g[2] * g[2] +
+                            2.0 * (a01 * g[0] * g[1] + a02 * g[0] * g[2] + a12 * g[1] * g[2]);
+    if (rayleigh < c2 / 3.0) lambda = rayleigh;
+  }
+  bool converged = false;
+  for (int step = 0; step < kRootMaxSteps; ++step) {
+    const double f = ((lambda - c2) * lambda + c1) * lambda - c0;
+    const double df = (3.0 * lambda - 2.0 * c2) * lambda + c1;
+    const double ddf = 6.0 * lambda - 2.0 * c2;
+    if (!(df > 0.0)) return false;
+    const double fddf = f * ddf, df2 = df * df;
+    const double delta = fddf < df2 ? 2.0 * f * df / (2.0 * df2 - fddf) : f / df;
+    lambda -= delta;
+    if (std::abs(delta) <= kRootTolerance) {
+      converged = true;
+      break;
+    }
+  }
+  if (!converged) return false;
+  // lambda is lambda_0 when it lies below the mean eigenvalue (lambda_2 does not) and f is
+  // increasing there (at lambda_1 it is not). f'(lambda_0) = (lambda_1 - lambda_0)
+  // (lambda_2 - lambda_0) <= (lambda_1 - lambda_0) c2 and lambda_2 <= c2 bound the gap.
+  const double slope = (3.0 * lambda - 2.0 * c2) * lambda + c1;
+  if (!(lambda < c2 / 3.0) || !(slope > kFastGapRatio * c2 * c2)) return false;
+  // Spread: lambda_2 >= c2 / 3, against the mean squared coordinate (in the unscaled units).
+  if (!(c2 * scale > 3.0 * kFastSpreadRatio * Sum2(sn))) return false;
+
+  // The normal: A - lambda I has rank 2 and its rows are orthogonal to the eigenvector, so the
+  // largest cross product of two rows is the best conditioned multiple of it.
+  const Eigen::Vector3d r0(a00 - lambda, a01, a02);
+  const Eigen::Vector3d r1(a01, a11 - lambda, a12);
+  const Eigen::Vector3d r2(a02, a12, a22 - lambda);
+  const Eigen::Vector3d k01 = r0.cross(r1), k02 = r0.cross(r2), k12 = r1.cross(r2);
+  const double n01 = k01.squaredNorm(), n02 = k02.squaredNorm(), n12 = k12.squaredNorm();
+  Eigen::Vector3d n = k01;
+  double nn = n01;
+  if (n02 > nn) n = k02, nn = n02;
+  if (n12 > nn) n = k12, nn = n12;
+  if (!(nn > 0.0)) return false;
+  n /= std::sqrt(nn);
+  // Check: the eigen-residual of n.
+  const Eigen::Vector3d an(a00 * n[0] + a01 * n[1] + a02 * n[2],
+                           a01 * n[0] + a11 * n[1] + a12 * n[2],
+                           a02 * n[0] + a12 * n[1] + a22 * n[2]);
+  const Eigen::Vector3d residual = an - n.dot(an) * n;
+  if (!(residual.squaredNorm() <= kEigenResidualBound * kEigenResidualBound)) return false;
+  // PlaneFit's sign: the component of largest magnitude positive (the first on ties).
+  int axis = 0;
+  for (int i = 1; i < 3; ++i) {
+    if (std::abs(n[i]) > std::abs(n[axis])) axis = i;
+  }
+  if (n[axis] < 0.0) n = -n;
+  plane->centroid = Eigen::Vector3d(cx, cy, cz);
+  plane->normal = n;
+  return true;
+}
+
+// |n . (q - c)| for every entry of `row` (entries past the row included), rounding counted 0.
+template <std::size_t N>
+void Residuals(const RowArrays<N>& row, const KernelPlane& plane, double tol,
+               std::array<double, N>* r) {
+  const double nx = plane.normal[0], ny = plane.normal[1], nz = plane.normal[2];
+  const double cx = plane.centroid[0], cy = plane.centroid[1], cz = plane.centroid[2];
+  for (std::size_t j = 0; j < N; j += kLanes) {
+    D2 v = nx * (Load2(&row.x[j]) - cx) + ny * (Load2(&row.y[j]) - cy) +
+           nz * (Load2(&row.z[j]) - cz);
+    v = v < 0.0 ? -v : v;
+    Store2(&(*r)[j], v <= tol ? D2{} : v);
+  }
+}
+
+// The median of the first `count` (1..N) entries of `v`, all finite: MedianInPlace's answer
+// without its copies and NaN checks (a sorting network on the entries padded with +inf).
+template <std::size_t N>
+double MedianOfFinite(const std::array<double, N>& v, std::size_t count) {
+  if constexpr (N > 16) {
+    if (count > 16) {
+      std::array<double, N> copy = v;
+      return MedianInPlace(std::span<double>(copy.data(), count));
+    }
+  }
+  std::array<double, 16> s;
+  for (std::size_t i = 0; i < 16; ++i) {
+    s[i] = i < count ? v[i] : std::numeric_limits<double>::infinity();
+  }
+  if (count == 16) return MedianNetwork16(s.data());
+  SortNetwork16(s.data());
+  const std::size_t mid = count / 2;
+  return count % 2 == 0 ? 0.5 * (s[mid] + s[mid - 1]) : s[mid];
+}
+
+template <std::size_t N>
+bool FitFast(std::span<const Eigen::Vector3d> local, double tol, RobustRowFit* out) {
+  const std::size_t count = local.size();
+  RowArrays<N> row;
+  bool finite = true;
+  for (std::size_t j = 0; j < count; ++j) {
+    row.x[j] = local[j][0];
+    row.y[j] = local[j][1];
+    row.z[j] = local[j][2];
+    finite &= std::isfinite(row.x[j]) & std::isfinite(row.y[j]) & std::isfinite(row.z[j]);
+  }
+  if (!finite) return false;
+  std::array<double, N> weights{}, residuals;
+  std::fill_n(weights.begin(), count, 1.0);
+  KernelPlane plane;
+  if (!FitKernel(row, weights, nullptr, &plane)) return false;
+  Residuals(row, plane, tol, &residuals);
+  for (int pass = 0; pass < kRobustFitPasses; ++pass) {
+    const double limit =
+        kBiweightC * std::max(kMadToSigma * MedianOfFinite(residuals, count), tol);
+    // (1 - u^2)^2 for u = r / limit < 1, else 0, without a branch.
+    const double inv_limit = 1.0 / limit;
+    for (std::size_t j = 0; j < count; ++j) {
+      const double u = std::min(residuals[j] * inv_limit, 1.0);
+      const double t = 1.0 - u * u;
+      weights[j] = t * t;
+    }
+    // A pass FitPlaneWeighted might find degenerate: the generic path answers for the row.
+    const Eigen::Vector3d previous = plane.normal;
+    if (!FitKernel(row, weights, &previous, &plane)) return false;
+    Residuals(row, plane, tol, &residuals);
+  }
+  const double d = std::abs(plane.normal.dot(plane.centroid));
+  out->d = d <= tol ? 0.0 : d;
+  out->noise = kMeanAbsDeviation / kHalfNormalMedian * MedianOfFinite(residuals, count);
+  out->hull.centroid = plane.centroid;
+  out->hull.axis = plane.normal;
+  out->hull.dimension = 2;
+  return true;
+}
+
 double RoundingTolerance(float magnitude) {
   return kRoundingUlps * FLT_EPSILON * static_cast<double>(magnitude);
 }
@@ -93,6 +388,22 @@ double MedianInPlace(std::span<double> v) {
 }
 
 RobustRowFit FitRowRobust(std::span<const Eigen::Vector3d> local, float magnitude) {
+  RobustRowFit out;
+  if (TryFitRowRobustFast(local, magnitude, &out)) return out;
+  return FitRowRobustGeneric(local, magnitude);
+}
+
+bool TryFitRowRobustFast(std::span<const Eigen::Vector3d> local, float magnitude,
+                         RobustRowFit* out) {
+  const std::size_t count = std::min<std::size_t>(local.size(), OutlierOptions::kMaxK);
+  const double tol = RoundingTolerance(magnitude);
+  if (count == 0) return false;
+  if (count <= 16) return FitFast<16>(local.first(count), tol, out);
+  if (count <= kFastRowMax) return FitFast<kFastRowMax>(local.first(count), tol, out);
+  return false;
+}
+
+RobustRowFit FitRowRobustGeneric(std::span<const Eigen::Vector3d> local, float magnitude) {
   const double tol = RoundingTolerance(magnitude);
   auto clean = [tol](double x) { return x <= tol ? 0.0 : x; };
   const std::size_t count = std::min<std::size_t>(local.size(), OutlierOptions::kMaxK);

@@ -1,7 +1,7 @@
 // The robust plane fit of one neighbourhood row that the consensus plane scale of outlier
 // removal runs for every row (paper §5.3.1, docs/tools/outliers.md), and the small-sample
 // statistics it shares with the classifier. Internal to scanclean_tools; a header of its own so
-// that it can be tested and measured on its own.
+// that its fast path can be tested and measured against the generic one.
 #ifndef SCANCLEAN_SERVER_TOOLS_ROW_FIT_H_
 #define SCANCLEAN_SERVER_TOOLS_ROW_FIT_H_
 
@@ -28,6 +28,8 @@ inline constexpr int kRobustFitPasses = 3;
 // Distances up to this many float epsilons of the largest coordinate magnitude involved are
 // rounding noise of the stored positions.
 inline constexpr double kRoundingUlps = 8.0;
+// Rows up to this long go through the fixed-size kernel of FitRowRobust.
+inline constexpr std::size_t kFastRowMax = 32;
 
 // The median of `v` (the mean of the two middle values for an even count); reorders `v`
 // unless it holds at most 17 values; 0 when empty.
@@ -62,7 +64,26 @@ struct RobustRowFit {
   RowHull hull;         // relative to the origin of `local`
 };
 
+// The fit above: TryFitRowRobustFast where it answers, FitRowRobustGeneric otherwise.
 RobustRowFit FitRowRobust(std::span<const Eigen::Vector3d> local, float magnitude);
+
+// The fit above through FitPlane and FitPlaneWeighted (server/core/plane_fit.h): every
+// degenerate case (too few, coincident, collinear or non-finite points, a pass that turns
+// degenerate) is defined here.
+RobustRowFit FitRowRobustGeneric(std::span<const Eigen::Vector3d> local, float magnitude);
+
+// The same fit by a fixed-size kernel for rows of 1..kFastRowMax finite points whose every
+// pass is well-conditioned planar: structure-of-arrays sums without per-point branches, and the
+// normal as the kernel of (C - lambda_min I) with lambda_min found by Halley's method on the
+// characteristic polynomial (from the previous pass's normal), checked by its eigen-residual.
+// Agrees with FitRowRobustGeneric to rounding: d, noise and the centroid within 1e-9 of the
+// row's extent and the normal within 1e-9 (on average 1e-14 on noisy rows; the worst cases,
+// about 1e-10, are rows on which a one-ulp change of the input moves the generic result as
+// much). Returns false, leaving `out` unspecified, for any row it does not take: non-finite
+// points, or a pass whose fit is degenerate or close to it (middle eigenvalue or eigen-gap
+// below about 1e-4 of the largest), which FitRowRobust then leaves to the generic path.
+bool TryFitRowRobustFast(std::span<const Eigen::Vector3d> local, float magnitude,
+                         RobustRowFit* out);
 
 }  // namespace scanclean::row_fit
 
