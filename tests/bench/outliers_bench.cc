@@ -26,6 +26,7 @@
 #include "server/session/outlier_cache.h"
 #include "server/session/session.h"
 #include "server/tools/outliers.h"
+#include "server/tools/row_fit.h"
 #include "server/tools/scope.h"
 
 namespace scanclean {
@@ -190,6 +191,68 @@ BENCHMARK(BM_BrushClassify)
     ->UseManualTime()
     ->Iterations(40)
     ->Unit(benchmark::kMillisecond);
+
+// Rows of 16 neighbours as the classifier's consensus scale fits them (relative to the query
+// point): the noisy sphere above (spacing of 1M points, sigma 0.002), a quarter with one to
+// three cluster mates off the surface, an eighth with the query point off the surface, an
+// eighth across a 90-degree crease.
+std::vector<std::vector<Eigen::Vector3d>> SampleRows(std::size_t count) {
+  std::mt19937_64 rng(77);
+  std::normal_distribution<double> gauss(0.0, 1.0);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  const double spacing = std::sqrt(4.0 * M_PI / 1e6), sigma = 0.002, radius = 2.3 * spacing;
+  std::vector<std::vector<Eigen::Vector3d>> rows(count);
+  for (std::vector<Eigen::Vector3d>& row : rows) {
+    const Eigen::Vector3d normal = Eigen::Vector3d(gauss(rng), gauss(rng), gauss(rng)).normalized();
+    const Eigen::Vector3d e1 = normal.unitOrthogonal(), e2 = normal.cross(e1);
+    const double kind = u(rng);
+    auto surface = [&](double a, double b) {
+      if (kind > 0.875 && a > 0.0) return Eigen::Vector3d(b * e2 + a * normal);  // crease
+      const Eigen::Vector3d q = normal + a * e1 + b * e2;                         // sphere
+      return Eigen::Vector3d(q.normalized() * (1.0 + sigma * gauss(rng)) - normal);
+    };
+    Eigen::Vector3d p = surface(0.0, 0.0);
+    if (kind > 0.75 && kind <= 0.875) p += (3.0 + 20.0 * u(rng)) * spacing * normal;
+    const int mates = kind < 0.25 ? 1 + static_cast<int>(3.0 * u(rng)) : 0;
+    for (int j = 0; j < 16; ++j) {
+      const double r = radius * std::sqrt(u(rng)), t = 2.0 * M_PI * u(rng);
+      Eigen::Vector3d q = surface(r * std::cos(t), r * std::sin(t));
+      if (j < mates) q += (4.0 + 6.0 * u(rng)) * sigma * normal;
+      row.push_back(q - p);
+    }
+  }
+  return rows;
+}
+
+// One robust row fit (the consensus scale's FitRowRobust) per row of SampleRows: arg 0 the
+// generic path (FitPlane / FitPlaneWeighted), arg 1 the dispatcher (the fixed-size kernel,
+// the generic path for the rows it declines). ns_per_row is CPU time; fast_fraction the
+// share of rows the kernel took.
+void BM_RowFit(benchmark::State& state) {
+  static const std::vector<std::vector<Eigen::Vector3d>> rows = SampleRows(4096);
+  const bool fast = state.range(0) != 0;
+  const float magnitude = 1.0f;
+  std::size_t taken = 0;
+  for (const auto& row : rows) {
+    row_fit::RobustRowFit out;
+    taken += row_fit::TryFitRowRobustFast(row, magnitude, &out) ? 1 : 0;
+  }
+  double sink = 0.0;
+  for (auto _ : state) {
+    for (const auto& row : rows) {
+      const row_fit::RobustRowFit fit = fast ? row_fit::FitRowRobust(row, magnitude)
+                                             : row_fit::FitRowRobustGeneric(row, magnitude);
+      sink += fit.d + fit.noise;
+    }
+    benchmark::DoNotOptimize(sink);
+  }
+  state.SetItemsProcessed(state.iterations() * static_cast<std::int64_t>(rows.size()));
+  state.counters["ns_per_row"] = benchmark::Counter(
+      static_cast<double>(state.iterations() * static_cast<std::int64_t>(rows.size())),
+      benchmark::Counter::kIsRate | benchmark::Counter::kInvert);
+  state.counters["fast_fraction"] = static_cast<double>(taken) / static_cast<double>(rows.size());
+}
+BENCHMARK(BM_RowFit)->ArgName("fast")->Arg(0)->Arg(1);
 
 }  // namespace
 }  // namespace scanclean
