@@ -1,6 +1,7 @@
 // Benchmarks of the spatial structures (docs/spatial.md quotes the numbers).
 //
 //   spatial_bench --benchmark_filter=Knn
+//   spatial_bench --benchmark_filter=GridWideBall
 //
 // The surface: 1M points of a noisy height field, either in raster order (like a scan) or
 // shuffled. Arguments: {order (0 raster, 1 shuffled), threads}.
@@ -174,6 +175,75 @@ void BM_GridMove(benchmark::State& state) {
   state.SetItemsProcessed(state.iterations());
 }
 BENCHMARK(BM_GridMove);
+
+// Wide queries on a session-like grid: 1M points of a noisy unit sphere (sigma 0.002) with
+// 1 % scattered outliers in [-1.5, 1.5]^3, like outliers_bench. Each query is a ball of
+// radius `range(1)` / 1000 around the next outlier, the reach of an outlier's k-NN row: a
+// bounding box of many cells of which few are occupied (when the ball reaches the surface).
+// Modes (range(0)): 0 ForEachInBox over the ball's bounding box with a distance test (as the
+// outlier classifier fetches), 1 RadiusSearch, 2 KnnSearch (k = 17, bounded by the radius).
+const PointSet& SphereWithOutliers() {
+  static const PointSet set = [] {
+    constexpr std::size_t kPoints = 1000000;
+    std::mt19937_64 rng(12345);
+    std::normal_distribution<float> gauss(0.0f, 1.0f);
+    std::uniform_real_distribution<float> u(-1.5f, 1.5f);
+    PointSet s;
+    s.Reserve(kPoints);
+    const std::size_t outliers = kPoints / 100;
+    for (std::size_t i = 0; i + outliers < kPoints; ++i) {
+      Eigen::Vector3f d(gauss(rng), gauss(rng), gauss(rng));
+      d.normalize();
+      s.Add(d * (1.0f + 0.002f * gauss(rng)));
+    }
+    for (std::size_t i = 0; i < outliers; ++i) s.Add(Eigen::Vector3f(u(rng), u(rng), u(rng)));
+    return s;
+  }();
+  return set;
+}
+
+void BM_GridWideBall(benchmark::State& state) {
+  const PointSet& set = SphereWithOutliers();
+  static const HashGrid grid = [&] {
+    HashGrid g(EstimateCellSize(set));
+    g.Build(set);
+    return g;
+  }();
+  const int mode = static_cast<int>(state.range(0));
+  const float radius = static_cast<float>(state.range(1)) / 1000.0f;
+  const auto positions = set.positions();
+  const Slot first_outlier = static_cast<Slot>(set.slot_count() - set.slot_count() / 100);
+  std::vector<Neighbor> found;
+  std::size_t results = 0;
+  Slot s = first_outlier;
+  for (auto _ : state) {
+    const Eigen::Vector3f& q = positions[s];
+    if (mode == 0) {
+      const Eigen::AlignedBox3f box((q.array() - radius).matrix(), (q.array() + radius).matrix());
+      std::size_t n = 0;
+      grid.ForEachInBox(set, box, [&](Slot slot) {
+        n += (positions[slot] - q).squaredNorm() <= radius * radius ? 1 : 0;
+      });
+      results += n;
+    } else if (mode == 1) {
+      grid.RadiusSearch(set, q, radius, &found);
+      results += found.size();
+    } else {
+      grid.KnnSearch(set, q, 17, radius, &found);
+      results += found.size();
+    }
+    s = s + 1 < set.slot_count() ? s + 1 : first_outlier;
+  }
+  state.SetItemsProcessed(state.iterations());
+  const double cells_across = 2.0 * radius / grid.cell_size() + 1.0;
+  state.counters["box_cells"] = cells_across * cells_across * cells_across;
+  state.counters["cell_size"] = grid.cell_size();
+  state.counters["results"] = static_cast<double>(results) / state.iterations();
+}
+BENCHMARK(BM_GridWideBall)
+    ->ArgsProduct({{0, 1, 2}, {100, 300}})
+    ->ArgNames({"mode", "radius_milli"})
+    ->Unit(benchmark::kMicrosecond);
 
 }  // namespace
 }  // namespace scanclean
