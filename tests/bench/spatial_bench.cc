@@ -181,7 +181,8 @@ BENCHMARK(BM_GridMove);
 // radius `range(1)` / 1000 around the next outlier, the reach of an outlier's k-NN row: a
 // bounding box of many cells of which few are occupied (when the ball reaches the surface).
 // Modes (range(0)): 0 ForEachInBox over the ball's bounding box with a distance test (as the
-// outlier classifier fetches), 1 RadiusSearch, 2 KnnSearch (k = 17, bounded by the radius).
+// outlier classifier fetches), 1 RadiusSearch, 2 KnnSearch (k = 17, bounded by the radius),
+// 3 RadiusSearch around every 97th surface point instead (dense ranges, for comparison).
 const PointSet& SphereWithOutliers() {
   static const PointSet set = [] {
     constexpr std::size_t kPoints = 1000000;
@@ -215,7 +216,10 @@ void BM_GridWideBall(benchmark::State& state) {
   const Slot first_outlier = static_cast<Slot>(set.slot_count() - set.slot_count() / 100);
   std::vector<Neighbor> found;
   std::size_t results = 0;
-  Slot s = first_outlier;
+  const Slot first = mode == 3 ? 0 : first_outlier;
+  const Slot step = mode == 3 ? 97 : 1;
+  const Slot end = mode == 3 ? first_outlier : static_cast<Slot>(set.slot_count());
+  Slot s = first;
   for (auto _ : state) {
     const Eigen::Vector3f& q = positions[s];
     if (mode == 0) {
@@ -225,14 +229,14 @@ void BM_GridWideBall(benchmark::State& state) {
         n += (positions[slot] - q).squaredNorm() <= radius * radius ? 1 : 0;
       });
       results += n;
-    } else if (mode == 1) {
+    } else if (mode == 1 || mode == 3) {
       grid.RadiusSearch(set, q, radius, &found);
       results += found.size();
     } else {
       grid.KnnSearch(set, q, 17, radius, &found);
       results += found.size();
     }
-    s = s + 1 < set.slot_count() ? s + 1 : first_outlier;
+    s = s + step < end ? s + step : first;
   }
   state.SetItemsProcessed(state.iterations());
   const double cells_across = 2.0 * radius / grid.cell_size() + 1.0;
@@ -241,7 +245,7 @@ void BM_GridWideBall(benchmark::State& state) {
   state.counters["results"] = static_cast<double>(results) / state.iterations();
 }
 BENCHMARK(BM_GridWideBall)
-    ->ArgsProduct({{0, 1, 2}, {100, 300}})
+    ->ArgsProduct({{0, 1, 2, 3}, {30, 60, 100, 300}})
     ->ArgNames({"mode", "radius_milli"})
     ->Unit(benchmark::kMicrosecond);
 
