@@ -6,7 +6,9 @@
 #include <cmath>
 #include <limits>
 #include <memory>
+#include <span>
 #include <utility>
+#include <vector>
 
 #include "absl/container/flat_hash_map.h"
 #include "server/core/kd_index.h"
@@ -23,6 +25,19 @@ constexpr std::uint32_t kNone = std::numeric_limits<std::uint32_t>::max();
 constexpr float kInfinity = std::numeric_limits<float>::infinity();
 
 using CellCoord = std::array<std::int64_t, 3>;
+
+// Coarse cells group kCoarseSide^3 fine cells (fine coordinate >> kCoarseShift); their keys
+// pack the coarse coordinates like fine keys. kCoordMin and kCoordMax + 1 are multiples of
+// kCoarseSide, so the outermost fine cells lie in the outermost coarse cells.
+constexpr int kCoarseShift = 3;
+constexpr std::int64_t kCoarseSide = std::int64_t{1} << kCoarseShift;
+// Ranges of more fine cells than kCoarseMinCells, and at least kCoarseMinCellsPerBlock fine
+// cells per coarse cell they overlap, are enumerated through the coarse cells. In the
+// worst case (every coarse cell full) that costs one lookup per coarse cell on top of the
+// probes of the fine path, at most 1/8 more; usually far fewer. Narrower ranges (27 cells for
+// a radius of one cell) and thin slivers keep one hash probe per fine cell.
+constexpr double kCoarseMinCells = 128.0;
+constexpr double kCoarseMinCellsPerBlock = 8.0;
 
 std::uint64_t PackKey(const CellCoord& c) {
   const std::uint64_t mask = (std::uint64_t{1} << kKeyBits) - 1;
@@ -48,17 +63,23 @@ std::int64_t CoordOf(float v, float inv_cell) {
   return t - static_cast<std::int64_t>(static_cast<double>(t) > x);
 }
 
-// Squared distance from `q` to the closed cell `c`.
-float CellDist2(const Eigen::Vector3f& q, const CellCoord& c, float cell) {
+CellCoord CoarseOf(const CellCoord& c) {
+  return {c[0] >> kCoarseShift, c[1] >> kCoarseShift, c[2] >> kCoarseShift};
+}
+
+// Squared distance from `q` to the closed block of cells `lo`..`hi` (inclusive; lo == hi is
+// one cell). A block's bounds are computed as those of its corner cells, and float rounding is
+// monotone, so a block's distance never exceeds that of any cell inside it.
+float BlockDist2(const Eigen::Vector3f& q, const CellCoord& lo, const CellCoord& hi, float cell) {
   float d2 = 0.0f;
   for (int a = 0; a < 3; ++a) {
-    const float lo = static_cast<float>(c[a]) * cell;
-    const float hi = lo + cell;
+    const float low = static_cast<float>(lo[a]) * cell;
+    const float high = static_cast<float>(hi[a]) * cell + cell;
     float d = 0.0f;
-    if (q[a] < lo) d = lo - q[a];
-    else if (q[a] > hi) d = q[a] - hi;
+    if (q[a] < low) d = low - q[a];
+    else if (q[a] > high) d = q[a] - high;
     // Outermost cells hold everything clamped into them.
-    if ((c[a] == kCoordMin && q[a] < lo) || (c[a] == kCoordMax && q[a] > hi)) d = 0.0f;
+    if ((lo[a] == kCoordMin && q[a] < low) || (hi[a] == kCoordMax && q[a] > high)) d = 0.0f;
     d2 += d * d;
   }
   return d2;
@@ -72,13 +93,15 @@ bool ByDistanceThenSlot(const Neighbor& a, const Neighbor& b) {
 
 struct HashGrid::Impl {
   // One record per cell; its slots live in pool[begin, begin + size), with room up to
-  // begin + capacity.
+  // begin + capacity. `coarse_index` is the cell's index in the list of its coarse cell.
   struct Cell {
     std::uint64_t key = 0;
     std::uint32_t begin = 0;
     std::uint32_t size = 0;
     std::uint32_t capacity = 0;
+    std::uint32_t coarse_index = 0;
   };
+  static_assert(sizeof(Cell) == 24, "the coarse index fills what was padding");
   // Where a slot is: its cell (kNone = not indexed) and its index inside the cell.
   struct Entry {
     std::uint32_t cell = kNone;
@@ -94,6 +117,10 @@ struct HashGrid::Impl {
   std::vector<Cell> cells;
   std::vector<std::uint32_t> free_cells;
   absl::flat_hash_map<std::uint64_t, std::uint32_t> cell_of_key;
+  // The ids of the existing cells inside each coarse cell that holds any (unordered), so that
+  // a wide query visits the occupied cells of its range without probing every coordinate.
+  absl::flat_hash_map<std::uint64_t, std::vector<std::uint32_t>> cells_of_coarse;
+  std::size_t coarse_list_capacity = 0;  // sum of the lists' capacities, for MemoryBytes
 
   CellCoord CoordsOf(const Eigen::Vector3f& p) const {
     return {CoordOf(p.x(), inv_cell), CoordOf(p.y(), inv_cell), CoordOf(p.z(), inv_cell)};
@@ -119,6 +146,32 @@ struct HashGrid::Impl {
     }
     it->second = id;
     return id;
+  }
+
+  static std::uint64_t CoarseKeyOf(std::uint64_t key) { return PackKey(CoarseOf(UnpackKey(key))); }
+
+  // Appends the new cell `id` to the list of its coarse cell. (Build fills the lists itself.)
+  void AddToCoarse(std::uint32_t id) {
+    std::vector<std::uint32_t>& list = cells_of_coarse[CoarseKeyOf(cells[id].key)];
+    const std::size_t old_capacity = list.capacity();
+    cells[id].coarse_index = static_cast<std::uint32_t>(list.size());
+    list.push_back(id);
+    coarse_list_capacity += list.capacity() - old_capacity;
+  }
+
+  // Swap-removes the cell `id` (about to be freed) from the list of its coarse cell, and drops
+  // the coarse cell when that was its last cell.
+  void RemoveFromCoarse(std::uint32_t id) {
+    const auto it = cells_of_coarse.find(CoarseKeyOf(cells[id].key));
+    std::vector<std::uint32_t>& list = it->second;
+    const std::uint32_t index = cells[id].coarse_index;
+    list[index] = list.back();
+    cells[list[index]].coarse_index = index;
+    list.pop_back();
+    if (list.empty()) {
+      coarse_list_capacity -= list.capacity();
+      cells_of_coarse.erase(it);
+    }
   }
 
   // Grows a vector's capacity by 1/4 at a time (instead of doubling) to bound slack.
@@ -169,6 +222,7 @@ struct HashGrid::Impl {
 
   void Add(Slot slot, std::uint64_t key) {
     const std::uint32_t id = FindOrAddCell(key);
+    if (cells[id].size == 0) AddToCoarse(id);  // a new cell (empty cells are erased)
     if (cells[id].size == cells[id].capacity) GrowCell(id);
     Cell& c = cells[id];
     pool[c.begin + c.size] = slot;
@@ -187,6 +241,7 @@ struct HashGrid::Impl {
     --size;
     if (c.size == 0) {
       cell_of_key.erase(c.key);
+      RemoveFromCoarse(e.cell);
       pool_free += c.capacity;
       c.capacity = 0;
       free_cells.push_back(e.cell);
@@ -194,9 +249,99 @@ struct HashGrid::Impl {
     e = Entry{};
   }
 
+  // Calls fn(cell_id, d2) for every existing cell with coordinates in `lo`..`hi` (inclusive,
+  // within the key range) whose d2 = block_dist2(c, c) is at most `limit`, in no particular
+  // order. block_dist2(blo, bhi) must bound from below the value of every cell of the block
+  // blo..bhi; blocks above `limit` are skipped whole.
+  //
+  // Narrow ranges probe the hash map once per coordinate (or scan every cell when the grid
+  // has fewer). Wide ranges go through the coarse cells: each existing coarse cell the range
+  // overlaps either scans its list of cells or probes the coordinates of its overlap with the
+  // range, whichever is fewer, so the cost is about the coarse cells of the range plus the
+  // occupied cells near it, however empty the range is.
+  template <typename BlockDist2Fn, typename Fn>
+  void ForEachCellInRange(const CellCoord& lo, const CellCoord& hi, float limit,
+                          BlockDist2Fn&& block_dist2, Fn&& fn) const {
+    double count = 1.0;
+    for (int a = 0; a < 3; ++a) count *= static_cast<double>(hi[a] - lo[a] + 1);
+    auto probe = [&](const CellCoord& from, const CellCoord& to) {
+      CellCoord c;
+      for (c[2] = from[2]; c[2] <= to[2]; ++c[2]) {
+        for (c[1] = from[1]; c[1] <= to[1]; ++c[1]) {
+          for (c[0] = from[0]; c[0] <= to[0]; ++c[0]) {
+            const float d2 = block_dist2(c, c);
+            if (d2 > limit) continue;
+            const std::uint32_t id = FindCell(PackKey(c));
+            if (id != kNone) fn(id, d2);
+          }
+        }
+      }
+    };
+    auto scan = [&](std::span<const std::uint32_t> ids, const CellCoord& from,
+                    const CellCoord& to) {
+      for (std::uint32_t id : ids) {
+        const CellCoord c = UnpackKey(cells[id].key);
+        if (c[0] < from[0] || c[0] > to[0] || c[1] < from[1] || c[1] > to[1] || c[2] < from[2] ||
+            c[2] > to[2]) {
+          continue;
+        }
+        const float d2 = block_dist2(c, c);
+        if (d2 <= limit) fn(id, d2);
+      }
+    };
+    const CellCoord coarse_lo = CoarseOf(lo), coarse_hi = CoarseOf(hi);
+    double coarse_count = 1.0;
+    for (int a = 0; a < 3; ++a) {
+      coarse_count *= static_cast<double>(coarse_hi[a] - coarse_lo[a] + 1);
+    }
+    if (count <= kCoarseMinCells || count < kCoarseMinCellsPerBlock * coarse_count) {
+      if (count <= static_cast<double>(cell_of_key.size())) {
+        probe(lo, hi);
+        return;
+      }
+      for (const auto& [key, id] : cell_of_key) scan(std::span(&id, 1), lo, hi);
+      return;
+    }
+    // One coarse cell: the part of the range inside it, then its cells.
+    auto visit = [&](const CellCoord& coarse, const std::vector<std::uint32_t>& ids) {
+      CellCoord from, to;
+      double overlap = 1.0;
+      for (int a = 0; a < 3; ++a) {
+        from[a] = std::max(lo[a], coarse[a] << kCoarseShift);
+        to[a] = std::min(hi[a], (coarse[a] << kCoarseShift) + (kCoarseSide - 1));
+        overlap *= static_cast<double>(to[a] - from[a] + 1);
+      }
+      if (block_dist2(from, to) > limit) return;
+      if (static_cast<double>(ids.size()) <= overlap) {
+        scan(ids, from, to);
+      } else {
+        probe(from, to);
+      }
+    };
+    if (coarse_count > static_cast<double>(cells_of_coarse.size())) {
+      for (const auto& [key, ids] : cells_of_coarse) {
+        const CellCoord coarse = UnpackKey(key);
+        bool inside = true;
+        for (int a = 0; a < 3; ++a) {
+          inside = inside && coarse[a] >= coarse_lo[a] && coarse[a] <= coarse_hi[a];
+        }
+        if (inside) visit(coarse, ids);
+      }
+      return;
+    }
+    CellCoord coarse;
+    for (coarse[2] = coarse_lo[2]; coarse[2] <= coarse_hi[2]; ++coarse[2]) {
+      for (coarse[1] = coarse_lo[1]; coarse[1] <= coarse_hi[1]; ++coarse[1]) {
+        for (coarse[0] = coarse_lo[0]; coarse[0] <= coarse_hi[0]; ++coarse[0]) {
+          const auto it = cells_of_coarse.find(PackKey(coarse));
+          if (it != cells_of_coarse.end()) visit(coarse, it->second);
+        }
+      }
+    }
+  }
+
   // Visits the cells overlapping the ball (q, radius) whose squared distance to q is at most
-  // radius^2, calling fn(cell_id, cell_dist2). Enumerates either the coordinate range or all
-  // cells, whichever is fewer.
+  // radius^2, calling fn(cell_id, cell_dist2).
   template <typename Fn>
   void ForEachCellNear(const Eigen::Vector3f& q, float radius, Fn&& fn) const {
     if (cell_of_key.empty() || !(radius >= 0.0f) || !q.allFinite()) return;
@@ -204,30 +349,16 @@ struct HashGrid::Impl {
     const float reach = radius * (1.0f + 1e-5f) + 1e-30f;
     const float r2 = radius * radius;
     CellCoord lo, hi;
-    double count = 1.0;
     for (int a = 0; a < 3; ++a) {
       lo[a] = CoordOf(q[a] - reach, inv_cell);
       hi[a] = CoordOf(q[a] + reach, inv_cell);
-      count *= static_cast<double>(hi[a] - lo[a] + 1);
     }
-    if (count > static_cast<double>(cell_of_key.size())) {
-      for (const auto& [key, id] : cell_of_key) {
-        const float d2 = CellDist2(q, UnpackKey(key), cell_size);
-        if (d2 <= r2 * (1.0f + 1e-4f)) fn(id, d2);
-      }
-      return;
-    }
-    CellCoord c;
-    for (c[2] = lo[2]; c[2] <= hi[2]; ++c[2]) {
-      for (c[1] = lo[1]; c[1] <= hi[1]; ++c[1]) {
-        for (c[0] = lo[0]; c[0] <= hi[0]; ++c[0]) {
-          const float d2 = CellDist2(q, c, cell_size);
-          if (d2 > r2 * (1.0f + 1e-4f)) continue;
-          const std::uint32_t id = FindCell(PackKey(c));
-          if (id != kNone) fn(id, d2);
-        }
-      }
-    }
+    ForEachCellInRange(
+        lo, hi, r2 * (1.0f + 1e-4f),
+        [&](const CellCoord& from, const CellCoord& to) {
+          return BlockDist2(q, from, to, cell_size);
+        },
+        fn);
   }
 };
 
@@ -280,6 +411,20 @@ void HashGrid::Build(const PointSet& set) {
     g.pool[c.begin + e.index] = s;
   }
   g.size = set.size();
+  // Pass 3: the coarse lists. Cells are numbered in order of first appearance, so in a
+  // spatially ordered set consecutive cells mostly share a coarse cell: one lookup per run.
+  std::uint64_t run_key = 0;
+  std::vector<std::uint32_t>* run = nullptr;
+  for (std::uint32_t id = 0; id < g.cells.size(); ++id) {
+    const std::uint64_t coarse_key = Impl::CoarseKeyOf(g.cells[id].key);
+    if (run == nullptr || coarse_key != run_key) {
+      run = &g.cells_of_coarse[coarse_key];
+      run_key = coarse_key;
+    }
+    g.cells[id].coarse_index = static_cast<std::uint32_t>(run->size());
+    run->push_back(id);
+  }
+  for (const auto& [key, ids] : g.cells_of_coarse) g.coarse_list_capacity += ids.capacity();
 }
 
 void HashGrid::Insert(Slot slot, const Eigen::Vector3f& position) {
@@ -373,10 +518,13 @@ void HashGrid::KnnSearch(const PointSet& set, const Eigen::Vector3f& query, int 
 std::size_t HashGrid::MemoryBytes() const {
   const Impl& g = *impl_;
   using MapValue = std::pair<const std::uint64_t, std::uint32_t>;
+  using CoarseValue = std::pair<const std::uint64_t, std::vector<std::uint32_t>>;
   return sizeof(HashGrid) + sizeof(Impl) + g.entries.capacity() * sizeof(Impl::Entry) +
          g.pool.capacity() * sizeof(Slot) + g.cells.capacity() * sizeof(Impl::Cell) +
          g.free_cells.capacity() * sizeof(std::uint32_t) +
-         g.cell_of_key.capacity() * (sizeof(MapValue) + 1);
+         g.cell_of_key.capacity() * (sizeof(MapValue) + 1) +
+         g.cells_of_coarse.capacity() * (sizeof(CoarseValue) + 1) +
+         g.coarse_list_capacity * sizeof(std::uint32_t);
 }
 
 void HashGrid::ShrinkToFit() {
@@ -386,6 +534,11 @@ void HashGrid::ShrinkToFit() {
   g.entries.shrink_to_fit();
   g.free_cells.shrink_to_fit();
   g.cells.shrink_to_fit();
+  g.coarse_list_capacity = 0;
+  for (auto& [key, ids] : g.cells_of_coarse) {
+    ids.shrink_to_fit();
+    g.coarse_list_capacity += ids.capacity();
+  }
 }
 
 void HashGrid::CellsInBox(const Eigen::AlignedBox3f& box, std::vector<std::uint32_t>* cells) const {
@@ -394,27 +547,13 @@ void HashGrid::CellsInBox(const Eigen::AlignedBox3f& box, std::vector<std::uint3
   if (g.cell_of_key.empty() || box.isEmpty()) return;
   if (box.min().hasNaN() || box.max().hasNaN()) return;
   CellCoord lo, hi;
-  double count = 1.0;
   for (int a = 0; a < 3; ++a) {
     lo[a] = CoordOf(box.min()[a], g.inv_cell);
     hi[a] = CoordOf(box.max()[a], g.inv_cell);
-    count *= static_cast<double>(hi[a] - lo[a] + 1);
   }
-  if (count > static_cast<double>(g.cell_of_key.size())) {
-    for (std::uint32_t id = 0; id < g.cells.size(); ++id) {
-      if (g.cells[id].size > 0) cells->push_back(id);
-    }
-    return;
-  }
-  CellCoord c;
-  for (c[2] = lo[2]; c[2] <= hi[2]; ++c[2]) {
-    for (c[1] = lo[1]; c[1] <= hi[1]; ++c[1]) {
-      for (c[0] = lo[0]; c[0] <= hi[0]; ++c[0]) {
-        const std::uint32_t id = g.FindCell(PackKey(c));
-        if (id != kNone) cells->push_back(id);
-      }
-    }
-  }
+  g.ForEachCellInRange(
+      lo, hi, 0.0f, [](const CellCoord&, const CellCoord&) { return 0.0f; },
+      [&](std::uint32_t id, float) { cells->push_back(id); });
 }
 
 std::span<const Slot> HashGrid::CellSlots(std::uint32_t cell) const {

@@ -24,14 +24,21 @@ struct Neighbor {
 // Maps cubic cells of side `cell_size` (local frame) to the slots inside them. Insert, erase
 // and move are O(1) (each slot remembers its cell and its index there; erase swaps with the
 // cell's last entry). Radius and bounded-kNN queries up to `cell_size` visit at most 27 cells
-// (only those the query ball overlaps); larger radii visit proportionally more. A box query
-// visits the cells the box overlaps, or every non-empty cell when that is fewer.
+// (only those the query ball overlaps). A box query, or a wider ball, over a range of up to
+// 128 cells (or a thin sliver) probes the hash map once per cell of the range, or scans every
+// non-empty cell when the grid has fewer. Wider ranges go through a coarse level of 8x8x8-cell
+// blocks, each listing its non-empty cells: the cost is then about one probe per block of the
+// range plus the non-empty cells of the blocks it overlaps (at most the fine path's probes
+// plus one per block), not the cells of the range, so a ball of radius 20 cells around a
+// scattered outlier costs its few occupied blocks instead of the 41^3 probes of its bounding
+// box. Queries return results in no particular order.
 //
 // Memory: about 12-14 bytes per indexed point (an 8-byte slot record, a 4-byte entry in one
-// shared slot pool, plus the per-cell record and hash entry amortised over the points of the
-// cell). Cells are keyed by packed 21-bit integer coordinates; coordinates beyond +-2^20 cells
-// clamp to the outermost cell, which keeps queries exact (just slower out there). Points with
-// non-finite coordinates are indexed but never returned by a query.
+// shared slot pool, plus the per-cell record, hash entry and coarse-list entry amortised over
+// the points of the cell; the coarse blocks' own hash entries are amortised over their
+// cells). Cells are keyed by packed 21-bit integer coordinates; coordinates beyond +-2^20
+// cells clamp to the outermost cell, which keeps queries exact (just slower out there).
+// Points with non-finite coordinates are indexed but never returned by a query.
 //
 // The grid stores slots, not positions: queries read positions from the PointSet passed in,
 // which must be the set the grid indexes. Not thread-safe for mutation; concurrent queries
@@ -60,7 +67,8 @@ class HashGrid {
   void Move(Slot slot, const Eigen::Vector3f& new_position);
   bool Indexed(Slot slot) const;
 
-  // Calls `fn(slot)` for every indexed slot whose position lies in `box` (closed).
+  // Calls `fn(slot)` for every indexed slot whose position lies in `box` (closed), in no
+  // particular order.
   template <typename Fn>
   void ForEachInBox(const PointSet& set, const Eigen::AlignedBox3f& box, Fn&& fn) const;
   // Slots within `radius` of `query` (dist <= radius), unsorted.

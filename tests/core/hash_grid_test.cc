@@ -262,13 +262,263 @@ TEST(HashGridTest, ChurnKeepsMemoryBounded) {
     }
   }
   EXPECT_EQ(grid.size(), set.size());
-  // Cell slack and pool holes stay bounded; ShrinkToFit squeezes them out.
-  EXPECT_LE(static_cast<double>(grid.MemoryBytes()) / set.size(), 24.0);
+  // Cell slack and pool holes stay bounded; ShrinkToFit squeezes them out. (The walk leaves
+  // about nine points per cell, so the per-cell records weigh more than in a session grid.)
+  EXPECT_LE(static_cast<double>(grid.MemoryBytes()) / set.size(), 25.0);
   ExpectMatchesBruteForce(set, grid, 4);
   grid.ShrinkToFit();
   // (The walk has spread the points over more, emptier cells than at the start.)
   EXPECT_LE(static_cast<double>(grid.MemoryBytes()) / set.size(), 20.0);
   ExpectMatchesBruteForce(set, grid, 5);
+}
+
+// --- Wide queries (through the coarse cells) ----------------------------------------------
+
+std::vector<Slot> SortedSlots(const std::vector<Neighbor>& found) {
+  std::vector<Slot> slots;
+  for (const Neighbor& n : found) slots.push_back(n.slot);
+  std::sort(slots.begin(), slots.end());
+  return slots;
+}
+
+// The live slots within `radius` of `q`, computed as RadiusSearch computes distances.
+std::vector<Slot> BruteRadiusSlots(const PointSet& set, const Eigen::Vector3f& q, float radius) {
+  std::vector<Slot> out;
+  for (Slot s = 0; s < set.slot_count(); ++s) {
+    if (set.is_live(s) && (set.positions()[s] - q).squaredNorm() <= radius * radius) {
+      out.push_back(s);
+    }
+  }
+  return out;
+}
+
+// Checks box, radius and kNN queries of `grid` around each of `centres` against brute force,
+// with reaches of 6 to 20 cells (ranges of 13^3 to 41^3 cells, the coarse path) and one
+// narrow reach. Compares sets of slots and sorted distances, never the visiting order.
+void ExpectWideQueriesMatch(const PointSet& set, const HashGrid& grid,
+                            std::span<const Eigen::Vector3f> centres) {
+  const float cell = grid.cell_size();
+  std::vector<Neighbor> found;
+  for (std::size_t i = 0; i < centres.size(); ++i) {
+    const Eigen::Vector3f& q = centres[i];
+    for (float reach : {0.5f * cell, 6.0f * cell, 11.3f * cell, 20.0f * cell}) {
+      grid.RadiusSearch(set, q, reach, &found);
+      ASSERT_EQ(SortedSlots(found), BruteRadiusSlots(set, q, reach))
+          << "centre " << i << " " << q.transpose() << " radius " << reach;
+      // A flat box, a cube and a thin rod.
+      const float rod = 0.3f * cell;
+      const Eigen::Vector3f half = i % 3 == 0   ? Eigen::Vector3f(reach, 0.6f * reach, 0.1f * reach)
+                                   : i % 3 == 1 ? Eigen::Vector3f::Constant(reach)
+                                                : Eigen::Vector3f(rod, rod, 2.0f * reach);
+      const Eigen::AlignedBox3f box(q - half, q + half);
+      std::vector<Slot> got;
+      grid.ForEachInBox(set, box, [&](Slot s) { got.push_back(s); });
+      std::sort(got.begin(), got.end());
+      ASSERT_EQ(got, BruteBox(set, box)) << "centre " << i << " half " << half.transpose();
+      for (int k : {1, 17}) {
+        grid.KnnSearch(set, q, k, reach, &found);
+        ASSERT_EQ(Dists(found), BruteKnn(set, q, k, reach)) << "centre " << i << " k " << k;
+      }
+    }
+  }
+}
+
+// `n` points on a noisy unit sphere and `outliers` uniform in [-1.5, 1.5]^3.
+std::vector<Eigen::Vector3f> SphereWithOutliers(int n, int outliers, unsigned seed) {
+  std::mt19937 rng(seed);
+  std::normal_distribution<float> gauss(0.0f, 1.0f);
+  std::uniform_real_distribution<float> uni(-1.5f, 1.5f);
+  std::vector<Eigen::Vector3f> pts;
+  for (int i = 0; i < n; ++i) {
+    Eigen::Vector3f d(gauss(rng), gauss(rng), gauss(rng));
+    pts.push_back(d.normalized() * (1.0f + 0.002f * gauss(rng)));
+  }
+  for (int i = 0; i < outliers; ++i) pts.emplace_back(uni(rng), uni(rng), uni(rng));
+  return pts;
+}
+
+// Query centres: the last `outliers` points of the set, some surface points, the origin and
+// random places.
+std::vector<Eigen::Vector3f> CentresOf(const PointSet& set, int count, unsigned seed) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<float> uni(-1.6f, 1.6f);
+  std::vector<Eigen::Vector3f> centres{Eigen::Vector3f::Zero()};
+  for (int i = 0; i < count; ++i) {
+    const Slot s = static_cast<Slot>(rng() % set.slot_count());
+    if (set.is_live(s)) centres.push_back(set.positions()[s]);
+    centres.emplace_back(uni(rng), uni(rng), uni(rng));
+  }
+  return centres;
+}
+
+TEST(HashGridWideTest, SurfaceInBigBoxesMatchesBruteForce) {
+  const PointSet set = MakeSet(SphereWithOutliers(20000, 200, 1));
+  HashGrid grid(0.03f);
+  grid.Build(set);
+  std::vector<Eigen::Vector3f> centres = CentresOf(set, 25, 2);
+  for (Slot s = 20000; s < 20000 + 30; ++s) centres.push_back(set.positions()[s]);  // outliers
+  ExpectWideQueriesMatch(set, grid, centres);
+  // Boxes across the whole sphere and far beyond it.
+  for (float half : {0.7f, 1.2f, 50.0f}) {
+    const Eigen::AlignedBox3f box(Eigen::Vector3f(-half, -0.3f, -half),
+                                  Eigen::Vector3f(half, 0.4f, half));
+    std::vector<Slot> got;
+    grid.ForEachInBox(set, box, [&](Slot s) { got.push_back(s); });
+    std::sort(got.begin(), got.end());
+    EXPECT_EQ(got, BruteBox(set, box)) << half;
+  }
+}
+
+TEST(HashGridWideTest, FarOutliersMatchBruteForce) {
+  // A dense patch and single points far away in every direction, some beyond the packed
+  // coordinate range (clamped into the outermost cells).
+  std::vector<Eigen::Vector3f> pts = SphereWithOutliers(5000, 0, 3);
+  std::mt19937 rng(4);
+  std::uniform_real_distribution<float> uni(-1.0f, 1.0f);
+  for (float scale : {3.0f, 40.0f, 900.0f, 4.0e4f, 1.0e6f}) {
+    for (int i = 0; i < 12; ++i) {
+      const Eigen::Vector3f p(uni(rng) * scale, uni(rng) * scale, uni(rng) * scale);
+      pts.push_back(p);
+      // A small cluster around some of them, a few cells wide.
+      if (i % 3 == 0) {
+        for (int j = 0; j < 20; ++j) pts.push_back(p + 0.1f * Eigen::Vector3f(uni(rng), uni(rng), uni(rng)));
+      }
+    }
+  }
+  const PointSet set = MakeSet(pts);
+  HashGrid grid(0.02f);
+  grid.Build(set);
+  std::vector<Eigen::Vector3f> centres;
+  for (Slot s = 5000; s < set.slot_count(); s += 3) {
+    centres.push_back(set.positions()[s]);
+    centres.push_back(set.positions()[s] + Eigen::Vector3f(0.15f, -0.1f, 0.05f));
+  }
+  ExpectWideQueriesMatch(set, grid, centres);
+}
+
+TEST(HashGridWideTest, ClampedExtremeCellsMatchBruteForce) {
+  // Cell 1: the packed coordinates end at +-2^20. Points just inside, on and far beyond the
+  // last cells, on every axis and at the corners; queries reaching across the boundary from
+  // both sides, and from far outside.
+  const float edge = static_cast<float>(1 << 20);
+  std::vector<Eigen::Vector3f> pts;
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<float> uni(-12.0f, 12.0f);
+  for (float x : {-edge - 3.0e3f, -edge - 2.0f, -edge, -edge + 5.0f, 0.0f, edge - 9.0f, edge - 1.0f,
+                  edge, edge + 4.0f, 5.0e7f}) {
+    for (float y : {-edge - 1.0f, 0.0f, edge - 0.5f, 1.0e9f}) {
+      for (int j = 0; j < 40; ++j) pts.emplace_back(x + uni(rng), y + uni(rng), uni(rng));
+    }
+  }
+  const PointSet set = MakeSet(pts);
+  HashGrid grid(1.0f);
+  grid.Build(set);
+  std::vector<Eigen::Vector3f> centres;
+  for (Slot s = 0; s < set.slot_count(); s += 29) centres.push_back(set.positions()[s]);
+  for (float x : {-edge - 10.0f, -edge + 3.0f, edge - 4.0f, edge + 10.0f, 1.0e8f}) {
+    centres.emplace_back(x, -edge, 0.0f);
+    centres.emplace_back(x, edge, 3.0f);
+  }
+  // Beyond the last cells and off to the side: the clamped cells are nearer than their
+  // unclamped bounds (a block pruned by those would lose points).
+  for (float x : {-edge - 15.0f, edge + 15.0f}) {
+    for (float y : {-14.0f, 14.0f, edge - 14.0f}) {
+      for (float z : {0.0f, 13.0f}) centres.emplace_back(x, y, z);
+    }
+  }
+  ExpectWideQueriesMatch(set, grid, centres);
+  // A box entirely beyond the key range still finds what is clamped into its cells.
+  const Eigen::AlignedBox3f beyond(Eigen::Vector3f(edge + 1.0f, -edge - 5.0e3f, -20.0f),
+                                   Eigen::Vector3f(1.0e8f, -edge + 20.0f, 20.0f));
+  std::vector<Slot> got;
+  grid.ForEachInBox(set, beyond, [&](Slot s) { got.push_back(s); });
+  std::sort(got.begin(), got.end());
+  EXPECT_EQ(got, BruteBox(set, beyond));
+  EXPECT_FALSE(got.empty());
+}
+
+TEST(HashGridWideTest, CellsAppearingAndVanishingMatchBruteForce) {
+  // Sparse points (about one per cell) that are inserted, erased, moved a few cells and
+  // moved far, so that cells and coarse cells keep appearing and vanishing.
+  PointSet set = MakeSet(SphereWithOutliers(3000, 300, 6));
+  HashGrid grid(0.02f);
+  grid.Build(set);
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<float> uni(-1.5f, 1.5f);
+  std::uniform_real_distribution<float> jitter(-0.1f, 0.1f);
+  for (int step = 1; step <= 12000; ++step) {
+    const int op = static_cast<int>(rng() % 4);
+    if (op == 0 || set.size() < 100) {
+      const Eigen::Vector3f p(uni(rng), uni(rng), uni(rng));
+      grid.Insert(set.Add(p), p);
+    } else {
+      Slot s;
+      do {
+        s = static_cast<Slot>(rng() % set.slot_count());
+      } while (!set.is_live(s));
+      if (op == 1) {
+        grid.Erase(s);
+        ASSERT_TRUE(set.Erase(set.id(s)));
+      } else {
+        Eigen::Vector3f& p = set.mutable_positions()[s];
+        if (op == 2) {
+          p += Eigen::Vector3f(jitter(rng), jitter(rng), jitter(rng));
+        } else {
+          p = Eigen::Vector3f(uni(rng), uni(rng), uni(rng));
+        }
+        grid.Move(s, p);
+      }
+    }
+    if (step % 3000 == 0) {
+      SCOPED_TRACE(step);
+      ExpectWideQueriesMatch(set, grid, CentresOf(set, 15, step));
+    }
+  }
+  ASSERT_EQ(grid.size(), set.size());
+  const std::vector<Eigen::Vector3f> centres = CentresOf(set, 20, 8);
+  grid.ShrinkToFit();
+  {
+    SCOPED_TRACE("after ShrinkToFit");
+    ExpectWideQueriesMatch(set, grid, centres);
+  }
+  // Erase most points (most cells vanish), then shrink and query again.
+  for (Slot s = 0; s < set.slot_count(); ++s) {
+    if (set.is_live(s) && s % 5 != 0) {
+      grid.Erase(s);
+      ASSERT_TRUE(set.Erase(set.id(s)));
+    }
+  }
+  {
+    SCOPED_TRACE("after erasing most");
+    ExpectWideQueriesMatch(set, grid, centres);
+  }
+  grid.ShrinkToFit();
+  {
+    SCOPED_TRACE("after erasing most and ShrinkToFit");
+    ExpectWideQueriesMatch(set, grid, centres);
+  }
+  // Build over the (holey) set, then Clear and refill by inserts.
+  grid.Build(set);
+  {
+    SCOPED_TRACE("after Build");
+    ExpectWideQueriesMatch(set, grid, centres);
+  }
+  grid.Clear();
+  EXPECT_EQ(grid.cell_count(), 0u);
+  std::vector<Neighbor> found;
+  grid.RadiusSearch(set, Eigen::Vector3f::Zero(), 2.0f, &found);
+  EXPECT_TRUE(found.empty());
+  for (Slot s = 0; s < set.slot_count(); ++s) {
+    if (set.is_live(s)) grid.Insert(s, set.positions()[s]);
+  }
+  {
+    SCOPED_TRACE("after Clear and inserts");
+    ExpectWideQueriesMatch(set, grid, centres);
+  }
+  // A moved-from grid's state lives on in the new one.
+  HashGrid moved(std::move(grid));
+  SCOPED_TRACE("after a move");
+  ExpectWideQueriesMatch(set, moved, centres);
 }
 
 TEST(EstimateCellSizeTest, RegularGridGivesFactorTimesSpacing) {
