@@ -424,7 +424,10 @@ void HashGrid::Build(const PointSet& set) {
     g.cells[id].coarse_index = static_cast<std::uint32_t>(run->size());
     run->push_back(id);
   }
-  for (const auto& [key, ids] : g.cells_of_coarse) g.coarse_list_capacity += ids.capacity();
+  for (auto& [key, ids] : g.cells_of_coarse) {
+    ids.shrink_to_fit();  // no doubling slack after a build (a few thousand small copies)
+    g.coarse_list_capacity += ids.capacity();
+  }
 }
 
 void HashGrid::Insert(Slot slot, const Eigen::Vector3f& position) {
