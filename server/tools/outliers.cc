@@ -192,15 +192,26 @@ class RankedRowMedian {
           block_count_((table.words_ >> table.block_shift_) + 1, 0),
           distinct_(std::max<std::size_t>(max_adds, 1)) {}
 
-    // Adds row `r` (no-op when present). Branch-free: most rows of a pool recur.
-    void Add(std::uint32_t r) {
-      const std::uint32_t rank = table_.rank_[r];
-      const std::uint64_t bit = std::uint64_t{1} << (rank & 63);
-      std::uint64_t& word = bits_[rank >> 6];
-      const std::size_t fresh = (word & bit) == 0 ? 1 : 0;
-      word |= bit;
-      distinct_[size_] = rank;
-      size_ += fresh;
+    // Adds row `r` (no-op when present).
+    void Add(std::uint32_t r) { AddEach(&r, 1); }
+
+    // Adds `rows[0, count)`, skipping kNoRow entries. Branch-free on "already present":
+    // most rows of a pool recur.
+    void AddEach(const std::uint32_t* rows, std::size_t count) {
+      const std::uint32_t* rank_of = table_.rank_.data();
+      std::uint64_t* bits = bits_.data();
+      std::uint32_t* distinct = distinct_.data();
+      std::size_t size = size_;
+      for (std::size_t i = 0; i < count; ++i) {
+        if (rows[i] == kNoRow) continue;
+        const std::uint32_t rank = rank_of[rows[i]];
+        const std::uint64_t bit = std::uint64_t{1} << (rank & 63);
+        const std::uint64_t word = bits[rank >> 6];
+        bits[rank >> 6] = word | bit;
+        distinct[size] = rank;
+        size += (word & bit) == 0 ? 1 : 0;
+      }
+      size_ = size;
     }
 
     // The median of the values of the rows added (0 for none), then empties the set.
@@ -664,15 +675,12 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
             if (consensus) {
               RankedRowMedian::Set& rows_around = *pool_set;
               rows_around.Add(static_cast<std::uint32_t>(i));
+              rows_around.AddEach(ring1, neighbors.size());
               for (std::size_t j = 0; j < neighbors.size(); ++j) {
                 const std::uint32_t r = ring1[j];
                 if (r == kNoRow) continue;
-                rows_around.Add(r);
-                const std::uint32_t* ring2 = member_rows.data() + r * static_cast<std::size_t>(k);
-                const std::size_t count = finder.Row(r).size();
-                for (std::size_t m = 0; m < count; ++m) {
-                  if (ring2[m] != kNoRow) rows_around.Add(ring2[m]);
-                }
+                rows_around.AddEach(member_rows.data() + r * static_cast<std::size_t>(k),
+                                    finder.Row(r).size());
               }
             } else {
               pool.assign(1, plane_dbar[i]);
