@@ -1,5 +1,6 @@
 #include "server/core/grid_knn.h"
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <random>
@@ -164,6 +165,53 @@ TEST(GridKnnTest, FewerPointsThanK) {
   const std::vector<Eigen::Vector3f> points = MakeCloud(CloudKind::kUniform, 5, 2);
   // Every cell is scanned within the rings: the whole set, sorted.
   EXPECT_EQ(ExpectSameAsTree(points, 0.5f, points, 8, 3), 5);
+}
+
+// Lists longer than the stack's 64 keys and lists of every length around the small sizes a
+// faster list may special-case (16, 17, 32, 64, 65): the same answers as the tree.
+TEST(GridKnnTest, LongAndBoundaryListLengths) {
+  const std::vector<Eigen::Vector3f> points = MakeCloud(CloudKind::kClustered, 3000, 21);
+  const std::vector<Eigen::Vector3f> queries(points.begin(), points.begin() + 120);
+  for (int k : {15, 16, 17, 18, 31, 32, 33, 63, 64, 65, 130, 400}) {
+    EXPECT_EQ(ExpectSameAsTree(points, 0.1f, queries, k, GridKnn::kAllRings), 120) << "k " << k;
+  }
+}
+
+// A dense lattice queried at its points with a bound from the tree's own k-th distance:
+// dozens of candidates tie at each distance and pass the bound together, and the order
+// among them must be the tree's (by index).
+TEST(GridKnnTest, ManyTiesUnderABound) {
+  std::vector<Eigen::Vector3f> points;
+  for (int z = 0; z < 8; ++z) {
+    for (int y = 0; y < 8; ++y) {
+      for (int x = 0; x < 8; ++x) points.emplace_back(0.05f * x, 0.05f * y, 0.05f * z);
+    }
+  }
+  std::vector<Eigen::Vector3f> shuffled = points;
+  std::mt19937 rng(5);
+  std::shuffle(shuffled.begin(), shuffled.end(), rng);
+  KdIndex tree;
+  ASSERT_TRUE(tree.Build(shuffled).ok());
+  GridKnn grid;
+  grid.Build(shuffled, 0.07f);
+  std::vector<Neighbor> expected, found;
+  for (int k : {7, 17, 27, 40, 70}) {
+    int resolved = 0;
+    for (std::size_t q = 0; q < shuffled.size(); q += 7) {
+      tree.Knn(shuffled[q], k, &expected);
+      for (float bound : {std::numeric_limits<float>::infinity(), expected.back().dist2,
+                          1.2f * expected.back().dist2}) {
+        if (!grid.Knn(shuffled[q], k, GridKnn::kAllRings, &found, bound)) continue;
+        ++resolved;
+        ASSERT_EQ(found.size(), expected.size());
+        for (std::size_t j = 0; j < found.size(); ++j) {
+          EXPECT_EQ(found[j].slot, expected[j].slot) << q << " k " << k << " j " << j;
+          EXPECT_EQ(found[j].dist2, expected[j].dist2) << q << " k " << k << " j " << j;
+        }
+      }
+    }
+    EXPECT_GT(resolved, 0) << "k " << k;
+  }
 }
 
 }  // namespace
