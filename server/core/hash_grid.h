@@ -74,7 +74,9 @@ class HashGrid {
   // Slots within `radius` of `query` (dist <= radius), unsorted.
   void RadiusSearch(const PointSet& set, const Eigen::Vector3f& query, float radius,
                     std::vector<Neighbor>* out) const;
-  // Up to `k` nearest slots within `max_radius`, sorted by distance (ties by slot).
+  // Up to `k` nearest slots within `max_radius`, sorted by distance (ties by slot). Squared
+  // distances are summed in float over x, y, z as KdIndex sums them, so a list over the whole
+  // set equals the tree's.
   void KnnSearch(const PointSet& set, const Eigen::Vector3f& query, int k, float max_radius,
                  std::vector<Neighbor>* out) const;
 

@@ -10,6 +10,7 @@
 
 #include <gtest/gtest.h>
 
+#include "server/core/kd_index.h"
 #include "tests/core/spatial_test_clouds.h"
 
 namespace scanclean {
@@ -213,6 +214,42 @@ TEST(HashGridTest, KnnTiesAreBrokenBySlot) {
   for (int i = 0; i < 4; ++i) EXPECT_EQ(found[i].slot, static_cast<Slot>(i));
 }
 
+// The k-nearest lists equal the kd tree's bit for bit (slots, squared distances, order): the
+// outlier preview merges rows from both.
+TEST(HashGridTest, KnnListsEqualTheTreesBitForBit) {
+  std::mt19937 rng(21);
+  std::uniform_real_distribution<float> uni(-1.0f, 1.0f);
+  std::vector<Eigen::Vector3f> points;
+  for (int i = 0; i < 3000; ++i) {
+    // A far-away origin and a coarse lattice part, so that rounding and ties both matter.
+    if (i % 3 == 0) {
+      points.emplace_back(1000.0f + 0.125f * (i % 17), 250.0f + 0.125f * ((i / 17) % 13), -3.0f);
+    } else {
+      points.emplace_back(1000.0f + uni(rng), 250.0f + uni(rng), -3.0f + 0.2f * uni(rng));
+    }
+  }
+  const PointSet set = testing::MakeSet(points);
+  HashGrid grid(0.15f);
+  grid.Build(set);
+  KdIndex tree;
+  ASSERT_TRUE(tree.Build(points).ok());
+  std::vector<Neighbor> found, expected;
+  for (int q = 0; q < 600; ++q) {
+    const Eigen::Vector3f query = q % 2 == 0 ? points[q]
+                                             : Eigen::Vector3f(1000.0f + uni(rng),
+                                                               250.0f + uni(rng), -3.0f);
+    for (int k : {1, 17, 40}) {
+      grid.KnnSearch(set, query, k, INFINITY, &found);
+      tree.Knn(query, k, &expected);
+      ASSERT_EQ(found.size(), expected.size());
+      for (std::size_t j = 0; j < found.size(); ++j) {
+        EXPECT_EQ(found[j].slot, expected[j].slot) << q << " " << k << " " << j;
+        EXPECT_EQ(found[j].dist2, expected[j].dist2) << q << " " << k << " " << j;
+      }
+    }
+  }
+}
+
 TEST(HashGridTest, InvalidCellSizeFallsBackToOne) {
   EXPECT_EQ(HashGrid(0.0f).cell_size(), 1.0f);
   EXPECT_EQ(HashGrid(-2.0f).cell_size(), 1.0f);
@@ -285,7 +322,7 @@ std::vector<Slot> SortedSlots(const std::vector<Neighbor>& found) {
 std::vector<Slot> BruteRadiusSlots(const PointSet& set, const Eigen::Vector3f& q, float radius) {
   std::vector<Slot> out;
   for (Slot s = 0; s < set.slot_count(); ++s) {
-    if (set.is_live(s) && (set.positions()[s] - q).squaredNorm() <= radius * radius) {
+    if (set.is_live(s) && testing::SpatialDist2(q, set.positions()[s]) <= radius * radius) {
       out.push_back(s);
     }
   }
