@@ -19,6 +19,12 @@ option(SCANCLEAN_BUILD_FUZZ "Build libFuzzer targets (needs clang)" OFF)
 set(SCANCLEAN_WARNINGS -Wall -Wextra -Wpedantic -Wshadow=local -Wno-unused-parameter)
 if(SCANCLEAN_WERROR)
   list(APPEND SCANCLEAN_WARNINGS -Werror)
+  # GCC 12 at -O3 reports -Wrestrict inside std::string assignments that cannot overlap (a
+  # known false positive of its inliner); it stays a warning there instead of stopping the build.
+  if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU" AND CMAKE_CXX_COMPILER_VERSION VERSION_GREATER_EQUAL 12
+     AND CMAKE_CXX_COMPILER_VERSION VERSION_LESS 13)
+    list(APPEND SCANCLEAN_WARNINGS -Wno-error=restrict)
+  endif()
 endif()
 
 list(APPEND CMAKE_MODULE_PATH "/usr/lib/x86_64-linux-gnu/cmake/OpenVDB")

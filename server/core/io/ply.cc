@@ -249,9 +249,7 @@ absl::StatusOr<std::vector<Op>> PlanVertex(const ReadContext& ctx, const Element
       builder->metadata["ply.color_type"] = std::string(ScalarTypeName(type));
       if (ia >= 0 && vertex.properties[ia].type == type) {
         ops[ia].target = Target::kAlpha;
-        // Assigned as a std::string: the const char* assignment trips a false -Wrestrict
-        // in GCC 12 at -O3.
-        builder->metadata["ply.color_alpha"] = std::string(1, '1');
+        builder->metadata["ply.color_alpha"] = "1";
       }
     }
   }
