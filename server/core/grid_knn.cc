@@ -28,16 +28,6 @@ inline std::uint64_t Key(float dist2, Slot id) {
   return std::uint64_t{std::bit_cast<std::uint32_t>(dist2)} << 32 | id;
 }
 
-// The squared distance as the k-d tree's metric computes it (float, summed over x, y, z).
-inline float Dist2(const Eigen::Vector3f& a, const Eigen::Vector3f& b) {
-  float result = 0.0f;
-  for (int i = 0; i < 3; ++i) {
-    const float diff = a[i] - b[i];
-    result += diff * diff;
-  }
-  return result;
-}
-
 }  // namespace
 
 void GridKnn::Build(std::span<const Eigen::Vector3f> points, float cell) {
@@ -151,7 +141,7 @@ bool GridKnn::Knn(const Eigen::Vector3f& query, int k, int max_ring, std::vector
   };
 #if defined(__SSE2__)
   // Four candidates at a time: their squared distances (the same float operations in the same
-  // order as Dist2, so the same bits), and only those not beyond the list's last distance go
+  // order as SquaredDistance, so the same bits), and only those not beyond the list's last distance go
   // on to the exact key test. Most candidates of a dense query fail the first test.
   const __m128 qx = _mm_set1_ps(query.x());
   const __m128 qy = _mm_set1_ps(query.y());
@@ -182,7 +172,7 @@ bool GridKnn::Knn(const Eigen::Vector3f& query, int k, int max_ring, std::vector
   auto scan = [&](std::size_t first_cell, std::size_t last_cell) {
     const std::uint32_t end = start_[last_cell + 1];
     for (std::uint32_t e = start_[first_cell]; e < end; ++e) {
-      insert(Dist2(query, Eigen::Vector3f(xs_[e], ys_[e], zs_[e])), ids_[e]);
+      insert(SquaredDistance(query, Eigen::Vector3f(xs_[e], ys_[e], zs_[e])), ids_[e]);
     }
   };
 #endif

@@ -85,17 +85,6 @@ float BlockDist2(const Eigen::Vector3f& q, const CellCoord& lo, const CellCoord&
   return d2;
 }
 
-// Squared distance summed in float over x, y, z in that order, as KdIndex and GridKnn sum it,
-// so that the three give the same bits (callers compare lists across them).
-inline float Dist2(const Eigen::Vector3f& a, const Eigen::Vector3f& b) {
-  float result = 0.0f;
-  for (int i = 0; i < 3; ++i) {
-    const float diff = a[i] - b[i];
-    result += diff * diff;
-  }
-  return result;
-}
-
 bool ByDistanceThenSlot(const Neighbor& a, const Neighbor& b) {
   return a.dist2 < b.dist2 || (a.dist2 == b.dist2 && a.slot < b.slot);
 }
@@ -481,7 +470,7 @@ void HashGrid::RadiusSearch(const PointSet& set, const Eigen::Vector3f& query, f
     const Impl::Cell& c = g.cells[id];
     for (std::uint32_t i = c.begin, end = c.begin + c.size; i < end; ++i) {
       const Slot s = g.pool[i];
-      const float d2 = Dist2(query, positions[s]);
+      const float d2 = SquaredDistance(query, positions[s]);
       if (d2 <= r2 && d2 < kInfinity) out->push_back(Neighbor{s, d2});
     }
   });
@@ -515,7 +504,7 @@ void HashGrid::KnnSearch(const PointSet& set, const Eigen::Vector3f& query, int 
     const Impl::Cell& c = g.cells[nc.id];
     for (std::uint32_t i = c.begin, end = c.begin + c.size; i < end; ++i) {
       const Slot s = g.pool[i];
-      const float d2 = Dist2(query, positions[s]);
+      const float d2 = SquaredDistance(query, positions[s]);
       if (!(d2 <= r2) || d2 == kInfinity) continue;
       const Neighbor n{s, d2};
       if (out->size() < cap) {

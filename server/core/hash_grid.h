@@ -21,6 +21,18 @@ struct Neighbor {
   float dist2 = 0.0f;
 };
 
+// The squared distance every spatial search here reports (HashGrid, GridKnn, and KdIndex through
+// nanoflann's L2 metric): summed in float over x, y, z in that order, so that lists from any of
+// them compare bit for bit (Eigen's squaredNorm may round differently in the last bit).
+inline float SquaredDistance(const Eigen::Vector3f& a, const Eigen::Vector3f& b) {
+  float result = 0.0f;
+  for (int i = 0; i < 3; ++i) {
+    const float diff = a[i] - b[i];
+    result += diff * diff;
+  }
+  return result;
+}
+
 // Maps cubic cells of side `cell_size` (local frame) to the slots inside them. Insert, erase
 // and move are O(1) (each slot remembers its cell and its index there; erase swaps with the
 // cell's last entry). Radius and bounded-kNN queries up to `cell_size` visit at most 27 cells

@@ -322,7 +322,7 @@ std::vector<Slot> SortedSlots(const std::vector<Neighbor>& found) {
 std::vector<Slot> BruteRadiusSlots(const PointSet& set, const Eigen::Vector3f& q, float radius) {
   std::vector<Slot> out;
   for (Slot s = 0; s < set.slot_count(); ++s) {
-    if (set.is_live(s) && testing::SpatialDist2(q, set.positions()[s]) <= radius * radius) {
+    if (set.is_live(s) && SquaredDistance(q, set.positions()[s]) <= radius * radius) {
       out.push_back(s);
     }
   }

@@ -53,24 +53,13 @@ inline PointSet MakeSet(const std::vector<Eigen::Vector3f>& points) {
   return set;
 }
 
-// Squared distance summed in float over x, y, z in that order: the metric of KdIndex, GridKnn
-// and HashGrid's searches (Eigen's squaredNorm may round differently in the last bit).
-inline float SpatialDist2(const Eigen::Vector3f& a, const Eigen::Vector3f& b) {
-  float result = 0.0f;
-  for (int i = 0; i < 3; ++i) {
-    const float diff = a[i] - b[i];
-    result += diff * diff;
-  }
-  return result;
-}
-
 // All live points of `set` (except `exclude`) within `radius` of `q`, as sorted distances.
 inline std::vector<float> BruteRadius(const PointSet& set, const Eigen::Vector3f& q, float radius,
                                       Slot exclude = kNoSlot) {
   std::vector<float> d;
   for (Slot s = 0; s < set.slot_count(); ++s) {
     if (!set.is_live(s) || s == exclude) continue;
-    const float d2 = SpatialDist2(q, set.positions()[s]);
+    const float d2 = SquaredDistance(q, set.positions()[s]);
     if (d2 <= radius * radius) d.push_back(d2);
   }
   std::sort(d.begin(), d.end());
