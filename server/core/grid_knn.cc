@@ -5,11 +5,15 @@
 #include <cfloat>
 #include <cmath>
 #include <limits>
+#include <memory>
 
 #include <Eigen/Geometry>
 
 #if defined(__SSE2__)
 #include <emmintrin.h>
+#endif
+#if defined(__x86_64__)
+#include <immintrin.h>
 #endif
 
 namespace scanclean {
@@ -28,7 +32,164 @@ inline std::uint64_t Key(float dist2, Slot id) {
   return std::uint64_t{std::bit_cast<std::uint32_t>(dist2)} << 32 | id;
 }
 
+// A query's list: keys ascending; `worst` is the last key once the list is full (before, a
+// key just past the caller's bound, or all ones for none).
+// Past the entries of a wide list: above every key (whose distance bits leave the sign bit 0).
+constexpr std::uint64_t kEmptyKey = 0x7fffffffffffffffULL;
+
+struct KeyList {
+  std::uint64_t* keys = nullptr;  // 32-byte aligned, `wide` blocks of four for InsertWide
+  std::size_t count = 0;
+  std::size_t cap = 0;
+  std::size_t wide = 0;
+  std::uint64_t worst = ~std::uint64_t{0};
+
+  bool Bounded() const { return worst != ~std::uint64_t{0}; }
+  float WorstDist2() const {
+    return std::bit_cast<float>(static_cast<std::uint32_t>(worst >> 32));
+  }
+  // The squared distance a candidate must not exceed to be tested (+inf while unbounded).
+  float Limit() const {
+    return Bounded() ? WorstDist2() : std::numeric_limits<float>::infinity();
+  }
+  void Insert(float dist2, Slot id) {
+    const std::uint64_t key = Key(dist2, id);
+    if (key >= worst) return;
+    std::size_t i = count < cap ? count++ : cap - 1;
+    while (i > 0 && key < keys[i - 1]) {
+      keys[i] = keys[i - 1];
+      --i;
+    }
+    keys[i] = key;
+    if (count == cap) worst = keys[cap - 1];
+  }
+};
+
+// The candidates [begin, end) of the coordinate arrays into `list`. Their squared distances
+// are computed with the same float operations in the same order as SquaredDistance (so the
+// same bits), several at a time where the processor allows, and only those not beyond the
+// list's last distance go on to the exact key test: most candidates of a dense query fail the
+// first test. The arrays are padded with +inf past the last run (GridKnn::kPad).
+#if !defined(__SSE2__)
+void ScanScalar(const float* xs, const float* ys, const float* zs, const Slot* ids,
+                std::uint32_t begin, std::uint32_t end, const Eigen::Vector3f& q, KeyList* list) {
+  for (std::uint32_t e = begin; e < end; ++e) {
+    list->Insert(SquaredDistance(q, Eigen::Vector3f(xs[e], ys[e], zs[e])), ids[e]);
+  }
+}
+#endif
+
+#if defined(__SSE2__)
+void Scan4(const float* xs, const float* ys, const float* zs, const Slot* ids,
+           std::uint32_t begin, std::uint32_t end, const Eigen::Vector3f& q, KeyList* list) {
+  const __m128 qx = _mm_set1_ps(q.x());
+  const __m128 qy = _mm_set1_ps(q.y());
+  const __m128 qz = _mm_set1_ps(q.z());
+  for (std::uint32_t e = begin; e < end; e += 4) {
+    const __m128 dx = _mm_sub_ps(qx, _mm_loadu_ps(xs + e));
+    const __m128 dy = _mm_sub_ps(qy, _mm_loadu_ps(ys + e));
+    const __m128 dz = _mm_sub_ps(qz, _mm_loadu_ps(zs + e));
+    const __m128 d2 =
+        _mm_add_ps(_mm_add_ps(_mm_mul_ps(dx, dx), _mm_mul_ps(dy, dy)), _mm_mul_ps(dz, dz));
+    int mask = _mm_movemask_ps(_mm_cmple_ps(d2, _mm_set1_ps(list->Limit())));
+    if (end - e < 4) mask &= (1 << (end - e)) - 1;
+    if (mask == 0) continue;
+    alignas(16) float lanes[4];
+    _mm_store_ps(lanes, d2);
+    for (; mask != 0; mask &= mask - 1) {
+      const int lane = std::countr_zero(static_cast<unsigned>(mask));
+      list->Insert(lanes[lane], ids[e + static_cast<std::uint32_t>(lane)]);
+    }
+  }
+}
+#endif
+
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+#define SCANCLEAN_GRID_KNN_WIDE 1
+// Lists of up to this many blocks of four keys are kept by InsertWide.
+constexpr std::size_t kWideInsertBlocks = 16;
+// KeyList::Insert without a data-dependent loop: the whole array of keys (`list->wide`
+// blocks of four, sorted, kEmptyKey past the entries) moves up by one from the first key
+// above the new one, four at a time; the new key takes the first place that moved. The
+// insertion loop's exit, whose place varies from key to key, mispredicts about once per
+// insertion; this costs a fixed few instructions per block instead, which wins for the short
+// lists of the classifiers (up to kWideInsertBlocks blocks; longer lists keep the loop).
+[[gnu::target("avx2")]] inline void InsertWide(float dist2, Slot id, KeyList* list) {
+  const std::uint64_t key = Key(dist2, id);
+  if (key >= list->worst) return;
+  const __m256i k = _mm256_set1_epi64x(static_cast<long long>(key));
+  __m256i carry = _mm256_set1_epi64x(static_cast<long long>(kEmptyKey));  // none before lane 0
+  __m256i carry_above = _mm256_setzero_si256();
+  auto* block = reinterpret_cast<__m256i*>(list->keys);
+  for (std::size_t b = 0; b < list->wide; ++b) {
+    const __m256i v = _mm256_load_si256(block + b);
+    const __m256i above = _mm256_cmpgt_epi64(v, k);
+    // The previous entries of each lane: [carry, v0, v1, v2], and whether they are above.
+    const __m256i previous =
+        _mm256_blend_epi32(_mm256_permute4x64_epi64(v, 0x90), carry, 0x03);
+    const __m256i previous_above =
+        _mm256_blend_epi32(_mm256_permute4x64_epi64(above, 0x90), carry_above, 0x03);
+    const __m256i moved = _mm256_blendv_epi8(k, previous, previous_above);
+    _mm256_store_si256(block + b, _mm256_blendv_epi8(v, moved, above));
+    carry = _mm256_permute4x64_epi64(v, 0xff);
+    carry_above = _mm256_permute4x64_epi64(above, 0xff);
+  }
+  if (list->count < list->cap) ++list->count;
+  if (list->count == list->cap) list->worst = list->keys[list->cap - 1];
+}
+
+// Eight at a time (AVX2 without FMA, so that nothing contracts: the same bits as above).
+[[gnu::target("avx2")]] void Scan8(const float* xs, const float* ys, const float* zs,
+                                   const Slot* ids, std::uint32_t begin, std::uint32_t end,
+                                   const Eigen::Vector3f& q, KeyList* list) {
+  const __m256 qx = _mm256_set1_ps(q.x());
+  const __m256 qy = _mm256_set1_ps(q.y());
+  const __m256 qz = _mm256_set1_ps(q.z());
+  const bool short_list = list->wide <= kWideInsertBlocks;
+  for (std::uint32_t e = begin; e < end; e += 8) {
+    const __m256 dx = _mm256_sub_ps(qx, _mm256_loadu_ps(xs + e));
+    const __m256 dy = _mm256_sub_ps(qy, _mm256_loadu_ps(ys + e));
+    const __m256 dz = _mm256_sub_ps(qz, _mm256_loadu_ps(zs + e));
+    const __m256 d2 = _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy)),
+                                    _mm256_mul_ps(dz, dz));
+    unsigned mask = static_cast<unsigned>(_mm256_movemask_ps(
+        _mm256_cmp_ps(d2, _mm256_set1_ps(list->Limit()), _CMP_LE_OQ)));
+    if (end - e < 8) mask &= (1u << (end - e)) - 1;
+    if (mask == 0) continue;
+    alignas(32) float lanes[8];
+    _mm256_store_ps(lanes, d2);
+    for (; mask != 0; mask &= mask - 1) {
+      const int lane = std::countr_zero(mask);
+      if (short_list) {
+        InsertWide(lanes[lane], ids[e + static_cast<std::uint32_t>(lane)], list);
+      } else {
+        list->Insert(lanes[lane], ids[e + static_cast<std::uint32_t>(lane)]);
+      }
+    }
+  }
+}
+
+const bool kHasAvx2 = __builtin_cpu_supports("avx2");
+#endif
+
+// Eight lanes where the processor has AVX2 (decided once per process, or by a test).
+#if defined(SCANCLEAN_GRID_KNN_WIDE)
+bool wide_scan = kHasAvx2;
+#else
+bool wide_scan = false;
+#endif
+
 }  // namespace
+
+bool GridKnnWideScan() { return wide_scan; }
+
+void SetGridKnnWideScanForTesting(bool wide) {
+#if defined(SCANCLEAN_GRID_KNN_WIDE)
+  wide_scan = wide && kHasAvx2;
+#else
+  (void)wide;
+#endif
+}
 
 void GridKnn::Build(std::span<const Eigen::Vector3f> points, float cell) {
   xs_.clear();
@@ -110,72 +271,45 @@ bool GridKnn::Knn(const Eigen::Vector3f& query, int k, int max_ring, std::vector
     c[a] = t <= 0.0f ? 0 : t >= static_cast<float>(dims_[a] - 1) ? dims_[a] - 1 : static_cast<int>(t);
   }
   const std::size_t cap = std::min<std::size_t>(static_cast<std::size_t>(k), ids_.size());
-  // The list as keys, ascending; `worst` is the last key once the list is full.
   constexpr std::size_t kStackKeys = 64;
-  std::uint64_t stack_keys[kStackKeys];
+  alignas(32) std::uint64_t stack_keys[kStackKeys];
   std::vector<std::uint64_t> heap_keys;
-  std::uint64_t* keys = stack_keys;
-  if (cap > kStackKeys) {
-    heap_keys.resize(cap);
-    keys = heap_keys.data();
+  KeyList list;
+  list.keys = stack_keys;
+  list.cap = cap;
+  list.wide = (cap + 3) / 4;
+  if (list.wide * 4 > kStackKeys) {
+    heap_keys.resize(list.wide * 4 + 3);  // room to align to 32 bytes
+    void* at = heap_keys.data();
+    std::size_t space = heap_keys.size() * sizeof(std::uint64_t);
+    list.keys = static_cast<std::uint64_t*>(
+        std::align(32, list.wide * 4 * sizeof(std::uint64_t), at, space));
   }
-  std::size_t count = 0;
+  std::fill(list.keys, list.keys + list.wide * 4, kEmptyKey);
   // Until the list is full, candidates beyond the caller's bound on the k-th distance are
   // passed over: when the bound holds they are not among the k nearest, and when it does not,
   // fewer than k candidates pass, the list never fills and the query is not resolved.
-  std::uint64_t worst = ~std::uint64_t{0};
   if (max_dist2 >= 0.0f && max_dist2 < std::numeric_limits<float>::max()) {
-    worst = Key(max_dist2, 0xffffffffu) + 1;
+    list.worst = Key(max_dist2, 0xffffffffu) + 1;
   }
-  auto worst_dist2 = [&] { return std::bit_cast<float>(static_cast<std::uint32_t>(worst >> 32)); };
-  auto insert = [&](float dist2, Slot id) {
-    const std::uint64_t key = Key(dist2, id);
-    if (key >= worst) return;
-    std::size_t i = count < cap ? count++ : cap - 1;
-    while (i > 0 && key < keys[i - 1]) {
-      keys[i] = keys[i - 1];
-      --i;
-    }
-    keys[i] = key;
-    if (count == cap) worst = keys[cap - 1];
-  };
-#if defined(__SSE2__)
-  // Four candidates at a time: their squared distances (the same float operations in the same
-  // order as SquaredDistance, so the same bits), and only those not beyond the list's last distance go
-  // on to the exact key test. Most candidates of a dense query fail the first test.
-  const __m128 qx = _mm_set1_ps(query.x());
-  const __m128 qy = _mm_set1_ps(query.y());
-  const __m128 qz = _mm_set1_ps(query.z());
+  const std::size_t& count = list.count;
+  const std::uint64_t* keys = list.keys;
+  auto worst_dist2 = [&] { return list.WorstDist2(); };
+  // The cells [first_cell, last_cell], one contiguous run of entries.
   auto scan = [&](std::size_t first_cell, std::size_t last_cell) {
-    const std::uint32_t end = start_[last_cell + 1];
-    for (std::uint32_t e = start_[first_cell]; e < end; e += 4) {
-      const __m128 dx = _mm_sub_ps(qx, _mm_loadu_ps(xs_.data() + e));
-      const __m128 dy = _mm_sub_ps(qy, _mm_loadu_ps(ys_.data() + e));
-      const __m128 dz = _mm_sub_ps(qz, _mm_loadu_ps(zs_.data() + e));
-      const __m128 d2 = _mm_add_ps(_mm_add_ps(_mm_mul_ps(dx, dx), _mm_mul_ps(dy, dy)),
-                                   _mm_mul_ps(dz, dz));
-      const float limit = worst == ~std::uint64_t{0}
-                              ? std::numeric_limits<float>::infinity()
-                              : worst_dist2();
-      int mask = _mm_movemask_ps(_mm_cmple_ps(d2, _mm_set1_ps(limit)));
-      if (end - e < 4) mask &= (1 << (end - e)) - 1;
-      if (mask == 0) continue;
-      alignas(16) float lanes[4];
-      _mm_store_ps(lanes, d2);
-      for (; mask != 0; mask &= mask - 1) {
-        const int lane = std::countr_zero(static_cast<unsigned>(mask));
-        insert(lanes[lane], ids_[e + static_cast<std::uint32_t>(lane)]);
-      }
+    const std::uint32_t begin = start_[first_cell], end = start_[last_cell + 1];
+#if defined(SCANCLEAN_GRID_KNN_WIDE)
+    if (wide_scan) {
+      Scan8(xs_.data(), ys_.data(), zs_.data(), ids_.data(), begin, end, query, &list);
+      return;
     }
-  };
-#else
-  auto scan = [&](std::size_t first_cell, std::size_t last_cell) {
-    const std::uint32_t end = start_[last_cell + 1];
-    for (std::uint32_t e = start_[first_cell]; e < end; ++e) {
-      insert(SquaredDistance(query, Eigen::Vector3f(xs_[e], ys_[e], zs_[e])), ids_[e]);
-    }
-  };
 #endif
+#if defined(__SSE2__)
+    Scan4(xs_.data(), ys_.data(), zs_.data(), ids_.data(), begin, end, query, &list);
+#else
+    ScanScalar(xs_.data(), ys_.data(), zs_.data(), ids_.data(), begin, end, query, &list);
+#endif
+  };
   auto emit = [&] {
     out->resize(count);
     for (std::size_t i = 0; i < count; ++i) {
@@ -203,7 +337,7 @@ bool GridKnn::Knn(const Eigen::Vector3f& query, int k, int max_ring, std::vector
         const int y = c[1] + dy;
         // Once the list is full, a row of cells whose slab lies beyond the k-th distance is
         // skipped: none of its points can enter or tie the list.
-        if (worst != ~std::uint64_t{0} && z2 + gap2(1, y) > worst_dist2()) continue;
+        if (list.Bounded() && z2 + gap2(1, y) > worst_dist2()) continue;
         if (std::abs(dz) == r || std::abs(dy) == r) {
           const int x0 = std::max(0, c[0] - r);
           const int x1 = std::min(dims_[0] - 1, c[0] + r);

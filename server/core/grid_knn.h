@@ -26,8 +26,9 @@ namespace scanclean {
 // outlier) is not resolved; with kAllRings every finite query is (each ring costs one
 // contiguous run per row of cells, so even a far query scans a few thousand runs at most).
 // For dense, spatially ordered queries in a small region (a brush's neighbourhood, 17
-// neighbours) this costs 10-30 % less than the tree's descent, and needs no tree build
-// (docs/benchmarks.md, outlier preview).
+// neighbours) this costs less than the tree's descent, and needs no tree build
+// (docs/benchmarks.md, outlier preview). Where the processor has AVX2, candidates are
+// filtered eight at a time and the list is kept by vector moves (GridKnnWideScan).
 class GridKnn {
  public:
   // A `max_ring` that lets the rings grow until the list is known to be complete.
@@ -66,11 +67,19 @@ class GridKnn {
   int dims_[3] = {0, 0, 0};
   std::vector<std::uint32_t> start_;     // per cell, its first entry; one past the end last
   // Coordinates in cell order, one array per axis (padded by kPad entries of +inf so that
-  // the four-wide scan may read past the last run).
-  static constexpr std::size_t kPad = 4;
+  // the eight-wide scan may read past the last run).
+  static constexpr std::size_t kPad = 8;
   std::vector<float> xs_, ys_, zs_;
   std::vector<Slot> ids_;                // index into the input of each entry
 };
+
+// Whether GridKnn::Knn tests eight candidates at a time and keeps its list by vector moves
+// (where the processor has AVX2, decided once per process) instead of four at a time and an
+// insertion loop; the answers are the same either way.
+bool GridKnnWideScan();
+// Tests run both paths: `wide` is honoured only where the processor has AVX2. Not while
+// queries run.
+void SetGridKnnWideScanForTesting(bool wide);
 
 }  // namespace scanclean
 

@@ -17,6 +17,26 @@ namespace {
 using testing::CloudKind;
 using testing::MakeCloud;
 
+// Every test runs with the eight-wide scan (where the processor has AVX2) and the four-wide
+// one: both must give the tree's answers.
+class GridKnnTest : public ::testing::TestWithParam<bool> {
+ protected:
+  void SetUp() override {
+    saved_ = GridKnnWideScan();
+    SetGridKnnWideScanForTesting(GetParam());
+    if (GetParam() && !GridKnnWideScan()) GTEST_SKIP() << "no AVX2 on this processor";
+  }
+  void TearDown() override { SetGridKnnWideScanForTesting(saved_); }
+
+ private:
+  bool saved_ = false;
+};
+
+INSTANTIATE_TEST_SUITE_P(Scan, GridKnnTest, ::testing::Values(true, false),
+                         [](const ::testing::TestParamInfo<bool>& param) {
+                           return param.param ? "Wide" : "Narrow";
+                         });
+
 // Every resolved query must return KdIndex::Knn's list over the same array bit for bit
 // (indices, squared distances, order); returns how many of the queries were resolved.
 int ExpectSameAsTree(const std::vector<Eigen::Vector3f>& points, float cell,
@@ -40,7 +60,7 @@ int ExpectSameAsTree(const std::vector<Eigen::Vector3f>& points, float cell,
   return resolved;
 }
 
-TEST(GridKnnTest, ResolvedQueriesEqualTheTree) {
+TEST_P(GridKnnTest, ResolvedQueriesEqualTheTree) {
   for (CloudKind kind : {CloudKind::kUniform, CloudKind::kClustered, CloudKind::kDuplicates}) {
     const std::vector<Eigen::Vector3f> points = MakeCloud(kind, 4000, 7);
     std::vector<Eigen::Vector3f> queries(points.begin(), points.begin() + 300);
@@ -62,7 +82,7 @@ TEST(GridKnnTest, ResolvedQueriesEqualTheTree) {
 
 // Points on a coarse lattice: many neighbours tie at the k-th distance, and the ties must be
 // broken by index as the tree does.
-TEST(GridKnnTest, TiesBreakByIndex) {
+TEST_P(GridKnnTest, TiesBreakByIndex) {
   std::vector<Eigen::Vector3f> points;
   for (int z = 0; z < 6; ++z) {
     for (int y = 0; y < 12; ++y) {
@@ -77,7 +97,7 @@ TEST(GridKnnTest, TiesBreakByIndex) {
   }
 }
 
-TEST(GridKnnTest, NonFinitePointsAndQueries) {
+TEST_P(GridKnnTest, NonFinitePointsAndQueries) {
   std::vector<Eigen::Vector3f> points = MakeCloud(CloudKind::kUniform, 500, 3);
   const float nan = std::numeric_limits<float>::quiet_NaN();
   points[10] = Eigen::Vector3f(nan, 0.5f, 0.5f);
@@ -99,7 +119,7 @@ TEST(GridKnnTest, NonFinitePointsAndQueries) {
 
 // A bound on the k-th distance only prunes: a valid one gives the same answers, a too small
 // one leaves the query unresolved, never a wrong list.
-TEST(GridKnnTest, DistanceBoundNeverChangesAnAnswer) {
+TEST_P(GridKnnTest, DistanceBoundNeverChangesAnAnswer) {
   const std::vector<Eigen::Vector3f> points = MakeCloud(CloudKind::kDuplicates, 3000, 5);
   KdIndex tree;
   ASSERT_TRUE(tree.Build(points).ok());
@@ -128,7 +148,7 @@ TEST(GridKnnTest, DistanceBoundNeverChangesAnAnswer) {
 
 // With every ring allowed each finite query resolves, off the grid and far from every point
 // included, and the list is the tree's.
-TEST(GridKnnTest, AllRingsResolveEveryQuery) {
+TEST_P(GridKnnTest, AllRingsResolveEveryQuery) {
   for (CloudKind kind : {CloudKind::kUniform, CloudKind::kClustered, CloudKind::kDuplicates}) {
     const std::vector<Eigen::Vector3f> points = MakeCloud(kind, 3000, 9);
     std::vector<Eigen::Vector3f> queries(points.begin(), points.begin() + 100);
@@ -149,7 +169,7 @@ TEST(GridKnnTest, AllRingsResolveEveryQuery) {
 
 // A bound below the k-th distance of a query whose rings reach every cell leaves it
 // unresolved instead of returning a short list.
-TEST(GridKnnTest, TooSmallBoundOverTheWholeGridIsUnresolved) {
+TEST_P(GridKnnTest, TooSmallBoundOverTheWholeGridIsUnresolved) {
   const std::vector<Eigen::Vector3f> points = MakeCloud(CloudKind::kUniform, 200, 4);
   GridKnn grid;
   grid.Build(points, 0.5f);
@@ -161,7 +181,7 @@ TEST(GridKnnTest, TooSmallBoundOverTheWholeGridIsUnresolved) {
   EXPECT_EQ(found.size(), 20u);
 }
 
-TEST(GridKnnTest, FewerPointsThanK) {
+TEST_P(GridKnnTest, FewerPointsThanK) {
   const std::vector<Eigen::Vector3f> points = MakeCloud(CloudKind::kUniform, 5, 2);
   // Every cell is scanned within the rings: the whole set, sorted.
   EXPECT_EQ(ExpectSameAsTree(points, 0.5f, points, 8, 3), 5);
@@ -169,7 +189,7 @@ TEST(GridKnnTest, FewerPointsThanK) {
 
 // Lists longer than the stack's 64 keys and lists of every length around the small sizes a
 // faster list may special-case (16, 17, 32, 64, 65): the same answers as the tree.
-TEST(GridKnnTest, LongAndBoundaryListLengths) {
+TEST_P(GridKnnTest, LongAndBoundaryListLengths) {
   const std::vector<Eigen::Vector3f> points = MakeCloud(CloudKind::kClustered, 3000, 21);
   const std::vector<Eigen::Vector3f> queries(points.begin(), points.begin() + 120);
   for (int k : {15, 16, 17, 18, 31, 32, 33, 63, 64, 65, 130, 400}) {
@@ -180,7 +200,7 @@ TEST(GridKnnTest, LongAndBoundaryListLengths) {
 // A dense lattice queried at its points with a bound from the tree's own k-th distance:
 // dozens of candidates tie at each distance and pass the bound together, and the order
 // among them must be the tree's (by index).
-TEST(GridKnnTest, ManyTiesUnderABound) {
+TEST_P(GridKnnTest, ManyTiesUnderABound) {
   std::vector<Eigen::Vector3f> points;
   for (int z = 0; z < 8; ++z) {
     for (int y = 0; y < 8; ++y) {
