@@ -17,7 +17,6 @@
 #include <tbb/blocked_range.h>
 #include <tbb/enumerable_thread_specific.h>
 #include <tbb/parallel_for.h>
-#include <tbb/parallel_sort.h>
 #include <tbb/task_arena.h>
 #include <tbb/task_group.h>
 
@@ -140,6 +139,23 @@ bool RowContains(std::span<const Slot> row, Slot slot) {
   return found;
 }
 
+// Sorts `keys` by their high 32 bits, keeping the order of equal ones: an LSD radix sort of
+// three 11-bit digits (for keys (value, index) built in index order, ties stay by index).
+void SortByHighWord(std::vector<std::uint64_t>* keys) {
+  constexpr int kDigit = 11;
+  constexpr std::size_t kBuckets = std::size_t{1} << kDigit;
+  std::vector<std::uint64_t> scratch(keys->size());
+  std::vector<std::uint32_t> count(kBuckets);
+  for (int shift = 32; shift < 64; shift += kDigit) {
+    std::fill(count.begin(), count.end(), 0u);
+    for (std::uint64_t key : *keys) ++count[(key >> shift) & (kBuckets - 1)];
+    std::uint32_t total = 0;
+    for (std::uint32_t& c : count) total += std::exchange(c, total);
+    for (std::uint64_t key : *keys) scratch[count[(key >> shift) & (kBuckets - 1)]++] = key;
+    keys->swap(scratch);
+  }
+}
+
 // The median of the noise values of sets of rows (each row at most once per set), for many
 // small sets over one table of rows. The rows are ranked once by value (ties by row); a set is
 // a bitmap over the ranks, so that adding a row twice is a no-op, and its median is found by
@@ -151,24 +167,14 @@ class RankedRowMedian {
   // `values[r]`: the value of row r.
   explicit RankedRowMedian(std::span<const float> values) {
     const std::size_t n = values.size();
-    // Rows sorted by value: an LSD radix sort (11-bit digits) of (value bits, row), which
-    // orders as the values do (they are never negative nor NaN here).
-    std::vector<std::uint64_t> keys(n), scratch(n);
+    // Rows sorted by value: (value bits, row) ordered as the values are (they are never
+    // negative nor NaN here), ties by row.
+    std::vector<std::uint64_t> keys(n);
     for (std::size_t r = 0; r < n; ++r) {
       const float v = values[r] > 0.0f ? values[r] : 0.0f;
       keys[r] = std::uint64_t{std::bit_cast<std::uint32_t>(v)} << 32 | r;
     }
-    constexpr int kDigit = 11;
-    constexpr std::size_t kBuckets = std::size_t{1} << kDigit;
-    std::vector<std::uint32_t> count(kBuckets);
-    for (int shift = 32; shift < 64; shift += kDigit) {
-      std::fill(count.begin(), count.end(), 0u);
-      for (std::uint64_t key : keys) ++count[(key >> shift) & (kBuckets - 1)];
-      std::uint32_t total = 0;
-      for (std::uint32_t& c : count) total += std::exchange(c, total);
-      for (std::uint64_t key : keys) scratch[count[(key >> shift) & (kBuckets - 1)]++] = key;
-      keys.swap(scratch);
-    }
+    SortByHighWord(&keys);
     rank_.resize(n);
     value_.resize(n);
     for (std::size_t i = 0; i < n; ++i) {
@@ -307,36 +313,40 @@ inline std::uint64_t SpreadBits(std::uint64_t v) {
   return v;
 }
 
-// The rows in Morton (Z-curve) order of their positions, so that consecutive points share
-// most neighbours and their positions and graph rows stay in cache. Only changes the order
-// of work, never a result.
+// The rows in Morton (Z-curve) order of their positions (10 bits per axis over the rows' box,
+// ties by row), so that consecutive points share most neighbours and their positions and
+// graph rows stay in cache. Only changes the order of work, never a result.
 std::vector<std::uint32_t> SpatialOrder(std::span<const Eigen::Vector3f> positions,
                                         std::span<const Slot> slots) {
   Eigen::AlignedBox3f box;
   for (Slot s : slots) {
     if (positions[s].allFinite()) box.extend(positions[s]);
   }
-  std::vector<std::pair<std::uint64_t, std::uint32_t>> keyed(slots.size());
+  std::vector<std::uint64_t> keys(slots.size());
   const Eigen::Vector3f lo = box.isEmpty() ? Eigen::Vector3f::Zero() : box.min();
   const float extent = box.isEmpty() ? 0.0f : box.sizes().maxCoeff();
-  const float scale = extent > 0.0f ? 2097151.0f / extent : 0.0f;
+  constexpr float kCells = 1023.0f;
+  const float scale = extent > 0.0f ? kCells / extent : 0.0f;
   tbb::parallel_for(tbb::blocked_range<std::size_t>(0, slots.size(), 1 << 14),
                     [&](const tbb::blocked_range<std::size_t>& range) {
                       for (std::size_t i = range.begin(); i != range.end(); ++i) {
                         const Eigen::Vector3f& p = positions[slots[i]];
-                        std::uint64_t code = ~0ULL;
+                        std::uint64_t code = std::uint64_t{1} << 30;  // non-finite: last
                         if (p.allFinite()) {
-                          const Eigen::Vector3f q = ((p - lo) * scale).cwiseMax(0.0f);
+                          const Eigen::Vector3f q =
+                              ((p - lo) * scale).cwiseMax(0.0f).cwiseMin(kCells);
                           code = SpreadBits(static_cast<std::uint64_t>(q.x())) |
                                  SpreadBits(static_cast<std::uint64_t>(q.y())) << 1 |
                                  SpreadBits(static_cast<std::uint64_t>(q.z())) << 2;
                         }
-                        keyed[i] = {code, static_cast<std::uint32_t>(i)};
+                        keys[i] = code << 32 | i;
                       }
                     });
-  tbb::parallel_sort(keyed.begin(), keyed.end());
+  SortByHighWord(&keys);
   std::vector<std::uint32_t> order(slots.size());
-  for (std::size_t i = 0; i < keyed.size(); ++i) order[i] = keyed[i].second;
+  for (std::size_t i = 0; i < keys.size(); ++i) {
+    order[i] = static_cast<std::uint32_t>(keys[i] & 0xffffffffu);
+  }
   return order;
 }
 
@@ -1003,35 +1013,47 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
     }
   };
   std::vector<Slot> fetched;  // members of completed rows outside the box
-  // Completes the row of query `i` (`slot`, C0 list `found`) when its bound's ball leaves the
-  // box: the ball holds at least the l+k+1 points of the C0 list, so the nearest l+k+1 session
-  // points within it (found on the session grid, nearest cells first, squared distances as the
-  // tree computes them, ties by slot) are the whole set's row.
-  auto complete = [&](std::size_t i, Slot slot, std::span<const Neighbor> found,
-                      Completed* out) -> const std::vector<Neighbor>* {
+  // The safe radius of query `slot`'s row (C0 list `found`) when its bound's ball leaves the
+  // box, else 0: the ball holds at least the l+k+1 points of the C0 list, so the nearest l+k+1
+  // session points within it (found on the session grid, nearest cells first, squared
+  // distances as the tree computes them, ties by slot) are the whole set's row.
+  auto completion_radius = [&](Slot slot, std::span<const Neighbor> found) {
     const Eigen::Vector3f& p = positions[slot];
-    if (found.empty() || !p.allFinite()) return nullptr;
+    if (found.empty() || !p.allFinite()) return 0.0f;
     const float r = std::sqrt(found.back().dist2);
     const float safe = SafeRadius(r, std::max(magnitude, p.cwiseAbs().maxCoeff()));
-    if (BallInBox(p, safe, box)) return nullptr;
-    std::vector<Neighbor> row;
-    view.grid.KnnSearch(points, p, wanted, safe, &row);
-    for (const Neighbor& nb : row) {
-      if (!box.contains(positions[nb.slot])) fetched.push_back(nb.slot);
-    }
-    out->index[i] = static_cast<std::uint32_t>(out->rows.size());
-    out->rows.push_back(std::move(row));
-    return &out->rows.back();
+    return BallInBox(p, safe, box) ? 0.0f : safe;
   };
-  // Completes the rows of `queries` (C0 lists `near_c0`) and appends their members outside
-  // the scope (and perhaps some inside) to `members` when given.
+  // Completes the rows of `queries` (C0 lists `near_c0`) that need it, in parallel, and
+  // appends their members outside the scope (and perhaps some inside) to `members` when given.
   auto complete_all = [&](const std::vector<Slot>& queries, const Nearest& near_c0,
                           Completed* completed, std::vector<Slot>* members) {
     completed->index.assign(queries.size(), kNoRow);
+    std::vector<std::pair<std::uint32_t, float>> wanted_rows;  // (query, safe radius)
     for (std::size_t i = 0; i < queries.size(); ++i) {
-      const std::vector<Neighbor>* row = complete(i, queries[i], near_c0.Of(i), completed);
-      if (members == nullptr) continue;
-      if (row != nullptr) {
+      const float safe = completion_radius(queries[i], near_c0.Of(i));
+      if (safe > 0.0f) wanted_rows.emplace_back(static_cast<std::uint32_t>(i), safe);
+    }
+    completed->rows.assign(wanted_rows.size(), {});
+    arena.execute([&] {
+      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, wanted_rows.size(), 16),
+                        [&](const tbb::blocked_range<std::size_t>& range) {
+                          for (std::size_t j = range.begin(); j != range.end(); ++j) {
+                            const auto [i, safe] = wanted_rows[j];
+                            view.grid.KnnSearch(points, positions[queries[i]], wanted, safe,
+                                                &completed->rows[j]);
+                          }
+                        });
+    });
+    for (std::size_t j = 0; j < wanted_rows.size(); ++j) {
+      completed->index[wanted_rows[j].first] = static_cast<std::uint32_t>(j);
+      for (const Neighbor& nb : completed->rows[j]) {
+        if (!box.contains(positions[nb.slot])) fetched.push_back(nb.slot);
+      }
+    }
+    if (members == nullptr) return;
+    for (std::size_t i = 0; i < queries.size(); ++i) {
+      if (const std::vector<Neighbor>* row = completed->Of(i)) {
         for (const Neighbor& nb : *row) members->push_back(nb.slot);
         continue;
       }
