@@ -14,6 +14,10 @@
 
 #include <Eigen/Geometry>
 
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
+
 #include <tbb/blocked_range.h>
 #include <tbb/enumerable_thread_specific.h>
 #include <tbb/parallel_for.h>
@@ -133,9 +137,20 @@ class RowFinder {
   std::vector<std::uint32_t> dense_;
 };
 
+// Whether `slot` is in `row`, without a branch per entry (four at a time with SSE2).
 bool RowContains(std::span<const Slot> row, Slot slot) {
+  std::size_t j = 0;
   bool found = false;
-  for (Slot s : row) found |= (s == slot);
+#if defined(__SSE2__)
+  const __m128i key = _mm_set1_epi32(static_cast<int>(slot));
+  __m128i hits = _mm_setzero_si128();
+  for (; j + 4 <= row.size(); j += 4) {
+    const __m128i four = _mm_loadu_si128(reinterpret_cast<const __m128i*>(row.data() + j));
+    hits = _mm_or_si128(hits, _mm_cmpeq_epi32(four, key));
+  }
+  found = _mm_movemask_epi8(hits) != 0;
+#endif
+  for (; j < row.size(); ++j) found |= (row[j] == slot);
   return found;
 }
 
@@ -507,6 +522,28 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
     plane_dbar.assign(total_rows, 0.0);
   }
   if (consensus) plane_hull.assign(total_rows, RowHull());
+  // The consensus scale's rows of every row's members (kNoRow where a member has none), found
+  // once (by the scoring loops) instead of once per appearance in a neighbour's row.
+  std::vector<std::uint32_t> member_rows;
+  if (consensus) member_rows.assign(total_rows * static_cast<std::size_t>(k), kNoRow);
+  // Statistical criterion: log mean spacing against the scope's robust distribution (once
+  // every row's spacing is known; runs beside the plane scale's pooling).
+  auto score_statistical = [&] {
+    std::vector<double> finite_logs;
+    finite_logs.reserve(n);
+    for (double v : log_spacing) {
+      if (std::isfinite(v)) finite_logs.push_back(v);
+    }
+    double median = 0.0, sigma = kMinLogSigma;
+    RobustLocationScale(std::move(finite_logs), &median, &sigma);
+    const double unit = kMeanAbsDeviation * sigma;
+    for (std::size_t i = 0; i < n; ++i) {
+      const double v = log_spacing[i];
+      if (!std::isfinite(v)) continue;  // keeps 1 (non-finite p) or 0 (no neighbours)
+      const double s = std::max(0.0, (v - median) / unit);
+      scores.statistical[i] = static_cast<float>(s / (1.0 + s));
+    }
+  };
   std::atomic<bool> cancelled{false};
   tbb::task_arena arena(ResolveThreads(options.threads));
   arena.execute([&] {
@@ -598,155 +635,139 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
                 Ratio(clean(sphere.center.norm()),
                       2.0 * clean(sphere.radius) / std::sqrt(static_cast<double>(count)));
 
-            // Reciprocity (eq. 5).
+            // Reciprocity (eq. 5). The rows of the neighbours are kept for the consensus
+            // scale's pools.
             int unidirectional = 0;
-            for (Slot q : neighbors) {
-              const std::uint32_t r = finder.Find(q);
+            std::uint32_t* members =
+                consensus ? member_rows.data() + i * static_cast<std::size_t>(k) : nullptr;
+            for (std::size_t j = 0; j < count; ++j) {
+              const std::uint32_t r = finder.Find(neighbors[j]);
+              if (members != nullptr) members[j] = r;
               if (r == kNoRow || !row_contains(r, slot)) ++unidirectional;
             }
             scores.reciprocity[i] =
                 static_cast<float>(unidirectional) / static_cast<float>(count);
           }
         });
-    if (!pooled_plane || cancelled.load()) return;
-    // dbar of the boundary rows (neighbours outside the scope), as if they were scored.
-    tbb::parallel_for(
-        tbb::blocked_range<std::size_t>(n, total_rows, block),
-        [&](const tbb::blocked_range<std::size_t>& range) {
-          std::vector<Eigen::Vector3d> local;
-          for (std::size_t r = range.begin(); r != range.end(); ++r) {
-            const Eigen::Vector3f& pf = positions[extra[r - n]];
-            const std::span<const Slot> neighbors = extra_rows.Neighbors(r - n);
-            if (neighbors.empty() || !pf.allFinite()) continue;
-            const Eigen::Vector3d p = pf.cast<double>();
-            float magnitude = pf.cwiseAbs().maxCoeff();
-            local.clear();
-            for (Slot q : neighbors) {
-              magnitude = std::max(magnitude, positions[q].cwiseAbs().maxCoeff());
-              local.push_back(positions[q].cast<double>() - p);
+    // The neighbourhood and consensus plane scales, from every row's fit.
+    auto score_pooled_plane = [&] {
+      // dbar of the boundary rows (neighbours outside the scope), as if they were scored.
+      tbb::parallel_for(
+          tbb::blocked_range<std::size_t>(n, total_rows, block),
+          [&](const tbb::blocked_range<std::size_t>& range) {
+            std::vector<Eigen::Vector3d> local;
+            for (std::size_t r = range.begin(); r != range.end(); ++r) {
+              const Eigen::Vector3f& pf = positions[extra[r - n]];
+              const std::span<const Slot> neighbors = extra_rows.Neighbors(r - n);
+              if (consensus) {
+                std::uint32_t* members = member_rows.data() + r * static_cast<std::size_t>(k);
+                for (std::size_t j = 0; j < neighbors.size(); ++j) {
+                  members[j] = finder.Find(neighbors[j]);
+                }
+              }
+              if (neighbors.empty() || !pf.allFinite()) continue;
+              const Eigen::Vector3d p = pf.cast<double>();
+              float magnitude = pf.cwiseAbs().maxCoeff();
+              local.clear();
+              for (Slot q : neighbors) {
+                magnitude = std::max(magnitude, positions[q].cwiseAbs().maxCoeff());
+                local.push_back(positions[q].cast<double>() - p);
+              }
+              if (consensus) {
+                const RobustRowFit fit =
+                    FitRowRobust(std::span<const Eigen::Vector3d>(local), magnitude);
+                plane_dbar[r] = fit.noise;
+                plane_hull[r] = fit.hull;
+                plane_hull[r].centroid += p;
+              } else {
+                plane_dbar[r] =
+                    FitPlaneDistances(std::span<const Eigen::Vector3d>(local), magnitude).dbar;
+              }
             }
-            if (consensus) {
-              const RobustRowFit fit =
-                  FitRowRobust(std::span<const Eigen::Vector3d>(local), magnitude);
-              plane_dbar[r] = fit.noise;
-              plane_hull[r] = fit.hull;
-              plane_hull[r].centroid += p;
-            } else {
-              plane_dbar[r] =
-                  FitPlaneDistances(std::span<const Eigen::Vector3d>(local), magnitude).dbar;
-            }
-          }
-        });
-    // Neighbourhood scale: d / (d + sqrt(dbar_p * median of dbar over p and N_p)).
-    // Consensus scale: median over q in {p} u N_p of dist(p, H_q), against the median of the
-    // robust dbar of the distinct rows of {p} u N_p u (N_q for q in N_p): the noise of the
-    // surface around p from about 80 rows instead of 17, so that where half of p's own
-    // neighbourhood is unusual (a thin fin, a crease) the scale still is the surface's.
-    // The rows of every row's members (kNoRow where a member has none), found once instead of
-    // once per appearance in a neighbour's row; each thread keeps a copy of the rows' noise
-    // beside its marks of the rows already pooled for its current point (mark = point + 1),
-    // so that pooling a row is one random access.
-    std::vector<std::uint32_t> member_rows;
-    if (consensus) {
-      member_rows.assign(total_rows * static_cast<std::size_t>(k), kNoRow);
-      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, total_rows, kBlock),
-                        [&](const tbb::blocked_range<std::size_t>& range) {
-                          for (std::size_t r = range.begin(); r != range.end(); ++r) {
-                            const std::span<const Slot> row =
-                                finder.Row(static_cast<std::uint32_t>(r));
-                            std::uint32_t* out = member_rows.data() + r * static_cast<std::size_t>(k);
-                            for (std::size_t j = 0; j < row.size(); ++j) out[j] = finder.Find(row[j]);
-                          }
-                        });
-    }
-    std::optional<RankedRowMedian> ranked;
-    if (consensus) {
-      std::vector<float> noise(total_rows);
-      for (std::size_t r = 0; r < total_rows; ++r) noise[r] = static_cast<float>(plane_dbar[r]);
-      ranked.emplace(noise);
-    }
-    tbb::enumerable_thread_specific<std::optional<RankedRowMedian::Set>> pool_sets;
-    const std::size_t pooled_max =
-        1 + static_cast<std::size_t>(k) * (1 + static_cast<std::size_t>(k));
-    tbb::parallel_for(
-        tbb::blocked_range<std::size_t>(0, n, block),
-        [&](const tbb::blocked_range<std::size_t>& range) {
-          std::vector<double> pool, dist;
-          std::optional<RankedRowMedian::Set>& pool_set = pool_sets.local();
-          if (consensus && !pool_set) pool_set.emplace(*ranked, pooled_max);
-          for (std::size_t o = range.begin(); o != range.end(); ++o) {
-            const std::size_t i = order[o];  // spatial order: neighbours' rows stay in cache
-            const std::span<const Slot> neighbors = rows.Neighbors(i);
-            const Eigen::Vector3f& pf = positions[scores.slots[i]];
-            if (neighbors.empty() || !pf.allFinite()) continue;
-            // The rows of p's neighbours (consensus scale).
-            const std::uint32_t* ring1 =
-                consensus ? member_rows.data() + i * static_cast<std::size_t>(k) : nullptr;
-            if (consensus) {
-              RankedRowMedian::Set& rows_around = *pool_set;
-              rows_around.Add(static_cast<std::uint32_t>(i));
-              rows_around.AddEach(ring1, neighbors.size());
+          });
+      // Neighbourhood scale: d / (d + sqrt(dbar_p * median of dbar over p and N_p)).
+      // Consensus scale: median over q in {p} u N_p of dist(p, H_q), against the median of the
+      // robust dbar of the distinct rows of {p} u N_p u (N_q for q in N_p): the noise of the
+      // surface around p from about 80 rows instead of 17, so that where half of p's own
+      // neighbourhood is unusual (a thin fin, a crease) the scale still is the surface's.
+      std::optional<RankedRowMedian> ranked;
+      if (consensus) {
+        std::vector<float> noise(total_rows);
+        for (std::size_t r = 0; r < total_rows; ++r) noise[r] = static_cast<float>(plane_dbar[r]);
+        ranked.emplace(noise);
+      }
+      tbb::enumerable_thread_specific<std::optional<RankedRowMedian::Set>> pool_sets;
+      const std::size_t pooled_max =
+          1 + static_cast<std::size_t>(k) * (1 + static_cast<std::size_t>(k));
+      tbb::parallel_for(
+          tbb::blocked_range<std::size_t>(0, n, block),
+          [&](const tbb::blocked_range<std::size_t>& range) {
+            std::vector<double> pool, dist;
+            std::optional<RankedRowMedian::Set>& pool_set = pool_sets.local();
+            if (consensus && !pool_set) pool_set.emplace(*ranked, pooled_max);
+            for (std::size_t o = range.begin(); o != range.end(); ++o) {
+              const std::size_t i = order[o];  // spatial order: neighbours' rows stay in cache
+              const std::span<const Slot> neighbors = rows.Neighbors(i);
+              const Eigen::Vector3f& pf = positions[scores.slots[i]];
+              if (neighbors.empty() || !pf.allFinite()) continue;
+              // The rows of p's neighbours (consensus scale).
+              const std::uint32_t* ring1 =
+                  consensus ? member_rows.data() + i * static_cast<std::size_t>(k) : nullptr;
+              if (consensus) {
+                RankedRowMedian::Set& rows_around = *pool_set;
+                rows_around.Add(static_cast<std::uint32_t>(i));
+                rows_around.AddEach(ring1, neighbors.size());
+                for (std::size_t j = 0; j < neighbors.size(); ++j) {
+                  const std::uint32_t r = ring1[j];
+                  if (r == kNoRow) continue;
+                  rows_around.AddEach(member_rows.data() + r * static_cast<std::size_t>(k),
+                                      finder.Row(r).size());
+                }
+              } else {
+                pool.assign(1, plane_dbar[i]);
+                for (Slot q : neighbors) {
+                  const std::uint32_t r = finder.Find(q);
+                  if (r != kNoRow) pool.push_back(plane_dbar[r]);
+                }
+              }
+              if (!consensus) {
+                const double scale =
+                    std::sqrt(plane_dbar[i] * MedianInPlace(std::span<double>(pool)));
+                scores.plane[i] = Ratio(plane_d[i], scale);
+                continue;
+              }
+              // Distances to the neighbours' hulls, rounding counted as 0 as in the row fits.
+              const Eigen::Vector3d p = pf.cast<double>();
+              float magnitude = pf.cwiseAbs().maxCoeff();
+              for (Slot q : neighbors) {
+                magnitude = std::max(magnitude, positions[q].cwiseAbs().maxCoeff());
+              }
+              const double tol = kRoundingUlps * FLT_EPSILON * static_cast<double>(magnitude);
+              dist.assign(1, plane_d[i]);
               for (std::size_t j = 0; j < neighbors.size(); ++j) {
                 const std::uint32_t r = ring1[j];
                 if (r == kNoRow) continue;
-                rows_around.AddEach(member_rows.data() + r * static_cast<std::size_t>(k),
-                                    finder.Row(r).size());
+                const double x = plane_hull[r].Distance(p);
+                dist.push_back(x <= tol ? 0.0 : x);
               }
-            } else {
-              pool.assign(1, plane_dbar[i]);
-              for (Slot q : neighbors) {
-                const std::uint32_t r = finder.Find(q);
-                if (r != kNoRow) pool.push_back(plane_dbar[r]);
-              }
+              scores.plane[i] =
+                  Ratio(MedianInPlace(std::span<double>(dist)), pool_set->TakeMedian());
             }
-            if (!consensus) {
-              const double scale =
-                  std::sqrt(plane_dbar[i] * MedianInPlace(std::span<double>(pool)));
-              scores.plane[i] = Ratio(plane_d[i], scale);
-              continue;
-            }
-            // Distances to the neighbours' hulls, rounding counted as 0 as in the row fits.
-            const Eigen::Vector3d p = pf.cast<double>();
-            float magnitude = pf.cwiseAbs().maxCoeff();
-            for (Slot q : neighbors) {
-              magnitude = std::max(magnitude, positions[q].cwiseAbs().maxCoeff());
-            }
-            const double tol = kRoundingUlps * FLT_EPSILON * static_cast<double>(magnitude);
-            dist.assign(1, plane_d[i]);
-            for (std::size_t j = 0; j < neighbors.size(); ++j) {
-              const std::uint32_t r = ring1[j];
-              if (r == kNoRow) continue;
-              const double x = plane_hull[r].Distance(p);
-              dist.push_back(x <= tol ? 0.0 : x);
-            }
-            scores.plane[i] =
-                Ratio(MedianInPlace(std::span<double>(dist)), pool_set->TakeMedian());
-          }
-        });
+          });
+    };
+    if (cancelled.load()) return;
+    tbb::task_group beside;
+    beside.run(score_statistical);
+    if (pooled_plane) score_pooled_plane();
+    beside.wait();
   });
   if (cancelled.load() || WasCancelled(interrupter)) {
     return absl::CancelledError("outlier classification cancelled");
   }
-  ReportProgress(interrupter, "outliers", 0.9);
-
-  // Statistical criterion: log mean spacing against the scope's robust distribution.
-  std::vector<double> finite_logs;
-  finite_logs.reserve(n);
-  for (double v : log_spacing) {
-    if (std::isfinite(v)) finite_logs.push_back(v);
-  }
-  double median = 0.0, sigma = kMinLogSigma;
-  RobustLocationScale(std::move(finite_logs), &median, &sigma);
-  const double unit = kMeanAbsDeviation * sigma;
-  for (std::size_t i = 0; i < n; ++i) {
-    const double v = log_spacing[i];
-    if (!std::isfinite(v)) continue;  // keeps 1 (non-finite p) or 0 (no neighbours)
-    const double s = std::max(0.0, (v - median) / unit);
-    scores.statistical[i] = static_cast<float>(s / (1.0 + s));
-  }
   ReportProgress(interrupter, "outliers", 1.0);
   return absl::OkStatus();
 }
+
 
 // The classification with neighbours drawn from every live point of `points` (options valid).
 absl::StatusOr<OutlierScores> ClassifyOver(const PointSet& points,
