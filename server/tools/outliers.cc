@@ -965,28 +965,39 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
   if (grid_knn.size() < stride) return std::nullopt;
   if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
 
-  // Which points of C0 are scope points (both lists are sorted).
-  std::vector<std::uint8_t> in_scope(near.size(), 0);
+  // What each point of C0 is for the collection of the rings (both lists are sorted).
+  constexpr std::uint8_t kInScope = 1, kInFirstRing = 2;
+  std::vector<std::uint8_t> c0_role(near.size(), 0);
   for (std::size_t i = 0, j = 0; i < scope.size(); ++i) {
     while (near[j] != scope[i]) ++j;
-    in_scope[j] = 1;
+    c0_role[j] = kInScope;
   }
   tbb::task_arena arena(ResolveThreads(options.threads));
-  // The l+k+1 nearest over C0 of each query, `stride` per query (none for a non-finite one).
+  // The l+k+1 nearest over C0 of each query, `stride` per query (none for a non-finite one),
+  // and the radius within which the query's row must be completed over the session (0 when
+  // the C0 list is the row): when the bound's ball leaves the box, the ball holds at least
+  // the l+k+1 points of the C0 list, so the nearest l+k+1 session points within it (found on
+  // the session grid, nearest cells first, squared distances as the tree computes them, ties
+  // by slot) are the whole set's row.
   struct Nearest {
     std::size_t stride = 0;
     std::vector<Neighbor> found;
     std::vector<std::uint16_t> count;
+    std::vector<float> complete_within;
     std::span<const Neighbor> Of(std::size_t i) const {
       return {found.data() + i * stride, count[i]};
     }
   };
+  // `marks`, when given, gets a 1 for every C0 point of role 0 in a row that needs no
+  // completion (the rows' members outside the scope and the rings found so far).
   // Queries run in Morton order of their positions, so that consecutive ones visit the same
   // cells (the order of work only, never a result).
-  auto nearest_in_c0 = [&](const std::vector<Slot>& queries, Nearest* out) {
+  auto nearest_in_c0 = [&](const std::vector<Slot>& queries, Nearest* out,
+                           std::vector<std::uint8_t>* marks) {
     out->stride = stride;
     out->found.assign(queries.size() * stride, Neighbor{});
     out->count.assign(queries.size(), 0);
+    out->complete_within.assign(queries.size(), 0.0f);
     arena.execute([&] {
       const std::vector<std::uint32_t> order = SpatialOrder(positions, queries);
       tbb::parallel_for(tbb::blocked_range<std::size_t>(0, queries.size(), 256),
@@ -1019,6 +1030,20 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
                             std::copy(found.begin(), found.end(),
                                       out->found.begin() + static_cast<std::ptrdiff_t>(i * stride));
                             out->count[i] = static_cast<std::uint16_t>(found.size());
+                            if (found.empty()) continue;
+                            const float safe =
+                                SafeRadius(std::sqrt(found.back().dist2),
+                                           std::max(magnitude, p.cwiseAbs().maxCoeff()));
+                            if (!BallInBox(p, safe, box)) {
+                              out->complete_within[i] = safe;
+                            } else if (marks != nullptr) {
+                              for (const Neighbor& nb : found) {
+                                if (c0_role[nb.slot] == 0) {
+                                  std::atomic_ref<std::uint8_t>((*marks)[nb.slot])
+                                      .store(1, std::memory_order_relaxed);
+                                }
+                              }
+                            }
                           }
                         });
     });
@@ -1034,87 +1059,82 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
     }
   };
   std::vector<Slot> fetched;  // members of completed rows outside the box
-  // The safe radius of query `slot`'s row (C0 list `found`) when its bound's ball leaves the
-  // box, else 0: the ball holds at least the l+k+1 points of the C0 list, so the nearest l+k+1
-  // session points within it (found on the session grid, nearest cells first, squared
-  // distances as the tree computes them, ties by slot) are the whole set's row.
-  auto completion_radius = [&](Slot slot, std::span<const Neighbor> found) {
-    const Eigen::Vector3f& p = positions[slot];
-    if (found.empty() || !p.allFinite()) return 0.0f;
-    const float r = std::sqrt(found.back().dist2);
-    const float safe = SafeRadius(r, std::max(magnitude, p.cwiseAbs().maxCoeff()));
-    return BallInBox(p, safe, box) ? 0.0f : safe;
-  };
   // Completes the rows of `queries` (C0 lists `near_c0`) that need it, in parallel, and
-  // appends their members outside the scope (and perhaps some inside) to `members` when given.
+  // appends their members (global slots) to `members` when given.
   auto complete_all = [&](const std::vector<Slot>& queries, const Nearest& near_c0,
                           Completed* completed, std::vector<Slot>* members) {
     completed->index.assign(queries.size(), kNoRow);
-    std::vector<std::pair<std::uint32_t, float>> wanted_rows;  // (query, safe radius)
+    std::vector<std::uint32_t> wanted_rows;
     for (std::size_t i = 0; i < queries.size(); ++i) {
-      const float safe = completion_radius(queries[i], near_c0.Of(i));
-      if (safe > 0.0f) wanted_rows.emplace_back(static_cast<std::uint32_t>(i), safe);
+      if (near_c0.complete_within[i] > 0.0f) wanted_rows.push_back(static_cast<std::uint32_t>(i));
     }
     completed->rows.assign(wanted_rows.size(), {});
     arena.execute([&] {
       tbb::parallel_for(tbb::blocked_range<std::size_t>(0, wanted_rows.size(), 16),
                         [&](const tbb::blocked_range<std::size_t>& range) {
                           for (std::size_t j = range.begin(); j != range.end(); ++j) {
-                            const auto [i, safe] = wanted_rows[j];
-                            view.grid.KnnSearch(points, positions[queries[i]], wanted, safe,
-                                                &completed->rows[j]);
+                            const std::uint32_t i = wanted_rows[j];
+                            view.grid.KnnSearch(points, positions[queries[i]], wanted,
+                                                near_c0.complete_within[i], &completed->rows[j]);
                           }
                         });
     });
     for (std::size_t j = 0; j < wanted_rows.size(); ++j) {
-      completed->index[wanted_rows[j].first] = static_cast<std::uint32_t>(j);
+      completed->index[wanted_rows[j]] = static_cast<std::uint32_t>(j);
       for (const Neighbor& nb : completed->rows[j]) {
         if (!box.contains(positions[nb.slot])) fetched.push_back(nb.slot);
-      }
-    }
-    if (members == nullptr) return;
-    for (std::size_t i = 0; i < queries.size(); ++i) {
-      if (const std::vector<Neighbor>* row = completed->Of(i)) {
-        for (const Neighbor& nb : *row) members->push_back(nb.slot);
-        continue;
-      }
-      for (const Neighbor& nb : near_c0.Of(i)) {
-        if (in_scope[nb.slot] == 0) members->push_back(near[nb.slot]);
+        if (members != nullptr) members->push_back(nb.slot);
       }
     }
   };
-  // Sorted, without repeats and without the points of `a` and `b` (both sorted).
-  auto distinct_outside = [](std::vector<Slot>* v, const std::vector<Slot>& a,
-                             const std::vector<Slot>& b) {
-    SortUniqueSlots(v);
-    std::vector<Slot> rest;
-    rest.reserve(v->size());
-    std::set_difference(v->begin(), v->end(), a.begin(), a.end(), std::back_inserter(rest));
-    v->clear();
-    std::set_difference(rest.begin(), rest.end(), b.begin(), b.end(), std::back_inserter(*v));
+  // The marked C0 points and the points of `far` (any order, repeats), ascending, without
+  // repeats and without the points of `a` and `b` (both sorted).
+  auto ring_of = [&](const std::vector<std::uint8_t>& marks, std::vector<Slot> far,
+                     const std::vector<Slot>& a, const std::vector<Slot>& b) {
+    SortUniqueSlots(&far);
+    std::vector<Slot> rest, far_rest;
+    std::set_difference(far.begin(), far.end(), a.begin(), a.end(), std::back_inserter(rest));
+    std::set_difference(rest.begin(), rest.end(), b.begin(), b.end(),
+                        std::back_inserter(far_rest));
+    std::vector<Slot> marked, ring;
+    for (std::size_t c = 0; c < marks.size(); ++c) {
+      if (marks[c] != 0) marked.push_back(near[c]);
+    }
+    ring.reserve(marked.size() + far_rest.size());
+    std::set_union(marked.begin(), marked.end(), far_rest.begin(), far_rest.end(),
+                   std::back_inserter(ring));
+    return ring;
   };
 
-  std::vector<Slot> outside;  // the scope rows' members outside the scope
   Nearest scope_near;
-  nearest_in_c0(scope, &scope_near);
+  std::vector<std::uint8_t> marks(near.size(), 0);
+  nearest_in_c0(scope, &scope_near, &marks);
   Completed scope_completed;
-  complete_all(scope, scope_near, &scope_completed, &outside);
-  distinct_outside(&outside, scope, {});
+  std::vector<Slot> far;
+  complete_all(scope, scope_near, &scope_completed, &far);
+  // The scope rows' members outside the scope.
+  const std::vector<Slot> outside = ring_of(marks, std::move(far), scope, {});
   if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
   // The consensus scale also reads the rows of the members of the boundary rows (the second
   // ring), found the same way.
   const bool two_rings = options.plane_scale == OutlierPlaneScale::kConsensus;
+  for (std::size_t i = 0, c = 0; i < outside.size(); ++i) {
+    while (c < near.size() && near[c] < outside[i]) ++c;
+    if (c < near.size() && near[c] == outside[i]) c0_role[c] = kInFirstRing;
+  }
   Nearest outside_near;
-  nearest_in_c0(outside, &outside_near);
-  std::vector<Slot> second;  // the boundary rows' members outside the scope and `outside`
+  std::fill(marks.begin(), marks.end(), 0);
+  nearest_in_c0(outside, &outside_near, two_rings ? &marks : nullptr);
   Completed outside_completed;
-  complete_all(outside, outside_near, &outside_completed, two_rings ? &second : nullptr);
+  far.clear();
+  complete_all(outside, outside_near, &outside_completed, two_rings ? &far : nullptr);
+  std::vector<Slot> second;  // the boundary rows' members outside the scope and `outside`
   Nearest second_near;
   Completed second_completed;
   if (two_rings) {
-    distinct_outside(&second, scope, outside);
+    second = ring_of(marks, std::move(far), scope, outside);
     if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
-    nearest_in_c0(second, &second_near);
+    nearest_in_c0(second, &second_near, nullptr);
     complete_all(second, second_near, &second_completed, nullptr);
   }
 
@@ -1174,7 +1194,7 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
   // The boundary rows: those of the scope rows' members outside the scope and, for the
   // consensus scale, of their rows' members outside both, exactly as ClassifyOver collects
   // them (the reach counts only these). Per point of C: what it is (kScope, kBoundary for a
-  // boundary row already collected, else 0) and where its row is.
+  // boundary row, marked in parallel) and where its row is.
   constexpr std::uint8_t kScope = 1, kBoundary = 2;
   std::vector<std::uint8_t> role(all.size(), 0);
   for (Slot c : scope_local) role[c] = kScope;
@@ -1186,31 +1206,43 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
   for (std::size_t i = 0; i < second_local.size(); ++i) {
     row_at[second_local[i]] = static_cast<std::uint32_t>(i) | kSecondTable;
   }
-  std::vector<Slot> extra;
-  for (std::size_t i = 0; i < scope_local.size(); ++i) {
-    for (Slot q : scope_rows.Neighbors(i)) {
-      if (role[q] == 0) {
-        role[q] = kBoundary;
-        extra.push_back(q);
-      }
+  // Marks the members of role 0 of `rows` (rows [0, count), or those listed in `which`).
+  auto mark_members = [&](const KnnGraph& table, const std::vector<Slot>* which,
+                          std::size_t count) {
+    arena.execute([&] {
+      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, count, 512),
+                        [&](const tbb::blocked_range<std::size_t>& range) {
+                          for (std::size_t j = range.begin(); j != range.end(); ++j) {
+                            const std::size_t r = which == nullptr ? j : row_at[(*which)[j]];
+                            for (Slot q : table.Neighbors(r)) {
+                              if (std::atomic_ref<std::uint8_t>(role[q]).load(
+                                      std::memory_order_relaxed) == 0) {
+                                std::atomic_ref<std::uint8_t>(role[q]).store(
+                                    kBoundary, std::memory_order_relaxed);
+                              }
+                            }
+                          }
+                        });
+    });
+  };
+  auto boundary_points = [&] {
+    std::vector<Slot> out;
+    for (std::size_t c = 0; c < role.size(); ++c) {
+      if (role[c] == kBoundary) out.push_back(static_cast<Slot>(c));
     }
-  }
+    return out;
+  };
+  mark_members(scope_rows, nullptr, scope_local.size());
+  std::vector<Slot> extra = boundary_points();
   // The first ring's rows are all in outside_rows (their points are `outside`); cannot fail,
   // the whole set answers should it ever.
   if (two_rings) {
-    const std::size_t first_ring = extra.size();
-    for (std::size_t j = 0; j < first_ring; ++j) {
-      const std::uint32_t at = row_at[extra[j]];
-      if (at == kNoRow || (at & kSecondTable) != 0) return std::nullopt;
-      for (Slot u : outside_rows.Neighbors(at)) {
-        if (role[u] == 0) {
-          role[u] = kBoundary;
-          extra.push_back(u);
-        }
-      }
+    for (Slot c : extra) {
+      if (row_at[c] == kNoRow || (row_at[c] & kSecondTable) != 0) return std::nullopt;
     }
+    mark_members(outside_rows, &extra, extra.size());
+    extra = boundary_points();
   }
-  SortUniqueSlots(&extra);
   KnnGraph extra_rows(options.k, options.skip, extra.size());
   for (std::size_t j = 0; j < extra.size(); ++j) {
     const std::uint32_t at = row_at[extra[j]];
