@@ -53,6 +53,8 @@ constexpr int kLinearScanMaxK = 32;
 // grid's cell (about one 16-neighbour row's radius), scanned up to kGridKnnRings rings.
 constexpr float kGridKnnCellRatio = 1.0f;
 constexpr int kGridKnnRings = 2;
+// The brush path's growing searches for rows with no bound stop at this radius (scan units).
+constexpr float kWidestSearch = 1e30f;
 // Lower bound of the log-spacing spread (a 1e-6 relative spacing change is rounding).
 constexpr double kMinLogSigma = 1e-6;
 
@@ -962,7 +964,6 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
   GridKnn grid_knn;
   grid_knn.Build(near_positions, kGridKnnCellRatio * view.grid.cell_size() *
                                      std::sqrt(std::max(1.0f, static_cast<float>(wanted) / 17.0f)));
-  if (grid_knn.size() < stride) return std::nullopt;
   if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
 
   // What each point of C0 is for the collection of the rings (both lists are sorted).
@@ -1031,6 +1032,12 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
                                       out->found.begin() + static_cast<std::ptrdiff_t>(i * stride));
                             out->count[i] = static_cast<std::uint16_t>(found.size());
                             if (found.empty()) continue;
+                            if (found.size() < stride) {
+                              // C0 holds fewer points than a row (a brush around a lone
+                              // outlier): the row is searched for over the session.
+                              out->complete_within[i] = std::numeric_limits<float>::infinity();
+                              continue;
+                            }
                             const float safe =
                                 SafeRadius(std::sqrt(found.back().dist2),
                                            std::max(magnitude, p.cwiseAbs().maxCoeff()));
@@ -1074,8 +1081,19 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
                         [&](const tbb::blocked_range<std::size_t>& range) {
                           for (std::size_t j = range.begin(); j != range.end(); ++j) {
                             const std::uint32_t i = wanted_rows[j];
-                            view.grid.KnnSearch(points, positions[queries[i]], wanted,
-                                                near_c0.complete_within[i], &completed->rows[j]);
+                            const Eigen::Vector3f& p = positions[queries[i]];
+                            std::vector<Neighbor>& row = completed->rows[j];
+                            const float within = near_c0.complete_within[i];
+                            if (std::isfinite(within)) {
+                              view.grid.KnnSearch(points, p, wanted, within, &row);
+                              continue;
+                            }
+                            // No bound from C0: balls growing by 4x until one holds a row
+                            // (or every point of the session).
+                            for (float r = margin;; r *= 4.0f) {
+                              view.grid.KnnSearch(points, p, wanted, r, &row);
+                              if (row.size() >= stride || r > kWidestSearch) break;
+                            }
                           }
                         });
     });
@@ -1269,6 +1287,7 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
       !status.ok()) {
     return absl::StatusOr<OutlierScores>(status);
   }
+  scores.near_scope = true;
   scores.ids.resize(n);
   for (std::size_t i = 0; i < n; ++i) {
     scores.slots[i] = all[scores.slots[i]];

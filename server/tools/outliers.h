@@ -114,6 +114,10 @@ struct OutlierScores {
   // from every scored point (and outside the scope) changes no score. +inf when a row is
   // shorter than k (fewer than l + k + 1 points: any new point joins every neighbourhood).
   float reach = 0.0f;
+  // Whether the rows came from the points near a small scope (a brush among many more points)
+  // instead of a search over the whole set: the same scores either way; for tests and
+  // measurements of that path.
+  bool near_scope = false;
 
   std::size_t size() const { return slots.size(); }
   bool empty() const { return slots.empty(); }

@@ -6,6 +6,8 @@
 //  - BM_BrushClassify/<points>: a brush-confined classification of ~10k points in that
 //    session, as a preview right after an edit (cache miss): scope resolution, the kNN rows
 //    over the points near the brush, the four criteria.
+//  - BM_BrushClassifyLoneOutlier/<points>: the same for a small brush around one scattered
+//    outlier (one or two points whose rows reach far).
 // total_ms, total_cpu_ms, median_cpu_ms and worst_cpu_ms are the wall and process CPU times of
 // one whole iteration.
 // The sessions are built once per size (the 1M-point classification in the fixture takes
@@ -145,22 +147,19 @@ void BM_ReweightCached(benchmark::State& state) {
 }
 BENCHMARK(BM_ReweightCached)->Arg(1000000)->Unit(benchmark::kMillisecond)->MinTime(2.0);
 
-void BM_BrushClassify(benchmark::State& state) {
+// Times ClassifyOutliers over brushes from `next_brush` (called once per iteration) in the
+// session of `state.range(0)` points.
+template <typename NextBrush>
+void TimeBrushes(benchmark::State& state, NextBrush&& next_brush) {
   const std::size_t n = static_cast<std::size_t>(state.range(0));
   Session& session = *SessionOf(n);
-  // A ball of radius r centred on the unit sphere cuts a cap of area pi r^2: ~10k points.
-  const double r = std::sqrt(4.0 * 10000.0 / static_cast<double>(n));
-  const Eigen::Vector3d origin(350000.0, 5800000.0, 120.0);
-  std::mt19937_64 rng(99);
-  std::normal_distribution<double> gauss(0.0, 1.0);
   std::size_t scored = 0;
   std::vector<double> ms, cpu_ms;
   for (auto _ : state) {
     ToolScope scope;
     scope.kind = ToolScope::Kind::kBrush;
     scope.brush.shape = BrushShape::kEllipsoid;
-    scope.brush.center = origin + Eigen::Vector3d(gauss(rng), gauss(rng), gauss(rng)).normalized();
-    scope.brush.half_extents = Eigen::Vector3d::Constant(r);
+    next_brush(session, &scope.brush);
     session.Read("bench", [&](const SessionView& view) {
       const auto start = Clock::now();
       const double cpu_start = ProcessCpuMs();
@@ -186,7 +185,41 @@ void BM_BrushClassify(benchmark::State& state) {
   state.counters["median_cpu_ms"] = cpu_ms.empty() ? 0.0 : cpu_ms[cpu_ms.size() / 2];
   state.counters["worst_cpu_ms"] = cpu_ms.empty() ? 0.0 : cpu_ms.back();
 }
+
+const Eigen::Vector3d kOrigin(350000.0, 5800000.0, 120.0);
+
+void BM_BrushClassify(benchmark::State& state) {
+  // A ball of radius r centred on the unit sphere cuts a cap of area pi r^2: ~10k points.
+  const double r = std::sqrt(4.0 * 10000.0 / static_cast<double>(state.range(0)));
+  std::mt19937_64 rng(99);
+  std::normal_distribution<double> gauss(0.0, 1.0);
+  TimeBrushes(state, [&](const Session&, Brush* brush) {
+    brush->center = kOrigin + Eigen::Vector3d(gauss(rng), gauss(rng), gauss(rng)).normalized();
+    brush->half_extents = Eigen::Vector3d::Constant(r);
+  });
+}
 BENCHMARK(BM_BrushClassify)
+    ->Arg(1000000)
+    ->UseManualTime()
+    ->Iterations(40)
+    ->Unit(benchmark::kMillisecond);
+
+// A small brush (radius 0.01) on one of the scattered outliers, as when a user clicks a lone
+// point far from the surface: a scope of one or two points whose rows reach far.
+void BM_BrushClassifyLoneOutlier(benchmark::State& state) {
+  std::vector<Eigen::Vector3d> lone;
+  SessionOf(static_cast<std::size_t>(state.range(0)))->Read("bench", [&](const SessionView& view) {
+    for (const Eigen::Vector3f& p : view.points.positions()) {
+      if (std::abs(p.norm() - 1.0f) > 0.3f && lone.size() < 64) lone.push_back(p.cast<double>());
+    }
+  });
+  std::size_t next = 0;
+  TimeBrushes(state, [&](const Session&, Brush* brush) {
+    brush->center = kOrigin + lone[next++ % lone.size()];
+    brush->half_extents = Eigen::Vector3d::Constant(0.01);
+  });
+}
+BENCHMARK(BM_BrushClassifyLoneOutlier)
     ->Arg(1000000)
     ->UseManualTime()
     ->Iterations(40)

@@ -101,6 +101,8 @@ OutlierScores ExpectNearEqualsWhole(const Session& session, const ToolScope& sco
     near = *std::move(r);
   });
   OutlierScores whole = Fresh(session, scope, o);
+  // An empty scope needs no search at all.
+  EXPECT_TRUE(near.near_scope || near.empty()) << label << ": the whole-set search answered";
   EXPECT_TRUE(SameScores(near, whole)) << label << ", " << whole.size() << " points";
   EXPECT_EQ(near.slots, whole.slots) << label;
   EXPECT_EQ(near.reach, whole.reach) << label;
