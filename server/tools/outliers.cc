@@ -484,11 +484,11 @@ namespace {
 // their rows (`rows` row i for slot i) and the rows of their neighbours outside the scope
 // (`extra`, ascending; `extra_rows` row j for extra[j]), every slot indexing `positions`.
 // Sets the columns and the reach. One body for the graph build and the brush path's rows,
-// so that equal rows give identical bits.
+// so that equal rows give identical bits. Runs in `arena` (the caller's threads).
 absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGraph& rows,
                        std::span<const Slot> extra, const KnnGraph& extra_rows,
                        const OutlierOptions& options, const Interrupter* interrupter,
-                       OutlierScores* result) {
+                       tbb::task_arena& arena, OutlierScores* result) {
   OutlierScores& scores = *result;
   const std::size_t n = scores.slots.size();
   // A scope row reaches R0 from the scope; a boundary row (first ring) R1 from a point within
@@ -547,7 +547,6 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
     }
   };
   std::atomic<bool> cancelled{false};
-  tbb::task_arena arena(ResolveThreads(options.threads));
   arena.execute([&] {
     if (use_sorted) {
       sorted_rows.assign(total_rows * static_cast<std::size_t>(k), kNoSlot);
@@ -859,8 +858,9 @@ absl::StatusOr<OutlierScores> ClassifyOver(const PointSet& points,
     }
   }
   if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
+  tbb::task_arena arena(ResolveThreads(options.threads));
   if (absl::Status status = ScoreRows(points.positions(), *graph, extra, extra_graph, options,
-                                      interrupter, &scores);
+                                      interrupter, arena, &scores);
       !status.ok()) {
     return status;
   }
@@ -1283,7 +1283,8 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
   scores.reciprocity.assign(n, 0.0f);
   scores.statistical.assign(n, 0.0f);
   if (absl::Status status = ScoreRows(std::span<const Eigen::Vector3f>(local_positions),
-                                      scope_rows, extra, extra_rows, options, interrupter, &scores);
+                                      scope_rows, extra, extra_rows, options, interrupter, arena,
+                                      &scores);
       !status.ok()) {
     return absl::StatusOr<OutlierScores>(status);
   }
