@@ -354,36 +354,41 @@ constexpr CompactTable kCompact;
   return kept;
 }
 
-// The m smallest of d[0, n) ascending into out (m <= n <= kRankMax), by rank: d[i]'s rank is
-// the number of entries below it, ties ordered by index, so the ranks are distinct and the
-// entries of rank < m are the m smallest. `d` has room for a multiple of 8 entries; the
-// pads are set to +inf here (they rank above every entry).
+// The m smallest of d[0, n) ascending into out (m <= n <= kRankMax; finite entries): a
+// sorted list of m values in blocks of eight lanes, each entry below the list's last
+// inserted by moving the whole list up one lane from the first value above it (no
+// data-dependent loop: a fixed few instructions per block). Equal values are
+// interchangeable, so the values are those of any other selection.
 constexpr std::size_t kRankMax = 64;
-[[gnu::target("avx2")]] void SmallestByRank8(float* d, std::size_t n, std::size_t m,
+[[gnu::target("avx2")]] void SmallestSorted8(const float* d, std::size_t n, std::size_t m,
                                              float* out) {
-  const std::size_t padded = (n + 7) / 8 * 8;
-  for (std::size_t j = n; j < padded; ++j) d[j] = std::numeric_limits<float>::infinity();
-  const __m256i lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+  constexpr std::size_t kBlocks = kRankMax / 8;
+  alignas(32) float list[kRankMax];
+  const std::size_t blocks = (m + 7) / 8;
+  for (std::size_t j = 0; j < blocks * 8; ++j) list[j] = std::numeric_limits<float>::infinity();
+  const __m256i up = _mm256_setr_epi32(7, 0, 1, 2, 3, 4, 5, 6);
+  const __m256i last = _mm256_set1_epi32(7);
+  float worst = std::numeric_limits<float>::infinity();
+  static_assert(kBlocks * 8 == kRankMax);
   for (std::size_t i = 0; i < n; ++i) {
-    const __m256 v = _mm256_set1_ps(d[i]);
-    const __m256i at = _mm256_set1_epi32(static_cast<int>(i));
-    __m256i rank = _mm256_setzero_si256();
-    for (std::size_t j = 0; j < padded; j += 8) {
-      const __m256 dj = _mm256_loadu_ps(d + j);
-      // Entries before i count when <= d[i], entries after it when < d[i].
-      const __m256i before =
-          _mm256_cmpgt_epi32(at, _mm256_add_epi32(lane, _mm256_set1_epi32(static_cast<int>(j))));
-      const __m256 lt = _mm256_cmp_ps(dj, v, _CMP_LT_OQ);
-      const __m256 le = _mm256_cmp_ps(dj, v, _CMP_LE_OQ);
-      const __m256 counted = _mm256_blendv_ps(lt, le, _mm256_castsi256_ps(before));
-      rank = _mm256_sub_epi32(rank, _mm256_castps_si256(counted));
+    if (!(d[i] < worst)) continue;
+    const __m256 key = _mm256_set1_ps(d[i]);
+    __m256 carry = _mm256_setzero_ps();
+    __m256 carry_above = _mm256_setzero_ps();
+    for (std::size_t b = 0; b < blocks; ++b) {
+      const __m256 v = _mm256_load_ps(list + 8 * b);
+      const __m256 above = _mm256_cmp_ps(v, key, _CMP_GT_OQ);
+      const __m256 previous = _mm256_blend_ps(_mm256_permutevar8x32_ps(v, up), carry, 0x01);
+      const __m256 previous_above =
+          _mm256_blend_ps(_mm256_permutevar8x32_ps(above, up), carry_above, 0x01);
+      const __m256 moved = _mm256_blendv_ps(key, previous, previous_above);
+      _mm256_store_ps(list + 8 * b, _mm256_blendv_ps(v, moved, above));
+      carry = _mm256_permutevar8x32_ps(v, last);
+      carry_above = _mm256_permutevar8x32_ps(above, last);
     }
-    __m128i r = _mm_add_epi32(_mm256_castsi256_si128(rank), _mm256_extracti128_si256(rank, 1));
-    r = _mm_add_epi32(r, _mm_shuffle_epi32(r, 0x4e));
-    r = _mm_add_epi32(r, _mm_shuffle_epi32(r, 0xb1));
-    const std::size_t place = static_cast<std::size_t>(_mm_cvtsi128_si32(r));
-    if (place < m) out[place] = d[i];
+    worst = list[m - 1];
   }
+  std::copy(list, list + m, out);
 }
 #endif
 
@@ -867,9 +872,9 @@ double MlsSurface::Impl::MeanKnnDistance(const Eigen::Vector3f& x, float covered
 #if defined(__x86_64__)
   if (kWideLanes && knn.size() <= kRankMax) {
     const std::size_t n = knn.size();
-    knn.resize((n + 7) / 8 * 8 + m);
-    float* ranked = knn.data() + (n + 7) / 8 * 8;
-    SmallestByRank8(knn.data(), n, m, ranked);
+    knn.resize(n + m);
+    float* ranked = knn.data() + n;
+    SmallestSorted8(knn.data(), n, m, ranked);
     nearest = ranked;
   } else
 #endif
