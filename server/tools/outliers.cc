@@ -757,6 +757,7 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
           });
     };
     if (cancelled.load()) return;
+    ReportProgress(interrupter, "outliers", 0.8);  // reports may come from any thread
     tbb::task_group beside;
     beside.run(score_statistical);
     if (pooled_plane) score_pooled_plane();
