@@ -14,11 +14,28 @@
 namespace scanclean::row_fit {
 namespace {
 
-// Batcher's odd-even merge sorting network on 16 inputs (63 compare-exchanges), built at
-// compile time from the iterative formulation.
+// A compare-exchange of a sorting network: positions a < b get the min and the max of their
+// values; a pruned network writes only the outputs read afterwards.
 struct CompareExchange {
   std::uint8_t a, b;
+  bool min_used = true, max_used = true;
 };
+
+// Applies `network` to `v` (NaN-free values) without a branch: unrolled, the flags are
+// constants.
+template <std::size_t N>
+inline void ApplyNetwork(const std::array<CompareExchange, N>& network, double* v) {
+#pragma GCC unroll 64
+  for (std::size_t c = 0; c < N; ++c) {
+    const double a = v[network[c].a];
+    const double b = v[network[c].b];
+    if (network[c].min_used) v[network[c].a] = std::min(a, b);
+    if (network[c].max_used) v[network[c].b] = std::max(a, b);
+  }
+}
+
+// Batcher's odd-even merge sorting network on 16 inputs (63 compare-exchanges), built at
+// compile time from the iterative formulation.
 template <typename Visit>
 constexpr void ForEachComparator16(Visit&& visit) {
   for (int p = 1; p < 16; p <<= 1) {
@@ -46,24 +63,12 @@ constexpr std::array<CompareExchange, kNetwork16Size> kNetwork16 = [] {
 }();
 
 // Sorts 16 NaN-free values ascending without a branch.
-inline void SortNetwork16(double* v) {
-#pragma GCC unroll 64
-  for (int c = 0; c < kNetwork16Size; ++c) {
-    const double a = v[kNetwork16[c].a];
-    const double b = v[kNetwork16[c].b];
-    v[kNetwork16[c].a] = std::min(a, b);
-    v[kNetwork16[c].b] = std::max(a, b);
-  }
-}
+inline void SortNetwork16(double* v) { ApplyNetwork(kNetwork16, v); }
 
 // The comparators of kNetwork16 that its two middle outputs (positions 7 and 8, the median of
 // 16) depend on, in network order, each with whether its min and its max output are read
 // afterwards: found by walking the network backwards from those two outputs (53 of the 63,
 // several of them keeping only their min or only their max).
-struct MiddleComparator {
-  std::uint8_t a, b;
-  bool min_used, max_used;
-};
 template <typename Visit>
 constexpr void ForEachMiddleComparatorReversed(Visit&& visit) {
   std::array<bool, 16> needed{};
@@ -71,32 +76,26 @@ constexpr void ForEachMiddleComparatorReversed(Visit&& visit) {
   for (int c = kNetwork16Size - 1; c >= 0; --c) {
     const CompareExchange x = kNetwork16[c];
     if (!needed[x.a] && !needed[x.b]) continue;
-    visit(MiddleComparator{x.a, x.b, needed[x.a], needed[x.b]});
+    visit(CompareExchange{x.a, x.b, needed[x.a], needed[x.b]});
     needed[x.a] = needed[x.b] = true;
   }
 }
 constexpr int kMiddle16Size = [] {
   int count = 0;
-  ForEachMiddleComparatorReversed([&](MiddleComparator) { ++count; });
+  ForEachMiddleComparatorReversed([&](CompareExchange) { ++count; });
   return count;
 }();
-constexpr std::array<MiddleComparator, kMiddle16Size> kMiddle16 = [] {
-  std::array<MiddleComparator, kMiddle16Size> out{};
+constexpr std::array<CompareExchange, kMiddle16Size> kMiddle16 = [] {
+  std::array<CompareExchange, kMiddle16Size> out{};
   int c = kMiddle16Size;
-  ForEachMiddleComparatorReversed([&](MiddleComparator x) { out[--c] = x; });
+  ForEachMiddleComparatorReversed([&](CompareExchange x) { out[--c] = x; });
   return out;
 }();
 
 // The median of 16 NaN-free values (the mean of the 8th and 9th smallest), by the part of
 // SortNetwork16 that places those two; reorders `v`.
 inline double MedianNetwork16(double* v) {
-#pragma GCC unroll 64
-  for (int c = 0; c < kMiddle16Size; ++c) {
-    const double a = v[kMiddle16[c].a];
-    const double b = v[kMiddle16[c].b];
-    if (kMiddle16[c].min_used) v[kMiddle16[c].a] = std::min(a, b);
-    if (kMiddle16[c].max_used) v[kMiddle16[c].b] = std::max(a, b);
-  }
+  ApplyNetwork(kMiddle16, v);
   return 0.5 * (v[8] + v[7]);
 }
 
