@@ -484,11 +484,13 @@ namespace {
 // their rows (`rows` row i for slot i) and the rows of their neighbours outside the scope
 // (`extra`, ascending; `extra_rows` row j for extra[j]), every slot indexing `positions`.
 // Sets the columns and the reach. One body for the graph build and the brush path's rows,
-// so that equal rows give identical bits. Runs in `arena` (the caller's threads).
+// so that equal rows give identical bits. Runs in `arena` (the caller's threads). `order`:
+// the scope points in spatial order (SpatialOrder) when the caller has it, else empty.
 absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGraph& rows,
                        std::span<const Slot> extra, const KnnGraph& extra_rows,
                        const OutlierOptions& options, const Interrupter* interrupter,
-                       tbb::task_arena& arena, OutlierScores* result) {
+                       tbb::task_arena& arena, std::span<const std::uint32_t> order,
+                       OutlierScores* result) {
   OutlierScores& scores = *result;
   const std::size_t n = scores.slots.size();
   // A scope row reaches R0 from the scope; a boundary row (first ring) R1 from a point within
@@ -546,6 +548,11 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
       scores.statistical[i] = static_cast<float>(s / (1.0 + s));
     }
   };
+  std::vector<std::uint32_t> own_order;
+  if (order.size() != n) {
+    own_order = SpatialOrder(positions, scores.slots);
+    order = own_order;
+  }
   std::atomic<bool> cancelled{false};
   arena.execute([&] {
     if (use_sorted) {
@@ -568,7 +575,6 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
       return std::binary_search(begin, begin + count, slot);
     };
 
-    const std::vector<std::uint32_t> order = SpatialOrder(positions, scores.slots);
     tbb::parallel_for(
         tbb::blocked_range<std::size_t>(0, n, block),
         [&](const tbb::blocked_range<std::size_t>& range) {
@@ -861,7 +867,7 @@ absl::StatusOr<OutlierScores> ClassifyOver(const PointSet& points,
   if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
   tbb::task_arena arena(ResolveThreads(options.threads));
   if (absl::Status status = ScoreRows(points.positions(), *graph, extra, extra_graph, options,
-                                      interrupter, arena, &scores);
+                                      interrupter, arena, {}, &scores);
       !status.ok()) {
     return status;
   }
@@ -986,6 +992,7 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
     std::vector<Neighbor> found;
     std::vector<std::uint16_t> count;
     std::vector<float> complete_within;
+    std::vector<std::uint32_t> order;  // the queries in spatial order
     std::span<const Neighbor> Of(std::size_t i) const {
       return {found.data() + i * stride, count[i]};
     }
@@ -1001,7 +1008,8 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
     out->count.assign(queries.size(), 0);
     out->complete_within.assign(queries.size(), 0.0f);
     arena.execute([&] {
-      const std::vector<std::uint32_t> order = SpatialOrder(positions, queries);
+      out->order = SpatialOrder(positions, queries);
+      const std::vector<std::uint32_t>& order = out->order;
       tbb::parallel_for(tbb::blocked_range<std::size_t>(0, queries.size(), 256),
                         [&](const tbb::blocked_range<std::size_t>& range) {
                           std::vector<Neighbor> found;
@@ -1285,7 +1293,7 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
   scores.statistical.assign(n, 0.0f);
   if (absl::Status status = ScoreRows(std::span<const Eigen::Vector3f>(local_positions),
                                       scope_rows, extra, extra_rows, options, interrupter, arena,
-                                      &scores);
+                                      scope_near.order, &scores);
       !status.ok()) {
     return absl::StatusOr<OutlierScores>(status);
   }
