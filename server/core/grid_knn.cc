@@ -292,9 +292,6 @@ bool GridKnn::Knn(const Eigen::Vector3f& query, int k, int max_ring, std::vector
   if (max_dist2 >= 0.0f && max_dist2 < std::numeric_limits<float>::max()) {
     list.worst = Key(max_dist2, 0xffffffffu) + 1;
   }
-  const std::size_t& count = list.count;
-  const std::uint64_t* keys = list.keys;
-  auto worst_dist2 = [&] { return list.WorstDist2(); };
   // The cells [first_cell, last_cell], one contiguous run of entries.
   auto scan = [&](std::size_t first_cell, std::size_t last_cell) {
     const std::uint32_t begin = start_[first_cell], end = start_[last_cell + 1];
@@ -311,10 +308,11 @@ bool GridKnn::Knn(const Eigen::Vector3f& query, int k, int max_ring, std::vector
 #endif
   };
   auto emit = [&] {
-    out->resize(count);
-    for (std::size_t i = 0; i < count; ++i) {
-      (*out)[i] = Neighbor{static_cast<Slot>(keys[i] & 0xffffffffu),
-                           std::bit_cast<float>(static_cast<std::uint32_t>(keys[i] >> 32))};
+    out->resize(list.count);
+    for (std::size_t i = 0; i < list.count; ++i) {
+      const std::uint64_t key = list.keys[i];
+      (*out)[i] = Neighbor{static_cast<Slot>(key & 0xffffffffu),
+                           std::bit_cast<float>(static_cast<std::uint32_t>(key >> 32))};
     }
     return true;
   };
@@ -337,7 +335,7 @@ bool GridKnn::Knn(const Eigen::Vector3f& query, int k, int max_ring, std::vector
         const int y = c[1] + dy;
         // Once the list is full, a row of cells whose slab lies beyond the k-th distance is
         // skipped: none of its points can enter or tie the list.
-        if (list.Bounded() && z2 + gap2(1, y) > worst_dist2()) continue;
+        if (list.Bounded() && z2 + gap2(1, y) > list.WorstDist2()) continue;
         if (std::abs(dz) == r || std::abs(dy) == r) {
           const int x0 = std::max(0, c[0] - r);
           const int x1 = std::min(dims_[0] - 1, c[0] + r);
@@ -361,10 +359,10 @@ bool GridKnn::Knn(const Eigen::Vector3f& query, int k, int max_ring, std::vector
       }
     }
     // Every cell scanned: the list is complete, unless the caller's bound was too small.
-    if (bound == inf) return count == cap ? emit() : false;
-    if (count < cap) continue;
+    if (bound == inf) return list.count == cap ? emit() : false;
+    if (list.count < cap) continue;
     const double b = bound - static_cast<double>(margin_);
-    if (b > 0.0 && static_cast<double>(worst_dist2()) < b * b * (1.0 - kBoundSlack)) {
+    if (b > 0.0 && static_cast<double>(list.WorstDist2()) < b * b * (1.0 - kBoundSlack)) {
       return emit();
     }
   }
