@@ -174,9 +174,10 @@ void SortByHighWord(std::vector<std::uint64_t>* keys) {
 }
 
 // The median of the noise values of sets of rows (each row at most once per set), for many
-// small sets over one table of rows. The rows are ranked once by value (ties by row); a set is
-// a bitmap over the ranks, so that adding a row twice is a no-op, and its median is found by
-// counting set bits (per block of words, then per word) instead of by selection
+// small sets over one table of rows. The rows are ranked once by value (ties by row); a set
+// keeps a byte per rank, so that adding a row twice is a no-op, and its median comes from a
+// bitmap of its distinct ranks by counting set bits (per block of words, then per word)
+// instead of by selection
 // (nth_element on the ~80 distinct rows of a consensus pool mispredicts most of its
 // comparisons). The median of an even count is the mean of the two middle values, in double.
 class RankedRowMedian {
@@ -211,6 +212,7 @@ class RankedRowMedian {
     // `max_adds`: a bound on the Add calls per set.
     Set(const RankedRowMedian& table, std::size_t max_adds)
         : table_(table),
+          seen_(table.rank_.size(), 0),
           bits_(table.words_, 0),
           block_count_((table.words_ >> table.block_shift_) + 1, 0),
           distinct_(std::max<std::size_t>(max_adds, 1)) {}
@@ -218,21 +220,20 @@ class RankedRowMedian {
     // Adds row `r` (no-op when present).
     void Add(std::uint32_t r) { AddEach(&r, 1); }
 
-    // Adds `rows[0, count)`, skipping kNoRow entries. Branch-free on "already present":
-    // most rows of a pool recur.
+    // Adds `rows[0, count)`, skipping kNoRow entries. Branch-free on "already present" (most
+    // rows of a pool recur): a byte per rank tells, and the bitmap over the ranks is set for
+    // the distinct ones only, by TakeMedian.
     void AddEach(const std::uint32_t* rows, std::size_t count) {
       const std::uint32_t* rank_of = table_.rank_.data();
-      std::uint64_t* bits = bits_.data();
+      std::uint8_t* seen = seen_.data();
       std::uint32_t* distinct = distinct_.data();
       std::size_t size = size_;
       for (std::size_t i = 0; i < count; ++i) {
         if (rows[i] == kNoRow) continue;
         const std::uint32_t rank = rank_of[rows[i]];
-        const std::uint64_t bit = std::uint64_t{1} << (rank & 63);
-        const std::uint64_t word = bits[rank >> 6];
-        bits[rank >> 6] = word | bit;
         distinct[size] = rank;
-        size += (word & bit) == 0 ? 1 : 0;
+        size += seen[rank] ^ 1u;
+        seen[rank] = 1;
       }
       size_ = size;
     }
@@ -242,15 +243,20 @@ class RankedRowMedian {
       double m = 0.0;
       if (size_ > 0) {
         const int shift = 6 + table_.block_shift_;
-        for (std::size_t i = 0; i < size_; ++i) ++block_count_[distinct_[i] >> shift];
+        for (std::size_t i = 0; i < size_; ++i) {
+          const std::uint32_t rank = distinct_[i];
+          bits_[rank >> 6] |= std::uint64_t{1} << (rank & 63);
+          ++block_count_[rank >> shift];
+        }
         const std::size_t mid = size_ / 2;
         const double upper = table_.value_[Select(mid)];
         m = size_ % 2 != 0 ? upper
                            : 0.5 * (upper + static_cast<double>(table_.value_[Select(mid - 1)]));
         for (std::size_t i = 0; i < size_; ++i) {
+          seen_[distinct_[i]] = 0;
           bits_[distinct_[i] >> 6] = 0;
-          block_count_[distinct_[i] >> shift] = 0;
         }
+        std::fill(block_count_.begin(), block_count_.end(), 0u);
       }
       size_ = 0;
       return m;
@@ -273,6 +279,7 @@ class RankedRowMedian {
     }
 
     const RankedRowMedian& table_;
+    std::vector<std::uint8_t> seen_;  // per rank: 1 when in the set
     std::vector<std::uint64_t> bits_;
     std::vector<std::uint32_t> block_count_;
     std::vector<std::uint32_t> distinct_;  // the ranks in the set (room for every Add)
@@ -575,8 +582,38 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
       return std::binary_search(begin, begin + count, slot);
     };
 
+    // dbar (and for the consensus scale the hull and the members' rows) of boundary row r
+    // (a neighbour outside the scope), as if it were scored.
+    auto fit_boundary_row = [&](std::size_t r, std::vector<Eigen::Vector3d>* local) {
+      const Eigen::Vector3f& pf = positions[extra[r - n]];
+      const std::span<const Slot> neighbors = extra_rows.Neighbors(r - n);
+      if (consensus) {
+        std::uint32_t* members = member_rows.data() + r * static_cast<std::size_t>(k);
+        for (std::size_t j = 0; j < neighbors.size(); ++j) members[j] = finder.Find(neighbors[j]);
+      }
+      if (neighbors.empty() || !pf.allFinite()) return;
+      const Eigen::Vector3d p = pf.cast<double>();
+      float magnitude = pf.cwiseAbs().maxCoeff();
+      local->clear();
+      for (Slot q : neighbors) {
+        magnitude = std::max(magnitude, positions[q].cwiseAbs().maxCoeff());
+        local->push_back(positions[q].cast<double>() - p);
+      }
+      if (consensus) {
+        const RobustRowFit fit = FitRowRobust(std::span<const Eigen::Vector3d>(*local), magnitude);
+        plane_dbar[r] = fit.noise;
+        plane_hull[r] = fit.hull;
+        plane_hull[r].centroid += p;
+      } else {
+        plane_dbar[r] =
+            FitPlaneDistances(std::span<const Eigen::Vector3d>(*local), magnitude).dbar;
+      }
+    };
+
+    // The scope rows (in spatial order), then the boundary rows for the pooled plane scales.
+    const std::size_t fitted_rows = pooled_plane ? total_rows : n;
     tbb::parallel_for(
-        tbb::blocked_range<std::size_t>(0, n, block),
+        tbb::blocked_range<std::size_t>(0, fitted_rows, block),
         [&](const tbb::blocked_range<std::size_t>& range) {
           if (cancelled.load(std::memory_order_relaxed)) return;
           if (WasCancelled(interrupter)) {
@@ -587,6 +624,10 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
           std::vector<Eigen::Vector3d> local;
           local.reserve(k);
           for (std::size_t o = range.begin(); o != range.end(); ++o) {
+            if (o >= n) {
+              fit_boundary_row(o, &local);
+              continue;
+            }
             const std::size_t i = order[o];
             const Slot slot = scores.slots[i];
             const Eigen::Vector3f& pf = positions[slot];
@@ -658,40 +699,6 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
         });
     // The neighbourhood and consensus plane scales, from every row's fit.
     auto score_pooled_plane = [&] {
-      // dbar of the boundary rows (neighbours outside the scope), as if they were scored.
-      tbb::parallel_for(
-          tbb::blocked_range<std::size_t>(n, total_rows, block),
-          [&](const tbb::blocked_range<std::size_t>& range) {
-            std::vector<Eigen::Vector3d> local;
-            for (std::size_t r = range.begin(); r != range.end(); ++r) {
-              const Eigen::Vector3f& pf = positions[extra[r - n]];
-              const std::span<const Slot> neighbors = extra_rows.Neighbors(r - n);
-              if (consensus) {
-                std::uint32_t* members = member_rows.data() + r * static_cast<std::size_t>(k);
-                for (std::size_t j = 0; j < neighbors.size(); ++j) {
-                  members[j] = finder.Find(neighbors[j]);
-                }
-              }
-              if (neighbors.empty() || !pf.allFinite()) continue;
-              const Eigen::Vector3d p = pf.cast<double>();
-              float magnitude = pf.cwiseAbs().maxCoeff();
-              local.clear();
-              for (Slot q : neighbors) {
-                magnitude = std::max(magnitude, positions[q].cwiseAbs().maxCoeff());
-                local.push_back(positions[q].cast<double>() - p);
-              }
-              if (consensus) {
-                const RobustRowFit fit =
-                    FitRowRobust(std::span<const Eigen::Vector3d>(local), magnitude);
-                plane_dbar[r] = fit.noise;
-                plane_hull[r] = fit.hull;
-                plane_hull[r].centroid += p;
-              } else {
-                plane_dbar[r] =
-                    FitPlaneDistances(std::span<const Eigen::Vector3d>(local), magnitude).dbar;
-              }
-            }
-          });
       // Neighbourhood scale: d / (d + sqrt(dbar_p * median of dbar over p and N_p)).
       // Consensus scale: median over q in {p} u N_p of dist(p, H_q), against the median of the
       // robust dbar of the distinct rows of {p} u N_p u (N_q for q in N_p): the noise of the
