@@ -500,17 +500,21 @@ double NeighbourhoodRadius(double spacing, int neighbours) {
 
 std::string Num(double v) { return absl::StrFormat("%.6g", v); }
 
-// The equal-neighbourhood run uses cutoff 1 and h = R: PCL's own weights exp(-d^2/R^2)
-// inside R, so both fit the same samples with the same weights.
-ToolRun OurSmooth(const Cloud& cloud, std::optional<double> support,
-                  const std::string& brush = "") {
-  ToolParams p = {{"alpha", "1"}};
-  if (support) {
-    p["h"] = Num(*support);
-    p["cutoff"] = "1";
-  }
-  if (!brush.empty()) p["brush"] = brush;
-  return RunOurs(cloud, "smooth", p);
+// Kernels of the smoother beside its default. Equal support with PCL (radius R): cutoff 1 and
+// h = R, PCL's own weights exp(-d^2/R^2) inside R, so both fit the same samples with the same
+// weights. Equal support with CGAL (the N nearest): the adaptive h over the N nearest samples,
+// h_scale 1.5 and cutoff 1, i.e. a support radius of 1.5x their mean distance, which on a
+// surface is the distance of the N-th (the mean of the N nearest distances is about 2/3 of the
+// largest), so that each projection weighs about the N samples CGAL fits.
+ToolParams RadiusKernel(double radius) { return {{"h", Num(radius)}, {"cutoff", "1"}}; }
+ToolParams NeighbourKernel(int neighbours) {
+  return {{"k", absl::StrCat(neighbours)}, {"h_scale", "1.5"}, {"cutoff", "1"}};
+}
+
+ToolRun OurSmooth(const Cloud& cloud, ToolParams kernel, const std::string& brush = "") {
+  kernel["alpha"] = "1";
+  if (!brush.empty()) kernel["brush"] = brush;
+  return RunOurs(cloud, "smooth", std::move(kernel));
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -540,7 +544,7 @@ struct SmoothRow {
   double spacing = 0.0;
   ErrorStats before;
   ErrorStats before_crease, before_flat;
-  std::vector<Method> methods;       // ours default, ours matched, PCL, CGAL
+  std::vector<Method> methods;       // ours default, ours at PCL's R, PCL, CGAL, ours at CGAL's N
   std::vector<ErrorStats> error;     // per method
   std::vector<ErrorStats> crease;    // per method, near the creases (block only)
   std::vector<ErrorStats> flat;      // per method, away from the creases
@@ -563,10 +567,10 @@ void SmoothSection(const Options& opt, std::string* out) {
       const std::vector<Eigen::Vector3f> input = LivePositions(cloud->points);
       const double radius = NeighbourhoodRadius(row.spacing, opt.neighbours);
 
-      auto from_ours = [&](const std::string& name, std::optional<double> h) {
+      auto from_ours = [&](const std::string& name, const ToolParams& kernel) {
         Method m;
         m.name = name;
-        ToolRun run = OurSmooth(*cloud, h);
+        ToolRun run = OurSmooth(*cloud, kernel);
         m.ok = run.status.ok();
         m.error = StatusText(run.status);
         m.ms = run.ms;
@@ -585,12 +589,13 @@ void SmoothSection(const Options& opt, std::string* out) {
         if (r.dropped > 0) Progress(absl::StrCat("  ", name, " dropped ", r.dropped, " points"));
         return m;
       };
-      row.methods.push_back(from_ours("ours (default h)", std::nullopt));
-      row.methods.push_back(from_ours("ours (h = R)", radius));
+      row.methods.push_back(from_ours("ours (default h)", {}));
+      row.methods.push_back(from_ours("ours (h = R)", RadiusKernel(radius)));
       row.methods.push_back(from_peer(
           "PCL MLS", [&] { return SmoothWithPclMls(input, radius, threads); }));
       row.methods.push_back(from_peer(
           "CGAL jet", [&] { return SmoothWithCgalJet(input, opt.neighbours); }));
+      row.methods.push_back(from_ours("ours (k = N)", NeighbourKernel(opt.neighbours)));
 
       // Crease bands of the block: "near" within R of a crease (the kernel straddles it),
       // "flat" farther than 2R.
@@ -637,9 +642,11 @@ void SmoothSection(const Options& opt, std::string* out) {
   absl::StrAppend(out, absl::StrFormat(
       "%zu points per cloud; noise sigma and distances in %% of the bounding-box diagonal. "
       "Equal neighbourhood: N = %d samples, R = spacing * sqrt(N / pi); PCL MLS degree 2 with "
-      "search radius R (weight exp(-d^2/R^2) inside R), CGAL jet smoothing with k = N, ours "
-      "with h = R and cutoff 1 (the same weights inside the same radius R). `ours (default "
-      "h)` is the tool's adaptive kernel. Ratios: ours (h = R) / peer, < 1 means ours is closer.\n\n",
+      "search radius R (weight exp(-d^2/R^2) inside R) against ours with h = R and cutoff 1 "
+      "(the same weights inside the same radius R); CGAL jet smoothing with the k = N nearest "
+      "against ours with the adaptive h over the N nearest, h_scale 1.5 and cutoff 1 (a "
+      "support of about the N nearest around each point). `ours (default h)` is the tool's "
+      "own kernel. Ratios: ours at the peer's support / peer, < 1 means ours is closer.\n\n",
       opt.points, opt.neighbours));
   absl::StrAppend(out, "| shape | noise | spacing | RMS before |");
   for (const Method& m : names) absl::StrAppend(out, " ", m.name, " |");
@@ -651,7 +658,7 @@ void SmoothSection(const Options& opt, std::string* out) {
                     Pct(r.spacing, r.diagonal), " | ", val(r.before, r.diagonal, false), " |");
     for (const ErrorStats& e : r.error) absl::StrAppend(out, " ", val(e, r.diagonal, false), " |");
     absl::StrAppend(out, " ", Ratio(r.error[1].rms, r.error[2].rms), " | ",
-                    Ratio(r.error[1].rms, r.error[3].rms), " |\n");
+                    Ratio(r.error[4].rms, r.error[3].rms), " |\n");
   }
   absl::StrAppend(out, "\nMaximum distance to the true surface:\n\n| shape | noise | before |");
   for (const Method& m : names) absl::StrAppend(out, " ", m.name, " |");
@@ -663,13 +670,13 @@ void SmoothSection(const Options& opt, std::string* out) {
                     val(r.before, r.diagonal, true), " |");
     for (const ErrorStats& e : r.error) absl::StrAppend(out, " ", val(e, r.diagonal, true), " |");
     absl::StrAppend(out, " ", Ratio(r.error[1].max, r.error[2].max), " | ",
-                    Ratio(r.error[1].max, r.error[3].max), " |\n");
+                    Ratio(r.error[4].max, r.error[3].max), " |\n");
   }
   absl::StrAppend(out, absl::StrFormat(
       "\nTime, wall / CPU (%d threads for every method; CPU is the process time of all "
       "threads, the fairer figure on a shared machine; the peers' times include their own "
-      "search structures, ours the registry call). Speed-ups are peer CPU / ours (h = R) "
-      "CPU:\n\n| shape | noise |", threads));
+      "search structures, ours the registry call). Speed-ups are peer CPU / ours CPU at the "
+      "peer's support:\n\n| shape | noise |", threads));
   for (const Method& m : names) absl::StrAppend(out, " ", m.name, " |");
   absl::StrAppend(out, " PCL/ours | CGAL/ours |\n|");
   for (std::size_t i = 0; i < 4 + names.size(); ++i) absl::StrAppend(out, " --- |");
@@ -679,12 +686,12 @@ void SmoothSection(const Options& opt, std::string* out) {
     for (const Method& m : r.methods) {
       absl::StrAppend(out, " ", m.ok ? Ms(m.ms) + " / " + Ms(m.cpu_ms) : "n/a", " |");
     }
-    auto speedup = [&](const Method& peer) {
-      return peer.ok && r.methods[1].ok
-                 ? absl::StrFormat("%.2fx", peer.cpu_ms / r.methods[1].cpu_ms)
-                 : std::string("–");
+    auto speedup = [&](const Method& peer, const Method& ours) {
+      return peer.ok && ours.ok ? absl::StrFormat("%.2fx", peer.cpu_ms / ours.cpu_ms)
+                                : std::string("–");
     };
-    absl::StrAppend(out, " ", speedup(r.methods[2]), " | ", speedup(r.methods[3]), " |\n");
+    absl::StrAppend(out, " ", speedup(r.methods[2], r.methods[1]), " | ",
+                    speedup(r.methods[3], r.methods[4]), " |\n");
   }
   absl::StrAppend(out,
                   "\nBlock creases: RMS distance of the points whose true foot point lies "
@@ -737,10 +744,10 @@ void ScaleSection(const Options& opt, std::string* out) {
     double cpu_ms = 0;
   };
   std::vector<Row> rows;
-  for (const auto& [name, h] : std::vector<std::pair<std::string, std::optional<double>>>{
-           {"ours (default h)", std::nullopt}, {"ours (h = R)", radius}}) {
+  for (const auto& [name, kernel] : std::vector<std::pair<std::string, ToolParams>>{
+           {"ours (default h)", {}}, {"ours (h = R)", RadiusKernel(radius)}}) {
     Progress("scale: " + name);
-    ToolRun run = OurSmooth(*cloud, h);
+    ToolRun run = OurSmooth(*cloud, kernel);
     Row r{name, run.status.ok(), StatusText(run.status), run.ms, {}, run.cpu_ms};
     if (r.ok) r.err = error_of(ChangedPositions(cloud->points, run.edit));
     rows.push_back(r);
@@ -792,14 +799,14 @@ void ScaleSection(const Options& opt, std::string* out) {
       "| kernel | median (wall) | min (wall) | median (CPU) | changed |\n"
       "| --- | --- | --- | --- | --- |\n",
       in_brush, input.size()));
-  for (const auto& [name, h] : std::vector<std::pair<std::string, std::optional<double>>>{
-           {"default h", std::nullopt}, {"h = R", radius}}) {
+  for (const auto& [name, kernel] : std::vector<std::pair<std::string, ToolParams>>{
+           {"default h", {}}, {"h = R", RadiusKernel(radius)}}) {
     std::vector<double> times;
     std::vector<double> cpu_times;
     std::size_t changed = 0;
     std::string error;
     for (int i = 0; i < 7; ++i) {
-      ToolRun run = OurSmooth(*cloud, h, spec);
+      ToolRun run = OurSmooth(*cloud, kernel, spec);
       if (!run.status.ok()) {
         error = StatusText(run.status);
         break;
