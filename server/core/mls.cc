@@ -39,6 +39,8 @@ constexpr double kDirectSolverFloor = 1e-5;
 constexpr float kGatherSlack = 1.15f;
 // Aitken steps of the reference-plane iteration: at most this many times the last step.
 constexpr double kMaxAitkenFactor = 4.0;
+// Planes remembered for the cycle test of the reference-plane iteration.
+constexpr int kCycleMemory = 4;
 // Polynomial fit: smallest pivot of the (scaled) normal equations relative to the largest
 // below which the fit counts as ill-conditioned.
 constexpr double kPivotRatio = 1e-7;
@@ -1136,6 +1138,26 @@ void PolynomialPass(const Eigen::Vector3f& o, const Eigen::Vector3f& euh,
 
 }  // namespace
 
+namespace {
+
+// Whether the reference-plane iteration is in a cycle of period 2 at `iteration`: the weights
+// of this plane and of the one before were centred within `tolerance` of those two planes
+// earlier, and this plane projects x within `tolerance` of where the one before was centred
+// (`centred_at`, slot iteration % kCycleMemory; `next`: this plane's projection of x).
+bool InTwoCycle(const std::array<Eigen::Vector3d, kCycleMemory>& centred_at, int iteration,
+                const Eigen::Vector3d& next, double tolerance) {
+  if (iteration < kCycleMemory) return false;
+  if (!((next - centred_at[(iteration - 1) % kCycleMemory]).norm() < tolerance)) return false;
+  for (int back = 0; back < 2; ++back) {
+    const Eigen::Vector3d& now = centred_at[(iteration - back) % kCycleMemory];
+    const Eigen::Vector3d& before = centred_at[(iteration - back - 2) % kCycleMemory];
+    if (!((now - before).norm() < tolerance)) return false;
+  }
+  return true;
+}
+
+}  // namespace
+
 MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
                                         const std::optional<Eigen::Vector3f>& hint) const {
   MlsProjection result;
@@ -1263,6 +1285,9 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
   double history[3] = {0.0, 0.0, 0.0};  // d of the last plain steps, from the last jump
   double last_eigenvalue = 0.0;  // the last plane's smallest covariance eigenvalue (0: none)
   int plain_steps = 0;
+  // The last kCycleMemory planes: where their weights were centred, their projection of x and
+  // their normal (slot iteration % kCycleMemory).
+  std::array<Eigen::Vector3d, kCycleMemory> centred_at, projected, plane_normal;
   for (int iteration = 1; iteration <= options.max_iterations; ++iteration) {
     const Eigen::Vector3f o = offset_from_gather(xr);
     const PlaneMoments m = WeighPass(o, cutoff2, neg_inv_h2, &scratch);
@@ -1316,9 +1341,22 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
     const double d = normal.dot(xd - centroid);
     const Eigen::Vector3d next = xd - d * normal;
     const double move = (next - xr).norm();
+    const int slot = iteration % kCycleMemory;
+    centred_at[slot] = xr;
+    projected[slot] = next;
+    plane_normal[slot] = normal;
     xr = next;
     if (move < options.tolerance * h) {
       converged = true;
+      break;
+    }
+    // A cycle (see MlsOptions::stop_cycles): the planes would repeat until the cap, which ends
+    // on plane max_iterations, i.e. on this plane or the one before by parity.
+    if (options.stop_cycles &&
+        InTwoCycle(centred_at, iteration, next, options.tolerance * h)) {
+      const int last = (iteration - (options.max_iterations - iteration) % 2) % kCycleMemory;
+      xr = projected[last];
+      normal = plane_normal[last];
       break;
     }
     history[++plain_steps] = d;

@@ -284,6 +284,61 @@ TEST(MlsTest, SphereNoisyProjectionFallsWellBelowTheNoise) {
   EXPECT_LT(after, 0.4 * before) << "before " << before << " after " << after;
 }
 
+// With PCL's cut weights (h = R, cutoff 1) a noisy scan makes some plane iterations cycle: a
+// sample at the cutoff leaves and re-enters the support. Ending a cycle early must give what
+// the capped iteration gives, in fewer planes.
+TEST(MlsTest, CyclesEndOnThePlaneTheCapEndsOn) {
+  constexpr float kSpacing = 0.01f;
+  std::vector<Vec> points = GridSurface(60, kSpacing, [](float x, float y) {
+    return 0.05f * std::sin(9.0f * x) * std::cos(7.0f * y);
+  });
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<float> jitter(-0.4f * kSpacing, 0.4f * kSpacing);
+  std::normal_distribution<float> noise(0.0f, 0.8f * kSpacing);
+  for (Vec& p : points) p += Vec(jitter(rng), jitter(rng), noise(rng));
+  const PointSet set = SetOf(points);
+  MlsOptions options;
+  options.h = kSpacing * std::sqrt(32.0 / M_PI);
+  options.cutoff = 1.0;
+  options.tolerance = 1e-3;
+  options.stop_cycles = false;
+  const MlsSurface capped_surface = SurfaceOf(set, options);
+  options.stop_cycles = true;
+  const MlsSurface stopped_surface = SurfaceOf(set, options);
+  const absl::StatusOr<std::vector<MlsProjection>> capped =
+      ProjectAll(capped_surface, points, {}, 2, nullptr, nullptr);
+  const absl::StatusOr<std::vector<MlsProjection>> stopped =
+      ProjectAll(stopped_surface, points, {}, 2, nullptr, nullptr);
+  ASSERT_TRUE(capped.ok() && stopped.ok());
+  std::size_t capped_at_max = 0, stopped_at_max = 0, cycles = 0, escaped = 0, far = 0;
+  double capped_planes = 0.0, stopped_planes = 0.0;
+  for (std::size_t i = 0; i < points.size(); ++i) {
+    const MlsProjection& a = (*capped)[i];
+    const MlsProjection& b = (*stopped)[i];
+    capped_planes += a.iterations;
+    stopped_planes += b.iterations;
+    capped_at_max += a.iterations == options.max_iterations ? 1 : 0;
+    stopped_at_max += b.iterations == options.max_iterations ? 1 : 0;
+    if (a.iterations != b.iterations) {
+      ++cycles;
+      // Counted as not converged, as the cap; a near-cycle that the capped iteration escapes
+      // later is counted as converged there.
+      escaped += b.outcome != a.outcome ? 1 : 0;
+      EXPECT_EQ(b.outcome, MlsOutcome::kNotConverged) << "point " << i;
+    }
+    if ((a.position - b.position).norm() > 0.01f * options.h) ++far;
+  }
+  // The test exercises cycles, and stopping them saves planes.
+  EXPECT_GT(capped_at_max, points.size() / 50);
+  EXPECT_LT(stopped_at_max * 5, capped_at_max);
+  EXPECT_GT(cycles, points.size() / 50);
+  EXPECT_LT(stopped_planes, 0.85 * capped_planes);
+  // Same results (within a hundredth of h) but for a few points whose iteration was not a
+  // clean cycle.
+  EXPECT_LT(escaped, cycles / 50) << escaped << " of " << cycles << " stopped cycles escaped";
+  EXPECT_LT(far, cycles / 20) << far << " of " << cycles << " stopped cycles moved";
+}
+
 TEST(MlsTest, ParaboloidIsReproducedByDegreeTwoOnly) {
   // z = a x^2 + b x y + c y^2 on a grid symmetric about the apex: the reference plane above
   // the apex is horizontal, so the quadratic over it is the paraboloid itself.
