@@ -14,6 +14,7 @@ scanclean_library(scanclean_core
     knn_graph.cc
     grid_knn.cc
     parallel.cc
+    radix_sort.cc
     normals.cc
     splat_radii.cc
     sample_scan.cc

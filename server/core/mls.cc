@@ -20,6 +20,7 @@
 #include "absl/container/flat_hash_map.h"
 #include "absl/strings/str_format.h"
 #include "server/core/parallel.h"
+#include "server/core/radix_sort.h"
 
 namespace scanclean {
 namespace {
@@ -39,6 +40,9 @@ constexpr double kDirectSolverFloor = 1e-5;
 constexpr float kGatherSlack = 1.15f;
 // Aitken steps of the reference-plane iteration: at most this many times the last step.
 constexpr double kMaxAitkenFactor = 4.0;
+// Surfaces of fewer samples are built on the calling thread (a pass over them takes less than
+// starting the workers).
+constexpr std::size_t kParallelBuild = std::size_t{1} << 16;
 // Planes remembered for the cycle test of the reference-plane iteration.
 constexpr int kCycleMemory = 4;
 // Polynomial fit: smallest pivot of the (scaled) normal equations relative to the largest
@@ -495,7 +499,7 @@ struct MlsSurface::Impl {
     if (!(c > 0.0f)) return 0;
     return c >= static_cast<float>(kMaxCoord) ? kMaxCoord : static_cast<std::int64_t>(c);
   }
-  void BuildGrid(float cell);
+  void BuildGrid(float cell, int threads);
   // The samples within `radius` of `center`, in a fixed order, into the scratch buffers.
   void Gather(const Eigen::Vector3f& center, float radius, Scratch* scratch) const;
   // The candidate block of x's cell into scratch->block (kept when it is already there);
@@ -514,7 +518,7 @@ struct MlsSurface::Impl {
   static constexpr std::int64_t kMaxCoord = (std::int64_t{1} << kKeyBits) - 1;
 };
 
-void MlsSurface::Impl::BuildGrid(float cell) {
+void MlsSurface::Impl::BuildGrid(float cell, int threads) {
   const std::size_t n = positions.size();
   bounds.setEmpty();
   for (const Eigen::Vector3f& p : positions) bounds.extend(p);
@@ -524,65 +528,81 @@ void MlsSurface::Impl::BuildGrid(float cell) {
   if (!(cell > 0.0f) || !std::isfinite(cell)) cell = extent > 0.0f ? extent / 64.0f : 1.0f;
   cell_size = std::max({cell, floor, std::numeric_limits<float>::min()});
   inv_cell_size = 1.0f / cell_size;
-  // A counting sort by cell: number the occupied cells in key order (a sort of the distinct
-  // keys only), then place the samples cell by cell, each cell's in storage order.
-  std::vector<std::uint32_t> cell_of(n);
-  std::vector<std::uint64_t> distinct;
-  cell_of_key.clear();
-  std::uint64_t previous = 0;
-  for (std::size_t i = 0; i < n; ++i) {
-    const Eigen::Vector3f& p = positions[i];
-    const std::uint64_t key = KeyOf(CellCoord(p.x(), 0), CellCoord(p.y(), 1), CellCoord(p.z(), 2));
-    // Runs of one cell are common in scan order: skip the lookup for them.
-    if (i > 0 && key == previous) {
-      cell_of[i] = cell_of[i - 1];
-    } else {
-      const auto [it, inserted] =
-          cell_of_key.try_emplace(key, static_cast<std::uint32_t>(distinct.size()));
-      if (inserted) distinct.push_back(key);
-      cell_of[i] = it->second;
+  if (n < kParallelBuild) threads = 1;
+  // The samples sorted by cell (keys ascending, each cell's samples in storage order): a
+  // stable radix sort of (dense cell index << 32 | sample), the dense index numbering the
+  // cells of the bounds in key order (x fastest, then y, then z).
+  std::int64_t dims[3];
+  for (int a = 0; a < 3; ++a) dims[a] = CellCoord(bounds.max()[a], a) + 1;
+  const bool dense = static_cast<double>(dims[0]) * static_cast<double>(dims[1]) *
+                         static_cast<double>(dims[2]) <
+                     4294967296.0;
+  std::vector<std::uint64_t> order(n);
+  ParallelFor(n, 1 << 14, threads, nullptr, [&](std::size_t begin, std::size_t end) {
+    for (std::size_t i = begin; i < end; ++i) {
+      const Eigen::Vector3f& p = positions[i];
+      const std::int64_t ix = CellCoord(p.x(), 0), iy = CellCoord(p.y(), 1),
+                         iz = CellCoord(p.z(), 2);
+      order[i] = dense ? static_cast<std::uint64_t>(ix + dims[0] * (iy + dims[1] * iz)) << 32 | i
+                       : KeyOf(ix, iy, iz);
     }
-    previous = key;
+  });
+  std::vector<std::uint32_t> sample_of(n);
+  cell_keys.clear();
+  cell_begin.clear();
+  cell_of_key.clear();
+  auto add_cell = [&](std::uint64_t key, std::size_t begin) {
+    cell_of_key.emplace(key, static_cast<std::uint32_t>(cell_keys.size()));
+    cell_keys.push_back(key);
+    cell_begin.push_back(static_cast<std::uint32_t>(begin));
+  };
+  if (dense) {
+    SortByHighWord(&order);
+    for (std::size_t t = 0; t < n; ++t) {
+      const std::uint64_t index = order[t] >> 32;
+      if (t == 0 || index != order[t - 1] >> 32) {
+        const std::uint64_t row = index / static_cast<std::uint64_t>(dims[0]);
+        add_cell(KeyOf(static_cast<std::int64_t>(index % static_cast<std::uint64_t>(dims[0])),
+                       static_cast<std::int64_t>(row % static_cast<std::uint64_t>(dims[1])),
+                       static_cast<std::int64_t>(row / static_cast<std::uint64_t>(dims[1]))),
+                 t);
+      }
+      sample_of[t] = static_cast<std::uint32_t>(order[t] & 0xffffffffu);
+    }
+  } else {
+    // Keys too wide for a dense index (a huge extent over a tiny cell): (key, sample) pairs.
+    std::vector<std::uint32_t> by_key(n);
+    std::iota(by_key.begin(), by_key.end(), 0u);
+    std::stable_sort(by_key.begin(), by_key.end(),
+                     [&](std::uint32_t a, std::uint32_t b) { return order[a] < order[b]; });
+    for (std::size_t t = 0; t < n; ++t) {
+      const std::uint64_t key = order[by_key[t]];
+      if (t == 0 || key != order[by_key[t - 1]]) add_cell(key, t);
+      sample_of[t] = by_key[t];
+    }
   }
-  const std::size_t cells = distinct.size();
-  std::vector<std::uint32_t> by_key(cells);
-  std::iota(by_key.begin(), by_key.end(), 0u);
-  std::sort(by_key.begin(), by_key.end(),
-            [&](std::uint32_t a, std::uint32_t b) { return distinct[a] < distinct[b]; });
-  std::vector<std::uint32_t> rank(cells);
-  cell_keys.resize(cells);
-  for (std::size_t r = 0; r < cells; ++r) {
-    rank[by_key[r]] = static_cast<std::uint32_t>(r);
-    cell_keys[r] = distinct[by_key[r]];
-    cell_of_key[distinct[by_key[r]]] = static_cast<std::uint32_t>(r);
-  }
-  cell_begin.assign(cells + 1, 0);
-  for (std::size_t i = 0; i < n; ++i) {
-    cell_of[i] = rank[cell_of[i]];
-    ++cell_begin[cell_of[i] + 1];
-  }
-  for (std::size_t c = 0; c < cells; ++c) cell_begin[c + 1] += cell_begin[c];
-  std::vector<std::uint32_t> next(cell_begin.begin(), cell_begin.end() - 1);
+  cell_begin.push_back(static_cast<std::uint32_t>(n));
   std::vector<Eigen::Vector3f> sorted_positions(n);
   std::vector<Eigen::Vector3f> sorted_normals(normals.empty() ? 0 : n);
   std::vector<Slot> sorted_slots(n);
-  for (std::size_t i = 0; i < n; ++i) {
-    const std::uint32_t to = next[cell_of[i]]++;
-    sorted_positions[to] = positions[i];
-    if (!normals.empty()) sorted_normals[to] = normals[i];
-    sorted_slots[to] = slots[i];
-  }
-  positions.swap(sorted_positions);
-  normals.swap(sorted_normals);
-  slots.swap(sorted_slots);
   xs.resize(n);
   ys.resize(n);
   zs.resize(n);
-  for (std::size_t i = 0; i < n; ++i) {
-    xs[i] = positions[i].x();
-    ys[i] = positions[i].y();
-    zs[i] = positions[i].z();
-  }
+  ParallelFor(n, 1 << 14, threads, nullptr, [&](std::size_t begin, std::size_t end) {
+    for (std::size_t t = begin; t < end; ++t) {
+      const std::uint32_t i = sample_of[t];
+      const Eigen::Vector3f& p = positions[i];
+      sorted_positions[t] = p;
+      if (!normals.empty()) sorted_normals[t] = normals[i];
+      sorted_slots[t] = slots[i];
+      xs[t] = p.x();
+      ys[t] = p.y();
+      zs[t] = p.z();
+    }
+  });
+  positions.swap(sorted_positions);
+  normals.swap(sorted_normals);
+  slots.swap(sorted_slots);
 }
 
 void MlsSurface::Impl::Gather(const Eigen::Vector3f& center, float radius,
@@ -652,27 +672,48 @@ MlsSurface::MlsSurface(MlsSurface&&) noexcept = default;
 MlsSurface& MlsSurface::operator=(MlsSurface&&) noexcept = default;
 
 absl::StatusOr<MlsSurface> MlsSurface::Build(const PointSet& points, std::span<const Slot> slots,
-                                             const MlsOptions& options) {
+                                             const MlsOptions& options, int threads) {
   if (absl::Status status = Validate(options); !status.ok()) return status;
   MlsSurface surface;
   Impl& impl = *surface.impl_;
   impl.options = options;
-  impl.positions.reserve(slots.size());
-  impl.slots.reserve(slots.size());
   const auto positions = points.positions();
   const bool with_normals = points.has_normals();
-  if (with_normals) impl.normals.reserve(slots.size());
-  for (Slot slot : slots) {
-    if (slot >= points.slot_count() || !points.is_live(slot)) continue;
-    const Eigen::Vector3f& p = positions[slot];
-    if (!p.allFinite()) continue;
-    impl.positions.push_back(p);
-    impl.slots.push_back(slot);
-    if (with_normals) {
-      const Eigen::Vector3f& n = points.normals()[slot];
-      impl.normals.push_back(n.allFinite() ? n : Eigen::Vector3f::Zero());
+  auto is_sample = [&](Slot slot) {
+    return slot < points.slot_count() && points.is_live(slot) && positions[slot].allFinite();
+  };
+  // In chunks: count the samples of each, then copy each chunk's to its place.
+  constexpr std::size_t kChunk = 1 << 14;
+  const std::size_t chunks = (slots.size() + kChunk - 1) / kChunk;
+  const int copy_threads = slots.size() < kParallelBuild ? 1 : threads;
+  std::vector<std::size_t> first(chunks + 1, 0);
+  ParallelFor(chunks, 1, copy_threads, nullptr, [&](std::size_t begin, std::size_t end) {
+    for (std::size_t c = begin; c < end; ++c) {
+      const std::size_t stop = std::min(slots.size(), (c + 1) * kChunk);
+      for (std::size_t i = c * kChunk; i < stop; ++i) first[c + 1] += is_sample(slots[i]) ? 1 : 0;
     }
-  }
+  });
+  for (std::size_t c = 0; c < chunks; ++c) first[c + 1] += first[c];
+  impl.positions.resize(first[chunks]);
+  impl.slots.resize(first[chunks]);
+  if (with_normals) impl.normals.resize(first[chunks]);
+  ParallelFor(chunks, 1, copy_threads, nullptr, [&](std::size_t begin, std::size_t end) {
+    for (std::size_t c = begin; c < end; ++c) {
+      const std::size_t stop = std::min(slots.size(), (c + 1) * kChunk);
+      std::size_t to = first[c];
+      for (std::size_t i = c * kChunk; i < stop; ++i) {
+        const Slot slot = slots[i];
+        if (!is_sample(slot)) continue;
+        impl.positions[to] = positions[slot];
+        impl.slots[to] = slot;
+        if (with_normals) {
+          const Eigen::Vector3f& n = points.normals()[slot];
+          impl.normals[to] = n.allFinite() ? n : Eigen::Vector3f::Zero();
+        }
+        ++to;
+      }
+    }
+  });
   impl.id = next_surface_id.fetch_add(1);
   if (impl.positions.empty()) return surface;
   // Grid cells as wide as the gathered ball of a typical projection, so that the 3x3x3 block
@@ -684,17 +725,24 @@ absl::StatusOr<MlsSurface> MlsSurface::Build(const PointSet& points, std::span<c
     Eigen::AlignedBox3f box;
     for (const Eigen::Vector3f& p : impl.positions) box.extend(p);
     const float extent = box.sizes().maxCoeff();
-    impl.BuildGrid(4.0f * extent / std::sqrt(static_cast<float>(impl.positions.size())));
+    impl.BuildGrid(4.0f * extent / std::sqrt(static_cast<float>(impl.positions.size())),
+                   threads);
     constexpr std::size_t kProbes = 256;
     const std::size_t stride = std::max<std::size_t>(1, impl.positions.size() / kProbes);
+    const std::size_t probes = (impl.positions.size() + stride - 1) / stride;
+    std::vector<double> means(probes, 0.0);
+    std::vector<float> kth_of(probes, 0.0f);
+    ParallelFor(probes, 16, threads, nullptr, [&](std::size_t begin, std::size_t end) {
+      Scratch& scratch = ThreadScratch();
+      for (std::size_t j = begin; j < end; ++j) {
+        means[j] = impl.MeanKnnDistance(impl.positions[j * stride], 0.0f, &scratch, &kth_of[j]);
+      }
+    });
     std::vector<double> hs;
     std::vector<float> kths;
-    Scratch& scratch = ThreadScratch();
-    for (std::size_t i = 0; i < impl.positions.size(); i += stride) {
-      float kth = 0.0f;
-      const double mean = impl.MeanKnnDistance(impl.positions[i], 0.0f, &scratch, &kth);
-      if (mean > 0.0) hs.push_back(options.h_scale * mean);
-      if (kth > 0.0f) kths.push_back(kth);
+    for (std::size_t j = 0; j < probes; ++j) {
+      if (means[j] > 0.0) hs.push_back(options.h_scale * means[j]);
+      if (kth_of[j] > 0.0f) kths.push_back(kth_of[j]);
     }
     if (!kths.empty()) {
       std::nth_element(kths.begin(), kths.begin() + kths.size() / 2, kths.end());
@@ -709,7 +757,7 @@ absl::StatusOr<MlsSurface> MlsSurface::Build(const PointSet& points, std::span<c
   }
   // 5 % wider than the gathered ball, so that a query near its cell's face still has the
   // whole ball inside the block.
-  impl.BuildGrid(static_cast<float>(1.05 * kGatherSlack * options.cutoff * h));
+  impl.BuildGrid(static_cast<float>(1.05 * kGatherSlack * options.cutoff * h), threads);
   return surface;
 }
 

@@ -106,9 +106,11 @@ class MlsSurface {
   MlsSurface& operator=(MlsSurface&&) noexcept;
 
   // Samples: the live slots of `points` in `slots` with finite positions (others skipped).
-  // Sample normals (when the set has them) only orient the result (see Project).
+  // Sample normals (when the set has them) only orient the result (see Project). `threads`
+  // (0 = all cores) share the build's probes of the adaptive h; the surface is the same for
+  // any count.
   static absl::StatusOr<MlsSurface> Build(const PointSet& points, std::span<const Slot> slots,
-                                          const MlsOptions& options);
+                                          const MlsOptions& options, int threads = 0);
 
   const MlsOptions& options() const;
   std::size_t size() const;  // samples

@@ -29,6 +29,7 @@
 #include "server/core/knn_graph.h"
 #include "server/core/miniball.h"
 #include "server/core/plane_fit.h"
+#include "server/core/radix_sort.h"
 #include "server/tools/outlier_select.h"
 #include "server/tools/row_fit.h"
 #include "server/tools/tool_util.h"
@@ -154,23 +155,6 @@ bool RowContains(std::span<const Slot> row, Slot slot) {
 #endif
   for (; j < row.size(); ++j) found |= (row[j] == slot);
   return found;
-}
-
-// Sorts `keys` by their high 32 bits, keeping the order of equal ones: an LSD radix sort of
-// three 11-bit digits (for keys (value, index) built in index order, ties stay by index).
-void SortByHighWord(std::vector<std::uint64_t>* keys) {
-  constexpr int kDigit = 11;
-  constexpr std::size_t kBuckets = std::size_t{1} << kDigit;
-  std::vector<std::uint64_t> scratch(keys->size());
-  std::vector<std::uint32_t> count(kBuckets);
-  for (int shift = 32; shift < 64; shift += kDigit) {
-    std::fill(count.begin(), count.end(), 0u);
-    for (std::uint64_t key : *keys) ++count[(key >> shift) & (kBuckets - 1)];
-    std::uint32_t total = 0;
-    for (std::uint32_t& c : count) total += std::exchange(c, total);
-    for (std::uint64_t key : *keys) scratch[count[(key >> shift) & (kBuckets - 1)]++] = key;
-    keys->swap(scratch);
-  }
 }
 
 // The median of the noise values of sets of rows (each row at most once per set), for many

@@ -277,7 +277,8 @@ absl::StatusOr<Edit> RelaxPoints(const PointView& view, std::span<const Slot> sc
   const float support_spacing = *spacing > 0.0 ? static_cast<float>(*spacing) : r;
   const float margin = MlsSupportMargin(options.mls, support_spacing) + r;
   const std::vector<Slot> vicinity = SlotsNear(points, view.grid, box, margin);
-  absl::StatusOr<MlsSurface> surface = MlsSurface::Build(points, vicinity, options.mls);
+  absl::StatusOr<MlsSurface> surface =
+      MlsSurface::Build(points, vicinity, options.mls, options.threads);
   if (!surface.ok()) return surface.status();
   if (WasCancelled(interrupter)) return Cancelled();
 

@@ -30,24 +30,32 @@ double SmoothStep(double t) {
 
 // How far (local units) MLS support reaches beyond the scope: cutoff * h for a global h, else
 // cutoff * h of the probed adaptive scales (90th percentile, with a safety factor).
-float SupportMargin(const PointView& view, std::span<const Slot> slots, const MlsOptions& mls) {
+float SupportMargin(const PointView& view, std::span<const Slot> slots, const MlsOptions& mls,
+                    int threads) {
   if (mls.h > 0.0) return static_cast<float>(mls.cutoff * mls.h);
   const PointSet& points = view.points;
   const std::size_t stride = std::max<std::size_t>(1, slots.size() / kMarginProbes);
-  std::vector<double> hs;
-  std::vector<Neighbor> neighbors;
+  const std::size_t probes = (slots.size() + stride - 1) / stride;
   const float cell = view.grid.cell_size();
-  for (std::size_t i = 0; i < slots.size(); i += stride) {
-    const Eigen::Vector3f& p = points.positions()[slots[i]];
-    if (!p.allFinite()) continue;
-    for (float reach : {cell, 4.0f * cell, 16.0f * cell}) {
-      view.grid.KnnSearch(points, p, mls.k, reach, &neighbors);
-      if (static_cast<int>(neighbors.size()) >= mls.k) break;
+  std::vector<double> probed(probes, 0.0);  // 0: no neighbours
+  ParallelFor(probes, 16, threads, nullptr, [&](std::size_t begin, std::size_t end) {
+    std::vector<Neighbor> neighbors;
+    for (std::size_t j = begin; j < end; ++j) {
+      const Eigen::Vector3f& p = points.positions()[slots[j * stride]];
+      if (!p.allFinite()) continue;
+      for (float reach : {cell, 4.0f * cell, 16.0f * cell}) {
+        view.grid.KnnSearch(points, p, mls.k, reach, &neighbors);
+        if (static_cast<int>(neighbors.size()) >= mls.k) break;
+      }
+      if (neighbors.empty()) continue;
+      double sum = 0.0;
+      for (const Neighbor& nb : neighbors) sum += std::sqrt(static_cast<double>(nb.dist2));
+      probed[j] = mls.h_scale * sum / static_cast<double>(neighbors.size());
     }
-    if (neighbors.empty()) continue;
-    double sum = 0.0;
-    for (const Neighbor& nb : neighbors) sum += std::sqrt(static_cast<double>(nb.dist2));
-    hs.push_back(mls.h_scale * sum / static_cast<double>(neighbors.size()));
+  });
+  std::vector<double> hs;
+  for (double h : probed) {
+    if (h > 0.0) hs.push_back(h);
   }
   if (hs.empty()) return cell;
   const std::size_t p90 = std::min(hs.size() - 1, hs.size() * 9 / 10);
@@ -110,12 +118,12 @@ absl::StatusOr<Edit> SmoothMls(const PointView& view, std::span<const Slot> scop
   const bool whole = slots.size() == points.size();
   std::vector<Slot> vicinity;
   if (!whole) {
-    const float margin = SupportMargin(view, slots, options.mls);
+    const float margin = SupportMargin(view, slots, options.mls, options.threads);
     vicinity = SlotsNear(points, view.grid, box, margin);
   }
   absl::StatusOr<MlsSurface> surface = MlsSurface::Build(
       points, whole ? std::span<const Slot>(slots) : std::span<const Slot>(vicinity),
-      options.mls);
+      options.mls, options.threads);
   if (!surface.ok()) return surface.status();
   if (WasCancelled(interrupter)) return absl::CancelledError("smooth cancelled");
 

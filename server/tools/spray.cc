@@ -302,7 +302,7 @@ absl::StatusOr<Edit> SprayPoints(const PointView& view, const Brush& brush,
   for (Slot s : SlotsNear(points, grid, box, margin)) {
     if (positions[s].allFinite()) vicinity.push_back(s);
   }
-  absl::StatusOr<MlsSurface> surface = MlsSurface::Build(points, vicinity, mls);
+  absl::StatusOr<MlsSurface> surface = MlsSurface::Build(points, vicinity, mls, options.threads);
   if (!surface.ok()) return surface.status();
   rep.vicinity = surface->size();
   if (surface->size() == 0) return edit;

@@ -339,6 +339,35 @@ TEST(MlsTest, CyclesEndOnThePlaneTheCapEndsOn) {
   EXPECT_LT(far, cycles / 20) << far << " of " << cycles << " stopped cycles moved";
 }
 
+// Samples spread so far apart for the cell size that the cells of the bounds cannot be
+// numbered in 32 bits: the grid sorts by its 63-bit keys instead, with the same projections
+// near the patch as a surface of the patch alone (the far samples are in no support).
+TEST(MlsTest, GridOfAHugeExtentSortsByFullKeys) {
+  std::vector<Vec> patch = GridSurface(20, 0.01f, [](float x, float y) {
+    return 0.3f * x * x - 0.2f * y * y;
+  });
+  std::vector<Vec> spread = patch;
+  for (float x : {-1e4f, 1e4f}) {
+    for (float y : {-1e4f, 1e4f}) {
+      for (float z : {-1e4f, 1e4f}) spread.emplace_back(x, y, z);
+    }
+  }
+  MlsOptions options;
+  options.h = 0.03;
+  const PointSet patch_set = SetOf(patch);
+  const PointSet spread_set = SetOf(spread);
+  const MlsSurface alone = SurfaceOf(patch_set, options);
+  const MlsSurface wide = SurfaceOf(spread_set, options);
+  ASSERT_EQ(wide.size(), spread.size());
+  for (std::size_t i = 0; i < patch.size(); i += 13) {
+    const MlsProjection a = alone.Project(patch[i]);
+    const MlsProjection b = wide.Project(patch[i]);
+    ASSERT_EQ(a.outcome, b.outcome) << "point " << i;
+    EXPECT_EQ(a.samples, b.samples) << "point " << i;
+    EXPECT_LT((a.position - b.position).norm(), 1e-5f) << "point " << i;
+  }
+}
+
 TEST(MlsTest, ParaboloidIsReproducedByDegreeTwoOnly) {
   // z = a x^2 + b x y + c y^2 on a grid symmetric about the apex: the reference plane above
   // the apex is horizontal, so the quadratic over it is the paraboloid itself.
