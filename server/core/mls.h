@@ -107,8 +107,8 @@ class MlsSurface {
 
   // Samples: the live slots of `points` in `slots` with finite positions (others skipped).
   // Sample normals (when the set has them) only orient the result (see Project). `threads`
-  // (0 = all cores) share the build's probes of the adaptive h; the surface is the same for
-  // any count.
+  // (0 = all cores) share the build: the probes of the adaptive h, and for large surfaces the
+  // copy of the samples and their cells; the surface is the same for any count.
   static absl::StatusOr<MlsSurface> Build(const PointSet& points, std::span<const Slot> slots,
                                           const MlsOptions& options, int threads = 0);
 

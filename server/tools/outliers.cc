@@ -161,9 +161,9 @@ bool RowContains(std::span<const Slot> row, Slot slot) {
 // small sets over one table of rows. The rows are ranked once by value (ties by row); a set
 // keeps a byte per rank, so that adding a row twice is a no-op, and its median comes from a
 // bitmap of its distinct ranks by counting set bits (per block of words, then per word)
-// instead of by selection
-// (nth_element on the ~80 distinct rows of a consensus pool mispredicts most of its
-// comparisons). The median of an even count is the mean of the two middle values, in double.
+// instead of by selection (nth_element on the ~80 distinct rows of a consensus pool
+// mispredicts most of its comparisons). The median of an even count is the mean of the two
+// middle values, in double.
 class RankedRowMedian {
  public:
   // `values[r]`: the value of row r.

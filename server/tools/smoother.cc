@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <iterator>
+#include <limits>
 #include <optional>
 #include <vector>
 
@@ -37,7 +38,7 @@ float SupportMargin(const PointView& view, std::span<const Slot> slots, const Ml
   const std::size_t stride = std::max<std::size_t>(1, slots.size() / kMarginProbes);
   const std::size_t probes = (slots.size() + stride - 1) / stride;
   const float cell = view.grid.cell_size();
-  std::vector<double> probed(probes, 0.0);  // 0: no neighbours
+  std::vector<double> probed(probes, std::numeric_limits<double>::quiet_NaN());  // NaN: none
   ParallelFor(probes, 16, threads, nullptr, [&](std::size_t begin, std::size_t end) {
     std::vector<Neighbor> neighbors;
     for (std::size_t j = begin; j < end; ++j) {
@@ -55,7 +56,7 @@ float SupportMargin(const PointView& view, std::span<const Slot> slots, const Ml
   });
   std::vector<double> hs;
   for (double h : probed) {
-    if (h > 0.0) hs.push_back(h);
+    if (!std::isnan(h)) hs.push_back(h);
   }
   if (hs.empty()) return cell;
   const std::size_t p90 = std::min(hs.size() - 1, hs.size() * 9 / 10);
