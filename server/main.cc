@@ -15,6 +15,7 @@
 #include <grpcpp/health_check_service_interface.h>
 #include <spdlog/spdlog.h>
 
+#include "server/core/memory.h"
 #include "server/service/scanclean_service.h"
 #include "server/session/session_manager.h"
 
@@ -61,6 +62,7 @@ int main(int argc, char** argv) {
   std::uint64_t max_upload_mib = 4096;
   int threads = 0;
   double shutdown_grace = 5.0;
+  std::size_t keep_free_mib = scanclean::kDefaultKeptFreeBytes >> 20;
   app.add_option("--listen", listen, "HOST:PORT to listen on (port 0 picks a free port)")
       ->capture_default_str();
   app.add_option("--port-file", port_file, "write the bound port to this file once listening");
@@ -74,6 +76,10 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--threads", threads, "tool worker threads (0 = one per core)")
       ->capture_default_str();
+  app.add_option("--keep-free-mib", keep_free_mib,
+                 "freed memory kept for the next tool call instead of returned to the system, "
+                 "MiB (0 = the C library's default)")
+      ->capture_default_str();
   app.add_option("--shutdown-grace", shutdown_grace,
                  "seconds in-flight calls get to finish on SIGINT/SIGTERM")
       ->capture_default_str();
@@ -85,6 +91,8 @@ int main(int argc, char** argv) {
     return 2;
   }
   spdlog::set_level(level);
+  // Before any worker thread allocates.
+  scanclean::KeepFreedMemory(keep_free_mib << 20);
 
   if (!IsLoopback(listen) && !insecure) {
     std::fprintf(stderr,

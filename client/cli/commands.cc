@@ -24,6 +24,7 @@
 #include "client/cli/remote_backend.h"
 #include "client/cli/watch_command.h"
 #include "server/core/io/point_file.h"
+#include "server/core/memory.h"
 #include "server/tools/registry.h"
 
 namespace scanclean::cli {
@@ -192,6 +193,8 @@ void SetUpLogging(const GlobalFlags& flags) {
 }  // namespace
 
 int RunScanclean(int argc, char** argv) {
+  // Embedded mode runs the tools in this process (see KeepFreedMemory).
+  KeepFreedMemory();
   GlobalFlags flags;
   CLI::App app{"scanclean: clean 3D scans (point clouds) from the command line"};
   app.require_subcommand(1);

@@ -15,6 +15,7 @@ scanclean_library(scanclean_core
     grid_knn.cc
     parallel.cc
     radix_sort.cc
+    memory.cc
     normals.cc
     splat_radii.cc
     sample_scan.cc

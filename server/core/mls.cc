@@ -486,6 +486,10 @@ struct MlsSurface::Impl {
   float knn_reach = 0.0f;
   absl::flat_hash_map<std::uint64_t, std::uint32_t> cell_of_key;
   std::vector<std::uint64_t> cell_keys;  // key of each cell, ascending
+  // Cells of the bounds per axis, and whether their dense index (x fastest, then y, then z,
+  // the order of the keys) fits 32 bits.
+  std::int64_t dims[3] = {1, 1, 1};
+  bool dense_cells = false;
   std::vector<std::uint32_t> cell_begin;
   // The positions again as structure of arrays (the candidate blocks copy from them).
   std::vector<float> xs, ys, zs;
@@ -532,11 +536,12 @@ void MlsSurface::Impl::BuildGrid(float cell, int threads) {
   // The samples sorted by cell (keys ascending, each cell's samples in storage order): a
   // stable radix sort of (dense cell index << 32 | sample), the dense index numbering the
   // cells of the bounds in key order (x fastest, then y, then z).
-  std::int64_t dims[3];
   for (int a = 0; a < 3; ++a) dims[a] = CellCoord(bounds.max()[a], a) + 1;
-  const bool dense = static_cast<double>(dims[0]) * static_cast<double>(dims[1]) *
-                         static_cast<double>(dims[2]) <
-                     4294967296.0;
+  // The dense index must leave the top value free (SpatialOrder's "last").
+  dense_cells = static_cast<double>(dims[0]) * static_cast<double>(dims[1]) *
+                    static_cast<double>(dims[2]) <
+                4294967295.0;
+  const bool dense = dense_cells;
   std::vector<std::uint64_t> order(n);
   ParallelFor(n, 1 << 14, threads, nullptr, [&](std::size_t begin, std::size_t end) {
     for (std::size_t i = begin; i < end; ++i) {
@@ -773,38 +778,36 @@ const KdIndex& MlsSurface::index() const {
   return impl.slot_index;
 }
 
-std::vector<std::uint32_t> MlsSurface::SpatialOrder(std::span<const Eigen::Vector3f> xs) const {
+std::vector<std::uint32_t> MlsSurface::SpatialOrder(std::span<const Eigen::Vector3f> xs,
+                                                     int threads) const {
   const Impl& impl = *impl_;
-  // A counting sort by the index of the point's grid cell (cells are numbered in key order),
-  // points in empty cells or with non-finite coordinates after them, sorted by cell key.
-  // Linear in the points; any order gives the same projections.
-  const std::size_t cells = impl.cell_begin.empty() ? 0 : impl.cell_begin.size() - 1;
-  constexpr std::uint32_t kNoCell = std::numeric_limits<std::uint32_t>::max();
-  std::vector<std::uint32_t> cell_of(xs.size(), kNoCell);
-  std::vector<std::uint32_t> start(cells + 1, 0);
-  std::vector<std::pair<std::uint64_t, std::uint32_t>> rest;
-  for (std::size_t i = 0; i < xs.size(); ++i) {
-    const Eigen::Vector3f& x = xs[i];
-    const std::uint64_t key =
-        x.allFinite() ? impl.KeyOf(impl.CellCoord(x.x(), 0), impl.CellCoord(x.y(), 1),
-                                   impl.CellCoord(x.z(), 2))
-                      : 0;
-    const auto it = x.allFinite() ? impl.cell_of_key.find(key) : impl.cell_of_key.end();
-    if (it == impl.cell_of_key.end()) {
-      rest.emplace_back(key, static_cast<std::uint32_t>(i));
-      continue;
-    }
-    cell_of[i] = it->second;
-    ++start[it->second + 1];
-  }
-  for (std::size_t c = 0; c < cells; ++c) start[c + 1] += start[c];
-  std::vector<std::uint32_t> order(xs.size());
-  for (std::size_t i = 0; i < xs.size(); ++i) {
-    if (cell_of[i] != kNoCell) order[start[cell_of[i]]++] = static_cast<std::uint32_t>(i);
-  }
-  std::sort(rest.begin(), rest.end());
-  const std::size_t placed = xs.size() - rest.size();
-  for (std::size_t i = 0; i < rest.size(); ++i) order[placed + i] = rest[i].second;
+  // A stable radix sort by the index of the point's grid cell in the dense numbering of the
+  // grid's bounds (key order); points off the bounds, non-finite ones, and all points of a
+  // grid too wide for a dense numbering keep their input order after them. Linear in the
+  // points; any order gives the same projections.
+  const std::size_t n = xs.size();
+  constexpr std::uint64_t kLast = 0xffffffffu;
+  std::vector<std::uint64_t> keys(n);
+  ParallelFor(n, 1 << 14, n < kParallelBuild ? 1 : threads, nullptr,
+              [&](std::size_t begin, std::size_t end) {
+                for (std::size_t i = begin; i < end; ++i) {
+                  std::uint64_t key = kLast;
+                  const Eigen::Vector3f& x = xs[i];
+                  if (impl.dense_cells && x.allFinite()) {
+                    const std::int64_t c[3] = {impl.CellCoord(x.x(), 0),
+                                               impl.CellCoord(x.y(), 1),
+                                               impl.CellCoord(x.z(), 2)};
+                    if (impl.bounds.contains(x)) {
+                      key = static_cast<std::uint64_t>(
+                          c[0] + impl.dims[0] * (c[1] + impl.dims[1] * c[2]));
+                    }
+                  }
+                  keys[i] = key << 32 | i;
+                }
+              });
+  SortByHighWord(&keys);
+  std::vector<std::uint32_t> order(n);
+  for (std::size_t t = 0; t < n; ++t) order[t] = static_cast<std::uint32_t>(keys[t] & kLast);
   return order;
 }
 
@@ -1560,7 +1563,7 @@ absl::StatusOr<std::vector<MlsProjection>> ProjectAll(const MlsSurface& surface,
   if (WasCancelled(interrupter)) return absl::CancelledError("mls projection cancelled");
   std::vector<MlsProjection> out(xs.size());
   // Cell by cell, so that the queries of a cell share its candidate block.
-  const std::vector<std::uint32_t> order = surface.SpatialOrder(xs);
+  const std::vector<std::uint32_t> order = surface.SpatialOrder(xs, threads);
   std::mutex stats_mutex;
   MlsStats total;
   std::atomic<std::size_t> done{0};

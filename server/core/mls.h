@@ -138,7 +138,10 @@ class MlsSurface {
   // A permutation of [0, xs.size()) that visits the points cell by cell of the surface's
   // support grid, so that consecutive Project calls share one gathered candidate block (see
   // Project); ProjectAll uses it. The result of each projection does not depend on the order.
-  std::vector<std::uint32_t> SpatialOrder(std::span<const Eigen::Vector3f> xs) const;
+  // `threads` (0 = all cores) share the cell indices of many points; the order is the same
+  // for any count.
+  std::vector<std::uint32_t> SpatialOrder(std::span<const Eigen::Vector3f> xs,
+                                          int threads = 0) const;
 
  private:
   struct Impl;

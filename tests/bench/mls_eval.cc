@@ -56,6 +56,7 @@
 #include "server/core/edit.h"
 #include "server/core/hash_grid.h"
 #include "server/core/kd_index.h"
+#include "server/core/memory.h"
 #include "server/core/point_set.h"
 #include "server/core/point_view.h"
 #include "server/core/sample_scan.h"
@@ -1102,6 +1103,7 @@ void SpraySection(const Options& opt, std::string* out) {
 }
 
 int Main(int argc, char** argv) {
+  KeepFreedMemory();  // as the server and the command line, for ours and the peers alike
   Options opt;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];

@@ -57,6 +57,7 @@
 #include "server/core/hash_grid.h"
 #include "server/core/io/point_file.h"
 #include "server/core/knn_graph.h"
+#include "server/core/memory.h"
 #include "server/core/parallel.h"
 #include "server/core/plane_fit.h"
 #include "server/core/sample_scan.h"
@@ -1059,6 +1060,7 @@ Args ParseArgs(int argc, char** argv) {
 
 int main(int argc, char** argv) {
   using namespace scanclean::bench;
+  scanclean::KeepFreedMemory();  // as the server and the command line, for ours and the peers
   const Args args = ParseArgs(argc, argv);
   if (args.mode == "synthetic") return RunSynthetic(args);
   if (args.mode == "real") return RunReal(args);

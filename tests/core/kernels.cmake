@@ -2,3 +2,8 @@
 scanclean_test(geometry_kernels_test
   SOURCES miniball_test.cc plane_fit_test.cc
   LIBS scanclean_core)
+
+# Shared utilities: the radix sort of the kernels' keys, the allocator policy.
+scanclean_test(core_util_test
+  SOURCES radix_sort_test.cc memory_test.cc
+  LIBS scanclean_core)

@@ -1,0 +1,25 @@
+// Process-wide policy of the C library's allocator for the tools' large temporary buffers.
+#ifndef SCANCLEAN_SERVER_CORE_MEMORY_H_
+#define SCANCLEAN_SERVER_CORE_MEMORY_H_
+
+#include <cstddef>
+
+namespace scanclean {
+
+// The amount KeepFreedMemory keeps by default (the server's --keep-free-mib): a tool call over
+// a million points allocates and frees a few hundred MiB.
+inline constexpr std::size_t kDefaultKeptFreeBytes = std::size_t{512} << 20;
+
+// Serves allocations of up to `bytes` from the allocator's heap instead of fresh memory
+// mappings, and keeps up to `bytes` of freed heap memory for reuse instead of returning it to
+// the system at once (glibc's M_MMAP_THRESHOLD and M_TRIM_THRESHOLD). Without it every large
+// buffer of a tool call (the MLS surface and its grid, the projections, the edit) is a fresh
+// mapping whose pages fault in one by one on first use: on a virtual machine that is about a
+// fifth of a 1M-point smoothing. The cost: the process keeps up to `bytes` it no longer uses.
+// 0 leaves the allocator's own policy. Call once at startup, before threads allocate. Returns
+// whether the policy was applied (false on other C libraries, or for 0).
+bool KeepFreedMemory(std::size_t bytes = kDefaultKeptFreeBytes);
+
+}  // namespace scanclean
+
+#endif  // SCANCLEAN_SERVER_CORE_MEMORY_H_
