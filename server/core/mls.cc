@@ -184,12 +184,18 @@ template <typename V>
 [[gnu::always_inline]] inline void Store(float* p, V v) {
   std::memcpy(p, &v, sizeof(v));
 }
-// The lanes' sum, in lane order.
-template <typename V>
-[[gnu::always_inline]] inline float Sum(V v) {
-  float s = v[0];
-  for (std::size_t lane = 1; lane < kLanesOf<V>; ++lane) s += v[lane];
-  return s;
+// The lanes' sum, by halving: lane i and lane i + half added, then again over the half
+// (three vector adds and shuffles for eight lanes instead of seven dependent scalar adds).
+// A fixed order, so every call gives the same bits.
+[[gnu::always_inline]] inline float Sum(F4 v) {
+  v += __builtin_shufflevector(v, v, 2, 3, 0, 1);
+  v += __builtin_shufflevector(v, v, 1, 0, 3, 2);
+  return v[0];
+}
+[[gnu::always_inline]] inline float Sum(F8 v) {
+  const F4 lo = __builtin_shufflevector(v, v, 0, 1, 2, 3);
+  const F4 hi = __builtin_shufflevector(v, v, 4, 5, 6, 7);
+  return Sum(F4(lo + hi));
 }
 template <typename V, typename M = typename MaskOf<V>::type>
 [[gnu::always_inline]] inline V Select(M mask, V v) {
