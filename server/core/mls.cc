@@ -1199,12 +1199,10 @@ namespace {
 
 // Whether the reference-plane iteration is in a cycle of period 2 at `iteration`: the weights
 // of this plane and of the one before were centred within `tolerance` of those two planes
-// earlier, and this plane projects x within `tolerance` of where the one before was centred
-// (`centred_at`, slot iteration % kCycleMemory; `next`: this plane's projection of x).
+// earlier (`centred_at`, slot iteration % kCycleMemory).
 bool InTwoCycle(const std::array<Eigen::Vector3d, kCycleMemory>& centred_at, int iteration,
-                const Eigen::Vector3d& next, double tolerance) {
+                double tolerance) {
   if (iteration < kCycleMemory) return false;
-  if (!((next - centred_at[(iteration - 1) % kCycleMemory]).norm() < tolerance)) return false;
   for (int back = 0; back < 2; ++back) {
     const Eigen::Vector3d& now = centred_at[(iteration - back) % kCycleMemory];
     const Eigen::Vector3d& before = centred_at[(iteration - back - 2) % kCycleMemory];
@@ -1409,8 +1407,7 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
     }
     // A cycle (see MlsOptions::stop_cycles): the planes would repeat until the cap, which ends
     // on plane max_iterations, i.e. on this plane or the one before by parity.
-    if (options.stop_cycles &&
-        InTwoCycle(centred_at, iteration, next, options.tolerance * h)) {
+    if (options.stop_cycles && InTwoCycle(centred_at, iteration, options.tolerance * h)) {
       const int last = (iteration - (options.max_iterations - iteration) % 2) % kCycleMemory;
       xr = projected[last];
       normal = plane_normal[last];

@@ -49,7 +49,7 @@ struct MlsOptions {
   // With a cut support (cutoff close to 1) the iteration can cycle: a sample at the cutoff
   // leaves the support and re-enters it on every other plane, and x_r alternates between two
   // places until the cap. When set, a cycle of period 2 (x_r within tolerance * h of where it
-  // was two planes before, for three planes in a row) ends the iteration on the plane of the
+  // was two planes before, for two planes in a row) ends the iteration on the plane of the
   // cycle that the capped iteration would end on (same result in fewer planes; counted as not
   // converged, like the cap).
   bool stop_cycles = true;
