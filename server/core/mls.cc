@@ -17,7 +17,6 @@
 #include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 
-#include "absl/container/flat_hash_map.h"
 #include "absl/strings/str_format.h"
 #include "server/core/parallel.h"
 #include "server/core/radix_sort.h"
@@ -490,7 +489,6 @@ struct MlsSurface::Impl {
   // Adaptive h: a radius that usually holds the k nearest samples (1.5x the median distance
   // of the probes' k-th neighbour), tried first; 0 when unknown.
   float knn_reach = 0.0f;
-  absl::flat_hash_map<std::uint64_t, std::uint32_t> cell_of_key;
   std::vector<std::uint64_t> cell_keys;  // key of each cell, ascending
   // Cells of the bounds per axis, and whether their dense index (x fastest, then y, then z,
   // the order of the keys) fits 32 bits.
@@ -503,6 +501,10 @@ struct MlsSurface::Impl {
   std::uint64_t KeyOf(std::int64_t ix, std::int64_t iy, std::int64_t iz) const {
     return static_cast<std::uint64_t>(ix) | (static_cast<std::uint64_t>(iy) << kKeyBits) |
            (static_cast<std::uint64_t>(iz) << (2 * kKeyBits));
+  }
+  // The cell's dense index (valid when dense_cells).
+  std::uint64_t DenseIndex(std::int64_t ix, std::int64_t iy, std::int64_t iz) const {
+    return static_cast<std::uint64_t>(ix + dims[0] * (iy + dims[1] * iz));
   }
   std::int64_t CellCoord(float value, int axis) const {
     const float c = std::floor((value - grid_origin[axis]) * inv_cell_size);
@@ -547,27 +549,23 @@ void MlsSurface::Impl::BuildGrid(float cell, int threads) {
   dense_cells = static_cast<double>(dims[0]) * static_cast<double>(dims[1]) *
                     static_cast<double>(dims[2]) <
                 4294967295.0;
-  const bool dense = dense_cells;
   std::vector<std::uint64_t> order(n);
   ParallelFor(n, 1 << 14, threads, nullptr, [&](std::size_t begin, std::size_t end) {
     for (std::size_t i = begin; i < end; ++i) {
       const Eigen::Vector3f& p = positions[i];
       const std::int64_t ix = CellCoord(p.x(), 0), iy = CellCoord(p.y(), 1),
                          iz = CellCoord(p.z(), 2);
-      order[i] = dense ? static_cast<std::uint64_t>(ix + dims[0] * (iy + dims[1] * iz)) << 32 | i
-                       : KeyOf(ix, iy, iz);
+      order[i] = dense_cells ? DenseIndex(ix, iy, iz) << 32 | i : KeyOf(ix, iy, iz);
     }
   });
   std::vector<std::uint32_t> sample_of(n);
   cell_keys.clear();
   cell_begin.clear();
-  cell_of_key.clear();
   auto add_cell = [&](std::uint64_t key, std::size_t begin) {
-    cell_of_key.emplace(key, static_cast<std::uint32_t>(cell_keys.size()));
     cell_keys.push_back(key);
     cell_begin.push_back(static_cast<std::uint32_t>(begin));
   };
-  if (dense) {
+  if (dense_cells) {
     SortByHighWord(&order);
     for (std::size_t t = 0; t < n; ++t) {
       const std::uint64_t index = order[t] >> 32;
@@ -797,17 +795,13 @@ std::vector<std::uint32_t> MlsSurface::SpatialOrder(std::span<const Eigen::Vecto
   ParallelFor(n, 1 << 14, n < kParallelBuild ? 1 : threads, nullptr,
               [&](std::size_t begin, std::size_t end) {
                 for (std::size_t i = begin; i < end; ++i) {
-                  std::uint64_t key = kLast;
                   const Eigen::Vector3f& x = xs[i];
-                  if (impl.dense_cells && x.allFinite()) {
-                    const std::int64_t c[3] = {impl.CellCoord(x.x(), 0),
-                                               impl.CellCoord(x.y(), 1),
-                                               impl.CellCoord(x.z(), 2)};
-                    if (impl.bounds.contains(x)) {
-                      key = static_cast<std::uint64_t>(
-                          c[0] + impl.dims[0] * (c[1] + impl.dims[1] * c[2]));
-                    }
-                  }
+                  // Not contained: off the bounds or not finite.
+                  const std::uint64_t key =
+                      impl.dense_cells && impl.bounds.contains(x)
+                          ? impl.DenseIndex(impl.CellCoord(x.x(), 0), impl.CellCoord(x.y(), 1),
+                                            impl.CellCoord(x.z(), 2))
+                          : kLast;
                   keys[i] = key << 32 | i;
                 }
               });
