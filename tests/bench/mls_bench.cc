@@ -15,7 +15,6 @@
 #include <benchmark/benchmark.h>
 
 #include "server/core/hash_grid.h"
-#include "server/core/memory.h"
 #include "server/core/mls.h"
 #include "server/core/point_set.h"
 #include "server/core/point_view.h"
@@ -158,13 +157,3 @@ BENCHMARK(BM_SmoothAll1M)->Arg(0)->Arg(1)->Unit(benchmark::kMillisecond)->Iterat
 
 }  // namespace
 }  // namespace scanclean
-
-// The allocator policy of the server and the command line (server/core/memory.h).
-int main(int argc, char** argv) {
-  scanclean::KeepFreedMemory();
-  benchmark::Initialize(&argc, argv);
-  if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;
-  benchmark::RunSpecifiedBenchmarks();
-  benchmark::Shutdown();
-  return 0;
-}

@@ -24,7 +24,6 @@
 
 #include <time.h>
 
-#include "server/core/memory.h"
 #include "server/core/point_set.h"
 #include "server/session/outlier_cache.h"
 #include "server/session/session.h"
@@ -290,13 +289,3 @@ BENCHMARK(BM_RowFit)->ArgName("fast")->Arg(0)->Arg(1);
 
 }  // namespace
 }  // namespace scanclean
-
-// The allocator policy of the server and the command line (server/core/memory.h).
-int main(int argc, char** argv) {
-  scanclean::KeepFreedMemory();
-  benchmark::Initialize(&argc, argv);
-  if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;
-  benchmark::RunSpecifiedBenchmarks();
-  benchmark::Shutdown();
-  return 0;
-}
