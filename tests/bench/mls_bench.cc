@@ -73,17 +73,20 @@ double SupportRadius() {
   return GetFixture().report.spacing * std::sqrt(32.0 / 3.14159265358979323846);
 }
 
-// state.range(0): 0 = the default (adaptive) kernel, 1 = h = R, cutoff 1 (SupportRadius).
+// state.range(0): 0 = the default (adaptive) kernel, 1 = h = R, cutoff 1 (SupportRadius),
+// 2 = the same without the cycle stop (MlsOptions::stop_cycles). Counters per projection:
+// samples, plane iterations, not converged, and iterations at the cap.
 void BM_MlsProject(benchmark::State& state) {
   Fixture& fixture = GetFixture();
-  static std::unique_ptr<MlsSurface> surfaces[2];
-  std::unique_ptr<MlsSurface>& surface = surfaces[state.range(0) == 1 ? 1 : 0];
+  static std::unique_ptr<MlsSurface> surfaces[3];
+  std::unique_ptr<MlsSurface>& surface = surfaces[state.range(0)];
+  MlsOptions options;
+  if (state.range(0) >= 1) {
+    options.h = SupportRadius();
+    options.cutoff = 1.0;
+    options.stop_cycles = state.range(0) == 1;
+  }
   if (surface == nullptr) {
-    MlsOptions options;
-    if (state.range(0) == 1) {
-      options.h = SupportRadius();
-      options.cutoff = 1.0;
-    }
     absl::StatusOr<MlsSurface> built =
         MlsSurface::Build(fixture.points, LiveSlots(fixture.points), options);
     if (!built.ok()) std::abort();
@@ -97,19 +100,22 @@ void BM_MlsProject(benchmark::State& state) {
   double samples = 0.0;
   double iterations = 0.0;
   double not_converged = 0.0;
+  double capped = 0.0;
   for (auto _ : state) {
     const MlsProjection p = surface->Project(queries[i++ % queries.size()]);
     benchmark::DoNotOptimize(p.position);
     samples += p.samples;
     iterations += p.iterations;
     not_converged += p.outcome == MlsOutcome::kNotConverged ? 1.0 : 0.0;
+    capped += p.iterations == options.max_iterations ? 1.0 : 0.0;
   }
   const double n = static_cast<double>(std::max<std::int64_t>(1, state.iterations()));
   state.counters["samples"] = samples / n;
   state.counters["iterations"] = iterations / n;
   state.counters["not_converged"] = not_converged / n;
+  state.counters["capped"] = capped / n;
 }
-BENCHMARK(BM_MlsProject)->Arg(0)->Arg(1)->Unit(benchmark::kMicrosecond);
+BENCHMARK(BM_MlsProject)->Arg(0)->Arg(1)->Arg(2)->Unit(benchmark::kMicrosecond);
 
 // state.range(0): 0 = the default (adaptive) kernel, 1 = h = R, cutoff 1 (SupportRadius).
 void RunSmooth(benchmark::State& state, const ToolScope& scope) {
