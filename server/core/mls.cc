@@ -107,8 +107,10 @@ struct UninitializedAllocator : std::allocator<T> {
 template <typename T>
 using Buffer = std::vector<T, UninitializedAllocator<T>>;
 
-// The gathered samples are padded to a multiple of this many (the widest pass's lanes).
-constexpr std::size_t kLanes = 8;
+// Room past the gathered samples for the widest pass's lanes.
+constexpr std::size_t kLanes = 16;
+// The gathered samples are padded to a multiple of the active passes' lanes (PassLanes()).
+std::size_t PassLanes();
 
 // Per-thread scratch of Project, so that a projection allocates nothing once warm.
 // The gathered support is kept as structure-of-arrays offsets from the gather centre, padded
@@ -129,10 +131,11 @@ struct Scratch {
     gy.clear();
     gz.clear();
   }
-  // Pads the offsets with `far` (componentwise) up to a multiple of kLanes.
+  // Pads the offsets with `far` (componentwise) up to a multiple of PassLanes().
   void Pad(float far) {
     const std::size_t n = index.size();
-    const std::size_t m = (n + kLanes - 1) / kLanes * kLanes;
+    const std::size_t lanes = PassLanes();
+    const std::size_t m = (n + lanes - 1) / lanes * lanes;
     gx.resize(n);
     gy.resize(n);
     gz.resize(n);
@@ -156,6 +159,8 @@ using F4 = float __attribute__((vector_size(16)));
 using I4 = std::int32_t __attribute__((vector_size(16)));
 using F8 = float __attribute__((vector_size(32)));
 using I8 = std::int32_t __attribute__((vector_size(32)));
+using F16 = float __attribute__((vector_size(64)));
+using I16 = std::int32_t __attribute__((vector_size(64)));
 template <typename V>
 struct MaskOf;
 template <>
@@ -165,6 +170,10 @@ struct MaskOf<F4> {
 template <>
 struct MaskOf<F8> {
   using type = I8;
+};
+template <>
+struct MaskOf<F16> {
+  using type = I16;
 };
 template <typename V>
 constexpr std::size_t kLanesOf = sizeof(V) / sizeof(float);
@@ -195,6 +204,11 @@ template <typename V>
   const F4 lo = __builtin_shufflevector(v, v, 0, 1, 2, 3);
   const F4 hi = __builtin_shufflevector(v, v, 4, 5, 6, 7);
   return Sum(F4(lo + hi));
+}
+[[gnu::always_inline]] inline float Sum(F16 v) {
+  const F8 lo = __builtin_shufflevector(v, v, 0, 1, 2, 3, 4, 5, 6, 7);
+  const F8 hi = __builtin_shufflevector(v, v, 8, 9, 10, 11, 12, 13, 14, 15);
+  return Sum(F8(lo + hi));
 }
 template <typename V, typename M = typename MaskOf<V>::type>
 [[gnu::always_inline]] inline V Select(M mask, V v) {
@@ -242,7 +256,7 @@ template <typename V, typename M = typename MaskOf<V>::type>
 
 // The candidate-block filter of a gather: the block samples [0, n) within sqrt(r2) of c, in
 // block order, as their indices and offsets from c written from out_index, out_x, out_y,
-// out_z (which have room for n + 8). With d2, the squared distances to c are taken from
+// out_z (which have room for n + 16). With d2, the squared distances to c are taken from
 // it (they were computed with Dist2 of the same offsets). Returns the number kept.
 // FilterRange does so for the samples [begin, n), appending after the first `kept` outputs.
 std::size_t FilterRange(const Block& block, std::size_t begin, std::size_t n,
@@ -273,6 +287,14 @@ std::size_t FilterBlockScalar(const Block& block, std::size_t n, const Eigen::Ve
 // machine).
 const bool kWideLanes = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") &&
                         std::getenv("SCANCLEAN_MLS_NARROW_LANES") == nullptr;
+// Sixteen lanes for the weight and polynomial passes where the processor also has AVX-512
+// (foundation and DQ), unless the environment sets SCANCLEAN_MLS_NARROW_LANES or
+// SCANCLEAN_MLS_NO_AVX512 (so that tests cover the eight-lane passes on such a machine).
+const bool kWidestLanes = kWideLanes && __builtin_cpu_supports("avx512f") &&
+                          __builtin_cpu_supports("avx512dq") &&
+                          std::getenv("SCANCLEAN_MLS_NO_AVX512") == nullptr;
+
+std::size_t PassLanes() { return kWidestLanes ? 16 : 8; }
 
 #if defined(__x86_64__)
 // For each 8-bit lane mask, the lanes set in it in ascending order (the rest 0), so that one
@@ -324,6 +346,42 @@ constexpr CompactTable kCompact;
     const __m256i ids = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(index + i));
     _mm256_storeu_si256(reinterpret_cast<__m256i*>(out_index + kept),
                         _mm256_permutevar8x32_epi32(ids, perm));
+    kept += static_cast<std::size_t>(__builtin_popcount(static_cast<unsigned>(mask)));
+  }
+  return FilterRange(block, i, n, c, r2, d2, kept, out_index, out_x, out_y, out_z);
+}
+
+// FilterBlockScalar sixteen samples at a time (AVX-512: the kept lanes compressed within
+// a register, then stored whole; out_* have room for n + 16).
+[[gnu::target("avx512f,avx512dq")]] std::size_t FilterBlock16(
+    const Block& block, std::size_t n, const Eigen::Vector3f& c, float r2, const float* d2,
+    std::uint32_t* out_index, float* out_x, float* out_y, float* out_z) {
+  const __m512 cx = _mm512_set1_ps(c.x()), cy = _mm512_set1_ps(c.y()),
+               cz = _mm512_set1_ps(c.z());
+  const __m512 radius2 = _mm512_set1_ps(r2);
+  const float* px = block.px.data();
+  const float* py = block.py.data();
+  const float* pz = block.pz.data();
+  const std::uint32_t* index = block.index.data();
+  std::size_t kept = 0;
+  std::size_t i = 0;
+  for (; i + 16 <= n; i += 16) {
+    const __m512 dx = _mm512_sub_ps(_mm512_loadu_ps(px + i), cx);
+    const __m512 dy = _mm512_sub_ps(_mm512_loadu_ps(py + i), cy);
+    const __m512 dz = _mm512_sub_ps(_mm512_loadu_ps(pz + i), cz);
+    // Dist2's order: (dx dx + dy dy) + dz dz, no fused multiply-add.
+    const __m512 dist2 =
+        d2 != nullptr
+            ? _mm512_loadu_ps(d2 + i)
+            : _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(dx, dx), _mm512_mul_ps(dy, dy)),
+                            _mm512_mul_ps(dz, dz));
+    const __mmask16 mask = _mm512_cmp_ps_mask(dist2, radius2, _CMP_LE_OQ);
+    if (mask == 0) continue;
+    _mm512_storeu_ps(out_x + kept, _mm512_maskz_compress_ps(mask, dx));
+    _mm512_storeu_ps(out_y + kept, _mm512_maskz_compress_ps(mask, dy));
+    _mm512_storeu_ps(out_z + kept, _mm512_maskz_compress_ps(mask, dz));
+    const __m512i ids = _mm512_loadu_si512(index + i);
+    _mm512_storeu_si512(out_index + kept, _mm512_maskz_compress_epi32(mask, ids));
     kept += static_cast<std::size_t>(__builtin_popcount(static_cast<unsigned>(mask)));
   }
   return FilterRange(block, i, n, c, r2, d2, kept, out_index, out_x, out_y, out_z);
@@ -1142,9 +1200,24 @@ template <typename V>
 // an expression by default (and has no optimize attribute).
 #if defined(__clang__)
 #define SCANCLEAN_WIDE_PASS gnu::target("avx2,fma")
+#define SCANCLEAN_WIDEST_PASS gnu::target("avx512f,avx512dq,avx2,fma")
 #else
 #define SCANCLEAN_WIDE_PASS gnu::target("avx2,fma"), gnu::optimize("fp-contract=fast")
+#define SCANCLEAN_WIDEST_PASS \
+  gnu::target("avx512f,avx512dq,avx2,fma"), gnu::optimize("fp-contract=fast")
 #endif
+[[SCANCLEAN_WIDEST_PASS]] PlaneMoments WeighPass16(const Eigen::Vector3f& o, float cutoff2,
+                                                   float neg_inv_h2, Scratch* scratch) {
+  return WeighPassOf<F16>(o, cutoff2, neg_inv_h2, scratch);
+}
+[[SCANCLEAN_WIDEST_PASS]] void PolynomialPass16(const Eigen::Vector3f& o,
+                                                const Eigen::Vector3f& euh,
+                                                const Eigen::Vector3f& evh,
+                                                const Eigen::Vector3f& nf, float u0, float v0,
+                                                float f0, const Scratch& scratch, double uv[15],
+                                                double fuv[6]) {
+  PolynomialPassOf<F16>(o, euh, evh, nf, u0, v0, f0, scratch, uv, fuv);
+}
 [[SCANCLEAN_WIDE_PASS]] PlaneMoments WeighPass8(const Eigen::Vector3f& o, float cutoff2,
                                                 float neg_inv_h2, Scratch* scratch) {
   return WeighPassOf<F8>(o, cutoff2, neg_inv_h2, scratch);
@@ -1166,12 +1239,14 @@ void PolynomialPass4(const Eigen::Vector3f& o, const Eigen::Vector3f& euh,
   PolynomialPassOf<F4>(o, euh, evh, nf, u0, v0, f0, scratch, uv, fuv);
 }
 #undef SCANCLEAN_WIDE_PASS
+#undef SCANCLEAN_WIDEST_PASS
 
 // One fused pass over the gathered samples for weights centred at x_r (offset `o` from the
 // gather centre): scratch w receives the Gaussian weights (0 beyond the cutoff and for pads),
 // the result the moments of the reference plane.
 PlaneMoments WeighPass(const Eigen::Vector3f& o, float cutoff2, float neg_inv_h2,
                        Scratch* scratch) {
+  if (kWidestLanes) return WeighPass16(o, cutoff2, neg_inv_h2, scratch);
   return kWideLanes ? WeighPass8(o, cutoff2, neg_inv_h2, scratch)
                     : WeighPass4(o, cutoff2, neg_inv_h2, scratch);
 }
@@ -1180,7 +1255,9 @@ PlaneMoments WeighPass(const Eigen::Vector3f& o, float cutoff2, float neg_inv_h2
 void PolynomialPass(const Eigen::Vector3f& o, const Eigen::Vector3f& euh,
                     const Eigen::Vector3f& evh, const Eigen::Vector3f& nf, float u0, float v0,
                     float f0, const Scratch& scratch, double uv[15], double fuv[6]) {
-  if (kWideLanes) {
+  if (kWidestLanes) {
+    PolynomialPass16(o, euh, evh, nf, u0, v0, f0, scratch, uv, fuv);
+  } else if (kWideLanes) {
     PolynomialPass8(o, euh, evh, nf, u0, v0, f0, scratch, uv, fuv);
   } else {
     PolynomialPass4(o, euh, evh, nf, u0, v0, f0, scratch, uv, fuv);
@@ -1289,10 +1366,13 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
     const float* d2 = at_x && adaptive ? block.d2.data() : nullptr;
 #if defined(__x86_64__)
     const std::size_t kept =
-        kWideLanes ? FilterBlock8(block, n, center, r2, d2, scratch.index.data(),
-                                  scratch.gx.data(), scratch.gy.data(), scratch.gz.data())
-                   : FilterBlockScalar(block, n, center, r2, d2, scratch.index.data(),
-                                       scratch.gx.data(), scratch.gy.data(), scratch.gz.data());
+        kWidestLanes
+            ? FilterBlock16(block, n, center, r2, d2, scratch.index.data(), scratch.gx.data(),
+                            scratch.gy.data(), scratch.gz.data())
+        : kWideLanes ? FilterBlock8(block, n, center, r2, d2, scratch.index.data(),
+                                    scratch.gx.data(), scratch.gy.data(), scratch.gz.data())
+                     : FilterBlockScalar(block, n, center, r2, d2, scratch.index.data(),
+                                         scratch.gx.data(), scratch.gy.data(), scratch.gz.data());
 #else
     const std::size_t kept =
         FilterBlockScalar(block, n, center, r2, d2, scratch.index.data(), scratch.gx.data(),
@@ -1658,6 +1738,6 @@ float MlsSupportMargin(const MlsOptions& options, float spacing) {
   return static_cast<float>(options.cutoff * options.h_scale * kth);
 }
 
-bool MlsWideLanes() { return kWideLanes; }
+int MlsPassLanes() { return kWidestLanes ? 16 : kWideLanes ? 8 : 4; }
 
 }  // namespace scanclean

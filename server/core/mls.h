@@ -156,10 +156,11 @@ absl::StatusOr<std::vector<MlsProjection>> ProjectAll(
     std::span<const Eigen::Vector3f> hints, int threads = 0,
     const Interrupter* interrupter = nullptr, MlsStats* stats = nullptr);
 
-// Whether the projection's passes run eight lanes wide (AVX2 and FMA; decided once per
-// process) or four. SCANCLEAN_MLS_NARROW_LANES in the environment forces four (tests). The
-// two agree to rounding, not bit for bit.
-bool MlsWideLanes();
+// How many lanes wide the projection's weight and polynomial passes run, decided once per
+// process: 16 where the processor has AVX-512 (foundation and DQ) besides AVX2 and FMA, 8
+// with AVX2 and FMA, else 4. In the environment SCANCLEAN_MLS_NO_AVX512 caps it at 8 and
+// SCANCLEAN_MLS_NARROW_LANES forces 4 (tests). The widths agree to rounding, not bit for bit.
+int MlsPassLanes();
 
 // Sorts `slots` ascending: a least-significant-digit radix sort (11-bit digits, as many as
 // the largest slot needs) for long lists, std::sort for short ones.

@@ -22,6 +22,9 @@ scanclean_test(mls_test
   SOURCES mls_test.cc
   LIBS scanclean_core)
 
-# The MLS tests again on the four-lane passes (what a processor without AVX2 and FMA runs).
+# The MLS tests again on the eight-lane passes (what a processor with AVX2 and FMA but without
+# AVX-512 runs) and on the four-lane passes (a processor without AVX2 and FMA).
+gtest_discover_tests(mls_test TEST_SUFFIX .eight_lanes DISCOVERY_TIMEOUT 60
+  PROPERTIES TIMEOUT 600 ENVIRONMENT SCANCLEAN_MLS_NO_AVX512=1)
 gtest_discover_tests(mls_test TEST_SUFFIX .four_lanes DISCOVERY_TIMEOUT 60
   PROPERTIES TIMEOUT 600 ENVIRONMENT SCANCLEAN_MLS_NARROW_LANES=1)

@@ -122,13 +122,18 @@ TEST(MlsOptionsTest, ValidateNamesFieldAndBound) {
 }
 
 TEST(MlsTest, LaneWidthFollowsTheProcessorAndTheEnvironment) {
-  // The suite runs twice: as is, and with SCANCLEAN_MLS_NARROW_LANES set (the four-lane
-  // passes a processor without AVX2 and FMA runs; tests/core/CMakeLists.txt).
+  // The suite runs three times: as is, with SCANCLEAN_MLS_NO_AVX512 set (the eight-lane passes
+  // of a processor with AVX2 and FMA but not AVX-512) and with SCANCLEAN_MLS_NARROW_LANES set
+  // (the four-lane passes of a processor without AVX2 and FMA; tests/core/CMakeLists.txt).
+  const bool wide = __builtin_cpu_supports("avx2") != 0 && __builtin_cpu_supports("fma") != 0;
+  const bool widest = wide && __builtin_cpu_supports("avx512f") != 0 &&
+                      __builtin_cpu_supports("avx512dq") != 0;
   if (std::getenv("SCANCLEAN_MLS_NARROW_LANES") != nullptr) {
-    EXPECT_FALSE(MlsWideLanes());
+    EXPECT_EQ(MlsPassLanes(), 4);
+  } else if (std::getenv("SCANCLEAN_MLS_NO_AVX512") != nullptr) {
+    EXPECT_EQ(MlsPassLanes(), wide ? 8 : 4);
   } else {
-    EXPECT_EQ(MlsWideLanes(),
-              __builtin_cpu_supports("avx2") != 0 && __builtin_cpu_supports("fma") != 0);
+    EXPECT_EQ(MlsPassLanes(), widest ? 16 : wide ? 8 : 4);
   }
 }
 

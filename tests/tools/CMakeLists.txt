@@ -38,8 +38,11 @@ scanclean_test(spray_test
   SOURCES spray_test.cc
   LIBS scanclean_tools GTest::gmock)
 
-# The smoother and spray tests again on the MLS's four-lane passes (no AVX2 and FMA).
+# The smoother and spray tests again on the MLS's eight-lane passes (AVX2 and FMA without
+# AVX-512) and four-lane passes (no AVX2 and FMA).
 foreach(t smoother_test spray_test)
+  gtest_discover_tests(${t} TEST_SUFFIX .eight_lanes DISCOVERY_TIMEOUT 60
+    PROPERTIES TIMEOUT 600 ENVIRONMENT SCANCLEAN_MLS_NO_AVX512=1)
   gtest_discover_tests(${t} TEST_SUFFIX .four_lanes DISCOVERY_TIMEOUT 60
     PROPERTIES TIMEOUT 600 ENVIRONMENT SCANCLEAN_MLS_NARROW_LANES=1)
 endforeach()
