@@ -1268,6 +1268,48 @@ void PolynomialPass(const Eigen::Vector3f& o, const Eigen::Vector3f& euh,
 
 namespace {
 
+// Solves the 6x6 normal equations a x = b (a symmetric; only its lower triangle is read) by
+// an LDL^T factorisation without pivoting (a is positive semi-definite: a weighted Gram
+// matrix). False when the fit is ill-conditioned: a pivot not above kPivotRatio times the
+// largest, or a result that is not finite.
+bool SolveNormalEquations(const double (&a)[6][6], const double (&b)[6], double (&x)[6]) {
+  constexpr int n = 6;
+  double l[n][n] = {};
+  double d[n];
+  double largest = 0.0;
+  for (int j = 0; j < n; ++j) {
+    double dj = a[j][j];
+    for (int k = 0; k < j; ++k) dj -= l[j][k] * l[j][k] * d[k];
+    if (!(dj > kPivotRatio * largest)) return false;  // also a NaN
+    largest = std::max(largest, dj);
+    d[j] = dj;
+    const double inv = 1.0 / dj;
+    for (int i = j + 1; i < n; ++i) {
+      double v = a[i][j];
+      for (int k = 0; k < j; ++k) v -= l[i][k] * l[j][k] * d[k];
+      l[i][j] = v * inv;
+    }
+  }
+  for (int j = 0; j < n; ++j) {
+    if (!(d[j] > kPivotRatio * largest)) return false;
+  }
+  double y[n];
+  for (int i = 0; i < n; ++i) {
+    double v = b[i];
+    for (int k = 0; k < i; ++k) v -= l[i][k] * y[k];
+    y[i] = v;
+  }
+  for (int i = n - 1; i >= 0; --i) {
+    double v = y[i] / d[i];
+    for (int k = i + 1; k < n; ++k) v -= l[k][i] * x[k];
+    x[i] = v;
+  }
+  for (int i = 0; i < n; ++i) {
+    if (!std::isfinite(x[i])) return false;
+  }
+  return true;
+}
+
 // Whether the reference-plane iteration is in a cycle of period 2 at `iteration`: the weights
 // of this plane and of the one before were centred within `tolerance` of those two planes
 // earlier (`centred_at`, slot iteration % kCycleMemory).
@@ -1593,25 +1635,15 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
   const double m_u2v2 = mom[12];
   const double m_uv3 = mom[13];
   const double m_v4 = mom[14];
-  Eigen::Matrix<double, 6, 1> rhs;
-  rhs << fmom[0], fmom[1], fmom[2], fmom[3], fmom[4], fmom[5];
-
   // Normal equations of g(u, v) = c0 + c1 u + c2 v + c3 u^2 + c4 u v + c5 v^2.
-  Eigen::Matrix<double, 6, 6> a;
-  a << total, m_u, m_v, m_uu, m_uv, m_vv,       //
-      m_u, m_uu, m_uv, m_uuu, m_uuv, m_uvv,     //
-      m_v, m_uv, m_vv, m_uuv, m_uvv, m_vvv,     //
-      m_uu, m_uuu, m_uuv, m_u4, m_u3v, m_u2v2,  //
-      m_uv, m_uuv, m_uvv, m_u3v, m_u2v2, m_uv3, //
-      m_vv, m_uvv, m_vvv, m_u2v2, m_uv3, m_v4;
-  const Eigen::LDLT<Eigen::Matrix<double, 6, 6>> ldlt(a);
-  if (ldlt.info() != Eigen::Success) return plane_result(MlsOutcome::kPlaneFallback);
-  const auto pivots = ldlt.vectorD().cwiseAbs();
-  if (!(pivots.minCoeff() > kPivotRatio * pivots.maxCoeff())) {
-    return plane_result(MlsOutcome::kPlaneFallback);
-  }
-  const Eigen::Matrix<double, 6, 1> coeff = ldlt.solve(rhs);
-  if (!coeff.allFinite()) return plane_result(MlsOutcome::kPlaneFallback);
+  const double a[6][6] = {{total, m_u, m_v, m_uu, m_uv, m_vv},
+                          {m_u, m_uu, m_uv, m_uuu, m_uuv, m_uvv},
+                          {m_v, m_uv, m_vv, m_uuv, m_uvv, m_vvv},
+                          {m_uu, m_uuu, m_uuv, m_u4, m_u3v, m_u2v2},
+                          {m_uv, m_uuv, m_uvv, m_u3v, m_u2v2, m_uv3},
+                          {m_vv, m_uvv, m_vvv, m_u2v2, m_uv3, m_v4}};
+  double coeff[6];
+  if (!SolveNormalEquations(a, fmom, coeff)) return plane_result(MlsOutcome::kPlaneFallback);
 
   // x projected onto the polynomial: x_r + g(0, 0) n; the normal from the gradient of g.
   const double inv_h = 1.0 / h;
