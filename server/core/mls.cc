@@ -1443,7 +1443,11 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
   // would take 10-15 planes. After every two plain steps from x_r = x - d0 n, giving d1 and
   // d2, x_r jumps to Aitken's extrapolation d2 + (d2 - d1) q / (1 - q), q = (d2 - d1) /
   // (d1 - d0), when 0 < q < 1 (the factor q / (1 - q) capped at kMaxAitkenFactor). Convergence
-  // is only ever declared on a plain step, so the result is the same fixed point.
+  // is only ever declared on a plain step, so the result is the same fixed point: when x_r
+  // moved by less than tolerance * h, or when the distance still to go, about move |q| /
+  // (1 - |q|) for a contraction |q| < 1/2 seen on the last two plain steps in a row, is below
+  // it (with small noise q is a few hundredths, and the second plane is already as close as
+  // the third would confirm).
   const Eigen::Vector3d xd = x.cast<double>();
   Eigen::Vector3d xr = xd;
   Eigen::Vector3d normal = Eigen::Vector3d::UnitZ();
@@ -1456,6 +1460,10 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
   double history[3] = {0.0, 0.0, 0.0};  // d of the last plain steps, from the last jump
   double last_eigenvalue = 0.0;  // the last plane's smallest covariance eigenvalue (0: none)
   int plain_steps = 0;
+  // |q| of the last two plain steps in a row when below 1: the iteration's contraction, from
+  // which the remaining distance to the fixed point is estimated (1: not known).
+  double contraction = 1.0;
+  bool reweigh = false;  // converged by that estimate, x_r moved on from the last weighing
   // The last kCycleMemory planes: where their weights were centred, their projection of x and
   // their normal (slot iteration % kCycleMemory).
   std::array<Eigen::Vector3d, kCycleMemory> centred_at, projected, plane_normal;
@@ -1517,8 +1525,18 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
     projected[slot] = next;
     plane_normal[slot] = normal;
     xr = next;
-    if (move < options.tolerance * h) {
+    if (plain_steps >= 1) {
+      const double previous_step = history[plain_steps] - history[plain_steps - 1];
+      const double q = previous_step != 0.0 ? (d - history[plain_steps]) / previous_step : 1.0;
+      if (std::abs(q) < 1.0) contraction = std::abs(q);
+    }
+    // Converged: x_r moved by less than tolerance * h, or the distance still to go, about
+    // move * |q| / (1 - |q|) for a contraction |q| < 1/2, is below it.
+    const double tolerance = options.tolerance * h;
+    if (move < tolerance ||
+        (contraction < 0.5 && move * contraction < tolerance * (1.0 - contraction))) {
       converged = true;
+      reweigh = !(move < tolerance);
       break;
     }
     // A cycle (see MlsOptions::stop_cycles): the planes would repeat until the cap, which ends
@@ -1555,13 +1573,14 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
   const Eigen::Vector3d ev = normal.cross(eu);
 
   // The weighted moments of the polynomial fit over (u, v) / h and the weighted mean sample
-  // normal (orientation only). Converged, x_r moved by less than tolerance * h since the last
-  // weighing: those weights are reused (the fit's offsets are taken from the final x_r), which
-  // shifts the weight centre by at most tolerance * h and saves a pass. Otherwise the samples
-  // are weighed again at the final x_r.
+  // normal (orientation only). Converged by its step, x_r moved by less than tolerance * h
+  // since the last weighing: those weights are reused (the fit's offsets are taken from the
+  // final x_r), which shifts the weight centre by at most tolerance * h and saves a pass.
+  // Otherwise (converged by the estimate, or not converged) the samples are weighed again at
+  // the final x_r.
   int samples = weighed_samples;
   double total = weighed_total;
-  if (!converged) {
+  if (!converged || reweigh) {
     const Eigen::Vector3f o = offset_from_gather(xr);
     const PlaneMoments m = WeighPass(o, cutoff2, neg_inv_h2, &scratch);
     samples = m.samples;

@@ -40,10 +40,12 @@ struct MlsOptions {
   // below e^-9. The smoother uses 2 (weights below e^-4 = 1.8 %, 2.25x fewer samples; see
   // SmoothOptions).
   double cutoff = 3.0;
-  // Reference-plane iteration (paper §4.2): stop when x_r moves by less than tolerance * h
-  // between two iterations (converged), or after max_iterations (counted as not converged).
-  // After every two plain steps x_r jumps to Aitken's extrapolation of the plane distances;
-  // convergence is only declared on a plain step, so the fixed point is the paper's.
+  // Reference-plane iteration (paper §4.2): converged when x_r moves by less than
+  // tolerance * h between two iterations, or when the distance still to go, estimated from
+  // the iteration's contraction q as move |q| / (1 - |q|) (for |q| < 1/2), is below it;
+  // otherwise stopped after max_iterations (counted as not converged). After every two plain
+  // steps x_r jumps to Aitken's extrapolation of the plane distances; convergence is only
+  // declared on a plain step, so the fixed point is the paper's.
   int max_iterations = 20;
   double tolerance = 1e-4;
   // With a cut support (cutoff close to 1) the iteration can cycle: a sample at the cutoff

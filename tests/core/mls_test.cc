@@ -289,6 +289,63 @@ TEST(MlsTest, SphereNoisyProjectionFallsWellBelowTheNoise) {
   EXPECT_LT(after, 0.4 * before) << "before " << before << " after " << after;
 }
 
+// A projection that converged (by its step, or by the remaining distance estimated from the
+// iteration's contraction) ends within a fraction of tolerance * h of where a far tighter
+// iteration ends (the polynomial absorbs most of x_r's error), on noisy and on nearly
+// noise-free samples. With PCL's cut weights (h = R, cutoff 1) a sample at the cutoff can
+// switch the iteration to another branch: there only a few points in a thousand may end more
+// than 2 tolerance * h away.
+TEST(MlsTest, ConvergedProjectionsLieNearTheFixedPoint) {
+  constexpr float kSpacing = 0.01f;
+  for (const float sigma : {0.05f * kSpacing, 0.5f * kSpacing}) {
+    for (const bool cut : {false, true}) {
+      SCOPED_TRACE(testing::Message() << "noise " << sigma / kSpacing << " spacings, "
+                                      << (cut ? "h = R, cutoff 1" : "the default kernel"));
+      std::vector<Vec> points = GridSurface(50, kSpacing, [](float x, float y) {
+        return 0.04f * std::sin(8.0f * x) * std::cos(6.0f * y);
+      });
+      std::mt19937 rng(3);
+      std::uniform_real_distribution<float> jitter(-0.3f * kSpacing, 0.3f * kSpacing);
+      std::normal_distribution<float> noise(0.0f, sigma);
+      for (Vec& p : points) p += Vec(jitter(rng), jitter(rng), noise(rng));
+      const PointSet set = SetOf(points);
+      MlsOptions options;
+      if (cut) {
+        options.h = kSpacing * std::sqrt(32.0 / M_PI);
+        options.cutoff = 1.0;
+      }
+      const MlsSurface surface = SurfaceOf(set, options);
+      MlsOptions tight = options;
+      tight.tolerance = 1e-10;
+      tight.max_iterations = 200;
+      const MlsSurface tight_surface = SurfaceOf(set, tight);
+      const absl::StatusOr<std::vector<MlsProjection>> projected =
+          ProjectAll(surface, points, {}, 2, nullptr, nullptr);
+      const absl::StatusOr<std::vector<MlsProjection>> reference =
+          ProjectAll(tight_surface, points, {}, 2, nullptr, nullptr);
+      ASSERT_TRUE(projected.ok() && reference.ok());
+      std::size_t compared = 0, beyond = 0;
+      double worst = 0.0;
+      for (std::size_t i = 0; i < points.size(); ++i) {
+        const MlsProjection& a = (*projected)[i];
+        const MlsProjection& b = (*reference)[i];
+        if (a.outcome != MlsOutcome::kProjected || b.outcome != MlsOutcome::kProjected) continue;
+        ++compared;
+        const double error = static_cast<double>((a.position - b.position).norm()) /
+                             (options.tolerance * a.h);
+        worst = std::max(worst, error);
+        beyond += error > 2.0 ? 1 : 0;
+      }
+      EXPECT_GT(compared, points.size() / 3);
+      if (cut) {
+        EXPECT_LT(beyond, points.size() / 400) << "worst " << worst;
+      } else {
+        EXPECT_LT(worst, 0.5);
+      }
+    }
+  }
+}
+
 // With PCL's cut weights (h = R, cutoff 1) a noisy scan makes some plane iterations cycle: a
 // sample at the cutoff leaves and re-enters the support. Ending a cycle early must give what
 // the capped iteration gives, in fewer planes.
