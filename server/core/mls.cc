@@ -387,6 +387,43 @@ constexpr CompactTable kCompact;
   return FilterRange(block, i, n, c, r2, d2, kept, out_index, out_x, out_y, out_z);
 }
 
+// The samples [begin, end) of the coordinate arrays xs, ys, zs within sqrt(r2) of c, in
+// order, appended after the first `kept` outputs as their indices and offsets from c (the
+// outputs have room for kept + (end - begin) + 16); returns the new count. The same offsets,
+// distances and order as Gather's scalar loop.
+[[gnu::target("avx512f,avx512dq")]] std::size_t TakeRange16(
+    const float* xs, const float* ys, const float* zs, std::uint32_t begin, std::uint32_t end,
+    const Eigen::Vector3f& c, float r2, std::size_t kept, std::uint32_t* out_index,
+    float* out_x, float* out_y, float* out_z) {
+  const __m512 cx = _mm512_set1_ps(c.x()), cy = _mm512_set1_ps(c.y()),
+               cz = _mm512_set1_ps(c.z());
+  const __m512 radius2 = _mm512_set1_ps(r2);
+  const __m512i step = _mm512_set1_epi32(16);
+  __m512i ids = _mm512_add_epi32(_mm512_set1_epi32(static_cast<int>(begin)),
+                                 _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12,
+                                                   13, 14, 15));
+  for (std::uint32_t i = begin; i < end; i += 16) {
+    const __mmask16 live =
+        end - i >= 16 ? __mmask16{0xffff} : static_cast<__mmask16>((1u << (end - i)) - 1u);
+    const __m512 dx = _mm512_sub_ps(_mm512_maskz_loadu_ps(live, xs + i), cx);
+    const __m512 dy = _mm512_sub_ps(_mm512_maskz_loadu_ps(live, ys + i), cy);
+    const __m512 dz = _mm512_sub_ps(_mm512_maskz_loadu_ps(live, zs + i), cz);
+    // Dist2's order: (dx dx + dy dy) + dz dz, no fused multiply-add.
+    const __m512 dist2 = _mm512_add_ps(
+        _mm512_add_ps(_mm512_mul_ps(dx, dx), _mm512_mul_ps(dy, dy)), _mm512_mul_ps(dz, dz));
+    const __mmask16 mask = _mm512_mask_cmp_ps_mask(live, dist2, radius2, _CMP_LE_OQ);
+    if (mask != 0) {
+      _mm512_storeu_ps(out_x + kept, _mm512_maskz_compress_ps(mask, dx));
+      _mm512_storeu_ps(out_y + kept, _mm512_maskz_compress_ps(mask, dy));
+      _mm512_storeu_ps(out_z + kept, _mm512_maskz_compress_ps(mask, dz));
+      _mm512_storeu_si512(out_index + kept, _mm512_maskz_compress_epi32(mask, ids));
+      kept += static_cast<std::size_t>(__builtin_popcount(static_cast<unsigned>(mask)));
+    }
+    ids = _mm512_add_epi32(ids, step);
+  }
+  return kept;
+}
+
 // The block's squared distances to x into d2 (Dist2 of the same offsets), and those within
 // sqrt(r2), in block order, into `near` (room for n + 8); returns how many are near.
 [[gnu::target("avx2")]] std::size_t DistancePass8(const Block& block, std::size_t n,
@@ -680,7 +717,7 @@ void MlsSurface::Impl::Gather(const Eigen::Vector3f& center, float radius,
   // past the ones inside the ball.
   auto take = [&](std::uint32_t begin, std::uint32_t end) {
     std::size_t kept = scratch->index.size();
-    const std::size_t room = kept + (end - begin);
+    const std::size_t room = kept + (end - begin) + kLanes;
     scratch->index.resize(room);
     scratch->gx.resize(room);
     scratch->gy.resize(room);
@@ -689,6 +726,17 @@ void MlsSurface::Impl::Gather(const Eigen::Vector3f& center, float radius,
     float* gx = scratch->gx.data();
     float* gy = scratch->gy.data();
     float* gz = scratch->gz.data();
+#if defined(__x86_64__)
+    if (kWidestLanes) {
+      kept = TakeRange16(xs.data(), ys.data(), zs.data(), begin, end, center, r2, kept, index,
+                         gx, gy, gz);
+      scratch->index.resize(kept);
+      scratch->gx.resize(kept);
+      scratch->gy.resize(kept);
+      scratch->gz.resize(kept);
+      return;
+    }
+#endif
     for (std::uint32_t i = begin; i < end; ++i) {
       const Eigen::Vector3f d = positions[i] - center;
       index[kept] = i;
