@@ -4,6 +4,7 @@
 
 #include "absl/container/flat_hash_set.h"
 #include "absl/strings/str_cat.h"
+#include "server/core/memory.h"
 
 namespace scanclean {
 
@@ -18,13 +19,18 @@ void PointBatch::Clear() {
 
 PointBatch MakeBatchFor(const PointSet& set, std::size_t n) {
   PointBatch batch;
-  batch.ids.reserve(n);
-  batch.positions.reserve(n);
-  if (set.has_normals()) batch.normals.reserve(n);
-  if (set.has_colors()) batch.colors.reserve(n);
-  if (set.has_radii()) batch.radii.reserve(n);
+  // Each column reserved, and large ones backed by huge pages before they are written.
+  auto reserve = [n](auto& column) {
+    column.reserve(n);
+    AdviseHugePages(column.data(), column.capacity() * sizeof(column[0]));
+  };
+  reserve(batch.ids);
+  reserve(batch.positions);
+  if (set.has_normals()) reserve(batch.normals);
+  if (set.has_colors()) reserve(batch.colors);
+  if (set.has_radii()) reserve(batch.radii);
   batch.attributes.resize(set.attributes().size());
-  for (auto& column : batch.attributes) column.reserve(n);
+  for (auto& column : batch.attributes) reserve(column);
   return batch;
 }
 

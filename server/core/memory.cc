@@ -3,8 +3,13 @@
 #include <algorithm>
 #include <climits>
 
+#include <cstdint>
+
 #if defined(__GLIBC__)
 #include <malloc.h>
+#endif
+#if defined(__linux__)
+#include <sys/mman.h>
 #endif
 
 namespace scanclean {
@@ -15,6 +20,22 @@ bool KeepFreedMemory(std::size_t bytes) {
   const int value = static_cast<int>(std::min<std::size_t>(bytes, INT_MAX));
   return mallopt(M_MMAP_THRESHOLD, value) == 1 && mallopt(M_TRIM_THRESHOLD, value) == 1;
 #else
+  return false;
+#endif
+}
+
+bool AdviseHugePages(const void* data, std::size_t bytes) {
+#if defined(__linux__) && defined(MADV_HUGEPAGE)
+  constexpr std::uintptr_t kHugePage = std::uintptr_t{2} << 20;
+  if (data == nullptr || bytes < 2 * kHugePage) return false;
+  const std::uintptr_t begin = reinterpret_cast<std::uintptr_t>(data);
+  const std::uintptr_t first = (begin + kHugePage - 1) & ~(kHugePage - 1);
+  const std::uintptr_t last = (begin + bytes) & ~(kHugePage - 1);
+  if (last <= first) return false;
+  return madvise(reinterpret_cast<void*>(first), last - first, MADV_HUGEPAGE) == 0;
+#else
+  (void)data;
+  (void)bytes;
   return false;
 #endif
 }

@@ -20,6 +20,14 @@ inline constexpr std::size_t kDefaultKeptFreeBytes = std::size_t{512} << 20;
 // whether the policy was applied (false on other C libraries, or for 0).
 bool KeepFreedMemory(std::size_t bytes = kDefaultKeptFreeBytes);
 
+// Asks the system to back the whole 2 MiB pages within [data, data + bytes) with transparent
+// huge pages (Linux madvise MADV_HUGEPAGE; the system's "madvise" mode honours it), so that a
+// large buffer written for the first time takes one page fault per 2 MiB instead of one per
+// 4 KiB (on a virtual machine a 4 KiB fault costs microseconds: a 32 MiB column written by one
+// thread would spend tens of milliseconds in them). Call before the buffer is first written;
+// buffers below 4 MiB are left alone. Returns whether the advice was given.
+bool AdviseHugePages(const void* data, std::size_t bytes);
+
 }  // namespace scanclean
 
 #endif  // SCANCLEAN_SERVER_CORE_MEMORY_H_

@@ -14,10 +14,10 @@
 #include <immintrin.h>
 #endif
 
-#include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 
 #include "absl/strings/str_format.h"
+#include "server/core/memory.h"
 #include "server/core/parallel.h"
 #include "server/core/radix_sort.h"
 
@@ -1737,7 +1737,10 @@ absl::StatusOr<std::vector<MlsProjection>> ProjectAll(const MlsSurface& surface,
         xs.size()));
   }
   if (WasCancelled(interrupter)) return absl::CancelledError("mls projection cancelled");
-  std::vector<MlsProjection> out(xs.size());
+  std::vector<MlsProjection> out;
+  out.reserve(xs.size());
+  AdviseHugePages(out.data(), xs.size() * sizeof(MlsProjection));
+  out.resize(xs.size());
   // Cell by cell, so that the queries of a cell share its candidate block.
   const std::vector<std::uint32_t> order = surface.SpatialOrder(xs, threads);
   std::mutex stats_mutex;
