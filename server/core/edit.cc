@@ -45,6 +45,28 @@ void AppendPoint(const PointSet& set, Slot slot, PointBatch* batch) {
   }
 }
 
+PointBatch MakeBatchOfSize(const PointSet& set, std::size_t n) {
+  PointBatch batch = MakeBatchFor(set, n);  // reserved, large columns on huge pages
+  batch.ids.resize(n);
+  batch.positions.resize(n);
+  if (set.has_normals()) batch.normals.resize(n);
+  if (set.has_colors()) batch.colors.resize(n);
+  if (set.has_radii()) batch.radii.resize(n);
+  for (auto& column : batch.attributes) column.resize(n);
+  return batch;
+}
+
+void CopyPoint(const PointSet& set, Slot slot, std::size_t at, PointBatch* batch) {
+  batch->ids[at] = set.id(slot);
+  batch->positions[at] = set.positions()[slot];
+  if (set.has_normals()) batch->normals[at] = set.normals()[slot];
+  if (set.has_colors()) batch->colors[at] = set.colors()[slot];
+  if (set.has_radii()) batch->radii[at] = set.radii()[slot];
+  for (std::size_t i = 0; i < batch->attributes.size(); ++i) {
+    batch->attributes[i][at] = set.attribute(static_cast<int>(i))[slot];
+  }
+}
+
 PointBatch GatherPoints(const PointSet& set, std::span<const PointId> ids) {
   PointBatch batch = MakeBatchFor(set, ids.size());
   for (PointId id : ids) {

@@ -36,6 +36,11 @@ PointBatch GatherPoints(const PointSet& set, std::span<const PointId> ids);
 PointBatch MakeBatchFor(const PointSet& set, std::size_t n);
 // Appends the point at `slot` of `set` to `batch` (which has `set`'s schema).
 void AppendPoint(const PointSet& set, Slot slot, PointBatch* batch);
+// Makes a batch of `n` points with the columns of `set`'s schema (values to be set by
+// CopyPoint, e.g. from several threads, each point once).
+PointBatch MakeBatchOfSize(const PointSet& set, std::size_t n);
+// Sets point `at` of `batch` (made by MakeBatchOfSize for `set`) to the point at `slot`.
+void CopyPoint(const PointSet& set, Slot slot, std::size_t at, PointBatch* batch);
 
 // Optional columns an edit can add to a session (bit mask).
 enum ColumnBits : unsigned {

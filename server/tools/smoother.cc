@@ -170,51 +170,68 @@ absl::StatusOr<Edit> SmoothMls(const PointView& view, std::span<const Slot> scop
     }
   }
 
-  // Paper eq. 7 for positions and normals, computed in parallel; the points that change are
-  // then appended in scope order.
+  // Paper eq. 7 for positions and normals, in parallel over blocks of the scope: first the
+  // new values and how many points of each block change, then the changed points written in
+  // scope order at their blocks' offsets.
   const bool with_normals = points.has_normals();
+  constexpr std::size_t kEditBlock = 4096;
+  const std::size_t blocks = (slots.size() + kEditBlock - 1) / kEditBlock;
   std::vector<Eigen::Vector3f> moved_to(slots.size()), normal_to(with_normals ? slots.size() : 0);
   std::vector<std::uint8_t> changes(slots.size(), 0);
-  ParallelFor(slots.size(), 4096, options.threads, nullptr, [&](std::size_t begin,
-                                                                std::size_t end) {
-    for (std::size_t i = begin; i < end; ++i) {
-      const MlsProjection& proj = (*projected)[i];
-      if (proj.outcome == MlsOutcome::kUnchanged) continue;
-      const double a = options.alpha * static_cast<double>(factor[i]);
-      if (a == 0.0) continue;
-      const Slot slot = slots[i];
-      const Eigen::Vector3d p = xs[i].cast<double>();
-      const Eigen::Vector3f moved =
-          ((1.0 - a) * p + a * proj.position.cast<double>()).cast<float>();
-      if (!moved.allFinite()) continue;
-      Eigen::Vector3f normal = Eigen::Vector3f::Zero();
-      if (with_normals) {
-        const Eigen::Vector3f& n0 = points.normals()[slot];
-        normal = n0;
-        if (!n0.allFinite() || n0.squaredNorm() == 0.0f) {
-          if (a > 0.0) normal = proj.normal;
-        } else {
-          const Eigen::Vector3d blend =
-              (1.0 - a) * n0.cast<double>() + a * proj.normal.cast<double>();
-          const double length = blend.norm();
-          if (length > 1e-12 && std::isfinite(length)) normal = (blend / length).cast<float>();
+  std::vector<std::size_t> first_of(blocks + 1, 0);  // per block: its changed points, then offsets
+  ParallelFor(blocks, 1, options.threads, nullptr, [&](std::size_t begin_block,
+                                                       std::size_t end_block) {
+    for (std::size_t b = begin_block; b < end_block; ++b) {
+      const std::size_t stop = std::min(slots.size(), (b + 1) * kEditBlock);
+      for (std::size_t i = b * kEditBlock; i < stop; ++i) {
+        const MlsProjection& proj = (*projected)[i];
+        if (proj.outcome == MlsOutcome::kUnchanged) continue;
+        const double a = options.alpha * static_cast<double>(factor[i]);
+        if (a == 0.0) continue;
+        const Slot slot = slots[i];
+        const Eigen::Vector3d p = xs[i].cast<double>();
+        const Eigen::Vector3f moved =
+            ((1.0 - a) * p + a * proj.position.cast<double>()).cast<float>();
+        if (!moved.allFinite()) continue;
+        Eigen::Vector3f normal = Eigen::Vector3f::Zero();
+        if (with_normals) {
+          const Eigen::Vector3f& n0 = points.normals()[slot];
+          normal = n0;
+          if (!n0.allFinite() || n0.squaredNorm() == 0.0f) {
+            if (a > 0.0) normal = proj.normal;
+          } else {
+            const Eigen::Vector3d blend =
+                (1.0 - a) * n0.cast<double>() + a * proj.normal.cast<double>();
+            const double length = blend.norm();
+            if (length > 1e-12 && std::isfinite(length)) normal = (blend / length).cast<float>();
+          }
+          normal_to[i] = normal;
         }
-        normal_to[i] = normal;
+        if (moved == xs[i] && (!with_normals || normal == points.normals()[slot])) continue;
+        moved_to[i] = moved;
+        changes[i] = 1;
+        ++first_of[b + 1];
       }
-      if (moved == xs[i] && (!with_normals || normal == points.normals()[slots[i]])) continue;
-      moved_to[i] = moved;
-      changes[i] = 1;
     }
   });
+  for (std::size_t b = 0; b < blocks; ++b) first_of[b + 1] += first_of[b];
   Edit edit;
-  edit.changed = MakeBatchFor(points, slots.size());
-  for (std::size_t i = 0; i < slots.size(); ++i) {
-    if (changes[i] == 0) continue;
-    AppendPoint(points, slots[i], &edit.changed);
-    edit.changed.positions.back() = moved_to[i];
-    if (with_normals) edit.changed.normals.back() = normal_to[i];
-    ++result.moved;
-  }
+  edit.changed = MakeBatchOfSize(points, first_of[blocks]);
+  ParallelFor(blocks, 1, options.threads, nullptr, [&](std::size_t begin_block,
+                                                       std::size_t end_block) {
+    for (std::size_t b = begin_block; b < end_block; ++b) {
+      const std::size_t stop = std::min(slots.size(), (b + 1) * kEditBlock);
+      std::size_t at = first_of[b];
+      for (std::size_t i = b * kEditBlock; i < stop; ++i) {
+        if (changes[i] == 0) continue;
+        CopyPoint(points, slots[i], at, &edit.changed);
+        edit.changed.positions[at] = moved_to[i];
+        if (with_normals) edit.changed.normals[at] = normal_to[i];
+        ++at;
+      }
+    }
+  });
+  result.moved = first_of[blocks];
   if (WasCancelled(interrupter)) return absl::CancelledError("smooth cancelled");
   return finish(std::move(edit));
 }
