@@ -1088,7 +1088,14 @@ bool SmallestEigenvector(const Eigen::Matrix3d& a, double guess, Eigen::Vector3d
     l = guess;
   }
   bool settled = false;
-  for (int step = 0; step < kMaxNewtonSteps; ++step) {
+  // Two steps without a data-dependent exit (from the previous plane's root they usually
+  // settle), then steps until one is below 1e-6.
+  for (int step = 0; step < 2; ++step) {
+    const double p = ((-l + c2) * l - c1) * l + c0;
+    const double dp = (-3.0 * l + 2.0 * c2) * l - c1;  // < 0 below l0
+    l += dp < 0.0 ? -p / dp : 0.0;
+  }
+  for (int step = 2; step < kMaxNewtonSteps; ++step) {
     const double p = ((-l + c2) * l - c1) * l + c0;
     const double dp = (-3.0 * l + 2.0 * c2) * l - c1;  // < 0 below l0
     if (!(dp < 0.0)) break;
