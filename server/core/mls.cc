@@ -351,9 +351,17 @@ constexpr CompactTable kCompact;
   return FilterRange(block, i, n, c, r2, d2, kept, out_index, out_x, out_y, out_z);
 }
 
+// AVX-512 kernels whose distances must have Dist2's bits: AVX-512 brings fused multiply-adds,
+// which GCC would contract the separate multiplies and adds into.
+#if defined(__clang__)
+#define SCANCLEAN_EXACT_AVX512 gnu::target("avx512f,avx512dq")
+#else
+#define SCANCLEAN_EXACT_AVX512 gnu::target("avx512f,avx512dq"), gnu::optimize("fp-contract=off")
+#endif
+
 // FilterBlockScalar sixteen samples at a time (AVX-512: the kept lanes compressed within
 // a register, then stored whole; out_* have room for n + 16).
-[[gnu::target("avx512f,avx512dq")]] std::size_t FilterBlock16(
+[[SCANCLEAN_EXACT_AVX512]] std::size_t FilterBlock16(
     const Block& block, std::size_t n, const Eigen::Vector3f& c, float r2, const float* d2,
     std::uint32_t* out_index, float* out_x, float* out_y, float* out_z) {
   const __m512 cx = _mm512_set1_ps(c.x()), cy = _mm512_set1_ps(c.y()),
@@ -391,7 +399,7 @@ constexpr CompactTable kCompact;
 // order, appended after the first `kept` outputs as their indices and offsets from c (the
 // outputs have room for kept + (end - begin) + 16); returns the new count. The same offsets,
 // distances and order as Gather's scalar loop.
-[[gnu::target("avx512f,avx512dq")]] std::size_t TakeRange16(
+[[SCANCLEAN_EXACT_AVX512]] std::size_t TakeRange16(
     const float* xs, const float* ys, const float* zs, std::uint32_t begin, std::uint32_t end,
     const Eigen::Vector3f& c, float r2, std::size_t kept, std::uint32_t* out_index,
     float* out_x, float* out_y, float* out_z) {
@@ -423,6 +431,7 @@ constexpr CompactTable kCompact;
   }
   return kept;
 }
+#undef SCANCLEAN_EXACT_AVX512
 
 // The block's squared distances to x into d2 (Dist2 of the same offsets), and those within
 // sqrt(r2), in block order, into `near` (room for n + 8); returns how many are near.
