@@ -2,7 +2,6 @@
 
 #include <algorithm>
 #include <climits>
-
 #include <cstdint>
 
 #if defined(__GLIBC__)

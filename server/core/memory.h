@@ -1,4 +1,5 @@
-// Process-wide policy of the C library's allocator for the tools' large temporary buffers.
+// How the tools' large buffers get their memory: the C library allocator's process-wide
+// policy, and huge pages for single buffers.
 #ifndef SCANCLEAN_SERVER_CORE_MEMORY_H_
 #define SCANCLEAN_SERVER_CORE_MEMORY_H_
 

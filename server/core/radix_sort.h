@@ -9,8 +9,9 @@
 namespace scanclean {
 
 // Sorts `keys` by their high 32 bits, keeping the order of equal ones: an LSD radix sort of
-// three 11-bit digits, O(n). For keys (value << 32 | index) built in index order, ties stay in
-// index order.
+// three 11-bit digits, O(n), with one pass for every digit's histogram and no scatter pass for
+// a digit that all keys share. For keys (value << 32 | index) built in index order, ties stay
+// in index order.
 void SortByHighWord(std::vector<std::uint64_t>* keys);
 
 }  // namespace scanclean
