@@ -359,8 +359,27 @@ constexpr CompactTable kCompact;
 #define SCANCLEAN_EXACT_AVX512 gnu::target("avx512f,avx512dq"), gnu::optimize("fp-contract=off")
 #endif
 
-// FilterBlockScalar sixteen samples at a time (AVX-512: the kept lanes compressed within
-// a register, then stored whole; out_* have room for n + 16).
+// Dist2 of sixteen offsets at once, with its bits.
+[[SCANCLEAN_EXACT_AVX512, gnu::always_inline]] inline __m512 Dist2x16(__m512 dx, __m512 dy,
+                                                                      __m512 dz) {
+  return _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(dx, dx), _mm512_mul_ps(dy, dy)),
+                       _mm512_mul_ps(dz, dz));
+}
+
+// Appends the lanes of `mask` of the offsets and indices after the first `kept` outputs (the
+// kept lanes compressed within a register, then stored whole: the outputs have room for
+// kept + 16); returns the new count.
+[[SCANCLEAN_EXACT_AVX512, gnu::always_inline]] inline std::size_t Keep16(
+    __mmask16 mask, __m512 dx, __m512 dy, __m512 dz, __m512i ids, std::size_t kept,
+    std::uint32_t* out_index, float* out_x, float* out_y, float* out_z) {
+  _mm512_storeu_ps(out_x + kept, _mm512_maskz_compress_ps(mask, dx));
+  _mm512_storeu_ps(out_y + kept, _mm512_maskz_compress_ps(mask, dy));
+  _mm512_storeu_ps(out_z + kept, _mm512_maskz_compress_ps(mask, dz));
+  _mm512_storeu_si512(out_index + kept, _mm512_maskz_compress_epi32(mask, ids));
+  return kept + static_cast<std::size_t>(__builtin_popcount(static_cast<unsigned>(mask)));
+}
+
+// FilterBlockScalar sixteen samples at a time (AVX-512; out_* have room for n + 16).
 [[SCANCLEAN_EXACT_AVX512]] std::size_t FilterBlock16(
     const Block& block, std::size_t n, const Eigen::Vector3f& c, float r2, const float* d2,
     std::uint32_t* out_index, float* out_x, float* out_y, float* out_z) {
@@ -377,20 +396,11 @@ constexpr CompactTable kCompact;
     const __m512 dx = _mm512_sub_ps(_mm512_loadu_ps(px + i), cx);
     const __m512 dy = _mm512_sub_ps(_mm512_loadu_ps(py + i), cy);
     const __m512 dz = _mm512_sub_ps(_mm512_loadu_ps(pz + i), cz);
-    // Dist2's order: (dx dx + dy dy) + dz dz, no fused multiply-add.
-    const __m512 dist2 =
-        d2 != nullptr
-            ? _mm512_loadu_ps(d2 + i)
-            : _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(dx, dx), _mm512_mul_ps(dy, dy)),
-                            _mm512_mul_ps(dz, dz));
+    const __m512 dist2 = d2 != nullptr ? _mm512_loadu_ps(d2 + i) : Dist2x16(dx, dy, dz);
     const __mmask16 mask = _mm512_cmp_ps_mask(dist2, radius2, _CMP_LE_OQ);
     if (mask == 0) continue;
-    _mm512_storeu_ps(out_x + kept, _mm512_maskz_compress_ps(mask, dx));
-    _mm512_storeu_ps(out_y + kept, _mm512_maskz_compress_ps(mask, dy));
-    _mm512_storeu_ps(out_z + kept, _mm512_maskz_compress_ps(mask, dz));
-    const __m512i ids = _mm512_loadu_si512(index + i);
-    _mm512_storeu_si512(out_index + kept, _mm512_maskz_compress_epi32(mask, ids));
-    kept += static_cast<std::size_t>(__builtin_popcount(static_cast<unsigned>(mask)));
+    kept = Keep16(mask, dx, dy, dz, _mm512_loadu_si512(index + i), kept, out_index, out_x,
+                  out_y, out_z);
   }
   return FilterRange(block, i, n, c, r2, d2, kept, out_index, out_x, out_y, out_z);
 }
@@ -416,17 +426,9 @@ constexpr CompactTable kCompact;
     const __m512 dx = _mm512_sub_ps(_mm512_maskz_loadu_ps(live, xs + i), cx);
     const __m512 dy = _mm512_sub_ps(_mm512_maskz_loadu_ps(live, ys + i), cy);
     const __m512 dz = _mm512_sub_ps(_mm512_maskz_loadu_ps(live, zs + i), cz);
-    // Dist2's order: (dx dx + dy dy) + dz dz, no fused multiply-add.
-    const __m512 dist2 = _mm512_add_ps(
-        _mm512_add_ps(_mm512_mul_ps(dx, dx), _mm512_mul_ps(dy, dy)), _mm512_mul_ps(dz, dz));
-    const __mmask16 mask = _mm512_mask_cmp_ps_mask(live, dist2, radius2, _CMP_LE_OQ);
-    if (mask != 0) {
-      _mm512_storeu_ps(out_x + kept, _mm512_maskz_compress_ps(mask, dx));
-      _mm512_storeu_ps(out_y + kept, _mm512_maskz_compress_ps(mask, dy));
-      _mm512_storeu_ps(out_z + kept, _mm512_maskz_compress_ps(mask, dz));
-      _mm512_storeu_si512(out_index + kept, _mm512_maskz_compress_epi32(mask, ids));
-      kept += static_cast<std::size_t>(__builtin_popcount(static_cast<unsigned>(mask)));
-    }
+    const __mmask16 mask =
+        _mm512_mask_cmp_ps_mask(live, Dist2x16(dx, dy, dz), radius2, _CMP_LE_OQ);
+    if (mask != 0) kept = Keep16(mask, dx, dy, dz, ids, kept, out_index, out_x, out_y, out_z);
     ids = _mm512_add_epi32(ids, step);
   }
   return kept;
