@@ -5,6 +5,7 @@
 #include <cstdlib>
 #include <limits>
 #include <random>
+#include <utility>
 #include <vector>
 
 #include <Eigen/Geometry>
@@ -51,6 +52,30 @@ std::vector<Vec> GridSurface(int n, float s, F&& f) {
     }
   }
   return out;
+}
+
+// GridSurface(n, s, f) with every point moved by uniform noise of up to `jitter` along x and y
+// and Gaussian noise of deviation `sigma` along z (seed `seed`).
+template <typename F>
+std::vector<Vec> JitteredGrid(int n, float s, F&& f, float jitter, float sigma, unsigned seed) {
+  std::vector<Vec> points = GridSurface(n, s, std::forward<F>(f));
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<float> shift(-jitter, jitter);
+  std::normal_distribution<float> noise(0.0f, sigma);
+  for (Vec& p : points) p += Vec(shift(rng), shift(rng), noise(rng));
+  return points;
+}
+
+// The projections of `points` onto the surface of `set` built with `options` (two threads).
+std::vector<MlsProjection> ProjectAllWith(const PointSet& set, const std::vector<Vec>& points,
+                                          const MlsOptions& options) {
+  absl::StatusOr<std::vector<MlsProjection>> projected =
+      ProjectAll(SurfaceOf(set, options), points, {}, 2, nullptr, nullptr);
+  if (!projected.ok()) {
+    ADD_FAILURE() << projected.status();
+    return {};
+  }
+  return *std::move(projected);
 }
 
 // `n` points evenly spread over the sphere of radius `r` about the origin (Fibonacci lattice).
@@ -301,34 +326,28 @@ TEST(MlsTest, ConvergedProjectionsLieNearTheFixedPoint) {
     for (const bool cut : {false, true}) {
       SCOPED_TRACE(testing::Message() << "noise " << sigma / kSpacing << " spacings, "
                                       << (cut ? "h = R, cutoff 1" : "the default kernel"));
-      std::vector<Vec> points = GridSurface(50, kSpacing, [](float x, float y) {
-        return 0.04f * std::sin(8.0f * x) * std::cos(6.0f * y);
-      });
-      std::mt19937 rng(3);
-      std::uniform_real_distribution<float> jitter(-0.3f * kSpacing, 0.3f * kSpacing);
-      std::normal_distribution<float> noise(0.0f, sigma);
-      for (Vec& p : points) p += Vec(jitter(rng), jitter(rng), noise(rng));
+      const std::vector<Vec> points = JitteredGrid(
+          50, kSpacing,
+          [](float x, float y) { return 0.04f * std::sin(8.0f * x) * std::cos(6.0f * y); },
+          0.3f * kSpacing, sigma, 3);
       const PointSet set = SetOf(points);
       MlsOptions options;
       if (cut) {
         options.h = kSpacing * std::sqrt(32.0 / M_PI);
         options.cutoff = 1.0;
       }
-      const MlsSurface surface = SurfaceOf(set, options);
       MlsOptions tight = options;
       tight.tolerance = 1e-10;
       tight.max_iterations = 200;
-      const MlsSurface tight_surface = SurfaceOf(set, tight);
-      const absl::StatusOr<std::vector<MlsProjection>> projected =
-          ProjectAll(surface, points, {}, 2, nullptr, nullptr);
-      const absl::StatusOr<std::vector<MlsProjection>> reference =
-          ProjectAll(tight_surface, points, {}, 2, nullptr, nullptr);
-      ASSERT_TRUE(projected.ok() && reference.ok());
+      const std::vector<MlsProjection> projected = ProjectAllWith(set, points, options);
+      const std::vector<MlsProjection> reference = ProjectAllWith(set, points, tight);
+      ASSERT_EQ(projected.size(), points.size());
+      ASSERT_EQ(reference.size(), points.size());
       std::size_t compared = 0, beyond = 0;
       double worst = 0.0;
       for (std::size_t i = 0; i < points.size(); ++i) {
-        const MlsProjection& a = (*projected)[i];
-        const MlsProjection& b = (*reference)[i];
+        const MlsProjection& a = projected[i];
+        const MlsProjection& b = reference[i];
         if (a.outcome != MlsOutcome::kProjected || b.outcome != MlsOutcome::kProjected) continue;
         ++compared;
         const double error = static_cast<double>((a.position - b.position).norm()) /
@@ -351,32 +370,26 @@ TEST(MlsTest, ConvergedProjectionsLieNearTheFixedPoint) {
 // the capped iteration gives, in fewer planes.
 TEST(MlsTest, CyclesEndOnThePlaneTheCapEndsOn) {
   constexpr float kSpacing = 0.01f;
-  std::vector<Vec> points = GridSurface(60, kSpacing, [](float x, float y) {
-    return 0.05f * std::sin(9.0f * x) * std::cos(7.0f * y);
-  });
-  std::mt19937 rng(11);
-  std::uniform_real_distribution<float> jitter(-0.4f * kSpacing, 0.4f * kSpacing);
-  std::normal_distribution<float> noise(0.0f, 0.8f * kSpacing);
-  for (Vec& p : points) p += Vec(jitter(rng), jitter(rng), noise(rng));
+  const std::vector<Vec> points = JitteredGrid(
+      60, kSpacing,
+      [](float x, float y) { return 0.05f * std::sin(9.0f * x) * std::cos(7.0f * y); },
+      0.4f * kSpacing, 0.8f * kSpacing, 11);
   const PointSet set = SetOf(points);
   MlsOptions options;
   options.h = kSpacing * std::sqrt(32.0 / M_PI);
   options.cutoff = 1.0;
   options.tolerance = 1e-3;
   options.stop_cycles = false;
-  const MlsSurface capped_surface = SurfaceOf(set, options);
+  const std::vector<MlsProjection> capped = ProjectAllWith(set, points, options);
   options.stop_cycles = true;
-  const MlsSurface stopped_surface = SurfaceOf(set, options);
-  const absl::StatusOr<std::vector<MlsProjection>> capped =
-      ProjectAll(capped_surface, points, {}, 2, nullptr, nullptr);
-  const absl::StatusOr<std::vector<MlsProjection>> stopped =
-      ProjectAll(stopped_surface, points, {}, 2, nullptr, nullptr);
-  ASSERT_TRUE(capped.ok() && stopped.ok());
+  const std::vector<MlsProjection> stopped = ProjectAllWith(set, points, options);
+  ASSERT_EQ(capped.size(), points.size());
+  ASSERT_EQ(stopped.size(), points.size());
   std::size_t capped_at_max = 0, stopped_at_max = 0, cycles = 0, escaped = 0, far = 0;
   double capped_planes = 0.0, stopped_planes = 0.0;
   for (std::size_t i = 0; i < points.size(); ++i) {
-    const MlsProjection& a = (*capped)[i];
-    const MlsProjection& b = (*stopped)[i];
+    const MlsProjection& a = capped[i];
+    const MlsProjection& b = stopped[i];
     capped_planes += a.iterations;
     stopped_planes += b.iterations;
     capped_at_max += a.iterations == options.max_iterations ? 1 : 0;
