@@ -1204,14 +1204,15 @@ template <typename V, typename M = typename MaskOf<V>::type>
 // v0) and f = d . n - f0 for the offset d of each sample from the weight centre (offset `o`
 // from the gather centre), sums of w u^a v^b (a + b <= 4, in `uv`, order 1, u, v, uu, uv, vv,
 // uuu, uuv, uvv, vvv, u4, u3v, u2v2, uv3, v4) and of w f u^a v^b (a + b <= 2, in `fuv`, order
-// 1, u, v, uu, uv, vv).
-template <typename V>
+// 1, u, v, uu, uv, vv). With kSpread also sum w^2 and sum w f^2 (in `spread`), from which the
+// shrunk fit estimates the noise and the variance of the fitted height.
+template <typename V, bool kSpread>
 [[gnu::always_inline]] inline void PolynomialPassOf(const Eigen::Vector3f& o,
                                                     const Eigen::Vector3f& euh,
                                                     const Eigen::Vector3f& evh,
-                                                    const Eigen::Vector3f& nf, float u0,
-                                                    float v0, float f0, const Scratch& scratch,
-                                                    double uv[15], double fuv[6]) {
+                                                    const Eigen::Vector3f& nf, float u0, float v0,
+                                                    float f0, const Scratch& scratch, double uv[15],
+                                                    double fuv[6], double spread[2]) {
   constexpr std::size_t kStep = kLanesOf<V>;
   const std::size_t n = scratch.padded();
   const float* gx = scratch.gx.data();
@@ -1221,6 +1222,7 @@ template <typename V>
   const V ox = Splat<V>(o.x()), oy = Splat<V>(o.y()), oz = Splat<V>(o.z());
   V s[15] = {};
   V t[6] = {};
+  V ww = {}, wff = {};
   for (std::size_t i = 0; i < n; i += kStep) {
     const V dx = Load<V>(gx + i) - ox;
     const V dy = Load<V>(gy + i) - oy;
@@ -1256,9 +1258,17 @@ template <typename V>
     t[3] = MulAdd(wuu, f, t[3]);
     t[4] = MulAdd(wuv, f, t[4]);
     t[5] = MulAdd(wvv, f, t[5]);
+    if constexpr (kSpread) {
+      ww = MulAdd(w, w, ww);
+      wff = MulAdd(w * f, f, wff);
+    }
   }
   for (int j = 0; j < 15; ++j) uv[j] = Sum(s[j]);
   for (int j = 0; j < 6; ++j) fuv[j] = Sum(t[j]);
+  if constexpr (kSpread) {
+    spread[0] = Sum(ww);
+    spread[1] = Sum(wff);
+  }
 }
 
 // The attributes of the eight-lane passes: AVX2 with FMA, and MulAdd contracted. GCC
@@ -1276,13 +1286,14 @@ template <typename V>
                                                    float neg_inv_h2, Scratch* scratch) {
   return WeighPassOf<F16>(o, cutoff2, neg_inv_h2, scratch);
 }
+template <bool kSpread>
 [[SCANCLEAN_WIDEST_PASS]] void PolynomialPass16(const Eigen::Vector3f& o,
                                                 const Eigen::Vector3f& euh,
                                                 const Eigen::Vector3f& evh,
                                                 const Eigen::Vector3f& nf, float u0, float v0,
                                                 float f0, const Scratch& scratch, double uv[15],
-                                                double fuv[6]) {
-  PolynomialPassOf<F16>(o, euh, evh, nf, u0, v0, f0, scratch, uv, fuv);
+                                                double fuv[6], double spread[2]) {
+  PolynomialPassOf<F16, kSpread>(o, euh, evh, nf, u0, v0, f0, scratch, uv, fuv, spread);
 }
 [[SCANCLEAN_WIDE_PASS]] PlaneMoments WeighPass8(const Eigen::Vector3f& o, float cutoff2,
                                                 float neg_inv_h2, Scratch* scratch) {
@@ -1292,17 +1303,19 @@ PlaneMoments WeighPass4(const Eigen::Vector3f& o, float cutoff2, float neg_inv_h
                         Scratch* scratch) {
   return WeighPassOf<F4>(o, cutoff2, neg_inv_h2, scratch);
 }
+template <bool kSpread>
 [[SCANCLEAN_WIDE_PASS]] void PolynomialPass8(const Eigen::Vector3f& o, const Eigen::Vector3f& euh,
-                                             const Eigen::Vector3f& evh,
-                                             const Eigen::Vector3f& nf, float u0, float v0,
-                                             float f0, const Scratch& scratch, double uv[15],
-                                             double fuv[6]) {
-  PolynomialPassOf<F8>(o, euh, evh, nf, u0, v0, f0, scratch, uv, fuv);
+                                             const Eigen::Vector3f& evh, const Eigen::Vector3f& nf,
+                                             float u0, float v0, float f0, const Scratch& scratch,
+                                             double uv[15], double fuv[6], double spread[2]) {
+  PolynomialPassOf<F8, kSpread>(o, euh, evh, nf, u0, v0, f0, scratch, uv, fuv, spread);
 }
+template <bool kSpread>
 void PolynomialPass4(const Eigen::Vector3f& o, const Eigen::Vector3f& euh,
                      const Eigen::Vector3f& evh, const Eigen::Vector3f& nf, float u0, float v0,
-                     float f0, const Scratch& scratch, double uv[15], double fuv[6]) {
-  PolynomialPassOf<F4>(o, euh, evh, nf, u0, v0, f0, scratch, uv, fuv);
+                     float f0, const Scratch& scratch, double uv[15], double fuv[6],
+                     double spread[2]) {
+  PolynomialPassOf<F4, kSpread>(o, euh, evh, nf, u0, v0, f0, scratch, uv, fuv, spread);
 }
 #undef SCANCLEAN_WIDE_PASS
 #undef SCANCLEAN_WIDEST_PASS
@@ -1318,15 +1331,17 @@ PlaneMoments WeighPass(const Eigen::Vector3f& o, float cutoff2, float neg_inv_h2
 }
 
 // The moments of the degree-2 fit (see PolynomialPassOf).
+template <bool kSpread>
 void PolynomialPass(const Eigen::Vector3f& o, const Eigen::Vector3f& euh,
                     const Eigen::Vector3f& evh, const Eigen::Vector3f& nf, float u0, float v0,
-                    float f0, const Scratch& scratch, double uv[15], double fuv[6]) {
+                    float f0, const Scratch& scratch, double uv[15], double fuv[6],
+                    double spread[2]) {
   if (kWidestLanes) {
-    PolynomialPass16(o, euh, evh, nf, u0, v0, f0, scratch, uv, fuv);
+    PolynomialPass16<kSpread>(o, euh, evh, nf, u0, v0, f0, scratch, uv, fuv, spread);
   } else if (kWideLanes) {
-    PolynomialPass8(o, euh, evh, nf, u0, v0, f0, scratch, uv, fuv);
+    PolynomialPass8<kSpread>(o, euh, evh, nf, u0, v0, f0, scratch, uv, fuv, spread);
   } else {
-    PolynomialPass4(o, euh, evh, nf, u0, v0, f0, scratch, uv, fuv);
+    PolynomialPass4<kSpread>(o, euh, evh, nf, u0, v0, f0, scratch, uv, fuv, spread);
   }
 }
 
@@ -1334,11 +1349,22 @@ void PolynomialPass(const Eigen::Vector3f& o, const Eigen::Vector3f& euh,
 
 namespace {
 
+// The degree-1 fit nested in the degree-2 one (same weights, same frame): its coefficients of
+// 1, u, v, and (a^-1)_00 - (a_3^-1)_00 for the 6x6 normal matrix a and its leading 3x3 block
+// a_3, the variance of the fitted height g(0, 0) that the three quadratic terms add, per
+// unit of noise variance.
+struct NestedPlane {
+  double x[3];
+  double extra_variance;
+};
+
 // Solves the 6x6 normal equations a x = b (a symmetric; only its lower triangle is read) by
 // an LDL^T factorisation without pivoting (a is positive semi-definite: a weighted Gram
 // matrix). False when the fit is ill-conditioned: a pivot not above kPivotRatio times the
-// largest, or a result that is not finite.
-bool SolveNormalEquations(const double (&a)[6][6], const double (&b)[6], double (&x)[6]) {
+// largest, or a result that is not finite. With `plane`, also the fit over the leading three
+// terms (1, u, v), whose factors are the leading part of the same factorisation.
+bool SolveNormalEquations(const double (&a)[6][6], const double (&b)[6], double (&x)[6],
+                          NestedPlane* plane = nullptr) {
   constexpr int n = 6;
   double l[n][n] = {};
   double d[n];
@@ -1373,7 +1399,50 @@ bool SolveNormalEquations(const double (&a)[6][6], const double (&b)[6], double 
   for (int i = 0; i < n; ++i) {
     if (!std::isfinite(x[i])) return false;
   }
+  if (plane != nullptr) {
+    for (int i = 2; i >= 0; --i) {
+      double v = y[i] / d[i];
+      for (int k = i + 1; k < 3; ++k) v -= l[k][i] * plane->x[k];
+      plane->x[i] = v;
+    }
+    // z = L^-1 e0; (a^-1)_00 = sum z_i^2 / d_i, and the leading 3x3 block's is the same sum
+    // over i < 3.
+    double z[n];
+    plane->extra_variance = 0.0;
+    for (int i = 0; i < n; ++i) {
+      double v = i == 0 ? 1.0 : 0.0;
+      for (int k = 0; k < i; ++k) v -= l[i][k] * z[k];
+      z[i] = v;
+      if (i >= 3) plane->extra_variance += v * v / d[i];
+    }
+  }
   return true;
+}
+
+// The shrunk fit (MlsOptions::shrink): the heights g1 (degree 1) and g2 (degree 2) at the
+// origin blended as g1 - mu (g1 - g2), mu = max(0, 1 - V / (g1 - g2)^2), V the variance of
+// g1 - g2 under the noise alone, and the linear coefficients likewise. For nested least-squares
+// fits g1 - g2 has mean b (g1's curvature bias) and variance V, and is uncorrelated with g1, so
+// the mean squared error of the blend is (1 - mu)^2 b^2 + var(g1) + mu^2 V, least at
+// mu = b^2 / (b^2 + V); (g1 - g2)^2 - V estimates b^2. The noise variance comes from the
+// residual of the degree-2 fit, sum w r^2 = sum w f^2 - coeff . fmom, over its effective
+// degrees of freedom sum w - 6 sum w^2 / sum w; the weights scale the variances by
+// sum w^2 / sum w (exact for equal weights). Leaves coeff alone when the estimate is undefined.
+void ShrinkTowardsPlane(double total, const double (&spread)[2], const double (&fmom)[6],
+                        const NestedPlane& plane, double (&coeff)[6]) {
+  if (!(total > 0.0)) return;
+  const double ratio = spread[0] / total;
+  const double dof = total - 6.0 * ratio;
+  if (!(dof > 0.0)) return;
+  double rss = spread[1];
+  for (int i = 0; i < 6; ++i) rss -= coeff[i] * fmom[i];
+  const double noise = std::max(0.0, rss) / dof;
+  const double v = noise * ratio * std::max(0.0, plane.extra_variance);
+  const double gap = plane.x[0] - coeff[0];
+  const double gap2 = gap * gap;
+  const double mu = gap2 > v ? 1.0 - v / gap2 : 0.0;
+  if (!std::isfinite(mu)) return;
+  for (int i = 0; i < 3; ++i) coeff[i] = plane.x[i] + mu * (coeff[i] - plane.x[i]);
 }
 
 // Whether the reference-plane iteration is in a cycle of period 2 at `iteration`: the weights
@@ -1696,7 +1765,12 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
   const float f0 = static_cast<float>(shift.dot(normal));
   double mom[15];
   double fmom[6];
-  PolynomialPass(weighed_offset, euh, evh, nf, u0, v0, f0, scratch, mom, fmom);
+  double spread[2] = {0.0, 0.0};
+  if (options.shrink) {
+    PolynomialPass<true>(weighed_offset, euh, evh, nf, u0, v0, f0, scratch, mom, fmom, spread);
+  } else {
+    PolynomialPass<false>(weighed_offset, euh, evh, nf, u0, v0, f0, scratch, mom, fmom, spread);
+  }
 
   // Moments sum w u^a v^b (a + b <= 4) and sum w f u^a v^b (a + b <= 2).
   const double m_u = mom[1], m_v = mom[2];
@@ -1728,7 +1802,11 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
                           {m_uv, m_uuv, m_uvv, m_u3v, m_u2v2, m_uv3},
                           {m_vv, m_uvv, m_vvv, m_u2v2, m_uv3, m_v4}};
   double coeff[6];
-  if (!SolveNormalEquations(a, fmom, coeff)) return plane_result(MlsOutcome::kPlaneFallback);
+  NestedPlane plane;
+  if (!SolveNormalEquations(a, fmom, coeff, options.shrink ? &plane : nullptr)) {
+    return plane_result(MlsOutcome::kPlaneFallback);
+  }
+  if (options.shrink) ShrinkTowardsPlane(total, spread, fmom, plane, coeff);
 
   // x projected onto the polynomial: x_r + g(0, 0) n; the normal from the gradient of g.
   const double inv_h = 1.0 / h;

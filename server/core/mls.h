@@ -55,6 +55,13 @@ struct MlsOptions {
   // cycle that the capped iteration would end on (same result in fewer planes; counted as not
   // converged, like the cap).
   bool stop_cycles = true;
+  // Beyond the paper: with degree 2, blend the polynomial's height and slope at x_r towards
+  // those of the plane fitted with the same weights, by the least-squares estimate of the
+  // blend with the smallest mean squared error (see ShrinkTowardsPlane in mls.cc). Where the
+  // samples cannot tell the quadratic terms from noise, the three extra coefficients only add
+  // variance, and the result moves towards the plane; where curvature dominates, it stays on
+  // the polynomial.
+  bool shrink = false;
 
   static constexpr int kMinK = 3;
   static constexpr int kMaxK = 256;

@@ -200,6 +200,9 @@ absl::StatusOr<OutlierOptions> ParseOutlierOptions(const ToolParams& params) {
 absl::Status ParseMlsParams(const std::string& tool, const ToolParams& params, bool with_k,
                             MlsOptions* mls) {
   if (auto s = ParseInt(tool, params, "degree", 1, 2, &mls->degree); !s.ok()) return s;
+  int shrink = mls->shrink ? 1 : 0;
+  if (auto s = ParseInt(tool, params, "shrink", 0, 1, &shrink); !s.ok()) return s;
+  mls->shrink = shrink != 0;
   if (auto s = ParseDouble(tool, params, "h", "a finite number >= 0 (0 = adaptive)", &mls->h);
       !s.ok()) {
     return s;
@@ -391,6 +394,8 @@ const std::vector<ToolDef>& Tools() {
                  WithScope({
                      {"alpha", "1", "blend towards the MLS surface, [-2, 2]; < 0 enhances detail"},
                      {"degree", "2", "MLS polynomial degree, 1 or 2"},
+                     {"shrink", "0", "1 = degree 2 blended towards the plane where noise "
+                                     "hides the curvature"},
                      {"h", "0", "MLS Gaussian scale (world units); 0 = adaptive"},
                      {"h_scale", "2", "adaptive h as a multiple of the k-neighbour spacing, "
                                       "(0, 100]"},
@@ -424,6 +429,8 @@ const std::vector<ToolDef>& Tools() {
                      {"fixed_k", "32", "n nearest neighbours searched for fixed points, 1..256"},
                      {"attribute_k", "4", "original points blended into attributes, 1..64"},
                      {"degree", "2", "MLS polynomial degree, 1 or 2"},
+                     {"shrink", "0", "1 = degree 2 blended towards the plane where noise "
+                                     "hides the curvature"},
                      {"h", "0", "MLS Gaussian scale (world units); 0 = adaptive"},
                      {"h_scale", "2", "adaptive h as a multiple of the k-neighbour spacing"},
                      {"k", "16", "MLS neighbours for the adaptive h, 3..256"},
@@ -448,6 +455,8 @@ const std::vector<ToolDef>& Tools() {
                       "coverage test: guarded (eq. 8 and outside every neighbour's splat) or "
                       "mean (eq. 8 alone)"},
                      {"degree", "2", "MLS polynomial degree, 1 or 2"},
+                     {"shrink", "0", "1 = degree 2 blended towards the plane where noise "
+                                     "hides the curvature"},
                      {"h", "0", "MLS Gaussian scale (world units); 0 = adaptive"},
                      {"h_scale", "1", "adaptive h as a multiple of the k-neighbour spacing"},
                      {"threads", "0", "worker threads, 0 = all cores"},

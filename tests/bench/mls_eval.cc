@@ -25,11 +25,15 @@
 // --threads T (0 = every core), --quick (10k / 200k points), --params TOOL "k=v ..." (extra
 // parameters for one of our tools, e.g. --params smooth "h_scale=1.5").
 // Output: markdown tables on stdout, progress on stderr.
+#include <Eigen/Core>
+#include <Eigen/Geometry>
 #include <algorithm>
+#include <array>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <ctime>
 #include <functional>
 #include <limits>
 #include <map>
@@ -41,11 +45,7 @@
 #include <sstream>
 #include <string>
 #include <thread>
-#include <ctime>
 #include <vector>
-
-#include <Eigen/Core>
-#include <Eigen/Geometry>
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
@@ -545,7 +545,9 @@ struct SmoothRow {
   double spacing = 0.0;
   ErrorStats before;
   ErrorStats before_crease, before_flat;
-  std::vector<Method> methods;       // ours default, ours at PCL's R, PCL, CGAL, ours at CGAL's N
+  // ours default, ours at PCL's R, PCL, CGAL, ours at CGAL's N; then the three of ours again
+  // with shrink=1
+  std::vector<Method> methods;
   std::vector<ErrorStats> error;     // per method
   std::vector<ErrorStats> crease;    // per method, near the creases (block only)
   std::vector<ErrorStats> flat;      // per method, away from the creases
@@ -597,6 +599,13 @@ void SmoothSection(const Options& opt, std::string* out) {
       row.methods.push_back(from_peer(
           "CGAL jet", [&] { return SmoothWithCgalJet(input, opt.neighbours); }));
       row.methods.push_back(from_ours("ours (k = N)", NeighbourKernel(opt.neighbours)));
+      auto shrunk = [](ToolParams kernel) {
+        kernel["shrink"] = "1";
+        return kernel;
+      };
+      row.methods.push_back(from_ours("ours (default h)", shrunk({})));
+      row.methods.push_back(from_ours("ours (h = R)", shrunk(RadiusKernel(radius))));
+      row.methods.push_back(from_ours("ours (k = N)", shrunk(NeighbourKernel(opt.neighbours))));
 
       // Crease bands of the block: "near" within R of a crease (the kernel straddles it),
       // "flat" farther than 2R.
@@ -635,85 +644,105 @@ void SmoothSection(const Options& opt, std::string* out) {
   }
   if (rows.empty()) return;
 
-  const std::vector<Method>& names = rows[0].methods;
   auto val = [](const ErrorStats& e, double diag, bool max) {
     return std::isfinite(e.rms) ? Pct(max ? e.max : e.rms, diag) : std::string("n/a");
   };
   absl::StrAppend(out, "### Smoother: distance to the true surface (alpha = 1)\n\n");
-  absl::StrAppend(out, absl::StrFormat(
-      "%zu points per cloud; noise sigma and distances in %% of the bounding-box diagonal. "
-      "Equal neighbourhood: N = %d samples, R = spacing * sqrt(N / pi); PCL MLS degree 2 with "
-      "search radius R (weight exp(-d^2/R^2) inside R) against ours with h = R and cutoff 1 "
-      "(the same weights inside the same radius R); CGAL jet smoothing with the k = N nearest "
-      "against ours with the adaptive h over the N nearest, h_scale 1.5 and cutoff 1 (a "
-      "support of about the N nearest around each point). `ours (default h)` is the tool's "
-      "own kernel. Ratios: ours at the peer's support / peer, < 1 means ours is closer.\n\n",
-      opt.points, opt.neighbours));
-  absl::StrAppend(out, "| shape | noise | spacing | RMS before |");
-  for (const Method& m : names) absl::StrAppend(out, " ", m.name, " |");
-  absl::StrAppend(out, " ours/PCL | ours/CGAL |\n|");
-  for (std::size_t i = 0; i < 6 + names.size(); ++i) absl::StrAppend(out, " --- |");
-  absl::StrAppend(out, "\n");
-  for (const SmoothRow& r : rows) {
-    absl::StrAppend(out, "| ", r.shape, " | ", absl::StrFormat("%.2f %%", 100 * r.noise), " | ",
-                    Pct(r.spacing, r.diagonal), " | ", val(r.before, r.diagonal, false), " |");
-    for (const ErrorStats& e : r.error) absl::StrAppend(out, " ", val(e, r.diagonal, false), " |");
-    absl::StrAppend(out, " ", Ratio(r.error[1].rms, r.error[2].rms), " | ",
-                    Ratio(r.error[4].rms, r.error[3].rms), " |\n");
-  }
-  absl::StrAppend(out, "\nMaximum distance to the true surface:\n\n| shape | noise | before |");
-  for (const Method& m : names) absl::StrAppend(out, " ", m.name, " |");
-  absl::StrAppend(out, " ours/PCL | ours/CGAL |\n|");
-  for (std::size_t i = 0; i < 5 + names.size(); ++i) absl::StrAppend(out, " --- |");
-  absl::StrAppend(out, "\n");
-  for (const SmoothRow& r : rows) {
-    absl::StrAppend(out, "| ", r.shape, " | ", absl::StrFormat("%.2f %%", 100 * r.noise), " | ",
-                    val(r.before, r.diagonal, true), " |");
-    for (const ErrorStats& e : r.error) absl::StrAppend(out, " ", val(e, r.diagonal, true), " |");
-    absl::StrAppend(out, " ", Ratio(r.error[1].max, r.error[2].max), " | ",
-                    Ratio(r.error[4].max, r.error[3].max), " |\n");
-  }
-  absl::StrAppend(out, absl::StrFormat(
-      "\nTime, wall / CPU (%d threads for every method; CPU is the process time of all "
-      "threads, the fairer figure on a shared machine; the peers' times include their own "
-      "search structures, ours the registry call). Speed-ups are peer CPU / ours CPU at the "
-      "peer's support:\n\n| shape | noise |", threads));
-  for (const Method& m : names) absl::StrAppend(out, " ", m.name, " |");
-  absl::StrAppend(out, " PCL/ours | CGAL/ours |\n|");
-  for (std::size_t i = 0; i < 4 + names.size(); ++i) absl::StrAppend(out, " --- |");
-  absl::StrAppend(out, "\n");
-  for (const SmoothRow& r : rows) {
-    absl::StrAppend(out, "| ", r.shape, " | ", absl::StrFormat("%.2f %%", 100 * r.noise), " |");
-    for (const Method& m : r.methods) {
-      absl::StrAppend(out, " ", m.ok ? Ms(m.ms) + " / " + Ms(m.cpu_ms) : "n/a", " |");
+  absl::StrAppend(
+      out,
+      absl::StrFormat(
+          "%zu points per cloud; noise sigma and distances in %% of the bounding-box diagonal. "
+          "Equal neighbourhood: N = %d samples, R = spacing * sqrt(N / pi); PCL MLS degree 2 with "
+          "search radius R (weight exp(-d^2/R^2) inside R) against ours with h = R and cutoff 1 "
+          "(the same weights inside the same radius R); CGAL jet smoothing with the k = N nearest "
+          "against ours with the adaptive h over the N nearest, h_scale 1.5 and cutoff 1 (a "
+          "support of about the N nearest around each point). `ours (default h)` is the tool's "
+          "own kernel. Ratios: ours at the peer's support / peer, < 1 means ours is closer. "
+          "First the paper's fit, then the same kernels with shrink=1.\n\n",
+          opt.points, opt.neighbours));
+  // The four tables for the columns `col`: ours default, ours at R, PCL, CGAL, ours at N
+  // (indices into SmoothRow::methods).
+  auto tables = [&](const std::array<std::size_t, 5>& col) {
+    auto header = [&](const std::string& suffix) {
+      for (std::size_t c : col) absl::StrAppend(out, " ", rows[0].methods[c].name, suffix, " |");
+    };
+    auto rule = [&](std::size_t n) {
+      absl::StrAppend(out, "\n|");
+      for (std::size_t i = 0; i < n; ++i) absl::StrAppend(out, " --- |");
+      absl::StrAppend(out, "\n");
+    };
+    auto lead = [&](const SmoothRow& r) {
+      absl::StrAppend(out, "| ", r.shape, " | ", absl::StrFormat("%.2f %%", 100 * r.noise), " |");
+    };
+    absl::StrAppend(out, "| shape | noise | spacing | RMS before |");
+    header("");
+    absl::StrAppend(out, " ours/PCL | ours/CGAL |");
+    rule(6 + col.size());
+    for (const SmoothRow& r : rows) {
+      lead(r);
+      absl::StrAppend(out, " ", Pct(r.spacing, r.diagonal), " | ", val(r.before, r.diagonal, false),
+                      " |");
+      for (std::size_t c : col) absl::StrAppend(out, " ", val(r.error[c], r.diagonal, false), " |");
+      absl::StrAppend(out, " ", Ratio(r.error[col[1]].rms, r.error[col[2]].rms), " | ",
+                      Ratio(r.error[col[4]].rms, r.error[col[3]].rms), " |\n");
     }
+    absl::StrAppend(out, "\nMaximum distance to the true surface:\n\n| shape | noise | before |");
+    header("");
+    absl::StrAppend(out, " ours/PCL | ours/CGAL |");
+    rule(5 + col.size());
+    for (const SmoothRow& r : rows) {
+      lead(r);
+      absl::StrAppend(out, " ", val(r.before, r.diagonal, true), " |");
+      for (std::size_t c : col) absl::StrAppend(out, " ", val(r.error[c], r.diagonal, true), " |");
+      absl::StrAppend(out, " ", Ratio(r.error[col[1]].max, r.error[col[2]].max), " | ",
+                      Ratio(r.error[col[4]].max, r.error[col[3]].max), " |\n");
+    }
+    absl::StrAppend(
+        out,
+        absl::StrFormat(
+            "\nTime, wall / CPU (%d threads for every method; CPU is the process time of all "
+            "threads, the fairer figure on a shared machine; the peers' times include their own "
+            "search structures, ours the registry call). Speed-ups are peer CPU / ours CPU at the "
+            "peer's support:\n\n| shape | noise |",
+            threads));
+    header("");
+    absl::StrAppend(out, " PCL/ours | CGAL/ours |");
+    rule(4 + col.size());
     auto speedup = [&](const Method& peer, const Method& ours) {
       return peer.ok && ours.ok ? absl::StrFormat("%.2fx", peer.cpu_ms / ours.cpu_ms)
                                 : std::string("–");
     };
-    absl::StrAppend(out, " ", speedup(r.methods[2], r.methods[1]), " | ",
-                    speedup(r.methods[3], r.methods[4]), " |\n");
-  }
-  absl::StrAppend(out,
-                  "\nBlock creases: RMS distance of the points whose true foot point lies "
-                  "within R of a crease, and of those farther than 2R (flat):\n\n"
-                  "| noise | before crease / flat |");
-  for (const Method& m : names) absl::StrAppend(out, " ", m.name, " crease / flat |");
-  absl::StrAppend(out, "\n|");
-  for (std::size_t i = 0; i < 2 + names.size(); ++i) absl::StrAppend(out, " --- |");
-  absl::StrAppend(out, "\n");
-  for (const SmoothRow& r : rows) {
-    if (r.crease.empty() || r.shape != "block") continue;
-    absl::StrAppend(out, "| ", absl::StrFormat("%.2f %%", 100 * r.noise), " | ",
-                    val(r.before_crease, r.diagonal, false), " / ",
-                    val(r.before_flat, r.diagonal, false), " |");
-    for (std::size_t m = 0; m < r.crease.size(); ++m) {
-      absl::StrAppend(out, " ", val(r.crease[m], r.diagonal, false), " / ",
-                      val(r.flat[m], r.diagonal, false), " |");
+    for (const SmoothRow& r : rows) {
+      lead(r);
+      for (std::size_t c : col) {
+        const Method& m = r.methods[c];
+        absl::StrAppend(out, " ", m.ok ? Ms(m.ms) + " / " + Ms(m.cpu_ms) : "n/a", " |");
+      }
+      absl::StrAppend(out, " ", speedup(r.methods[col[2]], r.methods[col[1]]), " | ",
+                      speedup(r.methods[col[3]], r.methods[col[4]]), " |\n");
+    }
+    absl::StrAppend(out,
+                    "\nBlock creases: RMS distance of the points whose true foot point lies "
+                    "within R of a crease, and of those farther than 2R (flat):\n\n"
+                    "| noise | before crease / flat |");
+    header(" crease / flat");
+    rule(2 + col.size());
+    for (const SmoothRow& r : rows) {
+      if (r.crease.empty() || r.shape != "block") continue;
+      absl::StrAppend(out, "| ", absl::StrFormat("%.2f %%", 100 * r.noise), " | ",
+                      val(r.before_crease, r.diagonal, false), " / ",
+                      val(r.before_flat, r.diagonal, false), " |");
+      for (std::size_t c : col) {
+        absl::StrAppend(out, " ", val(r.crease[c], r.diagonal, false), " / ",
+                        val(r.flat[c], r.diagonal, false), " |");
+      }
+      absl::StrAppend(out, "\n");
     }
     absl::StrAppend(out, "\n");
-  }
-  absl::StrAppend(out, "\n");
+  };
+  tables({0, 1, 2, 3, 4});
+  absl::StrAppend(out, "#### The same kernels with shrink=1\n\n");
+  tables({5, 6, 2, 3, 7});
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -483,6 +483,68 @@ TEST(MlsTest, ParaboloidIsReproducedByDegreeTwoOnly) {
   EXPECT_LT(err_q, 0.05 * err_l) << err_q << " vs " << err_l;
 }
 
+// The shrunk fit (MlsOptions::shrink) keeps curvature that stands out of the noise: on the
+// noise-free paraboloid it still reproduces the apex exactly, where the plane lies far above.
+TEST(MlsTest, ShrunkFitKeepsCurvatureWithoutNoise) {
+  auto f = [](float x, float y) { return 0.8f * x * x + 0.3f * x * y + 0.5f * y * y; };
+  const PointSet set = SetOf(GridSurface(20, 0.02f, f));
+  MlsOptions shrunk;
+  shrunk.h = 0.06;
+  shrunk.shrink = true;
+  const MlsSurface s = SurfaceOf(set, shrunk);
+  for (float dz : {0.0f, 0.01f, -0.02f}) {
+    const MlsProjection p = s.Project(Vec(0, 0, dz), Vec::UnitZ());
+    EXPECT_EQ(p.outcome, MlsOutcome::kProjected);
+    EXPECT_LT(p.position.norm(), 1e-6f) << dz;
+    EXPECT_GT(p.normal.z(), 1.0f - 1e-6f);
+  }
+}
+
+// RMS distance to z = f(x, y) of the projections of the samples of a noisy grid over it.
+template <typename F>
+double GridProjectionRms(F&& f, float sigma, const MlsOptions& options) {
+  const std::vector<Vec> points = JitteredGrid(30, 0.02f, f, 0.005f, sigma, 11);
+  const PointSet set = SetOf(points);
+  std::vector<Vec> inner;  // away from the grid's border, where the support is one-sided
+  for (const Vec& p : points) {
+    if (std::max(std::abs(p.x()), std::abs(p.y())) < 0.4f) inner.push_back(p);
+  }
+  const std::vector<MlsProjection> projected = ProjectAllWith(set, inner, options);
+  double sum = 0.0;
+  for (const MlsProjection& p : projected) {
+    sum += std::pow(p.position.z() - f(p.position.x(), p.position.y()), 2.0);
+  }
+  return projected.empty() ? 0.0 : std::sqrt(sum / projected.size());
+}
+
+// On a noisy plane the quadratic terms fit only noise: the shrunk fit ends close to the plane
+// fit, far below the variance of the degree-2 height (4x the plane's for equal weights on a
+// disc). On a surface whose curvature stands well out of the noise it stays with degree 2,
+// far below the plane's bias.
+TEST(MlsTest, ShrunkFitFollowsTheDegreeTheSamplesSupport) {
+  MlsOptions quadratic;
+  quadratic.h = 0.06;
+  quadratic.cutoff = 2.0;
+  MlsOptions linear = quadratic;
+  linear.degree = 1;
+  MlsOptions shrunk = quadratic;
+  shrunk.shrink = true;
+
+  auto plane = [](float, float) { return 0.0f; };
+  const double plane_q = GridProjectionRms(plane, 0.004f, quadratic);
+  const double plane_l = GridProjectionRms(plane, 0.004f, linear);
+  const double plane_s = GridProjectionRms(plane, 0.004f, shrunk);
+  EXPECT_LT(plane_s, 0.8 * plane_q) << plane_l << " " << plane_s << " " << plane_q;
+  EXPECT_LT(plane_s, 1.3 * plane_l) << plane_l << " " << plane_s << " " << plane_q;
+
+  auto bowl = [](float x, float y) { return 2.0f * (x * x + y * y); };
+  const double bowl_q = GridProjectionRms(bowl, 0.0005f, quadratic);
+  const double bowl_l = GridProjectionRms(bowl, 0.0005f, linear);
+  const double bowl_s = GridProjectionRms(bowl, 0.0005f, shrunk);
+  EXPECT_LT(bowl_s, 1.1 * bowl_q) << bowl_l << " " << bowl_s << " " << bowl_q;
+  EXPECT_LT(bowl_s, 0.4 * bowl_l) << bowl_l << " " << bowl_s << " " << bowl_q;
+}
+
 TEST(MlsTest, FallbacksAreFiniteAndDocumented) {
   MlsOptions options;
   options.h = 0.1;

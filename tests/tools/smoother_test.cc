@@ -143,6 +143,26 @@ TEST(SmootherTest, NoisyPlaneResidualDrops) {
   }
 }
 
+// shrink=1 through the registry is SmoothOptions::mls.shrink; on a noisy plane, where the
+// quadratic terms fit only noise, it ends closer to the plane than the paper's fit.
+TEST(SmootherTest, ShrinkFromTheRegistryEndsCloserToANoisyPlane) {
+  ViewFixture f(NoisyPlane(40, 0.0125f, 0.005f, 3));
+  const absl::StatusOr<ToolRequest> request = ParseToolStep("smooth shrink=1");
+  ASSERT_TRUE(request.ok()) << request.status();
+  const absl::StatusOr<Edit> registry = RunTool(*request, f.view());
+  SmoothOptions options;
+  options.mls.shrink = true;
+  const absl::StatusOr<Edit> shrunk = Smooth(f, AllSlots(f.points), options);
+  const absl::StatusOr<Edit> paper = Smooth(f, AllSlots(f.points), SmoothOptions{});
+  ASSERT_TRUE(registry.ok()) << registry.status();
+  ASSERT_TRUE(shrunk.ok()) << shrunk.status();
+  ASSERT_TRUE(paper.ok()) << paper.status();
+  EXPECT_EQ(registry->changed.positions, shrunk->changed.positions);
+  const double rms_shrunk = PlaneRms(Applied(f.points, *shrunk));
+  const double rms_paper = PlaneRms(Applied(f.points, *paper));
+  EXPECT_LT(rms_shrunk, 0.85 * rms_paper) << rms_shrunk << " vs " << rms_paper;
+}
+
 // --- 2. Properties -------------------------------------------------------------------------
 
 TEST(SmootherTest, AlphaBlendsLinearlyAndNegativeAlphaEnhances) {
@@ -340,13 +360,14 @@ TEST(SmootherTest, InvalidOptions) {
   expect_invalid(o, "h_scale");
 
   // Through the registry.
-  for (const char* step : {"smooth alpha=3", "smooth alpha=x", "smooth border=-1",
-                           "smooth degree=0", "smooth k=2", "smooth h=-1", "smooth bogus=1"}) {
+  for (const char* step :
+       {"smooth alpha=3", "smooth alpha=x", "smooth border=-1", "smooth degree=0", "smooth k=2",
+        "smooth h=-1", "smooth shrink=2", "smooth shrink=yes", "smooth bogus=1"}) {
     EXPECT_EQ(ParseToolStep(step).status().code(), absl::StatusCode::kInvalidArgument) << step;
   }
-  const absl::StatusOr<ToolRequest> ok =
-      ParseToolStep("smooth alpha=-0.5 degree=1 h=0.2 h_scale=3 k=8 border=0.1 threads=2 "
-                    "brush=box:0,0,0,1,1,1");
+  const absl::StatusOr<ToolRequest> ok = ParseToolStep(
+      "smooth alpha=-0.5 degree=1 h=0.2 h_scale=3 k=8 border=0.1 threads=2 "
+      "shrink=1 brush=box:0,0,0,1,1,1");
   ASSERT_TRUE(ok.ok()) << ok.status();
   EXPECT_EQ(ok->scope.kind, ToolScope::Kind::kBrush);
 }
