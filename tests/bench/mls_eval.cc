@@ -1023,14 +1023,15 @@ void SpraySection(const Options& opt, std::string* out) {
       "Coverage: share of the true hole area (a grid of spacing/4 over the tangent disc, "
       "projected to the surface) with a new point within 1.5 spacings (and with any point, "
       "which includes the rim's original points). Outside: share of the added points whose "
-      "foot point lies outside the hole. RMS of the added points' distance to the true "
+      "foot point lies outside the hole. Closest pair: the smallest distance between two added "
+      "points, in spacings. RMS of the added points' distance to the true "
       "surface, in spacings (RMS input: the same for the scan's own points). Time per request: "
       "the median of %d timed runs of each request on the same state, wall (mean / max over "
       "the requests) and CPU of the process (all threads, mean). Target: < 10 ms per "
       "request.\n\n"
       "| hole | requests | added | coverage after 1 request | coverage (new) | coverage (any) "
-      "| outside | RMS added | RMS input | wall ms | CPU ms |\n"
-      "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
+      "| outside | closest pair | RMS added | RMS input | wall ms | CPU ms |\n"
+      "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
       n, kBrushFactor, kMaxRequests, std::max(1, opt.spray_repeat)));
   for (SampleShape shape : {SampleShape::kHeightField, SampleShape::kSphere, SampleShape::kBlock}) {
     Progress(absl::StrCat("spray: ", AbslView(SampleShapeName(shape))));
@@ -1117,12 +1118,20 @@ void SpraySection(const Options& opt, std::string* out) {
         sum2 += (p.cast<double>() - foot).squaredNorm();
       }
       const double n_added = static_cast<double>(added.size());
+      double closest = std::numeric_limits<double>::infinity();
+      for (std::size_t a = 0; a < added.size(); ++a) {
+        for (std::size_t b = a + 1; b < added.size(); ++b) {
+          closest = std::min(closest, static_cast<double>((added[a] - added[b]).norm()));
+        }
+      }
       absl::StrAppend(
           out, label,
-          absl::StrFormat("%d | %zu | %.2f | %.2f | %.2f | %.1f %% | %.2f | %.2f | %.1f / %.1f | "
-                          "%.1f |\n",
+          absl::StrFormat("%d | %zu | %.2f | %.2f | %.2f | %.1f %% | %s | %.2f | %.2f | %.1f / "
+                          "%.1f | %.1f |\n",
                           requests, added.size(), cov_first, cov.by_new, cov.by_any,
                           n_added > 0 ? 100 * outside / n_added : 0.0,
+                          std::isfinite(closest) ? absl::StrFormat("%.2f", closest / spacing)
+                                                 : std::string("–"),
                           n_added > 0 ? std::sqrt(sum2 / n_added) / spacing : 0.0,
                           input_error.rms / spacing, requests > 0 ? ms_sum / requests : 0.0,
                           ms_max, requests > 0 ? cpu_sum / requests : 0.0));
