@@ -38,6 +38,12 @@ constexpr float kClosedGuard = 1.4f;
 // original points, along the middle of their largest angular gap, for the open guard; the
 // guard falls linearly from kClosedGuard at depth 0 to kOpenGuard at this depth.
 constexpr float kOpenDepth = 0.6f;
+// The guarded test's distance from the points accepted earlier in the same request, in
+// spacings of the vicinity: a candidate nearer than this to one of them counts as covered.
+// Eq. 8 alone averages over the k nearest, so late in the farthest-point order, when a
+// request fills the last gaps, it accepted candidates down to a tenth of a spacing from an
+// earlier new point (two points on one spot; docs/tools/spray.md).
+constexpr float kFreshGap = 0.25f;
 // The boundary test looks at this many times the coverage test's k nearest original points:
 // enough to see the rim points beside a notch of a ragged rim.
 constexpr int kRimNeighbourFactor = 2;
@@ -474,11 +480,14 @@ absl::StatusOr<Edit> SprayPoints(const PointView& view, const Brush& brush,
       guard = GuardFor(FrontDepth(p, proj.normal, neighbour_positions, &angles),
                        kOpenDepth * median_radius);
     }
-    bool uncovered = true;  // outside every original neighbour's splat (kGuarded)
+    // Outside every original neighbour's splat and kFreshGap from every new point (kGuarded).
+    bool uncovered = true;
     for (const Neighbor& n : original) {
       const float r = radius[n.slot];
       if (!(n.dist2 > guard * guard * r * r)) uncovered = false;
     }
+    const float fresh_gap = kFreshGap * spacing;
+    if (!fresh.empty() && !(fresh[0].dist2 > fresh_gap * fresh_gap)) uncovered = false;
     // Eq. 8 over the k nearest of both lists.
     double distance_sum = 0.0, radius_sum = 0.0;
     std::size_t used = 0, i = 0, j = 0;

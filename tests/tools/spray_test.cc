@@ -451,14 +451,26 @@ TEST(SprayTest, ThePaperMeanTestLeavesARegularSamplingAlone) {
 
 TEST(SprayTest, OneRequestDoesNotPilePointsOnOneSpot) {
   // 20x the default candidates into the hole: accepted points count as neighbours of later
-  // candidates, so the count stays near the number of missing samples (~78).
+  // candidates, so the count stays near the number of missing samples (~78), and no two new
+  // points come nearer than a quarter of the spacing (the guarded test's gap).
   ViewFixture f(NoisyPlane(25 * kSpacing, 0.05 * kSpacing, kHole, /*radii=*/true, 3));
-  SprayOptions o = Options();
-  o.count = 5120;
-  absl::StatusOr<Edit> edit = Spray(f, HoleBrush(), o);
-  ASSERT_TRUE(edit.ok()) << edit.status();
-  EXPECT_GT(edit->added.size(), 30u);
-  EXPECT_LT(edit->added.size(), 160u);
+  for (std::size_t count : {std::size_t{512}, std::size_t{5120}}) {
+    SprayOptions o = Options();
+    o.count = count;
+    SprayReport report;
+    absl::StatusOr<Edit> edit = Spray(f, HoleBrush(), o, &report);
+    ASSERT_TRUE(edit.ok()) << edit.status();
+    EXPECT_GT(edit->added.size(), 30u) << count;
+    EXPECT_LT(edit->added.size(), 160u) << count;
+    const std::vector<Eigen::Vector3f>& added = edit->added.positions;
+    double nearest = std::numeric_limits<double>::infinity();
+    for (std::size_t a = 0; a < added.size(); ++a) {
+      for (std::size_t b = a + 1; b < added.size(); ++b) {
+        nearest = std::min(nearest, static_cast<double>((added[a] - added[b]).norm()));
+      }
+    }
+    EXPECT_GT(nearest, 0.25 * report.spacing) << count << ": spacing " << report.spacing;
+  }
 }
 
 TEST(SprayTest, NewPointsCarryMlsNormalsInterpolatedColoursAndSpacingRadii) {
