@@ -774,8 +774,12 @@ void ScaleSection(const Options& opt, std::string* out) {
     double cpu_ms = 0;
   };
   std::vector<Row> rows;
+  ToolParams radius_shrunk = RadiusKernel(radius);
+  radius_shrunk["shrink"] = "1";
   for (const auto& [name, kernel] : std::vector<std::pair<std::string, ToolParams>>{
-           {"ours (default h)", {}}, {"ours (h = R)", RadiusKernel(radius)}}) {
+           {"ours (default h)", {}},
+           {"ours (h = R)", RadiusKernel(radius)},
+           {"ours (h = R, shrink=1)", radius_shrunk}}) {
     Progress("scale: " + name);
     ToolRun run = OurSmooth(*cloud, kernel);
     Row r{name, run.status.ok(), StatusText(run.status), run.ms, {}, run.cpu_ms};
