@@ -37,7 +37,7 @@
 namespace scanclean {
 namespace {
 
-using row_fit::FitRowRobust;
+using row_fit::FitRowsRobust;
 using row_fit::kMadToSigma;
 using row_fit::kMeanAbsDeviation;
 using row_fit::kRoundingUlps;
@@ -566,35 +566,119 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
       return std::binary_search(begin, begin + count, slot);
     };
 
-    // dbar (and for the consensus scale the hull and the members' rows) of boundary row r
-    // (a neighbour outside the scope), as if it were scored.
-    auto fit_boundary_row = [&](std::size_t r, std::vector<Eigen::Vector3d>* local) {
-      const Eigen::Vector3f& pf = positions[extra[r - n]];
-      const std::span<const Slot> neighbors = extra_rows.Neighbors(r - n);
-      if (consensus) {
-        std::uint32_t* members = member_rows.data() + r * static_cast<std::size_t>(k);
-        for (std::size_t j = 0; j < neighbors.size(); ++j) members[j] = finder.Find(neighbors[j]);
-      }
-      if (neighbors.empty() || !pf.allFinite()) return;
-      const Eigen::Vector3d p = pf.cast<double>();
-      float magnitude = pf.cwiseAbs().maxCoeff();
+    // The points of row o's neighbourhood relative to its point (`local`) and the largest
+    // coordinate magnitude among them, for the plane fits and the miniball. Scope rows (o < n,
+    // in spatial order) also get their log spacing, boundary rows (o >= n: the neighbours
+    // outside the scope, fitted as if scored) their members' rows for the consensus scale.
+    // False when the row has nothing to fit: no neighbours or a non-finite point (a scope
+    // row's scores are then already set).
+    auto prepare_row = [&](std::size_t o, std::vector<Eigen::Vector3d>* local,
+                           float* magnitude_out) {
       local->clear();
-      for (Slot q : neighbors) {
-        magnitude = std::max(magnitude, positions[q].cwiseAbs().maxCoeff());
-        local->push_back(positions[q].cast<double>() - p);
+      if (o >= n) {
+        const Eigen::Vector3f& pf = positions[extra[o - n]];
+        const std::span<const Slot> neighbors = extra_rows.Neighbors(o - n);
+        if (consensus) {
+          std::uint32_t* members = member_rows.data() + o * static_cast<std::size_t>(k);
+          for (std::size_t j = 0; j < neighbors.size(); ++j) {
+            members[j] = finder.Find(neighbors[j]);
+          }
+        }
+        if (neighbors.empty() || !pf.allFinite()) return false;
+        const Eigen::Vector3d p = pf.cast<double>();
+        float magnitude = pf.cwiseAbs().maxCoeff();
+        for (Slot q : neighbors) {
+          magnitude = std::max(magnitude, positions[q].cwiseAbs().maxCoeff());
+          local->push_back(positions[q].cast<double>() - p);
+        }
+        *magnitude_out = magnitude;
+        return true;
       }
-      if (consensus) {
-        const RobustRowFit fit = FitRowRobust(std::span<const Eigen::Vector3d>(*local), magnitude);
-        plane_dbar[r] = fit.noise;
-        plane_hull[r] = fit.hull;
-        plane_hull[r].centroid += p;
-      } else {
-        plane_dbar[r] =
-            FitPlaneDistances(std::span<const Eigen::Vector3d>(*local), magnitude).dbar;
+      const std::size_t i = order[o];
+      const Eigen::Vector3f& pf = positions[scores.slots[i]];
+      if (!pf.allFinite()) {
+        scores.plane[i] = scores.miniball[i] = scores.reciprocity[i] = 1.0f;
+        scores.statistical[i] = 1.0f;
+        return false;
       }
+      const std::span<const Slot> neighbors = rows.Neighbors(i);
+      const std::span<const float> dist2 = rows.Dist2(i);
+      const std::size_t count = neighbors.size();
+      if (count == 0) return false;  // no evidence: every criterion 0
+      const Eigen::Vector3d p = pf.cast<double>();
+      double spacing = 0.0;
+      float magnitude = pf.cwiseAbs().maxCoeff();
+      for (std::size_t j = 0; j < count; ++j) {
+        const Eigen::Vector3f& q = positions[neighbors[j]];
+        magnitude = std::max(magnitude, q.cwiseAbs().maxCoeff());
+        local->push_back(q.cast<double>() - p);
+        spacing += std::sqrt(static_cast<double>(dist2[j]));
+      }
+      spacing /= static_cast<double>(count);
+      log_spacing[i] = std::log(std::max(spacing, static_cast<double>(FLT_MIN)));
+      *magnitude_out = magnitude;
+      return true;
+    };
+    // The consensus scale's robust fit of row o (its point at `p`).
+    auto store_fit = [&](std::size_t o, const Eigen::Vector3d& p, const RobustRowFit& fit) {
+      const std::size_t r = o >= n ? o : order[o];
+      if (o < n) plane_d[r] = fit.d;
+      plane_dbar[r] = fit.noise;
+      plane_hull[r] = fit.hull;
+      plane_hull[r].centroid += p;
+    };
+    // The scope row o's criteria but the pooled plane scales' (its fit, when consensus, is
+    // stored already).
+    auto score_row = [&](std::size_t o, std::span<const Eigen::Vector3d> local, float magnitude,
+                         MiniballSolver* solver) {
+      const std::size_t i = order[o];
+      const Slot slot = scores.slots[i];
+      const std::span<const Slot> neighbors = rows.Neighbors(i);
+      const std::size_t count = neighbors.size();
+      // Distances below the rounding of the float coordinates carry no information: they
+      // count as 0 (so that exactly planar, collinear or coincident input is scored as such).
+      const double tol = kRoundingUlps * FLT_EPSILON * static_cast<double>(magnitude);
+      auto clean = [tol](double x) { return x <= tol ? 0.0 : x; };
+
+      // Plane fit (eq. 2-3); p is the origin of `local`. With the neighbourhood and consensus
+      // scales the score is set below, once every row's fit is known.
+      if (!consensus) {
+        const PlaneDistances plane = FitPlaneDistances(local, magnitude);
+        scores.plane[i] = Ratio(plane.d, plane.dbar);
+        if (pooled_plane) {
+          plane_d[i] = plane.d;
+          plane_dbar[i] = plane.dbar;
+        }
+      }
+
+      // Miniball (eq. 4).
+      const EnclosingSphere sphere = solver->Solve(local);
+      scores.miniball[i] =
+          Ratio(clean(sphere.center.norm()),
+                2.0 * clean(sphere.radius) / std::sqrt(static_cast<double>(count)));
+
+      // Reciprocity (eq. 5). The rows of the neighbours are kept for the consensus scale's
+      // pools.
+      int unidirectional = 0;
+      std::uint32_t* members =
+          consensus ? member_rows.data() + i * static_cast<std::size_t>(k) : nullptr;
+      for (std::size_t j = 0; j < count; ++j) {
+        const std::uint32_t r = finder.Find(neighbors[j]);
+        if (members != nullptr) members[j] = r;
+        if (r == kNoRow || !row_contains(r, slot)) ++unidirectional;
+      }
+      scores.reciprocity[i] = static_cast<float>(unidirectional) / static_cast<float>(count);
+    };
+    // The point of row o in scan coordinates, as a double.
+    auto row_point = [&](std::size_t o) {
+      const Slot slot = o >= n ? extra[o - n] : scores.slots[order[o]];
+      return positions[slot].cast<double>();
     };
 
-    // The scope rows (in spatial order), then the boundary rows for the pooled plane scales.
+    // The scope rows (in spatial order), then the boundary rows for the pooled plane scales;
+    // for the consensus scale kFitBatch rows at a time, so that their robust fits run together
+    // (FitRowsRobust: the same results as one by one).
+    constexpr std::size_t kFitBatch = 8;
     const std::size_t fitted_rows = pooled_plane ? total_rows : n;
     tbb::parallel_for(
         tbb::blocked_range<std::size_t>(0, fitted_rows, block),
@@ -605,80 +689,34 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
             return;
           }
           MiniballSolver solver;
-          std::vector<Eigen::Vector3d> local;
-          local.reserve(k);
-          for (std::size_t o = range.begin(); o != range.end(); ++o) {
-            if (o >= n) {
-              fit_boundary_row(o, &local);
-              continue;
+          std::array<std::vector<Eigen::Vector3d>, kFitBatch> locals;
+          for (auto& local : locals) local.reserve(k);
+          std::array<float, kFitBatch> magnitudes;
+          std::array<std::size_t, kFitBatch> batch_rows;
+          std::array<std::span<const Eigen::Vector3d>, kFitBatch> fit_rows;
+          std::array<RobustRowFit, kFitBatch> fits;
+          for (std::size_t first = range.begin(); first < range.end(); first += kFitBatch) {
+            const std::size_t last = std::min(range.end(), first + kFitBatch);
+            std::size_t m = 0;
+            for (std::size_t o = first; o < last; ++o) {
+              if (!prepare_row(o, &locals[m], &magnitudes[m])) continue;
+              if (o >= n && !consensus) {
+                plane_dbar[o] = FitPlaneDistances(locals[m], magnitudes[m]).dbar;
+                continue;
+              }
+              fit_rows[m] = locals[m];
+              batch_rows[m++] = o;
             }
-            const std::size_t i = order[o];
-            const Slot slot = scores.slots[i];
-            const Eigen::Vector3f& pf = positions[slot];
-            if (!pf.allFinite()) {
-              scores.plane[i] = scores.miniball[i] = scores.reciprocity[i] = 1.0f;
-              scores.statistical[i] = 1.0f;
-              continue;
-            }
-            const std::span<const Slot> neighbors = rows.Neighbors(i);
-            const std::span<const float> dist2 = rows.Dist2(i);
-            const std::size_t count = neighbors.size();
-            if (count == 0) continue;  // no evidence: every criterion 0
-            const Eigen::Vector3d p = pf.cast<double>();
-            local.clear();
-            double spacing = 0.0;
-            float magnitude = pf.cwiseAbs().maxCoeff();
-            for (std::size_t j = 0; j < count; ++j) {
-              const Eigen::Vector3f& q = positions[neighbors[j]];
-              magnitude = std::max(magnitude, q.cwiseAbs().maxCoeff());
-              local.push_back(q.cast<double>() - p);
-              spacing += std::sqrt(static_cast<double>(dist2[j]));
-            }
-            // Distances below the rounding of the float coordinates carry no information:
-            // they count as 0 (so that exactly planar, collinear or coincident input is
-            // scored as such).
-            const double tol = kRoundingUlps * FLT_EPSILON * static_cast<double>(magnitude);
-            auto clean = [tol](double x) { return x <= tol ? 0.0 : x; };
-            spacing /= static_cast<double>(count);
-            log_spacing[i] = std::log(std::max(spacing, static_cast<double>(FLT_MIN)));
-
-            // Plane fit (eq. 2-3); p is the origin of `local`. With the neighbourhood and
-            // consensus scales the score is set below, once every row's fit is known.
             if (consensus) {
-              const RobustRowFit fit =
-                  FitRowRobust(std::span<const Eigen::Vector3d>(local), magnitude);
-              plane_d[i] = fit.d;
-              plane_dbar[i] = fit.noise;
-              plane_hull[i] = fit.hull;
-              plane_hull[i].centroid += p;
-            } else {
-              const PlaneDistances plane =
-                  FitPlaneDistances(std::span<const Eigen::Vector3d>(local), magnitude);
-              scores.plane[i] = Ratio(plane.d, plane.dbar);
-              if (pooled_plane) {
-                plane_d[i] = plane.d;
-                plane_dbar[i] = plane.dbar;
+              FitRowsRobust(std::span(fit_rows).first(m), std::span(magnitudes).first(m),
+                            std::span(fits).first(m));
+              for (std::size_t b = 0; b < m; ++b) {
+                store_fit(batch_rows[b], row_point(batch_rows[b]), fits[b]);
               }
             }
-
-            // Miniball (eq. 4).
-            const EnclosingSphere sphere = solver.Solve(std::span<const Eigen::Vector3d>(local));
-            scores.miniball[i] =
-                Ratio(clean(sphere.center.norm()),
-                      2.0 * clean(sphere.radius) / std::sqrt(static_cast<double>(count)));
-
-            // Reciprocity (eq. 5). The rows of the neighbours are kept for the consensus
-            // scale's pools.
-            int unidirectional = 0;
-            std::uint32_t* members =
-                consensus ? member_rows.data() + i * static_cast<std::size_t>(k) : nullptr;
-            for (std::size_t j = 0; j < count; ++j) {
-              const std::uint32_t r = finder.Find(neighbors[j]);
-              if (members != nullptr) members[j] = r;
-              if (r == kNoRow || !row_contains(r, slot)) ++unidirectional;
+            for (std::size_t b = 0; b < m; ++b) {
+              if (batch_rows[b] < n) score_row(batch_rows[b], locals[b], magnitudes[b], &solver);
             }
-            scores.reciprocity[i] =
-                static_cast<float>(unidirectional) / static_cast<float>(count);
           }
         });
     // The neighbourhood and consensus plane scales, from every row's fit.

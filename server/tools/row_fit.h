@@ -67,6 +67,13 @@ struct RobustRowFit {
 // The fit above: TryFitRowRobustFast where it answers, FitRowRobustGeneric otherwise.
 RobustRowFit FitRowRobust(std::span<const Eigen::Vector3d> local, float magnitude);
 
+// FitRowRobust of every row: rows[i] (magnitude magnitudes[i]) into out[i], the same results
+// bit for bit. Where the processor has AVX2, rows of 1..16 points go through the fixed-size
+// kernel four at a time, one row per lane of four-wide vectors (each lane computes exactly
+// what the one-row kernel computes, in the same order), which takes about half the time.
+void FitRowsRobust(std::span<const std::span<const Eigen::Vector3d>> rows,
+                   std::span<const float> magnitudes, std::span<RobustRowFit> out);
+
 // The fit above through FitPlane and FitPlaneWeighted (server/core/plane_fit.h): every
 // degenerate case (too few, coincident, collinear or non-finite points, a pass that turns
 // degenerate) is defined here.

@@ -13,6 +13,7 @@
 // The sessions are built once per size (the 1M-point classification in the fixture takes
 // seconds, outside the timed loops).
 #include <benchmark/benchmark.h>
+#include <time.h>
 
 #include <algorithm>
 #include <chrono>
@@ -20,9 +21,8 @@
 #include <map>
 #include <memory>
 #include <random>
+#include <span>
 #include <vector>
-
-#include <time.h>
 
 #include "server/core/point_set.h"
 #include "server/session/outlier_cache.h"
@@ -259,23 +259,32 @@ std::vector<std::vector<Eigen::Vector3d>> SampleRows(std::size_t count) {
 
 // One robust row fit (the consensus scale's FitRowRobust) per row of SampleRows: arg 0 the
 // generic path (FitPlane / FitPlaneWeighted), arg 1 the dispatcher (the fixed-size kernel,
-// the generic path for the rows it declines). ns_per_row is CPU time; fast_fraction the
-// share of rows the kernel took.
+// the generic path for the rows it declines), arg 2 all rows through FitRowsRobust (four at
+// a time where the processor has AVX2). ns_per_row is CPU time; fast_fraction the share of
+// rows the kernel took.
 void BM_RowFit(benchmark::State& state) {
   static const std::vector<std::vector<Eigen::Vector3d>> rows = SampleRows(4096);
-  const bool fast = state.range(0) != 0;
+  const int mode = static_cast<int>(state.range(0));
   const float magnitude = 1.0f;
   std::size_t taken = 0;
   for (const auto& row : rows) {
     row_fit::RobustRowFit out;
     taken += row_fit::TryFitRowRobustFast(row, magnitude, &out) ? 1 : 0;
   }
+  std::vector<std::span<const Eigen::Vector3d>> spans(rows.begin(), rows.end());
+  const std::vector<float> magnitudes(rows.size(), magnitude);
+  std::vector<row_fit::RobustRowFit> fits(rows.size());
   double sink = 0.0;
   for (auto _ : state) {
-    for (const auto& row : rows) {
-      const row_fit::RobustRowFit fit = fast ? row_fit::FitRowRobust(row, magnitude)
-                                             : row_fit::FitRowRobustGeneric(row, magnitude);
-      sink += fit.d + fit.noise;
+    if (mode == 2) {
+      row_fit::FitRowsRobust(spans, magnitudes, fits);
+      for (const row_fit::RobustRowFit& fit : fits) sink += fit.d + fit.noise;
+    } else {
+      for (const auto& row : rows) {
+        const row_fit::RobustRowFit fit = mode == 1 ? row_fit::FitRowRobust(row, magnitude)
+                                                    : row_fit::FitRowRobustGeneric(row, magnitude);
+        sink += fit.d + fit.noise;
+      }
     }
     benchmark::DoNotOptimize(sink);
   }
@@ -285,7 +294,7 @@ void BM_RowFit(benchmark::State& state) {
       benchmark::Counter::kIsRate | benchmark::Counter::kInvert);
   state.counters["fast_fraction"] = static_cast<double>(taken) / static_cast<double>(rows.size());
 }
-BENCHMARK(BM_RowFit)->ArgName("fast")->Arg(0)->Arg(1);
+BENCHMARK(BM_RowFit)->ArgName("path")->Arg(0)->Arg(1)->Arg(2);
 
 }  // namespace
 }  // namespace scanclean

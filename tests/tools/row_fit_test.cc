@@ -3,15 +3,15 @@
 // to the generic path.
 #include "server/tools/row_fit.h"
 
+#include <Eigen/Geometry>
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <limits>
 #include <random>
+#include <span>
 #include <string>
 #include <vector>
-
-#include <Eigen/Geometry>
 
 #include "gtest/gtest.h"
 
@@ -254,6 +254,57 @@ TEST(RowFitTest, ExactlyPlanarRowsAndDuplicatesMatch) {
   ASSERT_TRUE(TryFitRowRobustFast(three, 1.0f, &fast));
   EXPECT_NEAR(fast.d, FitRowRobustGeneric(three, 1.0f).d, 1e-15);
   EXPECT_NEAR(fast.d, 0.1 / std::sqrt(3.0), 1e-15);
+}
+
+// FitRowsRobust gives FitRowRobust's answer bit for bit, row by row, whichever rows share a
+// batch: random rows of every kind and length mixed with degenerate ones (which the four-wide
+// kernel declines lane by lane), in several orders and batch sizes.
+TEST(RowFitTest, BatchedRowsGiveTheSingleRowAnswersBitForBit) {
+  std::mt19937_64 rng(99);
+  const RowKind kinds[] = {RowKind::kPlane, RowKind::kClusterMates, RowKind::kCrease,
+                           RowKind::kOffSurfaceQuery, RowKind::kSphere};
+  std::vector<Row> rows;
+  for (int i = 0; i < 1200; ++i) {
+    const int n = 1 + static_cast<int>(rng() % 20);
+    const double spacing = (i % 3 == 0) ? 1e-3 : (i % 3 == 1) ? 0.05 : 20.0;
+    const double noise = (i % 4 == 0) ? 1e-3 : (i % 4 == 1) ? 0.05 : (i % 4 == 2) ? 0.3 : 0.6;
+    rows.push_back(MakeRow(rng, kinds[i % 5], n, spacing, noise, spacing < 1.0 ? 1.0 : 1000.0));
+  }
+  Row line, coincident, nan_row, empty;
+  for (int j = 0; j < 16; ++j) line.local.push_back(Vec(1, 2, -1) * (0.01 * j - 0.05));
+  coincident.local.assign(16, Vec(0.25, -0.5, 0.125));
+  for (int j = 0; j < 16; ++j) {
+    nan_row.local.push_back(Vec(0.01 * j, 0.02 * (j % 4), 0.001 * j * j));
+  }
+  nan_row.local[5] = Vec(std::numeric_limits<double>::quiet_NaN(), 0, 0);
+  for (int i = 0; i < 1200; i += 97) {
+    rows.insert(rows.begin() + i, {line, coincident, nan_row, empty});
+  }
+  std::vector<std::span<const Vec>> spans;
+  std::vector<float> magnitudes;
+  for (const Row& row : rows) {
+    spans.emplace_back(row.local);
+    magnitudes.push_back(row.magnitude);
+  }
+  auto expect_same = [&](std::size_t begin, std::size_t end) {
+    std::vector<RobustRowFit> out(end - begin);
+    FitRowsRobust(std::span(spans).subspan(begin, end - begin),
+                  std::span(magnitudes).subspan(begin, end - begin), out);
+    for (std::size_t i = begin; i < end; ++i) {
+      const RobustRowFit one = FitRowRobust(spans[i], magnitudes[i]);
+      const RobustRowFit& batched = out[i - begin];
+      ASSERT_EQ(batched.hull.dimension, one.hull.dimension) << i;
+      EXPECT_EQ(batched.d, one.d) << i;
+      EXPECT_EQ(batched.noise, one.noise) << i;
+      EXPECT_EQ(batched.hull.centroid, one.hull.centroid) << i;
+      EXPECT_EQ(batched.hull.axis, one.hull.axis) << i;
+    }
+  };
+  expect_same(0, spans.size());
+  for (std::size_t size : {1, 2, 3, 5, 7}) {
+    for (std::size_t begin = 0; begin + size <= 200; begin += size)
+      expect_same(begin, begin + size);
+  }
 }
 
 TEST(RowFitTest, MedianInPlace) {
