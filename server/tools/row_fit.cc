@@ -5,6 +5,7 @@
 #include <cfloat>
 #include <cmath>
 #include <cstdint>
+#include <cstdlib>
 #include <cstring>
 #include <limits>
 
@@ -350,67 +351,123 @@ bool FitFast(std::span<const Eigen::Vector3d> local, double tol, RobustRowFit* o
 }
 
 // ---------------------------------------------------------------------------------------------
-// Four rows at once (AVX2): FitFast<16> with each row in one lane of four-wide double vectors.
-// Every lane performs exactly the scalar kernel's operations in the same order (the two
-// partial sums of its SSE2 lanes kept as an even and an odd accumulator; no fused
-// multiply-adds), so each row's result is the same to the bit, whichever rows share the call.
+// Several rows at once: FitFast<16> with each row in one lane of L-wide double vectors (four
+// with AVX2, eight with AVX-512). Every lane performs exactly the scalar kernel's operations in
+// the same order (the two partial sums of its SSE2 lanes kept as an even and an odd
+// accumulator; no fused multiply-adds), so each row's result is the same to the bit, whichever
+// rows share the call and whatever the width.
 
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
-#define SCANCLEAN_ROW_FIT_FOUR 1
+#define SCANCLEAN_ROW_FIT_WIDE 1
 
-using V4 = double __attribute__((vector_size(32)));
-using M4 = std::int64_t __attribute__((vector_size(32)));
+// The vector and lane-mask types of L lanes (GCC vector extensions). The kernel below is
+// written once over them, always inlined into the two entry points that compile it for AVX2
+// and for AVX-512.
+template <std::size_t L>
+struct Lanes;
+template <>
+struct Lanes<4> {
+  using V = double __attribute__((vector_size(32)));
+  using M = std::int64_t __attribute__((vector_size(32)));
+};
+template <>
+struct Lanes<8> {
+  using V = double __attribute__((vector_size(64)));
+  using M = std::int64_t __attribute__((vector_size(64)));
+};
+// GCC contracts a multiply and an add into a fused multiply-add where the target has FMA
+// (AVX-512 does) unless told not to: every function of the kernel says so, the helpers as
+// well, since GCC inlines only between functions of the same optimisation options. (Clang
+// has no such attribute: there the AVX-512 width is not used, see WidestRowLanes.)
+#if defined(__clang__)
+#define SCANCLEAN_ROWS gnu::always_inline
+#define SCANCLEAN_ROWS_AVX2 gnu::target("avx2")
+#define SCANCLEAN_ROWS_AVX512 gnu::target("avx512f")
+#else
+#define SCANCLEAN_ROWS gnu::always_inline, gnu::optimize("fp-contract=off")
+#define SCANCLEAN_ROWS_AVX2 gnu::target("avx2"), gnu::optimize("fp-contract=off")
+#define SCANCLEAN_ROWS_AVX512 gnu::target("avx512f"), gnu::optimize("fp-contract=off")
+#endif
+// Every helper below is always inlined into an entry point compiled for its vector width, so
+// no vector ever crosses a call: GCC's notes on the vector ABI of a non-inlined call do not
+// apply. (They come at the end of the file, where the templates are instantiated, so the
+// note stays off to the end.)
+#pragma GCC diagnostic ignored "-Wpsabi"
 
-#define SCANCLEAN_ROW4 gnu::target("avx2"), gnu::always_inline
-
-[[SCANCLEAN_ROW4]] inline V4 Splat4(double v) { return V4{v, v, v, v}; }
-[[SCANCLEAN_ROW4]] inline V4 Select4(M4 m, V4 a, V4 b) { return m ? a : b; }
+template <typename V>
+[[SCANCLEAN_ROWS]] inline V Splat(double v) {
+  return V{} + v;
+}
+template <typename M, typename V>
+[[SCANCLEAN_ROWS]] inline V Select(M m, V a, V b) {
+  return m ? a : b;
+}
 // std::min and std::max of the scalar kernel, lane by lane (the same operand on ties).
-[[SCANCLEAN_ROW4]] inline V4 Min4(V4 a, V4 b) { return b < a ? b : a; }
-[[SCANCLEAN_ROW4]] inline V4 Max4(V4 a, V4 b) { return a < b ? b : a; }
-[[SCANCLEAN_ROW4]] inline V4 Abs4(V4 v) { return v < 0.0 ? -v : v; }
-[[SCANCLEAN_ROW4]] inline M4 Finite4(V4 v) { return (v - v) == 0.0; }
-[[SCANCLEAN_ROW4]] inline bool Any4(M4 m) { return (m[0] | m[1] | m[2] | m[3]) != 0; }
+template <typename V>
+[[SCANCLEAN_ROWS]] inline V MinL(V a, V b) {
+  return b < a ? b : a;
+}
+template <typename V>
+[[SCANCLEAN_ROWS]] inline V MaxL(V a, V b) {
+  return a < b ? b : a;
+}
+template <typename V>
+[[SCANCLEAN_ROWS]] inline V AbsL(V v) {
+  return v < 0.0 ? -v : v;
+}
+template <typename V>
+[[SCANCLEAN_ROWS]] inline auto FiniteL(V v) {
+  return (v - v) == 0.0;
+}
+template <std::size_t L, typename M>
+[[SCANCLEAN_ROWS]] inline bool AnyL(M m) {
+  std::int64_t any = 0;
+  for (std::size_t lane = 0; lane < L; ++lane) any |= m[lane];
+  return any != 0;
+}
 
 // a x b, as Eigen's cross computes it.
-[[SCANCLEAN_ROW4]] inline void Cross4(V4 ax, V4 ay, V4 az, V4 bx, V4 by, V4 bz, V4* x, V4* y,
-                                      V4* z) {
+template <typename V>
+[[SCANCLEAN_ROWS]] inline void CrossL(V ax, V ay, V az, V bx, V by, V bz, V* x, V* y, V* z) {
   *x = ay * bz - az * by;
   *y = az * bx - ax * bz;
   *z = ax * by - ay * bx;
 }
 
-struct Rows4 {
-  V4 x[16], y[16], z[16];  // point j of each row in its lane (0 past the row)
+template <std::size_t L>
+struct RowsL {
+  typename Lanes<L>::V x[16], y[16], z[16];  // point j of each row in its lane (0 past the row)
 };
-struct Plane4 {
-  V4 cx, cy, cz, nx, ny, nz;
+template <std::size_t L>
+struct PlaneL {
+  typename Lanes<L>::V cx, cy, cz, nx, ny, nz;
 };
 
-// FitKernel<16> for the four lanes; lanes it declines get their bit cleared in `ok`.
-[[SCANCLEAN_ROW4]] inline void FitKernel4(const Rows4& row, const V4 (&w)[16], bool guessed,
-                                          Plane4* plane, M4* ok) {
-  V4 st[2] = {}, sx[2] = {}, sy[2] = {}, sz[2] = {}, sn[2] = {};
+// FitKernel<16> for the L lanes; lanes it declines get their bit cleared in `ok`.
+template <std::size_t L, typename V = typename Lanes<L>::V, typename M = typename Lanes<L>::M>
+[[SCANCLEAN_ROWS]] inline void FitKernelL(const RowsL<L>& row, const V (&w)[16], bool guessed,
+                                          PlaneL<L>* plane, M* ok) {
+  V st[2] = {}, sx[2] = {}, sy[2] = {}, sz[2] = {}, sn[2] = {};
   for (std::size_t j = 0; j < 16; ++j) {
     const std::size_t l = j & 1;
-    const V4 wj = w[j], x = row.x[j], y = row.y[j], z = row.z[j];
+    const V wj = w[j], x = row.x[j], y = row.y[j], z = row.z[j];
     st[l] += wj;
     sx[l] += wj * x;
     sy[l] += wj * y;
     sz[l] += wj * z;
     sn[l] += wj * (x * x + y * y + z * z);
   }
-  const V4 total = st[0] + st[1];
+  const V total = st[0] + st[1];
   *ok &= total > 0.0;
-  const V4 inv_total = 1.0 / total;
-  const V4 cx = (sx[0] + sx[1]) * inv_total, cy = (sy[0] + sy[1]) * inv_total,
-           cz = (sz[0] + sz[1]) * inv_total;
-  V4 sxx[2] = {}, sxy[2] = {}, sxz[2] = {}, syy[2] = {}, syz[2] = {}, szz[2] = {};
+  const V inv_total = 1.0 / total;
+  const V cx = (sx[0] + sx[1]) * inv_total, cy = (sy[0] + sy[1]) * inv_total,
+          cz = (sz[0] + sz[1]) * inv_total;
+  V sxx[2] = {}, sxy[2] = {}, sxz[2] = {}, syy[2] = {}, syz[2] = {}, szz[2] = {};
   for (std::size_t j = 0; j < 16; ++j) {
     const std::size_t l = j & 1;
-    const V4 wj = w[j];
-    const V4 dx = row.x[j] - cx, dy = row.y[j] - cy, dz = row.z[j] - cz;
-    const V4 wx = wj * dx, wy = wj * dy;
+    const V wj = w[j];
+    const V dx = row.x[j] - cx, dy = row.y[j] - cy, dz = row.z[j] - cz;
+    const V wx = wj * dx, wy = wj * dy;
     sxx[l] += wx * dx;
     sxy[l] += wx * dy;
     sxz[l] += wx * dz;
@@ -418,126 +475,132 @@ struct Plane4 {
     syz[l] += wy * dz;
     szz[l] += wj * dz * dz;
   }
-  V4 a00 = sxx[0] + sxx[1], a01 = sxy[0] + sxy[1], a02 = sxz[0] + sxz[1];
-  V4 a11 = syy[0] + syy[1], a12 = syz[0] + syz[1], a22 = szz[0] + szz[1];
-  *ok &= Finite4(a00) & Finite4(a01) & Finite4(a02) & Finite4(a11) & Finite4(a12) & Finite4(a22);
-  const V4 scale = Max4(
-      Max4(Max4(Max4(Max4(Abs4(a00), Abs4(a01)), Abs4(a02)), Abs4(a11)), Abs4(a12)), Abs4(a22));
-  *ok &= (scale > 0.0) & Finite4(scale);
-  const V4 inv_scale = 1.0 / scale;
+  V a00 = sxx[0] + sxx[1], a01 = sxy[0] + sxy[1], a02 = sxz[0] + sxz[1];
+  V a11 = syy[0] + syy[1], a12 = syz[0] + syz[1], a22 = szz[0] + szz[1];
+  *ok &= FiniteL(a00) & FiniteL(a01) & FiniteL(a02) & FiniteL(a11) & FiniteL(a12) & FiniteL(a22);
+  const V scale = MaxL(
+      MaxL(MaxL(MaxL(MaxL(AbsL(a00), AbsL(a01)), AbsL(a02)), AbsL(a11)), AbsL(a12)), AbsL(a22));
+  *ok &= (scale > 0.0) & FiniteL(scale);
+  const V inv_scale = 1.0 / scale;
   a00 *= inv_scale, a01 *= inv_scale, a02 *= inv_scale;
   a11 *= inv_scale, a12 *= inv_scale, a22 *= inv_scale;
 
-  const V4 m12 = a11 * a22 - a12 * a12;
-  const V4 c2 = a00 + a11 + a22;
-  const V4 c1 = m12 + (a00 * a11 - a01 * a01) + (a00 * a22 - a02 * a02);
-  const V4 c0 = a00 * m12 - a01 * (a01 * a22 - a12 * a02) + a02 * (a01 * a12 - a11 * a02);
-  V4 lambda = Splat4(0.0);
+  const V m12 = a11 * a22 - a12 * a12;
+  const V c2 = a00 + a11 + a22;
+  const V c1 = m12 + (a00 * a11 - a01 * a01) + (a00 * a22 - a02 * a02);
+  const V c0 = a00 * m12 - a01 * (a01 * a22 - a12 * a02) + a02 * (a01 * a12 - a11 * a02);
+  V lambda = V{};
   if (guessed) {
-    const V4 g0 = plane->nx, g1 = plane->ny, g2 = plane->nz;
-    const V4 rayleigh = a00 * g0 * g0 + a11 * g1 * g1 + a22 * g2 * g2 +
-                        2.0 * (a01 * g0 * g1 + a02 * g0 * g2 + a12 * g1 * g2);
-    lambda = Select4(rayleigh < c2 / 3.0, rayleigh, lambda);
+    const V g0 = plane->nx, g1 = plane->ny, g2 = plane->nz;
+    const V rayleigh = a00 * g0 * g0 + a11 * g1 * g1 + a22 * g2 * g2 +
+                       2.0 * (a01 * g0 * g1 + a02 * g0 * g2 + a12 * g1 * g2);
+    lambda = Select(rayleigh < c2 / 3.0, rayleigh, lambda);
   }
-  M4 active = *ok;
-  M4 converged = {};
-  for (int step = 0; step < kRootMaxSteps && Any4(active); ++step) {
-    const V4 f = ((lambda - c2) * lambda + c1) * lambda - c0;
-    const V4 df = (3.0 * lambda - 2.0 * c2) * lambda + c1;
-    const V4 ddf = 6.0 * lambda - 2.0 * c2;
-    const M4 failed = active & ~(df > 0.0);
+  M active = *ok;
+  M converged = {};
+  for (int step = 0; step < kRootMaxSteps && AnyL<L>(active); ++step) {
+    const V f = ((lambda - c2) * lambda + c1) * lambda - c0;
+    const V df = (3.0 * lambda - 2.0 * c2) * lambda + c1;
+    const V ddf = 6.0 * lambda - 2.0 * c2;
+    const M failed = active & ~(df > 0.0);
     *ok &= ~failed;
     active &= ~failed;
-    const V4 fddf = f * ddf, df2 = df * df;
-    const V4 delta = Select4(fddf < df2, 2.0 * f * df / (2.0 * df2 - fddf), f / df);
-    lambda = Select4(active, lambda - delta, lambda);
-    const M4 done = active & (Abs4(delta) <= kRootTolerance);
+    const V fddf = f * ddf, df2 = df * df;
+    const V delta = Select(fddf < df2, 2.0 * f * df / (2.0 * df2 - fddf), f / df);
+    lambda = Select(active, lambda - delta, lambda);
+    const M done = active & (AbsL(delta) <= kRootTolerance);
     converged |= done;
     active &= ~done;
   }
   *ok &= converged;
-  const V4 slope = (3.0 * lambda - 2.0 * c2) * lambda + c1;
+  const V slope = (3.0 * lambda - 2.0 * c2) * lambda + c1;
   *ok &= (lambda < c2 / 3.0) & (slope > kFastGapRatio * c2 * c2);
   *ok &= c2 * scale > 3.0 * kFastSpreadRatio * (sn[0] + sn[1]);
 
   // r0 = (a00 - l, a01, a02), r1 = (a01, a11 - l, a12), r2 = (a02, a12, a22 - l); their cross
   // products as Eigen's cross computes them.
-  const V4 r00 = a00 - lambda, r11 = a11 - lambda, r22 = a22 - lambda;
-  V4 k01x, k01y, k01z, k02x, k02y, k02z, k12x, k12y, k12z;
-  Cross4(r00, a01, a02, a01, r11, a12, &k01x, &k01y, &k01z);
-  Cross4(r00, a01, a02, a02, a12, r22, &k02x, &k02y, &k02z);
-  Cross4(a01, r11, a12, a02, a12, r22, &k12x, &k12y, &k12z);
-  const V4 n01 = k01x * k01x + k01y * k01y + k01z * k01z;
-  const V4 n02 = k02x * k02x + k02y * k02y + k02z * k02z;
-  const V4 n12 = k12x * k12x + k12y * k12y + k12z * k12z;
-  V4 nx = k01x, ny = k01y, nz = k01z, nn = n01;
-  M4 take = n02 > nn;
-  nx = Select4(take, k02x, nx), ny = Select4(take, k02y, ny), nz = Select4(take, k02z, nz);
-  nn = Select4(take, n02, nn);
+  const V r00 = a00 - lambda, r11 = a11 - lambda, r22 = a22 - lambda;
+  V k01x, k01y, k01z, k02x, k02y, k02z, k12x, k12y, k12z;
+  CrossL(r00, a01, a02, a01, r11, a12, &k01x, &k01y, &k01z);
+  CrossL(r00, a01, a02, a02, a12, r22, &k02x, &k02y, &k02z);
+  CrossL(a01, r11, a12, a02, a12, r22, &k12x, &k12y, &k12z);
+  const V n01 = k01x * k01x + k01y * k01y + k01z * k01z;
+  const V n02 = k02x * k02x + k02y * k02y + k02z * k02z;
+  const V n12 = k12x * k12x + k12y * k12y + k12z * k12z;
+  V nx = k01x, ny = k01y, nz = k01z, nn = n01;
+  M take = n02 > nn;
+  nx = Select(take, k02x, nx), ny = Select(take, k02y, ny), nz = Select(take, k02z, nz);
+  nn = Select(take, n02, nn);
   take = n12 > nn;
-  nx = Select4(take, k12x, nx), ny = Select4(take, k12y, ny), nz = Select4(take, k12z, nz);
-  nn = Select4(take, n12, nn);
+  nx = Select(take, k12x, nx), ny = Select(take, k12y, ny), nz = Select(take, k12z, nz);
+  nn = Select(take, n12, nn);
   *ok &= nn > 0.0;
-  const V4 root = V4{std::sqrt(nn[0]), std::sqrt(nn[1]), std::sqrt(nn[2]), std::sqrt(nn[3])};
+  V root;
+  for (std::size_t lane = 0; lane < L; ++lane) root[lane] = std::sqrt(nn[lane]);
   nx /= root, ny /= root, nz /= root;
-  const V4 anx = a00 * nx + a01 * ny + a02 * nz;
-  const V4 any = a01 * nx + a11 * ny + a12 * nz;
-  const V4 anz = a02 * nx + a12 * ny + a22 * nz;
-  const V4 dot = nx * anx + ny * any + nz * anz;
-  const V4 ex = anx - dot * nx, ey = any - dot * ny, ez = anz - dot * nz;
+  const V anx = a00 * nx + a01 * ny + a02 * nz;
+  const V any = a01 * nx + a11 * ny + a12 * nz;
+  const V anz = a02 * nx + a12 * ny + a22 * nz;
+  const V dot = nx * anx + ny * any + nz * anz;
+  const V ex = anx - dot * nx, ey = any - dot * ny, ez = anz - dot * nz;
   *ok &= ex * ex + ey * ey + ez * ez <= kEigenResidualBound * kEigenResidualBound;
   // PlaneFit's sign: the component of largest magnitude positive (the first on ties).
-  const V4 bx = Abs4(nx), by = Abs4(ny), bz = Abs4(nz);
-  const M4 y_first = by > bx;
-  const V4 best = Select4(y_first, by, bx);
-  const V4 lead = Select4(bz > best, nz, Select4(y_first, ny, nx));
-  const M4 flip = lead < 0.0;
+  const V bx = AbsL(nx), by = AbsL(ny), bz = AbsL(nz);
+  const M y_first = by > bx;
+  const V best = Select(y_first, by, bx);
+  const V lead = Select(bz > best, nz, Select(y_first, ny, nx));
+  const M flip = lead < 0.0;
   plane->cx = cx, plane->cy = cy, plane->cz = cz;
-  plane->nx = Select4(flip, -nx, nx);
-  plane->ny = Select4(flip, -ny, ny);
-  plane->nz = Select4(flip, -nz, nz);
+  plane->nx = Select(flip, -nx, nx);
+  plane->ny = Select(flip, -ny, ny);
+  plane->nz = Select(flip, -nz, nz);
 }
 
 // |n . (q - c)| of every entry (entries past the rows included), rounding counted 0.
-[[SCANCLEAN_ROW4]] inline void Residuals4(const Rows4& row, const Plane4& p, V4 tol, V4 (&r)[16]) {
+template <std::size_t L, typename V = typename Lanes<L>::V>
+[[SCANCLEAN_ROWS]] inline void ResidualsL(const RowsL<L>& row, const PlaneL<L>& p, V tol,
+                                          V (&r)[16]) {
   for (std::size_t j = 0; j < 16; ++j) {
-    const V4 v =
-        Abs4(p.nx * (row.x[j] - p.cx) + p.ny * (row.y[j] - p.cy) + p.nz * (row.z[j] - p.cz));
-    r[j] = Select4(v <= tol, Splat4(0.0), v);
+    const V v =
+        AbsL(p.nx * (row.x[j] - p.cx) + p.ny * (row.y[j] - p.cy) + p.nz * (row.z[j] - p.cz));
+    r[j] = Select(v <= tol, V{}, v);
   }
 }
 
 // MedianOfFinite for each lane (its first count[lane] entries): the sorting network on all
 // sixteen, those past a lane's count set to +inf.
-[[SCANCLEAN_ROW4]] inline V4 Median4(const V4 (&v)[16], const M4 (&in_row)[16],
-                                     const std::size_t (&count)[4]) {
-  V4 s[16];
-  const V4 inf = Splat4(std::numeric_limits<double>::infinity());
-  for (std::size_t j = 0; j < 16; ++j) s[j] = Select4(in_row[j], v[j], inf);
+template <std::size_t L, typename V = typename Lanes<L>::V, typename M = typename Lanes<L>::M>
+[[SCANCLEAN_ROWS]] inline V MedianL(const V (&v)[16], const M (&in_row)[16],
+                                    const std::size_t (&count)[L]) {
+  V s[16];
+  const V inf = Splat<V>(std::numeric_limits<double>::infinity());
+  for (std::size_t j = 0; j < 16; ++j) s[j] = Select(in_row[j], v[j], inf);
 #pragma GCC unroll 64
   for (std::size_t c = 0; c < kNetwork16.size(); ++c) {
-    const V4 a = s[kNetwork16[c].a], b = s[kNetwork16[c].b];
-    s[kNetwork16[c].a] = Min4(a, b);
-    s[kNetwork16[c].b] = Max4(a, b);
+    const V a = s[kNetwork16[c].a], b = s[kNetwork16[c].b];
+    s[kNetwork16[c].a] = MinL(a, b);
+    s[kNetwork16[c].b] = MaxL(a, b);
   }
-  V4 m;
-  for (int lane = 0; lane < 4; ++lane) {
+  V m;
+  for (std::size_t lane = 0; lane < L; ++lane) {
     const std::size_t mid = count[lane] / 2;
     m[lane] = count[lane] % 2 == 0 ? 0.5 * (s[mid][lane] + s[mid - 1][lane]) : s[mid][lane];
   }
   return m;
 }
 
-// FitFast<16> on rows[0, n) (n <= 4, each of 1..16 points); taken[i] tells whether row i was
+// FitFast<16> on rows[0, n) (n <= L, each of 1..16 points); taken[i] tells whether row i was
 // answered (the rest go to the generic path, as FitFast's false does).
-[[gnu::target("avx2")]] void FitFast4(const std::span<const Eigen::Vector3d>* rows,
-                                      const double* tols, std::size_t n, RobustRowFit* out,
-                                      bool* taken) {
-  Rows4 row{};
-  std::size_t count[4] = {1, 1, 1, 1};
-  M4 ok = M4{} == M4{};
-  V4 tol = Splat4(0.0);
-  for (std::size_t lane = 0; lane < 4; ++lane) {
+template <std::size_t L, typename V = typename Lanes<L>::V, typename M = typename Lanes<L>::M>
+[[SCANCLEAN_ROWS]] inline void FitFastL(const std::span<const Eigen::Vector3d>* rows,
+                                        const double* tols, std::size_t n, RobustRowFit* out,
+                                        bool* taken) {
+  RowsL<L> row{};
+  std::size_t count[L];
+  std::fill_n(count, L, std::size_t{1});
+  M ok = M{} == M{};
+  V tol = V{};
+  for (std::size_t lane = 0; lane < L; ++lane) {
     if (lane >= n) {
       ok[lane] = 0;
       continue;
@@ -555,28 +618,28 @@ struct Plane4 {
     }
     if (!finite) ok[lane] = 0;
   }
-  M4 in_row[16];
-  V4 weights[16];
+  M in_row[16];
+  V weights[16];
   for (std::size_t j = 0; j < 16; ++j) {
-    for (std::size_t lane = 0; lane < 4; ++lane) in_row[j][lane] = j < count[lane] ? -1 : 0;
-    weights[j] = Select4(in_row[j], Splat4(1.0), Splat4(0.0));
+    for (std::size_t lane = 0; lane < L; ++lane) in_row[j][lane] = j < count[lane] ? -1 : 0;
+    weights[j] = Select(in_row[j], Splat<V>(1.0), V{});
   }
-  Plane4 plane{};
-  V4 residuals[16];
-  FitKernel4(row, weights, /*guessed=*/false, &plane, &ok);
-  Residuals4(row, plane, tol, residuals);
-  for (int pass = 0; pass < kRobustFitPasses && Any4(ok); ++pass) {
-    const V4 limit = kBiweightC * Max4(kMadToSigma * Median4(residuals, in_row, count), tol);
-    const V4 inv_limit = 1.0 / limit;
+  PlaneL<L> plane{};
+  V residuals[16];
+  FitKernelL<L>(row, weights, /*guessed=*/false, &plane, &ok);
+  ResidualsL<L>(row, plane, tol, residuals);
+  for (int pass = 0; pass < kRobustFitPasses && AnyL<L>(ok); ++pass) {
+    const V limit = kBiweightC * MaxL(kMadToSigma * MedianL<L>(residuals, in_row, count), tol);
+    const V inv_limit = 1.0 / limit;
     for (std::size_t j = 0; j < 16; ++j) {
-      const V4 u = Min4(residuals[j] * inv_limit, Splat4(1.0));
-      const V4 t = 1.0 - u * u;
-      weights[j] = Select4(in_row[j], t * t, weights[j]);
+      const V u = MinL(residuals[j] * inv_limit, Splat<V>(1.0));
+      const V t = 1.0 - u * u;
+      weights[j] = Select(in_row[j], t * t, weights[j]);
     }
-    FitKernel4(row, weights, /*guessed=*/true, &plane, &ok);
-    Residuals4(row, plane, tol, residuals);
+    FitKernelL<L>(row, weights, /*guessed=*/true, &plane, &ok);
+    ResidualsL<L>(row, plane, tol, residuals);
   }
-  const V4 median = Median4(residuals, in_row, count);
+  const V median = MedianL<L>(residuals, in_row, count);
   for (std::size_t lane = 0; lane < n; ++lane) {
     taken[lane] = ok[lane] != 0;
     if (!taken[lane]) continue;
@@ -590,8 +653,35 @@ struct Plane4 {
     out[lane].hull.dimension = 2;
   }
 }
-#undef SCANCLEAN_ROW4
-const bool kRowsFourWide = __builtin_cpu_supports("avx2");
+
+[[SCANCLEAN_ROWS_AVX2]] void FitFast4(const std::span<const Eigen::Vector3d>* rows,
+                                      const double* tols, std::size_t n, RobustRowFit* out,
+                                      bool* taken) {
+  FitFastL<4>(rows, tols, n, out, taken);
+}
+[[SCANCLEAN_ROWS_AVX512]] void FitFast8(const std::span<const Eigen::Vector3d>* rows,
+                                        const double* tols, std::size_t n, RobustRowFit* out,
+                                        bool* taken) {
+  FitFastL<8>(rows, tols, n, out, taken);
+}
+#undef SCANCLEAN_ROWS
+#undef SCANCLEAN_ROWS_AVX2
+#undef SCANCLEAN_ROWS_AVX512
+
+// Rows per call of the vector kernel: 8 with AVX-512, 4 with AVX2, else 1 (one by one);
+// SCANCLEAN_ROW_FIT_NO_AVX512 in the environment caps it at 4. Set once per process, or by a
+// test.
+std::size_t WidestRowLanes() {
+#if !defined(__clang__)
+  if (__builtin_cpu_supports("avx512f") && std::getenv("SCANCLEAN_ROW_FIT_NO_AVX512") == nullptr) {
+    return 8;
+  }
+#endif
+  return __builtin_cpu_supports("avx2") ? 4 : 1;
+}
+std::size_t row_lanes = WidestRowLanes();
+#else
+std::size_t row_lanes = 1;
 #endif
 
 double RoundingTolerance(float magnitude) {
@@ -647,18 +737,34 @@ bool TryFitRowRobustFast(std::span<const Eigen::Vector3d> local, float magnitude
   return false;
 }
 
+std::size_t RowFitLanes() { return row_lanes; }
+
+void SetRowFitLanesForTesting(std::size_t lanes) {
+#if defined(SCANCLEAN_ROW_FIT_WIDE)
+  const std::size_t widest = WidestRowLanes();
+  row_lanes = lanes >= 8 && widest >= 8 ? 8 : lanes >= 4 && widest >= 4 ? 4 : 1;
+#else
+  (void)lanes;
+#endif
+}
+
 void FitRowsRobust(std::span<const std::span<const Eigen::Vector3d>> rows,
                    std::span<const float> magnitudes, std::span<RobustRowFit> out) {
-#if defined(SCANCLEAN_ROW_FIT_FOUR)
-  if (kRowsFourWide) {
-    std::span<const Eigen::Vector3d> batch[4];
-    double tols[4];
-    std::size_t index[4];
+#if defined(SCANCLEAN_ROW_FIT_WIDE)
+  const std::size_t lanes = row_lanes;
+  if (lanes > 1) {
+    std::span<const Eigen::Vector3d> batch[8];
+    double tols[8];
+    std::size_t index[8];
     std::size_t n = 0;
     auto flush = [&] {
-      RobustRowFit fits[4];
-      bool taken[4];
-      FitFast4(batch, tols, n, fits, taken);
+      RobustRowFit fits[8];
+      bool taken[8];
+      if (lanes == 8) {
+        FitFast8(batch, tols, n, fits, taken);
+      } else {
+        FitFast4(batch, tols, n, fits, taken);
+      }
       for (std::size_t i = 0; i < n; ++i) {
         out[index[i]] = taken[i] ? fits[i] : FitRowRobustGeneric(batch[i], magnitudes[index[i]]);
       }
@@ -673,7 +779,7 @@ void FitRowsRobust(std::span<const std::span<const Eigen::Vector3d>> rows,
       batch[n] = rows[i].first(count);
       tols[n] = RoundingTolerance(magnitudes[i]);
       index[n] = i;
-      if (++n == 4) flush();
+      if (++n == lanes) flush();
     }
     if (n > 0) flush();
     return;

@@ -68,11 +68,18 @@ struct RobustRowFit {
 RobustRowFit FitRowRobust(std::span<const Eigen::Vector3d> local, float magnitude);
 
 // FitRowRobust of every row: rows[i] (magnitude magnitudes[i]) into out[i], the same results
-// bit for bit. Where the processor has AVX2, rows of 1..16 points go through the fixed-size
-// kernel four at a time, one row per lane of four-wide vectors (each lane computes exactly
-// what the one-row kernel computes, in the same order), which takes about half the time.
+// bit for bit. Rows of 1..16 points go through the fixed-size kernel RowFitLanes() at a time,
+// one row per lane of that many doubles (each lane computes exactly what the one-row kernel
+// computes, in the same order): eight where the processor has AVX-512, four where it has AVX2.
 void FitRowsRobust(std::span<const std::span<const Eigen::Vector3d>> rows,
                    std::span<const float> magnitudes, std::span<RobustRowFit> out);
+
+// Rows per call of FitRowsRobust's kernel: 8, 4 or 1 (one by one), chosen once per process
+// from the processor; SCANCLEAN_ROW_FIT_NO_AVX512 in the environment caps it at 4.
+std::size_t RowFitLanes();
+// Tests run every width the processor has: `lanes` is rounded down to 8, 4 or 1 and capped
+// by the processor. Not while fits run.
+void SetRowFitLanesForTesting(std::size_t lanes);
 
 // The fit above through FitPlane and FitPlaneWeighted (server/core/plane_fit.h): every
 // degenerate case (too few, coincident, collinear or non-finite points, a pass that turns

@@ -257,8 +257,8 @@ TEST(RowFitTest, ExactlyPlanarRowsAndDuplicatesMatch) {
 }
 
 // FitRowsRobust gives FitRowRobust's answer bit for bit, row by row, whichever rows share a
-// batch: random rows of every kind and length mixed with degenerate ones (which the four-wide
-// kernel declines lane by lane), in several orders and batch sizes.
+// batch and at every width the processor has: random rows of every kind and length mixed with
+// degenerate ones (which the vector kernel declines lane by lane), in several batch sizes.
 TEST(RowFitTest, BatchedRowsGiveTheSingleRowAnswersBitForBit) {
   std::mt19937_64 rng(99);
   const RowKind kinds[] = {RowKind::kPlane, RowKind::kClusterMates, RowKind::kCrease,
@@ -287,6 +287,7 @@ TEST(RowFitTest, BatchedRowsGiveTheSingleRowAnswersBitForBit) {
     magnitudes.push_back(row.magnitude);
   }
   auto expect_same = [&](std::size_t begin, std::size_t end) {
+    SCOPED_TRACE(::testing::Message() << RowFitLanes() << " lanes");
     std::vector<RobustRowFit> out(end - begin);
     FitRowsRobust(std::span(spans).subspan(begin, end - begin),
                   std::span(magnitudes).subspan(begin, end - begin), out);
@@ -300,11 +301,19 @@ TEST(RowFitTest, BatchedRowsGiveTheSingleRowAnswersBitForBit) {
       EXPECT_EQ(batched.hull.axis, one.hull.axis) << i;
     }
   };
-  expect_same(0, spans.size());
-  for (std::size_t size : {1, 2, 3, 5, 7}) {
-    for (std::size_t begin = 0; begin + size <= 200; begin += size)
-      expect_same(begin, begin + size);
+  const std::size_t widest = RowFitLanes();
+  for (std::size_t lanes : {std::size_t{8}, std::size_t{4}, std::size_t{1}}) {
+    SetRowFitLanesForTesting(lanes);
+    if (RowFitLanes() != lanes) continue;  // not on this processor
+    expect_same(0, spans.size());
+    for (std::size_t size : {1, 2, 3, 5, 7, 9}) {
+      for (std::size_t begin = 0; begin + size <= 200; begin += size) {
+        expect_same(begin, begin + size);
+      }
+    }
   }
+  SetRowFitLanesForTesting(widest);
+  EXPECT_EQ(RowFitLanes(), widest);
 }
 
 TEST(RowFitTest, MedianInPlace) {
