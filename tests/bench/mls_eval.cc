@@ -674,29 +674,26 @@ void SmoothSection(const Options& opt, std::string* out) {
     auto lead = [&](const SmoothRow& r) {
       absl::StrAppend(out, "| ", r.shape, " | ", absl::StrFormat("%.2f %%", 100 * r.noise), " |");
     };
-    absl::StrAppend(out, "| shape | noise | spacing | RMS before |");
-    header("");
-    absl::StrAppend(out, " ours/PCL | ours/CGAL |");
-    rule(6 + col.size());
-    for (const SmoothRow& r : rows) {
-      lead(r);
-      absl::StrAppend(out, " ", Pct(r.spacing, r.diagonal), " | ", val(r.before, r.diagonal, false),
-                      " |");
-      for (std::size_t c : col) absl::StrAppend(out, " ", val(r.error[c], r.diagonal, false), " |");
-      absl::StrAppend(out, " ", Ratio(r.error[col[1]].rms, r.error[col[2]].rms), " | ",
-                      Ratio(r.error[col[4]].rms, r.error[col[3]].rms), " |\n");
-    }
-    absl::StrAppend(out, "\nMaximum distance to the true surface:\n\n| shape | noise | before |");
-    header("");
-    absl::StrAppend(out, " ours/PCL | ours/CGAL |");
-    rule(5 + col.size());
-    for (const SmoothRow& r : rows) {
-      lead(r);
-      absl::StrAppend(out, " ", val(r.before, r.diagonal, true), " |");
-      for (std::size_t c : col) absl::StrAppend(out, " ", val(r.error[c], r.diagonal, true), " |");
-      absl::StrAppend(out, " ", Ratio(r.error[col[1]].max, r.error[col[2]].max), " | ",
-                      Ratio(r.error[col[4]].max, r.error[col[3]].max), " |\n");
-    }
+    // RMS (with the spacing column) or maximum distance to the true surface, and the ratios.
+    auto error_table = [&](bool max) {
+      absl::StrAppend(
+          out, max ? "| shape | noise | before |" : "| shape | noise | spacing | RMS before |");
+      header("");
+      absl::StrAppend(out, " ours/PCL | ours/CGAL |");
+      rule((max ? 5 : 6) + col.size());
+      auto of = [max](const ErrorStats& e) { return max ? e.max : e.rms; };
+      for (const SmoothRow& r : rows) {
+        lead(r);
+        if (!max) absl::StrAppend(out, " ", Pct(r.spacing, r.diagonal), " |");
+        absl::StrAppend(out, " ", val(r.before, r.diagonal, max), " |");
+        for (std::size_t c : col) absl::StrAppend(out, " ", val(r.error[c], r.diagonal, max), " |");
+        absl::StrAppend(out, " ", Ratio(of(r.error[col[1]]), of(r.error[col[2]])), " | ",
+                        Ratio(of(r.error[col[4]]), of(r.error[col[3]])), " |\n");
+      }
+    };
+    error_table(/*max=*/false);
+    absl::StrAppend(out, "\nMaximum distance to the true surface:\n\n");
+    error_table(/*max=*/true);
     absl::StrAppend(
         out,
         absl::StrFormat(
