@@ -566,14 +566,14 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
       return std::binary_search(begin, begin + count, slot);
     };
 
-    // The points of row o's neighbourhood relative to its point (`local`) and the largest
-    // coordinate magnitude among them, for the plane fits and the miniball. Scope rows (o < n,
+    // Row o's point (`origin`), the points of its neighbourhood relative to it (`local`) and
+    // the largest coordinate magnitude among them, for the plane fits and the miniball. Scope rows (o < n,
     // in spatial order) also get their log spacing, boundary rows (o >= n: the neighbours
     // outside the scope, fitted as if scored) their members' rows for the consensus scale.
     // False when the row has nothing to fit: no neighbours or a non-finite point (a scope
     // row's scores are then already set).
-    auto prepare_row = [&](std::size_t o, std::vector<Eigen::Vector3d>* local,
-                           float* magnitude_out) {
+    auto prepare_row = [&](std::size_t o, Eigen::Vector3d* origin,
+                           std::vector<Eigen::Vector3d>* local, float* magnitude_out) {
       local->clear();
       if (o >= n) {
         const Eigen::Vector3f& pf = positions[extra[o - n]];
@@ -591,6 +591,7 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
           magnitude = std::max(magnitude, positions[q].cwiseAbs().maxCoeff());
           local->push_back(positions[q].cast<double>() - p);
         }
+        *origin = p;
         *magnitude_out = magnitude;
         return true;
       }
@@ -616,6 +617,7 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
       }
       spacing /= static_cast<double>(count);
       log_spacing[i] = std::log(std::max(spacing, static_cast<double>(FLT_MIN)));
+      *origin = p;
       *magnitude_out = magnitude;
       return true;
     };
@@ -669,11 +671,6 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
       }
       scores.reciprocity[i] = static_cast<float>(unidirectional) / static_cast<float>(count);
     };
-    // The point of row o in scan coordinates, as a double.
-    auto row_point = [&](std::size_t o) {
-      const Slot slot = o >= n ? extra[o - n] : scores.slots[order[o]];
-      return positions[slot].cast<double>();
-    };
 
     // The scope rows (in spatial order), then the boundary rows for the pooled plane scales;
     // for the consensus scale kFitBatch rows at a time, so that their robust fits run together
@@ -691,6 +688,7 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
           MiniballSolver solver;
           std::array<std::vector<Eigen::Vector3d>, kFitBatch> locals;
           for (auto& local : locals) local.reserve(k);
+          std::array<Eigen::Vector3d, kFitBatch> origins;
           std::array<float, kFitBatch> magnitudes;
           std::array<std::size_t, kFitBatch> batch_rows;
           std::array<std::span<const Eigen::Vector3d>, kFitBatch> fit_rows;
@@ -699,7 +697,7 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
             const std::size_t last = std::min(range.end(), first + kFitBatch);
             std::size_t m = 0;
             for (std::size_t o = first; o < last; ++o) {
-              if (!prepare_row(o, &locals[m], &magnitudes[m])) continue;
+              if (!prepare_row(o, &origins[m], &locals[m], &magnitudes[m])) continue;
               if (o >= n && !consensus) {
                 plane_dbar[o] = FitPlaneDistances(locals[m], magnitudes[m]).dbar;
                 continue;
@@ -711,7 +709,7 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
               FitRowsRobust(std::span(fit_rows).first(m), std::span(magnitudes).first(m),
                             std::span(fits).first(m));
               for (std::size_t b = 0; b < m; ++b) {
-                store_fit(batch_rows[b], row_point(batch_rows[b]), fits[b]);
+                store_fit(batch_rows[b], origins[b], fits[b]);
               }
             }
             for (std::size_t b = 0; b < m; ++b) {
