@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
 # The whole test suite: installs missing Debian packages, builds everything with warnings as
 # errors, runs the fuzzers for a bounded time, then every unit, service and integration test.
-# Exits non-zero when anything fails.
+# Exits non-zero when anything fails (including scripts/check-style.sh: clang-format, layering).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 bash scripts/bootstrap.sh
+# House rules first (formatting, layering): cheap, and a failure here fails the run.
+bash scripts/check-style.sh
 
 jobs=$(nproc 2>/dev/null || echo 2)
 cmake -S . -B build -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo -DSCANCLEAN_WERROR=ON

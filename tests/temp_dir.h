@@ -2,14 +2,13 @@
 #ifndef SCANCLEAN_TESTS_TEMP_DIR_H_
 #define SCANCLEAN_TESTS_TEMP_DIR_H_
 
+#include <gtest/gtest.h>
 #include <unistd.h>
 
 #include <cstdlib>
 #include <filesystem>
 #include <string>
 #include <system_error>
-
-#include <gtest/gtest.h>
 
 namespace scanclean::testing {
 
@@ -19,9 +18,9 @@ namespace scanclean::testing {
 inline std::filesystem::path ProcessTempDir() {
   // Never destroyed: the exit handler below still reads it.
   static const std::string* const root = [] {
-    auto* dir = new std::string((std::filesystem::path(::testing::TempDir()) /
-                                 ("scanclean_" + std::to_string(::getpid())))
-                                    .string());
+    auto* dir = new std::string(
+        (std::filesystem::path(::testing::TempDir()) / ("scanclean_" + std::to_string(::getpid())))
+            .string());
     std::error_code ignored;
     std::filesystem::remove_all(*dir, ignored);
     std::filesystem::create_directories(*dir);

@@ -28,7 +28,7 @@ struct ImportResult {
   std::size_t points = 0;
   std::uint64_t version = 0;
   std::uint64_t dropped_invalid = 0;
-  std::string format;   // reader's detail, e.g. "ply ascii"
+  std::string format;  // reader's detail, e.g. "ply ascii"
   double ms = 0.0;
 };
 
@@ -105,7 +105,7 @@ struct ClassifyResult {
   std::size_t would_remove = 0;  // points the cut (threshold or percent) selects
   bool cached = false;           // the session's cached scores were reused
   double ms = 0.0;
-  std::string file;              // where the scored points were written, if anywhere
+  std::string file;  // where the scored points were written, if anywhere
   // With `with_points`: the scope's points with every column of the session plus the float
   // attributes outlier_plane, outlier_miniball, outlier_reciprocity, outlier_statistical and
   // outlier_score (the combined score).

@@ -1,5 +1,9 @@
 #include "client/cli/commands.h"
 
+#include <spdlog/sinks/stdout_color_sinks.h>
+#include <spdlog/spdlog.h>
+
+#include <CLI/CLI.hpp>
 #include <cstdlib>
 #include <filesystem>
 #include <functional>
@@ -8,10 +12,6 @@
 #include <string>
 #include <utility>
 #include <vector>
-
-#include <CLI/CLI.hpp>
-#include <spdlog/sinks/stdout_color_sinks.h>
-#include <spdlog/spdlog.h>
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
@@ -66,16 +66,20 @@ class Context {
   // --server, else $SCANCLEAN_SERVER; empty: embedded mode.
   std::string Server() const {
     if (!flags_.server.empty()) return flags_.server;
-    if (const char* env = std::getenv("SCANCLEAN_SERVER"); env != nullptr && *env != '\0') return env;
+    if (const char* env = std::getenv("SCANCLEAN_SERVER"); env != nullptr && *env != '\0')
+      return env;
     return "";
   }
   std::string DataDir() const {
     if (!flags_.data_dir.empty()) return flags_.data_dir;
-    if (const char* env = std::getenv("SCANCLEAN_DATA_DIR"); env != nullptr && *env != '\0') return env;
+    if (const char* env = std::getenv("SCANCLEAN_DATA_DIR"); env != nullptr && *env != '\0')
+      return env;
     return "scanclean-data";
   }
   // A progress bar only for people watching a terminal.
-  bool ShowProgress() const { return !flags_.json && !flags_.quiet && Progress::StderrIsTerminal(); }
+  bool ShowProgress() const {
+    return !flags_.json && !flags_.quiet && Progress::StderrIsTerminal();
+  }
 
  private:
   const GlobalFlags& flags_;
@@ -93,7 +97,8 @@ absl::StatusOr<ToolParams> ParseParams(const std::vector<std::string>& words) {
       return absl::InvalidArgumentError(absl::StrCat("parameter '", word, "': expected key=value"));
     }
     if (!params.emplace(word.substr(0, eq), word.substr(eq + 1)).second) {
-      return absl::InvalidArgumentError(absl::StrCat("parameter '", word.substr(0, eq), "' given twice"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("parameter '", word.substr(0, eq), "' given twice"));
     }
   }
   return params;
@@ -217,13 +222,15 @@ int RunScanclean(int argc, char** argv) {
   // --- Sessions ---------------------------------------------------------------------------
   std::string file, session, name;
   bool ascii = false;
-  CLI::App* import_cmd = command("import", "read a point file into a new session", [&](Context& ctx) {
-    return WithBackend(ctx, [&](Backend& b) {
-      Progress progress(ctx.ShowProgress());
-      return Print(ctx, b.Import(file, name, progress.interrupter()));
-    });
-  });
-  import_cmd->add_option("file", file, "point file (.ply .pcd .las .xyz .csv .txt .pts .obj)")->required();
+  CLI::App* import_cmd =
+      command("import", "read a point file into a new session", [&](Context& ctx) {
+        return WithBackend(ctx, [&](Backend& b) {
+          Progress progress(ctx.ShowProgress());
+          return Print(ctx, b.Import(file, name, progress.interrupter()));
+        });
+      });
+  import_cmd->add_option("file", file, "point file (.ply .pcd .las .xyz .csv .txt .pts .obj)")
+      ->required();
   import_cmd->add_option("--name", name, "session name (default: the file's stem)");
 
   CLI::App* export_cmd = command("export", "write a session to a point file", [&](Context& ctx) {
@@ -240,61 +247,65 @@ int RunScanclean(int argc, char** argv) {
     return WithBackend(ctx, [&](Backend& b) { return Print(ctx, b.ListSessions()); });
   });
 
-  CLI::App* delete_cmd = command("delete", "delete a session and its stored data", [&](Context& ctx) {
-    return WithBackend(ctx, [&](Backend& b) -> absl::Status {
-      if (absl::Status s = b.DeleteSession(session); !s.ok()) return s;
-      ctx.printer().Result({{"deleted", session}}, absl::StrCat("deleted ", session));
-      return absl::OkStatus();
-    });
-  });
+  CLI::App* delete_cmd =
+      command("delete", "delete a session and its stored data", [&](Context& ctx) {
+        return WithBackend(ctx, [&](Backend& b) -> absl::Status {
+          if (absl::Status s = b.DeleteSession(session); !s.ok()) return s;
+          ctx.printer().Result({{"deleted", session}}, absl::StrCat("deleted ", session));
+          return absl::OkStatus();
+        });
+      });
   delete_cmd->add_option("session", session, "session id or name")->required();
 
-  CLI::App* info_cmd = command("info", "points, bounds, columns, history and selection of a session",
-                               [&](Context& ctx) {
-                                 return WithBackend(ctx, [&](Backend& b) { return Print(ctx, b.Info(session)); });
-                               });
+  CLI::App* info_cmd = command(
+      "info", "points, bounds, columns, history and selection of a session", [&](Context& ctx) {
+        return WithBackend(ctx, [&](Backend& b) { return Print(ctx, b.Info(session)); });
+      });
   info_cmd->add_option("session", session, "session id or name")->required();
 
   // --- Editing ----------------------------------------------------------------------------
   std::string brush;
   bool use_selection = false;
-  CLI::App* erase_cmd = command("erase", "erase the points inside a brush or the selection", [&](Context& ctx) {
-    if (brush.empty() == !use_selection) {
-      return absl::InvalidArgumentError("erase: give exactly one of --brush SPEC or --selection");
-    }
-    ToolParams params;
-    if (absl::Status s = AddScope(brush, use_selection, &params); !s.ok()) return s;
-    absl::StatusOr<ToolRequest> request = MakeToolRequest("erase", params);
-    if (!request.ok()) return request.status();
-    return WithBackend(ctx, [&](Backend& b) {
-      Progress progress(ctx.ShowProgress());
-      return Print(ctx, b.ApplyTool(session, *request, progress.interrupter()));
-    });
-  });
+  CLI::App* erase_cmd =
+      command("erase", "erase the points inside a brush or the selection", [&](Context& ctx) {
+        if (brush.empty() == !use_selection) {
+          return absl::InvalidArgumentError(
+              "erase: give exactly one of --brush SPEC or --selection");
+        }
+        ToolParams params;
+        if (absl::Status s = AddScope(brush, use_selection, &params); !s.ok()) return s;
+        absl::StatusOr<ToolRequest> request = MakeToolRequest("erase", params);
+        if (!request.ok()) return request.status();
+        return WithBackend(ctx, [&](Backend& b) {
+          Progress progress(ctx.ShowProgress());
+          return Print(ctx, b.ApplyTool(session, *request, progress.interrupter()));
+        });
+      });
   erase_cmd->add_option("session", session, "session id or name")->required();
   erase_cmd->add_option("--brush", brush, "box:cx,cy,cz,hx,hy,hz[,qw,qx,qy,qz] or ellipsoid:...");
   erase_cmd->add_flag("--selection", use_selection, "erase the selected points");
 
   std::string add_brush, subtract_brush;
   bool clear = false, invert = false;
-  CLI::App* select_cmd = command("select", "change the command line's selection", [&](Context& ctx) {
-    const int ops = (add_brush.empty() ? 0 : 1) + (subtract_brush.empty() ? 0 : 1) + (clear ? 1 : 0) +
-                    (invert ? 1 : 0);
-    if (ops != 1) {
-      return absl::InvalidArgumentError(
-          "select: give exactly one of --add BRUSH, --subtract BRUSH, --clear, --invert");
-    }
-    SelectRequest request;
-    if (!add_brush.empty() || !subtract_brush.empty()) {
-      request.op = add_brush.empty() ? SelectRequest::Op::kSubtract : SelectRequest::Op::kAdd;
-      absl::StatusOr<Brush> parsed = ParseBrush(add_brush.empty() ? subtract_brush : add_brush);
-      if (!parsed.ok()) return parsed.status();
-      request.brush = *parsed;
-    } else {
-      request.op = clear ? SelectRequest::Op::kClear : SelectRequest::Op::kInvert;
-    }
-    return WithBackend(ctx, [&](Backend& b) { return Print(ctx, b.Select(session, request)); });
-  });
+  CLI::App* select_cmd =
+      command("select", "change the command line's selection", [&](Context& ctx) {
+        const int ops = (add_brush.empty() ? 0 : 1) + (subtract_brush.empty() ? 0 : 1) +
+                        (clear ? 1 : 0) + (invert ? 1 : 0);
+        if (ops != 1) {
+          return absl::InvalidArgumentError(
+              "select: give exactly one of --add BRUSH, --subtract BRUSH, --clear, --invert");
+        }
+        SelectRequest request;
+        if (!add_brush.empty() || !subtract_brush.empty()) {
+          request.op = add_brush.empty() ? SelectRequest::Op::kSubtract : SelectRequest::Op::kAdd;
+          absl::StatusOr<Brush> parsed = ParseBrush(add_brush.empty() ? subtract_brush : add_brush);
+          if (!parsed.ok()) return parsed.status();
+          request.brush = *parsed;
+        } else {
+          request.op = clear ? SelectRequest::Op::kClear : SelectRequest::Op::kInvert;
+        }
+        return WithBackend(ctx, [&](Backend& b) { return Print(ctx, b.Select(session, request)); });
+      });
   select_cmd->add_option("session", session, "session id or name")->required();
   select_cmd->add_option("--add", add_brush, "add the points inside this brush");
   select_cmd->add_option("--subtract", subtract_brush, "remove the points inside this brush");
@@ -305,9 +316,10 @@ int RunScanclean(int argc, char** argv) {
     return WithBackend(ctx, [&](Backend& b) { return Print(ctx, b.Undo(session)); });
   });
   undo_cmd->add_option("session", session, "session id or name")->required();
-  CLI::App* redo_cmd = command("redo", "redo the last undone edit (a new version)", [&](Context& ctx) {
-    return WithBackend(ctx, [&](Backend& b) { return Print(ctx, b.Redo(session)); });
-  });
+  CLI::App* redo_cmd =
+      command("redo", "redo the last undone edit (a new version)", [&](Context& ctx) {
+        return WithBackend(ctx, [&](Backend& b) { return Print(ctx, b.Redo(session)); });
+      });
   redo_cmd->add_option("session", session, "session id or name")->required();
 
   // Tools from the registry: `normals`, `radii`, `outliers`, and `apply TOOL` for any of them.
@@ -348,8 +360,9 @@ int RunScanclean(int argc, char** argv) {
     sub->add_option("--brush", brush, "only inside this brush");
     sub->add_flag("--selection", use_selection, "only the selected points");
   }
-  CLI::App* apply_cmd = command("apply", "run any registry tool on a session (see `scanclean tools`)",
-                                [&](Context& ctx) { return run_tool(ctx, tool_name); });
+  CLI::App* apply_cmd =
+      command("apply", "run any registry tool on a session (see `scanclean tools`)",
+              [&](Context& ctx) { return run_tool(ctx, tool_name); });
   apply_cmd->add_option("session", session, "session id or name")->required();
   apply_cmd->add_option("tool", tool_name, "tool name")->required();
   apply_cmd->add_option("params", words, "tool parameters, key=value");
@@ -412,16 +425,18 @@ int RunScanclean(int argc, char** argv) {
   WatchArgs watch;
   std::uint64_t until_version = 0;
   CLI::Option* until_opt = nullptr;
-  CLI::App* watch_cmd = command("watch", "follow a session on a server, one line per change", [&](Context& ctx) {
-    if (ctx.Server().empty()) {
-      return absl::FailedPreconditionError(
-          "watch needs a server: give --server HOST:PORT or set SCANCLEAN_SERVER");
-    }
-    if (until_opt != nullptr && until_opt->count() > 0) watch.until_version = until_version;
-    return RunWatch(ctx.Server(), watch, ctx.printer());
-  });
+  CLI::App* watch_cmd =
+      command("watch", "follow a session on a server, one line per change", [&](Context& ctx) {
+        if (ctx.Server().empty()) {
+          return absl::FailedPreconditionError(
+              "watch needs a server: give --server HOST:PORT or set SCANCLEAN_SERVER");
+        }
+        if (until_opt != nullptr && until_opt->count() > 0) watch.until_version = until_version;
+        return RunWatch(ctx.Server(), watch, ctx.printer());
+      });
   watch_cmd->add_option("session", watch.session, "session id or name")->required();
-  until_opt = watch_cmd->add_option("--until-version", until_version, "stop once the replica holds this version");
+  until_opt = watch_cmd->add_option("--until-version", until_version,
+                                    "stop once the replica holds this version");
   watch_cmd->add_option("--from-version", watch.from_version,
                         "the version already held: deltas after it, no snapshot");
   watch_cmd->add_option("--out", watch.out, "write the replica to this point file at the end");
@@ -429,10 +444,11 @@ int RunScanclean(int argc, char** argv) {
 
   // --- Files ------------------------------------------------------------------------------
   CleanArgs clean;
-  CLI::App* clean_cmd = command("clean", "one-shot pipeline from file to file, in memory", [&](Context& ctx) {
-    Progress progress(ctx.ShowProgress());
-    return RunClean(clean, ctx.printer(), progress.interrupter());
-  });
+  CLI::App* clean_cmd =
+      command("clean", "one-shot pipeline from file to file, in memory", [&](Context& ctx) {
+        Progress progress(ctx.ShowProgress());
+        return RunClean(clean, ctx.printer(), progress.interrupter());
+      });
   clean_cmd->add_option("input", clean.input, "input point file")->required();
   clean_cmd->add_option("output", clean.output, "output point file")->required();
   clean_cmd->add_option("--step", clean.steps, "\"TOOL key=value ...\", repeatable, run in order")
@@ -442,45 +458,48 @@ int RunScanclean(int argc, char** argv) {
   clean_cmd->add_flag("--ascii", clean.ascii, "ascii PLY/PCD instead of binary");
 
   std::string render_input, compare_input, view = "front", size = "1024x768", color_by = "auto",
-                                           shading = "auto", up = "z", background = "light", captions;
+                                           shading = "auto", up = "z", background = "light",
+                                           captions;
   RenderArgs render_args;
   bool perspective = false;
-  CLI::App* render_cmd = command("render", "render a session or file to a PNG (no display needed)",
-                                 [&](Context& ctx) -> absl::Status {
-    render::RenderOptions& o = render_args.options;
-    absl::StatusOr<render::View> v = render::ParseView(view);
-    if (!v.ok()) return v.status();
-    o.view = *v;
-    o.view.perspective = perspective;
-    absl::StatusOr<std::pair<int, int>> wh = render::ParseSize(size);
-    if (!wh.ok()) return wh.status();
-    o.width = wh->first;
-    o.height = wh->second;
-    absl::StatusOr<render::ColorBy> cb = render::ParseColorBy(color_by);
-    if (!cb.ok()) return cb.status();
-    o.color_by = *cb;
-    absl::StatusOr<render::Shading> sh = render::ParseShading(shading);
-    if (!sh.ok()) return sh.status();
-    o.shading = *sh;
-    absl::StatusOr<render::UpAxis> ax = render::ParseUpAxis(up);
-    if (!ax.ok()) return ax.status();
-    o.up = *ax;
-    absl::StatusOr<Rgba> bg = ParseColor(background);
-    if (!bg.ok()) return bg.status();
-    o.background = *bg;
-    if (!captions.empty()) render_args.captions = absl::StrSplit(captions, ',');
-    std::vector<RenderInput> inputs;
-    for (const std::string* arg : {&render_input, &compare_input}) {
-      if (arg->empty()) continue;
-      absl::StatusOr<RenderInput> in = LoadRenderInput(ctx, *arg);
-      if (!in.ok()) return in.status();
-      inputs.push_back(*std::move(in));
-    }
-    if (!render_args.captions.empty() && render_args.captions.size() != inputs.size()) {
-      return absl::InvalidArgumentError(absl::StrCat("--captions: expected ", inputs.size(), " captions"));
-    }
-    return RunRender(inputs, render_args, ctx.printer());
-  });
+  CLI::App* render_cmd =
+      command("render", "render a session or file to a PNG (no display needed)",
+              [&](Context& ctx) -> absl::Status {
+                render::RenderOptions& o = render_args.options;
+                absl::StatusOr<render::View> v = render::ParseView(view);
+                if (!v.ok()) return v.status();
+                o.view = *v;
+                o.view.perspective = perspective;
+                absl::StatusOr<std::pair<int, int>> wh = render::ParseSize(size);
+                if (!wh.ok()) return wh.status();
+                o.width = wh->first;
+                o.height = wh->second;
+                absl::StatusOr<render::ColorBy> cb = render::ParseColorBy(color_by);
+                if (!cb.ok()) return cb.status();
+                o.color_by = *cb;
+                absl::StatusOr<render::Shading> sh = render::ParseShading(shading);
+                if (!sh.ok()) return sh.status();
+                o.shading = *sh;
+                absl::StatusOr<render::UpAxis> ax = render::ParseUpAxis(up);
+                if (!ax.ok()) return ax.status();
+                o.up = *ax;
+                absl::StatusOr<Rgba> bg = ParseColor(background);
+                if (!bg.ok()) return bg.status();
+                o.background = *bg;
+                if (!captions.empty()) render_args.captions = absl::StrSplit(captions, ',');
+                std::vector<RenderInput> inputs;
+                for (const std::string* arg : {&render_input, &compare_input}) {
+                  if (arg->empty()) continue;
+                  absl::StatusOr<RenderInput> in = LoadRenderInput(ctx, *arg);
+                  if (!in.ok()) return in.status();
+                  inputs.push_back(*std::move(in));
+                }
+                if (!render_args.captions.empty() && render_args.captions.size() != inputs.size()) {
+                  return absl::InvalidArgumentError(
+                      absl::StrCat("--captions: expected ", inputs.size(), " captions"));
+                }
+                return RunRender(inputs, render_args, ctx.printer());
+              });
   render_cmd->add_option("input", render_input, "session id or name, or a point file")->required();
   render_cmd->add_option("-o,--output", render_args.output, "PNG file to write")->required();
   render_cmd->add_option("--view", view, "front|back|left|right|top|bottom|iso or AZ,EL degrees");
@@ -488,70 +507,83 @@ int RunScanclean(int argc, char** argv) {
   render_cmd->add_option("--color-by", color_by,
                          "auto|rgb|normal|height|label[:NAME]|selection|attribute:NAME, or a "
                          "bare attribute NAME");
-  render_cmd->add_option("--compare", compare_input, "a second session or file, drawn side by side");
+  render_cmd->add_option("--compare", compare_input,
+                         "a second session or file, drawn side by side");
   render_cmd->add_option("--captions", captions, "comma-separated panel captions");
   render_cmd->add_option("--shading", shading, "auto|lambert|depth|flat");
   render_cmd->add_option("--up", up, "the up axis of the data: z or y");
   render_cmd->add_option("--background", background, "#rrggbb, white, black, light or dark");
-  render_cmd->add_option("--splat-scale", render_args.options.splat_scale, "multiplies splat radii");
-  render_cmd->add_option("--point-size", render_args.options.point_size_px, "fixed splat radius in pixels");
+  render_cmd->add_option("--splat-scale", render_args.options.splat_scale,
+                         "multiplies splat radii");
+  render_cmd->add_option("--point-size", render_args.options.point_size_px,
+                         "fixed splat radius in pixels");
   render_cmd->add_flag("--perspective", perspective, "perspective instead of orthographic");
 
   GenerateArgs generate;
   std::string shape = "sphere", center, cluster_size, hover;
   bool no_colors = false;
-  CLI::App* generate_cmd = command("generate", "write a synthetic scan with known defects", [&](Context& ctx) -> absl::Status {
-    SampleScanOptions& o = generate.options;
-    if (!ParseSampleShape(shape, &o.shape)) {
-      return absl::InvalidArgumentError(
-          absl::StrCat("shape '", shape, "': expected sphere, torus, heightfield or block"));
-    }
-    auto numbers = [](const std::string& spec, std::size_t n, const char* what) -> absl::StatusOr<std::vector<double>> {
-      std::vector<double> v;
-      for (absl::string_view part : absl::StrSplit(spec, ',')) {
-        double x = 0;
-        if (!absl::SimpleAtod(part, &x)) break;
-        v.push_back(x);
-      }
-      if (v.size() != n) {
-        return absl::InvalidArgumentError(absl::StrCat(what, " '", spec, "': expected ", n, " comma-separated numbers"));
-      }
-      return v;
-    };
-    if (!center.empty()) {
-      absl::StatusOr<std::vector<double>> c = numbers(center, 3, "--center");
-      if (!c.ok()) return c.status();
-      o.center = Eigen::Vector3d((*c)[0], (*c)[1], (*c)[2]);
-    }
-    if (!cluster_size.empty()) {
-      absl::StatusOr<std::vector<double>> c = numbers(cluster_size, 2, "--cluster-size");
-      if (!c.ok()) return c.status();
-      o.cluster_min = static_cast<int>((*c)[0]);
-      o.cluster_max = static_cast<int>((*c)[1]);
-    }
-    if (!hover.empty()) {
-      absl::StatusOr<std::vector<double>> c = numbers(hover, 2, "--hover");
-      if (!c.ok()) return c.status();
-      o.hover_min = (*c)[0];
-      o.hover_max = (*c)[1];
-    }
-    o.colors = !no_colors;
-    return RunGenerate(generate, ctx.printer());
-  });
+  CLI::App* generate_cmd = command(
+      "generate", "write a synthetic scan with known defects", [&](Context& ctx) -> absl::Status {
+        SampleScanOptions& o = generate.options;
+        if (!ParseSampleShape(shape, &o.shape)) {
+          return absl::InvalidArgumentError(
+              absl::StrCat("shape '", shape, "': expected sphere, torus, heightfield or block"));
+        }
+        auto numbers = [](const std::string& spec, std::size_t n,
+                          const char* what) -> absl::StatusOr<std::vector<double>> {
+          std::vector<double> v;
+          for (absl::string_view part : absl::StrSplit(spec, ',')) {
+            double x = 0;
+            if (!absl::SimpleAtod(part, &x)) break;
+            v.push_back(x);
+          }
+          if (v.size() != n) {
+            return absl::InvalidArgumentError(
+                absl::StrCat(what, " '", spec, "': expected ", n, " comma-separated numbers"));
+          }
+          return v;
+        };
+        if (!center.empty()) {
+          absl::StatusOr<std::vector<double>> c = numbers(center, 3, "--center");
+          if (!c.ok()) return c.status();
+          o.center = Eigen::Vector3d((*c)[0], (*c)[1], (*c)[2]);
+        }
+        if (!cluster_size.empty()) {
+          absl::StatusOr<std::vector<double>> c = numbers(cluster_size, 2, "--cluster-size");
+          if (!c.ok()) return c.status();
+          o.cluster_min = static_cast<int>((*c)[0]);
+          o.cluster_max = static_cast<int>((*c)[1]);
+        }
+        if (!hover.empty()) {
+          absl::StatusOr<std::vector<double>> c = numbers(hover, 2, "--hover");
+          if (!c.ok()) return c.status();
+          o.hover_min = (*c)[0];
+          o.hover_max = (*c)[1];
+        }
+        o.colors = !no_colors;
+        return RunGenerate(generate, ctx.printer());
+      });
   generate_cmd->add_option("output", generate.output, "output point file")->required();
-  generate_cmd->add_option("--preset", generate.preset, "demo: a sphere on a ground plate with junk");
+  generate_cmd->add_option("--preset", generate.preset,
+                           "demo: a sphere on a ground plate with junk");
   generate_cmd->add_option("--shape", shape, "sphere|torus|heightfield|block");
   generate_cmd->add_option("--points", generate.options.points, "surface points");
-  generate_cmd->add_option("--size", generate.options.size, "shape size (sphere radius), world units");
+  generate_cmd->add_option("--size", generate.options.size,
+                           "shape size (sphere radius), world units");
   generate_cmd->add_option("--center", center, "x,y,z translation");
-  generate_cmd->add_option("--noise", generate.options.noise, "Gaussian sigma, fraction of the bbox diagonal");
-  generate_cmd->add_option("--density", generate.options.density_variation, "density falloff factor along x (>= 1)");
-  generate_cmd->add_option("--outliers", generate.options.uniform_outliers, "scattered outliers, fraction of points");
-  generate_cmd->add_option("--clusters", generate.options.clustered_outliers, "clustered outliers, fraction of points");
+  generate_cmd->add_option("--noise", generate.options.noise,
+                           "Gaussian sigma, fraction of the bbox diagonal");
+  generate_cmd->add_option("--density", generate.options.density_variation,
+                           "density falloff factor along x (>= 1)");
+  generate_cmd->add_option("--outliers", generate.options.uniform_outliers,
+                           "scattered outliers, fraction of points");
+  generate_cmd->add_option("--clusters", generate.options.clustered_outliers,
+                           "clustered outliers, fraction of points");
   generate_cmd->add_option("--cluster-size", cluster_size, "MIN,MAX points per cluster");
   generate_cmd->add_option("--hover", hover, "MIN,MAX cluster height above the surface, spacings");
   generate_cmd->add_option("--holes", generate.options.holes, "disc holes");
-  generate_cmd->add_option("--hole-radius", generate.options.hole_radius, "hole radius, fraction of size");
+  generate_cmd->add_option("--hole-radius", generate.options.hole_radius,
+                           "hole radius, fraction of size");
   generate_cmd->add_flag("--normals", generate.options.normals, "write exact normals");
   generate_cmd->add_flag("--no-colors", no_colors, "no colour column");
   generate_cmd->add_option("--seed", generate.options.seed, "random seed");

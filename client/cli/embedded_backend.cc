@@ -18,15 +18,15 @@ namespace {
 class Stopwatch {
  public:
   double ms() const {
-    return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start_).count();
+    return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start_)
+        .count();
   }
 
  private:
   std::chrono::steady_clock::time_point start_ = std::chrono::steady_clock::now();
 };
 
-EditResult ToEditResult(const Session& session, std::string tool, const ApplyResult& r,
-                        double ms) {
+EditResult ToEditResult(const Session& session, std::string tool, const ApplyResult& r, double ms) {
   EditResult out;
   out.session = session.id();
   out.tool = std::move(tool);
@@ -42,7 +42,8 @@ EditResult ToEditResult(const Session& session, std::string tool, const ApplyRes
 
 class EmbeddedBackend : public Backend {
  public:
-  explicit EmbeddedBackend(std::unique_ptr<SessionManager> manager) : manager_(std::move(manager)) {}
+  explicit EmbeddedBackend(std::unique_ptr<SessionManager> manager)
+      : manager_(std::move(manager)) {}
 
   absl::StatusOr<ImportResult> Import(const std::string& file, const std::string& name,
                                       const Interrupter* interrupter) override {
@@ -129,8 +130,8 @@ class EmbeddedBackend : public Backend {
     absl::StatusOr<std::shared_ptr<Session>> session = manager_->Get(session_name);
     if (!session.ok()) return session.status();
     Session& target = **session;
-    absl::StatusOr<ApplyResult> r = target.ApplyTool(
-        request.tool, kCliClient, [&](const SessionView& view) {
+    absl::StatusOr<ApplyResult> r =
+        target.ApplyTool(request.tool, kCliClient, [&](const SessionView& view) {
           return RunToolWithOutlierCache(request, view, target.outlier_cache(), kCliClient,
                                          interrupter);
         });
@@ -239,7 +240,8 @@ class EmbeddedBackend : public Backend {
     const Stopwatch watch;
     absl::StatusOr<std::shared_ptr<Session>> session = manager_->Get(session_name);
     if (!session.ok()) return session.status();
-    absl::StatusOr<ApplyResult> r = undo ? (*session)->Undo(kCliClient) : (*session)->Redo(kCliClient);
+    absl::StatusOr<ApplyResult> r =
+        undo ? (*session)->Undo(kCliClient) : (*session)->Redo(kCliClient);
     if (!r.ok()) return r.status();
     return ToEditResult(**session, undo ? "undo" : "redo", *r, watch.ms());
   }

@@ -17,7 +17,8 @@ namespace scanclean::cli {
 namespace {
 
 double MsSince(std::chrono::steady_clock::time_point start) {
-  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start)
+      .count();
 }
 
 std::uint64_t FileBytes(const std::string& path) {
@@ -28,7 +29,8 @@ std::uint64_t FileBytes(const std::string& path) {
 
 }  // namespace
 
-absl::Status RunClean(const CleanArgs& args, const Printer& printer, const Interrupter* interrupter) {
+absl::Status RunClean(const CleanArgs& args, const Printer& printer,
+                      const Interrupter* interrupter) {
   const auto start = std::chrono::steady_clock::now();
   // Parse every step first, so that a typo fails before any work is done.
   std::vector<ToolRequest> requests;
@@ -38,8 +40,8 @@ absl::Status RunClean(const CleanArgs& args, const Printer& printer, const Inter
     requests.push_back(*std::move(request));
   }
   if (FormatFromPath(args.output) == PointFormat::kUnknown) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("output '", args.output, "': unknown format (use .ply .pcd .las .xyz .obj ...)"));
+    return absl::InvalidArgumentError(absl::StrCat(
+        "output '", args.output, "': unknown format (use .ply .pcd .las .xyz .obj ...)"));
   }
   ReadReport report;
   absl::StatusOr<PointSet> points = ReadPointFile(args.input, {}, &report, interrupter);
@@ -52,26 +54,29 @@ absl::Status RunClean(const CleanArgs& args, const Printer& printer, const Inter
     const auto step_start = std::chrono::steady_clock::now();
     const ToolRequest& request = requests[i];
     absl::StatusOr<ApplyResult> r = session->ApplyTool(
-        request.tool, "cli", [&](const SessionView& view) { return RunTool(request, view, interrupter); });
+        request.tool, "cli",
+        [&](const SessionView& view) { return RunTool(request, view, interrupter); });
     if (!r.ok()) {
-      return absl::Status(r.status().code(),
-                          absl::StrCat("step ", i + 1, " (", request.tool, "): ", r.status().message()));
+      return absl::Status(r.status().code(), absl::StrCat("step ", i + 1, " (", request.tool,
+                                                          "): ", r.status().message()));
     }
     const double ms = MsSince(step_start);
-    nlohmann::json step_json = {{"step", i + 1},           {"tool", request.tool},
-                                {"removed", r->removed},   {"changed", r->changed},
-                                {"added", r->added},       {"points", r->points},
+    nlohmann::json step_json = {{"step", i + 1},         {"tool", request.tool},
+                                {"removed", r->removed}, {"changed", r->changed},
+                                {"added", r->added},     {"points", r->points},
                                 {"ms", RoundMs(ms)}};
     if (!r->stats.empty()) step_json["stats"] = r->stats;
-    printer.Result(step_json,
-                   absl::StrFormat("step %d %s: removed %d, changed %d, added %d, %d points (%.1f ms)",
-                                   i + 1, request.tool, r->removed, r->changed, r->added, r->points, ms));
+    printer.Result(
+        step_json,
+        absl::StrFormat("step %d %s: removed %d, changed %d, added %d, %d points (%.1f ms)", i + 1,
+                        request.tool, r->removed, r->changed, r->added, r->points, ms));
   }
   const auto write_start = std::chrono::steady_clock::now();
   auto [cleaned, version] = session->Snapshot();
   WriteOptions options;
   options.binary = !args.ascii;
-  if (absl::Status s = WritePointFile(cleaned, args.output, options, interrupter); !s.ok()) return s;
+  if (absl::Status s = WritePointFile(cleaned, args.output, options, interrupter); !s.ok())
+    return s;
   const std::uint64_t bytes = FileBytes(args.output);
   const double write_ms = MsSince(write_start);
   printer.Result({{"file", args.output},
@@ -81,16 +86,16 @@ absl::Status RunClean(const CleanArgs& args, const Printer& printer, const Inter
                   {"read_ms", RoundMs(read_ms)},
                   {"ms", RoundMs(write_ms)},
                   {"total_ms", RoundMs(MsSince(start))}},
-                 absl::StrFormat("wrote %d of %d points to %s (%d bytes, %.1f ms in all)", cleaned.size(),
-                                 read_points, args.output, bytes, MsSince(start)));
+                 absl::StrFormat("wrote %d of %d points to %s (%d bytes, %.1f ms in all)",
+                                 cleaned.size(), read_points, args.output, bytes, MsSince(start)));
   return absl::OkStatus();
 }
 
 absl::Status RunGenerate(const GenerateArgs& args, const Printer& printer) {
   const auto start = std::chrono::steady_clock::now();
   if (FormatFromPath(args.output) == PointFormat::kUnknown) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("output '", args.output, "': unknown format (use .ply .pcd .las .xyz .obj ...)"));
+    return absl::InvalidArgumentError(absl::StrCat(
+        "output '", args.output, "': unknown format (use .ply .pcd .las .xyz .obj ...)"));
   }
   SampleScanReport report;
   PointSet points;
@@ -123,9 +128,10 @@ absl::Status RunGenerate(const GenerateArgs& args, const Printer& printer) {
                          {"bytes", bytes},
                          {"ms", RoundMs(MsSince(start))}};
   if (args.preset == "demo") line["junk_brush"] = FormatBrush(DemoJunkBox());
-  printer.Result(line, absl::StrFormat("wrote %d points (%s: %d surface, %d scattered, %d clustered) to %s",
-                                       points.size(), shape, report.surface, report.scattered_outliers,
-                                       report.clustered_outliers, args.output));
+  printer.Result(
+      line, absl::StrFormat("wrote %d points (%s: %d surface, %d scattered, %d clustered) to %s",
+                            points.size(), shape, report.surface, report.scattered_outliers,
+                            report.clustered_outliers, args.output));
   return absl::OkStatus();
 }
 
@@ -142,7 +148,8 @@ absl::Status RunRender(const std::vector<RenderInput>& inputs, const RenderArgs&
     const render::ColorBy::Kind kind = options.color_by.kind;
     if (kind == render::ColorBy::Kind::kHeight ||
         (kind == render::ColorBy::Kind::kAuto &&
-         std::none_of(inputs.begin(), inputs.end(), [](const RenderInput& in) { return in.points.has_colors(); }))) {
+         std::none_of(inputs.begin(), inputs.end(),
+                      [](const RenderInput& in) { return in.points.has_colors(); }))) {
       if (!bounds.isEmpty()) {
         const int axis = options.up == render::UpAxis::kZ ? 2 : 1;
         options.scalar_range = std::make_pair(bounds.min()[axis], bounds.max()[axis]);
@@ -166,9 +173,11 @@ absl::Status RunRender(const std::vector<RenderInput>& inputs, const RenderArgs&
   std::string note;
   for (const RenderInput& in : inputs) {
     render::RenderStats stats;
-    absl::StatusOr<render::Image> image = render::RenderPoints(in.points, options, in.selection, &stats);
+    absl::StatusOr<render::Image> image =
+        render::RenderPoints(in.points, options, in.selection, &stats);
     if (!image.ok()) {
-      return absl::Status(image.status().code(), absl::StrCat(in.name, ": ", image.status().message()));
+      return absl::Status(image.status().code(),
+                          absl::StrCat(in.name, ": ", image.status().message()));
     }
     panels.push_back(*std::move(image));
     note = stats.color_note;
@@ -195,14 +204,15 @@ absl::Status RunRender(const std::vector<RenderInput>& inputs, const RenderArgs&
   }
   if (absl::Status s = render::WritePng(out, args.output); !s.ok()) return s;
   const double ms = MsSince(start);
-  printer.Result({{"file", args.output},
-                  {"width", out.width},
-                  {"height", out.height},
-                  {"bytes", FileBytes(args.output)},
-                  {"panels", panel_json},
-                  {"ms", RoundMs(ms)}},
-                 absl::StrFormat("rendered %d panel%s to %s (%dx%d, %s, %.1f ms)", panels.size(),
-                                 panels.size() == 1 ? "" : "s", args.output, out.width, out.height, note, ms));
+  printer.Result(
+      {{"file", args.output},
+       {"width", out.width},
+       {"height", out.height},
+       {"bytes", FileBytes(args.output)},
+       {"panels", panel_json},
+       {"ms", RoundMs(ms)}},
+      absl::StrFormat("rendered %d panel%s to %s (%dx%d, %s, %.1f ms)", panels.size(),
+                      panels.size() == 1 ? "" : "s", args.output, out.width, out.height, note, ms));
   return absl::OkStatus();
 }
 

@@ -24,7 +24,8 @@ struct CleanArgs {
 };
 // Reads `input`, runs the steps on an in-memory session, writes `output`. Prints one line per
 // step and one for the write.
-absl::Status RunClean(const CleanArgs& args, const Printer& printer, const Interrupter* interrupter);
+absl::Status RunClean(const CleanArgs& args, const Printer& printer,
+                      const Interrupter* interrupter);
 
 struct GenerateArgs {
   std::string output;
@@ -43,7 +44,7 @@ struct RenderInput {
 
 struct RenderArgs {
   std::string output;
-  render::RenderOptions options;  // width/height are per panel
+  render::RenderOptions options;      // width/height are per panel
   std::vector<std::string> captions;  // per panel; empty: none for one panel, names for two
 };
 // Renders one input, or several side by side with a shared camera and colour range.

@@ -18,15 +18,21 @@ std::string DumpLine(const nlohmann::json& object) {
 }
 
 nlohmann::json ToJson(const ImportResult& r) {
-  return {{"session", r.session},         {"name", r.name},
-          {"points", r.points},           {"version", r.version},
-          {"dropped_invalid", r.dropped_invalid}, {"format", r.format},
+  return {{"session", r.session},
+          {"name", r.name},
+          {"points", r.points},
+          {"version", r.version},
+          {"dropped_invalid", r.dropped_invalid},
+          {"format", r.format},
           {"ms", RoundMs(r.ms)}};
 }
 
 nlohmann::json ToJson(const ExportResult& r) {
-  return {{"session", r.session}, {"file", r.file},   {"points", r.points},
-          {"bytes", r.bytes},     {"ms", RoundMs(r.ms)}};
+  return {{"session", r.session},
+          {"file", r.file},
+          {"points", r.points},
+          {"bytes", r.bytes},
+          {"ms", RoundMs(r.ms)}};
 }
 
 nlohmann::json ToJson(const std::vector<SessionEntry>& sessions) {
@@ -39,7 +45,9 @@ nlohmann::json ToJson(const std::vector<SessionEntry>& sessions) {
 
 namespace {
 
-nlohmann::json Vec(const Eigen::Vector3d& v) { return nlohmann::json::array({v.x(), v.y(), v.z()}); }
+nlohmann::json Vec(const Eigen::Vector3d& v) {
+  return nlohmann::json::array({v.x(), v.y(), v.z()});
+}
 
 }  // namespace
 
@@ -78,9 +86,9 @@ nlohmann::json ToJson(const SelectResult& r) {
 }
 
 nlohmann::json ToJson(const ClassifyResult& r) {
-  nlohmann::json out = {{"session", r.session},           {"version", r.version},
-                        {"points", r.points},             {"would_remove", r.would_remove},
-                        {"cached", r.cached},             {"ms", RoundMs(r.ms)}};
+  nlohmann::json out = {{"session", r.session}, {"version", r.version},
+                        {"points", r.points},   {"would_remove", r.would_remove},
+                        {"cached", r.cached},   {"ms", RoundMs(r.ms)}};
   if (!r.file.empty()) out["file"] = r.file;
   return out;
 }
@@ -98,32 +106,35 @@ nlohmann::json ToolsToJson(const std::vector<ToolInfo>& tools) {
 }
 
 std::string HumanLine(const ImportResult& r) {
-  return absl::StrFormat("imported %d points as session %s (%s), version %d%s (%.1f ms)", r.points,
-                         r.session, r.name, r.version,
-                         r.dropped_invalid > 0 ? absl::StrCat(", ", r.dropped_invalid, " invalid dropped") : "",
-                         r.ms);
+  return absl::StrFormat(
+      "imported %d points as session %s (%s), version %d%s (%.1f ms)", r.points, r.session, r.name,
+      r.version,
+      r.dropped_invalid > 0 ? absl::StrCat(", ", r.dropped_invalid, " invalid dropped") : "", r.ms);
 }
 
 std::string HumanLine(const ExportResult& r) {
-  return absl::StrFormat("wrote %d points to %s (%d bytes, %.1f ms)", r.points, r.file, r.bytes, r.ms);
+  return absl::StrFormat("wrote %d points to %s (%d bytes, %.1f ms)", r.points, r.file, r.bytes,
+                         r.ms);
 }
 
 std::string HumanLine(const std::vector<SessionEntry>& sessions) {
   if (sessions.empty()) return "no sessions";
   std::vector<std::string> lines;
   for (const SessionEntry& s : sessions) {
-    lines.push_back(absl::StrFormat("%s  %-24s %10d points  version %d", s.id, s.name, s.points, s.version));
+    lines.push_back(
+        absl::StrFormat("%s  %-24s %10d points  version %d", s.id, s.name, s.points, s.version));
   }
   return absl::StrJoin(lines, "\n");
 }
 
 std::string HumanLine(const InfoResult& r) {
   std::vector<std::string> lines;
-  lines.push_back(absl::StrFormat("session %s (%s): %d points, version %d", r.id, r.name, r.points, r.version));
+  lines.push_back(
+      absl::StrFormat("session %s (%s): %d points, version %d", r.id, r.name, r.points, r.version));
   if (!r.bounds.isEmpty()) {
-    lines.push_back(absl::StrFormat("bounds  [%.6g, %.6g, %.6g] .. [%.6g, %.6g, %.6g]", r.bounds.min().x(),
-                                    r.bounds.min().y(), r.bounds.min().z(), r.bounds.max().x(),
-                                    r.bounds.max().y(), r.bounds.max().z()));
+    lines.push_back(absl::StrFormat("bounds  [%.6g, %.6g, %.6g] .. [%.6g, %.6g, %.6g]",
+                                    r.bounds.min().x(), r.bounds.min().y(), r.bounds.min().z(),
+                                    r.bounds.max().x(), r.bounds.max().y(), r.bounds.max().z()));
   }
   std::vector<std::string> columns;
   if (r.has_normals) columns.push_back("normals");
@@ -132,14 +143,17 @@ std::string HumanLine(const InfoResult& r) {
   for (const AttributeSpec& a : r.attributes) {
     columns.push_back(absl::StrCat(a.name, ":", std::string(ScalarTypeName(a.type))));
   }
-  lines.push_back(absl::StrCat("columns ", columns.empty() ? "(positions only)" : absl::StrJoin(columns, " ")));
-  lines.push_back(absl::StrFormat("undo %d, redo %d, selected %d", r.undo_depth, r.redo_depth, r.selected));
+  lines.push_back(
+      absl::StrCat("columns ", columns.empty() ? "(positions only)" : absl::StrJoin(columns, " ")));
+  lines.push_back(
+      absl::StrFormat("undo %d, redo %d, selected %d", r.undo_depth, r.redo_depth, r.selected));
   return absl::StrJoin(lines, "\n");
 }
 
 std::string HumanLine(const EditResult& r) {
-  std::string line = absl::StrFormat("%s: version %d, removed %d, changed %d, added %d, %d points (%.1f ms)",
-                                     r.tool, r.version, r.removed, r.changed, r.added, r.points, r.ms);
+  std::string line =
+      absl::StrFormat("%s: version %d, removed %d, changed %d, added %d, %d points (%.1f ms)",
+                      r.tool, r.version, r.removed, r.changed, r.added, r.points, r.ms);
   for (const auto& [key, value] : r.stats) absl::StrAppend(&line, ", ", key, " ", value);
   return line;
 }
@@ -149,9 +163,9 @@ std::string HumanLine(const SelectResult& r) {
 }
 
 std::string HumanLine(const ClassifyResult& r) {
-  std::string line = absl::StrFormat("%d points scored at version %d, %d over the cut%s (%.1f ms)",
-                                     r.points, r.version, r.would_remove,
-                                     r.cached ? ", cached scores" : "", r.ms);
+  std::string line =
+      absl::StrFormat("%d points scored at version %d, %d over the cut%s (%.1f ms)", r.points,
+                      r.version, r.would_remove, r.cached ? ", cached scores" : "", r.ms);
   if (!r.file.empty()) absl::StrAppend(&line, " -> ", r.file);
   return line;
 }
@@ -161,7 +175,8 @@ std::string ToolsHuman(const std::vector<ToolInfo>& tools) {
   for (const ToolInfo& t : tools) {
     lines.push_back(absl::StrCat(t.name, " - ", t.summary));
     for (const ParamInfo& p : t.params) {
-      lines.push_back(absl::StrFormat("    %s=%s  %s", p.name, p.default_value.empty() ? "-" : p.default_value, p.help));
+      lines.push_back(absl::StrFormat("    %s=%s  %s", p.name,
+                                      p.default_value.empty() ? "-" : p.default_value, p.help));
     }
   }
   return absl::StrJoin(lines, "\n");

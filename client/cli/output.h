@@ -4,10 +4,9 @@
 #ifndef SCANCLEAN_CLIENT_CLI_OUTPUT_H_
 #define SCANCLEAN_CLIENT_CLI_OUTPUT_H_
 
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
-
-#include <nlohmann/json.hpp>
 
 #include "absl/status/status.h"
 #include "client/cli/backend.h"

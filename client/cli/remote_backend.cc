@@ -1,5 +1,7 @@
 #include "client/cli/remote_backend.h"
 
+#include <grpcpp/grpcpp.h>
+
 #include <algorithm>
 #include <atomic>
 #include <chrono>
@@ -11,8 +13,6 @@
 #include <system_error>
 #include <thread>
 #include <utility>
-
-#include <grpcpp/grpcpp.h>
 
 #include "absl/strings/ascii.h"
 #include "absl/strings/match.h"
@@ -35,7 +35,8 @@ constexpr std::size_t kUploadPieceBytes = 1u << 20;
 class Stopwatch {
  public:
   double ms() const {
-    return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start_).count();
+    return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start_)
+        .count();
   }
 
  private:
@@ -136,7 +137,8 @@ class RemoteBackendImpl : public RemoteBackend {
     grpc::ClientContext context;
     const CancelWhenInterrupted cancel(&context, interrupter);
     v1::UploadResponse response;
-    std::unique_ptr<grpc::ClientWriter<v1::UploadRequest>> writer = stub_->Upload(&context, &response);
+    std::unique_ptr<grpc::ClientWriter<v1::UploadRequest>> writer =
+        stub_->Upload(&context, &response);
     v1::UploadRequest header;
     header.mutable_header()->set_name(chosen);
     header.mutable_header()->set_file_name(std::filesystem::path(file).filename().string());
@@ -153,7 +155,9 @@ class RemoteBackendImpl : public RemoteBackend {
       part.set_data(piece.data(), static_cast<std::size_t>(got));
       ok = writer->Write(part);
       sent += static_cast<std::uint64_t>(got);
-      if (total > 0) ReportProgress(interrupter, "upload", static_cast<double>(sent) / static_cast<double>(total));
+      if (total > 0)
+        ReportProgress(interrupter, "upload",
+                       static_cast<double>(sent) / static_cast<double>(total));
       if (WasCancelled(interrupter)) {
         context.TryCancel();  // before WritesDone: the server must not parse a cut-off file
         break;
@@ -177,8 +181,8 @@ class RemoteBackendImpl : public RemoteBackend {
     return out;
   }
 
-  absl::StatusOr<ExportResult> Export(const std::string& session, const std::string& file, bool ascii,
-                                      const Interrupter* interrupter) override {
+  absl::StatusOr<ExportResult> Export(const std::string& session, const std::string& file,
+                                      bool ascii, const Interrupter* interrupter) override {
     const Stopwatch watch;
     const PointFormat format = FormatFromPath(file);
     if (format == PointFormat::kUnknown) {
@@ -193,7 +197,8 @@ class RemoteBackendImpl : public RemoteBackend {
     request.set_ascii(ascii);
     grpc::ClientContext context;
     const CancelWhenInterrupted cancel(&context, interrupter);
-    std::unique_ptr<grpc::ClientReader<v1::DownloadChunk>> reader = stub_->Download(&context, request);
+    std::unique_ptr<grpc::ClientReader<v1::DownloadChunk>> reader =
+        stub_->Download(&context, request);
     // Written next to the target and renamed at the end: a failed download leaves no file.
     const std::string partial = file + ".part";
     std::ofstream out_file(partial, std::ios::binary | std::ios::trunc);
@@ -246,7 +251,8 @@ class RemoteBackendImpl : public RemoteBackend {
     v1::ListSessionsRequest request;
     v1::ListSessionsResponse response;
     grpc::ClientContext context;
-    if (absl::Status s = FromGrpc(stub_->ListSessions(&context, request, &response)); !s.ok()) return s;
+    if (absl::Status s = FromGrpc(stub_->ListSessions(&context, request, &response)); !s.ok())
+      return s;
     std::vector<SessionEntry> out;
     for (const v1::SessionInfo& s : response.sessions()) {
       out.push_back({s.id(), s.name(), static_cast<std::size_t>(s.point_count()), s.version()});
@@ -272,7 +278,8 @@ class RemoteBackendImpl : public RemoteBackend {
     out.points = info->point_count();
     out.version = info->version();
     if (info->point_count() > 0 && info->has_bounds()) {
-      out.bounds = Eigen::AlignedBox3d(FromVec(info->bounds().min()), FromVec(info->bounds().max()));
+      out.bounds =
+          Eigen::AlignedBox3d(FromVec(info->bounds().min()), FromVec(info->bounds().max()));
     }
     for (const v1::Attribute& a : info->schema().attributes()) {
       absl::StatusOr<ScalarType> type = wire::FromProto(a.type(), "schema.attributes.type");
@@ -315,13 +322,15 @@ class RemoteBackendImpl : public RemoteBackend {
     v1::ToolResponse response;
     grpc::ClientContext context;
     const CancelWhenInterrupted cancel(&context, interrupter);
-    if (absl::Status s = CallStatus(stub_->Apply(&context, wire_request, &response), interrupter); !s.ok()) {
+    if (absl::Status s = CallStatus(stub_->Apply(&context, wire_request, &response), interrupter);
+        !s.ok()) {
       return s;
     }
     return ToEditResult(info->id(), request.tool, response, watch.ms());
   }
 
-  absl::StatusOr<SelectResult> Select(const std::string& session, const SelectRequest& request) override {
+  absl::StatusOr<SelectResult> Select(const std::string& session,
+                                      const SelectRequest& request) override {
     const Stopwatch watch;
     absl::StatusOr<v1::SessionInfo> info = GetInfo(session);
     if (!info.ok()) return info.status();
@@ -346,7 +355,8 @@ class RemoteBackendImpl : public RemoteBackend {
     }
     v1::SelectResponse response;
     grpc::ClientContext context;
-    if (absl::Status s = FromGrpc(stub_->Select(&context, wire_request, &response)); !s.ok()) return s;
+    if (absl::Status s = FromGrpc(stub_->Select(&context, wire_request, &response)); !s.ok())
+      return s;
     SelectResult out;
     out.session = info->id();
     out.selected = response.selected();
@@ -354,8 +364,12 @@ class RemoteBackendImpl : public RemoteBackend {
     return out;
   }
 
-  absl::StatusOr<EditResult> Undo(const std::string& session) override { return UndoRedo(session, true); }
-  absl::StatusOr<EditResult> Redo(const std::string& session) override { return UndoRedo(session, false); }
+  absl::StatusOr<EditResult> Undo(const std::string& session) override {
+    return UndoRedo(session, true);
+  }
+  absl::StatusOr<EditResult> Redo(const std::string& session) override {
+    return UndoRedo(session, false);
+  }
 
   // The points through a Watch snapshot (ids and every column, exactly as the server holds
   // them), in id order like the embedded backend's, so that renders and --out files match.
@@ -396,18 +410,26 @@ class RemoteBackendImpl : public RemoteBackend {
   // ClassifyOutliers over the wire; the scored points come from a snapshot of the same
   // version (Fetch), matched by id. Scores arrive quantised to 16 bits (1/65535 steps).
   absl::StatusOr<ClassifyResult> Classify(const std::string& session, const ToolRequest& request,
-                                          bool with_points, const Interrupter* interrupter) override {
+                                          bool with_points,
+                                          const Interrupter* interrupter) override {
     const Stopwatch watch;
     absl::StatusOr<v1::SessionInfo> info = GetInfo(session);
     if (!info.ok()) return info.status();
-    absl::StatusOr<client::SessionHandle> handle = client::SessionHandle::Open(channel_, info->id());
+    absl::StatusOr<client::SessionHandle> handle =
+        client::SessionHandle::Open(channel_, info->id());
     if (!handle.ok()) return handle.status();
     handle->set_client(kCliClient);
     client::Scope scope;
     switch (request.scope.kind) {
-      case ToolScope::Kind::kAll: scope = client::Scope::All(); break;
-      case ToolScope::Kind::kBrush: scope = client::Scope::InBrush(request.scope.brush); break;
-      case ToolScope::Kind::kSelection: scope = client::Scope::Selected(); break;
+      case ToolScope::Kind::kAll:
+        scope = client::Scope::All();
+        break;
+      case ToolScope::Kind::kBrush:
+        scope = client::Scope::InBrush(request.scope.brush);
+        break;
+      case ToolScope::Kind::kSelection:
+        scope = client::Scope::Selected();
+        break;
     }
     const client::SessionHandle::Params params(request.params.begin(), request.params.end());
     // The snapshot must be of the version the scores belong to: an edit by someone else in
@@ -466,13 +488,15 @@ class RemoteBackendImpl : public RemoteBackend {
     v1::ListToolsRequest request;
     v1::ListToolsResponse response;
     grpc::ClientContext context;
-    if (absl::Status s = FromGrpc(stub_->ListTools(&context, request, &response)); !s.ok()) return s;
+    if (absl::Status s = FromGrpc(stub_->ListTools(&context, request, &response)); !s.ok())
+      return s;
     std::vector<ToolInfo> out;
     for (const v1::ToolDescription& t : response.tools()) {
       ToolInfo info;
       info.name = t.name();
       info.summary = t.summary();
-      for (const v1::ToolParam& p : t.params()) info.params.push_back({p.name(), p.default_value(), p.help()});
+      for (const v1::ToolParam& p : t.params())
+        info.params.push_back({p.name(), p.default_value(), p.help()});
       out.push_back(std::move(info));
     }
     return out;
@@ -524,8 +548,8 @@ class RemoteBackendImpl : public RemoteBackend {
     request.set_client(kCliClient);
     v1::ToolResponse response;
     grpc::ClientContext context;
-    const grpc::Status status =
-        undo ? stub_->Undo(&context, request, &response) : stub_->Redo(&context, request, &response);
+    const grpc::Status status = undo ? stub_->Undo(&context, request, &response)
+                                     : stub_->Redo(&context, request, &response);
     if (absl::Status s = FromGrpc(status); !s.ok()) return s;
     return ToEditResult(info->id(), undo ? "undo" : "redo", response, watch.ms());
   }
@@ -553,20 +577,24 @@ std::string SniffFormatDetail(const std::string& path) {
       if (at == std::string::npos) return "ply";
       const std::size_t begin = at + 8;
       const std::size_t end = head.find_first_of(" \r\n", begin);
-      return absl::StrCat("ply ", head.substr(begin, end == std::string::npos ? std::string::npos : end - begin));
+      return absl::StrCat(
+          "ply ", head.substr(begin, end == std::string::npos ? std::string::npos : end - begin));
     }
     case PointFormat::kPcd: {
       const std::size_t at = head.find("\nDATA ");
       if (at == std::string::npos) return "pcd";
       const std::size_t begin = at + 6;
       const std::size_t end = head.find_first_of(" \r\n", begin);
-      std::string kind = head.substr(begin, end == std::string::npos ? std::string::npos : end - begin);
+      std::string kind =
+          head.substr(begin, end == std::string::npos ? std::string::npos : end - begin);
       absl::AsciiStrToLower(&kind);
       return absl::StrCat("pcd ", kind);
     }
     case PointFormat::kLas: {
       if (head.size() < 105 || !absl::StartsWith(head, "LASF")) return "las";
-      const auto byte = [&](std::size_t i) { return static_cast<unsigned>(static_cast<unsigned char>(head[i])); };
+      const auto byte = [&](std::size_t i) {
+        return static_cast<unsigned>(static_cast<unsigned char>(head[i]));
+      };
       return absl::StrCat("las ", byte(24), ".", byte(25), " pdf ", byte(104) & 0x3fu);
     }
     case PointFormat::kXyz:

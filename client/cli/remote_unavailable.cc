@@ -20,19 +20,24 @@ class UnavailableBackend : public RemoteBackend {
  public:
   explicit UnavailableBackend(std::string target) : target_(std::move(target)) {}
   const std::string& target() const override { return target_; }
-  absl::StatusOr<ImportResult> Import(const std::string&, const std::string&, const Interrupter*) override {
+  absl::StatusOr<ImportResult> Import(const std::string&, const std::string&,
+                                      const Interrupter*) override {
     return NoRemote();
   }
-  absl::StatusOr<ExportResult> Export(const std::string&, const std::string&, bool, const Interrupter*) override {
+  absl::StatusOr<ExportResult> Export(const std::string&, const std::string&, bool,
+                                      const Interrupter*) override {
     return NoRemote();
   }
   absl::StatusOr<std::vector<SessionEntry>> ListSessions() override { return NoRemote(); }
   absl::Status DeleteSession(const std::string&) override { return NoRemote(); }
   absl::StatusOr<InfoResult> Info(const std::string&) override { return NoRemote(); }
-  absl::StatusOr<EditResult> ApplyTool(const std::string&, const ToolRequest&, const Interrupter*) override {
+  absl::StatusOr<EditResult> ApplyTool(const std::string&, const ToolRequest&,
+                                       const Interrupter*) override {
     return NoRemote();
   }
-  absl::StatusOr<SelectResult> Select(const std::string&, const SelectRequest&) override { return NoRemote(); }
+  absl::StatusOr<SelectResult> Select(const std::string&, const SelectRequest&) override {
+    return NoRemote();
+  }
   absl::StatusOr<EditResult> Undo(const std::string&) override { return NoRemote(); }
   absl::StatusOr<EditResult> Redo(const std::string&) override { return NoRemote(); }
   absl::StatusOr<FetchResult> Fetch(const std::string&) override { return NoRemote(); }

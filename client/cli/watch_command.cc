@@ -1,5 +1,6 @@
 #include "client/cli/watch_command.h"
 
+#include <grpcpp/grpcpp.h>
 #include <pthread.h>
 #include <signal.h>
 #include <time.h>
@@ -8,12 +9,10 @@
 #include <chrono>
 #include <filesystem>
 #include <memory>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <system_error>
 #include <thread>
-
-#include <grpcpp/grpcpp.h>
-#include <nlohmann/json.hpp>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -68,7 +67,8 @@ class SignalCanceller {
 };
 
 double MsSince(std::chrono::steady_clock::time_point start) {
-  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start)
+      .count();
 }
 
 }  // namespace
@@ -116,7 +116,8 @@ absl::Status RunWatch(const std::string& target, const WatchArgs& args, const Pr
         failure = replica.Apply(event);
         const v1::SnapshotBegin& b = event.snapshot_begin();
         line = {{"event", "snapshot_begin"}, {"version", b.version()}, {"points", b.point_count()}};
-        human = absl::StrFormat("snapshot of %d points at version %d", b.point_count(), b.version());
+        human =
+            absl::StrFormat("snapshot of %d points at version %d", b.point_count(), b.version());
         break;
       }
       case v1::WatchEvent::kSnapshotPoints:
@@ -127,9 +128,11 @@ absl::Status RunWatch(const std::string& target, const WatchArgs& args, const Pr
         if (failure.ok()) {
           held = replica.version();
           holds = true;
-          line = {{"event", "snapshot_end"}, {"version", replica.version()}, {"points", replica.points().size()}};
-          human = absl::StrFormat("snapshot complete: %d points at version %d", replica.points().size(),
-                                  replica.version());
+          line = {{"event", "snapshot_end"},
+                  {"version", replica.version()},
+                  {"points", replica.points().size()}};
+          human = absl::StrFormat("snapshot complete: %d points at version %d",
+                                  replica.points().size(), replica.version());
         }
         break;
       case v1::WatchEvent::kDelta: {
@@ -137,9 +140,11 @@ absl::Status RunWatch(const std::string& target, const WatchArgs& args, const Pr
         if (replica.ready()) {
           failure = replica.Apply(event);
         } else if (snapshot_started || !holds) {
-          failure = absl::DataLossError(absl::StrCat("delta ", d.version(), " before a complete snapshot"));
+          failure = absl::DataLossError(
+              absl::StrCat("delta ", d.version(), " before a complete snapshot"));
         } else if (d.version() != held + 1) {
-          failure = absl::DataLossError(absl::StrCat("delta ", d.version(), " does not follow version ", held));
+          failure = absl::DataLossError(
+              absl::StrCat("delta ", d.version(), " does not follow version ", held));
         }
         if (failure.ok()) {
           held = d.version();
@@ -151,7 +156,8 @@ absl::Status RunWatch(const std::string& target, const WatchArgs& args, const Pr
           if (replica.ready()) line["points"] = replica.points().size();
           human = absl::StrFormat("version %d: removed %d, changed %d, added %d", d.version(),
                                   d.removed().count(), d.changed().count(), d.added().count());
-          if (replica.ready()) absl::StrAppend(&human, absl::StrFormat(" (%d points)", replica.points().size()));
+          if (replica.ready())
+            absl::StrAppend(&human, absl::StrFormat(" (%d points)", replica.points().size()));
         }
         break;
       }
@@ -159,8 +165,11 @@ absl::Status RunWatch(const std::string& target, const WatchArgs& args, const Pr
         failure = replica.Apply(event);
         holds = false;
         snapshot_started = false;
-        line = {{"event", "resync"}, {"version", event.resync().version()}, {"reason", event.resync().reason()}};
-        human = absl::StrCat("resync after version ", event.resync().version(), ": ", event.resync().reason());
+        line = {{"event", "resync"},
+                {"version", event.resync().version()},
+                {"reason", event.resync().reason()}};
+        human = absl::StrCat("resync after version ", event.resync().version(), ": ",
+                             event.resync().reason());
         break;
       case v1::WatchEvent::kProgress: {
         const v1::ProgressEvent& p = event.progress();
@@ -204,7 +213,8 @@ absl::Status RunWatch(const std::string& target, const WatchArgs& args, const Pr
   std::string human = absl::StrCat("watch ended (", failure.ok() ? reason : "error", ")");
   if (!args.out.empty()) {
     if (!replica.ready()) {
-      if (failure.ok()) failure = absl::FailedPreconditionError("no complete snapshot to write to --out");
+      if (failure.ok())
+        failure = absl::FailedPreconditionError("no complete snapshot to write to --out");
     } else {
       WriteOptions options;
       options.binary = !args.ascii;
@@ -214,8 +224,9 @@ absl::Status RunWatch(const std::string& target, const WatchArgs& args, const Pr
         std::error_code ec;
         end["file"] = args.out;
         end["bytes"] = std::filesystem::file_size(args.out, ec);
-        absl::StrAppend(&human, absl::StrFormat(": wrote %d points at version %d to %s",
-                                                replica.points().size(), replica.version(), args.out));
+        absl::StrAppend(&human,
+                        absl::StrFormat(": wrote %d points at version %d to %s",
+                                        replica.points().size(), replica.version(), args.out));
       }
     }
   }

@@ -67,8 +67,8 @@ absl::Status Replica::Apply(const v1::WatchEvent& event) {
       }
       if (event.delta().version() != version_ + 1) {
         ready_ = false;
-        return absl::DataLossError(absl::StrCat("delta ", event.delta().version(),
-                                                " does not follow version ", version_));
+        return absl::DataLossError(
+            absl::StrCat("delta ", event.delta().version(), " does not follow version ", version_));
       }
       absl::StatusOr<Delta> delta = wire::UnpackDelta(event.delta(), points_);
       if (!delta.ok()) {

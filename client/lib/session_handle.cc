@@ -65,14 +65,12 @@ absl::StatusOr<SessionHandle> SessionHandle::Create(std::shared_ptr<grpc::Channe
 
 absl::StatusOr<SessionHandle> SessionHandle::UploadBytes(std::shared_ptr<grpc::Channel> channel,
                                                          std::string_view bytes,
-                                                         std::string file_name,
-                                                         std::string name,
+                                                         std::string file_name, std::string name,
                                                          std::size_t chunk_bytes) {
   auto stub = v1::ScanClean::NewStub(channel);
   grpc::ClientContext context;
   v1::UploadResponse response;
-  std::unique_ptr<grpc::ClientWriter<v1::UploadRequest>> writer =
-      stub->Upload(&context, &response);
+  std::unique_ptr<grpc::ClientWriter<v1::UploadRequest>> writer = stub->Upload(&context, &response);
   v1::UploadRequest header;
   header.mutable_header()->set_name(std::move(name));
   header.mutable_header()->set_file_name(std::move(file_name));
@@ -90,16 +88,14 @@ absl::StatusOr<SessionHandle> SessionHandle::UploadBytes(std::shared_ptr<grpc::C
 }
 
 absl::StatusOr<SessionHandle> SessionHandle::UploadFile(std::shared_ptr<grpc::Channel> channel,
-                                                        const std::string& path,
-                                                        std::string name,
+                                                        const std::string& path, std::string name,
                                                         std::size_t chunk_bytes) {
   std::ifstream in(path, std::ios::binary);
   if (!in) return absl::NotFoundError(absl::StrCat("cannot open ", path));
   std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
   const std::size_t slash = path.find_last_of('/');
   std::string file_name = slash == std::string::npos ? path : path.substr(slash + 1);
-  return UploadBytes(std::move(channel), bytes, std::move(file_name), std::move(name),
-                     chunk_bytes);
+  return UploadBytes(std::move(channel), bytes, std::move(file_name), std::move(name), chunk_bytes);
 }
 
 absl::StatusOr<SessionHandle> SessionHandle::Open(std::shared_ptr<grpc::Channel> channel,
@@ -134,10 +130,17 @@ void FillToolRequest(std::string_view session, std::uint64_t request_id, const s
   out->set_tool(tool);
   for (const auto& [k, v] : params) (*out->mutable_params())[k] = v;
   switch (scope.kind) {
-    case Scope::Kind::kParams: break;
-    case Scope::Kind::kAll: out->mutable_scope()->set_all(true); break;
-    case Scope::Kind::kSelection: out->mutable_scope()->set_selection(true); break;
-    case Scope::Kind::kBrush: wire::ToProto(scope.brush, out->mutable_scope()->mutable_brush()); break;
+    case Scope::Kind::kParams:
+      break;
+    case Scope::Kind::kAll:
+      out->mutable_scope()->set_all(true);
+      break;
+    case Scope::Kind::kSelection:
+      out->mutable_scope()->set_selection(true);
+      break;
+    case Scope::Kind::kBrush:
+      wire::ToProto(scope.brush, out->mutable_scope()->mutable_brush());
+      break;
   }
   out->set_client(std::string(client));
 }
@@ -215,14 +218,17 @@ absl::Status AppendOutlierChunk(const v1::ClassifyOutliersChunk& chunk, bool fir
   if (auto s = AppendPacked(chunk.ids(), n, "ids", &preview->ids); !s.ok()) return s;
   if (auto s = AppendPacked(chunk.plane(), n, "plane", &preview->plane); !s.ok()) return s;
   if (auto s = AppendPacked(chunk.miniball(), n, "miniball", &preview->miniball); !s.ok()) return s;
-  if (auto s = AppendPacked(chunk.reciprocity(), n, "reciprocity", &preview->reciprocity); !s.ok()) {
+  if (auto s = AppendPacked(chunk.reciprocity(), n, "reciprocity", &preview->reciprocity);
+      !s.ok()) {
     return s;
   }
-  if (auto s = AppendPacked(chunk.statistical(), n, "statistical", &preview->statistical); !s.ok()) {
+  if (auto s = AppendPacked(chunk.statistical(), n, "statistical", &preview->statistical);
+      !s.ok()) {
     return s;
   }
   if (!chunk.combined().empty() || !preview->combined.empty()) {
-    if (auto s = AppendPacked(chunk.combined(), n, "combined", &preview->combined); !s.ok()) return s;
+    if (auto s = AppendPacked(chunk.combined(), n, "combined", &preview->combined); !s.ok())
+      return s;
   }
   return absl::OkStatus();
 }
@@ -274,10 +280,18 @@ absl::StatusOr<std::uint64_t> SessionHandle::Select(SelectAction action, const B
   request.set_session(id_);
   request.set_client(client_);
   switch (action) {
-    case SelectAction::kAdd: request.set_op(v1::SELECT_OP_ADD); break;
-    case SelectAction::kSubtract: request.set_op(v1::SELECT_OP_SUBTRACT); break;
-    case SelectAction::kClear: request.set_op(v1::SELECT_OP_CLEAR); break;
-    case SelectAction::kInvert: request.set_op(v1::SELECT_OP_INVERT); break;
+    case SelectAction::kAdd:
+      request.set_op(v1::SELECT_OP_ADD);
+      break;
+    case SelectAction::kSubtract:
+      request.set_op(v1::SELECT_OP_SUBTRACT);
+      break;
+    case SelectAction::kClear:
+      request.set_op(v1::SELECT_OP_CLEAR);
+      break;
+    case SelectAction::kInvert:
+      request.set_op(v1::SELECT_OP_INVERT);
+      break;
   }
   if (action == SelectAction::kAdd || action == SelectAction::kSubtract) {
     wire::ToProto(brush, request.mutable_brush());

@@ -3,6 +3,8 @@
 #ifndef SCANCLEAN_CLIENT_LIB_SESSION_HANDLE_H_
 #define SCANCLEAN_CLIENT_LIB_SESSION_HANDLE_H_
 
+#include <grpcpp/grpcpp.h>
+
 #include <chrono>
 #include <condition_variable>
 #include <cstdint>
@@ -14,8 +16,6 @@
 #include <string_view>
 #include <thread>
 #include <vector>
-
-#include <grpcpp/grpcpp.h>
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
@@ -81,8 +81,8 @@ class SessionHandle {
                                                   const std::string& path, std::string name,
                                                   std::size_t chunk_bytes = 1u << 20);
   static absl::StatusOr<SessionHandle> UploadBytes(std::shared_ptr<grpc::Channel> channel,
-                                                   std::string_view bytes,
-                                                   std::string file_name, std::string name,
+                                                   std::string_view bytes, std::string file_name,
+                                                   std::string name,
                                                    std::size_t chunk_bytes = 1u << 20);
   static absl::StatusOr<SessionHandle> Open(std::shared_ptr<grpc::Channel> channel,
                                             std::string id_or_name);

@@ -101,7 +101,8 @@ absl::Status WritePng(const Image& image, const std::string& path) {
   png.width = static_cast<png_uint_32>(image.width);
   png.height = static_cast<png_uint_32>(image.height);
   png.format = PNG_FORMAT_RGB;
-  if (png_image_write_to_file(&png, path.c_str(), 0, image.rgb.data(), image.width * 3, nullptr) == 0) {
+  if (png_image_write_to_file(&png, path.c_str(), 0, image.rgb.data(), image.width * 3, nullptr) ==
+      0) {
     const std::string message = png.message;
     png_image_free(&png);
     return absl::InternalError(absl::StrCat("png '", path, "': ", message));
@@ -186,7 +187,8 @@ Image ComposeSideBySide(const std::vector<Image>& panels, const std::vector<std:
     }
     for (int y = 0; y < p.height; ++y) {
       std::memcpy(&out.rgb[(static_cast<std::size_t>(y + gap + bar) * out.width + x0) * 3],
-                  &p.rgb[static_cast<std::size_t>(y) * p.width * 3], static_cast<std::size_t>(p.width) * 3);
+                  &p.rgb[static_cast<std::size_t>(y) * p.width * 3],
+                  static_cast<std::size_t>(p.width) * 3);
     }
     x0 += p.width + gap;
   }

@@ -34,12 +34,12 @@ Rgba Scale(Rgba c, double f) {
 }
 
 struct Camera {
-  Eigen::Vector3d center;  // z-up frame, world units
+  Eigen::Vector3d center;             // z-up frame, world units
   Eigen::Vector3d right, up, toward;  // toward: from the target to the camera
   bool perspective = false;
-  double scale = 1.0;      // ortho: pixels per world unit
-  double distance = 0.0;   // perspective: camera distance from the centre
-  double focal = 1.0;      // perspective: pixels at unit depth
+  double scale = 1.0;     // ortho: pixels per world unit
+  double distance = 0.0;  // perspective: camera distance from the centre
+  double focal = 1.0;     // perspective: pixels at unit depth
   double cx = 0.0, cy = 0.0;
 };
 
@@ -47,7 +47,8 @@ Camera MakeCamera(const Eigen::AlignedBox3d& box_zup, const RenderOptions& o) {
   Camera cam;
   const double az = o.view.azimuth_deg * kDegree;
   const double el = o.view.elevation_deg * kDegree;
-  cam.toward = Eigen::Vector3d(std::sin(az) * std::cos(el), -std::cos(az) * std::cos(el), std::sin(el));
+  cam.toward =
+      Eigen::Vector3d(std::sin(az) * std::cos(el), -std::cos(az) * std::cos(el), std::sin(el));
   cam.right = Eigen::Vector3d(std::cos(az), std::sin(az), 0.0);
   cam.up = cam.toward.cross(cam.right).normalized();
   cam.center = box_zup.isEmpty() ? Eigen::Vector3d(Eigen::Vector3d::Zero())
@@ -134,7 +135,8 @@ absl::StatusOr<std::pair<int, int>> ParseSize(std::string_view spec_in) {
 absl::StatusOr<UpAxis> ParseUpAxis(std::string_view spec) {
   if (spec == "z") return UpAxis::kZ;
   if (spec == "y") return UpAxis::kY;
-  return absl::InvalidArgumentError(absl::StrCat("up axis '", AbslView(spec), "': expected z or y"));
+  return absl::InvalidArgumentError(
+      absl::StrCat("up axis '", AbslView(spec), "': expected z or y"));
 }
 
 namespace {
@@ -203,7 +205,8 @@ Rgba ScalarRamp(double t) {
   const std::size_t i = std::min<std::size_t>(kStops.size() - 2, static_cast<std::size_t>(t));
   const double f = t - i;
   auto mix = [&](int ch) {
-    return static_cast<std::uint8_t>(std::lround(kStops[i][ch] + f * (kStops[i + 1][ch] - kStops[i][ch])));
+    return static_cast<std::uint8_t>(
+        std::lround(kStops[i][ch] + f * (kStops[i + 1][ch] - kStops[i][ch])));
   };
   return Rgba{mix(0), mix(1), mix(2), 255};
 }
@@ -243,7 +246,8 @@ absl::StatusOr<Image> RenderPoints(const PointSet& set, const RenderOptions& o,
 
   // --- What colours the points ----------------------------------------------------------
   ColorBy::Kind kind = o.color_by.kind;
-  if (kind == ColorBy::Kind::kAuto) kind = set.has_colors() ? ColorBy::Kind::kRgb : ColorBy::Kind::kHeight;
+  if (kind == ColorBy::Kind::kAuto)
+    kind = set.has_colors() ? ColorBy::Kind::kRgb : ColorBy::Kind::kHeight;
   if (kind == ColorBy::Kind::kRgb && !set.has_colors()) {
     return absl::InvalidArgumentError("render: color-by rgb, but the points have no colours");
   }
@@ -257,14 +261,14 @@ absl::StatusOr<Image> RenderPoints(const PointSet& set, const RenderOptions& o,
       std::vector<std::string> names;
       for (const AttributeSpec& a : set.attributes()) names.push_back(a.name);
       if (o.color_by.bare_name) {
-        return absl::InvalidArgumentError(absl::StrCat(
-            "render: color-by '", o.color_by.attribute, "' is neither a colouring (", kColorings,
-            ") nor an attribute of the points (they have: ",
-            names.empty() ? std::string("none") : absl::StrJoin(names, ", "), ")"));
+        return absl::InvalidArgumentError(
+            absl::StrCat("render: color-by '", o.color_by.attribute, "' is neither a colouring (",
+                         kColorings, ") nor an attribute of the points (they have: ",
+                         names.empty() ? std::string("none") : absl::StrJoin(names, ", "), ")"));
       }
-      return absl::InvalidArgumentError(absl::StrCat(
-          "render: no attribute '", o.color_by.attribute, "' (the points have: ",
-          names.empty() ? std::string("none") : absl::StrJoin(names, ", "), ")"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("render: no attribute '", o.color_by.attribute, "' (the points have: ",
+                       names.empty() ? std::string("none") : absl::StrJoin(names, ", "), ")"));
     }
   }
   Shading shading = o.shading;
@@ -276,7 +280,8 @@ absl::StatusOr<Image> RenderPoints(const PointSet& set, const RenderOptions& o,
   Eigen::AlignedBox3d box_zup;
   if (!world_box.isEmpty()) {
     for (int corner = 0; corner < 8; ++corner) {
-      box_zup.extend(ToZUp(world_box.corner(static_cast<Eigen::AlignedBox3d::CornerType>(corner)), o.up));
+      box_zup.extend(
+          ToZUp(world_box.corner(static_cast<Eigen::AlignedBox3d::CornerType>(corner)), o.up));
     }
   }
   const Camera cam = MakeCamera(box_zup, o);
@@ -284,8 +289,8 @@ absl::StatusOr<Image> RenderPoints(const PointSet& set, const RenderOptions& o,
 
   // --- Project --------------------------------------------------------------------------
   struct Projected {
-    float x, y;      // pixel coordinates (continuous; pixel centres at +0.5)
-    float depth;     // larger is nearer
+    float x, y;   // pixel coordinates (continuous; pixel centres at +0.5)
+    float depth;  // larger is nearer
     float pixels_per_unit;
     Slot slot;
   };
@@ -364,9 +369,10 @@ absl::StatusOr<Image> RenderPoints(const PointSet& set, const RenderOptions& o,
             const Projected& p = projected[i];
             double r = estimated_radius;
             if (p.x >= 0 && p.y >= 0 && p.x < o.width && p.y < o.height) {
-              const std::uint32_t c =
-                  counts[static_cast<std::size_t>(p.y / g) * gw + static_cast<std::size_t>(p.x / g)];
-              r = std::clamp(g * std::sqrt(2.0 / c), 0.5 * estimated_radius, 2.5 * estimated_radius);
+              const std::uint32_t c = counts[static_cast<std::size_t>(p.y / g) * gw +
+                                             static_cast<std::size_t>(p.x / g)];
+              r = std::clamp(g * std::sqrt(2.0 / c), 0.5 * estimated_radius,
+                             2.5 * estimated_radius);
             }
             local_radius[i] = static_cast<float>(r);
           }
@@ -418,10 +424,11 @@ absl::StatusOr<Image> RenderPoints(const PointSet& set, const RenderOptions& o,
       }
       if (lo > hi) lo = hi = 0.0;
     }
-    const std::string what = kind == ColorBy::Kind::kHeight
-                                 ? std::string(o.up == UpAxis::kZ ? "height z" : "height y")
-                                 : absl::StrCat(kind == ColorBy::Kind::kLabel ? "label " : "attribute ",
-                                                o.color_by.attribute);
+    const std::string what =
+        kind == ColorBy::Kind::kHeight
+            ? std::string(o.up == UpAxis::kZ ? "height z" : "height y")
+            : absl::StrCat(kind == ColorBy::Kind::kLabel ? "label " : "attribute ",
+                           o.color_by.attribute);
     note = absl::StrFormat("%s in [%.6g, %.6g]", what, lo, hi);
   } else if (kind == ColorBy::Kind::kRgb) {
     note = "rgb";
@@ -447,7 +454,10 @@ absl::StatusOr<Image> RenderPoints(const PointSet& set, const RenderOptions& o,
         return set.colors()[s];
       case ColorBy::Kind::kNormal: {
         const Eigen::Vector3f n = set.normals()[s];
-        auto ch = [](float v) { return static_cast<std::uint8_t>(std::clamp(std::lround((v * 0.5f + 0.5f) * 255.0f), 0L, 255L)); };
+        auto ch = [](float v) {
+          return static_cast<std::uint8_t>(
+              std::clamp(std::lround((v * 0.5f + 0.5f) * 255.0f), 0L, 255L));
+        };
         return Rgba{ch(n.x()), ch(n.y()), ch(n.z()), 255};
       }
       case ColorBy::Kind::kHeight:
@@ -535,8 +545,10 @@ absl::StatusOr<Image> RenderPoints(const PointSet& set, const RenderOptions& o,
   if (stats != nullptr) {
     stats->points = projected.size();
     stats->splats_drawn = drawn;
-    stats->covered_pixels = static_cast<std::size_t>(std::count_if(
-        zbuffer.begin(), zbuffer.end(), [](float z) { return z != -std::numeric_limits<float>::infinity(); }));
+    stats->covered_pixels =
+        static_cast<std::size_t>(std::count_if(zbuffer.begin(), zbuffer.end(), [](float z) {
+          return z != -std::numeric_limits<float>::infinity();
+        }));
     stats->splat_radius_px = drawn > 0 ? radius_sum / drawn : 0.0;
     stats->color_note = note;
     stats->scalar_min = lo;

@@ -10,13 +10,12 @@
 #ifndef SCANCLEAN_CLIENT_RENDER_SPLAT_RENDERER_H_
 #define SCANCLEAN_CLIENT_RENDER_SPLAT_RENDERER_H_
 
+#include <Eigen/Core>
+#include <Eigen/Geometry>
 #include <optional>
 #include <span>
 #include <string>
 #include <string_view>
-
-#include <Eigen/Core>
-#include <Eigen/Geometry>
 
 #include "absl/status/statusor.h"
 #include "client/render/image.h"
@@ -28,7 +27,7 @@ struct View {
   double azimuth_deg = 0.0;    // around the up axis; 0 looks from the front (-y side, z up)
   double elevation_deg = 0.0;  // above the horizon; 90 looks down
   bool perspective = false;
-  double fov_deg = 40.0;       // vertical field of view for perspective
+  double fov_deg = 40.0;  // vertical field of view for perspective
 };
 
 // "front", "back", "left", "right", "top", "bottom", "iso", or "AZ,EL" in degrees.
@@ -66,9 +65,9 @@ struct RenderOptions {
   Shading shading = Shading::kAuto;
   Rgba background{250, 250, 250, 255};
   Rgba selection_color{230, 30, 40, 255};
-  double splat_scale = 1.0;      // multiplies every splat radius
-  double point_size_px = 0.0;    // > 0: fixed splat radius in pixels, overrides the rest
-  double margin = 0.04;          // share of the image left free around the fitted bounds
+  double splat_scale = 1.0;    // multiplies every splat radius
+  double point_size_px = 0.0;  // > 0: fixed splat radius in pixels, overrides the rest
+  double margin = 0.04;        // share of the image left free around the fitted bounds
   // World-space box the camera frames; unset: the bounds of the live points. Rendering two
   // sets with the same box and view gives pictures that overlay exactly.
   std::optional<Eigen::AlignedBox3d> fit_bounds;

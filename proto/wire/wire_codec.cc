@@ -49,9 +49,9 @@ template <typename T>
 absl::Status GetRaw(const std::string& bytes, std::size_t n, std::string_view field,
                     std::string_view array, std::vector<T>* out) {
   if (bytes.size() != n * sizeof(T)) {
-    return FieldError(field, absl::StrCat(AbslView(array), " holds ", bytes.size(),
-                                          " bytes, expected ", n * sizeof(T), " for ", n,
-                                          " points"));
+    return FieldError(field,
+                      absl::StrCat(AbslView(array), " holds ", bytes.size(), " bytes, expected ",
+                                   n * sizeof(T), " for ", n, " points"));
   }
   out->resize(n);
   if (n > 0) std::memcpy(static_cast<void*>(out->data()), bytes.data(), bytes.size());
@@ -69,10 +69,17 @@ absl::StatusOr<unsigned> ColumnsFromProto(const google::protobuf::RepeatedField<
   unsigned bits = 0;
   for (int c : columns) {
     switch (c) {
-      case v1::COLUMN_NORMALS: bits |= kNormalColumn; break;
-      case v1::COLUMN_COLORS: bits |= kColorColumn; break;
-      case v1::COLUMN_RADII: bits |= kRadiusColumn; break;
-      default: return FieldError(field, absl::StrCat("unknown column ", c));
+      case v1::COLUMN_NORMALS:
+        bits |= kNormalColumn;
+        break;
+      case v1::COLUMN_COLORS:
+        bits |= kColorColumn;
+        break;
+      case v1::COLUMN_RADII:
+        bits |= kRadiusColumn;
+        break;
+      default:
+        return FieldError(field, absl::StrCat("unknown column ", c));
     }
   }
   return bits;
@@ -82,65 +89,98 @@ absl::StatusOr<unsigned> ColumnsFromProto(const google::protobuf::RepeatedField<
 
 v1::ScalarType ToProto(ScalarType type) {
   switch (type) {
-    case ScalarType::kInt8: return v1::SCALAR_TYPE_INT8;
-    case ScalarType::kUInt8: return v1::SCALAR_TYPE_UINT8;
-    case ScalarType::kInt16: return v1::SCALAR_TYPE_INT16;
-    case ScalarType::kUInt16: return v1::SCALAR_TYPE_UINT16;
-    case ScalarType::kInt32: return v1::SCALAR_TYPE_INT32;
-    case ScalarType::kUInt32: return v1::SCALAR_TYPE_UINT32;
-    case ScalarType::kInt64: return v1::SCALAR_TYPE_INT64;
-    case ScalarType::kUInt64: return v1::SCALAR_TYPE_UINT64;
-    case ScalarType::kFloat32: return v1::SCALAR_TYPE_FLOAT32;
-    case ScalarType::kFloat64: return v1::SCALAR_TYPE_FLOAT64;
+    case ScalarType::kInt8:
+      return v1::SCALAR_TYPE_INT8;
+    case ScalarType::kUInt8:
+      return v1::SCALAR_TYPE_UINT8;
+    case ScalarType::kInt16:
+      return v1::SCALAR_TYPE_INT16;
+    case ScalarType::kUInt16:
+      return v1::SCALAR_TYPE_UINT16;
+    case ScalarType::kInt32:
+      return v1::SCALAR_TYPE_INT32;
+    case ScalarType::kUInt32:
+      return v1::SCALAR_TYPE_UINT32;
+    case ScalarType::kInt64:
+      return v1::SCALAR_TYPE_INT64;
+    case ScalarType::kUInt64:
+      return v1::SCALAR_TYPE_UINT64;
+    case ScalarType::kFloat32:
+      return v1::SCALAR_TYPE_FLOAT32;
+    case ScalarType::kFloat64:
+      return v1::SCALAR_TYPE_FLOAT64;
   }
   return v1::SCALAR_TYPE_UNSPECIFIED;
 }
 
 absl::StatusOr<ScalarType> FromProto(v1::ScalarType type, std::string_view field) {
   switch (type) {
-    case v1::SCALAR_TYPE_INT8: return ScalarType::kInt8;
-    case v1::SCALAR_TYPE_UINT8: return ScalarType::kUInt8;
-    case v1::SCALAR_TYPE_INT16: return ScalarType::kInt16;
-    case v1::SCALAR_TYPE_UINT16: return ScalarType::kUInt16;
-    case v1::SCALAR_TYPE_INT32: return ScalarType::kInt32;
-    case v1::SCALAR_TYPE_UINT32: return ScalarType::kUInt32;
-    case v1::SCALAR_TYPE_INT64: return ScalarType::kInt64;
-    case v1::SCALAR_TYPE_UINT64: return ScalarType::kUInt64;
-    case v1::SCALAR_TYPE_FLOAT32: return ScalarType::kFloat32;
-    case v1::SCALAR_TYPE_FLOAT64: return ScalarType::kFloat64;
-    default: break;
+    case v1::SCALAR_TYPE_INT8:
+      return ScalarType::kInt8;
+    case v1::SCALAR_TYPE_UINT8:
+      return ScalarType::kUInt8;
+    case v1::SCALAR_TYPE_INT16:
+      return ScalarType::kInt16;
+    case v1::SCALAR_TYPE_UINT16:
+      return ScalarType::kUInt16;
+    case v1::SCALAR_TYPE_INT32:
+      return ScalarType::kInt32;
+    case v1::SCALAR_TYPE_UINT32:
+      return ScalarType::kUInt32;
+    case v1::SCALAR_TYPE_INT64:
+      return ScalarType::kInt64;
+    case v1::SCALAR_TYPE_UINT64:
+      return ScalarType::kUInt64;
+    case v1::SCALAR_TYPE_FLOAT32:
+      return ScalarType::kFloat32;
+    case v1::SCALAR_TYPE_FLOAT64:
+      return ScalarType::kFloat64;
+    default:
+      break;
   }
   return FieldError(field, absl::StrCat("unknown scalar type ", static_cast<int>(type)));
 }
 
 v1::FileFormat ToProto(PointFormat format) {
   switch (format) {
-    case PointFormat::kPly: return v1::FILE_FORMAT_PLY;
-    case PointFormat::kPcd: return v1::FILE_FORMAT_PCD;
-    case PointFormat::kLas: return v1::FILE_FORMAT_LAS;
-    case PointFormat::kXyz: return v1::FILE_FORMAT_XYZ;
-    case PointFormat::kObj: return v1::FILE_FORMAT_OBJ;
-    case PointFormat::kUnknown: break;
+    case PointFormat::kPly:
+      return v1::FILE_FORMAT_PLY;
+    case PointFormat::kPcd:
+      return v1::FILE_FORMAT_PCD;
+    case PointFormat::kLas:
+      return v1::FILE_FORMAT_LAS;
+    case PointFormat::kXyz:
+      return v1::FILE_FORMAT_XYZ;
+    case PointFormat::kObj:
+      return v1::FILE_FORMAT_OBJ;
+    case PointFormat::kUnknown:
+      break;
   }
   return v1::FILE_FORMAT_UNSPECIFIED;
 }
 
 absl::StatusOr<PointFormat> FromProto(v1::FileFormat format, std::string_view field) {
   switch (format) {
-    case v1::FILE_FORMAT_UNSPECIFIED: return PointFormat::kUnknown;
-    case v1::FILE_FORMAT_PLY: return PointFormat::kPly;
-    case v1::FILE_FORMAT_PCD: return PointFormat::kPcd;
-    case v1::FILE_FORMAT_LAS: return PointFormat::kLas;
-    case v1::FILE_FORMAT_XYZ: return PointFormat::kXyz;
-    case v1::FILE_FORMAT_OBJ: return PointFormat::kObj;
-    default: break;
+    case v1::FILE_FORMAT_UNSPECIFIED:
+      return PointFormat::kUnknown;
+    case v1::FILE_FORMAT_PLY:
+      return PointFormat::kPly;
+    case v1::FILE_FORMAT_PCD:
+      return PointFormat::kPcd;
+    case v1::FILE_FORMAT_LAS:
+      return PointFormat::kLas;
+    case v1::FILE_FORMAT_XYZ:
+      return PointFormat::kXyz;
+    case v1::FILE_FORMAT_OBJ:
+      return PointFormat::kObj;
+    default:
+      break;
   }
   return FieldError(field, absl::StrCat("unknown file format ", static_cast<int>(format)));
 }
 
 void ToProto(const Brush& brush, v1::Brush* out) {
-  out->set_shape(brush.shape == BrushShape::kBox ? v1::BRUSH_SHAPE_BOX
-                                                 : v1::BRUSH_SHAPE_ELLIPSOID);
+  out->set_shape(brush.shape == BrushShape::kBox ? v1::BRUSH_SHAPE_BOX : v1::BRUSH_SHAPE_ELLIPSOID);
   out->mutable_center()->set_x(brush.center.x());
   out->mutable_center()->set_y(brush.center.y());
   out->mutable_center()->set_z(brush.center.z());
@@ -156,8 +196,12 @@ void ToProto(const Brush& brush, v1::Brush* out) {
 absl::StatusOr<Brush> FromProto(const v1::Brush& brush, std::string_view field) {
   Brush out;
   switch (brush.shape()) {
-    case v1::BRUSH_SHAPE_BOX: out.shape = BrushShape::kBox; break;
-    case v1::BRUSH_SHAPE_ELLIPSOID: out.shape = BrushShape::kEllipsoid; break;
+    case v1::BRUSH_SHAPE_BOX:
+      out.shape = BrushShape::kBox;
+      break;
+    case v1::BRUSH_SHAPE_ELLIPSOID:
+      out.shape = BrushShape::kEllipsoid;
+      break;
     default:
       return FieldError(absl::StrCat(AbslView(field), ".shape"),
                         "must be BRUSH_SHAPE_BOX or BRUSH_SHAPE_ELLIPSOID");
@@ -166,8 +210,7 @@ absl::StatusOr<Brush> FromProto(const v1::Brush& brush, std::string_view field) 
     return FieldError(absl::StrCat(AbslView(field), ".half_extents"), "required");
   }
   out.center = {brush.center().x(), brush.center().y(), brush.center().z()};
-  out.half_extents = {brush.half_extents().x(), brush.half_extents().y(),
-                      brush.half_extents().z()};
+  out.half_extents = {brush.half_extents().x(), brush.half_extents().y(), brush.half_extents().z()};
   if (brush.has_rotation()) {
     out.rotation = Eigen::Quaterniond(brush.rotation().w(), brush.rotation().x(),
                                       brush.rotation().y(), brush.rotation().z());
@@ -195,7 +238,8 @@ void FillSchema(const PointSet& set, v1::Schema* out) {
 
 absl::StatusOr<PointSet> SetFromSchema(const v1::Schema& schema, std::string_view field) {
   const Eigen::Vector3d origin(schema.origin().x(), schema.origin().y(), schema.origin().z());
-  if (!origin.allFinite()) return FieldError(absl::StrCat(AbslView(field), ".origin"), "not finite");
+  if (!origin.allFinite())
+    return FieldError(absl::StrCat(AbslView(field), ".origin"), "not finite");
   PointSet set(origin);
   if (schema.has_normals()) set.EnableNormals();
   if (schema.has_colors()) set.EnableColors();
@@ -288,7 +332,10 @@ struct SlotIota {
   struct Iterator {
     Slot s;
     Slot operator*() const { return s; }
-    Iterator& operator++() { ++s; return *this; }
+    Iterator& operator++() {
+      ++s;
+      return *this;
+    }
     bool operator!=(const Iterator& o) const { return s != o.s; }
   };
   Iterator begin() const { return {begin_slot}; }
@@ -350,8 +397,7 @@ absl::StatusOr<PointBatch> UnpackChunk(const v1::PointChunk& chunk, const ChunkL
   }
   if (static_cast<std::size_t>(chunk.attributes_size()) != layout.attributes) {
     return FieldError(field, absl::StrCat("holds ", chunk.attributes_size(),
-                                          " attribute arrays, the schema has ",
-                                          layout.attributes));
+                                          " attribute arrays, the schema has ", layout.attributes));
   }
   batch.attributes.resize(layout.attributes);
   for (std::size_t i = 0; i < layout.attributes; ++i) {
@@ -405,8 +451,8 @@ std::size_t DeltaBytes(const Delta& delta) {
   auto batch_bytes = [](const PointBatch& b) {
     std::size_t bytes = b.ids.size() * sizeof(PointId) +
                         b.positions.size() * sizeof(Eigen::Vector3f) +
-                        b.normals.size() * sizeof(Eigen::Vector3f) + b.colors.size() * sizeof(Rgba) +
-                        b.radii.size() * sizeof(float);
+                        b.normals.size() * sizeof(Eigen::Vector3f) +
+                        b.colors.size() * sizeof(Rgba) + b.radii.size() * sizeof(float);
     for (const auto& a : b.attributes) bytes += a.size() * sizeof(double);
     return bytes;
   };

@@ -15,8 +15,9 @@ absl::Status Validate(const Brush& brush) {
   if (!brush.center.allFinite()) return absl::InvalidArgumentError("brush centre must be finite");
   for (int i = 0; i < 3; ++i) {
     if (!std::isfinite(brush.half_extents[i]) || brush.half_extents[i] <= 0.0) {
-      return absl::InvalidArgumentError(absl::StrCat(
-          "brush half extent ", std::string(1, "xyz"[i]), " must be finite and > 0, got ", brush.half_extents[i]));
+      return absl::InvalidArgumentError(absl::StrCat("brush half extent ", std::string(1, "xyz"[i]),
+                                                     " must be finite and > 0, got ",
+                                                     brush.half_extents[i]));
     }
   }
   if (!brush.rotation.coeffs().allFinite() || brush.rotation.norm() < 1e-12) {
@@ -55,9 +56,11 @@ absl::StatusOr<Brush> ParseBrush(std::string_view spec_in) {
     v = {v[0], v[1], v[2], v[3], v[3], v[3]};
   }
   if (v.size() != 6 && v.size() != 10) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "brush '", spec, "': expected 6 numbers (centre, half extents) or 10 (plus a "
-        "quaternion w,x,y,z), got ", v.size()));
+    return absl::InvalidArgumentError(
+        absl::StrCat("brush '", spec,
+                     "': expected 6 numbers (centre, half extents) or 10 (plus a "
+                     "quaternion w,x,y,z), got ",
+                     v.size()));
   }
   brush.center = {v[0], v[1], v[2]};
   brush.half_extents = {v[3], v[4], v[5]};
@@ -77,8 +80,7 @@ std::string FormatBrush(const Brush& brush) {
                       q.x(), ",", q.y(), ",", q.z());
 }
 
-BrushVolume::BrushVolume(const Brush& brush, const Eigen::Vector3d& origin)
-    : shape_(brush.shape) {
+BrushVolume::BrushVolume(const Brush& brush, const Eigen::Vector3d& origin) : shape_(brush.shape) {
   const Eigen::Matrix3d rot = brush.rotation.normalized().toRotationMatrix();
   to_brush_ = brush.half_extents.cwiseInverse().asDiagonal() * rot.transpose();
   center_local_ = brush.center - origin;
@@ -90,13 +92,13 @@ BrushVolume::BrushVolume(const Brush& brush, const Eigen::Vector3d& origin)
   }
   const Eigen::Vector3d lo = center_local_ - reach;
   const Eigen::Vector3d hi = center_local_ + reach;
-  bounds_ = Eigen::AlignedBox3f(
-      Eigen::Vector3f(std::nextafter(static_cast<float>(lo.x()), -INFINITY),
-                      std::nextafter(static_cast<float>(lo.y()), -INFINITY),
-                      std::nextafter(static_cast<float>(lo.z()), -INFINITY)),
-      Eigen::Vector3f(std::nextafter(static_cast<float>(hi.x()), INFINITY),
-                      std::nextafter(static_cast<float>(hi.y()), INFINITY),
-                      std::nextafter(static_cast<float>(hi.z()), INFINITY)));
+  bounds_ =
+      Eigen::AlignedBox3f(Eigen::Vector3f(std::nextafter(static_cast<float>(lo.x()), -INFINITY),
+                                          std::nextafter(static_cast<float>(lo.y()), -INFINITY),
+                                          std::nextafter(static_cast<float>(lo.z()), -INFINITY)),
+                          Eigen::Vector3f(std::nextafter(static_cast<float>(hi.x()), INFINITY),
+                                          std::nextafter(static_cast<float>(hi.y()), INFINITY),
+                                          std::nextafter(static_cast<float>(hi.z()), INFINITY)));
 }
 
 double BrushVolume::NormalizedRadius(const Eigen::Vector3f& local) const {

@@ -2,11 +2,10 @@
 #ifndef SCANCLEAN_SERVER_CORE_BRUSH_H_
 #define SCANCLEAN_SERVER_CORE_BRUSH_H_
 
-#include <string>
-#include <string_view>
-
 #include <Eigen/Core>
 #include <Eigen/Geometry>
+#include <string>
+#include <string_view>
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
@@ -18,8 +17,9 @@ enum class BrushShape { kBox, kEllipsoid };
 // A brush volume in world coordinates (the scan's units).
 struct Brush {
   BrushShape shape = BrushShape::kBox;
-  Eigen::Vector3d center = Eigen::Vector3d::Zero();            // world units
-  Eigen::Vector3d half_extents = Eigen::Vector3d::Ones();      // box half sizes or ellipsoid semi-axes, world units
+  Eigen::Vector3d center = Eigen::Vector3d::Zero();  // world units
+  Eigen::Vector3d half_extents =
+      Eigen::Vector3d::Ones();  // box half sizes or ellipsoid semi-axes, world units
   Eigen::Quaterniond rotation = Eigen::Quaterniond::Identity();  // brush frame -> world, unit
 };
 
@@ -46,8 +46,8 @@ class BrushVolume {
 
  private:
   BrushShape shape_;
-  Eigen::Matrix3d to_brush_;       // world axes -> brush axes, scaled by 1/half_extents
-  Eigen::Vector3d center_local_;   // centre in the local frame
+  Eigen::Matrix3d to_brush_;      // world axes -> brush axes, scaled by 1/half_extents
+  Eigen::Vector3d center_local_;  // centre in the local frame
   Eigen::AlignedBox3f bounds_;
 };
 

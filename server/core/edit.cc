@@ -78,8 +78,8 @@ PointBatch GatherPoints(const PointSet& set, std::span<const PointId> ids) {
 
 namespace {
 
-absl::Status CheckBatchSchema(const PointSet& set, unsigned add_columns,
-                              const PointBatch& batch, const char* what, bool need_ids) {
+absl::Status CheckBatchSchema(const PointSet& set, unsigned add_columns, const PointBatch& batch,
+                              const char* what, bool need_ids) {
   const std::size_t n = batch.size();
   if (need_ids && batch.ids.size() != n) {
     return absl::InvalidArgumentError(
@@ -118,7 +118,8 @@ absl::Status CheckBatchSchema(const PointSet& set, unsigned add_columns,
   }
   for (std::size_t i = 0; i < n; ++i) {
     if (!batch.positions[i].allFinite()) {
-      return absl::InvalidArgumentError(absl::StrCat(what, ": point ", i, " has a non-finite position"));
+      return absl::InvalidArgumentError(
+          absl::StrCat(what, ": point ", i, " has a non-finite position"));
     }
   }
   return absl::OkStatus();
@@ -172,7 +173,8 @@ absl::StatusOr<Delta> MakeDelta(const PointSet& set, const Edit& edit) {
   seen.reserve(edit.removed.size() + edit.changed.size());
   for (PointId id : edit.removed) {
     if (!set.Contains(id)) {
-      return absl::InvalidArgumentError(absl::StrCat("removed point ", id, " is not in the session"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("removed point ", id, " is not in the session"));
     }
     if (!seen.insert(id).second) {
       return absl::InvalidArgumentError(absl::StrCat("point ", id, " is removed twice"));
@@ -180,11 +182,12 @@ absl::StatusOr<Delta> MakeDelta(const PointSet& set, const Edit& edit) {
   }
   for (PointId id : edit.changed.ids) {
     if (!set.Contains(id)) {
-      return absl::InvalidArgumentError(absl::StrCat("changed point ", id, " is not in the session"));
+      return absl::InvalidArgumentError(
+          absl::StrCat("changed point ", id, " is not in the session"));
     }
     if (!seen.insert(id).second) {
-      return absl::InvalidArgumentError(
-          absl::StrCat("point ", id, " appears twice in the edit (changed and removed, or changed twice)"));
+      return absl::InvalidArgumentError(absl::StrCat(
+          "point ", id, " appears twice in the edit (changed and removed, or changed twice)"));
     }
   }
   const std::uint64_t fresh_available = static_cast<std::uint64_t>(kInvalidPointId) - set.next_id();

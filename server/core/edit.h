@@ -2,13 +2,12 @@
 #ifndef SCANCLEAN_SERVER_CORE_EDIT_H_
 #define SCANCLEAN_SERVER_CORE_EDIT_H_
 
+#include <Eigen/Core>
 #include <cstdint>
 #include <map>
 #include <span>
 #include <string>
 #include <vector>
-
-#include <Eigen/Core>
 
 #include "absl/status/statusor.h"
 #include "server/core/point_set.h"

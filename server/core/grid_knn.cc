@@ -1,13 +1,12 @@
 #include "server/core/grid_knn.h"
 
+#include <Eigen/Geometry>
 #include <algorithm>
 #include <bit>
 #include <cfloat>
 #include <cmath>
 #include <limits>
 #include <memory>
-
-#include <Eigen/Geometry>
 
 #if defined(__SSE2__)
 #include <emmintrin.h>
@@ -45,13 +44,9 @@ struct KeyList {
   std::uint64_t worst = ~std::uint64_t{0};
 
   bool Bounded() const { return worst != ~std::uint64_t{0}; }
-  float WorstDist2() const {
-    return std::bit_cast<float>(static_cast<std::uint32_t>(worst >> 32));
-  }
+  float WorstDist2() const { return std::bit_cast<float>(static_cast<std::uint32_t>(worst >> 32)); }
   // The squared distance a candidate must not exceed to be tested (+inf while unbounded).
-  float Limit() const {
-    return Bounded() ? WorstDist2() : std::numeric_limits<float>::infinity();
-  }
+  float Limit() const { return Bounded() ? WorstDist2() : std::numeric_limits<float>::infinity(); }
   void Insert(float dist2, Slot id) {
     const std::uint64_t key = Key(dist2, id);
     if (key >= worst) return;
@@ -80,8 +75,8 @@ void ScanScalar(const float* xs, const float* ys, const float* zs, const Slot* i
 #endif
 
 #if defined(__SSE2__)
-void Scan4(const float* xs, const float* ys, const float* zs, const Slot* ids,
-           std::uint32_t begin, std::uint32_t end, const Eigen::Vector3f& q, KeyList* list) {
+void Scan4(const float* xs, const float* ys, const float* zs, const Slot* ids, std::uint32_t begin,
+           std::uint32_t end, const Eigen::Vector3f& q, KeyList* list) {
   const __m128 qx = _mm_set1_ps(q.x());
   const __m128 qy = _mm_set1_ps(q.y());
   const __m128 qz = _mm_set1_ps(q.z());
@@ -125,8 +120,7 @@ constexpr std::size_t kWideInsertBlocks = 16;
     const __m256i v = _mm256_load_si256(block + b);
     const __m256i above = _mm256_cmpgt_epi64(v, k);
     // The previous entries of each lane: [carry, v0, v1, v2], and whether they are above.
-    const __m256i previous =
-        _mm256_blend_epi32(_mm256_permute4x64_epi64(v, 0x90), carry, 0x03);
+    const __m256i previous = _mm256_blend_epi32(_mm256_permute4x64_epi64(v, 0x90), carry, 0x03);
     const __m256i previous_above =
         _mm256_blend_epi32(_mm256_permute4x64_epi64(above, 0x90), carry_above, 0x03);
     const __m256i moved = _mm256_blendv_epi8(k, previous, previous_above);
@@ -152,8 +146,8 @@ constexpr std::size_t kWideInsertBlocks = 16;
     const __m256 dz = _mm256_sub_ps(qz, _mm256_loadu_ps(zs + e));
     const __m256 d2 = _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy)),
                                     _mm256_mul_ps(dz, dz));
-    unsigned mask = static_cast<unsigned>(_mm256_movemask_ps(
-        _mm256_cmp_ps(d2, _mm256_set1_ps(list->Limit()), _CMP_LE_OQ)));
+    unsigned mask = static_cast<unsigned>(
+        _mm256_movemask_ps(_mm256_cmp_ps(d2, _mm256_set1_ps(list->Limit()), _CMP_LE_OQ)));
     if (end - e < 8) mask &= (1u << (end - e)) - 1;
     if (mask == 0) continue;
     alignas(32) float lanes[8];
@@ -268,7 +262,9 @@ bool GridKnn::Knn(const Eigen::Vector3f& query, int k, int max_ring, std::vector
   int c[3];
   for (int a = 0; a < 3; ++a) {
     const float t = (query[a] - lo_[a]) * inv_cell_;
-    c[a] = t <= 0.0f ? 0 : t >= static_cast<float>(dims_[a] - 1) ? dims_[a] - 1 : static_cast<int>(t);
+    c[a] = t <= 0.0f                               ? 0
+           : t >= static_cast<float>(dims_[a] - 1) ? dims_[a] - 1
+                                                   : static_cast<int>(t);
   }
   const std::size_t cap = std::min<std::size_t>(static_cast<std::size_t>(k), ids_.size());
   constexpr std::size_t kStackKeys = 64;

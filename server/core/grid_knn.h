@@ -3,12 +3,11 @@
 #ifndef SCANCLEAN_SERVER_CORE_GRID_KNN_H_
 #define SCANCLEAN_SERVER_CORE_GRID_KNN_H_
 
+#include <Eigen/Core>
 #include <cstdint>
 #include <limits>
 #include <span>
 #include <vector>
-
-#include <Eigen/Core>
 
 #include "server/core/hash_grid.h"
 #include "server/core/types.h"
@@ -45,10 +44,10 @@ class GridKnn {
 
   // The min(k, size()) nearest indexed points to `query` into `out`, ordered by squared
   // distance, then index; true when resolved (see the class comment), false otherwise (`out`
-  // then holds nothing meaningful; never for a finite query with kAllRings and no bound). `max_dist2`, when finite, is a bound on the k-th squared
-  // distance (e.g. from a nearby query's list and the triangle inequality) that lets most
-  // candidates be passed over; a wrong bound never changes an answer, it only leaves the
-  // query unresolved. Thread-safe for concurrent queries.
+  // then holds nothing meaningful; never for a finite query with kAllRings and no bound).
+  // `max_dist2`, when finite, is a bound on the k-th squared distance (e.g. from a nearby query's
+  // list and the triangle inequality) that lets most candidates be passed over; a wrong bound never
+  // changes an answer, it only leaves the query unresolved. Thread-safe for concurrent queries.
   bool Knn(const Eigen::Vector3f& query, int k, int max_ring, std::vector<Neighbor>* out,
            float max_dist2 = std::numeric_limits<float>::infinity()) const;
 
@@ -65,12 +64,12 @@ class GridKnn {
   float inv_cell_ = 0.0f;
   float margin_ = 0.0f;
   int dims_[3] = {0, 0, 0};
-  std::vector<std::uint32_t> start_;     // per cell, its first entry; one past the end last
+  std::vector<std::uint32_t> start_;  // per cell, its first entry; one past the end last
   // Coordinates in cell order, one array per axis (padded by kPad entries of +inf so that
   // the eight-wide scan may read past the last run).
   static constexpr std::size_t kPad = 8;
   std::vector<float> xs_, ys_, zs_;
-  std::vector<Slot> ids_;                // index into the input of each entry
+  std::vector<Slot> ids_;  // index into the input of each entry
 };
 
 // Whether GridKnn::Knn tests eight candidates at a time and keeps its list by vector moves

@@ -76,8 +76,10 @@ float BlockDist2(const Eigen::Vector3f& q, const CellCoord& lo, const CellCoord&
     const float low = static_cast<float>(lo[a]) * cell;
     const float high = static_cast<float>(hi[a]) * cell + cell;
     float d = 0.0f;
-    if (q[a] < low) d = low - q[a];
-    else if (q[a] > high) d = q[a] - high;
+    if (q[a] < low)
+      d = low - q[a];
+    else if (q[a] > high)
+      d = q[a] - high;
     // Outermost cells hold everything clamped into them.
     if ((lo[a] == kCoordMin && q[a] < low) || (hi[a] == kCoordMax && q[a] > high)) d = 0.0f;
     d2 += d * d;
@@ -476,8 +478,8 @@ void HashGrid::RadiusSearch(const PointSet& set, const Eigen::Vector3f& query, f
   });
 }
 
-void HashGrid::KnnSearch(const PointSet& set, const Eigen::Vector3f& query, int k,
-                         float max_radius, std::vector<Neighbor>* out) const {
+void HashGrid::KnnSearch(const PointSet& set, const Eigen::Vector3f& query, int k, float max_radius,
+                         std::vector<Neighbor>* out) const {
   out->clear();
   if (k <= 0) return;
   const Impl& g = *impl_;
@@ -490,8 +492,9 @@ void HashGrid::KnnSearch(const PointSet& set, const Eigen::Vector3f& query, int 
   };
   std::vector<NearCell> near;
   near.reserve(27);
-  g.ForEachCellNear(query, max_radius,
-                    [&](std::uint32_t id, float d2) { near.push_back(NearCell{d2, id}); });
+  g.ForEachCellNear(query, max_radius, [&](std::uint32_t id, float d2) {
+    near.push_back(NearCell{d2, id});
+  });
   std::sort(near.begin(), near.end(), [](const NearCell& a, const NearCell& b) {
     return a.dist2 < b.dist2 || (a.dist2 == b.dist2 && a.id < b.id);
   });
@@ -719,7 +722,8 @@ class NearestSpacing {
   }
 
   static std::size_t FilterIndex(std::uint64_t key, std::size_t level_index) {
-    const std::uint64_t h = (key + 0x632be59bd9b4e019ull * (level_index + 1)) * 0x9e3779b97f4a7c15ull;
+    const std::uint64_t h =
+        (key + 0x632be59bd9b4e019ull * (level_index + 1)) * 0x9e3779b97f4a7c15ull;
     return static_cast<std::size_t>(h >> (64 - kFilterBits));
   }
 
@@ -739,7 +743,8 @@ class NearestSpacing {
       const Sample& sample = (*state)[pending[i]];
       std::size_t li = 0;
       while (li < levels.size() && levels[li].level != sample.level) ++li;
-      if (li == levels.size()) levels.push_back(Level{sample.level, 1.0 / CellOf(sample.level), {}});
+      if (li == levels.size())
+        levels.push_back(Level{sample.level, 1.0 / CellOf(sample.level), {}});
       Level& level = levels[li];
       const auto center = BlockCoords(positions[sample.slot], level.inv_cell);
       int k = 0;
@@ -927,8 +932,9 @@ float EstimateCellSize(const PointSet& set, int samples) {
       if (!among.empty()) {
         auto mid = among.begin() + among.size() / 2;
         std::nth_element(among.begin(), mid, among.end());
-        const float scaled = 3.0f * *mid *
-                             std::sqrt(static_cast<float>(candidates.size()) / static_cast<float>(finite));
+        const float scaled =
+            3.0f * *mid *
+            std::sqrt(static_cast<float>(candidates.size()) / static_cast<float>(finite));
         if (scaled > 0.0f && std::isfinite(scaled)) first_cell = scaled;
       }
     }

@@ -2,13 +2,12 @@
 #ifndef SCANCLEAN_SERVER_CORE_HASH_GRID_H_
 #define SCANCLEAN_SERVER_CORE_HASH_GRID_H_
 
+#include <Eigen/Core>
+#include <Eigen/Geometry>
 #include <cstdint>
 #include <memory>
 #include <span>
 #include <vector>
-
-#include <Eigen/Core>
-#include <Eigen/Geometry>
 
 #include "server/core/point_set.h"
 #include "server/core/types.h"

@@ -3,9 +3,8 @@
 #ifndef SCANCLEAN_SERVER_CORE_INTERPOLATE_H_
 #define SCANCLEAN_SERVER_CORE_INTERPOLATE_H_
 
-#include <span>
-
 #include <Eigen/Core>
+#include <span>
 
 #include "server/core/edit.h"
 #include "server/core/kd_index.h"

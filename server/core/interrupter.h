@@ -39,7 +39,8 @@ inline bool WasCancelled(const Interrupter* interrupter) {
   return interrupter != nullptr && interrupter->cancelled();
 }
 
-inline void ReportProgress(const Interrupter* interrupter, std::string_view stage, double fraction) {
+inline void ReportProgress(const Interrupter* interrupter, std::string_view stage,
+                           double fraction) {
   if (interrupter != nullptr) interrupter->Report(stage, fraction);
 }
 

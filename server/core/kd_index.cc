@@ -5,10 +5,9 @@
 #include <cmath>
 #include <cstdint>
 #include <limits>
+#include <nanoflann.hpp>
 #include <new>
 #include <utility>
-
-#include <nanoflann.hpp>
 
 #include "absl/strings/str_format.h"
 
@@ -134,7 +133,8 @@ struct KdIndex::Impl {
     tree.reset();
     if (dataset.count == 0) return absl::OkStatus();
     try {
-      tree = std::make_unique<Tree>(3, dataset, nanoflann::KDTreeSingleIndexAdaptorParams(kLeafSize));
+      tree =
+          std::make_unique<Tree>(3, dataset, nanoflann::KDTreeSingleIndexAdaptorParams(kLeafSize));
     } catch (const std::bad_alloc&) {
       tree.reset();
       return absl::ResourceExhaustedError("out of memory building the k-d tree");
@@ -214,12 +214,11 @@ absl::Status KdIndex::Build(const PointSet& set, std::span<const Slot> slots) {
   return impl_->BuildTree(/*reorder=*/true);
 }
 
-absl::Status KdIndex::Build(std::span<const Eigen::Vector3f> points,
-                            std::span<const Slot> ids) {
+absl::Status KdIndex::Build(std::span<const Eigen::Vector3f> points, std::span<const Slot> ids) {
   Clear();
   if (points.size() != ids.size()) {
-    return absl::InvalidArgumentError(absl::StrFormat(
-        "KdIndex::Build: %d points but %d ids", points.size(), ids.size()));
+    return absl::InvalidArgumentError(
+        absl::StrFormat("KdIndex::Build: %d points but %d ids", points.size(), ids.size()));
   }
   impl_->copy.reserve(points.size());
   impl_->ids.reserve(points.size());

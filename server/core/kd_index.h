@@ -2,12 +2,11 @@
 #ifndef SCANCLEAN_SERVER_CORE_KD_INDEX_H_
 #define SCANCLEAN_SERVER_CORE_KD_INDEX_H_
 
+#include <Eigen/Core>
 #include <cstddef>
 #include <memory>
 #include <span>
 #include <vector>
-
-#include <Eigen/Core>
 
 #include "absl/status/status.h"
 #include "server/core/hash_grid.h"

@@ -1,13 +1,13 @@
 #include "server/core/knn_graph.h"
 
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
+#include <tbb/task_arena.h>
+
 #include <algorithm>
 #include <atomic>
 #include <limits>
 #include <thread>
-
-#include <tbb/blocked_range.h>
-#include <tbb/parallel_for.h>
-#include <tbb/task_arena.h>
 
 #include "absl/strings/str_cat.h"
 #include "server/core/kd_index.h"
@@ -25,7 +25,8 @@ constexpr std::uint32_t kNotInTree = std::numeric_limits<std::uint32_t>::max();
 
 absl::Status Validate(const KnnGraphOptions& options) {
   if (options.k < 1 || options.k > kMaxK) {
-    return absl::InvalidArgumentError(absl::StrCat("k must be in [1, ", kMaxK, "], got ", options.k));
+    return absl::InvalidArgumentError(
+        absl::StrCat("k must be in [1, ", kMaxK, "], got ", options.k));
   }
   if (options.skip < 0 || options.skip > kMaxSkip) {
     return absl::InvalidArgumentError(
@@ -136,8 +137,10 @@ absl::StatusOr<KnnGraph> BuildKnnGraph(const PointSet& set, std::span<const Slot
       index.Knn(positions[self], wanted, &found);
       graph.SetRow(row, self, &found);
     }
-    const std::size_t total = done.fetch_add(range.size(), std::memory_order_relaxed) + range.size();
-    if (interrupter != nullptr) ReportProgress(interrupter, "knn", static_cast<double>(total) / in_tree);
+    const std::size_t total =
+        done.fetch_add(range.size(), std::memory_order_relaxed) + range.size();
+    if (interrupter != nullptr)
+      ReportProgress(interrupter, "knn", static_cast<double>(total) / in_tree);
   };
 
   const int threads = ResolveThreads(options.threads);

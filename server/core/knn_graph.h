@@ -71,8 +71,8 @@ class KnnGraph {
   int k_ = 0;
   int skip_ = 0;
   std::vector<Slot> query_slots_;
-  std::vector<Slot> neighbors_;   // size() * k, row-major
-  std::vector<float> dist2_;      // size() * k, row-major
+  std::vector<Slot> neighbors_;  // size() * k, row-major
+  std::vector<float> dist2_;     // size() * k, row-major
   std::vector<std::uint16_t> counts_;
 };
 

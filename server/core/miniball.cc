@@ -54,7 +54,8 @@ EnclosingSphere MiniballSolver::Solve(std::span<const Eigen::Vector3f> points) {
   EnclosingSphere result = SolveLocal(origin);
   double max_d2 = 0.0;
   for (const Eigen::Vector3f& pf : points) {
-    if (pf.allFinite()) max_d2 = std::max(max_d2, (pf.cast<double>() - result.center).squaredNorm());
+    if (pf.allFinite())
+      max_d2 = std::max(max_d2, (pf.cast<double>() - result.center).squaredNorm());
   }
   result.radius = std::sqrt(max_d2);
   return result;

@@ -2,11 +2,10 @@
 #ifndef SCANCLEAN_SERVER_CORE_MINIBALL_H_
 #define SCANCLEAN_SERVER_CORE_MINIBALL_H_
 
+#include <Eigen/Core>
 #include <array>
 #include <span>
 #include <vector>
-
-#include <Eigen/Core>
 
 namespace scanclean {
 

@@ -276,9 +276,9 @@ std::size_t FilterRange(const Block& block, std::size_t begin, std::size_t n,
   return kept;
 }
 
-std::size_t FilterBlockScalar(const Block& block, std::size_t n, const Eigen::Vector3f& c,
-                              float r2, const float* d2, std::uint32_t* out_index,
-                              float* out_x, float* out_y, float* out_z) {
+std::size_t FilterBlockScalar(const Block& block, std::size_t n, const Eigen::Vector3f& c, float r2,
+                              const float* d2, std::uint32_t* out_index, float* out_x, float* out_y,
+                              float* out_z) {
   return FilterRange(block, 0, n, c, r2, d2, 0, out_index, out_x, out_y, out_z);
 }
 
@@ -317,8 +317,7 @@ constexpr CompactTable kCompact;
                                                  const Eigen::Vector3f& c, float r2,
                                                  const float* d2, std::uint32_t* out_index,
                                                  float* out_x, float* out_y, float* out_z) {
-  const __m256 cx = _mm256_set1_ps(c.x()), cy = _mm256_set1_ps(c.y()),
-               cz = _mm256_set1_ps(c.z());
+  const __m256 cx = _mm256_set1_ps(c.x()), cy = _mm256_set1_ps(c.y()), cz = _mm256_set1_ps(c.z());
   const __m256 radius2 = _mm256_set1_ps(r2);
   const float* px = block.px.data();
   const float* py = block.py.data();
@@ -332,10 +331,9 @@ constexpr CompactTable kCompact;
     const __m256 dz = _mm256_sub_ps(_mm256_loadu_ps(pz + i), cz);
     // Dist2's order: (dx dx + dy dy) + dz dz, no fused multiply-add.
     const __m256 dist2 =
-        d2 != nullptr
-            ? _mm256_loadu_ps(d2 + i)
-            : _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy)),
-                            _mm256_mul_ps(dz, dz));
+        d2 != nullptr ? _mm256_loadu_ps(d2 + i)
+                      : _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy)),
+                                      _mm256_mul_ps(dz, dz));
     const int mask = _mm256_movemask_ps(_mm256_cmp_ps(dist2, radius2, _CMP_LE_OQ));
     if (mask == 0) continue;
     const __m256i perm = _mm256_cvtepu8_epi32(
@@ -380,11 +378,11 @@ constexpr CompactTable kCompact;
 }
 
 // FilterBlockScalar sixteen samples at a time (AVX-512; out_* have room for n + 16).
-[[SCANCLEAN_EXACT_AVX512]] std::size_t FilterBlock16(
-    const Block& block, std::size_t n, const Eigen::Vector3f& c, float r2, const float* d2,
-    std::uint32_t* out_index, float* out_x, float* out_y, float* out_z) {
-  const __m512 cx = _mm512_set1_ps(c.x()), cy = _mm512_set1_ps(c.y()),
-               cz = _mm512_set1_ps(c.z());
+[[SCANCLEAN_EXACT_AVX512]] std::size_t FilterBlock16(const Block& block, std::size_t n,
+                                                     const Eigen::Vector3f& c, float r2,
+                                                     const float* d2, std::uint32_t* out_index,
+                                                     float* out_x, float* out_y, float* out_z) {
+  const __m512 cx = _mm512_set1_ps(c.x()), cy = _mm512_set1_ps(c.y()), cz = _mm512_set1_ps(c.z());
   const __m512 radius2 = _mm512_set1_ps(r2);
   const float* px = block.px.data();
   const float* py = block.py.data();
@@ -399,8 +397,8 @@ constexpr CompactTable kCompact;
     const __m512 dist2 = d2 != nullptr ? _mm512_loadu_ps(d2 + i) : Dist2x16(dx, dy, dz);
     const __mmask16 mask = _mm512_cmp_ps_mask(dist2, radius2, _CMP_LE_OQ);
     if (mask == 0) continue;
-    kept = Keep16(mask, dx, dy, dz, _mm512_loadu_si512(index + i), kept, out_index, out_x,
-                  out_y, out_z);
+    kept = Keep16(mask, dx, dy, dz, _mm512_loadu_si512(index + i), kept, out_index, out_x, out_y,
+                  out_z);
   }
   return FilterRange(block, i, n, c, r2, d2, kept, out_index, out_x, out_y, out_z);
 }
@@ -409,25 +407,25 @@ constexpr CompactTable kCompact;
 // order, appended after the first `kept` outputs as their indices and offsets from c (the
 // outputs have room for kept + (end - begin) + 16); returns the new count. The same offsets,
 // distances and order as Gather's scalar loop.
-[[SCANCLEAN_EXACT_AVX512]] std::size_t TakeRange16(
-    const float* xs, const float* ys, const float* zs, std::uint32_t begin, std::uint32_t end,
-    const Eigen::Vector3f& c, float r2, std::size_t kept, std::uint32_t* out_index,
-    float* out_x, float* out_y, float* out_z) {
-  const __m512 cx = _mm512_set1_ps(c.x()), cy = _mm512_set1_ps(c.y()),
-               cz = _mm512_set1_ps(c.z());
+[[SCANCLEAN_EXACT_AVX512]] std::size_t TakeRange16(const float* xs, const float* ys,
+                                                   const float* zs, std::uint32_t begin,
+                                                   std::uint32_t end, const Eigen::Vector3f& c,
+                                                   float r2, std::size_t kept,
+                                                   std::uint32_t* out_index, float* out_x,
+                                                   float* out_y, float* out_z) {
+  const __m512 cx = _mm512_set1_ps(c.x()), cy = _mm512_set1_ps(c.y()), cz = _mm512_set1_ps(c.z());
   const __m512 radius2 = _mm512_set1_ps(r2);
   const __m512i step = _mm512_set1_epi32(16);
-  __m512i ids = _mm512_add_epi32(_mm512_set1_epi32(static_cast<int>(begin)),
-                                 _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12,
-                                                   13, 14, 15));
+  __m512i ids =
+      _mm512_add_epi32(_mm512_set1_epi32(static_cast<int>(begin)),
+                       _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15));
   for (std::uint32_t i = begin; i < end; i += 16) {
     const __mmask16 live =
         end - i >= 16 ? __mmask16{0xffff} : static_cast<__mmask16>((1u << (end - i)) - 1u);
     const __m512 dx = _mm512_sub_ps(_mm512_maskz_loadu_ps(live, xs + i), cx);
     const __m512 dy = _mm512_sub_ps(_mm512_maskz_loadu_ps(live, ys + i), cy);
     const __m512 dz = _mm512_sub_ps(_mm512_maskz_loadu_ps(live, zs + i), cz);
-    const __mmask16 mask =
-        _mm512_mask_cmp_ps_mask(live, Dist2x16(dx, dy, dz), radius2, _CMP_LE_OQ);
+    const __mmask16 mask = _mm512_mask_cmp_ps_mask(live, Dist2x16(dx, dy, dz), radius2, _CMP_LE_OQ);
     if (mask != 0) kept = Keep16(mask, dx, dy, dz, ids, kept, out_index, out_x, out_y, out_z);
     ids = _mm512_add_epi32(ids, step);
   }
@@ -440,8 +438,7 @@ constexpr CompactTable kCompact;
 [[gnu::target("avx2")]] std::size_t DistancePass8(const Block& block, std::size_t n,
                                                   const Eigen::Vector3f& x, float r2, float* d2,
                                                   float* near) {
-  const __m256 cx = _mm256_set1_ps(x.x()), cy = _mm256_set1_ps(x.y()),
-               cz = _mm256_set1_ps(x.z());
+  const __m256 cx = _mm256_set1_ps(x.x()), cy = _mm256_set1_ps(x.y()), cz = _mm256_set1_ps(x.z());
   const __m256 radius2 = _mm256_set1_ps(r2);
   const float* px = block.px.data();
   const float* py = block.py.data();
@@ -452,8 +449,8 @@ constexpr CompactTable kCompact;
     const __m256 dx = _mm256_sub_ps(_mm256_loadu_ps(px + i), cx);
     const __m256 dy = _mm256_sub_ps(_mm256_loadu_ps(py + i), cy);
     const __m256 dz = _mm256_sub_ps(_mm256_loadu_ps(pz + i), cz);
-    const __m256 dist2 = _mm256_add_ps(
-        _mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy)), _mm256_mul_ps(dz, dz));
+    const __m256 dist2 = _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(dx, dx), _mm256_mul_ps(dy, dy)),
+                                       _mm256_mul_ps(dz, dz));
     _mm256_storeu_ps(d2 + i, dist2);
     const int mask = _mm256_movemask_ps(_mm256_cmp_ps(dist2, radius2, _CMP_LE_OQ));
     if (mask == 0) continue;
@@ -530,20 +527,18 @@ absl::Status Validate(const MlsOptions& options) {
         absl::StrFormat("mls h_scale must be in (0, 100], got %g", options.h_scale));
   }
   if (options.k < MlsOptions::kMinK || options.k > MlsOptions::kMaxK) {
-    return absl::InvalidArgumentError(absl::StrFormat("mls k must be in [%d, %d], got %d",
-                                                      MlsOptions::kMinK, MlsOptions::kMaxK,
-                                                      options.k));
+    return absl::InvalidArgumentError(absl::StrFormat(
+        "mls k must be in [%d, %d], got %d", MlsOptions::kMinK, MlsOptions::kMaxK, options.k));
   }
   if (!std::isfinite(options.cutoff) || options.cutoff < 1.0 || options.cutoff > 6.0) {
     return absl::InvalidArgumentError(
         absl::StrFormat("mls cutoff must be in [1, 6], got %g", options.cutoff));
   }
   if (options.max_iterations < 1 || options.max_iterations > 1000) {
-    return absl::InvalidArgumentError(absl::StrFormat(
-        "mls max_iterations must be in [1, 1000], got %d", options.max_iterations));
+    return absl::InvalidArgumentError(
+        absl::StrFormat("mls max_iterations must be in [1, 1000], got %d", options.max_iterations));
   }
-  if (!std::isfinite(options.tolerance) || !(options.tolerance > 0.0) ||
-      options.tolerance >= 1.0) {
+  if (!std::isfinite(options.tolerance) || !(options.tolerance > 0.0) || options.tolerance >= 1.0) {
     return absl::InvalidArgumentError(
         absl::StrFormat("mls tolerance must be in (0, 1), got %g", options.tolerance));
   }
@@ -652,9 +647,9 @@ void MlsSurface::Impl::BuildGrid(float cell, int threads) {
   // cells of the bounds in key order (x fastest, then y, then z).
   for (int a = 0; a < 3; ++a) dims[a] = CellCoord(bounds.max()[a], a) + 1;
   // The dense index must leave the top value free (SpatialOrder's "last").
-  dense_cells = static_cast<double>(dims[0]) * static_cast<double>(dims[1]) *
-                    static_cast<double>(dims[2]) <
-                4294967295.0;
+  dense_cells =
+      static_cast<double>(dims[0]) * static_cast<double>(dims[1]) * static_cast<double>(dims[2]) <
+      4294967295.0;
   std::vector<std::uint64_t> order(n);
   ParallelFor(n, 1 << 14, threads, nullptr, [&](std::size_t begin, std::size_t end) {
     for (std::size_t i = begin; i < end; ++i) {
@@ -720,8 +715,7 @@ void MlsSurface::Impl::BuildGrid(float cell, int threads) {
   slots.swap(sorted_slots);
 }
 
-void MlsSurface::Impl::Gather(const Eigen::Vector3f& center, float radius,
-                              Scratch* scratch) const {
+void MlsSurface::Impl::Gather(const Eigen::Vector3f& center, float radius, Scratch* scratch) const {
   scratch->Clear();
   const float r2 = radius * radius;
   // Branch-free: every candidate is written at the end of the buffers, which advance only
@@ -739,8 +733,8 @@ void MlsSurface::Impl::Gather(const Eigen::Vector3f& center, float radius,
     float* gz = scratch->gz.data();
 #if defined(__x86_64__)
     if (kWidestLanes) {
-      kept = TakeRange16(xs.data(), ys.data(), zs.data(), begin, end, center, r2, kept, index,
-                         gx, gy, gz);
+      kept = TakeRange16(xs.data(), ys.data(), zs.data(), begin, end, center, r2, kept, index, gx,
+                         gy, gz);
       scratch->index.resize(kept);
       scratch->gx.resize(kept);
       scratch->gy.resize(kept);
@@ -851,8 +845,7 @@ absl::StatusOr<MlsSurface> MlsSurface::Build(const PointSet& points, std::span<c
     Eigen::AlignedBox3f box;
     for (const Eigen::Vector3f& p : impl.positions) box.extend(p);
     const float extent = box.sizes().maxCoeff();
-    impl.BuildGrid(4.0f * extent / std::sqrt(static_cast<float>(impl.positions.size())),
-                   threads);
+    impl.BuildGrid(4.0f * extent / std::sqrt(static_cast<float>(impl.positions.size())), threads);
     constexpr std::size_t kProbes = 256;
     const std::size_t stride = std::max<std::size_t>(1, impl.positions.size() / kProbes);
     const std::size_t probes = (impl.positions.size() + stride - 1) / stride;
@@ -900,7 +893,7 @@ const KdIndex& MlsSurface::index() const {
 }
 
 std::vector<std::uint32_t> MlsSurface::SpatialOrder(std::span<const Eigen::Vector3f> xs,
-                                                     int threads) const {
+                                                    int threads) const {
   const Impl& impl = *impl_;
   // A stable radix sort by the index of the point's grid cell in the dense numbering of the
   // grid's bounds (key order); points off the bounds, non-finite ones, and all points of a
@@ -937,8 +930,8 @@ float MlsSurface::Impl::BlockFor(const Eigen::Vector3f& x, Scratch* scratch) con
     // one row are a run of the key-ordered cells and their samples one run of the storage.
     // The run is found from the row's cursor when x advances along the same rows (the usual
     // case in SpatialOrder), else by binary search.
-    const bool same_rows = block.surface_id == id && (block.key >> kKeyBits) == (key >> kKeyBits) &&
-                           key > block.key;
+    const bool same_rows =
+        block.surface_id == id && (block.key >> kKeyBits) == (key >> kKeyBits) && key > block.key;
     block.surface_id = id;
     block.key = key;
     block.index.clear();
@@ -998,8 +991,8 @@ float MlsSurface::Impl::BlockFor(const Eigen::Vector3f& x, Scratch* scratch) con
   return std::min((x - block.lo).minCoeff(), (block.hi - x).minCoeff()) - slack;
 }
 
-double MlsSurface::Impl::MeanKnnDistance(const Eigen::Vector3f& x, float covered,
-                                         Scratch* scratch, float* kth, bool prefiltered) const {
+double MlsSurface::Impl::MeanKnnDistance(const Eigen::Vector3f& x, float covered, Scratch* scratch,
+                                         float* kth, bool prefiltered) const {
   const std::size_t k = static_cast<std::size_t>(options.k);
   Buffer<float>& knn = scratch->knn;
   if (!prefiltered) knn.clear();
@@ -1050,8 +1043,7 @@ double MlsSurface::Impl::MeanKnnDistance(const Eigen::Vector3f& x, float covered
 #endif
   {
     if (m < knn.size()) {
-      std::nth_element(knn.begin(), knn.begin() + static_cast<std::ptrdiff_t>(m - 1),
-                       knn.end());
+      std::nth_element(knn.begin(), knn.begin() + static_cast<std::ptrdiff_t>(m - 1), knn.end());
     }
     std::sort(knn.begin(), knn.begin() + static_cast<std::ptrdiff_t>(m));
   }
@@ -1091,8 +1083,8 @@ bool SmallestEigenvector(const Eigen::Matrix3d& a, double guess, Eigen::Vector3d
   // det(a - l I) = -l^3 + c2 l^2 - c1 l + c0.
   const double c2 = a00 + a11 + a22;
   const double c1 = (a00 * a11 - a01 * a01) + (a00 * a22 - a02 * a02) + (a11 * a22 - a12 * a12);
-  const double c0 = a00 * (a11 * a22 - a12 * a12) - a01 * (a01 * a22 - a12 * a02) +
-                    a02 * (a01 * a12 - a11 * a02);
+  const double c0 =
+      a00 * (a11 * a22 - a12 * a12) - a01 * (a01 * a22 - a12 * a02) + a02 * (a01 * a12 - a11 * a02);
   if (!(c0 >= 0.0) || !(c1 > 0.0) || !std::isfinite(c0 + c1 + c2)) return false;
   double l = 0.0;
   if (guess > 0.0 && guess < c2 / 3.0 && (-3.0 * guess + 2.0 * c2) * guess - c1 < 0.0) {
@@ -1497,8 +1489,7 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
 #endif
       {
         for (std::size_t i = 0; i < n; ++i) {
-          const float d2 =
-              Dist2(block.px[i] - x.x(), block.py[i] - x.y(), block.pz[i] - x.z());
+          const float d2 = Dist2(block.px[i] - x.x(), block.py[i] - x.y(), block.pz[i] - x.z());
           block.d2[i] = d2;
           knn[kept] = d2;
           kept += d2 <= r2 ? 1 : 0;
@@ -1543,9 +1534,8 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
     const float* d2 = at_x && adaptive ? block.d2.data() : nullptr;
 #if defined(__x86_64__)
     const std::size_t kept =
-        kWidestLanes
-            ? FilterBlock16(block, n, center, r2, d2, scratch.index.data(), scratch.gx.data(),
-                            scratch.gy.data(), scratch.gz.data())
+        kWidestLanes ? FilterBlock16(block, n, center, r2, d2, scratch.index.data(),
+                                     scratch.gx.data(), scratch.gy.data(), scratch.gz.data())
         : kWideLanes ? FilterBlock8(block, n, center, r2, d2, scratch.index.data(),
                                     scratch.gx.data(), scratch.gy.data(), scratch.gz.data())
                      : FilterBlockScalar(block, n, center, r2, d2, scratch.index.data(),
@@ -1593,7 +1583,7 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
   int weighed_samples = 0;
   double weighed_total = 0.0;
   double history[3] = {0.0, 0.0, 0.0};  // d of the last plain steps, from the last jump
-  double last_eigenvalue = 0.0;  // the last plane's smallest covariance eigenvalue (0: none)
+  double last_eigenvalue = 0.0;         // the last plane's smallest covariance eigenvalue (0: none)
   int plain_steps = 0;
   // |q| of the last two plain steps in a row when below 1: the iteration's contraction, from
   // which the remaining distance to the fixed point is estimated (1: not known).
@@ -1625,8 +1615,8 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
     const double cyy = m.yy * inv_total - mean.y() * mean.y();
     const double cyz = m.yz * inv_total - mean.y() * mean.z();
     const double czz = m.zz * inv_total - mean.z() * mean.z();
-    const double scale = std::max({std::abs(cxx), std::abs(cxy), std::abs(cxz), std::abs(cyy),
-                                   std::abs(cyz), std::abs(czz)});
+    const double scale = std::max(
+        {std::abs(cxx), std::abs(cxy), std::abs(cxz), std::abs(cyy), std::abs(cyz), std::abs(czz)});
     if (!(scale > kCoincidentRatio * h * h) || !std::isfinite(scale)) return result;
     const double inv_scale = 1.0 / scale;
     Eigen::Matrix3d scaled;
@@ -1735,7 +1725,8 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
   if (reference.squaredNorm() == 0.0 && !normals.empty()) {
     Eigen::Vector3d normal_sum = Eigen::Vector3d::Zero();
     for (std::size_t i = 0; i < scratch.size(); ++i) {
-      if (scratch.w[i] > 0.0f) normal_sum += scratch.w[i] * normals[scratch.index[i]].cast<double>();
+      if (scratch.w[i] > 0.0f)
+        normal_sum += scratch.w[i] * normals[scratch.index[i]].cast<double>();
     }
     if (normal_sum.allFinite()) reference = normal_sum;
   }
@@ -1795,12 +1786,10 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
   const double m_uv3 = mom[13];
   const double m_v4 = mom[14];
   // Normal equations of g(u, v) = c0 + c1 u + c2 v + c3 u^2 + c4 u v + c5 v^2.
-  const double a[6][6] = {{total, m_u, m_v, m_uu, m_uv, m_vv},
-                          {m_u, m_uu, m_uv, m_uuu, m_uuv, m_uvv},
-                          {m_v, m_uv, m_vv, m_uuv, m_uvv, m_vvv},
-                          {m_uu, m_uuu, m_uuv, m_u4, m_u3v, m_u2v2},
-                          {m_uv, m_uuv, m_uvv, m_u3v, m_u2v2, m_uv3},
-                          {m_vv, m_uvv, m_vvv, m_u2v2, m_uv3, m_v4}};
+  const double a[6][6] = {
+      {total, m_u, m_v, m_uu, m_uv, m_vv},        {m_u, m_uu, m_uv, m_uuu, m_uuv, m_uvv},
+      {m_v, m_uv, m_vv, m_uuv, m_uvv, m_vvv},     {m_uu, m_uuu, m_uuv, m_u4, m_u3v, m_u2v2},
+      {m_uv, m_uuv, m_uvv, m_u3v, m_u2v2, m_uv3}, {m_vv, m_uvv, m_vvv, m_u2v2, m_uv3, m_v4}};
   double coeff[6];
   NestedPlane plane;
   if (!SolveNormalEquations(a, fmom, coeff, options.shrink ? &plane : nullptr)) {
@@ -1828,9 +1817,9 @@ absl::StatusOr<std::vector<MlsProjection>> ProjectAll(const MlsSurface& surface,
                                                       int threads, const Interrupter* interrupter,
                                                       MlsStats* stats) {
   if (!hints.empty() && hints.size() != xs.size()) {
-    return absl::InvalidArgumentError(absl::StrFormat(
-        "ProjectAll: %d hints for %d points (give none or one per point)", hints.size(),
-        xs.size()));
+    return absl::InvalidArgumentError(
+        absl::StrFormat("ProjectAll: %d hints for %d points (give none or one per point)",
+                        hints.size(), xs.size()));
   }
   if (WasCancelled(interrupter)) return absl::CancelledError("mls projection cancelled");
   std::vector<MlsProjection> out;
@@ -1843,46 +1832,44 @@ absl::StatusOr<std::vector<MlsProjection>> ProjectAll(const MlsSurface& surface,
   MlsStats total;
   std::atomic<std::size_t> done{0};
   constexpr std::size_t kGrain = 512;
-  const bool ok = ParallelFor(xs.size(), kGrain, threads, interrupter,
-                              [&](std::size_t begin, std::size_t end) {
-                                MlsStats local;
-                                // The points are visited out of storage order: read the
-                                // chunk's points (and hints) first and write its results
-                                // last, in loops whose memory accesses overlap.
-                                thread_local std::vector<Eigen::Vector3f> chunk_xs;
-                                thread_local std::vector<Eigen::Vector3f> chunk_hints;
-                                thread_local std::vector<MlsProjection> chunk_out;
-                                const std::size_t m = end - begin;
-                                chunk_xs.resize(m);
-                                chunk_out.resize(m);
-                                for (std::size_t j = 0; j < m; ++j) {
-                                  chunk_xs[j] = xs[order[begin + j]];
-                                }
-                                if (!hints.empty()) {
-                                  chunk_hints.resize(m);
-                                  for (std::size_t j = 0; j < m; ++j) {
-                                    chunk_hints[j] = hints[order[begin + j]];
-                                  }
-                                }
-                                for (std::size_t j = 0; j < m; ++j) {
-                                  std::optional<Eigen::Vector3f> hint;
-                                  if (!hints.empty()) hint = chunk_hints[j];
-                                  chunk_out[j] = surface.Project(chunk_xs[j], hint);
-                                  local.Add(chunk_out[j].outcome);
-                                }
-                                for (std::size_t j = 0; j < m; ++j) {
-                                  out[order[begin + j]] = chunk_out[j];
-                                }
-                                {
-                                  std::lock_guard<std::mutex> lock(stats_mutex);
-                                  total.Merge(local);
-                                }
-                                const std::size_t finished = done.fetch_add(end - begin) +
-                                                             (end - begin);
-                                ReportProgress(interrupter, "mls",
-                                               static_cast<double>(finished) /
-                                                   static_cast<double>(xs.size()));
-                              });
+  const bool ok =
+      ParallelFor(xs.size(), kGrain, threads, interrupter, [&](std::size_t begin, std::size_t end) {
+        MlsStats local;
+        // The points are visited out of storage order: read the
+        // chunk's points (and hints) first and write its results
+        // last, in loops whose memory accesses overlap.
+        thread_local std::vector<Eigen::Vector3f> chunk_xs;
+        thread_local std::vector<Eigen::Vector3f> chunk_hints;
+        thread_local std::vector<MlsProjection> chunk_out;
+        const std::size_t m = end - begin;
+        chunk_xs.resize(m);
+        chunk_out.resize(m);
+        for (std::size_t j = 0; j < m; ++j) {
+          chunk_xs[j] = xs[order[begin + j]];
+        }
+        if (!hints.empty()) {
+          chunk_hints.resize(m);
+          for (std::size_t j = 0; j < m; ++j) {
+            chunk_hints[j] = hints[order[begin + j]];
+          }
+        }
+        for (std::size_t j = 0; j < m; ++j) {
+          std::optional<Eigen::Vector3f> hint;
+          if (!hints.empty()) hint = chunk_hints[j];
+          chunk_out[j] = surface.Project(chunk_xs[j], hint);
+          local.Add(chunk_out[j].outcome);
+        }
+        for (std::size_t j = 0; j < m; ++j) {
+          out[order[begin + j]] = chunk_out[j];
+        }
+        {
+          std::lock_guard<std::mutex> lock(stats_mutex);
+          total.Merge(local);
+        }
+        const std::size_t finished = done.fetch_add(end - begin) + (end - begin);
+        ReportProgress(interrupter, "mls",
+                       static_cast<double>(finished) / static_cast<double>(xs.size()));
+      });
   if (!ok) return absl::CancelledError("mls projection cancelled");
   if (stats != nullptr) stats->Merge(total);
   return out;
@@ -1931,8 +1918,8 @@ std::vector<Slot> SlotsNear(const PointSet& points, const HashGrid& grid,
 
 float MlsSupportMargin(const MlsOptions& options, float spacing) {
   if (options.h > 0.0) return static_cast<float>(options.cutoff * options.h);
-  const double kth = std::sqrt(static_cast<double>(options.k) / 3.14159265358979323846) *
-                     std::max(0.0f, spacing);
+  const double kth =
+      std::sqrt(static_cast<double>(options.k) / 3.14159265358979323846) * std::max(0.0f, spacing);
   return static_cast<float>(options.cutoff * options.h_scale * kth);
 }
 

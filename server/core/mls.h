@@ -4,6 +4,7 @@
 #ifndef SCANCLEAN_SERVER_CORE_MLS_H_
 #define SCANCLEAN_SERVER_CORE_MLS_H_
 
+#include <Eigen/Core>
 #include <cstddef>
 #include <cstdint>
 #include <memory>
@@ -11,12 +12,10 @@
 #include <span>
 #include <vector>
 
-#include <Eigen/Core>
-
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
-#include "server/core/interrupter.h"
 #include "server/core/hash_grid.h"
+#include "server/core/interrupter.h"
 #include "server/core/kd_index.h"
 #include "server/core/point_set.h"
 #include "server/core/types.h"
@@ -160,10 +159,12 @@ class MlsSurface {
 // Projects every point of `xs` (hints optional: empty or xs.size()), in parallel
 // (`threads`, 0 = all cores; the result does not depend on it). Cancellation, polled between
 // blocks, yields absl::CancelledError.
-absl::StatusOr<std::vector<MlsProjection>> ProjectAll(
-    const MlsSurface& surface, std::span<const Eigen::Vector3f> xs,
-    std::span<const Eigen::Vector3f> hints, int threads = 0,
-    const Interrupter* interrupter = nullptr, MlsStats* stats = nullptr);
+absl::StatusOr<std::vector<MlsProjection>> ProjectAll(const MlsSurface& surface,
+                                                      std::span<const Eigen::Vector3f> xs,
+                                                      std::span<const Eigen::Vector3f> hints,
+                                                      int threads = 0,
+                                                      const Interrupter* interrupter = nullptr,
+                                                      MlsStats* stats = nullptr);
 
 // How many lanes wide the projection's weight and polynomial passes run, decided once per
 // process: 16 where the processor has AVX-512 (foundation and DQ) besides AVX2 and FMA, 8

@@ -4,11 +4,10 @@
 #ifndef SCANCLEAN_SERVER_CORE_NORMALS_H_
 #define SCANCLEAN_SERVER_CORE_NORMALS_H_
 
+#include <Eigen/Core>
 #include <optional>
 #include <span>
 #include <vector>
-
-#include <Eigen/Core>
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
@@ -48,10 +47,9 @@ absl::Status Validate(const NormalOptions& options);
 //
 // Threading: the neighbour search and PCA are parallel, the propagation sequential; the
 // result does not depend on `threads`. Cancellation returns kCancelled.
-absl::StatusOr<std::vector<Eigen::Vector3f>> EstimateNormals(const PointSet& set,
-                                                             std::span<const Slot> slots,
-                                                             const NormalOptions& options,
-                                                             const Interrupter* interrupter = nullptr);
+absl::StatusOr<std::vector<Eigen::Vector3f>> EstimateNormals(
+    const PointSet& set, std::span<const Slot> slots, const NormalOptions& options,
+    const Interrupter* interrupter = nullptr);
 
 }  // namespace scanclean
 

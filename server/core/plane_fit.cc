@@ -1,9 +1,8 @@
 #include "server/core/plane_fit.h"
 
+#include <Eigen/Eigenvalues>
 #include <algorithm>
 #include <cmath>
-
-#include <Eigen/Eigenvalues>
 
 namespace scanclean {
 namespace {

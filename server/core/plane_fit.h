@@ -3,10 +3,9 @@
 #ifndef SCANCLEAN_SERVER_CORE_PLANE_FIT_H_
 #define SCANCLEAN_SERVER_CORE_PLANE_FIT_H_
 
+#include <Eigen/Core>
 #include <cmath>
 #include <span>
-
-#include <Eigen/Core>
 
 namespace scanclean {
 
@@ -52,8 +51,7 @@ PlaneFit FitPlane(std::span<const Eigen::Vector3d> points);
 // Weighted fit for moving least squares: `weights[i]` belongs to `points[i]` (same size
 // required; extra entries of the longer span are ignored). Negative or non-finite weights and
 // non-finite points contribute nothing.
-PlaneFit FitPlaneWeighted(std::span<const Eigen::Vector3d> points,
-                          std::span<const double> weights);
+PlaneFit FitPlaneWeighted(std::span<const Eigen::Vector3d> points, std::span<const double> weights);
 
 }  // namespace scanclean
 

@@ -55,10 +55,10 @@ absl::Status PointSet::AddAttribute(const AttributeSpec& spec, int* index) {
   const int existing = FindAttribute(spec.name);
   if (existing >= 0) {
     if (attribute_specs_[existing].type != spec.type) {
-      return absl::InvalidArgumentError(absl::StrCat(
-          "attribute '", spec.name, "' already exists with type ",
-          AbslView(ScalarTypeName(attribute_specs_[existing].type)), ", not ",
-          AbslView(ScalarTypeName(spec.type))));
+      return absl::InvalidArgumentError(
+          absl::StrCat("attribute '", spec.name, "' already exists with type ",
+                       AbslView(ScalarTypeName(attribute_specs_[existing].type)), ", not ",
+                       AbslView(ScalarTypeName(spec.type))));
     }
     if (index != nullptr) *index = existing;
     return absl::OkStatus();
@@ -200,9 +200,9 @@ void PointSet::ReindexIds() {
 
 absl::Status PointSet::Permute(std::span<const Slot> order) {
   if (!IsLiveSlotOrder(order)) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "a slot order must list each of the ", live_count_, " live slots exactly once (got ",
-        order.size(), " entries)"));
+    return absl::InvalidArgumentError(absl::StrCat("a slot order must list each of the ",
+                                                   live_count_, " live slots exactly once (got ",
+                                                   order.size(), " entries)"));
   }
   PermuteColumn(positions_, order);
   PermuteColumn(normals_, order);
@@ -303,7 +303,8 @@ bool SamePoints(const PointSet& a, const PointSet& b, float tolerance) {
     if (a.has_colors() && !(a.colors()[sa] == b.colors()[sb])) return false;
     if (a.has_radii() && std::abs(a.radii()[sa] - b.radii()[sb]) > tolerance) return false;
     for (std::size_t i = 0; i < a.attributes().size(); ++i) {
-      if (a.attribute(static_cast<int>(i))[sa] != b.attribute(static_cast<int>(i))[sb]) return false;
+      if (a.attribute(static_cast<int>(i))[sa] != b.attribute(static_cast<int>(i))[sb])
+        return false;
     }
   }
   return true;

@@ -2,15 +2,14 @@
 #ifndef SCANCLEAN_SERVER_CORE_POINT_SET_H_
 #define SCANCLEAN_SERVER_CORE_POINT_SET_H_
 
+#include <Eigen/Core>
+#include <Eigen/Geometry>
 #include <cstddef>
 #include <map>
 #include <span>
 #include <string>
 #include <string_view>
 #include <vector>
-
-#include <Eigen/Core>
-#include <Eigen/Geometry>
 
 #include "absl/status/status.h"
 #include "server/core/types.h"

@@ -219,13 +219,13 @@ class TriangleSurface : public Surface {
 // A stepped block extruded along y: an L-shaped profile in xz with a chamfer on the upper
 // left edge. Base on z = 0.
 std::unique_ptr<Surface> MakeBlock(double s) {
-  const double h1 = 0.8 * s;   // tall part
-  const double h2 = 0.4 * s;   // step
-  const double c = 0.2 * s;    // chamfer leg
-  const double d = 0.6 * s;    // half depth along y
+  const double h1 = 0.8 * s;  // tall part
+  const double h2 = 0.4 * s;  // step
+  const double c = 0.2 * s;   // chamfer leg
+  const double d = 0.6 * s;   // half depth along y
   // Profile, counter-clockwise in the xz plane seen from -y.
-  const std::vector<Eigen::Vector2d> profile = {
-      {-s, 0.0}, {s, 0.0}, {s, h2}, {0.0, h2}, {0.0, h1}, {-s + c, h1}, {-s, h1 - c}};
+  const std::vector<Eigen::Vector2d> profile = {{-s, 0.0}, {s, 0.0},     {s, h2},     {0.0, h2},
+                                                {0.0, h1}, {-s + c, h1}, {-s, h1 - c}};
   auto at = [](const Eigen::Vector2d& q, double y) { return Eigen::Vector3d(q.x(), y, q.y()); };
   auto surface = std::make_unique<TriangleSurface>();
   // Side faces: each profile edge swept from y = -d to y = +d.
@@ -265,15 +265,18 @@ std::unique_ptr<Surface> MakeSurface(SampleShape shape, double size) {
 
 // A smooth ramp from deep blue through teal and green to warm orange and cream, t in [0, 1].
 Rgba Ramp(double t) {
-  static constexpr std::array<std::array<double, 3>, 5> kStops = {{
-      {40, 62, 140}, {32, 146, 160}, {120, 190, 90}, {236, 160, 60}, {250, 232, 200}}};
+  static constexpr std::array<std::array<double, 3>, 5> kStops = {
+      {{40, 62, 140}, {32, 146, 160}, {120, 190, 90}, {236, 160, 60}, {250, 232, 200}}};
   t = std::clamp(t, 0.0, 1.0) * (kStops.size() - 1);
   const std::size_t i = std::min<std::size_t>(kStops.size() - 2, static_cast<std::size_t>(t));
   const double f = t - i;
   Rgba c;
-  c.r = static_cast<std::uint8_t>(std::lround(kStops[i][0] + f * (kStops[i + 1][0] - kStops[i][0])));
-  c.g = static_cast<std::uint8_t>(std::lround(kStops[i][1] + f * (kStops[i + 1][1] - kStops[i][1])));
-  c.b = static_cast<std::uint8_t>(std::lround(kStops[i][2] + f * (kStops[i + 1][2] - kStops[i][2])));
+  c.r =
+      static_cast<std::uint8_t>(std::lround(kStops[i][0] + f * (kStops[i + 1][0] - kStops[i][0])));
+  c.g =
+      static_cast<std::uint8_t>(std::lround(kStops[i][1] + f * (kStops[i + 1][1] - kStops[i][1])));
+  c.b =
+      static_cast<std::uint8_t>(std::lround(kStops[i][2] + f * (kStops[i + 1][2] - kStops[i][2])));
   return c;
 }
 
@@ -310,9 +313,8 @@ struct PointSink {
 
 // Samples `count` points of `surface` (density gradient along x, holes, normal noise).
 void SampleSurface(const Surface& surface, std::size_t count, double density_variation,
-                   const std::vector<std::pair<Eigen::Vector3d, double>>& holes,
-                   double noise_sigma, Rng& rng,
-                   const std::function<void(const SurfaceSample&)>& emit) {
+                   const std::vector<std::pair<Eigen::Vector3d, double>>& holes, double noise_sigma,
+                   Rng& rng, const std::function<void(const SurfaceSample&)>& emit) {
   const Eigen::AlignedBox3d bounds = surface.Bounds();
   const double x0 = bounds.min().x();
   const double width = std::max(1e-12, bounds.max().x() - x0);
@@ -449,10 +451,12 @@ absl::StatusOr<PointSet> MakeSampleScan(const SampleScanOptions& options,
   std::size_t made = 0;
   while (made < clustered) {
     const std::size_t size = std::min<std::size_t>(
-        clustered - made, static_cast<std::size_t>(rng.UniformInt(options.cluster_min, options.cluster_max)));
+        clustered - made,
+        static_cast<std::size_t>(rng.UniformInt(options.cluster_min, options.cluster_max)));
     const SurfaceSample anchor = surface->Sample(rng);
     const Eigen::Vector3d center =
-        anchor.position + anchor.normal * (spacing * rng.Uniform(options.hover_min, options.hover_max));
+        anchor.position +
+        anchor.normal * (spacing * rng.Uniform(options.hover_min, options.hover_max));
     for (std::size_t i = 0; i < size; ++i) {
       const Eigen::Vector3d p = center + rng.Gaussian3() * (options.cluster_spread * spacing);
       sink.Add(p, anchor.normal, color_of(p), kLabelClusteredOutlier);
@@ -476,13 +480,15 @@ Brush DemoJunkBox() {
 
 PointSet MakeDemoScan(std::uint64_t seed, SampleScanReport* report) {
   Rng rng(seed);
-  constexpr double kGround = 2.5;       // half size of the ground plate
-  constexpr double kNoise = 0.0015;     // depth noise sigma, world units
+  constexpr double kGround = 2.5;    // half size of the ground plate
+  constexpr double kNoise = 0.0015;  // depth noise sigma, world units
   const Eigen::Vector3d sphere_center(0.0, 0.0, 1.0);
   SphereSurface sphere(sphere_center, 1.0);
   TriangleSurface ground;
-  ground.AddConvexPolygon({{-kGround, -kGround, 0.0}, {kGround, -kGround, 0.0},
-                           {kGround, kGround, 0.0}, {-kGround, kGround, 0.0}});
+  ground.AddConvexPolygon({{-kGround, -kGround, 0.0},
+                           {kGround, -kGround, 0.0},
+                           {kGround, kGround, 0.0},
+                           {-kGround, kGround, 0.0}});
   const double zmax = 2.1;
   auto ramp = [&](const Eigen::Vector3d& p) { return Ramp(p.z() / zmax); };
 
@@ -517,7 +523,8 @@ PointSet MakeDemoScan(std::uint64_t seed, SampleScanReport* report) {
   // Small clusters hovering 4-10 spacings above the sphere.
   for (int c = 0; c < 8; ++c) {
     const SurfaceSample anchor = sphere.Sample(rng);
-    const Eigen::Vector3d center = anchor.position + anchor.normal * (0.0145 * rng.Uniform(4.0, 10.0));
+    const Eigen::Vector3d center =
+        anchor.position + anchor.normal * (0.0145 * rng.Uniform(4.0, 10.0));
     const int size = rng.UniformInt(8, 20);
     for (int i = 0; i < size; ++i) {
       const Eigen::Vector3d p = center + rng.Gaussian3() * 0.01;
@@ -529,9 +536,8 @@ PointSet MakeDemoScan(std::uint64_t seed, SampleScanReport* report) {
   // The junk: a tilted plate of a scanner fixture with a spray of points around it, clipped
   // to 90 % of DemoJunkBox() so that the box holds all of it.
   const Brush box = DemoJunkBox();
-  const Eigen::Matrix3d tilt =
-      Eigen::AngleAxisd(0.5, Eigen::Vector3d::UnitX()).toRotationMatrix() *
-      Eigen::AngleAxisd(0.4, Eigen::Vector3d::UnitZ()).toRotationMatrix();
+  const Eigen::Matrix3d tilt = Eigen::AngleAxisd(0.5, Eigen::Vector3d::UnitX()).toRotationMatrix() *
+                               Eigen::AngleAxisd(0.4, Eigen::Vector3d::UnitZ()).toRotationMatrix();
   const Eigen::Vector3d plate_normal = tilt * Eigen::Vector3d::UnitZ();
   int junk = 0;
   while (junk < 3000) {

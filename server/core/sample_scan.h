@@ -14,13 +14,12 @@
 #ifndef SCANCLEAN_SERVER_CORE_SAMPLE_SCAN_H_
 #define SCANCLEAN_SERVER_CORE_SAMPLE_SCAN_H_
 
+#include <Eigen/Core>
+#include <Eigen/Geometry>
 #include <cstddef>
 #include <cstdint>
 #include <string>
 #include <string_view>
-
-#include <Eigen/Core>
-#include <Eigen/Geometry>
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
@@ -51,25 +50,25 @@ inline constexpr std::string_view kSampleLabelAttribute = "label";
 
 struct SampleScanOptions {
   SampleShape shape = SampleShape::kSphere;
-  std::size_t points = 20000;        // surface points (outliers come on top)
-  double size = 1.0;                 // characteristic size of the shape, world units
+  std::size_t points = 20000;  // surface points (outliers come on top)
+  double size = 1.0;           // characteristic size of the shape, world units
   Eigen::Vector3d center = Eigen::Vector3d::Zero();  // translation applied to the shape, world
-  double noise = 0.0;                // Gaussian sigma along the normal, fraction of the
-                                     // bounding-box diagonal of the clean shape
-  double density_variation = 1.0;    // >= 1: sampling density falls linearly from 1 at -x to
-                                     // 1/density_variation at +x (1 = uniform)
-  double uniform_outliers = 0.0;     // scattered outliers, fraction of `points`, in the
-                                     // shape's bounding box padded by 5 %
-  double clustered_outliers = 0.0;   // clustered outliers, fraction of `points`
-  int cluster_min = 5;               // points per cluster, inclusive range
+  double noise = 0.0;               // Gaussian sigma along the normal, fraction of the
+                                    // bounding-box diagonal of the clean shape
+  double density_variation = 1.0;   // >= 1: sampling density falls linearly from 1 at -x to
+                                    // 1/density_variation at +x (1 = uniform)
+  double uniform_outliers = 0.0;    // scattered outliers, fraction of `points`, in the
+                                    // shape's bounding box padded by 5 %
+  double clustered_outliers = 0.0;  // clustered outliers, fraction of `points`
+  int cluster_min = 5;              // points per cluster, inclusive range
   int cluster_max = 25;
-  double hover_min = 3.0;            // cluster centre height above the surface, in spacings
+  double hover_min = 3.0;  // cluster centre height above the surface, in spacings
   double hover_max = 8.0;
-  double cluster_spread = 0.7;       // Gaussian sigma of a cluster, in spacings
-  int holes = 0;                     // disc holes cut into the surface
-  double hole_radius = 0.15;         // hole radius, fraction of `size`
-  bool colors = true;                // colour ramp over height
-  bool normals = false;              // exact normals (outliers get random unit normals)
+  double cluster_spread = 0.7;  // Gaussian sigma of a cluster, in spacings
+  int holes = 0;                // disc holes cut into the surface
+  double hole_radius = 0.15;    // hole radius, fraction of `size`
+  bool colors = true;           // colour ramp over height
+  bool normals = false;         // exact normals (outliers get random unit normals)
   std::uint64_t seed = 1;
 };
 
@@ -89,7 +88,7 @@ struct SampleScanReport {
   std::size_t scattered_outliers = 0;
   std::size_t clustered_outliers = 0;
   std::size_t clusters = 0;
-  double spacing = 0.0;    // mean surface sample spacing sqrt(area / points), world units
+  double spacing = 0.0;      // mean surface sample spacing sqrt(area / points), world units
   double noise_sigma = 0.0;  // absolute noise sigma, world units
 };
 

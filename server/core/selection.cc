@@ -33,7 +33,8 @@ void Selection::Subtract(std::span<const PointId> ids) {
   const std::vector<PointId> other = SortedUnique(ids);
   std::vector<PointId> rest;
   rest.reserve(ids_.size());
-  std::set_difference(ids_.begin(), ids_.end(), other.begin(), other.end(), std::back_inserter(rest));
+  std::set_difference(ids_.begin(), ids_.end(), other.begin(), other.end(),
+                      std::back_inserter(rest));
   ids_ = std::move(rest);
 }
 
@@ -47,8 +48,9 @@ void Selection::Invert(const PointSet& set) {
 }
 
 void Selection::Prune(const PointSet& set) {
-  ids_.erase(std::remove_if(ids_.begin(), ids_.end(), [&](PointId id) { return !set.Contains(id); }),
-             ids_.end());
+  ids_.erase(
+      std::remove_if(ids_.begin(), ids_.end(), [&](PointId id) { return !set.Contains(id); }),
+      ids_.end());
 }
 
 }  // namespace scanclean

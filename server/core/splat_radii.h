@@ -33,12 +33,13 @@ absl::Status Validate(const SplatRadiusOptions& options);
 // local radii. The paper computes initial radii from a Voronoi analysis [15]; the
 // k-neighbour mean is a cheaper stand-in with the same scale.
 //
-// So duplicated points (a scan merged twice) get the same radii as the original. A point with no neighbour at a positive distance
-// (a single point, or only duplicates) or a non-finite position gets the median of the
-// other radii of this call, or 0 when there is none. Never NaN.
+// So duplicated points (a scan merged twice) get the same radii as the original. A point with no
+// neighbour at a positive distance (a single point, or only duplicates) or a non-finite position
+// gets the median of the other radii of this call, or 0 when there is none. Never NaN.
 //
 // Threading: parallel, independent of `threads`. Cancellation returns kCancelled.
-absl::StatusOr<std::vector<float>> EstimateSplatRadii(const PointSet& set, std::span<const Slot> slots,
+absl::StatusOr<std::vector<float>> EstimateSplatRadii(const PointSet& set,
+                                                      std::span<const Slot> slots,
                                                       const SplatRadiusOptions& options,
                                                       const Interrupter* interrupter = nullptr);
 

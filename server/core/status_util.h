@@ -11,7 +11,9 @@ namespace scanclean {
 // Debian's abseil is built with its own string_view type (ABSL_OPTION_USE_STD_STRING_VIEW 0),
 // which does not convert from std::string_view. Wrap std::string_view arguments of
 // absl::StrCat and friends with this.
-inline absl::string_view AbslView(std::string_view s) { return absl::string_view(s.data(), s.size()); }
+inline absl::string_view AbslView(std::string_view s) {
+  return absl::string_view(s.data(), s.size());
+}
 
 }  // namespace scanclean
 

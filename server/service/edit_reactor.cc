@@ -1,11 +1,11 @@
 // The Edit stream: tool requests in, responses out in request order, one write in flight.
+#include <spdlog/spdlog.h>
+
 #include <chrono>
 #include <map>
 #include <memory>
 #include <mutex>
 #include <string>
-
-#include <spdlog/spdlog.h>
 
 #include "absl/strings/str_cat.h"
 #include "server/service/service_core.h"
@@ -26,10 +26,10 @@ struct EditState {
   bool read_pending = false;       // a StartRead is outstanding
   bool reads_done = false;         // the client half-closed (or the stream broke)
   bool write_in_flight = false;
-  bool finished = false;           // Finish was called (or is about to be)
+  bool finished = false;  // Finish was called (or is about to be)
   grpc::Status final_status = grpc::Status::OK;
-  std::uint64_t next_seq = 0;      // sequence number of the next request read
-  std::uint64_t next_to_send = 0;  // sequence number of the next response to write
+  std::uint64_t next_seq = 0;                       // sequence number of the next request read
+  std::uint64_t next_to_send = 0;                   // sequence number of the next response to write
   std::map<std::uint64_t, v1::ToolResponse> ready;  // completed, waiting for their turn
   std::map<std::uint64_t, std::shared_ptr<Interrupter>> running;
   // Sessions this stream has used, by the name the client gave.
@@ -131,7 +131,8 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
       }
       const std::uint64_t outstanding = st->next_seq - st->next_to_send;
       if (!st->reads_done && !st->read_pending &&
-          outstanding < static_cast<std::uint64_t>(std::max(1, st->core->options.edit_max_in_flight))) {
+          outstanding <
+              static_cast<std::uint64_t>(std::max(1, st->core->options.edit_max_in_flight))) {
         st->read_pending = read = true;
       }
       if (!write && !st->write_in_flight && st->reads_done && !st->read_pending &&
@@ -164,8 +165,8 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
     v1::ToolResponse response;
     response.set_request_id(request_id);
     response.set_error_code(static_cast<int>(ToGrpcStatus(status).error_code()));
-    response.set_error_message(CapMessage(std::string_view(status.message().data(),
-                                                           status.message().size())));
+    response.set_error_message(
+        CapMessage(std::string_view(status.message().data(), status.message().size())));
     return response;
   }
 
@@ -175,8 +176,8 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
     ServiceCore* core = st->core;
     const std::uint64_t request_id = request.request_id();
     if (core->shutting_down.load()) {
-      Complete(st, seq, ErrorResponse(request_id, absl::UnavailableError(
-                                                      "the server is shutting down")));
+      Complete(st, seq,
+               ErrorResponse(request_id, absl::UnavailableError("the server is shutting down")));
       return;
     }
     std::shared_ptr<Session> session;
@@ -211,20 +212,21 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
     core->strands.Get(session->id())
         ->Post([st, seq, request_id, session, tool = std::move(*tool), client, interrupter] {
           bool cached = false;
-          absl::StatusOr<ApplyResult> result = RunToolRequest(
-              session.get(), tool, client, interrupter.get(), st->deadline, &cached);
+          absl::StatusOr<ApplyResult> result =
+              RunToolRequest(session.get(), tool, client, interrupter.get(), st->deadline, &cached);
           if (!result.ok()) {
-            spdlog::info("session {} tool {} client {}: request {}: {}", session->id(),
-                         tool.tool, client, request_id, std::string(result.status().message()));
+            spdlog::info("session {} tool {} client {}: request {}: {}", session->id(), tool.tool,
+                         client, request_id, std::string(result.status().message()));
             Complete(st, seq, ErrorResponse(request_id, result.status()));
             return;
           }
           st->core->edits.fetch_add(1);
           CountOutlierRun(st->core, tool.tool, cached);
-          spdlog::info("session {} tool {} client {}: request {}: version {} -{} ~{} +{} in "
-                       "{:.1f} ms",
-                       session->id(), tool.tool, client, request_id, result->version,
-                       result->removed, result->changed, result->added, result->milliseconds);
+          spdlog::info(
+              "session {} tool {} client {}: request {}: version {} -{} ~{} +{} in "
+              "{:.1f} ms",
+              session->id(), tool.tool, client, request_id, result->version, result->removed,
+              result->changed, result->added, result->milliseconds);
           v1::ToolResponse response;
           FillToolResponse(*result, request_id, &response);
           response.set_cached(cached);

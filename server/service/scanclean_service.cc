@@ -1,5 +1,7 @@
 #include "server/service/scanclean_service.h"
 
+#include <spdlog/spdlog.h>
+
 #include <algorithm>
 #include <chrono>
 #include <mutex>
@@ -8,8 +10,6 @@
 #include <string>
 #include <thread>
 #include <utility>
-
-#include <spdlog/spdlog.h>
 
 #include "absl/strings/str_cat.h"
 #include "proto/wire/wire_codec.h"
@@ -44,9 +44,8 @@ std::string NewSessionName(std::string_view hint) {
   std::string base(hint.empty() ? "scan" : hint);
   if (base.size() > 200) base.resize(200);
   const auto now = std::chrono::system_clock::now().time_since_epoch();
-  return absl::StrCat(base, "-",
-                      std::chrono::duration_cast<std::chrono::milliseconds>(now).count(), "-",
-                      counter.fetch_add(1));
+  return absl::StrCat(base, "-", std::chrono::duration_cast<std::chrono::milliseconds>(now).count(),
+                      "-", counter.fetch_add(1));
 }
 
 // File name without directories and extension.
@@ -270,14 +269,14 @@ Interrupter::ProgressSink MakeProgressSink(ServiceCore* core, std::string sessio
   throttle->request_id = request_id;
   throttle->tool = std::move(tool);
   throttle->min_interval = std::chrono::duration_cast<std::chrono::steady_clock::duration>(
-      std::chrono::duration<double, std::milli>(std::max(0.0, core->options.progress_min_interval_ms)));
+      std::chrono::duration<double, std::milli>(
+          std::max(0.0, core->options.progress_min_interval_ms)));
   throttle->min_step = std::max(0.0, core->options.progress_min_step);
   return [throttle](std::string_view stage, double fraction) { throttle->Report(stage, fraction); };
 }
 
 absl::StatusOr<ApplyResult> RunToolRequest(Session* session, const ToolRequest& request,
-                                           std::string_view client,
-                                           const Interrupter* interrupter,
+                                           std::string_view client, const Interrupter* interrupter,
                                            std::chrono::system_clock::time_point deadline,
                                            bool* cached_scores) {
   if (cached_scores != nullptr) *cached_scores = false;
@@ -292,8 +291,8 @@ absl::StatusOr<ApplyResult> RunToolRequest(Session* session, const ToolRequest& 
   bool cached = false;
   absl::StatusOr<ApplyResult> result = session->ApplyTool(
       request.tool, client, [&](const SessionView& view) -> absl::StatusOr<Edit> {
-        return RunToolWithOutlierCache(request, view, session->outlier_cache(), client,
-                                       interrupter, &cached);
+        return RunToolWithOutlierCache(request, view, session->outlier_cache(), client, interrupter,
+                                       &cached);
       });
   if (result.ok() && cached_scores != nullptr) *cached_scores = cached;
   if (!result.ok() && result.status().code() == absl::StatusCode::kCancelled && past_deadline()) {
@@ -331,8 +330,8 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadRequest> {
       }
       if (header_.total_bytes() != 0 && bytes_.size() != header_.total_bytes()) {
         FinishOnce(InvalidArgument(
-            "header.total_bytes", absl::StrCat("announced ", header_.total_bytes(),
-                                               " bytes, received ", bytes_.size())));
+            "header.total_bytes",
+            absl::StrCat("announced ", header_.total_bytes(), " bytes, received ", bytes_.size())));
         return;
       }
       core_->edit_pool.Post([this] { Parse(); });
@@ -362,7 +361,8 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadRequest> {
         return;
       }
       format_ = *format;
-      if (format_ == PointFormat::kUnknown && FormatFromPath(header_.file_name()) == PointFormat::kUnknown) {
+      if (format_ == PointFormat::kUnknown &&
+          FormatFromPath(header_.file_name()) == PointFormat::kUnknown) {
         FinishOnce(InvalidArgument("header.format",
                                    "unspecified and the file name has no known extension"));
         return;
@@ -391,16 +391,16 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadRequest> {
   void Parse() {
     ReadOptions options;
     options.limits = core_->options.read_limits;
-    options.limits.max_bytes = std::min<std::uint64_t>(options.limits.max_bytes,
-                                                       core_->options.max_upload_bytes);
+    options.limits.max_bytes =
+        std::min<std::uint64_t>(options.limits.max_bytes, core_->options.max_upload_bytes);
     options.format = format_;
     options.drop_invalid_points = true;
     ReadReport report;
     const std::string file_name = header_.file_name().empty() ? "upload" : header_.file_name();
-    absl::StatusOr<PointSet> points = ReadPointBuffer(
-        std::span<const std::uint8_t>(reinterpret_cast<const std::uint8_t*>(bytes_.data()),
-                                      bytes_.size()),
-        file_name, options, &report, &interrupter_);
+    absl::StatusOr<PointSet> points =
+        ReadPointBuffer(std::span<const std::uint8_t>(
+                            reinterpret_cast<const std::uint8_t*>(bytes_.data()), bytes_.size()),
+                        file_name, options, &report, &interrupter_);
     const std::size_t received = bytes_.size();
     std::string().swap(bytes_);
     if (!points.ok()) {
@@ -593,11 +593,20 @@ grpc::ServerUnaryReactor* ScanCleanService::CreateSession(grpc::CallbackServerCo
           SampleScanOptions o;
           switch (sample.shape()) {
             case v1::SampleScan::SHAPE_UNSPECIFIED:
-            case v1::SampleScan::SHAPE_SPHERE: o.shape = SampleShape::kSphere; break;
-            case v1::SampleScan::SHAPE_TORUS: o.shape = SampleShape::kTorus; break;
-            case v1::SampleScan::SHAPE_HEIGHT_FIELD: o.shape = SampleShape::kHeightField; break;
-            case v1::SampleScan::SHAPE_BLOCK: o.shape = SampleShape::kBlock; break;
-            default: return InvalidArgument("sample.shape", "unknown shape");
+            case v1::SampleScan::SHAPE_SPHERE:
+              o.shape = SampleShape::kSphere;
+              break;
+            case v1::SampleScan::SHAPE_TORUS:
+              o.shape = SampleShape::kTorus;
+              break;
+            case v1::SampleScan::SHAPE_HEIGHT_FIELD:
+              o.shape = SampleShape::kHeightField;
+              break;
+            case v1::SampleScan::SHAPE_BLOCK:
+              o.shape = SampleShape::kBlock;
+              break;
+            default:
+              return InvalidArgument("sample.shape", "unknown shape");
           }
           if (sample.points() == 0) return InvalidArgument("sample.points", "must be > 0");
           if (sample.points() > core->options.read_limits.max_points) {
@@ -612,8 +621,8 @@ grpc::ServerUnaryReactor* ScanCleanService::CreateSession(grpc::CallbackServerCo
           if (sample.seed() != 0) o.seed = sample.seed();
           absl::StatusOr<PointSet> made = MakeSampleScan(o);
           if (!made.ok()) {
-            return ToGrpcStatus(absl::InvalidArgumentError(
-                absl::StrCat("sample: ", made.status().message())));
+            return ToGrpcStatus(
+                absl::InvalidArgumentError(absl::StrCat("sample: ", made.status().message())));
           }
           points = std::move(*made);
           what = absl::StrCat(points.size(), " generated points");
@@ -765,8 +774,8 @@ grpc::ServerUnaryReactor* UndoRedo(ServiceCore* core, grpc::CallbackServerContex
         core->edits.fetch_add(1);
         FillToolResponse(*result, 0, response);
         spdlog::info("session {} tool {} client {}: version {} -{} ~{} +{} in {:.1f} ms",
-                     session->id(), what, client, result->version, result->removed,
-                     result->changed, result->added, result->milliseconds);
+                     session->id(), what, client, result->version, result->removed, result->changed,
+                     result->added, result->milliseconds);
         return grpc::Status::OK;
       });
 }
@@ -796,7 +805,8 @@ grpc::ServerUnaryReactor* ScanCleanService::Select(grpc::CallbackServerContext* 
   switch (request->op()) {
     case v1::SELECT_OP_ADD:
     case v1::SELECT_OP_SUBTRACT: {
-      if (!request->has_brush()) return FinishNow(context, InvalidArgument("brush", "required for ADD and SUBTRACT"));
+      if (!request->has_brush())
+        return FinishNow(context, InvalidArgument("brush", "required for ADD and SUBTRACT"));
       absl::StatusOr<Brush> b = wire::FromProto(request->brush(), "brush");
       if (!b.ok()) return FinishNow(context, ToGrpcStatus(b.status()));
       brush = *b;
@@ -824,8 +834,12 @@ grpc::ServerUnaryReactor* ScanCleanService::Select(grpc::CallbackServerContext* 
             selected = *n;
             break;
           }
-          case v1::SELECT_OP_CLEAR: session->ClearSelection(client); break;
-          default: selected = session->InvertSelection(client); break;
+          case v1::SELECT_OP_CLEAR:
+            session->ClearSelection(client);
+            break;
+          default:
+            selected = session->InvertSelection(client);
+            break;
         }
         response->set_selected(selected);
         spdlog::debug("session {} tool select client {}: {} selected", session->id(), client,

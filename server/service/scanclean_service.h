@@ -13,17 +13,17 @@
 namespace scanclean::service {
 
 struct ServiceOptions {
-  std::uint64_t max_upload_bytes = 4ull << 30;     // bytes of one uploaded file
-  ReadLimits read_limits;                          // applied when parsing uploads
-  std::size_t watch_queue_max_bytes = 64u << 20;   // unsent delta bytes per watcher
-  std::size_t watch_queue_max_deltas = 512;        // unsent deltas per watcher
-  std::size_t snapshot_chunk_points = 65536;       // points per snapshot PointChunk
-  std::size_t download_chunk_bytes = 1u << 20;     // bytes per DownloadChunk
-  int edit_max_in_flight = 16;                     // requests per Edit stream not yet answered
-  int edit_threads = 0;                            // tool workers; 0 = hardware threads
-  int io_threads = 2;                              // snapshot / delta packing workers
-  double progress_min_interval_ms = 50.0;          // ProgressEvents per stage at most this often
-  double progress_min_step = 0.05;                 // ... unless the fraction grew this much
+  std::uint64_t max_upload_bytes = 4ull << 30;    // bytes of one uploaded file
+  ReadLimits read_limits;                         // applied when parsing uploads
+  std::size_t watch_queue_max_bytes = 64u << 20;  // unsent delta bytes per watcher
+  std::size_t watch_queue_max_deltas = 512;       // unsent deltas per watcher
+  std::size_t snapshot_chunk_points = 65536;      // points per snapshot PointChunk
+  std::size_t download_chunk_bytes = 1u << 20;    // bytes per DownloadChunk
+  int edit_max_in_flight = 16;                    // requests per Edit stream not yet answered
+  int edit_threads = 0;                           // tool workers; 0 = hardware threads
+  int io_threads = 2;                             // snapshot / delta packing workers
+  double progress_min_interval_ms = 50.0;         // ProgressEvents per stage at most this often
+  double progress_min_step = 0.05;                // ... unless the fraction grew this much
 };
 
 // Counters for tests and monitoring.
@@ -94,8 +94,7 @@ class ScanCleanService final : public scanclean::v1::ScanClean::CallbackService 
   grpc::ServerWriteReactor<v1::WatchEvent>* Watch(grpc::CallbackServerContext* context,
                                                   const v1::WatchRequest* request) override;
   grpc::ServerWriteReactor<v1::ClassifyOutliersChunk>* ClassifyOutliers(
-      grpc::CallbackServerContext* context,
-      const v1::ClassifyOutliersRequest* request) override;
+      grpc::CallbackServerContext* context, const v1::ClassifyOutliersRequest* request) override;
 
  private:
   std::unique_ptr<ServiceCore> core_;

@@ -2,6 +2,8 @@
 #ifndef SCANCLEAN_SERVER_SERVICE_SERVICE_CORE_H_
 #define SCANCLEAN_SERVER_SERVICE_SERVICE_CORE_H_
 
+#include <grpcpp/grpcpp.h>
+
 #include <atomic>
 #include <chrono>
 #include <cstdint>
@@ -10,8 +12,6 @@
 #include <mutex>
 #include <string>
 #include <string_view>
-
-#include <grpcpp/grpcpp.h>
 
 #include "absl/status/statusor.h"
 #include "scanclean/v1/scanclean.pb.h"
@@ -45,7 +45,7 @@ struct ServiceCore {
   std::mutex watchers_mu;
   std::list<std::weak_ptr<WatchState>> watchers;
 
-  std::atomic<std::uint64_t> progress_events{0};  // ProgressEvents handed to watchers
+  std::atomic<std::uint64_t> progress_events{0};          // ProgressEvents handed to watchers
   std::atomic<std::uint64_t> outlier_classifications{0};  // neighbour searches for outliers
   std::atomic<std::uint64_t> outlier_scores_reused{0};    // answered from a session's cache
 
@@ -80,8 +80,7 @@ void CountOutlierRun(ServiceCore* core, std::string_view tool, bool cached);
 // deadline. The `outliers` tool reuses the session's cached scores when they are valid;
 // `*cached_scores` (if given) tells whether it did.
 absl::StatusOr<ApplyResult> RunToolRequest(Session* session, const ToolRequest& request,
-                                           std::string_view client,
-                                           const Interrupter* interrupter,
+                                           std::string_view client, const Interrupter* interrupter,
                                            std::chrono::system_clock::time_point deadline,
                                            bool* cached_scores = nullptr);
 

@@ -16,12 +16,13 @@ std::string CapMessage(std::string_view message, std::size_t max_bytes) {
 grpc::Status ToGrpcStatus(const absl::Status& status, std::size_t max_bytes) {
   if (status.ok()) return grpc::Status::OK;
   const int raw = static_cast<int>(status.code());
-  const grpc::StatusCode code = raw > 0 && raw <= static_cast<int>(grpc::StatusCode::UNAUTHENTICATED)
-                                    ? static_cast<grpc::StatusCode>(raw)
-                                    : grpc::StatusCode::UNKNOWN;
-  return grpc::Status(code, CapMessage(std::string_view(status.message().data(),
-                                                        status.message().size()),
-                                       max_bytes));
+  const grpc::StatusCode code =
+      raw > 0 && raw <= static_cast<int>(grpc::StatusCode::UNAUTHENTICATED)
+          ? static_cast<grpc::StatusCode>(raw)
+          : grpc::StatusCode::UNKNOWN;
+  return grpc::Status(
+      code,
+      CapMessage(std::string_view(status.message().data(), status.message().size()), max_bytes));
 }
 
 }  // namespace scanclean::service

@@ -2,11 +2,11 @@
 #ifndef SCANCLEAN_SERVER_SERVICE_STATUS_MAP_H_
 #define SCANCLEAN_SERVER_SERVICE_STATUS_MAP_H_
 
+#include <grpcpp/support/status.h>
+
 #include <cstddef>
 #include <string>
 #include <string_view>
-
-#include <grpcpp/support/status.h>
 
 #include "absl/status/status.h"
 

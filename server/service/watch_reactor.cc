@@ -1,5 +1,7 @@
 // The Watch stream: a snapshot in chunks, then every delta in version order, with a bounded
 // queue per watcher; a watcher that falls behind gets a ResyncEvent and a fresh snapshot.
+#include <spdlog/spdlog.h>
+
 #include <algorithm>
 #include <map>
 #include <memory>
@@ -7,8 +9,6 @@
 #include <optional>
 #include <string>
 #include <vector>
-
-#include <spdlog/spdlog.h>
 
 #include "absl/strings/str_cat.h"
 #include "proto/wire/wire_codec.h"
@@ -143,18 +143,16 @@ void WatchState::Start(WatchReactor* reactor, std::uint64_t from_version) {
       unsubscribe = true;
     } else if (ahead) {
       finish_requested_ = true;
-      finish_status_ = grpc::Status(
-          grpc::StatusCode::INVALID_ARGUMENT,
-          absl::StrCat("from_version: ", from_version, " is ahead of the session's version ",
-                       current));
+      finish_status_ = grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
+                                    absl::StrCat("from_version: ", from_version,
+                                                 " is ahead of the session's version ", current));
     } else if (from_version == 0) {
       phase_ = Phase::kNeedSnapshot;
       resync_due_ = false;
     } else if (!have_log) {
       sent_version_ = from_version;
       phase_ = Phase::kLive;
-      ResyncLocked(absl::StrCat("the delta log no longer reaches back to version ",
-                                from_version));
+      ResyncLocked(absl::StrCat("the delta log no longer reaches back to version ", from_version));
     } else {
       sent_version_ = from_version;
       phase_ = Phase::kLive;
@@ -307,7 +305,7 @@ void WatchState::Pump() {
     snapshot_cursor_ = 0;
     snapshot_begun_ = false;
     phase_ = Phase::kSnapshot;
-    resync_due_ = false;  // the fresh snapshot is the resync
+    resync_due_ = false;                       // the fresh snapshot is the resync
     DropPendingUpToLocked(snapshot_version_);  // the snapshot already holds them
     NextSnapshotMessageLocked(&event_);
   } else if (phase_ == Phase::kSnapshot) {
@@ -380,8 +378,8 @@ void WatchState::OnWriteDone(bool ok) {
     if (!ok || finish_requested_) {
       finished_ = true;
       reactor = reactor_;
-      status = ok ? finish_status_
-                  : grpc::Status(grpc::StatusCode::CANCELLED, "the watcher went away");
+      status =
+          ok ? finish_status_ : grpc::Status(grpc::StatusCode::CANCELLED, "the watcher went away");
       ClearPendingLocked();
     } else if (!pump_scheduled_ && phase_ == Phase::kLive && !resync_due_ &&
                (pending_.empty() ||

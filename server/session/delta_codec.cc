@@ -1,10 +1,10 @@
 #include "server/session/delta_codec.h"
 
+#include <xxhash.h>
+
 #include <algorithm>
 #include <bit>
 #include <cstring>
-
-#include <xxhash.h>
 
 #include "absl/strings/str_cat.h"
 
@@ -125,13 +125,11 @@ absl::StatusOr<Delta> DecodeDelta(std::string_view bytes) {
   std::uint64_t version = 0;
   std::uint32_t add = 0;
   std::uint32_t drop = 0;
-  if (!reader.Read(magic, 4) || std::memcmp(magic, kMagic, 4) != 0 ||
-      !reader.ReadValue(&version) || !reader.ReadValue(&add) || !reader.ReadValue(&drop) ||
-      !DecodeBatch(reader, &delta.removed) || !DecodeBatch(reader, &delta.changed_before) ||
-      !DecodeBatch(reader, &delta.changed_after) || !DecodeBatch(reader, &delta.added) ||
-      reader.remaining() != 0) {
-    return absl::DataLossError(
-        absl::StrCat("malformed journal entry (", bytes.size(), " bytes)"));
+  if (!reader.Read(magic, 4) || std::memcmp(magic, kMagic, 4) != 0 || !reader.ReadValue(&version) ||
+      !reader.ReadValue(&add) || !reader.ReadValue(&drop) || !DecodeBatch(reader, &delta.removed) ||
+      !DecodeBatch(reader, &delta.changed_before) || !DecodeBatch(reader, &delta.changed_after) ||
+      !DecodeBatch(reader, &delta.added) || reader.remaining() != 0) {
+    return absl::DataLossError(absl::StrCat("malformed journal entry (", bytes.size(), " bytes)"));
   }
   delta.version = version;
   delta.add_columns = add;
@@ -144,8 +142,6 @@ std::size_t DeltaMemoryBytes(const Delta& delta) {
          BatchBytes(delta.changed_after) + BatchBytes(delta.added);
 }
 
-std::uint64_t Checksum(std::string_view bytes) {
-  return XXH3_64bits(bytes.data(), bytes.size());
-}
+std::uint64_t Checksum(std::string_view bytes) { return XXH3_64bits(bytes.data(), bytes.size()); }
 
 }  // namespace scanclean

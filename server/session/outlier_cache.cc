@@ -64,8 +64,8 @@ Eigen::AlignedBox3f Grown(const Eigen::AlignedBox3f& box, float margin) {
 }  // namespace
 
 bool SameOutlierCacheKey(const OutlierCacheKey& a, const OutlierCacheKey& b) {
-  return a.client == b.client && a.k == b.k && a.skip == b.skip &&
-         a.plane_scale == b.plane_scale && SameScope(a.scope, b.scope);
+  return a.client == b.client && a.k == b.k && a.skip == b.skip && a.plane_scale == b.plane_scale &&
+         SameScope(a.scope, b.scope);
 }
 
 std::size_t OutlierScoresBytes(const OutlierScores& s) {

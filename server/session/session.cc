@@ -1,5 +1,7 @@
 #include "server/session/session.h"
 
+#include <spdlog/spdlog.h>
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -9,8 +11,6 @@
 #include <shared_mutex>
 #include <unordered_set>
 #include <utility>
-
-#include <spdlog/spdlog.h>
 
 #include "absl/strings/str_cat.h"
 #include "server/core/status_util.h"
@@ -38,7 +38,8 @@ struct Entry {
 
 Eigen::AlignedBox3d ToWorld(const Eigen::AlignedBox3f& local, const Eigen::Vector3d& origin) {
   if (local.isEmpty()) return Eigen::AlignedBox3d();
-  return Eigen::AlignedBox3d(origin + local.min().cast<double>(), origin + local.max().cast<double>());
+  return Eigen::AlignedBox3d(origin + local.min().cast<double>(),
+                             origin + local.max().cast<double>());
 }
 
 float CellSizeFor(const PointSet& points, float factor) {
@@ -139,7 +140,8 @@ SessionSummary Session::Impl::SummaryLocked() const {
 }
 
 std::shared_ptr<const Selection> Session::Impl::SelectionOf(std::string_view client) const {
-  static const auto* const kEmpty = new std::shared_ptr<const Selection>(std::make_shared<Selection>());
+  static const auto* const kEmpty =
+      new std::shared_ptr<const Selection>(std::make_shared<Selection>());
   std::lock_guard lock(selections_mu_);
   auto it = selections_.find(client);
   return it == selections_.end() ? *kEmpty : it->second;
@@ -164,8 +166,7 @@ absl::Status Session::Impl::StoreSelection(std::string_view client, Selection se
   return absl::OkStatus();
 }
 
-absl::StatusOr<ApplyResult> Session::Impl::ApplyEditLocked(const Edit& edit,
-                                                           std::string_view tool,
+absl::StatusOr<ApplyResult> Session::Impl::ApplyEditLocked(const Edit& edit, std::string_view tool,
                                                            std::string_view client,
                                                            Clock::time_point start) {
   if (edit.empty()) {
@@ -284,8 +285,8 @@ absl::StatusOr<ApplyResult> Session::Impl::CommitLocked(Delta delta_in, Action a
     ++evict_redo;
   }
 
-  const bool has_normals =
-      (points_.has_normals() || (d.add_columns & kNormalColumn)) && !(d.drop_columns & kNormalColumn);
+  const bool has_normals = (points_.has_normals() || (d.add_columns & kNormalColumn)) &&
+                           !(d.drop_columns & kNormalColumn);
   const bool has_colors =
       (points_.has_colors() || (d.add_columns & kColorColumn)) && !(d.drop_columns & kColorColumn);
   const bool has_radii =
@@ -327,7 +328,9 @@ absl::StatusOr<ApplyResult> Session::Impl::CommitLocked(Delta delta_in, Action a
   } else {
     UpdateGridAndPoints(d);
   }
-  if (closed_) return absl::InternalError(absl::StrCat("session '", id_, "' failed to apply version ", d.version));
+  if (closed_)
+    return absl::InternalError(
+        absl::StrCat("session '", id_, "' failed to apply version ", d.version));
   version_ = d.version;
   outlier_cache_.OnDelta(d);
 
@@ -389,8 +392,8 @@ absl::StatusOr<ApplyResult> Session::Impl::CommitLocked(Delta delta_in, Action a
   result.points = points_.size();
   result.milliseconds = MillisecondsSince(start);
   spdlog::debug("session {} tool {} client {}: version {} (-{} ~{} +{}) {} points, {:.2f} ms", id_,
-                tool, client, version_, result.removed, result.changed, result.added,
-                result.points, result.milliseconds);
+                tool, client, version_, result.removed, result.changed, result.added, result.points,
+                result.milliseconds);
 
   // Subscribers, in version order (we still hold the writer lock).
   std::lock_guard sub_lock(subscribers_mu_);
@@ -446,8 +449,8 @@ std::unique_ptr<Session> Session::Create(std::string id, std::string name, Point
 
 std::unique_ptr<Session> Session::Create(RecoveredSession state, SessionStore* store,
                                          const Options& options) {
-  auto impl = std::make_unique<Impl>(state.summary.id, state.summary.name,
-                                     std::move(state.points), state.version, store, options);
+  auto impl = std::make_unique<Impl>(state.summary.id, state.summary.name, std::move(state.points),
+                                     state.version, store, options);
   for (auto& delta : state.undo) {
     const std::size_t bytes = DeltaMemoryBytes(*delta);
     impl->undo_bytes_ += bytes;
@@ -462,8 +465,8 @@ std::unique_ptr<Session> Session::Create(RecoveredSession state, SessionStore* s
   for (auto& [client, selection] : state.selections) {
     impl->selections_.emplace(client, std::make_shared<const Selection>(std::move(selection)));
   }
-  spdlog::debug("session {}: recovered '{}' at version {} ({} points, undo {}, redo {})",
-                impl->id_, impl->name_, impl->version_, impl->points_.size(), impl->undo_.size(),
+  spdlog::debug("session {}: recovered '{}' at version {} ({} points, undo {}, redo {})", impl->id_,
+                impl->name_, impl->version_, impl->points_.size(), impl->undo_.size(),
                 impl->redo_.size());
   return std::unique_ptr<Session>(new Session(std::move(impl)));
 }
@@ -512,10 +515,11 @@ absl::StatusOr<ApplyResult> Session::Undo(std::string_view client) {
   std::unique_lock lock(impl_->mu_);
   if (auto s = impl_->CheckOpen(); !s.ok()) return s;
   if (impl_->undo_.empty()) {
-    return absl::FailedPreconditionError(absl::StrCat("session '", impl_->id_, "': nothing to undo"));
+    return absl::FailedPreconditionError(
+        absl::StrCat("session '", impl_->id_, "': nothing to undo"));
   }
-  return impl_->CommitLocked(InvertDelta(*impl_->undo_.back().delta), Action::kUndo, "undo",
-                             client, start);
+  return impl_->CommitLocked(InvertDelta(*impl_->undo_.back().delta), Action::kUndo, "undo", client,
+                             start);
 }
 
 absl::StatusOr<ApplyResult> Session::Redo(std::string_view client) {
@@ -523,10 +527,11 @@ absl::StatusOr<ApplyResult> Session::Redo(std::string_view client) {
   std::unique_lock lock(impl_->mu_);
   if (auto s = impl_->CheckOpen(); !s.ok()) return s;
   if (impl_->redo_.empty()) {
-    return absl::FailedPreconditionError(absl::StrCat("session '", impl_->id_, "': nothing to redo"));
+    return absl::FailedPreconditionError(
+        absl::StrCat("session '", impl_->id_, "': nothing to redo"));
   }
-  return impl_->CommitLocked(InvertDelta(*impl_->redo_.back().delta), Action::kRedo, "redo",
-                             client, start);
+  return impl_->CommitLocked(InvertDelta(*impl_->redo_.back().delta), Action::kRedo, "redo", client,
+                             start);
 }
 
 void Session::Read(std::string_view client,

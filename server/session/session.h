@@ -69,10 +69,10 @@ using SubscriberId = std::uint64_t;
 class Session {
  public:
   struct Options {
-    std::size_t history_budget_bytes = 512u << 20;  // undo history memory budget
-    std::size_t delta_log_max_deltas = 1024;         // delta log window (count)
-    std::size_t delta_log_budget_bytes = 256u << 20; // delta log window (bytes)
-    double compact_tombstone_ratio = 0.25;           // compact slots above this share
+    std::size_t history_budget_bytes = 512u << 20;    // undo history memory budget
+    std::size_t delta_log_max_deltas = 1024;          // delta log window (count)
+    std::size_t delta_log_budget_bytes = 256u << 20;  // delta log window (bytes)
+    double compact_tombstone_ratio = 0.25;            // compact slots above this share
     // Edge of the session's hash grid cells as a multiple of EstimateCellSize (which gives
     // ~25 points per cell on a surface). Brush queries visit O((brush / cell)^3) cells, so
     // larger cells make strokes cheaper and radius queries over the grid dearer.

@@ -1,10 +1,10 @@
 #include "server/session/session_manager.h"
 
+#include <spdlog/spdlog.h>
+
 #include <filesystem>
 #include <random>
 #include <system_error>
-
-#include <spdlog/spdlog.h>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -59,8 +59,7 @@ std::shared_ptr<Session> SessionManager::FindLoadedLocked(std::string_view id_or
   return nullptr;
 }
 
-absl::StatusOr<std::shared_ptr<Session>> SessionManager::Create(std::string name,
-                                                                PointSet points) {
+absl::StatusOr<std::shared_ptr<Session>> SessionManager::Create(std::string name, PointSet points) {
   if (name.empty() || name.size() > kMaxNameLength) {
     return absl::InvalidArgumentError(absl::StrCat("session name must have 1..", kMaxNameLength,
                                                    " characters, got ", name.size()));

@@ -61,8 +61,8 @@ enum SchemaFlags : std::uint8_t { kNormals = 1, kColors = 2, kRadii = 4 };
 
 std::string EncodeSchema(const SessionSummary& s) {
   std::string out;
-  const std::uint8_t flags = (s.has_normals ? kNormals : 0) | (s.has_colors ? kColors : 0) |
-                             (s.has_radii ? kRadii : 0);
+  const std::uint8_t flags =
+      (s.has_normals ? kNormals : 0) | (s.has_colors ? kColors : 0) | (s.has_radii ? kRadii : 0);
   AppendValue(flags, &out);
   AppendValue(static_cast<std::uint32_t>(s.attributes.size()), &out);
   for (const AttributeSpec& a : s.attributes) {
@@ -215,14 +215,13 @@ absl::StatusOr<std::unique_ptr<SessionStore>> SessionStore::Open(const std::stri
     return absl::InvalidArgumentError("snapshot_chunk_points must be > 0");
   }
   sqlite3* db = nullptr;
-  const int rc = sqlite3_open_v2(path.c_str(), &db,
-                                 SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_NOMUTEX,
-                                 nullptr);
+  const int rc = sqlite3_open_v2(
+      path.c_str(), &db, SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_NOMUTEX, nullptr);
   if (rc != SQLITE_OK) {
     std::string message = db != nullptr ? sqlite3_errmsg(db) : sqlite3_errstr(rc);
     if (db != nullptr) sqlite3_close(db);
-    return absl::UnavailableError(absl::StrCat("cannot open the session store '", path,
-                                               "': ", message));
+    return absl::UnavailableError(
+        absl::StrCat("cannot open the session store '", path, "': ", message));
   }
   std::unique_ptr<SessionStore> store(new SessionStore(path, options, db));
   sqlite3_busy_timeout(db, 10000);
@@ -238,17 +237,18 @@ absl::StatusOr<std::unique_ptr<SessionStore>> SessionStore::Open(const std::stri
     if (step == SQLITE_ROW) {
       const std::string value(ColumnText(q.get(), 0));
       if (value != std::to_string(kSchemaVersion)) {
-        return absl::FailedPreconditionError(absl::StrCat(
-            "session store '", path, "' has layout version ", value, ", this build reads ",
-            kSchemaVersion));
+        return absl::FailedPreconditionError(absl::StrCat("session store '", path,
+                                                          "' has layout version ", value,
+                                                          ", this build reads ", kSchemaVersion));
       }
     } else if (step != SQLITE_DONE) {
       return store->Error("reading the store layout version");
     }
   }
-  if (auto s = store->Exec(absl::StrCat("INSERT OR IGNORE INTO store_meta VALUES('schema_version','",
-                                        kSchemaVersion, "')")
-                               .c_str());
+  if (auto s =
+          store->Exec(absl::StrCat("INSERT OR IGNORE INTO store_meta VALUES('schema_version','",
+                                   kSchemaVersion, "')")
+                          .c_str());
       !s.ok()) {
     return s;
   }
@@ -256,8 +256,8 @@ absl::StatusOr<std::unique_ptr<SessionStore>> SessionStore::Open(const std::stri
 }
 
 absl::Status SessionStore::Error(std::string_view what) const {
-  return absl::InternalError(absl::StrCat("session store: ", AbslView(what), ": ",
-                                          sqlite3_errmsg(db_)));
+  return absl::InternalError(
+      absl::StrCat("session store: ", AbslView(what), ": ", sqlite3_errmsg(db_)));
 }
 
 absl::Status SessionStore::Exec(const char* sql) {
@@ -294,8 +294,8 @@ absl::StatusOr<SessionSummary> ReadCatalogRow(sqlite3_stmt* stmt) {
   s.points = static_cast<std::size_t>(sqlite3_column_int64(stmt, 3));
   ByteReader schema(ColumnBlob(stmt, 5));
   if (!DecodeBounds(ColumnBlob(stmt, 4), &s.world_bounds) || !DecodeSchema(schema, &s)) {
-    return absl::DataLossError(absl::StrCat("session store: catalog row of session '", s.id,
-                                            "' is malformed"));
+    return absl::DataLossError(
+        absl::StrCat("session store: catalog row of session '", s.id, "' is malformed"));
   }
   s.undo_depth = static_cast<std::size_t>(sqlite3_column_int64(stmt, 6));
   s.redo_depth = static_cast<std::size_t>(sqlite3_column_int64(stmt, 7));
@@ -322,7 +322,8 @@ absl::StatusOr<std::vector<SessionSummary>> SessionStore::ListSessions() {
 }
 
 absl::StatusOr<SessionSummary> SessionStore::FindSessionLocked(std::string_view id_or_name) {
-  static const std::string sql = absl::StrCat(kSelectCatalog, " WHERE id=?1 OR name=?1 ORDER BY id=?1 DESC LIMIT 1");
+  static const std::string sql =
+      absl::StrCat(kSelectCatalog, " WHERE id=?1 OR name=?1 ORDER BY id=?1 DESC LIMIT 1");
   auto stmt = Prepare(sql.c_str());
   if (!stmt.ok()) return stmt.status();
   Statement q(*stmt);
@@ -354,7 +355,8 @@ absl::Status SessionStore::CreateSession(const SessionSummary& summary, const Po
     const std::string schema = EncodeSchema(s);
     Statement q(*stmt);
     q.Bind(1, s.id).Bind(2, s.name).Bind(3, NowUnixMs());
-    q.Bind(4, static_cast<std::int64_t>(s.version)).Bind(5, static_cast<std::int64_t>(points.size()));
+    q.Bind(4, static_cast<std::int64_t>(s.version))
+        .Bind(5, static_cast<std::int64_t>(points.size()));
     q.BindBlob(6, bounds).BindBlob(7, schema).Bind(8, static_cast<std::int64_t>(s.version));
     const int rc = q.Step();
     if ((rc & 0xff) == SQLITE_CONSTRAINT) {
@@ -373,9 +375,9 @@ absl::Status SessionStore::DeleteSession(std::string_view id) {
   Transaction txn(db_);
   if (!txn.began()) return Error("beginning a transaction");
   int deleted = 0;
-  for (const char* sql : {"DELETE FROM sessions WHERE id=?", "DELETE FROM snapshots WHERE session_id=?",
-                          "DELETE FROM journal WHERE session_id=?",
-                          "DELETE FROM selections WHERE session_id=?"}) {
+  for (const char* sql :
+       {"DELETE FROM sessions WHERE id=?", "DELETE FROM snapshots WHERE session_id=?",
+        "DELETE FROM journal WHERE session_id=?", "DELETE FROM selections WHERE session_id=?"}) {
     auto stmt = Prepare(sql);
     if (!stmt.ok()) return stmt.status();
     Statement q(*stmt);
@@ -431,22 +433,25 @@ absl::Status SessionStore::AppendDelta(const SessionSummary& after, const Delta&
     const std::string bounds = EncodeBounds(after.world_bounds);
     const std::string schema = EncodeSchema(after);
     Statement q(*stmt);
-    q.Bind(1, static_cast<std::int64_t>(after.version)).Bind(2, static_cast<std::int64_t>(after.points));
+    q.Bind(1, static_cast<std::int64_t>(after.version))
+        .Bind(2, static_cast<std::int64_t>(after.points));
     q.BindBlob(3, bounds).BindBlob(4, schema);
-    q.Bind(5, static_cast<std::int64_t>(after.undo_depth)).Bind(6, static_cast<std::int64_t>(after.redo_depth));
+    q.Bind(5, static_cast<std::int64_t>(after.undo_depth))
+        .Bind(6, static_cast<std::int64_t>(after.redo_depth));
     q.Bind(7, static_cast<std::int64_t>(data.size())).Bind(8, after.id);
     q.Bind(9, static_cast<std::int64_t>(delta.version - 1));
     const int rc = q.Step();
     if (rc == SQLITE_DONE) {
-      return absl::FailedPreconditionError(absl::StrCat(
-          "session '", after.id, "' is not at version ", delta.version - 1,
-          " in the store (deleted, or changed by another process)"));
+      return absl::FailedPreconditionError(
+          absl::StrCat("session '", after.id, "' is not at version ", delta.version - 1,
+                       " in the store (deleted, or changed by another process)"));
     }
     if (rc != SQLITE_ROW) return Error("updating the catalog");
     const auto count = static_cast<std::size_t>(sqlite3_column_int64(q.get(), 0));
     const auto bytes = static_cast<std::size_t>(sqlite3_column_int64(q.get(), 1));
     if (snapshot_due != nullptr) {
-      *snapshot_due = count >= options_.snapshot_every_deltas || bytes >= options_.snapshot_every_bytes;
+      *snapshot_due =
+          count >= options_.snapshot_every_deltas || bytes >= options_.snapshot_every_bytes;
     }
     // Finish the statement so the transaction can commit.
     while (q.Step() == SQLITE_ROW) {
@@ -496,11 +501,13 @@ absl::Status SessionStore::WriteSnapshotLocked(const SessionSummary& summary,
       "INSERT INTO snapshots(session_id, version, column_name, chunk, data, checksum) "
       "VALUES(?,?,?,?,?,?)");
   if (!insert.ok()) return insert.status();
-  auto put = [&](std::string_view column, std::int64_t chunk, std::string_view data) -> absl::Status {
+  auto put = [&](std::string_view column, std::int64_t chunk,
+                 std::string_view data) -> absl::Status {
     Statement q(*insert);
     q.Bind(1, id).Bind(2, version).Bind(3, column).Bind(4, chunk).BindBlob(5, data);
     q.Bind(6, static_cast<std::int64_t>(Checksum(data)));
-    if (q.Step() != SQLITE_DONE) return Error(absl::StrCat("writing snapshot column ", AbslView(column)));
+    if (q.Step() != SQLITE_DONE)
+      return Error(absl::StrCat("writing snapshot column ", AbslView(column)));
     return absl::OkStatus();
   };
 
@@ -573,7 +580,8 @@ absl::Status SessionStore::SaveSelection(std::string_view session_id, std::strin
   const std::span<const PointId> ids = selection.ids();
   std::string data;
   AppendBytes(ids.data(), ids.size() * sizeof(PointId), &data);
-  auto stmt = Prepare("INSERT OR REPLACE INTO selections(session_id, client, ids, checksum) VALUES(?,?,?,?)");
+  auto stmt = Prepare(
+      "INSERT OR REPLACE INTO selections(session_id, client, ids, checksum) VALUES(?,?,?,?)");
   if (!stmt.ok()) return stmt.status();
   Statement q(*stmt);
   q.Bind(1, session_id).Bind(2, client).BindBlob(3, data);
@@ -710,7 +718,8 @@ absl::StatusOr<RecoveredSession> SessionStore::LoadSession(std::string_view id) 
   // Fresh slots 0..count-1 in snapshot order.
   if (schema.has_normals) {
     auto column = points.mutable_normals();
-    if (auto s = load("normals", Eigen::Vector3f{}, [&](std::size_t i, const Eigen::Vector3f& v) { column[i] = v; });
+    if (auto s = load("normals", Eigen::Vector3f{},
+                      [&](std::size_t i, const Eigen::Vector3f& v) { column[i] = v; });
         !s.ok()) {
       return s;
     }
@@ -729,7 +738,8 @@ absl::StatusOr<RecoveredSession> SessionStore::LoadSession(std::string_view id) 
   }
   for (std::size_t a = 0; a < schema.attributes.size(); ++a) {
     auto column = points.mutable_attribute(static_cast<int>(a));
-    if (auto s = load(absl::StrCat("attr.", a), 0.0, [&](std::size_t i, double v) { column[i] = v; });
+    if (auto s =
+            load(absl::StrCat("attr.", a), 0.0, [&](std::size_t i, double v) { column[i] = v; });
         !s.ok()) {
       return s;
     }
@@ -766,12 +776,12 @@ absl::StatusOr<RecoveredSession> SessionStore::LoadSession(std::string_view id) 
       }
       if (replay) {
         if (row_version != version + 1) {
-          return Corrupt(sid, absl::StrCat("journal jumps from version ", version, " to ",
-                                           row_version));
+          return Corrupt(sid,
+                         absl::StrCat("journal jumps from version ", version, " to ", row_version));
         }
         if (auto s = ApplyDelta(*delta, &points); !s.ok()) {
-          return Corrupt(sid, absl::StrCat("journal entry ", row_version,
-                                           " does not apply: ", s.message()));
+          return Corrupt(
+              sid, absl::StrCat("journal entry ", row_version, " does not apply: ", s.message()));
         }
         version = row_version;
       }
@@ -798,7 +808,8 @@ absl::StatusOr<RecoveredSession> SessionStore::LoadSession(std::string_view id) 
       const std::string_view data = ColumnBlob(q.get(), 1);
       if (static_cast<std::uint64_t>(sqlite3_column_int64(q.get(), 2)) != Checksum(data) ||
           data.size() % sizeof(PointId) != 0) {
-        return Corrupt(sid, absl::StrCat("the selection of client '", client, "' fails its checksum"));
+        return Corrupt(sid,
+                       absl::StrCat("the selection of client '", client, "' fails its checksum"));
       }
       std::vector<PointId> sel(data.size() / sizeof(PointId));
       if (!sel.empty()) std::memcpy(sel.data(), data.data(), data.size());

@@ -93,9 +93,9 @@ class SessionStore {
   // history change, in one transaction; durable (WAL, synchronous=NORMAL) when it returns.
   // Writes only the delta, so its cost is O(delta). Sets `*snapshot_due` when the journal has
   // grown past the snapshot thresholds.
-  absl::Status AppendDelta(const SessionSummary& after, const Delta& delta,
-                           std::string_view tool, std::string_view client,
-                           const HistoryChange& history, bool* snapshot_due);
+  absl::Status AppendDelta(const SessionSummary& after, const Delta& delta, std::string_view tool,
+                           std::string_view client, const HistoryChange& history,
+                           bool* snapshot_due);
   // Takes versions off the history stacks (budget trimming outside an edit).
   absl::Status UnstackHistory(std::string_view session_id, std::span<const std::uint64_t> versions);
   // Writes a snapshot of `points` at `summary.version` and drops the journal rows it covers

@@ -2,10 +2,9 @@
 #ifndef SCANCLEAN_SERVER_TOOLS_NORMALS_TOOL_H_
 #define SCANCLEAN_SERVER_TOOLS_NORMALS_TOOL_H_
 
+#include <Eigen/Core>
 #include <optional>
 #include <span>
-
-#include <Eigen/Core>
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"

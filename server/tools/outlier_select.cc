@@ -121,9 +121,8 @@ std::vector<PointId> SelectPercent(std::span<const PointId> ids, std::span<const
     std::nth_element(ties.begin(), ties.begin() + (ties_taken - 1), ties.end());
     last_tie = ties[ties_taken - 1];
   }
-  return AscendingSelected(ids, [&](std::size_t i) {
-    return keys[i] > cut || (keys[i] == cut && ids[i] <= last_tie);
-  });
+  return AscendingSelected(
+      ids, [&](std::size_t i) { return keys[i] > cut || (keys[i] == cut && ids[i] <= last_tie); });
 }
 
 }  // namespace

@@ -1,5 +1,6 @@
 #include "server/tools/outliers.h"
 
+#include <Eigen/Geometry>
 #include <algorithm>
 #include <array>
 #include <atomic>
@@ -11,8 +12,6 @@
 #include <numeric>
 #include <optional>
 #include <utility>
-
-#include <Eigen/Geometry>
 
 #if defined(__SSE2__)
 #include <emmintrin.h>
@@ -61,8 +60,7 @@ constexpr double kMinLogSigma = 1e-6;
 
 absl::Status CheckWeight(const char* name, double w) {
   if (!std::isfinite(w) || w < 0.0) {
-    return absl::InvalidArgumentError(
-        absl::StrCat(name, " must be finite and >= 0, got ", w));
+    return absl::InvalidArgumentError(absl::StrCat(name, " must be finite and >= 0, got ", w));
   }
   return absl::OkStatus();
 }
@@ -108,7 +106,8 @@ class RowFinder {
     const std::size_t rows = scope.size() + extra.size();
     if (rows * 8 >= slot_count) {
       dense_.assign(slot_count, kNoRow);
-      for (std::size_t i = 0; i < scope.size(); ++i) dense_[scope[i]] = static_cast<std::uint32_t>(i);
+      for (std::size_t i = 0; i < scope.size(); ++i)
+        dense_[scope[i]] = static_cast<std::uint32_t>(i);
       for (std::size_t i = 0; i < extra.size(); ++i) {
         dense_[extra[i]] = static_cast<std::uint32_t>(scope.size() + i);
       }
@@ -441,8 +440,8 @@ absl::Status Validate(const OutlierOptions& options) {
                                                    OutlierOptions::kMaxK, "], got ", options.k));
   }
   if (options.skip < 0 || options.skip > OutlierOptions::kMaxSkip) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "skip must be in [0, ", OutlierOptions::kMaxSkip, "], got ", options.skip));
+    return absl::InvalidArgumentError(
+        absl::StrCat("skip must be in [0, ", OutlierOptions::kMaxSkip, "], got ", options.skip));
   }
   if (options.threads < 0) {
     return absl::InvalidArgumentError(
@@ -457,8 +456,7 @@ absl::Status Validate(const OutlierOptions& options) {
   if (options.threshold.has_value() && options.percent.has_value()) {
     return absl::InvalidArgumentError("threshold and percent are exclusive: set one of them");
   }
-  if (options.threshold.has_value() &&
-      !(*options.threshold >= 0.0 && *options.threshold <= 1.0)) {
+  if (options.threshold.has_value() && !(*options.threshold >= 0.0 && *options.threshold <= 1.0)) {
     return absl::InvalidArgumentError(
         absl::StrCat("threshold must be in [0, 1], got ", *options.threshold));
   }
@@ -567,8 +565,8 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
     };
 
     // Row o's point (`origin`), the points of its neighbourhood relative to it (`local`) and
-    // the largest coordinate magnitude among them, for the plane fits and the miniball. Scope rows (o < n,
-    // in spatial order) also get their log spacing, boundary rows (o >= n: the neighbours
+    // the largest coordinate magnitude among them, for the plane fits and the miniball. Scope rows
+    // (o < n, in spatial order) also get their log spacing, boundary rows (o >= n: the neighbours
     // outside the scope, fitted as if scored) their members' rows for the consensus scale.
     // False when the row has nothing to fit: no neighbours or a non-finite point (a scope
     // row's scores are then already set).
@@ -677,46 +675,47 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
     // (FitRowsRobust: the same results as one by one).
     constexpr std::size_t kFitBatch = 8;
     const std::size_t fitted_rows = pooled_plane ? total_rows : n;
-    tbb::parallel_for(
-        tbb::blocked_range<std::size_t>(0, fitted_rows, block),
-        [&](const tbb::blocked_range<std::size_t>& range) {
-          if (cancelled.load(std::memory_order_relaxed)) return;
-          if (WasCancelled(interrupter)) {
-            cancelled.store(true, std::memory_order_relaxed);
-            return;
-          }
-          MiniballSolver solver;
-          std::array<std::vector<Eigen::Vector3d>, kFitBatch> locals;
-          for (auto& local : locals) local.reserve(k);
-          std::array<Eigen::Vector3d, kFitBatch> origins;
-          std::array<float, kFitBatch> magnitudes;
-          std::array<std::size_t, kFitBatch> batch_rows;
-          std::array<std::span<const Eigen::Vector3d>, kFitBatch> fit_rows;
-          std::array<RobustRowFit, kFitBatch> fits;
-          for (std::size_t first = range.begin(); first < range.end(); first += kFitBatch) {
-            const std::size_t last = std::min(range.end(), first + kFitBatch);
-            std::size_t m = 0;
-            for (std::size_t o = first; o < last; ++o) {
-              if (!prepare_row(o, &origins[m], &locals[m], &magnitudes[m])) continue;
-              if (o >= n && !consensus) {
-                plane_dbar[o] = FitPlaneDistances(locals[m], magnitudes[m]).dbar;
-                continue;
-              }
-              fit_rows[m] = locals[m];
-              batch_rows[m++] = o;
-            }
-            if (consensus) {
-              FitRowsRobust(std::span(fit_rows).first(m), std::span(magnitudes).first(m),
-                            std::span(fits).first(m));
-              for (std::size_t b = 0; b < m; ++b) {
-                store_fit(batch_rows[b], origins[b], fits[b]);
-              }
-            }
-            for (std::size_t b = 0; b < m; ++b) {
-              if (batch_rows[b] < n) score_row(batch_rows[b], locals[b], magnitudes[b], &solver);
-            }
-          }
-        });
+    tbb::parallel_for(tbb::blocked_range<std::size_t>(0, fitted_rows, block),
+                      [&](const tbb::blocked_range<std::size_t>& range) {
+                        if (cancelled.load(std::memory_order_relaxed)) return;
+                        if (WasCancelled(interrupter)) {
+                          cancelled.store(true, std::memory_order_relaxed);
+                          return;
+                        }
+                        MiniballSolver solver;
+                        std::array<std::vector<Eigen::Vector3d>, kFitBatch> locals;
+                        for (auto& local : locals) local.reserve(k);
+                        std::array<Eigen::Vector3d, kFitBatch> origins;
+                        std::array<float, kFitBatch> magnitudes;
+                        std::array<std::size_t, kFitBatch> batch_rows;
+                        std::array<std::span<const Eigen::Vector3d>, kFitBatch> fit_rows;
+                        std::array<RobustRowFit, kFitBatch> fits;
+                        for (std::size_t first = range.begin(); first < range.end();
+                             first += kFitBatch) {
+                          const std::size_t last = std::min(range.end(), first + kFitBatch);
+                          std::size_t m = 0;
+                          for (std::size_t o = first; o < last; ++o) {
+                            if (!prepare_row(o, &origins[m], &locals[m], &magnitudes[m])) continue;
+                            if (o >= n && !consensus) {
+                              plane_dbar[o] = FitPlaneDistances(locals[m], magnitudes[m]).dbar;
+                              continue;
+                            }
+                            fit_rows[m] = locals[m];
+                            batch_rows[m++] = o;
+                          }
+                          if (consensus) {
+                            FitRowsRobust(std::span(fit_rows).first(m),
+                                          std::span(magnitudes).first(m), std::span(fits).first(m));
+                            for (std::size_t b = 0; b < m; ++b) {
+                              store_fit(batch_rows[b], origins[b], fits[b]);
+                            }
+                          }
+                          for (std::size_t b = 0; b < m; ++b) {
+                            if (batch_rows[b] < n)
+                              score_row(batch_rows[b], locals[b], magnitudes[b], &solver);
+                          }
+                        }
+                      });
     // The neighbourhood and consensus plane scales, from every row's fit.
     auto score_pooled_plane = [&] {
       // Neighbourhood scale: d / (d + sqrt(dbar_p * median of dbar over p and N_p)).
@@ -803,7 +802,6 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
   return absl::OkStatus();
 }
 
-
 // The classification with neighbours drawn from every live point of `points` (options valid).
 absl::StatusOr<OutlierScores> ClassifyOver(const PointSet& points,
                                            std::span<const Slot> scope_slots,
@@ -842,9 +840,9 @@ absl::StatusOr<OutlierScores> ClassifyOver(const PointSet& points,
     }
     for (std::size_t i = 0; i < n; ++i) {
       for (Slot q : graph->Neighbors(i)) {
-        const bool inside =
-            in_scope.empty() ? std::binary_search(scores.slots.begin(), scores.slots.end(), q)
-                             : static_cast<bool>(in_scope[q]);
+        const bool inside = in_scope.empty()
+                                ? std::binary_search(scores.slots.begin(), scores.slots.end(), q)
+                                : static_cast<bool>(in_scope[q]);
         if (!inside) extra.push_back(q);
       }
     }
@@ -982,7 +980,7 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
   const float margin =
       2.0f * view.grid.cell_size() * std::sqrt(std::max(1.0f, static_cast<float>(wanted) / 17.0f));
   const Eigen::AlignedBox3f box((bounds.min().array() - margin).matrix(),
-                               (bounds.max().array() + margin).matrix());
+                                (bounds.max().array() + margin).matrix());
   std::vector<Slot> near;  // C0, ascending slots
   view.grid.ForEachInBox(points, box, [&](Slot slot) { near.push_back(slot); });
   for (Slot s : scope) {
@@ -1037,58 +1035,58 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
     arena.execute([&] {
       out->order = SpatialOrder(positions, queries);
       const std::vector<std::uint32_t>& order = out->order;
-      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, queries.size(), 256),
-                        [&](const tbb::blocked_range<std::size_t>& range) {
-                          std::vector<Neighbor> found;
-                          found.reserve(stride);
-                          // The previous query's list bounds this one's last distance by
-                          // |p - previous| + its last distance (consecutive queries are close).
-                          Eigen::Vector3f previous = Eigen::Vector3f::Zero();
-                          float previous_reach = -1.0f;
-                          for (std::size_t o = range.begin(); o != range.end(); ++o) {
-                            const std::size_t i = order[o];
-                            const Eigen::Vector3f& p = positions[queries[i]];
-                            if (!p.allFinite()) continue;  // no row
-                            float bound = std::numeric_limits<float>::infinity();
-                            if (previous_reach >= 0.0f) {
-                              const double r = (static_cast<double>(previous_reach) +
-                                                (p - previous).cast<double>().norm()) *
-                                                   (1.0 + 1e-4) +
-                                               1e-6 * static_cast<double>(magnitude);
-                              bound = static_cast<float>(r * r);
-                            }
-                            previous_reach = -1.0f;
-                            if (!grid_knn.Knn(p, wanted, kGridKnnRings, &found, bound)) {
-                              grid_knn.Knn(p, wanted, GridKnn::kAllRings, &found);
-                            } else if (found.size() == stride) {
-                              previous = p;
-                              previous_reach = std::sqrt(found.back().dist2);
-                            }
-                            std::copy(found.begin(), found.end(),
-                                      out->found.begin() + static_cast<std::ptrdiff_t>(i * stride));
-                            out->count[i] = static_cast<std::uint16_t>(found.size());
-                            if (found.empty()) continue;
-                            if (found.size() < stride) {
-                              // C0 holds fewer points than a row (a brush around a lone
-                              // outlier): the row is searched for over the session.
-                              out->complete_within[i] = std::numeric_limits<float>::infinity();
-                              continue;
-                            }
-                            const float safe =
-                                SafeRadius(std::sqrt(found.back().dist2),
-                                           std::max(magnitude, p.cwiseAbs().maxCoeff()));
-                            if (!BallInBox(p, safe, box)) {
-                              out->complete_within[i] = safe;
-                            } else if (marks != nullptr) {
-                              for (const Neighbor& nb : found) {
-                                if (c0_role[nb.slot] == 0) {
-                                  std::atomic_ref<std::uint8_t>((*marks)[nb.slot])
-                                      .store(1, std::memory_order_relaxed);
-                                }
-                              }
-                            }
-                          }
-                        });
+      tbb::parallel_for(
+          tbb::blocked_range<std::size_t>(0, queries.size(), 256),
+          [&](const tbb::blocked_range<std::size_t>& range) {
+            std::vector<Neighbor> found;
+            found.reserve(stride);
+            // The previous query's list bounds this one's last distance by
+            // |p - previous| + its last distance (consecutive queries are close).
+            Eigen::Vector3f previous = Eigen::Vector3f::Zero();
+            float previous_reach = -1.0f;
+            for (std::size_t o = range.begin(); o != range.end(); ++o) {
+              const std::size_t i = order[o];
+              const Eigen::Vector3f& p = positions[queries[i]];
+              if (!p.allFinite()) continue;  // no row
+              float bound = std::numeric_limits<float>::infinity();
+              if (previous_reach >= 0.0f) {
+                const double r =
+                    (static_cast<double>(previous_reach) + (p - previous).cast<double>().norm()) *
+                        (1.0 + 1e-4) +
+                    1e-6 * static_cast<double>(magnitude);
+                bound = static_cast<float>(r * r);
+              }
+              previous_reach = -1.0f;
+              if (!grid_knn.Knn(p, wanted, kGridKnnRings, &found, bound)) {
+                grid_knn.Knn(p, wanted, GridKnn::kAllRings, &found);
+              } else if (found.size() == stride) {
+                previous = p;
+                previous_reach = std::sqrt(found.back().dist2);
+              }
+              std::copy(found.begin(), found.end(),
+                        out->found.begin() + static_cast<std::ptrdiff_t>(i * stride));
+              out->count[i] = static_cast<std::uint16_t>(found.size());
+              if (found.empty()) continue;
+              if (found.size() < stride) {
+                // C0 holds fewer points than a row (a brush around a lone
+                // outlier): the row is searched for over the session.
+                out->complete_within[i] = std::numeric_limits<float>::infinity();
+                continue;
+              }
+              const float safe = SafeRadius(std::sqrt(found.back().dist2),
+                                            std::max(magnitude, p.cwiseAbs().maxCoeff()));
+              if (!BallInBox(p, safe, box)) {
+                out->complete_within[i] = safe;
+              } else if (marks != nullptr) {
+                for (const Neighbor& nb : found) {
+                  if (c0_role[nb.slot] == 0) {
+                    std::atomic_ref<std::uint8_t>((*marks)[nb.slot])
+                        .store(1, std::memory_order_relaxed);
+                  }
+                }
+              }
+            }
+          });
     });
   };
   // The rows whose C0 list is not known to be the whole set's (their ball leaves the box and
@@ -1148,8 +1146,7 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
     SortUniqueSlots(&far);
     std::vector<Slot> rest, far_rest;
     std::set_difference(far.begin(), far.end(), a.begin(), a.end(), std::back_inserter(rest));
-    std::set_difference(rest.begin(), rest.end(), b.begin(), b.end(),
-                        std::back_inserter(far_rest));
+    std::set_difference(rest.begin(), rest.end(), b.begin(), b.end(), std::back_inserter(far_rest));
     std::vector<Slot> marked, ring;
     for (std::size_t c = 0; c < marks.size(); ++c) {
       if (marks[c] != 0) marked.push_back(near[c]);
@@ -1264,19 +1261,19 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
   auto mark_members = [&](const KnnGraph& table, const std::vector<Slot>* which,
                           std::size_t count) {
     arena.execute([&] {
-      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, count, 512),
-                        [&](const tbb::blocked_range<std::size_t>& range) {
-                          for (std::size_t j = range.begin(); j != range.end(); ++j) {
-                            const std::size_t r = which == nullptr ? j : row_at[(*which)[j]];
-                            for (Slot q : table.Neighbors(r)) {
-                              if (std::atomic_ref<std::uint8_t>(role[q]).load(
-                                      std::memory_order_relaxed) == 0) {
-                                std::atomic_ref<std::uint8_t>(role[q]).store(
-                                    kBoundary, std::memory_order_relaxed);
-                              }
-                            }
-                          }
-                        });
+      tbb::parallel_for(
+          tbb::blocked_range<std::size_t>(0, count, 512),
+          [&](const tbb::blocked_range<std::size_t>& range) {
+            for (std::size_t j = range.begin(); j != range.end(); ++j) {
+              const std::size_t r = which == nullptr ? j : row_at[(*which)[j]];
+              for (Slot q : table.Neighbors(r)) {
+                if (std::atomic_ref<std::uint8_t>(role[q]).load(std::memory_order_relaxed) == 0) {
+                  std::atomic_ref<std::uint8_t>(role[q]).store(kBoundary,
+                                                               std::memory_order_relaxed);
+                }
+              }
+            }
+          });
     });
   };
   auto boundary_points = [&] {
@@ -1318,9 +1315,9 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
   scores.miniball.assign(n, 0.0f);
   scores.reciprocity.assign(n, 0.0f);
   scores.statistical.assign(n, 0.0f);
-  if (absl::Status status = ScoreRows(std::span<const Eigen::Vector3f>(local_positions),
-                                      scope_rows, extra, extra_rows, options, interrupter, arena,
-                                      scope_near.order, &scores);
+  if (absl::Status status =
+          ScoreRows(std::span<const Eigen::Vector3f>(local_positions), scope_rows, extra,
+                    extra_rows, options, interrupter, arena, scope_near.order, &scores);
       !status.ok()) {
     return absl::StatusOr<OutlierScores>(status);
   }
@@ -1386,10 +1383,8 @@ std::vector<PointId> SelectOutliers(const OutlierScores& scores, std::span<const
 }
 
 absl::StatusOr<Edit> RemoveOutliers(const PointView& view, std::span<const Slot> scope_slots,
-                                    const OutlierOptions& options,
-                                    const Interrupter* interrupter) {
-  absl::StatusOr<OutlierScores> scores =
-      ClassifyOutliers(view, scope_slots, options, interrupter);
+                                    const OutlierOptions& options, const Interrupter* interrupter) {
+  absl::StatusOr<OutlierScores> scores = ClassifyOutliers(view, scope_slots, options, interrupter);
   if (!scores.ok()) return scores.status();
   const std::vector<float> combined = CombineScores(*scores, options.combination);
   Edit edit;

@@ -154,7 +154,8 @@ absl::StatusOr<OutlierScores> ClassifyOutliers(const PointView& view,
 // The combined score per entry of `scores` (eq. 6 or the max mode). `combination` must pass
 // Validate (otherwise every score is 0). No neighbour search: a tight loop over the columns,
 // a few milliseconds per million points.
-std::vector<float> CombineScores(const OutlierScores& scores, const OutlierCombination& combination);
+std::vector<float> CombineScores(const OutlierScores& scores,
+                                 const OutlierCombination& combination);
 
 // The ids to remove given `combined` (aligned with `scores`) and the cut of `options`:
 //   percent  exactly round(percent / 100 * n) points (n = scores.size(), halves away from

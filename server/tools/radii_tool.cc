@@ -11,9 +11,8 @@ namespace scanclean {
 
 absl::Status Validate(const RadiiToolOptions& options) {
   if (options.k < RadiiToolOptions::kMinK || options.k > RadiiToolOptions::kMaxK) {
-    return absl::InvalidArgumentError(absl::StrCat("k must be in [", RadiiToolOptions::kMinK,
-                                                   ", ", RadiiToolOptions::kMaxK, "], got ",
-                                                   options.k));
+    return absl::InvalidArgumentError(absl::StrCat("k must be in [", RadiiToolOptions::kMinK, ", ",
+                                                   RadiiToolOptions::kMaxK, "], got ", options.k));
   }
   if (!std::isfinite(options.scale) || options.scale <= 0.0f ||
       options.scale > RadiiToolOptions::kMaxScale) {
@@ -27,8 +26,7 @@ absl::Status Validate(const RadiiToolOptions& options) {
   return absl::OkStatus();
 }
 
-absl::StatusOr<Edit> RecomputeSplatRadii(const PointView& view,
-                                         std::span<const Slot> scope_slots,
+absl::StatusOr<Edit> RecomputeSplatRadii(const PointView& view, std::span<const Slot> scope_slots,
                                          const RadiiToolOptions& options,
                                          const Interrupter* interrupter) {
   if (WasCancelled(interrupter)) return absl::CancelledError("radii cancelled");

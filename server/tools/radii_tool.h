@@ -39,8 +39,7 @@ absl::Status Validate(const RadiiToolOptions& options);
 // radii r̄ for its coverage test; the estimate itself is EstimateSplatRadii in
 // server/core/splat_radii.h. Parallel inside the estimator; the result does not depend on the
 // thread count. Cancellation yields absl::CancelledError and no Edit.
-absl::StatusOr<Edit> RecomputeSplatRadii(const PointView& view,
-                                         std::span<const Slot> scope_slots,
+absl::StatusOr<Edit> RecomputeSplatRadii(const PointView& view, std::span<const Slot> scope_slots,
                                          const RadiiToolOptions& options,
                                          const Interrupter* interrupter = nullptr);
 

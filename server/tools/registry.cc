@@ -65,8 +65,8 @@ absl::Status ParseInt(const std::string& tool, const ToolParams& params, const s
   return absl::OkStatus();
 }
 
-absl::Status ParseFloat(const std::string& tool, const ToolParams& params,
-                        const std::string& key, std::string_view accepted, float* out) {
+absl::Status ParseFloat(const std::string& tool, const ToolParams& params, const std::string& key,
+                        std::string_view accepted, float* out) {
   auto it = params.find(key);
   if (it == params.end()) return absl::OkStatus();
   float value = 0;
@@ -77,8 +77,8 @@ absl::Status ParseFloat(const std::string& tool, const ToolParams& params,
   return absl::OkStatus();
 }
 
-absl::Status ParseVector(const std::string& tool, const ToolParams& params,
-                         const std::string& key, std::optional<Eigen::Vector3d>* out) {
+absl::Status ParseVector(const std::string& tool, const ToolParams& params, const std::string& key,
+                         std::optional<Eigen::Vector3d>* out) {
   auto it = params.find(key);
   if (it == params.end()) return absl::OkStatus();
   std::vector<std::string> parts = absl::StrSplit(it->second, ',');
@@ -124,8 +124,8 @@ absl::StatusOr<NormalsToolOptions> ParseNormalsOptions(const ToolParams& params)
 absl::StatusOr<RadiiToolOptions> ParseRadiiOptions(const ToolParams& params) {
   const std::string tool = "radii";
   RadiiToolOptions options;
-  if (auto s = ParseInt(tool, params, "k", RadiiToolOptions::kMinK, RadiiToolOptions::kMaxK,
-                        &options.k);
+  if (auto s =
+          ParseInt(tool, params, "k", RadiiToolOptions::kMinK, RadiiToolOptions::kMaxK, &options.k);
       !s.ok()) {
     return s;
   }
@@ -140,8 +140,8 @@ absl::StatusOr<RadiiToolOptions> ParseRadiiOptions(const ToolParams& params) {
   return options;
 }
 
-absl::Status ParseDouble(const std::string& tool, const ToolParams& params,
-                         const std::string& key, std::string_view accepted, double* out) {
+absl::Status ParseDouble(const std::string& tool, const ToolParams& params, const std::string& key,
+                         std::string_view accepted, double* out) {
   auto it = params.find(key);
   if (it == params.end()) return absl::OkStatus();
   double value = 0;
@@ -155,8 +155,8 @@ absl::Status ParseDouble(const std::string& tool, const ToolParams& params,
 absl::StatusOr<OutlierOptions> ParseOutlierOptions(const ToolParams& params) {
   const std::string tool = "outliers";
   OutlierOptions options;
-  if (auto s = ParseInt(tool, params, "k", OutlierOptions::kMinK, OutlierOptions::kMaxK,
-                        &options.k);
+  if (auto s =
+          ParseInt(tool, params, "k", OutlierOptions::kMinK, OutlierOptions::kMaxK, &options.k);
       !s.ok()) {
     return s;
   }
@@ -182,9 +182,9 @@ absl::StatusOr<OutlierOptions> ParseOutlierOptions(const ToolParams& params) {
       return BadValue(tool, "mode", it->second, "linear (paper eq. 6) or max");
     }
   }
-  for (auto [key, field] : {std::pair<const char*, std::optional<double>*>{"threshold",
-                                                                           &options.threshold},
-                            {"percent", &options.percent}}) {
+  for (auto [key, field] :
+       {std::pair<const char*, std::optional<double>*>{"threshold", &options.threshold},
+        {"percent", &options.percent}}) {
     if (params.count(key) == 0) continue;
     double value = 0;
     if (auto s = ParseDouble(tool, params, key, "a finite number", &value); !s.ok()) return s;
@@ -218,12 +218,11 @@ absl::Status ParseMlsParams(const std::string& tool, const ToolParams& params, b
 absl::StatusOr<SmoothOptions> ParseSmoothOptions(const ToolParams& params) {
   const std::string tool = "smooth";
   SmoothOptions options;
-  if (auto s = ParseDouble(tool, params, "alpha", "a number in [-2, 2]", &options.alpha);
-      !s.ok()) {
+  if (auto s = ParseDouble(tool, params, "alpha", "a number in [-2, 2]", &options.alpha); !s.ok()) {
     return s;
   }
-  if (auto s = ParseDouble(tool, params, "border", "a finite distance >= 0 (0 = off)",
-                           &options.border);
+  if (auto s =
+          ParseDouble(tool, params, "border", "a finite distance >= 0 (0 = off)", &options.border);
       !s.ok()) {
     return s;
   }
@@ -250,13 +249,13 @@ absl::StatusOr<RelaxOptions> ParseRelaxOptions(const ToolParams& params) {
       !s.ok()) {
     return s;
   }
-  if (auto s = ParseDouble(tool, params, "radius_factor", "a number in (0, 10]",
-                           &options.radius_factor);
+  if (auto s =
+          ParseDouble(tool, params, "radius_factor", "a number in (0, 10]", &options.radius_factor);
       !s.ok()) {
     return s;
   }
-  if (auto s = ParseDouble(tool, params, "radius_start", "a number in [1, 3]",
-                           &options.radius_start);
+  if (auto s =
+          ParseDouble(tool, params, "radius_start", "a number in [1, 3]", &options.radius_start);
       !s.ok()) {
     return s;
   }
@@ -322,13 +321,13 @@ std::vector<ParamInfo> WithScope(std::vector<ParamInfo> params) {
 const std::vector<ToolDef>& Tools() {
   static const std::vector<ToolDef>* const tools = [] {
     auto* defs = new std::vector<ToolDef>();
-    defs->push_back(ToolDef{
-        ToolInfo{"erase", "removes every point of the scope (paper 5.2)", WithScope({})},
-        [](const ToolParams&) { return absl::OkStatus(); },
-        [](const ToolParams&, const PointView& view, std::span<const Slot> slots,
-           const Interrupter* interrupter) {
-          return ErasePoints(view, slots, EraseOptions{}, interrupter);
-        }});
+    defs->push_back(
+        ToolDef{ToolInfo{"erase", "removes every point of the scope (paper 5.2)", WithScope({})},
+                [](const ToolParams&) { return absl::OkStatus(); },
+                [](const ToolParams&, const PointView& view, std::span<const Slot> slots,
+                   const Interrupter* interrupter) {
+                  return ErasePoints(view, slots, EraseOptions{}, interrupter);
+                }});
     defs->push_back(ToolDef{
         ToolInfo{"normals",
                  "re-estimates normals by PCA of the k nearest neighbours (paper 4.2); adds the "
@@ -394,15 +393,18 @@ const std::vector<ToolDef>& Tools() {
                  WithScope({
                      {"alpha", "1", "blend towards the MLS surface, [-2, 2]; < 0 enhances detail"},
                      {"degree", "2", "MLS polynomial degree, 1 or 2"},
-                     {"shrink", "0", "1 = degree 2 blended towards the plane where noise "
-                                     "hides the curvature"},
+                     {"shrink", "0",
+                      "1 = degree 2 blended towards the plane where noise "
+                      "hides the curvature"},
                      {"h", "0", "MLS Gaussian scale (world units); 0 = adaptive"},
-                     {"h_scale", "2", "adaptive h as a multiple of the k-neighbour spacing, "
-                                      "(0, 100]"},
+                     {"h_scale", "2",
+                      "adaptive h as a multiple of the k-neighbour spacing, "
+                      "(0, 100]"},
                      {"k", "16", "MLS neighbours for the adaptive h, 3..256"},
                      {"cutoff", "2", "MLS support radius in units of h, [1, 6]"},
-                     {"border", "0", "attenuation distance D to the scope border (world "
-                                     "units); 0 = off"},
+                     {"border", "0",
+                      "attenuation distance D to the scope border (world "
+                      "units); 0 = off"},
                      {"threads", "0", "worker threads, 0 = all cores"},
                  })},
         [](const ToolParams& params) { return ParseSmoothOptions(params).status(); },
@@ -417,20 +419,25 @@ const std::vector<ToolDef>& Tools() {
                  "evens out the point distribution by repulsion and MLS re-projection (paper "
                  "4.3, 5.5); non-selected neighbours repel but stay fixed",
                  WithScope({
-                     {"iterations", "10", "Euler steps, each followed by an MLS projection, "
-                                          "1..1000"},
-                     {"radius", "0", "repulsion radius r (world units); 0 = radius_factor x "
-                                     "the scope's spacing"},
+                     {"iterations", "10",
+                      "Euler steps, each followed by an MLS projection, "
+                      "1..1000"},
+                     {"radius", "0",
+                      "repulsion radius r (world units); 0 = radius_factor x "
+                      "the scope's spacing"},
                      {"radius_factor", "1.5", "r as a multiple of the spacing, (0, 10]"},
-                     {"radius_start", "1.45", "radius of the first iteration as a multiple of "
-                                              "r, shrinking to r at the last, [1, 3]"},
-                     {"step", "0.1", "force constant x time step, (0, 0.5]; a step moves a "
-                                     "point by at most r/4"},
+                     {"radius_start", "1.45",
+                      "radius of the first iteration as a multiple of "
+                      "r, shrinking to r at the last, [1, 3]"},
+                     {"step", "0.1",
+                      "force constant x time step, (0, 0.5]; a step moves a "
+                      "point by at most r/4"},
                      {"fixed_k", "32", "n nearest neighbours searched for fixed points, 1..256"},
                      {"attribute_k", "4", "original points blended into attributes, 1..64"},
                      {"degree", "2", "MLS polynomial degree, 1 or 2"},
-                     {"shrink", "0", "1 = degree 2 blended towards the plane where noise "
-                                     "hides the curvature"},
+                     {"shrink", "0",
+                      "1 = degree 2 blended towards the plane where noise "
+                      "hides the curvature"},
                      {"h", "0", "MLS Gaussian scale (world units); 0 = adaptive"},
                      {"h_scale", "2", "adaptive h as a multiple of the k-neighbour spacing"},
                      {"k", "16", "MLS neighbours for the adaptive h, 3..256"},
@@ -455,14 +462,14 @@ const std::vector<ToolDef>& Tools() {
                       "coverage test: guarded (eq. 8 and outside every neighbour's splat) or "
                       "mean (eq. 8 alone)"},
                      {"degree", "2", "MLS polynomial degree, 1 or 2"},
-                     {"shrink", "0", "1 = degree 2 blended towards the plane where noise "
-                                     "hides the curvature"},
+                     {"shrink", "0",
+                      "1 = degree 2 blended towards the plane where noise "
+                      "hides the curvature"},
                      {"h", "0", "MLS Gaussian scale (world units); 0 = adaptive"},
                      {"h_scale", "1", "adaptive h as a multiple of the k-neighbour spacing"},
                      {"threads", "0", "worker threads, 0 = all cores"},
                  })},
-        [](const ToolParams& params) { return ParseSprayOptions(params).status(); },
-        nullptr,
+        [](const ToolParams& params) { return ParseSprayOptions(params).status(); }, nullptr,
         [](const ToolParams& params, const PointView& view, const ToolScope& scope,
            const Interrupter* interrupter) -> absl::StatusOr<Edit> {
           if (scope.kind != ToolScope::Kind::kBrush) {
@@ -532,9 +539,9 @@ absl::StatusOr<ToolRequest> MakeToolRequest(std::string tool, ToolParams params)
           absl::StrCat(request.tool, ": brush: ", brush.status().message()));
     }
     if (kind.has_value() && *kind != ToolScope::Kind::kBrush) {
-      return absl::InvalidArgumentError(absl::StrCat(
-          request.tool, ": brush= given with scope=", ScopeKindName(*kind),
-          " (a brush implies scope=brush)"));
+      return absl::InvalidArgumentError(
+          absl::StrCat(request.tool, ": brush= given with scope=", ScopeKindName(*kind),
+                       " (a brush implies scope=brush)"));
     }
     kind = ToolScope::Kind::kBrush;
     request.scope.brush = *brush;
@@ -584,7 +591,8 @@ absl::StatusOr<OutlierOptions> ParseOutlierParams(const ToolParams& params) {
 
 absl::StatusOr<Edit> RunTool(const ToolRequest& request, const PointView& view,
                              const Interrupter* interrupter) {
-  if (WasCancelled(interrupter)) return absl::CancelledError(absl::StrCat(request.tool, " cancelled"));
+  if (WasCancelled(interrupter))
+    return absl::CancelledError(absl::StrCat(request.tool, " cancelled"));
   const ToolDef* def = FindTool(request.tool);
   if (def == nullptr) return UnknownTool(request.tool);
   if (auto s = CheckKeys(def->info, request.params); !s.ok()) return s;

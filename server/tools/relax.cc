@@ -1,5 +1,6 @@
 #include "server/tools/relax.h"
 
+#include <Eigen/Geometry>
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
@@ -7,8 +8,6 @@
 #include <optional>
 #include <utility>
 #include <vector>
-
-#include <Eigen/Geometry>
 
 #include "absl/strings/str_cat.h"
 #include "server/core/interpolate.h"
@@ -159,8 +158,8 @@ absl::StatusOr<std::vector<float>> RelaxedRadii(const PointSet& points,
   for (std::size_t i = 0; i < moving.size(); ++i) {
     ratios[i] = static_cast<double>(points.radii()[moving[i]]) / (*old_estimate)[i];
   }
-  const double scale = std::clamp(MedianOr(std::move(ratios), 1.0), kMinRadiusScale,
-                                  kMaxRadiusScale);
+  const double scale =
+      std::clamp(MedianOr(std::move(ratios), 1.0), kMinRadiusScale, kMaxRadiusScale);
   estimate.scale = static_cast<float>(scale);
   return EstimateSplatRadii(after, local, estimate, interrupter);
 }
@@ -169,9 +168,8 @@ absl::StatusOr<std::vector<float>> RelaxedRadii(const PointSet& points,
 
 absl::Status Validate(const RelaxOptions& options) {
   if (options.iterations < 1 || options.iterations > RelaxOptions::kMaxIterations) {
-    return absl::InvalidArgumentError(absl::StrCat("iterations must be in [1, ",
-                                                   RelaxOptions::kMaxIterations, "], got ",
-                                                   options.iterations));
+    return absl::InvalidArgumentError(absl::StrCat(
+        "iterations must be in [1, ", RelaxOptions::kMaxIterations, "], got ", options.iterations));
   }
   if (!std::isfinite(options.radius) || options.radius < 0.0) {
     return absl::InvalidArgumentError(absl::StrCat(
@@ -188,8 +186,8 @@ absl::Status Validate(const RelaxOptions& options) {
                                                    options.radius_start));
   }
   if (!(options.step > 0.0 && options.step <= RelaxOptions::kMaxStep)) {
-    return absl::InvalidArgumentError(absl::StrCat("step must be in (0, ", RelaxOptions::kMaxStep,
-                                                   "], got ", options.step));
+    return absl::InvalidArgumentError(
+        absl::StrCat("step must be in (0, ", RelaxOptions::kMaxStep, "], got ", options.step));
   }
   if (options.fixed_k < 1 || options.fixed_k > RelaxOptions::kMaxFixedK) {
     return absl::InvalidArgumentError(absl::StrCat(
@@ -229,12 +227,11 @@ absl::StatusOr<Edit> RelaxPoints(const PointView& view, std::span<const Slot> sc
   if (m == 0) return Edit{};
 
   // Repulsion radius r: given, or radius_factor times the scope's spacing.
-  const std::optional<double> spacing =
-      EstimateSpacing(view, moving, options.threads, interrupter);
+  const std::optional<double> spacing = EstimateSpacing(view, moving, options.threads, interrupter);
   if (!spacing.has_value()) return Cancelled();
   st.spacing = *spacing;
-  const float r = static_cast<float>(options.radius > 0.0 ? options.radius
-                                                          : options.radius_factor * *spacing);
+  const float r =
+      static_cast<float>(options.radius > 0.0 ? options.radius : options.radius_factor * *spacing);
   st.radius = r;
   Edit edit;
   edit.changed = MakeBatchFor(points, m);
@@ -346,11 +343,10 @@ absl::StatusOr<Edit> RelaxPoints(const PointView& view, std::span<const Slot> sc
     }
     // 3. Back onto the MLS surface of the original points.
     MlsStats iteration_stats;
-    absl::StatusOr<std::vector<MlsProjection>> projected =
-        ProjectAll(*surface, next,
-                   have_hints ? std::span<const Eigen::Vector3f>(normals)
-                              : std::span<const Eigen::Vector3f>(),
-                   options.threads, interrupter, &iteration_stats);
+    absl::StatusOr<std::vector<MlsProjection>> projected = ProjectAll(
+        *surface, next,
+        have_hints ? std::span<const Eigen::Vector3f>(normals) : std::span<const Eigen::Vector3f>(),
+        options.threads, interrupter, &iteration_stats);
     if (!projected.ok()) return projected.status();
     for (std::size_t i = 0; i < m; ++i) {
       const MlsProjection& p = (*projected)[i];
@@ -381,12 +377,10 @@ absl::StatusOr<Edit> RelaxPoints(const PointView& view, std::span<const Slot> sc
     return Cancelled();
   }
   for (std::size_t i = 0; i < m; ++i) {
-    const Eigen::Vector3f normal =
-        normals[i].squaredNorm() > 0.0f ? normals[i]
-        : points.has_normals()          ? points.normals()[moving[i]]
-                                        : Eigen::Vector3f::Zero();
-    AppendInterpolated(points,
-                       std::span<const Neighbor>(sources.data() + i * ak, source_count[i]),
+    const Eigen::Vector3f normal = normals[i].squaredNorm() > 0.0f ? normals[i]
+                                   : points.has_normals()          ? points.normals()[moving[i]]
+                                                                   : Eigen::Vector3f::Zero();
+    AppendInterpolated(points, std::span<const Neighbor>(sources.data() + i * ak, source_count[i]),
                        pos[i], normal, &edit.changed);
     edit.changed.ids.back() = ids[i];
   }
@@ -402,8 +396,7 @@ absl::StatusOr<Edit> RelaxPoints(const PointView& view, std::span<const Slot> sc
     }
     absl::StatusOr<std::vector<float>> radii =
         RelaxedRadii(points, vicinity, moving, moving_in_vicinity,
-                     std::span<const Eigen::Vector3f>(pos.data(), m), options.threads,
-                     interrupter);
+                     std::span<const Eigen::Vector3f>(pos.data(), m), options.threads, interrupter);
     if (!radii.ok()) return radii.status();
     edit.changed.radii = std::move(*radii);
   }

@@ -61,12 +61,12 @@ absl::Status Validate(const RelaxOptions& options);
 
 // What a relaxation did, for reports and tests.
 struct RelaxStats {
-  std::size_t moved = 0;           // scope points with a finite position (the Edit's size)
-  std::size_t fixed = 0;           // non-selected neighbours that repelled but stayed put
-  std::size_t skipped = 0;         // scope points with a non-finite position, left unchanged
-  double radius = 0.0;             // the repulsion radius r used, scan units
-  double spacing = 0.0;            // the spacing estimate s of the scope (0 when r was given)
-  MlsStats mls;                    // outcomes of the last re-projection
+  std::size_t moved = 0;    // scope points with a finite position (the Edit's size)
+  std::size_t fixed = 0;    // non-selected neighbours that repelled but stayed put
+  std::size_t skipped = 0;  // scope points with a non-finite position, left unchanged
+  double radius = 0.0;      // the repulsion radius r used, scan units
+  double spacing = 0.0;     // the spacing estimate s of the scope (0 when r was given)
+  MlsStats mls;             // outcomes of the last re-projection
 };
 
 // Relaxes the live points of `scope_slots` (paper §4.3, §5.5) and returns an Edit changing

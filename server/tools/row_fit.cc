@@ -197,8 +197,8 @@ bool FitKernel(const RowArrays<N>& row, const std::array<double, N>& w,
   double a11 = Sum2(syy), a12 = Sum2(syz), a22 = Sum2(szz);
   // Scaled to a largest coefficient of 1 (the total weight cancels); then the largest
   // eigenvalue is in [1, 3].
-  const double scale = std::max({std::abs(a00), std::abs(a01), std::abs(a02), std::abs(a11),
-                                 std::abs(a12), std::abs(a22)});
+  const double scale = std::max(
+      {std::abs(a00), std::abs(a01), std::abs(a02), std::abs(a11), std::abs(a12), std::abs(a22)});
   if (!(scale > 0.0) || !std::isfinite(scale)) return false;
   const double inv_scale = 1.0 / scale;
   a00 *= inv_scale, a01 *= inv_scale, a02 *= inv_scale;
@@ -282,8 +282,8 @@ void Residuals(const RowArrays<N>& row, const KernelPlane& plane, double tol,
   const double nx = plane.normal[0], ny = plane.normal[1], nz = plane.normal[2];
   const double cx = plane.centroid[0], cy = plane.centroid[1], cz = plane.centroid[2];
   for (std::size_t j = 0; j < N; j += kLanes) {
-    D2 v = nx * (Load2(&row.x[j]) - cx) + ny * (Load2(&row.y[j]) - cy) +
-           nz * (Load2(&row.z[j]) - cz);
+    D2 v =
+        nx * (Load2(&row.x[j]) - cx) + ny * (Load2(&row.y[j]) - cy) + nz * (Load2(&row.z[j]) - cz);
     v = v < 0.0 ? -v : v;
     Store2(&(*r)[j], v <= tol ? D2{} : v);
   }
@@ -327,8 +327,7 @@ bool FitFast(std::span<const Eigen::Vector3d> local, double tol, RobustRowFit* o
   if (!FitKernel(row, weights, nullptr, &plane)) return false;
   Residuals(row, plane, tol, &residuals);
   for (int pass = 0; pass < kRobustFitPasses; ++pass) {
-    const double limit =
-        kBiweightC * std::max(kMadToSigma * MedianOfFinite(residuals, count), tol);
+    const double limit = kBiweightC * std::max(kMadToSigma * MedianOfFinite(residuals, count), tol);
     // (1 - u^2)^2 for u = r / limit < 1, else 0, without a branch.
     const double inv_limit = 1.0 / limit;
     for (std::size_t j = 0; j < count; ++j) {

@@ -5,11 +5,10 @@
 #ifndef SCANCLEAN_SERVER_TOOLS_ROW_FIT_H_
 #define SCANCLEAN_SERVER_TOOLS_ROW_FIT_H_
 
+#include <Eigen/Core>
 #include <cmath>
 #include <cstddef>
 #include <span>
-
-#include <Eigen/Core>
 
 namespace scanclean::row_fit {
 
@@ -59,9 +58,9 @@ struct RowHull {
 // is. Distances up to kRoundingUlps float epsilons of `magnitude` (the largest coordinate
 // magnitude of the row in scan coordinates) count as 0.
 struct RobustRowFit {
-  double d = 0.0;       // dist(p, hull), rounding counted as 0
-  double noise = 0.0;   // kMeanAbsDeviation / kHalfNormalMedian * median residual
-  RowHull hull;         // relative to the origin of `local`
+  double d = 0.0;      // dist(p, hull), rounding counted as 0
+  double noise = 0.0;  // kMeanAbsDeviation / kHalfNormalMedian * median residual
+  RowHull hull;        // relative to the origin of `local`
 };
 
 // The fit above: TryFitRowRobustFast where it answers, FitRowRobustGeneric otherwise.

@@ -1,13 +1,12 @@
 #include "server/tools/smoother.h"
 
+#include <Eigen/Geometry>
 #include <algorithm>
 #include <cmath>
 #include <iterator>
 #include <limits>
 #include <optional>
 #include <vector>
-
-#include <Eigen/Geometry>
 
 #include "absl/strings/str_cat.h"
 #include "server/core/kd_index.h"
@@ -74,8 +73,8 @@ absl::Status Validate(const SmoothOptions& options) {
                                                    options.alpha));
   }
   if (!std::isfinite(options.border) || options.border < 0.0) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "border must be a finite distance >= 0 (0 = off), got ", options.border));
+    return absl::InvalidArgumentError(
+        absl::StrCat("border must be a finite distance >= 0 (0 = off), got ", options.border));
   }
   if (options.threads < 0) {
     return absl::InvalidArgumentError(
@@ -123,8 +122,8 @@ absl::StatusOr<Edit> SmoothMls(const PointView& view, std::span<const Slot> scop
     vicinity = SlotsNear(points, view.grid, box, margin);
   }
   absl::StatusOr<MlsSurface> surface = MlsSurface::Build(
-      points, whole ? std::span<const Slot>(slots) : std::span<const Slot>(vicinity),
-      options.mls, options.threads);
+      points, whole ? std::span<const Slot>(slots) : std::span<const Slot>(vicinity), options.mls,
+      options.threads);
   if (!surface.ok()) return surface.status();
   if (WasCancelled(interrupter)) return absl::CancelledError("smooth cancelled");
 
@@ -151,20 +150,20 @@ absl::StatusOr<Edit> SmoothMls(const PointView& view, std::span<const Slot> scop
     if (!outside.empty()) {
       KdIndex index;
       if (auto status = index.Build(points, outside); !status.ok()) return status;
-      const bool ok = ParallelFor(
-          slots.size(), 1024, options.threads, interrupter,
-          [&](std::size_t begin, std::size_t end) {
-            std::vector<Neighbor> nearest;
-            for (std::size_t i = begin; i < end; ++i) {
-              if (!xs[i].allFinite()) continue;
-              index.Knn(xs[i], 1, &nearest);
-              if (nearest.empty()) continue;
-              const double distance = std::sqrt(static_cast<double>(nearest[0].dist2));
-              if (distance < options.border) {
-                factor[i] = static_cast<float>(SmoothStep(distance / options.border));
-              }
-            }
-          });
+      const bool ok =
+          ParallelFor(slots.size(), 1024, options.threads, interrupter,
+                      [&](std::size_t begin, std::size_t end) {
+                        std::vector<Neighbor> nearest;
+                        for (std::size_t i = begin; i < end; ++i) {
+                          if (!xs[i].allFinite()) continue;
+                          index.Knn(xs[i], 1, &nearest);
+                          if (nearest.empty()) continue;
+                          const double distance = std::sqrt(static_cast<double>(nearest[0].dist2));
+                          if (distance < options.border) {
+                            factor[i] = static_cast<float>(SmoothStep(distance / options.border));
+                          }
+                        }
+                      });
       if (!ok) return absl::CancelledError("smooth cancelled");
       for (float f : factor) result.attenuated += f < 1.0f ? 1 : 0;
     }
@@ -179,58 +178,60 @@ absl::StatusOr<Edit> SmoothMls(const PointView& view, std::span<const Slot> scop
   std::vector<Eigen::Vector3f> moved_to(slots.size()), normal_to(with_normals ? slots.size() : 0);
   std::vector<std::uint8_t> changes(slots.size(), 0);
   std::vector<std::size_t> first_of(blocks + 1, 0);  // per block: its changed points, then offsets
-  ParallelFor(blocks, 1, options.threads, nullptr, [&](std::size_t begin_block,
-                                                       std::size_t end_block) {
-    for (std::size_t b = begin_block; b < end_block; ++b) {
-      const std::size_t stop = std::min(slots.size(), (b + 1) * kEditBlock);
-      for (std::size_t i = b * kEditBlock; i < stop; ++i) {
-        const MlsProjection& proj = (*projected)[i];
-        if (proj.outcome == MlsOutcome::kUnchanged) continue;
-        const double a = options.alpha * static_cast<double>(factor[i]);
-        if (a == 0.0) continue;
-        const Slot slot = slots[i];
-        const Eigen::Vector3d p = xs[i].cast<double>();
-        const Eigen::Vector3f moved =
-            ((1.0 - a) * p + a * proj.position.cast<double>()).cast<float>();
-        if (!moved.allFinite()) continue;
-        Eigen::Vector3f normal = Eigen::Vector3f::Zero();
-        if (with_normals) {
-          const Eigen::Vector3f& n0 = points.normals()[slot];
-          normal = n0;
-          if (!n0.allFinite() || n0.squaredNorm() == 0.0f) {
-            if (a > 0.0) normal = proj.normal;
-          } else {
-            const Eigen::Vector3d blend =
-                (1.0 - a) * n0.cast<double>() + a * proj.normal.cast<double>();
-            const double length = blend.norm();
-            if (length > 1e-12 && std::isfinite(length)) normal = (blend / length).cast<float>();
-          }
-          normal_to[i] = normal;
-        }
-        if (moved == xs[i] && (!with_normals || normal == points.normals()[slot])) continue;
-        moved_to[i] = moved;
-        changes[i] = 1;
-        ++first_of[b + 1];
-      }
-    }
-  });
+  ParallelFor(blocks, 1, options.threads, nullptr,
+              [&](std::size_t begin_block, std::size_t end_block) {
+                for (std::size_t b = begin_block; b < end_block; ++b) {
+                  const std::size_t stop = std::min(slots.size(), (b + 1) * kEditBlock);
+                  for (std::size_t i = b * kEditBlock; i < stop; ++i) {
+                    const MlsProjection& proj = (*projected)[i];
+                    if (proj.outcome == MlsOutcome::kUnchanged) continue;
+                    const double a = options.alpha * static_cast<double>(factor[i]);
+                    if (a == 0.0) continue;
+                    const Slot slot = slots[i];
+                    const Eigen::Vector3d p = xs[i].cast<double>();
+                    const Eigen::Vector3f moved =
+                        ((1.0 - a) * p + a * proj.position.cast<double>()).cast<float>();
+                    if (!moved.allFinite()) continue;
+                    Eigen::Vector3f normal = Eigen::Vector3f::Zero();
+                    if (with_normals) {
+                      const Eigen::Vector3f& n0 = points.normals()[slot];
+                      normal = n0;
+                      if (!n0.allFinite() || n0.squaredNorm() == 0.0f) {
+                        if (a > 0.0) normal = proj.normal;
+                      } else {
+                        const Eigen::Vector3d blend =
+                            (1.0 - a) * n0.cast<double>() + a * proj.normal.cast<double>();
+                        const double length = blend.norm();
+                        if (length > 1e-12 && std::isfinite(length))
+                          normal = (blend / length).cast<float>();
+                      }
+                      normal_to[i] = normal;
+                    }
+                    if (moved == xs[i] && (!with_normals || normal == points.normals()[slot]))
+                      continue;
+                    moved_to[i] = moved;
+                    changes[i] = 1;
+                    ++first_of[b + 1];
+                  }
+                }
+              });
   for (std::size_t b = 0; b < blocks; ++b) first_of[b + 1] += first_of[b];
   Edit edit;
   edit.changed = MakeBatchOfSize(points, first_of[blocks]);
-  ParallelFor(blocks, 1, options.threads, nullptr, [&](std::size_t begin_block,
-                                                       std::size_t end_block) {
-    for (std::size_t b = begin_block; b < end_block; ++b) {
-      const std::size_t stop = std::min(slots.size(), (b + 1) * kEditBlock);
-      std::size_t at = first_of[b];
-      for (std::size_t i = b * kEditBlock; i < stop; ++i) {
-        if (changes[i] == 0) continue;
-        CopyPoint(points, slots[i], at, &edit.changed);
-        edit.changed.positions[at] = moved_to[i];
-        if (with_normals) edit.changed.normals[at] = normal_to[i];
-        ++at;
-      }
-    }
-  });
+  ParallelFor(blocks, 1, options.threads, nullptr,
+              [&](std::size_t begin_block, std::size_t end_block) {
+                for (std::size_t b = begin_block; b < end_block; ++b) {
+                  const std::size_t stop = std::min(slots.size(), (b + 1) * kEditBlock);
+                  std::size_t at = first_of[b];
+                  for (std::size_t i = b * kEditBlock; i < stop; ++i) {
+                    if (changes[i] == 0) continue;
+                    CopyPoint(points, slots[i], at, &edit.changed);
+                    edit.changed.positions[at] = moved_to[i];
+                    if (with_normals) edit.changed.normals[at] = normal_to[i];
+                    ++at;
+                  }
+                }
+              });
   result.moved = first_of[blocks];
   if (WasCancelled(interrupter)) return absl::CancelledError("smooth cancelled");
   return finish(std::move(edit));

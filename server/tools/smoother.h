@@ -41,8 +41,8 @@ absl::Status Validate(const SmoothOptions& options);
 
 // What a smoothing run did, per scope point.
 struct SmoothStats {
-  MlsStats mls;            // outcome of each scope point's projection
-  std::size_t moved = 0;   // points whose position or normal changed (in the Edit)
+  MlsStats mls;                // outcome of each scope point's projection
+  std::size_t moved = 0;       // points whose position or normal changed (in the Edit)
   std::size_t attenuated = 0;  // points within `border` of the scope's border
 };
 

@@ -432,7 +432,8 @@ absl::StatusOr<Edit> SprayPoints(const PointView& view, const Brush& brush,
   };
   std::vector<Entry> heap;
   heap.reserve(key.size());
-  for (std::size_t c = 0; c < key.size(); ++c) heap.emplace_back(key[c], static_cast<std::uint32_t>(c));
+  for (std::size_t c = 0; c < key.size(); ++c)
+    heap.emplace_back(key[c], static_cast<std::uint32_t>(c));
   std::make_heap(heap.begin(), heap.end(), later);
   std::vector<std::uint8_t> done(key.size(), 0);
   if (WasCancelled(interrupter)) return absl::CancelledError("spray cancelled");

@@ -27,7 +27,8 @@ enum class SprayCoverageTest {
   // the neighbours surround p or p is level with a boundary of the sampling, falling linearly
   // to 0.8 where p lies 0.6 median radii or more in the open past it (its 2k nearest original
   // points all in one half plane, p that far in front of each along the middle of their
-  // angular gap): there the rim's splats reach into a hole over nothing sampled. Radii are capped at 1.3 x their median over the vicinity here,
+  // angular gap): there the rim's splats reach into a hole over nothing sampled. Radii are capped
+  // at 1.3 x their median over the vicinity here,
   // since a hole's rim points have inflated spacing-based radii (docs/tools/spray.md).
   kGuarded,
   // Paper eq. 8 alone, as written.
@@ -94,9 +95,10 @@ struct SprayReport {
 //  3. a projection that leaves the brush is dropped: the brush bounds where points appear;
 //  4. the survivors are tested (SprayCoverageTest) in farthest-point order: next the one
 //     farthest from every original and every accepted point (ties to the lower candidate
-//     index), so a hole fills from its middle outwards and evenly; accepted points count as neighbours of the later candidates, with the median
-//     splat radius of the vicinity as their provisional radius, so one request does not pile
-//     points on one spot and fills at the density around it.
+//     index), so a hole fills from its middle outwards and evenly; accepted points count as
+//     neighbours of the later candidates, with the median splat radius of the vicinity as their
+//     provisional radius, so one request does not pile points on one spot and fills at the density
+//     around it.
 // New points get the MLS normal (oriented like the neighbouring sample normals), colours and
 // attributes interpolated from their k nearest original points (AppendInterpolated), and a
 // splat radius from their spacing among the original and new points (EstimateSplatRadii,

@@ -1,11 +1,11 @@
 // Import and export throughput of the point file formats on a generated 1M-point cloud with
 // normals and colours. Bytes processed are the file bytes, so the counters read as MB/s.
+#include <benchmark/benchmark.h>
+
 #include <cstdint>
 #include <random>
 #include <span>
 #include <string>
-
-#include <benchmark/benchmark.h>
 
 #include "server/core/io/point_file.h"
 #include "server/core/point_set.h"
@@ -26,8 +26,9 @@ const PointSet& Cloud() {
     for (std::size_t i = 0; i < kPoints; ++i) {
       const Slot s = set->Add(Eigen::Vector3f(unit(rng), unit(rng), unit(rng)));
       set->mutable_normals()[s] = Eigen::Vector3f(unit(rng), unit(rng), unit(rng)).normalized();
-      set->mutable_colors()[s] = Rgba{static_cast<std::uint8_t>(i), static_cast<std::uint8_t>(i >> 8),
-                                      static_cast<std::uint8_t>(i >> 16), 255};
+      set->mutable_colors()[s] =
+          Rgba{static_cast<std::uint8_t>(i), static_cast<std::uint8_t>(i >> 8),
+               static_cast<std::uint8_t>(i >> 16), 255};
     }
     return set;
   }();
@@ -87,11 +88,17 @@ void Export(benchmark::State& state, const PointSet& cloud, PointFormat format, 
   state.SetBytesProcessed(static_cast<std::int64_t>(state.iterations() * size));
 }
 
-void BM_PlyBinaryImport(benchmark::State& s) { Import(s, Cloud(), PointFormat::kPly, true, "b.ply"); }
-void BM_PlyAsciiImport(benchmark::State& s) { Import(s, Cloud(), PointFormat::kPly, false, "a.ply"); }
+void BM_PlyBinaryImport(benchmark::State& s) {
+  Import(s, Cloud(), PointFormat::kPly, true, "b.ply");
+}
+void BM_PlyAsciiImport(benchmark::State& s) {
+  Import(s, Cloud(), PointFormat::kPly, false, "a.ply");
+}
 void BM_PlyBinaryExport(benchmark::State& s) { Export(s, Cloud(), PointFormat::kPly, true); }
 void BM_PlyAsciiExport(benchmark::State& s) { Export(s, Cloud(), PointFormat::kPly, false); }
-void BM_PcdBinaryImport(benchmark::State& s) { Import(s, Cloud(), PointFormat::kPcd, true, "b.pcd"); }
+void BM_PcdBinaryImport(benchmark::State& s) {
+  Import(s, Cloud(), PointFormat::kPcd, true, "b.pcd");
+}
 void BM_LasImport(benchmark::State& s) { Import(s, LasCloud(), PointFormat::kLas, true, "c.las"); }
 
 BENCHMARK(BM_PlyBinaryImport)->Unit(benchmark::kMillisecond);

@@ -1,18 +1,19 @@
 // MLS benchmarks (paper §4.2, §5.4), on a 1M-point noisy height field from MakeSampleScan
-// (noise 0.05 % of the diagonal, ~0.7 spacings: the regime of mls_eval's scale section) with the default MlsOptions (adaptive h):
+// (noise 0.05 % of the diagonal, ~0.7 spacings: the regime of mls_eval's scale section) with the
+// default MlsOptions (adaptive h):
 //  - BM_MlsProject: one MlsSurface::Project of a sample of the set, surface over all points;
 //  - BM_SmoothBrush10k: the `smooth` tool (RunTool) over a ball brush holding ~10k points,
 //    on a PointView with a hash grid like a session's;
 //  - BM_SmoothAll1M: the `smooth` tool over the whole set (one iteration).
 // The smoothing benchmarks report process CPU time (all worker threads). Compare CPU time:
 // the wall time depends on the load of the machine.
+#include <benchmark/benchmark.h>
+
 #include <cmath>
 #include <cstddef>
 #include <memory>
 #include <random>
 #include <vector>
-
-#include <benchmark/benchmark.h>
 
 #include "server/core/hash_grid.h"
 #include "server/core/mls.h"
@@ -136,8 +137,8 @@ void RunSmooth(benchmark::State& state, const ToolScope& scope) {
     }
     moved += edit->changed.size();
   }
-  state.counters["changed"] =
-      static_cast<double>(moved) / static_cast<double>(std::max<std::int64_t>(1, state.iterations()));
+  state.counters["changed"] = static_cast<double>(moved) /
+                              static_cast<double>(std::max<std::int64_t>(1, state.iterations()));
 }
 
 void BM_SmoothBrush10k(benchmark::State& state) {
@@ -152,14 +153,25 @@ void BM_SmoothBrush10k(benchmark::State& state) {
   scope.brush.half_extents = Eigen::Vector3d::Constant(r);
   RunSmooth(state, scope);
 }
-BENCHMARK(BM_SmoothBrush10k)->Arg(0)->Arg(1)->Unit(benchmark::kMillisecond)->MeasureProcessCPUTime()->UseRealTime();
+BENCHMARK(BM_SmoothBrush10k)
+    ->Arg(0)
+    ->Arg(1)
+    ->Unit(benchmark::kMillisecond)
+    ->MeasureProcessCPUTime()
+    ->UseRealTime();
 
 void BM_SmoothAll1M(benchmark::State& state) {
   ToolScope scope;
   scope.kind = ToolScope::Kind::kAll;
   RunSmooth(state, scope);
 }
-BENCHMARK(BM_SmoothAll1M)->Arg(0)->Arg(1)->Unit(benchmark::kMillisecond)->Iterations(1)->MeasureProcessCPUTime()->UseRealTime();
+BENCHMARK(BM_SmoothAll1M)
+    ->Arg(0)
+    ->Arg(1)
+    ->Unit(benchmark::kMillisecond)
+    ->Iterations(1)
+    ->MeasureProcessCPUTime()
+    ->UseRealTime();
 
 }  // namespace
 }  // namespace scanclean

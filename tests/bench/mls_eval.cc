@@ -115,7 +115,9 @@ class TrueHeightField : public TrueSurface {
   double Height(double x, double y) const { return HeightFieldHeight(s_, x, y); }
   Eigen::Vector2d Gradient(double x, double y) const { return HeightFieldGradient(s_, x, y); }
 
-  Eigen::Vector3d At(const Eigen::Vector2d& u) const { return {u.x(), u.y(), Height(u.x(), u.y())}; }
+  Eigen::Vector3d At(const Eigen::Vector2d& u) const {
+    return {u.x(), u.y(), Height(u.x(), u.y())};
+  }
 
   // The foot point q(u) satisfies p - q = ((p - q) . n) n. Iterating u <- xy(p - ((p - q) . n) n)
   // has exactly those fixed points and contracts while the distance is small against the
@@ -154,14 +156,14 @@ class TrueBlock : public TrueSurface {
     const double h2 = 0.4 * s;
     const double c = 0.2 * s;
     const double d = 0.6 * s;
-    const std::vector<Eigen::Vector2d> profile = {
-        {-s, 0.0}, {s, 0.0}, {s, h2}, {0.0, h2}, {0.0, h1}, {-s + c, h1}, {-s, h1 - c}};
+    const std::vector<Eigen::Vector2d> profile = {{-s, 0.0}, {s, 0.0},     {s, h2},     {0.0, h2},
+                                                  {0.0, h1}, {-s + c, h1}, {-s, h1 - c}};
     auto at = [](const Eigen::Vector2d& q, double y) { return Eigen::Vector3d(q.x(), y, q.y()); };
     for (std::size_t i = 0; i < profile.size(); ++i) {
       const Eigen::Vector2d& p = profile[i];
       const Eigen::Vector2d& q = profile[(i + 1) % profile.size()];
       AddPolygon({at(p, -d), at(p, d), at(q, d), at(q, -d)});
-      creases_.push_back({at(p, -d), at(p, d)});  // edge between two side faces
+      creases_.push_back({at(p, -d), at(p, d)});   // edge between two side faces
       creases_.push_back({at(p, -d), at(q, -d)});  // side face against an end cap
       creases_.push_back({at(p, d), at(q, d)});
     }
@@ -186,7 +188,8 @@ class TrueBlock : public TrueSurface {
   }
   double CreaseDistance(const Eigen::Vector3d& q) const override {
     double best = kInf;
-    for (const auto& [a, b] : creases_) best = std::min(best, (q - ClosestOnSegment(q, a, b)).norm());
+    for (const auto& [a, b] : creases_)
+      best = std::min(best, (q - ClosestOnSegment(q, a, b)).norm());
     return best;
   }
 
@@ -449,8 +452,8 @@ double SlabCoefficientOfVariation(std::span<const Eigen::Vector3f> points,
   }
   std::vector<std::vector<double>> slabs(bins);
   for (std::size_t i = 0; i < points.size(); ++i) {
-    const int b = std::clamp(static_cast<int>((points[i].x() - lo) / (hi - lo + 1e-9f) * bins), 0,
-                             bins - 1);
+    const int b =
+        std::clamp(static_cast<int>((points[i].x() - lo) / (hi - lo + 1e-9f) * bins), 0, bins - 1);
     slabs[b].push_back(spacing[i]);
   }
   double sum = 0.0;
@@ -491,7 +494,8 @@ struct Options {
 };
 
 int Threads(const Options& o) {
-  return o.threads > 0 ? o.threads : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+  return o.threads > 0 ? o.threads
+                       : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
 }
 
 // Radius holding `neighbours` samples on a surface sampled `spacing` apart.
@@ -548,9 +552,9 @@ struct SmoothRow {
   // ours default, ours at PCL's R, PCL, CGAL, ours at CGAL's N; then the three of ours again
   // with shrink=1
   std::vector<Method> methods;
-  std::vector<ErrorStats> error;     // per method
-  std::vector<ErrorStats> crease;    // per method, near the creases (block only)
-  std::vector<ErrorStats> flat;      // per method, away from the creases
+  std::vector<ErrorStats> error;   // per method
+  std::vector<ErrorStats> crease;  // per method, near the creases (block only)
+  std::vector<ErrorStats> flat;    // per method, away from the creases
 };
 
 void SmoothSection(const Options& opt, std::string* out) {
@@ -594,10 +598,10 @@ void SmoothSection(const Options& opt, std::string* out) {
       };
       row.methods.push_back(from_ours("ours (default h)", {}));
       row.methods.push_back(from_ours("ours (h = R)", RadiusKernel(radius)));
-      row.methods.push_back(from_peer(
-          "PCL MLS", [&] { return SmoothWithPclMls(input, radius, threads); }));
-      row.methods.push_back(from_peer(
-          "CGAL jet", [&] { return SmoothWithCgalJet(input, opt.neighbours); }));
+      row.methods.push_back(
+          from_peer("PCL MLS", [&] { return SmoothWithPclMls(input, radius, threads); }));
+      row.methods.push_back(
+          from_peer("CGAL jet", [&] { return SmoothWithCgalJet(input, opt.neighbours); }));
       row.methods.push_back(from_ours("ours (k = N)", NeighbourKernel(opt.neighbours)));
       auto shrunk = [](ToolParams kernel) {
         kernel["shrink"] = "1";
@@ -773,10 +777,10 @@ void ScaleSection(const Options& opt, std::string* out) {
   std::vector<Row> rows;
   ToolParams radius_shrunk = RadiusKernel(radius);
   radius_shrunk["shrink"] = "1";
-  for (const auto& [name, kernel] : std::vector<std::pair<std::string, ToolParams>>{
-           {"ours (default h)", {}},
-           {"ours (h = R)", RadiusKernel(radius)},
-           {"ours (h = R, shrink=1)", radius_shrunk}}) {
+  for (const auto& [name, kernel] :
+       std::vector<std::pair<std::string, ToolParams>>{{"ours (default h)", {}},
+                                                       {"ours (h = R)", RadiusKernel(radius)},
+                                                       {"ours (h = R, shrink=1)", radius_shrunk}}) {
     Progress("scale: " + name);
     ToolRun run = OurSmooth(*cloud, kernel);
     Row r{name, run.status.ok(), StatusText(run.status), run.ms, {}, run.cpu_ms};
@@ -792,13 +796,16 @@ void ScaleSection(const Options& opt, std::string* out) {
     rows.push_back(r);
   }
 
-  absl::StrAppend(out, absl::StrFormat(
-      "### Smoother at scale: full scope, %zu points\n\nHeight field, noise %.2f %%, alpha = 1, "
-      "%d threads; R = spacing * sqrt(%d / pi) = %.4g (spacing %.4g). PCL MLS: degree 2, "
-      "search radius R. Target: ours >= 10x faster than PCL.\n\n"
-      "| method | wall time | CPU time | PCL / this (wall) | PCL / this (CPU) | RMS before | "
-      "RMS after |\n| --- | --- | --- | --- | --- | --- | --- |\n",
-      input.size(), 100 * kNoise, threads, opt.neighbours, radius, spacing));
+  absl::StrAppend(
+      out,
+      absl::StrFormat(
+          "### Smoother at scale: full scope, %zu points\n\nHeight field, noise %.2f %%, alpha = "
+          "1, "
+          "%d threads; R = spacing * sqrt(%d / pi) = %.4g (spacing %.4g). PCL MLS: degree 2, "
+          "search radius R. Target: ours >= 10x faster than PCL.\n\n"
+          "| method | wall time | CPU time | PCL / this (wall) | PCL / this (CPU) | RMS before | "
+          "RMS after |\n| --- | --- | --- | --- | --- | --- | --- |\n",
+          input.size(), 100 * kNoise, threads, opt.neighbours, radius, spacing));
   const Row& pcl = rows.back();
   for (const Row& r : rows) {
     absl::StrAppend(out, "| ", r.name, " | ", r.ok ? Ms(r.ms) : "n/a (" + r.error + ")", " | ",
@@ -824,12 +831,14 @@ void ScaleSection(const Options& opt, std::string* out) {
   scope.kind = ToolScope::Kind::kBrush;
   scope.brush = brush;
   const std::size_t in_brush = ResolveScope(cloud->view(), scope).size();
-  absl::StrAppend(out, absl::StrFormat(
-      "\nOne brush application (`smooth alpha=1 brush=box`, %zu points in the brush, in the "
-      "%zu-point cloud; the tool call alone, median and minimum of 7). Target < 15 ms.\n\n"
-      "| kernel | median (wall) | min (wall) | median (CPU) | changed |\n"
-      "| --- | --- | --- | --- | --- |\n",
-      in_brush, input.size()));
+  absl::StrAppend(
+      out,
+      absl::StrFormat(
+          "\nOne brush application (`smooth alpha=1 brush=box`, %zu points in the brush, in the "
+          "%zu-point cloud; the tool call alone, median and minimum of 7). Target < 15 ms.\n\n"
+          "| kernel | median (wall) | min (wall) | median (CPU) | changed |\n"
+          "| --- | --- | --- | --- | --- |\n",
+          in_brush, input.size()));
   for (const auto& [name, kernel] : std::vector<std::pair<std::string, ToolParams>>{
            {"default h", {}}, {"h = R", RadiusKernel(radius)}}) {
     std::vector<double> times;
@@ -852,8 +861,8 @@ void ScaleSection(const Options& opt, std::string* out) {
     }
     std::sort(times.begin(), times.end());
     std::sort(cpu_times.begin(), cpu_times.end());
-    absl::StrAppend(out, "| ", name, " | ", Ms(times[times.size() / 2]), " | ", Ms(times[0]),
-                    " | ", Ms(cpu_times[cpu_times.size() / 2]), " | ", changed, " |\n");
+    absl::StrAppend(out, "| ", name, " | ", Ms(times[times.size() / 2]), " | ", Ms(times[0]), " | ",
+                    Ms(cpu_times[cpu_times.size() / 2]), " | ", changed, " |\n");
   }
   absl::StrAppend(out, "\n");
 }
@@ -863,18 +872,21 @@ void ScaleSection(const Options& opt, std::string* out) {
 
 void RelaxSection(const Options& opt, std::string* out) {
   const std::size_t n = std::min<std::size_t>(opt.points, 20000);
-  absl::StrAppend(out, absl::StrFormat(
-      "### Point relaxation (`relax`, default parameters, scope all)\n\n%zu points, density "
-      "falling 4x from -x to +x (`density_variation = 4`, density 4x) or uniform random "
-      "(density 1x). CV: coefficient of variation of the "
-      "nearest-neighbour spacing over the whole cloud (and the mean of the CVs in 8 slabs "
-      "along x, which discounts the density gradient). RMS: distance to the true surface in "
-      "%% of the diagonal (interior: the height field without the 5 spacings along its open "
-      "border). Targets: CV down >= 50 %%, RMS up <= 10 %%.\n\n"
-      "| shape | density | noise | CV before | CV after | CV change | slab CV before / after | "
-      "RMS before | RMS after | RMS change | RMS after, interior | time (wall / CPU) |\n| --- | "
-      "--- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
-      n));
+  absl::StrAppend(
+      out,
+      absl::StrFormat(
+          "### Point relaxation (`relax`, default parameters, scope all)\n\n%zu points, density "
+          "falling 4x from -x to +x (`density_variation = 4`, density 4x) or uniform random "
+          "(density 1x). CV: coefficient of variation of the "
+          "nearest-neighbour spacing over the whole cloud (and the mean of the CVs in 8 slabs "
+          "along x, which discounts the density gradient). RMS: distance to the true surface in "
+          "%% of the diagonal (interior: the height field without the 5 spacings along its open "
+          "border). Targets: CV down >= 50 %%, RMS up <= 10 %%.\n\n"
+          "| shape | density | noise | CV before | CV after | CV change | slab CV before / after | "
+          "RMS before | RMS after | RMS change | RMS after, interior | time (wall / CPU) |\n| --- "
+          "| "
+          "--- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
+          n));
   for (double density : {4.0, 1.0}) {
     for (SampleShape shape : {SampleShape::kHeightField, SampleShape::kSphere}) {
       for (double noise : {0.0, 0.0025}) {
@@ -907,16 +919,16 @@ void RelaxSection(const Options& opt, std::string* out) {
                                     : absl::StrFormat("+%.3f spacings", e1.rms / spacing);
         // The height field's open border: points within 5 spacings of the square's edge.
         auto interior = [&](std::size_t i) {
-          return shape != SampleShape::kHeightField ||
-                 (std::abs(after[i].x()) < 1 - 5 * spacing &&
-                  std::abs(after[i].y()) < 1 - 5 * spacing);
+          return shape != SampleShape::kHeightField || (std::abs(after[i].x()) < 1 - 5 * spacing &&
+                                                        std::abs(after[i].y()) < 1 - 5 * spacing);
         };
         const ErrorStats e1_interior = SurfaceError(after, *cloud->truth, interior);
-        absl::StrAppend(out, head, absl::StrFormat("%.3f | %.3f | %+.0f %% | %.3f / %.3f | ", cv0,
-                                                   cv1, 100 * (cv1 / cv0 - 1), slab0, slab1),
+        absl::StrAppend(out, head,
+                        absl::StrFormat("%.3f | %.3f | %+.0f %% | %.3f / %.3f | ", cv0, cv1,
+                                        100 * (cv1 / cv0 - 1), slab0, slab1),
                         Pct(e0.rms, cloud->diagonal), " | ", Pct(e1.rms, cloud->diagonal), " | ",
-                        rms_change, " | ", Pct(e1_interior.rms, cloud->diagonal), " | ",
-                        Ms(run.ms), " / ", Ms(run.cpu_ms), " |\n");
+                        rms_change, " | ", Pct(e1_interior.rms, cloud->diagonal), " | ", Ms(run.ms),
+                        " / ", Ms(run.cpu_ms), " |\n");
       }
     }
   }
@@ -930,8 +942,9 @@ void RelaxSection(const Options& opt, std::string* out) {
 std::vector<Eigen::Vector3d> HoleCentres(SampleShape shape) {
   switch (shape) {
     case SampleShape::kSphere:
-      return {Eigen::Vector3d(1, 0.2, 0.3).normalized(), Eigen::Vector3d(-0.3, 1, -0.2).normalized(),
-              Eigen::Vector3d(0.1, -0.4, 1).normalized(), Eigen::Vector3d(-1, -0.5, -0.6).normalized()};
+      return {
+          Eigen::Vector3d(1, 0.2, 0.3).normalized(), Eigen::Vector3d(-0.3, 1, -0.2).normalized(),
+          Eigen::Vector3d(0.1, -0.4, 1).normalized(), Eigen::Vector3d(-1, -0.5, -0.6).normalized()};
     case SampleShape::kHeightField: {
       const TrueHeightField f(1.0);
       std::vector<Eigen::Vector3d> c;
@@ -1016,24 +1029,26 @@ void SpraySection(const Options& opt, std::string* out) {
   constexpr double kHoleSpacings = 5.0;
   constexpr double kBrushFactor = 1.5;
   const std::size_t n = std::min<std::size_t>(opt.points, 40000);
-  absl::StrAppend(out, absl::StrFormat(
-      "### MLS spray can (`spray`, default parameters)\n\n%zu points, noise 0.25 %%, splat "
-      "radii from `radii` first. Four holes per shape: every point within 5 spacings of a "
-      "centre on the true surface removed. Each hole gets spray requests with a spherical "
-      "brush of %.1fx the hole radius until a request adds nothing or after %d requests. "
-      "Coverage: share of the true hole area (a grid of spacing/4 over the tangent disc, "
-      "projected to the surface) with a new point within 1.5 spacings (and with any point, "
-      "which includes the rim's original points). Outside: share of the added points whose "
-      "foot point lies outside the hole. Closest pair: the smallest distance between two added "
-      "points, in spacings. RMS of the added points' distance to the true "
-      "surface, in spacings (RMS input: the same for the scan's own points). Time per request: "
-      "the median of %d timed runs of each request on the same state, wall (mean / max over "
-      "the requests) and CPU of the process (all threads, mean). Target: < 10 ms per "
-      "request.\n\n"
-      "| hole | requests | added | coverage after 1 request | coverage (new) | coverage (any) "
-      "| outside | closest pair | RMS added | RMS input | wall ms | CPU ms |\n"
-      "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
-      n, kBrushFactor, kMaxRequests, std::max(1, opt.spray_repeat)));
+  absl::StrAppend(
+      out,
+      absl::StrFormat(
+          "### MLS spray can (`spray`, default parameters)\n\n%zu points, noise 0.25 %%, splat "
+          "radii from `radii` first. Four holes per shape: every point within 5 spacings of a "
+          "centre on the true surface removed. Each hole gets spray requests with a spherical "
+          "brush of %.1fx the hole radius until a request adds nothing or after %d requests. "
+          "Coverage: share of the true hole area (a grid of spacing/4 over the tangent disc, "
+          "projected to the surface) with a new point within 1.5 spacings (and with any point, "
+          "which includes the rim's original points). Outside: share of the added points whose "
+          "foot point lies outside the hole. Closest pair: the smallest distance between two added "
+          "points, in spacings. RMS of the added points' distance to the true "
+          "surface, in spacings (RMS input: the same for the scan's own points). Time per request: "
+          "the median of %d timed runs of each request on the same state, wall (mean / max over "
+          "the requests) and CPU of the process (all threads, mean). Target: < 10 ms per "
+          "request.\n\n"
+          "| hole | requests | added | coverage after 1 request | coverage (new) | coverage (any) "
+          "| outside | closest pair | RMS added | RMS input | wall ms | CPU ms |\n"
+          "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
+          n, kBrushFactor, kMaxRequests, std::max(1, opt.spray_repeat)));
   for (SampleShape shape : {SampleShape::kHeightField, SampleShape::kSphere, SampleShape::kBlock}) {
     Progress(absl::StrCat("spray: ", AbslView(SampleShapeName(shape))));
     std::unique_ptr<Cloud> base = MakeCloud(shape, n, 0.0025);
@@ -1066,8 +1081,8 @@ void SpraySection(const Options& opt, std::string* out) {
     }
     for (std::size_t h = 0; h < centres.size(); ++h) {
       const Eigen::Vector3d& centre = centres[h];
-      const std::string label = absl::StrFormat("| %s %zu (%s) | ", SampleShapeName(shape), h + 1,
-                                                HoleSite(shape, h));
+      const std::string label =
+          absl::StrFormat("| %s %zu (%s) | ", SampleShapeName(shape), h + 1, HoleSite(shape, h));
       const std::vector<Eigen::Vector3d> samples =
           HoleSamples(*cloud->truth, centre, hole_radius, spacing);
       Brush brush;
@@ -1104,7 +1119,8 @@ void SpraySection(const Options& opt, std::string* out) {
           error = StatusText(a.status());
           break;
         }
-        if (r == 0) cov_first = MeasureCoverage(samples, added, cloud->points, 1.5 * spacing).by_new;
+        if (r == 0)
+          cov_first = MeasureCoverage(samples, added, cloud->points, 1.5 * spacing).by_new;
         if (nothing) break;
       }
       if (!error.empty()) {
@@ -1134,8 +1150,8 @@ void SpraySection(const Options& opt, std::string* out) {
                           std::isfinite(closest) ? absl::StrFormat("%.2f", closest / spacing)
                                                  : std::string("–"),
                           n_added > 0 ? std::sqrt(sum2 / n_added) / spacing : 0.0,
-                          input_error.rms / spacing, requests > 0 ? ms_sum / requests : 0.0,
-                          ms_max, requests > 0 ? cpu_sum / requests : 0.0));
+                          input_error.rms / spacing, requests > 0 ? ms_sum / requests : 0.0, ms_max,
+                          requests > 0 ? cpu_sum / requests : 0.0));
     }
   }
   absl::StrAppend(out, "\n");
@@ -1186,9 +1202,9 @@ int Main(int argc, char** argv) {
   std::string out;
   const std::string pcl = PclVersion();
   const std::string cgal = CgalVersion();
-  absl::StrAppend(&out, absl::StrFormat(
-      "Peers: PCL %s, CGAL %s; %d threads.\n\n", pcl.empty() ? "not found" : pcl,
-      cgal.empty() ? "not found" : cgal, Threads(opt)));
+  absl::StrAppend(&out, absl::StrFormat("Peers: PCL %s, CGAL %s; %d threads.\n\n",
+                                        pcl.empty() ? "not found" : pcl,
+                                        cgal.empty() ? "not found" : cgal, Threads(opt)));
   for (const auto& [tool, params] : ExtraParams()) {
     absl::StrAppend(&out, "Extra parameters for `", tool, "`:");
     for (const auto& [k, v] : params) absl::StrAppend(&out, " ", k, "=", v);

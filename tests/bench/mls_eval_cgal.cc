@@ -1,12 +1,12 @@
 // CGAL::jet_smooth_point_set as mls_eval's peer smoother (built only when CGAL is installed).
-#include <chrono>
-#include <exception>
-#include <vector>
-
 #include <CGAL/Simple_cartesian.h>
 #include <CGAL/jet_smooth_point_set.h>
 #include <CGAL/tags.h>
 #include <CGAL/version_macros.h>
+
+#include <chrono>
+#include <exception>
+#include <vector>
 
 #include "tests/bench/mls_eval_peers.h"
 
@@ -36,8 +36,7 @@ PeerResult SmoothWithCgalJet(std::span<const Eigen::Vector3f> points, int k) {
     const auto start = std::chrono::steady_clock::now();
     CGAL::jet_smooth_point_set<Concurrency>(cloud, static_cast<unsigned>(k));
     result.ms =
-        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start)
-            .count();
+        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
     result.positions.reserve(cloud.size());
     for (const Point& p : cloud) {
       result.positions.emplace_back(static_cast<float>(p.x()), static_cast<float>(p.y()),

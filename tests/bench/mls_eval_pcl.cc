@@ -1,12 +1,12 @@
 // pcl::MovingLeastSquares as mls_eval's peer smoother (built only when PCL is installed).
-#include <chrono>
-#include <exception>
-
+#include <pcl/pcl_config.h>
 #include <pcl/point_cloud.h>
 #include <pcl/point_types.h>
-#include <pcl/pcl_config.h>
 #include <pcl/search/kdtree.h>
 #include <pcl/surface/mls.h>
+
+#include <chrono>
+#include <exception>
 
 #include "tests/bench/mls_eval_peers.h"
 
@@ -14,8 +14,7 @@ namespace scanclean::bench {
 
 std::string PclVersion() { return PCL_VERSION_PRETTY; }
 
-PeerResult SmoothWithPclMls(std::span<const Eigen::Vector3f> points, double radius,
-                            int threads) {
+PeerResult SmoothWithPclMls(std::span<const Eigen::Vector3f> points, double radius, int threads) {
   PeerResult result;
   result.positions.assign(points.begin(), points.end());
   try {
@@ -36,8 +35,7 @@ PeerResult SmoothWithPclMls(std::span<const Eigen::Vector3f> points, double radi
     pcl::PointCloud<pcl::PointXYZ> out;
     mls.process(out);
     result.ms =
-        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start)
-            .count();
+        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
     const pcl::PointIndicesPtr from = mls.getCorrespondingIndices();
     std::vector<bool> seen(points.size(), false);
     for (std::size_t i = 0; i < out.size() && i < from->indices.size(); ++i) {

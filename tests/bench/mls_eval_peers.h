@@ -5,11 +5,10 @@
 #ifndef SCANCLEAN_TESTS_BENCH_MLS_EVAL_PEERS_H_
 #define SCANCLEAN_TESTS_BENCH_MLS_EVAL_PEERS_H_
 
+#include <Eigen/Core>
 #include <span>
 #include <string>
 #include <vector>
-
-#include <Eigen/Core>
 
 namespace scanclean::bench {
 
@@ -26,8 +25,7 @@ struct PeerResult {
 // pcl::MovingLeastSquares, polynomial of degree 2, projection of each input point onto its
 // own fit (upsampling off), Gaussian weight exp(-d^2 / radius^2) within `radius` (PCL's
 // default for the Gaussian parameter), `threads` threads.
-PeerResult SmoothWithPclMls(std::span<const Eigen::Vector3f> points, double radius,
-                            int threads);
+PeerResult SmoothWithPclMls(std::span<const Eigen::Vector3f> points, double radius, int threads);
 // A version string, empty when PCL was not found at configure time.
 std::string PclVersion();
 

@@ -25,6 +25,7 @@
 // --open3d-script FILE (default tests/bench/outlier_eval_open3d.py of the
 // source tree), --no-open3d, --repeats N (speed mode, default 3), --camera-frame (fig15: the
 // scan is in a camera frame with y down; the panels are turned upright).
+#include <Eigen/Core>
 #include <algorithm>
 #include <array>
 #include <chrono>
@@ -36,9 +37,10 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <numeric>
-#include <random>
 #include <optional>
+#include <random>
 #include <set>
 #include <span>
 #include <sstream>
@@ -47,9 +49,6 @@
 #include <tuple>
 #include <utility>
 #include <vector>
-
-#include <Eigen/Core>
-#include <nlohmann/json.hpp>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -98,9 +97,9 @@ struct Args {
   std::string open3d_script = SCANCLEAN_OUTLIER_EVAL_SCRIPT;
   bool open3d = true;
   int repeats = 3;
-  bool camera_frame = false;  // fig15: the scan is in a camera frame (y down)
+  bool camera_frame = false;   // fig15: the scan is in a camera frame (y down)
   std::set<std::string> sets;  // synthetic sets to run (empty: all)
-  std::string dump;             // when set: raw score columns and labels are written here
+  std::string dump;            // when set: raw score columns and labels are written here
 };
 
 // Set by --dump: each classification writes DIR/NAME.lSKIP.bin (uint64 n, n label bytes, then
@@ -199,7 +198,8 @@ LabelledSet MakeFinSet(std::size_t points, std::uint64_t seed) {
   auto sample = [&](Eigen::Vector3d* p, Eigen::Vector3d* n) {
     const double a = uniform() * total;
     const std::size_t i = std::min<std::size_t>(
-        rects.size() - 1, std::lower_bound(cumulative.begin(), cumulative.end(), a) - cumulative.begin());
+        rects.size() - 1,
+        std::lower_bound(cumulative.begin(), cumulative.end(), a) - cumulative.begin());
     const Rect& r = rects[i];
     *p = r.origin + uniform() * r.u + uniform() * r.v;
     *n = r.normal;
@@ -208,7 +208,8 @@ LabelledSet MakeFinSet(std::size_t points, std::uint64_t seed) {
   set.name = "fin";
   set.cluster_max = 10;
   int label_index = -1;
-  (void)set.points.AddAttribute({std::string(kSampleLabelAttribute), ScalarType::kUInt8}, &label_index);
+  (void)set.points.AddAttribute({std::string(kSampleLabelAttribute), ScalarType::kUInt8},
+                                &label_index);
   auto add = [&](const Eigen::Vector3d& p, std::uint8_t label) {
     set.points.Add(p.cast<float>());
     set.label.push_back(label);
@@ -221,8 +222,8 @@ LabelledSet MakeFinSet(std::size_t points, std::uint64_t seed) {
   const Eigen::Vector3d pad = 0.05 * (hi - lo);
   const std::size_t scattered = static_cast<std::size_t>(std::llround(0.05 * points));
   for (std::size_t i = 0; i < scattered; ++i) {
-    const Eigen::Vector3d q = lo - pad + Eigen::Vector3d(uniform(), uniform(), uniform())
-                                             .cwiseProduct(hi - lo + 2 * pad);
+    const Eigen::Vector3d q =
+        lo - pad + Eigen::Vector3d(uniform(), uniform(), uniform()).cwiseProduct(hi - lo + 2 * pad);
     add(q, kLabelScatteredOutlier);
   }
   const std::size_t clustered = static_cast<std::size_t>(std::llround(0.01 * points));
@@ -238,7 +239,8 @@ LabelledSet MakeFinSet(std::size_t points, std::uint64_t seed) {
     made += size;
     ++clusters;
   }
-  for (Slot s = 0; s < set.points.slot_count(); ++s) set.points.mutable_attribute(label_index)[s] = set.label[s];
+  for (Slot s = 0; s < set.points.slot_count(); ++s)
+    set.points.mutable_attribute(label_index)[s] = set.label[s];
   set.description = absl::StrFormat(
       "base plate 2 x 2 with a vertical fin 1.4 long, 0.5 high and 2 spacings thick; %d surface "
       "points, noise sigma %.2f spacings, %d scattered + %d clustered outliers (%d clusters of "
@@ -318,8 +320,10 @@ void Finish(Metrics* m, const Truth& t, std::size_t tp, std::size_t fp, std::siz
   m->f1 = t.positives + tp + fp > 0
               ? 2.0 * static_cast<double>(tp) / static_cast<double>(t.positives + tp + fp)
               : 0.0;
-  m->scattered_recall = SafeDiv(static_cast<double>(tp_scattered), static_cast<double>(t.scattered));
-  m->clustered_recall = SafeDiv(static_cast<double>(tp_clustered), static_cast<double>(t.clustered));
+  m->scattered_recall =
+      SafeDiv(static_cast<double>(tp_scattered), static_cast<double>(t.scattered));
+  m->clustered_recall =
+      SafeDiv(static_cast<double>(tp_clustered), static_cast<double>(t.clustered));
 }
 
 // Metrics of a yes/no filter (removed[i] = 1 when point i is removed).
@@ -339,7 +343,8 @@ Metrics ScoreMask(std::span<const std::uint8_t> removed, std::span<const std::ui
   Metrics m;
   Finish(&m, t, tp, fp, ts, tc);
   const double tpr = m.recall;
-  const double tnr = SafeDiv(static_cast<double>(t.n - t.positives - fp), static_cast<double>(t.n - t.positives));
+  const double tnr =
+      SafeDiv(static_cast<double>(t.n - t.positives - fp), static_cast<double>(t.n - t.positives));
   m.auc = 0.5 * (tpr + tnr);
   m.auc_from_yes_no = true;
   return m;
@@ -375,8 +380,9 @@ Metrics ScoreAtBestCut(std::span<const float> score, std::span<const std::uint8_
       ++j;
     }
     const double neg_above = static_cast<double>(fp);
-    wins += static_cast<double>(group_pos) *
-            (negatives - neg_above - static_cast<double>(group_neg) + 0.5 * static_cast<double>(group_neg));
+    wins +=
+        static_cast<double>(group_pos) * (negatives - neg_above - static_cast<double>(group_neg) +
+                                          0.5 * static_cast<double>(group_neg));
     tp += group_pos;
     fp += group_neg;
     Metrics m;
@@ -421,7 +427,8 @@ OutlierCombination Weights(double pl, double mb, double bi, double st, OutlierCo
 }
 
 // Our criteria and combinations with skips 0 and `cluster_skip`.
-std::vector<Row> EvaluateOurs(const LabelledSet& set, int cluster_skip, std::vector<double>* ms_out) {
+std::vector<Row> EvaluateOurs(const LabelledSet& set, int cluster_skip,
+                              std::vector<double>* ms_out) {
   std::vector<Row> rows;
   HashGrid grid(EstimateCellSize(set.points));
   grid.Build(set.points);
@@ -450,13 +457,14 @@ std::vector<Row> EvaluateOurs(const LabelledSet& set, int cluster_skip, std::vec
     std::vector<std::uint8_t> label(scores.size());
     for (std::size_t i = 0; i < scores.size(); ++i) label[i] = set.label[scores.slots[i]];
     if (!g_dump_dir.empty()) {
-      std::ofstream out(std::filesystem::path(g_dump_dir) / absl::StrCat(set.name, ".l", skip, ".bin"),
-                        std::ios::binary);
+      std::ofstream out(
+          std::filesystem::path(g_dump_dir) / absl::StrCat(set.name, ".l", skip, ".bin"),
+          std::ios::binary);
       const std::uint64_t count = scores.size();
       out.write(reinterpret_cast<const char*>(&count), sizeof(count));
       out.write(reinterpret_cast<const char*>(label.data()), static_cast<std::streamsize>(count));
-      for (const std::vector<float>* c : {&scores.plane, &scores.miniball, &scores.reciprocity,
-                                          &scores.statistical}) {
+      for (const std::vector<float>* c :
+           {&scores.plane, &scores.miniball, &scores.reciprocity, &scores.statistical}) {
         out.write(reinterpret_cast<const char*>(c->data()),
                   static_cast<std::streamsize>(count * sizeof(float)));
       }
@@ -489,7 +497,8 @@ std::vector<Row> EvaluateOurs(const LabelledSet& set, int cluster_skip, std::vec
         {"max, plane_scale = local", defaults, &paper},
         {"max, plane_scale = neighbourhood", defaults, &pooled},
         {"max, equal weights", Weights(1, 1, 1, 1, OutlierCombineMode::kMax), &scores},
-        {absl::StrCat(std::string(OutlierCombineModeName(defaults.mode)), " (default weights)"), defaults, &scores},
+        {absl::StrCat(std::string(OutlierCombineModeName(defaults.mode)), " (default weights)"),
+         defaults, &scores},
     };
     for (const auto& [name, combo, source] : combos) {
       const std::vector<float> combined = CombineScores(*source, combo);
@@ -534,7 +543,8 @@ void WritePlyXyz(const std::string& path, std::span<const float> xyz) {
   std::ofstream out(path, std::ios::binary);
   out << "ply\nformat binary_little_endian 1.0\nelement vertex " << xyz.size() / 3
       << "\nproperty float x\nproperty float y\nproperty float z\nend_header\n";
-  out.write(reinterpret_cast<const char*>(xyz.data()), static_cast<std::streamsize>(xyz.size() * sizeof(float)));
+  out.write(reinterpret_cast<const char*>(xyz.data()),
+            static_cast<std::streamsize>(xyz.size() * sizeof(float)));
   if (!out) Die("cannot write " + path);
 }
 
@@ -552,8 +562,9 @@ std::vector<Row> EvaluatePeers(const LabelledSet& set, const Args& args) {
       for (double m : kSorStddev) {
         const auto start = Clock::now();
         const std::vector<std::uint8_t> removed = PclStatisticalRemoved(xyz, k, m);
-        Row row{"PCL StatisticalOutlierRemoval", absl::StrFormat("mean_k = %d, stddev_mul = %g", k, m),
-                ScoreMask(removed, label), Kind::kPeer};
+        Row row{"PCL StatisticalOutlierRemoval",
+                absl::StrFormat("mean_k = %d, stddev_mul = %g", k, m), ScoreMask(removed, label),
+                Kind::kPeer};
         row.ms = MsSince(start);
         KeepBest(&best, std::move(row));
       }
@@ -577,13 +588,14 @@ std::vector<Row> EvaluatePeers(const LabelledSet& set, const Args& args) {
   if (args.open3d) {
     const std::string ply = (std::filesystem::path(args.work) / (set.name + ".ply")).string();
     const std::string masks = (std::filesystem::path(args.work) / (set.name + ".o3d.bin")).string();
-    const std::string json_path = (std::filesystem::path(args.work) / (set.name + ".o3d.json")).string();
+    const std::string json_path =
+        (std::filesystem::path(args.work) / (set.name + ".o3d.json")).string();
     WritePlyXyz(ply, xyz);
     std::vector<double> nb(std::begin(kSorMeanK), std::end(kSorMeanK));
     const std::vector<double> stds(std::begin(kSorStddev), std::end(kSorStddev));
-    const std::string command = absl::StrCat("'", args.python, "' '", args.open3d_script, "' '", ply,
-                                             "' '", masks, "' ", JoinNumbers(nb), " ",
-                                             JoinNumbers(stds), " > '", json_path, "'");
+    const std::string command =
+        absl::StrCat("'", args.python, "' '", args.open3d_script, "' '", ply, "' '", masks, "' ",
+                     JoinNumbers(nb), " ", JoinNumbers(stds), " > '", json_path, "'");
     if (std::system(command.c_str()) != 0) Die("Open3D run failed: " + command);
     std::ifstream json_in(json_path);
     const nlohmann::json info = nlohmann::json::parse(json_in);
@@ -591,11 +603,14 @@ std::vector<Row> EvaluatePeers(const LabelledSet& set, const Args& args) {
     std::vector<std::uint8_t> removed(label.size());
     std::optional<Row> best;
     for (const auto& s : info["settings"]) {
-      mask_in.read(reinterpret_cast<char*>(removed.data()), static_cast<std::streamsize>(removed.size()));
+      mask_in.read(reinterpret_cast<char*>(removed.data()),
+                   static_cast<std::streamsize>(removed.size()));
       if (!mask_in) Die("short Open3D mask file " + masks);
-      Row row{absl::StrCat("Open3D ", info["version"].get<std::string>(), " remove_statistical_outlier"),
-              absl::StrFormat("nb_neighbors = %d, std_ratio = %g", s[0].get<int>(), s[1].get<double>()),
-              ScoreMask(removed, label), Kind::kPeer};
+      Row row{
+          absl::StrCat("Open3D ", info["version"].get<std::string>(),
+                       " remove_statistical_outlier"),
+          absl::StrFormat("nb_neighbors = %d, std_ratio = %g", s[0].get<int>(), s[1].get<double>()),
+          ScoreMask(removed, label), Kind::kPeer};
       row.ms = s[2].get<double>();
       KeepBest(&best, std::move(row));
     }
@@ -646,8 +661,9 @@ SetSummary PrintTable(const LabelledSet& set, const std::vector<Row>& rows, bool
     }
   }
   absl::PrintF("\n### %s%s\n\n%s.\n\n", set.name.c_str(), harder ? " (harder)" : "",
-              set.description.c_str());
-  absl::PrintF("| method | best setting | P | R | F1 | AUC | R clustered | error 1-F1 | / best peer |\n");
+               set.description.c_str());
+  absl::PrintF(
+      "| method | best setting | P | R | F1 | AUC | R clustered | error 1-F1 | / best peer |\n");
   absl::PrintF("| --- | --- | --- | --- | --- | --- | --- | --- | --- |\n");
   for (const Row& r : rows) {
     const double e = 1.0 - r.metrics.f1;
@@ -656,9 +672,9 @@ SetSummary PrintTable(const LabelledSet& set, const std::vector<Row>& rows, bool
     const std::string auc = absl::StrCat(Num(r.metrics.auc), r.metrics.auc_from_yes_no ? "*" : "");
     const std::string name = r.primary ? absl::StrCat("**", r.method, "**") : r.method;
     absl::PrintF("| %s | %s | %s | %s | %s | %s | %s | %s | %s |\n", name.c_str(), setting.c_str(),
-                Num(r.metrics.precision).c_str(), Num(r.metrics.recall).c_str(),
-                Num(r.metrics.f1).c_str(), auc.c_str(), Num(r.metrics.clustered_recall).c_str(),
-                Num(e).c_str(), Num(SafeDiv(e, summary.best_peer_error), 2).c_str());
+                 Num(r.metrics.precision).c_str(), Num(r.metrics.recall).c_str(),
+                 Num(r.metrics.f1).c_str(), auc.c_str(), Num(r.metrics.clustered_recall).c_str(),
+                 Num(e).c_str(), Num(SafeDiv(e, summary.best_peer_error), 2).c_str());
   }
   std::fflush(stdout);
   return summary;
@@ -698,9 +714,10 @@ int RunSynthetic(const Args& args) {
   sets.push_back({MakeFinSet(n, 23), true});
 
   absl::PrintF("## Outlier removal on labelled synthetic scans\n\n");
-  absl::PrintF("Machine: %u hardware threads; our classifier uses all of them (threads = 0). %s\n\n",
-              std::thread::hardware_concurrency(),
-              HavePcl() ? PclVersion().c_str() : "PCL not found: PCL rows skipped.");
+  absl::PrintF(
+      "Machine: %u hardware threads; our classifier uses all of them (threads = 0). %s\n\n",
+      std::thread::hardware_concurrency(),
+      HavePcl() ? PclVersion().c_str() : "PCL not found: PCL rows skipped.");
   PrintLegend();
   std::vector<SetSummary> summaries;
   for (auto& [set, harder] : sets) {
@@ -711,7 +728,9 @@ int RunSynthetic(const Args& args) {
     summaries.push_back(PrintTable(set, rows, harder));
   }
   absl::PrintF("\n### Targets\n\n");
-  absl::PrintF("| set | best peer | its error | ours (default, l = 10) error | ratio (target <= 0.5) | R clustered (target >= 0.9) | best combined of ours | its error |\n");
+  absl::PrintF(
+      "| set | best peer | its error | ours (default, l = 10) error | ratio (target <= 0.5) | R "
+      "clustered (target >= 0.9) | best combined of ours | its error |\n");
   absl::PrintF("| --- | --- | --- | --- | --- | --- | --- | --- |\n");
   int misses = 0;
   for (const SetSummary& s : summaries) {
@@ -721,14 +740,14 @@ int RunSynthetic(const Args& args) {
     if (s.harder && !ok_ratio) ++misses;
     if (!ok_recall) ++misses;
     absl::PrintF("| %s%s | %s | %s | %s | %s%s | %s%s | %s | %s |\n", s.name.c_str(),
-                s.harder ? " (harder)" : "", s.best_peer.c_str(), Num(s.best_peer_error).c_str(),
-                Num(s.primary_error).c_str(), Num(ratio, 2).c_str(),
-                s.harder ? (ok_ratio ? " ok" : " **missed**") : "", Num(s.primary_clustered_recall).c_str(),
-                ok_recall ? " ok" : " **missed**", s.best_combined.c_str(),
-                Num(s.best_combined_error).c_str());
+                 s.harder ? " (harder)" : "", s.best_peer.c_str(), Num(s.best_peer_error).c_str(),
+                 Num(s.primary_error).c_str(), Num(ratio, 2).c_str(),
+                 s.harder ? (ok_ratio ? " ok" : " **missed**") : "",
+                 Num(s.primary_clustered_recall).c_str(), ok_recall ? " ok" : " **missed**",
+                 s.best_combined.c_str(), Num(s.best_combined_error).c_str());
   }
   absl::PrintF("\n%d target(s) missed (error ratio on the harder sets, clustered recall on all).\n",
-              misses);
+               misses);
   return 0;
 }
 
@@ -804,8 +823,8 @@ int RunReal(const Args& args) {
   rows.insert(rows.end(), ours.begin(), ours.end());
   const SetSummary s = PrintTable(set, rows, false);
   absl::PrintF("\nOurs (default, l = 10) error %s vs best peer (%s) %s: ratio %s.\n",
-              Num(s.primary_error).c_str(), s.best_peer.c_str(), Num(s.best_peer_error).c_str(),
-              Num(SafeDiv(s.primary_error, s.best_peer_error), 2).c_str());
+               Num(s.primary_error).c_str(), s.best_peer.c_str(), Num(s.best_peer_error).c_str(),
+               Num(SafeDiv(s.primary_error, s.best_peer_error), 2).c_str());
   return 0;
 }
 
@@ -855,18 +874,23 @@ int RunSpeed(const Args& args) {
     std::sort(v.begin(), v.end());
     return absl::StrFormat("%.0f ms (median %.0f ms)", v.front(), v[v.size() / 2]);
   };
-  absl::PrintF("## Speed: %d points (bumpy height field with 5 %% + 1 %% outliers, generation order)\n\n",
-              points.size());
-  absl::PrintF("%u hardware threads; ours with threads = 0 (%d workers); %d repeats, alternating.\n\n",
-              std::thread::hardware_concurrency(), ResolveThreads(0), args.repeats);
+  absl::PrintF(
+      "## Speed: %d points (bumpy height field with 5 %% + 1 %% outliers, generation order)\n\n",
+      points.size());
+  absl::PrintF(
+      "%u hardware threads; ours with threads = 0 (%d workers); %d repeats, alternating.\n\n",
+      std::thread::hardware_concurrency(), ResolveThreads(0), args.repeats);
   absl::PrintF("| method | best wall time | process CPU time |\n| --- | --- | --- |\n");
-  absl::PrintF("| ours: ClassifyOutliers, all four criteria, k = 16, l = 0 (kNN graph included) | %s | %s |\n",
-              stats(ours).c_str(), stats(ours_cpu).c_str());
+  absl::PrintF(
+      "| ours: ClassifyOutliers, all four criteria, k = 16, l = 0 (kNN graph included) | %s | %s "
+      "|\n",
+      stats(ours).c_str(), stats(ours_cpu).c_str());
   absl::PrintF("| ours, plane_scale = neighbourhood (previous default) | %s | %s |\n",
-              stats(pooled).c_str(), stats(pooled_cpu).c_str());
+               stats(pooled).c_str(), stats(pooled_cpu).c_str());
   if (HavePcl()) {
-    absl::PrintF("| %s StatisticalOutlierRemoval, mean_k = 16 (k-d tree build included) | %s | %s |\n",
-                PclVersion().c_str(), stats(pcl).c_str(), stats(pcl_cpu).c_str());
+    absl::PrintF(
+        "| %s StatisticalOutlierRemoval, mean_k = 16 (k-d tree build included) | %s | %s |\n",
+        PclVersion().c_str(), stats(pcl).c_str(), stats(pcl_cpu).c_str());
     const double a = *std::min_element(ours.begin(), ours.end());
     const double b = *std::min_element(pcl.begin(), pcl.end());
     absl::PrintF("\nRatio ours / PCL (best runs): %.2f (target <= 1).\n", a / b);
@@ -949,7 +973,8 @@ int RunFig15(const Args& args) {
     if (args.camera_frame) {
       // Camera frame (y down, z forward): a half turn about the optical axis puts up on +y for
       // `scanclean render --up y`, without mirroring.
-      for (Eigen::Vector3f& p : copy.mutable_positions()) p = Eigen::Vector3f(-p.x(), -p.y(), p.z());
+      for (Eigen::Vector3f& p : copy.mutable_positions())
+        p = Eigen::Vector3f(-p.x(), -p.y(), p.z());
     }
     int index = -1;
     if (!copy.AddAttribute({"label", ScalarType::kUInt8}, &index).ok()) Die("label attribute");
@@ -958,22 +983,29 @@ int RunFig15(const Args& args) {
     if (absl::Status s = WritePointFile(copy, path); !s.ok()) Die(std::string(s.message()));
   };
   std::vector<std::uint8_t> region_panel(n);
-  for (std::size_t i = 0; i < n; ++i) region_panel[i] = region[i] == kBorder ? 4 : region[i] == kCrease ? 3 : 0;
+  for (std::size_t i = 0; i < n; ++i)
+    region_panel[i] = region[i] == kBorder ? 4 : region[i] == kCrease ? 3 : 0;
   write_panel("regions", region_panel);
   std::vector<std::uint8_t> all(n, 1);
   const auto [base_counts, base_total] = share(all);
   absl::PrintF("## Fig. 15 on %s\n\n", std::filesystem::path(input).filename().string().c_str());
-  absl::PrintF("%d points, k = 16, l = 0; each criterion alone (its weight 1, the others 0) with "
-              "percent = 7 removes %d points. Regions: border = angular gap > 90 deg of the "
-              "neighbours in their plane; crease = surface variation > %g (not border); "
-              "isolated = nearest neighbour > 3 x the median NN distance (%.4g).\n\n",
-              n, static_cast<std::size_t>(std::llround(0.07 * static_cast<double>(n))), kCreaseVariation, h);
-  absl::PrintF("| removed by | points | at borders | at creases | elsewhere | isolated | "
-              "also in the statistical criterion's 7 %% |\n| --- | --- | --- | --- | --- | --- | --- |\n");
-  auto pct = [](std::size_t a, std::size_t b) { return absl::StrFormat("%.1f %%", 100.0 * static_cast<double>(a) / static_cast<double>(std::max<std::size_t>(b, 1))); };
+  absl::PrintF(
+      "%d points, k = 16, l = 0; each criterion alone (its weight 1, the others 0) with "
+      "percent = 7 removes %d points. Regions: border = angular gap > 90 deg of the "
+      "neighbours in their plane; crease = surface variation > %g (not border); "
+      "isolated = nearest neighbour > 3 x the median NN distance (%.4g).\n\n",
+      n, static_cast<std::size_t>(std::llround(0.07 * static_cast<double>(n))), kCreaseVariation,
+      h);
+  absl::PrintF(
+      "| removed by | points | at borders | at creases | elsewhere | isolated | "
+      "also in the statistical criterion's 7 %% |\n| --- | --- | --- | --- | --- | --- | --- |\n");
+  auto pct = [](std::size_t a, std::size_t b) {
+    return absl::StrFormat("%.1f %%", 100.0 * static_cast<double>(a) /
+                                          static_cast<double>(std::max<std::size_t>(b, 1)));
+  };
   absl::PrintF("| (whole scan) | %d | %s | %s | %s | %s | – |\n", base_total,
-              pct(base_counts[0], base_total).c_str(), pct(base_counts[1], base_total).c_str(),
-              pct(base_counts[2], base_total).c_str(), pct(base_counts[3], base_total).c_str());
+               pct(base_counts[0], base_total).c_str(), pct(base_counts[1], base_total).c_str(),
+               pct(base_counts[2], base_total).c_str(), pct(base_counts[3], base_total).c_str());
   const std::array<std::pair<const char*, OutlierCombination>, 4> criteria = {{
       {"miniball", Weights(0, 1, 0, 0, OutlierCombineMode::kLinear)},
       {"plane", Weights(1, 0, 0, 0, OutlierCombineMode::kLinear)},
@@ -988,7 +1020,8 @@ int RunFig15(const Args& args) {
     const std::vector<float> combined = CombineScores(scores, combo);
     const std::vector<PointId> ids = SelectOutliers(scores, combined, o);
     std::vector<std::uint8_t> removed(n, 0);
-    for (std::size_t i = 0; i < n; ++i) removed[i] = std::binary_search(ids.begin(), ids.end(), scores.ids[i]);
+    for (std::size_t i = 0; i < n; ++i)
+      removed[i] = std::binary_search(ids.begin(), ids.end(), scores.ids[i]);
     masks.push_back(removed);
   }
   for (std::size_t c = 0; c < criteria.size(); ++c) {
@@ -996,8 +1029,9 @@ int RunFig15(const Args& args) {
     std::size_t overlap = 0;
     for (std::size_t i = 0; i < n; ++i) overlap += masks[c][i] && masks[3][i];
     absl::PrintF("| %s | %d | %s | %s | %s | %s | %s |\n", criteria[c].first, total,
-                pct(counts[0], total).c_str(), pct(counts[1], total).c_str(),
-                pct(counts[2], total).c_str(), pct(counts[3], total).c_str(), pct(overlap, total).c_str());
+                 pct(counts[0], total).c_str(), pct(counts[1], total).c_str(),
+                 pct(counts[2], total).c_str(), pct(counts[3], total).c_str(),
+                 pct(overlap, total).c_str());
     write_panel(criteria[c].first, masks[c]);
   }
   std::vector<std::uint8_t> zeros(n, 0);
@@ -1007,7 +1041,8 @@ int RunFig15(const Args& args) {
 
 Args ParseArgs(int argc, char** argv) {
   Args a;
-  if (argc < 2) Die("usage: outlier_eval synthetic|real FILE GROUND|speed|fig15 FILE OUTDIR [options]");
+  if (argc < 2)
+    Die("usage: outlier_eval synthetic|real FILE GROUND|speed|fig15 FILE OUTDIR [options]");
   a.mode = argv[1];
   for (int i = 2; i < argc; ++i) {
     const std::string s = argv[i];
@@ -1049,7 +1084,8 @@ Args ParseArgs(int argc, char** argv) {
     g_dump_dir = a.dump;
   }
   if (a.open3d && !std::filesystem::exists(a.open3d_script)) {
-    std::fprintf(stderr, "outlier_eval: %s not found: Open3D rows skipped\n", a.open3d_script.c_str());
+    std::fprintf(stderr, "outlier_eval: %s not found: Open3D rows skipped\n",
+                 a.open3d_script.c_str());
     a.open3d = false;
   }
   return a;

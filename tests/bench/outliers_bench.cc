@@ -241,7 +241,7 @@ std::vector<std::vector<Eigen::Vector3d>> SampleRows(std::size_t count) {
     const double kind = u(rng);
     auto surface = [&](double a, double b) {
       if (kind > 0.875 && a > 0.0) return Eigen::Vector3d(b * e2 + a * normal);  // crease
-      const Eigen::Vector3d q = normal + a * e1 + b * e2;                         // sphere
+      const Eigen::Vector3d q = normal + a * e1 + b * e2;                        // sphere
       return Eigen::Vector3d(q.normalized() * (1.0 + sigma * gauss(rng)) - normal);
     };
     Eigen::Vector3d p = surface(0.0, 0.0);

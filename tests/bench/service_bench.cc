@@ -13,6 +13,9 @@
 //
 // Flags: --quick (fewer strokes, smaller sessions), --store (SQLite store in a temporary
 // directory instead of memory only), --strokes N, --transfer-only (just upload/download).
+#include <grpcpp/grpcpp.h>
+#include <spdlog/spdlog.h>
+
 #include <algorithm>
 #include <atomic>
 #include <chrono>
@@ -30,9 +33,6 @@
 #include <string>
 #include <thread>
 #include <vector>
-
-#include <grpcpp/grpcpp.h>
-#include <spdlog/spdlog.h>
 
 #include "client/lib/replica.h"
 #include "client/lib/session_handle.h"
@@ -140,7 +140,8 @@ class Watcher {
   bool WaitVersion(std::uint64_t version, Clock::time_point* at,
                    std::chrono::seconds timeout = std::chrono::seconds(60)) {
     std::unique_lock<std::mutex> lock(mu_);
-    const bool ok = cv_.wait_for(lock, timeout, [&] { return arrivals_.contains(version) || ended_; });
+    const bool ok =
+        cv_.wait_for(lock, timeout, [&] { return arrivals_.contains(version) || ended_; });
     auto it = arrivals_.find(version);
     if (!ok || it == arrivals_.end()) return false;
     if (at != nullptr) *at = it->second;
@@ -172,18 +173,26 @@ class Watcher {
     while (reader->Read(&event)) {
       const Clock::time_point now = Clock::now();
       if (apply_) {
-        if (absl::Status s = replica_.Apply(event); !s.ok()) Die("replica: " + std::string(s.message()));
+        if (absl::Status s = replica_.Apply(event); !s.ok())
+          Die("replica: " + std::string(s.message()));
       }
       std::lock_guard<std::mutex> lock(mu_);
       switch (event.event_case()) {
-        case v1::WatchEvent::kSnapshotEnd: ready_ = true; break;
+        case v1::WatchEvent::kSnapshotEnd:
+          ready_ = true;
+          break;
         case v1::WatchEvent::kDelta:
           arrivals_[event.delta().version()] = now;
           order_.push_back(event.delta().version());
           break;
-        case v1::WatchEvent::kResync: ++resyncs_; break;
-        case v1::WatchEvent::kProgress: ++progress_; break;
-        default: break;
+        case v1::WatchEvent::kResync:
+          ++resyncs_;
+          break;
+        case v1::WatchEvent::kProgress:
+          ++progress_;
+          break;
+        default:
+          break;
       }
       cv_.notify_all();
     }
@@ -315,8 +324,8 @@ class StrokeRig {
 
   // One erase at a random place, then its undo (the scan is whole again afterwards).
   void Stroke(bool record) {
-    const Brush brush = BallOnSphere(Eigen::Vector3d(gauss_(rng_), gauss_(rng_), gauss_(rng_)),
-                                     radius_);
+    const Brush brush =
+        BallOnSphere(Eigen::Vector3d(gauss_(rng_), gauss_(rng_), gauss_(rng_)), radius_);
     v1::ToolRequest request;
     client::FillToolRequest(session_->id(), ++request_id_, "erase", {}, Scope::InBrush(brush),
                             "editor", &request);
@@ -351,10 +360,11 @@ class StrokeRig {
     result.erase_reply = Summarise(reply_);
     result.server_ms = Summarise(server_ms_);
     result.removed_mean = removed_ / std::max<std::size_t>(1, erase_.size());
-    std::printf("\nstroke latency, %llu-point session: %zu strokes (+%d warm-up), brush radius "
-                "%.3f, %.0f points erased per stroke\n",
-                static_cast<unsigned long long>(points_), erase_.size(), warmup, radius_,
-                result.removed_mean);
+    std::printf(
+        "\nstroke latency, %llu-point session: %zu strokes (+%d warm-up), brush radius "
+        "%.3f, %.0f points erased per stroke\n",
+        static_cast<unsigned long long>(points_), erase_.size(), warmup, radius_,
+        result.removed_mean);
     std::printf("  %-34s %8s %8s %8s %8s %8s\n", "milliseconds", "p50", "p90", "p99", "max",
                 "mean");
     PrintRow("erase: request -> watcher delta", result.erase);
@@ -390,15 +400,15 @@ struct ThroughputResult {
   bool all_delivered = false;
 };
 
-ThroughputResult EditsPerSecond(BenchServer& server, std::uint64_t points, int watchers,
-                                int edits, int round) {
+ThroughputResult EditsPerSecond(BenchServer& server, std::uint64_t points, int watchers, int edits,
+                                int round) {
   auto editor_channel = server.Connection();
   const v1::SampleScan sample = Sample(points, 100 + watchers);
-  SessionHandle session = Check(
-      SessionHandle::Create(editor_channel,
-                            "rate-" + std::to_string(watchers) + "-" + std::to_string(round),
-                            &sample),
-      "create the session");
+  SessionHandle session =
+      Check(SessionHandle::Create(editor_channel,
+                                  "rate-" + std::to_string(watchers) + "-" + std::to_string(round),
+                                  &sample),
+            "create the session");
   std::vector<std::unique_ptr<Watcher>> ws;
   for (int i = 0; i < watchers; ++i) {
     ws.push_back(std::make_unique<Watcher>(server.Connection(), session.id(), /*apply=*/false));
@@ -452,10 +462,10 @@ ThroughputResult EditsPerSecond(BenchServer& server, std::uint64_t points, int w
   for (auto& w : ws) result.all_delivered = result.all_delivered && w->Contiguous(0, last);
   ws.clear();
   session.Delete().IgnoreError();
-  std::printf("  %2d watcher(s): %d edits (r %.3f) in %.3f s = %7.1f edits/s, every delta to "
-              "every watcher: %s\n",
-              watchers, edits, r, result.seconds, result.per_second,
-              result.all_delivered ? "yes" : "NO");
+  std::printf(
+      "  %2d watcher(s): %d edits (r %.3f) in %.3f s = %7.1f edits/s, every delta to "
+      "every watcher: %s\n",
+      watchers, edits, r, result.seconds, result.per_second, result.all_delivered ? "yes" : "NO");
   std::fflush(stdout);
   return result;
 }
@@ -469,9 +479,9 @@ struct TransferResult {
   double upload_mb_s = 0;       // client-side wall time until the session exists
   double download_mb_s = 0;
   double upload_server_ms = 0;
-  double parse_ms = 0;       // in-process reference: parsing the same bytes
-  double encode_ms = 0;      // in-process reference: writing them
-  double create_ms = 0;      // in-process reference: a session over the parsed points
+  double parse_ms = 0;          // in-process reference: parsing the same bytes
+  double encode_ms = 0;         // in-process reference: writing them
+  double create_ms = 0;         // in-process reference: a session over the parsed points
   double cell_estimate_ms = 0;  // ... of which: EstimateCellSize
   double grid_build_ms = 0;     // ... and HashGrid::Build
   double copy_ms = 0;           // copying the PointSet (what a snapshot costs at least)
@@ -573,11 +583,12 @@ TransferResult Transfer(BenchServer& server, std::uint64_t points, int runs) {
     PointSet again = set;
     result.copy_ms = Ms(Clock::now() - t);
   }
-  std::printf("\nupload/download: binary PLY of %zu points, %.1f MB (in-process reference: write "
-              "%.0f ms, parse %.0f ms, session create %.0f ms = cell size estimate %.0f + grid "
-              "build %.0f + rest; point set copy %.0f ms)\n",
-              set.size(), result.megabytes, result.encode_ms, result.parse_ms, result.create_ms,
-              result.cell_estimate_ms, result.grid_build_ms, result.copy_ms);
+  std::printf(
+      "\nupload/download: binary PLY of %zu points, %.1f MB (in-process reference: write "
+      "%.0f ms, parse %.0f ms, session create %.0f ms = cell size estimate %.0f + grid "
+      "build %.0f + rest; point set copy %.0f ms)\n",
+      set.size(), result.megabytes, result.encode_ms, result.parse_ms, result.create_ms,
+      result.cell_estimate_ms, result.grid_build_ms, result.copy_ms);
   auto channel = server.Connection();
   auto stub = v1::ScanClean::NewStub(channel);
   const std::size_t piece = 1u << 20;
@@ -659,13 +670,13 @@ TransferResult Transfer(BenchServer& server, std::uint64_t points, int runs) {
     down_cpu.push_back(ProcessCpuMs() - down_cpu0);
     if (back.size() < ply.size() / 2) Die("the download is too short");
     const double up = Ms(t_up - t0), down = Ms(d_end - d0);
-    std::printf("  run %d: upload wire %.0f ms = %.0f MB/s; upload with parse + session %.0f ms = "
-                "%.0f MB/s (pieces sent %.0f ms, server total %.0f ms); download %.1f MB in %.0f ms "
-                "= %.0f MB/s (first chunk %.0f ms)\n",
-                i + 1, wire_ms, result.megabytes / (wire_ms / 1e3), up,
-                result.megabytes / (up / 1e3), Ms(t_sent - t0),
-                up_response.milliseconds(), back.size() / 1e6, down,
-                back.size() / 1e6 / (down / 1e3), Ms(d_first - d0));
+    std::printf(
+        "  run %d: upload wire %.0f ms = %.0f MB/s; upload with parse + session %.0f ms = "
+        "%.0f MB/s (pieces sent %.0f ms, server total %.0f ms); download %.1f MB in %.0f ms "
+        "= %.0f MB/s (first chunk %.0f ms)\n",
+        i + 1, wire_ms, result.megabytes / (wire_ms / 1e3), up, result.megabytes / (up / 1e3),
+        Ms(t_sent - t0), up_response.milliseconds(), back.size() / 1e6, down,
+        back.size() / 1e6 / (down / 1e3), Ms(d_first - d0));
     std::fflush(stdout);
     up_rates.push_back(result.megabytes / (up / 1e3));
     down_rates.push_back(back.size() / 1e6 / (down / 1e3));
@@ -676,10 +687,10 @@ TransferResult Transfer(BenchServer& server, std::uint64_t points, int runs) {
       result.watch_megabytes = w.megabytes;
       (id_order ? id_rates : slot_rates).push_back(w.megabytes / (w.ms / 1e3));
       (id_order ? id_cpu : slot_cpu).push_back(w.cpu_ms);
-      std::printf("  run %d: watch snapshot in %s order, %.1f MB in %.0f ms = %.0f MB/s, process "
-                  "CPU %.0f ms\n",
-                  i + 1, id_order ? "id" : "slot", w.megabytes, w.ms, w.megabytes / (w.ms / 1e3),
-                  w.cpu_ms);
+      std::printf(
+          "  run %d: watch snapshot in %s order, %.1f MB in %.0f ms = %.0f MB/s, process "
+          "CPU %.0f ms\n",
+          i + 1, id_order ? "id" : "slot", w.megabytes, w.ms, w.megabytes / (w.ms / 1e3), w.cpu_ms);
     }
     std::fflush(stdout);
     session.Delete().IgnoreError();
@@ -729,10 +740,10 @@ int Main(int argc, char** argv) {
     std::filesystem::create_directories(data_dir);
   }
   const Clock::time_point start = Clock::now();
-  std::printf("service_bench: in-process server on 127.0.0.1 (TCP), store: %s, %u hardware "
-              "threads\n",
-              store ? "SQLite (temporary directory)" : "memory",
-              std::thread::hardware_concurrency());
+  std::printf(
+      "service_bench: in-process server on 127.0.0.1 (TCP), store: %s, %u hardware "
+      "threads\n",
+      store ? "SQLite (temporary directory)" : "memory", std::thread::hardware_concurrency());
   StrokeResult small, large;
   ThroughputResult rate[3];
   TransferResult transfer;
@@ -753,9 +764,10 @@ int Main(int argc, char** argv) {
       large = large_rig.Report(warmup);
     }
     if (!transfer_only) {
-      std::printf("\nedits per second, one %llu-point session, pipelined erase strokes (median "
-                  "of the rounds is used):\n",
-                  static_cast<unsigned long long>(small_n));
+      std::printf(
+          "\nedits per second, one %llu-point session, pipelined erase strokes (median "
+          "of the rounds is used):\n",
+          static_cast<unsigned long long>(small_n));
     }
     const int counts[3] = {1, 4, 16};
     const int rounds = transfer_only ? 0 : quick ? 1 : 7;
@@ -767,9 +779,8 @@ int Main(int argc, char** argv) {
       }
     }
     for (int i = 0; i < 3; ++i) {
-      std::sort(runs[i].begin(), runs[i].end(), [](const auto& a, const auto& b) {
-        return a.per_second < b.per_second;
-      });
+      std::sort(runs[i].begin(), runs[i].end(),
+                [](const auto& a, const auto& b) { return a.per_second < b.per_second; });
       if (runs[i].empty()) continue;
       rate[i] = runs[i][runs[i].size() / 2];  // the median round
       for (const auto& r : runs[i]) {
@@ -782,35 +793,42 @@ int Main(int argc, char** argv) {
 
   const double ratio = large.erase.p50 / std::max(1e-9, small.erase.p50);
   const double rate_ratio = rate[2].per_second / std::max(1e-9, rate[0].per_second);
-  std::printf("\n==== summary (%.0f s) ====\n", std::chrono::duration<double>(Clock::now() - start).count());
+  std::printf("\n==== summary (%.0f s) ====\n",
+              std::chrono::duration<double>(Clock::now() - start).count());
   if (!transfer_only) {
-    std::printf("  stroke 200k  p50 %6.2f ms  p90 %6.2f  p99 %6.2f   target p50 < 10, p99 < 25: %s\n",
-                small.erase.p50, small.erase.p90, small.erase.p99,
-                Verdict(small.erase.p50 < 10 && small.erase.p99 < 25));
-    std::printf("  stroke %s   p50 %6.2f ms  p90 %6.2f  p99 %6.2f   target p50 < 10, p99 < 25: %s\n",
-                quick ? "1M " : "2M ", large.erase.p50, large.erase.p90, large.erase.p99,
-                Verdict(large.erase.p50 < 10 && large.erase.p99 < 25));
-    std::printf("  stroke large/200k p50 ratio %.2f                      target <= 1.5: %s\n", ratio,
-                Verdict(ratio <= 1.5));
-    std::printf("  edits/s  1 watcher %.0f, 4 watchers %.0f, 16 watchers %.0f; 16/1 = %.2f   "
-                "target >= 0.5: %s%s\n",
-                rate[0].per_second, rate[1].per_second, rate[2].per_second, rate_ratio,
-                Verdict(rate_ratio >= 0.5),
-                rate[0].all_delivered && rate[1].all_delivered && rate[2].all_delivered
-                    ? ""
-                    : "  (a watcher missed deltas!)");
+    std::printf(
+        "  stroke 200k  p50 %6.2f ms  p90 %6.2f  p99 %6.2f   target p50 < 10, p99 < 25: %s\n",
+        small.erase.p50, small.erase.p90, small.erase.p99,
+        Verdict(small.erase.p50 < 10 && small.erase.p99 < 25));
+    std::printf(
+        "  stroke %s   p50 %6.2f ms  p90 %6.2f  p99 %6.2f   target p50 < 10, p99 < 25: %s\n",
+        quick ? "1M " : "2M ", large.erase.p50, large.erase.p90, large.erase.p99,
+        Verdict(large.erase.p50 < 10 && large.erase.p99 < 25));
+    std::printf("  stroke large/200k p50 ratio %.2f                      target <= 1.5: %s\n",
+                ratio, Verdict(ratio <= 1.5));
+    std::printf(
+        "  edits/s  1 watcher %.0f, 4 watchers %.0f, 16 watchers %.0f; 16/1 = %.2f   "
+        "target >= 0.5: %s%s\n",
+        rate[0].per_second, rate[1].per_second, rate[2].per_second, rate_ratio,
+        Verdict(rate_ratio >= 0.5),
+        rate[0].all_delivered && rate[1].all_delivered && rate[2].all_delivered
+            ? ""
+            : "  (a watcher missed deltas!)");
   }
-  std::printf("  upload (wire) %.0f MB/s, download %.0f MB/s (%.1f MB PLY, medians)  target >= 200: "
-              "%s / %s\n",
-              transfer.upload_wire_mb_s, transfer.download_mb_s, transfer.megabytes,
-              Verdict(transfer.upload_wire_mb_s >= 200), Verdict(transfer.download_mb_s >= 200));
-  std::printf("  upload incl. parse + session creation %.0f MB/s (no target; session creation "
-              "%.0f ms of it in-process, %.0f ms of that EstimateCellSize)\n",
-              transfer.upload_mb_s, transfer.create_ms, transfer.cell_estimate_ms);
-  std::printf("  download process CPU %.0f ms; watch snapshot (%.1f MB of chunks) slot order %.0f "
-              "MB/s (CPU %.0f ms), id order %.0f MB/s (CPU %.0f ms), medians\n",
-              transfer.download_cpu_ms, transfer.watch_megabytes, transfer.watch_slot_mb_s,
-              transfer.watch_slot_cpu_ms, transfer.watch_id_mb_s, transfer.watch_id_cpu_ms);
+  std::printf(
+      "  upload (wire) %.0f MB/s, download %.0f MB/s (%.1f MB PLY, medians)  target >= 200: "
+      "%s / %s\n",
+      transfer.upload_wire_mb_s, transfer.download_mb_s, transfer.megabytes,
+      Verdict(transfer.upload_wire_mb_s >= 200), Verdict(transfer.download_mb_s >= 200));
+  std::printf(
+      "  upload incl. parse + session creation %.0f MB/s (no target; session creation "
+      "%.0f ms of it in-process, %.0f ms of that EstimateCellSize)\n",
+      transfer.upload_mb_s, transfer.create_ms, transfer.cell_estimate_ms);
+  std::printf(
+      "  download process CPU %.0f ms; watch snapshot (%.1f MB of chunks) slot order %.0f "
+      "MB/s (CPU %.0f ms), id order %.0f MB/s (CPU %.0f ms), medians\n",
+      transfer.download_cpu_ms, transfer.watch_megabytes, transfer.watch_slot_mb_s,
+      transfer.watch_slot_cpu_ms, transfer.watch_id_mb_s, transfer.watch_id_cpu_ms);
   return 0;
 }
 

@@ -10,6 +10,7 @@
 //  - BM_CreateSession/<points>: Session::Create (in memory) over a noisy unit sphere in random
 //    order, i.e. the cell-size estimate, the spatial slot order and the grid build; counter
 //    estimate_ms is EstimateCellSize alone on the same points.
+#include <benchmark/benchmark.h>
 #include <time.h>
 #include <unistd.h>
 
@@ -23,8 +24,6 @@
 #include <memory>
 #include <random>
 #include <vector>
-
-#include <benchmark/benchmark.h>
 
 #include "server/core/hash_grid.h"
 #include "server/core/point_set.h"
@@ -186,7 +185,8 @@ void BM_EraseStroke(benchmark::State& state) {
         session.ApplyTool("erase", "bench", [&](const SessionView& view) {
           const auto tool_start = std::chrono::steady_clock::now();
           absl::StatusOr<Edit> edit = RunTool(request, view);
-          tool_seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - tool_start).count();
+          tool_seconds +=
+              std::chrono::duration<double>(std::chrono::steady_clock::now() - tool_start).count();
           return edit;
         });
     const double seconds =
@@ -206,7 +206,8 @@ void BM_EraseStroke(benchmark::State& state) {
     }
   }
   state.counters["points_per_stroke"] =
-      static_cast<double>(erased) / static_cast<double>(std::max<std::int64_t>(1, state.iterations()));
+      static_cast<double>(erased) /
+      static_cast<double>(std::max<std::int64_t>(1, state.iterations()));
   state.counters["worst_ms"] = worst_ms;
   if (!stroke_ms.empty()) {
     std::nth_element(stroke_ms.begin(), stroke_ms.begin() + stroke_ms.size() / 2, stroke_ms.end());

@@ -8,18 +8,18 @@
 // BM_GridKnnPatch: the 17 nearest of each of the ~30k points of a patch of that surface, by
 // a GridKnn over the patch in scan order, each query bounded by the previous one's list (as
 // the brush preview's rows are found, docs/benchmarks.md), one thread.
+#include <benchmark/benchmark.h>
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
+#include <tbb/task_arena.h>
+
 #include <algorithm>
 #include <cmath>
 #include <limits>
 #include <map>
+#include <nanoflann.hpp>
 #include <random>
 #include <vector>
-
-#include <benchmark/benchmark.h>
-#include <nanoflann.hpp>
-#include <tbb/blocked_range.h>
-#include <tbb/parallel_for.h>
-#include <tbb/task_arena.h>
 
 #include "server/core/grid_knn.h"
 #include "server/core/hash_grid.h"
@@ -100,18 +100,21 @@ void BM_PlainNanoflann(benchmark::State& state) {
     PlainTree tree(3, cloud, nanoflann::KDTreeSingleIndexAdaptorParams(10));
     tbb::task_arena arena(threads);
     arena.execute([&] {
-      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, n, 512), [&](const auto& range) {
-        std::uint32_t ids[kK + 1];
-        float d[kK + 1];
-        for (std::size_t i = range.begin(); i != range.end(); ++i) {
-          const std::size_t found = tree.knnSearch(set.positions()[i].data(), kK + 1, ids, d);
-          // Drop the point itself (first at distance 0), as the graph does.
-          for (std::size_t j = 1; j < found; ++j) {
-            index[i * kK + j - 1] = ids[j];
-            dist2[i * kK + j - 1] = d[j];
-          }
-        }
-      }, tbb::simple_partitioner());
+      tbb::parallel_for(
+          tbb::blocked_range<std::size_t>(0, n, 512),
+          [&](const auto& range) {
+            std::uint32_t ids[kK + 1];
+            float d[kK + 1];
+            for (std::size_t i = range.begin(); i != range.end(); ++i) {
+              const std::size_t found = tree.knnSearch(set.positions()[i].data(), kK + 1, ids, d);
+              // Drop the point itself (first at distance 0), as the graph does.
+              for (std::size_t j = 1; j < found; ++j) {
+                index[i * kK + j - 1] = ids[j];
+                dist2[i * kK + j - 1] = d[j];
+              }
+            }
+          },
+          tbb::simple_partitioner());
     });
     benchmark::DoNotOptimize(index.data());
   }

@@ -1,9 +1,9 @@
 #include "server/core/brush.h"
 
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <random>
-
-#include <gtest/gtest.h>
 
 namespace scanclean {
 namespace {
@@ -28,10 +28,10 @@ TEST(BrushTest, ParsesBoxEllipsoidAndRotation) {
 }
 
 TEST(BrushTest, RejectsMalformedSpecsWithTheReason) {
-  for (const char* spec : {"box", "cube:0,0,0,1,1,1", "box:0,0,0,1,1", "box:0,0,0,1,1,1,1",
-                           "box:0,0,0,1,x,1", "box:0,0,0,1,0,1", "box:0,0,0,1,-1,1",
-                           "ellipsoid:0,0,0,1,1,1,0,0,0,0", "box:nan,0,0,1,1,1",
-                           "box:0,0,0,inf,1,1"}) {
+  for (const char* spec :
+       {"box", "cube:0,0,0,1,1,1", "box:0,0,0,1,1", "box:0,0,0,1,1,1,1", "box:0,0,0,1,x,1",
+        "box:0,0,0,1,0,1", "box:0,0,0,1,-1,1", "ellipsoid:0,0,0,1,1,1,0,0,0,0", "box:nan,0,0,1,1,1",
+        "box:0,0,0,inf,1,1"}) {
     absl::StatusOr<Brush> b = ParseBrush(spec);
     EXPECT_EQ(b.status().code(), absl::StatusCode::kInvalidArgument) << spec;
   }
@@ -79,8 +79,8 @@ TEST(BrushTest, EllipsoidContainmentAndBoundsAgreeWithSampling) {
       const Eigen::Vector3d q(u(rng) * 1.2, u(rng) * 1.2, u(rng) * 1.2);  // brush frame, scaled
       const Eigen::Vector3d world = b.center + r * q.cwiseProduct(b.half_extents);
       const Eigen::Vector3f local = (world - origin).cast<float>();
-      const bool inside = b.shape == BrushShape::kBox ? q.cwiseAbs().maxCoeff() <= 1.0
-                                                      : q.squaredNorm() <= 1.0;
+      const bool inside =
+          b.shape == BrushShape::kBox ? q.cwiseAbs().maxCoeff() <= 1.0 : q.squaredNorm() <= 1.0;
       const double margin = b.shape == BrushShape::kBox ? std::abs(q.cwiseAbs().maxCoeff() - 1.0)
                                                         : std::abs(q.norm() - 1.0);
       if (margin > 1e-4) {

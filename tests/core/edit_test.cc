@@ -1,8 +1,8 @@
 #include "server/core/edit.h"
 
-#include <random>
-
 #include <gtest/gtest.h>
+
+#include <random>
 
 namespace scanclean {
 namespace {
@@ -69,7 +69,8 @@ TEST(EditTest, RejectsUnknownDuplicateAndMalformedInput) {
   Edit removed_and_changed;
   removed_and_changed.removed = {1};
   removed_and_changed.changed = GatherPoints(set, std::vector<PointId>{1});
-  EXPECT_EQ(MakeDelta(set, removed_and_changed).status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(MakeDelta(set, removed_and_changed).status().code(),
+            absl::StatusCode::kInvalidArgument);
 
   Edit wrong_schema;
   wrong_schema.added = MakeBatchFor(set, 1);

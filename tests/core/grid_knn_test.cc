@@ -1,12 +1,12 @@
 #include "server/core/grid_knn.h"
 
+#include <gtest/gtest.h>
+
 #include <algorithm>
 #include <cmath>
 #include <limits>
 #include <random>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "server/core/kd_index.h"
 #include "tests/core/spatial_test_clouds.h"

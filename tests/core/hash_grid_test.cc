@@ -1,5 +1,7 @@
 #include "server/core/hash_grid.h"
 
+#include <gtest/gtest.h>
+
 #include <algorithm>
 #include <array>
 #include <cmath>
@@ -7,8 +9,6 @@
 #include <set>
 #include <span>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "server/core/kd_index.h"
 #include "tests/core/spatial_test_clouds.h"
@@ -55,9 +55,10 @@ void ExpectMatchesBruteForce(const PointSet& set, const HashGrid& grid, unsigned
     for (int k : {1, 5, 16}) {
       for (float max_radius : {cell, 3.0f * cell, INFINITY}) {
         grid.KnnSearch(set, query, k, max_radius, &found);
-        ASSERT_TRUE(std::is_sorted(found.begin(), found.end(), [](const Neighbor& a, const Neighbor& b) {
-          return a.dist2 < b.dist2 || (a.dist2 == b.dist2 && a.slot < b.slot);
-        }));
+        ASSERT_TRUE(
+            std::is_sorted(found.begin(), found.end(), [](const Neighbor& a, const Neighbor& b) {
+              return a.dist2 < b.dist2 || (a.dist2 == b.dist2 && a.slot < b.slot);
+            }));
         EXPECT_EQ(Dists(found), BruteKnn(set, query, k, max_radius))
             << "k " << k << " max_radius " << max_radius;
       }
@@ -198,8 +199,9 @@ TEST(HashGridTest, NonFinitePositionsAreNeverReturned) {
   grid.RadiusSearch(set, Eigen::Vector3f(NAN, 0, 0), 1.0f, &found);
   EXPECT_TRUE(found.empty());
   int visited = 0;
-  grid.ForEachInBox(set, Eigen::AlignedBox3f(Eigen::Vector3f::Constant(-1), Eigen::Vector3f::Constant(1)),
-                    [&](Slot) { ++visited; });
+  grid.ForEachInBox(
+      set, Eigen::AlignedBox3f(Eigen::Vector3f::Constant(-1), Eigen::Vector3f::Constant(1)),
+      [&](Slot) { ++visited; });
   EXPECT_EQ(visited, 1);
 }
 
@@ -235,9 +237,8 @@ TEST(HashGridTest, KnnListsEqualTheTreesBitForBit) {
   ASSERT_TRUE(tree.Build(points).ok());
   std::vector<Neighbor> found, expected;
   for (int q = 0; q < 600; ++q) {
-    const Eigen::Vector3f query = q % 2 == 0 ? points[q]
-                                             : Eigen::Vector3f(1000.0f + uni(rng),
-                                                               250.0f + uni(rng), -3.0f);
+    const Eigen::Vector3f query =
+        q % 2 == 0 ? points[q] : Eigen::Vector3f(1000.0f + uni(rng), 250.0f + uni(rng), -3.0f);
     for (int k : {1, 17, 40}) {
       grid.KnnSearch(set, query, k, INFINITY, &found);
       tree.Knn(query, k, &expected);
@@ -418,7 +419,8 @@ TEST(HashGridWideTest, FarOutliersMatchBruteForce) {
       pts.push_back(p);
       // A small cluster around some of them, a few cells wide.
       if (i % 3 == 0) {
-        for (int j = 0; j < 20; ++j) pts.push_back(p + 0.1f * Eigen::Vector3f(uni(rng), uni(rng), uni(rng)));
+        for (int j = 0; j < 20; ++j)
+          pts.push_back(p + 0.1f * Eigen::Vector3f(uni(rng), uni(rng), uni(rng)));
       }
     }
   }
@@ -643,7 +645,8 @@ std::vector<std::pair<const char*, PointSet>> EstimateClouds() {
     std::mt19937 rng(8);
     std::uniform_real_distribution<float> uni(0.0f, 1.0f);
     PointSet mixed;
-    for (int i = 0; i < 15000; ++i) mixed.Add(Eigen::Vector3f(uni(rng) * 0.05f, uni(rng) * 0.05f, 0));
+    for (int i = 0; i < 15000; ++i)
+      mixed.Add(Eigen::Vector3f(uni(rng) * 0.05f, uni(rng) * 0.05f, 0));
     for (int i = 0; i < 3000; ++i) mixed.Add(Eigen::Vector3f(uni(rng), uni(rng), uni(rng)));
     for (int i = 0; i < 20; ++i) mixed.Add(Eigen::Vector3f(1000.0f + i, -500.0f, 20.0f * i));
     clouds.emplace_back("dense patch, scatter and far points", std::move(mixed));
@@ -733,7 +736,8 @@ TEST(SpatialSlotOrderTest, FollowsTheZOrderOfTheCells) {
   // One point per cell on a 4 x 4 x 4 block of cells, inserted in reverse order.
   PointSet set;
   for (int i = 63; i >= 0; --i) {
-    set.Add(Eigen::Vector3f(((i >> 0) & 1) + 2 * ((i >> 3) & 1), ((i >> 1) & 1) + 2 * ((i >> 4) & 1),
+    set.Add(Eigen::Vector3f(((i >> 0) & 1) + 2 * ((i >> 3) & 1),
+                            ((i >> 1) & 1) + 2 * ((i >> 4) & 1),
                             ((i >> 2) & 1) + 2 * ((i >> 5) & 1)) +
             Eigen::Vector3f::Constant(0.5f));
   }

@@ -1,10 +1,10 @@
 #include "server/core/interpolate.h"
 
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <random>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "server/core/edit.h"
 
@@ -142,7 +142,9 @@ TEST(InterpolateTest, SkipsErasedAndNonFiniteNeighbours) {
   const Slot gone = AddRich(&set, {0.1f, 0, 0}, Rgba{200, 200, 200, 200}, 8.0f, 8.0, 8);
   const Slot bad = AddRich(&set, {0.2f, 0, 0}, Rgba{99, 99, 99, 99}, 7.0f, 7.0, 7);
   ASSERT_TRUE(set.Erase(set.id(gone)));
-  const std::vector<Neighbor> nbrs = {At(set, gone, x), {bad, std::nanf("")}, At(set, keep, x),
+  const std::vector<Neighbor> nbrs = {At(set, gone, x),
+                                      {bad, std::nanf("")},
+                                      At(set, keep, x),
                                       {static_cast<Slot>(set.slot_count() + 5), 0.0f}};
   PointBatch batch = MakeBatchFor(set, 1);
   AppendInterpolated(set, nbrs, x, Eigen::Vector3f::UnitZ(), &batch);

@@ -1,11 +1,11 @@
 #include "server/core/kd_index.h"
 
+#include <gtest/gtest.h>
+
 #include <algorithm>
 #include <cmath>
 #include <random>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "tests/core/spatial_test_clouds.h"
 

@@ -1,11 +1,11 @@
 #include "server/core/knn_graph.h"
 
+#include <gtest/gtest.h>
+
 #include <algorithm>
 #include <cmath>
 #include <numeric>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "tests/core/spatial_test_clouds.h"
 
@@ -202,7 +202,8 @@ TEST(KnnGraphTest, InvalidInputs) {
   }
   EXPECT_TRUE(Validate(KnnGraphOptions{}).ok());
   const std::vector<Slot> out_of_range{0, 10};
-  EXPECT_EQ(BuildKnnGraph(set, out_of_range, {}).status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(BuildKnnGraph(set, out_of_range, {}).status().code(),
+            absl::StatusCode::kInvalidArgument);
   set.Erase(set.id(1));
   EXPECT_EQ(BuildKnnGraph(set, queries, {}).status().code(), absl::StatusCode::kInvalidArgument);
 }

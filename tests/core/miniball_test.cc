@@ -1,12 +1,11 @@
 #include "server/core/miniball.h"
 
+#include <Eigen/Dense>
+#include <Eigen/Geometry>
 #include <cmath>
 #include <limits>
 #include <random>
 #include <vector>
-
-#include <Eigen/Dense>
-#include <Eigen/Geometry>
 
 #include "gtest/gtest.h"
 

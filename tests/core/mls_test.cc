@@ -1,5 +1,6 @@
 #include "server/core/mls.h"
 
+#include <Eigen/Geometry>
 #include <algorithm>
 #include <cmath>
 #include <cstdlib>
@@ -7,8 +8,6 @@
 #include <random>
 #include <utility>
 #include <vector>
-
-#include <Eigen/Geometry>
 
 #include "gtest/gtest.h"
 #include "server/core/hash_grid.h"
@@ -151,8 +150,8 @@ TEST(MlsTest, LaneWidthFollowsTheProcessorAndTheEnvironment) {
   // of a processor with AVX2 and FMA but not AVX-512) and with SCANCLEAN_MLS_NARROW_LANES set
   // (the four-lane passes of a processor without AVX2 and FMA; tests/core/CMakeLists.txt).
   const bool wide = __builtin_cpu_supports("avx2") != 0 && __builtin_cpu_supports("fma") != 0;
-  const bool widest = wide && __builtin_cpu_supports("avx512f") != 0 &&
-                      __builtin_cpu_supports("avx512dq") != 0;
+  const bool widest =
+      wide && __builtin_cpu_supports("avx512f") != 0 && __builtin_cpu_supports("avx512dq") != 0;
   if (std::getenv("SCANCLEAN_MLS_NARROW_LANES") != nullptr) {
     EXPECT_EQ(MlsPassLanes(), 4);
   } else if (std::getenv("SCANCLEAN_MLS_NO_AVX512") != nullptr) {
@@ -165,9 +164,8 @@ TEST(MlsTest, LaneWidthFollowsTheProcessorAndTheEnvironment) {
 TEST(MlsTest, PlaneProjectsOrthogonallyOntoThePlane) {
   // The plane z = 0.3 x - 0.2 y + 1, sampled on a grid.
   const Vec n = Vec(-0.3f, 0.2f, 1.0f).normalized();
-  const PointSet set = SetOf(GridSurface(20, 0.05f, [](float x, float y) {
-    return 0.3f * x - 0.2f * y + 1.0f;
-  }));
+  const PointSet set =
+      SetOf(GridSurface(20, 0.05f, [](float x, float y) { return 0.3f * x - 0.2f * y + 1.0f; }));
   for (int degree : {1, 2}) {
     MlsOptions options;
     options.degree = degree;
@@ -350,8 +348,8 @@ TEST(MlsTest, ConvergedProjectionsLieNearTheFixedPoint) {
         const MlsProjection& b = reference[i];
         if (a.outcome != MlsOutcome::kProjected || b.outcome != MlsOutcome::kProjected) continue;
         ++compared;
-        const double error = static_cast<double>((a.position - b.position).norm()) /
-                             (options.tolerance * a.h);
+        const double error =
+            static_cast<double>((a.position - b.position).norm()) / (options.tolerance * a.h);
         worst = std::max(worst, error);
         beyond += error > 2.0 ? 1 : 0;
       }
@@ -418,9 +416,8 @@ TEST(MlsTest, CyclesEndOnThePlaneTheCapEndsOn) {
 // numbered in 32 bits: the grid sorts by its 63-bit keys instead, with the same projections
 // near the patch as a surface of the patch alone (the far samples are in no support).
 TEST(MlsTest, GridOfAHugeExtentSortsByFullKeys) {
-  std::vector<Vec> patch = GridSurface(20, 0.01f, [](float x, float y) {
-    return 0.3f * x * x - 0.2f * y * y;
-  });
+  std::vector<Vec> patch =
+      GridSurface(20, 0.01f, [](float x, float y) { return 0.3f * x * x - 0.2f * y * y; });
   std::vector<Vec> spread = patch;
   for (float x : {-1e4f, 1e4f}) {
     for (float y : {-1e4f, 1e4f}) {
@@ -474,10 +471,10 @@ TEST(MlsTest, ParaboloidIsReproducedByDegreeTwoOnly) {
       const Vec x(x0, y0, f(x0, y0) + 0.005f);
       const MlsProjection pq = q.Project(x);
       const MlsProjection pl = l.Project(x);
-      err_q = std::max<double>(err_q, std::abs(pq.position.z() -
-                                               f(pq.position.x(), pq.position.y())));
-      err_l = std::max<double>(err_l, std::abs(pl.position.z() -
-                                               f(pl.position.x(), pl.position.y())));
+      err_q =
+          std::max<double>(err_q, std::abs(pq.position.z() - f(pq.position.x(), pq.position.y())));
+      err_l =
+          std::max<double>(err_l, std::abs(pl.position.z() - f(pl.position.x(), pl.position.y())));
     }
   }
   EXPECT_LT(err_q, 0.05 * err_l) << err_q << " vs " << err_l;
@@ -597,8 +594,8 @@ TEST(MlsTest, FallbacksAreFiniteAndDocumented) {
 
   // Five coplanar samples: enough for the plane, too few for the quadratic.
   {
-    const PointSet set = SetOf({Vec(0, 0, 0), Vec(0.05f, 0, 0), Vec(0, 0.05f, 0),
-                                Vec(-0.05f, 0, 0), Vec(0, -0.05f, 0)});
+    const PointSet set = SetOf(
+        {Vec(0, 0, 0), Vec(0.05f, 0, 0), Vec(0, 0.05f, 0), Vec(-0.05f, 0, 0), Vec(0, -0.05f, 0)});
     p = SurfaceOf(set, options).Project(x, hint);
     EXPECT_EQ(p.outcome, MlsOutcome::kPlaneFallback);
     EXPECT_NEAR(p.position.z(), 0.0f, 1e-6f);
@@ -707,8 +704,7 @@ TEST(MlsTest, ProjectAllCancelsAndChecksHints) {
             absl::StatusCode::kCancelled);
   EXPECT_EQ(stats.total(), 0u);
   const std::vector<Vec> two_hints(2, Vec::UnitZ());
-  EXPECT_EQ(ProjectAll(surface, xs, two_hints).status().code(),
-            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(ProjectAll(surface, xs, two_hints).status().code(), absl::StatusCode::kInvalidArgument);
   const auto empty = ProjectAll(surface, {}, {});
   ASSERT_TRUE(empty.ok());
   EXPECT_TRUE(empty->empty());

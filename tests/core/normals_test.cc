@@ -1,11 +1,11 @@
 #include "server/core/normals.h"
 
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <numbers>
 #include <random>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "tests/core/spatial_test_clouds.h"
 
@@ -21,7 +21,8 @@ std::vector<Slot> AllSlots(const PointSet& set) {
 }
 
 // Points on a sphere of radius `r` about `c` (Fibonacci lattice, shuffled), optional noise.
-std::vector<Eigen::Vector3f> Sphere(int n, const Eigen::Vector3f& c, float r, float noise, unsigned seed) {
+std::vector<Eigen::Vector3f> Sphere(int n, const Eigen::Vector3f& c, float r, float noise,
+                                    unsigned seed) {
   std::mt19937 rng(seed);
   std::normal_distribution<float> gauss(0.0f, noise);
   std::vector<Eigen::Vector3f> pts;
@@ -70,7 +71,7 @@ TEST(NormalsTest, NoisyPlaneHasItsNormalOrientedUp) {
     worst = std::max(worst, AngleDeg(n, truth));
     mean += AngleDeg(n, truth) / normals->size();
   }
-  EXPECT_LT(mean, 2.0);  // noise / neighbourhood radius ~ 0.001 / 0.03
+  EXPECT_LT(mean, 2.0);    // noise / neighbourhood radius ~ 0.001 / 0.03
   EXPECT_LT(worst, 10.0);  // boundary points see a one-sided neighbourhood
 }
 
@@ -112,7 +113,8 @@ TEST(NormalsTest, ViewpointOrientationUsesWorldCoordinates) {
   for (const auto& p : Sphere(3000, c, 0.5f, 0.0f, 5)) set.Add(p);
   NormalOptions options;
   options.viewpoint = origin + c.cast<double>();
-  absl::StatusOr<std::vector<Eigen::Vector3f>> normals = EstimateNormals(set, AllSlots(set), options);
+  absl::StatusOr<std::vector<Eigen::Vector3f>> normals =
+      EstimateNormals(set, AllSlots(set), options);
   ASSERT_TRUE(normals.ok());
   for (Slot s = 0; s < set.slot_count(); ++s) {
     EXPECT_LT((*normals)[s].dot(set.positions()[s] - c), 0.0f);
@@ -122,7 +124,8 @@ TEST(NormalsTest, ViewpointOrientationUsesWorldCoordinates) {
   // A viewpoint far above a plane: all normals point up even though the plane is tilted.
   PointSet plane;
   for (int i = 0; i < 30; ++i) {
-    for (int j = 0; j < 30; ++j) plane.Add(Eigen::Vector3f(i * 0.01f, j * 0.01f, -0.5f * i * 0.01f));
+    for (int j = 0; j < 30; ++j)
+      plane.Add(Eigen::Vector3f(i * 0.01f, j * 0.01f, -0.5f * i * 0.01f));
   }
   options.viewpoint = Eigen::Vector3d(0.1, 0.1, -10.0);
   normals = EstimateNormals(plane, AllSlots(plane), options);
@@ -213,7 +216,8 @@ TEST(NormalsTest, InvalidOptionsAndCancellation) {
   const PointSet set = MakeSet(Sphere(500, Eigen::Vector3f::Zero(), 1.0f, 0.0f, 8));
   NormalOptions bad;
   bad.k = 1;
-  EXPECT_EQ(EstimateNormals(set, AllSlots(set), bad).status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(EstimateNormals(set, AllSlots(set), bad).status().code(),
+            absl::StatusCode::kInvalidArgument);
   bad.k = 5000;
   EXPECT_EQ(Validate(bad).code(), absl::StatusCode::kInvalidArgument);
   bad = NormalOptions{};

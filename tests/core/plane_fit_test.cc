@@ -1,11 +1,10 @@
 #include "server/core/plane_fit.h"
 
+#include <Eigen/Geometry>
 #include <cmath>
 #include <limits>
 #include <random>
 #include <vector>
-
-#include <Eigen/Geometry>
 
 #include "gtest/gtest.h"
 
@@ -144,8 +143,8 @@ TEST(PlaneFitTest, WeightsMatchRepeatedPoints) {
 }
 
 TEST(PlaneFitTest, NonFinitePointsAreIgnored) {
-  std::vector<Vec> pts = {Vec(0, 0, 0), Vec(1, 0, 0), Vec(0, 1, 0),
-                          Vec(std::nan(""), 0, 0), Vec(1, 1, 0)};
+  std::vector<Vec> pts = {Vec(0, 0, 0), Vec(1, 0, 0), Vec(0, 1, 0), Vec(std::nan(""), 0, 0),
+                          Vec(1, 1, 0)};
   const PlaneFit fit = FitPlane(pts);
   EXPECT_EQ(fit.dimension, 2);
   EXPECT_NEAR((fit.normal - Vec::UnitZ()).norm(), 0.0, 1e-12);

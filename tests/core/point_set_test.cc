@@ -1,9 +1,9 @@
 #include "server/core/point_set.h"
 
+#include <gtest/gtest.h>
+
 #include <random>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 namespace scanclean {
 namespace {
@@ -121,7 +121,8 @@ TEST(PointSetTest, AttributesAreTypedAndUnique) {
   EXPECT_EQ(again, a);
   EXPECT_EQ(set.AddAttribute({"classification", ScalarType::kFloat32}).code(),
             absl::StatusCode::kInvalidArgument);
-  EXPECT_EQ(set.AddAttribute({"", ScalarType::kFloat32}).code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(set.AddAttribute({"", ScalarType::kFloat32}).code(),
+            absl::StatusCode::kInvalidArgument);
   EXPECT_EQ(set.FindAttribute("classification"), 0);
   EXPECT_EQ(set.FindAttribute("nope"), -1);
 }

@@ -1,10 +1,10 @@
 #include "server/core/sample_scan.h"
 
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <random>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 namespace scanclean {
 namespace {

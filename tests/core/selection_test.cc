@@ -7,7 +7,8 @@ namespace {
 
 TEST(SelectionTest, SortsDeduplicatesAndCombines) {
   Selection s({5, 1, 3, 3, 9});
-  EXPECT_EQ(std::vector<PointId>(s.ids().begin(), s.ids().end()), (std::vector<PointId>{1, 3, 5, 9}));
+  EXPECT_EQ(std::vector<PointId>(s.ids().begin(), s.ids().end()),
+            (std::vector<PointId>{1, 3, 5, 9}));
   s.Add(std::vector<PointId>{2, 9, 2});
   EXPECT_EQ(s.size(), 5u);
   EXPECT_TRUE(s.Contains(2));
@@ -28,7 +29,8 @@ TEST(SelectionTest, InvertAndPruneFollowTheLivePoints) {
   EXPECT_EQ(std::vector<PointId>(s.ids().begin(), s.ids().end()), (std::vector<PointId>{0, 2}));
   Selection stale({0, 4, 5});
   stale.Prune(set);
-  EXPECT_EQ(std::vector<PointId>(stale.ids().begin(), stale.ids().end()), (std::vector<PointId>{0, 5}));
+  EXPECT_EQ(std::vector<PointId>(stale.ids().begin(), stale.ids().end()),
+            (std::vector<PointId>{0, 5}));
   Selection all;
   all.Invert(set);
   EXPECT_EQ(all.size(), set.size());

@@ -2,12 +2,11 @@
 #ifndef SCANCLEAN_TESTS_CORE_SPATIAL_TEST_CLOUDS_H_
 #define SCANCLEAN_TESTS_CORE_SPATIAL_TEST_CLOUDS_H_
 
+#include <Eigen/Core>
 #include <algorithm>
 #include <cmath>
 #include <random>
 #include <vector>
-
-#include <Eigen/Core>
 
 #include "server/core/hash_grid.h"
 #include "server/core/point_set.h"
@@ -39,8 +38,10 @@ inline std::vector<Eigen::Vector3f> MakeCloud(CloudKind kind, int n, unsigned se
     }
     case CloudKind::kDuplicates:
       for (int i = 0; i < n; ++i) {
-        if (i % 3 == 2) out.push_back(out[i - 1]);
-        else out.emplace_back(uni(rng), uni(rng), uni(rng));
+        if (i % 3 == 2)
+          out.push_back(out[i - 1]);
+        else
+          out.emplace_back(uni(rng), uni(rng), uni(rng));
       }
       break;
   }

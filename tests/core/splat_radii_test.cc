@@ -1,11 +1,11 @@
 #include "server/core/splat_radii.h"
 
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <numbers>
 #include <random>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "tests/core/spatial_test_clouds.h"
 

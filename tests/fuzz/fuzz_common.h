@@ -6,8 +6,8 @@
 #include <cstdint>
 #include <cstdio>
 #include <cstdlib>
-#include <string>
 #include <span>
+#include <string>
 
 #include "server/core/io/point_file.h"
 
@@ -26,8 +26,9 @@ inline int RunReadTarget(const std::uint8_t* data, std::size_t size, PointFormat
       ReadPointBuffer(std::span<const std::uint8_t>(data, size), name, options, &report);
   if (std::getenv("SCANCLEAN_FUZZ_VERBOSE") != nullptr) {
     std::fprintf(stderr, "%zu bytes: %s\n", size,
-                 set.ok() ? (std::to_string(set->size()) + " points, " + report.format_detail).c_str()
-                          : std::string(set.status().message()).c_str());
+                 set.ok()
+                     ? (std::to_string(set->size()) + " points, " + report.format_detail).c_str()
+                     : std::string(set.status().message()).c_str());
   }
   if (!set.ok()) {
     // Errors must be one of the documented kinds.
@@ -38,18 +39,17 @@ inline int RunReadTarget(const std::uint8_t* data, std::size_t size, PointFormat
     }
     return 0;
   }
-  if (set->size() + report.dropped_invalid > report.points_in_file &&
-      format != PointFormat::kXyz) {
+  if (set->size() + report.dropped_invalid > report.points_in_file && format != PointFormat::kXyz) {
     std::abort();
   }
   WriteOptions write;
   write.binary = (size % 3) != 0;
   absl::StatusOr<std::string> bytes = WritePointBuffer(*set, format, write);
   if (!bytes.ok()) return 0;  // e.g. an attribute name the format cannot carry
-  absl::StatusOr<PointSet> again = ReadPointBuffer(
-      std::span<const std::uint8_t>(reinterpret_cast<const std::uint8_t*>(bytes->data()),
-                                    bytes->size()),
-      name, options);
+  absl::StatusOr<PointSet> again =
+      ReadPointBuffer(std::span<const std::uint8_t>(
+                          reinterpret_cast<const std::uint8_t*>(bytes->data()), bytes->size()),
+                      name, options);
   if (!again.ok() && again.status().code() != absl::StatusCode::kResourceExhausted) std::abort();
   if (again.ok() && again->size() != set->size()) std::abort();
   return 0;

@@ -26,7 +26,8 @@ int main(int argc, char** argv) {
     }
     for (const auto& path : paths) {
       std::ifstream in(path, std::ios::binary);
-      std::vector<char> bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+      std::vector<char> bytes((std::istreambuf_iterator<char>(in)),
+                              std::istreambuf_iterator<char>());
       // Also every prefix at a few cut points: truncated files must fail cleanly too.
       for (std::size_t cut : {bytes.size(), bytes.size() / 2, bytes.size() / 3, std::size_t{7}}) {
         if (cut > bytes.size()) continue;

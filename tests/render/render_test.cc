@@ -1,3 +1,5 @@
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -5,8 +7,6 @@
 #include <numbers>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "client/render/image.h"
 #include "client/render/splat_renderer.h"
@@ -50,8 +50,10 @@ TEST(SplatRendererTest, SphereCoversADiscOfTheProjectedRadius) {
     EXPECT_EQ(image->height, 300);
     // Radius in pixels: the cube's projected half extent along the screen axes sets the scale.
     const Eigen::AlignedBox3d& box = *o.fit_bounds;
-    const double az = o.view.azimuth_deg * std::numbers::pi / 180, el = o.view.elevation_deg * std::numbers::pi / 180;
-    const Eigen::Vector3d toward(std::sin(az) * std::cos(el), -std::cos(az) * std::cos(el), std::sin(el));
+    const double az = o.view.azimuth_deg * std::numbers::pi / 180,
+                 el = o.view.elevation_deg * std::numbers::pi / 180;
+    const Eigen::Vector3d toward(std::sin(az) * std::cos(el), -std::cos(az) * std::cos(el),
+                                 std::sin(el));
     const Eigen::Vector3d right(std::cos(az), std::sin(az), 0);
     const Eigen::Vector3d up = toward.cross(right).normalized();
     double reach_r = 0, reach_u = 0;
@@ -63,8 +65,9 @@ TEST(SplatRendererTest, SphereCoversADiscOfTheProjectedRadius) {
     const double scale = std::min(400 * 0.92 / (2 * reach_r), 300 * 0.92 / (2 * reach_u));
     const double expected = std::numbers::pi * scale * scale / (400.0 * 300.0);
     EXPECT_NEAR(CoveredShare(*image, o.background), expected, 0.04 * expected) << view;
-    EXPECT_EQ(stats.covered_pixels,
-              static_cast<std::size_t>(std::lround(CoveredShare(*image, o.background) * 400 * 300)));
+    EXPECT_EQ(
+        stats.covered_pixels,
+        static_cast<std::size_t>(std::lround(CoveredShare(*image, o.background) * 400 * 300)));
     EXPECT_EQ(stats.points, 60000u);
   }
 }
@@ -90,7 +93,8 @@ TEST(SplatRendererTest, NearSplatOccludesFarSplatInEitherOrder) {
   // Front view: the camera sits at -y, so y = -0.5 is nearer than y = +0.5.
   const Eigen::Vector3f near(0, -0.5f, 0), far(0, 0.5f, 0);
   for (bool near_first : {true, false}) {
-    const PointSet set = near_first ? TwoPoints(near, red, far, blue) : TwoPoints(far, blue, near, red);
+    const PointSet set =
+        near_first ? TwoPoints(near, red, far, blue) : TwoPoints(far, blue, near, red);
     absl::StatusOr<Image> image = RenderPoints(set, o);
     ASSERT_TRUE(image.ok());
     EXPECT_EQ(image->At(32, 32), red);
@@ -273,7 +277,8 @@ TEST(PngTest, WrittenFileHasAValidHeaderAndReadsBack) {
   const std::string path = TempPath("scanclean-png-test");
   ASSERT_TRUE(WritePng(image, path).ok());
   std::ifstream in(path, std::ios::binary);
-  std::vector<unsigned char> bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  std::vector<unsigned char> bytes((std::istreambuf_iterator<char>(in)),
+                                   std::istreambuf_iterator<char>());
   ASSERT_GE(bytes.size(), 24u);
   const unsigned char signature[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n'};
   EXPECT_TRUE(std::equal(signature, signature + 8, bytes.begin()));

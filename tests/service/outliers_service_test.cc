@@ -267,15 +267,15 @@ TEST_F(ClassifyServiceTest, ErrorCodes) {
   auto code = [&](const SessionHandle::Params& params, const Scope& scope = Scope::All()) {
     return handle_->ClassifyOutliers(params, scope).status();
   };
-  for (const SessionHandle::Params& bad :
-       std::vector<SessionHandle::Params>{{{"k", "2"}},
-                                          {{"skip", "-1"}},
-                                          {{"w_plane", "-1"}},
-                                          {{"w_plane", "0"}, {"w_miniball", "0"}, {"w_reciprocity", "0"}, {"w_statistical", "0"}},
-                                          {{"mode", "median"}},
-                                          {{"threshold", "0.5"}, {"percent", "3"}},
-                                          {{"percent", "101"}},
-                                          {{"radius", "1"}}}) {
+  for (const SessionHandle::Params& bad : std::vector<SessionHandle::Params>{
+           {{"k", "2"}},
+           {{"skip", "-1"}},
+           {{"w_plane", "-1"}},
+           {{"w_plane", "0"}, {"w_miniball", "0"}, {"w_reciprocity", "0"}, {"w_statistical", "0"}},
+           {{"mode", "median"}},
+           {{"threshold", "0.5"}, {"percent", "3"}},
+           {{"percent", "101"}},
+           {{"radius", "1"}}}) {
     const absl::Status s = code(bad);
     EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument) << s;
     EXPECT_NE(s.message().find(bad.begin()->first), std::string::npos) << s;

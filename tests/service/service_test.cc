@@ -1,5 +1,8 @@
 // End-to-end tests of the gRPC service: a real server on 127.0.0.1:0 in this process, real
 // stubs, the client library's replicas checked against the session's own state.
+#include <grpcpp/grpcpp.h>
+#include <gtest/gtest.h>
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -10,9 +13,6 @@
 #include <string>
 #include <thread>
 #include <vector>
-
-#include <grpcpp/grpcpp.h>
-#include <gtest/gtest.h>
 
 #include "absl/status/status.h"
 #include "client/lib/replica.h"
@@ -121,11 +121,14 @@ Brush RandomBrush(const PointSet& set, std::mt19937_64& rng, double min_r, doubl
   }
   Brush b;
   b.shape = u(rng) < 0.5 ? BrushShape::kBox : BrushShape::kEllipsoid;
-  const Slot pick = live.empty() ? 0 : live[static_cast<std::size_t>(u(rng) * live.size()) % live.size()];
+  const Slot pick =
+      live.empty() ? 0 : live[static_cast<std::size_t>(u(rng) * live.size()) % live.size()];
   b.center = live.empty() ? Eigen::Vector3d::Zero() : set.ToWorld(set.positions()[pick]);
-  b.half_extents = Eigen::Vector3d(min_r + (max_r - min_r) * u(rng), min_r + (max_r - min_r) * u(rng),
-                                   min_r + (max_r - min_r) * u(rng));
-  b.rotation = Eigen::Quaterniond(u(rng) - 0.5, u(rng) - 0.5, u(rng) - 0.5, u(rng) - 0.5).normalized();
+  b.half_extents =
+      Eigen::Vector3d(min_r + (max_r - min_r) * u(rng), min_r + (max_r - min_r) * u(rng),
+                      min_r + (max_r - min_r) * u(rng));
+  b.rotation =
+      Eigen::Quaterniond(u(rng) - 0.5, u(rng) - 0.5, u(rng) - 0.5, u(rng) - 0.5).normalized();
   return b;
 }
 
@@ -137,23 +140,30 @@ void ExpectContiguous(const std::vector<std::uint64_t>& versions, std::uint64_t 
 
 TEST(StatusMapTest, KeepsEveryCodeAndCapsTheMessage) {
   const absl::StatusCode codes[] = {
-      absl::StatusCode::kCancelled,         absl::StatusCode::kUnknown,
-      absl::StatusCode::kInvalidArgument,   absl::StatusCode::kDeadlineExceeded,
-      absl::StatusCode::kNotFound,          absl::StatusCode::kAlreadyExists,
-      absl::StatusCode::kPermissionDenied,  absl::StatusCode::kResourceExhausted,
+      absl::StatusCode::kCancelled,          absl::StatusCode::kUnknown,
+      absl::StatusCode::kInvalidArgument,    absl::StatusCode::kDeadlineExceeded,
+      absl::StatusCode::kNotFound,           absl::StatusCode::kAlreadyExists,
+      absl::StatusCode::kPermissionDenied,   absl::StatusCode::kResourceExhausted,
       absl::StatusCode::kFailedPrecondition, absl::StatusCode::kAborted,
-      absl::StatusCode::kOutOfRange,        absl::StatusCode::kUnimplemented,
-      absl::StatusCode::kInternal,          absl::StatusCode::kUnavailable,
-      absl::StatusCode::kDataLoss,          absl::StatusCode::kUnauthenticated};
-  const grpc::StatusCode expected[] = {
-      grpc::StatusCode::CANCELLED,          grpc::StatusCode::UNKNOWN,
-      grpc::StatusCode::INVALID_ARGUMENT,   grpc::StatusCode::DEADLINE_EXCEEDED,
-      grpc::StatusCode::NOT_FOUND,          grpc::StatusCode::ALREADY_EXISTS,
-      grpc::StatusCode::PERMISSION_DENIED,  grpc::StatusCode::RESOURCE_EXHAUSTED,
-      grpc::StatusCode::FAILED_PRECONDITION, grpc::StatusCode::ABORTED,
-      grpc::StatusCode::OUT_OF_RANGE,       grpc::StatusCode::UNIMPLEMENTED,
-      grpc::StatusCode::INTERNAL,           grpc::StatusCode::UNAVAILABLE,
-      grpc::StatusCode::DATA_LOSS,          grpc::StatusCode::UNAUTHENTICATED};
+      absl::StatusCode::kOutOfRange,         absl::StatusCode::kUnimplemented,
+      absl::StatusCode::kInternal,           absl::StatusCode::kUnavailable,
+      absl::StatusCode::kDataLoss,           absl::StatusCode::kUnauthenticated};
+  const grpc::StatusCode expected[] = {grpc::StatusCode::CANCELLED,
+                                       grpc::StatusCode::UNKNOWN,
+                                       grpc::StatusCode::INVALID_ARGUMENT,
+                                       grpc::StatusCode::DEADLINE_EXCEEDED,
+                                       grpc::StatusCode::NOT_FOUND,
+                                       grpc::StatusCode::ALREADY_EXISTS,
+                                       grpc::StatusCode::PERMISSION_DENIED,
+                                       grpc::StatusCode::RESOURCE_EXHAUSTED,
+                                       grpc::StatusCode::FAILED_PRECONDITION,
+                                       grpc::StatusCode::ABORTED,
+                                       grpc::StatusCode::OUT_OF_RANGE,
+                                       grpc::StatusCode::UNIMPLEMENTED,
+                                       grpc::StatusCode::INTERNAL,
+                                       grpc::StatusCode::UNAVAILABLE,
+                                       grpc::StatusCode::DATA_LOSS,
+                                       grpc::StatusCode::UNAUTHENTICATED};
   for (std::size_t i = 0; i < std::size(codes); ++i) {
     const grpc::Status s = service::ToGrpcStatus(absl::Status(codes[i], "why"));
     EXPECT_EQ(s.error_code(), expected[i]) << i;
@@ -163,8 +173,7 @@ TEST(StatusMapTest, KeepsEveryCodeAndCapsTheMessage) {
   // Capped on a UTF-8 boundary: "é" is two bytes.
   std::string long_message;
   for (int i = 0; i < 2000; ++i) long_message += "\xC3\xA9";
-  const grpc::Status capped =
-      service::ToGrpcStatus(absl::InvalidArgumentError(long_message), 101);
+  const grpc::Status capped = service::ToGrpcStatus(absl::InvalidArgumentError(long_message), 101);
   EXPECT_LE(capped.error_message().size(), 101u);
   EXPECT_EQ(capped.error_message().substr(capped.error_message().size() - 3), "...");
   const std::string body = capped.error_message().substr(0, capped.error_message().size() - 3);
@@ -220,10 +229,10 @@ TEST(ServiceTest, UploadDownloadRoundTrip) {
   EXPECT_EQ(info->schema().attributes(0).name(), "label");
 
   // What the server holds equals what a local reader makes of the same bytes.
-  auto local = ReadPointBuffer(
-      std::span<const std::uint8_t>(reinterpret_cast<const std::uint8_t*>(bytes->data()),
-                                    bytes->size()),
-      "scan.ply");
+  auto local =
+      ReadPointBuffer(std::span<const std::uint8_t>(
+                          reinterpret_cast<const std::uint8_t*>(bytes->data()), bytes->size()),
+                      "scan.ply");
   ASSERT_TRUE(local.ok());
   EXPECT_TRUE(SamePoints(server.State(session->id()).first, *local));
 
@@ -231,10 +240,10 @@ TEST(ServiceTest, UploadDownloadRoundTrip) {
     auto down = session->DownloadBytes(format);
     ASSERT_TRUE(down.ok()) << down.status();
     EXPECT_GT(down->size(), 2u << 20);  // several 1 MiB chunks
-    auto back = ReadPointBuffer(
-        std::span<const std::uint8_t>(reinterpret_cast<const std::uint8_t*>(down->data()),
-                                      down->size()),
-        format == PointFormat::kPly ? "back.ply" : "back.pcd");
+    auto back =
+        ReadPointBuffer(std::span<const std::uint8_t>(
+                            reinterpret_cast<const std::uint8_t*>(down->data()), down->size()),
+                        format == PointFormat::kPly ? "back.ply" : "back.pcd");
     ASSERT_TRUE(back.ok()) << back.status();
     EXPECT_TRUE(SamePoints(*back, *local, 1e-6f)) << FormatName(format);
   }
@@ -372,8 +381,8 @@ TEST(ServiceTest, LateJoinerCatchesUpFromASnapshot) {
 
 // The ids of a Watch snapshot in the order they were streamed, and its version.
 std::pair<std::vector<PointId>, std::uint64_t> SnapshotIds(v1::ScanClean::Stub* stub,
-                                                          const std::string& session,
-                                                          bool id_order) {
+                                                           const std::string& session,
+                                                           bool id_order) {
   grpc::ClientContext context;
   v1::WatchRequest request;
   request.set_session(session);
@@ -643,7 +652,8 @@ TEST(ServiceTest, ErrorCodes) {
   }
   {
     // Malformed file: INVALID_ARGUMENT from the reader, nothing created.
-    auto bad = SessionHandle::UploadBytes(server.channel(), "ply\nformat nonsense\n", "x.ply", "bad");
+    auto bad =
+        SessionHandle::UploadBytes(server.channel(), "ply\nformat nonsense\n", "x.ply", "bad");
     EXPECT_EQ(bad.status().code(), absl::StatusCode::kInvalidArgument) << bad.status();
   }
   {
@@ -816,16 +826,16 @@ TEST(ProgressSinkTest, ThinsClampsAndKeepsFractionsIncreasingPerStage) {
   EXPECT_EQ(published(), 2u);
   ReportProgress(&interrupter, "knn", 0.625);  // +0.25 from 0.375
   EXPECT_EQ(published(), 3u);
-  ReportProgress(&interrupter, "knn", 1.0);    // completion always goes out
+  ReportProgress(&interrupter, "knn", 1.0);  // completion always goes out
   EXPECT_EQ(published(), 4u);
-  ReportProgress(&interrupter, "knn", 1.0);    // but only once
+  ReportProgress(&interrupter, "knn", 1.0);  // but only once
   ReportProgress(&interrupter, "knn", 0.75);
   EXPECT_EQ(published(), 4u);
   ReportProgress(&interrupter, "fit", std::nan(""));  // new stage, NaN clamps to 0
   EXPECT_EQ(published(), 5u);
-  ReportProgress(&interrupter, "fit", -3.0);   // clamps to 0: not increasing
+  ReportProgress(&interrupter, "fit", -3.0);  // clamps to 0: not increasing
   EXPECT_EQ(published(), 5u);
-  ReportProgress(&interrupter, "fit", 7.0);    // clamps to 1: completion
+  ReportProgress(&interrupter, "fit", 7.0);  // clamps to 1: completion
   EXPECT_EQ(published(), 6u);
   ReportProgress(&interrupter, "fit", 1.5);
   EXPECT_EQ(published(), 6u);
@@ -861,8 +871,7 @@ TEST(ServiceTest, WatchersSeeProgressOfALongToolBetweenDeltas) {
   std::vector<v1::ToolRequest> requests(3);
   client::FillToolRequest(session->id(), 1, "erase", {}, Scope::InBrush(top), "", &requests[0]);
   client::FillToolRequest(session->id(), 2, "normals", {}, Scope::All(), "", &requests[1]);
-  client::FillToolRequest(session->id(), 3, "erase", {}, Scope::InBrush(bottom), "",
-                          &requests[2]);
+  client::FillToolRequest(session->id(), 3, "erase", {}, Scope::InBrush(bottom), "", &requests[2]);
   for (const auto& r : requests) ASSERT_TRUE(edits->Write(r));  // pipelined
   edits->WritesDone();
   v1::ToolResponse response;

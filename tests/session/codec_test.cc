@@ -1,7 +1,6 @@
-#include "server/session/delta_codec.h"
-
 #include <gtest/gtest.h>
 
+#include "server/session/delta_codec.h"
 #include "tests/session/session_test_util.h"
 
 namespace scanclean {

@@ -1,12 +1,10 @@
-#include "server/session/session_manager.h"
-
+#include <gtest/gtest.h>
 #include <sqlite3.h>
 
 #include <filesystem>
 #include <regex>
 
-#include <gtest/gtest.h>
-
+#include "server/session/session_manager.h"
 #include "server/session/session_store.h"
 #include "server/tools/registry.h"
 #include "tests/session/session_test_util.h"
@@ -209,9 +207,9 @@ TEST(SessionManagerTest, RecoveryAfterSpatialReorderGivesIdenticalPoints) {
       ASSERT_LT(history.back().size(), input.size());
       const std::vector<PointId> live = history.back().LiveIds();  // ascending
       ASSERT_GE(live.size(), 10u);
-      ASSERT_TRUE(s.Apply(MoveEdit(history.back(), {live[0], live[5], live.back()},
-                                   {0.0f, 0.01f, 0.0f}))
-                      .ok());
+      ASSERT_TRUE(
+          s.Apply(MoveEdit(history.back(), {live[0], live[5], live.back()}, {0.0f, 0.01f, 0.0f}))
+              .ok());
       history.push_back(s.Snapshot().first);
       ASSERT_TRUE(s.Apply(AddEdit(input, 4, {0.2f, 0.2f, 0.3f})).ok());
       history.push_back(s.Snapshot().first);
@@ -234,10 +232,10 @@ TEST(SessionManagerTest, RecoveryAfterSpatialReorderGivesIdenticalPoints) {
       }
       EXPECT_GT(moved, view.points.size() / 2);
       std::size_t indexed = 0;
-      view.grid.ForEachInBox(view.points,
-                             Eigen::AlignedBox3f(Eigen::Vector3f::Constant(-1e9f),
-                                                 Eigen::Vector3f::Constant(1e9f)),
-                             [&](Slot slot) { indexed += view.points.is_live(slot) ? 1 : 0; });
+      view.grid.ForEachInBox(
+          view.points,
+          Eigen::AlignedBox3f(Eigen::Vector3f::Constant(-1e9f), Eigen::Vector3f::Constant(1e9f)),
+          [&](Slot slot) { indexed += view.points.is_live(slot) ? 1 : 0; });
       EXPECT_EQ(indexed, view.points.size());
     });
     // Undo step by step through the recovered history.

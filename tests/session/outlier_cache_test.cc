@@ -578,7 +578,8 @@ TEST(ClassifyNearScopeTest, SecondRingRowsPastTheBoxAreFetchedToo) {
   // below A: in A's row, in no scope row, and with a row of its own (A, B's mate, the
   // column's lowest points) that lies wholly outside the box.
   const ColumnAbovePlane f = MakeColumnAbovePlane(30.0f, {2.9f, 5.9f});
-  for (OutlierPlaneScale scale : {OutlierPlaneScale::kConsensus, OutlierPlaneScale::kNeighbourhood}) {
+  for (OutlierPlaneScale scale :
+       {OutlierPlaneScale::kConsensus, OutlierPlaneScale::kNeighbourhood}) {
     OutlierOptions o = Options(8, 0);
     o.plane_scale = scale;
     const OutlierScores whole =

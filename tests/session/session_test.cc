@@ -1,13 +1,13 @@
 #include "server/session/session.h"
 
+#include <gtest/gtest.h>
+
 #include <array>
 #include <atomic>
 #include <cmath>
 #include <mutex>
 #include <set>
 #include <thread>
-
-#include <gtest/gtest.h>
 
 #include "server/tools/registry.h"
 #include "tests/session/session_test_util.h"
@@ -220,7 +220,8 @@ TEST(SessionTest, ApplyToolRunsTheEraserOverTheSelection) {
   EXPECT_EQ(r->points, 117u);
   EXPECT_TRUE(session->GetSelection("cli").empty());
   // Another client's empty selection erases nothing and commits nothing.
-  r = session->ApplyTool("erase", "other", [&](const SessionView& view) { return RunTool(*request, view); });
+  r = session->ApplyTool("erase", "other",
+                         [&](const SessionView& view) { return RunTool(*request, view); });
   ASSERT_TRUE(r.ok());
   EXPECT_EQ(r->version, 1u);
 }
@@ -230,9 +231,10 @@ TEST(SessionTest, FailingToolOrInvalidEditChangesNothing) {
   int notified = 0;
   session->Subscribe([&](const std::shared_ptr<const Delta>&) { ++notified; });
   const PointSet before = PointsOf(*session);
-  absl::StatusOr<ApplyResult> r = session->ApplyTool("broken", "a", [](const SessionView&) -> absl::StatusOr<Edit> {
-    return absl::InvalidArgumentError("nope");
-  });
+  absl::StatusOr<ApplyResult> r =
+      session->ApplyTool("broken", "a", [](const SessionView&) -> absl::StatusOr<Edit> {
+        return absl::InvalidArgumentError("nope");
+      });
   EXPECT_EQ(r.status().code(), absl::StatusCode::kInvalidArgument);
   r = session->ApplyTool("cancelled", "a", [](const SessionView&) -> absl::StatusOr<Edit> {
     return absl::CancelledError("stop");
@@ -320,7 +322,9 @@ TEST(SessionTest, ColumnAddingToolUndoes) {
   auto session = NewSession(plane);
   absl::StatusOr<ToolRequest> request = ParseToolStep("normals k=8 viewpoint=0,0,5");
   ASSERT_TRUE(request.ok());
-  ASSERT_TRUE(session->ApplyTool("normals", "", [&](const SessionView& v) { return RunTool(*request, v); }).ok());
+  ASSERT_TRUE(
+      session->ApplyTool("normals", "", [&](const SessionView& v) { return RunTool(*request, v); })
+          .ok());
   EXPECT_TRUE(session->Summary().has_normals);
   const PointSet with_normals = PointsOf(*session);
   ASSERT_TRUE(session->Undo().ok());

@@ -2,14 +2,14 @@
 #ifndef SCANCLEAN_TESTS_SESSION_SESSION_TEST_UTIL_H_
 #define SCANCLEAN_TESTS_SESSION_SESSION_TEST_UTIL_H_
 
+#include <gtest/gtest.h>
+
 #include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <random>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "server/core/edit.h"
 #include "server/core/point_set.h"
@@ -57,7 +57,8 @@ inline PointSet ShuffledSurface(int side, unsigned seed) {
     const float y = 0.01f * static_cast<float>(k / side);
     const Slot s = set.Add(Eigen::Vector3f(x, y, 0.1f * std::sin(4.0f * x) + noise(rng)));
     set.mutable_normals()[s] = Eigen::Vector3f(0, 0, 1);
-    set.mutable_colors()[s] = Rgba{static_cast<std::uint8_t>(k), static_cast<std::uint8_t>(k >> 8), 7, 255};
+    set.mutable_colors()[s] =
+        Rgba{static_cast<std::uint8_t>(k), static_cast<std::uint8_t>(k >> 8), 7, 255};
     set.mutable_radii()[s] = 0.001f * static_cast<float>(k % 13);
     set.mutable_attribute(intensity)[s] = static_cast<double>(k);
   }
@@ -113,7 +114,8 @@ inline Edit AddEdit(const PointSet& schema, int n, const Eigen::Vector3f& at) {
 }
 
 // An edit moving the points `ids` by `offset` (other attributes kept).
-inline Edit MoveEdit(const PointSet& set, const std::vector<PointId>& ids, const Eigen::Vector3f& offset) {
+inline Edit MoveEdit(const PointSet& set, const std::vector<PointId>& ids,
+                     const Eigen::Vector3f& offset) {
   Edit edit;
   edit.changed = GatherPoints(set, ids);
   for (auto& p : edit.changed.positions) p += offset;

@@ -1,8 +1,8 @@
 #include "server/tools/eraser.h"
 
-#include <random>
-
 #include <gtest/gtest.h>
+
+#include <random>
 
 #include "server/core/edit.h"
 #include "server/tools/registry.h"
@@ -178,8 +178,7 @@ TEST(EraserTest, InvalidBrushIsInvalidArgument) {
             absl::StatusCode::kInvalidArgument);
   EXPECT_EQ(ParseToolStep("erase brush=cone:0,0,0,1,1,1").status().code(),
             absl::StatusCode::kInvalidArgument);
-  EXPECT_EQ(ParseToolStep("erase strength=2").status().code(),
-            absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(ParseToolStep("erase strength=2").status().code(), absl::StatusCode::kInvalidArgument);
   EXPECT_TRUE(Validate(EraseOptions{}).ok());
 }
 
@@ -227,7 +226,8 @@ TEST(EraserTest, PointsOutsideTheBrushAreUntouched) {
   brush.shape = BrushShape::kEllipsoid;
   brush.center = origin;
   brush.half_extents = {0.6, 0.3, 0.4};
-  brush.rotation = Eigen::Quaterniond(Eigen::AngleAxisd(0.7, Eigen::Vector3d(1, 1, 0).normalized()));
+  brush.rotation =
+      Eigen::Quaterniond(Eigen::AngleAxisd(0.7, Eigen::Vector3d(1, 1, 0).normalized()));
   absl::StatusOr<Edit> edit = EraseInBrush(f, brush);
   ASSERT_TRUE(edit.ok());
   ASSERT_FALSE(edit->removed.empty());

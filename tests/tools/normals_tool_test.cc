@@ -1,8 +1,8 @@
 #include "server/tools/normals_tool.h"
 
-#include <random>
-
 #include <gtest/gtest.h>
+
+#include <random>
 
 #include "server/tools/registry.h"
 #include "server/tools/scope.h"
@@ -50,7 +50,8 @@ TEST(NormalsToolTest, PlaneNormalsFaceTheViewpointAndTheColumnIsAdded) {
   ASSERT_EQ(edit->changed.normals.size(), f.points.size());
   for (std::size_t i = 0; i < edit->changed.size(); ++i) {
     EXPECT_GT(edit->changed.normals[i].z(), 0.99f) << i;
-    EXPECT_EQ(edit->changed.positions[i], f.points.positions()[f.points.SlotOf(edit->changed.ids[i])]);
+    EXPECT_EQ(edit->changed.positions[i],
+              f.points.positions()[f.points.SlotOf(edit->changed.ids[i])]);
   }
   // Applying it gives the session the column.
   PointSet after = f.points;
@@ -157,8 +158,9 @@ TEST(NormalsToolTest, PreCancelledReturnsCancelled) {
   const PointSet before = f.points;
   Interrupter interrupter;
   interrupter.Cancel();
-  EXPECT_EQ(RecomputeNormals(f.view(), AllSlots(f), NormalsToolOptions{}, &interrupter).status().code(),
-            absl::StatusCode::kCancelled);
+  EXPECT_EQ(
+      RecomputeNormals(f.view(), AllSlots(f), NormalsToolOptions{}, &interrupter).status().code(),
+      absl::StatusCode::kCancelled);
   EXPECT_TRUE(SamePoints(before, f.points));
   EXPECT_FALSE(f.points.has_normals());
 }
@@ -166,7 +168,8 @@ TEST(NormalsToolTest, PreCancelledReturnsCancelled) {
 TEST(NormalsToolTest, OtherAttributesAndIdsAreKept) {
   PointSet set = NoisyPlane(0.0f, 6);
   set.EnableColors();
-  for (Slot s = 0; s < set.slot_count(); ++s) set.mutable_colors()[s] = Rgba{10, 20, static_cast<std::uint8_t>(s % 256), 255};
+  for (Slot s = 0; s < set.slot_count(); ++s)
+    set.mutable_colors()[s] = Rgba{10, 20, static_cast<std::uint8_t>(s % 256), 255};
   ViewFixture f(std::move(set));
   absl::StatusOr<Edit> edit = RecomputeNormals(f.view(), AllSlots(f), NormalsToolOptions{});
   ASSERT_TRUE(edit.ok());

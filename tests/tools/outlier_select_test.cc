@@ -4,6 +4,9 @@
 // one and of several threads.
 #include "server/tools/outlier_select.h"
 
+#include <gtest/gtest.h>
+#include <tbb/task_arena.h>
+
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
@@ -11,9 +14,6 @@
 #include <numeric>
 #include <random>
 #include <vector>
-
-#include <gtest/gtest.h>
-#include <tbb/task_arena.h>
 
 #include "server/tools/outliers.h"
 
@@ -70,14 +70,28 @@ std::vector<float> Scores(std::size_t n, std::mt19937_64& rng) {
   std::vector<float> c(n);
   for (float& x : c) {
     switch (kind(rng)) {
-      case 0: x = std::numeric_limits<float>::quiet_NaN(); break;
-      case 1: x = -0.0f; break;
-      case 2: x = 0.0f; break;
-      case 3: x = -0.25f; break;
-      case 4: x = 1.5f; break;
+      case 0:
+        x = std::numeric_limits<float>::quiet_NaN();
+        break;
+      case 1:
+        x = -0.0f;
+        break;
+      case 2:
+        x = 0.0f;
+        break;
+      case 3:
+        x = -0.25f;
+        break;
+      case 4:
+        x = 1.5f;
+        break;
       case 5:
-      case 6: x = static_cast<float>(static_cast<int>(u(rng) * 4.0f)) / 16.0f; break;
-      default: x = u(rng); break;
+      case 6:
+        x = static_cast<float>(static_cast<int>(u(rng) * 4.0f)) / 16.0f;
+        break;
+      default:
+        x = u(rng);
+        break;
     }
   }
   return c;
@@ -90,9 +104,9 @@ TEST(OutlierSelectTest, PercentAndThresholdMatchTheSortingOracle) {
     PointId base;
     std::uint64_t spread;  // 1: dense ids (bitmap); 64: sparse ids (sort)
   };
-  for (const Layout& layout : {Layout{1, 5, 1}, Layout{2, 0, 1}, Layout{1000, 0, 1},
-                               Layout{1000, 4000000000u, 2}, Layout{3000, 17, 64},
-                               Layout{20000, 100, 3}}) {
+  for (const Layout& layout :
+       {Layout{1, 5, 1}, Layout{2, 0, 1}, Layout{1000, 0, 1}, Layout{1000, 4000000000u, 2},
+        Layout{3000, 17, 64}, Layout{20000, 100, 3}}) {
     const OutlierScores s = Entries(layout.n, layout.base, layout.spread, rng);
     const std::vector<float> c = Scores(layout.n, rng);
     for (double p : {0.0, 0.01, 1.0, 5.0, 12.5, 33.3, 50.0, 87.5, 99.9, 100.0}) {
@@ -159,9 +173,16 @@ TEST(OutlierSelectTest, EmptyAndShortScoreSpans) {
 }
 
 TEST(OutlierSelectTest, QuantizationIsTheRoundedProduct) {
-  std::vector<float> v = {0.0f, -0.0f, 1.0f, -1.0f, 2.0f, std::numeric_limits<float>::infinity(),
+  std::vector<float> v = {0.0f,
+                          -0.0f,
+                          1.0f,
+                          -1.0f,
+                          2.0f,
+                          std::numeric_limits<float>::infinity(),
                           -std::numeric_limits<float>::infinity(),
-                          std::numeric_limits<float>::quiet_NaN(), 1e-30f, 7.6e-6f};
+                          std::numeric_limits<float>::quiet_NaN(),
+                          1e-30f,
+                          7.6e-6f};
   // Values whose product with 65535 lies next to a half-integer, where float addition of
   // 0.5 would round the wrong way.
   for (int m = 0; m < 65535; m += 97) {
@@ -180,7 +201,6 @@ TEST(OutlierSelectTest, QuantizationIsTheRoundedProduct) {
     EXPECT_EQ(q[i], static_cast<std::uint16_t>(std::lround(c * 65535.0f))) << v[i];
   }
 }
-
 
 // Runs `fn` on an arena of `threads` threads and returns its result.
 template <typename Fn>
@@ -257,12 +277,11 @@ TEST(OutlierSelectTest, CombinationAndQuantizationDoNotDependOnTheThreadCount) {
     const float c = static_cast<float>(w.w_reciprocity / norm);
     const float d = static_cast<float>(w.w_statistical / norm);
     for (std::size_t i = 0; i < n; i += 997) {
-      const float expect =
-          mode == OutlierCombineMode::kLinear
-              ? std::min(1.0f, a * s.plane[i] + b * s.miniball[i] + c * s.reciprocity[i] +
-                                   d * s.statistical[i])
-              : std::max(std::max(a * s.plane[i], b * s.miniball[i]),
-                         std::max(c * s.reciprocity[i], d * s.statistical[i]));
+      const float expect = mode == OutlierCombineMode::kLinear
+                               ? std::min(1.0f, a * s.plane[i] + b * s.miniball[i] +
+                                                    c * s.reciprocity[i] + d * s.statistical[i])
+                               : std::max(std::max(a * s.plane[i], b * s.miniball[i]),
+                                          std::max(c * s.reciprocity[i], d * s.statistical[i]));
       EXPECT_EQ(one[i], expect) << i;
     }
     EXPECT_EQ(OnThreads(1, [&] { return QuantizeScores(one); }),

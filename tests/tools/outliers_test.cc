@@ -1,5 +1,7 @@
 #include "server/tools/outliers.h"
 
+#include <gtest/gtest.h>
+
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -7,8 +9,6 @@
 #include <set>
 #include <span>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "server/core/plane_fit.h"
 #include "server/tools/scope.h"
@@ -218,7 +218,8 @@ TEST(OutliersTest, ReciprocityAndStatisticalMatchABruteForceOracle) {
     for (double m : spacing) logs.push_back(std::log(m));
     std::vector<double> sorted = logs;
     std::sort(sorted.begin(), sorted.end());
-    const double med = sorted.size() % 2 ? sorted[n / 2] : 0.5 * (sorted[n / 2 - 1] + sorted[n / 2]);
+    const double med =
+        sorted.size() % 2 ? sorted[n / 2] : 0.5 * (sorted[n / 2 - 1] + sorted[n / 2]);
     std::vector<double> dev;
     for (double v : logs) dev.push_back(std::abs(v - med));
     std::sort(dev.begin(), dev.end());
@@ -372,7 +373,8 @@ TEST(OutliersTest, CombinedScoreRanksUniformOutliersAboveTheSurface) {
   const double auc_default = RocAuc(CombineScores(s, defaults), truth);
   EXPECT_GT(auc_default, 0.95);
   // The default combination is not worse than the maximum of plane fit and statistical alone.
-  const double auc_two = RocAuc(CombineScores(s, OutlierCombination{1, 0, 0, 1, OutlierCombineMode::kMax}), truth);
+  const double auc_two =
+      RocAuc(CombineScores(s, OutlierCombination{1, 0, 0, 1, OutlierCombineMode::kMax}), truth);
   EXPECT_GE(auc_default, auc_two - 0.01) << "two-criterion max " << auc_two;
   // The paper's linear combination with all three classifiers.
   OutlierCombination linear;
@@ -395,7 +397,8 @@ TEST(OutliersTest, ClusterSkipRaisesPlaneFitRecallOnClusters) {
     Eigen::Vector3d d(gauss(rng), gauss(rng), gauss(rng));
     d.normalize();
     for (int j = 0; j < 5; ++j) {
-      const Eigen::Vector3d p = d * 1.2 + 0.01 * Eigen::Vector3d(gauss(rng), gauss(rng), gauss(rng));
+      const Eigen::Vector3d p =
+          d * 1.2 + 0.01 * Eigen::Vector3d(gauss(rng), gauss(rng), gauss(rng));
       set.Add(p.cast<float>());
     }
   }
@@ -404,10 +407,12 @@ TEST(OutliersTest, ClusterSkipRaisesPlaneFitRecallOnClusters) {
     OutlierOptions options;
     options.skip = skip;
     options.percent = 100.0 * 300 / f.points.size();
-    options.combination = OutlierCombination{1, 0, 0, 0, OutlierCombineMode::kLinear};  // plane fit alone
+    options.combination =
+        OutlierCombination{1, 0, 0, 0, OutlierCombineMode::kLinear};  // plane fit alone
     options.plane_scale = OutlierPlaneScale::kLocal;  // eq. 3, which the skip was made for
     const OutlierScores s = Classify(f, options);
-    const std::vector<PointId> removed = SelectOutliers(s, CombineScores(s, options.combination), options);
+    const std::vector<PointId> removed =
+        SelectOutliers(s, CombineScores(s, options.combination), options);
     EXPECT_EQ(removed.size(), 300u);
     int hits = 0;
     for (PointId id : removed) hits += id >= first_outlier;
@@ -440,8 +445,7 @@ TEST(OutliersTest, ConsensusPlaneScaleIsNotTiltedByClusterMates) {
   const PointId first_outlier = set.next_id();
   const int clusters = 40, size = 8;
   for (int c = 0; c < clusters; ++c) {
-    const Eigen::Vector3d centre(0.1 + 0.8 * u(rng), 0.1 + 0.8 * u(rng),
-                                 (2.0 + u(rng)) * spacing);
+    const Eigen::Vector3d centre(0.1 + 0.8 * u(rng), 0.1 + 0.8 * u(rng), (2.0 + u(rng)) * spacing);
     for (int j = 0; j < size; ++j) {
       set.Add((centre + 0.6 * spacing * Eigen::Vector3d(gauss(rng), gauss(rng), gauss(rng)))
                   .cast<float>());
@@ -495,7 +499,8 @@ TEST(OutliersTest, OnePointAndFewerPointsThanK) {
   EXPECT_EQ(s.statistical[0], 0.0f);
 
   PointSet five;
-  for (int i = 0; i < 5; ++i) five.Add({static_cast<float>(i), static_cast<float>(i * i % 3), 0.5f * i});
+  for (int i = 0; i < 5; ++i)
+    five.Add({static_cast<float>(i), static_cast<float>(i * i % 3), 0.5f * i});
   ViewFixture f5(std::move(five));
   OutlierOptions options;
   options.k = 16;
@@ -506,7 +511,8 @@ TEST(OutliersTest, OnePointAndFewerPointsThanK) {
   // skip >= n - 1: no neighbours at all, every criterion 0.
   options.skip = 10;
   s = Classify(f5, options);
-  for (std::size_t i = 0; i < s.size(); ++i) EXPECT_EQ(s.plane[i] + s.miniball[i] + s.reciprocity[i], 0.0f);
+  for (std::size_t i = 0; i < s.size(); ++i)
+    EXPECT_EQ(s.plane[i] + s.miniball[i] + s.reciprocity[i], 0.0f);
 }
 
 TEST(OutliersTest, DuplicatesCollinearAndNonFinitePositions) {
@@ -522,7 +528,7 @@ TEST(OutliersTest, DuplicatesCollinearAndNonFinitePositions) {
       EXPECT_EQ(s.plane[i], 1.0f);     // off the (point) hull of coincident neighbours
       EXPECT_EQ(s.miniball[i], 1.0f);  // r = 0, d > 0
     } else {
-      EXPECT_EQ(s.plane[i], 0.0f);     // 0/0
+      EXPECT_EQ(s.plane[i], 0.0f);  // 0/0
       EXPECT_EQ(s.miniball[i], 0.0f);
     }
   }
@@ -774,8 +780,10 @@ TEST(OutliersTest, CombinationFollowsEquation6AndTheMaxMode) {
   c.mode = OutlierCombineMode::kMax;
   const std::vector<float> mx = CombineScores(s, c);
   for (std::size_t i = 0; i < s.size(); ++i) {
-    EXPECT_NEAR(lin[i], 0.5f * s.plane[i] + 0.25f * s.miniball[i] + 0.25f * s.reciprocity[i], 1e-6f);
-    EXPECT_NEAR(mx[i], std::max({s.plane[i], 0.5f * s.miniball[i], 0.5f * s.reciprocity[i]}), 1e-6f);
+    EXPECT_NEAR(lin[i], 0.5f * s.plane[i] + 0.25f * s.miniball[i] + 0.25f * s.reciprocity[i],
+                1e-6f);
+    EXPECT_NEAR(mx[i], std::max({s.plane[i], 0.5f * s.miniball[i], 0.5f * s.reciprocity[i]}),
+                1e-6f);
   }
   OutlierCombination invalid{0, 0, 0, 0, OutlierCombineMode::kMax};
   for (float v : CombineScores(s, invalid)) EXPECT_EQ(v, 0.0f);

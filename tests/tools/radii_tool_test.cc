@@ -1,8 +1,8 @@
 #include "server/tools/radii_tool.h"
 
-#include <cmath>
-
 #include <gtest/gtest.h>
+
+#include <cmath>
 
 #include "server/tools/registry.h"
 #include "server/tools/scope.h"
@@ -39,7 +39,8 @@ TEST(RadiiToolTest, GridRadiiMatchTheSpacing) {
   int interior = 0;
   for (std::size_t i = 0; i < edit->changed.size(); ++i) {
     const Eigen::Vector3f p = edit->changed.positions[i];
-    const bool inner = p.x() > 1.5f * h && p.y() > 1.5f * h && p.x() < 17.5f * h && p.y() < 17.5f * h;
+    const bool inner =
+        p.x() > 1.5f * h && p.y() > 1.5f * h && p.x() < 17.5f * h && p.y() < 17.5f * h;
     if (inner) {
       EXPECT_NEAR(edit->changed.radii[i], expected, 1e-4f);
       ++interior;
@@ -66,7 +67,8 @@ TEST(RadiiToolTest, EdgeCasesNeverGiveNaN) {
   PointSet one;
   one.Add({0, 0, 0});
   ViewFixture single(std::move(one));
-  absl::StatusOr<Edit> edit = RecomputeSplatRadii(single.view(), AllSlots(single), RadiiToolOptions{});
+  absl::StatusOr<Edit> edit =
+      RecomputeSplatRadii(single.view(), AllSlots(single), RadiiToolOptions{});
   ASSERT_TRUE(edit.ok());
   ASSERT_EQ(edit->changed.radii.size(), 1u);
   EXPECT_TRUE(std::isfinite(edit->changed.radii[0]));

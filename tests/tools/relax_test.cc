@@ -1,5 +1,7 @@
 #include "server/tools/relax.h"
 
+#include <gtest/gtest.h>
+
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -7,8 +9,6 @@
 #include <string>
 #include <string_view>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 #include "server/core/edit.h"
 #include "server/core/sample_scan.h"
@@ -108,7 +108,8 @@ PointSet UnevenPlane(int n, int clumps, double sigma, std::uint64_t seed) {
   const double spacing = 2.0 / std::sqrt(static_cast<double>(n));
   for (int c = 0; c < clumps; ++c) {
     const double cx = 0.8 * u(rng), cy = 0.8 * u(rng);
-    for (int i = 0; i < 12; ++i) add(cx + 0.15 * spacing * gauss(rng), cy + 0.15 * spacing * gauss(rng));
+    for (int i = 0; i < 12; ++i)
+      add(cx + 0.15 * spacing * gauss(rng), cy + 0.15 * spacing * gauss(rng));
   }
   return set;
 }
@@ -147,10 +148,11 @@ TEST(RelaxTest, EvensOutAnUnevenPlaneAndStaysOnIt) {
   const PointSet after = Applied(f.points, *edit);
   const SpacingStats s0 = Spacing(f.points, ids), s1 = Spacing(after, ids);
   const double rms0 = RmsZ(f.points, ids), rms1 = RmsZ(after, ids);
-  std::printf("plane: n=%zu r=%.4f spacing=%.4f fixed=%zu cv %.3f -> %.3f, min %.5f -> %.5f, "
-              "rms %.6f -> %.6f\n",
-              slots.size(), stats.radius, stats.spacing, stats.fixed, s0.cv, s1.cv, s0.min,
-              s1.min, rms0, rms1);
+  std::printf(
+      "plane: n=%zu r=%.4f spacing=%.4f fixed=%zu cv %.3f -> %.3f, min %.5f -> %.5f, "
+      "rms %.6f -> %.6f\n",
+      slots.size(), stats.radius, stats.spacing, stats.fixed, s0.cv, s1.cv, s0.min, s1.min, rms0,
+      rms1);
   EXPECT_LE(s1.cv, 0.5 * s0.cv);
   EXPECT_LE(rms1, 1.1 * rms0);
   // The spacing estimate is the square root of the area per point of the region.
@@ -476,8 +478,8 @@ TEST(RelaxTest, RegistryRunKeepsIdsAndTouchesOnlyTheBrush) {
   ASSERT_TRUE(terrain.ok());
   ViewFixture f(*std::move(terrain));
   const Brush brush = Box(scan.center + Eigen::Vector3d(0.2, 0.1, 0), {0.4, 0.4, 2.0});
-  absl::StatusOr<ToolRequest> request = ParseToolStep(
-      "relax iterations=4 brush=box:500000.2,4000000.1,100,0.4,0.4,2 threads=2");
+  absl::StatusOr<ToolRequest> request =
+      ParseToolStep("relax iterations=4 brush=box:500000.2,4000000.1,100,0.4,0.4,2 threads=2");
   ASSERT_TRUE(request.ok()) << request.status();
   absl::StatusOr<Edit> edit = RunTool(*request, f.view());
   ASSERT_TRUE(edit.ok()) << edit.status();

@@ -52,8 +52,7 @@ Row MakeRow(std::mt19937_64& rng, RowKind kind, int n, double spacing, double no
     Vec q = a[0] * e1 + a[1] * e2 + sigma * gauss(rng) * normal;
     if (kind == RowKind::kCrease && a[0] > 0.3 * radius) {
       // A second face folded by 90 degrees along the line a[0] = 0.3 radius.
-      q = 0.3 * radius * e1 + a[1] * e2 + (a[0] - 0.3 * radius) * normal +
-          sigma * gauss(rng) * e1;
+      q = 0.3 * radius * e1 + a[1] * e2 + (a[0] - 0.3 * radius) * normal + sigma * gauss(rng) * e1;
     }
     if (kind == RowKind::kSphere) {
       // The unit sphere through p with outward normal `normal`: q lifted onto it.
@@ -179,23 +178,23 @@ TEST(RowFitTest, DegenerateRowsKeepTheGenericAnswer) {
   ExpectGeneric({}, m, -1);
   ExpectGeneric({Vec(0.1, 0.2, 0.3)}, m, 0);
   ExpectGeneric({Vec(0.1, 0.2, 0.3), Vec(0.4, -0.1, 0.2)}, m, 1);
-  ExpectGeneric({Vec(0, 0, 1), Vec(0, 0, 2), Vec(0, 0, 3)}, m, 1);           // collinear three
-  ExpectGeneric(std::vector<Vec>(16, Vec(0.25, -0.5, 0.125)), m, 0);         // coincident
-  ExpectGeneric(std::vector<Vec>(5, Vec::Zero()), m, 0);                     // all at p
+  ExpectGeneric({Vec(0, 0, 1), Vec(0, 0, 2), Vec(0, 0, 3)}, m, 1);    // collinear three
+  ExpectGeneric(std::vector<Vec>(16, Vec(0.25, -0.5, 0.125)), m, 0);  // coincident
+  ExpectGeneric(std::vector<Vec>(5, Vec::Zero()), m, 0);              // all at p
   std::vector<Vec> line, two, nan_row, long_row;
   for (int j = 0; j < 16; ++j) line.push_back(Vec(1, 2, -1) * (0.01 * j - 0.05));
-  ExpectGeneric(line, m, 1);                                                 // collinear 16
+  ExpectGeneric(line, m, 1);  // collinear 16
   for (int j = 0; j < 16; ++j) two.push_back(j % 2 ? Vec(0.1, 0, 0) : Vec(0, 0.2, 0.1));
-  ExpectGeneric(two, m, 1);                                                  // two positions
+  ExpectGeneric(two, m, 1);  // two positions
   for (int j = 0; j < 16; ++j) nan_row.push_back(Vec(0.01 * j, 0.02 * (j % 4), 0.001 * j * j));
   nan_row[5] = Vec(std::numeric_limits<double>::quiet_NaN(), 0, 0);
-  ExpectGeneric(nan_row, m, 2);                                              // non-finite
+  ExpectGeneric(nan_row, m, 2);  // non-finite
   nan_row[5] = Vec(0, std::numeric_limits<double>::infinity(), 0);
   ExpectGeneric(nan_row, m, 2);
   std::mt19937_64 rng(5);
   std::uniform_real_distribution<double> u(-1, 1);
   for (int j = 0; j < 48; ++j) long_row.push_back(Vec(u(rng), u(rng), 0.01 * u(rng)));
-  ExpectGeneric(long_row, m, 2);                                             // longer than 32
+  ExpectGeneric(long_row, m, 2);  // longer than 32
   // A nearly collinear strip (middle eigenvalue below the fast path's margin, above the
   // generic solver's): the generic path's plane.
   std::vector<Vec> strip;

@@ -1,13 +1,12 @@
 #include "server/tools/smoother.h"
 
+#include <Eigen/Geometry>
 #include <cmath>
 #include <limits>
 #include <map>
 #include <random>
 #include <set>
 #include <vector>
-
-#include <Eigen/Geometry>
 
 #include "gtest/gtest.h"
 #include "server/core/interrupter.h"
@@ -56,7 +55,8 @@ PointSet NoisyPlane(int n, float s, float sigma, unsigned seed) {
   std::uniform_real_distribution<float> jitter(-0.2f * s, 0.2f * s);
   PointSet set;
   for (int i = -n; i <= n; ++i) {
-    for (int j = -n; j <= n; ++j) set.Add(Vec(i * s + jitter(rng), j * s + jitter(rng), noise(rng)));
+    for (int j = -n; j <= n; ++j)
+      set.Add(Vec(i * s + jitter(rng), j * s + jitter(rng), noise(rng)));
   }
   return set;
 }
@@ -247,7 +247,8 @@ TEST(SmootherTest, BorderAttenuationFollowsTheSmoothStep) {
   for (Slot s : scope) {
     const Vec p = f.points.positions()[s];
     double d = std::numeric_limits<double>::infinity();
-    for (Slot o : outside) d = std::min(d, static_cast<double>((f.points.positions()[o] - p).norm()));
+    for (Slot o : outside)
+      d = std::min(d, static_cast<double>((f.points.positions()[o] - p).norm()));
     const double t = std::min(1.0, d / kBorder);
     const double expected = t * t * (3.0 - 2.0 * t);
     const Vec full = p0.positions()[s] - p;
@@ -410,8 +411,7 @@ TEST(SmootherTest, CancelledBeforeStart) {
   // Through the registry as well.
   const absl::StatusOr<ToolRequest> request = ParseToolStep("smooth");
   ASSERT_TRUE(request.ok());
-  EXPECT_EQ(RunTool(*request, f.view(), &cancelled).status().code(),
-            absl::StatusCode::kCancelled);
+  EXPECT_EQ(RunTool(*request, f.view(), &cancelled).status().code(), absl::StatusCode::kCancelled);
 }
 
 TEST(SmootherTest, CancelledWhileProjecting) {
@@ -422,8 +422,7 @@ TEST(SmootherTest, CancelledWhileProjecting) {
   self = &interrupter;
   SmoothOptions options;
   options.threads = 1;
-  const absl::StatusOr<Edit> edit =
-      SmoothMls(f.view(), AllSlots(f.points), options, &interrupter);
+  const absl::StatusOr<Edit> edit = SmoothMls(f.view(), AllSlots(f.points), options, &interrupter);
   EXPECT_EQ(edit.status().code(), absl::StatusCode::kCancelled);
 }
 
@@ -441,8 +440,7 @@ TEST(SmootherTest, OnlyScopePointsChangeIdsAndAttributesKept) {
   const absl::StatusOr<ToolRequest> request =
       ParseToolStep("smooth alpha=0.8 brush=ellipsoid:0,0,1,0.4,0.4,0.3");
   ASSERT_TRUE(request.ok()) << request.status();
-  const std::vector<PointId> inside =
-      testing::OracleIdsInBrush(f.points, request->scope.brush);
+  const std::vector<PointId> inside = testing::OracleIdsInBrush(f.points, request->scope.brush);
   ASSERT_GT(inside.size(), 100u);
   const absl::StatusOr<Edit> edit = RunTool(*request, f.view());
   ASSERT_TRUE(edit.ok()) << edit.status();

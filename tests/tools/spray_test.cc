@@ -292,8 +292,8 @@ TEST(SprayTest, FillsACapHoleInASphere) {
 
 // Random samples (mean spacing kSpacing, noise `sigma` along z) of the rectangle
 // [x0, x1] x [-half, half] at height z, skipping the disc of radius `hole` around the origin.
-void AddFace(PointSet* set, double x0, double x1, double half, double z, double sigma,
-             double hole, std::mt19937_64* rng) {
+void AddFace(PointSet* set, double x0, double x1, double half, double z, double sigma, double hole,
+             std::mt19937_64* rng) {
   std::uniform_real_distribution<double> ux(x0, x1), uy(-half, half);
   std::normal_distribution<double> gauss(0.0, 1.0);
   const int n = static_cast<int>(std::lround((x1 - x0) * 2.0 * half / (kSpacing * kSpacing)));
@@ -373,8 +373,8 @@ TEST(SprayTest, AHoleNextToACreaseStaysOnItsFace) {
   const double rms = std::sqrt(sum2 / fresh.size());
   auto on_floor = [](double x, double y) { return Eigen::Vector3d(x, y, 0.0); };
   const double coverage = HoleCoverage(fresh, kHole, 1.5 * kSpacing, on_floor);
-  std::printf("crease: %zu added, coverage %.4f, |z| RMS %.3f, max %.3f spacings\n",
-              fresh.size(), coverage, rms / kSpacing, worst / kSpacing);
+  std::printf("crease: %zu added, coverage %.4f, |z| RMS %.3f, max %.3f spacings\n", fresh.size(),
+              coverage, rms / kSpacing, worst / kSpacing);
   EXPECT_GE(coverage, 0.95);
   // The wall's samples still weigh in a little (measured: 0.24 spacings RMS, 0.6 at most).
   EXPECT_LT(rms, 0.35 * kSpacing);

@@ -2,13 +2,12 @@
 #ifndef SCANCLEAN_TESTS_TOOLS_TOOL_TEST_UTIL_H_
 #define SCANCLEAN_TESTS_TOOLS_TOOL_TEST_UTIL_H_
 
+#include <Eigen/Core>
+#include <Eigen/Geometry>
 #include <algorithm>
 #include <cmath>
 #include <random>
 #include <vector>
-
-#include <Eigen/Core>
-#include <Eigen/Geometry>
 
 #include "server/core/brush.h"
 #include "server/core/hash_grid.h"

@@ -35,9 +35,9 @@ absl::Status CancelledRead(std::string_view name) {
 
 absl::Status CheckPointCount(const ReadContext& ctx, std::uint64_t count) {
   if (count > ctx.options->limits.max_points) {
-    return LimitError(ctx.name, absl::StrCat("header declares ", count,
-                                             " points, more than the limit of ",
-                                             ctx.options->limits.max_points));
+    return LimitError(ctx.name,
+                      absl::StrCat("header declares ", count, " points, more than the limit of ",
+                                   ctx.options->limits.max_points));
   }
   return absl::OkStatus();
 }
@@ -74,32 +74,52 @@ void StoreRaw(T value, std::uint8_t* dst) {
 
 double QuantizeToType(ScalarType type, double value) {
   switch (type) {
-    case ScalarType::kInt8: return SaturateRound<std::int8_t>(value);
-    case ScalarType::kUInt8: return SaturateRound<std::uint8_t>(value);
-    case ScalarType::kInt16: return SaturateRound<std::int16_t>(value);
-    case ScalarType::kUInt16: return SaturateRound<std::uint16_t>(value);
-    case ScalarType::kInt32: return SaturateRound<std::int32_t>(value);
-    case ScalarType::kUInt32: return SaturateRound<std::uint32_t>(value);
-    case ScalarType::kInt64: return static_cast<double>(SaturateRound<std::int64_t>(value));
-    case ScalarType::kUInt64: return static_cast<double>(SaturateRound<std::uint64_t>(value));
-    case ScalarType::kFloat32: return static_cast<float>(value);
-    case ScalarType::kFloat64: return value;
+    case ScalarType::kInt8:
+      return SaturateRound<std::int8_t>(value);
+    case ScalarType::kUInt8:
+      return SaturateRound<std::uint8_t>(value);
+    case ScalarType::kInt16:
+      return SaturateRound<std::int16_t>(value);
+    case ScalarType::kUInt16:
+      return SaturateRound<std::uint16_t>(value);
+    case ScalarType::kInt32:
+      return SaturateRound<std::int32_t>(value);
+    case ScalarType::kUInt32:
+      return SaturateRound<std::uint32_t>(value);
+    case ScalarType::kInt64:
+      return static_cast<double>(SaturateRound<std::int64_t>(value));
+    case ScalarType::kUInt64:
+      return static_cast<double>(SaturateRound<std::uint64_t>(value));
+    case ScalarType::kFloat32:
+      return static_cast<float>(value);
+    case ScalarType::kFloat64:
+      return value;
   }
   return value;
 }
 
 void StoreScalar(ScalarType type, double value, std::uint8_t* dst) {
   switch (type) {
-    case ScalarType::kInt8: return StoreRaw(SaturateRound<std::int8_t>(value), dst);
-    case ScalarType::kUInt8: return StoreRaw(SaturateRound<std::uint8_t>(value), dst);
-    case ScalarType::kInt16: return StoreRaw(SaturateRound<std::int16_t>(value), dst);
-    case ScalarType::kUInt16: return StoreRaw(SaturateRound<std::uint16_t>(value), dst);
-    case ScalarType::kInt32: return StoreRaw(SaturateRound<std::int32_t>(value), dst);
-    case ScalarType::kUInt32: return StoreRaw(SaturateRound<std::uint32_t>(value), dst);
-    case ScalarType::kInt64: return StoreRaw(SaturateRound<std::int64_t>(value), dst);
-    case ScalarType::kUInt64: return StoreRaw(SaturateRound<std::uint64_t>(value), dst);
-    case ScalarType::kFloat32: return StoreRaw(static_cast<float>(value), dst);
-    case ScalarType::kFloat64: return StoreRaw(value, dst);
+    case ScalarType::kInt8:
+      return StoreRaw(SaturateRound<std::int8_t>(value), dst);
+    case ScalarType::kUInt8:
+      return StoreRaw(SaturateRound<std::uint8_t>(value), dst);
+    case ScalarType::kInt16:
+      return StoreRaw(SaturateRound<std::int16_t>(value), dst);
+    case ScalarType::kUInt16:
+      return StoreRaw(SaturateRound<std::uint16_t>(value), dst);
+    case ScalarType::kInt32:
+      return StoreRaw(SaturateRound<std::int32_t>(value), dst);
+    case ScalarType::kUInt32:
+      return StoreRaw(SaturateRound<std::uint32_t>(value), dst);
+    case ScalarType::kInt64:
+      return StoreRaw(SaturateRound<std::int64_t>(value), dst);
+    case ScalarType::kUInt64:
+      return StoreRaw(SaturateRound<std::uint64_t>(value), dst);
+    case ScalarType::kFloat32:
+      return StoreRaw(static_cast<float>(value), dst);
+    case ScalarType::kFloat64:
+      return StoreRaw(value, dst);
   }
 }
 
@@ -137,15 +157,19 @@ void AppendInt(std::int64_t value, std::string* out) {
 
 void AppendNumber(ScalarType type, double value, std::string* out) {
   switch (type) {
-    case ScalarType::kFloat32: return AppendFloat(static_cast<float>(value), out);
-    case ScalarType::kFloat64: return AppendDouble(value, out);
+    case ScalarType::kFloat32:
+      return AppendFloat(static_cast<float>(value), out);
+    case ScalarType::kFloat64:
+      return AppendDouble(value, out);
     case ScalarType::kUInt64: {
       char buf[24];
-      const auto result = std::to_chars(buf, buf + sizeof(buf), SaturateRound<std::uint64_t>(value));
+      const auto result =
+          std::to_chars(buf, buf + sizeof(buf), SaturateRound<std::uint64_t>(value));
       out->append(buf, result.ptr - buf);
       return;
     }
-    default: return AppendInt(static_cast<std::int64_t>(QuantizeToType(type, value)), out);
+    default:
+      return AppendInt(static_cast<std::int64_t>(QuantizeToType(type, value)), out);
   }
 }
 
@@ -266,21 +290,21 @@ absl::StatusOr<PointSet> FinishPoints(std::string_view name, PointBuilder&& buil
     const double y = builder.xyz[3 * i + 1] - origin.y();
     const double z = builder.xyz[3 * i + 2] - origin.z();
     if (!(std::abs(x) < kMaxLocal && std::abs(y) < kMaxLocal && std::abs(z) < kMaxLocal)) {
-      return FileError(name, absl::StrCat("point ", i, " lies too far from the others (",
-                                          builder.xyz[3 * i], ", ", builder.xyz[3 * i + 1], ", ",
-                                          builder.xyz[3 * i + 2],
-                                          ") to be held as float32 offsets"));
+      return FileError(
+          name, absl::StrCat("point ", i, " lies too far from the others (", builder.xyz[3 * i],
+                             ", ", builder.xyz[3 * i + 1], ", ", builder.xyz[3 * i + 2],
+                             ") to be held as float32 offsets"));
     }
     set.Add(Eigen::Vector3f(static_cast<float>(x), static_cast<float>(y), static_cast<float>(z)));
   }
   builder.xyz.clear();
   builder.xyz.shrink_to_fit();
-  if (builder.has_normals) std::copy(builder.normals.begin(), builder.normals.begin() + n,
-                                     set.mutable_normals().begin());
-  if (builder.has_colors) std::copy(builder.colors.begin(), builder.colors.begin() + n,
-                                    set.mutable_colors().begin());
-  if (builder.has_radii) std::copy(builder.radii.begin(), builder.radii.begin() + n,
-                                   set.mutable_radii().begin());
+  if (builder.has_normals)
+    std::copy(builder.normals.begin(), builder.normals.begin() + n, set.mutable_normals().begin());
+  if (builder.has_colors)
+    std::copy(builder.colors.begin(), builder.colors.begin() + n, set.mutable_colors().begin());
+  if (builder.has_radii)
+    std::copy(builder.radii.begin(), builder.radii.begin() + n, set.mutable_radii().begin());
   for (std::size_t a = 0; a < builder.attributes.size(); ++a) {
     std::copy(builder.attributes[a].begin(), builder.attributes[a].begin() + n,
               set.mutable_attribute(static_cast<int>(a)).begin());

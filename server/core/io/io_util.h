@@ -4,6 +4,7 @@
 #ifndef SCANCLEAN_SERVER_CORE_IO_IO_UTIL_H_
 #define SCANCLEAN_SERVER_CORE_IO_IO_UTIL_H_
 
+#include <Eigen/Core>
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
@@ -14,8 +15,6 @@
 #include <string>
 #include <string_view>
 #include <vector>
-
-#include <Eigen/Core>
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
@@ -116,16 +115,26 @@ inline double LoadScalar(ScalarType type, const std::uint8_t* p, bool swap) {
     p = tmp;
   }
   switch (type) {
-    case ScalarType::kInt8: return LoadLE<std::int8_t>(p);
-    case ScalarType::kUInt8: return LoadLE<std::uint8_t>(p);
-    case ScalarType::kInt16: return LoadLE<std::int16_t>(p);
-    case ScalarType::kUInt16: return LoadLE<std::uint16_t>(p);
-    case ScalarType::kInt32: return LoadLE<std::int32_t>(p);
-    case ScalarType::kUInt32: return LoadLE<std::uint32_t>(p);
-    case ScalarType::kInt64: return static_cast<double>(LoadLE<std::int64_t>(p));
-    case ScalarType::kUInt64: return static_cast<double>(LoadLE<std::uint64_t>(p));
-    case ScalarType::kFloat32: return LoadLE<float>(p);
-    case ScalarType::kFloat64: return LoadLE<double>(p);
+    case ScalarType::kInt8:
+      return LoadLE<std::int8_t>(p);
+    case ScalarType::kUInt8:
+      return LoadLE<std::uint8_t>(p);
+    case ScalarType::kInt16:
+      return LoadLE<std::int16_t>(p);
+    case ScalarType::kUInt16:
+      return LoadLE<std::uint16_t>(p);
+    case ScalarType::kInt32:
+      return LoadLE<std::int32_t>(p);
+    case ScalarType::kUInt32:
+      return LoadLE<std::uint32_t>(p);
+    case ScalarType::kInt64:
+      return static_cast<double>(LoadLE<std::int64_t>(p));
+    case ScalarType::kUInt64:
+      return static_cast<double>(LoadLE<std::uint64_t>(p));
+    case ScalarType::kFloat32:
+      return LoadLE<float>(p);
+    case ScalarType::kFloat64:
+      return LoadLE<double>(p);
   }
   return 0.0;
 }

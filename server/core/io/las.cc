@@ -20,14 +20,22 @@ constexpr std::size_t kEvlrHeader = 60;
 
 int MinRecordLength(int format) {
   switch (format) {
-    case 0: return 20;
-    case 1: return 28;
-    case 2: return 26;
-    case 3: return 34;
-    case 6: return 30;
-    case 7: return 36;
-    case 8: return 38;
-    default: return -1;
+    case 0:
+      return 20;
+    case 1:
+      return 28;
+    case 2:
+      return 26;
+    case 3:
+      return 34;
+    case 6:
+      return 30;
+    case 7:
+      return 36;
+    case 8:
+      return 38;
+    default:
+      return -1;
   }
 }
 bool HasGpsTime(int format) { return format == 1 || format == 3 || format >= 6; }
@@ -90,14 +98,20 @@ bool FormatHasField(int format, int field) {
   switch (field) {
     case kOverlap:
     case kScannerChannel:
-    case kScanAngle: return IsExtended(format);
-    case kScanAngleRank: return !IsExtended(format);
-    case kGpsTime: return HasGpsTime(format);
+    case kScanAngle:
+      return IsExtended(format);
+    case kScanAngleRank:
+      return !IsExtended(format);
+    case kGpsTime:
+      return HasGpsTime(format);
     case kRed:
     case kGreen:
-    case kBlue: return HasRgb(format);
-    case kNir: return format == 8;
-    default: return true;
+    case kBlue:
+      return HasRgb(format);
+    case kNir:
+      return format == 8;
+    default:
+      return true;
   }
 }
 
@@ -183,10 +197,10 @@ absl::Status WalkVlrs(const ReadContext& ctx, std::size_t begin, std::size_t end
     const std::uint64_t length =
         extended ? LoadLE<std::uint64_t>(p + 20) : LoadLE<std::uint16_t>(p + 20);
     if (length > end - pos - header) {
-      return ErrorAtByte(ctx.name, pos,
-                         absl::StrCat(extended ? "extended " : "", "variable length record ", i,
-                                      " claims ", length, " bytes but only ",
-                                      end - pos - header, " remain"));
+      return ErrorAtByte(
+          ctx.name, pos,
+          absl::StrCat(extended ? "extended " : "", "variable length record ", i, " claims ",
+                       length, " bytes but only ", end - pos - header, " remain"));
     }
     const std::size_t total = header + length;
     if (!(user == "LASF_Spec" && record_id == 4)) {
@@ -206,9 +220,9 @@ absl::StatusOr<PointSet> ReadLas(const ReadContext& ctx) {
     return ErrorAtByte(ctx.name, 0, "not a LAS file (missing 'LASF' signature)");
   }
   if (bytes.size() < kHeader12) {
-    return ErrorAtByte(ctx.name, bytes.size(),
-                       absl::StrCat("file ends inside the header (", bytes.size(), " of ",
-                                    kHeader12, " bytes)"));
+    return ErrorAtByte(
+        ctx.name, bytes.size(),
+        absl::StrCat("file ends inside the header (", bytes.size(), " of ", kHeader12, " bytes)"));
   }
   const std::uint8_t* h = bytes.data();
   const int major = h[24], minor = h[25];
@@ -231,9 +245,9 @@ absl::StatusOr<PointSet> ReadLas(const ReadContext& ctx) {
     return ErrorAtByte(ctx.name, 104, "LAZ-compressed point data is not supported");
   }
   if (MinRecordLength(format) < 0) {
-    return ErrorAtByte(ctx.name, 104,
-                       absl::StrCat("point data format ", format,
-                                    " is not supported (0-3 and 6-8 are)"));
+    return ErrorAtByte(
+        ctx.name, 104,
+        absl::StrCat("point data format ", format, " is not supported (0-3 and 6-8 are)"));
   }
   if (record_length < static_cast<std::size_t>(MinRecordLength(format))) {
     return ErrorAtByte(ctx.name, 105,
@@ -278,8 +292,8 @@ absl::StatusOr<PointSet> ReadLas(const ReadContext& ctx) {
       }
       std::string evlrs;
       std::uint64_t evlr_kept = 0;
-      if (absl::Status s = WalkVlrs(ctx, evlr_start, bytes.size(), evlr_count, true, &evlrs,
-                                    &evlr_kept);
+      if (absl::Status s =
+              WalkVlrs(ctx, evlr_start, bytes.size(), evlr_count, true, &evlrs, &evlr_kept);
           !s.ok()) {
         return s;
       }
@@ -294,8 +308,8 @@ absl::StatusOr<PointSet> ReadLas(const ReadContext& ctx) {
     scale[k] = LoadLE<double>(h + 131 + 8 * k);
     offset[k] = LoadLE<double>(h + 155 + 8 * k);
     if (!(std::isfinite(scale[k]) && scale[k] != 0.0 && std::isfinite(offset[k]))) {
-      return ErrorAtByte(ctx.name, scale[k] == 0.0 || !std::isfinite(scale[k]) ? 131 + 8 * k
-                                                                               : 155 + 8 * k,
+      return ErrorAtByte(ctx.name,
+                         scale[k] == 0.0 || !std::isfinite(scale[k]) ? 131 + 8 * k : 155 + 8 * k,
                          "scale factors must be finite and non-zero and offsets finite");
     }
   }
@@ -321,8 +335,8 @@ absl::StatusOr<PointSet> ReadLas(const ReadContext& ctx) {
   column.fill(-1);
   for (int f = 0; f < kFieldCount; ++f) {
     if (!FormatHasField(format, f)) continue;
-    if (absl::Status s = b.AddAttribute(ctx.name, {std::string(kFields[f].name), kFields[f].type},
-                                        &column[f]);
+    if (absl::Status s =
+            b.AddAttribute(ctx.name, {std::string(kFields[f].name), kFields[f].type}, &column[f]);
         !s.ok()) {
       return s;
     }
@@ -342,10 +356,10 @@ absl::StatusOr<PointSet> ReadLas(const ReadContext& ctx) {
     for (int k = 0; k < 3; ++k) xyz[k] = LoadLE<std::int32_t>(p + 4 * k) * scale[k] + offset[k];
     bounds.Add(xyz);
     if (rgb) {
-      max_color = std::max<std::uint32_t>(
-          max_color, std::max({LoadLE<std::uint16_t>(p + rgb_offset),
-                               LoadLE<std::uint16_t>(p + rgb_offset + 2),
-                               LoadLE<std::uint16_t>(p + rgb_offset + 4)}));
+      max_color =
+          std::max<std::uint32_t>(max_color, std::max({LoadLE<std::uint16_t>(p + rgb_offset),
+                                                       LoadLE<std::uint16_t>(p + rgb_offset + 2),
+                                                       LoadLE<std::uint16_t>(p + rgb_offset + 4)}));
     }
   }
   b.has_colors = rgb;
@@ -357,8 +371,8 @@ absl::StatusOr<PointSet> ReadLas(const ReadContext& ctx) {
     const std::uint8_t* p = base + i * record_length;
     Eigen::Vector3f local;
     for (int k = 0; k < 3; ++k) {
-      local[k] = static_cast<float>(LoadLE<std::int32_t>(p + 4 * k) * scale[k] + offset[k] -
-                                    origin[k]);
+      local[k] =
+          static_cast<float>(LoadLE<std::int32_t>(p + 4 * k) * scale[k] + offset[k] - origin[k]);
     }
     set.Add(local);
   }
@@ -476,7 +490,8 @@ absl::StatusOr<std::string> WriteLas(const PointSet& set, const Interrupter* int
   if (ParseTriple(meta, "las.scale", meta_scale) && meta_scale[0] > 0 && meta_scale[1] > 0 &&
       meta_scale[2] > 0) {
     std::copy(meta_scale, meta_scale + 3, scale);
-    if (ParseTriple(meta, "las.offset", meta_offset)) std::copy(meta_offset, meta_offset + 3, offset);
+    if (ParseTriple(meta, "las.offset", meta_offset))
+      std::copy(meta_offset, meta_offset + 3, offset);
   }
   for (int k = 0; k < 3; ++k) {
     constexpr double kMaxInt = 2147483647.0;
@@ -491,8 +506,8 @@ absl::StatusOr<std::string> WriteLas(const PointSet& set, const Interrupter* int
       scale[k] = std::pow(10.0, std::ceil(std::log10(extent / 2.0e9)));
     }
     if (!fits() || !std::isfinite(scale[k]) || scale[k] <= 0.0) {
-      return absl::InvalidArgumentError(absl::StrCat(
-          "coordinates from ", lo[k], " to ", hi[k], " cannot be stored as LAS integers"));
+      return absl::InvalidArgumentError(absl::StrCat("coordinates from ", lo[k], " to ", hi[k],
+                                                     " cannot be stored as LAS integers"));
     }
   }
 
@@ -558,7 +573,8 @@ absl::StatusOr<std::string> WriteLas(const PointSet& set, const Interrupter* int
     return column[f] >= 0 ? set.attribute(column[f])[s] : fallback;
   };
   auto u8 = [](double v, unsigned mask) {
-    return static_cast<std::uint8_t>(static_cast<unsigned>(QuantizeToType(ScalarType::kUInt8, v)) & mask);
+    return static_cast<std::uint8_t>(static_cast<unsigned>(QuantizeToType(ScalarType::kUInt8, v)) &
+                                     mask);
   };
   const bool extended = IsExtended(format);
   const std::size_t gps_offset = extended ? 22 : 20;

@@ -1,4 +1,5 @@
-// Reader and writer of LAS 1.2-1.4 point data formats 0-3 and 6-8. Internal to the io module; use point_file.h.
+// Reader and writer of LAS 1.2-1.4 point data formats 0-3 and 6-8. Internal to the io module; use
+// point_file.h.
 #ifndef SCANCLEAN_SERVER_CORE_IO_LAS_H_
 #define SCANCLEAN_SERVER_CORE_IO_LAS_H_
 

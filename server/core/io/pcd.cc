@@ -1,11 +1,11 @@
 #include "server/core/io/pcd.h"
 
+#include <lzf.h>
+
 #include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <optional>
-
-#include <lzf.h>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
@@ -41,25 +41,39 @@ struct Header {
 bool ToScalar(char type, int size, ScalarType* out) {
   switch (type) {
     case 'F':
-      if (size == 4) *out = ScalarType::kFloat32;
-      else if (size == 8) *out = ScalarType::kFloat64;
-      else return false;
+      if (size == 4)
+        *out = ScalarType::kFloat32;
+      else if (size == 8)
+        *out = ScalarType::kFloat64;
+      else
+        return false;
       return true;
     case 'I':
-      if (size == 1) *out = ScalarType::kInt8;
-      else if (size == 2) *out = ScalarType::kInt16;
-      else if (size == 4) *out = ScalarType::kInt32;
-      else if (size == 8) *out = ScalarType::kInt64;
-      else return false;
+      if (size == 1)
+        *out = ScalarType::kInt8;
+      else if (size == 2)
+        *out = ScalarType::kInt16;
+      else if (size == 4)
+        *out = ScalarType::kInt32;
+      else if (size == 8)
+        *out = ScalarType::kInt64;
+      else
+        return false;
       return true;
     case 'U':
-      if (size == 1) *out = ScalarType::kUInt8;
-      else if (size == 2) *out = ScalarType::kUInt16;
-      else if (size == 4) *out = ScalarType::kUInt32;
-      else if (size == 8) *out = ScalarType::kUInt64;
-      else return false;
+      if (size == 1)
+        *out = ScalarType::kUInt8;
+      else if (size == 2)
+        *out = ScalarType::kUInt16;
+      else if (size == 4)
+        *out = ScalarType::kUInt32;
+      else if (size == 8)
+        *out = ScalarType::kUInt64;
+      else
+        return false;
       return true;
-    default: return false;
+    default:
+      return false;
   }
 }
 
@@ -67,12 +81,18 @@ void FromScalar(ScalarType type, char* letter, int* size) {
   *size = ScalarTypeSize(type);
   switch (type) {
     case ScalarType::kFloat32:
-    case ScalarType::kFloat64: *letter = 'F'; break;
+    case ScalarType::kFloat64:
+      *letter = 'F';
+      break;
     case ScalarType::kInt8:
     case ScalarType::kInt16:
     case ScalarType::kInt32:
-    case ScalarType::kInt64: *letter = 'I'; break;
-    default: *letter = 'U'; break;
+    case ScalarType::kInt64:
+      *letter = 'I';
+      break;
+    default:
+      *letter = 'U';
+      break;
   }
 }
 
@@ -105,8 +125,8 @@ absl::StatusOr<Header> ParseHeader(const ReadContext& ctx) {
     const auto words = SplitWords(line);
     if (words.empty() || words[0][0] == '#') continue;
     auto bad = [&](std::string_view what) {
-      return ErrorAtLine(ctx.name, line_no, absl::StrCat(AbslView(what), ": '",
-                                                         AbslView(line.substr(0, 80)), "'"));
+      return ErrorAtLine(ctx.name, line_no,
+                         absl::StrCat(AbslView(what), ": '", AbslView(line.substr(0, 80)), "'"));
     };
     const std::string_view key = words[0];
     std::vector<std::string_view> rest(words.begin() + 1, words.end());
@@ -168,14 +188,14 @@ absl::StatusOr<Header> ParseHeader(const ReadContext& ctx) {
     if (!ParseUint(sizes[i], &size) || types[i].size() != 1 ||
         !ToScalar(types[i][0], static_cast<int>(std::min<std::uint64_t>(size, 64)), &f.scalar)) {
       return ErrorAtByte(ctx.name, 0,
-                         absl::StrCat("field '", f.name, "' has unknown type ",
-                                      AbslView(types[i]), " of size ", AbslView(sizes[i])));
+                         absl::StrCat("field '", f.name, "' has unknown type ", AbslView(types[i]),
+                                      " of size ", AbslView(sizes[i])));
     }
     f.size = static_cast<int>(size);
     f.type = types[i][0];
     if (!counts.empty() && (!ParseUint(counts[i], &f.count) || f.count == 0 || f.count > 4096)) {
-      return ErrorAtByte(ctx.name, 0, absl::StrCat("field '", f.name, "' has a bad COUNT ",
-                                                   AbslView(counts[i])));
+      return ErrorAtByte(
+          ctx.name, 0, absl::StrCat("field '", f.name, "' has a bad COUNT ", AbslView(counts[i])));
     }
   }
   if (h.height == 0 && h.width != 0) return ErrorAtByte(ctx.name, 0, "HEIGHT is 0");
@@ -185,9 +205,9 @@ absl::StatusOr<Header> ParseHeader(const ReadContext& ctx) {
   if (!h.have_points) {
     h.points = h.width * h.height;
   } else if (h.have_width && h.width * h.height != h.points) {
-    return ErrorAtByte(ctx.name, 0,
-                       absl::StrCat("WIDTH ", h.width, " x HEIGHT ", h.height, " is not POINTS ",
-                                    h.points));
+    return ErrorAtByte(
+        ctx.name, 0,
+        absl::StrCat("WIDTH ", h.width, " x HEIGHT ", h.height, " is not POINTS ", h.points));
   }
   return h;
 }
@@ -240,10 +260,10 @@ class PcdReader {
       }
     }
     if (!status.ok()) return status;
-    builder_.metadata["pcd.data"] = h_.data == DataKind::kAscii
-                                        ? "ascii"
-                                        : (h_.data == DataKind::kBinary ? "binary"
-                                                                        : "binary_compressed");
+    builder_.metadata["pcd.data"] =
+        h_.data == DataKind::kAscii
+            ? "ascii"
+            : (h_.data == DataKind::kBinary ? "binary" : "binary_compressed");
     if (!h_.viewpoint.empty()) builder_.metadata["pcd.viewpoint"] = h_.viewpoint;
     builder_.metadata["pcd.width"] = absl::StrCat(h_.width);
     builder_.metadata["pcd.height"] = absl::StrCat(h_.height);
@@ -306,8 +326,7 @@ class PcdReader {
         if (f.name == "_") op.target = Target::kSkip;
         if (op.target == Target::kAttribute) {
           if (absl::Status s = CheckAttributeCount(ctx_, ++extra); !s.ok()) return s;
-          const std::string name =
-              f.count > 1 ? absl::StrCat(f.name, "_", j) : std::string(f.name);
+          const std::string name = f.count > 1 ? absl::StrCat(f.name, "_", j) : std::string(f.name);
           if (absl::Status s = builder_.AddAttribute(ctx_.name, {name, f.scalar}, &op.attribute);
               !s.ok()) {
             return s;
@@ -340,8 +359,7 @@ class PcdReader {
   absl::Status Decompress(const std::uint8_t* body, std::uint64_t remaining,
                           std::vector<std::uint8_t>* raw) {
     if (remaining < 8) {
-      return ErrorAtByte(ctx_.name, h_.body_offset,
-                         "file ends before the compressed block sizes");
+      return ErrorAtByte(ctx_.name, h_.body_offset, "file ends before the compressed block sizes");
     }
     const std::uint32_t packed = LoadLE<std::uint32_t>(body);
     const std::uint32_t unpacked = LoadLE<std::uint32_t>(body + 4);
@@ -359,20 +377,20 @@ class PcdReader {
     // LZF expands at most ~88x (a 3-byte back reference yields 264 bytes).
     if (unpacked > static_cast<std::uint64_t>(packed) * 90 + 64) {
       return ErrorAtByte(ctx_.name, h_.body_offset + 4,
-                         absl::StrCat("uncompressed size ", unpacked, " cannot come from ",
-                                      packed, " compressed bytes"));
+                         absl::StrCat("uncompressed size ", unpacked, " cannot come from ", packed,
+                                      " compressed bytes"));
     }
     if (unpacked > ctx_.options->limits.max_bytes) {
-      return LimitError(ctx_.name, absl::StrCat("uncompressed size ", unpacked,
-                                                " exceeds the byte limit"));
+      return LimitError(ctx_.name,
+                        absl::StrCat("uncompressed size ", unpacked, " exceeds the byte limit"));
     }
     if (unpacked == 0) return absl::OkStatus();
     raw->resize(unpacked);
     const unsigned int got = lzf_decompress(body + 8, packed, raw->data(), unpacked);
     if (got != unpacked) {
-      return ErrorAtByte(ctx_.name, h_.body_offset + 8,
-                         absl::StrCat("corrupt LZF data (decoded ", got, " of ", unpacked,
-                                      " bytes)"));
+      return ErrorAtByte(
+          ctx_.name, h_.body_offset + 8,
+          absl::StrCat("corrupt LZF data (decoded ", got, " of ", unpacked, " bytes)"));
     }
     return absl::OkStatus();
   }
@@ -393,15 +411,19 @@ class PcdReader {
     const Op* pos_ops[3] = {nullptr, nullptr, nullptr};
     std::vector<Op> rest;
     for (const Op& op : ops_) {
-      if (op.target == Target::kX) pos_ops[0] = &op;
-      else if (op.target == Target::kY) pos_ops[1] = &op;
-      else if (op.target == Target::kZ) pos_ops[2] = &op;
-      else if (op.target != Target::kSkip) rest.push_back(op);
+      if (op.target == Target::kX)
+        pos_ops[0] = &op;
+      else if (op.target == Target::kY)
+        pos_ops[1] = &op;
+      else if (op.target == Target::kZ)
+        pos_ops[2] = &op;
+      else if (op.target != Target::kSkip)
+        rest.push_back(op);
     }
     auto load_xyz = [&](std::size_t i, double* xyz) {
       for (int k = 0; k < 3; ++k) {
-        xyz[k] = LoadScalar(pos_ops[k]->type, data + pos_ops[k]->base + i * pos_ops[k]->stride,
-                            false);
+        xyz[k] =
+            LoadScalar(pos_ops[k]->type, data + pos_ops[k]->base + i * pos_ops[k]->stride, false);
       }
     };
     BoundsPass bounds;
@@ -428,17 +450,26 @@ class PcdReader {
       for (const Op& op : rest) {
         const std::uint8_t* p = data + op.base + i * op.stride;
         switch (op.target) {
-          case Target::kNx: set.mutable_normals()[slot].x() = LoadScalar(op.type, p, false); break;
-          case Target::kNy: set.mutable_normals()[slot].y() = LoadScalar(op.type, p, false); break;
-          case Target::kNz: set.mutable_normals()[slot].z() = LoadScalar(op.type, p, false); break;
+          case Target::kNx:
+            set.mutable_normals()[slot].x() = LoadScalar(op.type, p, false);
+            break;
+          case Target::kNy:
+            set.mutable_normals()[slot].y() = LoadScalar(op.type, p, false);
+            break;
+          case Target::kNz:
+            set.mutable_normals()[slot].z() = LoadScalar(op.type, p, false);
+            break;
           case Target::kColor:
             set.mutable_colors()[slot] = ColorFromBits(LoadLE<std::uint32_t>(p));
             break;
-          case Target::kRadius: set.mutable_radii()[slot] = LoadScalar(op.type, p, false); break;
+          case Target::kRadius:
+            set.mutable_radii()[slot] = LoadScalar(op.type, p, false);
+            break;
           case Target::kAttribute:
             set.mutable_attribute(op.attribute)[slot] = LoadScalar(op.type, p, false);
             break;
-          default: break;
+          default:
+            break;
         }
       }
     }
@@ -477,12 +508,24 @@ class PcdReader {
                              absl::StrCat("point ", i, " of ", h_.points, ": ", scanner.error()));
         }
         switch (op.target) {
-          case Target::kX: xyz[0] = QuantizeToType(op.type, v); break;
-          case Target::kY: xyz[1] = QuantizeToType(op.type, v); break;
-          case Target::kZ: xyz[2] = QuantizeToType(op.type, v); break;
-          case Target::kNx: normal.x() = v; break;
-          case Target::kNy: normal.y() = v; break;
-          case Target::kNz: normal.z() = v; break;
+          case Target::kX:
+            xyz[0] = QuantizeToType(op.type, v);
+            break;
+          case Target::kY:
+            xyz[1] = QuantizeToType(op.type, v);
+            break;
+          case Target::kZ:
+            xyz[2] = QuantizeToType(op.type, v);
+            break;
+          case Target::kNx:
+            normal.x() = v;
+            break;
+          case Target::kNy:
+            normal.y() = v;
+            break;
+          case Target::kNz:
+            normal.z() = v;
+            break;
           case Target::kColor: {
             std::uint32_t bits;
             if (op.letter == 'F' && !integer_literal) {
@@ -494,11 +537,14 @@ class PcdReader {
             color = ColorFromBits(bits);
             break;
           }
-          case Target::kRadius: radius = v; break;
+          case Target::kRadius:
+            radius = v;
+            break;
           case Target::kAttribute:
             builder_.attributes[op.attribute].push_back(QuantizeToType(op.type, v));
             break;
-          case Target::kSkip: break;
+          case Target::kSkip:
+            break;
         }
       }
       if (!FiniteXyz(xyz[0], xyz[1], xyz[2])) {
@@ -605,8 +651,8 @@ absl::StatusOr<std::string> WritePcd(const PointSet& set, bool binary,
                                             it->second.find('\n') == std::string::npos) {
     viewpoint = it->second;
   }
-  absl::StrAppend(&out, "\nWIDTH ", slots.size(), "\nHEIGHT 1\nVIEWPOINT ", viewpoint,
-                  "\nPOINTS ", slots.size(), "\nDATA ", binary ? "binary" : "ascii", "\n");
+  absl::StrAppend(&out, "\nWIDTH ", slots.size(), "\nHEIGHT 1\nVIEWPOINT ", viewpoint, "\nPOINTS ",
+                  slots.size(), "\nDATA ", binary ? "binary" : "ascii", "\n");
 
   const Eigen::Vector3d origin = set.origin();
   auto color_bits = [&](Rgba c) {

@@ -1,4 +1,5 @@
-// Reader and writer of PCD v0.7 (ascii, binary, binary_compressed) clouds. Internal to the io module; use point_file.h.
+// Reader and writer of PCD v0.7 (ascii, binary, binary_compressed) clouds. Internal to the io
+// module; use point_file.h.
 #ifndef SCANCLEAN_SERVER_CORE_IO_PCD_H_
 #define SCANCLEAN_SERVER_CORE_IO_PCD_H_
 

@@ -53,14 +53,14 @@ bool ParsePlyType(std::string_view word, ScalarType* type) {
     ScalarType type;
   };
   static constexpr Alias kAliases[] = {
-      {"char", ScalarType::kInt8},     {"int8", ScalarType::kInt8},
-      {"uchar", ScalarType::kUInt8},   {"uint8", ScalarType::kUInt8},
-      {"short", ScalarType::kInt16},   {"int16", ScalarType::kInt16},
-      {"ushort", ScalarType::kUInt16}, {"uint16", ScalarType::kUInt16},
-      {"int", ScalarType::kInt32},     {"int32", ScalarType::kInt32},
-      {"uint", ScalarType::kUInt32},   {"uint32", ScalarType::kUInt32},
-      {"int64", ScalarType::kInt64},   {"uint64", ScalarType::kUInt64},
-      {"float", ScalarType::kFloat32}, {"float32", ScalarType::kFloat32},
+      {"char", ScalarType::kInt8},      {"int8", ScalarType::kInt8},
+      {"uchar", ScalarType::kUInt8},    {"uint8", ScalarType::kUInt8},
+      {"short", ScalarType::kInt16},    {"int16", ScalarType::kInt16},
+      {"ushort", ScalarType::kUInt16},  {"uint16", ScalarType::kUInt16},
+      {"int", ScalarType::kInt32},      {"int32", ScalarType::kInt32},
+      {"uint", ScalarType::kUInt32},    {"uint32", ScalarType::kUInt32},
+      {"int64", ScalarType::kInt64},    {"uint64", ScalarType::kUInt64},
+      {"float", ScalarType::kFloat32},  {"float32", ScalarType::kFloat32},
       {"double", ScalarType::kFloat64}, {"float64", ScalarType::kFloat64},
   };
   for (const Alias& alias : kAliases) {
@@ -74,16 +74,26 @@ bool ParsePlyType(std::string_view word, ScalarType* type) {
 
 std::string_view PlyTypeName(ScalarType type) {
   switch (type) {
-    case ScalarType::kInt8: return "char";
-    case ScalarType::kUInt8: return "uchar";
-    case ScalarType::kInt16: return "short";
-    case ScalarType::kUInt16: return "ushort";
-    case ScalarType::kInt32: return "int";
-    case ScalarType::kUInt32: return "uint";
-    case ScalarType::kInt64: return "int64";
-    case ScalarType::kUInt64: return "uint64";
-    case ScalarType::kFloat32: return "float";
-    case ScalarType::kFloat64: return "double";
+    case ScalarType::kInt8:
+      return "char";
+    case ScalarType::kUInt8:
+      return "uchar";
+    case ScalarType::kInt16:
+      return "short";
+    case ScalarType::kUInt16:
+      return "ushort";
+    case ScalarType::kInt32:
+      return "int";
+    case ScalarType::kUInt32:
+      return "uint";
+    case ScalarType::kInt64:
+      return "int64";
+    case ScalarType::kUInt64:
+      return "uint64";
+    case ScalarType::kFloat32:
+      return "float";
+    case ScalarType::kFloat64:
+      return "double";
   }
   return "float";
 }
@@ -120,8 +130,8 @@ absl::StatusOr<Header> ParseHeader(const ReadContext& ctx) {
     if (words.empty()) continue;
     const std::string_view key = words[0];
     auto bad = [&](std::string_view what) {
-      return ErrorAtLine(ctx.name, line_no, absl::StrCat(AbslView(what), ": '",
-                                                         AbslView(line.substr(0, 80)), "'"));
+      return ErrorAtLine(ctx.name, line_no,
+                         absl::StrCat(AbslView(what), ": '", AbslView(line.substr(0, 80)), "'"));
     };
     if (key == "end_header") break;
     if (key == "comment") {
@@ -156,8 +166,7 @@ absl::StatusOr<Header> ParseHeader(const ReadContext& ctx) {
         property.name = std::string(words[2]);
       } else if (words.size() == 5 && words[1] == "list") {
         property.is_list = true;
-        if (!ParsePlyType(words[2], &property.count_type) ||
-            !IsIntegerType(property.count_type)) {
+        if (!ParsePlyType(words[2], &property.count_type) || !IsIntegerType(property.count_type)) {
           return bad("unknown or non-integer list count type");
         }
         if (!ParsePlyType(words[3], &property.type)) return bad("unknown list item type");
@@ -181,7 +190,19 @@ absl::StatusOr<Header> ParseHeader(const ReadContext& ctx) {
 
 // Where one vertex property goes.
 enum class Target : std::uint8_t {
-  kX, kY, kZ, kNx, kNy, kNz, kRed, kGreen, kBlue, kAlpha, kRadius, kAttribute, kSkip
+  kX,
+  kY,
+  kZ,
+  kNx,
+  kNy,
+  kNz,
+  kRed,
+  kGreen,
+  kBlue,
+  kAlpha,
+  kRadius,
+  kAttribute,
+  kSkip
 };
 
 struct Op {
@@ -224,8 +245,7 @@ absl::StatusOr<std::vector<Op>> PlanVertex(const ReadContext& ctx, const Element
   ops[ix].target = Target::kX;
   ops[iy].target = Target::kY;
   ops[iz].target = Target::kZ;
-  builder->metadata["ply.position_type"] =
-      std::string(ScalarTypeName(vertex.properties[ix].type));
+  builder->metadata["ply.position_type"] = std::string(ScalarTypeName(vertex.properties[ix].type));
   int inx = find("nx"), iny = find("ny"), inz = find("nz");
   if (inx < 0 || iny < 0 || inz < 0) {
     inx = find("normal_x"), iny = find("normal_y"), inz = find("normal_z");
@@ -294,19 +314,44 @@ struct VertexSink {
 
   void Set(const Op& op, double v) {
     switch (op.target) {
-      case Target::kX: xyz[0] = v; break;
-      case Target::kY: xyz[1] = v; break;
-      case Target::kZ: xyz[2] = v; break;
-      case Target::kNx: normal[0] = static_cast<float>(v); break;
-      case Target::kNy: normal[1] = static_cast<float>(v); break;
-      case Target::kNz: normal[2] = static_cast<float>(v); break;
-      case Target::kRed: rgba[0] = v; break;
-      case Target::kGreen: rgba[1] = v; break;
-      case Target::kBlue: rgba[2] = v; break;
-      case Target::kAlpha: rgba[3] = v; break;
-      case Target::kRadius: radius = static_cast<float>(v); break;
-      case Target::kAttribute: b->attributes[op.attribute].push_back(v); break;
-      case Target::kSkip: break;
+      case Target::kX:
+        xyz[0] = v;
+        break;
+      case Target::kY:
+        xyz[1] = v;
+        break;
+      case Target::kZ:
+        xyz[2] = v;
+        break;
+      case Target::kNx:
+        normal[0] = static_cast<float>(v);
+        break;
+      case Target::kNy:
+        normal[1] = static_cast<float>(v);
+        break;
+      case Target::kNz:
+        normal[2] = static_cast<float>(v);
+        break;
+      case Target::kRed:
+        rgba[0] = v;
+        break;
+      case Target::kGreen:
+        rgba[1] = v;
+        break;
+      case Target::kBlue:
+        rgba[2] = v;
+        break;
+      case Target::kAlpha:
+        rgba[3] = v;
+        break;
+      case Target::kRadius:
+        radius = static_cast<float>(v);
+        break;
+      case Target::kAttribute:
+        b->attributes[op.attribute].push_back(v);
+        break;
+      case Target::kSkip:
+        break;
     }
   }
   // Commits the vertex; false (and nothing kept) when its position is not finite.
@@ -330,10 +375,10 @@ struct VertexSink {
   }
 };
 
-absl::Status NonFinite(const ReadContext& ctx, std::uint64_t index, std::uint64_t where,
-                       bool ascii, const double* xyz) {
-  const std::string what = absl::StrCat("vertex ", index, " has a non-finite coordinate (",
-                                        xyz[0], ", ", xyz[1], ", ", xyz[2], ")");
+absl::Status NonFinite(const ReadContext& ctx, std::uint64_t index, std::uint64_t where, bool ascii,
+                       const double* xyz) {
+  const std::string what = absl::StrCat("vertex ", index, " has a non-finite coordinate (", xyz[0],
+                                        ", ", xyz[1], ", ", xyz[2], ")");
   return ascii ? ErrorAtLine(ctx.name, where, what) : ErrorAtByte(ctx.name, where, what);
 }
 
@@ -399,10 +444,10 @@ class PlyReader {
   std::uint64_t Remaining() const { return ctx_.bytes.size() - pos_; }
 
   absl::Status Truncated(const Element& e, std::uint64_t index, std::uint64_t need) {
-    return ErrorAtByte(ctx_.name, pos_,
-                       absl::StrCat("file ends inside ", AbslView(e.name), " ", index, " of ",
-                                    e.count, " (needs ", need, " more bytes, ", Remaining(),
-                                    " left)"));
+    return ErrorAtByte(
+        ctx_.name, pos_,
+        absl::StrCat("file ends inside ", AbslView(e.name), " ", index, " of ", e.count, " (needs ",
+                     need, " more bytes, ", Remaining(), " left)"));
   }
 
   absl::Status ReadBinaryVertices(const Element& e) {
@@ -422,7 +467,8 @@ class PlyReader {
                          absl::StrCat("header declares ", e.count, " vertices but only ",
                                       Remaining(), " bytes follow"));
     }
-    builder_.Reserve(std::min<std::uint64_t>(e.count, Remaining() / std::max<std::uint64_t>(1, e.properties.size())));
+    builder_.Reserve(std::min<std::uint64_t>(
+        e.count, Remaining() / std::max<std::uint64_t>(1, e.properties.size())));
     for (std::uint64_t i = 0; i < e.count; ++i) {
       if (!progress_.Update(pos_)) return CancelledRead(ctx_.name);
       const std::uint64_t start = pos_;
@@ -460,7 +506,8 @@ class PlyReader {
     for (std::size_t i = 0; i < n; ++i) {
       const std::uint8_t* rec = base + i * record;
       double xyz[3];
-      for (int k = 0; k < 3; ++k) xyz[k] = LoadScalar(pos_ops[k]->type, rec + pos_ops[k]->offset, swap_);
+      for (int k = 0; k < 3; ++k)
+        xyz[k] = LoadScalar(pos_ops[k]->type, rec + pos_ops[k]->offset, swap_);
       if (FiniteXyz(xyz[0], xyz[1], xyz[2])) {
         bounds.Add(xyz);
       } else if (!drop) {
@@ -486,7 +533,8 @@ class PlyReader {
       }
       const std::uint8_t* rec = base + i * record;
       double xyz[3];
-      for (int k = 0; k < 3; ++k) xyz[k] = LoadScalar(pos_ops[k]->type, rec + pos_ops[k]->offset, swap_);
+      for (int k = 0; k < 3; ++k)
+        xyz[k] = LoadScalar(pos_ops[k]->type, rec + pos_ops[k]->offset, swap_);
       if (!FiniteXyz(xyz[0], xyz[1], xyz[2])) continue;
       const Slot slot = set.Add(Eigen::Vector3f(static_cast<float>(xyz[0] - origin.x()),
                                                 static_cast<float>(xyz[1] - origin.y()),
@@ -495,16 +543,35 @@ class PlyReader {
       for (const Op& op : rest) {
         const double v = LoadScalar(op.type, rec + op.offset, swap_);
         switch (op.target) {
-          case Target::kNx: set.mutable_normals()[slot].x() = static_cast<float>(v); break;
-          case Target::kNy: set.mutable_normals()[slot].y() = static_cast<float>(v); break;
-          case Target::kNz: set.mutable_normals()[slot].z() = static_cast<float>(v); break;
-          case Target::kRed: rgba[0] = v; break;
-          case Target::kGreen: rgba[1] = v; break;
-          case Target::kBlue: rgba[2] = v; break;
-          case Target::kAlpha: rgba[3] = v; break;
-          case Target::kRadius: set.mutable_radii()[slot] = static_cast<float>(v); break;
-          case Target::kAttribute: set.mutable_attribute(op.attribute)[slot] = v; break;
-          default: break;
+          case Target::kNx:
+            set.mutable_normals()[slot].x() = static_cast<float>(v);
+            break;
+          case Target::kNy:
+            set.mutable_normals()[slot].y() = static_cast<float>(v);
+            break;
+          case Target::kNz:
+            set.mutable_normals()[slot].z() = static_cast<float>(v);
+            break;
+          case Target::kRed:
+            rgba[0] = v;
+            break;
+          case Target::kGreen:
+            rgba[1] = v;
+            break;
+          case Target::kBlue:
+            rgba[2] = v;
+            break;
+          case Target::kAlpha:
+            rgba[3] = v;
+            break;
+          case Target::kRadius:
+            set.mutable_radii()[slot] = static_cast<float>(v);
+            break;
+          case Target::kAttribute:
+            set.mutable_attribute(op.attribute)[slot] = v;
+            break;
+          default:
+            break;
         }
       }
       if (set.has_colors()) {
@@ -521,11 +588,12 @@ class PlyReader {
 
   absl::Status SkipBinaryList(const Element& e, std::uint64_t index, const Property& p) {
     const int count_size = ScalarTypeSize(p.count_type);
-    if (Remaining() < static_cast<std::uint64_t>(count_size)) return Truncated(e, index, count_size);
+    if (Remaining() < static_cast<std::uint64_t>(count_size))
+      return Truncated(e, index, count_size);
     const double count = LoadScalar(p.count_type, ctx_.bytes.data() + pos_, swap_);
     if (count < 0) {
-      return ErrorAtByte(ctx_.name, pos_, absl::StrCat("negative list length in ",
-                                                       AbslView(e.name), " ", index));
+      return ErrorAtByte(ctx_.name, pos_,
+                         absl::StrCat("negative list length in ", AbslView(e.name), " ", index));
     }
     pos_ += count_size;
     const std::uint64_t need = static_cast<std::uint64_t>(count) * ScalarTypeSize(p.type);
@@ -539,10 +607,10 @@ class PlyReader {
     if (e.FixedSize()) {
       const std::uint64_t record = e.RecordSize();
       if (e.count > Remaining() / record) {
-        return ErrorAtByte(ctx_.name, pos_,
-                           absl::StrCat("header declares ", e.count, " ", AbslView(e.name),
-                                        " records of ", record, " bytes but only ", Remaining(),
-                                        " bytes follow"));
+        return ErrorAtByte(
+            ctx_.name, pos_,
+            absl::StrCat("header declares ", e.count, " ", AbslView(e.name), " records of ", record,
+                         " bytes but only ", Remaining(), " bytes follow"));
       }
       pos_ += e.count * record;
       return absl::OkStatus();
@@ -563,9 +631,9 @@ class PlyReader {
   }
 
   absl::Status AsciiError(const Element& e, std::uint64_t index) {
-    return ErrorAtLine(ctx_.name, scanner_->line(),
-                       absl::StrCat(AbslView(e.name), " ", index, " of ", e.count, ": ",
-                                    scanner_->error()));
+    return ErrorAtLine(
+        ctx_.name, scanner_->line(),
+        absl::StrCat(AbslView(e.name), " ", index, " of ", e.count, ": ", scanner_->error()));
   }
 
   absl::Status SkipAsciiList(const Element& e, std::uint64_t index) {
@@ -573,9 +641,9 @@ class PlyReader {
     if (!scanner_->Next(&count)) return AsciiError(e, index);
     if (!(count >= 0) || count != std::floor(count) ||
         count > static_cast<double>(ctx_.bytes.size())) {
-      return ErrorAtLine(ctx_.name, scanner_->line(),
-                         absl::StrCat("bad list length ", count, " in ", AbslView(e.name), " ",
-                                      index));
+      return ErrorAtLine(
+          ctx_.name, scanner_->line(),
+          absl::StrCat("bad list length ", count, " in ", AbslView(e.name), " ", index));
     }
     for (std::uint64_t j = 0; j < static_cast<std::uint64_t>(count); ++j) {
       double v;
@@ -589,8 +657,8 @@ class PlyReader {
     // Every value takes at least one character and one separator.
     if (e.count > 0 && e.count > (remaining + 1) / (2 * e.properties.size())) {
       return ErrorAtLine(ctx_.name, scanner_->line(),
-                         absl::StrCat("header declares ", e.count, " vertices but only ",
-                                      remaining, " bytes follow"));
+                         absl::StrCat("header declares ", e.count, " vertices but only ", remaining,
+                                      " bytes follow"));
     }
     builder_.Reserve(e.count);
     const bool drop = ctx_.options->drop_invalid_points;
@@ -667,8 +735,7 @@ absl::StatusOr<PointSet> ReadPly(const ReadContext& ctx) {
 absl::StatusOr<std::string> WritePly(const PointSet& set, bool binary,
                                      const Interrupter* interrupter) {
   const auto& meta = set.metadata();
-  ScalarType position_type =
-      set.origin().isZero() ? ScalarType::kFloat32 : ScalarType::kFloat64;
+  ScalarType position_type = set.origin().isZero() ? ScalarType::kFloat32 : ScalarType::kFloat64;
   if (auto it = meta.find("ply.position_type"); it != meta.end()) {
     ScalarType t;
     if (ParseScalarTypeName(it->second, &t) &&

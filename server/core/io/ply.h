@@ -1,4 +1,5 @@
-// Reader and writer of PLY (ascii, binary little/big endian) vertices. Internal to the io module; use point_file.h.
+// Reader and writer of PLY (ascii, binary little/big endian) vertices. Internal to the io module;
+// use point_file.h.
 #ifndef SCANCLEAN_SERVER_CORE_IO_PLY_H_
 #define SCANCLEAN_SERVER_CORE_IO_PLY_H_
 

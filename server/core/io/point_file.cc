@@ -24,7 +24,8 @@ std::string LowerExtension(std::string_view path) {
 }
 
 bool StartsWith(std::span<const std::uint8_t> bytes, std::string_view prefix) {
-  return bytes.size() >= prefix.size() && std::memcmp(bytes.data(), prefix.data(), prefix.size()) == 0;
+  return bytes.size() >= prefix.size() &&
+         std::memcmp(bytes.data(), prefix.data(), prefix.size()) == 0;
 }
 
 // Guesses the format from the first bytes.
@@ -33,8 +34,8 @@ PointFormat Sniff(std::span<const std::uint8_t> bytes) {
   if (StartsWith(bytes, "LASF")) return PointFormat::kLas;
   const std::string_view head(reinterpret_cast<const char*>(bytes.data()),
                               std::min<std::size_t>(bytes.size(), 4096));
-  if (head.find("\nFIELDS ") != std::string_view::npos ||
-      head.substr(0, 7) == "FIELDS " || head.find("# .PCD") == 0 || head.substr(0, 8) == "VERSION ") {
+  if (head.find("\nFIELDS ") != std::string_view::npos || head.substr(0, 7) == "FIELDS " ||
+      head.find("# .PCD") == 0 || head.substr(0, 8) == "VERSION ") {
     return PointFormat::kPcd;
   }
   if (head.substr(0, 2) == "v " || head.find("\nv ") != std::string_view::npos) {
@@ -60,9 +61,8 @@ absl::Status LoadFile(const std::string& path, const ReadLimits& limits, std::st
   const long size = std::ftell(file);
   if (size < 0) return absl::InvalidArgumentError(absl::StrCat(path, ": cannot tell size"));
   if (static_cast<std::uint64_t>(size) > limits.max_bytes) {
-    return absl::ResourceExhaustedError(absl::StrCat(path, ": file has ", size,
-                                                     " bytes, more than the limit of ",
-                                                     limits.max_bytes));
+    return absl::ResourceExhaustedError(absl::StrCat(
+        path, ": file has ", size, " bytes, more than the limit of ", limits.max_bytes));
   }
   std::rewind(file);
   bytes->resize(static_cast<std::size_t>(size));
@@ -86,19 +86,25 @@ PointFormat FormatFromPath(std::string_view path) {
 
 std::string_view FormatName(PointFormat format) {
   switch (format) {
-    case PointFormat::kPly: return "ply";
-    case PointFormat::kPcd: return "pcd";
-    case PointFormat::kLas: return "las";
-    case PointFormat::kXyz: return "xyz";
-    case PointFormat::kObj: return "obj";
-    case PointFormat::kUnknown: break;
+    case PointFormat::kPly:
+      return "ply";
+    case PointFormat::kPcd:
+      return "pcd";
+    case PointFormat::kLas:
+      return "las";
+    case PointFormat::kXyz:
+      return "xyz";
+    case PointFormat::kObj:
+      return "obj";
+    case PointFormat::kUnknown:
+      break;
   }
   return "unknown";
 }
 
-absl::StatusOr<PointSet> ReadPointBuffer(std::span<const std::uint8_t> bytes,
-                                         std::string_view name, const ReadOptions& options,
-                                         ReadReport* report, const Interrupter* interrupter) {
+absl::StatusOr<PointSet> ReadPointBuffer(std::span<const std::uint8_t> bytes, std::string_view name,
+                                         const ReadOptions& options, ReadReport* report,
+                                         const Interrupter* interrupter) {
   ReadReport local_report;
   if (report == nullptr) report = &local_report;
   *report = ReadReport{};
@@ -114,12 +120,23 @@ absl::StatusOr<PointSet> ReadPointBuffer(std::span<const std::uint8_t> bytes,
   io_internal::ReadContext ctx{bytes, name, &options, report, interrupter};
   absl::StatusOr<PointSet> result;
   switch (format) {
-    case PointFormat::kPly: result = io_internal::ReadPly(ctx); break;
-    case PointFormat::kPcd: result = io_internal::ReadPcd(ctx); break;
-    case PointFormat::kLas: result = io_internal::ReadLas(ctx); break;
-    case PointFormat::kXyz: result = io_internal::ReadXyz(ctx); break;
-    case PointFormat::kObj: result = io_internal::ReadObj(ctx); break;
-    case PointFormat::kUnknown: break;
+    case PointFormat::kPly:
+      result = io_internal::ReadPly(ctx);
+      break;
+    case PointFormat::kPcd:
+      result = io_internal::ReadPcd(ctx);
+      break;
+    case PointFormat::kLas:
+      result = io_internal::ReadLas(ctx);
+      break;
+    case PointFormat::kXyz:
+      result = io_internal::ReadXyz(ctx);
+      break;
+    case PointFormat::kObj:
+      result = io_internal::ReadObj(ctx);
+      break;
+    case PointFormat::kUnknown:
+      break;
   }
   if (result.ok()) ReportProgress(interrupter, "read", 1.0);
   return result;
@@ -129,10 +146,9 @@ absl::StatusOr<PointSet> ReadPointFile(const std::string& path, const ReadOption
                                        ReadReport* report, const Interrupter* interrupter) {
   std::string bytes;
   if (absl::Status s = LoadFile(path, options.limits, &bytes); !s.ok()) return s;
-  return ReadPointBuffer(
-      std::span<const std::uint8_t>(reinterpret_cast<const std::uint8_t*>(bytes.data()),
-                                    bytes.size()),
-      path, options, report, interrupter);
+  return ReadPointBuffer(std::span<const std::uint8_t>(
+                             reinterpret_cast<const std::uint8_t*>(bytes.data()), bytes.size()),
+                         path, options, report, interrupter);
 }
 
 namespace {
@@ -141,12 +157,18 @@ absl::StatusOr<std::string> Write(const PointSet& set, PointFormat format, char 
                                   const WriteOptions& options, const Interrupter* interrupter) {
   if (WasCancelled(interrupter)) return absl::CancelledError("write cancelled");
   switch (format) {
-    case PointFormat::kPly: return io_internal::WritePly(set, options.binary, interrupter);
-    case PointFormat::kPcd: return io_internal::WritePcd(set, options.binary, interrupter);
-    case PointFormat::kLas: return io_internal::WriteLas(set, interrupter);
-    case PointFormat::kXyz: return io_internal::WriteXyz(set, separator, interrupter);
-    case PointFormat::kObj: return io_internal::WriteObj(set, interrupter);
-    case PointFormat::kUnknown: break;
+    case PointFormat::kPly:
+      return io_internal::WritePly(set, options.binary, interrupter);
+    case PointFormat::kPcd:
+      return io_internal::WritePcd(set, options.binary, interrupter);
+    case PointFormat::kLas:
+      return io_internal::WriteLas(set, interrupter);
+    case PointFormat::kXyz:
+      return io_internal::WriteXyz(set, separator, interrupter);
+    case PointFormat::kObj:
+      return io_internal::WriteObj(set, interrupter);
+    case PointFormat::kUnknown:
+      break;
   }
   return absl::InvalidArgumentError("unknown output format");
 }

@@ -30,9 +30,9 @@ struct ReadLimits {
 
 // What a reader reports besides the points.
 struct ReadReport {
-  std::uint64_t points_in_file = 0;     // as the header states (all points, valid or not)
-  std::uint64_t dropped_invalid = 0;    // NaN/inf points dropped (organised clouds)
-  std::string format_detail;            // e.g. "ply binary_little_endian", "las 1.2 pdf 3"
+  std::uint64_t points_in_file = 0;   // as the header states (all points, valid or not)
+  std::uint64_t dropped_invalid = 0;  // NaN/inf points dropped (organised clouds)
+  std::string format_detail;          // e.g. "ply binary_little_endian", "las 1.2 pdf 3"
 };
 
 struct ReadOptions {
@@ -53,8 +53,8 @@ absl::StatusOr<PointSet> ReadPointFile(const std::string& path, const ReadOption
                                        ReadReport* report = nullptr,
                                        const Interrupter* interrupter = nullptr);
 // Same, from bytes in memory; `name` is used in messages and for the extension.
-absl::StatusOr<PointSet> ReadPointBuffer(std::span<const std::uint8_t> bytes,
-                                         std::string_view name, const ReadOptions& options = {},
+absl::StatusOr<PointSet> ReadPointBuffer(std::span<const std::uint8_t> bytes, std::string_view name,
+                                         const ReadOptions& options = {},
                                          ReadReport* report = nullptr,
                                          const Interrupter* interrupter = nullptr);
 

@@ -147,8 +147,8 @@ absl::StatusOr<PointSet> ReadXyz(const ReadContext& ctx) {
       }
       if (role == Role::kAttribute) {
         if (absl::Status s = CheckAttributeCount(ctx, ++extra); !s.ok()) return s;
-        if (absl::Status s = b.AddAttribute(ctx.name, {names[i], ScalarType::kFloat64},
-                                            &attribute_of_column[i]);
+        if (absl::Status s =
+                b.AddAttribute(ctx.name, {names[i], ScalarType::kFloat64}, &attribute_of_column[i]);
             !s.ok()) {
           return ErrorAtLine(ctx.name, lines.line(), std::string(s.message()));
         }
@@ -203,9 +203,9 @@ absl::StatusOr<PointSet> ReadXyz(const ReadContext& ctx) {
         continue;
       }
       if (values.size() < 3) {
-        return ErrorAtLine(ctx.name, lines.line(),
-                           absl::StrCat("expected at least 3 values (x y z), found ",
-                                        values.size()));
+        return ErrorAtLine(
+            ctx.name, lines.line(),
+            absl::StrCat("expected at least 3 values (x y z), found ", values.size()));
       }
       std::vector<std::string> names;
       static const char* kDefault[] = {"x", "y", "z", "red", "green", "blue", "nx", "ny", "nz"};
@@ -218,8 +218,7 @@ absl::StatusOr<PointSet> ReadXyz(const ReadContext& ctx) {
     first = false;
     if (values.size() != roles.size()) {
       return ErrorAtLine(ctx.name, lines.line(),
-                         absl::StrCat("expected ", roles.size(), " values, found ",
-                                      values.size()));
+                         absl::StrCat("expected ", roles.size(), " values, found ", values.size()));
     }
     if (++data_lines > ctx.options->limits.max_points) {
       return LimitError(ctx.name, absl::StrCat("more than ", ctx.options->limits.max_points,
@@ -232,18 +231,41 @@ absl::StatusOr<PointSet> ReadXyz(const ReadContext& ctx) {
     for (std::size_t i = 0; i < values.size(); ++i) {
       const double v = values[i];
       switch (roles[i]) {
-        case Role::kX: xyz[0] = v; break;
-        case Role::kY: xyz[1] = v; break;
-        case Role::kZ: xyz[2] = v; break;
-        case Role::kR: rgba[0] = v; break;
-        case Role::kG: rgba[1] = v; break;
-        case Role::kB: rgba[2] = v; break;
-        case Role::kA: rgba[3] = v; break;
-        case Role::kNx: normal.x() = v; break;
-        case Role::kNy: normal.y() = v; break;
-        case Role::kNz: normal.z() = v; break;
-        case Role::kRadius: radius = v; break;
-        case Role::kAttribute: break;
+        case Role::kX:
+          xyz[0] = v;
+          break;
+        case Role::kY:
+          xyz[1] = v;
+          break;
+        case Role::kZ:
+          xyz[2] = v;
+          break;
+        case Role::kR:
+          rgba[0] = v;
+          break;
+        case Role::kG:
+          rgba[1] = v;
+          break;
+        case Role::kB:
+          rgba[2] = v;
+          break;
+        case Role::kA:
+          rgba[3] = v;
+          break;
+        case Role::kNx:
+          normal.x() = v;
+          break;
+        case Role::kNy:
+          normal.y() = v;
+          break;
+        case Role::kNz:
+          normal.z() = v;
+          break;
+        case Role::kRadius:
+          radius = v;
+          break;
+        case Role::kAttribute:
+          break;
       }
     }
     if (!FiniteXyz(xyz[0], xyz[1], xyz[2])) {
@@ -277,9 +299,9 @@ absl::StatusOr<PointSet> ReadXyz(const ReadContext& ctx) {
     b.colors.resize(b.size());
     for (std::size_t i = 0; i < b.size(); ++i) {
       const double* c = &color_values[4 * i];
-      b.colors[i] = Rgba{ColorChannel(c[0], unit), ColorChannel(c[1], unit),
-                         ColorChannel(c[2], unit),
-                         has_alpha ? ColorChannel(c[3], unit) : std::uint8_t{255}};
+      b.colors[i] =
+          Rgba{ColorChannel(c[0], unit), ColorChannel(c[1], unit), ColorChannel(c[2], unit),
+               has_alpha ? ColorChannel(c[3], unit) : std::uint8_t{255}};
     }
   }
   return FinishPoints(ctx.name, std::move(b));
@@ -304,8 +326,8 @@ absl::StatusOr<PointSet> ReadObj(const ReadContext& ctx) {
     std::string_view body = line;
     while (!body.empty() && (body.front() == ' ' || body.front() == '\t')) body.remove_prefix(1);
     const bool is_v = body.size() > 1 && body[0] == 'v' && (body[1] == ' ' || body[1] == '\t');
-    const bool is_vn = body.size() > 2 && body[0] == 'v' && body[1] == 'n' &&
-                       (body[2] == ' ' || body[2] == '\t');
+    const bool is_vn =
+        body.size() > 2 && body[0] == 'v' && body[1] == 'n' && (body[2] == ' ' || body[2] == '\t');
     if (!is_v && !is_vn) continue;
     std::string_view bad;
     if (!ParseNumbers(body.substr(is_v ? 1 : 2), &values, &bad)) {
@@ -317,7 +339,8 @@ absl::StatusOr<PointSet> ReadObj(const ReadContext& ctx) {
                          absl::StrCat("expected 3 coordinates, found ", values.size()));
     }
     if (is_vn) {
-      if (normals.size() < ctx.options->limits.max_points) normals.emplace_back(values[0], values[1], values[2]);
+      if (normals.size() < ctx.options->limits.max_points)
+        normals.emplace_back(values[0], values[1], values[2]);
       continue;
     }
     if (++vertices > ctx.options->limits.max_points) {

@@ -1,4 +1,5 @@
-// Reader and writer of XYZ/CSV text columns and OBJ vertices. Internal to the io module; use point_file.h.
+// Reader and writer of XYZ/CSV text columns and OBJ vertices. Internal to the io module; use
+// point_file.h.
 #ifndef SCANCLEAN_SERVER_CORE_IO_TEXT_H_
 #define SCANCLEAN_SERVER_CORE_IO_TEXT_H_
 

@@ -2,6 +2,8 @@
 #ifndef SCANCLEAN_TESTS_CORE_IO_IO_TEST_UTIL_H_
 #define SCANCLEAN_TESTS_CORE_IO_IO_TEST_UTIL_H_
 
+#include <gtest/gtest.h>
+
 #include <cstdint>
 #include <cstring>
 #include <filesystem>
@@ -9,8 +11,6 @@
 #include <span>
 #include <string>
 #include <string_view>
-
-#include <gtest/gtest.h>
 
 #include "server/core/io/point_file.h"
 #include "server/core/point_set.h"
@@ -64,11 +64,12 @@ inline PointSet MakeCloud(const CloudOptions& o = {}) {
   }
   for (std::size_t i = 0; i < o.points; ++i) {
     const Slot s = set.Add(Eigen::Vector3f(unit(rng), unit(rng), unit(rng)));
-    if (o.normals) set.mutable_normals()[s] = Eigen::Vector3f(unit(rng), unit(rng), unit(rng)).normalized();
+    if (o.normals)
+      set.mutable_normals()[s] = Eigen::Vector3f(unit(rng), unit(rng), unit(rng)).normalized();
     if (o.colors) {
-      set.mutable_colors()[s] = Rgba{static_cast<std::uint8_t>(byte(rng)),
-                                     static_cast<std::uint8_t>(byte(rng)),
-                                     static_cast<std::uint8_t>(byte(rng)), 255};
+      set.mutable_colors()[s] =
+          Rgba{static_cast<std::uint8_t>(byte(rng)), static_cast<std::uint8_t>(byte(rng)),
+               static_cast<std::uint8_t>(byte(rng)), 255};
     }
     if (o.radii) set.mutable_radii()[s] = 0.01f + 0.001f * static_cast<float>(i % 17);
     if (o.attributes) {

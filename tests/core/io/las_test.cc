@@ -1,7 +1,7 @@
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <string>
-
-#include <gtest/gtest.h>
 
 #include "server/core/io/point_file.h"
 #include "tests/core/io/io_test_util.h"
@@ -55,17 +55,17 @@ std::string HandMadeLas12(std::uint32_t declared_points = 2) {
   }
   std::string s = h + vlr;
   for (int i = 0; i < 2; ++i) {
-    Put<std::int32_t>(&s, 12345 + i);    // X -> 1123.45
-    Put<std::int32_t>(&s, -500);         // Y -> 1995.00
-    Put<std::int32_t>(&s, 40000);        // Z -> 400.00
-    Put<std::uint16_t>(&s, 300 + i);     // intensity
+    Put<std::int32_t>(&s, 12345 + i);                         // X -> 1123.45
+    Put<std::int32_t>(&s, -500);                              // Y -> 1995.00
+    Put<std::int32_t>(&s, 40000);                             // Z -> 400.00
+    Put<std::uint16_t>(&s, 300 + i);                          // intensity
     s.push_back(static_cast<char>(2 | (3 << 3) | (1 << 6)));  // return 2 of 3, scan dir 1
     s.push_back(static_cast<char>(6 | (1 << 7)));             // class 6, withheld
-    s.push_back(static_cast<char>(-12));                       // scan angle rank
-    s.push_back(7);                                            // user data
-    Put<std::uint16_t>(&s, 4242);                              // point source
-    Put<double>(&s, 123456.5 + i);                             // gps time
-    Put<std::uint16_t>(&s, 200);                               // r g b (8-bit values)
+    s.push_back(static_cast<char>(-12));                      // scan angle rank
+    s.push_back(7);                                           // user data
+    Put<std::uint16_t>(&s, 4242);                             // point source
+    Put<double>(&s, 123456.5 + i);                            // gps time
+    Put<std::uint16_t>(&s, 200);                              // r g b (8-bit values)
     Put<std::uint16_t>(&s, 100);
     Put<std::uint16_t>(&s, 50);
   }
@@ -132,15 +132,24 @@ TEST(LasTest, Format8RoundTripWithExtendedFields) {
     ScalarType type;
     double value;
   } fields[] = {
-      {"intensity", ScalarType::kUInt16, 65535}, {"return_number", ScalarType::kUInt8, 11},
-      {"number_of_returns", ScalarType::kUInt8, 15}, {"classification", ScalarType::kUInt8, 200},
-      {"synthetic", ScalarType::kUInt8, 1},       {"key_point", ScalarType::kUInt8, 0},
-      {"withheld", ScalarType::kUInt8, 1},        {"overlap", ScalarType::kUInt8, 1},
-      {"scanner_channel", ScalarType::kUInt8, 3}, {"scan_direction_flag", ScalarType::kUInt8, 1},
-      {"edge_of_flight_line", ScalarType::kUInt8, 1}, {"user_data", ScalarType::kUInt8, 99},
-      {"scan_angle", ScalarType::kInt16, -15000}, {"point_source_id", ScalarType::kUInt16, 17},
-      {"gps_time", ScalarType::kFloat64, 2.5e8},  {"red", ScalarType::kUInt16, 65535},
-      {"green", ScalarType::kUInt16, 256},        {"blue", ScalarType::kUInt16, 0},
+      {"intensity", ScalarType::kUInt16, 65535},
+      {"return_number", ScalarType::kUInt8, 11},
+      {"number_of_returns", ScalarType::kUInt8, 15},
+      {"classification", ScalarType::kUInt8, 200},
+      {"synthetic", ScalarType::kUInt8, 1},
+      {"key_point", ScalarType::kUInt8, 0},
+      {"withheld", ScalarType::kUInt8, 1},
+      {"overlap", ScalarType::kUInt8, 1},
+      {"scanner_channel", ScalarType::kUInt8, 3},
+      {"scan_direction_flag", ScalarType::kUInt8, 1},
+      {"edge_of_flight_line", ScalarType::kUInt8, 1},
+      {"user_data", ScalarType::kUInt8, 99},
+      {"scan_angle", ScalarType::kInt16, -15000},
+      {"point_source_id", ScalarType::kUInt16, 17},
+      {"gps_time", ScalarType::kFloat64, 2.5e8},
+      {"red", ScalarType::kUInt16, 65535},
+      {"green", ScalarType::kUInt16, 256},
+      {"blue", ScalarType::kUInt16, 0},
       {"nir", ScalarType::kUInt16, 1234},
   };
   for (const auto& f : fields) ASSERT_TRUE(set.AddAttribute({f.name, f.type}).ok());
@@ -211,8 +220,7 @@ TEST(LasTest, BadInputNamesOffsetAndProblem) {
                             absl::StatusCode::kInvalidArgument,
                             {"test.las", "byte 297", "2 points of 34 bytes"}));
   EXPECT_TRUE(ErrorMentions(ReadLas(HandMadeLas12(300'000'000u)).status(),
-                            absl::StatusCode::kInvalidArgument,
-                            {"test.las", "300000000 points"}));
+                            absl::StatusCode::kInvalidArgument, {"test.las", "300000000 points"}));
   ReadOptions small;
   small.limits.max_points = 1;
   EXPECT_TRUE(ErrorMentions(ReadLas(good, nullptr, small).status(),
@@ -235,8 +243,8 @@ TEST(LasTest, BadInputNamesOffsetAndProblem) {
   std::memcpy(zero_scale.data() + 139, &zero, 8);
   EXPECT_TRUE(ErrorMentions(ReadLas(zero_scale).status(), absl::StatusCode::kInvalidArgument,
                             {"byte 139", "scale"}));
-  EXPECT_TRUE(ErrorMentions(ReadLas("LASX").status(), absl::StatusCode::kInvalidArgument,
-                            {"signature"}));
+  EXPECT_TRUE(
+      ErrorMentions(ReadLas("LASX").status(), absl::StatusCode::kInvalidArgument, {"signature"}));
 }
 
 }  // namespace

@@ -1,10 +1,10 @@
+#include <gtest/gtest.h>
+#include <lzf.h>
+
 #include <cmath>
 #include <limits>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
-#include <lzf.h>
 
 #include "server/core/io/point_file.h"
 #include "tests/core/io/io_test_util.h"
@@ -62,14 +62,14 @@ TEST(PcdTest, AlphaSurvivesThroughRgba) {
 std::string CompressedOrganised(std::string* raw_out = nullptr) {
   const float xs[6] = {0, 1, kNaN, 3, 4, kNaN};
   std::string raw;
-  for (int i = 0; i < 6; ++i) Put(&raw, xs[i]);                 // x
-  for (int i = 0; i < 6; ++i) Put(&raw, 10.0f + i);             // y
-  for (int i = 0; i < 6; ++i) Put(&raw, i == 2 ? kNaN : 20.0f);  // z
+  for (int i = 0; i < 6; ++i) Put(&raw, xs[i]);                           // x
+  for (int i = 0; i < 6; ++i) Put(&raw, 10.0f + i);                       // y
+  for (int i = 0; i < 6; ++i) Put(&raw, i == 2 ? kNaN : 20.0f);           // z
   for (int i = 0; i < 6; ++i) Put<std::uint32_t>(&raw, 0x80102030u + i);  // rgba
-  for (int i = 0; i < 6; ++i) Put(&raw, 1.0f);                  // normal_x
-  for (int i = 0; i < 6; ++i) Put(&raw, 0.0f);                  // normal_y
-  for (int i = 0; i < 6; ++i) Put(&raw, 0.0f);                  // normal_z
-  for (int i = 0; i < 6; ++i) {                                  // hist (COUNT 2)
+  for (int i = 0; i < 6; ++i) Put(&raw, 1.0f);                            // normal_x
+  for (int i = 0; i < 6; ++i) Put(&raw, 0.0f);                            // normal_y
+  for (int i = 0; i < 6; ++i) Put(&raw, 0.0f);                            // normal_z
+  for (int i = 0; i < 6; ++i) {                                           // hist (COUNT 2)
     Put<std::int16_t>(&raw, static_cast<std::int16_t>(-i));
     Put<std::int16_t>(&raw, static_cast<std::int16_t>(100 + i));
   }
@@ -145,9 +145,8 @@ TEST(PcdTest, RgbFloatBitPatternAndAsciiNaN) {
 
 TEST(PcdTest, BadHeadersNameTheProblem) {
   const std::string fields = "FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\n";
-  EXPECT_TRUE(ErrorMentions(
-      ReadPcd(fields + "WIDTH 5\nHEIGHT 2\nPOINTS 7\nDATA binary\n").status(),
-      absl::StatusCode::kInvalidArgument, {"test.pcd", "is not POINTS 7"}));
+  EXPECT_TRUE(ErrorMentions(ReadPcd(fields + "WIDTH 5\nHEIGHT 2\nPOINTS 7\nDATA binary\n").status(),
+                            absl::StatusCode::kInvalidArgument, {"test.pcd", "is not POINTS 7"}));
   EXPECT_TRUE(ErrorMentions(
       ReadPcd("FIELDS x y z\nSIZE 4 4 3\nTYPE F F F\nWIDTH 1\nDATA ascii\n0 0 0\n").status(),
       absl::StatusCode::kInvalidArgument, {"test.pcd", "unknown type F of size 3"}));
@@ -164,9 +163,9 @@ TEST(PcdTest, BadHeadersNameTheProblem) {
                             absl::StatusCode::kInvalidArgument, {"x, y or z"}));
   ReadOptions small;
   small.limits.max_points = 10;
-  EXPECT_TRUE(ErrorMentions(ReadPcd(fields + "WIDTH 4000000000\nDATA binary\n", nullptr, small)
-                                .status(),
-                            absl::StatusCode::kResourceExhausted, {"test.pcd", "limit"}));
+  EXPECT_TRUE(
+      ErrorMentions(ReadPcd(fields + "WIDTH 4000000000\nDATA binary\n", nullptr, small).status(),
+                    absl::StatusCode::kResourceExhausted, {"test.pcd", "limit"}));
 }
 
 TEST(PcdTest, TruncatedAndLyingBodies) {
@@ -175,7 +174,8 @@ TEST(PcdTest, TruncatedAndLyingBodies) {
   for (int i = 0; i < 8; ++i) Put(&s, 1.0f);
   EXPECT_TRUE(ErrorMentions(ReadPcd(s).status(), absl::StatusCode::kInvalidArgument,
                             {"test.pcd", "byte", "3 points of 12 bytes", "32 bytes follow"}));
-  const std::string ascii = "FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 2\nDATA ascii\n1.00 2.00 3.00\n4.00 5.00\n";
+  const std::string ascii =
+      "FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 2\nDATA ascii\n1.00 2.00 3.00\n4.00 5.00\n";
   EXPECT_TRUE(ErrorMentions(ReadPcd(ascii).status(), absl::StatusCode::kInvalidArgument,
                             {"test.pcd", "line ", "point 1 of 2", "end of file"}));
 

@@ -1,8 +1,8 @@
+#include <gtest/gtest.h>
+
 #include <cmath>
 #include <limits>
 #include <string>
-
-#include <gtest/gtest.h>
 
 #include "server/core/io/point_file.h"
 #include "tests/core/io/io_test_util.h"
@@ -127,12 +127,12 @@ TEST(PlyTest, BigEndianEveryTypeAndSkippedElements) {
     ScalarType type;
     double value;
   } expected[] = {
-      {"a", ScalarType::kInt8, -5},          {"b", ScalarType::kUInt8, 250},
-      {"c", ScalarType::kInt16, -30000},     {"d", ScalarType::kUInt16, 60000},
-      {"e", ScalarType::kUInt32, 4e9},       {"f", ScalarType::kInt8, 100},
-      {"g", ScalarType::kUInt8, 1},          {"h", ScalarType::kInt16, 2},
-      {"i", ScalarType::kUInt16, 3},         {"j", ScalarType::kInt32, -4},
-      {"k", ScalarType::kUInt32, 5},         {"l", ScalarType::kFloat32, 0.5},
+      {"a", ScalarType::kInt8, -5},        {"b", ScalarType::kUInt8, 250},
+      {"c", ScalarType::kInt16, -30000},   {"d", ScalarType::kUInt16, 60000},
+      {"e", ScalarType::kUInt32, 4e9},     {"f", ScalarType::kInt8, 100},
+      {"g", ScalarType::kUInt8, 1},        {"h", ScalarType::kInt16, 2},
+      {"i", ScalarType::kUInt16, 3},       {"j", ScalarType::kInt32, -4},
+      {"k", ScalarType::kUInt32, 5},       {"l", ScalarType::kFloat32, 0.5},
       {"m", ScalarType::kFloat64, 1e-300},
   };
   for (const auto& e : expected) {
@@ -234,13 +234,15 @@ TEST(PlyTest, AbsurdCountsAreRejectedBeforeAllocating) {
   // Within the limits but far beyond the bytes present.
   EXPECT_TRUE(ErrorMentions(ReadPly(s).status(), absl::StatusCode::kInvalidArgument,
                             {"test.ply", "byte", "400000000 vertices"}));
-  std::string ascii = "ply\nformat ascii 1.0\nelement vertex 90000000\nproperty float x\n"
-                      "property float y\nproperty float z\nend_header\n1 2 3\n";
+  std::string ascii =
+      "ply\nformat ascii 1.0\nelement vertex 90000000\nproperty float x\n"
+      "property float y\nproperty float z\nend_header\n1 2 3\n";
   EXPECT_TRUE(ErrorMentions(ReadPly(ascii).status(), absl::StatusCode::kInvalidArgument,
                             {"test.ply", "line 8", "90000000 vertices"}));
-  std::string faces = "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\n"
-                      "property float y\nproperty float z\nelement face 1\n"
-                      "property list uint int vertex_indices\nend_header\n1 2 3\n4000000000 1\n";
+  std::string faces =
+      "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\n"
+      "property float y\nproperty float z\nelement face 1\n"
+      "property list uint int vertex_indices\nend_header\n1 2 3\n4000000000 1\n";
   EXPECT_TRUE(ErrorMentions(ReadPly(faces).status(), absl::StatusCode::kInvalidArgument,
                             {"test.ply", "line 11", "list length"}));
 }
@@ -267,16 +269,17 @@ TEST(PlyTest, HeaderErrorsNameTheLine) {
 }
 
 TEST(PlyTest, AsciiGarbageNamesLineAndToken) {
-  const std::string s = "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\n"
-                        "property float y\nproperty float z\nend_header\n1 2 3\n4 five 6\n";
+  const std::string s =
+      "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\n"
+      "property float y\nproperty float z\nend_header\n1 2 3\n4 five 6\n";
   EXPECT_TRUE(ErrorMentions(ReadPly(s).status(), absl::StatusCode::kInvalidArgument,
                             {"test.ply", "line 9", "vertex 1 of 2", "'five'"}));
 }
 
 TEST(PlyTest, NonFiniteCoordinatesAreErrorsUnlessDropped) {
   std::string s = SimpleBinaryHeader(3);
-  for (float v : {0.0f, 0.0f, 0.0f, 1.0f, std::numeric_limits<float>::quiet_NaN(), 1.0f, 2.0f,
-                  2.0f, 2.0f}) {
+  for (float v :
+       {0.0f, 0.0f, 0.0f, 1.0f, std::numeric_limits<float>::quiet_NaN(), 1.0f, 2.0f, 2.0f, 2.0f}) {
     Put(&s, v);
   }
   EXPECT_TRUE(ErrorMentions(ReadPly(s).status(), absl::StatusCode::kInvalidArgument,
@@ -290,8 +293,9 @@ TEST(PlyTest, NonFiniteCoordinatesAreErrorsUnlessDropped) {
   EXPECT_EQ(report.dropped_invalid, 1u);
   EXPECT_EQ(report.points_in_file, 3u);
   EXPECT_EQ(set->positions()[1], Eigen::Vector3f(2, 2, 2));
-  const std::string ascii = "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\n"
-                            "property float y\nproperty float z\nend_header\n1 2 3\ninf 0 0\n";
+  const std::string ascii =
+      "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\n"
+      "property float y\nproperty float z\nend_header\n1 2 3\ninf 0 0\n";
   EXPECT_TRUE(ErrorMentions(ReadPly(ascii).status(), absl::StatusCode::kInvalidArgument,
                             {"line 9", "vertex 1"}));
 }

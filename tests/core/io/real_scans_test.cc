@@ -1,8 +1,8 @@
 // Every real scan in the shared data folder loads with the point count its SOURCES.md gives.
+#include <gtest/gtest.h>
+
 #include <filesystem>
 #include <string>
-
-#include <gtest/gtest.h>
 
 #include "server/core/io/point_file.h"
 
@@ -74,9 +74,8 @@ TEST(RealScansTest, AutzenKeepsLasFieldsAndRoundTrips) {
   EXPECT_LT(set->LocalBounds().max().cwiseAbs().maxCoeff(), 1000.0f);
   absl::StatusOr<std::string> bytes = WritePointBuffer(*set, PointFormat::kLas);
   ASSERT_TRUE(bytes.ok());
-  absl::StatusOr<PointSet> back =
-      ReadPointBuffer({reinterpret_cast<const std::uint8_t*>(bytes->data()), bytes->size()},
-                      "again.las");
+  absl::StatusOr<PointSet> back = ReadPointBuffer(
+      {reinterpret_cast<const std::uint8_t*>(bytes->data()), bytes->size()}, "again.las");
   ASSERT_TRUE(back.ok()) << back.status();
   EXPECT_TRUE(SamePoints(*set, *back, 0.0f));
 }

@@ -1,6 +1,6 @@
-#include <string>
-
 #include <gtest/gtest.h>
+
+#include <string>
 
 #include "server/core/io/point_file.h"
 #include "tests/core/io/io_test_util.h"
@@ -82,8 +82,7 @@ TEST(XyzTest, BadLinesNameTheLine) {
                             {"line 1", "at least 3"}));
   EXPECT_TRUE(ErrorMentions(Read("a b c\n1 2 3\n").status(), absl::StatusCode::kInvalidArgument,
                             {"line 1", "x, y and z"}));
-  EXPECT_TRUE(ErrorMentions(Read("1 2 3\nnan 1 1\n").status(),
-                            absl::StatusCode::kInvalidArgument,
+  EXPECT_TRUE(ErrorMentions(Read("1 2 3\nnan 1 1\n").status(), absl::StatusCode::kInvalidArgument,
                             {"test.xyz", "line 2", "point 1", "non-finite"}));
   ReadOptions drop;
   drop.drop_invalid_points = true;
@@ -155,8 +154,8 @@ TEST(FormatTest, ExtensionsAndSniffing) {
 
 TEST(FormatTest, EmptySetWritesAndReadsInEveryFormat) {
   const PointSet empty;
-  for (PointFormat f : {PointFormat::kPly, PointFormat::kPcd, PointFormat::kLas,
-                        PointFormat::kXyz, PointFormat::kObj}) {
+  for (PointFormat f : {PointFormat::kPly, PointFormat::kPcd, PointFormat::kLas, PointFormat::kXyz,
+                        PointFormat::kObj}) {
     absl::StatusOr<std::string> bytes = WritePointBuffer(empty, f);
     ASSERT_TRUE(bytes.ok()) << FormatName(f);
     absl::StatusOr<PointSet> back =
