@@ -6,11 +6,21 @@ find_package(gRPC CONFIG REQUIRED)
 scanclean_library(scanclean_service
   SOURCES
     status_map.cc
+    deadline.cc
     worker_pool.cc
-    scanclean_service.cc
+    watcher_registry.cc
+    service_core.cc
+    convert.cc
+    progress.cc
+    tool_run.cc
+    session_calls.cc
+    tool_calls.cc
+    upload_reactor.cc
+    download_reactor.cc
     edit_reactor.cc
     watch_reactor.cc
     classify_reactor.cc
+    scanclean_service.cc
   PUBLIC
     scanclean_session scanclean_tools scanclean_wire scanclean_proto gRPC::grpc++
     absl::status absl::statusor

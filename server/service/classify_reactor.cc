@@ -15,7 +15,10 @@
 
 #include "absl/strings/str_cat.h"
 #include "server/core/status_util.h"
-#include "server/service/service_core.h"
+#include "server/service/calls.h"
+#include "server/service/convert.h"
+#include "server/service/deadline.h"
+#include "server/service/status_map.h"
 #include "server/session/outlier_cache.h"
 #include "server/tools/outlier_select.h"
 #include "server/tools/outliers.h"
@@ -45,8 +48,8 @@ class ClassifyReactor : public grpc::ServerWriteReactor<v1::ClassifyOutliersChun
         with_combined_(request.with_combined()),
         chunk_points_(request.chunk_points() == 0 ? kDefaultChunkPoints : request.chunk_points()),
         deadline_(context->deadline()) {
-    if (grpc::Status s = core_->CheckAccepting(); !s.ok()) {
-      Finish(s);
+    if (absl::Status s = core_->CheckAccepting(); !s.ok()) {
+      Finish(ToGrpcStatus(s));
       return;
     }
     absl::StatusOr<std::shared_ptr<Session>> session =
@@ -74,12 +77,12 @@ class ClassifyReactor : public grpc::ServerWriteReactor<v1::ClassifyOutliersChun
     scope_ = tool->scope;
     options_ = *options;
     client_ = ClientName(request.client(), context);
-    core_->strands.Get(session_->id())->Post([this] { Compute(); });
+    core_->strands().Get(session_->id())->Post([this] { Compute(); });
   }
 
   void OnWriteDone(bool ok) override {
     if (!ok) {
-      Finish(grpc::Status(grpc::StatusCode::CANCELLED, "the client stopped reading"));
+      Finish(ToGrpcStatus(absl::CancelledError("the client stopped reading")));
       return;
     }
     Next();
@@ -90,14 +93,12 @@ class ClassifyReactor : public grpc::ServerWriteReactor<v1::ClassifyOutliersChun
  private:
   void Compute() {
     const Clock::time_point start = Clock::now();
-    if (std::chrono::system_clock::now() > deadline_) {
-      Finish(grpc::Status(grpc::StatusCode::DEADLINE_EXCEEDED,
-                          "outliers: the deadline passed before the classification started"));
-      return;
-    }
-    absl::StatusOr<CachedOutlierScores> result = absl::CancelledError("outliers: cancelled");
+    const absl::Status startable = CheckBeforeStart("outliers", deadline_, &interrupter_);
+    // Not constructed from `startable`: a StatusOr holds an error or a value, never OK alone.
+    absl::StatusOr<CachedOutlierScores> result = absl::CancelledError("outliers: not run");
+    if (!startable.ok()) result = startable;
     std::uint64_t version = 0;
-    if (!interrupter_.cancelled()) {
+    if (startable.ok()) {
       session_->ReadAt(client_, [&](const SessionView& view, std::uint64_t at) {
         version = at;
         result = ClassifyOutliersCached(session_->outlier_cache(), view, client_, scope_, options_,
@@ -105,18 +106,16 @@ class ClassifyReactor : public grpc::ServerWriteReactor<v1::ClassifyOutliersChun
       });
     }
     if (!result.ok()) {
-      absl::Status status = result.status();
-      if (status.code() == absl::StatusCode::kCancelled &&
-          std::chrono::system_clock::now() > deadline_) {
-        status = absl::DeadlineExceededError("outliers: the deadline passed while it ran");
-      }
+      const absl::Status status = ExplainCancellation(result.status(), "outliers", deadline_);
       spdlog::info("session {} tool classify client {}: {}", session_->id(), client_,
                    std::string(status.message()));
       Finish(ToGrpcStatus(status));
       return;
     }
     const OutlierScores& scores = *result->scores;
-    (result->cached ? core_->outlier_scores_reused : core_->outlier_classifications).fetch_add(1);
+    ServiceCounters& counters = core_->counters();
+    (result->cached ? counters.outlier_scores_reused : counters.outlier_classifications)
+        .fetch_add(1);
     const std::vector<float> combined = CombineScores(scores, options_.combination);
     const std::size_t would_remove = CountOutliers(scores, combined, options_);
     ids_ = scores.ids;
@@ -141,7 +140,7 @@ class ClassifyReactor : public grpc::ServerWriteReactor<v1::ClassifyOutliersChun
 
   void Next() {
     if (interrupter_.cancelled()) {
-      Finish(grpc::Status(grpc::StatusCode::CANCELLED, "outliers: cancelled"));
+      Finish(ToGrpcStatus(absl::CancelledError("outliers: cancelled")));
       return;
     }
     if (offset_ >= ids_.size() && sent_any_) {
@@ -166,7 +165,7 @@ class ClassifyReactor : public grpc::ServerWriteReactor<v1::ClassifyOutliersChun
   ServiceCore* core_;
   const bool with_combined_;
   const std::uint32_t chunk_points_;
-  const std::chrono::system_clock::time_point deadline_;
+  const Deadline deadline_;
   std::shared_ptr<Session> session_;
   ToolScope scope_;
   OutlierOptions options_;

@@ -8,7 +8,11 @@
 #include <string>
 
 #include "absl/strings/str_cat.h"
-#include "server/service/service_core.h"
+#include "server/service/calls.h"
+#include "server/service/convert.h"
+#include "server/service/progress.h"
+#include "server/service/status_map.h"
+#include "server/service/tool_run.h"
 
 namespace scanclean::service {
 namespace {
@@ -19,7 +23,7 @@ class EditReactor;
 struct EditState {
   ServiceCore* core = nullptr;
   std::string peer;
-  std::chrono::system_clock::time_point deadline;
+  Deadline deadline;
 
   std::mutex mu;
   EditReactor* reactor = nullptr;  // null once the call is done
@@ -44,9 +48,9 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
     state_->peer = context->peer();
     state_->deadline = context->deadline();
     state_->reactor = this;
-    if (grpc::Status s = core->CheckAccepting(); !s.ok()) {
+    if (absl::Status s = core->CheckAccepting(); !s.ok()) {
       state_->finished = true;
-      Finish(s);
+      Finish(ToGrpcStatus(s));
       return;
     }
     state_->read_pending = true;
@@ -81,7 +85,7 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
       st->write_in_flight = false;
       if (!ok && !st->finished) {
         st->reads_done = true;
-        st->final_status = grpc::Status(grpc::StatusCode::CANCELLED, "the client went away");
+        st->final_status = ToGrpcStatus(absl::CancelledError("the client went away"));
         CancelAllLocked(*st);
       }
     }
@@ -94,7 +98,7 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
       std::lock_guard<std::mutex> lock(st->mu);
       CancelAllLocked(*st);
       st->reads_done = true;
-      st->final_status = grpc::Status(grpc::StatusCode::CANCELLED, "the call was cancelled");
+      st->final_status = ToGrpcStatus(absl::CancelledError("the call was cancelled"));
       // Do not wait for queued tools: their responses can no longer be delivered.
       st->ready.clear();
       st->next_to_send = st->next_seq;
@@ -132,7 +136,7 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
       const std::uint64_t outstanding = st->next_seq - st->next_to_send;
       if (!st->reads_done && !st->read_pending &&
           outstanding <
-              static_cast<std::uint64_t>(std::max(1, st->core->options.edit_max_in_flight))) {
+              static_cast<std::uint64_t>(std::max(1, st->core->options().edit_max_in_flight))) {
         st->read_pending = read = true;
       }
       if (!write && !st->write_in_flight && st->reads_done && !st->read_pending &&
@@ -161,23 +165,13 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
     Pump(st);
   }
 
-  static v1::ToolResponse ErrorResponse(std::uint64_t request_id, const absl::Status& status) {
-    v1::ToolResponse response;
-    response.set_request_id(request_id);
-    response.set_error_code(static_cast<int>(ToGrpcStatus(status).error_code()));
-    response.set_error_message(
-        CapMessage(std::string_view(status.message().data(), status.message().size())));
-    return response;
-  }
-
   // Validates the request here and hands the tool work to the session's strand.
   static void Dispatch(const std::shared_ptr<EditState>& st, std::uint64_t seq,
                        const v1::ToolRequest& request) {
     ServiceCore* core = st->core;
     const std::uint64_t request_id = request.request_id();
-    if (core->shutting_down.load()) {
-      Complete(st, seq,
-               ErrorResponse(request_id, absl::UnavailableError("the server is shutting down")));
+    if (absl::Status s = core->CheckAccepting(); !s.ok()) {
+      Complete(st, seq, ToolErrorResponse(request_id, s));
       return;
     }
     std::shared_ptr<Session> session;
@@ -190,7 +184,7 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
       absl::StatusOr<std::shared_ptr<Session>> found =
           core->FindSession(request.session(), "session");
       if (!found.ok()) {
-        Complete(st, seq, ErrorResponse(request_id, found.status()));
+        Complete(st, seq, ToolErrorResponse(request_id, found.status()));
         return;
       }
       session = *found;
@@ -199,7 +193,7 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
     }
     absl::StatusOr<ToolRequest> tool = ToToolRequest(request);
     if (!tool.ok()) {
-      Complete(st, seq, ErrorResponse(request_id, tool.status()));
+      Complete(st, seq, ToolErrorResponse(request_id, tool.status()));
       return;
     }
     auto interrupter = std::make_shared<Interrupter>(
@@ -209,24 +203,17 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
       st->running.emplace(seq, interrupter);
     }
     const std::string client = request.client().empty() ? st->peer : request.client();
-    core->strands.Get(session->id())
+    core->strands()
+        .Get(session->id())
         ->Post([st, seq, request_id, session, tool = std::move(*tool), client, interrupter] {
           bool cached = false;
           absl::StatusOr<ApplyResult> result =
               RunToolRequest(session.get(), tool, client, interrupter.get(), st->deadline, &cached);
+          RecordToolOutcome(st->core, *session, tool.tool, client, request_id, result, cached);
           if (!result.ok()) {
-            spdlog::info("session {} tool {} client {}: request {}: {}", session->id(), tool.tool,
-                         client, request_id, std::string(result.status().message()));
-            Complete(st, seq, ErrorResponse(request_id, result.status()));
+            Complete(st, seq, ToolErrorResponse(request_id, result.status()));
             return;
           }
-          st->core->edits.fetch_add(1);
-          CountOutlierRun(st->core, tool.tool, cached);
-          spdlog::info(
-              "session {} tool {} client {}: request {}: version {} -{} ~{} +{} in "
-              "{:.1f} ms",
-              session->id(), tool.tool, client, request_id, result->version, result->removed,
-              result->changed, result->added, result->milliseconds);
           v1::ToolResponse response;
           FillToolResponse(*result, request_id, &response);
           response.set_cached(cached);

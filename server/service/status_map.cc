@@ -1,5 +1,8 @@
 #include "server/service/status_map.h"
 
+#include "absl/strings/str_cat.h"
+#include "server/core/status_util.h"
+
 namespace scanclean::service {
 
 std::string CapMessage(std::string_view message, std::size_t max_bytes) {
@@ -11,6 +14,10 @@ std::string CapMessage(std::string_view message, std::size_t max_bytes) {
   std::string out(message.substr(0, cut));
   out.append(kEllipsis);
   return out;
+}
+
+absl::Status FieldError(std::string_view field, std::string_view what) {
+  return absl::InvalidArgumentError(absl::StrCat(AbslView(field), ": ", AbslView(what)));
 }
 
 grpc::Status ToGrpcStatus(const absl::Status& status, std::size_t max_bytes) {

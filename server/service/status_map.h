@@ -21,6 +21,9 @@ inline constexpr std::size_t kMaxStatusMessageBytes = 1024;
 grpc::Status ToGrpcStatus(const absl::Status& status,
                           std::size_t max_bytes = kMaxStatusMessageBytes);
 
+// INVALID_ARGUMENT "field: what": how the service names the request field that is wrong.
+absl::Status FieldError(std::string_view field, std::string_view what);
+
 // The capped message alone (for per-request errors inside a response).
 std::string CapMessage(std::string_view message, std::size_t max_bytes = kMaxStatusMessageBytes);
 

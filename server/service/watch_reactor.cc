@@ -12,7 +12,8 @@
 
 #include "absl/strings/str_cat.h"
 #include "proto/wire/wire_codec.h"
-#include "server/service/service_core.h"
+#include "server/service/calls.h"
+#include "server/service/status_map.h"
 
 namespace scanclean::service {
 
@@ -22,7 +23,7 @@ constexpr std::size_t kPackInlineBytes = 256u << 10;
 class WatchReactor;
 
 // State of one watcher, shared by the reactor, the session subscription and io tasks.
-class WatchState : public std::enable_shared_from_this<WatchState> {
+class WatchState : public WatchTarget, public std::enable_shared_from_this<WatchState> {
  public:
   // `snapshot_order`: the order of the points in this watcher's snapshots (WatchRequest.id_order).
   WatchState(ServiceCore* core, std::shared_ptr<Session> session, std::string peer,
@@ -32,7 +33,7 @@ class WatchState : public std::enable_shared_from_this<WatchState> {
         peer_(std::move(peer)),
         snapshot_order_(snapshot_order) {}
 
-  ~WatchState() { core_->SubQueuedBytes(pending_bytes_); }
+  ~WatchState() override { core_->counters().SubQueuedBytes(pending_bytes_); }
 
   // Called once the reactor exists.
   void Start(WatchReactor* reactor, std::uint64_t from_version);
@@ -40,11 +41,10 @@ class WatchState : public std::enable_shared_from_this<WatchState> {
   void OnWriteDone(bool ok);
   void OnCancel();
   void OnDone();
-  // Ends the stream with `status` after the write in flight (shutdown).
-  void RequestFinish(const grpc::Status& status);
-  // Progress of the tool running on the session: replaces any unsent progress event.
-  void OnProgress(const v1::ProgressEvent& event);
-  const Session& session() const { return *session_; }
+  // WatchTarget: ends the stream after the write in flight (shutdown); progress of the tool
+  // running on the session replaces any unsent progress event.
+  void RequestFinish(const absl::Status& status) override;
+  void OnProgress(const v1::ProgressEvent& event) override;
 
  private:
   enum class Phase {
@@ -65,6 +65,9 @@ class WatchState : public std::enable_shared_from_this<WatchState> {
   void ResyncLocked(std::string reason);
   // Builds the next snapshot message (begin, points, end).
   void NextSnapshotMessageLocked(v1::WatchEvent* event);
+  // Builds the next message of a live stream into event_ (a resync, the next delta, or the
+  // latest progress); false when there is nothing to send. May unlock `lock` while packing.
+  bool NextLiveEventLocked(std::unique_lock<std::mutex>& lock);
 
   ServiceCore* const core_;
   const std::shared_ptr<Session> session_;
@@ -143,9 +146,8 @@ void WatchState::Start(WatchReactor* reactor, std::uint64_t from_version) {
       unsubscribe = true;
     } else if (ahead) {
       finish_requested_ = true;
-      finish_status_ = grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
-                                    absl::StrCat("from_version: ", from_version,
-                                                 " is ahead of the session's version ", current));
+      finish_status_ = ToGrpcStatus(absl::InvalidArgumentError(absl::StrCat(
+          "from_version: ", from_version, " is ahead of the session's version ", current)));
     } else if (from_version == 0) {
       phase_ = Phase::kNeedSnapshot;
       resync_due_ = false;
@@ -162,7 +164,7 @@ void WatchState::Start(WatchReactor* reactor, std::uint64_t from_version) {
         const std::size_t bytes = wire::DeltaBytes(*delta);
         pending_.emplace(delta->version, std::move(delta));
         pending_bytes_ += bytes;
-        core_->AddQueuedBytes(bytes);
+        core_->counters().AddQueuedBytes(bytes);
       }
       DropPendingUpToLocked(sent_version_);
     }
@@ -185,9 +187,9 @@ void WatchState::OnDelta(const std::shared_ptr<const Delta>& delta) {
   const std::size_t bytes = wire::DeltaBytes(*delta);
   pending_.emplace(delta->version, delta);
   pending_bytes_ += bytes;
-  core_->AddQueuedBytes(bytes);
-  if (pending_.size() > core_->options.watch_queue_max_deltas ||
-      pending_bytes_ > core_->options.watch_queue_max_bytes) {
+  core_->counters().AddQueuedBytes(bytes);
+  if (pending_.size() > core_->options().watch_queue_max_deltas ||
+      pending_bytes_ > core_->options().watch_queue_max_bytes) {
     if (phase_ == Phase::kNeedSnapshot) {
       // The snapshot about to be taken holds these deltas anyway.
       ClearPendingLocked();
@@ -210,13 +212,13 @@ void WatchState::DropPendingUpToLocked(std::uint64_t version) {
   for (auto it = pending_.begin(); it != pending_.end() && it->first <= version;) {
     const std::size_t bytes = wire::DeltaBytes(*it->second);
     pending_bytes_ -= bytes;
-    core_->SubQueuedBytes(bytes);
+    core_->counters().SubQueuedBytes(bytes);
     it = pending_.erase(it);
   }
 }
 
 void WatchState::ClearPendingLocked() {
-  core_->SubQueuedBytes(pending_bytes_);
+  core_->counters().SubQueuedBytes(pending_bytes_);
   pending_.clear();
   pending_bytes_ = 0;
 }
@@ -232,7 +234,7 @@ void WatchState::ResyncLocked(std::string reason) {
 void WatchState::SchedulePumpLocked() {
   if (pump_scheduled_ || write_in_flight_ || finished_) return;
   pump_scheduled_ = true;
-  core_->io_pool.Post([self = shared_from_this()] { self->Pump(); });
+  core_->io_pool().Post([self = shared_from_this()] { self->Pump(); });
 }
 
 void WatchState::NextSnapshotMessageLocked(v1::WatchEvent* event) {
@@ -247,7 +249,7 @@ void WatchState::NextSnapshotMessageLocked(v1::WatchEvent* event) {
   }
   if (snapshot_cursor_ < snapshot_->slot_count()) {
     // Enough slots for one chunk of live points (tombstones are skipped).
-    const std::size_t want = std::max<std::size_t>(1, core_->options.snapshot_chunk_points);
+    const std::size_t want = std::max<std::size_t>(1, core_->options().snapshot_chunk_points);
     Slot end = snapshot_cursor_;
     std::size_t live = 0;
     while (end < snapshot_->slot_count() && live < want) {
@@ -262,6 +264,46 @@ void WatchState::NextSnapshotMessageLocked(v1::WatchEvent* event) {
   snapshot_.reset();
   sent_version_ = snapshot_version_;
   phase_ = Phase::kLive;
+}
+
+bool WatchState::NextLiveEventLocked(std::unique_lock<std::mutex>& lock) {
+  DropPendingUpToLocked(sent_version_);  // late notifications the client already holds
+  if (!resync_due_ && !pending_.empty() && pending_.begin()->first != sent_version_ + 1) {
+    // Cannot happen with subscribe-then-read; recover rather than send a gap.
+    ResyncLocked(absl::StrCat("missing delta ", sent_version_ + 1));
+  }
+  if (resync_due_) {
+    resync_due_ = false;
+    event_.Clear();
+    event_.mutable_resync()->set_version(sent_version_);
+    event_.mutable_resync()->set_reason(resync_reason_);
+    core_->counters().resyncs.fetch_add(1);
+    spdlog::info("session {} tool watch client {}: resync at version {}: {}", session_->id(), peer_,
+                 sent_version_, resync_reason_);
+    phase_ = Phase::kNeedSnapshot;
+    return true;
+  }
+  if (!pending_.empty()) {
+    auto it = pending_.begin();
+    std::shared_ptr<const Delta> delta = std::move(it->second);
+    const std::size_t bytes = wire::DeltaBytes(*delta);
+    pending_bytes_ -= bytes;
+    core_->counters().SubQueuedBytes(bytes);
+    pending_.erase(it);
+    sent_version_ = delta->version;
+    lock.unlock();  // we hold the stream (write_in_flight_), so packing can run unlocked
+    event_.Clear();
+    wire::PackDelta(*delta, event_.mutable_delta());
+    lock.lock();
+    return true;
+  }
+  if (progress_.has_value()) {
+    event_.Clear();
+    *event_.mutable_progress() = std::move(*progress_);
+    progress_.reset();
+    return true;
+  }
+  return false;
 }
 
 void WatchState::Pump() {
@@ -311,39 +353,7 @@ void WatchState::Pump() {
   } else if (phase_ == Phase::kSnapshot) {
     NextSnapshotMessageLocked(&event_);
   } else if (phase_ == Phase::kLive) {
-    DropPendingUpToLocked(sent_version_);  // late notifications the client already holds
-    if (!resync_due_ && !pending_.empty() && pending_.begin()->first != sent_version_ + 1) {
-      // Cannot happen with subscribe-then-read; recover rather than send a gap.
-      ResyncLocked(absl::StrCat("missing delta ", sent_version_ + 1));
-    }
-    if (resync_due_) {
-      resync_due_ = false;
-      event_.Clear();
-      event_.mutable_resync()->set_version(sent_version_);
-      event_.mutable_resync()->set_reason(resync_reason_);
-      core_->resyncs.fetch_add(1);
-      spdlog::info("session {} tool watch client {}: resync at version {}: {}", session_->id(),
-                   peer_, sent_version_, resync_reason_);
-      phase_ = Phase::kNeedSnapshot;
-    } else if (!pending_.empty()) {
-      auto it = pending_.begin();
-      std::shared_ptr<const Delta> delta = std::move(it->second);
-      const std::size_t bytes = wire::DeltaBytes(*delta);
-      pending_bytes_ -= bytes;
-      core_->SubQueuedBytes(bytes);
-      pending_.erase(it);
-      sent_version_ = delta->version;
-      lock.unlock();  // we hold the stream (write_in_flight_), so packing can run unlocked
-      event_.Clear();
-      wire::PackDelta(*delta, event_.mutable_delta());
-      lock.lock();
-    } else if (progress_.has_value()) {
-      event_.Clear();
-      *event_.mutable_progress() = std::move(*progress_);
-      progress_.reset();
-    } else {
-      event_ready = false;
-    }
+    event_ready = NextLiveEventLocked(lock);
   } else {
     event_ready = false;
   }
@@ -378,8 +388,7 @@ void WatchState::OnWriteDone(bool ok) {
     if (!ok || finish_requested_) {
       finished_ = true;
       reactor = reactor_;
-      status =
-          ok ? finish_status_ : grpc::Status(grpc::StatusCode::CANCELLED, "the watcher went away");
+      status = ok ? finish_status_ : ToGrpcStatus(absl::CancelledError("the watcher went away"));
       ClearPendingLocked();
     } else if (!pump_scheduled_ && phase_ == Phase::kLive && !resync_due_ &&
                (pending_.empty() ||
@@ -397,7 +406,8 @@ void WatchState::OnWriteDone(bool ok) {
   if (pump_here) Pump();
 }
 
-void WatchState::RequestFinish(const grpc::Status& status) {
+void WatchState::RequestFinish(const absl::Status& finish_status) {
+  const grpc::Status status = ToGrpcStatus(finish_status);
   WatchReactor* reactor = nullptr;
   {
     std::lock_guard<std::mutex> lock(mu_);
@@ -413,9 +423,7 @@ void WatchState::RequestFinish(const grpc::Status& status) {
   if (reactor != nullptr) reactor->Finish(status);
 }
 
-void WatchState::OnCancel() {
-  RequestFinish(grpc::Status(grpc::StatusCode::CANCELLED, "the watch was cancelled"));
-}
+void WatchState::OnCancel() { RequestFinish(absl::CancelledError("the watch was cancelled")); }
 
 void WatchState::OnDone() {
   SubscriberId id = 0;
@@ -437,55 +445,26 @@ void WatchState::OnDone() {
 grpc::ServerWriteReactor<v1::WatchEvent>* NewWatchReactor(ServiceCore* core,
                                                           grpc::CallbackServerContext* context,
                                                           const v1::WatchRequest* request) {
-  auto fail = [](const grpc::Status& status) {
+  auto fail = [](const absl::Status& status) {
     // A reactor that only finishes.
     class Failed : public grpc::ServerWriteReactor<v1::WatchEvent> {
      public:
-      explicit Failed(const grpc::Status& s) { Finish(s); }
+      explicit Failed(const absl::Status& s) { Finish(ToGrpcStatus(s)); }
       void OnDone() override { delete this; }
     };
     return new Failed(status);
   };
-  if (grpc::Status s = core->CheckAccepting(); !s.ok()) return fail(s);
+  if (absl::Status s = core->CheckAccepting(); !s.ok()) return fail(s);
   absl::StatusOr<std::shared_ptr<Session>> session =
       core->FindSession(request->session(), "session");
-  if (!session.ok()) return fail(ToGrpcStatus(session.status()));
+  if (!session.ok()) return fail(session.status());
   auto state = std::make_shared<WatchState>(
       core, *session, context->peer(),
       request->id_order() ? Session::SnapshotOrder::kIds : Session::SnapshotOrder::kSlots);
   auto* reactor = new WatchReactor(state);
-  {
-    std::lock_guard<std::mutex> lock(core->watchers_mu);
-    core->watchers.remove_if([](const std::weak_ptr<WatchState>& w) { return w.expired(); });
-    core->watchers.push_back(state);
-  }
+  core->watchers().Add((*session)->id(), state);
   state->Start(reactor, request->from_version());
   return reactor;
-}
-
-void PublishProgress(ServiceCore* core, std::string_view session_id,
-                     const v1::ProgressEvent& event) {
-  std::vector<std::shared_ptr<WatchState>> targets;
-  {
-    std::lock_guard<std::mutex> lock(core->watchers_mu);
-    for (const auto& w : core->watchers) {
-      if (auto s = w.lock(); s != nullptr && s->session().id() == session_id) {
-        targets.push_back(std::move(s));
-      }
-    }
-  }
-  for (const auto& s : targets) s->OnProgress(event);
-}
-
-void FinishAllWatchers(ServiceCore* core, const grpc::Status& status) {
-  std::vector<std::shared_ptr<WatchState>> live;
-  {
-    std::lock_guard<std::mutex> lock(core->watchers_mu);
-    for (const auto& w : core->watchers) {
-      if (auto s = w.lock()) live.push_back(std::move(s));
-    }
-  }
-  for (const auto& s : live) s->RequestFinish(status);
 }
 
 }  // namespace scanclean::service

@@ -21,9 +21,11 @@
 #include "server/core/brush.h"
 #include "server/core/io/point_file.h"
 #include "server/core/sample_scan.h"
+#include "server/service/progress.h"
 #include "server/service/scanclean_service.h"
 #include "server/service/service_core.h"
 #include "server/service/status_map.h"
+#include "server/service/tool_run.h"
 #include "server/session/session_manager.h"
 #include "server/tools/registry.h"
 
@@ -813,7 +815,7 @@ TEST(ProgressSinkTest, ThinsClampsAndKeepsFractionsIncreasingPerStage) {
   options.progress_min_step = 0.25;
   service::ServiceCore core(nullptr, options);
   Interrupter interrupter(service::MakeProgressSink(&core, "s-none", 7, "normals"));
-  const auto published = [&] { return core.progress_events.load(); };
+  const auto published = [&] { return core.Stats().progress_events; };
   ReportProgress(&interrupter, "knn", 0.125);  // a new stage: published
   EXPECT_EQ(published(), 1u);
   ReportProgress(&interrupter, "knn", 0.25);   // +0.125 < step

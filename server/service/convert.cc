@@ -1,0 +1,137 @@
+#include "server/service/convert.h"
+
+#include <utility>
+
+#include "absl/strings/str_cat.h"
+#include "proto/wire/wire_codec.h"
+#include "server/service/status_map.h"
+
+namespace scanclean::service {
+
+void FillSessionInfo(const SessionSummary& s, v1::SessionInfo* info) {
+  info->set_id(s.id);
+  info->set_name(s.name);
+  info->set_version(s.version);
+  info->set_point_count(s.points);
+  if (!s.world_bounds.isEmpty()) {
+    v1::Bounds* b = info->mutable_bounds();
+    b->mutable_min()->set_x(s.world_bounds.min().x());
+    b->mutable_min()->set_y(s.world_bounds.min().y());
+    b->mutable_min()->set_z(s.world_bounds.min().z());
+    b->mutable_max()->set_x(s.world_bounds.max().x());
+    b->mutable_max()->set_y(s.world_bounds.max().y());
+    b->mutable_max()->set_z(s.world_bounds.max().z());
+  }
+  v1::Schema* schema = info->mutable_schema();
+  schema->set_has_normals(s.has_normals);
+  schema->set_has_colors(s.has_colors);
+  schema->set_has_radii(s.has_radii);
+  for (const AttributeSpec& a : s.attributes) {
+    v1::Attribute* attr = schema->add_attributes();
+    attr->set_name(a.name);
+    attr->set_type(wire::ToProto(a.type));
+  }
+  info->set_undo_depth(static_cast<std::uint32_t>(s.undo_depth));
+  info->set_redo_depth(static_cast<std::uint32_t>(s.redo_depth));
+}
+
+void FillSessionInfo(const Session& session, v1::SessionInfo* info) {
+  FillSessionInfo(session.Summary(), info);
+  session.Read("", [info](const SessionView& view) {
+    v1::Vec3* origin = info->mutable_schema()->mutable_origin();
+    origin->set_x(view.points.origin().x());
+    origin->set_y(view.points.origin().y());
+    origin->set_z(view.points.origin().z());
+  });
+}
+
+absl::StatusOr<ToolRequest> ToToolRequest(const v1::ToolRequest& request) {
+  if (request.tool().empty()) return FieldError("tool", "required");
+  ToolParams params(request.params().begin(), request.params().end());
+  if (request.has_scope() && (params.contains("scope") || params.contains("brush"))) {
+    return FieldError("scope", "given both as the scope field and as a scope/brush parameter");
+  }
+  absl::StatusOr<ToolRequest> tool = MakeToolRequest(request.tool(), std::move(params));
+  if (!tool.ok()) return tool.status();
+  if (!request.has_scope()) return tool;
+  const v1::Scope& scope = request.scope();
+  switch (scope.kind_case()) {
+    case v1::Scope::kAll:
+      tool->scope.kind = ToolScope::Kind::kAll;
+      break;
+    case v1::Scope::kSelection:
+      tool->scope.kind = ToolScope::Kind::kSelection;
+      break;
+    case v1::Scope::kBrush: {
+      absl::StatusOr<Brush> brush = wire::FromProto(scope.brush(), "scope.brush");
+      if (!brush.ok()) return brush.status();
+      tool->scope.kind = ToolScope::Kind::kBrush;
+      tool->scope.brush = *brush;
+      break;
+    }
+    case v1::Scope::KIND_NOT_SET:
+      break;
+  }
+  return tool;
+}
+
+absl::StatusOr<SampleScanOptions> ToSampleOptions(const v1::SampleScan& sample,
+                                                  std::uint64_t max_points) {
+  SampleScanOptions o;
+  switch (sample.shape()) {
+    case v1::SampleScan::SHAPE_UNSPECIFIED:
+    case v1::SampleScan::SHAPE_SPHERE:
+      o.shape = SampleShape::kSphere;
+      break;
+    case v1::SampleScan::SHAPE_TORUS:
+      o.shape = SampleShape::kTorus;
+      break;
+    case v1::SampleScan::SHAPE_HEIGHT_FIELD:
+      o.shape = SampleShape::kHeightField;
+      break;
+    case v1::SampleScan::SHAPE_BLOCK:
+      o.shape = SampleShape::kBlock;
+      break;
+    default:
+      return FieldError("sample.shape", "unknown shape");
+  }
+  if (sample.points() == 0) return FieldError("sample.points", "must be > 0");
+  if (sample.points() > max_points) {
+    return absl::ResourceExhaustedError(
+        absl::StrCat("sample.points: more than the limit of ", max_points));
+  }
+  o.points = sample.points();
+  if (sample.size() != 0) o.size = sample.size();
+  o.noise = sample.noise();
+  o.uniform_outliers = sample.uniform_outliers();
+  if (sample.seed() != 0) o.seed = sample.seed();
+  return o;
+}
+
+std::string ClientName(std::string_view requested, const grpc::CallbackServerContext* context) {
+  if (!requested.empty()) return std::string(requested);
+  return context->peer();
+}
+
+void FillToolResponse(const ApplyResult& result, std::uint64_t request_id,
+                      v1::ToolResponse* response) {
+  response->set_request_id(request_id);
+  response->set_version(result.version);
+  response->set_removed(result.removed);
+  response->set_changed(result.changed);
+  response->set_added(result.added);
+  response->set_point_count(result.points);
+  response->set_milliseconds(result.milliseconds);
+  response->mutable_stats()->insert(result.stats.begin(), result.stats.end());
+}
+
+v1::ToolResponse ToolErrorResponse(std::uint64_t request_id, const absl::Status& status) {
+  const grpc::Status converted = ToGrpcStatus(status);
+  v1::ToolResponse response;
+  response.set_request_id(request_id);
+  response.set_error_code(static_cast<int>(converted.error_code()));
+  response.set_error_message(converted.error_message());
+  return response;
+}
+
+}  // namespace scanclean::service

@@ -1,0 +1,111 @@
+// Download: a snapshot of the session encoded in the requested format, written in chunks.
+#include <spdlog/spdlog.h>
+
+#include <algorithm>
+#include <chrono>
+#include <string>
+#include <utility>
+
+#include "proto/wire/wire_codec.h"
+#include "server/service/calls.h"
+#include "server/service/status_map.h"
+
+namespace scanclean::service {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+class DownloadReactor : public grpc::ServerWriteReactor<v1::DownloadChunk> {
+ public:
+  DownloadReactor(ServiceCore* core, const v1::DownloadRequest& request)
+      : core_(core), request_(request) {
+    if (absl::Status s = core_->CheckAccepting(); !s.ok()) {
+      Finish(ToGrpcStatus(s));
+      return;
+    }
+    core_->edit_pool().Post([this] { Prepare(); });
+  }
+
+  void OnWriteDone(bool ok) override {
+    if (!ok) {
+      Finish(ToGrpcStatus(absl::CancelledError("the client stopped reading")));
+      return;
+    }
+    Next();
+  }
+  void OnCancel() override { interrupter_.Cancel(); }
+  void OnDone() override { delete this; }
+
+ private:
+  void Prepare() {
+    if (absl::Status s = Encode(); !s.ok()) {
+      Finish(ToGrpcStatus(s));
+      return;
+    }
+    Next();
+  }
+
+  // Encodes the file into data_.
+  absl::Status Encode() {
+    const Clock::time_point start = Clock::now();
+    absl::StatusOr<std::shared_ptr<Session>> session =
+        core_->FindSession(request_.session(), "session");
+    if (!session.ok()) return session.status();
+    absl::StatusOr<PointFormat> format = wire::FromProto(request_.format(), "format");
+    if (!format.ok()) return format.status();
+    if (*format == PointFormat::kUnknown) return FieldError("format", "required");
+    WriteOptions options;
+    options.format = *format;
+    options.binary = !request_.ascii();
+    // Encode a snapshot: it holds the points in ascending id order (the file order of an
+    // import; the session itself stores them in spatial order), and edits are not held up
+    // while a large or text file is written.
+    std::size_t points = 0;
+    absl::StatusOr<std::string> data = absl::InternalError("not written");
+    {
+      PointSet copy = (*session)->Snapshot().first;
+      points = copy.size();
+      data = WritePointBuffer(copy, *format, options, &interrupter_);
+    }
+    if (!data.ok()) return data.status();
+    data_ = *std::move(data);
+    spdlog::info("session {} tool download: {} points as {} ({} bytes) in {:.1f} ms",
+                 (*session)->id(), points, FormatName(*format), data_.size(),
+                 std::chrono::duration<double, std::milli>(Clock::now() - start).count());
+    return absl::OkStatus();
+  }
+
+  void Next() {
+    if (interrupter_.cancelled()) {
+      Finish(ToGrpcStatus(absl::CancelledError("download cancelled")));
+      return;
+    }
+    if (offset_ >= data_.size() && offset_ > 0) {
+      Finish(grpc::Status::OK);
+      return;
+    }
+    const std::size_t n = std::min(core_->options().download_chunk_bytes, data_.size() - offset_);
+    chunk_.Clear();
+    if (offset_ == 0) chunk_.set_total_bytes(data_.size());
+    chunk_.set_data(data_.substr(offset_, n));
+    offset_ += n;
+    if (data_.empty()) offset_ = 1;  // one empty chunk, then done
+    StartWrite(&chunk_);
+  }
+
+  ServiceCore* core_;
+  v1::DownloadRequest request_;
+  std::string data_;
+  std::size_t offset_ = 0;
+  v1::DownloadChunk chunk_;
+  Interrupter interrupter_;
+};
+
+}  // namespace
+
+grpc::ServerWriteReactor<v1::DownloadChunk>* NewDownloadReactor(
+    ServiceCore* core, const v1::DownloadRequest* request) {
+  return new DownloadReactor(core, *request);
+}
+
+}  // namespace scanclean::service

@@ -1,0 +1,67 @@
+#include "server/service/service_core.h"
+
+#include <algorithm>
+#include <thread>
+
+#include "absl/strings/str_cat.h"
+#include "server/core/status_util.h"
+
+namespace scanclean::service {
+namespace {
+
+int DefaultThreads(int requested) {
+  if (requested > 0) return requested;
+  const unsigned hw = std::thread::hardware_concurrency();
+  return static_cast<int>(std::max(2u, hw));
+}
+
+}  // namespace
+
+void ServiceCounters::AddQueuedBytes(std::size_t bytes) {
+  const std::size_t now = watch_queued_bytes.fetch_add(bytes) + bytes;
+  std::size_t peak = watch_queued_peak_bytes.load();
+  while (now > peak && !watch_queued_peak_bytes.compare_exchange_weak(peak, now)) {
+  }
+}
+
+void ServiceCounters::SubQueuedBytes(std::size_t bytes) { watch_queued_bytes.fetch_sub(bytes); }
+
+ServiceCore::ServiceCore(SessionManager* manager, const ServiceOptions& options)
+    : manager_(manager),
+      options_(options),
+      edit_pool_("edit", DefaultThreads(options.edit_threads)),
+      io_pool_("io", std::max(1, options.io_threads)),
+      strands_(&edit_pool_) {}
+
+absl::Status ServiceCore::CheckAccepting() const {
+  if (shutting_down()) return absl::UnavailableError("the server is shutting down");
+  return absl::OkStatus();
+}
+
+void ServiceCore::Stop() {
+  edit_pool_.Stop();
+  io_pool_.Stop();
+}
+
+absl::StatusOr<std::shared_ptr<Session>> ServiceCore::FindSession(std::string_view id_or_name,
+                                                                  std::string_view field) const {
+  if (id_or_name.empty()) {
+    return absl::InvalidArgumentError(absl::StrCat(AbslView(field), ": required"));
+  }
+  return manager_->Get(id_or_name);
+}
+
+ServiceStats ServiceCore::Stats() const {
+  ServiceStats s;
+  s.watchers = watchers_.Count();
+  s.watch_queued_bytes = counters_.watch_queued_bytes.load();
+  s.watch_queued_peak_bytes = counters_.watch_queued_peak_bytes.load();
+  s.resyncs = counters_.resyncs.load();
+  s.edits = counters_.edits.load();
+  s.progress_events = counters_.progress_events.load();
+  s.outlier_classifications = counters_.outlier_classifications.load();
+  s.outlier_scores_reused = counters_.outlier_scores_reused.load();
+  return s;
+}
+
+}  // namespace scanclean::service

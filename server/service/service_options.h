@@ -1,0 +1,42 @@
+// Options and counters of the gRPC service (what main.cc sets and tests read).
+#ifndef SCANCLEAN_SERVER_SERVICE_SERVICE_OPTIONS_H_
+#define SCANCLEAN_SERVER_SERVICE_SERVICE_OPTIONS_H_
+
+#include <cstddef>
+#include <cstdint>
+
+#include "server/core/io/point_file.h"
+
+namespace scanclean::service {
+
+struct ServiceOptions {
+  std::uint64_t max_upload_bytes = 4ull << 30;    // bytes of one uploaded file
+  ReadLimits read_limits;                         // applied when parsing uploads
+  std::size_t watch_queue_max_bytes = 64u << 20;  // unsent delta bytes per watcher
+  std::size_t watch_queue_max_deltas = 512;       // unsent deltas per watcher
+  std::size_t snapshot_chunk_points = 65536;      // points per snapshot PointChunk
+  std::size_t download_chunk_bytes = 1u << 20;    // bytes per DownloadChunk
+  int edit_max_in_flight = 16;                    // requests per Edit stream not yet answered
+  int edit_threads = 0;                           // tool workers; 0 = hardware threads
+  int io_threads = 2;                             // snapshot / delta packing workers
+  double progress_min_interval_ms = 50.0;         // ProgressEvents per stage at most this often
+  double progress_min_step = 0.05;                // ... unless the fraction grew this much
+};
+
+// Counters for tests and monitoring.
+struct ServiceStats {
+  std::size_t watchers = 0;                 // open Watch streams
+  std::size_t watch_queued_bytes = 0;       // unsent delta bytes over all watchers, now
+  std::size_t watch_queued_peak_bytes = 0;  // the largest value watch_queued_bytes reached
+  std::uint64_t resyncs = 0;                // ResyncEvents sent
+  std::uint64_t edits = 0;                  // committed tool edits, undos and redos
+  std::uint64_t progress_events = 0;        // ProgressEvents published (before coalescing)
+  // ClassifyOutliers calls and `outliers` tool runs that classified (a neighbour search) and
+  // that reused a session's cached scores instead.
+  std::uint64_t outlier_classifications = 0;
+  std::uint64_t outlier_scores_reused = 0;
+};
+
+}  // namespace scanclean::service
+
+#endif  // SCANCLEAN_SERVER_SERVICE_SERVICE_OPTIONS_H_

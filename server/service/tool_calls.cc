@@ -1,0 +1,141 @@
+// Apply, Undo, Redo, Select and ListTools.
+#include <spdlog/spdlog.h>
+
+#include <optional>
+#include <string>
+#include <utility>
+
+#include "proto/wire/wire_codec.h"
+#include "server/service/calls.h"
+#include "server/service/convert.h"
+#include "server/service/progress.h"
+#include "server/service/status_map.h"
+#include "server/service/tool_run.h"
+#include "server/service/unary.h"
+
+namespace scanclean::service {
+namespace {
+
+// Runs a selection change (op and, for ADD/SUBTRACT, its brush) and returns the selection's
+// size after it.
+absl::StatusOr<std::size_t> ChangeSelection(Session& session, const std::string& client,
+                                            v1::SelectOp op, const std::optional<Brush>& brush) {
+  switch (op) {
+    case v1::SELECT_OP_ADD:
+    case v1::SELECT_OP_SUBTRACT:
+      return session.SelectBrush(client, *brush,
+                                 op == v1::SELECT_OP_ADD ? SelectOp::kAdd : SelectOp::kSubtract);
+    case v1::SELECT_OP_CLEAR:
+      session.ClearSelection(client);
+      return 0;
+    default:
+      return session.InvertSelection(client);
+  }
+}
+
+// The brush of a SelectRequest (none for CLEAR and INVERT); INVALID_ARGUMENT for a missing
+// brush or op.
+absl::StatusOr<std::optional<Brush>> SelectBrushOf(const v1::SelectRequest& request) {
+  switch (request.op()) {
+    case v1::SELECT_OP_ADD:
+    case v1::SELECT_OP_SUBTRACT: {
+      if (!request.has_brush()) return FieldError("brush", "required for ADD and SUBTRACT");
+      absl::StatusOr<Brush> brush = wire::FromProto(request.brush(), "brush");
+      if (!brush.ok()) return brush.status();
+      return std::optional<Brush>(*brush);
+    }
+    case v1::SELECT_OP_CLEAR:
+    case v1::SELECT_OP_INVERT:
+      return std::optional<Brush>();
+    default:
+      return FieldError("op", "required (ADD, SUBTRACT, CLEAR or INVERT)");
+  }
+}
+
+}  // namespace
+
+grpc::ServerUnaryReactor* ApplyCall(ServiceCore* core, grpc::CallbackServerContext* context,
+                                    const v1::ToolRequest* request, v1::ToolResponse* response) {
+  absl::StatusOr<std::shared_ptr<Session>> session =
+      core->FindSession(request->session(), "session");
+  if (!session.ok()) return FinishNow(context, session.status());
+  absl::StatusOr<ToolRequest> tool = ToToolRequest(*request);
+  if (!tool.ok()) return FinishNow(context, tool.status());
+  std::shared_ptr<Strand> strand = core->strands().Get((*session)->id());
+  const std::string client = ClientName(request->client(), context);
+  const Deadline deadline = context->deadline();
+  return RunUnary(
+      core, [strand](auto task) { strand->Post(std::move(task)); },
+      [core, session = *session, tool = std::move(*tool), client, deadline, request,
+       response](const Interrupter* interrupter) -> absl::Status {
+        bool cached = false;
+        absl::StatusOr<ApplyResult> result =
+            RunToolRequest(session.get(), tool, client, interrupter, deadline, &cached);
+        RecordToolOutcome(core, *session, tool.tool, client, request->request_id(), result, cached);
+        if (!result.ok()) return result.status();
+        FillToolResponse(*result, request->request_id(), response);
+        response->set_cached(cached);
+        return absl::OkStatus();
+      },
+      MakeProgressSink(core, (*session)->id(), request->request_id(), request->tool()));
+}
+
+grpc::ServerUnaryReactor* UndoRedoCall(ServiceCore* core, grpc::CallbackServerContext* context,
+                                       const v1::UndoRequest* request, v1::ToolResponse* response,
+                                       bool redo) {
+  absl::StatusOr<std::shared_ptr<Session>> session =
+      core->FindSession(request->session(), "session");
+  if (!session.ok()) return FinishNow(context, session.status());
+  std::shared_ptr<Strand> strand = core->strands().Get((*session)->id());
+  const std::string client = ClientName(request->client(), context);
+  return RunUnary(
+      core, [strand](auto task) { strand->Post(std::move(task)); },
+      [core, session = *session, client, response, redo](const Interrupter*) -> absl::Status {
+        absl::StatusOr<ApplyResult> result = redo ? session->Redo(client) : session->Undo(client);
+        RecordToolOutcome(core, *session, redo ? "redo" : "undo", client, 0, result);
+        if (!result.ok()) return result.status();
+        FillToolResponse(*result, 0, response);
+        return absl::OkStatus();
+      });
+}
+
+grpc::ServerUnaryReactor* SelectCall(ServiceCore* core, grpc::CallbackServerContext* context,
+                                     const v1::SelectRequest* request,
+                                     v1::SelectResponse* response) {
+  absl::StatusOr<std::shared_ptr<Session>> session =
+      core->FindSession(request->session(), "session");
+  if (!session.ok()) return FinishNow(context, session.status());
+  absl::StatusOr<std::optional<Brush>> brush = SelectBrushOf(*request);
+  if (!brush.ok()) return FinishNow(context, brush.status());
+  std::shared_ptr<Strand> strand = core->strands().Get((*session)->id());
+  const std::string client = ClientName(request->client(), context);
+  const v1::SelectOp op = request->op();
+  return RunUnary(
+      core, [strand](auto task) { strand->Post(std::move(task)); },
+      [session = *session, client, brush = *brush, op, response](const Interrupter*) {
+        absl::StatusOr<std::size_t> selected = ChangeSelection(*session, client, op, brush);
+        if (!selected.ok()) return selected.status();
+        response->set_selected(*selected);
+        spdlog::debug("session {} tool select client {}: {} selected", session->id(), client,
+                      *selected);
+        return absl::OkStatus();
+      });
+}
+
+grpc::ServerUnaryReactor* ListToolsCall(grpc::CallbackServerContext* context,
+                                        v1::ListToolsResponse* response) {
+  for (const ToolInfo& info : scanclean::ListTools()) {
+    v1::ToolDescription* tool = response->add_tools();
+    tool->set_name(info.name);
+    tool->set_summary(info.summary);
+    for (const ParamInfo& p : info.params) {
+      v1::ToolParam* param = tool->add_params();
+      param->set_name(p.name);
+      param->set_default_value(p.default_value);
+      param->set_help(p.help);
+    }
+  }
+  return FinishNow(context, absl::OkStatus());
+}
+
+}  // namespace scanclean::service

@@ -1,0 +1,32 @@
+// Running one tool request (or undo/redo) on a session, and recording its outcome.
+#ifndef SCANCLEAN_SERVER_SERVICE_TOOL_RUN_H_
+#define SCANCLEAN_SERVER_SERVICE_TOOL_RUN_H_
+
+#include <cstdint>
+#include <string_view>
+
+#include "absl/status/statusor.h"
+#include "server/core/interrupter.h"
+#include "server/service/deadline.h"
+#include "server/service/service_core.h"
+#include "server/session/session.h"
+#include "server/tools/registry.h"
+
+namespace scanclean::service {
+
+// Runs one tool request on the calling thread (a strand), honouring the interrupter and the
+// deadline. The `outliers` tool reuses the session's cached scores when they are valid;
+// `*cached_scores` (if given) tells whether it did.
+absl::StatusOr<ApplyResult> RunToolRequest(Session* session, const ToolRequest& request,
+                                           std::string_view client, const Interrupter* interrupter,
+                                           Deadline deadline, bool* cached_scores = nullptr);
+
+// Counts and logs the outcome of a tool request, undo or redo (`tool`) from `client`.
+// `cached`: an `outliers` run that reused cached scores.
+void RecordToolOutcome(ServiceCore* core, const Session& session, std::string_view tool,
+                       std::string_view client, std::uint64_t request_id,
+                       const absl::StatusOr<ApplyResult>& result, bool cached = false);
+
+}  // namespace scanclean::service
+
+#endif  // SCANCLEAN_SERVER_SERVICE_TOOL_RUN_H_
