@@ -9,7 +9,17 @@
 // run through the registry (MakeToolRequest / RunTool over a PointView), exactly as the CLI and
 // the service call them, so only the tool names and documented keys appear here.
 //
-// Sections (all by default; --sections smooth,scale,relax,spray picks some):
+// Sections (all by default; --sections family,bunny,smooth,scale,relax,spray picks some):
+//   family  the evaluation family (tests/bench/eval_family.h): --members fresh members drawn
+//           from --family-seed (default: a fresh seed of the reporting range, printed); ours
+//           with no parameters against each peer at the best of a grid per member (PCL MLS
+//           radius, CGAL jet k), the crease band, times, then `relax` after the smoothing.
+//           --member-points MIN,MAX, --only I,J (members by index), --sweep (ours at a grid of
+//           global h too), --no-peers, --peer-cache DIR (peer runs kept per member between
+//           tuning runs; their times are then not of the run).
+//   bunny   bun000 and bun045 placed by bun.conf against bun_zipper's triangles (--scans DIR,
+//           default ../shared/data/scans; skipped when absent).
+
 //   smooth  RMS / maximum distance to the true surface before and after smoothing, time, and
 //           the RMS near the block's creases against its flat parts; ours with the default
 //           kernel and with the peers' neighbourhood, PCL MLS (degree 2) and CGAL jet
@@ -51,10 +61,12 @@
 #include "absl/status/statusor.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "server/core/brush.h"
 #include "server/core/edit.h"
 #include "server/core/hash_grid.h"
+#include "server/core/io/point_file.h"
 #include "server/core/kd_index.h"
 #include "server/core/memory.h"
 #include "server/core/point_set.h"
@@ -64,6 +76,7 @@
 #include "server/core/status_util.h"
 #include "server/tools/registry.h"
 #include "server/tools/scope.h"
+#include "tests/bench/eval_family.h"
 #include "tests/bench/mls_eval_peers.h"
 
 namespace scanclean::bench {
@@ -78,180 +91,6 @@ double MsSince(Clock::time_point start) {
 }
 
 void Progress(const std::string& what) { std::fprintf(stderr, "[mls_eval] %s\n", what.c_str()); }
-
-// ---------------------------------------------------------------------------------------------
-// The true surfaces.
-
-class TrueSurface {
- public:
-  virtual ~TrueSurface() = default;
-  // The closest point of the surface to `p`.
-  virtual Eigen::Vector3d Foot(const Eigen::Vector3d& p) const = 0;
-  // The unit normal at a surface point (outward where the shape is closed).
-  virtual Eigen::Vector3d Normal(const Eigen::Vector3d& on_surface) const = 0;
-  // Distance of a surface point to the nearest crease; infinite on smooth shapes.
-  virtual double CreaseDistance(const Eigen::Vector3d& on_surface) const { return kInf; }
-  double Distance(const Eigen::Vector3d& p) const { return (p - Foot(p)).norm(); }
-};
-
-class TrueSphere : public TrueSurface {
- public:
-  explicit TrueSphere(double radius) : radius_(radius) {}
-  Eigen::Vector3d Foot(const Eigen::Vector3d& p) const override {
-    const double n = p.norm();
-    return n > 0 ? Eigen::Vector3d(p * (radius_ / n)) : Eigen::Vector3d(radius_, 0, 0);
-  }
-  Eigen::Vector3d Normal(const Eigen::Vector3d& q) const override { return q.normalized(); }
-
- private:
-  double radius_;
-};
-
-// z = h(x, y) over [-s, s]^2: the generator's own height field (HeightFieldHeight).
-class TrueHeightField : public TrueSurface {
- public:
-  explicit TrueHeightField(double s) : s_(s) {}
-
-  double Height(double x, double y) const { return HeightFieldHeight(s_, x, y); }
-  Eigen::Vector2d Gradient(double x, double y) const { return HeightFieldGradient(s_, x, y); }
-
-  Eigen::Vector3d At(const Eigen::Vector2d& u) const {
-    return {u.x(), u.y(), Height(u.x(), u.y())};
-  }
-
-  // The foot point q(u) satisfies p - q = ((p - q) . n) n. Iterating u <- xy(p - ((p - q) . n) n)
-  // has exactly those fixed points and contracts while the distance is small against the
-  // radius of curvature (always so for depth noise); u stays inside the square.
-  Eigen::Vector3d Foot(const Eigen::Vector3d& p) const override {
-    auto clamp = [&](Eigen::Vector2d u) {
-      return Eigen::Vector2d(std::clamp(u.x(), -s_, s_), std::clamp(u.y(), -s_, s_));
-    };
-    Eigen::Vector2d u = clamp(p.head<2>());
-    for (int it = 0; it < 100; ++it) {
-      const Eigen::Vector3d q = At(u);
-      const Eigen::Vector3d n = Normal(q);
-      const Eigen::Vector2d next = clamp((p - ((p - q).dot(n)) * n).head<2>());
-      const double step = (next - u).norm();
-      u = next;
-      if (step < 1e-13 * s_) break;
-    }
-    return At(u);
-  }
-  Eigen::Vector3d Normal(const Eigen::Vector3d& q) const override {
-    const Eigen::Vector2d g = Gradient(q.x(), q.y());
-    return Eigen::Vector3d(-g.x(), -g.y(), 1.0).normalized();
-  }
-
- private:
-  double s_;
-};
-
-// The block of sample_scan.cc: an L-shaped profile in xz with a chamfer on the upper left
-// edge, extruded along y, base on z = 0; as triangles (closest point by projection or, when
-// the projection falls outside, the nearest edge point) and its crease segments.
-class TrueBlock : public TrueSurface {
- public:
-  explicit TrueBlock(double s) {
-    const double h1 = 0.8 * s;
-    const double h2 = 0.4 * s;
-    const double c = 0.2 * s;
-    const double d = 0.6 * s;
-    const std::vector<Eigen::Vector2d> profile = {{-s, 0.0}, {s, 0.0},     {s, h2},     {0.0, h2},
-                                                  {0.0, h1}, {-s + c, h1}, {-s, h1 - c}};
-    auto at = [](const Eigen::Vector2d& q, double y) { return Eigen::Vector3d(q.x(), y, q.y()); };
-    for (std::size_t i = 0; i < profile.size(); ++i) {
-      const Eigen::Vector2d& p = profile[i];
-      const Eigen::Vector2d& q = profile[(i + 1) % profile.size()];
-      AddPolygon({at(p, -d), at(p, d), at(q, d), at(q, -d)});
-      creases_.push_back({at(p, -d), at(p, d)});   // edge between two side faces
-      creases_.push_back({at(p, -d), at(q, -d)});  // side face against an end cap
-      creases_.push_back({at(p, d), at(q, d)});
-    }
-    const std::vector<Eigen::Vector2d> lower = {{-s, 0.0}, {s, 0.0}, {s, h2}, {-s, h2}};
-    const std::vector<Eigen::Vector2d> upper = {
-        {-s, h2}, {0.0, h2}, {0.0, h1}, {-s + c, h1}, {-s, h1 - c}};
-    for (const auto* piece : {&lower, &upper}) {
-      std::vector<Eigen::Vector3d> front;
-      std::vector<Eigen::Vector3d> back;
-      for (const auto& q : *piece) front.push_back(at(q, -d));
-      for (auto it = piece->rbegin(); it != piece->rend(); ++it) back.push_back(at(*it, d));
-      AddPolygon(front);
-      AddPolygon(back);
-    }
-  }
-
-  Eigen::Vector3d Foot(const Eigen::Vector3d& p) const override {
-    return triangles_[Nearest(p)].Closest(p);
-  }
-  Eigen::Vector3d Normal(const Eigen::Vector3d& q) const override {
-    return triangles_[Nearest(q)].n;
-  }
-  double CreaseDistance(const Eigen::Vector3d& q) const override {
-    double best = kInf;
-    for (const auto& [a, b] : creases_)
-      best = std::min(best, (q - ClosestOnSegment(q, a, b)).norm());
-    return best;
-  }
-
- private:
-  static Eigen::Vector3d ClosestOnSegment(const Eigen::Vector3d& p, const Eigen::Vector3d& a,
-                                          const Eigen::Vector3d& b) {
-    const Eigen::Vector3d ab = b - a;
-    const double t = std::clamp((p - a).dot(ab) / ab.squaredNorm(), 0.0, 1.0);
-    return a + t * ab;
-  }
-  struct Triangle {
-    Eigen::Vector3d a, b, c, n;  // counter-clockwise around the outward normal n
-    Eigen::Vector3d Closest(const Eigen::Vector3d& p) const {
-      const Eigen::Vector3d q = p - (p - a).dot(n) * n;
-      if ((b - a).cross(q - a).dot(n) >= 0 && (c - b).cross(q - b).dot(n) >= 0 &&
-          (a - c).cross(q - c).dot(n) >= 0) {
-        return q;
-      }
-      Eigen::Vector3d best = ClosestOnSegment(p, a, b);
-      for (const Eigen::Vector3d& e : {ClosestOnSegment(p, b, c), ClosestOnSegment(p, c, a)}) {
-        if ((p - e).squaredNorm() < (p - best).squaredNorm()) best = e;
-      }
-      return best;
-    }
-  };
-  void AddPolygon(const std::vector<Eigen::Vector3d>& v) {
-    for (std::size_t i = 1; i + 1 < v.size(); ++i) {
-      const Eigen::Vector3d cross = (v[i] - v[0]).cross(v[i + 1] - v[0]);
-      if (cross.norm() <= 0) continue;
-      triangles_.push_back({v[0], v[i], v[i + 1], cross.normalized()});
-    }
-  }
-  std::size_t Nearest(const Eigen::Vector3d& p) const {
-    std::size_t best = 0;
-    double best_d2 = kInf;
-    for (std::size_t i = 0; i < triangles_.size(); ++i) {
-      const double d2 = (p - triangles_[i].Closest(p)).squaredNorm();
-      if (d2 < best_d2) {
-        best_d2 = d2;
-        best = i;
-      }
-    }
-    return best;
-  }
-
-  std::vector<Triangle> triangles_;
-  std::vector<std::pair<Eigen::Vector3d, Eigen::Vector3d>> creases_;
-};
-
-std::unique_ptr<TrueSurface> MakeTrueSurface(SampleShape shape, double size) {
-  switch (shape) {
-    case SampleShape::kSphere:
-      return std::make_unique<TrueSphere>(size);
-    case SampleShape::kHeightField:
-      return std::make_unique<TrueHeightField>(size);
-    case SampleShape::kBlock:
-      return std::make_unique<TrueBlock>(size);
-    case SampleShape::kTorus:
-      break;
-  }
-  return nullptr;
-}
 
 // ---------------------------------------------------------------------------------------------
 // Clouds and our tools through the registry.
@@ -301,7 +140,7 @@ std::unique_ptr<Cloud> MakeCloud(SampleShape shape, std::size_t n, double noise,
     (void)MakeSampleScan(twin, &r);
     cloud->diagonal = r.noise_sigma / 0.5;
   }
-  cloud->truth = MakeTrueSurface(shape, o.size);
+  cloud->truth = MakeSampleScanTruth(shape, o.size);
   cloud->Reindex();
   return cloud;
 }
@@ -490,7 +329,21 @@ struct Options {
   // Timed runs of each spray request on the same state (the median is reported; the state
   // advances with the last run's edit, which every run reproduces: the seed derives from it).
   int spray_repeat = 5;
-  std::set<std::string> sections = {"smooth", "scale", "relax", "spray"};
+  std::set<std::string> sections = {"family", "bunny", "smooth", "scale", "relax", "spray"};
+  // The evaluation family (section family): its seed (none: a fresh reporting seed), the
+  // members, their points, the members to run (empty: all), the peers' cache (tuning runs
+  // only; empty: none) and whether to run the peers at all.
+  std::optional<std::uint64_t> family_seed;
+  int members = 30;
+  std::size_t member_min = 40000;
+  std::size_t member_max = 60000;
+  std::vector<int> only;
+  std::string peer_cache;
+  bool family_peers = true;
+  // Our smoother at a grid of global h beside the defaults (section family).
+  bool sweep = false;
+  // Where the real scans are (section bunny).
+  std::string scans = "../shared/data/scans";
 };
 
 int Threads(const Options& o) {
@@ -820,8 +673,8 @@ void ScaleSection(const Options& opt, std::string* out) {
   // session's bookkeeping), median of 7.
   const double area = static_cast<double>(input.size()) * spacing * spacing;
   const double half = 0.5 * std::sqrt(10000.0 / static_cast<double>(input.size()) * area);
-  const TrueHeightField field(1.0);
-  const Eigen::Vector3d centre(-0.45, 0.35, field.Height(-0.45, 0.35));
+  const std::unique_ptr<TrueHeightField> field = MakeSampleScanHeightField(1.0);
+  const Eigen::Vector3d centre = field->At({-0.45, 0.35});
   Brush brush;
   brush.shape = BrushShape::kBox;
   brush.center = centre;
@@ -946,11 +799,11 @@ std::vector<Eigen::Vector3d> HoleCentres(SampleShape shape) {
           Eigen::Vector3d(1, 0.2, 0.3).normalized(), Eigen::Vector3d(-0.3, 1, -0.2).normalized(),
           Eigen::Vector3d(0.1, -0.4, 1).normalized(), Eigen::Vector3d(-1, -0.5, -0.6).normalized()};
     case SampleShape::kHeightField: {
-      const TrueHeightField f(1.0);
+      const std::unique_ptr<TrueHeightField> f = MakeSampleScanHeightField(1.0);
       std::vector<Eigen::Vector3d> c;
       for (const auto& [x, y] : std::vector<std::pair<double, double>>{
                {0.3, -0.2}, {-0.5, 0.4}, {0.55, 0.5}, {-0.45, -0.55}}) {
-        c.push_back(f.At({x, y}));
+        c.push_back(f->At({x, y}));
       }
       return c;
     }
@@ -1157,6 +1010,582 @@ void SpraySection(const Options& opt, std::string* out) {
   absl::StrAppend(out, "\n");
 }
 
+// ---------------------------------------------------------------------------------------------
+// Section: the evaluation family (tests/bench/eval_family.h). Ours with no parameters; each
+// peer at the best setting of a grid per member.
+
+// Bump when the family generator or the peers' grid changes (cached peer runs become stale).
+constexpr int kPeerCacheVersion = 1;
+
+// One setting of a peer on a member.
+struct PeerSetting {
+  double param = 0.0;  // PCL: radius in spacings; CGAL: k
+  bool ok = false;
+  ErrorStats error;   // all surface points
+  ErrorStats crease;  // points within 2 spacings of a crease
+  double ms = 0.0;
+  double cpu_ms = 0.0;
+};
+
+// A member's surface points as a Cloud for our tools, with its truth and the crease band.
+struct MemberCloud {
+  FamilyMember member;
+  std::string detail;
+  std::unique_ptr<Cloud> cloud;
+  std::vector<bool> near_crease;  // per surface point: clean position within 2 spacings
+  bool has_creases = false;
+  double spacing = 0.0;
+};
+
+MemberCloud MakeMemberCloud(const FamilyMember& member) {
+  absl::StatusOr<FamilyCloud> made = MakeFamilyCloud(member);
+  if (!made.ok()) {
+    std::fprintf(stderr, "family: %s\n", std::string(made.status().message()).c_str());
+    std::exit(1);
+  }
+  MemberCloud m;
+  m.member = member;
+  m.detail = made->detail;
+  m.spacing = made->spacing;
+  m.cloud = std::make_unique<Cloud>();
+  m.cloud->points = SurfacePointsOf(*made);
+  m.cloud->report.spacing = made->spacing;
+  m.cloud->diagonal = made->diagonal;
+  m.has_creases = made->truth->HasCreases();
+  if (m.has_creases) {
+    m.near_crease.resize(made->surface_points());
+    for (std::size_t i = 0; i < made->surface_points(); ++i) {
+      m.near_crease[i] = made->truth->CreaseDistance(made->clean[i]) <= 2.0 * made->spacing;
+    }
+  }
+  m.cloud->truth = std::move(made->truth);
+  m.cloud->Reindex();
+  return m;
+}
+
+PeerSetting ScoreSetting(const MemberCloud& m, double param, const PeerResult& r, double cpu) {
+  PeerSetting s;
+  s.param = param;
+  s.ok = r.ok;
+  s.ms = r.ms;
+  s.cpu_ms = cpu;
+  if (!r.ok) return s;
+  s.error = SurfaceError(r.positions, *m.cloud->truth);
+  if (m.has_creases) {
+    s.crease =
+        SurfaceError(r.positions, *m.cloud->truth, [&](std::size_t i) { return m.near_crease[i]; });
+  }
+  return s;
+}
+
+std::string PeerCachePath(const Options& opt, const MemberCloud& m, const std::string& peer) {
+  return absl::StrFormat("%s/v%d-%d-%d-%d-%s.txt", opt.peer_cache, kPeerCacheVersion,
+                         m.member.family_seed, m.member.index, m.member.points, peer);
+}
+
+std::optional<std::vector<PeerSetting>> ReadPeerCache(const std::string& path) {
+  std::FILE* f = std::fopen(path.c_str(), "r");
+  if (f == nullptr) return std::nullopt;
+  std::vector<PeerSetting> out;
+  PeerSetting s;
+  int ok = 0;
+  while (std::fscanf(f, "%lf %d %lf %lf %zu %lf %lf %zu %lf %lf", &s.param, &ok, &s.error.rms,
+                     &s.error.max, &s.error.n, &s.crease.rms, &s.crease.max, &s.crease.n, &s.ms,
+                     &s.cpu_ms) == 10) {
+    s.ok = ok != 0;
+    out.push_back(s);
+  }
+  std::fclose(f);
+  if (out.empty()) return std::nullopt;
+  return out;
+}
+
+void WritePeerCache(const std::string& path, const std::vector<PeerSetting>& settings) {
+  std::FILE* f = std::fopen(path.c_str(), "w");
+  if (f == nullptr) return;
+  for (const PeerSetting& s : settings) {
+    std::fprintf(f, "%.17g %d %.17g %.17g %zu %.17g %.17g %zu %.17g %.17g\n", s.param, s.ok ? 1 : 0,
+                 s.error.rms, s.error.max, s.error.n, s.crease.rms, s.crease.max, s.crease.n, s.ms,
+                 s.cpu_ms);
+  }
+  std::fclose(f);
+}
+
+// The index of the most accurate successful setting, or -1.
+int BestSetting(const std::vector<PeerSetting>& settings) {
+  int best = -1;
+  for (std::size_t i = 0; i < settings.size(); ++i) {
+    if (!settings[i].ok) continue;
+    if (best < 0 || settings[i].error.rms < settings[best].error.rms) best = static_cast<int>(i);
+  }
+  return best;
+}
+
+// A peer over its grid; where the best setting lies on an end of the grid, the grid is
+// extended past it (by `step`, at most twice upwards and once downwards), so that the best
+// setting is inside it unless the run hits those limits.
+std::vector<PeerSetting> RunPeerGrid(const Options& opt, const MemberCloud& m,
+                                     const std::string& name, std::vector<double> grid, double step,
+                                     double floor, const std::function<PeerResult(double)>& call) {
+  const std::string path = opt.peer_cache.empty() ? "" : PeerCachePath(opt, m, name);
+  if (!path.empty()) {
+    if (std::optional<std::vector<PeerSetting>> cached = ReadPeerCache(path)) return *cached;
+  }
+  std::vector<PeerSetting> settings;
+  auto run = [&](double param) {
+    double cpu = 0.0;
+    PeerResult r = TimedPeer([&] { return call(param); }, &cpu);
+    PeerSetting s = ScoreSetting(m, param, r, cpu);
+    Progress(absl::StrFormat(
+        "  %s %g: %s", name, param,
+        s.ok ? absl::StrFormat("rms %.4f spacings in %s", s.error.rms / m.spacing, Ms(s.ms))
+             : r.error));
+    return s;
+  };
+  for (double p : grid) settings.push_back(run(p));
+  for (int up = 0; up < 2; ++up) {
+    const int best = BestSetting(settings);
+    if (best != static_cast<int>(settings.size()) - 1) break;
+    settings.push_back(run(settings.back().param * step));
+  }
+  if (BestSetting(settings) == 0 && settings[0].param / step >= floor) {
+    settings.insert(settings.begin(), run(settings[0].param / step));
+  }
+  if (!path.empty()) WritePeerCache(path, settings);
+  return settings;
+}
+
+// The statistics of our Edit that say what the tool chose (keys other than the outcome
+// counts), as "key value" pairs.
+std::string ChosenStats(const Edit& edit, double spacing) {
+  std::string out;
+  for (const auto& [key, value] : edit.stats) {
+    if (key == "projected" || key == "not_converged" || key == "plane_fallback" ||
+        key == "unchanged" || key == "moved" || key == "attenuated") {
+      continue;
+    }
+    // Lengths (keys starting with h or noise) in spacings.
+    const bool length = key.rfind("h_", 0) == 0 || key.rfind("noise", 0) == 0;
+    absl::StrAppend(&out, out.empty() ? "" : ", ", key, " ",
+                    absl::StrFormat("%.3g", length ? value / spacing : value));
+  }
+  return out;
+}
+
+struct MemberResult {
+  FamilyMember member;
+  std::string detail;
+  double spacing = 0.0;
+  bool has_creases = false;
+  ErrorStats before;
+  ErrorStats before_crease;
+  bool ours_ok = false;
+  std::string ours_error;
+  ErrorStats ours;
+  ErrorStats ours_crease;
+  double ours_ms = 0.0, ours_cpu = 0.0;
+  double not_converged = 0.0;
+  std::string chosen;
+  std::vector<PeerSetting> pcl, cgal;
+  std::vector<std::pair<double, double>> sweep;  // global h in spacings, RMS in spacings
+  // Relaxation after our smoothing.
+  bool relax_ok = false;
+  double cv_smoothed = 0.0, cv_relaxed = 0.0;
+  double rms_smoothed = 0.0, rms_relaxed = 0.0;
+  double relax_ms = 0.0, relax_cpu = 0.0;
+  std::string relax_chosen;
+};
+
+// The best peer setting of a member over both peers: (peer name, setting), or null.
+std::pair<std::string, const PeerSetting*> BestPeer(const MemberResult& r) {
+  const int p = BestSetting(r.pcl);
+  const int c = BestSetting(r.cgal);
+  if (p < 0 && c < 0) return {"", nullptr};
+  if (c < 0 || (p >= 0 && r.pcl[p].error.rms <= r.cgal[c].error.rms)) {
+    return {"PCL", &r.pcl[p]};
+  }
+  return {"CGAL", &r.cgal[c]};
+}
+
+double Median(std::vector<double> v) {
+  if (v.empty()) return 0.0;
+  std::sort(v.begin(), v.end());
+  const std::size_t n = v.size();
+  return n % 2 == 1 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
+}
+
+MemberResult RunMember(const Options& opt, const FamilyMember& member) {
+  const int threads = Threads(opt);
+  MemberCloud m = MakeMemberCloud(member);
+  Progress(absl::StrCat("family: ", member.Describe(), "; ", m.detail));
+  MemberResult r;
+  r.member = member;
+  r.detail = m.detail;
+  r.spacing = m.spacing;
+  r.has_creases = m.has_creases;
+  const std::vector<Eigen::Vector3f> input = LivePositions(m.cloud->points);
+  const TrueSurface& truth = *m.cloud->truth;
+  auto crease = [&](std::size_t i) { return m.near_crease[i]; };
+  r.before = SurfaceError(input, truth);
+  if (m.has_creases) r.before_crease = SurfaceError(input, truth, crease);
+
+  // Ours, no parameters.
+  ToolRun run = RunOurs(*m.cloud, "smooth", {});
+  r.ours_ok = run.status.ok();
+  r.ours_error = StatusText(run.status);
+  std::vector<Eigen::Vector3f> smoothed;
+  if (r.ours_ok) {
+    smoothed = ChangedPositions(m.cloud->points, run.edit);
+    r.ours = SurfaceError(smoothed, truth);
+    if (m.has_creases) r.ours_crease = SurfaceError(smoothed, truth, crease);
+    r.ours_ms = run.ms;
+    r.ours_cpu = run.cpu_ms;
+    const auto nc = run.edit.stats.find("not_converged");
+    r.not_converged = nc != run.edit.stats.end() ? nc->second / input.size() : 0.0;
+    r.chosen = ChosenStats(run.edit, m.spacing);
+    Progress(absl::StrFormat("  ours: rms %.4f spacings (before %.4f) in %s; %s",
+                             r.ours.rms / m.spacing, r.before.rms / m.spacing, Ms(run.ms),
+                             r.chosen));
+  } else {
+    Progress("  ours: " + r.ours_error);
+  }
+
+  if (opt.sweep) {
+    for (double c : {1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0}) {
+      ToolRun g = RunOurs(*m.cloud, "smooth", {{"h", Num(c * m.spacing)}});
+      const double rms =
+          g.status.ok() ? SurfaceError(ChangedPositions(m.cloud->points, g.edit), truth).rms : kInf;
+      r.sweep.push_back({c, rms / m.spacing});
+    }
+  }
+
+  if (opt.family_peers) {
+    r.pcl = RunPeerGrid(opt, m, "pcl", {2, 3, 4, 6, 8, 12}, 1.5, 1.4, [&](double radius) {
+      return SmoothWithPclMls(input, radius * m.spacing, threads);
+    });
+    r.cgal = RunPeerGrid(opt, m, "cgal", {12, 24, 48, 96, 192}, 2.0, 8,
+                         [&](double k) { return SmoothWithCgalJet(input, static_cast<int>(k)); });
+  }
+
+  // Relaxation (defaults) after our smoothing, on the smoothed points.
+  if (r.ours_ok) {
+    Cloud smoothed_cloud;
+    smoothed_cloud.points = m.cloud->points;
+    if (absl::StatusOr<std::vector<Slot>> a = ApplyEdit(&smoothed_cloud, run.edit); a.ok()) {
+      const std::vector<double> sp0 = NearestSpacing(smoothed);
+      ToolRun relaxed = RunOurs(smoothed_cloud, "relax", {});
+      if (relaxed.status.ok()) {
+        const std::vector<Eigen::Vector3f> after =
+            ChangedPositions(smoothed_cloud.points, relaxed.edit);
+        r.relax_ok = true;
+        r.cv_smoothed = CoefficientOfVariation(sp0);
+        r.cv_relaxed = CoefficientOfVariation(NearestSpacing(after));
+        r.rms_smoothed = r.ours.rms;
+        r.rms_relaxed = SurfaceError(after, truth).rms;
+        r.relax_ms = relaxed.ms;
+        r.relax_cpu = relaxed.cpu_ms;
+        r.relax_chosen = ChosenStats(relaxed.edit, m.spacing);
+        Progress(absl::StrFormat("  relax: CV %.3f -> %.3f, rms %.4f -> %.4f spacings in %s",
+                                 r.cv_smoothed, r.cv_relaxed, r.rms_smoothed / m.spacing,
+                                 r.rms_relaxed / m.spacing, Ms(relaxed.ms)));
+      }
+    }
+  }
+  return r;
+}
+
+std::string ShortMember(const FamilyMember& m) {
+  return absl::StrFormat("%d %s", m.index, FamilyShapeName(m.shape));
+}
+
+void FamilySection(const Options& opt, std::string* out) {
+  const std::uint64_t family = opt.family_seed.value_or(FreshReportingSeed());
+  const bool tuning = IsTuningSeed(family);
+  FamilyOptions fo;
+  fo.min_points = opt.member_min;
+  fo.max_points = opt.member_max;
+  std::vector<int> indices = opt.only;
+  if (indices.empty()) {
+    for (int i = 0; i < opt.members; ++i) indices.push_back(i);
+  }
+  Progress(absl::StrFormat("family: seed %d (%s range), %zu members", family,
+                           tuning ? "tuning" : "reporting", indices.size()));
+  std::vector<MemberResult> results;
+  for (int i : indices) results.push_back(RunMember(opt, DrawFamilyMember(family, i, fo)));
+
+  absl::StrAppend(
+      out,
+      absl::StrFormat(
+          "### Smoother on the evaluation family (family seed %d, %s range)\n\n"
+          "`mls_eval --sections family --family-seed %d --members %d --member-points %d,%d`%s. "
+          "%zu members drawn from the seed (tests/bench/eval_family.h): shape class, geometry, "
+          "noise (sigma in local or mean spacings, isotropic or along the normal), density "
+          "ratio, points; only the surface points (outliers dropped). Ours: `smooth` with no "
+          "parameters. Peers at the best of a grid per member (the grid extended past its end "
+          "when the best lies there): PCL MLS (degree 2) radius r in spacings "
+          "{2, 3, 4, 6, 8, 12}, CGAL jet smoothing k {12, 24, 48, 96, 192}. RMS distance to the "
+          "true surface in mean spacings; crease: RMS of the points within 2 spacings of a "
+          "crease, ours / the best peer's at its best setting. Time wall / CPU (%d threads), the "
+          "peer at its best setting.\n\n",
+          family, tuning ? "tuning" : "reporting", family, opt.members, opt.member_min,
+          opt.member_max,
+          opt.peer_cache.empty() ? ""
+                                 : " (peer runs from the cache: times not "
+                                   "of this run)",
+          indices.size(), Threads(opt)));
+  absl::StrAppend(out,
+                  "| member | points | noise | density | RMS before | ours | PCL best (r) | "
+                  "CGAL best (k) | ours / best | crease ours / peer | ours time | peer time | "
+                  "chosen |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | "
+                  "--- | --- |\n");
+  std::vector<double> ratios;
+  std::vector<std::string> losses, misses, crease_misses;
+  double worst = 0.0;
+  std::string worst_member;
+  for (const MemberResult& r : results) {
+    const double s = r.spacing;
+    const int p = BestSetting(r.pcl), c = BestSetting(r.cgal);
+    const auto [peer_name, peer] = BestPeer(r);
+    auto setting = [&](const std::vector<PeerSetting>& v, int i, const char* fmt) {
+      return i < 0 ? std::string("–")
+                   : absl::StrFormat("%.4f (", v[i].error.rms / s) +
+                         absl::StrFormat(fmt, v[i].param) + ")";
+    };
+    std::string ratio = "–", crease = "–", peer_time = "–";
+    if (r.ours_ok && peer != nullptr) {
+      const double q = r.ours.rms / peer->error.rms;
+      ratios.push_back(q);
+      ratio = absl::StrFormat("%.3f", q);
+      if (q > worst) {
+        worst = q;
+        worst_member = ShortMember(r.member);
+      }
+      if (q > 1.0) losses.push_back(absl::StrFormat("%s (%.3f)", ShortMember(r.member), q));
+      const double target = r.member.noise >= 0.2 ? 0.9 : 1.05;
+      if (q > target) {
+        misses.push_back(absl::StrFormat("%s (noise %.2f: %.3f > %.2f)", ShortMember(r.member),
+                                         r.member.noise, q, target));
+      }
+      if (r.has_creases && peer->crease.n > 0) {
+        const double cq = r.ours_crease.rms / peer->crease.rms;
+        crease = absl::StrFormat("%.4f / %.4f", r.ours_crease.rms / s, peer->crease.rms / s);
+        if (cq > 1.0) {
+          crease_misses.push_back(absl::StrFormat("%s (%.3f)", ShortMember(r.member), cq));
+        }
+      }
+      peer_time = absl::StrCat(peer_name, " ", Ms(peer->ms), " / ", Ms(peer->cpu_ms));
+    }
+    absl::StrAppend(
+        out, "| ", ShortMember(r.member), " | ", r.member.points, " | ",
+        absl::StrFormat("%.2f %s%s", r.member.noise, r.member.isotropic_noise ? "iso" : "normal",
+                        r.member.noise_follows_spacing ? "" : ", mean s"),
+        " | ", absl::StrFormat("%.1f", r.member.density_ratio), " | ",
+        absl::StrFormat("%.4f", r.before.rms / s), " | ",
+        r.ours_ok ? absl::StrFormat("%.4f", r.ours.rms / s) : "n/a (" + r.ours_error + ")", " | ",
+        setting(r.pcl, p, "%g"), " | ", setting(r.cgal, c, "%g"), " | ", ratio, " | ", crease,
+        " | ", r.ours_ok ? Ms(r.ours_ms) + " / " + Ms(r.ours_cpu) : "–", " | ", peer_time, " | ",
+        r.chosen, " |\n");
+  }
+  absl::StrAppend(
+      out, absl::StrFormat(
+               "\nOurs / best peer: median %.3f, worst %.3f (%s) over %zu members. Ours loses "
+               "(ratio > 1) on: %s. Target (<= 0.9 at noise >= 0.2 spacings, <= 1.05 below) "
+               "missed on: %s. Crease band worse than the peer's on: %s.\n\n",
+               Median(ratios), worst, worst_member, ratios.size(),
+               losses.empty() ? "none" : absl::StrJoin(losses, ", "),
+               misses.empty() ? "none" : absl::StrJoin(misses, ", "),
+               crease_misses.empty() ? "none" : absl::StrJoin(crease_misses, ", ")));
+  for (const MemberResult& r : results) {
+    absl::StrAppend(out, "- ", r.member.Describe(), "; ", r.detail, "\n");
+  }
+  absl::StrAppend(out, "\n");
+
+  if (opt.sweep) {
+    absl::StrAppend(out,
+                    "Ours at a global h (in mean spacings, default cutoff) beside the defaults, "
+                    "RMS in spacings:\n\n| member | defaults |");
+    for (const auto& [c, rms] : results[0].sweep) absl::StrAppend(out, " h = ", Num(c), " |");
+    absl::StrAppend(out, "\n| --- | --- |");
+    for (std::size_t i = 0; i < results[0].sweep.size(); ++i) absl::StrAppend(out, " --- |");
+    absl::StrAppend(out, "\n");
+    for (const MemberResult& r : results) {
+      absl::StrAppend(out, "| ", ShortMember(r.member), " | ",
+                      absl::StrFormat("%.4f", r.ours.rms / r.spacing), " |");
+      for (const auto& [c, rms] : r.sweep) absl::StrAppend(out, absl::StrFormat(" %.4f |", rms));
+      absl::StrAppend(out, "\n");
+    }
+    absl::StrAppend(out, "\n");
+  }
+
+  // Relaxation after the smoothing.
+  absl::StrAppend(out,
+                  "### Relaxation on the evaluation family (after `smooth`, both with no "
+                  "parameters)\n\nCV of the nearest-neighbour spacing of the smoothed points and "
+                  "after `relax`; RMS distance to the true surface in mean spacings. Targets: CV "
+                  "-50 %, RMS at most +10 %.\n\n"
+                  "| member | density | CV smoothed | CV relaxed | CV change | RMS smoothed | RMS "
+                  "relaxed | RMS change | time | chosen |\n| --- | --- | --- | --- | --- | --- | "
+                  "--- | --- | --- | --- |\n");
+  std::vector<double> cv_changes, rms_changes;
+  std::vector<std::string> relax_misses;
+  for (const MemberResult& r : results) {
+    if (!r.relax_ok) continue;
+    const double cv = r.cv_relaxed / r.cv_smoothed - 1.0;
+    const double rms = r.rms_relaxed / r.rms_smoothed - 1.0;
+    cv_changes.push_back(cv);
+    rms_changes.push_back(rms);
+    if (cv > -0.5 || rms > 0.1) {
+      relax_misses.push_back(absl::StrFormat("%s (CV %+.0f %%, RMS %+.0f %%)",
+                                             ShortMember(r.member), 100 * cv, 100 * rms));
+    }
+    absl::StrAppend(
+        out, "| ", ShortMember(r.member), " | ", absl::StrFormat("%.1f", r.member.density_ratio),
+        " | ",
+        absl::StrFormat("%.3f | %.3f | %+.0f %% | %.4f | %.4f | %+.0f %% | ", r.cv_smoothed,
+                        r.cv_relaxed, 100 * cv, r.rms_smoothed / r.spacing,
+                        r.rms_relaxed / r.spacing, 100 * rms),
+        Ms(r.relax_ms), " / ", Ms(r.relax_cpu), " | ", r.relax_chosen, " |\n");
+  }
+  absl::StrAppend(
+      out, absl::StrFormat("\nCV change: median %+.0f %%; RMS change: median %+.0f "
+                           "%%, worst %+.0f %%. Targets missed on: %s.\n\n",
+                           100 * Median(cv_changes), 100 * Median(rms_changes),
+                           rms_changes.empty()
+                               ? 0.0
+                               : 100 * *std::max_element(rms_changes.begin(), rms_changes.end()),
+                           relax_misses.empty() ? "none" : absl::StrJoin(relax_misses, ", ")));
+}
+
+// ---------------------------------------------------------------------------------------------
+// Section: the bunny's range scans against its reconstruction (exact point-to-triangle
+// distances), ours with no parameters and the peers at the best of their grids.
+
+// The pose of `scan` in bun.conf ("bmesh NAME tx ty tz qx qy qz qw"): p' = R(q)^T p + t.
+std::optional<std::pair<Eigen::Quaterniond, Eigen::Vector3d>> BunnyPose(const std::string& conf,
+                                                                        const std::string& scan) {
+  std::FILE* f = std::fopen(conf.c_str(), "r");
+  if (f == nullptr) return std::nullopt;
+  char line[512];
+  std::optional<std::pair<Eigen::Quaterniond, Eigen::Vector3d>> pose;
+  while (std::fgets(line, sizeof line, f) != nullptr) {
+    char name[256];
+    double t[3], q[4];
+    if (std::sscanf(line, "bmesh %255s %lf %lf %lf %lf %lf %lf %lf", name, &t[0], &t[1], &t[2],
+                    &q[0], &q[1], &q[2], &q[3]) == 8 &&
+        scan == name) {
+      pose = {Eigen::Quaterniond(q[3], q[0], q[1], q[2]).normalized(),
+              Eigen::Vector3d(t[0], t[1], t[2])};
+    }
+  }
+  std::fclose(f);
+  return pose;
+}
+
+void BunnySection(const Options& opt, std::string* out) {
+  const std::string mesh_path = opt.scans + "/bun_zipper.ply";
+  absl::StatusOr<std::unique_ptr<MeshSurface>> mesh = ReadPlyMesh(mesh_path);
+  if (!mesh.ok()) {
+    Progress(absl::StrCat("bunny: skipped (", mesh.status().message(), ")"));
+    return;
+  }
+  const int threads = Threads(opt);
+  absl::StrAppend(
+      out,
+      "### Smoother on real range scans: the bunny against its reconstruction\n\n"
+      "bun000 and bun045 (Stanford, Cyberware 3030MS) placed by bun.conf (p' = R(q)^T p + t), "
+      "distances exact to the triangles of bun_zipper.ply (which was reconstructed from these "
+      "scans: a consistent reference, not an independent one). RMS / mean distance in mm; "
+      "spacing s from the 8 nearest neighbours. Ours with no parameters; PCL MLS at radius "
+      "{1.5, 2, 3, 4, 6} s and CGAL jet at k {12, 24, 48, 96}, each at its best.\n\n"
+      "| scan | points | s (mm) | before RMS / mean | ours | PCL best (r) | CGAL best (k) | "
+      "ours / best | ours time | peer time |\n| --- | --- | --- | --- | --- | --- | --- | --- "
+      "| --- | --- |\n");
+  for (const std::string scan : {"bun000.ply", "bun045.ply"}) {
+    absl::StatusOr<PointSet> read = ReadPointFile(opt.scans + "/" + scan);
+    std::optional<std::pair<Eigen::Quaterniond, Eigen::Vector3d>> pose =
+        BunnyPose(opt.scans + "/bun.conf", scan);
+    if (!read.ok() || !pose.has_value()) {
+      Progress(absl::StrCat("bunny: ", scan, " skipped"));
+      continue;
+    }
+    Progress("bunny: " + scan);
+    auto cloud = std::make_unique<Cloud>();
+    const Eigen::Matrix3d rt = pose->first.toRotationMatrix().transpose();
+    for (Slot s = 0; s < read->slot_count(); ++s) {
+      if (!read->is_live(s)) continue;
+      const Eigen::Vector3d p = read->ToWorld(read->positions()[s]);
+      cloud->points.Add((rt * p + pose->second).cast<float>());
+    }
+    cloud->Reindex();
+    // Spacing: sqrt(mean pi d_8^2 / 8) over the points.
+    const std::vector<Eigen::Vector3f> input = LivePositions(cloud->points);
+    KdIndex index;
+    (void)index.Build(input);
+    double area = 0.0;
+    std::vector<Neighbor> nn;
+    for (const Eigen::Vector3f& p : input) {
+      index.Knn(p, 9, &nn);
+      area += kPi * nn.back().dist2 / 8.0;
+    }
+    const double spacing = std::sqrt(area / static_cast<double>(input.size()));
+    cloud->report.spacing = spacing;
+    const TrueSurface& truth = **mesh;
+    auto mean_distance = [&](std::span<const Eigen::Vector3f> pts) {
+      double sum = 0.0;
+      for (const Eigen::Vector3f& p : pts) sum += truth.Distance(p.cast<double>());
+      return sum / static_cast<double>(pts.size());
+    };
+    const ErrorStats before = SurfaceError(input, truth);
+    const double before_mean = mean_distance(input);
+    ToolRun run = RunOurs(*cloud, "smooth", {});
+    ErrorStats ours;
+    double ours_mean = 0.0;
+    if (run.status.ok()) {
+      const std::vector<Eigen::Vector3f> after = ChangedPositions(cloud->points, run.edit);
+      ours = SurfaceError(after, truth);
+      ours_mean = mean_distance(after);
+    }
+    MemberCloud m;
+    m.spacing = spacing;
+    m.cloud = std::move(cloud);
+    std::vector<PeerSetting> pcl, cgal;
+    for (double r : {1.5, 2.0, 3.0, 4.0, 6.0}) {
+      double cpu = 0.0;
+      PeerResult res =
+          TimedPeer([&] { return SmoothWithPclMls(input, r * spacing, threads); }, &cpu);
+      pcl.push_back(ScoreSetting(m, r, res, cpu));
+    }
+    for (int k : {12, 24, 48, 96}) {
+      double cpu = 0.0;
+      PeerResult res = TimedPeer([&] { return SmoothWithCgalJet(input, k); }, &cpu);
+      cgal.push_back(ScoreSetting(m, k, res, cpu));
+    }
+    const int p = BestSetting(pcl), c = BestSetting(cgal);
+    const PeerSetting* best = nullptr;
+    if (p >= 0) best = &pcl[p];
+    if (c >= 0 && (best == nullptr || cgal[c].error.rms < best->error.rms)) best = &cgal[c];
+    constexpr double kMm = 1000.0;
+    auto cell = [&](const std::vector<PeerSetting>& v, int i) {
+      return i < 0 ? std::string("–")
+                   : absl::StrFormat("%.4f (%g)", kMm * v[i].error.rms, v[i].param);
+    };
+    absl::StrAppend(
+        out, "| ", scan, " | ", input.size(), " | ", absl::StrFormat("%.3f", kMm * spacing), " | ",
+        absl::StrFormat("%.4f / %.4f", kMm * before.rms, kMm * before_mean), " | ",
+        run.status.ok() ? absl::StrFormat("%.4f / %.4f", kMm * ours.rms, kMm * ours_mean)
+                        : "n/a (" + StatusText(run.status) + ")",
+        " | ", cell(pcl, p), " | ", cell(cgal, c), " | ",
+        best != nullptr && run.status.ok() ? absl::StrFormat("%.3f", ours.rms / best->error.rms)
+                                           : "–",
+        " | ", run.status.ok() ? Ms(run.ms) + " / " + Ms(run.cpu_ms) : "–", " | ",
+        best != nullptr ? Ms(best->ms) + " / " + Ms(best->cpu_ms) : "–", " |\n");
+    if (run.status.ok()) {
+      absl::StrAppend(out, "\n", scan, ": ", ChosenStats(run.edit, spacing), "\n\n");
+    }
+  }
+  absl::StrAppend(out, "\n");
+}
+
 int Main(int argc, char** argv) {
   KeepFreedMemory();  // as the server and the command line, for ours and the peers alike
   Options opt;
@@ -1183,19 +1612,44 @@ int Main(int argc, char** argv) {
         std::pair<std::string, std::string> pair = absl::StrSplit(kv, absl::MaxSplits('=', 1));
         ExtraParams()[tool][pair.first] = pair.second;
       }
+    } else if (a == "--family-seed") {
+      opt.family_seed = std::stoull(value());
+    } else if (a == "--members") {
+      opt.members = std::stoi(value());
+    } else if (a == "--member-points") {
+      std::vector<std::string> range = absl::StrSplit(value(), ',');
+      opt.member_min = std::stoul(range[0]);
+      opt.member_max = range.size() > 1 ? std::stoul(range[1]) : opt.member_min;
+    } else if (a == "--only") {
+      for (absl::string_view m : absl::StrSplit(value(), ',')) {
+        opt.only.push_back(std::stoi(std::string(m)));
+      }
+    } else if (a == "--peer-cache") {
+      opt.peer_cache = value();
+    } else if (a == "--no-peers") {
+      opt.family_peers = false;
+    } else if (a == "--sweep") {
+      opt.sweep = true;
+    } else if (a == "--scans") {
+      opt.scans = value();
     } else if (a == "--spray-repeat") {
       opt.spray_repeat = std::stoi(value());
     } else if (a == "--quick") {
       opt.points = 10000;
       opt.big = 200000;
+      opt.members = 5;
+      opt.member_min = 10000;
+      opt.member_max = 15000;
     } else if (a == "--sections") {
       opt.sections.clear();
       for (absl::string_view s : absl::StrSplit(value(), ',')) opt.sections.insert(std::string(s));
     } else {
       std::fprintf(stderr,
                    "usage: mls_eval [--points N] [--big N] [--neighbours N] [--threads T] "
-                   "[--quick] [--sections smooth,scale,relax,spray] [--params TOOL \"k=v ...\"] "
-                   "[--spray-repeat N]\n");
+                   "[--quick] [--sections family,bunny,smooth,scale,relax,spray] [--params TOOL "
+                   "\"k=v ...\"] [--spray-repeat N] [--family-seed S] [--members N] "
+                   "[--member-points MIN,MAX] [--only I,J,...] [--peer-cache DIR] [--no-peers] "
+                   "[--sweep] [--scans DIR]\n");
       return 2;
     }
   }
@@ -1217,6 +1671,8 @@ int Main(int argc, char** argv) {
     out.clear();
   };
   flush();
+  if (opt.sections.count("family")) FamilySection(opt, &out), flush();
+  if (opt.sections.count("bunny")) BunnySection(opt, &out), flush();
   if (opt.sections.count("smooth")) SmoothSection(opt, &out), flush();
   if (opt.sections.count("scale")) ScaleSection(opt, &out), flush();
   if (opt.sections.count("relax")) RelaxSection(opt, &out), flush();

@@ -8,7 +8,7 @@ add_executable(mls_eval
   ${CMAKE_CURRENT_SOURCE_DIR}/mls_eval.cc
   ${CMAKE_CURRENT_SOURCE_DIR}/mls_eval_peer_stubs.cc)
 target_compile_options(mls_eval PRIVATE ${SCANCLEAN_WARNINGS})
-target_link_libraries(mls_eval PRIVATE scanclean_tools scanclean_core TBB::tbb)
+target_link_libraries(mls_eval PRIVATE eval_family scanclean_tools scanclean_core TBB::tbb)
 set(_mls_eval_peer_flags ${SCANCLEAN_WARNINGS})
 list(REMOVE_ITEM _mls_eval_peer_flags -Wpedantic)
 

@@ -8,7 +8,7 @@ target_compile_options(outlier_eval PRIVATE ${SCANCLEAN_WARNINGS})
 target_compile_definitions(outlier_eval PRIVATE
   SCANCLEAN_OUTLIER_EVAL_SCRIPT="${CMAKE_CURRENT_SOURCE_DIR}/outlier_eval_open3d.py")
 target_link_libraries(outlier_eval PRIVATE
-  scanclean_tools scanclean_core absl::strings absl::str_format nlohmann_json::nlohmann_json TBB::tbb)
+  eval_family scanclean_tools scanclean_core absl::strings absl::str_format nlohmann_json::nlohmann_json TBB::tbb)
 if(PCL_FOUND)
   add_library(outlier_eval_pcl STATIC ${CMAKE_CURRENT_SOURCE_DIR}/outlier_eval_pcl.cc)
   target_include_directories(outlier_eval_pcl PRIVATE ${PROJECT_SOURCE_DIR})
