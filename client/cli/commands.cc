@@ -266,25 +266,6 @@ int RunScanclean(int argc, char** argv) {
   // --- Editing ----------------------------------------------------------------------------
   std::string brush;
   bool use_selection = false;
-  CLI::App* erase_cmd =
-      command("erase", "erase the points inside a brush or the selection", [&](Context& ctx) {
-        if (brush.empty() == !use_selection) {
-          return absl::InvalidArgumentError(
-              "erase: give exactly one of --brush SPEC or --selection");
-        }
-        ToolParams params;
-        if (absl::Status s = AddScope(brush, use_selection, &params); !s.ok()) return s;
-        absl::StatusOr<ToolRequest> request = MakeToolRequest("erase", params);
-        if (!request.ok()) return request.status();
-        return WithBackend(ctx, [&](Backend& b) {
-          Progress progress(ctx.ShowProgress());
-          return Print(ctx, b.ApplyTool(session, *request, progress.interrupter()));
-        });
-      });
-  erase_cmd->add_option("session", session, "session id or name")->required();
-  erase_cmd->add_option("--brush", brush, "box:cx,cy,cz,hx,hy,hz[,qw,qx,qy,qz] or ellipsoid:...");
-  erase_cmd->add_flag("--selection", use_selection, "erase the selected points");
-
   std::string add_brush, subtract_brush;
   bool clear = false, invert = false;
   CLI::App* select_cmd =
@@ -322,7 +303,8 @@ int RunScanclean(int argc, char** argv) {
       });
   redo_cmd->add_option("session", session, "session id or name")->required();
 
-  // Tools from the registry: `normals`, `radii`, `outliers`, and `apply TOOL` for any of them.
+  // Every registry tool is a command (`erase`, `normals`, ... `spray`), and `apply TOOL` runs
+  // any of them; the parameters and their help come from the registry's declarations.
   std::vector<std::string> words;
   std::string tool_name;
   auto run_tool = [&](Context& ctx, const std::string& tool) -> absl::Status {
@@ -336,29 +318,15 @@ int RunScanclean(int argc, char** argv) {
       return Print(ctx, b.ApplyTool(session, *request, progress.interrupter()));
     });
   };
-  const std::pair<const char*, const char*> tool_commands[] = {
-      {"normals", "estimate normals (key=value: k=16 viewpoint=x,y,z)"},
-      {"radii", "estimate splat radii (key=value: k=8 scale=1)"},
-      {"outliers",
-       "remove outliers (key=value: k=16 skip=0 w_plane=1 w_miniball=1 w_reciprocity=0.9 "
-       "w_statistical=1 mode=max threshold=0.85 | percent=P)"},
-      {"smooth",
-       "MLS smoother, p = (1-alpha) p + alpha p' (key=value: alpha=1 degree=2 h=0 h_scale=2 "
-       "k=16 border=0)"},
-      {"relax",
-       "even out the point distribution (key=value: iterations=10 radius=0 radius_factor=1.5 "
-       "radius_start=1.45 step=0.1 fixed_k=32 attribute_k=4 degree=2 h=0 h_scale=2 k=16)"},
-      {"spray",
-       "MLS spray can, needs --brush (key=value: count=512 k=8 seed=0 test=guarded degree=2 h=0 "
-       "h_scale=1)"},
-  };
-  for (const auto& [tool, help] : tool_commands) {
-    const std::string t = tool;
-    CLI::App* sub = command(t, help, [&, t](Context& ctx) { return run_tool(ctx, t); });
+  for (const ToolInfo& info : ListTools()) {
+    const std::string t = info.name;
+    CLI::App* sub = command(t, info.summary, [&, t](Context& ctx) { return run_tool(ctx, t); });
     sub->add_option("session", session, "session id or name")->required();
-    sub->add_option("params", words, "tool parameters, key=value");
-    sub->add_option("--brush", brush, "only inside this brush");
-    sub->add_flag("--selection", use_selection, "only the selected points");
+    sub->add_option("params", words, "tool parameters, key=value (below)");
+    sub->add_option("--brush", brush, "only inside this brush (the same as brush=SPEC)");
+    sub->add_flag("--selection", use_selection, "only the selected points (scope=selection)");
+    sub->footer(absl::StrCat("Parameters (key=default  meaning (accepted values)):\n",
+                             ToolParamsHuman(info)));
   }
   CLI::App* apply_cmd =
       command("apply", "run any registry tool on a session (see `scanclean tools`)",
@@ -411,16 +379,29 @@ int RunScanclean(int argc, char** argv) {
                            "picks the format");
   classify_cmd->add_flag("--ascii", ascii, "ascii PLY/PCD for --out");
 
-  command("tools", "list the tools and their parameters", [&](Context& ctx) -> absl::Status {
-    if (RemoteBackend* remote = ctx.remote(); remote != nullptr) {
-      absl::StatusOr<std::vector<ToolInfo>> tools = remote->Tools();
-      if (!tools.ok()) return tools.status();
-      ctx.printer().Result(ToolsToJson(*tools), ToolsHuman(*tools));
-      return absl::OkStatus();
-    }
-    ctx.printer().Result(ToolsToJson(ListTools()), ToolsHuman(ListTools()));
-    return absl::OkStatus();
-  });
+  std::string markdown_tool;
+  CLI::App* tools_cmd =
+      command("tools", "list the tools and their parameters", [&](Context& ctx) -> absl::Status {
+        std::vector<ToolInfo> tools = ListTools();
+        if (RemoteBackend* remote = ctx.remote(); remote != nullptr) {
+          absl::StatusOr<std::vector<ToolInfo>> listed = remote->Tools();
+          if (!listed.ok()) return listed.status();
+          tools = *std::move(listed);
+        }
+        if (markdown_tool.empty()) {
+          ctx.printer().Result(ToolsToJson(tools), ToolsHuman(tools));
+          return absl::OkStatus();
+        }
+        for (const ToolInfo& t : tools) {
+          if (t.name != markdown_tool) continue;
+          std::cout << ToolParamsMarkdown(t) << std::endl;
+          return absl::OkStatus();
+        }
+        return absl::InvalidArgumentError(
+            absl::StrCat("tools --markdown: unknown tool '", markdown_tool, "'"));
+      });
+  tools_cmd->add_option("--markdown", markdown_tool,
+                        "print the parameter table of TOOL as in docs/tools/*.md");
 
   WatchArgs watch;
   std::uint64_t until_version = 0;

@@ -132,8 +132,7 @@ class EmbeddedBackend : public Backend {
     Session& target = **session;
     absl::StatusOr<ApplyResult> r =
         target.ApplyTool(request.tool, kCliClient, [&](const SessionView& view) {
-          return RunToolWithOutlierCache(request, view, target.outlier_cache(), kCliClient,
-                                         interrupter);
+          return RunToolWithCache(request, view, target.outlier_cache(), kCliClient, interrupter);
         });
     if (!r.ok()) return r.status();
     return ToEditResult(**session, request.tool, *r, watch.ms());
@@ -180,7 +179,7 @@ class EmbeddedBackend : public Backend {
     const Stopwatch watch;
     absl::StatusOr<std::shared_ptr<Session>> session = manager_->Get(session_name);
     if (!session.ok()) return session.status();
-    absl::StatusOr<OutlierOptions> options = ParseOutlierParams(request.params);
+    absl::StatusOr<OutlierOptions> options = ParseOutlierOptions(request.params);
     if (!options.ok()) return options.status();
     ClassifyResult out;
     out.session = (*session)->id();

@@ -97,8 +97,25 @@ nlohmann::json ToolsToJson(const std::vector<ToolInfo>& tools) {
   nlohmann::json list = nlohmann::json::array();
   for (const ToolInfo& t : tools) {
     nlohmann::json params = nlohmann::json::array();
-    for (const ParamInfo& p : t.params) {
-      params.push_back({{"name", p.name}, {"default", p.default_value}, {"help", p.help}});
+    for (const OptionInfo& p : t.params) {
+      nlohmann::json param = {{"name", p.name},
+                              {"type", std::string(OptionTypeName(p.type))},
+                              {"default", p.default_value},
+                              {"auto", p.auto_default},
+                              {"required", p.required},
+                              {"accepted", AcceptedValues(p)},
+                              {"help", p.help}};
+      if (p.min.has_value()) {
+        param["min"] = *p.min;
+        param["min_exclusive"] = p.min_exclusive;
+      }
+      if (p.max.has_value()) {
+        param["max"] = *p.max;
+        param["max_exclusive"] = p.max_exclusive;
+      }
+      if (!p.choices.empty()) param["choices"] = p.choices;
+      if (!p.unit.empty()) param["unit"] = p.unit;
+      params.push_back(std::move(param));
     }
     list.push_back({{"name", t.name}, {"summary", t.summary}, {"params", params}});
   }
@@ -170,14 +187,55 @@ std::string HumanLine(const ClassifyResult& r) {
   return line;
 }
 
+namespace {
+
+// "an integer in [3, 256], points", "..., required".
+std::string AcceptedWithUnit(const OptionInfo& p) {
+  std::string out = AcceptedValues(p);
+  if (!p.unit.empty()) absl::StrAppend(&out, ", ", p.unit);
+  if (p.required) absl::StrAppend(&out, ", required");
+  return out;
+}
+
+std::string MarkdownCell(std::string_view text) {
+  std::string out;
+  for (char c : text) {
+    if (c == '|') out += '\\';
+    out += c;
+  }
+  return out;
+}
+
+}  // namespace
+
+std::string ToolParamsHuman(const ToolInfo& tool) {
+  std::vector<std::string> lines;
+  for (const OptionInfo& p : tool.params) {
+    lines.push_back(absl::StrFormat("    %s=%s  %s (%s)", p.name,
+                                    p.default_value.empty() ? "-" : p.default_value, p.help,
+                                    AcceptedWithUnit(p)));
+  }
+  return absl::StrJoin(lines, "\n");
+}
+
 std::string ToolsHuman(const std::vector<ToolInfo>& tools) {
   std::vector<std::string> lines;
   for (const ToolInfo& t : tools) {
     lines.push_back(absl::StrCat(t.name, " - ", t.summary));
-    for (const ParamInfo& p : t.params) {
-      lines.push_back(absl::StrFormat("    %s=%s  %s", p.name,
-                                      p.default_value.empty() ? "-" : p.default_value, p.help));
-    }
+    if (!t.params.empty()) lines.push_back(ToolParamsHuman(t));
+  }
+  return absl::StrJoin(lines, "\n");
+}
+
+std::string ToolParamsMarkdown(const ToolInfo& tool) {
+  std::vector<std::string> lines = {"| key | default | accepted values | meaning |",
+                                    "| --- | --- | --- | --- |"};
+  for (const OptionInfo& p : tool.params) {
+    std::string value = p.default_value;
+    if (value.empty()) value = p.required ? "required" : "unset";
+    lines.push_back(absl::StrCat("| `", p.name, "` | ", MarkdownCell(value), " | ",
+                                 MarkdownCell(AcceptedWithUnit(p)), " | ", MarkdownCell(p.help),
+                                 " |"));
   }
   return absl::StrJoin(lines, "\n");
 }

@@ -30,6 +30,11 @@ std::string HumanLine(const EditResult& r);
 std::string HumanLine(const SelectResult& r);
 std::string HumanLine(const ClassifyResult& r);
 std::string ToolsHuman(const std::vector<ToolInfo>& tools);
+// One line per parameter of `tool` ("    k=16  help (accepted values, unit)"), for `tools` and
+// the footer of `scanclean TOOL --help`.
+std::string ToolParamsHuman(const ToolInfo& tool);
+// The parameter table of docs/tools/<tool>.md (`scanclean tools --markdown TOOL`).
+std::string ToolParamsMarkdown(const ToolInfo& tool);
 
 // One line of JSON (invalid UTF-8 replaced).
 std::string DumpLine(const nlohmann::json& object);

@@ -310,7 +310,8 @@ class RemoteBackendImpl : public RemoteBackend {
     for (const auto& [key, value] : request.params) (*wire_request.mutable_params())[key] = value;
     switch (request.scope.kind) {
       case ToolScope::Kind::kAll:
-        wire_request.mutable_scope()->set_all(true);
+        // A scope the request did not name stays unnamed: the server applies the tool's policy.
+        if (!request.scope.implicit) wire_request.mutable_scope()->set_all(true);
         break;
       case ToolScope::Kind::kBrush:
         wire::ToProto(request.scope.brush, wire_request.mutable_scope()->mutable_brush());
@@ -495,8 +496,7 @@ class RemoteBackendImpl : public RemoteBackend {
       ToolInfo info;
       info.name = t.name();
       info.summary = t.summary();
-      for (const v1::ToolParam& p : t.params())
-        info.params.push_back({p.name(), p.default_value(), p.help()});
+      for (const v1::ToolParam& p : t.params()) info.params.push_back(wire::FromProto(p));
       out.push_back(std::move(info));
     }
     return out;

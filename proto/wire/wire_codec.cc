@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstring>
 #include <string>
+#include <utility>
 
 #include "absl/strings/str_cat.h"
 #include "server/core/status_util.h"
@@ -219,6 +220,53 @@ absl::StatusOr<Brush> FromProto(const v1::Brush& brush, std::string_view field) 
     return FieldError(field, s.message());
   }
   return out;
+}
+
+namespace {
+
+constexpr std::pair<OptionType, v1::ParamType> kParamTypes[] = {
+    {OptionType::kInt, v1::PARAM_TYPE_INT},         {OptionType::kReal, v1::PARAM_TYPE_REAL},
+    {OptionType::kBool, v1::PARAM_TYPE_BOOL},       {OptionType::kChoice, v1::PARAM_TYPE_CHOICE},
+    {OptionType::kVector3, v1::PARAM_TYPE_VECTOR3}, {OptionType::kBrush, v1::PARAM_TYPE_BRUSH},
+    {OptionType::kSeed, v1::PARAM_TYPE_SEED},
+};
+
+}  // namespace
+
+void ToProto(const OptionInfo& info, v1::ToolParam* out) {
+  out->set_name(info.name);
+  out->set_default_value(info.default_value);
+  out->set_help(info.help);
+  for (const auto& [type, wire_type] : kParamTypes) {
+    if (type == info.type) out->set_type(wire_type);
+  }
+  if (info.min.has_value()) out->set_min(*info.min);
+  if (info.max.has_value()) out->set_max(*info.max);
+  out->set_min_exclusive(info.min_exclusive);
+  out->set_max_exclusive(info.max_exclusive);
+  for (const std::string& c : info.choices) out->add_choices(c);
+  out->set_unit(info.unit);
+  out->set_auto_default(info.auto_default);
+  out->set_required(info.required);
+}
+
+OptionInfo FromProto(const v1::ToolParam& param) {
+  OptionInfo info;
+  info.name = param.name();
+  info.default_value = param.default_value();
+  info.help = param.help();
+  for (const auto& [type, wire_type] : kParamTypes) {
+    if (wire_type == param.type()) info.type = type;
+  }
+  if (param.has_min()) info.min = param.min();
+  if (param.has_max()) info.max = param.max();
+  info.min_exclusive = param.min_exclusive();
+  info.max_exclusive = param.max_exclusive();
+  info.choices.assign(param.choices().begin(), param.choices().end());
+  info.unit = param.unit();
+  info.auto_default = param.auto_default();
+  info.required = param.required();
+  return info;
 }
 
 void FillSchema(const PointSet& set, v1::Schema* out) {

@@ -13,6 +13,7 @@
 #include "server/core/brush.h"
 #include "server/core/edit.h"
 #include "server/core/io/point_file.h"
+#include "server/core/options.h"
 #include "server/core/point_set.h"
 #include "server/core/types.h"
 
@@ -33,6 +34,10 @@ absl::StatusOr<PointFormat> FromProto(v1::FileFormat format, std::string_view fi
 void ToProto(const Brush& brush, v1::Brush* out);
 // Validates the brush; errors are InvalidArgument naming `field` (e.g. "scope.brush").
 absl::StatusOr<Brush> FromProto(const v1::Brush& brush, std::string_view field);
+
+// --- Tool descriptions ---------------------------------------------------------------------
+void ToProto(const OptionInfo& info, v1::ToolParam* out);
+OptionInfo FromProto(const v1::ToolParam& param);
 
 void FillSchema(const PointSet& set, v1::Schema* out);
 // An empty set with the schema's origin, columns and attributes.

@@ -22,6 +22,7 @@ scanclean_library(scanclean_core
     miniball.cc
     plane_fit.cc
     mls.cc
+    options.cc
     interpolate.cc
     ${SCANCLEAN_CORE_IO_SOURCES}
   PUBLIC

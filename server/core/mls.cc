@@ -513,36 +513,38 @@ Scratch& ThreadScratch() {
 
 }  // namespace
 
+const OptionList<MlsOptions>& MlsOptionList() {
+  static const auto* const list = new OptionList<MlsOptions>(
+      OptionList<MlsOptions>()
+          .Int("degree", &MlsOptions::degree, OptionRange::Closed(1, 2),
+               "MLS polynomial degree: 1 (the reference plane) or 2")
+          .Bool("shrink", &MlsOptions::shrink,
+                "1 = degree 2 blended towards the plane fit where noise hides the curvature")
+          .Real("h", &MlsOptions::h, OptionRange::AtLeast(0),
+                "MLS Gaussian scale; auto (or 0): h_scale x the mean distance to the k nearest "
+                "samples, per point")
+          .Unit("world units")
+          .AutoAt(0)
+          .Real("h_scale", &MlsOptions::h_scale, OptionRange::OpenClosed(0, 100),
+                "the adaptive h as a multiple of the k-neighbour spacing")
+          .Unit("spacings")
+          .Int("k", &MlsOptions::k, OptionRange::Closed(MlsOptions::kMinK, MlsOptions::kMaxK),
+               "neighbours of the adaptive h estimate")
+          .Unit("points")
+          .Real("cutoff", &MlsOptions::cutoff, OptionRange::Closed(1, 6),
+                "support radius: samples beyond cutoff x h (weights below exp(-cutoff^2)) are "
+                "dropped")
+          .Unit("multiples of h")
+          .Int("max_iterations", &MlsOptions::max_iterations, OptionRange::Closed(1, 1000),
+               "reference-plane iterations at most")
+          .Real("tolerance", &MlsOptions::tolerance, OptionRange::Open(0, 1),
+                "reference-plane convergence: moves below tolerance x h")
+          .Unit("multiples of h"));
+  return *list;
+}
+
 absl::Status Validate(const MlsOptions& options) {
-  if (options.degree != 1 && options.degree != 2) {
-    return absl::InvalidArgumentError(
-        absl::StrFormat("mls degree must be 1 or 2, got %d", options.degree));
-  }
-  if (!std::isfinite(options.h) || options.h < 0.0) {
-    return absl::InvalidArgumentError(
-        absl::StrFormat("mls h must be >= 0 (0 = adaptive) and finite, got %g", options.h));
-  }
-  if (!std::isfinite(options.h_scale) || !(options.h_scale > 0.0) || options.h_scale > 100.0) {
-    return absl::InvalidArgumentError(
-        absl::StrFormat("mls h_scale must be in (0, 100], got %g", options.h_scale));
-  }
-  if (options.k < MlsOptions::kMinK || options.k > MlsOptions::kMaxK) {
-    return absl::InvalidArgumentError(absl::StrFormat(
-        "mls k must be in [%d, %d], got %d", MlsOptions::kMinK, MlsOptions::kMaxK, options.k));
-  }
-  if (!std::isfinite(options.cutoff) || options.cutoff < 1.0 || options.cutoff > 6.0) {
-    return absl::InvalidArgumentError(
-        absl::StrFormat("mls cutoff must be in [1, 6], got %g", options.cutoff));
-  }
-  if (options.max_iterations < 1 || options.max_iterations > 1000) {
-    return absl::InvalidArgumentError(
-        absl::StrFormat("mls max_iterations must be in [1, 1000], got %d", options.max_iterations));
-  }
-  if (!std::isfinite(options.tolerance) || !(options.tolerance > 0.0) || options.tolerance >= 1.0) {
-    return absl::InvalidArgumentError(
-        absl::StrFormat("mls tolerance must be in (0, 1), got %g", options.tolerance));
-  }
-  return absl::OkStatus();
+  return MlsOptionList().Validate(options, "mls.");
 }
 
 void MlsStats::Add(MlsOutcome outcome) {

@@ -17,6 +17,7 @@
 #include "server/core/hash_grid.h"
 #include "server/core/interrupter.h"
 #include "server/core/kd_index.h"
+#include "server/core/options.h"
 #include "server/core/point_set.h"
 #include "server/core/types.h"
 
@@ -30,12 +31,12 @@ struct MlsOptions {
   // h. 0: adaptive, h = h_scale * (mean distance from x to its k nearest samples), as the
   // k-neighbourhood spacing estimate of Pauly et al. that the paper cites.
   double h = 0.0;
-  // Factor on the adaptive spacing (dimensionless, (0, 100]); ignored when h > 0.
+  // Factor on the adaptive spacing (dimensionless); ignored when h > 0.
   double h_scale = 2.0;
-  // Neighbours for the adaptive spacing estimate, in [3, 256].
+  // Neighbours for the adaptive spacing estimate (points), in [kMinK, kMaxK].
   int k = 16;
   // Samples farther than cutoff * h from x_r are ignored (their weight is below
-  // exp(-cutoff^2)); in [1, 6]. A cut of the paper's Gaussian; the default 3 drops weights
+  // exp(-cutoff^2)), in units of h. A cut of the paper's Gaussian; the default 3 drops weights
   // below e^-9. The smoother uses 2 (weights below e^-4 = 1.8 %, 2.25x fewer samples; see
   // SmoothOptions).
   double cutoff = 3.0;
@@ -66,7 +67,12 @@ struct MlsOptions {
   static constexpr int kMaxK = 256;
 };
 
-// InvalidArgument naming the field and its accepted range.
+// The MLS options declared once (server/core/options.h): degree, shrink, h (auto: adaptive),
+// h_scale, k, cutoff, max_iterations, tolerance. The smoother, relaxation and spray can include
+// the keys they expose.
+const OptionList<MlsOptions>& MlsOptionList();
+
+// InvalidArgument naming the field ("mls.<key>") and its accepted range.
 absl::Status Validate(const MlsOptions& options);
 
 // How one projection ended. Every outcome yields finite values.

@@ -69,7 +69,7 @@ class ClassifyReactor : public grpc::ServerWriteReactor<v1::ClassifyOutliersChun
       Finish(ToGrpcStatus(tool.status()));
       return;
     }
-    absl::StatusOr<OutlierOptions> options = ParseOutlierParams(tool->params);
+    absl::StatusOr<OutlierOptions> options = ParseOutlierOptions(tool->params);
     if (!options.ok()) {
       Finish(ToGrpcStatus(options.status()));
       return;

@@ -1,5 +1,6 @@
 #include "server/service/convert.h"
 
+#include <optional>
 #include <utility>
 
 #include "absl/strings/str_cat.h"
@@ -48,31 +49,28 @@ void FillSessionInfo(const Session& session, v1::SessionInfo* info) {
 absl::StatusOr<ToolRequest> ToToolRequest(const v1::ToolRequest& request) {
   if (request.tool().empty()) return FieldError("tool", "required");
   ToolParams params(request.params().begin(), request.params().end());
-  if (request.has_scope() && (params.contains("scope") || params.contains("brush"))) {
-    return FieldError("scope", "given both as the scope field and as a scope/brush parameter");
-  }
-  absl::StatusOr<ToolRequest> tool = MakeToolRequest(request.tool(), std::move(params));
-  if (!tool.ok()) return tool.status();
-  if (!request.has_scope()) return tool;
-  const v1::Scope& scope = request.scope();
-  switch (scope.kind_case()) {
+  // The scope field, when set; scope keys among the params are the registry's to read (and
+  // to refuse beside the field).
+  std::optional<ToolScope> scope;
+  const v1::Scope& field = request.scope();
+  switch (request.has_scope() ? field.kind_case() : v1::Scope::KIND_NOT_SET) {
     case v1::Scope::kAll:
-      tool->scope.kind = ToolScope::Kind::kAll;
+      scope.emplace().kind = ToolScope::Kind::kAll;
       break;
     case v1::Scope::kSelection:
-      tool->scope.kind = ToolScope::Kind::kSelection;
+      scope.emplace().kind = ToolScope::Kind::kSelection;
       break;
     case v1::Scope::kBrush: {
-      absl::StatusOr<Brush> brush = wire::FromProto(scope.brush(), "scope.brush");
+      absl::StatusOr<Brush> brush = wire::FromProto(field.brush(), "scope.brush");
       if (!brush.ok()) return brush.status();
-      tool->scope.kind = ToolScope::Kind::kBrush;
-      tool->scope.brush = *brush;
+      scope.emplace().kind = ToolScope::Kind::kBrush;
+      scope->brush = *brush;
       break;
     }
     case v1::Scope::KIND_NOT_SET:
       break;
   }
-  return tool;
+  return MakeToolRequest(request.tool(), std::move(params), scope);
 }
 
 absl::StatusOr<SampleScanOptions> ToSampleOptions(const v1::SampleScan& sample,

@@ -206,17 +206,17 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
     core->strands()
         .Get(session->id())
         ->Post([st, seq, request_id, session, tool = std::move(*tool), client, interrupter] {
-          bool cached = false;
+          ToolRunInfo info;
           absl::StatusOr<ApplyResult> result =
-              RunToolRequest(session.get(), tool, client, interrupter.get(), st->deadline, &cached);
-          RecordToolOutcome(st->core, *session, tool.tool, client, request_id, result, cached);
+              RunToolRequest(session.get(), tool, client, interrupter.get(), st->deadline, &info);
+          RecordToolOutcome(st->core, *session, tool.tool, client, request_id, result, info);
           if (!result.ok()) {
             Complete(st, seq, ToolErrorResponse(request_id, result.status()));
             return;
           }
           v1::ToolResponse response;
           FillToolResponse(*result, request_id, &response);
-          response.set_cached(cached);
+          response.set_cached(info.scores_cached);
           Complete(st, seq, std::move(response));
         });
   }

@@ -31,8 +31,8 @@ struct ServiceStats {
   std::uint64_t resyncs = 0;                // ResyncEvents sent
   std::uint64_t edits = 0;                  // committed tool edits, undos and redos
   std::uint64_t progress_events = 0;        // ProgressEvents published (before coalescing)
-  // ClassifyOutliers calls and `outliers` tool runs that classified (a neighbour search) and
-  // that reused a session's cached scores instead.
+  // ClassifyOutliers calls and tool runs scoring outliers that classified (a neighbour search)
+  // and that reused a session's cached scores instead.
   std::uint64_t outlier_classifications = 0;
   std::uint64_t outlier_scores_reused = 0;
 };

@@ -68,13 +68,13 @@ grpc::ServerUnaryReactor* ApplyCall(ServiceCore* core, grpc::CallbackServerConte
       core, [strand](auto task) { strand->Post(std::move(task)); },
       [core, session = *session, tool = std::move(*tool), client, deadline, request,
        response](const Interrupter* interrupter) -> absl::Status {
-        bool cached = false;
+        ToolRunInfo info;
         absl::StatusOr<ApplyResult> result =
-            RunToolRequest(session.get(), tool, client, interrupter, deadline, &cached);
-        RecordToolOutcome(core, *session, tool.tool, client, request->request_id(), result, cached);
+            RunToolRequest(session.get(), tool, client, interrupter, deadline, &info);
+        RecordToolOutcome(core, *session, tool.tool, client, request->request_id(), result, info);
         if (!result.ok()) return result.status();
         FillToolResponse(*result, request->request_id(), response);
-        response->set_cached(cached);
+        response->set_cached(info.scores_cached);
         return absl::OkStatus();
       },
       MakeProgressSink(core, (*session)->id(), request->request_id(), request->tool()));
@@ -128,12 +128,7 @@ grpc::ServerUnaryReactor* ListToolsCall(grpc::CallbackServerContext* context,
     v1::ToolDescription* tool = response->add_tools();
     tool->set_name(info.name);
     tool->set_summary(info.summary);
-    for (const ParamInfo& p : info.params) {
-      v1::ToolParam* param = tool->add_params();
-      param->set_name(p.name);
-      param->set_default_value(p.default_value);
-      param->set_help(p.help);
-    }
+    for (const OptionInfo& p : info.params) wire::ToProto(p, tool->add_params());
   }
   return FinishNow(context, absl::OkStatus());
 }

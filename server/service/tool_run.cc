@@ -11,33 +11,33 @@ namespace scanclean::service {
 
 absl::StatusOr<ApplyResult> RunToolRequest(Session* session, const ToolRequest& request,
                                            std::string_view client, const Interrupter* interrupter,
-                                           Deadline deadline, bool* cached_scores) {
-  if (cached_scores != nullptr) *cached_scores = false;
+                                           Deadline deadline, ToolRunInfo* info) {
+  if (info != nullptr) *info = ToolRunInfo{};
   const std::string what = absl::StrCat("tool '", request.tool, "'");
   if (absl::Status s = CheckBeforeStart(what, deadline, interrupter); !s.ok()) return s;
-  bool cached = false;
+  ToolRunInfo run_info;
   absl::StatusOr<ApplyResult> result = session->ApplyTool(
       request.tool, client, [&](const SessionView& view) -> absl::StatusOr<Edit> {
-        return RunToolWithOutlierCache(request, view, session->outlier_cache(), client, interrupter,
-                                       &cached);
+        return RunToolWithCache(request, view, session->outlier_cache(), client, interrupter,
+                                &run_info);
       });
   if (!result.ok()) return ExplainCancellation(result.status(), what, deadline);
-  if (cached_scores != nullptr) *cached_scores = cached;
+  if (info != nullptr) *info = run_info;
   return result;
 }
 
 void RecordToolOutcome(ServiceCore* core, const Session& session, std::string_view tool,
                        std::string_view client, std::uint64_t request_id,
-                       const absl::StatusOr<ApplyResult>& result, bool cached) {
+                       const absl::StatusOr<ApplyResult>& result, const ToolRunInfo& info) {
   if (!result.ok()) {
     spdlog::info("session {} tool {} client {}: request {}: {}", session.id(), tool, client,
                  request_id, std::string(result.status().message()));
     return;
   }
   core->counters().edits.fetch_add(1);
-  if (tool == "outliers") {
+  if (info.scored) {
     ServiceCounters& c = core->counters();
-    (cached ? c.outlier_scores_reused : c.outlier_classifications).fetch_add(1);
+    (info.scores_cached ? c.outlier_scores_reused : c.outlier_classifications).fetch_add(1);
   }
   spdlog::info("session {} tool {} client {}: request {}: version {} -{} ~{} +{} in {:.1f} ms",
                session.id(), tool, client, request_id, result->version, result->removed,

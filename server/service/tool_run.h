@@ -15,17 +15,17 @@
 namespace scanclean::service {
 
 // Runs one tool request on the calling thread (a strand), honouring the interrupter and the
-// deadline. The `outliers` tool reuses the session's cached scores when they are valid;
-// `*cached_scores` (if given) tells whether it did.
+// deadline, with the session's score cache offered to the tool (RunToolWithCache); `*info` (if
+// given) tells whether the run scored points and reused cached scores.
 absl::StatusOr<ApplyResult> RunToolRequest(Session* session, const ToolRequest& request,
                                            std::string_view client, const Interrupter* interrupter,
-                                           Deadline deadline, bool* cached_scores = nullptr);
+                                           Deadline deadline, ToolRunInfo* info = nullptr);
 
-// Counts and logs the outcome of a tool request, undo or redo (`tool`) from `client`.
-// `cached`: an `outliers` run that reused cached scores.
+// Counts and logs the outcome of a tool request, undo or redo (`tool`) from `client`. `info`:
+// whether the run scored points (a classification) and reused cached scores.
 void RecordToolOutcome(ServiceCore* core, const Session& session, std::string_view tool,
                        std::string_view client, std::uint64_t request_id,
-                       const absl::StatusOr<ApplyResult>& result, bool cached = false);
+                       const absl::StatusOr<ApplyResult>& result, const ToolRunInfo& info = {});
 
 }  // namespace scanclean::service
 

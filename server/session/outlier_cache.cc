@@ -6,8 +6,6 @@
 #include <utility>
 #include <vector>
 
-#include "absl/strings/str_cat.h"
-
 namespace scanclean {
 namespace {
 
@@ -246,26 +244,21 @@ absl::StatusOr<CachedOutlierScores> ClassifyOutliersCached(
   return CachedOutlierScores{std::move(shared), false};
 }
 
-absl::StatusOr<Edit> RunToolWithOutlierCache(const ToolRequest& request, const PointView& view,
-                                             OutlierCache& cache, std::string_view client,
-                                             const Interrupter* interrupter, bool* cached) {
-  if (cached != nullptr) *cached = false;
-  if (request.tool != "outliers") return RunTool(request, view, interrupter);
-  if (WasCancelled(interrupter)) return absl::CancelledError("outliers cancelled");
-  absl::StatusOr<OutlierOptions> options = ParseOutlierParams(request.params);
-  if (!options.ok()) return options.status();
-  if (auto s = Validate(request.scope); !s.ok()) {
-    return absl::InvalidArgumentError(absl::StrCat(request.tool, ": ", s.message()));
-  }
+absl::StatusOr<std::shared_ptr<const OutlierScores>> ClientOutlierScores::Classify(
+    const PointView& view, const ToolScope& scope, const OutlierOptions& options,
+    const Interrupter* interrupter, bool* cached) {
   absl::StatusOr<CachedOutlierScores> scores =
-      ClassifyOutliersCached(cache, view, client, request.scope, *options, interrupter);
+      ClassifyOutliersCached(cache_, view, client_, scope, options, interrupter);
   if (!scores.ok()) return scores.status();
-  const std::vector<float> combined = CombineScores(*scores->scores, options->combination);
-  Edit edit;
-  edit.removed = SelectOutliers(*scores->scores, combined, *options);
-  if (WasCancelled(interrupter)) return absl::CancelledError("outliers cancelled");
   if (cached != nullptr) *cached = scores->cached;
-  return edit;
+  return std::move(scores->scores);
+}
+
+absl::StatusOr<Edit> RunToolWithCache(const ToolRequest& request, const PointView& view,
+                                      OutlierCache& cache, std::string_view client,
+                                      const Interrupter* interrupter, ToolRunInfo* info) {
+  ClientOutlierScores scores(cache, client);
+  return RunTool(request, view, interrupter, &scores, info);
 }
 
 }  // namespace scanclean

@@ -129,13 +129,32 @@ absl::StatusOr<CachedOutlierScores> ClassifyOutliersCached(
     OutlierCache& cache, const PointView& view, std::string_view client, const ToolScope& scope,
     const OutlierOptions& options, const Interrupter* interrupter = nullptr);
 
-// RunTool, except that the `outliers` tool takes its scores from ClassifyOutliersCached (paper
-// §5.3.4: the removal the user settled on after the preview needs no new neighbour search).
-// `*cached` (if given) tells whether it did. For a Session::ApplyTool tool function.
-absl::StatusOr<Edit> RunToolWithOutlierCache(const ToolRequest& request, const PointView& view,
-                                             OutlierCache& cache, std::string_view client,
-                                             const Interrupter* interrupter = nullptr,
-                                             bool* cached = nullptr);
+// The session's cache as the OutlierScoreCache of one client (ClassifyOutliersCached), for
+// the tools that score points. Lives as long as one call under the session's lock.
+class ClientOutlierScores final : public OutlierScoreCache {
+ public:
+  ClientOutlierScores(OutlierCache& cache, std::string_view client)
+      : cache_(cache), client_(client) {}
+  absl::StatusOr<std::shared_ptr<const OutlierScores>> Classify(const PointView& view,
+                                                                const ToolScope& scope,
+                                                                const OutlierOptions& options,
+                                                                const Interrupter* interrupter,
+                                                                bool* cached) override;
+
+ private:
+  OutlierCache& cache_;
+  std::string client_;
+};
+
+// RunTool with the session's cache of outlier criteria offered to the tools (paper §5.3.4: the
+// removal the user settled on after a preview needs no new neighbour search); `info` (if
+// given) tells whether scores were used and came from the cache. No tool is named here: what
+// a tool does with the cache is its registry entry's business. For a Session::ApplyTool tool
+// function.
+absl::StatusOr<Edit> RunToolWithCache(const ToolRequest& request, const PointView& view,
+                                      OutlierCache& cache, std::string_view client,
+                                      const Interrupter* interrupter = nullptr,
+                                      ToolRunInfo* info = nullptr);
 
 }  // namespace scanclean
 

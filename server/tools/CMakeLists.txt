@@ -8,6 +8,7 @@ scanclean_library(scanclean_tools
     normals_tool.cc
     radii_tool.cc
     outliers.cc
+    outlier_options.cc
     row_fit.cc
     outlier_select.cc
     smoother.cc

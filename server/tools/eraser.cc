@@ -2,9 +2,25 @@
 
 #include <algorithm>
 
+#include "server/tools/tool_definition.h"
+
 namespace scanclean {
 
-absl::Status Validate(const EraseOptions& /*options*/) { return absl::OkStatus(); }
+const OptionList<EraseOptions>& EraseOptionList() {
+  static const auto* const list = new OptionList<EraseOptions>();
+  return *list;
+}
+
+absl::Status Validate(const EraseOptions& options) { return EraseOptionList().Validate(options); }
+
+const ToolDefinition& EraseTool() {
+  static const auto* const tool = new ToolDefinition(
+      "erase", "removes every point of the scope (paper 5.2)", ScopePolicy::kExplicit,
+      EraseOptionList(), [](const ToolInput& in, const EraseOptions& options) {
+        return ErasePoints(in.view, ResolveScope(in.view, in.scope), options, in.interrupter);
+      });
+  return *tool;
+}
 
 absl::StatusOr<Edit> ErasePoints(const PointView& view, std::span<const Slot> scope_slots,
                                  const EraseOptions& options, const Interrupter* interrupter) {

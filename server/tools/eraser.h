@@ -8,6 +8,7 @@
 #include "absl/status/statusor.h"
 #include "server/core/edit.h"
 #include "server/core/interrupter.h"
+#include "server/core/options.h"
 #include "server/core/point_view.h"
 #include "server/core/types.h"
 
@@ -16,6 +17,10 @@ namespace scanclean {
 // The eraser has no parameters: what it removes is decided entirely by its scope (the brush
 // volume, the selection, or everything).
 struct EraseOptions {};
+
+// No options to declare; the eraser's ScopePolicy is kExplicit (a request naming no scope is
+// refused instead of erasing every point).
+const OptionList<EraseOptions>& EraseOptionList();
 
 // Always OK (kept so that every tool has the same shape).
 absl::Status Validate(const EraseOptions& options);
@@ -34,6 +39,10 @@ absl::Status Validate(const EraseOptions& options);
 absl::StatusOr<Edit> ErasePoints(const PointView& view, std::span<const Slot> scope_slots,
                                  const EraseOptions& options,
                                  const Interrupter* interrupter = nullptr);
+
+class ToolDefinition;
+// The registry entry of `erase`.
+const ToolDefinition& EraseTool();
 
 }  // namespace scanclean
 

@@ -5,24 +5,39 @@
 
 #include "absl/strings/str_cat.h"
 #include "server/core/normals.h"
+#include "server/tools/tool_definition.h"
 #include "server/tools/tool_util.h"
 
 namespace scanclean {
 
+const OptionList<NormalsToolOptions>& NormalsToolOptionList() {
+  static const auto* const list = new OptionList<NormalsToolOptions>(
+      OptionList<NormalsToolOptions>()
+          .Int("k", &NormalsToolOptions::k,
+               OptionRange::Closed(NormalsToolOptions::kMinK, NormalsToolOptions::kMaxK),
+               "neighbours per covariance fit")
+          .Unit("points")
+          .Vector3("viewpoint", &NormalsToolOptions::viewpoint,
+                   "orient the normals towards this point (world coordinates); unset: the "
+                   "estimator's orientation")
+          .Threads(&NormalsToolOptions::threads));
+  return *list;
+}
+
 absl::Status Validate(const NormalsToolOptions& options) {
-  if (options.k < NormalsToolOptions::kMinK || options.k > NormalsToolOptions::kMaxK) {
-    return absl::InvalidArgumentError(absl::StrCat("k must be in [", NormalsToolOptions::kMinK,
-                                                   ", ", NormalsToolOptions::kMaxK, "], got ",
-                                                   options.k));
-  }
-  if (options.threads < 0) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("threads must be >= 0 (0 = all cores), got ", options.threads));
-  }
-  if (options.viewpoint.has_value() && !options.viewpoint->allFinite()) {
-    return absl::InvalidArgumentError("viewpoint must be finite");
-  }
-  return absl::OkStatus();
+  return NormalsToolOptionList().Validate(options);
+}
+
+const ToolDefinition& NormalsTool() {
+  static const auto* const tool = new ToolDefinition(
+      "normals",
+      "re-estimates normals by PCA of the k nearest neighbours (paper 4.2); adds the normal "
+      "column when missing",
+      ScopePolicy::kAllByDefault, NormalsToolOptionList(),
+      [](const ToolInput& in, const NormalsToolOptions& options) {
+        return RecomputeNormals(in.view, ResolveScope(in.view, in.scope), options, in.interrupter);
+      });
+  return *tool;
 }
 
 absl::StatusOr<Edit> RecomputeNormals(const PointView& view, std::span<const Slot> scope_slots,

@@ -10,6 +10,7 @@
 #include "absl/status/statusor.h"
 #include "server/core/edit.h"
 #include "server/core/interrupter.h"
+#include "server/core/options.h"
 #include "server/core/point_view.h"
 #include "server/core/types.h"
 
@@ -28,8 +29,10 @@ struct NormalsToolOptions {
   static constexpr int kMaxK = 256;
 };
 
-// InvalidArgument naming the field and its bound when k is outside [3, 256], threads < 0 or
-// the viewpoint is not finite.
+// The options of `normals`, declared once: k, viewpoint, threads.
+const OptionList<NormalsToolOptions>& NormalsToolOptionList();
+
+// InvalidArgument naming the field and its bound (NormalsToolOptionList).
 absl::Status Validate(const NormalsToolOptions& options);
 
 // Re-estimates the normal of every live point in `scope_slots` by principal component
@@ -45,6 +48,10 @@ absl::Status Validate(const NormalsToolOptions& options);
 absl::StatusOr<Edit> RecomputeNormals(const PointView& view, std::span<const Slot> scope_slots,
                                       const NormalsToolOptions& options,
                                       const Interrupter* interrupter = nullptr);
+
+class ToolDefinition;
+// The registry entry of `normals`.
+const ToolDefinition& NormalsTool();
 
 }  // namespace scanclean
 

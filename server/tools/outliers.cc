@@ -58,13 +58,6 @@ constexpr float kWidestSearch = 1e30f;
 // Lower bound of the log-spacing spread (a 1e-6 relative spacing change is rounding).
 constexpr double kMinLogSigma = 1e-6;
 
-absl::Status CheckWeight(const char* name, double w) {
-  if (!std::isfinite(w) || w < 0.0) {
-    return absl::InvalidArgumentError(absl::StrCat(name, " must be finite and >= 0, got ", w));
-  }
-  return absl::OkStatus();
-}
-
 // a / (a + b) for a, b >= 0, with 0/0 = 0 and infinities mapped to the limit.
 inline float Ratio(double a, double b) {
   if (!(a > 0.0)) return 0.0f;
@@ -373,99 +366,6 @@ float GraphReach(const KnnGraph& graph, std::span<const Eigen::Vector3f> positio
 }
 
 }  // namespace
-
-bool ParseOutlierCombineMode(std::string_view name, OutlierCombineMode* mode) {
-  if (name == "linear") {
-    *mode = OutlierCombineMode::kLinear;
-    return true;
-  }
-  if (name == "max") {
-    *mode = OutlierCombineMode::kMax;
-    return true;
-  }
-  return false;
-}
-
-std::string_view OutlierCombineModeName(OutlierCombineMode mode) {
-  return mode == OutlierCombineMode::kLinear ? "linear" : "max";
-}
-
-bool ParseOutlierPlaneScale(std::string_view name, OutlierPlaneScale* scale) {
-  if (name == "local") {
-    *scale = OutlierPlaneScale::kLocal;
-    return true;
-  }
-  if (name == "neighbourhood") {
-    *scale = OutlierPlaneScale::kNeighbourhood;
-    return true;
-  }
-  if (name == "consensus") {
-    *scale = OutlierPlaneScale::kConsensus;
-    return true;
-  }
-  return false;
-}
-
-std::string_view OutlierPlaneScaleName(OutlierPlaneScale scale) {
-  switch (scale) {
-    case OutlierPlaneScale::kLocal:
-      return "local";
-    case OutlierPlaneScale::kNeighbourhood:
-      return "neighbourhood";
-    case OutlierPlaneScale::kConsensus:
-      return "consensus";
-  }
-  return "consensus";
-}
-
-absl::Status Validate(const OutlierCombination& c) {
-  if (auto s = CheckWeight("w_plane", c.w_plane); !s.ok()) return s;
-  if (auto s = CheckWeight("w_miniball", c.w_miniball); !s.ok()) return s;
-  if (auto s = CheckWeight("w_reciprocity", c.w_reciprocity); !s.ok()) return s;
-  if (auto s = CheckWeight("w_statistical", c.w_statistical); !s.ok()) return s;
-  if (c.w_plane + c.w_miniball + c.w_reciprocity + c.w_statistical <= 0.0) {
-    return absl::InvalidArgumentError(
-        "w_plane, w_miniball, w_reciprocity and w_statistical are all 0: at least one weight "
-        "must be > 0");
-  }
-  if (c.mode != OutlierCombineMode::kLinear && c.mode != OutlierCombineMode::kMax) {
-    return absl::InvalidArgumentError("mode must be linear or max");
-  }
-  return absl::OkStatus();
-}
-
-absl::Status Validate(const OutlierOptions& options) {
-  if (options.k < OutlierOptions::kMinK || options.k > OutlierOptions::kMaxK) {
-    return absl::InvalidArgumentError(absl::StrCat("k must be in [", OutlierOptions::kMinK, ", ",
-                                                   OutlierOptions::kMaxK, "], got ", options.k));
-  }
-  if (options.skip < 0 || options.skip > OutlierOptions::kMaxSkip) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("skip must be in [0, ", OutlierOptions::kMaxSkip, "], got ", options.skip));
-  }
-  if (options.threads < 0) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("threads must be >= 0 (0 = all cores), got ", options.threads));
-  }
-  if (options.plane_scale != OutlierPlaneScale::kLocal &&
-      options.plane_scale != OutlierPlaneScale::kNeighbourhood &&
-      options.plane_scale != OutlierPlaneScale::kConsensus) {
-    return absl::InvalidArgumentError("plane_scale must be local, neighbourhood or consensus");
-  }
-  if (auto s = Validate(options.combination); !s.ok()) return s;
-  if (options.threshold.has_value() && options.percent.has_value()) {
-    return absl::InvalidArgumentError("threshold and percent are exclusive: set one of them");
-  }
-  if (options.threshold.has_value() && !(*options.threshold >= 0.0 && *options.threshold <= 1.0)) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("threshold must be in [0, 1], got ", *options.threshold));
-  }
-  if (options.percent.has_value() && !(*options.percent >= 0.0 && *options.percent <= 100.0)) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("percent must be in [0, 100], got ", *options.percent));
-  }
-  return absl::OkStatus();
-}
 
 namespace {
 

@@ -5,6 +5,7 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <memory>
 #include <optional>
 #include <span>
 #include <string_view>
@@ -14,8 +15,10 @@
 #include "absl/status/statusor.h"
 #include "server/core/edit.h"
 #include "server/core/interrupter.h"
+#include "server/core/options.h"
 #include "server/core/point_view.h"
 #include "server/core/types.h"
+#include "server/tools/scope.h"
 
 namespace scanclean {
 
@@ -28,7 +31,7 @@ enum class OutlierCombineMode {
   kMax,
 };
 
-// "linear" or "max"; false when unknown.
+// "linear" or "max"; false when unknown (the `mode` option reads the same table).
 bool ParseOutlierCombineMode(std::string_view name, OutlierCombineMode* mode);
 std::string_view OutlierCombineModeName(OutlierCombineMode mode);
 
@@ -47,7 +50,8 @@ enum class OutlierPlaneScale {
   kConsensus,
 };
 
-// "local", "neighbourhood" or "consensus"; false when unknown.
+// "local", "neighbourhood" or "consensus"; false when unknown (the `plane_scale` option reads
+// the same table).
 bool ParseOutlierPlaneScale(std::string_view name, OutlierPlaneScale* scale);
 std::string_view OutlierPlaneScaleName(OutlierPlaneScale scale);
 
@@ -63,6 +67,10 @@ struct OutlierCombination {
   double w_statistical = 1.0;  // robust mean-kNN-distance statistic (not in the paper)
   OutlierCombineMode mode = OutlierCombineMode::kMax;
 };
+
+// The weights and mode declared once (w_plane, w_miniball, w_reciprocity, w_statistical,
+// mode), with the rule that not every weight is 0.
+const OptionList<OutlierCombination>& OutlierCombinationList();
 
 // InvalidArgument naming the weight when one is negative or not finite, or when all are 0.
 absl::Status Validate(const OutlierCombination& combination);
@@ -91,9 +99,19 @@ struct OutlierOptions {
   static constexpr double kDefaultThreshold = 0.85;
 };
 
+// The options of `outliers`, declared once: k, skip, plane_scale, the combination's weights and
+// mode, threshold (auto: kDefaultThreshold unless percent is given), percent (off unless
+// given), threads; with the rule that threshold and percent exclude each other.
+const OptionList<OutlierOptions>& OutlierOptionList();
+
 // InvalidArgument naming the field and its bound (including the combination's weights, and
 // threshold together with percent).
 absl::Status Validate(const OutlierOptions& options);
+
+// The options from key=value parameters (no scope keys), checked as an `outliers` request is
+// (unknown keys, ranges, the rules; messages name "outliers"). For callers that classify
+// without removing (previews).
+absl::StatusOr<OutlierOptions> ParseOutlierOptions(const OptionValues& params);
 
 // Raw criteria of the scope points, one entry per live scope slot in ascending slot order.
 // Each criterion is in [0, 1] (1 = most likely an outlier) and never NaN. Kept by the session
@@ -171,6 +189,25 @@ std::vector<PointId> SelectOutliers(const OutlierScores& scores, std::span<const
 absl::StatusOr<Edit> RemoveOutliers(const PointView& view, std::span<const Slot> scope_slots,
                                     const OutlierOptions& options,
                                     const Interrupter* interrupter = nullptr);
+
+// Outlier criteria kept beyond one request (the session keeps them per client): the `outliers`
+// tool takes its scores from here when its caller offers a cache (paper §5.3.4: the removal the
+// user settled on after a preview needs no new neighbour search).
+class OutlierScoreCache {
+ public:
+  virtual ~OutlierScoreCache() = default;
+  // The criteria of `scope` over `view` for options.k, skip and plane_scale: kept ones when
+  // they are valid for the current state (`*cached` = true), else a new ClassifyOutliers,
+  // then kept. Errors as ClassifyOutliers.
+  virtual absl::StatusOr<std::shared_ptr<const OutlierScores>> Classify(
+      const PointView& view, const ToolScope& scope, const OutlierOptions& options,
+      const Interrupter* interrupter, bool* cached) = 0;
+};
+
+class ToolDefinition;
+// The registry entry of `outliers`: RemoveOutliers, or with the caller's OutlierScoreCache its
+// scores + CombineScores + SelectOutliers (the same removal).
+const ToolDefinition& OutliersTool();
 
 // Scores in [0, 1] to 16-bit fixed point for preview transport: round(clamp(x, 0, 1) * 65535);
 // NaN maps to 0. DequantizeScore is the inverse (q / 65535).

@@ -5,25 +5,40 @@
 
 #include "absl/strings/str_cat.h"
 #include "server/core/splat_radii.h"
+#include "server/tools/tool_definition.h"
 #include "server/tools/tool_util.h"
 
 namespace scanclean {
 
+const OptionList<RadiiToolOptions>& RadiiToolOptionList() {
+  static const auto* const list = new OptionList<RadiiToolOptions>(
+      OptionList<RadiiToolOptions>()
+          .Int("k", &RadiiToolOptions::k,
+               OptionRange::Closed(RadiiToolOptions::kMinK, RadiiToolOptions::kMaxK),
+               "neighbours whose spacing sets a point's radius")
+          .Unit("points")
+          .Real("scale", &RadiiToolOptions::scale,
+                OptionRange::OpenClosed(0, RadiiToolOptions::kMaxScale),
+                "factor on the spacing-derived radius")
+          .Threads(&RadiiToolOptions::threads));
+  return *list;
+}
+
 absl::Status Validate(const RadiiToolOptions& options) {
-  if (options.k < RadiiToolOptions::kMinK || options.k > RadiiToolOptions::kMaxK) {
-    return absl::InvalidArgumentError(absl::StrCat("k must be in [", RadiiToolOptions::kMinK, ", ",
-                                                   RadiiToolOptions::kMaxK, "], got ", options.k));
-  }
-  if (!std::isfinite(options.scale) || options.scale <= 0.0f ||
-      options.scale > RadiiToolOptions::kMaxScale) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "scale must be in (0, ", RadiiToolOptions::kMaxScale, "], got ", options.scale));
-  }
-  if (options.threads < 0) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("threads must be >= 0 (0 = all cores), got ", options.threads));
-  }
-  return absl::OkStatus();
+  return RadiiToolOptionList().Validate(options);
+}
+
+const ToolDefinition& RadiiTool() {
+  static const auto* const tool = new ToolDefinition(
+      "radii",
+      "re-estimates splat radii from the spacing of the k nearest neighbours (paper 5.6); adds "
+      "the radius column when missing",
+      ScopePolicy::kAllByDefault, RadiiToolOptionList(),
+      [](const ToolInput& in, const RadiiToolOptions& options) {
+        return RecomputeSplatRadii(in.view, ResolveScope(in.view, in.scope), options,
+                                   in.interrupter);
+      });
+  return *tool;
 }
 
 absl::StatusOr<Edit> RecomputeSplatRadii(const PointView& view, std::span<const Slot> scope_slots,

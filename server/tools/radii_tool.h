@@ -8,6 +8,7 @@
 #include "absl/status/statusor.h"
 #include "server/core/edit.h"
 #include "server/core/interrupter.h"
+#include "server/core/options.h"
 #include "server/core/point_view.h"
 #include "server/core/types.h"
 
@@ -26,8 +27,10 @@ struct RadiiToolOptions {
   static constexpr float kMaxScale = 100.0f;
 };
 
-// InvalidArgument naming the field and its bound when k is outside [1, 256], scale outside
-// (0, 100] or not finite, or threads < 0.
+// The options of `radii`, declared once: k, scale, threads.
+const OptionList<RadiiToolOptions>& RadiiToolOptionList();
+
+// InvalidArgument naming the field and its bound (RadiiToolOptionList).
 absl::Status Validate(const RadiiToolOptions& options);
 
 // Re-estimates the splat radius of every live point in `scope_slots` from the spacing of its
@@ -42,6 +45,10 @@ absl::Status Validate(const RadiiToolOptions& options);
 absl::StatusOr<Edit> RecomputeSplatRadii(const PointView& view, std::span<const Slot> scope_slots,
                                          const RadiiToolOptions& options,
                                          const Interrupter* interrupter = nullptr);
+
+class ToolDefinition;
+// The registry entry of `radii`.
+const ToolDefinition& RadiiTool();
 
 }  // namespace scanclean
 

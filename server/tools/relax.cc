@@ -14,6 +14,7 @@
 #include "server/core/kd_index.h"
 #include "server/core/parallel.h"
 #include "server/core/splat_radii.h"
+#include "server/tools/tool_definition.h"
 #include "server/tools/tool_util.h"
 
 namespace scanclean {
@@ -166,43 +167,52 @@ absl::StatusOr<std::vector<float>> RelaxedRadii(const PointSet& points,
 
 }  // namespace
 
-absl::Status Validate(const RelaxOptions& options) {
-  if (options.iterations < 1 || options.iterations > RelaxOptions::kMaxIterations) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "iterations must be in [1, ", RelaxOptions::kMaxIterations, "], got ", options.iterations));
-  }
-  if (!std::isfinite(options.radius) || options.radius < 0.0) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "radius must be finite and >= 0 (0 = derived from the spacing), got ", options.radius));
-  }
-  if (!(options.radius_factor > 0.0 && options.radius_factor <= RelaxOptions::kMaxRadiusFactor)) {
-    return absl::InvalidArgumentError(absl::StrCat("radius_factor must be in (0, ",
-                                                   RelaxOptions::kMaxRadiusFactor, "], got ",
-                                                   options.radius_factor));
-  }
-  if (!(options.radius_start >= 1.0 && options.radius_start <= RelaxOptions::kMaxRadiusStart)) {
-    return absl::InvalidArgumentError(absl::StrCat("radius_start must be in [1, ",
-                                                   RelaxOptions::kMaxRadiusStart, "], got ",
-                                                   options.radius_start));
-  }
-  if (!(options.step > 0.0 && options.step <= RelaxOptions::kMaxStep)) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("step must be in (0, ", RelaxOptions::kMaxStep, "], got ", options.step));
-  }
-  if (options.fixed_k < 1 || options.fixed_k > RelaxOptions::kMaxFixedK) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "fixed_k must be in [1, ", RelaxOptions::kMaxFixedK, "], got ", options.fixed_k));
-  }
-  if (options.attribute_k < 1 || options.attribute_k > RelaxOptions::kMaxAttributeK) {
-    return absl::InvalidArgumentError(absl::StrCat("attribute_k must be in [1, ",
-                                                   RelaxOptions::kMaxAttributeK, "], got ",
-                                                   options.attribute_k));
-  }
-  if (options.threads < 0) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("threads must be >= 0 (0 = all cores), got ", options.threads));
-  }
-  return Validate(options.mls);
+const OptionList<RelaxOptions>& RelaxOptionList() {
+  static const auto* const list = new OptionList<RelaxOptions>(
+      OptionList<RelaxOptions>()
+          .Int("iterations", &RelaxOptions::iterations,
+               OptionRange::Closed(1, RelaxOptions::kMaxIterations),
+               "Euler steps, each followed by an MLS projection")
+          .Real("radius", &RelaxOptions::radius, OptionRange::AtLeast(0),
+                "repulsion radius r; auto (or 0): radius_factor x the scope's spacing")
+          .Unit("world units")
+          .AutoAt(0)
+          .Real("radius_factor", &RelaxOptions::radius_factor,
+                OptionRange::OpenClosed(0, RelaxOptions::kMaxRadiusFactor),
+                "r as a multiple of the scope's spacing")
+          .Unit("spacings")
+          .Real("radius_start", &RelaxOptions::radius_start,
+                OptionRange::Closed(1, RelaxOptions::kMaxRadiusStart),
+                "radius of the first iteration as a multiple of r, shrinking to r at the last")
+          .Unit("multiples of r")
+          .Real("step", &RelaxOptions::step, OptionRange::OpenClosed(0, RelaxOptions::kMaxStep),
+                absl::StrCat("force constant x time step; one step moves a point by at most ",
+                             FormatOptionNumber(RelaxOptions::kMaxMoveFraction), " r"))
+          .Int("fixed_k", &RelaxOptions::fixed_k, OptionRange::Closed(1, RelaxOptions::kMaxFixedK),
+               "n nearest neighbours searched for fixed points (paper 4.3)")
+          .Unit("points")
+          .Int("attribute_k", &RelaxOptions::attribute_k,
+               OptionRange::Closed(1, RelaxOptions::kMaxAttributeK),
+               "original points blended into attributes")
+          .Unit("points")
+          .Include(&RelaxOptions::mls, MlsOptionList(), "mls.",
+                   {"degree", "shrink", "h", "h_scale", "k"})
+          .Threads(&RelaxOptions::threads));
+  return *list;
+}
+
+absl::Status Validate(const RelaxOptions& options) { return RelaxOptionList().Validate(options); }
+
+const ToolDefinition& RelaxTool() {
+  static const auto* const tool = new ToolDefinition(
+      "relax",
+      "evens out the point distribution by repulsion and MLS re-projection (paper 4.3, 5.5); "
+      "non-selected neighbours repel but stay fixed",
+      ScopePolicy::kAllByDefault, RelaxOptionList(),
+      [](const ToolInput& in, const RelaxOptions& options) {
+        return RelaxPoints(in.view, ResolveScope(in.view, in.scope), options, in.interrupter);
+      });
+  return *tool;
 }
 
 absl::StatusOr<Edit> RelaxPoints(const PointView& view, std::span<const Slot> scope_slots,

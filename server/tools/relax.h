@@ -56,7 +56,12 @@ struct RelaxOptions {
   static constexpr double kMaxMoveFraction = 0.25;
 };
 
-// InvalidArgument naming the field and its bound (including the MLS options).
+// The options of `relax`, declared once: iterations, radius (auto: from the spacing),
+// radius_factor, radius_start, step, fixed_k, attribute_k, the MLS keys degree, shrink, h,
+// h_scale and k (MlsOptionList), threads.
+const OptionList<RelaxOptions>& RelaxOptionList();
+
+// InvalidArgument naming the field and its bound (including the MLS options, as "mls.<key>").
 absl::Status Validate(const RelaxOptions& options);
 
 // What a relaxation did, for reports and tests.
@@ -105,6 +110,10 @@ absl::StatusOr<Edit> RelaxPoints(const PointView& view, std::span<const Slot> sc
                                  const RelaxOptions& options,
                                  const Interrupter* interrupter = nullptr,
                                  RelaxStats* stats = nullptr);
+
+class ToolDefinition;
+// The registry entry of `relax`.
+const ToolDefinition& RelaxTool();
 
 }  // namespace scanclean
 

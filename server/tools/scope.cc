@@ -2,7 +2,9 @@
 
 #include <algorithm>
 
+#include "absl/strings/str_cat.h"
 #include "server/core/mls.h"
+#include "server/core/status_util.h"
 
 namespace scanclean {
 
@@ -20,6 +22,107 @@ const char* ScopeKindName(ToolScope::Kind kind) {
 
 absl::Status Validate(const ToolScope& scope) {
   if (scope.kind == ToolScope::Kind::kBrush) return Validate(scope.brush);
+  return absl::OkStatus();
+}
+
+namespace {
+
+constexpr char kScopeKey[] = "scope";
+constexpr char kBrushKey[] = "brush";
+
+}  // namespace
+
+std::vector<OptionInfo> ScopeOptions(ScopePolicy policy) {
+  OptionInfo scope;
+  scope.name = kScopeKey;
+  scope.type = OptionType::kChoice;
+  OptionInfo brush;
+  brush.name = kBrushKey;
+  brush.type = OptionType::kBrush;
+  brush.unit = "world coordinates";
+  brush.help = "only the points inside this volume; implies scope=brush";
+  switch (policy) {
+    case ScopePolicy::kAllByDefault:
+      scope.choices = {"all", "brush", "selection"};
+      scope.default_value = "all";
+      scope.help = "where the tool applies: every point, the brush volume or the selection";
+      break;
+    case ScopePolicy::kExplicit:
+      scope.choices = {"all", "brush", "selection"};
+      scope.required = true;
+      scope.help =
+          "required (or brush=): the brush volume, the selection, or all = every point; a "
+          "request naming no scope is refused";
+      break;
+    case ScopePolicy::kBrush:
+      scope.choices = {"brush"};
+      scope.default_value = "brush";
+      scope.help = "a brush volume only";
+      brush.required = true;
+      brush.help = "required: the volume the tool works in";
+      break;
+  }
+  return {scope, brush};
+}
+
+bool IsScopeKey(std::string_view key) { return key == kScopeKey || key == kBrushKey; }
+
+absl::StatusOr<std::optional<ToolScope>> TakeScopeOptions(std::string_view tool,
+                                                          OptionValues* params) {
+  std::optional<ToolScope> scope;
+  if (auto it = params->find(kScopeKey); it != params->end()) {
+    ToolScope named;
+    if (it->second == "all") {
+      named.kind = ToolScope::Kind::kAll;
+    } else if (it->second == "brush") {
+      named.kind = ToolScope::Kind::kBrush;
+    } else if (it->second == "selection") {
+      named.kind = ToolScope::Kind::kSelection;
+    } else {
+      return absl::InvalidArgumentError(absl::StrCat(AbslView(tool), ": scope='", it->second,
+                                                     "' is invalid; scope must be all, brush "
+                                                     "or selection"));
+    }
+    scope = named;
+    params->erase(it);
+  }
+  if (auto it = params->find(kBrushKey); it != params->end()) {
+    absl::StatusOr<Brush> brush = ParseBrush(it->second);
+    if (!brush.ok()) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(AbslView(tool), ": brush: ", brush.status().message()));
+    }
+    if (scope.has_value() && scope->kind != ToolScope::Kind::kBrush) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(AbslView(tool), ": brush= given with scope=", ScopeKindName(scope->kind),
+                       " (a brush implies scope=brush)"));
+    }
+    scope = ToolScope{.kind = ToolScope::Kind::kBrush, .brush = *brush};
+    params->erase(it);
+  } else if (scope.has_value() && scope->kind == ToolScope::Kind::kBrush) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(AbslView(tool), ": scope=brush needs brush=box|ellipsoid:..."));
+  }
+  return scope;
+}
+
+absl::Status CheckScopePolicy(std::string_view tool, ScopePolicy policy, const ToolScope& scope) {
+  switch (policy) {
+    case ScopePolicy::kAllByDefault:
+      return absl::OkStatus();
+    case ScopePolicy::kExplicit:
+      if (scope.kind != ToolScope::Kind::kAll || !scope.implicit) return absl::OkStatus();
+      return absl::InvalidArgumentError(absl::StrCat(
+          AbslView(tool), ": no scope given, and ", AbslView(tool),
+          " works on every point of its scope: name one, a brush (brush=..., --brush), the "
+          "selection (scope=selection, --selection), or scope=all for every point"));
+    case ScopePolicy::kBrush:
+      if (scope.kind == ToolScope::Kind::kBrush) return absl::OkStatus();
+      return absl::InvalidArgumentError(absl::StrCat(
+          AbslView(tool),
+          ": needs a brush (brush=box|ellipsoid:...): it works inside a volume, and scope=",
+          ScopeKindName(scope.kind), scope.implicit ? " (the default)" : "", " has none"));
+  }
   return absl::OkStatus();
 }
 

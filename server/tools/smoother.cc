@@ -11,6 +11,7 @@
 #include "absl/strings/str_cat.h"
 #include "server/core/kd_index.h"
 #include "server/core/parallel.h"
+#include "server/tools/tool_definition.h"
 #include "server/tools/tool_util.h"
 
 namespace scanclean {
@@ -65,22 +66,33 @@ float SupportMargin(const PointView& view, std::span<const Slot> slots, const Ml
 
 }  // namespace
 
-absl::Status Validate(const SmoothOptions& options) {
-  if (!std::isfinite(options.alpha) || options.alpha < SmoothOptions::kMinAlpha ||
-      options.alpha > SmoothOptions::kMaxAlpha) {
-    return absl::InvalidArgumentError(absl::StrCat("alpha must be in [", SmoothOptions::kMinAlpha,
-                                                   ", ", SmoothOptions::kMaxAlpha, "], got ",
-                                                   options.alpha));
-  }
-  if (!std::isfinite(options.border) || options.border < 0.0) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("border must be a finite distance >= 0 (0 = off), got ", options.border));
-  }
-  if (options.threads < 0) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("threads must be >= 0 (0 = all cores), got ", options.threads));
-  }
-  return Validate(options.mls);
+const OptionList<SmoothOptions>& SmoothOptionList() {
+  static const auto* const list = new OptionList<SmoothOptions>(
+      OptionList<SmoothOptions>()
+          .Real("alpha", &SmoothOptions::alpha,
+                OptionRange::Closed(SmoothOptions::kMinAlpha, SmoothOptions::kMaxAlpha),
+                "blend towards the MLS projection (paper eq. 7); < 0 enhances detail")
+          .Include(&SmoothOptions::mls, MlsOptionList(), "mls.",
+                   {"degree", "shrink", "h", "h_scale", "k", "cutoff"})
+          .Real("border", &SmoothOptions::border, OptionRange::AtLeast(0),
+                "attenuation distance D to the scope's border; 0 = off")
+          .Unit("world units")
+          .Threads(&SmoothOptions::threads));
+  return *list;
+}
+
+absl::Status Validate(const SmoothOptions& options) { return SmoothOptionList().Validate(options); }
+
+const ToolDefinition& SmoothTool() {
+  static const auto* const tool = new ToolDefinition(
+      "smooth",
+      "MLS smoother: p = (1 - alpha) p + alpha p', p' the MLS projection (paper 5.4, eq. 7); "
+      "alpha < 0 enhances detail",
+      ScopePolicy::kAllByDefault, SmoothOptionList(),
+      [](const ToolInput& in, const SmoothOptions& options) {
+        return SmoothMls(in.view, ResolveScope(in.view, in.scope), options, in.interrupter);
+      });
+  return *tool;
 }
 
 absl::StatusOr<Edit> SmoothMls(const PointView& view, std::span<const Slot> scope_slots,

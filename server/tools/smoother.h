@@ -17,7 +17,7 @@
 namespace scanclean {
 
 struct SmoothOptions {
-  // Blend towards the MLS projection (dimensionless, [kMinAlpha, kMaxAlpha]): 1 moves each
+  // Blend towards the MLS projection (dimensionless), in [kMinAlpha, kMaxAlpha]: 1 moves each
   // point onto the surface, 0 changes nothing, negative values enhance detail (unsharp
   // masking, paper §5.4).
   double alpha = 1.0;
@@ -36,7 +36,11 @@ struct SmoothOptions {
   static constexpr double kMaxAlpha = 2.0;
 };
 
-// InvalidArgument naming the field and its bound (including the MLS options).
+// The options of `smooth`, declared once: alpha, the MLS keys degree, shrink, h, h_scale, k and
+// cutoff (MlsOptionList), border, threads.
+const OptionList<SmoothOptions>& SmoothOptionList();
+
+// InvalidArgument naming the field and its bound (including the MLS options, as "mls.<key>").
 absl::Status Validate(const SmoothOptions& options);
 
 // What a smoothing run did, per scope point.
@@ -69,6 +73,10 @@ absl::StatusOr<Edit> SmoothMls(const PointView& view, std::span<const Slot> scop
                                const SmoothOptions& options,
                                const Interrupter* interrupter = nullptr,
                                SmoothStats* stats = nullptr);
+
+class ToolDefinition;
+// The registry entry of `smooth`.
+const ToolDefinition& SmoothTool();
 
 }  // namespace scanclean
 

@@ -18,6 +18,7 @@
 #include "server/core/kd_index.h"
 #include "server/core/parallel.h"
 #include "server/core/splat_radii.h"
+#include "server/tools/tool_definition.h"
 
 namespace scanclean {
 namespace {
@@ -202,41 +203,62 @@ float GuardFor(float depth, float full) {
 
 }  // namespace
 
+namespace {
+
+constexpr OptionChoice<SprayCoverageTest> kCoverageTests[] = {
+    {"guarded", SprayCoverageTest::kGuarded},
+    {"mean", SprayCoverageTest::kMean},
+};
+
+}  // namespace
+
 bool ParseSprayCoverageTest(std::string_view name, SprayCoverageTest* test) {
-  if (name == "guarded") {
-    *test = SprayCoverageTest::kGuarded;
-  } else if (name == "mean") {
-    *test = SprayCoverageTest::kMean;
-  } else {
-    return false;
-  }
-  return true;
+  return ParseChoice(kCoverageTests, name, test);
 }
 
 std::string_view SprayCoverageTestName(SprayCoverageTest test) {
-  return test == SprayCoverageTest::kMean ? "mean" : "guarded";
+  return ChoiceName(kCoverageTests, test);
 }
 
-absl::Status Validate(const SprayOptions& options) {
-  if (options.count < 1 || options.count > SprayOptions::kMaxCount) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("count must be in [1, ", SprayOptions::kMaxCount, "], got ", options.count));
-  }
-  if (options.k < SprayOptions::kMinK || options.k > SprayOptions::kMaxK) {
-    return absl::InvalidArgumentError(absl::StrCat("k must be in [", SprayOptions::kMinK, ", ",
-                                                   SprayOptions::kMaxK, "], got ", options.k));
-  }
-  if (options.test != SprayCoverageTest::kGuarded && options.test != SprayCoverageTest::kMean) {
-    return absl::InvalidArgumentError("test must be guarded or mean");
-  }
-  if (options.threads < 0) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("threads must be >= 0 (0 = all cores), got ", options.threads));
-  }
-  if (absl::Status s = Validate(options.mls); !s.ok()) {
-    return absl::InvalidArgumentError(absl::StrCat("mls.", s.message()));
-  }
-  return absl::OkStatus();
+const OptionList<SprayOptions>& SprayOptionList() {
+  static const auto* const list = new OptionList<SprayOptions>(
+      OptionList<SprayOptions>()
+          .Int("count", &SprayOptions::count, OptionRange::Closed(1, SprayOptions::kMaxCount),
+               "random candidates per request")
+          .Unit("points")
+          .Int("k", &SprayOptions::k, OptionRange::Closed(SprayOptions::kMinK, SprayOptions::kMaxK),
+               "neighbours of the coverage test")
+          .Unit("points")
+          .Seed("seed", &SprayOptions::seed,
+                "candidate seed; auto (or 0): derived from the brush, the set's size and its next "
+                "point id")
+          .AutoAt(0)
+          .Choice("test", &SprayOptions::test, kCoverageTests,
+                  "coverage test: guarded (paper eq. 8 and outside every neighbour's splat) or "
+                  "mean (eq. 8 alone)")
+          .Include(&SprayOptions::mls, MlsOptionList(), "mls.",
+                   {"degree", "shrink", "h", "h_scale"})
+          .Help("h",
+                "MLS Gaussian scale; auto (or 0): h_scale x the spacing at the brush, one h for "
+                "the request")
+          .Help("h_scale",
+                "the request's h as a multiple of the spacing at the brush (its 32 nearest "
+                "points' mean distance to their 8 nearest)")
+          .Threads(&SprayOptions::threads));
+  return *list;
+}
+
+absl::Status Validate(const SprayOptions& options) { return SprayOptionList().Validate(options); }
+
+const ToolDefinition& SprayTool() {
+  static const auto* const tool = new ToolDefinition(
+      "spray",
+      "MLS spray can: adds points inside the brush on the MLS surface where splat coverage is "
+      "low, r/d < 1 (paper 5.6)",
+      ScopePolicy::kBrush, SprayOptionList(), [](const ToolInput& in, const SprayOptions& options) {
+        return SprayPoints(in.view, in.scope.brush, options, in.interrupter);
+      });
+  return *tool;
 }
 
 absl::StatusOr<Edit> SprayPoints(const PointView& view, const Brush& brush,

@@ -35,7 +35,7 @@ enum class SprayCoverageTest {
   kMean,
 };
 
-// "guarded" or "mean"; false when unknown.
+// "guarded" or "mean"; false when unknown. The names and the `test` option share one table.
 bool ParseSprayCoverageTest(std::string_view name, SprayCoverageTest* test);
 std::string_view SprayCoverageTestName(SprayCoverageTest test);
 
@@ -66,6 +66,10 @@ struct SprayOptions {
   static constexpr int kMinK = 1;
   static constexpr int kMaxK = 64;
 };
+
+// The options of `spray`, declared once: count, k, seed (auto: from the brush and the set),
+// test, the MLS keys degree, shrink, h and h_scale (MlsOptionList), threads.
+const OptionList<SprayOptions>& SprayOptionList();
 
 // InvalidArgument naming the field and its bound (MLS fields as "mls.<field>").
 absl::Status Validate(const SprayOptions& options);
@@ -117,6 +121,10 @@ absl::StatusOr<Edit> SprayPoints(const PointView& view, const Brush& brush,
                                  const SprayOptions& options,
                                  const Interrupter* interrupter = nullptr,
                                  SprayReport* report = nullptr);
+
+class ToolDefinition;
+// The registry entry of `spray` (ScopePolicy::kBrush: it needs a brush).
+const ToolDefinition& SprayTool();
 
 }  // namespace scanclean
 

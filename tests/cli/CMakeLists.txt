@@ -22,3 +22,9 @@ add_test(NAME cli_classify
   COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/cli_classify_test.py
           --scanclean $<TARGET_FILE:scanclean> --server $<TARGET_FILE:scanclean-server>)
 set_tests_properties(cli_classify PROPERTIES TIMEOUT 600)
+
+# The parameter table of each docs/tools page against `scanclean tools --markdown TOOL`.
+add_test(NAME docs_tool_params
+  COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/docs_params_test.py
+          --scanclean $<TARGET_FILE:scanclean> --docs ${PROJECT_SOURCE_DIR}/docs/tools)
+set_tests_properties(docs_tool_params PROPERTIES TIMEOUT 120)

@@ -121,7 +121,14 @@ def main():
         cli.error("NOT_FOUND", "erase", "no-such-session", "--brush", "box:0,0,0,1,1,1")
         cli.error("INVALID_ARGUMENT", "erase", session, "--brush", "box:1,2,3")
         cli.error("INVALID_ARGUMENT", "erase", session, "--brush", "box:0,0,0,-1,1,1")
-        cli.error("INVALID_ARGUMENT", "erase", session)
+        # An eraser without a scope refuses instead of emptying the session, on every path.
+        before = cli.one("info", session)["points"]
+        for args in (["erase", session], ["apply", session, "erase"]):
+            e = cli.error("INVALID_ARGUMENT", *args)
+            check("scope=all" in e["message"], "erase without a scope: %r" % e)
+        cli.error("INVALID_ARGUMENT", "clean", scan, os.path.join(work, "x.ply"), "--step", "erase")
+        check(cli.one("info", session)["points"] == before, "erase without a scope removed points")
+        cli.error("INVALID_ARGUMENT", "spray", session)
         cli.error("INVALID_ARGUMENT", "select", session, "--add", "cylinder:0,0,0,1,1,1")
         cli.error("NOT_FOUND", "import", os.path.join(work, "missing.ply"))
         cli.error("INVALID_ARGUMENT", "normals", session, "k")

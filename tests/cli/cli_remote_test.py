@@ -329,6 +329,9 @@ def main():
                 cli.error("NOT_FOUND", "import", os.path.join(work, "missing.ply"))
                 cli.error("ALREADY_EXISTS", "import", scan, "--name", "torus")
                 cli.error("INVALID_ARGUMENT", "apply", "torus", "frobnicate")
+                before = cli.one("info", "torus")["points"]
+                cli.error("INVALID_ARGUMENT", "apply", "torus", "erase")
+                check(cli.one("info", "torus")["points"] == before, "erase without a scope removed points")
                 empty = cli.one("import", scan, "--name", "fresh-" + ("e" if cli is embedded else "r"))
                 cli.error("FAILED_PRECONDITION", "undo", empty["session"])
             remote.error("NOT_FOUND", "watch", "no-such-session")

@@ -551,6 +551,34 @@ TEST(ServiceTest, EditStreamAnswersInOrderWithPerRequestErrors) {
   EXPECT_EQ(responses[4].version(), 2u);
 }
 
+// A wire request that names no scope does not erase everything: the eraser's scope policy is
+// the server's, whatever the client sends; an explicit Scope{all} or scope=all does.
+TEST(ServiceTest, EraseWithoutAScopeIsRefused) {
+  TestServer server;
+  v1::SampleScan sample = Sample(2000, 3);
+  auto session = SessionHandle::Create(server.channel(), "unscoped", &sample);
+  ASSERT_TRUE(session.ok()) << session.status();
+  auto before = session->Info();
+  ASSERT_TRUE(before.ok());
+  const std::uint64_t points = before->point_count();
+  ASSERT_GT(points, 0u);
+  const absl::StatusOr<client::ToolResult> refused = session->Apply("erase", {});
+  ASSERT_EQ(refused.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_NE(refused.status().message().find("scope=all"), std::string::npos);
+  EXPECT_EQ(session->Apply("spray", {}).status().code(), absl::StatusCode::kInvalidArgument);
+  auto info = session->Info();
+  ASSERT_TRUE(info.ok());
+  EXPECT_EQ(info->point_count(), points);
+  EXPECT_EQ(info->version(), 0u);
+  auto named = session->Apply("erase", {{"scope", "all"}});
+  ASSERT_TRUE(named.ok()) << named.status();
+  EXPECT_EQ(named->removed, points);
+  ASSERT_TRUE(session->Undo().ok());
+  auto field = session->Apply("erase", {}, Scope::All());
+  ASSERT_TRUE(field.ok()) << field.status();
+  EXPECT_EQ(field->removed, points);
+}
+
 // The tool's counters (ApplyResult::stats) reach the client unchanged, from Apply and from
 // the Edit stream, and equal those of the same tool run in-process on an identical session.
 TEST(ServiceTest, ToolStatsTravelWithTheResponse) {

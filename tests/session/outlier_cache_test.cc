@@ -362,21 +362,37 @@ TEST_F(OutlierCacheTest, OutliersToolReusesTheScoresAndRemovesTheSame) {
     expected = *std::move(e);
   });
   ASSERT_FALSE(expected.removed.empty());
-  bool cached = false;
+  ToolRunInfo info;
   std::vector<PointId> removed;
   absl::StatusOr<ApplyResult> r =
       session_->ApplyTool("outliers", "a", [&](const SessionView& view) -> absl::StatusOr<Edit> {
-        absl::StatusOr<Edit> e = RunToolWithOutlierCache(*request, view, session_->outlier_cache(),
-                                                         "a", nullptr, &cached);
+        absl::StatusOr<Edit> e =
+            RunToolWithCache(*request, view, session_->outlier_cache(), "a", nullptr, &info);
         if (e.ok()) removed = e->removed;
         return e;
       });
   ASSERT_TRUE(r.ok()) << r.status();
-  EXPECT_TRUE(cached);
+  EXPECT_TRUE(info.scored);
+  EXPECT_TRUE(info.scores_cached);
   EXPECT_EQ(removed, expected.removed);
   EXPECT_EQ(r->removed, expected.removed.size());
   // The removal lies inside the scope: the entry is gone.
   EXPECT_EQ(session_->outlier_cache().stats().entries, 0u);
+}
+
+// The cache is offered to every tool; only those that score points use it and say so.
+TEST_F(OutlierCacheTest, OtherToolsIgnoreTheCache) {
+  absl::StatusOr<ToolRequest> request = ParseToolStep("normals k=8");
+  ASSERT_TRUE(request.ok()) << request.status();
+  ToolRunInfo info;
+  info.scored = info.scores_cached = true;  // reset by the run
+  session_->Read("a", [&](const SessionView& view) {
+    ASSERT_TRUE(
+        RunToolWithCache(*request, view, session_->outlier_cache(), "a", nullptr, &info).ok());
+  });
+  EXPECT_FALSE(info.scored);
+  EXPECT_FALSE(info.scores_cached);
+  EXPECT_EQ(session_->outlier_cache().stats().misses, 0u);
 }
 
 TEST_F(OutlierCacheTest, OutliersToolWithBadOptionsFailsLikeRunTool) {
@@ -385,7 +401,7 @@ TEST_F(OutlierCacheTest, OutliersToolWithBadOptionsFailsLikeRunTool) {
   request.params = {{"k", "2"}};
   absl::StatusOr<Edit> e = absl::UnknownError("not run");
   session_->Read("a", [&](const SessionView& view) {
-    e = RunToolWithOutlierCache(request, view, session_->outlier_cache(), "a");
+    e = RunToolWithCache(request, view, session_->outlier_cache(), "a");
   });
   ASSERT_FALSE(e.ok());
   EXPECT_EQ(e.status().code(), absl::StatusCode::kInvalidArgument);

@@ -622,12 +622,19 @@ TEST(SprayTest, InvalidOptionsAreInvalidArgument) {
 
 TEST(SprayTest, RegistryNeedsABrushAndChecksItsParameters) {
   ViewFixture f(NoisyPlane(25 * kSpacing, 0.05 * kSpacing, kHole, true, 3));
+  // Refused when parsed, and by RunTool for a request built by hand.
   for (const char* step : {"spray", "spray scope=selection", "spray scope=all"}) {
     absl::StatusOr<ToolRequest> request = ParseToolStep(step);
-    ASSERT_TRUE(request.ok()) << step << ": " << request.status();
-    absl::StatusOr<Edit> edit = RunTool(*request, f.view());
-    EXPECT_EQ(edit.status().code(), absl::StatusCode::kInvalidArgument) << step;
-    EXPECT_THAT(std::string(edit.status().message()), HasSubstr("brush")) << step;
+    EXPECT_EQ(request.status().code(), absl::StatusCode::kInvalidArgument) << step;
+    EXPECT_THAT(std::string(request.status().message()), HasSubstr("brush")) << step;
+  }
+  for (ToolScope::Kind kind : {ToolScope::Kind::kAll, ToolScope::Kind::kSelection}) {
+    ToolRequest request;
+    request.tool = "spray";
+    request.scope.kind = kind;
+    absl::StatusOr<Edit> edit = RunTool(request, f.view());
+    EXPECT_EQ(edit.status().code(), absl::StatusCode::kInvalidArgument);
+    EXPECT_THAT(std::string(edit.status().message()), HasSubstr("brush"));
   }
   for (const char* step :
        {"spray brush=ellipsoid:0,0,0,1,1,1 count=0", "spray brush=ellipsoid:0,0,0,1,1,1 k=65",
