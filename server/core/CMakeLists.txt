@@ -10,6 +10,8 @@ scanclean_library(scanclean_core
     brush.cc
     selection.cc
     hash_grid.cc
+    spatial_order.cc
+    cell_size.cc
     kd_index.cc
     knn_graph.cc
     grid_knn.cc

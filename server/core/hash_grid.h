@@ -119,33 +119,6 @@ void HashGrid::ForEachInBox(const PointSet& set, const Eigen::AlignedBox3f& box,
   }
 }
 
-// A cell edge for a session grid: `kCellSizeFactor` times the median nearest-neighbour distance
-// of up to `samples` evenly strided live points, so that a cell of a scanned surface holds a
-// few tens of points (kCellSizeFactor^2 = 36 on a flat, regular grid; about 20 on irregular
-// scans, whose median nearest-neighbour distance is below their mean spacing).
-// The samples are every (m / samples)-th of the m live points with finite positions, in slot
-// order; each uses the exact distance to its nearest neighbour at a positive distance (zero
-// distances, i.e. duplicate positions, are skipped), and samples without one are ignored; the
-// first `samples` that have one count. Returns 1 for sets with fewer than two distinct finite
-// positions. Never smaller than the extent of the set / 2^21 (the range of the packed cell
-// coordinates).
-//
-// Cost: O(n) with a small constant and no index over all points. The neighbours are found by
-// a few passes over the points that collect only those in the 3x3x3 cell blocks around the
-// samples, with a block cell edge guessed from the samples' own spacing and doubled or halved
-// per sample until the block provably holds the nearest neighbour (typically one or two
-// passes). Deterministic.
-inline constexpr float kCellSizeFactor = 6.0f;
-float EstimateCellSize(const PointSet& set, int samples = 2048);
-
-// The live slots of `set` sorted along a Z-order (Morton) curve over the cells of edge
-// `cell_size` that a HashGrid of that edge uses; slots in the same cell keep their relative
-// order. Feeding it to `PointSet::Permute` before building the grid makes each cell's slots
-// contiguous and neighbouring cells close in memory, so that a query touches a few compact
-// ranges of the columns instead of scattered slots. O(n) (radix sort). A non-positive or
-// non-finite `cell_size` is replaced by 1, as in HashGrid.
-std::vector<Slot> SpatialSlotOrder(const PointSet& set, float cell_size);
-
 }  // namespace scanclean
 
 #endif  // SCANCLEAN_SERVER_CORE_HASH_GRID_H_

@@ -13,6 +13,8 @@
 #include <utility>
 
 #include "absl/strings/str_cat.h"
+#include "server/core/cell_size.h"
+#include "server/core/spatial_order.h"
 #include "server/core/status_util.h"
 #include "server/session/delta_codec.h"
 #include "server/session/outlier_cache.h"

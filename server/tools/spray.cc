@@ -13,6 +13,7 @@
 #include <vector>
 
 #include "absl/strings/str_cat.h"
+#include "server/core/cell_size.h"
 #include "server/core/hash_grid.h"
 #include "server/core/interpolate.h"
 #include "server/core/kd_index.h"

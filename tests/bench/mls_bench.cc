@@ -15,6 +15,7 @@
 #include <random>
 #include <vector>
 
+#include "server/core/cell_size.h"
 #include "server/core/hash_grid.h"
 #include "server/core/mls.h"
 #include "server/core/point_set.h"

@@ -64,6 +64,7 @@
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "server/core/brush.h"
+#include "server/core/cell_size.h"
 #include "server/core/edit.h"
 #include "server/core/hash_grid.h"
 #include "server/core/io/point_file.h"

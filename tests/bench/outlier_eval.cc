@@ -53,6 +53,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
+#include "server/core/cell_size.h"
 #include "server/core/hash_grid.h"
 #include "server/core/io/point_file.h"
 #include "server/core/knn_graph.h"

@@ -37,6 +37,7 @@
 #include "client/lib/replica.h"
 #include "client/lib/session_handle.h"
 #include "server/core/brush.h"
+#include "server/core/cell_size.h"
 #include "server/core/hash_grid.h"
 #include "server/core/io/point_file.h"
 #include "server/core/sample_scan.h"

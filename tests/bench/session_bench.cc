@@ -25,6 +25,7 @@
 #include <random>
 #include <vector>
 
+#include "server/core/cell_size.h"
 #include "server/core/hash_grid.h"
 #include "server/core/point_set.h"
 #include "server/session/session.h"

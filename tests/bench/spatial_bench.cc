@@ -21,6 +21,7 @@
 #include <random>
 #include <vector>
 
+#include "server/core/cell_size.h"
 #include "server/core/grid_knn.h"
 #include "server/core/hash_grid.h"
 #include "server/core/knn_graph.h"

@@ -10,7 +10,9 @@
 #include <span>
 #include <vector>
 
+#include "server/core/cell_size.h"
 #include "server/core/kd_index.h"
+#include "server/core/spatial_order.h"
 #include "tests/core/spatial_test_clouds.h"
 
 namespace scanclean {

@@ -10,6 +10,7 @@
 #include <vector>
 
 #include "server/core/brush.h"
+#include "server/core/cell_size.h"
 #include "server/core/hash_grid.h"
 #include "server/core/point_set.h"
 #include "server/core/point_view.h"

@@ -1,0 +1,119 @@
+#include "server/core/spatial_order.h"
+
+#include <algorithm>
+#include <array>
+#include <bit>
+#include <cmath>
+#include <memory>
+#include <utility>
+#include <vector>
+
+#include "server/core/grid_cells.h"
+
+namespace scanclean {
+namespace {
+
+using grid_cells::CellCoord;
+using grid_cells::CoordOf;
+using grid_cells::kCoordMax;
+
+// Spreads the low 21 bits of `v` to every third bit.
+std::uint64_t SpreadBits(std::uint64_t v) {
+  v &= 0x1fffff;
+  v = (v | (v << 32)) & 0x1f00000000ffffull;
+  v = (v | (v << 16)) & 0x1f0000ff0000ffull;
+  v = (v | (v << 8)) & 0x100f00f00f00f00full;
+  v = (v | (v << 4)) & 0x10c30c30c30c30c3ull;
+  v = (v | (v << 2)) & 0x1249249249249249ull;
+  return v;
+}
+
+// Stable LSD radix sort of `items` by the bits [first_bit, first_bit + bits) of key(item)
+// (8-bit digits; digits equal for every item are skipped). The scratch buffer is left
+// uninitialised: zeroing memory that is overwritten anyway costs as much as a pass.
+template <typename Item, typename KeyFn>
+void RadixSort(std::vector<Item>* items, int first_bit, int bits, KeyFn key) {
+  constexpr int kDigitBits = 8;
+  constexpr std::size_t kBuckets = std::size_t{1} << kDigitBits;
+  const std::size_t n = items->size();
+  const int digits = (bits + kDigitBits - 1) / kDigitBits;
+  std::vector<std::array<std::size_t, kBuckets>> counts(digits);
+  for (auto& c : counts) c.fill(0);
+  for (const Item& item : *items) {
+    const std::uint64_t k = key(item) >> first_bit;
+    for (int d = 0; d < digits; ++d) ++counts[d][(k >> (d * kDigitBits)) & (kBuckets - 1)];
+  }
+  std::unique_ptr<Item[]> scratch;
+  Item* from = items->data();
+  Item* to = nullptr;
+  for (int d = 0; d < digits; ++d) {
+    auto& c = counts[d];
+    if (std::any_of(c.begin(), c.end(), [n](std::size_t v) { return v == n; })) continue;
+    if (to == nullptr) {
+      scratch.reset(new Item[n]);
+      to = scratch.get();
+    }
+    std::size_t offset = 0;
+    for (std::size_t& v : c) offset += std::exchange(v, offset);
+    const int shift = first_bit + d * kDigitBits;
+    for (std::size_t i = 0; i < n; ++i) {
+      to[c[(key(from[i]) >> shift) & (kBuckets - 1)]++] = from[i];
+    }
+    std::swap(from, to);
+  }
+  if (from != items->data()) std::copy(from, from + n, items->data());
+}
+
+// Z-order (Morton) code of the cell of `p`, relative to the cell `lo`.
+std::uint64_t MortonCode(const Eigen::Vector3f& p, float inv_cell, const CellCoord& lo) {
+  const auto x = static_cast<std::uint64_t>(CoordOf(p.x(), inv_cell) - lo[0]);
+  const auto y = static_cast<std::uint64_t>(CoordOf(p.y(), inv_cell) - lo[1]);
+  const auto z = static_cast<std::uint64_t>(CoordOf(p.z(), inv_cell) - lo[2]);
+  return SpreadBits(x) | (SpreadBits(y) << 1) | (SpreadBits(z) << 2);
+}
+
+}  // namespace
+
+std::vector<Slot> SpatialSlotOrder(const PointSet& set, float cell_size) {
+  if (!(cell_size > 0.0f) || !std::isfinite(cell_size)) cell_size = 1.0f;
+  const float inv_cell = 1.0f / cell_size;
+  const auto positions = set.positions();
+  // Cell coordinates relative to the lowest occupied cell, so that the codes use few bits.
+  CellCoord lo{kCoordMax, kCoordMax, kCoordMax};
+  for (Slot s = 0; s < set.slot_count(); ++s) {
+    if (!set.is_live(s)) continue;
+    for (int a = 0; a < 3; ++a) lo[a] = std::min(lo[a], CoordOf(positions[s][a], inv_cell));
+  }
+  std::uint64_t all_bits = 0;
+  for (Slot s = 0; s < set.slot_count(); ++s) {
+    if (set.is_live(s)) all_bits |= MortonCode(positions[s], inv_cell, lo);
+  }
+  const int code_bits = std::bit_width(all_bits);
+  std::vector<Slot> order;
+  order.reserve(set.size());
+  if (code_bits <= 32) {
+    // Common case: code and slot packed in 8 bytes (ties stay in slot order).
+    std::vector<std::uint64_t> items;
+    items.reserve(set.size());
+    for (Slot s = 0; s < set.slot_count(); ++s) {
+      if (set.is_live(s)) items.push_back(MortonCode(positions[s], inv_cell, lo) << 32 | s);
+    }
+    RadixSort(&items, 32, code_bits, [](std::uint64_t item) { return item; });
+    for (std::uint64_t item : items) order.push_back(static_cast<Slot>(item));
+  } else {
+    struct Keyed {
+      std::uint64_t code;
+      Slot slot;
+    };
+    std::vector<Keyed> items;
+    items.reserve(set.size());
+    for (Slot s = 0; s < set.slot_count(); ++s) {
+      if (set.is_live(s)) items.push_back(Keyed{MortonCode(positions[s], inv_cell, lo), s});
+    }
+    RadixSort(&items, 0, code_bits, [](const Keyed& item) { return item.code; });
+    for (const Keyed& item : items) order.push_back(item.slot);
+  }
+  return order;
+}
+
+}  // namespace scanclean
