@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "server/core/grid_cells.h"
+#include "server/core/morton.h"
 
 namespace scanclean {
 namespace {
@@ -16,17 +17,6 @@ namespace {
 using grid_cells::CellCoord;
 using grid_cells::CoordOf;
 using grid_cells::kCoordMax;
-
-// Spreads the low 21 bits of `v` to every third bit.
-std::uint64_t SpreadBits(std::uint64_t v) {
-  v &= 0x1fffff;
-  v = (v | (v << 32)) & 0x1f00000000ffffull;
-  v = (v | (v << 16)) & 0x1f0000ff0000ffull;
-  v = (v | (v << 8)) & 0x100f00f00f00f00full;
-  v = (v | (v << 4)) & 0x10c30c30c30c30c3ull;
-  v = (v | (v << 2)) & 0x1249249249249249ull;
-  return v;
-}
 
 // Stable LSD radix sort of `items` by the bits [first_bit, first_bit + bits) of key(item)
 // (8-bit digits; digits equal for every item are skipped). The scratch buffer is left
@@ -65,11 +55,10 @@ void RadixSort(std::vector<Item>* items, int first_bit, int bits, KeyFn key) {
 }
 
 // Z-order (Morton) code of the cell of `p`, relative to the cell `lo`.
-std::uint64_t MortonCode(const Eigen::Vector3f& p, float inv_cell, const CellCoord& lo) {
-  const auto x = static_cast<std::uint64_t>(CoordOf(p.x(), inv_cell) - lo[0]);
-  const auto y = static_cast<std::uint64_t>(CoordOf(p.y(), inv_cell) - lo[1]);
-  const auto z = static_cast<std::uint64_t>(CoordOf(p.z(), inv_cell) - lo[2]);
-  return SpreadBits(x) | (SpreadBits(y) << 1) | (SpreadBits(z) << 2);
+std::uint64_t CellMortonCode(const Eigen::Vector3f& p, float inv_cell, const CellCoord& lo) {
+  return MortonCode(static_cast<std::uint64_t>(CoordOf(p.x(), inv_cell) - lo[0]),
+                    static_cast<std::uint64_t>(CoordOf(p.y(), inv_cell) - lo[1]),
+                    static_cast<std::uint64_t>(CoordOf(p.z(), inv_cell) - lo[2]));
 }
 
 }  // namespace
@@ -86,7 +75,7 @@ std::vector<Slot> SpatialSlotOrder(const PointSet& set, float cell_size) {
   }
   std::uint64_t all_bits = 0;
   for (Slot s = 0; s < set.slot_count(); ++s) {
-    if (set.is_live(s)) all_bits |= MortonCode(positions[s], inv_cell, lo);
+    if (set.is_live(s)) all_bits |= CellMortonCode(positions[s], inv_cell, lo);
   }
   const int code_bits = std::bit_width(all_bits);
   std::vector<Slot> order;
@@ -96,7 +85,7 @@ std::vector<Slot> SpatialSlotOrder(const PointSet& set, float cell_size) {
     std::vector<std::uint64_t> items;
     items.reserve(set.size());
     for (Slot s = 0; s < set.slot_count(); ++s) {
-      if (set.is_live(s)) items.push_back(MortonCode(positions[s], inv_cell, lo) << 32 | s);
+      if (set.is_live(s)) items.push_back(CellMortonCode(positions[s], inv_cell, lo) << 32 | s);
     }
     RadixSort(&items, 32, code_bits, [](std::uint64_t item) { return item; });
     for (std::uint64_t item : items) order.push_back(static_cast<Slot>(item));
@@ -108,7 +97,7 @@ std::vector<Slot> SpatialSlotOrder(const PointSet& set, float cell_size) {
     std::vector<Keyed> items;
     items.reserve(set.size());
     for (Slot s = 0; s < set.slot_count(); ++s) {
-      if (set.is_live(s)) items.push_back(Keyed{MortonCode(positions[s], inv_cell, lo), s});
+      if (set.is_live(s)) items.push_back(Keyed{CellMortonCode(positions[s], inv_cell, lo), s});
     }
     RadixSort(&items, 0, code_bits, [](const Keyed& item) { return item.code; });
     for (const Keyed& item : items) order.push_back(item.slot);

@@ -27,6 +27,7 @@
 #include "server/core/grid_knn.h"
 #include "server/core/knn_graph.h"
 #include "server/core/miniball.h"
+#include "server/core/morton.h"
 #include "server/core/plane_fit.h"
 #include "server/core/radix_sort.h"
 #include "server/tools/outlier_select.h"
@@ -302,17 +303,6 @@ void RobustLocationScale(std::vector<double> values, double* median, double* sig
   *sigma = s;
 }
 
-// Spreads the low 21 bits of `v` to every third bit.
-inline std::uint64_t SpreadBits(std::uint64_t v) {
-  v &= 0x1fffffULL;
-  v = (v | v << 32) & 0x1f00000000ffffULL;
-  v = (v | v << 16) & 0x1f0000ff0000ffULL;
-  v = (v | v << 8) & 0x100f00f00f00f00fULL;
-  v = (v | v << 4) & 0x10c30c30c30c30c3ULL;
-  v = (v | v << 2) & 0x1249249249249249ULL;
-  return v;
-}
-
 // The rows in Morton (Z-curve) order of their positions (10 bits per axis over the rows' box,
 // ties by row), so that consecutive points share most neighbours and their positions and
 // graph rows stay in cache. Only changes the order of work, never a result.
@@ -327,21 +317,20 @@ std::vector<std::uint32_t> SpatialOrder(std::span<const Eigen::Vector3f> positio
   const float extent = box.isEmpty() ? 0.0f : box.sizes().maxCoeff();
   constexpr float kCells = 1023.0f;
   const float scale = extent > 0.0f ? kCells / extent : 0.0f;
-  tbb::parallel_for(tbb::blocked_range<std::size_t>(0, slots.size(), 1 << 14),
-                    [&](const tbb::blocked_range<std::size_t>& range) {
-                      for (std::size_t i = range.begin(); i != range.end(); ++i) {
-                        const Eigen::Vector3f& p = positions[slots[i]];
-                        std::uint64_t code = std::uint64_t{1} << 30;  // non-finite: last
-                        if (p.allFinite()) {
-                          const Eigen::Vector3f q =
-                              ((p - lo) * scale).cwiseMax(0.0f).cwiseMin(kCells);
-                          code = SpreadBits(static_cast<std::uint64_t>(q.x())) |
-                                 SpreadBits(static_cast<std::uint64_t>(q.y())) << 1 |
-                                 SpreadBits(static_cast<std::uint64_t>(q.z())) << 2;
-                        }
-                        keys[i] = code << 32 | i;
-                      }
-                    });
+  tbb::parallel_for(
+      tbb::blocked_range<std::size_t>(0, slots.size(), 1 << 14),
+      [&](const tbb::blocked_range<std::size_t>& range) {
+        for (std::size_t i = range.begin(); i != range.end(); ++i) {
+          const Eigen::Vector3f& p = positions[slots[i]];
+          std::uint64_t code = std::uint64_t{1} << 30;  // non-finite: last
+          if (p.allFinite()) {
+            const Eigen::Vector3f q = ((p - lo) * scale).cwiseMax(0.0f).cwiseMin(kCells);
+            code = MortonCode(static_cast<std::uint64_t>(q.x()), static_cast<std::uint64_t>(q.y()),
+                              static_cast<std::uint64_t>(q.z()));
+          }
+          keys[i] = code << 32 | i;
+        }
+      });
   SortByHighWord(&keys);
   std::vector<std::uint32_t> order(slots.size());
   for (std::size_t i = 0; i < keys.size(); ++i) {

@@ -3,7 +3,8 @@ scanclean_test(geometry_kernels_test
   SOURCES miniball_test.cc plane_fit_test.cc
   LIBS scanclean_core)
 
-# Shared utilities: the radix sort of the kernels' keys, the allocator policy.
+# Shared utilities: the radix sort of the kernels' keys, the allocator policy, the Morton
+# order.
 scanclean_test(core_util_test
-  SOURCES radix_sort_test.cc memory_test.cc
+  SOURCES radix_sort_test.cc memory_test.cc morton_test.cc
   LIBS scanclean_core)
