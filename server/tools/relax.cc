@@ -12,6 +12,7 @@
 #include "absl/strings/str_cat.h"
 #include "server/core/interpolate.h"
 #include "server/core/kd_index.h"
+#include "server/core/mix.h"
 #include "server/core/parallel.h"
 #include "server/core/splat_radii.h"
 #include "server/tools/tool_definition.h"
@@ -36,22 +37,14 @@ constexpr double kMaxRadiusScale = 1e3;
 
 absl::Status Cancelled() { return absl::CancelledError("relax cancelled"); }
 
-// SplitMix64 finaliser: a well-mixed 64-bit hash.
-std::uint64_t Mix(std::uint64_t x) {
-  x += 0x9e3779b97f4a7c15ULL;
-  x = (x ^ (x >> 30)) * 0xbf58476d1ce4e5b9ULL;
-  x = (x ^ (x >> 27)) * 0x94d049bb133111ebULL;
-  return x ^ (x >> 31);
-}
-
 // A unit direction for the coincident pair (a, b), antisymmetric: PairDirection(a, b) ==
 // -PairDirection(b, a), so the two particles move apart. Depends only on the ids.
 Eigen::Vector3f PairDirection(PointId a, PointId b) {
   const PointId lo = std::min(a, b), hi = std::max(a, b);
-  std::uint64_t h = Mix((static_cast<std::uint64_t>(lo) << 32) | hi);
+  std::uint64_t h = SplitMix64((static_cast<std::uint64_t>(lo) << 32) | hi);
   Eigen::Vector3f u;
   for (int c = 0; c < 3; ++c) {
-    h = Mix(h);
+    h = SplitMix64(h);
     u[c] = static_cast<float>(static_cast<double>(h >> 11) * 0x1.0p-53 * 2.0 - 1.0);
   }
   const float norm = u.norm();

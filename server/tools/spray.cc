@@ -17,6 +17,7 @@
 #include "server/core/hash_grid.h"
 #include "server/core/interpolate.h"
 #include "server/core/kd_index.h"
+#include "server/core/mix.h"
 #include "server/core/parallel.h"
 #include "server/core/splat_radii.h"
 #include "server/tools/tool_definition.h"
@@ -52,15 +53,10 @@ constexpr int kRimNeighbourFactor = 2;
 // Candidates between two cancellation polls of the acceptance loop.
 constexpr std::size_t kPollEvery = 64;
 
-// splitmix64 step: a well-mixed 64-bit value from a running state.
-std::uint64_t Mix(std::uint64_t x) {
-  x += 0x9e3779b97f4a7c15ull;
-  x = (x ^ (x >> 30)) * 0xbf58476d1ce4e5b9ull;
-  x = (x ^ (x >> 27)) * 0x94d049bb133111ebull;
-  return x ^ (x >> 31);
+// `value` folded into a running hash state.
+std::uint64_t MixIn(std::uint64_t state, std::uint64_t value) {
+  return SplitMix64(state ^ SplitMix64(value));
 }
-
-std::uint64_t MixIn(std::uint64_t state, std::uint64_t value) { return Mix(state ^ Mix(value)); }
 
 // The seed of a request: the given one, or one derived from the brush and the set's state.
 std::uint64_t RequestSeed(const SprayOptions& options, const Brush& brush, const PointSet& set) {

@@ -4,7 +4,7 @@ scanclean_test(geometry_kernels_test
   LIBS scanclean_core)
 
 # Shared utilities: the radix sort of the kernels' keys, the allocator policy, the Morton
-# order.
+# order and the mixing hash.
 scanclean_test(core_util_test
-  SOURCES radix_sort_test.cc memory_test.cc morton_test.cc
+  SOURCES radix_sort_test.cc memory_test.cc morton_test.cc mix_test.cc
   LIBS scanclean_core)
