@@ -1877,33 +1877,6 @@ absl::StatusOr<std::vector<MlsProjection>> ProjectAll(const MlsSurface& surface,
   return out;
 }
 
-void SortSlots(std::vector<Slot>* slots) {
-  constexpr std::size_t kShort = 1024;
-  constexpr int kDigitBits = 11;
-  constexpr std::uint32_t kDigits = 1u << kDigitBits;
-  std::vector<Slot>& v = *slots;
-  if (v.size() < kShort) {
-    std::sort(v.begin(), v.end());
-    return;
-  }
-  Slot largest = 0;
-  for (Slot s : v) largest = std::max(largest, s);
-  std::vector<Slot> other(v.size());
-  std::vector<std::uint32_t> count(kDigits);
-  for (int shift = 0; shift < 32 && (largest >> shift) != 0; shift += kDigitBits) {
-    std::fill(count.begin(), count.end(), 0u);
-    for (Slot s : v) ++count[(s >> shift) & (kDigits - 1)];
-    std::uint32_t sum = 0;
-    for (std::uint32_t& c : count) {
-      const std::uint32_t n = c;
-      c = sum;
-      sum += n;
-    }
-    for (Slot s : v) other[count[(s >> shift) & (kDigits - 1)]++] = s;
-    v.swap(other);
-  }
-}
-
 std::vector<Slot> SlotsNear(const PointSet& points, const HashGrid& grid,
                             const Eigen::AlignedBox3f& box, float margin) {
   std::vector<Slot> slots;

@@ -178,10 +178,6 @@ absl::StatusOr<std::vector<MlsProjection>> ProjectAll(const MlsSurface& surface,
 // SCANCLEAN_MLS_NARROW_LANES forces 4 (tests). The widths agree to rounding, not bit for bit.
 int MlsPassLanes();
 
-// Sorts `slots` ascending: a least-significant-digit radix sort (11-bit digits, as many as
-// the largest slot needs) for long lists, std::sort for short ones.
-void SortSlots(std::vector<Slot>* slots);
-
 // The live slots of `points` inside `box` (local frame) grown by `margin` on every side,
 // ascending, from the hash grid (O(points near the box)).
 std::vector<Slot> SlotsNear(const PointSet& points, const HashGrid& grid,

@@ -10,6 +10,7 @@
 
 #include "server/core/grid_cells.h"
 #include "server/core/morton.h"
+#include "server/core/radix_sort.h"
 
 namespace scanclean {
 namespace {
@@ -17,42 +18,6 @@ namespace {
 using grid_cells::CellCoord;
 using grid_cells::CoordOf;
 using grid_cells::kCoordMax;
-
-// Stable LSD radix sort of `items` by the bits [first_bit, first_bit + bits) of key(item)
-// (8-bit digits; digits equal for every item are skipped). The scratch buffer is left
-// uninitialised: zeroing memory that is overwritten anyway costs as much as a pass.
-template <typename Item, typename KeyFn>
-void RadixSort(std::vector<Item>* items, int first_bit, int bits, KeyFn key) {
-  constexpr int kDigitBits = 8;
-  constexpr std::size_t kBuckets = std::size_t{1} << kDigitBits;
-  const std::size_t n = items->size();
-  const int digits = (bits + kDigitBits - 1) / kDigitBits;
-  std::vector<std::array<std::size_t, kBuckets>> counts(digits);
-  for (auto& c : counts) c.fill(0);
-  for (const Item& item : *items) {
-    const std::uint64_t k = key(item) >> first_bit;
-    for (int d = 0; d < digits; ++d) ++counts[d][(k >> (d * kDigitBits)) & (kBuckets - 1)];
-  }
-  std::unique_ptr<Item[]> scratch;
-  Item* from = items->data();
-  Item* to = nullptr;
-  for (int d = 0; d < digits; ++d) {
-    auto& c = counts[d];
-    if (std::any_of(c.begin(), c.end(), [n](std::size_t v) { return v == n; })) continue;
-    if (to == nullptr) {
-      scratch.reset(new Item[n]);
-      to = scratch.get();
-    }
-    std::size_t offset = 0;
-    for (std::size_t& v : c) offset += std::exchange(v, offset);
-    const int shift = first_bit + d * kDigitBits;
-    for (std::size_t i = 0; i < n; ++i) {
-      to[c[(key(from[i]) >> shift) & (kBuckets - 1)]++] = from[i];
-    }
-    std::swap(from, to);
-  }
-  if (from != items->data()) std::copy(from, from + n, items->data());
-}
 
 // Z-order (Morton) code of the cell of `p`, relative to the cell `lo`.
 std::uint64_t CellMortonCode(const Eigen::Vector3f& p, float inv_cell, const CellCoord& lo) {
@@ -87,7 +52,7 @@ std::vector<Slot> SpatialSlotOrder(const PointSet& set, float cell_size) {
     for (Slot s = 0; s < set.slot_count(); ++s) {
       if (set.is_live(s)) items.push_back(CellMortonCode(positions[s], inv_cell, lo) << 32 | s);
     }
-    RadixSort(&items, 32, code_bits, [](std::uint64_t item) { return item; });
+    RadixSortByBits(&items, 32, code_bits, [](std::uint64_t item) { return item; });
     for (std::uint64_t item : items) order.push_back(static_cast<Slot>(item));
   } else {
     struct Keyed {
@@ -99,7 +64,7 @@ std::vector<Slot> SpatialSlotOrder(const PointSet& set, float cell_size) {
     for (Slot s = 0; s < set.slot_count(); ++s) {
       if (set.is_live(s)) items.push_back(Keyed{CellMortonCode(positions[s], inv_cell, lo), s});
     }
-    RadixSort(&items, 0, code_bits, [](const Keyed& item) { return item.code; });
+    RadixSortByBits(&items, 0, code_bits, [](const Keyed& item) { return item.code; });
     for (const Keyed& item : items) order.push_back(item.slot);
   }
   return order;

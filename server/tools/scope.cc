@@ -3,7 +3,7 @@
 #include <algorithm>
 
 #include "absl/strings/str_cat.h"
-#include "server/core/mls.h"
+#include "server/core/radix_sort.h"
 #include "server/core/status_util.h"
 
 namespace scanclean {

@@ -750,23 +750,5 @@ TEST(MlsTest, SlotsNearMatchesBruteForce) {
   EXPECT_TRUE(SlotsNear(set, grid, Eigen::AlignedBox3f(), 1.0f).empty());
 }
 
-// SortSlots sorts like std::sort: short lists, and long ones (the radix sort) with one, two
-// and three 11-bit digits, duplicates included.
-TEST(MlsTest, SortSlotsMatchesStdSort) {
-  std::mt19937 rng(11);
-  for (std::size_t size : {0u, 1u, 100u, 1023u, 1024u, 5000u}) {
-    for (Slot largest : {Slot{2047}, Slot{4000000}, std::numeric_limits<Slot>::max()}) {
-      std::uniform_int_distribution<Slot> uni(0, largest);
-      std::vector<Slot> slots(size);
-      for (Slot& s : slots) s = uni(rng);
-      if (size > 1) slots[size / 2] = slots[0];
-      std::vector<Slot> expected = slots;
-      std::sort(expected.begin(), expected.end());
-      SortSlots(&slots);
-      EXPECT_EQ(slots, expected) << size << " " << largest;
-    }
-  }
-}
-
 }  // namespace
 }  // namespace scanclean
