@@ -14,26 +14,23 @@
 #include <immintrin.h>
 #endif
 
-#include <Eigen/Eigenvalues>
-
 #include "absl/strings/str_format.h"
 #include "server/core/memory.h"
 #include "server/core/parallel.h"
+#include "server/core/plane_fit.h"
 #include "server/core/radix_sort.h"
 
 namespace scanclean {
 namespace {
 
-// A neighbourhood whose spread (largest covariance eigenvalue) is below this fraction of h^2
-// is treated as coincident samples.
-constexpr double kCoincidentRatio = 1e-12;
-// Middle eigenvalue below this fraction of the largest: collinear samples, no plane (a strip
-// a thousandth as wide as it is long). Well above the rounding of the float moments (relative
-// ~1e-7), which gives exactly collinear samples a middle eigenvalue of that order.
-constexpr double kCollinearRatio = 1e-6;
-// Below this ratio of the middle to the largest eigenvalue the closed-form 3x3 solver is not
-// trusted and the iterative one is used (cf. plane_fit.cc).
-constexpr double kDirectSolverFloor = 1e-5;
+// A neighbourhood whose spread (largest covariance entry) is below this fraction of h^2 is
+// treated as coincident samples.
+constexpr double kCoincidentSpread = 1e-12;
+// Middle eigenvalue at most this fraction of the largest: collinear samples, no plane (a strip
+// a thousandth as wide as it is long). Not PlaneFit's kCollinearRatio (1e-10): the weighted
+// moments here are summed in float lanes, whose rounding (relative ~1e-7) gives exactly
+// collinear samples a middle eigenvalue of that order, so the cut must lie well above it.
+constexpr double kFloatMomentsCollinearRatio = 1e-6;
 // Samples are gathered once within this multiple of the cutoff radius and reused while the
 // reference point x_r stays inside the gathered ball.
 constexpr float kGatherSlack = 1.15f;
@@ -51,15 +48,6 @@ constexpr double kPivotRatio = 1e-7;
 // standard deviations from the weighted mean of the samples: the neighbourhood is one-sided
 // and the quadratic would extrapolate.
 constexpr double kOneSidedSigma = 2.5;
-
-// Flips `v` so that its largest-magnitude component is positive (deterministic sign).
-Eigen::Vector3d CanonicalSign(const Eigen::Vector3d& v) {
-  int axis = 0;
-  for (int i = 1; i < 3; ++i) {
-    if (std::abs(v[i]) > std::abs(v[axis])) axis = i;
-  }
-  return v[axis] < 0.0 ? Eigen::Vector3d(-v) : v;
-}
 
 // The candidate block of one grid cell: the samples of the 3x3x3 cells around it, in cell key
 // order (z, then y, then x) and storage order within a cell, i.e. the order of Gather.
@@ -1076,6 +1064,11 @@ namespace {
 // the same projection does: from where the polynomial is still convex and decreasing (left
 // of its inflection c2 / 3), a step from the right of l0 lands left of it, and the steps rise
 // to l0 from there; elsewhere Newton starts from 0. `*root` receives l0.
+//
+// A fast path in front of the shared analysis (PlaneOfScaledCovariance, which decides every
+// case this declines), not a second copy of it: the outlier classifier's row fit has its own
+// fast path (Halley's method, in SIMD lanes, row_fit.h) because each is tuned to its caller's
+// warm start and layout, and either changing would change the bits of its results.
 bool SmallestEigenvector(const Eigen::Matrix3d& a, double guess, Eigen::Vector3d* out,
                          double* root) {
   constexpr double kEigenGap = 1e-3;
@@ -1619,7 +1612,7 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
     const double czz = m.zz * inv_total - mean.z() * mean.z();
     const double scale = std::max(
         {std::abs(cxx), std::abs(cxy), std::abs(cxz), std::abs(cyy), std::abs(cyz), std::abs(czz)});
-    if (!(scale > kCoincidentRatio * h * h) || !std::isfinite(scale)) return result;
+    if (!(scale > kCoincidentSpread * h * h) || !std::isfinite(scale)) return result;
     const double inv_scale = 1.0 / scale;
     Eigen::Matrix3d scaled;
     scaled << cxx * inv_scale, cxy * inv_scale, cxz * inv_scale,  //
@@ -1633,14 +1626,10 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
       last_eigenvalue = root * scale;
       normal = CanonicalSign(smallest);
     } else {
-      Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> solver;
-      solver.computeDirect(scaled);
-      if (!(solver.eigenvalues()[1] > kDirectSolverFloor * solver.eigenvalues()[2])) {
-        solver.compute(scaled);
-      }
-      const Eigen::Vector3d eig = solver.eigenvalues().cwiseMax(0.0);
-      if (!(eig[1] > kCollinearRatio * eig[2])) return result;  // collinear: no plane
-      normal = CanonicalSign(solver.eigenvectors().col(0).normalized());
+      const PlaneFit plane =
+          PlaneOfScaledCovariance(mean, scaled, scale, kFloatMomentsCollinearRatio);
+      if (plane.dimension < 2) return result;  // collinear: no plane
+      normal = plane.normal;
     }
     if (!normal.allFinite()) return result;
     const Eigen::Vector3d centroid = xr + mean;

@@ -1,6 +1,5 @@
 #include "server/core/normals.h"
 
-#include <Eigen/Eigenvalues>
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -9,15 +8,13 @@
 
 #include "absl/strings/str_cat.h"
 #include "server/core/knn_graph.h"
+#include "server/core/plane_fit.h"
 
 namespace scanclean {
 namespace {
 
 constexpr int kMaxK = 1024;
 constexpr std::uint32_t kNoRow = std::numeric_limits<std::uint32_t>::max();
-// Second eigenvalue below this share of the largest: the neighbourhood is a
-// line.
-constexpr double kCollinear = 1e-10;
 
 // The normal used when the neighbourhood does not define one.
 Eigen::Vector3d FallbackNormal(const PointSet& set, Slot slot) {
@@ -48,15 +45,14 @@ Eigen::Vector3f PcaNormal(const PointSet& set, Slot self, std::span<const Slot> 
   const double count = static_cast<double>(neighbors.size() + 1);  // + the point itself (d = 0)
   const Eigen::Vector3d mean = sum / count;
   const Eigen::Matrix3d cov = outer / count - mean * mean.transpose();
-  Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> solver(cov);
-  if (solver.info() != Eigen::Success) return fallback.cast<float>();
-  const Eigen::Vector3d lambda = solver.eigenvalues();  // ascending
-  if (!(lambda[2] > 0.0) || !std::isfinite(lambda[2])) return fallback.cast<float>();
+  const double scale = cov.cwiseAbs().maxCoeff();
+  if (!(scale > 0.0) || !std::isfinite(scale)) return fallback.cast<float>();
+  const PlaneFit fit = PlaneOfScaledCovariance(p0 + mean, cov / scale, scale);
   Eigen::Vector3d n;
-  if (lambda[1] <= kCollinear * lambda[2]) {
+  if (fit.dimension < 2) {
     // A line: any perpendicular is a normal; take the one closest to the
     // fallback.
-    const Eigen::Vector3d dir = solver.eigenvectors().col(2).normalized();
+    const Eigen::Vector3d& dir = fit.major_axis;
     n = fallback - fallback.dot(dir) * dir;
     if (n.norm() < 1e-6) {
       Eigen::Index axis;
@@ -65,7 +61,7 @@ Eigen::Vector3f PcaNormal(const PointSet& set, Slot self, std::span<const Slot> 
       n = e - e.dot(dir) * dir;
     }
   } else {
-    n = solver.eigenvectors().col(0);
+    n = fit.normal;
   }
   const double len = n.norm();
   if (!std::isfinite(len) || len == 0.0) return fallback.cast<float>();

@@ -7,19 +7,8 @@
 namespace scanclean {
 namespace {
 
-constexpr double kCoincidentRatio = 1e-24;
-constexpr double kCollinearRatio = 1e-10;
 // Below this ratio of the middle to the largest eigenvalue the closed-form solver is not trusted.
 constexpr double kDirectSolverFloor = 1e-5;
-
-// Flips `v` so that its largest-magnitude component is positive.
-Eigen::Vector3d CanonicalSign(const Eigen::Vector3d& v) {
-  int axis = 0;
-  for (int i = 1; i < 3; ++i) {
-    if (std::abs(v[i]) > std::abs(v[axis])) axis = i;
-  }
-  return v[axis] < 0.0 ? Eigen::Vector3d(-v) : v;
-}
 
 // Accumulates the fit over (point, weight) pairs produced by `get(i, &p, &w)`.
 template <typename Get>
@@ -61,30 +50,47 @@ PlaneFit Fit(std::size_t n, Get&& get) {
     cov.noalias() += w * (d * d.transpose());
   }
   cov /= total;
-  // Scaled to unit magnitude. The closed-form 3x3 solution is fast but loses about half the
-  // digits for (nearly) repeated eigenvalues; when the two smaller ones are both tiny (a
-  // collinear or nearly collinear set) it would misjudge the dimension, so such sets are
-  // redone with the iterative solver (Householder tridiagonalisation + QR), which is accurate
-  // to rounding relative to the largest eigenvalue.
+  // Scaled to unit magnitude for the eigen-analysis.
   const double scale = cov.cwiseAbs().maxCoeff();
   if (!(scale > 0.0) || !std::isfinite(scale)) {
     fit.dimension = 0;
     return fit;
   }
-  const Eigen::Matrix3d scaled = cov / scale;
+  const Eigen::Vector3d centroid = fit.centroid;
+  fit = PlaneOfScaledCovariance(centroid, cov / scale, scale);
+  if (fit.eigenvalues[2] <= kCoincidentRatio * (sum_norm2 / total)) {
+    const Eigen::Vector3d eigenvalues = fit.eigenvalues;
+    fit = PlaneFit{};
+    fit.centroid = centroid;
+    fit.eigenvalues = eigenvalues;
+    fit.dimension = 0;
+  }
+  return fit;
+}
+
+}  // namespace
+
+Eigen::Vector3d CanonicalSign(const Eigen::Vector3d& v) {
+  int axis = 0;
+  for (int i = 1; i < 3; ++i) {
+    if (std::abs(v[i]) > std::abs(v[axis])) axis = i;
+  }
+  return v[axis] < 0.0 ? Eigen::Vector3d(-v) : v;
+}
+
+PlaneFit PlaneOfScaledCovariance(const Eigen::Vector3d& centroid, const Eigen::Matrix3d& scaled,
+                                 double scale, double collinear_ratio) {
+  PlaneFit fit;
+  fit.centroid = centroid;
   Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> solver;
   solver.computeDirect(scaled);
   if (!(solver.eigenvalues()[1] > kDirectSolverFloor * solver.eigenvalues()[2])) {
     solver.compute(scaled);
   }
-  fit.eigenvalues = solver.eigenvalues().cwiseMax(0.0) * scale;
-  const double largest = fit.eigenvalues[2];
-  if (largest <= kCoincidentRatio * (sum_norm2 / total)) {
-    fit.dimension = 0;
-    return fit;
-  }
+  const Eigen::Vector3d eigenvalues = solver.eigenvalues().cwiseMax(0.0);
+  fit.eigenvalues = eigenvalues * scale;
   fit.major_axis = CanonicalSign(solver.eigenvectors().col(2).normalized());
-  if (fit.eigenvalues[1] <= kCollinearRatio * largest) {
+  if (!(eigenvalues[1] > collinear_ratio * eigenvalues[2])) {
     fit.dimension = 1;
     const Eigen::Vector3d& a = fit.major_axis;
     int least = 0;
@@ -99,8 +105,6 @@ PlaneFit Fit(std::size_t n, Get&& get) {
   fit.normal = CanonicalSign(solver.eigenvectors().col(0).normalized());
   return fit;
 }
-
-}  // namespace
 
 PlaneFit FitPlane(std::span<const Eigen::Vector3d> points) {
   return Fit(points.size(), [&](std::size_t i, Eigen::Vector3d* p, double* w) {

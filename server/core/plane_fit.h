@@ -1,5 +1,7 @@
 // Least-squares plane of a point set (total least squares: centroid and the covariance's
-// smallest eigenvector), unweighted and weighted.
+// smallest eigenvector), unweighted and weighted, and the one eigen-analysis of a 3x3
+// covariance behind every plane and normal of the code base (FitPlane, normal estimation, the
+// spray can's sample plane, the MLS reference plane).
 #ifndef SCANCLEAN_SERVER_CORE_PLANE_FIT_H_
 #define SCANCLEAN_SERVER_CORE_PLANE_FIT_H_
 
@@ -30,8 +32,9 @@ struct PlaneFit {
   //      line that is closest to the coordinate axis least aligned with it;
   //   2  planar or spread in 3D: the least-squares plane is well defined.
   // Thresholds: dimension 0 when the points are equal or the largest eigenvalue is below
-  // 1e-24 of the mean squared coordinate; dimension 1 when the middle eigenvalue is below
-  // 1e-10 of the largest (a spread ratio of 1e-5, below float precision of the inputs).
+  // kCoincidentRatio of the mean squared coordinate; dimension 1 when the middle eigenvalue is
+  // at most kCollinearRatio of the largest (a spread ratio of 1e-5, below float precision of
+  // the inputs).
   int dimension = -1;
 
   // Signed distance of `x` from the plane.
@@ -45,6 +48,31 @@ struct PlaneFit {
     return d.norm();
   }
 };
+
+// The largest eigenvalue of a set's covariance below this fraction of its mean squared
+// coordinate: the points coincide (dimension 0).
+inline constexpr double kCoincidentRatio = 1e-24;
+// The middle eigenvalue at most this fraction of the largest: the points are collinear
+// (dimension 1). For covariances accumulated in double from float positions; a caller whose
+// moments carry more rounding passes its own ratio to PlaneOfScaledCovariance and says why.
+inline constexpr double kCollinearRatio = 1e-10;
+
+// `v` or -v, whichever has its component of largest magnitude positive (the first such axis on
+// ties): the sign convention of every fitted normal and axis.
+Eigen::Vector3d CanonicalSign(const Eigen::Vector3d& v);
+
+// The plane through `centroid` of a covariance given as `scaled` = covariance / `scale`, with
+// `scale` > 0 the largest magnitude of its entries (so that every entry of `scaled` is in
+// [-1, 1]). The eigen-decomposition is Eigen's closed form, redone with the iterative solver
+// (Householder tridiagonalisation + QR, accurate to rounding relative to the largest
+// eigenvalue) when the two smaller eigenvalues are both tiny, where the closed form loses
+// about half the digits. Sets `eigenvalues` (ascending, clamped at 0, times `scale`),
+// `major_axis` and, with dimension 2, `normal` (both CanonicalSign); with the middle
+// eigenvalue at most `collinear_ratio` times the largest, dimension 1 and the normal of a
+// line as PlaneFit describes it. Never dimension 0: a caller decides coincidence against its
+// own length scale.
+PlaneFit PlaneOfScaledCovariance(const Eigen::Vector3d& centroid, const Eigen::Matrix3d& scaled,
+                                 double scale, double collinear_ratio = kCollinearRatio);
 
 // Unweighted fit. Non-finite points are ignored.
 PlaneFit FitPlane(std::span<const Eigen::Vector3d> points);

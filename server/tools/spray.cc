@@ -1,6 +1,5 @@
 #include "server/tools/spray.h"
 
-#include <Eigen/Eigenvalues>
 #include <Eigen/Geometry>
 #include <algorithm>
 #include <bit>
@@ -19,6 +18,7 @@
 #include "server/core/kd_index.h"
 #include "server/core/mix.h"
 #include "server/core/parallel.h"
+#include "server/core/plane_fit.h"
 #include "server/core/splat_radii.h"
 #include "server/tools/tool_definition.h"
 
@@ -128,28 +128,17 @@ float GridSpacing(const PointSet& points, const HashGrid& grid, const Eigen::Vec
 // the surface stays that of the brush volume seen along the plane's normal.
 void PlaceOnSamplePlane(std::span<const Eigen::Vector3f> samples, const BrushVolume& volume,
                         std::vector<Eigen::Vector3f>* candidates) {
-  Eigen::Vector3d sum = Eigen::Vector3d::Zero();
-  std::size_t n = 0;
+  std::vector<Eigen::Vector3d> inside;
   for (const Eigen::Vector3f& q : samples) {
-    if (!volume.Contains(q)) continue;
-    sum += q.cast<double>();
-    ++n;
+    if (volume.Contains(q)) inside.push_back(q.cast<double>());
   }
-  if (n < 3) return;
-  const Eigen::Vector3d mean = sum / static_cast<double>(n);
-  Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
-  for (const Eigen::Vector3f& q : samples) {
-    if (!volume.Contains(q)) continue;
-    const Eigen::Vector3d d = q.cast<double>() - mean;
-    cov += d * d.transpose();
-  }
-  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(cov);
-  if (eig.info() != Eigen::Success || !(eig.eigenvalues()[1] > 0.0)) return;
-  const Eigen::Vector3d normal = eig.eigenvectors().col(0);
-  if (!normal.allFinite()) return;
+  if (inside.size() < 3) return;
+  const PlaneFit plane = FitPlane(inside);
+  if (plane.dimension < 2) return;
+  const Eigen::Vector3d& normal = plane.normal;
   for (Eigen::Vector3f& c : *candidates) {
     const Eigen::Vector3d x = c.cast<double>();
-    c = (x - normal.dot(x - mean) * normal).cast<float>();
+    c = (x - normal.dot(x - plane.centroid) * normal).cast<float>();
   }
 }
 
