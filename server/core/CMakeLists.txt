@@ -23,6 +23,7 @@ scanclean_library(scanclean_core
     sample_scan.cc
     miniball.cc
     plane_fit.cc
+    row_fit.cc
     mls.cc
     options.cc
     interpolate.cc

@@ -1,4 +1,4 @@
-#include "server/tools/row_fit.h"
+#include "server/core/row_fit.h"
 
 #include <algorithm>
 #include <array>
@@ -10,7 +10,6 @@
 #include <limits>
 
 #include "server/core/plane_fit.h"
-#include "server/tools/outliers.h"
 
 namespace scanclean::row_fit {
 namespace {
@@ -264,14 +263,8 @@ bool FitKernel(const RowArrays<N>& row, const std::array<double, N>& w,
                            a02 * n[0] + a12 * n[1] + a22 * n[2]);
   const Eigen::Vector3d residual = an - n.dot(an) * n;
   if (!(residual.squaredNorm() <= kEigenResidualBound * kEigenResidualBound)) return false;
-  // PlaneFit's sign: the component of largest magnitude positive (the first on ties).
-  int axis = 0;
-  for (int i = 1; i < 3; ++i) {
-    if (std::abs(n[i]) > std::abs(n[axis])) axis = i;
-  }
-  if (n[axis] < 0.0) n = -n;
   plane->centroid = Eigen::Vector3d(cx, cy, cz);
-  plane->normal = n;
+  plane->normal = CanonicalSign(n);  // PlaneFit's sign
   return true;
 }
 
@@ -543,7 +536,8 @@ template <std::size_t L, typename V = typename Lanes<L>::V, typename M = typenam
   const V dot = nx * anx + ny * any + nz * anz;
   const V ex = anx - dot * nx, ey = any - dot * ny, ez = anz - dot * nz;
   *ok &= ex * ex + ey * ey + ez * ez <= kEigenResidualBound * kEigenResidualBound;
-  // PlaneFit's sign: the component of largest magnitude positive (the first on ties).
+  // PlaneFit's sign (CanonicalSign, lane by lane): the component of largest magnitude
+  // positive, the first on ties.
   const V bx = AbsL(nx), by = AbsL(ny), bz = AbsL(nz);
   const M y_first = by > bx;
   const V best = Select(y_first, by, bx);
@@ -728,7 +722,7 @@ RobustRowFit FitRowRobust(std::span<const Eigen::Vector3d> local, float magnitud
 
 bool TryFitRowRobustFast(std::span<const Eigen::Vector3d> local, float magnitude,
                          RobustRowFit* out) {
-  const std::size_t count = std::min<std::size_t>(local.size(), OutlierOptions::kMaxK);
+  const std::size_t count = std::min<std::size_t>(local.size(), kMaxRowPoints);
   const double tol = RoundingTolerance(magnitude);
   if (count == 0) return false;
   if (count <= 16) return FitFast<16>(local.first(count), tol, out);
@@ -770,7 +764,7 @@ void FitRowsRobust(std::span<const std::span<const Eigen::Vector3d>> rows,
       n = 0;
     };
     for (std::size_t i = 0; i < rows.size(); ++i) {
-      const std::size_t count = std::min<std::size_t>(rows[i].size(), OutlierOptions::kMaxK);
+      const std::size_t count = std::min<std::size_t>(rows[i].size(), kMaxRowPoints);
       if (count == 0 || count > 16) {
         out[i] = FitRowRobust(rows[i], magnitudes[i]);
         continue;
@@ -790,8 +784,8 @@ void FitRowsRobust(std::span<const std::span<const Eigen::Vector3d>> rows,
 RobustRowFit FitRowRobustGeneric(std::span<const Eigen::Vector3d> local, float magnitude) {
   const double tol = RoundingTolerance(magnitude);
   auto clean = [tol](double x) { return x <= tol ? 0.0 : x; };
-  const std::size_t count = std::min<std::size_t>(local.size(), OutlierOptions::kMaxK);
-  std::array<double, OutlierOptions::kMaxK> residuals, sorted, weights;
+  const std::size_t count = std::min<std::size_t>(local.size(), kMaxRowPoints);
+  std::array<double, kMaxRowPoints> residuals, sorted, weights;
   PlaneFit fit = FitPlane(local.first(count));
   auto residuals_of = [&](const PlaneFit& f) {
     for (std::size_t j = 0; j < count; ++j) residuals[j] = clean(f.DistanceToHull(local[j]));

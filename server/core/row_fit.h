@@ -1,9 +1,10 @@
 // The robust plane fit of one neighbourhood row that the consensus plane scale of outlier
 // removal runs for every row (paper §5.3.1, docs/tools/outliers.md), and the small-sample
-// statistics it shares with the classifier. Internal to scanclean_tools; a header of its own so
-// that its fast path can be tested and measured against the generic one.
-#ifndef SCANCLEAN_SERVER_TOOLS_ROW_FIT_H_
-#define SCANCLEAN_SERVER_TOOLS_ROW_FIT_H_
+// statistics it shares with the classifier. A kernel of core (like FitPlane, on which its
+// generic path rests); a header of its own so that its fast path can be tested and measured
+// against the generic one.
+#ifndef SCANCLEAN_SERVER_CORE_ROW_FIT_H_
+#define SCANCLEAN_SERVER_CORE_ROW_FIT_H_
 
 #include <Eigen/Core>
 #include <cmath>
@@ -29,6 +30,8 @@ inline constexpr int kRobustFitPasses = 3;
 inline constexpr double kRoundingUlps = 8.0;
 // Rows up to this long go through the fixed-size kernel of FitRowRobust.
 inline constexpr std::size_t kFastRowMax = 32;
+// The longest row: points beyond it are not fitted (OutlierOptions::kMaxK may not exceed it).
+inline constexpr std::size_t kMaxRowPoints = 256;
 
 // The median of `v` (the mean of the two middle values for an even count); reorders `v`
 // unless it holds at most 17 values; 0 when empty.
@@ -49,8 +52,8 @@ struct RowHull {
   }
 };
 
-// The consensus scale's fit of one row (p at the origin of `local`, at most
-// OutlierOptions::kMaxK points): the least-squares plane refined by kRobustFitPasses passes of
+// The consensus scale's fit of one row (p at the origin of `local`, at most kMaxRowPoints
+// points): the least-squares plane refined by kRobustFitPasses passes of
 // Tukey's biweight (weights (1 - (r / (kBiweightC s))^2)^2 for r < kBiweightC s, s = 1.4826 *
 // the median residual of the previous pass), so that a minority of points off the surface
 // (cluster mates, outliers) neither tilts the plane nor inflates the noise estimate. A
@@ -100,4 +103,4 @@ bool TryFitRowRobustFast(std::span<const Eigen::Vector3d> local, float magnitude
 
 }  // namespace scanclean::row_fit
 
-#endif  // SCANCLEAN_SERVER_TOOLS_ROW_FIT_H_
+#endif  // SCANCLEAN_SERVER_CORE_ROW_FIT_H_

@@ -9,7 +9,6 @@ scanclean_library(scanclean_tools
     radii_tool.cc
     outliers.cc
     outlier_options.cc
-    row_fit.cc
     outlier_select.cc
     smoother.cc
     relax.cc

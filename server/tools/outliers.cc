@@ -30,8 +30,8 @@
 #include "server/core/morton.h"
 #include "server/core/plane_fit.h"
 #include "server/core/radix_sort.h"
+#include "server/core/row_fit.h"
 #include "server/tools/outlier_select.h"
-#include "server/tools/row_fit.h"
 #include "server/tools/tool_util.h"
 
 namespace scanclean {
@@ -44,6 +44,9 @@ using row_fit::kRoundingUlps;
 using row_fit::MedianInPlace;
 using row_fit::RobustRowFit;
 using row_fit::RowHull;
+
+static_assert(OutlierOptions::kMaxK <= static_cast<int>(row_fit::kMaxRowPoints),
+              "a row of k neighbours must fit the robust row fit");
 
 // Points per parallel block; cancellation is polled once per block.
 constexpr std::size_t kBlock = 1024;

@@ -25,10 +25,10 @@
 #include <vector>
 
 #include "server/core/point_set.h"
+#include "server/core/row_fit.h"
 #include "server/session/outlier_cache.h"
 #include "server/session/session.h"
 #include "server/tools/outliers.h"
-#include "server/tools/row_fit.h"
 #include "server/tools/scope.h"
 
 namespace scanclean {

@@ -3,6 +3,11 @@ scanclean_test(geometry_kernels_test
   SOURCES miniball_test.cc plane_fit_test.cc
   LIBS scanclean_core)
 
+# The outlier classifier's robust row fit: the fixed-size kernel against the generic path.
+scanclean_test(row_fit_test
+  SOURCES row_fit_test.cc
+  LIBS scanclean_core)
+
 # Shared utilities: the radix sort of the kernels' keys, the allocator policy, the Morton
 # order and the mixing hash.
 scanclean_test(core_util_test

@@ -1,7 +1,7 @@
 // The consensus scale's robust row fit: the fixed-size kernel (TryFitRowRobustFast) against the
 // generic FitPlane / FitPlaneWeighted path on random rows, and the degenerate rows it must leave
 // to the generic path.
-#include "server/tools/row_fit.h"
+#include "server/core/row_fit.h"
 
 #include <Eigen/Geometry>
 #include <algorithm>

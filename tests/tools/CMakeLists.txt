@@ -13,11 +13,6 @@ scanclean_test(outliers_test
   SOURCES outliers_test.cc
   LIBS scanclean_tools)
 
-# The consensus scale's robust row fit: the fixed-size kernel against the generic path.
-scanclean_test(row_fit_test
-  SOURCES row_fit_test.cc
-  LIBS scanclean_tools)
-
 # The removal cut of outlier removal (paper §5.3.4) against a sorting oracle.
 scanclean_test(outlier_select_test
   SOURCES outlier_select_test.cc
