@@ -1,5 +1,6 @@
 #include "server/core/row_fit.h"
 
+#include <Eigen/Geometry>
 #include <algorithm>
 #include <array>
 #include <cfloat>
