@@ -1,4 +1,5 @@
 add_subdirectory(core)
+add_subdirectory(volume)
 add_subdirectory(tools)
 add_subdirectory(session)
 add_subdirectory(cli)

@@ -20,6 +20,7 @@ scanclean_library(scanclean_core
     memory.cc
     normals.cc
     splat_radii.cc
+    spacing.cc
     sample_scan.cc
     miniball.cc
     plane_fit.cc

@@ -4,7 +4,6 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
-#include <numbers>
 #include <optional>
 #include <utility>
 #include <vector>
@@ -14,6 +13,7 @@
 #include "server/core/kd_index.h"
 #include "server/core/mix.h"
 #include "server/core/parallel.h"
+#include "server/core/spacing.h"
 #include "server/core/splat_radii.h"
 #include "server/tools/tool_definition.h"
 #include "server/tools/tool_util.h"
@@ -23,8 +23,6 @@ namespace {
 
 // Particles per parallel block; cancellation is polled once per block.
 constexpr std::size_t kBlock = 256;
-// Neighbours of the k-neighbourhood spacing estimate (the splat-radius default).
-constexpr int kSpacingK = 8;
 // Neighbours of the splat-radius re-estimate (EstimateSplatRadii's default).
 constexpr int kRadiusK = 8;
 // The fixed neighbours are searched within this many repulsion radii.
@@ -71,46 +69,6 @@ class SlotMembership {
   std::span<const Slot> sorted_;
   std::vector<bool> dense_;
 };
-
-// The mean sample spacing s = sqrt(area per point) around `slots`, from the k-neighbourhood
-// density estimate pi d_k^2 / k (unbiased for the area per point of a uniform random
-// sample), averaged over the points that have a neighbour at a positive distance within the
-// grid's cell size. 0 when none has; nullopt when cancelled.
-std::optional<double> EstimateSpacing(const PointView& view, std::span<const Slot> slots,
-                                      int threads, const Interrupter* interrupter) {
-  const PointSet& points = view.points;
-  const auto positions = points.positions();
-  std::vector<double> area(slots.size(), -1.0);
-  const float reach = view.grid.cell_size();
-  const bool finished =
-      ParallelFor(slots.size(), kBlock, threads, interrupter, [&](std::size_t b, std::size_t e) {
-        std::vector<Neighbor> found;
-        for (std::size_t i = b; i != e; ++i) {
-          view.grid.KnnSearch(points, positions[slots[i]], kSpacingK + 1, reach, &found);
-          int count = 0;
-          float last = 0.0f;
-          for (const Neighbor& n : found) {
-            if (n.slot == slots[i]) continue;
-            if (count == kSpacingK) break;
-            ++count;
-            last = n.dist2;
-          }
-          if (count > 0 && last > 0.0f) {
-            area[i] = std::numbers::pi * static_cast<double>(last) / count;
-          }
-        }
-      });
-  if (!finished) return std::nullopt;
-  double sum = 0.0;
-  std::size_t defined = 0;
-  for (double a : area) {
-    if (a > 0.0) {
-      sum += a;
-      ++defined;
-    }
-  }
-  return defined == 0 ? 0.0 : std::sqrt(sum / static_cast<double>(defined));
-}
 
 // The median of the positive, finite values of `values`, or `fallback`.
 double MedianOr(std::vector<double> values, double fallback) {
@@ -230,7 +188,8 @@ absl::StatusOr<Edit> RelaxPoints(const PointView& view, std::span<const Slot> sc
   if (m == 0) return Edit{};
 
   // Repulsion radius r: given, or radius_factor times the scope's spacing.
-  const std::optional<double> spacing = EstimateSpacing(view, moving, options.threads, interrupter);
+  const std::optional<double> spacing =
+      EstimateSampleSpacing(view.points, view.grid, moving, options.threads, interrupter);
   if (!spacing.has_value()) return Cancelled();
   st.spacing = *spacing;
   const float r =
