@@ -3,6 +3,7 @@ scanclean_library(scanclean_render
   SOURCES
     image.cc
     splat_renderer.cc
+    slice_image.cc
   PUBLIC
     scanclean_core
   PRIVATE

@@ -13,6 +13,7 @@ scanclean_library(scanclean_tools
     smoother.cc
     relax.cc
     spray.cc
+    fill_holes.cc
   PUBLIC
-    scanclean_core absl::status absl::statusor absl::strings
+    scanclean_core scanclean_volume absl::status absl::statusor absl::strings
 )

@@ -7,6 +7,7 @@
 #include "absl/strings/str_split.h"
 #include "server/core/status_util.h"
 #include "server/tools/eraser.h"
+#include "server/tools/fill_holes.h"
 #include "server/tools/normals_tool.h"
 #include "server/tools/outliers.h"
 #include "server/tools/radii_tool.h"
@@ -20,13 +21,14 @@ namespace {
 // The registry: one line per tool, in the order ListTools reports them.
 const std::vector<const ToolDefinition*>& Tools() {
   static const auto* const tools = new std::vector<const ToolDefinition*>{
-      &EraseTool(),     // paper §5.2
-      &NormalsTool(),   // §4.2
-      &RadiiTool(),     // §5.6
-      &OutliersTool(),  // §5.3
-      &SmoothTool(),    // §5.4
-      &RelaxTool(),     // §4.3, §5.5
-      &SprayTool(),     // §5.6
+      &EraseTool(),      // paper §5.2
+      &NormalsTool(),    // §4.2
+      &RadiiTool(),      // §5.6
+      &OutliersTool(),   // §5.3
+      &SmoothTool(),     // §5.4
+      &RelaxTool(),      // §4.3, §5.5
+      &SprayTool(),      // §5.6
+      &FillHolesTool(),  // §5.7
   };
   return *tools;
 }

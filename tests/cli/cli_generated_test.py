@@ -116,6 +116,32 @@ def main():
         check(r["removed"] >= 3000, "demo junk erase: %r" % r)
         passed += 1
 
+        # fill-holes (paper 5.7): a cap erased from a sphere and filled again, as a clean step and
+        # in a session (brush scope, undo).
+        ball = os.path.join(work, "ball.ply")
+        cli.one("generate", ball, "--shape", "sphere", "--points", 8000, "--seed", 3)
+        _, ball_rows = cli_flow.read_ply(ball)
+        holey = os.path.join(work, "holey.ply")
+        cap = "ellipsoid:0,0,1,0.3,0.3,0.3"
+        _, lines = cli.run("clean", ball, holey, "--step", "erase brush=" + cap)
+        cut = lines[0]["removed"]
+        check(cut > 100, "fill-holes: the cap held %d points" % cut)
+        filled = os.path.join(work, "filled.ply")
+        _, lines = cli.run("clean", holey, filled, "--step", "fill-holes")
+        check(lines[0]["tool"] == "fill-holes" and lines[0]["added"] > cut // 2,
+              "clean fill-holes: %r (cut %d)" % (lines[0], cut))
+        _, filled_rows = cli_flow.read_ply(filled)
+        check(len(filled_rows) == len(ball_rows) - cut + lines[0]["added"], "filled file rows")
+        holey_session = cli.one("import", holey)["session"]
+        elsewhere = cli.one("fill-holes", holey_session, "--brush", "box:0,0,-1,0.2,0.2,0.2")
+        check(elsewhere["added"] == 0, "fill-holes outside the hole: %r" % elsewhere)
+        r = cli.one("fill-holes", holey_session, "--brush", "box:0,0,1,0.5,0.5,0.5")
+        check(r["added"] > cut // 2 and r["version"] == 1, "fill-holes in a brush around the hole: %r" % r)
+        cli.one("undo", holey_session)
+        check(cli.one("info", holey_session)["points"] == len(ball_rows) - cut, "undo fill-holes")
+        cli.error("INVALID_ARGUMENT", "fill-holes", holey_session, "max_size=0")
+        passed += 1
+
         # Errors.
         cli.error("NOT_FOUND", "info", "no-such-session")
         cli.error("NOT_FOUND", "erase", "no-such-session", "--brush", "box:0,0,0,1,1,1")

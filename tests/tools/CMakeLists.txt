@@ -41,3 +41,9 @@ foreach(t smoother_test spray_test)
   gtest_discover_tests(${t} TEST_SUFFIX .four_lanes DISCOVERY_TIMEOUT 60
     PROPERTIES TIMEOUT 600 ENVIRONMENT SCANCLEAN_MLS_NARROW_LANES=1)
 endforeach()
+
+# Automatic hole filling by volumetric diffusion (paper §5.7); the cancellation test runs it
+# through a session.
+scanclean_test(fill_holes_test
+  SOURCES fill_holes_test.cc
+  LIBS scanclean_tools scanclean_session GTest::gmock)

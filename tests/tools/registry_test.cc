@@ -18,7 +18,7 @@ using ::testing::HasSubstr;
 
 TEST(RegistryTest, ListsTheToolsWithTheirParameters) {
   const std::vector<ToolInfo>& tools = ListTools();
-  ASSERT_EQ(tools.size(), 7u);
+  ASSERT_EQ(tools.size(), 8u);
   EXPECT_EQ(tools[0].name, "erase");
   EXPECT_EQ(tools[1].name, "normals");
   EXPECT_EQ(tools[2].name, "radii");
@@ -26,6 +26,7 @@ TEST(RegistryTest, ListsTheToolsWithTheirParameters) {
   EXPECT_EQ(tools[4].name, "smooth");
   EXPECT_EQ(tools[5].name, "relax");
   EXPECT_EQ(tools[6].name, "spray");
+  EXPECT_EQ(tools[7].name, "fill-holes");
   auto has_param = [](const ToolInfo& info, const std::string& name) {
     for (const OptionInfo& p : info.params) {
       if (p.name == name) return true;
