@@ -10,7 +10,7 @@
 #include "server/core/io/point_file.h"
 #include "server/session/outlier_cache.h"
 #include "server/session/session_manager.h"
-#include "server/tools/outliers.h"
+#include "server/tools/outliers/outliers.h"
 
 namespace scanclean::cli {
 namespace {

@@ -23,7 +23,7 @@
 #include "proto/wire/wire_codec.h"
 #include "scanclean/v1/scanclean.grpc.pb.h"
 #include "server/core/io/point_file.h"
-#include "server/tools/outliers.h"
+#include "server/tools/outliers/outliers.h"
 
 namespace scanclean::cli {
 namespace {

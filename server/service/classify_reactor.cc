@@ -20,8 +20,8 @@
 #include "server/service/deadline.h"
 #include "server/service/status_map.h"
 #include "server/session/outlier_cache.h"
-#include "server/tools/outlier_select.h"
-#include "server/tools/outliers.h"
+#include "server/tools/outliers/select.h"
+#include "server/tools/outliers/outliers.h"
 
 namespace scanclean::service {
 namespace {

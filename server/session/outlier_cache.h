@@ -16,7 +16,7 @@
 #include "server/core/edit.h"
 #include "server/core/interrupter.h"
 #include "server/core/point_view.h"
-#include "server/tools/outliers.h"
+#include "server/tools/outliers/outliers.h"
 #include "server/tools/registry.h"
 #include "server/tools/scope.h"
 

@@ -7,9 +7,12 @@ scanclean_library(scanclean_tools
     eraser.cc
     normals_tool.cc
     radii_tool.cc
-    outliers.cc
-    outlier_options.cc
-    outlier_select.cc
+    outliers/outliers.cc
+    outliers/options.cc
+    outliers/criteria.cc
+    outliers/near_scope.cc
+    outliers/rows.cc
+    outliers/select.cc
     smoother.cc
     relax.cc
     spray.cc

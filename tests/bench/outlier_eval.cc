@@ -62,7 +62,7 @@
 #include "server/core/plane_fit.h"
 #include "server/core/sample_scan.h"
 #include "server/core/selection.h"
-#include "server/tools/outliers.h"
+#include "server/tools/outliers/outliers.h"
 #include "tests/bench/outlier_eval_peers.h"
 
 #ifndef SCANCLEAN_OUTLIER_EVAL_SCRIPT

@@ -28,7 +28,7 @@
 #include "server/core/row_fit.h"
 #include "server/session/outlier_cache.h"
 #include "server/session/session.h"
-#include "server/tools/outliers.h"
+#include "server/tools/outliers/outliers.h"
 #include "server/tools/scope.h"
 
 namespace scanclean {

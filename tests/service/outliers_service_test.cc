@@ -16,7 +16,7 @@
 #include "server/service/scanclean_service.h"
 #include "server/session/outlier_cache.h"
 #include "server/session/session_manager.h"
-#include "server/tools/outliers.h"
+#include "server/tools/outliers/outliers.h"
 #include "server/tools/scope.h"
 
 namespace scanclean {

@@ -10,12 +10,12 @@ scanclean_test(tools_test
 
 # Outlier removal (paper §5.3).
 scanclean_test(outliers_test
-  SOURCES outliers_test.cc
+  SOURCES outliers/outliers_test.cc
   LIBS scanclean_tools)
 
 # The removal cut of outlier removal (paper §5.3.4) against a sorting oracle.
 scanclean_test(outlier_select_test
-  SOURCES outlier_select_test.cc
+  SOURCES outliers/select_test.cc
   LIBS scanclean_tools)
 
 # MLS smoother (paper §5.4).

@@ -3,7 +3,7 @@
 #include <vector>
 
 #include "absl/strings/str_cat.h"
-#include "server/tools/outliers.h"
+#include "server/tools/outliers/outliers.h"
 #include "server/tools/tool_definition.h"
 
 namespace scanclean {

@@ -1,4 +1,4 @@
-#include "server/tools/outlier_select.h"
+#include "server/tools/outliers/select.h"
 
 #include <algorithm>
 #include <bit>

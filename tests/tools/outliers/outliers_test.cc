@@ -1,4 +1,4 @@
-#include "server/tools/outliers.h"
+#include "server/tools/outliers/outliers.h"
 
 #include <gtest/gtest.h>
 

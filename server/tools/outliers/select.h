@@ -2,15 +2,15 @@
 // the threshold being interactively defined by the user"): which scope points go for a given
 // threshold or percentage of the combined scores, fast enough to follow a slider over millions
 // of cached scores.
-#ifndef SCANCLEAN_SERVER_TOOLS_OUTLIER_SELECT_H_
-#define SCANCLEAN_SERVER_TOOLS_OUTLIER_SELECT_H_
+#ifndef SCANCLEAN_SERVER_TOOLS_OUTLIERS_SELECT_H_
+#define SCANCLEAN_SERVER_TOOLS_OUTLIERS_SELECT_H_
 
 #include <cstddef>
 #include <span>
 #include <vector>
 
 #include "server/core/types.h"
-#include "server/tools/outliers.h"
+#include "server/tools/outliers/outliers.h"
 
 namespace scanclean {
 
@@ -35,4 +35,4 @@ std::size_t CountOutliers(const OutlierScores& scores, std::span<const float> co
 
 }  // namespace scanclean
 
-#endif  // SCANCLEAN_SERVER_TOOLS_OUTLIER_SELECT_H_
+#endif  // SCANCLEAN_SERVER_TOOLS_OUTLIERS_SELECT_H_

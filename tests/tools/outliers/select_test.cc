@@ -2,7 +2,7 @@
 // straightforward oracles: a full sort by (score desc, id asc) for the percent cut, a filter
 // and a sort for the threshold, std::lround for the 16-bit scores; large inputs on arenas of
 // one and of several threads.
-#include "server/tools/outlier_select.h"
+#include "server/tools/outliers/select.h"
 
 #include <gtest/gtest.h>
 #include <tbb/task_arena.h>
@@ -15,7 +15,7 @@
 #include <random>
 #include <vector>
 
-#include "server/tools/outliers.h"
+#include "server/tools/outliers/outliers.h"
 
 namespace scanclean {
 namespace {

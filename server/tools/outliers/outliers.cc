@@ -1,0 +1,98 @@
+#include "server/tools/outliers/outliers.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <optional>
+#include <utility>
+
+#include "absl/strings/str_cat.h"
+#include "server/tools/outliers/criteria.h"
+#include "server/tools/outliers/near_scope.h"
+#include "server/tools/outliers/select.h"
+
+namespace scanclean {
+namespace {
+
+using outliers_internal::ClassifyNearScope;
+using outliers_internal::ClassifyOver;
+
+}  // namespace
+
+absl::StatusOr<OutlierScores> ClassifyOutliers(const PointView& view,
+                                               std::span<const Slot> scope_slots,
+                                               const OutlierOptions& options,
+                                               const Interrupter* interrupter) {
+  if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
+  if (auto status = Validate(options); !status.ok()) return status;
+  if (std::optional<absl::StatusOr<OutlierScores>> near =
+          ClassifyNearScope(view, scope_slots, options, interrupter);
+      near.has_value()) {
+    return *std::move(near);
+  }
+  return ClassifyOver(view.points, scope_slots, options, interrupter);
+}
+
+std::vector<float> CombineScores(const OutlierScores& scores,
+                                 const OutlierCombination& combination) {
+  const std::size_t n = scores.size();
+  std::vector<float> out(n, 0.0f);
+  if (!Validate(combination).ok()) return out;
+  const double w[4] = {combination.w_plane, combination.w_miniball, combination.w_reciprocity,
+                       combination.w_statistical};
+  const bool linear = combination.mode == OutlierCombineMode::kLinear;
+  const double norm = linear ? w[0] + w[1] + w[2] + w[3] : std::max({w[0], w[1], w[2], w[3]});
+  const float a = static_cast<float>(w[0] / norm);
+  const float b = static_cast<float>(w[1] / norm);
+  const float c = static_cast<float>(w[2] / norm);
+  const float d = static_cast<float>(w[3] / norm);
+  const float* pl = scores.plane.data();
+  const float* mb = scores.miniball.data();
+  const float* bi = scores.reciprocity.data();
+  const float* st = scores.statistical.data();
+  float* o = out.data();
+  if (linear) {
+    for (std::size_t i = 0; i < n; ++i) {
+      o[i] = std::min(1.0f, a * pl[i] + b * mb[i] + c * bi[i] + d * st[i]);
+    }
+  } else {
+    for (std::size_t i = 0; i < n; ++i) {
+      o[i] = std::max(std::max(a * pl[i], b * mb[i]), std::max(c * bi[i], d * st[i]));
+    }
+  }
+  return out;
+}
+
+std::vector<PointId> SelectOutliers(const OutlierScores& scores, std::span<const float> combined,
+                                    const OutlierOptions& options) {
+  const std::span<const PointId> ids(scores.ids);
+  return SelectOutlierIds(ids.first(std::min(scores.size(), ids.size())), combined, options);
+}
+
+absl::StatusOr<Edit> RemoveOutliers(const PointView& view, std::span<const Slot> scope_slots,
+                                    const OutlierOptions& options, const Interrupter* interrupter) {
+  absl::StatusOr<OutlierScores> scores = ClassifyOutliers(view, scope_slots, options, interrupter);
+  if (!scores.ok()) return scores.status();
+  const std::vector<float> combined = CombineScores(*scores, options.combination);
+  Edit edit;
+  edit.removed = SelectOutliers(*scores, combined, options);
+  if (WasCancelled(interrupter)) return absl::CancelledError("outlier removal cancelled");
+  return edit;
+}
+
+std::vector<std::uint16_t> QuantizeScores(std::span<const float> scores) {
+  std::vector<std::uint16_t> out(scores.size());
+  const float* in = scores.data();
+  std::uint16_t* q = out.data();
+  for (std::size_t i = 0; i < scores.size(); ++i) {
+    const float x = in[i];
+    const float c = x > 0.0f ? std::min(x, 1.0f) : 0.0f;  // NaN fails x > 0: 0
+    // lround of the float product, branch-free: in double, p + 0.5 is exact and truncation
+    // of a non-negative value is floor, which rounds halves up (away from zero).
+    const float p = c * 65535.0f;
+    q[i] = static_cast<std::uint16_t>(static_cast<std::int32_t>(static_cast<double>(p) + 0.5));
+  }
+  return out;
+}
+
+}  // namespace scanclean
