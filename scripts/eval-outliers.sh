@@ -1,16 +1,20 @@
 #!/usr/bin/env bash
 # Outlier-removal evaluation against PCL and Open3D (tests/bench/outlier_eval.cc): builds the
-# program in Release with the peer libraries, runs it on the labelled synthetic scans, the real
-# airborne scan with low outliers and the 1M-point speed comparison, and writes the tables to
+# program in Release with the peer libraries, runs it on the labelled synthetic scans, 30 fresh
+# members of the evaluation family (a reporting seed drawn and printed; FAMILY_SEED=S repeats
+# a run), the real airborne scans with low outliers, an RGB-D scan without gross outliers and
+# the 1M-point speed comparison, and writes the tables to
 # out/eval/outliers.md. Then the paper's Fig. 15 on a real scan: one panel per criterion
 # rendered with `scanclean render`, combined into out/eval/fig15.png (copied to
 # docs/images/fig15.png with --update-docs).
 #
 # Usage: bash scripts/eval-outliers.sh [--quick] [--update-docs] [--install-peers]
-#   --quick          10k points per synthetic set, one speed repeat (a smoke run)
+#   --quick          10k points per synthetic set, 5 family members, one speed repeat (a smoke
+#                    run)
 #   --update-docs    also copy the Fig. 15 strip to docs/images/
 #   --install-peers  only install the peer packages (used by scripts/bench.sh) and exit
 # Environment: BUILD_DIR (default build-release; configured for Release when new),
+# FAMILY_SEED (the evaluation family's seed, >= 1000; default a fresh one),
 # SCANCLEAN_SHARED_DIR (default ../shared, the directory holding data/scans/),
 # PYTHON (default /usr/bin/python3, which has python3-open3d),
 # SCANCLEAN_CLI (a built `scanclean` binary to render with; default: built in BUILD_DIR),
@@ -72,7 +76,10 @@ report=out/eval/outliers.md
 common=(--work "$work" --python "$python" --open3d-script tests/bench/outlier_eval_open3d.py)
 points=${POINTS:-30000}
 repeats=3
-if [ "$quick" = 1 ]; then points=10000; repeats=1; fi
+members=30
+if [ "$quick" = 1 ]; then points=10000; repeats=1; members=5; fi
+family=()
+if [ -n "${FAMILY_SEED:-}" ]; then family=(--family-seed "$FAMILY_SEED"); fi
 
 {
   echo "# Outlier-removal evaluation"
@@ -83,12 +90,20 @@ if [ "$quick" = 1 ]; then points=10000; repeats=1; fi
   echo
   "$exe" synthetic --points "$points" "${common[@]}"
   echo
-  if [ -f "$scans/samp41-utm.pcd" ]; then
-    "$exe" real "$scans/samp41-utm.pcd" "$scans/samp41-utm-ground.pcd" "${common[@]}"
-  else
-    echo "(real scan skipped: $scans/samp41-utm.pcd not found)"
-  fi
+  "$exe" family --members "$members" "${family[@]}" "${common[@]}"
   echo
+  for tile in samp41 samp11; do
+    if [ -f "$scans/$tile-utm.pcd" ]; then
+      "$exe" real "$scans/$tile-utm.pcd" "$scans/$tile-utm-ground.pcd" "${common[@]}"
+    else
+      echo "(real scan skipped: $scans/$tile-utm.pcd not found)"
+    fi
+    echo
+  done
+  if [ -f "$scans/capture0001.pcd" ]; then
+    "$exe" clean "$scans/capture0001.pcd" "$work/clean" --camera-frame "${common[@]}"
+    echo
+  fi
   "$exe" speed --repeats "$repeats" "${common[@]}"
 } | tee "$report"
 

@@ -198,6 +198,7 @@ class EmbeddedBackend : public Backend {
       out.points = s.size();
       out.would_remove = SelectOutliers(s, combined, *options).size();
       out.cached = scores->cached;
+      out.stats = OutlierStats(s, *options);
       if (!with_points) return;
       absl::StatusOr<PointSet> scored = ScoredPoints(
           view.points, s.slots, {s.plane, s.miniball, s.reciprocity, s.statistical, combined});

@@ -90,6 +90,7 @@ nlohmann::json ToJson(const ClassifyResult& r) {
                         {"points", r.points},   {"would_remove", r.would_remove},
                         {"cached", r.cached},   {"ms", RoundMs(r.ms)}};
   if (!r.file.empty()) out["file"] = r.file;
+  if (!r.stats.empty()) out["stats"] = r.stats;
   return out;
 }
 
@@ -183,6 +184,7 @@ std::string HumanLine(const ClassifyResult& r) {
   std::string line =
       absl::StrFormat("%d points scored at version %d, %d over the cut%s (%.1f ms)", r.points,
                       r.version, r.would_remove, r.cached ? ", cached scores" : "", r.ms);
+  for (const auto& [key, value] : r.stats) absl::StrAppend(&line, ", ", key, " ", value);
   if (!r.file.empty()) absl::StrAppend(&line, " -> ", r.file);
   return line;
 }

@@ -447,6 +447,7 @@ class RemoteBackendImpl : public RemoteBackend {
       out.points = preview->ids.size();
       out.would_remove = preview->would_remove;
       out.cached = preview->cached;
+      out.stats = preview->stats;
       if (!with_points) {
         out.ms = watch.ms();
         return out;

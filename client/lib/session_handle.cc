@@ -208,6 +208,7 @@ absl::Status AppendOutlierChunk(const v1::ClassifyOutliersChunk& chunk, bool fir
     preview->would_remove = chunk.would_remove();
     preview->cached = chunk.cached();
     preview->milliseconds = chunk.milliseconds();
+    preview->stats.insert(chunk.stats().begin(), chunk.stats().end());
     preview->ids.reserve(chunk.count());
   }
   if (chunk.offset() != preview->ids.size()) {

@@ -64,6 +64,7 @@ struct OutlierPreview {
   std::vector<std::uint32_t> ids;  // the scope's points, in the server's order
   std::vector<std::uint16_t> plane, miniball, reciprocity, statistical;
   std::vector<std::uint16_t> combined;  // empty unless asked for
+  std::map<std::string, double> stats;  // what the classification chose (the tool's stats)
 };
 
 // One session on a server. Cheap to copy (shares the channel and stub). Calls block; each

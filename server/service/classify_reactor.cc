@@ -20,8 +20,8 @@
 #include "server/service/deadline.h"
 #include "server/service/status_map.h"
 #include "server/session/outlier_cache.h"
-#include "server/tools/outliers/select.h"
 #include "server/tools/outliers/outliers.h"
+#include "server/tools/outliers/select.h"
 
 namespace scanclean::service {
 namespace {
@@ -130,10 +130,13 @@ class ClassifyReactor : public grpc::ServerWriteReactor<v1::ClassifyOutliersChun
     chunk_.set_would_remove(would_remove);
     chunk_.set_cached(result->cached);
     chunk_.set_milliseconds(ms);
+    for (const auto& [key, value] : OutlierStats(scores, options_)) {
+      (*chunk_.mutable_stats())[key] = value;
+    }
     spdlog::info(
         "session {} tool classify client {}: {} points (k {}, skip {}, {}) at version "
         "{}, {} over the cut, {:.1f} ms",
-        session_->id(), client_, ids_.size(), options_.k, options_.skip,
+        session_->id(), client_, ids_.size(), scores.k, scores.skip,
         result->cached ? "cached" : "classified", version, would_remove, ms);
     Next();
   }

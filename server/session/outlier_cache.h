@@ -9,6 +9,7 @@
 #include <list>
 #include <memory>
 #include <mutex>
+#include <optional>
 #include <string>
 #include <string_view>
 
@@ -27,8 +28,9 @@ namespace scanclean {
 struct OutlierCacheKey {
   std::string client;
   ToolScope scope;
-  int k = 0;
-  int skip = 0;
+  // Unset: chosen from the data (the same choice for the same points).
+  std::optional<int> k;
+  std::optional<int> skip;
   OutlierPlaneScale plane_scale = OutlierPlaneScale::kNeighbourhood;
 };
 

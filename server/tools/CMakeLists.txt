@@ -12,6 +12,9 @@ scanclean_library(scanclean_tools
     outliers/criteria.cc
     outliers/near_scope.cc
     outliers/rows.cc
+    outliers/graph.cc
+    outliers/scales.cc
+    outliers/calibration.cc
     outliers/select.cc
     smoother.cc
     relax.cc

@@ -8,11 +8,21 @@
 //               markdown table per set with precision, recall, F1 at each method's best cut,
 //               ROC AUC, clustered-outlier recall, the error 1 - F1 and its ratio to the best
 //               peer's error; then a summary against the targets.
+//   family      members of the evaluation family (tests/bench/eval_family.h): --members N
+//               (default 30) from --first I (default 0) of --family-seed S (default a fresh
+//               seed of the reporting range, >= 1000, printed); ours with no parameters beside
+//               each peer at the best setting of its grid per member, as ratios of the error
+//               1 - F1; the median and worst ratio and the members where ours loses.
+//               --peer-cache DIR keeps the peers' results per member between runs; --ours
+//               k=v,... replaces our defaults (experiments, tuning seeds < 1000 only).
 //   real FILE GROUND
 //               an airborne LiDAR tile and its reference ground subset; low outliers are
 //               labelled by the rule in LabelLowOutliers (documented in the output).
-//   speed       all four criteria for 1M points (k = 16; default plane scale and the previous
-//               default, neighbourhood) vs PCL StatisticalOutlierRemoval.
+//   speed       1M points: ours at defaults (every choice from the data, all four criteria)
+//               and with skip 0, vs PCL's and Open3D's statistical removal (k = 16), alternating.
+//   clean FILE OUTDIR
+//               a scan without gross outliers: the share our defaults remove, and a copy with
+//               the attribute "label" (1 = removed) for `scanclean render --color-by label`.
 //   fig15 FILE OUTDIR
 //               the paper's Fig. 15 on a real scan: each criterion alone thresholded to remove
 //               7 %, one PLY per panel (attribute "label": 1 = removed) for `scanclean render`,
@@ -23,8 +33,8 @@
 // by name), --python EXE (default
 // /usr/bin/python3), --dump DIR (raw score columns and labels per set, see g_dump_dir),
 // --open3d-script FILE (default tests/bench/outlier_eval_open3d.py of the
-// source tree), --no-open3d, --repeats N (speed mode, default 3), --camera-frame (fig15: the
-// scan is in a camera frame with y down; the panels are turned upright).
+// source tree), --no-open3d, --repeats N (speed mode, default 3), --camera-frame (fig15 and
+// clean: the scan is in a camera frame with y down; the copies are turned upright).
 #include <Eigen/Core>
 #include <algorithm>
 #include <array>
@@ -63,6 +73,7 @@
 #include "server/core/sample_scan.h"
 #include "server/core/selection.h"
 #include "server/tools/outliers/outliers.h"
+#include "tests/bench/eval_family.h"
 #include "tests/bench/outlier_eval_peers.h"
 
 #ifndef SCANCLEAN_OUTLIER_EVAL_SCRIPT
@@ -101,6 +112,17 @@ struct Args {
   bool camera_frame = false;   // fig15: the scan is in a camera frame (y down)
   std::set<std::string> sets;  // synthetic sets to run (empty: all)
   std::string dump;            // when set: raw score columns and labels are written here
+  // family mode: the family seed (none: a fresh one of the reporting range, printed), the
+  // number of members and the first member's index.
+  std::optional<std::uint64_t> family_seed;
+  int members = 30;
+  int first = 0;
+  // family mode: `outliers` parameters for ours instead of the defaults (key=value,...), for
+  // experiments on the tuning range only.
+  OptionValues ours;
+  // family mode: peer results kept per member in this directory between runs (the grids and
+  // the family generator are fixed; delete the directory when either changes).
+  std::string peer_cache;
 };
 
 // Set by --dump: each classification writes DIR/NAME.lSKIP.bin (uint64 n, n label bytes, then
@@ -427,6 +449,24 @@ OutlierCombination Weights(double pl, double mb, double bi, double st, OutlierCo
   return c;
 }
 
+// The choices of our defaults in a few words, from the tool's stats: the skip and the
+// criteria the calibration weighted down ("k 16, l 18, pl 0.85 bi 0.00").
+std::string StatsBrief(const std::map<std::string, double>& s) {
+  auto get = [&](const std::string& key) { return s.count(key) ? s.at(key) : std::nan(""); };
+  std::string calibrated;
+  static constexpr const char* kNames[4] = {"plane", "miniball", "reciprocity", "statistical"};
+  static constexpr const char* kShort[4] = {"pl", "mb", "bi", "st"};
+  for (int c = 0; c < 4; ++c) {
+    const double f = get(absl::StrCat("calibration_", kNames[c]));
+    if (f != 1.0) {
+      absl::StrAppend(&calibrated, calibrated.empty() ? "" : " ", kShort[c], " ",
+                      absl::StrFormat("%.2f", f));
+    }
+  }
+  return absl::StrFormat("k %g, l %g%s%s", get("k"), get("skip"), calibrated.empty() ? "" : ", ",
+                         calibrated);
+}
+
 // Our criteria and combinations with skips 0 and `cluster_skip`.
 std::vector<Row> EvaluateOurs(const LabelledSet& set, int cluster_skip,
                               std::vector<double>* ms_out) {
@@ -436,6 +476,23 @@ std::vector<Row> EvaluateOurs(const LabelledSet& set, int cluster_skip,
   Selection selection;
   const PointView view{set.points, grid, selection};
   const std::vector<Slot> slots = AllSlots(set.points);
+  {
+    // What a user gets with no parameters: the skip, the calibration and the cut from the data.
+    const auto start = Clock::now();
+    const Edit edit = Check(RemoveOutliers(view, slots, OutlierOptions{}), "RemoveOutliers");
+    const double ms = MsSince(start);
+    std::vector<std::uint8_t> removed, label;
+    for (Slot s : slots) {
+      removed.push_back(
+          std::binary_search(edit.removed.begin(), edit.removed.end(), set.points.id(s)));
+      label.push_back(set.label[s]);
+    }
+    Row row{"ours, defaults", absl::StrCat("no parameters: ", StatsBrief(edit.stats)),
+            ScoreMask(removed, label), Kind::kCombined};
+    row.primary = true;
+    row.ms = ms;
+    rows.push_back(row);
+  }
   std::vector<int> skips = {0};
   if (cluster_skip > 0) skips.push_back(cluster_skip);
   for (int skip : skips) {
@@ -505,7 +562,6 @@ std::vector<Row> EvaluateOurs(const LabelledSet& set, int cluster_skip,
       const std::vector<float> combined = CombineScores(*source, combo);
       Row row{name, absl::StrCat(l, ", ", WeightsText(combo)), ScoreAtBestCut(combined, label),
               Kind::kCombined};
-      row.primary = skip == cluster_skip && &combo == &std::get<1>(combos.back());
       rows.push_back(row);
       if (&combo == &std::get<1>(combos.back())) {
         // The same at the fixed default threshold: what a user gets without tuning.
@@ -530,7 +586,7 @@ void KeepBest(std::optional<Row>* best, Row row) {
 
 // Peer grids: wide enough that the best setting lies inside them on every set.
 constexpr int kSorMeanK[] = {8, 16, 32, 64};
-constexpr double kSorStddev[] = {0.1, 0.25, 0.5, 1.0, 1.5, 2.0, 3.0};
+constexpr double kSorStddev[] = {0.1, 0.25, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0};
 constexpr double kRorRadius[] = {2.0, 3.0, 4.0, 6.0, 8.0};  // times the median NN distance
 constexpr int kRorMinNeighbors[] = {2, 4, 8, 16, 24, 32};
 
@@ -687,8 +743,9 @@ void PrintLegend() {
       "scores: best cut over all thresholds). AUC: ROC area of the score; `*` = a yes/no filter, "
       "whose single operating point gives (TPR + TNR) / 2. R clustered: share of the clustered "
       "outliers removed at that setting. Error = 1 - F1; \"/ best peer\" divides it by the "
-      "lowest peer error of the set. Bold: the default combination with l = the largest "
-      "cluster (the targets below). k = 16 for all our rows.\n");
+      "lowest peer error of the set. Bold: ours with no parameters (skip, calibration and cut "
+      "chosen from the data: a yes/no removal, the targets below); the other rows of ours at "
+      "the skip they name and their best cut. k = 16 for all our rows.\n");
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -730,7 +787,7 @@ int RunSynthetic(const Args& args) {
   }
   absl::PrintF("\n### Targets\n\n");
   absl::PrintF(
-      "| set | best peer | its error | ours (default, l = 10) error | ratio (target <= 0.5) | R "
+      "| set | best peer | its error | ours (defaults) error | ratio (target <= 0.5) | R "
       "clustered (target >= 0.9) | best combined of ours | its error |\n");
   absl::PrintF("| --- | --- | --- | --- | --- | --- | --- | --- |\n");
   int misses = 0;
@@ -761,9 +818,11 @@ PointSet Load(const std::string& path) {
 
 // Labels the low outliers of an airborne LiDAR tile. Rule: a point is a low outlier when it is
 // not in the reference ground subset (exact coordinates) and lies more than `depth_m` below
-// its local ground estimate, the median height of the `neighbours` reference-ground points
-// nearest to it horizontally (the point itself excluded). Returns labels per slot of `all`
-// (0 or kLabelScatteredOutlier) and the number of ground points matched.
+// the local ground minimum, the lowest of the `neighbours` reference-ground points nearest to
+// it horizontally (ties by height). The minimum, not the median: on a steep slope (samp11) the
+// median of the nearest ground points stands above many points of the slope that are no
+// outliers. Returns labels per slot of `all` (0 or kLabelScatteredOutlier) and the number of
+// ground points matched.
 std::vector<std::uint8_t> LabelLowOutliers(const PointSet& all, const PointSet& ground,
                                            double depth_m, int neighbours, std::size_t* matched) {
   std::set<std::tuple<double, double, double>> ground_keys;
@@ -790,11 +849,9 @@ std::vector<std::uint8_t> LabelLowOutliers(const PointSet& all, const PointSet& 
     const std::size_t m = std::min<std::size_t>(neighbours, d.size());
     if (m == 0) continue;
     std::partial_sort(d.begin(), d.begin() + m, d.end());
-    std::vector<double> z;
-    for (std::size_t i = 0; i < m; ++i) z.push_back(d[i].second);
-    std::nth_element(z.begin(), z.begin() + z.size() / 2, z.end());
-    const double estimate = z[z.size() / 2];
-    if (p.z() < estimate - depth_m) label[s] = kLabelScatteredOutlier;
+    double lowest = d[0].second;
+    for (std::size_t i = 1; i < m; ++i) lowest = std::min(lowest, d[i].second);
+    if (p.z() < lowest - depth_m) label[s] = kLabelScatteredOutlier;
   }
   return label;
 }
@@ -814,8 +871,8 @@ int RunReal(const Args& args) {
   // Depth histogram of the labelled points, for the record.
   set.description = absl::StrFormat(
       "%d points, %d of them in the reference ground subset; labelled outliers: %d points that "
-      "are not ground and lie more than %g m below the median height of their %d horizontally "
-      "nearest ground points",
+      "are not ground and lie more than %g m below the lowest of their %d horizontally nearest "
+      "ground points",
       set.points.size(), matched, t.positives, kDepth, kNeighbours);
   absl::PrintF("## Outlier removal on a real airborne scan\n\n");
   PrintLegend();
@@ -823,10 +880,30 @@ int RunReal(const Args& args) {
   std::vector<Row> ours = EvaluateOurs(set, set.cluster_max, nullptr);
   rows.insert(rows.end(), ours.begin(), ours.end());
   const SetSummary s = PrintTable(set, rows, false);
-  absl::PrintF("\nOurs (default, l = 10) error %s vs best peer (%s) %s: ratio %s.\n",
+  absl::PrintF("\nOurs (defaults) error %s vs best peer (%s) %s: ratio %s.\n",
                Num(s.primary_error).c_str(), s.best_peer.c_str(), Num(s.best_peer_error).c_str(),
                Num(SafeDiv(s.primary_error, s.best_peer_error), 2).c_str());
   return 0;
+}
+
+// Open3D's remove_statistical_outlier(nb_neighbors = 16, std_ratio = 1) on `xyz`, timed inside
+// the script around the call alone (wall and process CPU, ms); {nan, nan} without Open3D.
+std::pair<double, double> TimeOpen3dSor(const Args& args, std::span<const float> xyz) {
+  if (!args.open3d) return {std::nan(""), std::nan("")};
+  const std::filesystem::path work(args.work);
+  const std::string ply = (work / "speed.ply").string();
+  const std::string masks = (work / "speed.o3d.bin").string();
+  const std::string json_path = (work / "speed.o3d.json").string();
+  static bool written = false;  // the same points for every repeat
+  if (!written) WritePlyXyz(ply, xyz);
+  written = true;
+  const std::string command = absl::StrCat("'", args.python, "' '", args.open3d_script, "' '", ply,
+                                           "' '", masks, "' 16 1 > '", json_path, "'");
+  if (std::system(command.c_str()) != 0) Die("Open3D run failed: " + command);
+  std::ifstream json_in(json_path);
+  const nlohmann::json info = nlohmann::json::parse(json_in);
+  const auto& setting = info["settings"][0];
+  return {setting[2].get<double>(), setting[3].get<double>()};
 }
 
 int RunSpeed(const Args& args) {
@@ -839,38 +916,60 @@ int RunSpeed(const Args& args) {
   const PointView view{points, grid, selection};
   const std::vector<Slot> slots = AllSlots(points);
   const std::vector<float> xyz = Xyz(points);
-  OutlierOptions options;
-  options.k = 16;
-  std::vector<double> ours, pcl, ours_cpu, pcl_cpu, pooled, pooled_cpu;
-  // The previous default (neighbourhood plane scale), for the cost of the consensus scale.
-  OutlierOptions pooled_options = options;
-  pooled_options.plane_scale = OutlierPlaneScale::kNeighbourhood;
+  const OutlierOptions defaults;
+  OutlierOptions no_skip;  // the paper's neighbourhood (the previous default)
+  no_skip.skip = 0;
+  struct Series {
+    std::string name;
+    std::vector<double> wall, cpu;
+  };
+  std::vector<Series> series = {
+      {"ours at defaults: RemoveOutliers with no parameters (the skip chosen from the data, all "
+       "four criteria, calibration, cut; kNN rows included)",
+       {},
+       {}},
+      {"ours, skip = 0 (the paper's neighbourhood), otherwise the same", {}, {}},
+      {absl::StrCat(PclVersion(),
+                    " StatisticalOutlierRemoval, mean_k = 16 (k-d tree build "
+                    "included)"),
+       {},
+       {}},
+      {"Open3D remove_statistical_outlier, nb_neighbors = 16, std_ratio = 1 (KD tree build "
+       "included)",
+       {},
+       {}},
+  };
   // Process CPU time (all threads) in ms, next to the wall time: the machine may be shared.
   auto cpu_ms = [] { return 1000.0 * static_cast<double>(std::clock()) / CLOCKS_PER_SEC; };
+  std::map<std::string, double> chosen;
   for (int r = 0; r < args.repeats; ++r) {
-    auto start = Clock::now();
-    double cpu_start = cpu_ms();
-    const OutlierScores scores = Check(ClassifyOutliers(view, slots, options), "ClassifyOutliers");
-    ours.push_back(MsSince(start));
-    ours_cpu.push_back(cpu_ms() - cpu_start);
-    if (scores.size() != points.size()) Die("short scores");
-    start = Clock::now();
-    cpu_start = cpu_ms();
-    const OutlierScores pooled_scores =
-        Check(ClassifyOutliers(view, slots, pooled_options), "ClassifyOutliers (neighbourhood)");
-    pooled.push_back(MsSince(start));
-    pooled_cpu.push_back(cpu_ms() - cpu_start);
-    if (pooled_scores.size() != points.size()) Die("short scores");
+    for (int which = 0; which < 2; ++which) {
+      const auto start = Clock::now();
+      const double cpu_start = cpu_ms();
+      const Edit edit =
+          Check(RemoveOutliers(view, slots, which == 0 ? defaults : no_skip), "RemoveOutliers");
+      series[which].wall.push_back(MsSince(start));
+      series[which].cpu.push_back(cpu_ms() - cpu_start);
+      if (which == 0) chosen = edit.stats;
+    }
     if (HavePcl()) {
-      start = Clock::now();
-      cpu_start = cpu_ms();
+      const auto start = Clock::now();
+      const double cpu_start = cpu_ms();
       const std::vector<std::uint8_t> removed = PclStatisticalRemoved(xyz, 16, 1.0);
-      pcl.push_back(MsSince(start));
-      pcl_cpu.push_back(cpu_ms() - cpu_start);
+      series[2].wall.push_back(MsSince(start));
+      series[2].cpu.push_back(cpu_ms() - cpu_start);
       if (removed.size() != points.size()) Die("short PCL mask");
     }
+    const auto [wall, cpu] = TimeOpen3dSor(args, xyz);
+    if (std::isfinite(wall)) {
+      series[3].wall.push_back(wall);
+      series[3].cpu.push_back(cpu);
+    }
   }
-  auto stats = [](std::vector<double> v) {
+  auto best = [](const std::vector<double>& v) {
+    return v.empty() ? std::nan("") : *std::min_element(v.begin(), v.end());
+  };
+  auto text = [](std::vector<double> v) {
     if (v.empty()) return std::string("–");
     std::sort(v.begin(), v.end());
     return absl::StrFormat("%.0f ms (median %.0f ms)", v.front(), v[v.size() / 2]);
@@ -879,23 +978,87 @@ int RunSpeed(const Args& args) {
       "## Speed: %d points (bumpy height field with 5 %% + 1 %% outliers, generation order)\n\n",
       points.size());
   absl::PrintF(
-      "%u hardware threads; ours with threads = 0 (%d workers); %d repeats, alternating.\n\n",
-      std::thread::hardware_concurrency(), ResolveThreads(0), args.repeats);
+      "%u hardware threads; ours with threads = 0 (%d workers); %d repeats, alternating. Ours at "
+      "defaults chose %s.\n\n",
+      std::thread::hardware_concurrency(), ResolveThreads(0), args.repeats,
+      StatsBrief(chosen).c_str());
   absl::PrintF("| method | best wall time | process CPU time |\n| --- | --- | --- |\n");
-  absl::PrintF(
-      "| ours: ClassifyOutliers, all four criteria, k = 16, l = 0 (kNN graph included) | %s | %s "
-      "|\n",
-      stats(ours).c_str(), stats(ours_cpu).c_str());
-  absl::PrintF("| ours, plane_scale = neighbourhood (previous default) | %s | %s |\n",
-               stats(pooled).c_str(), stats(pooled_cpu).c_str());
-  if (HavePcl()) {
-    absl::PrintF(
-        "| %s StatisticalOutlierRemoval, mean_k = 16 (k-d tree build included) | %s | %s |\n",
-        PclVersion().c_str(), stats(pcl).c_str(), stats(pcl_cpu).c_str());
-    const double a = *std::min_element(ours.begin(), ours.end());
-    const double b = *std::min_element(pcl.begin(), pcl.end());
-    absl::PrintF("\nRatio ours / PCL (best runs): %.2f (target <= 1).\n", a / b);
+  for (const Series& s : series) {
+    if (s.wall.empty()) continue;
+    absl::PrintF("| %s | %s | %s |\n", s.name.c_str(), text(s.wall).c_str(), text(s.cpu).c_str());
   }
+  absl::PrintF(
+      "\nRatio ours at defaults / Open3D SOR (best runs): %s wall, %s CPU (target <= 1); / PCL "
+      "SOR: %s wall.\n",
+      Num(best(series[0].wall) / best(series[3].wall), 2).c_str(),
+      Num(best(series[0].cpu) / best(series[3].cpu), 2).c_str(),
+      Num(best(series[0].wall) / best(series[2].wall), 2).c_str());
+  return 0;
+}
+
+// Our defaults on one labelled set: the removal mask, its time and what was chosen.
+struct DefaultRun {
+  Metrics metrics;
+  double ms = 0.0;
+  double removed_share = 0.0;
+  std::vector<std::uint8_t> removed_mask;  // per live slot, ascending
+  std::map<std::string, double> stats;
+};
+
+DefaultRun RunDefaults(const LabelledSet& set, const OptionValues& params = {}) {
+  HashGrid grid(EstimateCellSize(set.points));
+  grid.Build(set.points);
+  Selection selection;
+  const PointView view{set.points, grid, selection};
+  const std::vector<Slot> slots = AllSlots(set.points);
+  const OutlierOptions defaults = Check(ParseOutlierOptions(params), "--ours");
+  DefaultRun run;
+  const auto start = Clock::now();
+  const Edit edit = Check(RemoveOutliers(view, slots, defaults), "RemoveOutliers");
+  run.ms = MsSince(start);
+  std::vector<std::uint8_t> removed, label;
+  for (Slot s : slots) {
+    removed.push_back(
+        std::binary_search(edit.removed.begin(), edit.removed.end(), set.points.id(s)));
+    label.push_back(set.label[s]);
+  }
+  run.metrics = ScoreMask(removed, label);
+  run.removed_mask = removed;
+  run.removed_share = static_cast<double>(edit.removed.size()) / static_cast<double>(slots.size());
+  run.stats = edit.stats;
+  return run;
+}
+
+// A scan without gross outliers: the share our defaults remove, and a copy of the scan with
+// the attribute "label" (1 = removed) for `scanclean render --color-by label` (before/after
+// pictures in docs/tools/outliers.md). --camera-frame turns a camera-frame scan upright.
+int RunClean(const Args& args) {
+  if (args.positional.size() != 2) Die("clean: expected FILE OUTDIR");
+  const std::string input = args.positional[0];
+  const std::filesystem::path out_dir = args.positional[1];
+  std::filesystem::create_directories(out_dir);
+  LabelledSet set;
+  set.points = Load(input);
+  set.label.assign(set.points.slot_count(), 0);
+  set.name = std::filesystem::path(input).stem().string();
+  const DefaultRun ours = RunDefaults(set);
+  absl::PrintF("| %s | %d | %.2f %% (%d points) | %.0f ms | %s |\n",
+               std::filesystem::path(input).filename().string().c_str(), set.points.size(),
+               100.0 * ours.removed_share,
+               static_cast<std::size_t>(std::llround(ours.removed_share * set.points.size())),
+               ours.ms, StatsBrief(ours.stats).c_str());
+  PointSet copy = set.points;
+  if (args.camera_frame) {
+    for (Eigen::Vector3f& p : copy.mutable_positions()) p = Eigen::Vector3f(-p.x(), -p.y(), p.z());
+  }
+  int index = -1;
+  if (!copy.AddAttribute({"label", ScalarType::kUInt8}, &index).ok()) Die("label attribute");
+  const std::vector<Slot> slots = AllSlots(set.points);
+  for (std::size_t i = 0; i < slots.size(); ++i) {
+    copy.mutable_attribute(index)[slots[i]] = ours.removed_mask[i];
+  }
+  const std::string path = (out_dir / (set.name + ".removed.ply")).string();
+  if (absl::Status st = WritePointFile(copy, path); !st.ok()) Die(std::string(st.message()));
   return 0;
 }
 
@@ -1040,6 +1203,179 @@ int RunFig15(const Args& args) {
   return 0;
 }
 
+// ---------------------------------------------------------------------------------------------
+// The evaluation family (tests/bench/eval_family.h): ours at defaults against each peer at the
+// best setting of its grid, per member.
+
+// A member as a labelled set: uniform outliers are scattered ones, clustered and hovering clumps
+// clustered ones, sparse surface regions are surface (to be kept).
+LabelledSet FromFamily(FamilyCloud cloud) {
+  LabelledSet set;
+  set.name = absl::StrCat("member ", cloud.member.index);
+  set.description = absl::StrCat(cloud.member.Describe(), "; ", cloud.detail);
+  set.label.resize(cloud.labels.size());
+  for (std::size_t i = 0; i < cloud.labels.size(); ++i) {
+    const std::uint8_t l = cloud.labels[i];
+    set.label[i] = l == kFamilyUniformOutlier ? kLabelScatteredOutlier
+                   : (l == kFamilyClusteredOutlier || l == kFamilyHoveringOutlier)
+                       ? kLabelClusteredOutlier
+                       : 0;
+  }
+  set.points = std::move(cloud.points);
+  return set;
+}
+
+struct MemberOutcome {
+  FamilyMember member;
+  double ours_f1 = 0.0, ours_ms = 0.0, ours_removed_share = 0.0;
+  double ours_best_cut_f1 = 0.0, ours_auc = 0.0;  // the same scores at their best cut
+  std::map<std::string, double> stats;
+  std::vector<Row> peers;  // each peer at its best setting
+  double best_peer_error = std::nan("");
+  std::string best_peer;
+  double ratio = std::nan("");  // our error over the best peer's
+};
+
+// EvaluatePeers, through --peer-cache when given (one JSON file per member).
+std::vector<Row> CachedPeers(const LabelledSet& set, const FamilyMember& member, const Args& args) {
+  const std::string path =
+      args.peer_cache.empty()
+          ? ""
+          : absl::StrCat(args.peer_cache, "/", member.family_seed, "-", member.index, ".json");
+  if (!path.empty() && std::filesystem::exists(path)) {
+    std::ifstream in(path);
+    std::vector<Row> rows;
+    for (const auto& j : nlohmann::json::parse(in)) {
+      Row r{j["method"], j["setting"], Metrics{}, Kind::kPeer};
+      r.metrics.f1 = j["f1"];
+      r.metrics.precision = j["precision"];
+      r.metrics.recall = j["recall"];
+      r.ms = j["ms"];
+      rows.push_back(r);
+    }
+    return rows;
+  }
+  std::vector<Row> rows = EvaluatePeers(set, args);
+  if (!path.empty()) {
+    std::filesystem::create_directories(args.peer_cache);
+    nlohmann::json out = nlohmann::json::array();
+    for (const Row& r : rows) {
+      out.push_back({{"method", r.method},
+                     {"setting", r.setting},
+                     {"f1", r.metrics.f1},
+                     {"precision", r.metrics.precision},
+                     {"recall", r.metrics.recall},
+                     {"ms", r.ms}});
+    }
+    std::ofstream(path) << out.dump() << "\n";
+  }
+  return rows;
+}
+
+int RunFamily(const Args& args) {
+  const std::uint64_t family = args.family_seed.value_or(FreshReportingSeed());
+  const bool tuning = IsTuningSeed(family);
+  if (!args.ours.empty() && !tuning) Die("--ours is for the tuning range (family seeds < 1000)");
+  FamilyOptions fo;
+  absl::PrintF("## Outlier removal on the evaluation family (family seed %d, %s range)\n\n", family,
+               tuning ? "tuning" : "reporting");
+  absl::PrintF(
+      "`outlier_eval family --family-seed %d --members %d --first %d`. Machine: %u hardware "
+      "threads (ours: threads = 0). %s. Members of %d-%d surface points (tests/bench/"
+      "eval_family.h); ours with no parameters (a yes/no removal), each peer at the best F1 of "
+      "its grid per member (PCL SOR mean_k x stddev_mul, PCL ROR radius x min_neighbors, Open3D "
+      "SOR nb_neighbors x std_ratio). Ratio = our error (1 - F1) / the best peer's; time = ours "
+      "at defaults and the best peer at its best setting, wall clock.\n\n",
+      family, args.members, args.first, std::thread::hardware_concurrency(),
+      HavePcl() ? PclVersion().c_str() : "PCL not found: PCL rows skipped", fo.min_points,
+      fo.max_points);
+  absl::PrintF(
+      "| member | shape | noise | density | outliers %% | ours F1 | at best cut (AUC) | k, l "
+      "(roughness) | "
+      "best peer | its F1 | ratio | ours ms | peer ms |\n| --- | --- | --- | --- | --- | --- | "
+      "--- | --- | --- | --- | --- | --- | --- |\n");
+  std::vector<MemberOutcome> outcomes;
+  for (int i = args.first; i < args.first + args.members; ++i) {
+    MemberOutcome m;
+    m.member = DrawFamilyMember(family, i, fo);
+    LabelledSet set = FromFamily(Check(MakeFamilyCloud(m.member), m.member.Describe()));
+    const DefaultRun ours = RunDefaults(set, args.ours);
+    m.ours_f1 = ours.metrics.f1;
+    m.ours_ms = ours.ms;
+    m.ours_removed_share = ours.removed_share;
+    m.stats = ours.stats;
+    {
+      // The same scores at their best cut: what the cut chosen from the data costs.
+      HashGrid grid(EstimateCellSize(set.points));
+      grid.Build(set.points);
+      Selection selection;
+      const PointView view{set.points, grid, selection};
+      const std::vector<Slot> slots = AllSlots(set.points);
+      const OutlierOptions o = Check(ParseOutlierOptions(args.ours), "--ours");
+      const OutlierScores scores = Check(ClassifyOutliers(view, slots, o), "ClassifyOutliers");
+      std::vector<std::uint8_t> label(scores.size());
+      for (std::size_t j = 0; j < scores.size(); ++j) label[j] = set.label[scores.slots[j]];
+      const Metrics at_best = ScoreAtBestCut(CombineScores(scores, o.combination), label);
+      m.ours_best_cut_f1 = at_best.f1;
+      m.ours_auc = at_best.auc;
+    }
+    m.peers = CachedPeers(set, m.member, args);
+    const Row* best = nullptr;
+    for (const Row& r : m.peers) {
+      if (best == nullptr || r.metrics.f1 > best->metrics.f1) best = &r;
+    }
+    if (best != nullptr) {
+      m.best_peer_error = 1.0 - best->metrics.f1;
+      m.best_peer = absl::StrCat(best->method, " (", best->setting, ")");
+      m.ratio = (1.0 - m.ours_f1) / std::max(m.best_peer_error, 1e-9);
+    }
+    const double share =
+        m.member.uniform_outliers + m.member.clustered_outliers + m.member.hovering_outliers;
+    auto stat = [&](const char* key) {
+      return m.stats.count(key) ? m.stats.at(key) : std::nan("");
+    };
+    absl::PrintF(
+        "| %d | %s | %.2f | %.1f | %.1f | %s | %s (%s) | %g, %g (%.2f) | %s | %s | %s | %.0f | %s "
+        "|\n",
+        i, std::string(FamilyShapeName(m.member.shape)).c_str(), m.member.noise,
+        m.member.density_ratio, 100.0 * share, Num(m.ours_f1).c_str(),
+        Num(m.ours_best_cut_f1).c_str(), Num(m.ours_auc).c_str(), stat("k"), stat("skip"),
+        stat("roughness"), best != nullptr ? best->method.c_str() : "–",
+        best != nullptr ? Num(best->metrics.f1).c_str() : "–", Num(m.ratio, 2).c_str(), m.ours_ms,
+        best != nullptr ? Num(best->ms, 0).c_str() : "–");
+    std::fflush(stdout);
+    outcomes.push_back(std::move(m));
+  }
+  std::vector<double> ratios;
+  int half = 0, losses = 0;
+  std::string lost;
+  for (const MemberOutcome& m : outcomes) {
+    if (std::isnan(m.ratio)) continue;
+    ratios.push_back(m.ratio);
+    half += m.ratio <= 0.5;
+    if (m.ratio > 1.0) {
+      ++losses;
+      absl::StrAppend(&lost, lost.empty() ? "" : "; ", "member ", m.member.index, " (",
+                      m.member.Describe(), ": ours F1 ", Num(m.ours_f1), ", ", m.best_peer, " ",
+                      Num(1.0 - m.best_peer_error), ")");
+    }
+  }
+  std::sort(ratios.begin(), ratios.end());
+  const double median =
+      ratios.empty()
+          ? std::nan("")
+          : (ratios.size() % 2 ? ratios[ratios.size() / 2]
+                               : 0.5 * (ratios[ratios.size() / 2 - 1] + ratios[ratios.size() / 2]));
+  absl::PrintF(
+      "\n| members | median ratio | worst ratio | ratio <= 0.5 (target >= 90 %%) | ours loses "
+      "(ratio > 1, target 0) |\n| --- | --- | --- | --- | --- |\n| %zu | %s | %s | %d (%.0f %%) | "
+      "%d |\n",
+      ratios.size(), Num(median, 2).c_str(), ratios.empty() ? "–" : Num(ratios.back(), 2).c_str(),
+      half, ratios.empty() ? 0.0 : 100.0 * half / static_cast<double>(ratios.size()), losses);
+  if (!lost.empty()) absl::PrintF("\nMembers where ours loses: %s.\n", lost.c_str());
+  return 0;
+}
+
 Args ParseArgs(int argc, char** argv) {
   Args a;
   if (argc < 2)
@@ -1070,6 +1406,21 @@ Args ParseArgs(int argc, char** argv) {
       a.camera_frame = true;
     } else if (s == "--repeats") {
       a.repeats = std::stoi(value());
+    } else if (s == "--family-seed") {
+      a.family_seed = std::stoull(value());
+    } else if (s == "--members") {
+      a.members = std::stoi(value());
+    } else if (s == "--ours") {
+      const std::string list = value();
+      for (const std::string& kv : std::vector<std::string>(absl::StrSplit(list, ','))) {
+        const std::vector<std::string> p = absl::StrSplit(kv, absl::MaxSplits('=', 1));
+        if (p.size() != 2) Die(absl::StrCat("--ours: expected key=value, got ", kv));
+        a.ours[p[0]] = p[1];
+      }
+    } else if (s == "--peer-cache") {
+      a.peer_cache = value();
+    } else if (s == "--first") {
+      a.first = std::stoi(value());
     } else if (s.rfind("--", 0) == 0) {
       Die("unknown option " + s);
     } else {
@@ -1103,5 +1454,7 @@ int main(int argc, char** argv) {
   if (args.mode == "real") return RunReal(args);
   if (args.mode == "speed") return RunSpeed(args);
   if (args.mode == "fig15") return RunFig15(args);
+  if (args.mode == "clean") return RunClean(args);
+  if (args.mode == "family") return RunFamily(args);
   Die("unknown mode " + args.mode);
 }

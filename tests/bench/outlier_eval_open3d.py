@@ -6,7 +6,8 @@ Usage: outlier_eval_open3d.py CLOUD.ply MASKS.bin NB_LIST STD_LIST
 Reads the points of CLOUD.ply, runs PointCloud.remove_statistical_outlier(nb_neighbors,
 std_ratio) for every pair of the comma-separated lists (nb_neighbors varies slowest) and writes
 one byte per point and setting to MASKS.bin (1 = removed), settings in that order. Prints one
-JSON object on stdout: {"points": n, "version": "...", "settings": [[nb, std, ms], ...]}.
+JSON object on stdout: {"points": n, "version": "...", "settings": [[nb, std, ms, cpu_ms], ...]}
+(wall and process CPU time of the call).
 Scoring against the labels is done by the caller, so both peers and our criteria are scored by
 the same code.
 """
@@ -32,12 +33,14 @@ def main(argv):
         for nb in nb_list:
             for std in std_list:
                 start = time.perf_counter()
+                cpu_start = time.process_time()
                 _, kept = cloud.remove_statistical_outlier(nb_neighbors=nb, std_ratio=std)
                 ms = (time.perf_counter() - start) * 1000.0
+                cpu_ms = (time.process_time() - cpu_start) * 1000.0
                 removed = np.ones(n, dtype=np.uint8)
                 removed[np.asarray(kept, dtype=np.int64)] = 0
                 out.write(removed.tobytes())
-                settings.append([nb, std, round(ms, 1)])
+                settings.append([nb, std, round(ms, 1), round(cpu_ms, 1)])
     print(json.dumps({"points": n, "version": o3d.__version__, "settings": settings}))
     return 0
 

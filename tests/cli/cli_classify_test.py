@@ -79,11 +79,14 @@ def main():
                 session = cli.one("import", scan, "--name", "scan")["session"]
                 out = os.path.join(work, "%s.ply" % mode)
                 line = cli.one("classify", "scan", "k=12", *WEIGHTS, "--out", out)
-                check(sorted(line.keys()) == ["cached", "file", "ms", "points", "session", "version", "would_remove"],
+                check(sorted(line.keys()) == ["cached", "file", "ms", "points", "session", "stats", "version", "would_remove"],
                       "%s: classify keys %r" % (mode, sorted(line)))
                 check(line["session"] == session and line["version"] == 0, "%s: classify %r" % (mode, line))
                 check(line["points"] == len(points) and not line["cached"], "%s: classify %r" % (mode, line))
                 check(line["file"] == out, "%s: file %r" % (mode, line))
+                stats = line["stats"]
+                check(stats["k"] == 12 and stats["k_auto"] == 0 and stats["skip_auto"] == 1
+                      and stats["cut"] == 0.85, "%s: classify stats %r" % (mode, stats))
                 scores = scored_rows(out)
                 check_scores(scores, line, tol, mode)
                 check(line["would_remove"] > 0, "%s: nothing over the default cut" % mode)

@@ -6,6 +6,7 @@
 
 #include <cmath>
 #include <cstdint>
+#include <map>
 #include <memory>
 #include <string>
 #include <vector>
@@ -146,6 +147,28 @@ TEST_F(ClassifyServiceTest, CriteriaAreTheQuantisedLocalClassification) {
   EXPECT_EQ(p->combined, QuantizeScores(combined));
   EXPECT_EQ(p->would_remove, SelectOutliers(local, combined, options).size());
   EXPECT_GE(p->milliseconds, 0.0);
+}
+
+TEST_F(ClassifyServiceTest, PreviewAndToolReportWhatTheDefaultsChose) {
+  // The preview's first message and the tool's response carry the scales and the cut chosen
+  // from the data, the same as the embedded classification's OutlierStats.
+  absl::StatusOr<OutlierPreview> p = handle_->ClassifyOutliers({}, Scope::InBrush(brush_));
+  ASSERT_TRUE(p.ok()) << p.status();
+  const OutlierScores local = Local(brush_, OutlierOptions{});
+  const std::map<std::string, double> expected = OutlierStats(local, OutlierOptions{});
+  for (const char* key : {"k", "k_auto", "roughness", "skip", "skip_auto", "cut", "cut_auto"}) {
+    ASSERT_TRUE(p->stats.contains(key)) << key;
+    EXPECT_EQ(p->stats.at(key), expected.at(key)) << key;
+  }
+  EXPECT_EQ(p->stats.at("k_auto"), 1.0);
+  EXPECT_EQ(p->stats.at("skip_auto"), 1.0);
+  absl::StatusOr<client::ToolResult> removed =
+      handle_->Apply("outliers", {{"skip", "4"}}, Scope::InBrush(brush_));
+  ASSERT_TRUE(removed.ok()) << removed.status();
+  EXPECT_EQ(removed->stats.at("skip"), 4.0);
+  EXPECT_EQ(removed->stats.at("skip_auto"), 0.0);
+  EXPECT_EQ(removed->stats.at("k"), expected.at("k"));
+  EXPECT_EQ(removed->stats.at("cut"), OutlierOptions::kDefaultThreshold);
 }
 
 TEST_F(ClassifyServiceTest, NewWeightsHitTheCacheAndTheToolReusesIt) {

@@ -127,8 +127,8 @@ PointId OutsideNeighbour(const Session& session, const ToolScope& scope, const O
   session.Read("a", [&](const SessionView& view) {
     const std::vector<Slot> slots = ResolveScope(view, scope);
     KnnGraphOptions g;
-    g.k = o.k;
-    g.skip = o.skip;
+    g.k = o.k.value();
+    g.skip = o.skip.value();
     absl::StatusOr<KnnGraph> graph = BuildKnnGraph(view.points, slots, g);
     ASSERT_TRUE(graph.ok());
     for (std::size_t i = 0; i < graph->size() && found == kInvalidPointId; ++i) {
@@ -349,7 +349,8 @@ TEST_F(OutlierCacheTest, RandomEditsNeverLeaveStaleScores) {
 }
 
 TEST_F(OutlierCacheTest, OutliersToolReusesTheScoresAndRemovesTheSame) {
-  ToolParams params = {{"w_miniball", "1"}, {"percent", "3"}};
+  // The neighbourhood of Options() (k 16, skip 0): the cache key is the options as given.
+  ToolParams params = {{"w_miniball", "1"}, {"percent", "3"}, {"k", "16"}, {"skip", "0"}};
   params["brush"] = "box:0,0,1,0.2,0.2,0.2";
   absl::StatusOr<ToolRequest> request = MakeToolRequest("outliers", params);
   ASSERT_TRUE(request.ok()) << request.status();
@@ -614,6 +615,7 @@ TEST(OutlierScoresReachTest, IsTheScopeReachPlusTheBoundaryReach) {
   const PointView view{line, grid, none};
   OutlierOptions o;
   o.k = 3;
+  o.skip = 0;
   o.plane_scale = OutlierPlaneScale::kNeighbourhood;
   const std::vector<Slot> scope = {5};
   absl::StatusOr<OutlierScores> s = ClassifyOutliers(view, scope, o);

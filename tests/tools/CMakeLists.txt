@@ -13,6 +13,11 @@ scanclean_test(outliers_test
   SOURCES outliers/outliers_test.cc
   LIBS scanclean_tools)
 
+# The neighbourhood, noise floor and calibration outlier removal chooses from the data.
+scanclean_test(outlier_scales_test
+  SOURCES outliers/scales_test.cc
+  LIBS scanclean_tools)
+
 # The removal cut of outlier removal (paper §5.3.4) against a sorting oracle.
 scanclean_test(outlier_select_test
   SOURCES outliers/select_test.cc

@@ -1,5 +1,10 @@
 #include "server/tools/outliers/criteria.h"
 
+#include <tbb/blocked_range.h>
+#include <tbb/enumerable_thread_specific.h>
+#include <tbb/parallel_for.h>
+#include <tbb/task_group.h>
+
 #include <algorithm>
 #include <array>
 #include <atomic>
@@ -11,14 +16,10 @@
 #include <utility>
 #include <vector>
 
-#include <tbb/blocked_range.h>
-#include <tbb/enumerable_thread_specific.h>
-#include <tbb/parallel_for.h>
-#include <tbb/task_group.h>
-
 #include "server/core/miniball.h"
 #include "server/core/plane_fit.h"
 #include "server/core/row_fit.h"
+#include "server/tools/outliers/graph.h"
 #include "server/tools/outliers/rows.h"
 #include "server/tools/tool_util.h"
 
@@ -43,6 +44,14 @@ constexpr std::size_t kBlock = 1024;
 constexpr int kLinearScanMaxK = 32;
 // Lower bound of the log-spacing spread (a 1e-6 relative spacing change is rounding).
 constexpr double kMinLogSigma = 1e-6;
+// The statistical criterion judges p against the spacing of its neighbourhood where that is
+// sparser than the scope's median, by at most this much in log spacing (a factor 2).
+constexpr double kSparseShift = 0.6931471805599453;  // ln 2
+// The consensus scale on quantised scans: when at least this share of the scope's rows are
+// exactly planar (robust noise 0), the noise scale is held at kQuantisedFloor times the median
+// noise of the other rows (docs/tools/outliers.md, plane fit).
+constexpr double kQuantisedShare = 0.1;
+constexpr double kQuantisedFloor = 2.0;
 
 // a / (a + b) for a, b >= 0, with 0/0 = 0 and infinities mapped to the limit.
 inline float Ratio(double a, double b) {
@@ -129,7 +138,7 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
   const std::size_t block = std::clamp<std::size_t>(n / 64, 64, kBlock);
 
   // With long rows, a slot-sorted copy of every row makes "p in N_q" a binary search.
-  const int k = options.k;
+  const int k = ChosenK(options);
   std::vector<Slot> sorted_rows;
   const bool use_sorted = k > kLinearScanMaxK;
   const std::size_t total_rows = n + extra.size();
@@ -147,6 +156,7 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
     plane_dbar.assign(total_rows, 0.0);
   }
   if (consensus) plane_hull.assign(total_rows, RowHull());
+  double noise_floor = 0.0;  // the consensus scale's floor on quantised scans (measure_noise)
   // The consensus scale's rows of every row's members (kNoRow where a member has none), found
   // once (by the scoring loops) instead of once per appearance in a neighbour's row.
   std::vector<std::uint32_t> member_rows;
@@ -162,12 +172,43 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
     double median = 0.0, sigma = kMinLogSigma;
     RobustLocationScale(std::move(finite_logs), &median, &sigma);
     const double unit = kMeanAbsDeviation * sigma;
-    for (std::size_t i = 0; i < n; ++i) {
-      const double v = log_spacing[i];
-      if (!std::isfinite(v)) continue;  // keeps 1 (non-finite p) or 0 (no neighbours)
-      const double s = std::max(0.0, (v - median) / unit);
-      scores.statistical[i] = static_cast<float>(s / (1.0 + s));
+    // The log spacing of the boundary rows (the neighbours outside the scope), for the
+    // neighbourhood's own spacing below.
+    std::vector<double> extra_log(extra.size(), std::numeric_limits<double>::quiet_NaN());
+    for (std::size_t j = 0; j < extra.size(); ++j) {
+      const std::span<const float> d2 = extra_rows.Dist2(j);
+      if (d2.empty() || !positions[extra[j]].allFinite()) continue;
+      double spacing = 0.0;
+      for (float d : d2) spacing += std::sqrt(static_cast<double>(d));
+      spacing /= static_cast<double>(d2.size());
+      extra_log[j] = std::log(std::max(spacing, static_cast<double>(FLT_MIN)));
     }
+    tbb::parallel_for(tbb::blocked_range<std::size_t>(0, n, block),
+                      [&](const tbb::blocked_range<std::size_t>& range) {
+                        std::vector<double> around;
+                        for (std::size_t i = range.begin(); i != range.end(); ++i) {
+                          const double v = log_spacing[i];
+                          if (!std::isfinite(v))
+                            continue;  // keeps 1 (non-finite p) or 0 (no neighbours)
+                          // The reference is the scope's median, raised to the spacing of p's
+                          // neighbourhood (the median over p and N_p) where that is sparser, by at
+                          // most kSparseShift: a sparse region of the surface is judged by its own
+                          // spacing, an outlier among other outliers (whose neighbourhood is much
+                          // sparser still) by the surface's.
+                          around.assign(1, v);
+                          for (Slot q : rows.Neighbors(i)) {
+                            const std::uint32_t r = finder.Find(q);
+                            if (r == kNoRow) continue;
+                            const double w = r < n ? log_spacing[r] : extra_log[r - n];
+                            if (std::isfinite(w)) around.push_back(w);
+                          }
+                          const double local = MedianInPlace(std::span<double>(around));
+                          const double reference =
+                              median + std::clamp(local - median, 0.0, kSparseShift);
+                          const double s = std::max(0.0, (v - reference) / unit);
+                          scores.statistical[i] = static_cast<float>(s / (1.0 + s));
+                        }
+                      });
   };
   std::vector<std::uint32_t> own_order;
   if (order.size() != n) {
@@ -289,15 +330,29 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
           Ratio(clean(sphere.center.norm()),
                 2.0 * clean(sphere.radius) / std::sqrt(static_cast<double>(count)));
 
-      // Reciprocity (eq. 5). The rows of the neighbours are kept for the consensus scale's
-      // pools.
+      // Reciprocity (eq. 5): p is in q's neighbourhood when it is in N_q or, with the skip,
+      // nearer to q than N_q's first member (among the l nearest N_q passes over). The rows
+      // of the neighbours are kept for the consensus scale's pools.
       int unidirectional = 0;
       std::uint32_t* members =
           consensus ? member_rows.data() + i * static_cast<std::size_t>(k) : nullptr;
+      const Eigen::Vector3f& pf = positions[slot];
       for (std::size_t j = 0; j < count; ++j) {
         const std::uint32_t r = finder.Find(neighbors[j]);
         if (members != nullptr) members[j] = r;
-        if (r == kNoRow || !row_contains(r, slot)) ++unidirectional;
+        if (r == kNoRow) {
+          ++unidirectional;
+          continue;
+        }
+        bool reciprocal = row_contains(r, slot);
+        if (!reciprocal && ChosenSkip(options) > 0) {
+          // The squared distance summed in float over x, y, z, as the rows' distances are.
+          const Eigen::Vector3f& qf = positions[neighbors[j]];
+          const float dx = pf.x() - qf.x(), dy = pf.y() - qf.y(), dz = pf.z() - qf.z();
+          const float d2 = dx * dx + dy * dy + dz * dz;
+          reciprocal = d2 < finder.FirstDist2(r);
+        }
+        unidirectional += reciprocal ? 0 : 1;
       }
       scores.reciprocity[i] = static_cast<float>(unidirectional) / static_cast<float>(count);
     };
@@ -348,6 +403,28 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
                           }
                         }
                       });
+    // The consensus scale's noise over the scope's fitted rows: its median (reported) and, when
+    // many rows are exactly planar (a quantised scan, whose terraces give noise 0), the floor
+    // of the noise scale.
+    auto measure_noise = [&] {
+      std::vector<double> noise, positive;
+      std::size_t zeros = 0;
+      for (std::size_t r = 0; r < n; ++r) {
+        if (plane_hull[r].dimension < 0) continue;  // no fit: no neighbours or not finite
+        noise.push_back(plane_dbar[r]);
+        if (plane_dbar[r] > 0.0) {
+          positive.push_back(plane_dbar[r]);
+        } else {
+          ++zeros;
+        }
+      }
+      scores.scales.noise = MedianInPlace(std::span<double>(noise));
+      if (!noise.empty() &&
+          static_cast<double>(zeros) >= kQuantisedShare * static_cast<double>(noise.size())) {
+        noise_floor = kQuantisedFloor * MedianInPlace(std::span<double>(positive));
+      }
+      scores.scales.noise_floor = noise_floor;
+    };
     // The neighbourhood and consensus plane scales, from every row's fit.
     auto score_pooled_plane = [&] {
       // Neighbourhood scale: d / (d + sqrt(dbar_p * median of dbar over p and N_p)).
@@ -415,12 +492,13 @@ absl::Status ScoreRows(std::span<const Eigen::Vector3f> positions, const KnnGrap
                 const double x = plane_hull[r].Distance(p);
                 dist.push_back(x <= tol ? 0.0 : x);
               }
-              scores.plane[i] =
-                  Ratio(MedianInPlace(std::span<double>(dist)), pool_set->TakeMedian());
+              scores.plane[i] = Ratio(MedianInPlace(std::span<double>(dist)),
+                                      std::max(pool_set->TakeMedian(), noise_floor));
             }
           });
     };
     if (cancelled.load()) return;
+    if (consensus) measure_noise();
     ReportProgress(interrupter, "outliers", 0.8);  // reports may come from any thread
     tbb::task_group beside;
     beside.run(score_statistical);
@@ -439,8 +517,8 @@ absl::StatusOr<OutlierScores> ClassifyOver(const PointSet& points,
                                            const OutlierOptions& options,
                                            const Interrupter* interrupter) {
   OutlierScores scores;
-  scores.k = options.k;
-  scores.skip = options.skip;
+  scores.k = ChosenK(options);
+  scores.skip = ChosenSkip(options);
   scores.plane_scale = options.plane_scale;
   scores.slots = LiveSortedSlots(points, scope_slots);
   const std::size_t n = scores.slots.size();
@@ -453,10 +531,19 @@ absl::StatusOr<OutlierScores> ClassifyOver(const PointSet& points,
   if (n == 0) return scores;
 
   KnnGraphOptions graph_options;
-  graph_options.k = options.k;
-  graph_options.skip = options.skip;
+  graph_options.k = ChosenK(options);
+  graph_options.skip = ChosenSkip(options);
   graph_options.threads = options.threads;
-  absl::StatusOr<KnnGraph> graph = BuildKnnGraph(points, scores.slots, graph_options, interrupter);
+  tbb::task_arena arena(ResolveThreads(options.threads));
+  // The rows on a uniform grid (the tree's rows, bit for bit, for about a fifth of the work on
+  // scans), or from the tree when the grid would be too coarse.
+  const RowGrid grid(points, ChosenK(options) + ChosenSkip(options) + 1);
+  auto rows_of = [&](std::span<const Slot> queries) {
+    return grid.usable()
+               ? grid.Rows(queries, ChosenK(options), ChosenSkip(options), arena, interrupter)
+               : BuildKnnGraph(points, queries, graph_options, interrupter);
+  };
+  absl::StatusOr<KnnGraph> graph = rows_of(scores.slots);
   if (!graph.ok()) return graph.status();
   ReportProgress(interrupter, "outliers", 0.4);
 
@@ -482,7 +569,7 @@ absl::StatusOr<OutlierScores> ClassifyOver(const PointSet& points,
   }
   KnnGraph extra_graph;
   if (!extra.empty()) {
-    absl::StatusOr<KnnGraph> g = BuildKnnGraph(points, extra, graph_options, interrupter);
+    absl::StatusOr<KnnGraph> g = rows_of(extra);
     if (!g.ok()) return g.status();
     extra_graph = std::move(*g);
   }
@@ -502,13 +589,13 @@ absl::StatusOr<OutlierScores> ClassifyOver(const PointSet& points,
     if (!second.empty()) {
       std::sort(second.begin(), second.end());
       second.erase(std::unique(second.begin(), second.end()), second.end());
-      absl::StatusOr<KnnGraph> g = BuildKnnGraph(points, second, graph_options, interrupter);
+      absl::StatusOr<KnnGraph> g = rows_of(second);
       if (!g.ok()) return g.status();
       std::vector<Slot> both;
       both.reserve(extra.size() + second.size());
       std::merge(extra.begin(), extra.end(), second.begin(), second.end(),
                  std::back_inserter(both));
-      KnnGraph merged(options.k, options.skip, both.size());
+      KnnGraph merged(ChosenK(options), ChosenSkip(options), both.size());
       for (std::size_t b = 0, i = 0, j = 0; b < both.size(); ++b) {
         if (i < extra.size() && extra[i] == both[b]) {
           merged.CopyRow(b, extra_graph, i++);
@@ -521,7 +608,6 @@ absl::StatusOr<OutlierScores> ClassifyOver(const PointSet& points,
     }
   }
   if (WasCancelled(interrupter)) return absl::CancelledError("outlier classification cancelled");
-  tbb::task_arena arena(ResolveThreads(options.threads));
   if (absl::Status status = ScoreRows(points.positions(), *graph, extra, extra_graph, options,
                                       interrupter, arena, {}, &scores);
       !status.ok()) {

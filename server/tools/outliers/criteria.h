@@ -4,11 +4,11 @@
 #ifndef SCANCLEAN_SERVER_TOOLS_OUTLIERS_CRITERIA_H_
 #define SCANCLEAN_SERVER_TOOLS_OUTLIERS_CRITERIA_H_
 
+#include <tbb/task_arena.h>
+
 #include <Eigen/Core>
 #include <cstdint>
 #include <span>
-
-#include <tbb/task_arena.h>
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
@@ -19,6 +19,13 @@
 #include "server/tools/outliers/outliers.h"
 
 namespace scanclean::outliers_internal {
+
+// The k and skip of options that ClassifyOutliers has resolved (chosen from the data where
+// they were unset) before they reach the paths below.
+inline int ChosenK(const OutlierOptions& options) {
+  return options.k.value_or(OutlierOptions::kPaperK);
+}
+inline int ChosenSkip(const OutlierOptions& options) { return options.skip.value_or(0); }
 
 // The four criteria of the scope points `result->slots` (ascending; columns already sized) from
 // their rows (`rows` row i for slot i) and the rows of their neighbours outside the scope

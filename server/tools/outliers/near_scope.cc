@@ -1,5 +1,9 @@
 #include "server/tools/outliers/near_scope.h"
 
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
+#include <tbb/task_arena.h>
+
 #include <Eigen/Geometry>
 #include <algorithm>
 #include <atomic>
@@ -9,10 +13,6 @@
 #include <limits>
 #include <utility>
 #include <vector>
-
-#include <tbb/blocked_range.h>
-#include <tbb/parallel_for.h>
-#include <tbb/task_arena.h>
 
 #include "server/core/grid_knn.h"
 #include "server/core/knn_graph.h"
@@ -64,7 +64,7 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
   // of 16 neighbours spans about one cell (longer rows grow as the square root of their
   // length); a margin of two keeps the rows of the points just outside the scope inside the
   // box as well, and only far-reaching rows fetch.
-  const int wanted = options.k + options.skip + 1;
+  const int wanted = ChosenK(options) + ChosenSkip(options) + 1;
   const std::size_t stride = static_cast<std::size_t>(wanted);
   const float margin =
       2.0f * view.grid.cell_size() * std::sqrt(std::max(1.0f, static_cast<float>(wanted) / 17.0f));
@@ -303,7 +303,7 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
   // The rows of `queries` (local ids `local`) in C's numbering.
   auto rows_of = [&](const std::vector<Slot>& local, const Nearest& near_c0,
                      const Completed& completed, KnnGraph* table) {
-    *table = KnnGraph(options.k, options.skip, local.size());
+    *table = KnnGraph(ChosenK(options), ChosenSkip(options), local.size());
     arena.execute([&] {
       tbb::parallel_for(tbb::blocked_range<std::size_t>(0, local.size(), 256),
                         [&](const tbb::blocked_range<std::size_t>& range) {
@@ -383,7 +383,7 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
     mark_members(outside_rows, &extra, extra.size());
     extra = boundary_points();
   }
-  KnnGraph extra_rows(options.k, options.skip, extra.size());
+  KnnGraph extra_rows(ChosenK(options), ChosenSkip(options), extra.size());
   for (std::size_t j = 0; j < extra.size(); ++j) {
     const std::uint32_t at = row_at[extra[j]];
     if (at == kNoRow) return std::nullopt;
@@ -395,8 +395,8 @@ std::optional<absl::StatusOr<OutlierScores>> ClassifyNearScope(const PointView& 
   }
 
   OutlierScores scores;
-  scores.k = options.k;
-  scores.skip = options.skip;
+  scores.k = ChosenK(options);
+  scores.skip = ChosenSkip(options);
   scores.plane_scale = options.plane_scale;
   scores.slots = scope_local;
   const std::size_t n = scores.slots.size();

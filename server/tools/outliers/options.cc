@@ -43,6 +43,7 @@ absl::StatusOr<Edit> RemoveCachedOutliers(const ToolInput& in, const OutlierOpti
   const std::vector<float> combined = CombineScores(**scores, options.combination);
   Edit edit;
   edit.removed = SelectOutliers(**scores, combined, options);
+  edit.stats = OutlierStats(**scores, options);
   if (WasCancelled(in.interrupter)) return absl::CancelledError("outliers cancelled");
   if (in.info != nullptr) in.info->scores_cached = cached;
   return edit;
@@ -93,10 +94,12 @@ const OptionList<OutlierOptions>& OutlierOptionList() {
       OptionList<OutlierOptions>()
           .Int("k", &OutlierOptions::k,
                OptionRange::Closed(OutlierOptions::kMinK, OutlierOptions::kMaxK),
-               "neighbours per point")
+               "neighbours per point; auto: 16, or 32 on a scan whose noise is about a third "
+               "of its spacing or more")
           .Unit("points")
           .Int("skip", &OutlierOptions::skip, OptionRange::Closed(0, OutlierOptions::kMaxSkip),
-               "cluster skip l (paper 5.3.4): the l nearest neighbours are passed over")
+               "cluster skip l (paper 5.3.4): the l nearest neighbours are passed over; auto: from "
+               "the sizes of the tight groups in the scope")
           .Unit("points")
           .Choice("plane_scale", &OutlierOptions::plane_scale, kPlaneScales,
                   "plane-fit distance and noise scale: local (paper eq. 3), neighbourhood or "

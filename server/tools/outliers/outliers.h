@@ -3,11 +3,14 @@
 #ifndef SCANCLEAN_SERVER_TOOLS_OUTLIERS_OUTLIERS_H_
 #define SCANCLEAN_SERVER_TOOLS_OUTLIERS_OUTLIERS_H_
 
+#include <array>
 #include <cstddef>
 #include <cstdint>
+#include <map>
 #include <memory>
 #include <optional>
 #include <span>
+#include <string>
 #include <string_view>
 #include <vector>
 
@@ -76,16 +79,19 @@ const OptionList<OutlierCombination>& OutlierCombinationList();
 absl::Status Validate(const OutlierCombination& combination);
 
 struct OutlierOptions {
-  // Neighbours per point (points), in [kMinK, kMaxK].
-  int k = 16;
+  // Neighbours per point (points), in [kMinK, kMaxK]. Unset (auto): 16, or 32 on rough scans
+  // (the probes' noise; OutlierScales).
+  std::optional<int> k;
   // Cluster skip l of §5.3.4 (points): the l nearest neighbours are passed over, so N_p holds
-  // the (l+1)-th to (l+k)-th nearest; in [0, kMaxSkip].
-  int skip = 0;
+  // the (l+1)-th to (l+k)-th nearest; in [0, kMaxSkip]. Unset (auto): chosen from the data
+  // (the sizes of the tight groups the scope holds; OutlierScales).
+  std::optional<int> skip;
   // Distance and noise scale of the plane fit; kLocal is the paper's eq. 3.
   OutlierPlaneScale plane_scale = OutlierPlaneScale::kConsensus;
   OutlierCombination combination;
   // Remove points whose combined score exceeds this value, in [0, 1]. Exclusive with
-  // `percent`; when neither is set, kDefaultThreshold applies.
+  // `percent`; when neither is set, kDefaultThreshold applies to the calibrated criteria
+  // (OutlierCalibration): the cut is chosen from the scan's score distributions.
   std::optional<double> threshold;
   // Remove exactly round(percent / 100 * n) of the n scope points, the highest scores first,
   // in [0, 100].
@@ -93,6 +99,7 @@ struct OutlierOptions {
   // Worker threads; 0 uses every core.
   int threads = 0;
 
+  static constexpr int kPaperK = 16;  // the paper's k (§5.3)
   static constexpr int kMinK = 3;
   static constexpr int kMaxK = 256;
   static constexpr int kMaxSkip = 256;
@@ -112,6 +119,40 @@ absl::Status Validate(const OutlierOptions& options);
 // (unknown keys, ranges, the rules; messages name "outliers"). For callers that classify
 // without removing (previews).
 absl::StatusOr<OutlierOptions> ParseOutlierOptions(const OptionValues& params);
+// What a classification chose from the data and measured on the way (docs/tools/outliers.md,
+// "Scales and cut from the data"); reported in the tool's stats.
+struct OutlierScales {
+  int k = 0;
+  int skip = 0;
+  bool k_from_data = false;     // k was unset: chosen from the probes' roughness
+  bool skip_from_data = false;  // skip was unset: chosen from the probes' groups
+  std::size_t probes = 0;       // scope points whose distance profiles were read
+  int group_mates = 0;          // the probes' tight groups (mates of a point) the skip covers
+  double spacing = 0.0;         // median distance of a probe to its nearest point (scan units)
+  // Median RMS distance of a probe's 16 nearest to their plane, over `spacing` (0 when the
+  // probes were not read: k and skip both given).
+  double roughness = 0.0;
+  // The farthest point of a probe's profile (scan units; +inf when a profile is short): an
+  // edit farther from every probe cannot change the skip. Part of OutlierScores::reach.
+  float profile_reach = 0.0f;
+  // The plane fit's noise (consensus scale): the median of the scope rows' robust noise
+  // (scan units), and the floor the noise scale was held at (0 unless a tenth of the scope's
+  // rows are exactly planar, as on a depth-quantised scan).
+  double noise = 0.0;
+  double noise_floor = 0.0;
+};
+
+// How each criterion's scores are weighted before the combination, from the shape of its
+// distribution over the scope (docs/tools/outliers.md, "The cut"): 1 where the distribution
+// looks like that of an ideal noisy surface (the fixed cut is calibrated there), less where it
+// is wider, so that the criterion alone removes at most a small share of the scope, 0 for
+// reciprocity then. Index 0 plane fit, 1 miniball, 2 reciprocity, 3 statistical.
+struct OutlierCalibration {
+  std::array<float, 4> factor = {1.0f, 1.0f, 1.0f, 1.0f};
+  // The widest ratio of the scope's quartiles and 90th percentile of chi / (1 - chi) to an
+  // ideal surface's (1 = no wider); 0 when the scope was too small to judge.
+  std::array<float, 4> body = {0.0f, 0.0f, 0.0f, 0.0f};
+};
 
 // Raw criteria of the scope points, one entry per live scope slot in ascending slot order.
 // Each criterion is in [0, 1] (1 = most likely an outlier) and never NaN. Kept by the session
@@ -124,18 +165,21 @@ struct OutlierScores {
   std::vector<float> reciprocity;  // chi_bi, eq. 5
   std::vector<float> statistical;  // chi_st (docs/tools/outliers.md)
   int k = 0;                       // the neighbourhood the scores were computed with
-  int skip = 0;
+  int skip = 0;                    // (the skip chosen when it was unset)
   OutlierPlaneScale plane_scale = OutlierPlaneScale::kConsensus;
   // Reach of the neighbourhoods (scan units): the largest distance from a scored point to a
   // member of its N_p, plus the largest such distance of the points outside the scope whose
   // rows the reciprocity criterion read. Adding, removing or moving a point farther than this
   // from every scored point (and outside the scope) changes no score. +inf when a row is
   // shorter than k (fewer than l + k + 1 points: any new point joins every neighbourhood).
+  // With the skip chosen from the data, at least the probes' OutlierScales::profile_reach.
   float reach = 0.0f;
   // Whether the rows came from the points near a small scope (a brush among many more points)
   // instead of a search over the whole set: the same scores either way; for tests and
   // measurements of that path.
   bool near_scope = false;
+  OutlierScales scales;
+  OutlierCalibration calibration;
 
   std::size_t size() const { return slots.size(); }
   bool empty() const { return slots.empty(); }
@@ -160,6 +204,13 @@ struct OutlierScores {
 // 0/0 is 0 (p lies where its degenerate neighbourhood is); a point without neighbours scores
 // 0; a point with a non-finite position scores 1 on every criterion.
 //
+// With skip unset the skip comes from the distance profiles of a sample of the scope
+// (the sizes of the tight groups it holds); the consensus scale's noise scale has a floor on
+// quantised scans; and the criteria are calibrated against an ideal noisy surface from their
+// distributions over the scope (`scales`, `calibration`; docs/tools/outliers.md). So the
+// scores of a point depend on the scope it was classified in, as the statistical criterion's
+// always did.
+//
 // Parallel over points (TBB, `options.threads`); the result does not depend on the thread
 // count. Only options.k, skip, plane_scale and threads are used (weights and the cut are not,
 // so the scores can be cached across slider moves). Cancellation, polled between blocks of points,
@@ -169,9 +220,10 @@ absl::StatusOr<OutlierScores> ClassifyOutliers(const PointView& view,
                                                const OutlierOptions& options,
                                                const Interrupter* interrupter = nullptr);
 
-// The combined score per entry of `scores` (eq. 6 or the max mode). `combination` must pass
-// Validate (otherwise every score is 0). No neighbour search: a tight loop over the columns,
-// a few milliseconds per million points.
+// The combined score per entry of `scores` (eq. 6 or the max mode) of the calibrated criteria:
+// each weight is multiplied by scores.calibration.factor. `combination` must pass Validate
+// (otherwise every score is 0). No neighbour search: a tight loop over the columns, a few
+// milliseconds per million points.
 std::vector<float> CombineScores(const OutlierScores& scores,
                                  const OutlierCombination& combination);
 
@@ -208,6 +260,14 @@ class ToolDefinition;
 // The registry entry of `outliers`: RemoveOutliers, or with the caller's OutlierScoreCache its
 // scores + CombineScores + SelectOutliers (the same removal).
 const ToolDefinition& OutliersTool();
+// What the classification chose and the cut of `options` as tool counters (Edit::stats and
+// the preview's stats; names in docs/tools/outliers.md): k, k_auto, roughness, skip, skip_auto,
+// skip_probes,
+// skip_group_mates, spacing, noise, noise_floor, calibration_<criterion>, body_<criterion>,
+// cut (the threshold, or -1 for percent), cut_auto (1 when neither threshold nor percent was
+// given), cut_percent (when given).
+std::map<std::string, double> OutlierStats(const OutlierScores& scores,
+                                           const OutlierOptions& options);
 
 // Scores in [0, 1] to 16-bit fixed point for preview transport: round(clamp(x, 0, 1) * 65535);
 // NaN maps to 0. DequantizeScore is the inverse (q / 65535).

@@ -1,10 +1,10 @@
 #include "server/tools/outliers/rows.h"
 
-#include <Eigen/Geometry>
-#include <limits>
-
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
+
+#include <Eigen/Geometry>
+#include <limits>
 
 #include "server/core/morton.h"
 

@@ -9,6 +9,7 @@
 #include <bit>
 #include <cstddef>
 #include <cstdint>
+#include <limits>
 #include <span>
 #include <vector>
 
@@ -58,6 +59,12 @@ class RowFinder {
   std::span<const Slot> Row(std::uint32_t row) const {
     return row < scope_.size() ? scope_rows_.Neighbors(row)
                                : extra_rows_.Neighbors(row - scope_.size());
+  }
+  // The squared distance of the row's first member (its (l+1)-th nearest), +inf for none.
+  float FirstDist2(std::uint32_t row) const {
+    const std::span<const float> d2 =
+        row < scope_.size() ? scope_rows_.Dist2(row) : extra_rows_.Dist2(row - scope_.size());
+    return d2.empty() ? std::numeric_limits<float>::infinity() : d2.front();
   }
 
  private:
@@ -167,8 +174,8 @@ class RankedRowMedian {
         for (std::size_t i = 0; i < size_; ++i) {
           seen_[distinct_[i]] = 0;
           bits_[distinct_[i] >> 6] = 0;
+          block_count_[distinct_[i] >> shift] = 0;
         }
-        std::fill(block_count_.begin(), block_count_.end(), 0u);
       }
       size_ = 0;
       return m;
@@ -181,6 +188,7 @@ class RankedRowMedian {
       while (index >= block_count_[block]) index -= block_count_[block++];
       std::size_t w = block << table_.block_shift_;
       for (;; ++w) {
+        if (bits_[w] == 0) continue;  // most words of a block are empty (~80 ranks in a set)
         const std::size_t c = static_cast<std::size_t>(std::popcount(bits_[w]));
         if (index < c) break;
         index -= c;

@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <limits>
 #include <random>
@@ -133,6 +134,7 @@ TEST(OutliersTest, PlaneFitMatchesEquation3OnACheckerboard) {
     const PointId p = set.Add({0.0f, 0.0f, D});
     ViewFixture f(std::move(set));
     OutlierOptions options;
+    options.skip = 0;                                 // the paper's neighbourhood: the 16 nearest
     options.plane_scale = OutlierPlaneScale::kLocal;  // eq. 3 as printed
     const OutlierScores s = Classify(f, options);
     EXPECT_NEAR(s.plane[RowOf(s, p)], D / (D + h), 1e-6) << "D=" << D;
@@ -151,7 +153,9 @@ TEST(OutliersTest, MiniballMatchesEquation4OnACircle) {
     }
     const PointId p = set.Add({0.0f, 0.0f, D});
     ViewFixture f(std::move(set));
-    const OutlierScores s = Classify(f, OutlierOptions{});
+    OutlierOptions options;
+    options.skip = 0;
+    const OutlierScores s = Classify(f, options);
     EXPECT_NEAR(s.miniball[RowOf(s, p)], D / (D + 2 * R / 4), 1e-6) << "D=" << D;
     // The plane of the circle is z = 0 with dbar = 0: off it chi_pl = 1, on it 0/0 = 0.
     EXPECT_EQ(s.plane[RowOf(s, p)], D > 0 ? 1.0f : 0.0f);
@@ -170,6 +174,7 @@ TEST(OutliersTest, ReciprocityIsZeroOnARegularRingAndOneForAFarPoint) {
   ViewFixture f(std::move(set));
   OutlierOptions options;
   options.k = 4;
+  options.skip = 0;
   const OutlierScores s = Classify(f, options);
   for (std::size_t i = 0; i < s.size(); ++i) {
     EXPECT_EQ(s.reciprocity[i], s.ids[i] == far ? 1.0f : 0.0f) << "id " << s.ids[i];
@@ -208,11 +213,11 @@ TEST(OutliersTest, ReciprocityAndStatisticalMatchABruteForceOracle) {
       }
       std::sort(d.begin(), d.end());
       double sum = 0;
-      for (int j = skip; j < skip + options.k; ++j) {
+      for (int j = skip; j < skip + *options.k; ++j) {
         nn[i].push_back(d[j].second);
         sum += std::sqrt(d[j].first);
       }
-      spacing[i] = sum / options.k;
+      spacing[i] = sum / *options.k;
     }
     std::vector<double> logs;
     for (double m : spacing) logs.push_back(std::log(m));
@@ -225,14 +230,29 @@ TEST(OutliersTest, ReciprocityAndStatisticalMatchABruteForceOracle) {
     std::sort(dev.begin(), dev.end());
     const double mad = dev.size() % 2 ? dev[n / 2] : 0.5 * (dev[n / 2 - 1] + dev[n / 2]);
     const double unit = 1.482602218505602 * mad * std::sqrt(2.0 / M_PI);
+    auto median_of = [](std::vector<double> v) {
+      std::sort(v.begin(), v.end());
+      const std::size_t m = v.size() / 2;
+      return v.size() % 2 ? v[m] : 0.5 * (v[m - 1] + v[m]);
+    };
     for (int i = 0; i < n; ++i) {
+      // q counts p as a neighbour when p is in N_q or nearer to q than N_q's first member
+      // (among the l nearest the skip passes over).
       int uni = 0;
       for (int q : nn[i]) {
-        if (std::find(nn[q].begin(), nn[q].end(), i) == nn[q].end()) ++uni;
+        const double first = (pos[q] - pos[nn[q].front()]).cast<double>().squaredNorm();
+        const bool among_skipped =
+            skip > 0 && (pos[q] - pos[i]).cast<double>().squaredNorm() < first;
+        if (!among_skipped && std::find(nn[q].begin(), nn[q].end(), i) == nn[q].end()) ++uni;
       }
       const std::size_t r = RowOf(s, f.points.id(i));
-      EXPECT_FLOAT_EQ(s.reciprocity[r], static_cast<float>(uni) / options.k) << i;
-      const double z = std::max(0.0, (logs[i] - med) / unit);
+      EXPECT_FLOAT_EQ(s.reciprocity[r], static_cast<float>(uni) / *options.k) << i;
+      // The reference spacing: the scope's median, raised towards the median over p and N_p by
+      // at most ln 2 where that is sparser.
+      std::vector<double> around = {logs[i]};
+      for (int q : nn[i]) around.push_back(logs[q]);
+      const double reference = med + std::clamp(median_of(around) - med, 0.0, std::log(2.0));
+      const double z = std::max(0.0, (logs[i] - reference) / unit);
       EXPECT_NEAR(s.statistical[r], z / (1 + z), 1e-5) << i;
     }
   }
@@ -254,14 +274,14 @@ TEST(OutliersTest, NeighbourhoodPlaneScaleMatchesABruteForceOracle) {
     const OutlierScores local = Classify(f, options);
     EXPECT_EQ(s.plane_scale, OutlierPlaneScale::kNeighbourhood);
     EXPECT_EQ(local.plane_scale, OutlierPlaneScale::kLocal);
-    const std::vector<std::vector<int>> nn = BruteForceRows(pos, options.k, skip);
+    const std::vector<std::vector<int>> nn = BruteForceRows(pos, *options.k, skip);
     std::vector<double> d(n), dbar(n);
     for (int i = 0; i < n; ++i) {
       std::vector<Eigen::Vector3d> local_points;
       for (int q : nn[i]) local_points.push_back((pos[q] - pos[i]).cast<double>());
       const PlaneFit fit = FitPlane(local_points);
       for (const Eigen::Vector3d& q : local_points) dbar[i] += fit.DistanceToHull(q);
-      dbar[i] /= options.k;
+      dbar[i] /= *options.k;
       d[i] = fit.DistanceToHull(Eigen::Vector3d::Zero());
     }
     int higher = 0;
@@ -302,7 +322,7 @@ TEST(OutliersTest, ConsensusPlaneScaleMatchesABruteForceOracle) {
     options.plane_scale = OutlierPlaneScale::kNeighbourhood;
     const OutlierScores pooled = Classify(f, options);
     EXPECT_EQ(s.plane_scale, OutlierPlaneScale::kConsensus);
-    const std::vector<std::vector<int>> nn = BruteForceRows(pos, options.k, skip);
+    const std::vector<std::vector<int>> nn = BruteForceRows(pos, *options.k, skip);
     std::vector<PlaneFit> fit(n);
     std::vector<double> robust(n);
     for (int i = 0; i < n; ++i) {
@@ -491,7 +511,7 @@ TEST(OutliersTest, OnePointAndFewerPointsThanK) {
   PointSet one;
   one.Add({1, 2, 3});
   ViewFixture f1(std::move(one));
-  OutlierScores s = Classify(f1, OutlierOptions{});
+  OutlierScores s = Classify(f1, OutlierOptions{});  // the skip from the data: no groups
   ASSERT_EQ(s.size(), 1u);
   EXPECT_EQ(s.plane[0], 0.0f);
   EXPECT_EQ(s.miniball[0], 0.0f);
@@ -516,12 +536,15 @@ TEST(OutliersTest, OnePointAndFewerPointsThanK) {
 }
 
 TEST(OutliersTest, DuplicatesCollinearAndNonFinitePositions) {
-  // Twenty copies of one point plus one point elsewhere.
+  // The paper's neighbourhoods (no skip) throughout. Twenty copies of one point plus one
+  // point elsewhere.
+  OutlierOptions paper;
+  paper.skip = 0;
   PointSet dup;
   for (int i = 0; i < 20; ++i) dup.Add({0.5f, 0.5f, 0.5f});
   const PointId off = dup.Add({1.5f, 0.5f, 0.5f});
   ViewFixture fd(std::move(dup));
-  OutlierScores s = Classify(fd, OutlierOptions{});
+  OutlierScores s = Classify(fd, paper);
   ExpectAllInUnitInterval(s);
   for (std::size_t i = 0; i < s.size(); ++i) {
     if (s.ids[i] == off) {
@@ -539,7 +562,7 @@ TEST(OutliersTest, DuplicatesCollinearAndNonFinitePositions) {
   const PointId beside = line.Add({1.5f, 3.0f, 0.0f});
   ViewFixture fl(std::move(line));
   for (OutlierPlaneScale scale : {OutlierPlaneScale::kLocal, OutlierPlaneScale::kNeighbourhood}) {
-    OutlierOptions o;
+    OutlierOptions o = paper;
     o.plane_scale = scale;
     s = Classify(fl, o);
     ExpectAllInUnitInterval(s);
@@ -556,19 +579,19 @@ TEST(OutliersTest, DuplicatesCollinearAndNonFinitePositions) {
   }
   // Consensus: the side point is in most of its neighbours' rows, whose hulls (a line and one
   // point span a plane exactly) contain it, so the median distance is 0.
-  s = Classify(fl, OutlierOptions{});
+  s = Classify(fl, paper);
   ExpectAllInUnitInterval(s);
   EXPECT_EQ(s.plane[RowOf(s, beside)], 0.0f);
   // A non-finite position is an outlier on every criterion; the others stay finite.
   PointSet bad = testing::RandomCube(50, 3, Eigen::Vector3d::Zero());
   const PointId nan_id = bad.Add({std::nanf(""), 0.0f, 0.0f});
   ViewFixture fb(std::move(bad));
-  s = Classify(fb, OutlierOptions{});
+  s = Classify(fb, paper);
   ExpectAllInUnitInterval(s);
   const std::size_t rn = RowOf(s, nan_id);
   EXPECT_EQ(s.plane[rn], 1.0f);
   EXPECT_EQ(s.statistical[rn], 1.0f);
-  OutlierOptions cut;
+  OutlierOptions cut = paper;
   cut.threshold = 0.99;
   absl::StatusOr<Edit> edit = RemoveOutliers(fb.view(), AllSlots(fb), cut);
   ASSERT_TRUE(edit.ok());
@@ -594,7 +617,7 @@ TEST(OutliersTest, InvalidOptionsAreRejectedNamingTheField) {
   o.k = 257;
   expect_invalid(o, "k");
   o = {};
-  o.skip = -1;
+  o.skip = -2;  // unset (auto) is the default
   expect_invalid(o, "skip");
   o = {};
   o.threads = -2;
@@ -702,6 +725,9 @@ TEST(OutliersTest, BrushScopeRemovesOnlyScopePointsAndKeepsNeighbourDefinitions)
                                   OutlierPlaneScale::kLocal}) {
     OutlierOptions o;
     o.plane_scale = scale;
+    // A skip chosen from the data is the scope's own (a region's groups), so the comparison
+    // takes one skip for both.
+    o.skip = 4;
     absl::StatusOr<OutlierScores> part = ClassifyOutliers(f.view(), slots, o);
     ASSERT_TRUE(part.ok());
     const OutlierScores all = Classify(f, o);
@@ -773,6 +799,7 @@ TEST(OutliersTest, PercentRemovesExactlyTheRoundedCountWithDeterministicTies) {
 TEST(OutliersTest, CombinationFollowsEquation6AndTheMaxMode) {
   ViewFixture f(NoisySphere(1500, 60, 0.01, 9));
   const OutlierScores s = Classify(f, OutlierOptions{});
+  ASSERT_EQ(s.calibration.factor, (std::array<float, 4>{1, 1, 1, 1}));  // too small to judge
   OutlierCombination c{2, 1, 1, 0, OutlierCombineMode::kLinear};
   const std::vector<float> lin = CombineScores(s, c);
   OutlierCombination scaled{20, 10, 10, 0, OutlierCombineMode::kLinear};
@@ -787,6 +814,17 @@ TEST(OutliersTest, CombinationFollowsEquation6AndTheMaxMode) {
   }
   OutlierCombination invalid{0, 0, 0, 0, OutlierCombineMode::kMax};
   for (float v : CombineScores(s, invalid)) EXPECT_EQ(v, 0.0f);
+  // The calibration factors multiply the weights (both modes).
+  OutlierScores calibrated = s;
+  calibrated.calibration.factor = {0.5f, 1.0f, 0.0f, 1.0f};
+  c.mode = OutlierCombineMode::kLinear;
+  const std::vector<float> lin_c = CombineScores(calibrated, c);
+  c.mode = OutlierCombineMode::kMax;
+  const std::vector<float> mx_c = CombineScores(calibrated, c);
+  for (std::size_t i = 0; i < s.size(); ++i) {
+    EXPECT_NEAR(lin_c[i], 0.25f * s.plane[i] + 0.25f * s.miniball[i], 1e-6f);
+    EXPECT_NEAR(mx_c[i], std::max(0.5f * s.plane[i], 0.5f * s.miniball[i]), 1e-6f);
+  }
 }
 
 TEST(OutliersTest, QuantizeScores) {
