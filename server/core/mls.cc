@@ -1,6 +1,7 @@
 #include "server/core/mls.h"
 
 #include <algorithm>
+#include <array>
 #include <atomic>
 #include <cmath>
 #include <cstdlib>
@@ -14,8 +15,10 @@
 #include <immintrin.h>
 #endif
 
+#include "absl/container/flat_hash_map.h"
 #include "absl/strings/str_format.h"
 #include "server/core/memory.h"
+#include "server/core/mix.h"
 #include "server/core/parallel.h"
 #include "server/core/plane_fit.h"
 #include "server/core/radix_sort.h"
@@ -48,6 +51,32 @@ constexpr double kPivotRatio = 1e-7;
 // standard deviations from the weighted mean of the samples: the neighbourhood is one-sided
 // and the quadratic would extrapolate.
 constexpr double kOneSidedSigma = 2.5;
+
+// The scale chosen from the data (MlsOptions::h_scale = 0; MlsScaleReport, ChooseScales).
+// Surfaces of fewer samples take the paper's adaptive h with kFallbackHScale.
+constexpr std::size_t kMinScaleSamples = 200;
+constexpr double kFallbackHScale = 2.0;
+// One probe per kScaleProbeShare samples, at least kMinScaleProbes (or every sample), at most
+// kMaxScaleProbes.
+constexpr std::size_t kScaleProbeShare = 8;
+constexpr std::size_t kMinScaleProbes = 1500;
+constexpr std::size_t kMaxScaleProbes = 60000;
+// Region cells are sized to hold about this many probes on average (halving or doubling it
+// moved the family's ratios by a few per cent either way, no trend).
+constexpr double kScaleProbesPerRegion = 64.0;
+// The candidate scales: h = kFirstScale * kScaleStep^j * (mean k-neighbour distance), j <
+// kScaleLevels; the first kInitialScaleLevels for every probe, the next ones where a region's
+// error still falls at the largest so far.
+constexpr double kFirstScale = 0.8;
+constexpr double kScaleStep = 1.4142135623730951;
+constexpr int kScaleLevels = 8;
+constexpr int kInitialScaleLevels = 3;
+// Probe projections: converged at moves below kProbeTolerance h (the divergence is a
+// difference of two of them); the divergence by a move of kDivergenceStep h along the normal
+// (0.1 and 0.4 chose alike); a region's mean divergence counts at most kMaxDivergence.
+constexpr double kProbeTolerance = 1e-5;
+constexpr double kDivergenceStep = 0.2;
+constexpr double kMaxDivergence = 0.99;
 
 // The candidate block of one grid cell: the samples of the 3x3x3 cells around it, in cell key
 // order (z, then y, then x) and storage order within a cell, i.e. the order of Gather.
@@ -509,13 +538,15 @@ const OptionList<MlsOptions>& MlsOptionList() {
           .Bool("shrink", &MlsOptions::shrink,
                 "1 = degree 2 blended towards the plane fit where noise hides the curvature")
           .Real("h", &MlsOptions::h, OptionRange::AtLeast(0),
-                "MLS Gaussian scale; auto (or 0): h_scale x the mean distance to the k nearest "
-                "samples, per point")
+                "MLS Gaussian scale; auto (or 0): per point, as h_scale says")
           .Unit("world units")
           .AutoAt(0)
-          .Real("h_scale", &MlsOptions::h_scale, OptionRange::OpenClosed(0, 100),
-                "the adaptive h as a multiple of the k-neighbour spacing")
+          .Real("h_scale", &MlsOptions::h_scale, OptionRange::Closed(0, 100),
+                "with h auto: the paper's adaptive h as this multiple of the k-neighbour "
+                "spacing; auto (or 0): h chosen per region from the data (least "
+                "cross-validated prediction error)")
           .Unit("spacings")
+          .AutoAt(0)
           .Int("k", &MlsOptions::k, OptionRange::Closed(MlsOptions::kMinK, MlsOptions::kMaxK),
                "neighbours of the adaptive h estimate")
           .Unit("points")
@@ -558,6 +589,70 @@ void MlsStats::Merge(const MlsStats& other) {
   plane_fallback += other.plane_fallback;
   unchanged += other.unchanged;
 }
+
+// The h chosen from the data: per region cell, log h, blended between the regions around a
+// point with Gaussian weights of the distance to their probes' centroid (so that h varies
+// smoothly over the surface).
+struct ScaleField {
+  float cell = 0.0f;
+  Eigen::Vector3f origin = Eigen::Vector3f::Zero();
+  absl::flat_hash_map<std::uint64_t, std::uint32_t> region_of;  // cell key -> region
+  std::vector<Eigen::Vector3f> centre;                          // per region
+  std::vector<float> log_h;                                     // per region
+  float fallback_log_h = 0.0f;  // the median, where no region is near
+
+  bool empty() const { return log_h.empty(); }
+  static std::uint64_t Key(std::int64_t ix, std::int64_t iy, std::int64_t iz) {
+    constexpr std::int64_t kBias = std::int64_t{1} << 20;
+    constexpr std::uint64_t kMask = (std::uint64_t{1} << 21) - 1;
+    return (static_cast<std::uint64_t>(ix + kBias) & kMask) |
+           ((static_cast<std::uint64_t>(iy + kBias) & kMask) << 21) |
+           ((static_cast<std::uint64_t>(iz + kBias) & kMask) << 42);
+  }
+  std::array<std::int64_t, 3> CellOf(const Eigen::Vector3f& x) const {
+    std::array<std::int64_t, 3> c;
+    for (int a = 0; a < 3; ++a) {
+      const float v = std::floor((x[a] - origin[a]) / cell);
+      c[a] = static_cast<std::int64_t>(std::clamp(v, -1e6f, 1e6f));
+    }
+    return c;
+  }
+  // h at x (scan units).
+  double At(const Eigen::Vector3f& x) const {
+    const std::array<std::int64_t, 3> c = CellOf(x);
+    const float inv_width2 = 1.0f / (0.36f * cell * cell);  // Gaussian of width 0.6 cells
+    double sum_w = 0.0, sum = 0.0;
+    for (int dz = -1; dz <= 1; ++dz) {
+      for (int dy = -1; dy <= 1; ++dy) {
+        for (int dx = -1; dx <= 1; ++dx) {
+          const auto it = region_of.find(Key(c[0] + dx, c[1] + dy, c[2] + dz));
+          if (it == region_of.end()) continue;
+          const double w = std::exp(-(x - centre[it->second]).squaredNorm() * inv_width2);
+          sum_w += w;
+          sum += w * log_h[it->second];
+        }
+      }
+    }
+    return std::exp(sum_w > 1e-30 ? sum / sum_w : fallback_log_h);
+  }
+};
+
+// A probe projection of the scale choice: its h and tolerance, and optionally one sample
+// (an index into the surface's positions) moved to `sample_at`.
+struct ProbeControl {
+  double h = 0.0;
+  double tolerance = 0.0;
+  std::int64_t sample = -1;
+  Eigen::Vector3f sample_at = Eigen::Vector3f::Zero();
+};
+
+// What a probe projection reports: the height of x above the fitted surface along the
+// reference plane's normal, and the noise variance estimate of the degree-2 fit (residual over
+// effective degrees of freedom; < 0: none).
+struct ProbeFit {
+  double residual = 0.0;
+  double noise2 = -1.0;
+};
 
 struct MlsSurface::Impl {
   MlsOptions options;
@@ -615,7 +710,26 @@ struct MlsSurface::Impl {
   // knn_reach (knn_reach < covered), in block order.
   double MeanKnnDistance(const Eigen::Vector3f& x, float covered, Scratch* scratch,
                          float* kth = nullptr, bool prefiltered = false) const;
-  MlsProjection Project(const Eigen::Vector3f& x, const std::optional<Eigen::Vector3f>& hint) const;
+  MlsProjection Project(const Eigen::Vector3f& x,
+                        const std::optional<Eigen::Vector3f>& hint) const {
+    return ProjectWith(x, hint, nullptr, nullptr);
+  }
+  // Project, or with `probe` a probe projection (its h and tolerance, one sample moved); with
+  // `fit`, what the scale choice needs of the fit at x.
+  MlsProjection ProjectWith(const Eigen::Vector3f& x, const std::optional<Eigen::Vector3f>& hint,
+                            const ProbeControl* probe, ProbeFit* fit) const;
+  // Whether h comes from the data, and the field holds it.
+  bool FieldScale() const {
+    return !(options.h > 0.0) && !(options.h_scale > 0.0) && !field.empty();
+  }
+  // The mean distance from x to its k nearest samples (0 without samples).
+  double SpacingAt(const Eigen::Vector3f& x, Scratch* scratch) const;
+  // Chooses the scale field from the data (MlsScaleReport); leaves it empty for surfaces of
+  // fewer than kMinScaleSamples samples.
+  void ChooseScales(int threads);
+
+  ScaleField field;
+  MlsScaleReport scale_report;
 
   static constexpr int kKeyBits = 21;
   static constexpr std::int64_t kMaxCoord = (std::int64_t{1} << kKeyBits) - 1;
@@ -849,8 +963,10 @@ absl::StatusOr<MlsSurface> MlsSurface::Build(const PointSet& points, std::span<c
     });
     std::vector<double> hs;
     std::vector<float> kths;
+    const bool from_data = !(options.h_scale > 0.0);
+    const double factor = from_data ? kFallbackHScale : options.h_scale;
     for (std::size_t j = 0; j < probes; ++j) {
-      if (means[j] > 0.0) hs.push_back(options.h_scale * means[j]);
+      if (means[j] > 0.0) hs.push_back(factor * means[j]);
       if (kth_of[j] > 0.0f) kths.push_back(kth_of[j]);
     }
     if (!kths.empty()) {
@@ -863,6 +979,20 @@ absl::StatusOr<MlsSurface> MlsSurface::Build(const PointSet& points, std::span<c
       std::nth_element(hs.begin(), hs.begin() + p90, hs.end());
       h = hs[p90];
     }
+    if (from_data && impl.positions.size() >= kMinScaleSamples && h > 0.0) {
+      // The probes' projections at the candidate scales use a grid for a middle candidate;
+      // the final grid fits the chosen scales.
+      impl.BuildGrid(static_cast<float>(1.05 * kGatherSlack * options.cutoff * h), threads);
+      impl.ChooseScales(threads);
+      if (!impl.field.empty()) {
+        std::vector<float> chosen = impl.field.log_h;
+        const std::size_t p90 = std::min(chosen.size() - 1, chosen.size() * 9 / 10);
+        std::nth_element(chosen.begin(), chosen.begin() + p90, chosen.end());
+        h = std::exp(static_cast<double>(chosen[p90]));
+      }
+    } else if (from_data) {
+      impl.scale_report.from_data = true;
+    }
   }
   // 5 % wider than the gathered ball, so that a query near its cell's face still has the
   // whole ball inside the block.
@@ -871,6 +1001,300 @@ absl::StatusOr<MlsSurface> MlsSurface::Build(const PointSet& points, std::span<c
 }
 
 const MlsOptions& MlsSurface::options() const { return impl_->options; }
+const MlsScaleReport& MlsSurface::scale_report() const { return impl_->scale_report; }
+double MlsSurface::ChosenH(const Eigen::Vector3f& x) const {
+  return impl_->FieldScale() ? impl_->field.At(x) : 0.0;
+}
+
+double MlsSurface::Impl::SpacingAt(const Eigen::Vector3f& x, Scratch* scratch) const {
+  const float covered = BlockFor(x, scratch);
+  Block& block = scratch->block;
+  const std::size_t n = block.index.size();
+  block.d2.resize(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    block.d2[i] = Dist2(block.px[i] - x.x(), block.py[i] - x.y(), block.pz[i] - x.z());
+  }
+  return MeanKnnDistance(x, covered, scratch);
+}
+
+void MlsSurface::Impl::ChooseScales(int threads) {
+  scale_report = MlsScaleReport{};
+  scale_report.from_data = true;
+  field = ScaleField{};
+  for (int j = 0; j < kScaleLevels; ++j) {
+    scale_report.levels.push_back(kFirstScale * std::pow(kScaleStep, j));
+  }
+  const std::size_t n = positions.size();
+  if (n < kMinScaleSamples) return;
+  // Probes: about one sample in `stride`, picked by a hash of its position and put in the
+  // order of their positions, so that the choice does not depend on the order of the samples.
+  const std::size_t wanted =
+      std::clamp(n / kScaleProbeShare, std::min(n, kMinScaleProbes), kMaxScaleProbes);
+  const std::size_t stride = std::max<std::size_t>(1, n / wanted);
+  auto bits = [](float v) {
+    std::uint32_t b;
+    std::memcpy(&b, &v, sizeof b);
+    return static_cast<std::uint64_t>(b);
+  };
+  std::vector<std::uint32_t> probe;
+  for (std::size_t i = 0; i < n; ++i) {
+    const Eigen::Vector3f& p = positions[i];
+    const std::uint64_t key =
+        SplitMix64(SplitMix64(SplitMix64(bits(p.x())) ^ bits(p.y())) ^ bits(p.z()));
+    if (key % stride == 0) probe.push_back(static_cast<std::uint32_t>(i));
+  }
+  std::sort(probe.begin(), probe.end(), [&](std::uint32_t a, std::uint32_t b) {
+    const Eigen::Vector3f& pa = positions[a];
+    const Eigen::Vector3f& pb = positions[b];
+    if (pa.x() != pb.x()) return pa.x() < pb.x();
+    if (pa.y() != pb.y()) return pa.y() < pb.y();
+    return pa.z() < pb.z();
+  });
+  const std::size_t count = probe.size();
+  std::vector<double> spacing(count, 0.0);
+  ParallelFor(count, 64, threads, nullptr, [&](std::size_t begin, std::size_t end) {
+    Scratch& scratch = ThreadScratch();
+    for (std::size_t j = begin; j < end; ++j) {
+      spacing[j] = SpacingAt(positions[probe[j]], &scratch);
+    }
+  });
+  std::vector<double> positive;
+  for (double v : spacing) {
+    if (v > 0.0 && std::isfinite(v)) positive.push_back(v);
+  }
+  if (positive.size() < 16) return;
+  std::nth_element(positive.begin(), positive.begin() + positive.size() / 2, positive.end());
+  const double median_spacing = positive[positive.size() / 2];
+  scale_report.spacing = median_spacing;
+  scale_report.probes = count;
+
+  // Regions: cells holding about kScaleProbesPerRegion probes. A first size from the spacing
+  // (a sample's area is about (d / 1.5)^2 for the mean k-neighbour distance d), corrected once
+  // by the occupied cells it gives (a surface's cell count goes with 1 / size^2).
+  field.origin = bounds.min();
+  auto occupied = [&](float cell) {
+    absl::flat_hash_map<std::uint64_t, std::uint32_t> cells;
+    field.cell = cell;
+    for (std::size_t j = 0; j < count; ++j) {
+      const std::array<std::int64_t, 3> c = field.CellOf(positions[probe[j]]);
+      cells.emplace(ScaleField::Key(c[0], c[1], c[2]), 0u);
+    }
+    return cells.size();
+  };
+  float cell = static_cast<float>(std::sqrt(kScaleProbesPerRegion * static_cast<double>(stride)) *
+                                  median_spacing / 1.5);
+  const std::size_t first_cells = occupied(cell);
+  cell *= static_cast<float>(std::sqrt(kScaleProbesPerRegion * static_cast<double>(first_cells) /
+                                       static_cast<double>(count)));
+  field.cell = cell;
+  std::vector<std::uint32_t> region_of_probe(count);
+  std::vector<std::vector<std::uint32_t>> members;
+  for (std::size_t j = 0; j < count; ++j) {
+    const std::array<std::int64_t, 3> c = field.CellOf(positions[probe[j]]);
+    const auto [it, added] = field.region_of.emplace(ScaleField::Key(c[0], c[1], c[2]),
+                                                     static_cast<std::uint32_t>(members.size()));
+    if (added) members.emplace_back();
+    region_of_probe[j] = it->second;
+    members[it->second].push_back(static_cast<std::uint32_t>(j));
+  }
+  const std::size_t regions = members.size();
+  std::vector<double> region_spacing(regions, median_spacing);
+  field.centre.assign(regions, Eigen::Vector3f::Zero());
+  for (std::size_t r = 0; r < regions; ++r) {
+    Eigen::Vector3d sum = Eigen::Vector3d::Zero();
+    std::vector<double> own;
+    for (std::uint32_t j : members[r]) {
+      sum += positions[probe[j]].cast<double>();
+      if (spacing[j] > 0.0 && std::isfinite(spacing[j])) own.push_back(spacing[j]);
+    }
+    field.centre[r] = (sum / static_cast<double>(members[r].size())).cast<float>();
+    if (!own.empty()) {
+      std::nth_element(own.begin(), own.begin() + own.size() / 2, own.end());
+      region_spacing[r] = own[own.size() / 2];
+    }
+  }
+  // Each region's pool: itself and the occupied cells around it, weighted by the distance of
+  // their centroids.
+  std::vector<std::vector<std::pair<std::uint32_t, double>>> pool(regions);
+  for (std::size_t r = 0; r < regions; ++r) {
+    const std::array<std::int64_t, 3> c = field.CellOf(field.centre[r]);
+    for (int dz = -1; dz <= 1; ++dz) {
+      for (int dy = -1; dy <= 1; ++dy) {
+        for (int dx = -1; dx <= 1; ++dx) {
+          const auto it = field.region_of.find(ScaleField::Key(c[0] + dx, c[1] + dy, c[2] + dz));
+          if (it == field.region_of.end()) continue;
+          const double d2 = (field.centre[it->second] - field.centre[r]).squaredNorm();
+          pool[r].push_back({it->second, std::exp(-d2 / (static_cast<double>(cell) * cell))});
+        }
+      }
+    }
+    // The cell of the centroid may differ from the region's own (a centroid near a face).
+    bool has_self = false;
+    for (const auto& [q, w] : pool[r]) has_self = has_self || q == r;
+    if (!has_self) pool[r].push_back({static_cast<std::uint32_t>(r), 1.0});
+  }
+
+  // The leave-one-out error of each probe at the candidate levels, a level at a time.
+  const double nan = std::numeric_limits<double>::quiet_NaN();
+  std::vector<double> error(count * kScaleLevels, nan);
+  std::vector<double> divergence(count * kScaleLevels, nan);
+  std::vector<double> noise2(count, -1.0);
+  std::vector<int> done(regions, 0);  // levels evaluated per region
+  std::vector<double> sum(regions * kScaleLevels, 0.0);
+  std::vector<double> sum_divergence(regions * kScaleLevels, 0.0);
+  std::vector<double> valid(regions * kScaleLevels, 0.0);
+  auto evaluate = [&](const std::vector<std::uint32_t>& which) {
+    // Each listed region's probes at its next level.
+    std::vector<std::uint32_t> work;
+    for (std::uint32_t r : which) {
+      for (std::uint32_t j : members[r]) work.push_back(j);
+    }
+    std::sort(work.begin(), work.end());
+    ParallelFor(work.size(), 16, threads, nullptr, [&](std::size_t begin, std::size_t end) {
+      for (std::size_t t = begin; t < end; ++t) {
+        const std::uint32_t j = work[t];
+        const std::uint32_t r = region_of_probe[j];
+        const int level = done[r];
+        const double h = scale_report.levels[level] * region_spacing[r];
+        // The smoother's residual at the probe, and its divergence: how far the result moves
+        // along the normal when the probe's sample (and the point projected) moves by delta.
+        const Eigen::Vector3f& x = positions[probe[j]];
+        ProbeControl control{.h = h, .tolerance = kProbeTolerance};
+        ProbeFit fit;
+        const MlsProjection p = ProjectWith(x, std::nullopt, &control, &fit);
+        if (p.outcome == MlsOutcome::kUnchanged || !std::isfinite(fit.residual)) continue;
+        const double delta = kDivergenceStep * h;
+        const Eigen::Vector3f moved = x + static_cast<float>(delta) * p.normal;
+        ProbeControl shifted{.h = h,
+                             .tolerance = kProbeTolerance,
+                             .sample = static_cast<std::int64_t>(probe[j]),
+                             .sample_at = moved};
+        const MlsProjection q = ProjectWith(moved, std::nullopt, &shifted, nullptr);
+        const double d =
+            q.outcome == MlsOutcome::kUnchanged
+                ? 1.0
+                : (q.position - p.position).cast<double>().dot(p.normal.cast<double>()) / delta;
+        // The residual across the fitted surface (along its normal at the result; the height
+        // along the reference plane's normal grows with the slope of the fit over it).
+        const double residual = (x - p.position).cast<double>().dot(p.normal.cast<double>());
+        error[j * kScaleLevels + level] = residual * residual;
+        divergence[j * kScaleLevels + level] = std::isfinite(d) ? d : 1.0;
+        if (level == 0) noise2[j] = fit.noise2;
+      }
+    });
+    scale_report.projections += work.size();
+    for (std::uint32_t r : which) {
+      const int level = done[r];
+      for (std::uint32_t j : members[r]) {
+        const double e = error[j * kScaleLevels + level];
+        if (std::isnan(e)) continue;
+        sum[r * kScaleLevels + level] += e;
+        sum_divergence[r * kScaleLevels + level] += divergence[j * kScaleLevels + level];
+        valid[r * kScaleLevels + level] += 1.0;
+      }
+      ++done[r];
+    }
+  };
+  std::vector<std::uint32_t> all(regions);
+  std::iota(all.begin(), all.end(), 0u);
+  for (int level = 0; level < kInitialScaleLevels; ++level) evaluate(all);
+  // The pooled error of region r at each level its whole pool has: (levels, values).
+  auto pooled = [&](std::size_t r, std::vector<double>* out) {
+    int complete = kScaleLevels;
+    for (const auto& [q, w] : pool[r]) complete = std::min(complete, done[q]);
+    out->assign(complete, nan);
+    // Generalised cross-validation: the mean squared residual over (1 - mean divergence)^2
+    // estimates the noise variance plus the smoother's mean squared error.
+    for (int j = 0; j < complete; ++j) {
+      double s = 0.0, d = 0.0, c = 0.0;
+      for (const auto& [q, w] : pool[r]) {
+        s += w * sum[q * kScaleLevels + j];
+        d += w * sum_divergence[q * kScaleLevels + j];
+        c += w * valid[q * kScaleLevels + j];
+      }
+      if (!(c > 0.0)) continue;
+      const double free = 1.0 - std::clamp(d / c, 0.0, kMaxDivergence);
+      (*out)[j] = s / c / (free * free);
+    }
+  };
+  auto least = [](const std::vector<double>& v) {
+    int best = -1;
+    for (int j = 0; j < static_cast<int>(v.size()); ++j) {
+      if (!std::isnan(v[j]) && (best < 0 || v[j] < v[best])) best = j;
+    }
+    return best;
+  };
+  // Further levels where a region's pooled error still falls at its largest level: that
+  // region and its pool evaluate their next level.
+  std::vector<double> values;
+  for (int round = 0; round < 4 * kScaleLevels; ++round) {
+    std::vector<char> next(regions, 0);
+    bool any = false;
+    for (std::size_t r = 0; r < regions; ++r) {
+      pooled(r, &values);
+      const int best = least(values);
+      const int top = static_cast<int>(values.size()) - 1;
+      if (best < 0 || best != top || top + 1 >= kScaleLevels) continue;
+      for (const auto& [q, w] : pool[r]) {
+        if (done[q] <= top + 1 && done[q] < kScaleLevels) next[q] = 1;
+      }
+      any = true;
+    }
+    if (!any) break;
+    std::vector<std::uint32_t> which;
+    for (std::size_t r = 0; r < regions; ++r) {
+      if (next[r]) which.push_back(static_cast<std::uint32_t>(r));
+    }
+    if (which.empty()) break;
+    evaluate(which);
+  }
+
+  // The choice per region: the least pooled error, refined by the parabola through it and its
+  // two neighbouring levels (in log h, where the levels are evenly spaced).
+  field.log_h.assign(regions, 0.0f);
+  std::vector<double> region_noise;
+  std::vector<double> share(kScaleLevels, 0.0);
+  for (std::size_t r = 0; r < regions; ++r) {
+    pooled(r, &values);
+    const int best = least(values);
+    double level = best < 0 ? 3.0 : static_cast<double>(best);
+    if (best > 0 && best + 1 < static_cast<int>(values.size()) && !std::isnan(values[best - 1]) &&
+        !std::isnan(values[best + 1])) {
+      const double lo = values[best - 1], mid = values[best], hi = values[best + 1];
+      const double curvature = lo - 2.0 * mid + hi;
+      if (curvature > 0.0) level += std::clamp(0.5 * (lo - hi) / curvature, -0.5, 0.5);
+    }
+    // In steps of 1/16 level (2 % of h): the errors' last bits, which follow the samples'
+    // storage order, do not reach h.
+    level = std::round(level * 16.0) / 16.0;
+    const double h = kFirstScale * std::pow(kScaleStep, level) * region_spacing[r];
+    field.log_h[r] = static_cast<float>(std::log(h));
+    share[static_cast<std::size_t>(std::clamp(std::lround(level), 0L, kScaleLevels - 1L))] += 1.0;
+    std::vector<double> own;
+    for (std::uint32_t j : members[r]) {
+      if (noise2[j] >= 0.0) own.push_back(noise2[j]);
+    }
+    if (!own.empty()) {
+      std::nth_element(own.begin(), own.begin() + own.size() / 2, own.end());
+      region_noise.push_back(std::sqrt(own[own.size() / 2]));
+    }
+  }
+  std::vector<float> sorted = field.log_h;
+  std::sort(sorted.begin(), sorted.end());
+  field.fallback_log_h = sorted[sorted.size() / 2];
+  scale_report.regions = regions;
+  scale_report.region_size = cell;
+  scale_report.h_min = std::exp(static_cast<double>(sorted.front()));
+  scale_report.h_median = std::exp(static_cast<double>(field.fallback_log_h));
+  scale_report.h_max = std::exp(static_cast<double>(sorted.back()));
+  for (double& v : share) v /= static_cast<double>(regions);
+  scale_report.share = share;
+  if (!region_noise.empty()) {
+    std::nth_element(region_noise.begin(), region_noise.begin() + region_noise.size() / 2,
+                     region_noise.end());
+    scale_report.noise = region_noise[region_noise.size() / 2];
+  }
+}
 std::size_t MlsSurface::size() const { return impl_->positions.size(); }
 const KdIndex& MlsSurface::index() const {
   Impl& impl = *impl_;
@@ -1343,6 +1767,7 @@ namespace {
 struct NestedPlane {
   double x[3];
   double extra_variance;
+  double plane_variance;  // (a_3^-1)_00: the plane's, per unit of noise variance
 };
 
 // Solves the 6x6 normal equations a x = b (a symmetric; only its lower triangle is read) by
@@ -1396,11 +1821,12 @@ bool SolveNormalEquations(const double (&a)[6][6], const double (&b)[6], double 
     // over i < 3.
     double z[n];
     plane->extra_variance = 0.0;
+    plane->plane_variance = 0.0;
     for (int i = 0; i < n; ++i) {
       double v = i == 0 ? 1.0 : 0.0;
       for (int k = 0; k < i; ++k) v -= l[i][k] * z[k];
       z[i] = v;
-      if (i >= 3) plane->extra_variance += v * v / d[i];
+      (i >= 3 ? plane->extra_variance : plane->plane_variance) += v * v / d[i];
     }
   }
   return true;
@@ -1415,21 +1841,31 @@ bool SolveNormalEquations(const double (&a)[6][6], const double (&b)[6], double 
 // residual of the degree-2 fit, sum w r^2 = sum w f^2 - coeff . fmom, over its effective
 // degrees of freedom sum w - 6 sum w^2 / sum w; the weights scale the variances by
 // sum w^2 / sum w (exact for equal weights). Leaves coeff alone when the estimate is undefined.
-void ShrinkTowardsPlane(double total, const double (&spread)[2], const double (&fmom)[6],
-                        const NestedPlane& plane, double (&coeff)[6]) {
-  if (!(total > 0.0)) return;
-  const double ratio = spread[0] / total;
-  const double dof = total - 6.0 * ratio;
-  if (!(dof > 0.0)) return;
+// Returns mu (1 when coeff was left alone).
+// The noise variance estimate of the degree-2 fit: its weighted residual over its effective
+// degrees of freedom (< 0 when undefined).
+double FitNoiseVariance(double total, const double (&spread)[2], const double (&fmom)[6],
+                        const double (&coeff)[6]) {
+  if (!(total > 0.0)) return -1.0;
+  const double dof = total - 6.0 * spread[0] / total;
+  if (!(dof > 0.0)) return -1.0;
   double rss = spread[1];
   for (int i = 0; i < 6; ++i) rss -= coeff[i] * fmom[i];
-  const double noise = std::max(0.0, rss) / dof;
+  return std::max(0.0, rss) / dof;
+}
+
+double ShrinkTowardsPlane(double total, const double (&spread)[2], const double (&fmom)[6],
+                          const NestedPlane& plane, double (&coeff)[6]) {
+  const double noise = FitNoiseVariance(total, spread, fmom, coeff);
+  if (!(noise >= 0.0)) return 1.0;
+  const double ratio = spread[0] / total;
   const double v = noise * ratio * std::max(0.0, plane.extra_variance);
   const double gap = plane.x[0] - coeff[0];
   const double gap2 = gap * gap;
   const double mu = gap2 > v ? 1.0 - v / gap2 : 0.0;
-  if (!std::isfinite(mu)) return;
+  if (!std::isfinite(mu)) return 1.0;
   for (int i = 0; i < 3; ++i) coeff[i] = plane.x[i] + mu * (coeff[i] - plane.x[i]);
+  return mu;
 }
 
 // Whether the reference-plane iteration is in a cycle of period 2 at `iteration`: the weights
@@ -1448,8 +1884,12 @@ bool InTwoCycle(const std::array<Eigen::Vector3d, kCycleMemory>& centred_at, int
 
 }  // namespace
 
-MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
-                                        const std::optional<Eigen::Vector3f>& hint) const {
+MlsProjection MlsSurface::Impl::ProjectWith(const Eigen::Vector3f& x,
+                                            const std::optional<Eigen::Vector3f>& hint,
+                                            const ProbeControl* probe, ProbeFit* fit) const {
+  const double h_fixed = probe != nullptr ? probe->h : 0.0;
+  const double tolerance_h = probe != nullptr ? probe->tolerance : options.tolerance;
+  const std::int64_t moved_sample = probe != nullptr ? probe->sample : -1;
   MlsProjection result;
   result.position = x;
   Eigen::Vector3f hint_unit = Eigen::Vector3f::Zero();
@@ -1466,7 +1906,8 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
   const float covered = BlockFor(x, &scratch);
   // With an adaptive h the same pass keeps the distances within the usual k-th neighbour
   // reach for MeanKnnDistance.
-  const bool adaptive = !(options.h > 0.0);
+  const bool from_field = !(h_fixed > 0.0) && FieldScale();
+  const bool adaptive = !(h_fixed > 0.0) && !(options.h > 0.0) && !from_field;
   const bool prefilter = adaptive && covered > 0.0f && knn_reach > 0.0f && knn_reach < covered;
   {
     Block& block = scratch.block;
@@ -1498,9 +1939,14 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
     }
   }
 
-  // Scale h: global, or h_scale times the mean distance to the k nearest samples.
-  double h = options.h;
-  if (adaptive) h = options.h_scale * MeanKnnDistance(x, covered, &scratch, nullptr, prefilter);
+  // Scale h: given, global, from the data's scale field, or h_scale times the mean distance
+  // to the k nearest samples.
+  double h = h_fixed > 0.0 ? h_fixed : options.h;
+  if (from_field) h = field.At(x);
+  if (adaptive) {
+    const double factor = options.h_scale > 0.0 ? options.h_scale : kFallbackHScale;
+    h = factor * MeanKnnDistance(x, covered, &scratch, nullptr, prefilter);
+  }
   if (!(h > 0.0) || !std::isfinite(h)) return result;  // all k nearest coincide with x
   result.h = static_cast<float>(h);
   const float neg_inv_h2 = static_cast<float>(-1.0 / (h * h));
@@ -1511,7 +1957,7 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
   // The support is gathered once around x and again only when x_r leaves the gathered ball:
   // from the block when its guaranteed ball around the centre holds the gathered one (the
   // same samples in the same order as Gather), else from the grid.
-  auto gather = [&](const Eigen::Vector3f& center, bool at_x) {
+  auto gather_all = [&](const Eigen::Vector3f& center, bool at_x) {
     const Block& block = scratch.block;
     const float cover = std::min((center - block.lo).minCoeff(), (block.hi - center).minCoeff()) -
                         0.01f * cell_size;
@@ -1542,6 +1988,19 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
 #endif
     scratch.index.resize(kept);
     scratch.Pad(3.0f * gather_radius);
+  };
+  // A probe's moved sample takes its new place (it stays in the gathered set: it is moved by
+  // less than the gather's slack).
+  auto gather = [&](const Eigen::Vector3f& center, bool at_x) {
+    gather_all(center, at_x);
+    if (moved_sample < 0) return;
+    const Eigen::Vector3f offset = probe->sample_at - center;
+    for (std::size_t i = 0; i < scratch.size(); ++i) {
+      if (scratch.index[i] != static_cast<std::uint32_t>(moved_sample)) continue;
+      scratch.gx[i] = offset.x();
+      scratch.gy[i] = offset.y();
+      scratch.gz[i] = offset.z();
+    }
   };
   Eigen::Vector3d gather_center = x.cast<double>();
   gather(x, true);
@@ -1648,7 +2107,7 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
     }
     // Converged: x_r moved by less than tolerance * h, or the distance still to go, about
     // move * |q| / (1 - |q|) for a contraction |q| < 1/2, is below it.
-    const double tolerance = options.tolerance * h;
+    const double tolerance = tolerance_h * h;
     if (move < tolerance ||
         (contraction < 0.5 && move * contraction < tolerance * (1.0 - contraction))) {
       converged = true;
@@ -1657,7 +2116,7 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
     }
     // A cycle (see MlsOptions::stop_cycles): the planes would repeat until the cap, which ends
     // on plane max_iterations, i.e. on this plane or the one before by parity.
-    if (options.stop_cycles && InTwoCycle(centred_at, iteration, options.tolerance * h)) {
+    if (options.stop_cycles && InTwoCycle(centred_at, iteration, tolerance_h * h)) {
       const int last = (iteration - (options.max_iterations - iteration) % 2) % kCycleMemory;
       xr = projected[last];
       normal = plane_normal[last];
@@ -1726,11 +2185,14 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
     return n;
   };
 
+  // x's height above the plane (x_r is its foot on it).
+  const double x_height = (xd - xr).dot(normal);
   // Plane result (degree 1, or the fallback of degree 2).
   auto plane_result = [&](MlsOutcome outcome) {
     result.position = xr.cast<float>();
     result.normal = orient(normal).cast<float>();
     result.outcome = outcome;
+    if (fit != nullptr) fit->residual = x_height;
     return result;
   };
   if (options.degree == 1) {
@@ -1748,7 +2210,7 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
   double mom[15];
   double fmom[6];
   double spread[2] = {0.0, 0.0};
-  if (options.shrink) {
+  if (options.shrink || fit != nullptr) {
     PolynomialPass<true>(weighed_offset, euh, evh, nf, u0, v0, f0, scratch, mom, fmom, spread);
   } else {
     PolynomialPass<false>(weighed_offset, euh, evh, nf, u0, v0, f0, scratch, mom, fmom, spread);
@@ -1783,10 +2245,12 @@ MlsProjection MlsSurface::Impl::Project(const Eigen::Vector3f& x,
       {m_uv, m_uuv, m_uvv, m_u3v, m_u2v2, m_uv3}, {m_vv, m_uvv, m_vvv, m_u2v2, m_uv3, m_v4}};
   double coeff[6];
   NestedPlane plane;
-  if (!SolveNormalEquations(a, fmom, coeff, options.shrink ? &plane : nullptr)) {
+  if (!SolveNormalEquations(a, fmom, coeff, options.shrink || fit != nullptr ? &plane : nullptr)) {
     return plane_result(MlsOutcome::kPlaneFallback);
   }
+  if (fit != nullptr) fit->noise2 = FitNoiseVariance(total, spread, fmom, coeff);
   if (options.shrink) ShrinkTowardsPlane(total, spread, fmom, plane, coeff);
+  if (fit != nullptr) fit->residual = x_height - coeff[0];
 
   // x projected onto the polynomial: x_r + g(0, 0) n; the normal from the gradient of g.
   const double inv_h = 1.0 / h;
@@ -1884,8 +2348,47 @@ float MlsSupportMargin(const MlsOptions& options, float spacing) {
   if (options.h > 0.0) return static_cast<float>(options.cutoff * options.h);
   const double kth =
       std::sqrt(static_cast<double>(options.k) / 3.14159265358979323846) * std::max(0.0f, spacing);
-  return static_cast<float>(options.cutoff * options.h_scale * kth);
+  const double factor = options.h_scale > 0.0 ? options.h_scale : MlsLargestScaleFactor();
+  return static_cast<float>(options.cutoff * factor * kth);
 }
+
+std::vector<double> ScaleQuantiles(std::span<const MlsProjection> projections) {
+  std::vector<float> hs;
+  hs.reserve(projections.size());
+  for (const MlsProjection& p : projections) {
+    if (p.h > 0.0f) hs.push_back(p.h);
+  }
+  if (hs.empty()) return {};
+  std::sort(hs.begin(), hs.end());
+  auto at = [&](double q) {
+    const auto i = static_cast<std::size_t>(q * static_cast<double>(hs.size()));
+    return static_cast<double>(hs[std::min(hs.size() - 1, i)]);
+  };
+  return {hs.front(), at(0.1), at(0.5), at(0.9), hs.back()};
+}
+
+void AddScaleStats(const MlsScaleReport& report, std::span<const double> quantiles,
+                   std::map<std::string, double>* stats) {
+  static constexpr const char* kKeys[] = {"h_min", "h_p10", "h_p50", "h_p90", "h_max"};
+  for (std::size_t q = 0; q < quantiles.size() && q < 5; ++q) (*stats)[kKeys[q]] = quantiles[q];
+  // To four significant digits: its last bits follow the samples' storage order (the fits'
+  // float sums), which the choice of h does not (ChooseScales).
+  double noise = report.noise;
+  if (noise > 0.0 && std::isfinite(noise)) {
+    const double unit = std::pow(10.0, std::floor(std::log10(noise)) - 3.0);
+    noise = std::round(noise / unit) * unit;
+  }
+  (*stats)["noise"] = noise;
+  (*stats)["scale_probes"] = static_cast<double>(report.probes);
+  (*stats)["scale_regions"] = static_cast<double>(report.regions);
+  // Every level, so that the keys do not depend on the data.
+  for (std::size_t j = 0; j < report.levels.size(); ++j) {
+    (*stats)[absl::StrFormat("share_h%.2f", report.levels[j])] =
+        j < report.share.size() ? report.share[j] : 0.0;
+  }
+}
+
+double MlsLargestScaleFactor() { return kFirstScale * std::pow(kScaleStep, kScaleLevels - 1); }
 
 int MlsPassLanes() { return kWidestLanes ? 16 : kWideLanes ? 8 : 4; }
 

@@ -7,9 +7,11 @@
 #include <Eigen/Core>
 #include <cstddef>
 #include <cstdint>
+#include <map>
 #include <memory>
 #include <optional>
 #include <span>
+#include <string>
 #include <vector>
 
 #include "absl/status/status.h"
@@ -28,12 +30,14 @@ struct MlsOptions {
   // 1 (the reference plane itself).
   int degree = 2;
   // Gaussian scale h of w_i = exp(-|x_r - p_i|^2 / h^2), in the scan's units. > 0: one global
-  // h. 0: adaptive, h = h_scale * (mean distance from x to its k nearest samples), as the
-  // k-neighbourhood spacing estimate of Pauly et al. that the paper cites.
+  // h. 0: per point, from h_scale (below).
   double h = 0.0;
-  // Factor on the adaptive spacing (dimensionless); ignored when h > 0.
-  double h_scale = 2.0;
-  // Neighbours for the adaptive spacing estimate (points), in [kMinK, kMaxK].
+  // With h = 0: > 0 (at most 100) is the paper's adaptive h, h = h_scale * (mean distance from
+  // x to its k nearest samples), the k-neighbourhood spacing estimate of Pauly et al. that the
+  // paper cites. 0 (the default): h chosen from the data per region, the scale whose
+  // leave-one-out prediction error is least (see MlsScaleReport and docs/tools/smooth.md).
+  double h_scale = 0.0;
+  // Neighbours for the spacing estimates of either rule, in [3, 256].
   int k = 16;
   // Samples farther than cutoff * h from x_r are ignored (their weight is below
   // exp(-cutoff^2)), in units of h. A cut of the paper's Gaussian; the default 3 drops weights
@@ -96,6 +100,34 @@ struct MlsProjection {
   MlsOutcome outcome = MlsOutcome::kUnchanged;
 };
 
+// What MlsSurface::Build chose when h comes from the data (h = 0, h_scale = 0): at a
+// subsample of probe samples, the leave-one-out error of the smoother's own fit at a ladder of
+// candidate scales (multiples of the local k-neighbour spacing), pooled over regions (cells of
+// about kScaleProbesPerRegion probes and their neighbours), the least one per region, and
+// between regions a smooth blend of log h (docs/tools/smooth.md).
+struct MlsScaleReport {
+  bool from_data = false;    // false: a global or the adaptive h, nothing chosen
+  std::size_t probes = 0;    // samples the error was measured at
+  std::size_t regions = 0;   // cells of the scale field (0: too few samples, adaptive h)
+  double region_size = 0.0;  // edge of a region cell (scan units)
+  double spacing = 0.0;      // median mean k-neighbour distance at the probes (scan units)
+  double noise = 0.0;        // median over regions of the noise sigma estimate (scan units)
+  double h_min = 0.0, h_median = 0.0, h_max = 0.0;  // over regions (scan units)
+  std::vector<double> levels;                       // the candidate h / local spacing, ascending
+  std::vector<double> share;    // per level: share of regions whose choice lies nearest it
+  std::size_t projections = 0;  // probe projections made
+};
+
+// The h of `projections` (those with h > 0): min, 10th, 50th, 90th percentile, max; empty
+// when none has one.
+std::vector<double> ScaleQuantiles(std::span<const MlsProjection> projections);
+// The stats keys the MLS tools report when h came from the data (scan units for lengths):
+// h_min, h_p10, h_p50, h_p90, h_max (the quantiles above), noise (the estimated noise sigma,
+// to four significant digits), scale_probes, scale_regions, and share_h<level> for every
+// candidate level (the share of regions whose h lies nearest level x the local spacing).
+void AddScaleStats(const MlsScaleReport& report, std::span<const double> quantiles,
+                   std::map<std::string, double>* stats);
+
 // Outcome counts of a batch, reported by the tools.
 struct MlsStats {
   std::size_t projected = 0;
@@ -128,6 +160,10 @@ class MlsSurface {
 
   const MlsOptions& options() const;
   std::size_t size() const;  // samples
+  // How h was chosen (from_data false unless h = 0 and h_scale = 0).
+  const MlsScaleReport& scale_report() const;
+  // The h a projection at `x` uses when it comes from the data (the scale field), else 0.
+  double ChosenH(const Eigen::Vector3f& x) const;
 
   // Projects `x` (local frame) onto the surface. The normal is oriented to agree with
   // `hint` when given and non-zero, else with the weighted mean of the sample normals, else
@@ -185,8 +221,12 @@ std::vector<Slot> SlotsNear(const PointSet& points, const HashGrid& grid,
 
 // A margin large enough for MLS support around a region whose samples are ~`spacing` apart:
 // cutoff * h for a global h, else cutoff * h_scale * (spacing of the k-th neighbour on a
-// surface, ~ sqrt(k / pi) * spacing).
+// surface, ~ sqrt(k / pi) * spacing), with the largest candidate scale as h_scale when h
+// comes from the data.
 float MlsSupportMargin(const MlsOptions& options, float spacing);
+
+// The largest h / (mean k-neighbour distance) the scale chosen from the data can take.
+double MlsLargestScaleFactor();
 
 }  // namespace scanclean
 

@@ -237,6 +237,9 @@ class OptionList {
   OptionList& AutoAt(double sentinel);
   // For a std::optional member: nullopt means off (listed with an empty default), not auto.
   OptionList& OffWhenUnset();
+  // The range of the numeric `key` narrowed for this list, without auto (an included option
+  // whose auto sentinel means nothing here): the parser, Validate and the listing take it.
+  OptionList& Narrow(std::string_view key, OptionRange range);
   // The help of `key` worded for this list (an included option that means more here).
   OptionList& Help(std::string_view key, std::string help);
   // A rule across options, checked by Validate after every option's range.
@@ -522,6 +525,31 @@ OptionList<Options>& OptionList<Options>::OffWhenUnset() {
     return s == kAutoValue ? std::string() : s;
   };
   return *this;
+}
+
+template <typename Options>
+OptionList<Options>& OptionList<Options>::Narrow(std::string_view key, OptionRange range) {
+  for (Entry& e : entries_) {
+    if (!e.listed || e.info.name != key) continue;
+    const OptionInfo narrowed =
+        options_internal::MakeInfo(e.info.name, e.info.type, range, e.info.help);
+    e.info.min = narrowed.min;
+    e.info.max = narrowed.max;
+    e.info.min_exclusive = narrowed.min_exclusive;
+    e.info.max_exclusive = narrowed.max_exclusive;
+    e.info.auto_default = false;
+    e.parse = [f = e.parse, range](std::string_view text, Options& o) {
+      double v = 0.0;
+      return text != kAutoValue && options_internal::ParseNumber(text, &v) && range.Contains(v) &&
+             f(text, o);
+    };
+    e.valid = [f = e.valid, format = e.format, range](const Options& o) {
+      double v = 0.0;
+      return f(o) && options_internal::ParseNumber(format(o), &v) && range.Contains(v);
+    };
+    return *this;
+  }
+  options_internal::DeclarationError("no such key for Narrow", key);
 }
 
 template <typename Options>

@@ -559,6 +559,7 @@ const OptionList<FillHolesOptions>& FillHolesOptionList() {
           .Unit("spacings")
           .Include(&O::diffusion, DiffusionOptionList(), "")
           .Include(&O::mls, MlsOptionList(), "mls.", {"degree", "shrink", "h", "h_scale", "k"})
+          .Narrow("h_scale", OptionRange::OpenClosed(0, 100))
           .Int("normal_k", &O::normal_k, OptionRange::Closed(O::kMinNormalK, O::kMaxNormalK),
                "neighbours of the normal estimate where the scan has no normals")
           .Unit("points")

@@ -56,8 +56,10 @@ struct FillHolesOptions {
   double gap = 0.7;
   // The diffusion: its method (conjugate gradients or the sweeps), iterations, tolerance.
   DiffusionOptions diffusion;
-  // The MLS surface whose signed distance fills the narrow band (paper §4.2; mls.h defaults).
-  MlsOptions mls;
+  // The MLS surface whose signed distance fills the narrow band (paper §4.2): the paper's
+  // adaptive h at 2x the k-neighbour spacing, as measured in docs/tools/fill_holes.md (the
+  // scale chosen from the data, MlsOptions' default, is not evaluated for this tool).
+  MlsOptions mls = {.h_scale = 2.0};
   // Neighbours of the normal estimate where the scan has no normals (the sign of the distance
   // needs oriented normals), in [kMinNormalK, kMaxNormalK].
   int normal_k = 16;

@@ -321,6 +321,9 @@ absl::StatusOr<Edit> RelaxPoints(const PointView& view, std::span<const Slot> sc
     }
     have_hints = true;
     st.mls = iteration_stats;
+    if (iteration + 1 == options.iterations && surface->scale_report().from_data) {
+      st.h_quantiles = ScaleQuantiles(*projected);
+    }
     ReportProgress(interrupter, "relax", 0.9 * (iteration + 1) / options.iterations);
   }
 
@@ -372,6 +375,8 @@ absl::StatusOr<Edit> RelaxPoints(const PointView& view, std::span<const Slot> sc
   edit.stats["not_converged"] = static_cast<double>(st.mls.not_converged);
   edit.stats["plane_fallback"] = static_cast<double>(st.mls.plane_fallback);
   edit.stats["unchanged"] = static_cast<double>(st.mls.unchanged);
+  st.scale = surface->scale_report();
+  if (st.scale.from_data) AddScaleStats(st.scale, st.h_quantiles, &edit.stats);
   ReportProgress(interrupter, "relax", 1.0);
   return edit;
 }

@@ -5,6 +5,7 @@
 
 #include <cstddef>
 #include <span>
+#include <vector>
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
@@ -41,8 +42,9 @@ struct RelaxOptions {
   // Original points whose attributes are interpolated at a relaxed position (§5.5), in
   // [1, kMaxAttributeK].
   int attribute_k = 4;
-  // The MLS surface the particles are projected onto (paper §4.2).
-  MlsOptions mls;
+  // The MLS surface the particles are projected onto (paper §4.2): the smoother's (h chosen
+  // from the data, support cut at 2 h, moves below 1e-3 h ending the plane iteration).
+  MlsOptions mls = {.cutoff = 2.0, .tolerance = 1e-3};
   // Worker threads; 0 uses every core. The result does not depend on it.
   int threads = 0;
 
@@ -66,12 +68,14 @@ absl::Status Validate(const RelaxOptions& options);
 
 // What a relaxation did, for reports and tests.
 struct RelaxStats {
-  std::size_t moved = 0;    // scope points with a finite position (the Edit's size)
-  std::size_t fixed = 0;    // non-selected neighbours that repelled but stayed put
-  std::size_t skipped = 0;  // scope points with a non-finite position, left unchanged
-  double radius = 0.0;      // the repulsion radius r used, scan units
-  double spacing = 0.0;     // the spacing estimate s of the scope (0 when r was given)
-  MlsStats mls;             // outcomes of the last re-projection
+  std::size_t moved = 0;            // scope points with a finite position (the Edit's size)
+  std::size_t fixed = 0;            // non-selected neighbours that repelled but stayed put
+  std::size_t skipped = 0;          // scope points with a non-finite position, left unchanged
+  double radius = 0.0;              // the repulsion radius r used, scan units
+  double spacing = 0.0;             // the spacing estimate s of the scope (0 when r was given)
+  MlsStats mls;                     // outcomes of the last re-projection
+  MlsScaleReport scale;             // how the surface's h was chosen
+  std::vector<double> h_quantiles;  // with h from the data: over the last re-projection
 };
 
 // Relaxes the live points of `scope_slots` (paper §4.3, §5.5) and returns an Edit changing

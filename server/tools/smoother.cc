@@ -51,7 +51,9 @@ float SupportMargin(const PointView& view, std::span<const Slot> slots, const Ml
       if (neighbors.empty()) continue;
       double sum = 0.0;
       for (const Neighbor& nb : neighbors) sum += std::sqrt(static_cast<double>(nb.dist2));
-      probed[j] = mls.h_scale * sum / static_cast<double>(neighbors.size());
+      // With the scale chosen from the data, the largest candidate.
+      const double factor = mls.h_scale > 0.0 ? mls.h_scale : MlsLargestScaleFactor();
+      probed[j] = factor * sum / static_cast<double>(neighbors.size());
     }
   });
   std::vector<double> hs;
@@ -110,6 +112,7 @@ absl::StatusOr<Edit> SmoothMls(const PointView& view, std::span<const Slot> scop
     edit.stats["unchanged"] = static_cast<double>(result.mls.unchanged);
     edit.stats["moved"] = static_cast<double>(result.moved);
     edit.stats["attenuated"] = static_cast<double>(result.attenuated);
+    if (result.scale.from_data) AddScaleStats(result.scale, result.h_quantiles, &edit.stats);
     if (stats != nullptr) *stats = result;
     return edit;
   };
@@ -149,6 +152,8 @@ absl::StatusOr<Edit> SmoothMls(const PointView& view, std::span<const Slot> scop
   absl::StatusOr<std::vector<MlsProjection>> projected =
       ProjectAll(*surface, xs, hints, options.threads, interrupter, &result.mls);
   if (!projected.ok()) return projected.status();
+  result.scale = surface->scale_report();
+  if (result.scale.from_data) result.h_quantiles = ScaleQuantiles(*projected);
 
   // Border attenuation: the distance of each scope point to the nearest live point outside
   // the scope, searched up to D among the points near the scope.

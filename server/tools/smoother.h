@@ -5,6 +5,7 @@
 
 #include <cstddef>
 #include <span>
+#include <vector>
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
@@ -48,6 +49,9 @@ struct SmoothStats {
   MlsStats mls;                // outcome of each scope point's projection
   std::size_t moved = 0;       // points whose position or normal changed (in the Edit)
   std::size_t attenuated = 0;  // points within `border` of the scope's border
+  MlsScaleReport scale;        // how h was chosen (from_data: from the data)
+  // With h from the data: h over the projected points, min, 10th, 50th, 90th percentile, max.
+  std::vector<double> h_quantiles;
 };
 
 // For every live point p of `scope_slots`, computes its MLS projection p' (position and

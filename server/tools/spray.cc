@@ -230,6 +230,7 @@ const OptionList<SprayOptions>& SprayOptionList() {
           .Help("h_scale",
                 "the request's h as a multiple of the spacing at the brush (its 32 nearest "
                 "points' mean distance to their 8 nearest)")
+          .Narrow("h_scale", OptionRange::OpenClosed(0, 100))
           .Threads(&SprayOptions::threads));
   return *list;
 }

@@ -1252,7 +1252,7 @@ MemberResult RunMember(const Options& opt, const FamilyMember& member) {
   }
 
   if (opt.sweep) {
-    for (double c : {1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0}) {
+    for (double c : {1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 11.0, 16.0}) {
       ToolRun g = RunOurs(*m.cloud, "smooth", {{"h", Num(c * m.spacing)}});
       const double rms =
           g.status.ok() ? SurfaceError(ChangedPositions(m.cloud->points, g.edit), truth).rms : kInf;

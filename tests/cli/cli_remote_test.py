@@ -294,6 +294,8 @@ def main():
                 # The tool's counters come back in both modes (compare_runs: the same values).
                 r = cli.one("smooth", "torus")
                 check(r.get("stats", {}).get("projected", 0) > 0, "%s smooth: no stats in %r" % (sub, r))
+                check(all(r["stats"].get(k, 0) > 0 for k in ("h_p50", "noise", "scale_regions")),
+                      "%s smooth: no chosen scale in %r" % (sub, r["stats"]))
                 check(sum(r["stats"][k] for k in ("projected", "not_converged", "plane_fallback", "unchanged"))
                       == r["points"], "%s smooth: outcome counts %r do not add up to %d points" % (sub, r["stats"], r["points"]))
                 cli.one("info", "torus")

@@ -4,8 +4,11 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdlib>
+#include <functional>
 #include <limits>
+#include <map>
 #include <random>
+#include <string>
 #include <utility>
 #include <vector>
 
@@ -111,7 +114,7 @@ TEST(MlsOptionsTest, ValidateNamesFieldAndBound) {
   o.h = std::numeric_limits<double>::quiet_NaN();
   expect_invalid(o, "h ");
   o = {};
-  o.h_scale = 0.0;
+  o.h_scale = -1.0;
   expect_invalid(o, "h_scale");
   o = {};
   o.h_scale = 101.0;
@@ -202,6 +205,164 @@ TEST(MlsTest, GlobalAndAdaptiveScale) {
   EXPECT_NEAR(MlsSupportMargin(adaptive, 0.1f), 3.0 * 2.0 * std::sqrt(9.0 / M_PI) * 0.1, 1e-5);
 }
 
+// The scale chosen from the data (h = 0, h_scale = 0, the default). The noise-optimal h grows
+// with the noise and shrinks with the curvature: a noisy plane takes a wider h than a quiet
+// ripple, and the noise estimate finds the plane's noise.
+TEST(MlsScaleTest, ChosenScaleGrowsWithNoiseAndShrinksWithCurvature) {
+  constexpr float kSpacing = 0.1f;
+  constexpr float kSigma = 0.5f * kSpacing;
+  const PointSet noisy = SetOf(JitteredGrid(
+      40, kSpacing, [](float, float) { return 0.0f; }, 0.02f, kSigma, 3));
+  const PointSet ripple = SetOf(JitteredGrid(
+      40, kSpacing, [](float x, float y) { return 0.1f * std::sin(9.0f * x) * std::cos(7.0f * y); },
+      0.02f, 0.02f * kSpacing, 4));
+  const MlsSurface wide = SurfaceOf(noisy);
+  const MlsSurface narrow = SurfaceOf(ripple);
+  const MlsScaleReport& a = wide.scale_report();
+  const MlsScaleReport& b = narrow.scale_report();
+  ASSERT_TRUE(a.from_data);
+  ASSERT_TRUE(b.from_data);
+  EXPECT_GT(a.regions, 4u);
+  EXPECT_GT(a.probes, 1000u);
+  EXPECT_LE(a.h_min, a.h_median);
+  EXPECT_LE(a.h_median, a.h_max);
+  EXPECT_GT(a.h_median, 2.0 * b.h_median) << a.h_median << " " << b.h_median;
+  // At least the paper's default width (2 spacings) on the noisy plane; at most it on the
+  // ripple, whose curvature radius 1/(0.1 * 81) is about 1.2 spacings.
+  EXPECT_GT(a.h_median, 2.5 * kSpacing);
+  EXPECT_LT(b.h_median, 1.6 * kSpacing);
+  EXPECT_NEAR(a.noise, kSigma, 0.25 * kSigma);
+  // On the ripple the estimate is mostly the shape a quadratic over the smallest support
+  // misses (docs/tools/smooth.md), still well below the plane's noise.
+  EXPECT_LT(b.noise, 0.6 * a.noise);
+  // The field is what the projections use: inside the reported range.
+  const MlsProjection p = wide.Project(Vec(0.3f, -0.2f, 0.01f));
+  EXPECT_EQ(p.h, static_cast<float>(wide.ChosenH(Vec(0.3f, -0.2f, 0.01f))));
+  EXPECT_GE(p.h, static_cast<float>(0.999 * a.h_min));
+  EXPECT_LE(p.h, static_cast<float>(1.001 * a.h_max));
+  // The share of regions per candidate level adds up to one.
+  double share = 0.0;
+  for (double v : a.share) share += v;
+  EXPECT_NEAR(share, 1.0, 1e-9);
+}
+
+// The scale from the data beats the paper's fixed width where either extreme is right: on a
+// noisy sphere (which wants a wide h) and on a quiet ripple (which wants a narrow one), its
+// projections end at least as close to the truth as h_scale 2 and within a tenth of the best
+// of h_scale 1, 2, 4.
+TEST(MlsScaleTest, ChosenScaleIsNearTheBestFixedWidth) {
+  constexpr float kRadius = 1.0f;
+  std::vector<Vec> sphere = Sphere(12000, kRadius);
+  std::mt19937 rng(11);
+  const double spacing = kRadius * std::sqrt(4.0 * M_PI / 12000.0);
+  std::normal_distribution<float> noise(0.0f, static_cast<float>(0.5 * spacing));
+  for (Vec& p : sphere) p += noise(rng) * p.normalized();
+  const PointSet noisy = SetOf(sphere);
+  auto sphere_rms = [&](const MlsOptions& o) {
+    const std::vector<MlsProjection> out = ProjectAllWith(noisy, sphere, o);
+    double sum = 0.0;
+    for (const MlsProjection& p : out) sum += std::pow(p.position.norm() - kRadius, 2.0);
+    return std::sqrt(sum / static_cast<double>(out.size()));
+  };
+  auto ripple_height = [](float x, float y) {
+    return 0.1f * std::sin(9.0f * x) * std::cos(7.0f * y);
+  };
+  const std::vector<Vec> grid = JitteredGrid(40, 0.1f, ripple_height, 0.02f, 0.002f, 5);
+  const PointSet ripple = SetOf(grid);
+  auto ripple_rms = [&](const MlsOptions& o) {
+    const std::vector<MlsProjection> out = ProjectAllWith(ripple, grid, o);
+    double sum = 0.0;
+    std::size_t n = 0;
+    for (const MlsProjection& p : out) {
+      if (std::abs(p.position.x()) > 3.0f || std::abs(p.position.y()) > 3.0f) continue;
+      sum += std::pow(p.position.z() - ripple_height(p.position.x(), p.position.y()), 2.0);
+      ++n;
+    }
+    return std::sqrt(sum / static_cast<double>(n));
+  };
+  for (const auto& rms : {std::function<double(const MlsOptions&)>(sphere_rms),
+                          std::function<double(const MlsOptions&)>(ripple_rms)}) {
+    const double chosen = rms(MlsOptions{});
+    double best = std::numeric_limits<double>::infinity();
+    double paper = 0.0;
+    for (double h_scale : {1.0, 2.0, 4.0}) {
+      MlsOptions o;
+      o.h_scale = h_scale;
+      const double e = rms(o);
+      best = std::min(best, e);
+      if (h_scale == 2.0) paper = e;
+    }
+    EXPECT_LE(chosen, paper) << "chosen " << chosen << " h_scale 2 " << paper;
+    EXPECT_LE(chosen, 1.1 * best) << "chosen " << chosen << " best fixed " << best;
+  }
+}
+
+// Explicit parameters win: a global h or an h_scale turns the choice off.
+TEST(MlsScaleTest, ExplicitScalesWin) {
+  const PointSet set = SetOf(JitteredGrid(
+      20, 0.1f, [](float, float) { return 0.0f; }, 0.02f, 0.02f, 6));
+  MlsOptions global;
+  global.h = 0.25;
+  MlsOptions adaptive;
+  adaptive.h_scale = 2.0;
+  for (const MlsOptions& o : {global, adaptive}) {
+    const MlsSurface surface = SurfaceOf(set, o);
+    EXPECT_FALSE(surface.scale_report().from_data);
+    EXPECT_EQ(surface.scale_report().regions, 0u);
+    EXPECT_EQ(surface.ChosenH(Vec(0, 0, 0)), 0.0);
+  }
+  EXPECT_FLOAT_EQ(SurfaceOf(set, global).Project(Vec(0, 0, 0.01f)).h, 0.25f);
+  EXPECT_TRUE(SurfaceOf(set).scale_report().from_data);
+}
+
+// Below kMinScaleSamples the choice falls back to the paper's adaptive h at twice the
+// k-neighbour spacing, and says so (from_data, no regions).
+TEST(MlsScaleTest, FewSamplesFallBackToTheAdaptiveScale) {
+  const PointSet set = SetOf(GridSurface(5, 0.1f, [](float, float) { return 0.0f; }));
+  const MlsSurface surface = SurfaceOf(set);
+  EXPECT_TRUE(surface.scale_report().from_data);
+  EXPECT_EQ(surface.scale_report().regions, 0u);
+  MlsOptions adaptive;
+  adaptive.h_scale = 2.0;
+  EXPECT_FLOAT_EQ(surface.Project(Vec(0, 0, 0)).h,
+                  SurfaceOf(set, adaptive).Project(Vec(0, 0, 0)).h);
+}
+
+// The choice does not depend on the thread count; the statistics carry it.
+TEST(MlsScaleTest, DeterministicAcrossThreadsAndReported) {
+  const std::vector<Vec> points = JitteredGrid(
+      30, 0.1f, [](float x, float y) { return 0.2f * std::sin(3.0f * x + y); }, 0.02f, 0.03f, 8);
+  const PointSet set = SetOf(points);
+  absl::StatusOr<MlsSurface> one = MlsSurface::Build(set, AllSlots(set), MlsOptions{}, 1);
+  absl::StatusOr<MlsSurface> two = MlsSurface::Build(set, AllSlots(set), MlsOptions{}, 2);
+  ASSERT_TRUE(one.ok() && two.ok());
+  const MlsScaleReport& a = one->scale_report();
+  const MlsScaleReport& b = two->scale_report();
+  EXPECT_EQ(a.regions, b.regions);
+  EXPECT_EQ(a.h_min, b.h_min);
+  EXPECT_EQ(a.h_max, b.h_max);
+  EXPECT_EQ(a.noise, b.noise);
+  for (const Vec& p : points) ASSERT_EQ(one->ChosenH(p), two->ChosenH(p));
+
+  absl::StatusOr<std::vector<MlsProjection>> projected =
+      ProjectAll(*one, points, {}, 2, nullptr, nullptr);
+  ASSERT_TRUE(projected.ok());
+  const std::vector<double> q = ScaleQuantiles(*projected);
+  ASSERT_EQ(q.size(), 5u);
+  EXPECT_TRUE(std::is_sorted(q.begin(), q.end()));
+  std::map<std::string, double> stats;
+  AddScaleStats(a, q, &stats);
+  for (const char* key :
+       {"h_min", "h_p10", "h_p50", "h_p90", "h_max", "noise", "scale_probes", "scale_regions"}) {
+    EXPECT_TRUE(stats.contains(key)) << key;
+  }
+  EXPECT_EQ(stats.at("h_p50"), q[2]);
+  EXPECT_NEAR(stats.at("noise"), a.noise, 1e-3 * a.noise);  // to four significant digits
+  EXPECT_TRUE(stats.contains("share_h0.80"));
+  EXPECT_TRUE(stats.contains("share_h9.05"));
+  EXPECT_TRUE(ScaleQuantiles({}).empty());
+}
+
 // The adaptive h comes from the candidate block of the query's cell when the k nearest lie
 // inside it, else from widening gathers: both must equal h_scale times the brute-force mean
 // distance to the k nearest samples, for queries on, near and far from the samples.
@@ -218,6 +379,7 @@ TEST(MlsTest, AdaptiveScaleMatchesBruteForceKnn) {
   const PointSet set = SetOf(points);
   MlsOptions options;
   options.k = 12;
+  options.h_scale = 2.0;
   const MlsSurface surface = SurfaceOf(set, options);
   std::vector<Vec> queries;
   for (int i = 0; i < 300; ++i) queries.push_back(points[rng() % points.size()]);

@@ -603,6 +603,13 @@ TEST(ServiceTest, ToolStatsTravelWithTheResponse) {
   EXPECT_EQ(smoothed->changed, direct->changed);
   ASSERT_TRUE(smoothed->stats.contains("projected"));
   EXPECT_GT(smoothed->stats.at("projected"), 0.0);
+  // The scale the smoother chose from the data, and its noise estimate (world units).
+  for (const char* key : {"h_min", "h_p50", "h_max", "noise", "scale_regions"}) {
+    ASSERT_TRUE(smoothed->stats.contains(key)) << key;
+    EXPECT_GT(smoothed->stats.at(key), 0.0) << key;
+  }
+  EXPECT_LE(smoothed->stats.at("h_min"), smoothed->stats.at("h_p50"));
+  EXPECT_LE(smoothed->stats.at("h_p50"), smoothed->stats.at("h_max"));
   EXPECT_EQ(smoothed->stats.at("projected") + smoothed->stats.at("not_converged") +
                 smoothed->stats.at("plane_fallback") + smoothed->stats.at("unchanged"),
             static_cast<double>(smoothed->points));

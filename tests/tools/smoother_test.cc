@@ -144,16 +144,20 @@ TEST(SmootherTest, NoisyPlaneResidualDrops) {
 }
 
 // shrink=1 through the registry is SmoothOptions::mls.shrink; on a noisy plane, where the
-// quadratic terms fit only noise, it ends closer to the plane than the paper's fit.
+// quadratic terms fit only noise, it ends closer to the plane than the paper's fit at the
+// paper's adaptive h (the h chosen from the data widens there until the quadratic's variance
+// is small either way).
 TEST(SmootherTest, ShrinkFromTheRegistryEndsCloserToANoisyPlane) {
   ViewFixture f(NoisyPlane(40, 0.0125f, 0.005f, 3));
-  const absl::StatusOr<ToolRequest> request = ParseToolStep("smooth shrink=1");
+  const absl::StatusOr<ToolRequest> request = ParseToolStep("smooth shrink=1 h_scale=2");
   ASSERT_TRUE(request.ok()) << request.status();
   const absl::StatusOr<Edit> registry = RunTool(*request, f.view());
-  SmoothOptions options;
+  SmoothOptions paper_options;
+  paper_options.mls.h_scale = 2.0;
+  SmoothOptions options = paper_options;
   options.mls.shrink = true;
   const absl::StatusOr<Edit> shrunk = Smooth(f, AllSlots(f.points), options);
-  const absl::StatusOr<Edit> paper = Smooth(f, AllSlots(f.points), SmoothOptions{});
+  const absl::StatusOr<Edit> paper = Smooth(f, AllSlots(f.points), paper_options);
   ASSERT_TRUE(registry.ok()) << registry.status();
   ASSERT_TRUE(shrunk.ok()) << shrunk.status();
   ASSERT_TRUE(paper.ok()) << paper.status();
@@ -357,7 +361,7 @@ TEST(SmootherTest, InvalidOptions) {
   o.mls.degree = 3;
   expect_invalid(o, "degree");
   o = {};
-  o.mls.h_scale = 0;
+  o.mls.h_scale = -1;
   expect_invalid(o, "h_scale");
 
   // Through the registry.

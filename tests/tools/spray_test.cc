@@ -640,6 +640,7 @@ TEST(SprayTest, RegistryNeedsABrushAndChecksItsParameters) {
        {"spray brush=ellipsoid:0,0,0,1,1,1 count=0", "spray brush=ellipsoid:0,0,0,1,1,1 k=65",
         "spray brush=ellipsoid:0,0,0,1,1,1 seed=-1", "spray brush=ellipsoid:0,0,0,1,1,1 test=max",
         "spray brush=ellipsoid:0,0,0,1,1,1 degree=3", "spray brush=ellipsoid:0,0,0,1,1,1 h_scale=0",
+        "spray brush=ellipsoid:0,0,0,1,1,1 h_scale=auto",
         "spray brush=ellipsoid:0,0,0,1,1,1 radius=1"}) {
     EXPECT_EQ(ParseToolStep(step).status().code(), absl::StatusCode::kInvalidArgument) << step;
   }
