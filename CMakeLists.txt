@@ -71,6 +71,7 @@ if(NOT SCANCLEAN_BUILD_FUZZ)
   add_subdirectory(server/service)
   add_subdirectory(server)
   add_subdirectory(client/lib)
+  add_subdirectory(client/viewer)
 endif()
 
 if(SCANCLEAN_BUILD_TESTS)

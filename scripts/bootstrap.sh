@@ -13,6 +13,8 @@ packages=(
   # storage, logging, formats, command line
   libsqlite3-dev libspdlog-dev liblzf-dev libcli11-dev nlohmann-json3-dev libfast-float-dev
   libpng-dev libxxhash-dev
+  # the viewer (GLFW, OpenGL, Dear ImGui) and its headless tests (Xvfb, Mesa's llvmpipe)
+  libglfw3-dev libimgui-dev libgl-dev xvfb xauth libgl1-mesa-dri
   # tests and benchmarks
   libgtest-dev libgmock-dev libbenchmark-dev python3 python3-grpcio python3-protobuf
 )

@@ -233,6 +233,115 @@ Eigen::AlignedBox3d WorldBounds(const PointSet& set) {
   return box;
 }
 
+absl::StatusOr<PointColors> ColorPoints(const PointSet& set, std::span<const Slot> slots,
+                                        const ColorBy& color_by, UpAxis up,
+                                        std::optional<std::pair<double, double>> scalar_range,
+                                        std::span<const PointId> selected, Rgba selection_color) {
+  ColorBy::Kind kind = color_by.kind;
+  if (kind == ColorBy::Kind::kAuto)
+    kind = set.has_colors() ? ColorBy::Kind::kRgb : ColorBy::Kind::kHeight;
+  if (kind == ColorBy::Kind::kRgb && !set.has_colors()) {
+    return absl::InvalidArgumentError("render: color-by rgb, but the points have no colours");
+  }
+  if (kind == ColorBy::Kind::kNormal && !set.has_normals()) {
+    return absl::InvalidArgumentError("render: color-by normal, but the points have no normals");
+  }
+  int attribute = -1;
+  if (kind == ColorBy::Kind::kAttribute || kind == ColorBy::Kind::kLabel) {
+    attribute = set.FindAttribute(color_by.attribute);
+    if (attribute < 0) {
+      std::vector<std::string> names;
+      for (const AttributeSpec& a : set.attributes()) names.push_back(a.name);
+      if (color_by.bare_name) {
+        return absl::InvalidArgumentError(
+            absl::StrCat("render: color-by '", color_by.attribute, "' is neither a colouring (",
+                         kColorings, ") nor an attribute of the points (they have: ",
+                         names.empty() ? std::string("none") : absl::StrJoin(names, ", "), ")"));
+      }
+      return absl::InvalidArgumentError(
+          absl::StrCat("render: no attribute '", color_by.attribute, "' (the points have: ",
+                       names.empty() ? std::string("none") : absl::StrJoin(names, ", "), ")"));
+    }
+  }
+  const auto positions = set.positions();
+  double lo = 0.0, hi = 1.0;
+  std::string note;
+  auto scalar_of = [&](Slot s) -> double {
+    if (kind == ColorBy::Kind::kHeight) {
+      return ToZUp(set.ToWorld(positions[s]), up).z();
+    }
+    return set.attribute(attribute)[s];
+  };
+  if (kind == ColorBy::Kind::kHeight || kind == ColorBy::Kind::kAttribute ||
+      kind == ColorBy::Kind::kLabel) {
+    if (scalar_range.has_value()) {
+      lo = scalar_range->first;
+      hi = scalar_range->second;
+    } else {
+      lo = std::numeric_limits<double>::infinity();
+      hi = -lo;
+      for (Slot s : slots) {
+        const double v = scalar_of(s);
+        if (!std::isfinite(v)) continue;
+        lo = std::min(lo, v);
+        hi = std::max(hi, v);
+      }
+      if (lo > hi) lo = hi = 0.0;
+    }
+    const std::string what =
+        kind == ColorBy::Kind::kHeight
+            ? std::string(up == UpAxis::kZ ? "height z" : "height y")
+            : absl::StrCat(kind == ColorBy::Kind::kLabel ? "label " : "attribute ",
+                           color_by.attribute);
+    note = absl::StrFormat("%s in [%.6g, %.6g]", what, lo, hi);
+  } else if (kind == ColorBy::Kind::kRgb) {
+    note = "rgb";
+  } else if (kind == ColorBy::Kind::kNormal) {
+    note = "normal";
+  } else {
+    note = "selection";
+  }
+  const double inv_span = hi > lo ? 1.0 / (hi - lo) : 0.0;
+
+  std::vector<bool> is_selected;
+  if (!selected.empty()) {
+    is_selected.assign(set.next_id(), false);
+    for (PointId id : selected) {
+      if (id < is_selected.size()) is_selected[id] = true;
+    }
+  }
+  const Rgba neutral{185, 185, 190, 255};
+  auto base_color = [&](Slot s) -> Rgba {
+    if (!is_selected.empty() && is_selected[set.id(s)]) return selection_color;
+    switch (kind) {
+      case ColorBy::Kind::kRgb:
+        return set.colors()[s];
+      case ColorBy::Kind::kNormal: {
+        const Eigen::Vector3f n = set.normals()[s];
+        auto ch = [](float v) {
+          return static_cast<std::uint8_t>(
+              std::clamp(std::lround((v * 0.5f + 0.5f) * 255.0f), 0L, 255L));
+        };
+        return Rgba{ch(n.x()), ch(n.y()), ch(n.z()), 255};
+      }
+      case ColorBy::Kind::kHeight:
+      case ColorBy::Kind::kAttribute:
+        return ScalarRamp((scalar_of(s) - lo) * inv_span);
+      case ColorBy::Kind::kLabel:
+        return CategoryColor(std::llround(set.attribute(attribute)[s]));
+      default:
+        return neutral;
+    }
+  };
+  PointColors result;
+  result.colors.reserve(slots.size());
+  for (Slot s : slots) result.colors.push_back(base_color(s));
+  result.note = std::move(note);
+  result.scalar_min = lo;
+  result.scalar_max = hi;
+  return result;
+}
+
 absl::StatusOr<Image> RenderPoints(const PointSet& set, const RenderOptions& o,
                                    std::span<const PointId> selected, RenderStats* stats) {
   const auto start = std::chrono::steady_clock::now();
@@ -244,33 +353,6 @@ absl::StatusOr<Image> RenderPoints(const PointSet& set, const RenderOptions& o,
         "render: splat_scale must be > 0, point_size_px >= 0, margin in [0, 0.5)");
   }
 
-  // --- What colours the points ----------------------------------------------------------
-  ColorBy::Kind kind = o.color_by.kind;
-  if (kind == ColorBy::Kind::kAuto)
-    kind = set.has_colors() ? ColorBy::Kind::kRgb : ColorBy::Kind::kHeight;
-  if (kind == ColorBy::Kind::kRgb && !set.has_colors()) {
-    return absl::InvalidArgumentError("render: color-by rgb, but the points have no colours");
-  }
-  if (kind == ColorBy::Kind::kNormal && !set.has_normals()) {
-    return absl::InvalidArgumentError("render: color-by normal, but the points have no normals");
-  }
-  int attribute = -1;
-  if (kind == ColorBy::Kind::kAttribute || kind == ColorBy::Kind::kLabel) {
-    attribute = set.FindAttribute(o.color_by.attribute);
-    if (attribute < 0) {
-      std::vector<std::string> names;
-      for (const AttributeSpec& a : set.attributes()) names.push_back(a.name);
-      if (o.color_by.bare_name) {
-        return absl::InvalidArgumentError(
-            absl::StrCat("render: color-by '", o.color_by.attribute, "' is neither a colouring (",
-                         kColorings, ") nor an attribute of the points (they have: ",
-                         names.empty() ? std::string("none") : absl::StrJoin(names, ", "), ")"));
-      }
-      return absl::InvalidArgumentError(
-          absl::StrCat("render: no attribute '", o.color_by.attribute, "' (the points have: ",
-                       names.empty() ? std::string("none") : absl::StrJoin(names, ", "), ")"));
-    }
-  }
   Shading shading = o.shading;
   if (shading == Shading::kAuto) shading = set.has_normals() ? Shading::kLambert : Shading::kDepth;
   if (shading == Shading::kLambert && !set.has_normals()) shading = Shading::kDepth;
@@ -400,75 +482,11 @@ absl::StatusOr<Image> RenderPoints(const PointSet& set, const RenderOptions& o,
   }
 
   // --- Colours --------------------------------------------------------------------------
-  double lo = 0.0, hi = 1.0;
-  std::string note;
-  auto scalar_of = [&](Slot s) -> double {
-    if (kind == ColorBy::Kind::kHeight) {
-      return ToZUp(set.ToWorld(positions[s]), o.up).z();
-    }
-    return set.attribute(attribute)[s];
-  };
-  if (kind == ColorBy::Kind::kHeight || kind == ColorBy::Kind::kAttribute ||
-      kind == ColorBy::Kind::kLabel) {
-    if (o.scalar_range.has_value()) {
-      lo = o.scalar_range->first;
-      hi = o.scalar_range->second;
-    } else {
-      lo = std::numeric_limits<double>::infinity();
-      hi = -lo;
-      for (const Projected& p : projected) {
-        const double v = scalar_of(p.slot);
-        if (!std::isfinite(v)) continue;
-        lo = std::min(lo, v);
-        hi = std::max(hi, v);
-      }
-      if (lo > hi) lo = hi = 0.0;
-    }
-    const std::string what =
-        kind == ColorBy::Kind::kHeight
-            ? std::string(o.up == UpAxis::kZ ? "height z" : "height y")
-            : absl::StrCat(kind == ColorBy::Kind::kLabel ? "label " : "attribute ",
-                           o.color_by.attribute);
-    note = absl::StrFormat("%s in [%.6g, %.6g]", what, lo, hi);
-  } else if (kind == ColorBy::Kind::kRgb) {
-    note = "rgb";
-  } else if (kind == ColorBy::Kind::kNormal) {
-    note = "normal";
-  } else {
-    note = "selection";
-  }
-  const double inv_span = hi > lo ? 1.0 / (hi - lo) : 0.0;
-
-  std::vector<bool> is_selected;
-  if (!selected.empty()) {
-    is_selected.assign(set.next_id(), false);
-    for (PointId id : selected) {
-      if (id < is_selected.size()) is_selected[id] = true;
-    }
-  }
-  const Rgba neutral{185, 185, 190, 255};
-  auto base_color = [&](Slot s) -> Rgba {
-    if (!is_selected.empty() && is_selected[set.id(s)]) return o.selection_color;
-    switch (kind) {
-      case ColorBy::Kind::kRgb:
-        return set.colors()[s];
-      case ColorBy::Kind::kNormal: {
-        const Eigen::Vector3f n = set.normals()[s];
-        auto ch = [](float v) {
-          return static_cast<std::uint8_t>(
-              std::clamp(std::lround((v * 0.5f + 0.5f) * 255.0f), 0L, 255L));
-        };
-        return Rgba{ch(n.x()), ch(n.y()), ch(n.z()), 255};
-      }
-      case ColorBy::Kind::kHeight:
-      case ColorBy::Kind::kAttribute:
-        return ScalarRamp((scalar_of(s) - lo) * inv_span);
-      case ColorBy::Kind::kLabel:
-        return CategoryColor(std::llround(set.attribute(attribute)[s]));
-      default:
-        return neutral;
-    }
-  };
+  std::vector<Slot> slots(projected.size());
+  for (std::size_t i = 0; i < projected.size(); ++i) slots[i] = projected[i].slot;
+  absl::StatusOr<PointColors> colors =
+      ColorPoints(set, slots, o.color_by, o.up, o.scalar_range, selected, o.selection_color);
+  if (!colors.ok()) return colors.status();
 
   float dmin = std::numeric_limits<float>::infinity();
   float dmax = -dmin;
@@ -529,7 +547,7 @@ absl::StatusOr<Image> RenderPoints(const PointSet& set, const RenderOptions& o,
         if (p.depth <= z) continue;
         z = p.depth;
         if (!colored) {
-          color = Scale(base_color(p.slot), shade(p));
+          color = Scale(colors->colors[i], shade(p));
           colored = true;
         }
         image.Set(x, y, color);
@@ -550,9 +568,9 @@ absl::StatusOr<Image> RenderPoints(const PointSet& set, const RenderOptions& o,
           return z != -std::numeric_limits<float>::infinity();
         }));
     stats->splat_radius_px = drawn > 0 ? radius_sum / drawn : 0.0;
-    stats->color_note = note;
-    stats->scalar_min = lo;
-    stats->scalar_max = hi;
+    stats->color_note = colors->note;
+    stats->scalar_min = colors->scalar_min;
+    stats->scalar_max = colors->scalar_max;
     stats->milliseconds =
         std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
   }

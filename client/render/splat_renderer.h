@@ -16,6 +16,8 @@
 #include <span>
 #include <string>
 #include <string_view>
+#include <utility>
+#include <vector>
 
 #include "absl/status/statusor.h"
 #include "client/render/image.h"
@@ -85,6 +87,22 @@ struct RenderStats {
   double scalar_max = 0.0;
   double milliseconds = 0.0;
 };
+
+// The colour of each of `slots` under `color_by` (kAuto: rgb when the points have colours,
+// else height), with `selected` ids in `selection_color`. Scalars run through ScalarRamp over
+// `scalar_range`, or over the range of the finite values at `slots`. InvalidArgument for a
+// colouring the points lack (rgb, normal, an unknown attribute). Shared by RenderPoints and
+// the viewer, so that both colour a point alike.
+struct PointColors {
+  std::vector<Rgba> colors;  // one per slot given
+  std::string note;          // as RenderStats::color_note
+  double scalar_min = 0.0;
+  double scalar_max = 0.0;
+};
+absl::StatusOr<PointColors> ColorPoints(const PointSet& set, std::span<const Slot> slots,
+                                        const ColorBy& color_by, UpAxis up,
+                                        std::optional<std::pair<double, double>> scalar_range,
+                                        std::span<const PointId> selected, Rgba selection_color);
 
 // Renders the live points of `set`; `selected` (ids, any order) are drawn in
 // selection_color. InvalidArgument for an unknown attribute or bad options.

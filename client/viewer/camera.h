@@ -1,0 +1,64 @@
+// The viewer's camera: orthographic, framed like `scanclean render`, moved by a trackball.
+#ifndef SCANCLEAN_CLIENT_VIEWER_CAMERA_H_
+#define SCANCLEAN_CLIENT_VIEWER_CAMERA_H_
+
+#include <Eigen/Core>
+#include <Eigen/Geometry>
+
+#include "client/render/splat_renderer.h"
+
+namespace scanclean::viewer {
+
+// Orthographic camera over world coordinates. The frame follows client/render: world
+// coordinates are first turned into the renderer's z-up frame (UpAxis), where the camera has
+// orthonormal axes right, up and toward (from the target to the eye). A fitted camera
+// projects every point to the same pixel as RenderPoints with the same view, size, up axis
+// and margin, so the two pictures overlay.
+class Camera {
+ public:
+  // Looks along `view` at `world_box`, scaled so that its eight corners fit the image with
+  // `margin` (a share of each side) free, as RenderPoints does.
+  static Camera Fit(const render::View& view, render::UpAxis up,
+                    const Eigen::AlignedBox3d& world_box, int width, int height,
+                    double margin = 0.04);
+
+  // Keeps the direction, re-frames `world_box`.
+  void FitTo(const Eigen::AlignedBox3d& world_box, double margin = 0.04);
+  // Changes the image size, keeping the scale and the target at the image centre.
+  void Resize(int width, int height);
+  // Trackball: rotates about the target by the drag from pixel (x0, y0) to (x1, y1), as if
+  // the scene were a ball under the cursor (a drag across the image's height turns ~180°).
+  void Orbit(double x0, double y0, double x1, double y1);
+  // Moves the scene with the cursor by (dx, dy) pixels.
+  void Pan(double dx, double dy);
+  // Scales by `factor` (> 1 zooms in) keeping the world point under pixel (x, y) in place.
+  void ZoomAt(double x, double y, double factor);
+
+  // Clip coordinates of a point given relative to `origin` (a PointSet's local frame):
+  // clip = matrix * (local, 1). Depth covers the fitted bounds with room to orbit.
+  Eigen::Matrix4f LocalToClip(const Eigen::Vector3d& origin) const;
+  // World directions -> camera frame (x right, y up, z toward the eye).
+  Eigen::Matrix3d WorldToCamera() const;
+  // The world point on the plane through the target facing the camera, under pixel (x, y)
+  // (pixels from the top-left corner, centres at +0.5).
+  Eigen::Vector3d Unproject(double x, double y) const;
+  // World-space view direction (from the eye into the scene).
+  Eigen::Vector3d ViewDirection() const;
+
+  int width() const { return width_; }
+  int height() const { return height_; }
+  double pixels_per_unit() const { return scale_; }
+
+ private:
+  Eigen::Matrix3d to_zup_ = Eigen::Matrix3d::Identity();  // world -> z-up frame
+  Eigen::Matrix3d axes_ = Eigen::Matrix3d::Identity();    // rows: right, up, toward (z-up)
+  Eigen::Vector3d target_ = Eigen::Vector3d::Zero();      // z-up frame
+  double scale_ = 1.0;                                    // pixels per world unit
+  double depth_half_ = 1.0;                               // world units either side of target
+  int width_ = 1;
+  int height_ = 1;
+};
+
+}  // namespace scanclean::viewer
+
+#endif  // SCANCLEAN_CLIENT_VIEWER_CAMERA_H_

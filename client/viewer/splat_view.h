@@ -1,0 +1,77 @@
+// The viewer's OpenGL 3.3 splat renderer: surfels as discs oriented by their normals, lit by a
+// headlight, with a point budget per frame.
+#ifndef SCANCLEAN_CLIENT_VIEWER_SPLAT_VIEW_H_
+#define SCANCLEAN_CLIENT_VIEWER_SPLAT_VIEW_H_
+
+#include <GLFW/glfw3.h>
+
+#include <cstddef>
+#include <span>
+#include <string>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "client/render/image.h"
+#include "client/render/splat_renderer.h"
+#include "client/viewer/camera.h"
+#include "server/core/point_set.h"
+
+namespace scanclean::viewer {
+
+struct SplatStyle {
+  render::ColorBy color_by;
+  render::UpAxis up = render::UpAxis::kZ;
+  // Points drawn per frame at most; above it an evenly strided subset is drawn with discs
+  // enlarged by sqrt(live / drawn) so that the surface stays closed.
+  std::size_t point_budget = 1'000'000;
+  double splat_scale = 1.0;  // multiplies every disc radius
+};
+
+// Needs a current OpenGL 3.3 core context for its whole life.
+class SplatView {
+ public:
+  SplatView() = default;
+  ~SplatView();
+  SplatView(const SplatView&) = delete;
+  SplatView& operator=(const SplatView&) = delete;
+
+  // Compiles the shaders and creates the buffers.
+  absl::Status Init();
+  // Rebuilds the vertex buffer from the live points of `set`; `highlighted` ids are drawn in
+  // `highlight_color`. InvalidArgument for a colouring the points lack.
+  absl::Status Upload(const PointSet& set, const SplatStyle& style,
+                      std::span<const PointId> highlighted = {},
+                      Rgba highlight_color = Rgba{230, 30, 40, 255});
+  // Forgets the disc radius estimated from the points (for a new session). The estimate is
+  // made once per session, so that a picture does not change outside the edited region.
+  void ResetSpacing() { spacing_ = 0.0f; }
+  // Draws into the bound framebuffer, whose viewport must be the camera's image.
+  void Draw(const Camera& camera) const;
+  // Draws into an offscreen framebuffer of the camera's size and reads it back.
+  absl::StatusOr<render::Image> Capture(const Camera& camera, Rgba background) const;
+
+  // Draws `frames` frames offscreen, each finished (glFinish), and returns their durations in
+  // milliseconds: the frame time of the splats alone, for benchmarks.
+  absl::StatusOr<std::vector<double>> TimeFrames(const Camera& camera, Rgba background,
+                                                 int frames) const;
+
+  std::size_t live_points() const { return live_; }
+  std::size_t drawn_points() const { return count_; }
+  const std::string& color_note() const { return color_note_; }
+
+ private:
+  GLuint program_ = 0;
+  GLuint vao_ = 0;
+  GLuint vbo_ = 0;
+  GLint u_clip_ = -1, u_to_camera_ = -1, u_pixels_ = -1, u_max_size_ = -1, u_light_ = -1;
+  float max_point_size_ = 64.0f;
+  std::size_t count_ = 0;
+  std::size_t live_ = 0;
+  Eigen::Vector3d origin_ = Eigen::Vector3d::Zero();
+  std::string color_note_;
+  float spacing_ = 0.0f;  // median nearest-neighbour distance; 0: not estimated yet
+};
+
+}  // namespace scanclean::viewer
+
+#endif  // SCANCLEAN_CLIENT_VIEWER_SPLAT_VIEW_H_
