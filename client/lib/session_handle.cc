@@ -9,26 +9,11 @@
 #include <utility>
 
 #include "absl/strings/str_cat.h"
+#include "client/lib/edit_stream.h"
 #include "proto/wire/wire_codec.h"
 #include "server/core/status_util.h"
 
 namespace scanclean::client {
-
-namespace {
-
-ToolResult FromResponse(const v1::ToolResponse& r) {
-  ToolResult out;
-  out.version = r.version();
-  out.removed = r.removed();
-  out.changed = r.changed();
-  out.added = r.added();
-  out.points = r.point_count();
-  out.milliseconds = r.milliseconds();
-  out.stats.insert(r.stats().begin(), r.stats().end());
-  return out;
-}
-
-}  // namespace
 
 std::shared_ptr<grpc::Channel> Connect(const std::string& target) {
   grpc::ChannelArguments args;
@@ -154,7 +139,7 @@ absl::StatusOr<ToolResult> SessionHandle::Apply(const std::string& tool, const P
   if (grpc::Status s = stub_->Apply(&context, request, &response); !s.ok()) {
     return FromGrpcStatus(s);
   }
-  return FromResponse(response);
+  return FromToolResponse(response);
 }
 
 absl::StatusOr<ToolResult> SessionHandle::Undo() const {
@@ -166,7 +151,7 @@ absl::StatusOr<ToolResult> SessionHandle::Undo() const {
   if (grpc::Status s = stub_->Undo(&context, request, &response); !s.ok()) {
     return FromGrpcStatus(s);
   }
-  return FromResponse(response);
+  return FromToolResponse(response);
 }
 
 absl::StatusOr<ToolResult> SessionHandle::Redo() const {
@@ -178,7 +163,7 @@ absl::StatusOr<ToolResult> SessionHandle::Redo() const {
   if (grpc::Status s = stub_->Redo(&context, request, &response); !s.ok()) {
     return FromGrpcStatus(s);
   }
-  return FromResponse(response);
+  return FromToolResponse(response);
 }
 
 namespace {

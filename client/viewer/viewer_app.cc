@@ -11,6 +11,7 @@
 #include "absl/strings/str_join.h"
 #include "backends/imgui_impl_glfw.h"
 #include "backends/imgui_impl_opengl3.h"
+#include "client/lib/edit_stream.h"
 #include "imgui.h"
 
 namespace scanclean::viewer {
@@ -257,14 +258,29 @@ absl::Status ViewerApp::Execute(const ScriptLine& line, bool* quit) {
   if (verb == "stroke") {
     absl::StatusOr<StrokeSpec> stroke = ParseStroke(w);
     if (!stroke.ok()) return stroke.status();
+    if (!session_.has_value()) {
+      return absl::FailedPreconditionError("no session (connect or open first)");
+    }
+    // One request per step over one Edit stream, written without waiting for the answers.
+    client::EditStream edits(*session_);
     for (int i = 0; i < stroke->steps; ++i) {
       Brush b = brush_;
       b.center = stroke->Center(i);
-      if (absl::Status s = ApplyTool(stroke->tool, stroke->params, client::Scope::InBrush(b));
-          !s.ok()) {
-        return absl::Status(s.code(), absl::StrCat("step ", i + 1, ": ", s.message()));
-      }
+      absl::StatusOr<std::uint64_t> sent =
+          edits.Send(stroke->tool, stroke->params, client::Scope::InBrush(b));
+      if (!sent.ok()) return sent.status();
     }
+    absl::StatusOr<std::vector<client::ToolResult>> results = edits.WaitAll(options_.wait_timeout);
+    if (!results.ok()) return results.status();
+    std::uint64_t removed = 0, changed = 0, added = 0;
+    for (const client::ToolResult& r : *results) {
+      expected_version_ = std::max(expected_version_, r.version);
+      removed += r.removed;
+      changed += r.changed;
+      added += r.added;
+    }
+    status_line_ = absl::StrFormat("stroke %s: %d steps, -%d ~%d +%d", stroke->tool, stroke->steps,
+                                   removed, changed, added);
     brush_.center = stroke->to;
     return absl::OkStatus();
   }
