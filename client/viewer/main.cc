@@ -3,6 +3,7 @@
 //   scanclean-viewer --server HOST:PORT SESSION    join a session
 //   scanclean-viewer scan.ply                      a private server, the file opened in it
 //   scanclean-viewer --script FILE|- [...]         headless: one action per line
+#include <csignal>
 #include <cstdio>
 #include <fstream>
 #include <iostream>
@@ -13,6 +14,15 @@
 #include "absl/strings/str_format.h"
 #include "client/viewer/script.h"
 #include "client/viewer/viewer_app.h"
+
+namespace {
+
+// SIGINT / SIGTERM close the window, so that the private server is stopped and its temporary
+// directory removed on the way out.
+volatile std::sig_atomic_t g_stop = 0;
+void OnSignal(int) { g_stop = 1; }
+
+}  // namespace
 
 int main(int argc, char** argv) {
   using scanclean::viewer::ViewerApp;
@@ -63,6 +73,8 @@ int main(int argc, char** argv) {
     lines = scanclean::viewer::ParseScript(text.str());
   }
 
+  std::signal(SIGINT, OnSignal);
+  std::signal(SIGTERM, OnSignal);
   ViewerApp viewer;
   absl::Status status = viewer.Init(options);
   if (status.ok() && !server.empty()) {
@@ -78,5 +90,6 @@ int main(int argc, char** argv) {
     absl::FPrintF(stderr, "scanclean-viewer: %s\n", status.ToString());
     return 1;
   }
-  return script_path.empty() ? viewer.RunInteractive() : viewer.RunScript(lines);
+  return script_path.empty() ? viewer.RunInteractive([] { return g_stop != 0; })
+                             : viewer.RunScript(lines);
 }

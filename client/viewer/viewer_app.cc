@@ -448,8 +448,8 @@ void ViewerApp::Frame() {
       std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
 }
 
-int ViewerApp::RunInteractive() {
-  while (!glfwWindowShouldClose(window_)) Frame();
+int ViewerApp::RunInteractive(const std::function<bool()>& stop) {
+  while (!glfwWindowShouldClose(window_) && !stop()) Frame();
   return 0;
 }
 

@@ -7,6 +7,7 @@
 
 #include <chrono>
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <optional>
 #include <string>
@@ -49,8 +50,8 @@ class ViewerApp {
   // Uploads `path` as a new session, to the connected server or to a private one started
   // for the purpose.
   absl::Status Open(const std::string& path);
-  // Until the window closes. Returns the process exit code.
-  int RunInteractive();
+  // Until the window closes or `stop` says so. Returns the process exit code.
+  int RunInteractive(const std::function<bool()>& stop);
   // Runs every line in order; the first failure is printed as "script line N: ..." and
   // yields exit code 1.
   int RunScript(const std::vector<ScriptLine>& lines);
