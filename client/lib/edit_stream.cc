@@ -16,8 +16,8 @@ ToolResult FromToolResponse(const v1::ToolResponse& r) {
   return out;
 }
 
-EditStream::EditStream(const SessionHandle& session)
-    : session_(session.id()), client_(session.client()) {
+EditStream::EditStream(const SessionHandle& session, std::uint64_t first_request_id)
+    : session_(session.id()), client_(session.client()), first_id_(first_request_id) {
   stream_ = session.stub()->Edit(&context_);
   reader_ = std::thread([this] { Read(); });
 }
@@ -51,7 +51,7 @@ absl::StatusOr<std::uint64_t> EditStream::Send(const std::string& tool,
   {
     std::lock_guard<std::mutex> lock(mu_);
     if (read_ended_ || writes_done_) return absl::UnavailableError("the edit stream has ended");
-    id = ++sent_;
+    id = first_id_ + sent_++;
   }
   v1::ToolRequest request;
   FillToolRequest(session_, id, tool, params, scope, client_, &request);
@@ -78,6 +78,13 @@ absl::StatusOr<std::vector<ToolResult>> EditStream::WaitAll(std::chrono::millise
         absl::StrCat("the edit stream ended after ", results.size(), " of ", sent_, " answers"));
   }
   return results;
+}
+
+void EditStream::Cancel() { context_.TryCancel(); }
+
+std::uint64_t EditStream::sent() const {
+  std::lock_guard<std::mutex> lock(mu_);
+  return sent_;
 }
 
 std::uint64_t EditStream::answered() const {

@@ -29,20 +29,26 @@ ToolResult FromToolResponse(const v1::ToolResponse& response);
 // at the pace of the pointer, not of the server. Send is for one thread at a time.
 class EditStream {
  public:
-  explicit EditStream(const SessionHandle& session);
+  // Request ids count up from `first_request_id` (progress events on the session's watch
+  // streams carry them: a client that follows its progress picks ids no other client uses).
+  explicit EditStream(const SessionHandle& session, std::uint64_t first_request_id = 1);
   // Closes the writing side and waits for the server to answer what was sent.
   ~EditStream();
   EditStream(const EditStream&) = delete;
   EditStream& operator=(const EditStream&) = delete;
 
-  // Writes one request; returns its request id (1, 2, ... in sending order). UNAVAILABLE when
-  // the stream has broken.
+  // Writes one request; returns its request id (first_request_id, +1, ... in sending order).
+  // UNAVAILABLE when the stream has broken.
   absl::StatusOr<std::uint64_t> Send(const std::string& tool, const SessionHandle::Params& params,
                                      const Scope& scope);
   // Until every request sent so far has its answer (or `timeout`): the results in sending
   // order, or the status of the first request that failed, naming its request id.
   absl::StatusOr<std::vector<ToolResult>> WaitAll(std::chrono::milliseconds timeout);
-  // Answers received so far, and the session version after the latest one (0 before any).
+  // Cancels the stream: the server stops the running request (CANCELLED) and runs no more.
+  void Cancel();
+  // Requests sent and answers received so far, and the session version after the latest
+  // answer (0 before any).
+  std::uint64_t sent() const;
   std::uint64_t answered() const;
   std::uint64_t latest_version() const;
 
@@ -56,6 +62,7 @@ class EditStream {
   mutable std::mutex mu_;
   std::condition_variable cv_;
   std::vector<v1::ToolResponse> answers_;
+  std::uint64_t first_id_;
   std::uint64_t sent_ = 0;
   bool read_ended_ = false;
   bool writes_done_ = false;

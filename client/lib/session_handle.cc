@@ -96,6 +96,17 @@ absl::StatusOr<SessionHandle> SessionHandle::Open(std::shared_ptr<grpc::Channel>
   return SessionHandle(std::move(channel), info);
 }
 
+absl::StatusOr<std::vector<v1::ToolDescription>> ListTools(
+    const std::shared_ptr<grpc::Channel>& channel) {
+  std::unique_ptr<v1::ScanClean::Stub> stub = v1::ScanClean::NewStub(channel);
+  grpc::ClientContext context;
+  v1::ListToolsResponse response;
+  if (grpc::Status s = stub->ListTools(&context, v1::ListToolsRequest(), &response); !s.ok()) {
+    return FromGrpcStatus(s);
+  }
+  return std::vector<v1::ToolDescription>(response.tools().begin(), response.tools().end());
+}
+
 absl::StatusOr<v1::SessionInfo> SessionHandle::Info() const {
   v1::GetSessionRequest request;
   request.set_session(id_);
@@ -383,6 +394,11 @@ void WatchStream::Run() {
     if (!reader->Read(&event)) break;
     std::lock_guard<std::mutex> lock(mu_);
     if (event.has_delta()) delta_versions_.push_back(event.delta().version());
+    if (event.has_progress()) {
+      constexpr std::size_t kKeptProgress = 64;
+      progress_[event.progress().request_id()] = event.progress();
+      if (progress_.size() > kKeptProgress) progress_.erase(progress_.begin());
+    }
     absl::Status s = replica_.Apply(event);
     if (!s.ok() && status_.ok()) status_ = s;
     cv_.notify_all();
@@ -403,6 +419,13 @@ bool WatchStream::WaitForVersion(std::uint64_t version, std::chrono::millisecond
 void WatchStream::WithReplica(const std::function<void(const Replica&)>& fn) const {
   std::lock_guard<std::mutex> lock(mu_);
   fn(replica_);
+}
+
+std::optional<v1::ProgressEvent> WatchStream::progress(std::uint64_t request_id) const {
+  std::lock_guard<std::mutex> lock(mu_);
+  auto it = progress_.find(request_id);
+  if (it == progress_.end()) return std::nullopt;
+  return it->second;
 }
 
 std::vector<std::uint64_t> WatchStream::delta_versions() const {

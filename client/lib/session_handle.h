@@ -12,6 +12,7 @@
 #include <map>
 #include <memory>
 #include <mutex>
+#include <optional>
 #include <string>
 #include <string_view>
 #include <thread>
@@ -66,6 +67,10 @@ struct OutlierPreview {
   std::vector<std::uint16_t> combined;  // empty unless asked for
   std::map<std::string, double> stats;  // what the classification chose (the tool's stats)
 };
+
+// Every tool of the server with its parameters (ListTools).
+absl::StatusOr<std::vector<v1::ToolDescription>> ListTools(
+    const std::shared_ptr<grpc::Channel>& channel);
 
 // One session on a server. Cheap to copy (shares the channel and stub). Calls block; each
 // takes an optional deadline.
@@ -154,6 +159,8 @@ class WatchStream {
   void WithReplica(const std::function<void(const Replica&)>& fn) const;
   // Versions of the deltas received, in arrival order (each strictly +1 while live).
   std::vector<std::uint64_t> delta_versions() const;
+  // The latest progress event of request `request_id` (any client's), if one came.
+  std::optional<v1::ProgressEvent> progress(std::uint64_t request_id) const;
   // The first error applying an event, or the stream's final status once it ended.
   absl::Status status() const;
   bool ended() const;
@@ -169,6 +176,7 @@ class WatchStream {
   std::condition_variable cv_;
   Replica replica_;
   std::vector<std::uint64_t> delta_versions_;
+  std::map<std::uint64_t, v1::ProgressEvent> progress_;  // the latest few, by request id
   absl::Status status_;
   bool ended_ = false;
   bool paused_ = false;

@@ -8,6 +8,8 @@ pkg_check_modules(IMGUI REQUIRED IMPORTED_TARGET imgui)
 # The viewer's logic without the window: camera, script parsing, the private server.
 scanclean_library(scanclean_viewer_core
   SOURCES
+    brush_control.cc
+    call_queue.cc
     camera.cc
     local_server.cc
     script.cc
@@ -18,6 +20,7 @@ scanclean_library(scanclean_viewer_core
 )
 
 add_executable(scanclean-viewer
+  brush_overlay.cc
   main.cc
   splat_view.cc
   viewer_app.cc

@@ -131,6 +131,16 @@ Eigen::Vector3d Camera::Unproject(double x, double y) const {
   return to_zup_.transpose() * zup;
 }
 
+double Camera::DepthOf(const Eigen::Vector3d& world) const {
+  const double toward = axes_.row(2).dot(to_zup_ * world - target_);
+  return 0.5 * (1.0 - toward / depth_half_);
+}
+
+Eigen::Vector3d Camera::UnprojectDepth(double x, double y, double depth) const {
+  const double toward = (1.0 - 2.0 * depth) * depth_half_;
+  return Unproject(x, y) + to_zup_.transpose() * axes_.row(2).transpose() * toward;
+}
+
 Eigen::Vector3d Camera::ViewDirection() const {
   return -(to_zup_.transpose() * axes_.row(2).transpose());
 }

@@ -44,6 +44,10 @@ class Camera {
   Eigen::Vector3d Unproject(double x, double y) const;
   // World-space view direction (from the eye into the scene).
   Eigen::Vector3d ViewDirection() const;
+  // The window depth in [0, 1] (as the depth buffer holds it, 0 nearest) of a world point,
+  // and the world point under pixel (x, y) at window depth `depth`: inverses of each other.
+  double DepthOf(const Eigen::Vector3d& world) const;
+  Eigen::Vector3d UnprojectDepth(double x, double y, double depth) const;
 
   int width() const { return width_; }
   int height() const { return height_; }

@@ -39,48 +39,105 @@ absl::StatusOr<std::map<std::string, std::string>> ParseParams(
   return params;
 }
 
-absl::StatusOr<Eigen::Vector3d> ParsePoint(const std::string& spec) {
+namespace {
+
+// "A,B,..." with `dims` finite numbers.
+absl::StatusOr<Eigen::VectorXd> ParseNumbers(const std::string& spec, int dims,
+                                             const char* expected) {
   const std::vector<std::string> parts = absl::StrSplit(spec, ',');
-  Eigen::Vector3d p;
-  bool ok = parts.size() == 3;
-  for (std::size_t i = 0; ok && i < 3; ++i) {
-    ok = absl::SimpleAtod(parts[i], &p[static_cast<int>(i)]) &&
-         std::isfinite(p[static_cast<int>(i)]);
+  Eigen::VectorXd p(dims);
+  bool ok = parts.size() == static_cast<std::size_t>(dims);
+  for (int i = 0; ok && i < dims; ++i) {
+    ok = absl::SimpleAtod(parts[static_cast<std::size_t>(i)], &p[i]) && std::isfinite(p[i]);
   }
   if (!ok) {
     return absl::InvalidArgumentError(
-        absl::StrCat("point '", spec, "': expected X,Y,Z with finite numbers"));
+        absl::StrCat("point '", spec, "': expected ", expected, " with finite numbers"));
   }
   return p;
 }
 
-Eigen::Vector3d StrokeSpec::Center(int i) const {
-  const double t = steps > 1 ? static_cast<double>(i) / (steps - 1) : 0.5;
-  return from + t * (to - from);
-}
-
-absl::StatusOr<StrokeSpec> ParseStroke(const std::vector<std::string>& words) {
-  const absl::Status usage = absl::InvalidArgumentError(
-      "stroke: expected 'stroke TOOL [key=value...] from X,Y,Z to X,Y,Z steps N' with N in "
-      "[1, 100000]");
-  if (words.size() < 8 || words[0] != "stroke") return usage;
+// "VERB NAME [key=value...] from A to B steps N" with A and B of `dims` numbers.
+struct Segment {
+  std::string name;
+  std::map<std::string, std::string> params;
+  Eigen::VectorXd from, to;
+  int steps = 1;
+};
+absl::StatusOr<Segment> ParseSegment(const std::vector<std::string>& words, const char* verb,
+                                     int dims, const char* point) {
+  const absl::Status usage = absl::InvalidArgumentError(absl::StrCat(
+      verb, ": expected '", verb, " ", dims == 3 ? "TOOL" : "ACTION", " [key=value...] from ",
+      point, " to ", point, " steps N' with N in [1, 100000]"));
+  if (words.size() < 8 || words[0] != verb) return usage;
   const std::size_t n = words.size();
   if (words[n - 6] != "from" || words[n - 4] != "to" || words[n - 2] != "steps") return usage;
-  StrokeSpec spec;
-  spec.tool = words[1];
+  Segment seg;
+  seg.name = words[1];
   std::vector<std::string> param_words(words.begin() + 2, words.end() - 6);
   absl::StatusOr<std::map<std::string, std::string>> params = ParseParams(param_words, 0);
   if (!params.ok()) return params.status();
-  spec.params = *std::move(params);
-  absl::StatusOr<Eigen::Vector3d> from = ParsePoint(words[n - 5]);
+  seg.params = *std::move(params);
+  absl::StatusOr<Eigen::VectorXd> from = ParseNumbers(words[n - 5], dims, point);
   if (!from.ok()) return from.status();
-  absl::StatusOr<Eigen::Vector3d> to = ParsePoint(words[n - 3]);
+  absl::StatusOr<Eigen::VectorXd> to = ParseNumbers(words[n - 3], dims, point);
   if (!to.ok()) return to.status();
-  spec.from = *from;
-  spec.to = *to;
-  if (!absl::SimpleAtoi(words[n - 1], &spec.steps) || spec.steps < 1 || spec.steps > 100000) {
+  seg.from = *from;
+  seg.to = *to;
+  if (!absl::SimpleAtoi(words[n - 1], &seg.steps) || seg.steps < 1 || seg.steps > 100000) {
     return usage;
   }
+  return seg;
+}
+
+// Step i of `steps` along [0, 1]: both ends included when steps > 1, the middle when 1.
+double StepFraction(int i, int steps) {
+  return steps > 1 ? static_cast<double>(i) / (steps - 1) : 0.5;
+}
+
+}  // namespace
+
+absl::StatusOr<Eigen::Vector3d> ParsePoint(const std::string& spec) {
+  absl::StatusOr<Eigen::VectorXd> p = ParseNumbers(spec, 3, "X,Y,Z");
+  if (!p.ok()) return p.status();
+  return Eigen::Vector3d(*p);
+}
+
+absl::StatusOr<Eigen::Vector2d> ParsePixel(const std::string& spec) {
+  absl::StatusOr<Eigen::VectorXd> p = ParseNumbers(spec, 2, "X,Y");
+  if (!p.ok()) return p.status();
+  return Eigen::Vector2d(*p);
+}
+
+Eigen::Vector3d StrokeSpec::Center(int i) const {
+  return from + StepFraction(i, steps) * (to - from);
+}
+
+absl::StatusOr<StrokeSpec> ParseStroke(const std::vector<std::string>& words) {
+  absl::StatusOr<Segment> seg = ParseSegment(words, "stroke", 3, "X,Y,Z");
+  if (!seg.ok()) return seg.status();
+  StrokeSpec spec;
+  spec.tool = seg->name;
+  spec.params = std::move(seg->params);
+  spec.from = seg->from;
+  spec.to = seg->to;
+  spec.steps = seg->steps;
+  return spec;
+}
+
+Eigen::Vector2d DragSpec::Pointer(int i) const {
+  return from + StepFraction(i, steps) * (to - from);
+}
+
+absl::StatusOr<DragSpec> ParseDrag(const std::vector<std::string>& words) {
+  absl::StatusOr<Segment> seg = ParseSegment(words, "drag", 2, "X,Y");
+  if (!seg.ok()) return seg.status();
+  DragSpec spec;
+  spec.action = seg->name;
+  spec.params = std::move(seg->params);
+  spec.from = seg->from;
+  spec.to = seg->to;
+  spec.steps = seg->steps;
   return spec;
 }
 

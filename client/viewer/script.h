@@ -27,6 +27,8 @@ absl::StatusOr<std::map<std::string, std::string>> ParseParams(
 
 // "X,Y,Z" with finite numbers.
 absl::StatusOr<Eigen::Vector3d> ParsePoint(const std::string& spec);
+// "X,Y" with finite numbers (a pixel position, from the image's top-left corner).
+absl::StatusOr<Eigen::Vector2d> ParsePixel(const std::string& spec);
 
 // `stroke TOOL [key=value...] from X,Y,Z to X,Y,Z steps N`: the current brush moved along the
 // segment, one request at each of N >= 1 evenly spaced centres (both ends included when
@@ -41,6 +43,21 @@ struct StrokeSpec {
   Eigen::Vector3d Center(int i) const;
 };
 absl::StatusOr<StrokeSpec> ParseStroke(const std::vector<std::string>& words);
+
+// `drag ACTION [key=value...] from X,Y to X,Y steps N`: the pointer pressed at pixel `from`,
+// moved to N evenly spaced pixels ending at `to` (as StrokeSpec's centres), and released;
+// the brush follows it as it follows the mouse, and ACTION (a tool, `select-add` or
+// `select-subtract`) is sent where a mouse drag would send it.
+struct DragSpec {
+  std::string action;
+  std::map<std::string, std::string> params;
+  Eigen::Vector2d from = Eigen::Vector2d::Zero();
+  Eigen::Vector2d to = Eigen::Vector2d::Zero();
+  int steps = 1;
+  // The pointer of step i in [0, steps).
+  Eigen::Vector2d Pointer(int i) const;
+};
+absl::StatusOr<DragSpec> ParseDrag(const std::vector<std::string>& words);
 
 }  // namespace scanclean::viewer
 

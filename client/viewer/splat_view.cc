@@ -67,7 +67,7 @@ struct Vertex {
 };
 static_assert(sizeof(Vertex) == 32);
 
-absl::StatusOr<GLuint> CompileShader(GLenum type, const char* source) {
+absl::StatusOr<GLuint> CompileShader(GLenum type, const char* source, const char* what) {
   const GLuint shader = glCreateShader(type);
   glShaderSource(shader, 1, &source, nullptr);
   glCompileShader(shader);
@@ -77,12 +77,35 @@ absl::StatusOr<GLuint> CompileShader(GLenum type, const char* source) {
     char log[2048] = {};
     glGetShaderInfoLog(shader, sizeof(log), nullptr, log);
     glDeleteShader(shader);
-    return absl::InternalError(absl::StrCat("splat shader does not compile: ", log));
+    return absl::InternalError(absl::StrCat(what, " shader does not compile: ", log));
   }
   return shader;
 }
 
 }  // namespace
+
+absl::StatusOr<GLuint> LinkProgram(const char* vertex, const char* fragment, const char* what) {
+  absl::StatusOr<GLuint> vs = CompileShader(GL_VERTEX_SHADER, vertex, what);
+  if (!vs.ok()) return vs.status();
+  absl::StatusOr<GLuint> fs = CompileShader(GL_FRAGMENT_SHADER, fragment, what);
+  if (!fs.ok()) {
+    glDeleteShader(*vs);
+    return fs.status();
+  }
+  const GLuint program = glCreateProgram();
+  glAttachShader(program, *vs);
+  glAttachShader(program, *fs);
+  glLinkProgram(program);
+  glDeleteShader(*vs);
+  glDeleteShader(*fs);
+  GLint ok = 0;
+  glGetProgramiv(program, GL_LINK_STATUS, &ok);
+  if (!ok) {
+    glDeleteProgram(program);
+    return absl::InternalError(absl::StrCat(what, " shaders do not link"));
+  }
+  return program;
+}
 
 SplatView::~SplatView() {
   if (vbo_ != 0) glDeleteBuffers(1, &vbo_);
@@ -91,19 +114,9 @@ SplatView::~SplatView() {
 }
 
 absl::Status SplatView::Init() {
-  absl::StatusOr<GLuint> vs = CompileShader(GL_VERTEX_SHADER, kVertexShader);
-  if (!vs.ok()) return vs.status();
-  absl::StatusOr<GLuint> fs = CompileShader(GL_FRAGMENT_SHADER, kFragmentShader);
-  if (!fs.ok()) return fs.status();
-  program_ = glCreateProgram();
-  glAttachShader(program_, *vs);
-  glAttachShader(program_, *fs);
-  glLinkProgram(program_);
-  glDeleteShader(*vs);
-  glDeleteShader(*fs);
-  GLint ok = 0;
-  glGetProgramiv(program_, GL_LINK_STATUS, &ok);
-  if (!ok) return absl::InternalError("splat shaders do not link");
+  absl::StatusOr<GLuint> program = LinkProgram(kVertexShader, kFragmentShader, "splat");
+  if (!program.ok()) return program.status();
+  program_ = *program;
   u_clip_ = glGetUniformLocation(program_, "u_clip");
   u_to_camera_ = glGetUniformLocation(program_, "u_to_camera");
   u_pixels_ = glGetUniformLocation(program_, "u_pixels_per_unit");
@@ -250,7 +263,31 @@ void Clear(Rgba background) {
 
 }  // namespace
 
-absl::StatusOr<render::Image> SplatView::Capture(const Camera& camera, Rgba background) const {
+void ReadDepth(int image_height, DepthWindow* window) {
+  window->depth.assign(static_cast<std::size_t>(window->width) * window->height, 1.0f);
+  if (window->width <= 0 || window->height <= 0) return;
+  std::vector<float> rows(window->depth.size());
+  glPixelStorei(GL_PACK_ALIGNMENT, 4);
+  glReadPixels(window->x0, image_height - window->y0 - window->height, window->width,
+               window->height, GL_DEPTH_COMPONENT, GL_FLOAT, rows.data());
+  for (int y = 0; y < window->height; ++y) {  // GL rows run bottom to top
+    std::memcpy(&window->depth[static_cast<std::size_t>(y) * window->width],
+                &rows[static_cast<std::size_t>(window->height - 1 - y) * window->width],
+                sizeof(float) * window->width);
+  }
+}
+
+absl::Status SplatView::CaptureDepth(const Camera& camera, DepthWindow* window) const {
+  Offscreen target(camera.width(), camera.height());
+  if (!target.complete()) return absl::InternalError("cannot create the framebuffer");
+  Clear(Rgba{0, 0, 0, 255});
+  Draw(camera);
+  ReadDepth(camera.height(), window);
+  return absl::OkStatus();
+}
+
+absl::StatusOr<render::Image> SplatView::Capture(const Camera& camera, Rgba background,
+                                                 const std::function<void()>& overlay) const {
   const int w = camera.width();
   const int h = camera.height();
   Offscreen target(w, h);
@@ -259,6 +296,7 @@ absl::StatusOr<render::Image> SplatView::Capture(const Camera& camera, Rgba back
   }
   Clear(background);
   Draw(camera);
+  if (overlay) overlay();
   std::vector<std::uint8_t> rows(static_cast<std::size_t>(w) * h * 3);
   glPixelStorei(GL_PACK_ALIGNMENT, 1);
   glReadPixels(0, 0, w, h, GL_RGB, GL_UNSIGNED_BYTE, rows.data());

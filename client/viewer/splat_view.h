@@ -6,6 +6,7 @@
 #include <GLFW/glfw3.h>
 
 #include <cstddef>
+#include <functional>
 #include <span>
 #include <string>
 #include <vector>
@@ -13,6 +14,7 @@
 #include "absl/status/status.h"
 #include "client/render/image.h"
 #include "client/render/splat_renderer.h"
+#include "client/viewer/brush_control.h"
 #include "client/viewer/camera.h"
 #include "server/core/point_set.h"
 
@@ -26,6 +28,13 @@ struct SplatStyle {
   std::size_t point_budget = 1'000'000;
   double splat_scale = 1.0;  // multiplies every disc radius
 };
+
+// A linked shader program (InternalError with the compiler's log).
+absl::StatusOr<GLuint> LinkProgram(const char* vertex, const char* fragment, const char* what);
+
+// Fills `window->depth` from the depth buffer of the bound framebuffer, an image
+// `image_height` pixels high (GL counts rows from the bottom, the window from the top).
+void ReadDepth(int image_height, DepthWindow* window);
 
 // Needs a current OpenGL 3.3 core context for its whole life.
 class SplatView {
@@ -47,8 +56,12 @@ class SplatView {
   void ResetSpacing() { spacing_ = 0.0f; }
   // Draws into the bound framebuffer, whose viewport must be the camera's image.
   void Draw(const Camera& camera) const;
-  // Draws into an offscreen framebuffer of the camera's size and reads it back.
-  absl::StatusOr<render::Image> Capture(const Camera& camera, Rgba background) const;
+  // Draws into an offscreen framebuffer of the camera's size and reads it back; `overlay`
+  // (if given) draws over the splats first.
+  absl::StatusOr<render::Image> Capture(const Camera& camera, Rgba background,
+                                        const std::function<void()>& overlay = {}) const;
+  // Draws offscreen and reads the depth under `window` (what the pointer sees in a window).
+  absl::Status CaptureDepth(const Camera& camera, DepthWindow* window) const;
 
   // Draws `frames` frames offscreen, each finished (glFinish), and returns their durations in
   // milliseconds: the frame time of the splats alone, for benchmarks.

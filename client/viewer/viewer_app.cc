@@ -1,8 +1,12 @@
 #include "client/viewer/viewer_app.h"
 
+#include <unistd.h>
+
 #include <algorithm>
 #include <cmath>
 #include <filesystem>
+#include <numbers>
+#include <random>
 #include <thread>
 
 #include "absl/strings/numbers.h"
@@ -18,6 +22,16 @@ namespace scanclean::viewer {
 namespace {
 
 const Rgba kBackground{250, 250, 250, 255};  // as `scanclean render`
+const Rgba kBrushColor{20, 110, 220, 255};
+const Rgba kBrushOffSurface{150, 150, 150, 255};
+
+// The non-tool actions of a drag.
+constexpr char kSelectAdd[] = "select-add";
+constexpr char kSelectSubtract[] = "select-subtract";
+
+std::string FormatPoint(const Eigen::Vector3d& p) {
+  return absl::StrFormat("[%.9g,%.9g,%.9g]", p.x(), p.y(), p.z());
+}
 
 absl::Status NeedWords(const ScriptLine& line, std::size_t count, const char* usage) {
   if (line.words.size() != count) {
@@ -29,8 +43,10 @@ absl::Status NeedWords(const ScriptLine& line, std::size_t count, const char* us
 }  // namespace
 
 ViewerApp::~ViewerApp() {
+  stroke_.reset();
   watch_.reset();
   splats_.reset();
+  overlay_.reset();
   if (imgui_ready_) {
     ImGui_ImplOpenGL3_Shutdown();
     ImGui_ImplGlfw_Shutdown();
@@ -70,6 +86,8 @@ absl::Status ViewerApp::Init(const ViewerOptions& options) {
   glfwSwapInterval(options.hidden ? 0 : 1);
   splats_ = std::make_unique<SplatView>();
   if (absl::Status s = splats_->Init(); !s.ok()) return s;
+  overlay_ = std::make_unique<BrushOverlay>();
+  if (absl::Status s = overlay_->Init(); !s.ok()) return s;
   camera_ = Camera::Fit(view_, style_.up, Eigen::AlignedBox3d(), options.width, options.height);
 
   IMGUI_CHECKVERSION();
@@ -88,14 +106,7 @@ absl::Status ViewerApp::Connect(const std::string& target, const std::string& se
   absl::StatusOr<client::SessionHandle> handle = client::SessionHandle::Open(channel_, session);
   if (!handle.ok()) return handle.status();
   session_ = *std::move(handle);
-  absl::StatusOr<v1::SessionInfo> info = session_->Info();
-  if (!info.ok()) return info.status();
-  expected_version_ = info->version();
-  watch_ = std::make_unique<client::WatchStream>(channel_, session_->id());
-  shown_any_ = false;
-  camera_fitted_ = false;
-  splats_->ResetSpacing();
-  return absl::OkStatus();
+  return Joined();
 }
 
 absl::Status ViewerApp::Open(const std::string& path) {
@@ -109,16 +120,42 @@ absl::Status ViewerApp::Open(const std::string& path) {
   absl::StatusOr<client::SessionHandle> handle = client::SessionHandle::UploadFile(
       channel_, path, std::filesystem::path(path).stem().string());
   if (!handle.ok()) return handle.status();
-  const std::string id = handle->id();
   watch_.reset();
   session_ = *std::move(handle);
+  return Joined();
+}
+
+absl::Status ViewerApp::Joined() {
+  stroke_.reset();
+  if (client_name_.empty()) {
+    std::random_device random;
+    client_name_ = absl::StrFormat("viewer-%d-%08x", static_cast<int>(getpid()), random());
+    // Request ids no other client picks, so that the watch's progress events are ours.
+    next_request_id_ = (static_cast<std::uint64_t>(random()) << 20) | 1;
+  }
+  session_->set_client(client_name_);
   absl::StatusOr<v1::SessionInfo> info = session_->Info();
   if (!info.ok()) return info.status();
   expected_version_ = info->version();
-  watch_ = std::make_unique<client::WatchStream>(channel_, id);
+  watch_ = std::make_unique<client::WatchStream>(channel_, session_->id());
   shown_any_ = false;
   camera_fitted_ = false;
   splats_->ResetSpacing();
+  selection_.clear();
+  highlighted_.clear();
+  // The drag's actions: the eraser and the selection first, then every other tool that
+  // takes a brush, as ListTools names them.
+  stroke_actions_ = {"erase", kSelectAdd, kSelectSubtract};
+  if (absl::StatusOr<std::vector<v1::ToolDescription>> tools = client::ListTools(channel_);
+      tools.ok()) {
+    for (const v1::ToolDescription& tool : *tools) {
+      if (tool.name() == "erase") continue;
+      for (const v1::ToolParam& param : tool.params()) {
+        if (param.name() == "brush") stroke_actions_.push_back(tool.name());
+      }
+    }
+  }
+  stroke_action_ = 0;
   return absl::OkStatus();
 }
 
@@ -139,6 +176,10 @@ absl::Status ViewerApp::Refresh(bool force) {
 
 absl::Status ViewerApp::Sync() {
   if (watch_ == nullptr) return absl::FailedPreconditionError("no session (connect or open first)");
+  if (!calls_.WaitIdle(options_.wait_timeout)) {
+    return absl::DeadlineExceededError("calls to the server did not finish in time");
+  }
+  if (absl::Status s = DrainCalls(); !s.ok()) return s;
   const auto deadline = std::chrono::steady_clock::now() + options_.wait_timeout;
   for (;;) {
     bool caught_up = false;
@@ -185,6 +226,169 @@ absl::Status ViewerApp::ApplyTool(const std::string& tool,
   status_line_ = absl::StrFormat("%s: -%d ~%d +%d, version %d", tool, result->removed,
                                  result->changed, result->added, result->version);
   return absl::OkStatus();
+}
+
+double ViewerApp::PointerRadiusPx() const {
+  return std::clamp(brush_.half_extents.minCoeff() * camera_.pixels_per_unit(), 3.0, 32.0);
+}
+
+void ViewerApp::EnsureBrush() {
+  if (brush_given_) return;
+  const Eigen::AlignedBox3d box = ReplicaBounds();
+  const double size = box.isEmpty() ? 1.0 : std::max(box.diagonal().norm(), 1e-9);
+  brush_.shape = BrushShape::kEllipsoid;
+  brush_.half_extents = Eigen::Vector3d::Constant(0.03 * size);
+  brush_.center = box.isEmpty() ? Eigen::Vector3d::Zero() : Eigen::Vector3d(box.center());
+  brush_ = AlignToView(brush_, camera_);
+  brush_given_ = true;
+}
+
+Placement ViewerApp::MoveBrushTo(double x, double y, const DepthWindow& depth) {
+  EnsureBrush();
+  const Placement p =
+      PlaceBrush(camera_, x, y, depth, PointerRadiusPx(), follow_surface_, brush_.center);
+  brush_.center = p.center;
+  return p;
+}
+
+absl::StatusOr<DepthWindow> ViewerApp::PointerDepth(double x, double y) {
+  EnsureBrush();
+  DepthWindow window =
+      DepthWindow::Around(x, y, PointerRadiusPx(), camera_.width(), camera_.height());
+  if (absl::Status s = splats_->CaptureDepth(camera_, &window); !s.ok()) return s;
+  return window;
+}
+
+absl::Status ViewerApp::BeginStroke(const std::string& action,
+                                    const client::SessionHandle::Params& params, double x, double y,
+                                    const DepthWindow& depth) {
+  if (!session_.has_value()) {
+    return absl::FailedPreconditionError("no session (connect or open first)");
+  }
+  stroke_.reset();
+  auto stroke = std::make_unique<Stroke>();
+  stroke->action = action;
+  stroke->params = params;
+  if (action != kSelectAdd && action != kSelectSubtract) {
+    stroke->edits = std::make_unique<client::EditStream>(*session_, next_request_id_);
+  }
+  MoveBrushTo(x, y, depth);
+  stroke->sampler = StrokeSampler(StrokeSpacing(brush_));
+  stroke_ = std::move(stroke);
+  return SendAt(stroke_->sampler.Begin(brush_.center));
+}
+
+absl::Status ViewerApp::ContinueStroke(double x, double y, const DepthWindow& depth) {
+  MoveBrushTo(x, y, depth);
+  if (stroke_ == nullptr || stroke_->released) return absl::OkStatus();
+  return SendAt(stroke_->sampler.MoveTo(brush_.center));
+}
+
+absl::Status ViewerApp::SendAt(const std::vector<Eigen::Vector3d>& centres) {
+  for (const Eigen::Vector3d& c : centres) {
+    Brush b = brush_;
+    b.center = c;
+    stroke_->centres.push_back(c);
+    if (stroke_->edits == nullptr) {
+      QueueSelect(stroke_->action == kSelectAdd ? client::SelectAction::kAdd
+                                                : client::SelectAction::kSubtract,
+                  b);
+      continue;
+    }
+    absl::StatusOr<std::uint64_t> sent =
+        stroke_->edits->Send(stroke_->action, stroke_->params, client::Scope::InBrush(b));
+    if (!sent.ok()) return sent.status();
+    next_request_id_ = *sent + 1;
+  }
+  return absl::OkStatus();
+}
+
+void ViewerApp::PollStroke() {
+  if (stroke_ == nullptr || stroke_->edits == nullptr) {
+    if (stroke_ != nullptr && stroke_->released) stroke_.reset();
+    return;
+  }
+  expected_version_ = std::max(expected_version_, stroke_->edits->latest_version());
+  if (!stroke_->released || stroke_->edits->answered() < stroke_->edits->sent()) return;
+  if (absl::Status s = FinishStroke(); !s.ok()) status_line_ = s.ToString();
+}
+
+absl::Status ViewerApp::FinishStroke() {
+  if (stroke_ == nullptr) return absl::OkStatus();
+  std::unique_ptr<Stroke> stroke = std::move(stroke_);
+  if (stroke->edits == nullptr) {
+    status_line_ = absl::StrFormat("%s: %d brushes", stroke->action, stroke->centres.size());
+    return absl::OkStatus();
+  }
+  absl::StatusOr<std::vector<client::ToolResult>> results =
+      stroke->edits->WaitAll(options_.wait_timeout);
+  if (!results.ok()) return results.status();
+  std::uint64_t removed = 0, changed = 0, added = 0;
+  for (const client::ToolResult& r : *results) {
+    expected_version_ = std::max(expected_version_, r.version);
+    removed += r.removed;
+    changed += r.changed;
+    added += r.added;
+  }
+  status_line_ = absl::StrFormat("%s: %d brushes, -%d ~%d +%d", stroke->action,
+                                 stroke->centres.size(), removed, changed, added);
+  return absl::OkStatus();
+}
+
+void ViewerApp::QueueSelect(client::SelectAction action, const Brush& brush) {
+  if (!session_.has_value()) return;
+  // The mirror: what the server's selection takes from the points it holds, which are the
+  // replica's once it has caught up.
+  if (action == client::SelectAction::kClear) {
+    selection_.clear();
+  } else if (watch_ != nullptr && action != client::SelectAction::kInvert) {
+    std::vector<PointId> ids;
+    watch_->WithReplica([&](const client::Replica& r) { ids = IdsInBrush(r.points(), brush); });
+    ChangeSelection(
+        action == client::SelectAction::kAdd ? SelectionChange::kAdd : SelectionChange::kSubtract,
+        ids, &selection_);
+  } else if (watch_ != nullptr) {
+    std::vector<PointId> all;
+    watch_->WithReplica([&](const client::Replica& r) { all = r.points().LiveIds(); });
+    std::sort(all.begin(), all.end());
+    std::vector<PointId> inverted;
+    std::set_difference(all.begin(), all.end(), selection_.begin(), selection_.end(),
+                        std::back_inserter(inverted));
+    selection_ = std::move(inverted);
+  }
+  highlighted_ = selection_;
+  style_dirty_ = true;
+  calls_.Submit([session = *session_, action, brush] {
+    CallResult r;
+    absl::StatusOr<std::uint64_t> selected = session.Select(action, brush);
+    r.status = selected.status();
+    if (selected.ok()) r.message = absl::StrFormat("%d points selected", *selected);
+    return r;
+  });
+}
+
+void ViewerApp::QueueUndo(bool redo) {
+  if (!session_.has_value()) return;
+  calls_.Submit([session = *session_, redo] {
+    CallResult r;
+    absl::StatusOr<client::ToolResult> result = redo ? session.Redo() : session.Undo();
+    r.status = result.status();
+    if (result.ok()) {
+      r.version = result->version;
+      r.message = absl::StrFormat("%s: version %d", redo ? "redo" : "undo", result->version);
+    }
+    return r;
+  });
+}
+
+absl::Status ViewerApp::DrainCalls() {
+  absl::Status first = absl::OkStatus();
+  for (CallResult& r : calls_.Take()) {
+    expected_version_ = std::max(expected_version_, r.version);
+    status_line_ = r.status.ok() ? r.message : r.status.ToString();
+    if (first.ok()) first = r.status;
+  }
+  return first;
 }
 
 absl::Status ViewerApp::Execute(const ScriptLine& line, bool* quit) {
@@ -253,7 +457,74 @@ absl::Status ViewerApp::Execute(const ScriptLine& line, bool* quit) {
     absl::StatusOr<Brush> brush = ParseBrush(w[1]);
     if (!brush.ok()) return brush.status();
     brush_ = *brush;
+    brush_given_ = true;
     return absl::OkStatus();
+  }
+  if (verb == "follow") {
+    if (w.size() != 2 || (w[1] != "surface" && w[1] != "free")) {
+      return absl::InvalidArgumentError("expected 'follow surface|free'");
+    }
+    follow_surface_ = w[1] == "surface";
+    return absl::OkStatus();
+  }
+  if (verb == "pointer") {
+    if (absl::Status s = NeedWords(line, 2, "pointer X,Y"); !s.ok()) return s;
+    absl::StatusOr<Eigen::Vector2d> px = ParsePixel(w[1]);
+    if (!px.ok()) return px.status();
+    if (absl::Status s = Sync(); !s.ok()) return s;
+    absl::StatusOr<DepthWindow> depth = PointerDepth(px->x(), px->y());
+    if (!depth.ok()) return depth.status();
+    const Placement p = MoveBrushTo(px->x(), px->y(), *depth);
+    absl::PrintF("{\"pointer\":[%g,%g],\"center\":%s,\"on_surface\":%s}\n", px->x(), px->y(),
+                 FormatPoint(p.center), p.on_surface ? "true" : "false");
+    return absl::OkStatus();
+  }
+  if (verb == "drag") {
+    absl::StatusOr<DragSpec> drag = ParseDrag(w);
+    if (!drag.ok()) return drag.status();
+    if (absl::Status s = Sync(); !s.ok()) return s;
+    // The pointer's depth comes from the picture as it was when the button went down: the
+    // script does not wait for answers in between (on screen, the picture follows them).
+    for (int i = 0; i < drag->steps; ++i) {
+      const Eigen::Vector2d px = drag->Pointer(i);
+      absl::StatusOr<DepthWindow> depth = PointerDepth(px.x(), px.y());
+      if (!depth.ok()) return depth.status();
+      absl::Status s = i == 0 ? BeginStroke(drag->action, drag->params, px.x(), px.y(), *depth)
+                              : ContinueStroke(px.x(), px.y(), *depth);
+      if (!s.ok()) return s;
+    }
+    const std::vector<Eigen::Vector3d> centres = stroke_->centres;
+    stroke_->released = true;
+    if (absl::Status s = FinishStroke(); !s.ok()) return s;
+    if (absl::Status s = Sync(); !s.ok()) return s;
+    std::vector<std::string> out;
+    for (const Eigen::Vector3d& c : centres) out.push_back(FormatPoint(c));
+    absl::PrintF("{\"drag\":\"%s\",\"brush\":\"%s\",\"centers\":[%s]}\n", drag->action,
+                 FormatBrush(brush_), absl::StrJoin(out, ","));
+    return absl::OkStatus();
+  }
+  if (verb == "select") {
+    static const std::map<std::string, client::SelectAction> kActions = {
+        {"add", client::SelectAction::kAdd},
+        {"subtract", client::SelectAction::kSubtract},
+        {"clear", client::SelectAction::kClear},
+        {"invert", client::SelectAction::kInvert}};
+    auto it = w.size() == 2 ? kActions.find(w[1]) : kActions.end();
+    if (it == kActions.end()) {
+      return absl::InvalidArgumentError("expected 'select add|subtract|clear|invert'");
+    }
+    if (absl::Status s = Sync(); !s.ok()) return s;
+    EnsureBrush();
+    QueueSelect(it->second, brush_);
+    if (absl::Status s = Sync(); !s.ok()) return s;
+    absl::PrintF("{\"select\":\"%s\",\"shown\":%d,\"server\":\"%s\"}\n", w[1], selection_.size(),
+                 status_line_);
+    return absl::OkStatus();
+  }
+  if (verb == "undo" || verb == "redo") {
+    if (absl::Status s = NeedWords(line, 1, verb == "undo" ? "undo" : "redo"); !s.ok()) return s;
+    QueueUndo(verb == "redo");
+    return Sync();
   }
   if (verb == "stroke") {
     absl::StatusOr<StrokeSpec> stroke = ParseStroke(w);
@@ -299,9 +570,17 @@ absl::Status ViewerApp::Execute(const ScriptLine& line, bool* quit) {
     return Sync();
   }
   if (verb == "screenshot") {
-    if (absl::Status s = NeedWords(line, 2, "screenshot FILE.png"); !s.ok()) return s;
+    const bool with_brush = w.size() == 3 && w[2] == "brush";
+    if (w.size() != 2 && !with_brush) {
+      return absl::InvalidArgumentError("expected 'screenshot FILE.png [brush]'");
+    }
     if (absl::Status s = Sync(); !s.ok()) return s;
-    absl::StatusOr<render::Image> image = splats_->Capture(camera_, kBackground);
+    std::function<void()> overlay;
+    if (with_brush) {
+      EnsureBrush();
+      overlay = [this] { overlay_->Draw(camera_, brush_, kBrushColor); };
+    }
+    absl::StatusOr<render::Image> image = splats_->Capture(camera_, kBackground, overlay);
     if (!image.ok()) return image.status();
     return render::WritePng(*image, w[1]);
   }
@@ -330,8 +609,8 @@ absl::Status ViewerApp::Execute(const ScriptLine& line, bool* quit) {
   }
   return absl::InvalidArgumentError(absl::StrCat(
       "unknown action '", verb,
-      "' (connect, open, size, view, up, color, budget, brush, stroke, tool, wait-version, "
-      "screenshot, frames, quit)"));
+      "' (connect, open, size, view, up, color, budget, brush, follow, pointer, stroke, drag, "
+      "select, undo, redo, tool, wait-version, screenshot, frames, quit)"));
 }
 
 int ViewerApp::RunScript(const std::vector<ScriptLine>& lines) {
@@ -352,32 +631,82 @@ void ViewerApp::HandleInput() {
   ImGuiIO& io = ImGui::GetIO();
   double x = 0.0, y = 0.0;
   glfwGetCursorPos(window_, &x, &y);
+  const auto report = [this](const absl::Status& s) {
+    if (!s.ok()) status_line_ = s.ToString();
+  };
   if (!io.WantCaptureMouse) {
     for (int button : {GLFW_MOUSE_BUTTON_LEFT, GLFW_MOUSE_BUTTON_RIGHT, GLFW_MOUSE_BUTTON_MIDDLE}) {
       if (drag_button_ < 0 && glfwGetMouseButton(window_, button) == GLFW_PRESS) {
         drag_button_ = button;
         drag_x_ = x;
         drag_y_ = y;
+        // In brush mode a plain left drag strokes (Ctrl orbits, Shift pans).
+        if (brush_mode_ && button == GLFW_MOUSE_BUTTON_LEFT && !io.KeyCtrl && !io.KeyShift &&
+            session_.has_value()) {
+          report(BeginStroke(stroke_actions_[static_cast<std::size_t>(stroke_action_)],
+                             stroke_params_, x, y, pointer_depth_));
+        }
       }
     }
-    if (io.MouseWheel != 0.0f) camera_.ZoomAt(x, y, std::pow(1.15, io.MouseWheel));
-    if (io.MouseDoubleClicked[0]) FitCamera();
+    if (io.MouseWheel != 0.0f) {
+      if (brush_mode_ && io.KeyAlt) {
+        brush_ = ResizeBrush(brush_, camera_, std::pow(1.1, io.MouseWheel), false, 1e-9, 1e9);
+      } else {
+        camera_.ZoomAt(x, y, std::pow(1.15, io.MouseWheel));
+      }
+    }
+    if (io.MouseDoubleClicked[0] && !brush_mode_) FitCamera();
   }
+  const bool stroking = stroke_ != nullptr && !stroke_->released;
   if (drag_button_ >= 0) {
     if (glfwGetMouseButton(window_, drag_button_) != GLFW_PRESS) {
       drag_button_ = -1;
+      if (stroking) stroke_->released = true;
     } else if (x != drag_x_ || y != drag_y_) {
-      const bool pan = drag_button_ != GLFW_MOUSE_BUTTON_LEFT || io.KeyCtrl || io.KeyShift;
-      if (pan) {
-        camera_.Pan(x - drag_x_, y - drag_y_);
+      if (stroking) {
+        report(ContinueStroke(x, y, pointer_depth_));
       } else {
-        camera_.Orbit(drag_x_, drag_y_, x, y);
+        const bool pan =
+            drag_button_ != GLFW_MOUSE_BUTTON_LEFT || io.KeyShift || (io.KeyCtrl && !brush_mode_);
+        if (pan) {
+          camera_.Pan(x - drag_x_, y - drag_y_);
+        } else {
+          camera_.Orbit(drag_x_, drag_y_, x, y);
+        }
       }
       drag_x_ = x;
       drag_y_ = y;
     }
+  } else if (brush_mode_ && !io.WantCaptureMouse) {
+    MoveBrushTo(x, y, pointer_depth_);  // the brush hovers under the pointer
   }
-  if (!io.WantCaptureKeyboard && ImGui::IsKeyPressed(GLFW_KEY_F, false)) FitCamera();
+  if (io.WantCaptureKeyboard) return;
+  const auto pressed = [](int key) { return ImGui::IsKeyPressed(key, true); };
+  if (io.KeyCtrl && pressed(GLFW_KEY_Z)) QueueUndo(io.KeyShift);
+  if (io.KeyCtrl && pressed(GLFW_KEY_Y)) QueueUndo(true);
+  if (io.KeyCtrl) return;
+  if (ImGui::IsKeyPressed(GLFW_KEY_F, false)) FitCamera();
+  if (ImGui::IsKeyPressed(GLFW_KEY_B, false)) brush_mode_ = !brush_mode_;
+  if (!brush_mode_) return;
+  EnsureBrush();
+  constexpr double kTurn = std::numbers::pi / 12;  // 15 degrees a key press
+  if (ImGui::IsKeyPressed(GLFW_KEY_S, false)) follow_surface_ = !follow_surface_;
+  if (ImGui::IsKeyPressed(GLFW_KEY_TAB, false)) {
+    brush_.shape = brush_.shape == BrushShape::kBox ? BrushShape::kEllipsoid : BrushShape::kBox;
+  }
+  if (ImGui::IsKeyPressed(GLFW_KEY_V, false)) brush_ = AlignToView(brush_, camera_);
+  if (pressed(GLFW_KEY_RIGHT_BRACKET)) brush_ = ResizeBrush(brush_, camera_, 1.1, false, 1e-9, 1e9);
+  if (pressed(GLFW_KEY_LEFT_BRACKET))
+    brush_ = ResizeBrush(brush_, camera_, 1 / 1.1, false, 1e-9, 1e9);
+  if (pressed(GLFW_KEY_PERIOD)) brush_ = ResizeBrush(brush_, camera_, 1.1, true, 1e-9, 1e9);
+  if (pressed(GLFW_KEY_COMMA)) brush_ = ResizeBrush(brush_, camera_, 1 / 1.1, true, 1e-9, 1e9);
+  if (pressed(GLFW_KEY_Q)) brush_ = RotateOnScreen(brush_, camera_, kTurn);
+  if (pressed(GLFW_KEY_E)) brush_ = RotateOnScreen(brush_, camera_, -kTurn);
+  if (pressed(GLFW_KEY_R)) brush_ = RotateOnScreen(brush_, camera_, kTurn, true);
+  if (pressed(GLFW_KEY_T)) brush_ = RotateOnScreen(brush_, camera_, -kTurn, true);
+  if (ImGui::IsKeyPressed(GLFW_KEY_DELETE, false) && session_.has_value()) {
+    report(ApplyTool("erase", {}, client::Scope::Selected()));
+  }
 }
 
 void ViewerApp::DrawUi() {
@@ -416,9 +745,55 @@ void ViewerApp::DrawUi() {
       FitCamera();
     }
   }
+  DrawBrushPanel();
   if (!status_line_.empty()) ImGui::TextWrapped("%s", status_line_.c_str());
   ImGui::TextDisabled("left: orbit, right/middle: pan, wheel: zoom");
   ImGui::End();
+}
+
+void ViewerApp::DrawBrushPanel() {
+  if (!ImGui::CollapsingHeader("brush", ImGuiTreeNodeFlags_DefaultOpen)) return;
+  ImGui::Checkbox("brush mode (B)", &brush_mode_);
+  ImGui::SameLine();
+  ImGui::Checkbox("on surface (S)", &follow_surface_);
+  EnsureBrush();
+  int shape = brush_.shape == BrushShape::kBox ? 0 : 1;
+  if (ImGui::Combo("shape (Tab)", &shape, "box\0ellipsoid\0")) {
+    brush_.shape = shape == 0 ? BrushShape::kBox : BrushShape::kEllipsoid;
+  }
+  float extents[3] = {static_cast<float>(brush_.half_extents.x()),
+                      static_cast<float>(brush_.half_extents.y()),
+                      static_cast<float>(brush_.half_extents.z())};
+  const float largest = std::max({extents[0], extents[1], extents[2]});
+  if (ImGui::DragFloat3("half extents", extents, 0.01f * largest, 1e-9f, 1e9f, "%.4g")) {
+    for (int i = 0; i < 3; ++i) brush_.half_extents[i] = std::max(1e-9, double{extents[i]});
+  }
+  if (ImGui::Button("face the view (V)")) brush_ = AlignToView(brush_, camera_);
+  if (!stroke_actions_.empty()) {
+    std::vector<const char*> names;
+    for (const std::string& a : stroke_actions_) names.push_back(a.c_str());
+    if (ImGui::Combo("drag does", &stroke_action_, names.data(), static_cast<int>(names.size()))) {
+      stroke_params_.clear();
+    }
+  }
+  ImGui::Text("selection: %zu points", selection_.size());
+  if (ImGui::Button("add")) QueueSelect(client::SelectAction::kAdd, brush_);
+  ImGui::SameLine();
+  if (ImGui::Button("subtract")) QueueSelect(client::SelectAction::kSubtract, brush_);
+  ImGui::SameLine();
+  if (ImGui::Button("clear")) QueueSelect(client::SelectAction::kClear, brush_);
+  ImGui::SameLine();
+  if (ImGui::Button("invert")) QueueSelect(client::SelectAction::kInvert, brush_);
+  if (ImGui::Button("erase selection (Del)") && session_.has_value()) {
+    if (absl::Status s = ApplyTool("erase", {}, client::Scope::Selected()); !s.ok()) {
+      status_line_ = s.ToString();
+    }
+  }
+  if (ImGui::Button("undo (Ctrl+Z)")) QueueUndo(false);
+  ImGui::SameLine();
+  if (ImGui::Button("redo (Ctrl+Y)")) QueueUndo(true);
+  ImGui::TextDisabled("brush mode: left drag applies, Ctrl+left orbits, Alt+wheel or [ ] size,");
+  ImGui::TextDisabled(", . depth, Q E turn, R T tilt");
 }
 
 void ViewerApp::Frame() {
@@ -438,10 +813,21 @@ void ViewerApp::Frame() {
   HandleInput();
   DrawUi();
   ImGui::Render();
+  PollStroke();
+  if (absl::Status s = DrainCalls(); !s.ok()) status_line_ = s.ToString();
   glViewport(0, 0, fw, fh);
   glClearColor(kBackground.r / 255.0f, kBackground.g / 255.0f, kBackground.b / 255.0f, 1.0f);
   glClear(GL_COLOR_BUFFER_BIT | GL_DEPTH_BUFFER_BIT);
   splats_->Draw(camera_);
+  if (brush_mode_) {
+    // What the pointer sees, for the next frame's brush placement.
+    double x = 0.0, y = 0.0;
+    glfwGetCursorPos(window_, &x, &y);
+    pointer_depth_ = DepthWindow::Around(x, y, PointerRadiusPx(), fw, fh);
+    ReadDepth(fh, &pointer_depth_);
+    const bool on = follow_surface_ && RobustDepth(pointer_depth_, x, y, PointerRadiusPx());
+    overlay_->Draw(camera_, brush_, on ? kBrushColor : kBrushOffSurface);
+  }
   ImGui_ImplOpenGL3_RenderDrawData(ImGui::GetDrawData());
   glfwSwapBuffers(window_);
   frame_ms_ =

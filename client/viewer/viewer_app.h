@@ -14,8 +14,12 @@
 #include <vector>
 
 #include "absl/status/status.h"
+#include "client/lib/edit_stream.h"
 #include "client/lib/session_handle.h"
 #include "client/render/splat_renderer.h"
+#include "client/viewer/brush_control.h"
+#include "client/viewer/brush_overlay.h"
+#include "client/viewer/call_queue.h"
 #include "client/viewer/camera.h"
 #include "client/viewer/local_server.h"
 #include "client/viewer/script.h"
@@ -65,10 +69,47 @@ class ViewerApp {
   absl::Status Refresh(bool force);
   absl::Status ApplyTool(const std::string& tool, const client::SessionHandle::Params& params,
                          const client::Scope& scope);
+  // After a new session was joined or opened.
+  absl::Status Joined();
+
+  // The brush (paper §5.1). A drag's action is a tool (its requests, scoped to the brush,
+  // streamed over one Edit stream) or a selection change (`select-add`, `select-subtract`,
+  // queued Select calls); both send at the centres StrokeSampler picks.
+  struct Stroke {
+    std::string action;
+    client::SessionHandle::Params params;
+    StrokeSampler sampler{1.0};
+    std::unique_ptr<client::EditStream> edits;
+    std::vector<Eigen::Vector3d> centres;  // sent so far
+    bool released = false;
+  };
+  // The pointer's depth window's radius: the brush's smallest half extent on screen.
+  double PointerRadiusPx() const;
+  // A brush sized to the points (3 % of their diagonal) when none was given yet.
+  void EnsureBrush();
+  // Moves the brush under pixel (x, y) (on the surface when following it).
+  Placement MoveBrushTo(double x, double y, const DepthWindow& depth);
+  absl::Status BeginStroke(const std::string& action, const client::SessionHandle::Params& params,
+                           double x, double y, const DepthWindow& depth);
+  absl::Status ContinueStroke(double x, double y, const DepthWindow& depth);
+  absl::Status SendAt(const std::vector<Eigen::Vector3d>& centres);
+  // Per frame: takes the answers of the current stroke and closes it once released and
+  // answered.
+  void PollStroke();
+  // The script's end of a drag: until every request is answered.
+  absl::Status FinishStroke();
+  // Queues a selection change with `brush` and mirrors it on the replica's points.
+  void QueueSelect(client::SelectAction action, const Brush& brush);
+  void QueueUndo(bool redo);
+  // Takes the results of finished calls (versions, status line, first error).
+  absl::Status DrainCalls();
+  // The pixels under the brush's window around the pointer at (x, y) (script: offscreen).
+  absl::StatusOr<DepthWindow> PointerDepth(double x, double y);
   Eigen::AlignedBox3d ReplicaBounds() const;
   void FitCamera();
   void HandleInput();
   void DrawUi();
+  void DrawBrushPanel();
   void Frame();
 
   ViewerOptions options_;
@@ -88,6 +129,19 @@ class ViewerApp {
   Camera camera_;
   bool camera_fitted_ = false;
   Brush brush_;
+  bool brush_given_ = false;  // by a script or the pointer; else EnsureBrush sizes one
+  bool brush_mode_ = false;   // left drag strokes instead of orbiting (B)
+  bool follow_surface_ = true;
+  int stroke_action_ = 0;  // index into stroke_actions_
+  std::vector<std::string> stroke_actions_;
+  client::SessionHandle::Params stroke_params_;  // the drag's tool parameters
+  std::unique_ptr<Stroke> stroke_;
+  std::string client_name_;
+  std::uint64_t next_request_id_ = 1;
+  DepthWindow pointer_depth_;  // read after drawing the splats, used by the next frame
+  std::unique_ptr<BrushOverlay> overlay_;
+  CallQueue calls_;
+  std::vector<PointId> selection_;  // this client's selection as mirrored here, ascending
   std::vector<PointId> highlighted_;
   std::string status_line_;
   // Mouse drag state.

@@ -9,6 +9,10 @@
                screenshot changes where the stroke went.
   two-viewers  a second viewer on the same session waits for the first one's stroke; its
                screenshot shows the stroke as the first viewer's does.
+  drag         a scripted mouse drag with the brush following the surface (paper 5.1): every
+               brush centre it sent lies on the scan (points inside each brush), the export
+               holds exactly the points outside every brush it reports; a selection by the brush
+               is mirrored exactly, erasing it and undoing / redoing show in the pictures.
 
 Exit status: 0 pass, 1 fail, 77 skip (no scan, or no xvfb-run).
 """
@@ -33,7 +37,7 @@ def parse_args():
     p.add_argument("--server", required=True, help="scanclean-server binary")
     p.add_argument("--scanclean", required=True, help="scanclean command line binary")
     p.add_argument("--scan", required=True, help="ASCII PLY scan (skip when missing)")
-    p.add_argument("--case", required=True, choices=["silhouette", "stroke", "two-viewers"])
+    p.add_argument("--case", required=True, choices=["silhouette", "stroke", "two-viewers", "drag"])
     return p.parse_args()
 
 
@@ -252,6 +256,84 @@ def case_stroke(args, tmp, second_viewer):
         server.stop()
 
 
+def quaternion_matrix(w, x, y, z):
+    n = (w * w + x * x + y * y + z * z) ** 0.5
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return [[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]]
+
+
+def in_ellipsoid(p, centre, radii, rot):
+    d = [p[k] - centre[k] for k in range(3)]
+    local = [sum(rot[r][i] * d[r] for r in range(3)) for i in range(3)]  # R^T d
+    return sum((local[i] / radii[i]) ** 2 for i in range(3))
+
+
+def case_drag(args, tmp):
+    import json
+    server = Server(args.server, tmp)
+    try:
+        cli(args, server, "import", args.scan, "--name", "bunny")
+        points = read_ascii_ply_vertices(args.scan)
+        shot = os.path.join(tmp, "drag")
+        # Across the bunny's back, left to right, the brush thinner in depth than the surface
+        # is curved: it erases the surface only where it follows it.
+        script = (f"connect {server.target} bunny\nsize {SIZE[0]}x{SIZE[1]}\nup y\nview front\n"
+                  "brush ellipsoid:0,0,0,0.007,0.007,0.004\nfollow surface\n"
+                  "drag erase from 140,125 to 250,125 steps 25\n"
+                  f"screenshot {shot}-dragged.png\n"
+                  "pointer 200,200\nselect add\n"
+                  f"screenshot {shot}-selected.png\ntool erase scope=selection\n"
+                  f"screenshot {shot}-erased.png\nundo\nscreenshot {shot}-undone.png\n"
+                  f"redo\nscreenshot {shot}-redone.png\nundo\nquit\n")
+        out = run_viewer(args, script).stdout.decode()
+        lines = [json.loads(l) for l in out.splitlines() if l.startswith("{")]
+        drag = next(l for l in lines if "drag" in l)
+        select = next(l for l in lines if "select" in l)
+        spec = [float(v) for v in drag["brush"].split(":")[1].split(",")]
+        radii, rot = spec[3:6], quaternion_matrix(*spec[6:10])
+        centres = drag["centers"]
+        assert len(centres) >= 10, f"the drag sent only {len(centres)} requests"
+        per_brush = [sum(in_ellipsoid(p, c, radii, rot) <= 1.0 for p in points) for c in centres]
+        print(f"drag: {len(centres)} brushes, scan points inside each: min {min(per_brush)}, "
+              f"max {max(per_brush)}")
+        # On the surface: every brush holds scan points (free at the start depth, none would).
+        assert min(per_brush) >= 5, f"a brush off the surface: {per_brush}"
+        inside = [p for p in points if min(in_ellipsoid(p, c, radii, rot) for c in centres) <= 1.0]
+        unsure = [p for p in points
+                  if abs(min(in_ellipsoid(p, c, radii, rot) for c in centres) - 1.0) < 1e-4]
+        exported = os.path.join(tmp, "export.ply")
+        cli(args, server, "export", "bunny", exported, "--ascii")
+        kept = read_ascii_ply_vertices(exported)
+        print(f"drag: {len(inside)} points inside the brushes ({len(unsure)} on a boundary), "
+              f"{len(points) - len(kept)} erased; selection shown {select['shown']}, server "
+              f"'{select['server']}'")
+        # The selection's erase was undone (the script ends with undo): only the drag shows.
+        assert abs((len(points) - len(kept)) - len(inside)) <= len(unsure), \
+            f"{len(points) - len(kept)} erased, {len(inside)} inside the brushes"
+        assert select["shown"] > 20, "the selection took (almost) nothing"
+        assert select["server"] == f"{select['shown']} points selected", \
+            "the viewer's selection differs from the server's"
+        _, _, dragged = read_png(shot + "-dragged.png")
+        _, _, selected = read_png(shot + "-selected.png")
+        _, _, erased = read_png(shot + "-erased.png")
+        _, _, undone = read_png(shot + "-undone.png")
+        _, _, redone = read_png(shot + "-redone.png")
+        # The selection is drawn in red (and stays so after the undo brings it back).
+        shown_red = changed_pixels(dragged, selected)
+        erase_change = changed_pixels(selected, erased)
+        print(f"selection drawn over {shown_red} pixels, its erase changed {erase_change}; after "
+              f"undo {changed_pixels(selected, undone)} differ from before it, after redo "
+              f"{changed_pixels(erased, redone)} from the erase")
+        assert shown_red > 50, "the selection is not shown"
+        assert erase_change > 50, "erasing the selection changed nothing"
+        assert changed_pixels(selected, undone) < 0.2 * erase_change, "undo did not restore"
+        assert changed_pixels(erased, redone) < 0.2 * erase_change, "redo did not erase again"
+    finally:
+        server.stop()
+
+
 def main():
     args = parse_args()
     if not os.path.exists(args.scan):
@@ -264,6 +346,8 @@ def main():
     try:
         if args.case == "silhouette":
             case_silhouette(args, tmp)
+        elif args.case == "drag":
+            case_drag(args, tmp)
         else:
             case_stroke(args, tmp, second_viewer=args.case == "two-viewers")
     except AssertionError as e:

@@ -4,6 +4,7 @@
 
 #include <cmath>
 
+#include "client/viewer/call_queue.h"
 #include "client/viewer/camera.h"
 #include "client/viewer/script.h"
 
@@ -96,6 +97,41 @@ TEST(ScriptTest, StrokeStepsRunFromEndToEnd) {
   EXPECT_EQ(stroke->Center(2), Eigen::Vector3d(1, 2, 3));
   stroke->steps = 1;
   EXPECT_EQ(stroke->Center(0), Eigen::Vector3d(0.5, 1, 1.5));
+}
+
+TEST(ScriptTest, DragsRunThroughPixels) {
+  absl::StatusOr<DragSpec> drag =
+      ParseDrag(ParseScript("drag select-add from 10,20 to 30,60 steps 3")[0].words);
+  ASSERT_TRUE(drag.ok()) << drag.status();
+  EXPECT_EQ(drag->action, "select-add");
+  EXPECT_EQ(drag->Pointer(1), Eigen::Vector2d(20, 40));
+  EXPECT_EQ(drag->Pointer(2), Eigen::Vector2d(30, 60));
+  for (const char* bad : {"drag erase from 1,2,3 to 4,5 steps 2", "drag erase from 1,2 to 4,5",
+                          "stroke erase from 1,2 to 4,5 steps 2"}) {
+    EXPECT_FALSE(ParseDrag(ParseScript(bad)[0].words).ok()) << bad;
+  }
+}
+
+TEST(CallQueueTest, CallsRunInOrderAndReportTheirResults) {
+  CallQueue queue;
+  std::vector<int> order;
+  for (int i = 0; i < 5; ++i) {
+    queue.Submit([&order, i] {
+      order.push_back(i);
+      CallResult r;
+      r.version = static_cast<std::uint64_t>(10 + i);
+      if (i == 3) r.status = absl::FailedPreconditionError("nothing to undo");
+      return r;
+    });
+  }
+  ASSERT_TRUE(queue.WaitIdle(std::chrono::seconds(10)));
+  EXPECT_EQ(order, (std::vector<int>{0, 1, 2, 3, 4}));
+  const std::vector<CallResult> results = queue.Take();
+  ASSERT_EQ(results.size(), 5u);
+  EXPECT_EQ(results[4].version, 14u);
+  EXPECT_EQ(results[3].status.code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_TRUE(queue.Take().empty());
+  EXPECT_EQ(queue.pending(), 0u);
 }
 
 TEST(ScriptTest, BadStrokesAndParametersAreInvalidArguments) {
