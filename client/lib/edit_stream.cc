@@ -87,6 +87,11 @@ std::uint64_t EditStream::sent() const {
   return sent_;
 }
 
+bool EditStream::ended() const {
+  std::lock_guard<std::mutex> lock(mu_);
+  return read_ended_;
+}
+
 std::uint64_t EditStream::answered() const {
   std::lock_guard<std::mutex> lock(mu_);
   return answers_.size();

@@ -50,6 +50,8 @@ class EditStream {
   // answer (0 before any).
   std::uint64_t sent() const;
   std::uint64_t answered() const;
+  // The server ended the stream (after a Cancel, or on a failure of the call itself).
+  bool ended() const;
   std::uint64_t latest_version() const;
 
  private:

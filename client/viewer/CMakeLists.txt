@@ -12,7 +12,9 @@ scanclean_library(scanclean_viewer_core
     call_queue.cc
     camera.cc
     local_server.cc
+    outlier_cut.cc
     script.cc
+    tool_form.cc
   PUBLIC
     scanclean_client scanclean_render scanclean_core absl::status absl::statusor
   PRIVATE

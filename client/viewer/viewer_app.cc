@@ -17,6 +17,7 @@
 #include "backends/imgui_impl_opengl3.h"
 #include "client/lib/edit_stream.h"
 #include "imgui.h"
+#include "server/core/scores.h"
 
 namespace scanclean::viewer {
 namespace {
@@ -146,9 +147,17 @@ absl::Status ViewerApp::Joined() {
   // The drag's actions: the eraser and the selection first, then every other tool that
   // takes a brush, as ListTools names them.
   stroke_actions_ = {"erase", kSelectAdd, kSelectSubtract};
+  forms_.clear();
+  run_.reset();
+  preview_.reset();
+  preview_ids_.clear();
+  preview_asked_ = false;
+  preview_on_ = false;
+  outlier_cut_ = OutlierCut{false, SnapThreshold(OutlierCut{}.value)};
   if (absl::StatusOr<std::vector<v1::ToolDescription>> tools = client::ListTools(channel_);
       tools.ok()) {
     for (const v1::ToolDescription& tool : *tools) {
+      forms_.emplace_back(tool);
       if (tool.name() == "erase") continue;
       for (const v1::ToolParam& param : tool.params()) {
         if (param.name() == "brush") stroke_actions_.push_back(tool.name());
@@ -356,8 +365,7 @@ void ViewerApp::QueueSelect(client::SelectAction action, const Brush& brush) {
                         std::back_inserter(inverted));
     selection_ = std::move(inverted);
   }
-  highlighted_ = selection_;
-  style_dirty_ = true;
+  UpdateHighlight();
   calls_.Submit([session = *session_, action, brush] {
     CallResult r;
     absl::StatusOr<std::uint64_t> selected = session.Select(action, brush);
@@ -389,6 +397,321 @@ absl::Status ViewerApp::DrainCalls() {
     if (first.ok()) first = r.status;
   }
   return first;
+}
+
+ToolForm* ViewerApp::FormOf(const std::string& tool) {
+  for (ToolForm& f : forms_) {
+    if (f.name() == tool) return &f;
+  }
+  return nullptr;
+}
+
+client::Scope ViewerApp::PanelScope() const {
+  switch (panel_scope_) {
+    case 1:
+      return client::Scope::Selected();
+    case 2:
+      return client::Scope::InBrush(brush_);
+    default:
+      return client::Scope::All();
+  }
+}
+
+absl::Status ViewerApp::StartTool(const std::string& tool,
+                                  const client::SessionHandle::Params& params,
+                                  const client::Scope& scope) {
+  if (!session_.has_value()) {
+    return absl::FailedPreconditionError("no session (connect or open first)");
+  }
+  if (run_ != nullptr) {
+    return absl::FailedPreconditionError(absl::StrCat(run_->tool, " is still running"));
+  }
+  auto run = std::make_unique<ToolRun>();
+  run->tool = tool;
+  run->edits = std::make_unique<client::EditStream>(*session_, next_request_id_);
+  absl::StatusOr<std::uint64_t> id = run->edits->Send(tool, params, scope);
+  if (!id.ok()) return id.status();
+  run->request_id = *id;
+  next_request_id_ = *id + 1;
+  run_ = std::move(run);
+  status_line_ = absl::StrCat(tool, ": running");
+  return absl::OkStatus();
+}
+
+std::optional<absl::Status> ViewerApp::PollTool() {
+  if (run_ == nullptr) return std::nullopt;
+  if (watch_ != nullptr) {
+    if (std::optional<v1::ProgressEvent> p = watch_->progress(run_->request_id); p.has_value()) {
+      run_->fraction = p->fraction();
+      run_->stage = p->stage();
+    }
+  }
+  if (run_->edits->answered() < run_->edits->sent() && !run_->edits->ended()) return std::nullopt;
+  std::unique_ptr<ToolRun> run = std::move(run_);
+  absl::StatusOr<std::vector<client::ToolResult>> results =
+      run->edits->WaitAll(std::chrono::milliseconds(0));
+  if (!results.ok()) {
+    const absl::Status s = run->cancelled
+                               ? absl::CancelledError(absl::StrCat(run->tool, ": cancelled"))
+                               : results.status();
+    status_line_ = s.ToString();
+    return s;
+  }
+  const client::ToolResult& r = results->back();
+  expected_version_ = std::max(expected_version_, r.version);
+  status_line_ = absl::StrFormat("%s: -%d ~%d +%d, version %d, %.0f ms", run->tool, r.removed,
+                                 r.changed, r.added, r.version, r.milliseconds);
+  return absl::OkStatus();
+}
+
+absl::Status ViewerApp::WaitTool(std::string* report) {
+  if (run_ == nullptr) return absl::FailedPreconditionError("no tool is running (run TOOL first)");
+  const std::string tool = run_->tool;
+  const auto deadline = std::chrono::steady_clock::now() + options_.wait_timeout;
+  double fraction = 0.0;
+  for (;;) {
+    if (run_ != nullptr) fraction = std::max(fraction, run_->fraction);
+    std::optional<absl::Status> done = PollTool();
+    if (done.has_value()) {
+      absl::StatusOr<v1::SessionInfo> info = session_->Info();
+      if (!info.ok()) return info.status();
+      *report =
+          absl::StrFormat("{\"tool\":\"%s\",\"status\":\"%s\",\"progress\":%.3f,\"version\":%d}",
+                          tool, absl::StatusCodeToString(done->code()), fraction, info->version());
+      return absl::OkStatus();
+    }
+    if (std::chrono::steady_clock::now() > deadline) {
+      return absl::DeadlineExceededError(absl::StrCat(tool, " did not finish in time"));
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(2));
+  }
+}
+
+client::SessionHandle::Params ViewerApp::PreviewParams() {
+  ToolForm* form = FormOf("outliers");
+  client::SessionHandle::Params params =
+      form != nullptr ? form->Params() : client::SessionHandle::Params{};
+  params.erase("threshold");  // the cut is the slider's, applied here
+  params.erase("percent");
+  return params;
+}
+
+void ViewerApp::RequestPreview() {
+  if (!session_.has_value()) return;
+  preview_params_ = PreviewParams();
+  preview_asked_ = true;
+  preview_asked_version_ = shown_version_;
+  // The cut goes along (it does not change the scores, which the server caches without it)
+  // so that would_remove is the tool's count for it.
+  client::SessionHandle::Params params = preview_params_;
+  params[outlier_cut_.key()] = outlier_cut_.FormatValue();
+  preview_calls_.Submit([session = *session_, params = std::move(params), scope = PanelScope(),
+                         box = preview_box_] {
+    CallResult r;
+    absl::StatusOr<client::OutlierPreview> preview =
+        session.ClassifyOutliers(params, scope, /*with_combined=*/true);
+    r.status = preview.status();
+    if (preview.ok()) {
+      r.version = preview->version;
+      r.message = absl::StrFormat("outliers: %d points scored%s in %.0f ms", preview->ids.size(),
+                                  preview->cached ? " (cached)" : "", preview->milliseconds);
+      std::lock_guard<std::mutex> lock(box->mu);
+      box->fetched = *std::move(preview);
+    }
+    return r;
+  });
+}
+
+bool ViewerApp::UpdatePreview(bool force) {
+  bool fresh = false;
+  {
+    std::lock_guard<std::mutex> lock(preview_box_->mu);
+    if (preview_box_->fetched.has_value()) {
+      preview_ = std::move(preview_box_->fetched);
+      preview_box_->fetched.reset();
+      fresh = true;
+    }
+  }
+  for (CallResult& r : preview_calls_.Take()) {
+    status_line_ = r.status.ok() ? r.message : r.status.ToString();
+  }
+  if (!fresh && !force && preview_cut_.by_percent == outlier_cut_.by_percent &&
+      preview_cut_.value == outlier_cut_.value) {
+    return false;
+  }
+  preview_cut_ = outlier_cut_;
+  preview_ids_ = preview_.has_value() && preview_on_ ? PreviewIds(*preview_, outlier_cut_)
+                                                     : std::vector<PointId>{};
+  UpdateHighlight();
+  return true;
+}
+
+void ViewerApp::UpdateHighlight() {
+  highlighted_.clear();
+  std::set_union(selection_.begin(), selection_.end(), preview_ids_.begin(), preview_ids_.end(),
+                 std::back_inserter(highlighted_));
+  style_dirty_ = true;
+}
+
+void ViewerApp::DrawFields(ToolForm& form, const std::vector<std::string>& skip) {
+  for (ToolForm::Field& f : form.fields()) {
+    const v1::ToolParam& p = f.param;
+    if (IsScopeParam(p) && p.type() != v1::PARAM_TYPE_BRUSH) continue;
+    if (std::find(skip.begin(), skip.end(), p.name()) != skip.end()) continue;
+    ImGui::PushID(p.name().c_str());
+    const char* label = p.name().c_str();
+    std::optional<std::string> set;
+    switch (p.type()) {
+      case v1::PARAM_TYPE_INT: {
+        int v = static_cast<int>(std::lround(ToolForm::Number(f, 1.0)));
+        const bool bounded = p.has_min() && p.has_max() && p.max() - p.min() <= 4096;
+        if (bounded
+                ? ImGui::SliderInt(label, &v, static_cast<int>(p.min()), static_cast<int>(p.max()))
+                : ImGui::InputInt(label, &v)) {
+          set = absl::StrCat(std::lround(ToolForm::Clamp(p, v, 1.0)));
+        }
+        break;
+      }
+      case v1::PARAM_TYPE_REAL: {
+        double v = ToolForm::Number(f, 1e-6);
+        const double lo = p.has_min() ? p.min() : 0.0, hi = p.has_max() ? p.max() : 0.0;
+        const bool bounded = p.has_min() && p.has_max();
+        if (bounded ? ImGui::SliderScalar(label, ImGuiDataType_Double, &v, &lo, &hi, "%.4g")
+                    : ImGui::InputDouble(label, &v, 0.0, 0.0, "%.6g")) {
+          set = absl::StrFormat("%.9g", ToolForm::Clamp(p, v, 1e-6));
+        }
+        break;
+      }
+      case v1::PARAM_TYPE_BOOL: {
+        bool v = f.value == "1" || f.value == "true";
+        if (ImGui::Checkbox(label, &v)) set.emplace(v ? "1" : "0");
+        break;
+      }
+      case v1::PARAM_TYPE_CHOICE: {
+        int current = 0;
+        std::vector<const char*> names;
+        for (int i = 0; i < p.choices_size(); ++i) {
+          names.push_back(p.choices(i).c_str());
+          if (p.choices(i) == f.value) current = i;
+        }
+        if (ImGui::Combo(label, &current, names.data(), static_cast<int>(names.size()))) {
+          set = p.choices(current);
+        }
+        break;
+      }
+      case v1::PARAM_TYPE_VECTOR3: {
+        double v[3] = {0.0, 0.0, 0.0};
+        absl::StatusOr<Eigen::Vector3d> parsed = ParsePoint(f.value);
+        if (parsed.ok()) {
+          for (int i = 0; i < 3; ++i) v[i] = (*parsed)[i];
+        }
+        if (ImGui::InputScalarN(label, ImGuiDataType_Double, v, 3, nullptr, nullptr, "%.6g")) {
+          set = absl::StrFormat("%.9g,%.9g,%.9g", v[0], v[1], v[2]);
+        }
+        break;
+      }
+      case v1::PARAM_TYPE_SEED: {
+        std::uint64_t v = 0;
+        if (!absl::SimpleAtoi(f.value, &v)) v = 0;
+        if (ImGui::InputScalar(label, ImGuiDataType_U64, &v)) set = absl::StrCat(v);
+        break;
+      }
+      case v1::PARAM_TYPE_BRUSH:
+        if (!IsScopeParam(p) && ImGui::Button(absl::StrCat(p.name(), ": the brush").c_str())) {
+          set = FormatBrush(brush_);
+        }
+        break;
+      default:
+        ImGui::TextDisabled("%s", label);
+        break;
+    }
+    if (set.has_value()) form.Set(p.name(), *set).IgnoreError();  // a field of this form
+    if (f.given) {
+      ImGui::SameLine();
+      if (ImGui::SmallButton("default")) form.Reset(p.name());
+    } else if (p.auto_default()) {
+      ImGui::SameLine();
+      ImGui::TextDisabled("auto");
+    }
+    if (ImGui::IsItemHovered() || ImGui::IsItemActive()) {
+      ImGui::SetTooltip("%s%s%s (default %s)", p.help().c_str(), p.unit().empty() ? "" : ", ",
+                        p.unit().c_str(),
+                        p.default_value().empty() ? "unset" : p.default_value().c_str());
+    }
+    ImGui::PopID();
+  }
+}
+
+void ViewerApp::DrawRunning() {
+  if (run_ == nullptr) return;
+  const std::string label =
+      run_->stage.empty() ? run_->tool : absl::StrCat(run_->tool, ": ", run_->stage);
+  ImGui::ProgressBar(static_cast<float>(run_->fraction), ImVec2(-1, 0), label.c_str());
+  if (!run_->cancelled && ImGui::Button("cancel")) {
+    run_->cancelled = true;
+    run_->edits->Cancel();
+  }
+}
+
+void ViewerApp::DrawToolPanels() {
+  if (open_panels_) ImGui::SetNextItemOpen(true);
+  if (!ImGui::CollapsingHeader("tools")) return;
+  ImGui::Combo("scope", &panel_scope_, "all\0selection\0brush\0");
+  for (ToolForm& form : forms_) {
+    if (form.name() == "outliers") continue;  // the outlier panel
+    if (open_panels_) ImGui::SetNextItemOpen(true);
+    if (!ImGui::TreeNode(form.name().c_str())) continue;
+    ImGui::TextWrapped("%s", form.summary().c_str());
+    DrawFields(form, {});
+    if (run_ == nullptr && ImGui::Button("apply")) {
+      if (absl::Status s = StartTool(form.name(), form.Params(), PanelScope()); !s.ok()) {
+        status_line_ = s.ToString();
+      }
+    }
+    ImGui::TreePop();
+  }
+}
+
+void ViewerApp::DrawOutlierPanel() {
+  ToolForm* form = FormOf("outliers");
+  if (form == nullptr) return;
+  if (open_panels_) ImGui::SetNextItemOpen(true);
+  if (!ImGui::CollapsingHeader("outliers")) return;
+  if (ImGui::Checkbox("preview", &preview_on_)) {
+    if (preview_on_) RequestPreview();
+    UpdatePreview(true);
+  }
+  DrawFields(*form, {"threshold", "percent"});
+  int by = outlier_cut_.by_percent ? 1 : 0;
+  if (ImGui::RadioButton("threshold", &by, 0) || ImGui::RadioButton("percent", &by, 1)) {
+    outlier_cut_.by_percent = by == 1;
+    outlier_cut_.value = outlier_cut_.by_percent ? 1.0 : SnapThreshold(OutlierCut{}.value);
+  }
+  double v = outlier_cut_.value;
+  const double lo = 0.0, hi = outlier_cut_.by_percent ? 100.0 : 1.0;
+  if (ImGui::SliderScalar("cut", ImGuiDataType_Double, &v, &lo, &hi, "%.4f")) {
+    outlier_cut_.value = outlier_cut_.by_percent ? v : SnapThreshold(v);
+  }
+  if (preview_on_) {
+    // Scores again when the criteria's parameters or the session changed (cheap while the
+    // server's cache holds them); the cut alone only recomputes the red points here.
+    if (preview_calls_.pending() == 0 &&
+        (PreviewParams() != preview_params_ || preview_asked_version_ < shown_version_)) {
+      RequestPreview();
+    }
+    if (preview_.has_value()) {
+      ImGui::Text("%zu of %zu points red", preview_ids_.size(), preview_->ids.size());
+    } else {
+      ImGui::TextDisabled("scoring...");
+    }
+  }
+  if (run_ == nullptr && ImGui::Button("remove the red points")) {
+    client::SessionHandle::Params params = PreviewParams();
+    params[outlier_cut_.key()] = outlier_cut_.FormatValue();
+    if (absl::Status s = StartTool("outliers", params, PanelScope()); !s.ok()) {
+      status_line_ = s.ToString();
+    }
+  }
 }
 
 absl::Status ViewerApp::Execute(const ScriptLine& line, bool* quit) {
@@ -521,6 +844,87 @@ absl::Status ViewerApp::Execute(const ScriptLine& line, bool* quit) {
                  status_line_);
     return absl::OkStatus();
   }
+  if (verb == "slider") {
+    if (w.size() < 3 || w[1] != "outliers") {
+      return absl::InvalidArgumentError(
+          "expected 'slider outliers percent=P|threshold=T [key=value...]'");
+    }
+    absl::StatusOr<std::map<std::string, std::string>> params = ParseParams(w, 2);
+    if (!params.ok()) return params.status();
+    ToolForm* form = FormOf("outliers");
+    if (form == nullptr) return absl::FailedPreconditionError("the server has no outliers tool");
+    OutlierCut cut;
+    int cuts = 0;
+    for (const auto& [key, value] : *params) {
+      if (key == "percent" || key == "threshold") {
+        double v = 0.0;
+        if (!absl::SimpleAtod(value, &v) || !(v >= 0.0) || v > (key == "percent" ? 100.0 : 1.0)) {
+          return absl::InvalidArgumentError(absl::StrCat(
+              key, "=", value, ": expected a number in [0, ", key == "percent" ? "100" : "1", "]"));
+        }
+        cut.by_percent = key == "percent";
+        cut.value = cut.by_percent ? v : SnapThreshold(v);
+        ++cuts;
+      } else if (absl::Status s = form->Set(key, value); !s.ok()) {
+        return s;
+      }
+    }
+    if (cuts != 1) return absl::InvalidArgumentError("expected one of percent=P or threshold=T");
+    if (absl::Status s = Sync(); !s.ok()) return s;
+    outlier_cut_ = cut;
+    preview_on_ = true;
+    RequestPreview();
+    if (!preview_calls_.WaitIdle(options_.wait_timeout)) {
+      return absl::DeadlineExceededError("the outlier scores did not come in time");
+    }
+    UpdatePreview(true);
+    if (!preview_.has_value()) return absl::UnavailableError(status_line_);
+    if (absl::Status s = Refresh(false); !s.ok()) return s;
+    std::vector<std::string> ids;
+    for (PointId id : preview_ids_) ids.push_back(absl::StrCat(id));
+    absl::PrintF(
+        "{\"slider\":\"outliers\",\"%s\":%s,\"version\":%d,\"scored\":%d,"
+        "\"would_remove\":%d,\"ids\":[%s]}\n",
+        cut.key(), cut.FormatValue(), preview_->version, preview_->ids.size(),
+        preview_->would_remove, absl::StrJoin(ids, ","));
+    return absl::OkStatus();
+  }
+  if (verb == "run") {
+    if (w.size() < 2) return absl::InvalidArgumentError("expected 'run TOOL [key=value...]'");
+    absl::StatusOr<std::map<std::string, std::string>> params = ParseParams(w, 2);
+    if (!params.ok()) return params.status();
+    return StartTool(w[1], *params, client::Scope{});
+  }
+  if (verb == "wait-progress") {
+    if (absl::Status s = NeedWords(line, 1, "wait-progress"); !s.ok()) return s;
+    const auto deadline = std::chrono::steady_clock::now() + options_.wait_timeout;
+    while (run_ != nullptr && run_->fraction <= 0.0) {
+      if (std::optional<absl::Status> done = PollTool(); done.has_value()) {
+        return absl::FailedPreconditionError("the tool finished before reporting progress");
+      }
+      if (std::chrono::steady_clock::now() > deadline) {
+        return absl::DeadlineExceededError("no progress reported in time");
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(2));
+    }
+    if (run_ == nullptr) return absl::FailedPreconditionError("no tool is running");
+    absl::PrintF("{\"progress\":%.3f,\"stage\":\"%s\"}\n", run_->fraction, run_->stage);
+    return absl::OkStatus();
+  }
+  if (verb == "cancel") {
+    if (absl::Status s = NeedWords(line, 1, "cancel"); !s.ok()) return s;
+    if (run_ == nullptr) return absl::FailedPreconditionError("no tool is running");
+    run_->cancelled = true;
+    run_->edits->Cancel();
+    return absl::OkStatus();
+  }
+  if (verb == "wait-tool") {
+    if (absl::Status s = NeedWords(line, 1, "wait-tool"); !s.ok()) return s;
+    std::string report;
+    if (absl::Status s = WaitTool(&report); !s.ok()) return s;
+    absl::PrintF("%s\n", report);
+    return absl::OkStatus();
+  }
   if (verb == "undo" || verb == "redo") {
     if (absl::Status s = NeedWords(line, 1, verb == "undo" ? "undo" : "redo"); !s.ok()) return s;
     QueueUndo(verb == "redo");
@@ -603,6 +1007,28 @@ absl::Status ViewerApp::Execute(const ScriptLine& line, bool* quit) {
         sum / frames, sorted[sorted.size() / 2], sorted.back());
     return absl::OkStatus();
   }
+  if (verb == "ui-frames") {
+    int frames = 0;
+    if (w.size() != 2 || !absl::SimpleAtoi(w[1], &frames) || frames < 1 || frames > 10000) {
+      return absl::InvalidArgumentError("expected 'ui-frames N' with N in [1, 10000]");
+    }
+    if (absl::Status s = Sync(); !s.ok()) return s;
+    // The interactive loop itself, every panel open and the brush under the pointer.
+    open_panels_ = true;
+    brush_mode_ = true;
+    const Camera camera = camera_;  // the window's size is not the screenshots'
+    double sum = 0.0;
+    for (int i = 0; i < frames; ++i) {
+      Frame();
+      sum += frame_ms_;
+    }
+    open_panels_ = false;
+    brush_mode_ = false;
+    camera_ = camera;
+    absl::PrintF("{\"ui_frames\":%d,\"mean_ms\":%.2f,\"status\":\"%s\"}\n", frames, sum / frames,
+                 status_line_);
+    return absl::OkStatus();
+  }
   if (verb == "quit") {
     *quit = true;
     return absl::OkStatus();
@@ -610,7 +1036,8 @@ absl::Status ViewerApp::Execute(const ScriptLine& line, bool* quit) {
   return absl::InvalidArgumentError(absl::StrCat(
       "unknown action '", verb,
       "' (connect, open, size, view, up, color, budget, brush, follow, pointer, stroke, drag, "
-      "select, undo, redo, tool, wait-version, screenshot, frames, quit)"));
+      "select, undo, redo, tool, run, wait-progress, cancel, wait-tool, slider, wait-version, "
+      "screenshot, frames, ui-frames, quit)"));
 }
 
 int ViewerApp::RunScript(const std::vector<ScriptLine>& lines) {
@@ -643,8 +1070,11 @@ void ViewerApp::HandleInput() {
         // In brush mode a plain left drag strokes (Ctrl orbits, Shift pans).
         if (brush_mode_ && button == GLFW_MOUSE_BUTTON_LEFT && !io.KeyCtrl && !io.KeyShift &&
             session_.has_value()) {
-          report(BeginStroke(stroke_actions_[static_cast<std::size_t>(stroke_action_)],
-                             stroke_params_, x, y, pointer_depth_));
+          const std::string& action = stroke_actions_[static_cast<std::size_t>(stroke_action_)];
+          const ToolForm* form = FormOf(action);
+          report(BeginStroke(action,
+                             form != nullptr ? form->Params() : client::SessionHandle::Params{}, x,
+                             y, pointer_depth_));
         }
       }
     }
@@ -746,12 +1176,16 @@ void ViewerApp::DrawUi() {
     }
   }
   DrawBrushPanel();
+  DrawOutlierPanel();
+  DrawToolPanels();
+  DrawRunning();
   if (!status_line_.empty()) ImGui::TextWrapped("%s", status_line_.c_str());
   ImGui::TextDisabled("left: orbit, right/middle: pan, wheel: zoom");
   ImGui::End();
 }
 
 void ViewerApp::DrawBrushPanel() {
+  if (open_panels_) ImGui::SetNextItemOpen(true);
   if (!ImGui::CollapsingHeader("brush", ImGuiTreeNodeFlags_DefaultOpen)) return;
   ImGui::Checkbox("brush mode (B)", &brush_mode_);
   ImGui::SameLine();
@@ -772,9 +1206,8 @@ void ViewerApp::DrawBrushPanel() {
   if (!stroke_actions_.empty()) {
     std::vector<const char*> names;
     for (const std::string& a : stroke_actions_) names.push_back(a.c_str());
-    if (ImGui::Combo("drag does", &stroke_action_, names.data(), static_cast<int>(names.size()))) {
-      stroke_params_.clear();
-    }
+    ImGui::Combo("drag does", &stroke_action_, names.data(), static_cast<int>(names.size()));
+    ImGui::TextDisabled("(with the parameters of its tool panel)");
   }
   ImGui::Text("selection: %zu points", selection_.size());
   if (ImGui::Button("add")) QueueSelect(client::SelectAction::kAdd, brush_);
@@ -814,6 +1247,8 @@ void ViewerApp::Frame() {
   DrawUi();
   ImGui::Render();
   PollStroke();
+  PollTool();
+  UpdatePreview(false);
   if (absl::Status s = DrainCalls(); !s.ok()) status_line_ = s.ToString();
   glViewport(0, 0, fw, fh);
   glClearColor(kBackground.r / 255.0f, kBackground.g / 255.0f, kBackground.b / 255.0f, 1.0f);

@@ -9,6 +9,7 @@
 #include <cstdint>
 #include <functional>
 #include <memory>
+#include <mutex>
 #include <optional>
 #include <string>
 #include <vector>
@@ -22,8 +23,10 @@
 #include "client/viewer/call_queue.h"
 #include "client/viewer/camera.h"
 #include "client/viewer/local_server.h"
+#include "client/viewer/outlier_cut.h"
 #include "client/viewer/script.h"
 #include "client/viewer/splat_view.h"
+#include "client/viewer/tool_form.h"
 #include "server/core/brush.h"
 
 namespace scanclean::viewer {
@@ -105,6 +108,30 @@ class ViewerApp {
   absl::Status DrainCalls();
   // The pixels under the brush's window around the pointer at (x, y) (script: offscreen).
   absl::StatusOr<DepthWindow> PointerDepth(double x, double y);
+
+  // The tool panels: one ToolForm per ListTools entry, a tool run at a time over its own Edit
+  // stream (progress from the watch, cancel by cancelling the stream).
+  ToolForm* FormOf(const std::string& tool);
+  client::Scope PanelScope() const;
+  absl::Status StartTool(const std::string& tool, const client::SessionHandle::Params& params,
+                         const client::Scope& scope);
+  // Per frame: when the running tool has finished, its status (and the run is closed).
+  std::optional<absl::Status> PollTool();
+  // The script's wait for the running tool.
+  absl::Status WaitTool(std::string* report);
+  void DrawToolPanels();
+  void DrawFields(ToolForm& form, const std::vector<std::string>& skip);
+  void DrawRunning();
+
+  // The outlier panel (paper §5.3.4, Fig. 5): scores fetched with ClassifyOutliers on a
+  // worker thread whenever the criteria's parameters or the session changed; the slider's
+  // cut is applied here, so the red preview follows it without a call.
+  client::SessionHandle::Params PreviewParams();
+  void RequestPreview();
+  // Takes a fetched preview and recomputes the cut's ids; true when they changed.
+  bool UpdatePreview(bool force);
+  void UpdateHighlight();
+  void DrawOutlierPanel();
   Eigen::AlignedBox3d ReplicaBounds() const;
   void FitCamera();
   void HandleInput();
@@ -131,18 +158,45 @@ class ViewerApp {
   Brush brush_;
   bool brush_given_ = false;  // by a script or the pointer; else EnsureBrush sizes one
   bool brush_mode_ = false;   // left drag strokes instead of orbiting (B)
+  bool open_panels_ = false;  // every panel and tool open (the script's ui-frames)
   bool follow_surface_ = true;
   int stroke_action_ = 0;  // index into stroke_actions_
   std::vector<std::string> stroke_actions_;
-  client::SessionHandle::Params stroke_params_;  // the drag's tool parameters
   std::unique_ptr<Stroke> stroke_;
   std::string client_name_;
   std::uint64_t next_request_id_ = 1;
   DepthWindow pointer_depth_;  // read after drawing the splats, used by the next frame
   std::unique_ptr<BrushOverlay> overlay_;
   CallQueue calls_;
-  std::vector<PointId> selection_;  // this client's selection as mirrored here, ascending
-  std::vector<PointId> highlighted_;
+  std::vector<PointId> selection_;    // this client's selection as mirrored here, ascending
+  std::vector<PointId> highlighted_;  // the selection and the outlier preview
+
+  std::vector<ToolForm> forms_;
+  int panel_scope_ = 0;  // all, selection, brush
+  struct ToolRun {
+    std::string tool;
+    std::unique_ptr<client::EditStream> edits;
+    std::uint64_t request_id = 0;
+    bool cancelled = false;
+    double fraction = 0.0;  // the latest progress
+    std::string stage;
+  };
+  std::unique_ptr<ToolRun> run_;
+
+  OutlierCut outlier_cut_;
+  bool preview_on_ = false;
+  struct PreviewBox {
+    std::mutex mu;
+    std::optional<client::OutlierPreview> fetched;  // the latest answer not taken yet
+  };
+  std::shared_ptr<PreviewBox> preview_box_ = std::make_shared<PreviewBox>();
+  CallQueue preview_calls_;
+  std::optional<client::OutlierPreview> preview_;  // the scores the cut applies to
+  client::SessionHandle::Params preview_params_;   // of the latest fetch asked for
+  std::uint64_t preview_asked_version_ = 0;
+  bool preview_asked_ = false;
+  OutlierCut preview_cut_;            // the cut of preview_ids_
+  std::vector<PointId> preview_ids_;  // ascending
   std::string status_line_;
   // Mouse drag state.
   int drag_button_ = -1;

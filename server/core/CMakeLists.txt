@@ -25,6 +25,7 @@ scanclean_library(scanclean_core
     miniball.cc
     plane_fit.cc
     row_fit.cc
+    scores.cc
     mls.cc
     options.cc
     interpolate.cc

@@ -3,7 +3,7 @@
 set(SCANCLEAN_SYSTEM_PYTHON /usr/bin/python3 CACHE FILEPATH "Python with grpcio and protobuf")
 if(TARGET scanclean-viewer AND TARGET scanclean-server AND TARGET scanclean
    AND EXISTS ${SCANCLEAN_SYSTEM_PYTHON})
-  foreach(_case silhouette stroke two-viewers drag)
+  foreach(_case silhouette stroke two-viewers drag outliers cancel)
     add_test(NAME viewer_${_case}
       COMMAND ${SCANCLEAN_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_viewer.py
         --viewer $<TARGET_FILE:scanclean-viewer> --server $<TARGET_FILE:scanclean-server>
@@ -17,4 +17,5 @@ endif()
 if(TARGET scanclean_viewer_core)
   scanclean_test(viewer_core_test SOURCES viewer_core_test.cc LIBS scanclean_viewer_core)
   scanclean_test(brush_control_test SOURCES brush_control_test.cc LIBS scanclean_viewer_core)
+  scanclean_test(viewer_panels_test SOURCES panels_test.cc LIBS scanclean_viewer_core)
 endif()

@@ -13,6 +13,12 @@
                brush centre it sent lies on the scan (points inside each brush), the export
                holds exactly the points outside every brush it reports; a selection by the brush
                is mirrored exactly, erasing it and undoing / redoing show in the pictures.
+  outliers     the outlier slider (paper 5.3.4, Fig. 5): at a percentage and at a threshold the
+               red preview holds exactly the ids that the scores `scanclean classify --out`
+               reports give under the tool's cut, and at the threshold exactly the points the
+               `outliers` tool then removes; the red pixels appear with the preview only.
+  cancel       a long tool run from the panel's path reports progress and is cancelled: the
+               answer is CANCELLED and the session version does not move.
 
 Exit status: 0 pass, 1 fail, 77 skip (no scan, or no xvfb-run).
 """
@@ -37,7 +43,7 @@ def parse_args():
     p.add_argument("--server", required=True, help="scanclean-server binary")
     p.add_argument("--scanclean", required=True, help="scanclean command line binary")
     p.add_argument("--scan", required=True, help="ASCII PLY scan (skip when missing)")
-    p.add_argument("--case", required=True, choices=["silhouette", "stroke", "two-viewers", "drag"])
+    p.add_argument("--case", required=True, choices=["silhouette", "stroke", "two-viewers", "drag", "outliers", "cancel"])
     return p.parse_args()
 
 
@@ -334,6 +340,110 @@ def case_drag(args, tmp):
         server.stop()
 
 
+def read_ascii_ply(path):
+    """(property names, rows of floats) of the vertices of an ASCII PLY file."""
+    with open(path, "rb") as f:
+        data = f.read()
+    end = data.index(b"end_header")
+    header = data[:end].decode("ascii", "replace").splitlines()
+    count, names, in_vertex = 0, [], False
+    for line in header:
+        words = line.split()
+        if words[:2] == ["element", "vertex"]:
+            count, in_vertex = int(words[2]), True
+        elif words and words[0] == "element":
+            in_vertex = False
+        elif in_vertex and words and words[0] == "property":
+            names.append(words[-1])
+    body = data[end:].split(b"\n", 1)[1].split(b"\n")
+    return names, [[float(v) for v in line.split()] for line in body[:count]]
+
+
+def key_of(p):
+    return tuple(round(v, 5) for v in p[:3])
+
+
+def case_outliers(args, tmp):
+    import json
+    server = Server(args.server, tmp)
+    try:
+        cli(args, server, "import", args.scan, "--name", "bunny")
+        cli(args, server, "import", args.scan, "--name", "bunny2")
+        # An unedited scan's ids are its file order.
+        points = read_ascii_ply_vertices(args.scan)
+        id_of = {key_of(p): i for i, p in enumerate(points)}
+        assert len(id_of) == len(points), "the scan has duplicate points"
+        shot = os.path.join(tmp, "outliers")
+        script = (f"connect {server.target} bunny\nsize {SIZE[0]}x{SIZE[1]}\nup y\nview front\n"
+                  f"screenshot {shot}-plain.png\nslider outliers percent=2\n"
+                  f"screenshot {shot}-red.png\nslider outliers threshold=0.9\n"
+                  f"slider outliers percent=0\nscreenshot {shot}-none.png\n"
+                  # The interactive loop, every panel (one per ListTools entry) drawn.
+                  "ui-frames 3\nquit\n")
+        out = run_viewer(args, script).stdout.decode()
+        sliders = [json.loads(l) for l in out.splitlines() if l.startswith('{"slider"')]
+        by_percent, by_threshold = sliders[0], sliders[1]
+        threshold = by_threshold["threshold"]
+        # What classify reports: every scope point with its combined score.
+        scored = os.path.join(tmp, "scored.ply")
+        cli(args, server, "classify", "bunny", "percent=2", "--out", scored, "--ascii")
+        names, rows = read_ascii_ply(scored)
+        col = names.index("outlier_score")
+        scores = {id_of[key_of(r)]: r[col] for r in rows}
+        assert len(scores) == len(points), f"classify scored {len(scores)} of {len(points)}"
+        count = int(0.02 * len(points) + 0.5)
+        ranked = sorted(scores, key=lambda i: (-scores[i], i))
+        want_percent = sorted(ranked[:count])
+        want_threshold = sorted(i for i in scores if scores[i] > threshold)
+        print(f"outliers: percent=2 preview {len(by_percent['ids'])} ids (classify's scores: "
+              f"{len(want_percent)}, would_remove {by_percent['would_remove']}); threshold="
+              f"{threshold:.9g} preview {len(by_threshold['ids'])} (classify's scores: "
+              f"{len(want_threshold)})")
+        assert by_percent["ids"] == want_percent, "the percent preview differs from classify"
+        assert by_threshold["ids"] == want_threshold, "the threshold preview differs from classify"
+        assert len(by_threshold["ids"]) > 10, "the threshold preview is (almost) empty"
+        # The tool's own cut: at the threshold exactly, at the percentage the same count.
+        removed = {}
+        for session, word in (("bunny", f"threshold={threshold:.9g}"), ("bunny2", "percent=2")):
+            cli(args, server, "apply", session, "outliers", word)
+            exported = os.path.join(tmp, f"{session}.ply")
+            cli(args, server, "export", session, exported, "--ascii")
+            kept = {id_of[key_of(p)] for p in read_ascii_ply_vertices(exported)}
+            removed[session] = sorted(set(range(len(points))) - kept)
+        same = len(set(removed["bunny2"]) & set(by_percent["ids"]))
+        print(f"outliers: the tool removed {len(removed['bunny'])} at the threshold, "
+              f"{len(removed['bunny2'])} at 2 % ({same} of them previewed)")
+        assert removed["bunny"] == by_threshold["ids"], "the tool removed other points"
+        assert len(removed["bunny2"]) == len(by_percent["ids"])
+        assert same >= 0.99 * len(by_percent["ids"]), "the percent preview is not the tool's cut"
+        red = lambda rows: sum(px == (230, 30, 40) for row in rows for px in row)
+        plain, shown, none = (red(read_png(f"{shot}-{n}.png")[2]) for n in ("plain", "red", "none"))
+        print(f"outliers: red pixels {plain} before, {shown} with the preview, {none} at 0 %")
+        assert any(l.startswith('{"ui_frames":3') for l in out.splitlines())
+        assert plain == 0 and none == 0 and shown > 100, "the preview is not what is drawn red"
+    finally:
+        server.stop()
+
+
+def case_cancel(args, tmp):
+    import json
+    server = Server(args.server, tmp)
+    try:
+        cli(args, server, "import", args.scan, "--name", "bunny")
+        script = (f"connect {server.target} bunny\nrun relax iterations=1000\nwait-progress\n"
+                  "cancel\nwait-tool\nquit\n")
+        out = run_viewer(args, script).stdout.decode()
+        lines = [json.loads(l) for l in out.splitlines() if l.startswith("{")]
+        progress = next(l for l in lines if "stage" in l)
+        done = next(l for l in lines if "tool" in l)
+        print(f"cancel: progress {progress['progress']} ({progress['stage']}), then {done}")
+        assert progress["progress"] > 0.0
+        assert done["status"] == "CANCELLED", f"the tool was not cancelled: {done}"
+        assert done["version"] == 0, "the cancelled tool changed the session"
+    finally:
+        server.stop()
+
+
 def main():
     args = parse_args()
     if not os.path.exists(args.scan):
@@ -348,6 +458,10 @@ def main():
             case_silhouette(args, tmp)
         elif args.case == "drag":
             case_drag(args, tmp)
+        elif args.case == "outliers":
+            case_outliers(args, tmp)
+        elif args.case == "cancel":
+            case_cancel(args, tmp)
         else:
             case_stroke(args, tmp, second_viewer=args.case == "two-viewers")
     except AssertionError as e:

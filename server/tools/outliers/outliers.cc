@@ -132,19 +132,4 @@ std::map<std::string, double> OutlierStats(const OutlierScores& scores,
   return out;
 }
 
-std::vector<std::uint16_t> QuantizeScores(std::span<const float> scores) {
-  std::vector<std::uint16_t> out(scores.size());
-  const float* in = scores.data();
-  std::uint16_t* q = out.data();
-  for (std::size_t i = 0; i < scores.size(); ++i) {
-    const float x = in[i];
-    const float c = x > 0.0f ? std::min(x, 1.0f) : 0.0f;  // NaN fails x > 0: 0
-    // lround of the float product, branch-free: in double, p + 0.5 is exact and truncation
-    // of a non-negative value is floor, which rounds halves up (away from zero).
-    const float p = c * 65535.0f;
-    q[i] = static_cast<std::uint16_t>(static_cast<std::int32_t>(static_cast<double>(p) + 0.5));
-  }
-  return out;
-}
-
 }  // namespace scanclean

@@ -20,6 +20,7 @@
 #include "server/core/interrupter.h"
 #include "server/core/options.h"
 #include "server/core/point_view.h"
+#include "server/core/scores.h"  // QuantizeScores, DequantizeScore: the wire's score format
 #include "server/core/types.h"
 #include "server/tools/scope.h"
 
@@ -268,11 +269,6 @@ const ToolDefinition& OutliersTool();
 // given), cut_percent (when given).
 std::map<std::string, double> OutlierStats(const OutlierScores& scores,
                                            const OutlierOptions& options);
-
-// Scores in [0, 1] to 16-bit fixed point for preview transport: round(clamp(x, 0, 1) * 65535);
-// NaN maps to 0. DequantizeScore is the inverse (q / 65535).
-std::vector<std::uint16_t> QuantizeScores(std::span<const float> scores);
-inline float DequantizeScore(std::uint16_t q) { return static_cast<float>(q) / 65535.0f; }
 
 }  // namespace scanclean
 

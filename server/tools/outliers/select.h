@@ -21,10 +21,8 @@ namespace scanclean {
 //             id; a NaN score ranks as -1;
 //   threshold (or neither: OutlierOptions::kDefaultThreshold) every id with score > threshold
 //             (NaN never).
-// This is SelectOutliers. Cost: a few linear passes, no comparison sort: the percent cut finds
-// the cut score by a two-level radix histogram of the scores' order-preserving bit patterns,
-// and both cuts emit the ids in ascending order through a bitmap over the id range (a sort of
-// the selected ids when the ids are too sparse for one). Single-threaded, deterministic.
+// This is SelectOutliers; the cuts are TopScoredIds and IdsScoredAbove (server/core/scores.h),
+// which a client previewing the removal from transported scores uses too.
 std::vector<PointId> SelectOutlierIds(std::span<const PointId> ids, std::span<const float> combined,
                                       const OutlierOptions& options);
 
