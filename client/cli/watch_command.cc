@@ -188,6 +188,15 @@ absl::Status RunWatch(const std::string& target, const WatchArgs& args, const Pr
         last_stage = stage;
         break;
       }
+      case v1::WatchEvent::kPresence: {
+        nlohmann::json clients = nlohmann::json::array();
+        for (const v1::ClientPresence& c : event.presence().clients()) {
+          clients.push_back({{"client", c.client()}, {"label", c.label()}});
+        }
+        line = {{"event", "presence"}, {"clients", clients}};
+        human = absl::StrFormat("%d clients present", event.presence().clients_size());
+        break;
+      }
       case v1::WatchEvent::EVENT_NOT_SET:
         break;
     }

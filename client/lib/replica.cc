@@ -89,6 +89,7 @@ absl::Status Replica::Apply(const v1::WatchEvent& event) {
       ready_ = false;
       return absl::OkStatus();
     case v1::WatchEvent::kProgress:
+    case v1::WatchEvent::kPresence:
     case v1::WatchEvent::EVENT_NOT_SET:
       return absl::OkStatus();
   }

@@ -272,6 +272,22 @@ absl::StatusOr<OutlierPreview> SessionHandle::ClassifyOutliers(const Params& par
   return preview;
 }
 
+absl::StatusOr<std::uint32_t> SessionHandle::UpdatePresence(const std::string& label,
+                                                            const Brush* brush, bool leave) const {
+  v1::PresenceRequest request;
+  request.set_session(id_);
+  request.set_client(client_);
+  request.set_label(label);
+  request.set_leave(leave);
+  if (brush != nullptr) wire::ToProto(*brush, request.mutable_brush());
+  v1::PresenceResponse response;
+  grpc::ClientContext context;
+  if (grpc::Status s = stub_->UpdatePresence(&context, request, &response); !s.ok()) {
+    return FromGrpcStatus(s);
+  }
+  return response.clients();
+}
+
 absl::StatusOr<std::uint64_t> SessionHandle::Select(SelectAction action, const Brush& brush) const {
   v1::SelectRequest request;
   request.set_session(id_);
@@ -394,6 +410,10 @@ void WatchStream::Run() {
     if (!reader->Read(&event)) break;
     std::lock_guard<std::mutex> lock(mu_);
     if (event.has_delta()) delta_versions_.push_back(event.delta().version());
+    if (event.has_presence()) {
+      presence_.assign(event.presence().clients().begin(), event.presence().clients().end());
+      ++presence_events_;
+    }
     if (event.has_progress()) {
       constexpr std::size_t kKeptProgress = 64;
       progress_[event.progress().request_id()] = event.progress();
@@ -419,6 +439,16 @@ bool WatchStream::WaitForVersion(std::uint64_t version, std::chrono::millisecond
 void WatchStream::WithReplica(const std::function<void(const Replica&)>& fn) const {
   std::lock_guard<std::mutex> lock(mu_);
   fn(replica_);
+}
+
+std::vector<v1::ClientPresence> WatchStream::presence() const {
+  std::lock_guard<std::mutex> lock(mu_);
+  return presence_;
+}
+
+std::uint64_t WatchStream::presence_events() const {
+  std::lock_guard<std::mutex> lock(mu_);
+  return presence_events_;
 }
 
 std::optional<v1::ProgressEvent> WatchStream::progress(std::uint64_t request_id) const {

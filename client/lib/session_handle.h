@@ -114,6 +114,11 @@ class SessionHandle {
                                                   bool with_combined = false) const;
   // Returns the selection's size after the action.
   absl::StatusOr<std::uint64_t> Select(SelectAction action, const Brush& brush = {}) const;
+  // Tells the session's watchers that this client is here as `label`, with its brush where
+  // `brush` says (null: none), or (`leave`) that it has gone. Returns the clients present.
+  // RESOURCE_EXHAUSTED when called again within the server's minimum interval (50 ms).
+  absl::StatusOr<std::uint32_t> UpdatePresence(const std::string& label, const Brush* brush,
+                                               bool leave = false) const;
   // kUnknown picks the format from the path's extension.
   absl::Status DownloadToFile(const std::string& path, PointFormat format = PointFormat::kUnknown,
                               bool ascii = false) const;
@@ -161,6 +166,10 @@ class WatchStream {
   std::vector<std::uint64_t> delta_versions() const;
   // The latest progress event of request `request_id` (any client's), if one came.
   std::optional<v1::ProgressEvent> progress(std::uint64_t request_id) const;
+  // The clients present on the session, as the latest PresenceEvent listed them, and how many
+  // PresenceEvents came.
+  std::vector<v1::ClientPresence> presence() const;
+  std::uint64_t presence_events() const;
   // The first error applying an event, or the stream's final status once it ended.
   absl::Status status() const;
   bool ended() const;
@@ -177,6 +186,8 @@ class WatchStream {
   Replica replica_;
   std::vector<std::uint64_t> delta_versions_;
   std::map<std::uint64_t, v1::ProgressEvent> progress_;  // the latest few, by request id
+  std::vector<v1::ClientPresence> presence_;
+  std::uint64_t presence_events_ = 0;
   absl::Status status_;
   bool ended_ = false;
   bool paused_ = false;

@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
 #include <filesystem>
 #include <numbers>
 #include <random>
@@ -17,6 +18,7 @@
 #include "backends/imgui_impl_opengl3.h"
 #include "client/lib/edit_stream.h"
 #include "imgui.h"
+#include "proto/wire/wire_codec.h"
 #include "server/core/scores.h"
 
 namespace scanclean::viewer {
@@ -25,6 +27,17 @@ namespace {
 const Rgba kBackground{250, 250, 250, 255};  // as `scanclean render`
 const Rgba kBrushColor{20, 110, 220, 255};
 const Rgba kBrushOffSurface{150, 150, 150, 255};
+const Rgba kOthersBrush{240, 140, 20, 255};
+
+// Presence updates at most this often (the server's own minimum is 50 ms), and this often
+// while nothing moves, so that the others do not forget this viewer (their timeout is 30 s).
+constexpr auto kPresenceInterval = std::chrono::milliseconds(60);
+constexpr auto kPresenceHeartbeat = std::chrono::seconds(10);
+
+bool SameBrush(const Brush& a, const Brush& b) {
+  return a.shape == b.shape && a.center == b.center && a.half_extents == b.half_extents &&
+         a.rotation.coeffs() == b.rotation.coeffs();
+}
 
 // The non-tool actions of a drag.
 constexpr char kSelectAdd[] = "select-add";
@@ -44,6 +57,7 @@ absl::Status NeedWords(const ScriptLine& line, std::size_t count, const char* us
 }  // namespace
 
 ViewerApp::~ViewerApp() {
+  LeaveSession();
   stroke_.reset();
   watch_.reset();
   splats_.reset();
@@ -102,6 +116,7 @@ absl::Status ViewerApp::Init(const ViewerOptions& options) {
 }
 
 absl::Status ViewerApp::Connect(const std::string& target, const std::string& session) {
+  LeaveSession();
   watch_.reset();
   channel_ = client::Connect(target);
   absl::StatusOr<client::SessionHandle> handle = client::SessionHandle::Open(channel_, session);
@@ -111,6 +126,7 @@ absl::Status ViewerApp::Connect(const std::string& target, const std::string& se
 }
 
 absl::Status ViewerApp::Open(const std::string& path) {
+  LeaveSession();
   if (channel_ == nullptr) {
     absl::StatusOr<std::unique_ptr<LocalServer>> server =
         LocalServer::Start(FindServerBinary(options_.server_binary));
@@ -128,9 +144,15 @@ absl::Status ViewerApp::Open(const std::string& path) {
 
 absl::Status ViewerApp::Joined() {
   stroke_.reset();
+  presence_any_ = false;
+  presence_brush_.reset();
   if (client_name_.empty()) {
     std::random_device random;
     client_name_ = absl::StrFormat("viewer-%d-%08x", static_cast<int>(getpid()), random());
+    char host[256] = {};
+    gethostname(host, sizeof(host) - 1);
+    const char* user = std::getenv("USER");
+    presence_label_ = absl::StrCat(user != nullptr ? user : "someone", "@", host);
     // Request ids no other client picks, so that the watch's progress events are ours.
     next_request_id_ = (static_cast<std::uint64_t>(random()) << 20) | 1;
   }
@@ -714,6 +736,66 @@ void ViewerApp::DrawOutlierPanel() {
   }
 }
 
+void ViewerApp::SharePresence(bool force) {
+  if (!session_.has_value() || presence_calls_.pending() > 0) return;
+  for (CallResult& r : presence_calls_.Take()) {
+    if (!r.status.ok() && r.status.code() != absl::StatusCode::kResourceExhausted) {
+      status_line_ = r.status.ToString();
+    }
+  }
+  const auto now = std::chrono::steady_clock::now();
+  std::optional<Brush> brush;
+  if (brush_mode_) brush = brush_;
+  const bool moved = brush.has_value() != presence_brush_.has_value() ||
+                     (brush.has_value() && !SameBrush(*brush, *presence_brush_));
+  if (!force && now - presence_sent_ < kPresenceInterval) return;
+  if (!force && !moved && presence_any_ && now - presence_sent_ < kPresenceHeartbeat) return;
+  presence_sent_ = now;
+  presence_brush_ = brush;
+  presence_any_ = true;
+  presence_calls_.Submit([session = *session_, label = presence_label_, brush] {
+    CallResult r;
+    absl::StatusOr<std::uint32_t> n =
+        session.UpdatePresence(label, brush.has_value() ? &*brush : nullptr);
+    r.status = n.status();
+    if (n.ok()) r.message = absl::StrFormat("%d clients present", *n);
+    return r;
+  });
+}
+
+void ViewerApp::LeaveSession() {
+  if (!session_.has_value() || !presence_any_) return;
+  presence_calls_.WaitIdle(std::chrono::seconds(2));
+  presence_calls_.Take();
+  session_->UpdatePresence(presence_label_, nullptr, /*leave=*/true).IgnoreError();  // best effort
+  presence_any_ = false;
+}
+
+std::vector<Brush> ViewerApp::OthersBrushes() const {
+  std::vector<Brush> out;
+  if (watch_ == nullptr) return out;
+  for (const v1::ClientPresence& p : watch_->presence()) {
+    if (p.client() == client_name_ || !p.has_brush()) continue;
+    if (absl::StatusOr<Brush> b = wire::FromProto(p.brush(), "brush"); b.ok()) out.push_back(*b);
+  }
+  return out;
+}
+
+void ViewerApp::DrawPresencePanel() {
+  if (watch_ == nullptr) return;
+  const std::vector<v1::ClientPresence> present = watch_->presence();
+  if (open_panels_) ImGui::SetNextItemOpen(true);
+  if (!ImGui::CollapsingHeader(absl::StrFormat("present (%d)###present", present.size()).c_str())) {
+    return;
+  }
+  ImGui::Text("you are %s", presence_label_.c_str());
+  for (const v1::ClientPresence& p : present) {
+    const bool me = p.client() == client_name_;
+    ImGui::BulletText("%s%s%s", p.label().c_str(), me ? " (you)" : "",
+                      p.has_brush() ? ", brushing" : "");
+  }
+}
+
 absl::Status ViewerApp::Execute(const ScriptLine& line, bool* quit) {
   const std::vector<std::string>& w = line.words;
   const std::string& verb = w[0];
@@ -925,6 +1007,55 @@ absl::Status ViewerApp::Execute(const ScriptLine& line, bool* quit) {
     absl::PrintF("%s\n", report);
     return absl::OkStatus();
   }
+  if (verb == "presence") {
+    if (absl::Status s = NeedWords(line, 2, "presence LABEL"); !s.ok()) return s;
+    if (!session_.has_value()) {
+      return absl::FailedPreconditionError("no session (connect or open first)");
+    }
+    presence_label_ = w[1];
+    presence_calls_.WaitIdle(options_.wait_timeout);
+    presence_calls_.Take();
+    EnsureBrush();
+    // With the current brush; a refusal for coming too soon after the last update waits.
+    absl::StatusOr<std::uint32_t> n = session_->UpdatePresence(presence_label_, &brush_);
+    if (n.status().code() == absl::StatusCode::kResourceExhausted) {
+      std::this_thread::sleep_for(kPresenceInterval);
+      n = session_->UpdatePresence(presence_label_, &brush_);
+    }
+    if (!n.ok()) return n.status();
+    presence_any_ = true;
+    presence_sent_ = std::chrono::steady_clock::now();
+    presence_brush_ = brush_;
+    absl::PrintF("{\"presence\":\"%s\",\"clients\":%d}\n", presence_label_, *n);
+    return absl::OkStatus();
+  }
+  if (verb == "wait-presence") {
+    int others = 0;
+    if (w.size() < 2 || w.size() > 3 || !absl::SimpleAtoi(w[1], &others) || others < 0) {
+      return absl::InvalidArgumentError("expected 'wait-presence N [LABEL]' with N >= 0");
+    }
+    if (watch_ == nullptr) return absl::FailedPreconditionError("no session");
+    const auto deadline = std::chrono::steady_clock::now() + options_.wait_timeout;
+    for (;;) {
+      std::vector<std::string> labels;
+      bool labelled = w.size() < 3;
+      for (const v1::ClientPresence& p : watch_->presence()) {
+        if (p.client() == client_name_) continue;
+        labels.push_back(absl::StrCat("\"", p.label(), "\""));
+        labelled = labelled || p.label() == w[2];
+      }
+      if (static_cast<int>(labels.size()) == others && labelled) {
+        absl::PrintF("{\"present\":[%s],\"brushes\":%d}\n", absl::StrJoin(labels, ","),
+                     OthersBrushes().size());
+        return absl::OkStatus();
+      }
+      if (std::chrono::steady_clock::now() > deadline) {
+        return absl::DeadlineExceededError(
+            absl::StrCat(labels.size(), " other clients present, waited for ", others));
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(5));
+    }
+  }
   if (verb == "undo" || verb == "redo") {
     if (absl::Status s = NeedWords(line, 1, verb == "undo" ? "undo" : "redo"); !s.ok()) return s;
     QueueUndo(verb == "redo");
@@ -982,7 +1113,10 @@ absl::Status ViewerApp::Execute(const ScriptLine& line, bool* quit) {
     std::function<void()> overlay;
     if (with_brush) {
       EnsureBrush();
-      overlay = [this] { overlay_->Draw(camera_, brush_, kBrushColor); };
+      overlay = [this] {
+        for (const Brush& b : OthersBrushes()) overlay_->Draw(camera_, b, kOthersBrush);
+        overlay_->Draw(camera_, brush_, kBrushColor);
+      };
     }
     absl::StatusOr<render::Image> image = splats_->Capture(camera_, kBackground, overlay);
     if (!image.ok()) return image.status();
@@ -1037,7 +1171,7 @@ absl::Status ViewerApp::Execute(const ScriptLine& line, bool* quit) {
       "unknown action '", verb,
       "' (connect, open, size, view, up, color, budget, brush, follow, pointer, stroke, drag, "
       "select, undo, redo, tool, run, wait-progress, cancel, wait-tool, slider, wait-version, "
-      "screenshot, frames, ui-frames, quit)"));
+      "presence, wait-presence, screenshot, frames, ui-frames, quit)"));
 }
 
 int ViewerApp::RunScript(const std::vector<ScriptLine>& lines) {
@@ -1176,6 +1310,7 @@ void ViewerApp::DrawUi() {
     }
   }
   DrawBrushPanel();
+  DrawPresencePanel();
   DrawOutlierPanel();
   DrawToolPanels();
   DrawRunning();
@@ -1248,6 +1383,7 @@ void ViewerApp::Frame() {
   ImGui::Render();
   PollStroke();
   PollTool();
+  SharePresence(false);
   UpdatePreview(false);
   if (absl::Status s = DrainCalls(); !s.ok()) status_line_ = s.ToString();
   glViewport(0, 0, fw, fh);
@@ -1263,6 +1399,7 @@ void ViewerApp::Frame() {
     const bool on = follow_surface_ && RobustDepth(pointer_depth_, x, y, PointerRadiusPx());
     overlay_->Draw(camera_, brush_, on ? kBrushColor : kBrushOffSurface);
   }
+  for (const Brush& b : OthersBrushes()) overlay_->Draw(camera_, b, kOthersBrush);
   ImGui_ImplOpenGL3_RenderDrawData(ImGui::GetDrawData());
   glfwSwapBuffers(window_);
   frame_ms_ =

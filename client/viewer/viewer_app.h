@@ -132,6 +132,15 @@ class ViewerApp {
   bool UpdatePreview(bool force);
   void UpdateHighlight();
   void DrawOutlierPanel();
+
+  // Presence: this viewer's label and brush told to the session (at most every
+  // kPresenceInterval, and every kPresenceHeartbeat while nothing moves), the others' brushes
+  // drawn where they are.
+  void SharePresence(bool force);
+  void LeaveSession();
+  // The other clients' brushes, in world coordinates.
+  std::vector<Brush> OthersBrushes() const;
+  void DrawPresencePanel();
   Eigen::AlignedBox3d ReplicaBounds() const;
   void FitCamera();
   void HandleInput();
@@ -197,6 +206,12 @@ class ViewerApp {
   bool preview_asked_ = false;
   OutlierCut preview_cut_;            // the cut of preview_ids_
   std::vector<PointId> preview_ids_;  // ascending
+
+  std::string presence_label_;
+  CallQueue presence_calls_;
+  std::chrono::steady_clock::time_point presence_sent_{};
+  std::optional<Brush> presence_brush_;  // as last sent (none: no brush shown)
+  bool presence_any_ = false;            // an update was sent on this session
   std::string status_line_;
   // Mouse drag state.
   int drag_button_ = -1;

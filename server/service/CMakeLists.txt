@@ -12,6 +12,7 @@ scanclean_library(scanclean_service
     service_core.cc
     convert.cc
     progress.cc
+    presence.cc
     tool_run.cc
     session_calls.cc
     tool_calls.cc

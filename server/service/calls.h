@@ -40,6 +40,12 @@ grpc::ServerUnaryReactor* SelectCall(ServiceCore* core, grpc::CallbackServerCont
                                      v1::SelectResponse* response);
 grpc::ServerUnaryReactor* ListToolsCall(grpc::CallbackServerContext* context,
                                         v1::ListToolsResponse* response);
+// Records the caller's presence and relays the session's list to its watchers (no strand:
+// it never waits for the session's edits).
+grpc::ServerUnaryReactor* UpdatePresenceCall(ServiceCore* core,
+                                             grpc::CallbackServerContext* context,
+                                             const v1::PresenceRequest* request,
+                                             v1::PresenceResponse* response);
 
 // upload_reactor.cc, download_reactor.cc, edit_reactor.cc, watch_reactor.cc,
 // classify_reactor.cc

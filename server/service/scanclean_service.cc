@@ -91,6 +91,12 @@ grpc::ServerUnaryReactor* ScanCleanService::Select(grpc::CallbackServerContext* 
   return SelectCall(core_.get(), context, request, response);
 }
 
+grpc::ServerUnaryReactor* ScanCleanService::UpdatePresence(grpc::CallbackServerContext* context,
+                                                           const v1::PresenceRequest* request,
+                                                           v1::PresenceResponse* response) {
+  return UpdatePresenceCall(core_.get(), context, request, response);
+}
+
 grpc::ServerWriteReactor<v1::WatchEvent>* ScanCleanService::Watch(
     grpc::CallbackServerContext* context, const v1::WatchRequest* request) {
   return NewWatchReactor(core_.get(), context, request);

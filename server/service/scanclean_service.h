@@ -64,6 +64,9 @@ class ScanCleanService final : public scanclean::v1::ScanClean::CallbackService 
                                    v1::SelectResponse* response) override;
   grpc::ServerWriteReactor<v1::WatchEvent>* Watch(grpc::CallbackServerContext* context,
                                                   const v1::WatchRequest* request) override;
+  grpc::ServerUnaryReactor* UpdatePresence(grpc::CallbackServerContext* context,
+                                           const v1::PresenceRequest* request,
+                                           v1::PresenceResponse* response) override;
   grpc::ServerWriteReactor<v1::ClassifyOutliersChunk>* ClassifyOutliers(
       grpc::CallbackServerContext* context, const v1::ClassifyOutliersRequest* request) override;
 

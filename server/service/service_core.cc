@@ -31,7 +31,13 @@ ServiceCore::ServiceCore(SessionManager* manager, const ServiceOptions& options)
       options_(options),
       edit_pool_("edit", DefaultThreads(options.edit_threads)),
       io_pool_("io", std::max(1, options.io_threads)),
-      strands_(&edit_pool_) {}
+      strands_(&edit_pool_),
+      presence_(std::chrono::duration_cast<PresenceBoard::Clock::duration>(
+                    std::chrono::duration<double, std::milli>(
+                        std::max(0.0, options.presence_min_interval_ms))),
+                std::chrono::duration_cast<PresenceBoard::Clock::duration>(
+                    std::chrono::duration<double, std::milli>(
+                        std::max(0.0, options.presence_timeout_ms)))) {}
 
 absl::Status ServiceCore::CheckAccepting() const {
   if (shutting_down()) return absl::UnavailableError("the server is shutting down");
@@ -59,6 +65,7 @@ ServiceStats ServiceCore::Stats() const {
   s.resyncs = counters_.resyncs.load();
   s.edits = counters_.edits.load();
   s.progress_events = counters_.progress_events.load();
+  s.presence_updates = counters_.presence_updates.load();
   s.outlier_classifications = counters_.outlier_classifications.load();
   s.outlier_scores_reused = counters_.outlier_scores_reused.load();
   return s;

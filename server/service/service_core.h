@@ -10,6 +10,7 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "server/service/presence.h"
 #include "server/service/service_options.h"
 #include "server/service/watcher_registry.h"
 #include "server/service/worker_pool.h"
@@ -24,6 +25,7 @@ struct ServiceCounters {
   std::atomic<std::uint64_t> resyncs{0};
   std::atomic<std::uint64_t> edits{0};
   std::atomic<std::uint64_t> progress_events{0};
+  std::atomic<std::uint64_t> presence_updates{0};
   std::atomic<std::uint64_t> outlier_classifications{0};
   std::atomic<std::uint64_t> outlier_scores_reused{0};
 
@@ -47,6 +49,7 @@ class ServiceCore {
   WorkerPool& io_pool() { return io_pool_; }      // watch streams: snapshots, delta packing
   StrandMap& strands() { return strands_; }       // one per session id, over edit_pool
   WatcherRegistry& watchers() { return watchers_; }
+  PresenceBoard& presence() { return presence_; }
   ServiceCounters& counters() { return counters_; }
 
   // Sets the shutdown flag; true the first time.
@@ -71,6 +74,7 @@ class ServiceCore {
   WorkerPool io_pool_;
   StrandMap strands_;
   WatcherRegistry watchers_;
+  PresenceBoard presence_;
   ServiceCounters counters_;
   std::atomic<bool> shutting_down_{false};
 };

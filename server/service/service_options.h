@@ -21,6 +21,8 @@ struct ServiceOptions {
   int io_threads = 2;                             // snapshot / delta packing workers
   double progress_min_interval_ms = 50.0;         // ProgressEvents per stage at most this often
   double progress_min_step = 0.05;                // ... unless the fraction grew this much
+  double presence_min_interval_ms = 50.0;         // UpdatePresence per client at most this often
+  double presence_timeout_ms = 30000.0;           // a client without updates this long is gone
 };
 
 // Counters for tests and monitoring.
@@ -31,6 +33,7 @@ struct ServiceStats {
   std::uint64_t resyncs = 0;                // ResyncEvents sent
   std::uint64_t edits = 0;                  // committed tool edits, undos and redos
   std::uint64_t progress_events = 0;        // ProgressEvents published (before coalescing)
+  std::uint64_t presence_updates = 0;       // UpdatePresence calls accepted
   // ClassifyOutliers calls and tool runs scoring outliers that classified (a neighbour search)
   // and that reused a session's cached scores instead.
   std::uint64_t outlier_classifications = 0;

@@ -101,7 +101,10 @@ grpc::ServerUnaryReactor* DeleteSessionCall(ServiceCore* core, grpc::CallbackSer
           id = (*session)->id();
         }
         if (absl::Status s = core->manager()->Delete(request->session()); !s.ok()) return s;
-        if (!id.empty()) core->strands().Forget(id);
+        if (!id.empty()) {
+          core->strands().Forget(id);
+          core->presence().Forget(id);
+        }
         spdlog::info("session {} tool delete", id.empty() ? request->session() : id);
         return absl::OkStatus();
       });

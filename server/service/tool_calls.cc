@@ -133,4 +133,34 @@ grpc::ServerUnaryReactor* ListToolsCall(grpc::CallbackServerContext* context,
   return FinishNow(context, absl::OkStatus());
 }
 
+grpc::ServerUnaryReactor* UpdatePresenceCall(ServiceCore* core,
+                                             grpc::CallbackServerContext* context,
+                                             const v1::PresenceRequest* request,
+                                             v1::PresenceResponse* response) {
+  if (absl::Status s = core->CheckAccepting(); !s.ok()) return FinishNow(context, s);
+  absl::StatusOr<std::shared_ptr<Session>> session =
+      core->FindSession(request->session(), "session");
+  if (!session.ok()) return FinishNow(context, session.status());
+  if (request->label().size() > kMaxPresenceLabelBytes) {
+    return FinishNow(context,
+                     FieldError("label", absl::StrCat("at most ", kMaxPresenceLabelBytes,
+                                                      " bytes, got ", request->label().size())));
+  }
+  std::optional<v1::Brush> brush;
+  if (request->has_brush() && !request->leave()) {
+    absl::StatusOr<Brush> parsed = wire::FromProto(request->brush(), "brush");
+    if (!parsed.ok()) return FinishNow(context, parsed.status());
+    brush = request->brush();
+  }
+  const std::string client = ClientName(request->client(), context);
+  absl::StatusOr<v1::PresenceEvent> present =
+      core->presence().Update((*session)->id(), client, request->label(), brush, request->leave(),
+                              PresenceBoard::Clock::now());
+  if (!present.ok()) return FinishNow(context, present.status());
+  core->counters().presence_updates.fetch_add(1, std::memory_order_relaxed);
+  PublishPresence(core->watchers(), (*session)->id(), *present);
+  response->set_clients(static_cast<std::uint32_t>(present->clients_size()));
+  return FinishNow(context, absl::OkStatus());
+}
+
 }  // namespace scanclean::service

@@ -45,6 +45,10 @@ class WatchState : public WatchTarget, public std::enable_shared_from_this<Watch
   // running on the session replaces any unsent progress event.
   void RequestFinish(const absl::Status& status) override;
   void OnProgress(const v1::ProgressEvent& event) override;
+  // The latest presence list replaces an unsent one; it waits for the live phase.
+  void OnPresence(const v1::PresenceEvent& event) override;
+  // The list at the stream's start, unless an update came meanwhile.
+  void OfferPresence(const v1::PresenceEvent& event);
 
  private:
   enum class Phase {
@@ -94,6 +98,8 @@ class WatchState : public WatchTarget, public std::enable_shared_from_this<Watch
   // delta arrives (the tool that reported it has committed), so progress never delays or
   // reorders deltas.
   std::optional<v1::ProgressEvent> progress_;
+  // The latest unsent presence list: after the deltas waiting, never dropped.
+  std::optional<v1::PresenceEvent> presence_;
 
   std::shared_ptr<const PointSet> snapshot_;
   std::uint64_t snapshot_version_ = 0;
@@ -208,6 +214,18 @@ void WatchState::OnProgress(const v1::ProgressEvent& event) {
   SchedulePumpLocked();
 }
 
+void WatchState::OnPresence(const v1::PresenceEvent& event) {
+  std::lock_guard<std::mutex> lock(mu_);
+  if (finished_ || finish_requested_ || reactor_ == nullptr) return;
+  presence_ = event;
+  SchedulePumpLocked();
+}
+
+void WatchState::OfferPresence(const v1::PresenceEvent& event) {
+  std::lock_guard<std::mutex> lock(mu_);
+  if (!presence_.has_value()) presence_ = event;
+}
+
 void WatchState::DropPendingUpToLocked(std::uint64_t version) {
   for (auto it = pending_.begin(); it != pending_.end() && it->first <= version;) {
     const std::size_t bytes = wire::DeltaBytes(*it->second);
@@ -295,6 +313,12 @@ bool WatchState::NextLiveEventLocked(std::unique_lock<std::mutex>& lock) {
     event_.Clear();
     wire::PackDelta(*delta, event_.mutable_delta());
     lock.lock();
+    return true;
+  }
+  if (presence_.has_value()) {
+    event_.Clear();
+    *event_.mutable_presence() = std::move(*presence_);
+    presence_.reset();
     return true;
   }
   if (progress_.has_value()) {
@@ -463,6 +487,9 @@ grpc::ServerWriteReactor<v1::WatchEvent>* NewWatchReactor(ServiceCore* core,
       request->id_order() ? Session::SnapshotOrder::kIds : Session::SnapshotOrder::kSlots);
   auto* reactor = new WatchReactor(state);
   core->watchers().Add((*session)->id(), state);
+  // Who is there already (a later update, published to the registered stream, replaces it).
+  v1::PresenceEvent present = core->presence().List((*session)->id(), PresenceBoard::Clock::now());
+  if (present.clients_size() > 0) state->OfferPresence(present);
   state->Start(reactor, request->from_version());
   return reactor;
 }

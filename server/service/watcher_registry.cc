@@ -54,6 +54,11 @@ void PublishProgress(const WatcherRegistry& registry, std::string_view session_i
   for (const auto& watcher : registry.OfSession(session_id)) watcher->OnProgress(event);
 }
 
+void PublishPresence(const WatcherRegistry& registry, std::string_view session_id,
+                     const v1::PresenceEvent& event) {
+  for (const auto& watcher : registry.OfSession(session_id)) watcher->OnPresence(event);
+}
+
 void FinishAllWatchers(const WatcherRegistry& registry, const absl::Status& status) {
   for (const auto& watcher : registry.All()) watcher->RequestFinish(status);
 }

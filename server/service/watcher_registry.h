@@ -22,6 +22,8 @@ class WatchTarget {
   virtual ~WatchTarget() = default;
   // Replaces any unsent progress event of the stream.
   virtual void OnProgress(const v1::ProgressEvent& event) = 0;
+  // Replaces any unsent presence list of the stream.
+  virtual void OnPresence(const v1::PresenceEvent& event) = 0;
   // Ends the stream with `status` after the write in flight.
   virtual void RequestFinish(const absl::Status& status) = 0;
 };
@@ -44,6 +46,9 @@ class WatcherRegistry {
 // Hands `event` to every live watcher of `session_id`.
 void PublishProgress(const WatcherRegistry& registry, std::string_view session_id,
                      const v1::ProgressEvent& event);
+// Hands `event` to every live watcher of `session_id`.
+void PublishPresence(const WatcherRegistry& registry, std::string_view session_id,
+                     const v1::PresenceEvent& event);
 // Ends every open watch stream with `status`.
 void FinishAllWatchers(const WatcherRegistry& registry, const absl::Status& status);
 

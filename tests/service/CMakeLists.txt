@@ -6,6 +6,10 @@ scanclean_test(service_test
   SOURCES service_test.cc
   LIBS scanclean_service scanclean_client scanclean_session scanclean_core)
 
+scanclean_test(presence_service_test
+  SOURCES presence_service_test.cc
+  LIBS scanclean_service scanclean_client scanclean_session scanclean_core)
+
 scanclean_test(outliers_service_test
   SOURCES outliers_service_test.cc
   LIBS scanclean_service scanclean_client scanclean_session scanclean_core)

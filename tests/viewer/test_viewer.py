@@ -19,6 +19,8 @@
                `outliers` tool then removes; the red pixels appear with the preview only.
   cancel       a long tool run from the panel's path reports progress and is cancelled: the
                answer is CANCELLED and the session version does not move.
+  presence     two viewers on one session see each other in the presence list, and the second
+               draws the first one's brush where it is (orange pixels around its centre).
 
 Exit status: 0 pass, 1 fail, 77 skip (no scan, or no xvfb-run).
 """
@@ -43,7 +45,7 @@ def parse_args():
     p.add_argument("--server", required=True, help="scanclean-server binary")
     p.add_argument("--scanclean", required=True, help="scanclean command line binary")
     p.add_argument("--scan", required=True, help="ASCII PLY scan (skip when missing)")
-    p.add_argument("--case", required=True, choices=["silhouette", "stroke", "two-viewers", "drag", "outliers", "cancel"])
+    p.add_argument("--case", required=True, choices=["silhouette", "stroke", "two-viewers", "drag", "outliers", "cancel", "presence"])
     return p.parse_args()
 
 
@@ -444,6 +446,56 @@ def case_cancel(args, tmp):
         server.stop()
 
 
+def case_presence(args, tmp):
+    import json
+    server = Server(args.server, tmp)
+    try:
+        cli(args, server, "import", args.scan, "--name", "bunny")
+        common = f"connect {server.target} bunny\nsize {SIZE[0]}x{SIZE[1]}\nup y\nview front\n"
+        # Alice's brush on the bunny's back; she stays until Bob says he is done, and he until
+        # she has gone (a watcher gets the latest list, so a label followed at once by a leave
+        # might never be seen).
+        alice = subprocess.Popen(
+            ["xvfb-run", "-a", "-s", "-screen 0 1024x768x24", args.viewer, "--script", "-"],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        alice.stdin.write((common + "brush box:-0.02,0.12,0.04,0.01,0.01,0.01\npresence alice\n"
+                           "wait-presence 1 done\nquit\n").encode())
+        alice.stdin.close()
+        shot = os.path.join(tmp, "bob.png")
+        bob = run_viewer(args, common + "brush box:0.05,0.05,0.04,0.001,0.001,0.001\n"
+                         "presence bob\nwait-presence 1 alice\n"
+                         f"screenshot {shot} brush\npresence done\nwait-presence 0\nquit\n")
+        alice_out = alice.stdout.read().decode()
+        alice.wait(timeout=300)
+        assert alice.returncode == 0, f"alice failed: {alice.stderr.read().decode()}"
+        seen_by_bob = next(json.loads(l) for l in bob.stdout.decode().splitlines()
+                           if l.startswith('{"present"'))
+        seen_by_alice = next(json.loads(l) for l in alice_out.splitlines()
+                             if l.startswith('{"present"'))
+        print(f"presence: bob saw {seen_by_bob}, alice saw {seen_by_alice}")
+        assert seen_by_bob == {"present": ["alice"], "brushes": 1}
+        assert seen_by_alice["present"] in (["bob"], ["done"])
+        # Alice's box outline (orange) is drawn around her brush's centre in Bob's picture.
+        _, _, rows = read_png(shot)
+        orange = [(x, y) for y, row in enumerate(rows) for x, px in enumerate(row)
+                  if px == (240, 140, 20)]
+        assert len(orange) > 20, f"only {len(orange)} orange pixels in bob's picture"
+        cx = sum(x for x, _ in orange) / len(orange)
+        cy = sum(y for _, y in orange) / len(orange)
+        print(f"presence: {len(orange)} orange pixels around ({cx:.1f}, {cy:.1f})")
+        # Where Alice's centre lands: the viewer frames like `scanclean render`, so take the
+        # bounds' framing from the scan (front view, y up: x right, y up).
+        points = read_ascii_ply_vertices(args.scan)
+        xs, ys = [p[0] for p in points], [p[1] for p in points]
+        scale = min(SIZE[0] * 0.92 / (max(xs) - min(xs)), SIZE[1] * 0.92 / (max(ys) - min(ys)))
+        ex = SIZE[0] / 2 + (-0.02 - (max(xs) + min(xs)) / 2) * scale
+        ey = SIZE[1] / 2 - (0.12 - (max(ys) + min(ys)) / 2) * scale
+        assert abs(cx - ex) < 3 and abs(cy - ey) < 3, f"the brush is drawn at ({cx}, {cy}), " \
+            f"expected ({ex:.1f}, {ey:.1f})"
+    finally:
+        server.stop()
+
+
 def main():
     args = parse_args()
     if not os.path.exists(args.scan):
@@ -462,6 +514,8 @@ def main():
             case_outliers(args, tmp)
         elif args.case == "cancel":
             case_cancel(args, tmp)
+        elif args.case == "presence":
+            case_presence(args, tmp)
         else:
             case_stroke(args, tmp, second_viewer=args.case == "two-viewers")
     except AssertionError as e:
