@@ -13,6 +13,7 @@ scanclean_library(scanclean_viewer_core
     camera.cc
     local_server.cc
     outlier_cut.cc
+    picking.cc
     script.cc
     tool_form.cc
   PUBLIC

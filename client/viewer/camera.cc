@@ -131,6 +131,12 @@ Eigen::Vector3d Camera::Unproject(double x, double y) const {
   return to_zup_.transpose() * zup;
 }
 
+Eigen::Vector2d Camera::Project(const Eigen::Vector3d& world) const {
+  const Eigen::Vector3d q = to_zup_ * world - target_;
+  return {0.5 * width_ + axes_.row(0).dot(q) * scale_,
+          0.5 * height_ - axes_.row(1).dot(q) * scale_};
+}
+
 double Camera::DepthOf(const Eigen::Vector3d& world) const {
   const double toward = axes_.row(2).dot(to_zup_ * world - target_);
   return 0.5 * (1.0 - toward / depth_half_);

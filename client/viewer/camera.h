@@ -47,6 +47,8 @@ class Camera {
   // The window depth in [0, 1] (as the depth buffer holds it, 0 nearest) of a world point,
   // and the world point under pixel (x, y) at window depth `depth`: inverses of each other.
   double DepthOf(const Eigen::Vector3d& world) const;
+  // The pixel position (from the top-left corner) a world point projects to.
+  Eigen::Vector2d Project(const Eigen::Vector3d& world) const;
   Eigen::Vector3d UnprojectDepth(double x, double y, double depth) const;
 
   int width() const { return width_; }

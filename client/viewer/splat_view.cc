@@ -193,6 +193,8 @@ absl::Status SplatView::Upload(const PointSet& set, const SplatStyle& style,
   }
   origin_ = set.origin();
   count_ = vertices.size();
+  max_radius_ = 0.0;
+  for (const Vertex& v : vertices) max_radius_ = std::max(max_radius_, double{v.radius});
   glBindBuffer(GL_ARRAY_BUFFER, vbo_);
   glBufferData(GL_ARRAY_BUFFER, static_cast<GLsizeiptr>(vertices.size() * sizeof(Vertex)),
                vertices.data(), GL_DYNAMIC_DRAW);

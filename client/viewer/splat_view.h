@@ -69,6 +69,8 @@ class SplatView {
                                                  int frames) const;
 
   std::size_t live_points() const { return live_; }
+  // The largest disc radius drawn, world units (0 before an upload).
+  double max_radius() const { return max_radius_; }
   std::size_t drawn_points() const { return count_; }
   const std::string& color_note() const { return color_note_; }
 
@@ -83,6 +85,7 @@ class SplatView {
   Eigen::Vector3d origin_ = Eigen::Vector3d::Zero();
   std::string color_note_;
   float spacing_ = 0.0f;  // median nearest-neighbour distance; 0: not estimated yet
+  double max_radius_ = 0.0;
 };
 
 }  // namespace scanclean::viewer

@@ -28,6 +28,7 @@ const Rgba kBackground{250, 250, 250, 255};  // as `scanclean render`
 const Rgba kBrushColor{20, 110, 220, 255};
 const Rgba kBrushOffSurface{150, 150, 150, 255};
 const Rgba kOthersBrush{240, 140, 20, 255};
+const Rgba kPickedMarker{150, 40, 200, 255};
 
 // Presence updates at most this often (the server's own minimum is 50 ms), and this often
 // while nothing moves, so that the others do not forget this viewer (their timeout is 30 s).
@@ -736,6 +737,38 @@ void ViewerApp::DrawOutlierPanel() {
   }
 }
 
+void ViewerApp::DrawMarkers() {
+  if (picked_.has_value() && watch_ != nullptr) {
+    // A small box around the picked point, 4 pixels either side.
+    watch_->WithReplica([&](const client::Replica& r) {
+      const Slot s = r.points().SlotOf(*picked_);
+      if (s == kNoSlot) return;
+      Brush marker;
+      marker.center = r.points().ToWorld(r.points().positions()[s]);
+      marker.half_extents = Eigen::Vector3d::Constant(4.0 / camera_.pixels_per_unit());
+      overlay_->Draw(camera_, AlignToView(marker, camera_), kPickedMarker);
+    });
+  }
+  for (const Brush& b : OthersBrushes()) overlay_->Draw(camera_, b, kOthersBrush);
+}
+
+double ViewerApp::PickRadiusPx() const {
+  return splats_->max_radius() * camera_.pixels_per_unit() + 1.0;
+}
+
+void ViewerApp::Pick(double x, double y, const DepthWindow& depth) {
+  picked_.reset();
+  picked_text_.clear();
+  if (watch_ == nullptr) return;
+  watch_->WithReplica([&](const client::Replica& r) {
+    if (!r.ready()) return;
+    std::optional<Slot> slot = PickPoint(r.points(), camera_, x, y, depth, PickRadiusPx());
+    if (!slot.has_value()) return;
+    picked_ = r.points().id(*slot);
+    picked_text_ = DescribePoint(r.points(), *slot);
+  });
+}
+
 void ViewerApp::SharePresence(bool force) {
   if (!session_.has_value() || presence_calls_.pending() > 0) return;
   for (CallResult& r : presence_calls_.Take()) {
@@ -1007,6 +1040,19 @@ absl::Status ViewerApp::Execute(const ScriptLine& line, bool* quit) {
     absl::PrintF("%s\n", report);
     return absl::OkStatus();
   }
+  if (verb == "pick") {
+    if (absl::Status s = NeedWords(line, 2, "pick X,Y"); !s.ok()) return s;
+    absl::StatusOr<Eigen::Vector2d> px = ParsePixel(w[1]);
+    if (!px.ok()) return px.status();
+    if (absl::Status s = Sync(); !s.ok()) return s;
+    DepthWindow window =
+        DepthWindow::Around(px->x(), px->y(), 8.0, camera_.width(), camera_.height());
+    if (absl::Status s = splats_->CaptureDepth(camera_, &window); !s.ok()) return s;
+    Pick(px->x(), px->y(), window);
+    absl::PrintF("{\"pick\":[%g,%g],\"point\":%s}\n", px->x(), px->y(),
+                 picked_.has_value() ? picked_text_ : "null");
+    return absl::OkStatus();
+  }
   if (verb == "presence") {
     if (absl::Status s = NeedWords(line, 2, "presence LABEL"); !s.ok()) return s;
     if (!session_.has_value()) {
@@ -1114,7 +1160,7 @@ absl::Status ViewerApp::Execute(const ScriptLine& line, bool* quit) {
     if (with_brush) {
       EnsureBrush();
       overlay = [this] {
-        for (const Brush& b : OthersBrushes()) overlay_->Draw(camera_, b, kOthersBrush);
+        DrawMarkers();
         overlay_->Draw(camera_, brush_, kBrushColor);
       };
     }
@@ -1171,7 +1217,7 @@ absl::Status ViewerApp::Execute(const ScriptLine& line, bool* quit) {
       "unknown action '", verb,
       "' (connect, open, size, view, up, color, budget, brush, follow, pointer, stroke, drag, "
       "select, undo, redo, tool, run, wait-progress, cancel, wait-tool, slider, wait-version, "
-      "presence, wait-presence, screenshot, frames, ui-frames, quit)"));
+      "presence, wait-presence, pick, screenshot, frames, ui-frames, quit)"));
 }
 
 int ViewerApp::RunScript(const std::vector<ScriptLine>& lines) {
@@ -1201,6 +1247,7 @@ void ViewerApp::HandleInput() {
         drag_button_ = button;
         drag_x_ = x;
         drag_y_ = y;
+        drag_moved_ = false;
         // In brush mode a plain left drag strokes (Ctrl orbits, Shift pans).
         if (brush_mode_ && button == GLFW_MOUSE_BUTTON_LEFT && !io.KeyCtrl && !io.KeyShift &&
             session_.has_value()) {
@@ -1224,9 +1271,14 @@ void ViewerApp::HandleInput() {
   const bool stroking = stroke_ != nullptr && !stroke_->released;
   if (drag_button_ >= 0) {
     if (glfwGetMouseButton(window_, drag_button_) != GLFW_PRESS) {
+      // A left click that did not move picks the point under it.
+      if (drag_button_ == GLFW_MOUSE_BUTTON_LEFT && !drag_moved_ && !stroking && !brush_mode_) {
+        pick_pending_ = Eigen::Vector2d(x, y);
+      }
       drag_button_ = -1;
       if (stroking) stroke_->released = true;
     } else if (x != drag_x_ || y != drag_y_) {
+      drag_moved_ = true;
       if (stroking) {
         report(ContinueStroke(x, y, pointer_depth_));
       } else {
@@ -1308,6 +1360,12 @@ void ViewerApp::DrawUi() {
       view_ = *render::ParseView(v);
       FitCamera();
     }
+  }
+  if (picked_.has_value()) {
+    ImGui::TextWrapped("picked: %s", picked_text_.c_str());
+    if (ImGui::SmallButton("forget")) picked_.reset();
+  } else {
+    ImGui::TextDisabled("click a point to see what it holds");
   }
   DrawBrushPanel();
   DrawPresencePanel();
@@ -1399,7 +1457,14 @@ void ViewerApp::Frame() {
     const bool on = follow_surface_ && RobustDepth(pointer_depth_, x, y, PointerRadiusPx());
     overlay_->Draw(camera_, brush_, on ? kBrushColor : kBrushOffSurface);
   }
-  for (const Brush& b : OthersBrushes()) overlay_->Draw(camera_, b, kOthersBrush);
+  if (pick_pending_.has_value()) {
+    const Eigen::Vector2d at = *pick_pending_;
+    pick_pending_.reset();
+    DepthWindow window = DepthWindow::Around(at.x(), at.y(), 8.0, fw, fh);
+    ReadDepth(fh, &window);
+    Pick(at.x(), at.y(), window);
+  }
+  DrawMarkers();
   ImGui_ImplOpenGL3_RenderDrawData(ImGui::GetDrawData());
   glfwSwapBuffers(window_);
   frame_ms_ =

@@ -24,6 +24,7 @@
 #include "client/viewer/camera.h"
 #include "client/viewer/local_server.h"
 #include "client/viewer/outlier_cut.h"
+#include "client/viewer/picking.h"
 #include "client/viewer/script.h"
 #include "client/viewer/splat_view.h"
 #include "client/viewer/tool_form.h"
@@ -141,6 +142,12 @@ class ViewerApp {
   // The other clients' brushes, in world coordinates.
   std::vector<Brush> OthersBrushes() const;
   void DrawPresencePanel();
+
+  // Picking: the point drawn under pixel (x, y) of `depth`'s image; its description is shown.
+  void Pick(double x, double y, const DepthWindow& depth);
+  double PickRadiusPx() const;
+  // The picked point's marker and the others' brushes, over the splats.
+  void DrawMarkers();
   Eigen::AlignedBox3d ReplicaBounds() const;
   void FitCamera();
   void HandleInput();
@@ -206,6 +213,11 @@ class ViewerApp {
   bool preview_asked_ = false;
   OutlierCut preview_cut_;            // the cut of preview_ids_
   std::vector<PointId> preview_ids_;  // ascending
+
+  std::optional<PointId> picked_;
+  std::string picked_text_;                      // DescribePoint of picked_
+  std::optional<Eigen::Vector2d> pick_pending_;  // a click to pick at after the next draw
+  bool drag_moved_ = false;
 
   std::string presence_label_;
   CallQueue presence_calls_;

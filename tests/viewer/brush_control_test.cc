@@ -9,6 +9,8 @@
 #include <numbers>
 #include <random>
 
+#include "client/viewer/picking.h"
+
 namespace scanclean::viewer {
 namespace {
 
@@ -154,6 +156,41 @@ TEST(BrushControlTest, OutlinesLieOnTheBrushBoundary) {
       EXPECT_NEAR(volume.NormalizedRadius(c.cast<float>()), 1.0, 1e-5);
     }
   }
+}
+
+// A window at (x, y) holding `depth` where something is drawn, 1 elsewhere.
+DepthWindow Filled(const Camera& cam, double x, double y, double depth) {
+  DepthWindow w = DepthWindow::Around(x, y, 4.0, cam.width(), cam.height());
+  w.depth.assign(static_cast<std::size_t>(w.width) * w.height, static_cast<float>(depth));
+  return w;
+}
+
+TEST(PickingTest, ThePointDrawnAtTheDepthUnderThePointerIsPicked) {
+  const Camera cam = Camera::Fit(render::View{}, render::UpAxis::kZ, kBox, 200, 200);
+  // Two points on one line of sight (front view: along +y), one a little aside.
+  PointSet set;
+  const Slot front = set.Add(Eigen::Vector3f(0.1f, -0.5f, 0.2f));
+  const Slot back = set.Add(Eigen::Vector3f(0.1f, 0.5f, 0.2f));
+  const Slot aside = set.Add(Eigen::Vector3f(0.12f, -0.6f, 0.2f));  // nearer, 2 px away
+  const Eigen::Vector2d px = cam.Project(Eigen::Vector3d(0.1, -0.5, 0.2));
+  EXPECT_LT((cam.Project(Eigen::Vector3d(0.1, 0.5, 0.2)) - px).norm(), 1e-9);
+  // What the depth buffer holds under the pointer decides, not the nearness to the eye.
+  const auto pick = [&](double depth) {
+    return PickPoint(set, cam, px.x(), px.y(), Filled(cam, px.x(), px.y(), depth), 5.0);
+  };
+  EXPECT_EQ(pick(cam.DepthOf(Eigen::Vector3d(0.1, -0.5, 0.2))), front);
+  EXPECT_EQ(pick(cam.DepthOf(Eigen::Vector3d(0.1, 0.5, 0.2))), back);
+  EXPECT_EQ(pick(cam.DepthOf(Eigen::Vector3d(0.12, -0.6, 0.2))), aside);
+  // A depth no point has: the front-most one near the pointer.
+  EXPECT_EQ(pick(0.3), aside);
+  // Nothing drawn: nothing picked.
+  EXPECT_FALSE(pick(1.0).has_value());
+  // Erased points are not picked.
+  ASSERT_TRUE(set.Erase(set.id(front)));
+  EXPECT_EQ(pick(cam.DepthOf(Eigen::Vector3d(0.1, -0.5, 0.2))), aside);
+  const std::string text = DescribePoint(set, back);
+  EXPECT_NE(text.find("\"id\":1"), std::string::npos) << text;
+  EXPECT_NE(text.find("\"position\":[0.100000001,0.5,0.200000003]"), std::string::npos) << text;
 }
 
 }  // namespace

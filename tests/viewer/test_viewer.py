@@ -3,7 +3,8 @@
 
   silhouette   `scanclean-viewer scan.ply` (its private server) screenshots the scan; the
                silhouette (pixels that are not background) matches `scanclean render` of the same
-               camera with intersection over union >= 0.9.
+               camera with intersection over union >= 0.9; picking returns the point of the
+               file (by id) drawn under the pixel, and nothing on the background.
   stroke       a viewer joins a session of a real server and erases along a scripted stroke;
                the export holds exactly the points outside every brush of the stroke, and the
                screenshot changes where the stroke went.
@@ -192,10 +193,28 @@ def changed_pixels(a, b):
     return sum(pa != pb for ra, rb in zip(a, b) for pa, pb in zip(ra, rb))
 
 
+def front_pixel(points, p):
+    """Where world point p lands in a front view (y up) of `points` framed like the viewer."""
+    xs, ys = [q[0] for q in points], [q[1] for q in points]
+    scale = min(SIZE[0] * 0.92 / (max(xs) - min(xs)), SIZE[1] * 0.92 / (max(ys) - min(ys)))
+    return (SIZE[0] / 2 + (p[0] - (max(xs) + min(xs)) / 2) * scale,
+            SIZE[1] / 2 - (p[1] - (max(ys) + min(ys)) / 2) * scale)
+
+
 def case_silhouette(args, tmp):
+    import json
     shot = os.path.join(tmp, "viewer.png")
-    run_viewer(args, f"size {SIZE[0]}x{SIZE[1]}\nup y\nview front\nscreenshot {shot}\nquit\n",
-               extra=[args.scan])
+    out = run_viewer(args, f"size {SIZE[0]}x{SIZE[1]}\nup y\nview front\nscreenshot {shot}\n"
+                     "pick 200.5,150.5\npick 3,3\nquit\n", extra=[args.scan]).stdout.decode()
+    picks = [json.loads(l) for l in out.splitlines() if l.startswith('{"pick"')]
+    points = read_ascii_ply_vertices(args.scan)
+    hit = picks[0]["point"]
+    print(f"pick: {hit}")
+    assert hit is not None and picks[1]["point"] is None
+    # An unedited scan's ids are its file order: the id names the point reported.
+    assert all(abs(a - b) < 1e-6 for a, b in zip(points[hit["id"]], hit["position"]))
+    px = front_pixel(points, hit["position"])
+    assert abs(px[0] - 200.5) < 3 and abs(px[1] - 150.5) < 3, f"picked a point at {px}"
     ref = os.path.join(tmp, "render.png")
     subprocess.run([args.scanclean, "render", args.scan, "-o", ref, "--view", "front", "--up", "y",
                     "--size", f"{SIZE[0]}x{SIZE[1]}"], check=True, stdout=subprocess.DEVNULL)
@@ -483,13 +502,8 @@ def case_presence(args, tmp):
         cx = sum(x for x, _ in orange) / len(orange)
         cy = sum(y for _, y in orange) / len(orange)
         print(f"presence: {len(orange)} orange pixels around ({cx:.1f}, {cy:.1f})")
-        # Where Alice's centre lands: the viewer frames like `scanclean render`, so take the
-        # bounds' framing from the scan (front view, y up: x right, y up).
-        points = read_ascii_ply_vertices(args.scan)
-        xs, ys = [p[0] for p in points], [p[1] for p in points]
-        scale = min(SIZE[0] * 0.92 / (max(xs) - min(xs)), SIZE[1] * 0.92 / (max(ys) - min(ys)))
-        ex = SIZE[0] / 2 + (-0.02 - (max(xs) + min(xs)) / 2) * scale
-        ey = SIZE[1] / 2 - (0.12 - (max(ys) + min(ys)) / 2) * scale
+        # Where Alice's centre lands.
+        ex, ey = front_pixel(read_ascii_ply_vertices(args.scan), (-0.02, 0.12, 0.04))
         assert abs(cx - ex) < 3 and abs(cy - ey) < 3, f"the brush is drawn at ({cx}, {cy}), " \
             f"expected ({ex:.1f}, {ey:.1f})"
     finally:
