@@ -8,6 +8,7 @@
 #include <cstring>
 
 #include "absl/strings/str_cat.h"
+#include "server/core/io/file_bytes.h"
 
 namespace scanclean::render {
 namespace {
@@ -101,13 +102,24 @@ absl::Status WritePng(const Image& image, const std::string& path) {
   png.width = static_cast<png_uint_32>(image.width);
   png.height = static_cast<png_uint_32>(image.height);
   png.format = PNG_FORMAT_RGB;
-  if (png_image_write_to_file(&png, path.c_str(), 0, image.rgb.data(), image.width * 3, nullptr) ==
-      0) {
+  // Encoded in memory and written by the one file writer, so that a bad path fails the way
+  // every other output does (the errno text, NOT_FOUND for a missing directory, ...).
+  png_alloc_size_t size = 0;
+  if (png_image_write_to_memory(&png, nullptr, &size, 0, image.rgb.data(), image.width * 3,
+                                nullptr) == 0) {
     const std::string message = png.message;
     png_image_free(&png);
     return absl::InternalError(absl::StrCat("png '", path, "': ", message));
   }
-  return absl::OkStatus();
+  std::string bytes(size, '\0');
+  if (png_image_write_to_memory(&png, bytes.data(), &size, 0, image.rgb.data(), image.width * 3,
+                                nullptr) == 0) {
+    const std::string message = png.message;
+    png_image_free(&png);
+    return absl::InternalError(absl::StrCat("png '", path, "': ", message));
+  }
+  bytes.resize(size);
+  return WriteFileBytes(path, bytes);
 }
 
 absl::StatusOr<Image> ReadPng(const std::string& path) {

@@ -142,6 +142,36 @@ absl::StatusOr<ScalarType> FromProto(v1::ScalarType type, std::string_view field
   return FieldError(field, absl::StrCat("unknown scalar type ", static_cast<int>(type)));
 }
 
+void ToProto(const WriteReport& report, v1::FileSummary* out) {
+  out->set_format_detail(report.format_detail);
+  if (!report.las.has_value()) return;
+  v1::LasQuantization* las = out->mutable_las();
+  const auto vec = [](const Eigen::Vector3d& v, v1::Vec3* to) {
+    to->set_x(v.x());
+    to->set_y(v.y());
+    to->set_z(v.z());
+  };
+  vec(report.las->scale, las->mutable_scale());
+  vec(report.las->offset, las->mutable_offset());
+  las->set_from_source(report.las->from_source);
+  las->set_merged_positions(report.las->merged_positions);
+}
+
+WriteReport FromProto(const v1::FileSummary& summary) {
+  WriteReport report;
+  report.format_detail = summary.format_detail();
+  if (summary.has_las()) {
+    const auto vec = [](const v1::Vec3& v) { return Eigen::Vector3d(v.x(), v.y(), v.z()); };
+    LasQuantization las;
+    las.scale = vec(summary.las().scale());
+    las.offset = vec(summary.las().offset());
+    las.from_source = summary.las().from_source();
+    las.merged_positions = summary.las().merged_positions();
+    report.las = las;
+  }
+  return report;
+}
+
 v1::FileFormat ToProto(PointFormat format) {
   switch (format) {
     case PointFormat::kPly:

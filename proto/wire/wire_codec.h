@@ -30,6 +30,10 @@ v1::FileFormat ToProto(PointFormat format);
 // UNSPECIFIED maps to kUnknown (the caller decides from a file name).
 absl::StatusOr<PointFormat> FromProto(v1::FileFormat format, std::string_view field);
 
+// A writer's report (LAS scale and offset) and back.
+void ToProto(const WriteReport& report, v1::FileSummary* out);
+WriteReport FromProto(const v1::FileSummary& summary);
+
 // --- Geometry ------------------------------------------------------------------------------
 void ToProto(const Brush& brush, v1::Brush* out);
 // Validates the brush; errors are InvalidArgument naming `field` (e.g. "scope.brush").

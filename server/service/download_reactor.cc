@@ -63,9 +63,10 @@ class DownloadReactor : public grpc::ServerWriteReactor<v1::DownloadChunk> {
     std::size_t points = 0;
     absl::StatusOr<std::string> data = absl::InternalError("not written");
     {
-      PointSet copy = (*session)->Snapshot().first;
+      auto [copy, version] = (*session)->Snapshot();
       points = copy.size();
-      data = WritePointBuffer(copy, *format, options, &interrupter_);
+      version_ = version;
+      data = WritePointBuffer(copy, *format, options, &interrupter_, &report_);
     }
     if (!data.ok()) return data.status();
     data_ = *std::move(data);
@@ -86,7 +87,11 @@ class DownloadReactor : public grpc::ServerWriteReactor<v1::DownloadChunk> {
     }
     const std::size_t n = std::min(core_->options().download_chunk_bytes, data_.size() - offset_);
     chunk_.Clear();
-    if (offset_ == 0) chunk_.set_total_bytes(data_.size());
+    if (offset_ == 0) {
+      chunk_.set_total_bytes(data_.size());
+      chunk_.set_version(version_);
+      wire::ToProto(report_, chunk_.mutable_summary());
+    }
     chunk_.set_data(data_.substr(offset_, n));
     offset_ += n;
     if (data_.empty()) offset_ = 1;  // one empty chunk, then done
@@ -96,6 +101,8 @@ class DownloadReactor : public grpc::ServerWriteReactor<v1::DownloadChunk> {
   ServiceCore* core_;
   v1::DownloadRequest request_;
   std::string data_;
+  std::uint64_t version_ = 0;
+  WriteReport report_;
   std::size_t offset_ = 0;
   v1::DownloadChunk chunk_;
   Interrupter interrupter_;

@@ -116,6 +116,7 @@ grpc::ServerUnaryReactor* SelectCall(ServiceCore* core, grpc::CallbackServerCont
         absl::StatusOr<std::size_t> selected = ChangeSelection(*session, client, op, brush);
         if (!selected.ok()) return selected.status();
         response->set_selected(*selected);
+        response->set_version(session->version());
         spdlog::debug("session {} tool select client {}: {} selected", session->id(), client,
                       *selected);
         return absl::OkStatus();

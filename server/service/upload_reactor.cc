@@ -151,6 +151,8 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadRequest> {
     }
     FillSessionInfo(**session, response_->mutable_session());
     response_->set_dropped_invalid(report.dropped_invalid);
+    response_->set_format_detail(report.format_detail);
+    for (const std::string& warning : report.warnings) response_->add_warnings(warning);
     response_->set_milliseconds(
         std::chrono::duration<double, std::milli>(Clock::now() - start_).count());
     spdlog::info("session {} tool upload: {} points from {} ({} bytes) in {:.1f} ms",

@@ -1,6 +1,7 @@
 #include "server/core/io/io_util.h"
 
 #include <algorithm>
+#include <cctype>
 #include <charconv>
 #include <cmath>
 
@@ -321,16 +322,6 @@ bool Base64Decode(std::string_view text, std::string* bytes) {
   return absl::Base64Unescape(absl::string_view(text.data(), text.size()), bytes);
 }
 
-bool WorldFitsFloat32(const PointSet& set, std::span<const Slot> slots) {
-  if (set.origin().isZero()) return true;  // local positions are float32 already
-  constexpr double kMax = 3.0e38;
-  for (Slot s : slots) {
-    const Eigen::Vector3d w = set.ToWorld(set.positions()[s]);
-    if (!(w.cwiseAbs().maxCoeff() < kMax)) return false;
-  }
-  return true;
-}
-
 std::vector<Slot> LiveSlots(const PointSet& set) {
   std::vector<Slot> slots;
   slots.reserve(set.size());
@@ -340,27 +331,165 @@ std::vector<Slot> LiveSlots(const PointSet& set) {
   return slots;
 }
 
-std::uint8_t* StoreRadiusAndAttributes(const PointSet& set, Slot slot, std::uint8_t* dst) {
+// --- 16-bit colour ----------------------------------------------------------------------------
+
+std::optional<WideColor> FindWideColor(const PointSet& set) {
+  if (!set.has_colors()) return std::nullopt;
+  return FindWideAttributes(set);
+}
+
+std::optional<WideColor> FindWideAttributes(const PointSet& set) {
+  auto find = [&](std::string_view name) {
+    const int index = set.FindAttribute(name);
+    return index >= 0 && set.attributes()[index].type == ScalarType::kUInt16 ? index : -1;
+  };
+  WideColor wide{find("red"), find("green"), find("blue"), find("alpha")};
+  if (wide.red < 0 || wide.green < 0 || wide.blue < 0) return std::nullopt;
+  return wide;
+}
+
+std::uint8_t NarrowColor(double value, bool wide_range) {
+  const unsigned v = static_cast<unsigned>(QuantizeToType(ScalarType::kUInt16, value));
+  return static_cast<std::uint8_t>(wide_range ? v >> 8 : std::min(v, 255u));
+}
+
+void DeriveColors(const WideColor& wide, PointSet* set) {
+  set->EnableColors();
+  const int channels[4] = {wide.red, wide.green, wide.blue, wide.alpha};
+  bool wide_range = false;
+  for (Slot s = 0; s < set->slot_count() && !wide_range; ++s) {
+    if (!set->is_live(s)) continue;
+    for (int c = 0; c < 3; ++c) wide_range |= set->attribute(channels[c])[s] > 255.0;
+  }
+  for (Slot s = 0; s < set->slot_count(); ++s) {
+    if (!set->is_live(s)) continue;
+    std::uint8_t rgba[4] = {0, 0, 0, 255};
+    for (int c = 0; c < 4; ++c) {
+      if (channels[c] >= 0) rgba[c] = NarrowColor(set->attribute(channels[c])[s], wide_range);
+    }
+    // A 16-bit alpha is opaque at 65535 whatever the colour channels use.
+    if (wide.alpha >= 0) rgba[3] = NarrowColor(set->attribute(wide.alpha)[s], true);
+    set->mutable_colors()[s] = Rgba{rgba[0], rgba[1], rgba[2], rgba[3]};
+  }
+}
+
+// --- What a writer writes ---------------------------------------------------------------------
+
+namespace {
+
+bool ParseTriple(const std::map<std::string, std::string>& meta, const std::string& key,
+                 Eigen::Vector3d* out) {
+  auto it = meta.find(key);
+  if (it == meta.end()) return false;
+  const auto words = SplitWords(it->second);
+  if (words.size() != 3) return false;
+  for (int k = 0; k < 3; ++k) {
+    const char* end = words[k].data() + words[k].size();
+    if (ParseDouble(words[k].data(), end, &(*out)[k]) != end || !std::isfinite((*out)[k])) {
+      return false;
+    }
+  }
+  return true;
+}
+
+std::string Folded(std::string_view name, bool fold_case) {
+  std::string out(name);
+  if (fold_case) {
+    for (char& c : out) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  }
+  return out;
+}
+
+}  // namespace
+
+std::optional<std::pair<Eigen::Vector3d, Eigen::Vector3d>> LasGridFromMetadata(
+    const std::map<std::string, std::string>& meta) {
+  Eigen::Vector3d scale, offset;
+  if (!ParseTriple(meta, "las.scale", &scale) || !ParseTriple(meta, "las.offset", &offset)) {
+    return std::nullopt;
+  }
+  if (!(scale.minCoeff() > 0.0)) return std::nullopt;
+  return std::make_pair(scale, offset);
+}
+
+Eigen::Vector3d WritePlan::World(Slot slot) const {
+  Eigen::Vector3d w = set->origin() + set->positions()[slot].cast<double>();
+  if (las_grid.has_value()) {
+    const auto& [scale, offset] = *las_grid;
+    for (int k = 0; k < 3; ++k) {
+      const double q = std::nearbyint((w[k] - offset[k]) / scale[k]);
+      if (std::abs(q) < 2147483648.0) w[k] = q * scale[k] + offset[k];
+    }
+  }
+  return w;
+}
+
+bool WritePlan::WorldExactInFloat32() const {
+  if (set->origin().isZero() && !las_grid.has_value()) return true;  // float32 already
+  for (Slot s : slots) {
+    const Eigen::Vector3d w = World(s);
+    for (int k = 0; k < 3; ++k) {
+      if (static_cast<double>(static_cast<float>(w[k])) != w[k]) return false;
+    }
+  }
+  return true;
+}
+
+WritePlan PlanWrite(const PointSet& set, std::vector<std::string> taken, bool fold_case,
+                    bool wide_as_color) {
+  WritePlan plan;
+  plan.set = &set;
+  plan.slots = LiveSlots(set);
+  plan.las_grid = LasGridFromMetadata(set.metadata());
+  if (wide_as_color) plan.wide = FindWideColor(set);
+  std::vector<std::string> used;
+  for (const std::string& name : taken) used.push_back(Folded(name, fold_case));
+  auto is_used = [&](const std::string& name) {
+    return std::find(used.begin(), used.end(), Folded(name, fold_case)) != used.end();
+  };
+  for (int a = 0; a < static_cast<int>(set.attributes().size()); ++a) {
+    if (plan.wide.has_value() && (a == plan.wide->red || a == plan.wide->green ||
+                                  a == plan.wide->blue || a == plan.wide->alpha)) {
+      continue;
+    }
+    const std::string& own = set.attributes()[a].name;
+    std::string name = own;
+    for (int suffix = 2; is_used(name); ++suffix) name = absl::StrCat(own, "_", suffix);
+    used.push_back(Folded(name, fold_case));
+    plan.attributes.push_back(a);
+    plan.attribute_names.push_back(std::move(name));
+  }
+  return plan;
+}
+
+ScalarType PositionType(const WritePlan& plan, std::optional<ScalarType> source_type) {
+  if (source_type == ScalarType::kFloat64) return ScalarType::kFloat64;
+  return plan.WorldExactInFloat32() ? ScalarType::kFloat32 : ScalarType::kFloat64;
+}
+
+std::uint8_t* StoreRadiusAndAttributes(const WritePlan& plan, Slot slot, std::uint8_t* dst) {
+  const PointSet& set = *plan.set;
   if (set.has_radii()) {
     std::memcpy(dst, &set.radii()[slot], 4);
     dst += 4;
   }
-  for (std::size_t a = 0; a < set.attributes().size(); ++a) {
+  for (int a : plan.attributes) {
     const ScalarType type = set.attributes()[a].type;
-    StoreScalar(type, set.attribute(static_cast<int>(a))[slot], dst);
+    StoreScalar(type, set.attribute(a)[slot], dst);
     dst += ScalarTypeSize(type);
   }
   return dst;
 }
 
-void AppendRadiusAndAttributes(const PointSet& set, Slot slot, std::string* out) {
+void AppendRadiusAndAttributes(const WritePlan& plan, Slot slot, std::string* out) {
+  const PointSet& set = *plan.set;
   if (set.has_radii()) {
     *out += ' ';
     AppendFloat(set.radii()[slot], out);
   }
-  for (std::size_t a = 0; a < set.attributes().size(); ++a) {
+  for (int a : plan.attributes) {
     *out += ' ';
-    AppendNumber(set.attributes()[a].type, set.attribute(static_cast<int>(a))[slot], out);
+    AppendNumber(set.attributes()[a].type, set.attribute(a)[slot], out);
   }
 }
 

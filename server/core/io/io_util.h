@@ -11,9 +11,11 @@
 #include <cstring>
 #include <limits>
 #include <map>
+#include <optional>
 #include <span>
 #include <string>
 #include <string_view>
+#include <utility>
 #include <vector>
 
 #include "absl/status/status.h"
@@ -141,11 +143,6 @@ inline double LoadScalar(ScalarType type, const std::uint8_t* p, bool swap) {
 
 // Stores `value` converted to `type` at `dst` (little endian; integers saturate and round).
 void StoreScalar(ScalarType type, double value, std::uint8_t* dst);
-// The last columns of a point record, shared by the PLY and PCD writers: the splat radius
-// (float32, when the set has radii) and every extra attribute in its source type. Binary:
-// stores them at `dst` and returns the position after them. Ascii: appends " value" each.
-std::uint8_t* StoreRadiusAndAttributes(const PointSet& set, Slot slot, std::uint8_t* dst);
-void AppendRadiusAndAttributes(const PointSet& set, Slot slot, std::string* out);
 // Same, appended to `out`.
 void AppendScalar(ScalarType type, double value, std::string* out);
 // Converts `value` to what a `type` column can hold (rounding and saturating integers,
@@ -296,11 +293,65 @@ inline bool FiniteXyz(double x, double y, double z) {
 std::string Base64Encode(std::string_view bytes);
 bool Base64Decode(std::string_view text, std::string* bytes);
 
-// True when every world coordinate of the given points is finite as a float32.
-bool WorldFitsFloat32(const PointSet& set, std::span<const Slot> slots);
-
 // Slots of the live points of `set`, in slot order.
 std::vector<Slot> LiveSlots(const PointSet& set);
+
+// --- 16-bit colour ----------------------------------------------------------------------------
+// A 16-bit colour (LAS R G B; PLY ushort red green blue; PCD U2 red green blue) lives in a set
+// as the 8-bit colour column, which tools and pictures use, plus uint16 attributes `red`,
+// `green`, `blue` (and `alpha`) with the full values, which writers store in the file's
+// 16-bit colour fields instead of writing the colour twice.
+struct WideColor {
+  int red = -1, green = -1, blue = -1;  // attribute indices
+  int alpha = -1;                       // or -1
+};
+// The set's wide colour: a colour column and uint16 attributes red, green and blue.
+std::optional<WideColor> FindWideColor(const PointSet& set);
+// The uint16 attributes red, green and blue (and alpha), colour column or not.
+std::optional<WideColor> FindWideAttributes(const PointSet& set);
+// The 8-bit channel of a 16-bit colour value: `value >> 8` when the file uses the 16-bit range
+// (`wide_range`: some channel value above 255), else the value itself (many files hold 8-bit
+// colours in 16-bit fields).
+std::uint8_t NarrowColor(double value, bool wide_range);
+// Adds the colour column to `set` (when missing) and fills it from the wide attributes.
+void DeriveColors(const WideColor& wide, PointSet* set);
+
+// --- What a writer writes ---------------------------------------------------------------------
+// The scale and offset a LAS source left in the set's metadata (las.scale, las.offset).
+std::optional<std::pair<Eigen::Vector3d, Eigen::Vector3d>> LasGridFromMetadata(
+    const std::map<std::string, std::string>& meta);
+// The live slots in slot order, the attributes that get columns of their own (all but the wide
+// colour's, when the writer stores it as its colour) under names no other column of the file
+// uses, and the world positions.
+struct WritePlan {
+  std::vector<Slot> slots;
+  std::optional<WideColor> wide;             // set when the writer stores the wide colour
+  std::vector<int> attributes;               // attribute indices, in order
+  std::vector<std::string> attribute_names;  // aligned with `attributes`
+  // LAS grid of a LAS source (metadata las.scale, las.offset): positions are written at the
+  // source's quantum, so that LAS coordinates come back exactly in every format.
+  std::optional<std::pair<Eigen::Vector3d, Eigen::Vector3d>> las_grid;  // scale, offset
+  const PointSet* set = nullptr;
+
+  // World coordinates of `slot`.
+  Eigen::Vector3d World(Slot slot) const;
+  // True when every world coordinate equals its float32 rounding (float32 columns are exact).
+  bool WorldExactInFloat32() const;
+};
+// `taken`: the names of the file's other columns; an attribute whose name is taken (case
+// folded when `fold_case`, for text headers) or repeats an earlier one gets the first free
+// suffix _2, _3, ...  `wide_as_color`: the writer stores a wide colour in its colour columns.
+WritePlan PlanWrite(const PointSet& set, std::vector<std::string> taken, bool fold_case,
+                    bool wide_as_color);
+// The position type of a PLY/PCD writer: float32 when `source_type` (the file's, from
+// metadata) is not float64 and every coordinate is exact in float32, else float64.
+ScalarType PositionType(const WritePlan& plan, std::optional<ScalarType> source_type);
+
+// The last columns of a point record, shared by the PLY and PCD writers: the splat radius
+// (float32, when the set has radii) and the plan's attributes in their source types. Binary:
+// stores them at `dst` and returns the position after them. Ascii: appends " value" each.
+std::uint8_t* StoreRadiusAndAttributes(const WritePlan& plan, Slot slot, std::uint8_t* dst);
+void AppendRadiusAndAttributes(const WritePlan& plan, Slot slot, std::string* out);
 
 }  // namespace scanclean::io_internal
 

@@ -4,9 +4,12 @@
 #include <array>
 #include <cmath>
 #include <cstring>
+#include <span>
+#include <vector>
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "server/core/kd_index.h"
 #include "server/core/status_util.h"
 
 namespace scanclean::io_internal {
@@ -131,21 +134,6 @@ std::string Triple(double a, double b, double c) {
   return s;
 }
 
-bool ParseTriple(const std::map<std::string, std::string>& meta, const std::string& key,
-                 double out[3]) {
-  auto it = meta.find(key);
-  if (it == meta.end()) return false;
-  const auto words = SplitWords(it->second);
-  if (words.size() != 3) return false;
-  for (int k = 0; k < 3; ++k) {
-    if (!absl::SimpleAtod(absl::string_view(words[k].data(), words[k].size()), &out[k]) ||
-        !std::isfinite(out[k])) {
-      return false;
-    }
-  }
-  return true;
-}
-
 bool ParseMetaInt(const std::map<std::string, std::string>& meta, const std::string& key,
                   std::int64_t* out) {
   auto it = meta.find(key);
@@ -210,6 +198,132 @@ absl::Status WalkVlrs(const ReadContext& ctx, std::size_t begin, std::size_t end
     pos += total;
   }
   return absl::OkStatus();
+}
+
+// World position of `slot` on the integer grid of `q`.
+Eigen::Vector3i Quantize(const PointSet& set, Slot slot, const LasQuantization& q) {
+  Eigen::Vector3i cell;
+  for (int k = 0; k < 3; ++k) {
+    const double w = set.origin()[k] + static_cast<double>(set.positions()[slot][k]);
+    cell[k] = static_cast<std::int32_t>(std::llround((w - q.offset[k]) / q.scale[k]));
+  }
+  return cell;
+}
+
+// Distinct positions of `slots` that share a grid cell of `q` with another distinct position.
+std::uint64_t MergedPositions(const PointSet& set, std::span<const Slot> slots,
+                              const LasQuantization& q) {
+  std::vector<std::array<double, 3>> world(slots.size());
+  std::vector<std::array<std::int32_t, 3>> cells(slots.size());
+  for (std::size_t i = 0; i < slots.size(); ++i) {
+    const Eigen::Vector3d w = set.ToWorld(set.positions()[slots[i]]);
+    world[i] = {w.x(), w.y(), w.z()};
+    const Eigen::Vector3i c = Quantize(set, slots[i], q);
+    cells[i] = {c.x(), c.y(), c.z()};
+  }
+  auto distinct = [](auto& v) {
+    std::sort(v.begin(), v.end());
+    return static_cast<std::uint64_t>(std::unique(v.begin(), v.end()) - v.begin());
+  };
+  const std::uint64_t positions = distinct(world);
+  return positions - distinct(cells);
+}
+
+// The median distance from a point to its nearest neighbour at another position, over a
+// sample of up to 4096 points (every n/4096-th); 0 when no two positions differ.
+double MedianSpacing(const PointSet& set, std::span<const Slot> slots) {
+  KdIndex index;
+  if (!index.Build(set, slots).ok() || index.size() < 2) return 0.0;
+  constexpr std::size_t kSample = 4096;
+  const std::size_t stride = std::max<std::size_t>(1, slots.size() / kSample);
+  std::vector<double> spacing;
+  std::vector<Neighbor> neighbors;
+  for (std::size_t i = 0; i < slots.size(); i += stride) {
+    index.Knn(set.positions()[slots[i]], 8, &neighbors);
+    for (const Neighbor& n : neighbors) {
+      if (n.dist2 > 0.0f) {
+        spacing.push_back(std::sqrt(static_cast<double>(n.dist2)));
+        break;
+      }
+    }
+  }
+  if (spacing.empty()) return 0.0;
+  std::nth_element(spacing.begin(), spacing.begin() + spacing.size() / 2, spacing.end());
+  return spacing[spacing.size() / 2];
+}
+
+constexpr double kMaxInt32 = 2147483647.0;
+
+// The finest power of ten at which `lo..hi` fits 32-bit integers about `offset`.
+double FinestScale(double lo, double hi, double offset) {
+  const double reach = std::max({std::abs(lo - offset), std::abs(hi - offset), 1e-300});
+  return std::pow(10.0, std::ceil(std::log10(reach / kMaxInt32)));
+}
+
+// Scale and offset (see LasQuantization): a LAS source's, while the coordinates still fit
+// 32-bit integers with them; otherwise the rounded centre as offset and per axis the largest
+// power of ten at most 1/1000 of the median spacing (the extent's finest when that is finer),
+// refined tenfold while distinct positions would merge and the extent allows.
+absl::StatusOr<LasQuantization> ChooseQuantization(const PointSet& set, std::span<const Slot> slots,
+                                                   const Interrupter* interrupter) {
+  double lo[3] = {0, 0, 0}, hi[3] = {0, 0, 0};
+  for (std::size_t i = 0; i < slots.size(); ++i) {
+    const Eigen::Vector3d w = set.ToWorld(set.positions()[slots[i]]);
+    for (int k = 0; k < 3; ++k) {
+      lo[k] = i == 0 ? w[k] : std::min(lo[k], w[k]);
+      hi[k] = i == 0 ? w[k] : std::max(hi[k], w[k]);
+    }
+  }
+  LasQuantization q;
+  // (+ 0.0 turns a rounded -0 into 0.)
+  for (int k = 0; k < 3; ++k) q.offset[k] = std::round(0.5 * lo[k] + 0.5 * hi[k]) + 0.0;
+  auto fits = [&](int k) {
+    return std::abs((lo[k] - q.offset[k]) / q.scale[k]) < kMaxInt32 &&
+           std::abs((hi[k] - q.offset[k]) / q.scale[k]) < kMaxInt32;
+  };
+  if (auto grid = LasGridFromMetadata(set.metadata()); grid.has_value()) {
+    q.scale = grid->first;
+    q.offset = grid->second;
+    q.from_source = true;
+    for (int k = 0; k < 3; ++k) {
+      if (!fits(k)) q.from_source = false;
+    }
+    if (!q.from_source) {
+      for (int k = 0; k < 3; ++k) q.offset[k] = std::round(0.5 * lo[k] + 0.5 * hi[k]) + 0.0;
+    }
+  }
+  if (!q.from_source) {
+    const double extent = std::max({hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]});
+    double spacing = MedianSpacing(set, slots);
+    if (!(spacing > 0.0)) spacing = extent > 0.0 ? extent * 1e-4 : 1.0;
+    const double wanted = std::pow(10.0, std::floor(std::log10(spacing / 1000.0)));
+    for (int k = 0; k < 3; ++k) {
+      q.scale[k] = std::max(wanted, FinestScale(lo[k], hi[k], q.offset[k]));
+    }
+  }
+  for (int k = 0; k < 3; ++k) {
+    if (!fits(k) || !std::isfinite(q.scale[k]) || q.scale[k] <= 0.0) {
+      return absl::InvalidArgumentError(absl::StrCat("coordinates from ", lo[k], " to ", hi[k],
+                                                     " cannot be stored as LAS integers"));
+    }
+  }
+  if (WasCancelled(interrupter)) return absl::CancelledError("write cancelled");
+  q.merged_positions = MergedPositions(set, slots, q);
+  for (int refine = 0; !q.from_source && q.merged_positions > 0 && refine < 6; ++refine) {
+    LasQuantization finer = q;
+    bool any = false;
+    for (int k = 0; k < 3; ++k) {
+      const double next = q.scale[k] / 10.0;
+      if (next >= FinestScale(lo[k], hi[k], q.offset[k])) {
+        finer.scale[k] = next;
+        any = true;
+      }
+    }
+    if (!any) break;
+    finer.merged_positions = MergedPositions(set, slots, finer);
+    q = finer;
+  }
+  return q;
 }
 
 }  // namespace
@@ -397,7 +511,7 @@ absl::StatusOr<PointSet> ReadLas(const ReadContext& ctx) {
   double* blue = rgb ? col(kBlue) : nullptr;
   double* nir = format == 8 ? col(kNir) : nullptr;
   // 16-bit colour fields often hold 8-bit values; scale down only when they use the range.
-  const int shift = max_color > 255 ? 8 : 0;
+  const bool wide_range = max_color > 255;
   Rgba* colors = rgb ? set.mutable_colors().data() : nullptr;
 
   ReadProgress progress(ctx);
@@ -445,15 +559,16 @@ absl::StatusOr<PointSet> ReadLas(const ReadContext& ctx) {
       red[i] = r;
       green[i] = g;
       blue[i] = bl;
-      colors[i] = Rgba{static_cast<std::uint8_t>(r >> shift), static_cast<std::uint8_t>(g >> shift),
-                       static_cast<std::uint8_t>(bl >> shift), 255};
+      colors[i] = Rgba{NarrowColor(r, wide_range), NarrowColor(g, wide_range),
+                       NarrowColor(bl, wide_range), 255};
     }
     if (nir != nullptr) nir[i] = LoadLE<std::uint16_t>(p + 36);
   }
   return set;
 }
 
-absl::StatusOr<std::string> WriteLas(const PointSet& set, const Interrupter* interrupter) {
+absl::StatusOr<std::string> WriteLas(const PointSet& set, const Interrupter* interrupter,
+                                     LasQuantization* quantization) {
   const auto& meta = set.metadata();
   const std::vector<Slot> slots = LiveSlots(set);
   const int gps_index = set.FindAttribute("gps_time");
@@ -474,42 +589,12 @@ absl::StatusOr<std::string> WriteLas(const PointSet& set, const Interrupter* int
   const std::size_t record_length = MinRecordLength(format);
 
   // World coordinates, quantised with the scale and offset.
-  const Eigen::Vector3d origin = set.origin();
-  double lo[3] = {0, 0, 0}, hi[3] = {0, 0, 0};
-  for (std::size_t i = 0; i < slots.size(); ++i) {
-    for (int k = 0; k < 3; ++k) {
-      const double w = origin[k] + static_cast<double>(set.positions()[slots[i]][k]);
-      lo[k] = i == 0 ? w : std::min(lo[k], w);
-      hi[k] = i == 0 ? w : std::max(hi[k], w);
-    }
-  }
-  double scale[3] = {0.001, 0.001, 0.001};
-  double offset[3];
-  for (int k = 0; k < 3; ++k) offset[k] = std::round(0.5 * lo[k] + 0.5 * hi[k]);
-  double meta_scale[3], meta_offset[3];
-  if (ParseTriple(meta, "las.scale", meta_scale) && meta_scale[0] > 0 && meta_scale[1] > 0 &&
-      meta_scale[2] > 0) {
-    std::copy(meta_scale, meta_scale + 3, scale);
-    if (ParseTriple(meta, "las.offset", meta_offset))
-      std::copy(meta_offset, meta_offset + 3, offset);
-  }
-  for (int k = 0; k < 3; ++k) {
-    constexpr double kMaxInt = 2147483647.0;
-    auto fits = [&] {
-      return std::abs((lo[k] - offset[k]) / scale[k]) < kMaxInt &&
-             std::abs((hi[k] - offset[k]) / scale[k]) < kMaxInt;
-    };
-    if (!fits()) offset[k] = std::round(0.5 * lo[k] + 0.5 * hi[k]);
-    if (!fits()) {
-      // Coarsen the scale to the next power of ten that covers the extent.
-      const double extent = std::max(std::abs(lo[k] - offset[k]), std::abs(hi[k] - offset[k]));
-      scale[k] = std::pow(10.0, std::ceil(std::log10(extent / 2.0e9)));
-    }
-    if (!fits() || !std::isfinite(scale[k]) || scale[k] <= 0.0) {
-      return absl::InvalidArgumentError(absl::StrCat("coordinates from ", lo[k], " to ", hi[k],
-                                                     " cannot be stored as LAS integers"));
-    }
-  }
+  absl::StatusOr<LasQuantization> chosen = ChooseQuantization(set, slots, interrupter);
+  if (!chosen.ok()) return chosen.status();
+  const LasQuantization& q = *chosen;
+  if (quantization != nullptr) *quantization = q;
+  const double* scale = q.scale.data();
+  const double* offset = q.offset.data();
 
   // Variable length records from the source file.
   std::string vlrs, evlrs;
@@ -588,11 +673,10 @@ absl::StatusOr<std::string> WriteLas(const PointSet& set, const Interrupter* int
     if (!progress.Update(i)) return absl::CancelledError("write cancelled");
     const Slot s = slots[i];
     std::uint8_t* p = reinterpret_cast<std::uint8_t*>(out.data()) + data_start + i * record_length;
+    const Eigen::Vector3i cell = Quantize(set, s, q);
     for (int k = 0; k < 3; ++k) {
-      const double w = origin[k] + static_cast<double>(set.positions()[s][k]);
-      const std::int32_t q = static_cast<std::int32_t>(std::llround((w - offset[k]) / scale[k]));
-      std::memcpy(p + 4 * k, &q, 4);
-      const double back = q * scale[k] + offset[k];
+      std::memcpy(p + 4 * k, &cell[k], 4);
+      const double back = cell[k] * scale[k] + offset[k];
       qlo[k] = i == 0 ? back : std::min(qlo[k], back);
       qhi[k] = i == 0 ? back : std::max(qhi[k], back);
     }

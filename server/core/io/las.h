@@ -14,7 +14,9 @@
 namespace scanclean::io_internal {
 
 absl::StatusOr<PointSet> ReadLas(const ReadContext& ctx);
-absl::StatusOr<std::string> WriteLas(const PointSet& set, const Interrupter* interrupter);
+// `quantization` (may be null) receives the scale and offset used (see LasQuantization).
+absl::StatusOr<std::string> WriteLas(const PointSet& set, const Interrupter* interrupter,
+                                     LasQuantization* quantization);
 
 }  // namespace scanclean::io_internal
 

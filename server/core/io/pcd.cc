@@ -248,6 +248,11 @@ class PcdReader {
         }
         SetLayout(/*field_major=*/false);
         status = Decode(body);
+        if (const std::uint64_t extra = remaining - h_.points * record_; extra > 0) {
+          ctx_.report->warnings.push_back(absl::StrCat(
+              AbslView(ctx_.name), ": byte ", h_.body_offset + h_.points * record_, ": ", extra,
+              " bytes after the ", h_.points, " points the header declares were ignored"));
+        }
         break;
       }
       case DataKind::kBinaryCompressed: {
@@ -267,11 +272,19 @@ class PcdReader {
     if (!h_.viewpoint.empty()) builder_.metadata["pcd.viewpoint"] = h_.viewpoint;
     builder_.metadata["pcd.width"] = absl::StrCat(h_.width);
     builder_.metadata["pcd.height"] = absl::StrCat(h_.height);
+    absl::StatusOr<PointSet> set;
     if (direct_.has_value()) {
       for (auto& [key, value] : builder_.metadata) direct_->metadata()[key] = value;
-      return std::move(*direct_);
+      set = std::move(*direct_);
+    } else {
+      set = FinishPoints(ctx_.name, std::move(builder_));
     }
-    return FinishPoints(ctx_.name, std::move(builder_));
+    if (set.ok() && !set->has_colors()) {
+      // No packed colour but 16-bit red green blue fields: the colour column from them.
+      if (std::optional<WideColor> wide = FindWideAttributes(*set); wide)
+        DeriveColors(*wide, &*set);
+    }
+    return set;
   }
 
  private:
@@ -582,15 +595,6 @@ absl::StatusOr<PointSet> ReadPcd(const ReadContext& ctx) {
 absl::StatusOr<std::string> WritePcd(const PointSet& set, bool binary,
                                      const Interrupter* interrupter) {
   const auto& meta = set.metadata();
-  const std::vector<Slot> slots = LiveSlots(set);
-  ScalarType position_type = set.origin().isZero() ? ScalarType::kFloat32 : ScalarType::kFloat64;
-  if (auto it = meta.find("pcd.position_type"); it != meta.end()) {
-    if (it->second == "F4") position_type = ScalarType::kFloat32;
-    if (it->second == "F8") position_type = ScalarType::kFloat64;
-  }
-  if (position_type == ScalarType::kFloat32 && !WorldFitsFloat32(set, slots)) {
-    position_type = ScalarType::kFloat64;
-  }
   std::string color_field = "rgb";
   char color_letter = 'F';
   if (set.has_colors()) {
@@ -600,7 +604,7 @@ absl::StatusOr<std::string> WritePcd(const PointSet& set, bool binary,
       auto t = meta.find("pcd.color_type");
       color_letter = (t != meta.end() && t->second == "U") ? 'U' : 'F';
     } else {
-      for (Slot s : slots) {
+      for (Slot s : LiveSlots(set)) {
         if (set.colors()[s].a != 255) {
           color_field = "rgba";
           color_letter = 'U';
@@ -609,6 +613,24 @@ absl::StatusOr<std::string> WritePcd(const PointSet& set, bool binary,
       }
     }
   }
+  for (const AttributeSpec& spec : set.attributes()) {
+    if (spec.name.empty() || spec.name.find_first_of(" \t\r\n") != std::string::npos) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("attribute name '", spec.name, "' cannot be written to PCD"));
+    }
+  }
+  // A 16-bit colour keeps its own fields (red green blue, U2) next to the packed 8-bit colour
+  // every PCD reader understands: PCD has no 16-bit colour type.
+  const WritePlan plan = PlanWrite(
+      set, {"x", "y", "z", "normal_x", "normal_y", "normal_z", color_field, "radius", "_"},
+      /*fold_case=*/false, /*wide_as_color=*/false);
+  const std::vector<Slot>& slots = plan.slots;
+  std::optional<ScalarType> source_type;
+  if (auto it = meta.find("pcd.position_type"); it != meta.end()) {
+    if (it->second == "F4") source_type = ScalarType::kFloat32;
+    if (it->second == "F8") source_type = ScalarType::kFloat64;
+  }
+  const ScalarType position_type = PositionType(plan, source_type);
   struct OutField {
     std::string name;
     char letter;
@@ -630,12 +652,8 @@ absl::StatusOr<std::string> WritePcd(const PointSet& set, bool binary,
   }
   if (set.has_colors()) fields.push_back({color_field, color_letter, 4});
   if (set.has_radii()) add("radius", ScalarType::kFloat32);
-  for (const AttributeSpec& spec : set.attributes()) {
-    if (spec.name.find_first_of(" \t\r\n") != std::string::npos) {
-      return absl::InvalidArgumentError(
-          absl::StrCat("attribute name '", spec.name, "' cannot be written to PCD"));
-    }
-    add(spec.name, spec.type);
+  for (std::size_t i = 0; i < plan.attributes.size(); ++i) {
+    add(plan.attribute_names[i], set.attributes()[plan.attributes[i]].type);
   }
   std::string out = "# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS";
   for (const auto& f : fields) absl::StrAppend(&out, " ", f.name);
@@ -654,7 +672,6 @@ absl::StatusOr<std::string> WritePcd(const PointSet& set, bool binary,
   absl::StrAppend(&out, "\nWIDTH ", slots.size(), "\nHEIGHT 1\nVIEWPOINT ", viewpoint, "\nPOINTS ",
                   slots.size(), "\nDATA ", binary ? "binary" : "ascii", "\n");
 
-  const Eigen::Vector3d origin = set.origin();
   auto color_bits = [&](Rgba c) {
     const std::uint8_t a = color_field == "rgba" ? c.a : 255;
     return (static_cast<std::uint32_t>(a) << 24) | (static_cast<std::uint32_t>(c.r) << 16) |
@@ -671,8 +688,9 @@ absl::StatusOr<std::string> WritePcd(const PointSet& set, bool binary,
     for (std::size_t i = 0; i < slots.size(); ++i) {
       if (!progress.Update(i)) return absl::CancelledError("write cancelled");
       const Slot s = slots[i];
+      const Eigen::Vector3d w = plan.World(s);
       for (int k = 0; k < 3; ++k) {
-        StoreScalar(position_type, origin[k] + static_cast<double>(set.positions()[s][k]), dst);
+        StoreScalar(position_type, w[k], dst);
         dst += pos_size;
       }
       if (set.has_normals()) {
@@ -684,15 +702,16 @@ absl::StatusOr<std::string> WritePcd(const PointSet& set, bool binary,
         std::memcpy(dst, &bits, 4);
         dst += 4;
       }
-      dst = StoreRadiusAndAttributes(set, s, dst);
+      dst = StoreRadiusAndAttributes(plan, s, dst);
     }
   } else {
     for (std::size_t i = 0; i < slots.size(); ++i) {
       if (!progress.Update(i)) return absl::CancelledError("write cancelled");
       const Slot s = slots[i];
+      const Eigen::Vector3d w = plan.World(s);
       for (int k = 0; k < 3; ++k) {
         if (k > 0) out += ' ';
-        AppendNumber(position_type, origin[k] + static_cast<double>(set.positions()[s][k]), &out);
+        AppendNumber(position_type, w[k], &out);
       }
       if (set.has_normals()) {
         for (int k = 0; k < 3; ++k) {
@@ -704,7 +723,7 @@ absl::StatusOr<std::string> WritePcd(const PointSet& set, bool binary,
         out += ' ';
         AppendInt(color_bits(set.colors()[s]), &out);
       }
-      AppendRadiusAndAttributes(set, s, &out);
+      AppendRadiusAndAttributes(plan, s, &out);
       out += '\n';
     }
   }

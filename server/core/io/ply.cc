@@ -1,6 +1,7 @@
 #include "server/core/io/ply.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstring>
 #include <optional>
@@ -259,9 +260,14 @@ absl::StatusOr<std::vector<Op>> PlanVertex(const ReadContext& ctx, const Element
   const int ir = find("red"), ig = find("green"), ib = find("blue"), ia = find("alpha");
   if (ir >= 0 && ig >= 0 && ib >= 0) {
     const ScalarType type = vertex.properties[ir].type;
-    const bool usable = type == ScalarType::kUInt8 || type == ScalarType::kUInt16 ||
-                        type == ScalarType::kFloat32 || type == ScalarType::kFloat64;
-    if (usable && vertex.properties[ig].type == type && vertex.properties[ib].type == type) {
+    const bool same = vertex.properties[ig].type == type && vertex.properties[ib].type == type;
+    const bool usable =
+        type == ScalarType::kUInt8 || type == ScalarType::kFloat32 || type == ScalarType::kFloat64;
+    if (same && type == ScalarType::kUInt16) {
+      // 16-bit colour: kept as uint16 attributes red green blue (alpha), the colour column
+      // derived from them once every vertex is read (see WideColor).
+      builder->metadata["ply.color_type"] = std::string(ScalarTypeName(type));
+    } else if (usable && same) {
       ops[ir].target = Target::kRed;
       ops[ig].target = Target::kGreen;
       ops[ib].target = Target::kBlue;
@@ -423,6 +429,7 @@ class PlyReader {
       }
       if (!s.ok()) return s;
     }
+    WarnAboutTrailingData(ascii);
     ctx_.report->format_detail =
         ascii ? "ply ascii"
               : (header_.encoding == Encoding::kBinaryBig ? "ply binary_big_endian"
@@ -433,15 +440,42 @@ class PlyReader {
     if (!header_.obj_info.empty()) {
       builder_.metadata["ply.obj_info"] = absl::StrJoin(header_.obj_info, "\n");
     }
+    absl::StatusOr<PointSet> set;
     if (direct_.has_value()) {
       for (auto& [key, value] : builder_.metadata) direct_->metadata()[key] = value;
-      return std::move(*direct_);
+      set = std::move(*direct_);
+    } else {
+      set = FinishPoints(ctx_.name, std::move(builder_));
     }
-    return FinishPoints(ctx_.name, std::move(builder_));
+    if (set.ok()) DeriveWideColor(&*set);
+    return set;
   }
 
  private:
   std::uint64_t Remaining() const { return ctx_.bytes.size() - pos_; }
+
+  // Bytes after the last element the header declares are ignored, with a warning: the header
+  // may be out of step with the data (a count too small, a property missing).
+  void WarnAboutTrailingData(bool ascii) {
+    std::size_t end = ascii ? scanner_->offset() : pos_;
+    if (ascii) {
+      while (end < ctx_.bytes.size() && TextScanner::IsSpace(static_cast<char>(ctx_.bytes[end]))) {
+        ++end;
+      }
+    }
+    if (end >= ctx_.bytes.size()) return;
+    ctx_.report->warnings.push_back(absl::StrCat(
+        AbslView(ctx_.name), ": byte ", end, ": ", ctx_.bytes.size() - end,
+        " bytes after the last element the header declares were ignored (does the header "
+        "count every vertex and property?)"));
+  }
+
+  // A `ushort red green blue` file: the colour column from the 16-bit attributes.
+  static void DeriveWideColor(PointSet* set) {
+    auto it = set->metadata().find("ply.color_type");
+    if (it == set->metadata().end() || it->second != ScalarTypeName(ScalarType::kUInt16)) return;
+    if (std::optional<WideColor> wide = FindWideAttributes(*set); wide) DeriveColors(*wide, set);
+  }
 
   absl::Status Truncated(const Element& e, std::uint64_t index, std::uint64_t need) {
     return ErrorAtByte(
@@ -732,40 +766,39 @@ absl::StatusOr<PointSet> ReadPly(const ReadContext& ctx) {
   return reader.Run();
 }
 
-absl::StatusOr<std::string> WritePly(const PointSet& set, bool binary,
-                                     const Interrupter* interrupter) {
+namespace {
+
+// The colour columns a PLY writer uses: a set's 16-bit colour as `ushort`, from its wide
+// attributes; otherwise the colour column as `uchar`, or as the float type it was read with.
+struct PlyColor {
+  bool write = false;
+  ScalarType type = ScalarType::kUInt8;
+  bool alpha = false;
+};
+
+PlyColor PlanColor(const PointSet& set, const WritePlan& plan, bool wide) {
+  PlyColor color;
+  // A 16-bit colour is written as its uint16 attributes, where they stand among the others.
+  if (!set.has_colors() || wide) return color;
+  color.write = true;
   const auto& meta = set.metadata();
-  ScalarType position_type = set.origin().isZero() ? ScalarType::kFloat32 : ScalarType::kFloat64;
-  if (auto it = meta.find("ply.position_type"); it != meta.end()) {
-    ScalarType t;
-    if (ParseScalarTypeName(it->second, &t) &&
-        (t == ScalarType::kFloat32 || t == ScalarType::kFloat64)) {
-      position_type = t;
-    }
-  }
-  ScalarType color_type = ScalarType::kUInt8;
   if (auto it = meta.find("ply.color_type"); it != meta.end()) {
     ScalarType t;
     if (ParseScalarTypeName(it->second, &t) &&
-        (t == ScalarType::kUInt8 || t == ScalarType::kUInt16 || t == ScalarType::kFloat32 ||
-         t == ScalarType::kFloat64)) {
-      color_type = t;
+        (t == ScalarType::kUInt16 || t == ScalarType::kFloat32 || t == ScalarType::kFloat64)) {
+      color.type = t;
     }
   }
-  const std::vector<Slot> slots = LiveSlots(set);
-  if (position_type == ScalarType::kFloat32 && !WorldFitsFloat32(set, slots)) {
-    position_type = ScalarType::kFloat64;
+  color.alpha = meta.count("ply.color_alpha") > 0;
+  for (std::size_t i = 0; i < plan.slots.size() && !color.alpha; ++i) {
+    color.alpha = set.colors()[plan.slots[i]].a != 255;
   }
-  bool alpha = meta.count("ply.color_alpha") > 0;
-  if (set.has_colors() && !alpha) {
-    for (Slot s : slots) {
-      if (set.colors()[s].a != 255) {
-        alpha = true;
-        break;
-      }
-    }
-  }
+  return color;
+}
 
+std::string PlyHeader(const PointSet& set, const WritePlan& plan, ScalarType position_type,
+                      const PlyColor& color, bool binary) {
+  const auto& meta = set.metadata();
   std::string out = "ply\n";
   absl::StrAppend(&out, "format ", binary ? "binary_little_endian" : "ascii", " 1.0\n");
   auto append_lines = [&](std::string_view key, std::string_view prefix) {
@@ -778,44 +811,68 @@ absl::StatusOr<std::string> WritePly(const PointSet& set, bool binary,
   };
   append_lines("ply.comment", "comment");
   append_lines("ply.obj_info", "obj_info");
-  absl::StrAppend(&out, "element vertex ", slots.size(), "\n");
+  absl::StrAppend(&out, "element vertex ", plan.slots.size(), "\n");
   auto property = [&](ScalarType type, std::string_view name) {
     absl::StrAppend(&out, "property ", AbslView(PlyTypeName(type)), " ", AbslView(name), "\n");
   };
-  property(position_type, "x");
-  property(position_type, "y");
-  property(position_type, "z");
+  for (const char* axis : {"x", "y", "z"}) property(position_type, axis);
   if (set.has_normals()) {
-    property(ScalarType::kFloat32, "nx");
-    property(ScalarType::kFloat32, "ny");
-    property(ScalarType::kFloat32, "nz");
+    for (const char* axis : {"nx", "ny", "nz"}) property(ScalarType::kFloat32, axis);
   }
-  if (set.has_colors()) {
-    property(color_type, "red");
-    property(color_type, "green");
-    property(color_type, "blue");
-    if (alpha) property(color_type, "alpha");
+  if (color.write) {
+    for (const char* channel : {"red", "green", "blue"}) property(color.type, channel);
+    if (color.alpha) property(color.type, "alpha");
   }
   if (set.has_radii()) property(ScalarType::kFloat32, "radius");
+  for (std::size_t i = 0; i < plan.attributes.size(); ++i) {
+    property(set.attributes()[plan.attributes[i]].type, plan.attribute_names[i]);
+  }
+  out += "end_header\n";
+  return out;
+}
+
+// The colour channels of one point in the file's type.
+std::array<double, 4> ColorValues(const PointSet& set, const PlyColor& color, Slot s) {
+  const Rgba c = set.colors()[s];
+  return {ValueFromColor(color.type, c.r), ValueFromColor(color.type, c.g),
+          ValueFromColor(color.type, c.b), ValueFromColor(color.type, c.a)};
+}
+
+}  // namespace
+
+absl::StatusOr<std::string> WritePly(const PointSet& set, bool binary,
+                                     const Interrupter* interrupter) {
   for (const AttributeSpec& spec : set.attributes()) {
-    if (spec.name.find_first_of(" \t\r\n") != std::string::npos) {
+    if (spec.name.empty() || spec.name.find_first_of(" \t\r\n") != std::string::npos) {
       return absl::InvalidArgumentError(
           absl::StrCat("attribute name '", spec.name, "' cannot be written to PLY"));
     }
-    property(spec.type, spec.name);
   }
-  out += "end_header\n";
+  // A 16-bit colour (WideColor) goes out as `ushort red green blue` from its attributes, in
+  // their place among the attributes, so that it reads back into the same schema and order.
+  const bool wide = FindWideColor(set).has_value();
+  std::vector<std::string> taken = {"x", "y", "z", "nx", "ny", "nz", "radius"};
+  if (!wide) taken.insert(taken.end(), {"red", "green", "blue", "alpha"});
+  const WritePlan plan = PlanWrite(set, taken, /*fold_case=*/false, /*wide_as_color=*/false);
+  std::optional<ScalarType> source_type;
+  if (auto it = set.metadata().find("ply.position_type"); it != set.metadata().end()) {
+    ScalarType t;
+    if (ParseScalarTypeName(it->second, &t)) source_type = t;
+  }
+  const ScalarType position_type = PositionType(plan, source_type);
+  const PlyColor color = PlanColor(set, plan, wide);
+  std::string out = PlyHeader(set, plan, position_type, color, binary);
 
-  const Eigen::Vector3d origin = set.origin();
-  const bool zero_origin = origin.isZero();
   const int pos_size = ScalarTypeSize(position_type);
-  const int color_size = ScalarTypeSize(color_type);
+  const int color_size = ScalarTypeSize(color.type);
+  const int channels = color.alpha ? 4 : 3;
   std::size_t record = 3 * pos_size;
   if (set.has_normals()) record += 12;
-  if (set.has_colors()) record += (alpha ? 4 : 3) * color_size;
+  if (color.write) record += channels * color_size;
   if (set.has_radii()) record += 4;
-  for (const AttributeSpec& spec : set.attributes()) record += ScalarTypeSize(spec.type);
+  for (int a : plan.attributes) record += ScalarTypeSize(set.attributes()[a].type);
 
+  const std::vector<Slot>& slots = plan.slots;
   WriteProgress progress(interrupter, slots.size());
   if (binary) {
     const std::size_t header_size = out.size();
@@ -824,35 +881,23 @@ absl::StatusOr<std::string> WritePly(const PointSet& set, bool binary,
     for (std::size_t i = 0; i < slots.size(); ++i) {
       if (!progress.Update(i)) return absl::CancelledError("write cancelled");
       const Slot s = slots[i];
-      const Eigen::Vector3f& p = set.positions()[s];
-      if (position_type == ScalarType::kFloat32 && zero_origin) {
-        std::memcpy(dst, p.data(), 12);
-        dst += 12;
-      } else {
-        for (int k = 0; k < 3; ++k) {
-          StoreScalar(position_type, origin[k] + static_cast<double>(p[k]), dst);
-          dst += pos_size;
-        }
+      const Eigen::Vector3d w = plan.World(s);
+      for (int k = 0; k < 3; ++k) {
+        StoreScalar(position_type, w[k], dst);
+        dst += pos_size;
       }
       if (set.has_normals()) {
         std::memcpy(dst, set.normals()[s].data(), 12);
         dst += 12;
       }
-      if (set.has_colors()) {
-        const Rgba c = set.colors()[s];
-        if (color_type == ScalarType::kUInt8) {
-          dst[0] = c.r, dst[1] = c.g, dst[2] = c.b;
-          if (alpha) dst[3] = c.a;
-          dst += alpha ? 4 : 3;
-        } else {
-          const std::uint8_t channels[4] = {c.r, c.g, c.b, c.a};
-          for (int k = 0; k < (alpha ? 4 : 3); ++k) {
-            StoreScalar(color_type, ValueFromColor(color_type, channels[k]), dst);
-            dst += color_size;
-          }
+      if (color.write) {
+        const std::array<double, 4> values = ColorValues(set, color, s);
+        for (int k = 0; k < channels; ++k) {
+          StoreScalar(color.type, values[k], dst);
+          dst += color_size;
         }
       }
-      dst = StoreRadiusAndAttributes(set, s, dst);
+      dst = StoreRadiusAndAttributes(plan, s, dst);
     }
     ReportProgress(interrupter, "write", 1.0);
     return out;
@@ -861,10 +906,10 @@ absl::StatusOr<std::string> WritePly(const PointSet& set, bool binary,
   for (std::size_t i = 0; i < slots.size(); ++i) {
     if (!progress.Update(i)) return absl::CancelledError("write cancelled");
     const Slot s = slots[i];
-    const Eigen::Vector3f& p = set.positions()[s];
+    const Eigen::Vector3d w = plan.World(s);
     for (int k = 0; k < 3; ++k) {
       if (k > 0) out += ' ';
-      AppendNumber(position_type, origin[k] + static_cast<double>(p[k]), &out);
+      AppendNumber(position_type, w[k], &out);
     }
     if (set.has_normals()) {
       for (int k = 0; k < 3; ++k) {
@@ -872,15 +917,14 @@ absl::StatusOr<std::string> WritePly(const PointSet& set, bool binary,
         AppendFloat(set.normals()[s][k], &out);
       }
     }
-    if (set.has_colors()) {
-      const Rgba c = set.colors()[s];
-      const std::uint8_t channels[4] = {c.r, c.g, c.b, c.a};
-      for (int k = 0; k < (alpha ? 4 : 3); ++k) {
+    if (color.write) {
+      const std::array<double, 4> values = ColorValues(set, color, s);
+      for (int k = 0; k < channels; ++k) {
         out += ' ';
-        AppendNumber(color_type, ValueFromColor(color_type, channels[k]), &out);
+        AppendNumber(color.type, values[k], &out);
       }
     }
-    AppendRadiusAndAttributes(set, s, &out);
+    AppendRadiusAndAttributes(plan, s, &out);
     out += '\n';
   }
   ReportProgress(interrupter, "write", 1.0);

@@ -2,10 +2,13 @@
 #ifndef SCANCLEAN_SERVER_CORE_IO_POINT_FILE_H_
 #define SCANCLEAN_SERVER_CORE_IO_POINT_FILE_H_
 
+#include <Eigen/Core>
 #include <cstdint>
+#include <optional>
 #include <span>
 #include <string>
 #include <string_view>
+#include <vector>
 
 #include "absl/status/statusor.h"
 #include "server/core/interrupter.h"
@@ -16,9 +19,10 @@ namespace scanclean {
 enum class PointFormat { kUnknown, kPly, kPcd, kLas, kXyz, kObj };
 
 // Format from a file name's extension (.ply .pcd .las .xyz .txt .csv .pts .obj); kUnknown
-// otherwise.
+// otherwise. The extensions, as one line for messages: ".ply .pcd .las .xyz .txt .csv .pts .obj".
 PointFormat FormatFromPath(std::string_view path);
 std::string_view FormatName(PointFormat format);
+std::string_view KnownExtensions();
 
 // Limits that keep a reader from trusting a header: no allocation is sized from a count
 // before the bytes behind it are known to exist, and nothing larger than these is accepted.
@@ -33,11 +37,16 @@ struct ReadReport {
   std::uint64_t points_in_file = 0;   // as the header states (all points, valid or not)
   std::uint64_t dropped_invalid = 0;  // NaN/inf points dropped (organised clouds)
   std::string format_detail;          // e.g. "ply binary_little_endian", "las 1.2 pdf 3"
+  // What the file holds that the reader did not use but the user should hear about, e.g.
+  // bytes after the last element a binary PLY header declares. One sentence each.
+  std::vector<std::string> warnings;
 };
 
 struct ReadOptions {
   ReadLimits limits;
-  // Format override; kUnknown picks by extension (then by content sniffing for buffers).
+  // Format override; kUnknown picks by extension. A name without a known extension is read
+  // when its first bytes carry a format's signature (`ply`, `LASF`, a PCD header); anything
+  // else is an InvalidArgument naming the extension.
   PointFormat format = PointFormat::kUnknown;
   // Formats other than PCD reject points with a NaN/inf coordinate (an error naming the
   // point); set this to drop and count them in ReadReport::dropped_invalid instead. PCD always
@@ -63,15 +72,46 @@ struct WriteOptions {
   bool binary = true;                          // PLY/PCD: binary (little endian) or ascii
 };
 
+// How a LAS file holds its coordinates: world = offset + scale * integer, per axis.
+struct LasQuantization {
+  Eigen::Vector3d scale = Eigen::Vector3d::Zero();
+  Eigen::Vector3d offset = Eigen::Vector3d::Zero();
+  // Kept from the LAS file the points came from (metadata las.scale, las.offset), rather
+  // than chosen from the data's extent and spacing.
+  bool from_source = false;
+  // Distinct positions of the set that share one LAS position after quantisation (0 unless
+  // points lie closer than the finest scale that the extent leaves to 32-bit integers, or
+  // than the source's scale).
+  std::uint64_t merged_positions = 0;
+};
+
+// What a writer reports besides the bytes.
+struct WriteReport {
+  std::string format_detail;  // e.g. "ply binary_little_endian", "las 1.2 pdf 3"
+  std::uint64_t points = 0;
+  std::optional<LasQuantization> las;  // LAS only
+};
+
 // Writes the live points of `set` (world coordinates = origin + position) with every column
-// and attribute it has. LAS keeps scale/offset from metadata when present.
+// and attribute it has, each under a name of its own (docs/formats.md). LAS keeps scale and
+// offset from metadata when present and otherwise chooses them from the data (see
+// LasQuantization). The file appears complete or not at all (written next to `path` and
+// renamed). File system errors carry the errno text and the matching code (NotFound for a
+// missing directory, PermissionDenied, ...).
 absl::Status WritePointFile(const PointSet& set, const std::string& path,
                             const WriteOptions& options = {},
-                            const Interrupter* interrupter = nullptr);
+                            const Interrupter* interrupter = nullptr,
+                            WriteReport* report = nullptr);
 // Same, into memory.
 absl::StatusOr<std::string> WritePointBuffer(const PointSet& set, PointFormat format,
                                              const WriteOptions& options = {},
-                                             const Interrupter* interrupter = nullptr);
+                                             const Interrupter* interrupter = nullptr,
+                                             WriteReport* report = nullptr);
+
+// Checks, before any work is done, that a point file can be written at `path`: a known
+// extension, an existing directory to hold it, and no directory of that name. The errors
+// are those WritePointFile would give later.
+absl::Status CheckOutputPath(const std::string& path);
 
 }  // namespace scanclean
 

@@ -104,6 +104,31 @@ std::uint8_t ColorChannel(double v, bool unit_range) {
   return static_cast<std::uint8_t>(std::lround(v));
 }
 
+// Finishes a text cloud whose colour columns hold 16-bit values (some above 255): they become
+// the uint16 attributes red, green, blue (alpha) and the colour column is derived from them.
+absl::StatusOr<PointSet> FinishWideColor(const ReadContext& ctx, bool has_alpha,
+                                         const std::vector<double>& color_values,
+                                         PointBuilder&& b) {
+  const char* names[4] = {"red", "green", "blue", "alpha"};
+  b.has_colors = false;
+  for (int c = 0; c < (has_alpha ? 4 : 3); ++c) {
+    int index = -1;
+    if (absl::Status s = b.AddAttribute(ctx.name, {names[c], ScalarType::kUInt16}, &index);
+        !s.ok()) {
+      return s;
+    }
+    std::vector<double>& column = b.attributes[index];
+    column.resize(b.size());
+    for (std::size_t i = 0; i < b.size(); ++i) {
+      column[i] = QuantizeToType(ScalarType::kUInt16, color_values[4 * i + c]);
+    }
+  }
+  absl::StatusOr<PointSet> set = FinishPoints(ctx.name, std::move(b));
+  if (!set.ok()) return set.status();
+  if (std::optional<WideColor> wide = FindWideAttributes(*set); wide) DeriveColors(*wide, &*set);
+  return set;
+}
+
 }  // namespace
 
 absl::StatusOr<PointSet> ReadXyz(const ReadContext& ctx) {
@@ -116,6 +141,7 @@ absl::StatusOr<PointSet> ReadXyz(const ReadContext& ctx) {
   std::vector<double> color_values;  // 4 per point, converted at the end
   bool have_layout = false;
   bool any_color_above_one = false;
+  bool any_color_above_255 = false;
   bool any_fraction = false;
   bool has_alpha = false;
   std::string_view line;
@@ -284,6 +310,7 @@ absl::StatusOr<PointSet> ReadXyz(const ReadContext& ctx) {
     if (b.has_colors) {
       for (int k = 0; k < (has_alpha ? 4 : 3); ++k) {
         any_color_above_one |= rgba[k] > 1.0;
+        any_color_above_255 |= rgba[k] > 255.0;
         any_fraction |= rgba[k] != std::floor(rgba[k]);
       }
       color_values.insert(color_values.end(), rgba, rgba + 4);
@@ -293,6 +320,10 @@ absl::StatusOr<PointSet> ReadXyz(const ReadContext& ctx) {
   }
   ctx.report->points_in_file = b.size() + ctx.report->dropped_invalid;
   ctx.report->format_detail = "xyz text";
+  if (b.has_colors && any_color_above_255 && !any_fraction) {
+    // 16-bit colour: the values as uint16 attributes, the colour column derived (WideColor).
+    return FinishWideColor(ctx, has_alpha, color_values, std::move(b));
+  }
   if (b.has_colors) {
     // Colours are 0..255 unless every value lies in [0, 1] with some fractions.
     const bool unit = !any_color_above_one && any_fraction;
@@ -385,9 +416,22 @@ absl::StatusOr<PointSet> ReadObj(const ReadContext& ctx) {
 
 absl::StatusOr<std::string> WriteXyz(const PointSet& set, char separator,
                                      const Interrupter* interrupter) {
-  const std::vector<Slot> slots = LiveSlots(set);
-  bool alpha = false;
-  if (set.has_colors()) {
+  for (const AttributeSpec& spec : set.attributes()) {
+    if (spec.name.empty() || spec.name.find_first_of(" \t\r\n,;#") != std::string::npos ||
+        StartsNumeric(spec.name)) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("attribute name '", spec.name, "' cannot be written as a text column"));
+    }
+  }
+  // Column names are matched case-insensitively when read back, so they must differ so too.
+  const WritePlan plan =
+      PlanWrite(set,
+                {"x", "y", "z", "r", "g", "b", "a", "red", "green", "blue", "alpha", "nx", "ny",
+                 "nz", "normal_x", "normal_y", "normal_z", "radius"},
+                /*fold_case=*/true, /*wide_as_color=*/true);
+  const std::vector<Slot>& slots = plan.slots;
+  bool alpha = plan.wide.has_value() && plan.wide->alpha >= 0;
+  if (set.has_colors() && !plan.wide.has_value()) {
     for (Slot s : slots) alpha |= set.colors()[s].a != 255;
   }
   std::string out = "x";
@@ -409,32 +453,29 @@ absl::StatusOr<std::string> WriteXyz(const PointSet& set, char separator,
     name("nz");
   }
   if (set.has_radii()) name("radius");
-  for (const AttributeSpec& spec : set.attributes()) {
-    if (spec.name.find_first_of(" \t\r\n,;#") != std::string::npos || StartsNumeric(spec.name)) {
-      return absl::InvalidArgumentError(
-          absl::StrCat("attribute name '", spec.name, "' cannot be written as a text column"));
-    }
-    name(spec.name);
-  }
+  for (const std::string& n : plan.attribute_names) name(n);
   out += '\n';
-  const Eigen::Vector3d origin = set.origin();
   WriteProgress progress(interrupter, slots.size());
   for (std::size_t i = 0; i < slots.size(); ++i) {
     if (!progress.Update(i)) return absl::CancelledError("write cancelled");
     const Slot s = slots[i];
+    const Eigen::Vector3d w = plan.World(s);
     for (int k = 0; k < 3; ++k) {
       if (k > 0) out += separator;
-      AppendDouble(origin[k] + static_cast<double>(set.positions()[s][k]), &out);
+      AppendDouble(w[k], &out);
     }
     if (set.has_colors()) {
       const Rgba c = set.colors()[s];
-      for (int v : {int{c.r}, int{c.g}, int{c.b}}) {
-        out += separator;
-        AppendInt(v, &out);
+      std::int64_t channels[4] = {c.r, c.g, c.b, c.a};
+      if (plan.wide.has_value()) {
+        const int wide[4] = {plan.wide->red, plan.wide->green, plan.wide->blue, plan.wide->alpha};
+        for (int k = 0; k < 4; ++k) {
+          channels[k] = wide[k] >= 0 ? static_cast<std::int64_t>(set.attribute(wide[k])[s]) : 65535;
+        }
       }
-      if (alpha) {
+      for (int k = 0; k < (alpha ? 4 : 3); ++k) {
         out += separator;
-        AppendInt(c.a, &out);
+        AppendInt(channels[k], &out);
       }
     }
     if (set.has_normals()) {
@@ -447,11 +488,11 @@ absl::StatusOr<std::string> WriteXyz(const PointSet& set, char separator,
       out += separator;
       AppendFloat(set.radii()[s], &out);
     }
-    for (std::size_t a = 0; a < set.attributes().size(); ++a) {
+    for (int a : plan.attributes) {
       out += separator;
       // Exact decimal of the stored double: the column comes back as float64.
       const ScalarType type = set.attributes()[a].type;
-      const double value = set.attribute(static_cast<int>(a))[s];
+      const double value = set.attribute(a)[s];
       if (IsIntegerType(type)) {
         AppendNumber(type, value, &out);
       } else {
@@ -465,17 +506,18 @@ absl::StatusOr<std::string> WriteXyz(const PointSet& set, char separator,
 }
 
 absl::StatusOr<std::string> WriteObj(const PointSet& set, const Interrupter* interrupter) {
-  const std::vector<Slot> slots = LiveSlots(set);
+  const WritePlan plan = PlanWrite(set, {}, /*fold_case=*/false, /*wide_as_color=*/false);
+  const std::vector<Slot>& slots = plan.slots;
   std::string out = "# scanclean point export: vertices only\n";
-  const Eigen::Vector3d origin = set.origin();
   WriteProgress progress(interrupter, slots.size());
   for (std::size_t i = 0; i < slots.size(); ++i) {
     if (!progress.Update(i)) return absl::CancelledError("write cancelled");
     const Slot s = slots[i];
     out += 'v';
+    const Eigen::Vector3d w = plan.World(s);
     for (int k = 0; k < 3; ++k) {
       out += ' ';
-      AppendDouble(origin[k] + static_cast<double>(set.positions()[s][k]), &out);
+      AppendDouble(w[k], &out);
     }
     if (set.has_colors()) {
       const Rgba c = set.colors()[s];

@@ -190,20 +190,27 @@ TEST(LasTest, DefaultsForSetsWithoutLasMetadata) {
   o.normals = false;
   o.origin = Eigen::Vector3d(10.0, 20.0, 30.0);
   PointSet plain = testing_io::MakeCloud(o);
-  absl::StatusOr<std::string> bytes = WritePointBuffer(plain, PointFormat::kLas);
+  WriteReport written;
+  absl::StatusOr<std::string> bytes =
+      WritePointBuffer(plain, PointFormat::kLas, {}, nullptr, &written);
   ASSERT_TRUE(bytes.ok());
   ReadReport report;
   absl::StatusOr<PointSet> back = ReadLas(*bytes, &report);
   ASSERT_TRUE(back.ok()) << back.status();
   EXPECT_EQ(report.format_detail, "las 1.2 pdf 2");
-  EXPECT_EQ(back->metadata().at("las.scale"), "0.001 0.001 0.001");
+  // 200 points in a cube of side 2: a median spacing of about 0.2, so a scale of 1e-4 (a
+  // thousandth of it, as a power of ten) and the rounded centre of the data as offset.
+  ASSERT_TRUE(written.las.has_value());
+  EXPECT_EQ(written.las->scale, Eigen::Vector3d(1e-4, 1e-4, 1e-4));
+  EXPECT_EQ(back->metadata().at("las.scale"), "1e-04 1e-04 1e-04");
+  EXPECT_EQ(back->metadata().at("las.offset"), "10 20 30");
   // Colours went out as c * 257 and come back exactly.
   for (Slot s = 0; s < plain.size(); ++s) {
     ASSERT_EQ(back->colors()[s], plain.colors()[s]);
     ASSERT_LE((plain.ToWorld(plain.positions()[s]) - back->ToWorld(back->positions()[s]))
                   .cwiseAbs()
                   .maxCoeff(),
-              0.0005 + 1e-6);
+              0.5e-4 + 1e-9);
   }
   o.colors = false;
   absl::StatusOr<std::string> grey = WritePointBuffer(testing_io::MakeCloud(o), PointFormat::kLas);
