@@ -4,9 +4,12 @@
 #include <cmath>
 #include <limits>
 #include <numeric>
+#include <optional>
 #include <queue>
 
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
 #include "server/core/knn_graph.h"
 #include "server/core/plane_fit.h"
 
@@ -68,7 +71,65 @@ Eigen::Vector3f PcaNormal(const PointSet& set, Slot self, std::span<const Slot> 
   return (n / len).cast<float>();
 }
 
-// Hoppe-style propagation over the symmetrised graph; flips `normals` in place.
+// How well the orientations of two unit normals agree, in [-1, 1] (negative: one should be
+// flipped), for points p_u, p_v on a smooth curve: n_u mirrored across the plane halfway
+// between the points (normal d, the unit direction from p_u to p_v) is what n_v would be on a
+// circle through both, so the score is n_v . (n_u - 2 (n_u . d) d). On a flat patch this is
+// n_u . n_v; across a crease of angle theta it stays near 1 where n_u . n_v is cos(theta), and
+// across a thin plate (points on its two faces, d along the normals) it keeps opposite
+// normals apart instead of turning one of them (after König and Gumhold 2009).
+float OrientationAgreement(const Eigen::Vector3f& pu, const Eigen::Vector3f& nu,
+                           const Eigen::Vector3f& pv, const Eigen::Vector3f& nv) {
+  const Eigen::Vector3f d = pv - pu;
+  const float len = d.norm();
+  if (!(len > 0.0f) || !std::isfinite(len)) return nu.dot(nv);
+  const Eigen::Vector3f dir = d / len;
+  return std::clamp(nv.dot(nu - 2.0f * nu.dot(dir) * dir), -1.0f, 1.0f);
+}
+
+// The cost of orienting across an edge: 1 - |agreement|, plus the mean |n . d| of its ends.
+// The second term makes the tree follow each sheet of the surface before it steps between
+// sheets along their normals, where a thin part (opposite normals agree) and a step (equal
+// normals agree) look alike from two points; it crosses there only where no path along the
+// surface is cheaper. On fandisk with noise of a fifth of the spacing it takes the points left
+// inward from 45 to 0 at k = 16 (docs/tools/normals.md).
+float EdgeCost(const Eigen::Vector3f& pu, const Eigen::Vector3f& nu, const Eigen::Vector3f& pv,
+               const Eigen::Vector3f& nv) {
+  const float agreement = std::abs(OrientationAgreement(pu, nu, pv, nv));
+  const Eigen::Vector3f d = pv - pu;
+  const float len = d.norm();
+  if (!(len > 0.0f) || !std::isfinite(len)) return 1.0f - agreement;
+  const Eigen::Vector3f dir = d / len;
+  return 1.0f - agreement + 0.5f * (std::abs(nu.dot(dir)) + std::abs(nv.dot(dir)));
+}
+
+// The sensor position a scan file recorded, in world coordinates: the PCD VIEWPOINT of an
+// organised cloud (a depth image in its camera frame), or any VIEWPOINT that is not the
+// default identity. Other files carry none.
+std::optional<Eigen::Vector3d> SensorViewpoint(const PointSet& set) {
+  const auto& meta = set.metadata();
+  auto it = meta.find("pcd.viewpoint");
+  if (it == meta.end()) return std::nullopt;
+  std::vector<double> v;
+  for (absl::string_view word : absl::StrSplit(it->second, ' ', absl::SkipEmpty())) {
+    double x = 0.0;
+    if (!absl::SimpleAtod(word, &x) || !std::isfinite(x)) return std::nullopt;
+    v.push_back(x);
+  }
+  if (v.size() != 7) return std::nullopt;
+  const bool identity =
+      v[0] == 0 && v[1] == 0 && v[2] == 0 && v[3] == 1 && v[4] == 0 && v[5] == 0 && v[6] == 0;
+  auto height = meta.find("pcd.height");
+  const bool organised = height != meta.end() && height->second != "1";
+  if (identity && !organised) return std::nullopt;
+  return Eigen::Vector3d(v[0], v[1], v[2]);
+}
+
+// Propagation over the symmetrised kNN graph (a minimum spanning tree grown best-first, after
+// Hoppe et al. 1992) with EdgeCost; flips `normals` in place. Each connected part is seeded at a
+// point whose orientation is known: with a sensor viewpoint the point facing it most squarely,
+// turned towards it; otherwise the highest point, turned to +z (on a closed surface that is the
+// outside).
 absl::Status PropagateOrientation(const PointSet& set, std::span<const Slot> slots,
                                   const KnnGraph& graph, const Interrupter* interrupter,
                                   std::vector<Eigen::Vector3f>* normals) {
@@ -97,17 +158,32 @@ absl::Status PropagateOrientation(const PointSet& set, std::span<const Slot> slo
     }
   }
 
-  // Seeds: by decreasing z (ties by row), the first unvisited row is the top of
-  // its component.
+  // Seeds: by decreasing preference (ties by row), the first unvisited row is its
+  // component's seed.
   const auto positions = set.positions();
-  std::vector<std::uint32_t> by_height(rows);
-  std::iota(by_height.begin(), by_height.end(), 0u);
-  auto height = [&](std::uint32_t r) {
-    const float z = positions[slots[r]].z();
-    return std::isnan(z) ? -std::numeric_limits<float>::infinity() : z;
+  std::vector<Eigen::Vector3f>& n = *normals;
+  const std::optional<Eigen::Vector3d> sensor = SensorViewpoint(set);
+  const Eigen::Vector3f eye = sensor.has_value() ? set.ToLocal(*sensor) : Eigen::Vector3f::Zero();
+  auto preference = [&](std::uint32_t r) {
+    const Eigen::Vector3f& p = positions[slots[r]];
+    float score = p.z();
+    if (sensor.has_value()) {
+      const Eigen::Vector3f ray = eye - p;
+      score = std::abs(n[r].dot(ray)) / std::max(ray.norm(), 1e-30f);
+    }
+    return std::isnan(score) ? -std::numeric_limits<float>::infinity() : score;
   };
-  std::stable_sort(by_height.begin(), by_height.end(),
-                   [&](std::uint32_t a, std::uint32_t b) { return height(a) > height(b); });
+  auto orient_seed = [&](std::uint32_t r) {
+    const float facing = sensor.has_value() ? n[r].dot(eye - positions[slots[r]]) : n[r].z();
+    if (facing < 0.0f) n[r] = -n[r];
+  };
+  std::vector<std::uint32_t> seeds(rows);
+  std::iota(seeds.begin(), seeds.end(), 0u);
+  std::vector<float> preferences(rows);
+  for (std::uint32_t r = 0; r < rows; ++r) preferences[r] = preference(r);
+  std::stable_sort(seeds.begin(), seeds.end(), [&](std::uint32_t a, std::uint32_t b) {
+    return preferences[a] > preferences[b];
+  });
 
   struct Item {
     float cost;
@@ -122,20 +198,21 @@ absl::Status PropagateOrientation(const PointSet& set, std::span<const Slot> slo
   std::priority_queue<Item, std::vector<Item>, std::greater<Item>> heap;
   std::vector<float> best(rows, std::numeric_limits<float>::infinity());
   std::vector<bool> visited(rows, false);
-  std::vector<Eigen::Vector3f>& n = *normals;
   std::size_t pops = 0;
-
+  auto agreement = [&](std::uint32_t u, std::uint32_t v) {
+    return OrientationAgreement(positions[slots[u]], n[u], positions[slots[v]], n[v]);
+  };
   auto relax = [&](std::uint32_t from, std::uint32_t to) {
     if (to == from || visited[to]) return;
-    const float cost = 1.0f - std::abs(n[from].dot(n[to]));
+    const float cost = EdgeCost(positions[slots[from]], n[from], positions[slots[to]], n[to]);
     if (cost < best[to]) {
       best[to] = cost;
       heap.push(Item{cost, to, from});
     }
   };
-  for (std::uint32_t seed : by_height) {
+  for (std::uint32_t seed : seeds) {
     if (visited[seed] || row_of_slot[slots[seed]] != seed) continue;
-    if (n[seed].z() < 0.0f) n[seed] = -n[seed];
+    orient_seed(seed);
     heap.push(Item{0.0f, seed, kNoRow});
     while (!heap.empty()) {
       const Item item = heap.top();
@@ -145,7 +222,7 @@ absl::Status PropagateOrientation(const PointSet& set, std::span<const Slot> slo
         return absl::CancelledError("normal estimation cancelled");
       }
       visited[item.row] = true;
-      if (item.parent != kNoRow && n[item.parent].dot(n[item.row]) < 0.0f) {
+      if (item.parent != kNoRow && agreement(item.parent, item.row) < 0.0f) {
         n[item.row] = -n[item.row];
       }
       const std::uint32_t u = item.row;

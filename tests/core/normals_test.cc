@@ -3,10 +3,15 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <filesystem>
+#include <fstream>
 #include <numbers>
 #include <random>
+#include <sstream>
+#include <string>
 #include <vector>
 
+#include "server/core/io/point_file.h"
 #include "tests/core/spatial_test_clouds.h"
 
 namespace scanclean {
@@ -102,6 +107,134 @@ TEST(NormalsTest, TwoSpheresAreEachOrientedOutward) {
     if ((*normals)[s].dot(set.positions()[s] - c) > 0.0f) ++outward;
   }
   EXPECT_EQ(outward, 4000);
+}
+
+// The surface of an axis-aligned box of half extents `h` about the origin, on a grid of
+// spacing `step` per face (edges and corners shared by the faces that meet there).
+std::vector<Eigen::Vector3f> BoxSurface(const Eigen::Vector3f& h, float step) {
+  std::vector<Eigen::Vector3f> pts;
+  for (int axis = 0; axis < 3; ++axis) {
+    const int u = (axis + 1) % 3, v = (axis + 2) % 3;
+    const int nu = static_cast<int>(std::round(2.0f * h[u] / step));
+    const int nv = static_cast<int>(std::round(2.0f * h[v] / step));
+    for (float sign : {-1.0f, 1.0f}) {
+      for (int i = 0; i <= nu; ++i) {
+        for (int j = 0; j <= nv; ++j) {
+          // Faces own their rims only on the first axis that reaches them (no duplicates).
+          if ((i == 0 || i == nu) && u < axis) continue;
+          if ((j == 0 || j == nv) && v < axis) continue;
+          Eigen::Vector3f p;
+          p[axis] = sign * h[axis];
+          p[u] = -h[u] + 2.0f * h[u] * static_cast<float>(i) / static_cast<float>(nu);
+          p[v] = -h[v] + 2.0f * h[v] * static_cast<float>(j) / static_cast<float>(nv);
+          pts.push_back(p);
+        }
+      }
+    }
+  }
+  return pts;
+}
+
+// Outward for a box about the origin: the normal points away from the box's interior along
+// the axis of the face (at edges and corners, along one of the faces that meet).
+int CountInwardOnBox(const PointSet& set, const std::vector<Eigen::Vector3f>& normals,
+                     const Eigen::Vector3f& h) {
+  int inward = 0;
+  for (Slot s = 0; s < set.slot_count(); ++s) {
+    const Eigen::Vector3f p = set.positions()[s];
+    float along = 0.0f;
+    for (int axis = 0; axis < 3; ++axis) {
+      if (std::abs(std::abs(p[axis]) - h[axis]) < 1e-5f) along += normals[s][axis] * p[axis];
+    }
+    if (along <= 0.0f) ++inward;
+  }
+  return inward;
+}
+
+TEST(NormalsTest, ClosedShapesWithCreasesAndThinPartsAreOrientedOutward) {
+  // A cube (90-degree creases everywhere) and a slab two spacings thick, whose two faces are
+  // each other's nearest neighbours: n_i . n_j cannot tell which normals agree across them.
+  for (const Eigen::Vector3f& h :
+       {Eigen::Vector3f(0.5f, 0.5f, 0.5f), Eigen::Vector3f(0.6f, 0.4f, 0.02f)}) {
+    const PointSet set = MakeSet(BoxSurface(h, 0.02f));
+    for (int k : {8, 16, 24}) {
+      NormalOptions options;
+      options.k = k;
+      absl::StatusOr<std::vector<Eigen::Vector3f>> normals =
+          EstimateNormals(set, AllSlots(set), options);
+      ASSERT_TRUE(normals.ok());
+      EXPECT_EQ(CountInwardOnBox(set, *normals, h), 0)
+          << "box " << h.transpose() << ", k " << k << ", " << set.size() << " points";
+    }
+  }
+}
+
+TEST(NormalsTest, ARecordedSensorSeedsTheOrientation) {
+  // A tilted plane 2 m in front of a depth camera at the origin, looking along +z: without a
+  // sensor the top point is turned to +z (away from the camera); an organised PCD's viewpoint
+  // turns every normal towards the camera instead.
+  std::vector<Eigen::Vector3f> pts;
+  for (int i = 0; i < 40; ++i) {
+    for (int j = 0; j < 40; ++j) {
+      const float x = -0.4f + 0.02f * i, y = -0.4f + 0.02f * j;
+      pts.emplace_back(x, y, 2.0f + 0.3f * x);
+    }
+  }
+  PointSet set = MakeSet(pts);
+  absl::StatusOr<std::vector<Eigen::Vector3f>> plain = EstimateNormals(set, AllSlots(set), {});
+  ASSERT_TRUE(plain.ok());
+  for (const Eigen::Vector3f& n : *plain) ASSERT_GT(n.z(), 0.0f);
+  set.metadata()["pcd.viewpoint"] = "0 0 0 1 0 0 0";
+  set.metadata()["pcd.height"] = "40";
+  absl::StatusOr<std::vector<Eigen::Vector3f>> seen = EstimateNormals(set, AllSlots(set), {});
+  ASSERT_TRUE(seen.ok());
+  for (Slot s = 0; s < set.slot_count(); ++s) {
+    ASSERT_GT((*seen)[s].dot(-set.positions()[s]), 0.0f) << "point " << s;
+  }
+  // An unorganised cloud with the default identity viewpoint (a converted terrain tile) has
+  // no sensor: the seed is the top point again.
+  set.metadata()["pcd.height"] = "1";
+  absl::StatusOr<std::vector<Eigen::Vector3f>> terrain = EstimateNormals(set, AllSlots(set), {});
+  ASSERT_TRUE(terrain.ok());
+  for (const Eigen::Vector3f& n : *terrain) ASSERT_GT(n.z(), 0.0f);
+}
+
+// fandisk.obj (a closed CAD part with creases, ../shared/data/scans): the estimated normals
+// against the mesh's area-weighted vertex normals, at the default k and at k = 24.
+TEST(NormalsTest, FandiskNormalsAgreeWithItsMesh) {
+  const std::filesystem::path path =
+      std::filesystem::path(SCANCLEAN_SHARED_DIR) / "data" / "scans" / "fandisk.obj";
+  if (!std::filesystem::exists(path)) GTEST_SKIP() << "no shared scans";
+  absl::StatusOr<PointSet> set = ReadPointFile(path.string());
+  ASSERT_TRUE(set.ok()) << set.status();
+  std::vector<Eigen::Vector3d> mesh_normal(set->size(), Eigen::Vector3d::Zero());
+  std::ifstream in(path);
+  std::string line;
+  while (std::getline(in, line)) {
+    if (line.rfind("f ", 0) != 0) continue;
+    std::istringstream words(line.substr(2));
+    int v[3];
+    for (int& i : v) {
+      std::string word;
+      words >> word;
+      i = std::stoi(word.substr(0, word.find('/'))) - 1;
+    }
+    const auto p = [&](int i) { return set->ToWorld(set->positions()[i]); };
+    const Eigen::Vector3d area = (p(v[1]) - p(v[0])).cross(p(v[2]) - p(v[0]));
+    for (int i : v) mesh_normal[i] += area;
+  }
+  for (int k : {16, 24}) {
+    NormalOptions options;
+    options.k = k;
+    absl::StatusOr<std::vector<Eigen::Vector3f>> normals =
+        EstimateNormals(*set, AllSlots(*set), options);
+    ASSERT_TRUE(normals.ok());
+    int inward = 0;
+    for (Slot s = 0; s < set->size(); ++s) {
+      if ((*normals)[s].cast<double>().dot(mesh_normal[s]) < 0.0) ++inward;
+    }
+    EXPECT_EQ(inward, 0) << "k " << k << ": " << inward << " of " << set->size() << " inward";
+  }
 }
 
 TEST(NormalsTest, ViewpointOrientationUsesWorldCoordinates) {
