@@ -67,7 +67,16 @@ absl::StatusOr<std::shared_ptr<Session>> SessionManager::Create(std::string name
   std::lock_guard lock(mu_);
   for (const auto& [id, session] : sessions_) {
     if (session->name() == name) {
-      return absl::AlreadyExistsError(absl::StrCat("a session named '", name, "' exists"));
+      return absl::AlreadyExistsError(
+          absl::StrCat("a session named '", name, "' exists (", id, ")"));
+    }
+  }
+  if (store_ != nullptr) {
+    // Named after the session that holds the name, not the id this one would have had.
+    if (absl::StatusOr<SessionSummary> taken = store_->FindSession(name);
+        taken.ok() && taken->name == name) {
+      return absl::AlreadyExistsError(
+          absl::StrCat("a session named '", name, "' exists (", taken->id, ")"));
     }
   }
   std::string id = NewIdLocked();

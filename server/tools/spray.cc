@@ -248,18 +248,49 @@ const ToolDefinition& SprayTool() {
   return *tool;
 }
 
+namespace {
+
+// The counts of a request as the Edit's stats, so that every client sees them: an empty brush
+// (vicinity 0) and a surface already covered (covered = candidates) both add nothing.
+void AddStats(const SprayReport& rep, Edit* edit) {
+  edit->stats["vicinity"] = static_cast<double>(rep.vicinity);
+  edit->stats["candidates"] = static_cast<double>(rep.candidates);
+  edit->stats["unprojected"] = static_cast<double>(rep.unprojected);
+  edit->stats["outside"] = static_cast<double>(rep.outside);
+  edit->stats["covered"] = static_cast<double>(rep.covered);
+  edit->stats["added"] = static_cast<double>(rep.added);
+  edit->stats["spacing"] = rep.spacing;
+  edit->stats["h"] = rep.h;
+}
+
+// SprayPoints without the stats (it returns early in several places).
+absl::StatusOr<Edit> SprayPointsOnce(const PointView& view, const Brush& brush,
+                                     const SprayOptions& options, const Interrupter* interrupter,
+                                     SprayReport& rep);
+
+}  // namespace
+
 absl::StatusOr<Edit> SprayPoints(const PointView& view, const Brush& brush,
                                  const SprayOptions& options, const Interrupter* interrupter,
                                  SprayReport* report) {
+  SprayReport local_report;
+  SprayReport& rep = report != nullptr ? *report : local_report;
+  rep = SprayReport{};
+  absl::StatusOr<Edit> edit = SprayPointsOnce(view, brush, options, interrupter, rep);
+  if (edit.ok()) AddStats(rep, &*edit);
+  return edit;
+}
+
+namespace {
+
+absl::StatusOr<Edit> SprayPointsOnce(const PointView& view, const Brush& brush,
+                                     const SprayOptions& options, const Interrupter* interrupter,
+                                     SprayReport& rep) {
   if (WasCancelled(interrupter)) return absl::CancelledError("spray cancelled");
   if (absl::Status s = Validate(options); !s.ok()) return s;
   if (absl::Status s = Validate(brush); !s.ok()) {
     return absl::InvalidArgumentError(absl::StrCat("brush: ", s.message()));
   }
-  SprayReport local_report;
-  SprayReport& rep = report != nullptr ? *report : local_report;
-  rep = SprayReport{};
-
   const PointSet& points = view.points;
   const HashGrid& grid = view.grid;
   const auto positions = points.positions();
@@ -551,5 +582,7 @@ absl::StatusOr<Edit> SprayPoints(const PointView& view, const Brush& brush,
   if (WasCancelled(interrupter)) return absl::CancelledError("spray cancelled");
   return edit;
 }
+
+}  // namespace
 
 }  // namespace scanclean

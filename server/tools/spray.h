@@ -116,7 +116,9 @@ struct SprayReport {
 // empty Edit with report->vicinity == 0; candidates too far from the samples count as
 // unprojected. Threading: the projections and radius estimates run on `threads` workers; the
 // acceptance is sequential in its fixed order, so the result does not depend on the thread
-// count. Cancellation yields absl::CancelledError and no Edit (nothing changed).
+// count. Cancellation yields absl::CancelledError and no Edit (nothing changed). The Edit's
+// stats carry the report's vicinity, candidates, unprojected, outside, covered, added, spacing
+// and h, so that every client tells an empty brush from a covered surface.
 absl::StatusOr<Edit> SprayPoints(const PointView& view, const Brush& brush,
                                  const SprayOptions& options,
                                  const Interrupter* interrupter = nullptr,
