@@ -2,8 +2,14 @@
 # Builds the benchmarks in Release mode and runs them, writing JSON results to out/bench/.
 # The figures in docs/benchmarks.md come from this script on a 2-core machine.
 # Usage: bash scripts/bench.sh [benchmark-name-filter-regex]
+# SCANCLEAN_DRY_RUN=1 prints the steps and stops before installing or building anything.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+if [ "${SCANCLEAN_DRY_RUN:-0}" = 1 ]; then
+  echo "bench: would build build-release/ (Release, benchmarks on) and run the benchmarks" \
+       "matching '${1:-.}' into out/bench/"
+  exit 0
+fi
 bash scripts/bootstrap.sh
 # The outlier evaluation's peers (PCL, Open3D): not build dependencies, installed when missing.
 bash scripts/eval-outliers.sh --install-peers

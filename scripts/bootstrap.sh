@@ -17,6 +17,8 @@ packages=(
   libglfw3-dev libimgui-dev libgl-dev xvfb xauth libgl1-mesa-dri
   # tests and benchmarks
   libgtest-dev libgmock-dev libbenchmark-dev python3 python3-grpcio python3-protobuf
+  # independent readers for the file format round trips (tests/core/io/roundtrip_matrix_test.py)
+  python3-numpy python3-open3d
 )
 
 missing=()

@@ -5,14 +5,20 @@
 #   bash scripts/demo.sh            # results in out/: demo-cleaned.ply, demo-before-after.png
 #
 # Every step prints its JSON line. Exits non-zero when any step fails.
+# SCANCLEAN_DRY_RUN=1 prints the steps and stops before installing or building anything.
 set -euo pipefail
 
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
+build="${SCANCLEAN_BUILD_DIR:-$repo/build}"
+if [ "${SCANCLEAN_DRY_RUN:-0}" = 1 ]; then
+  echo "demo: would install missing packages (scripts/bootstrap.sh), build $build/client/cli/scanclean," \
+       "then generate, import, erase, outliers, normals, radii, export and render into out/"
+  exit 0
+fi
 
 bash scripts/bootstrap.sh
 
-build="${SCANCLEAN_BUILD_DIR:-$repo/build}"
 if [ ! -f "$build/CMakeCache.txt" ]; then
   cmake -S . -B "$build" -G Ninja -DCMAKE_BUILD_TYPE=Release >/dev/null
 fi

@@ -8,9 +8,15 @@
 #   --quick   10k-point clouds and a 200k-point scale test (a smoke run of a minute or two)
 #   other flags go to mls_eval unchanged (--points N, --big N, --neighbours N, --threads T,
 #   --sections smooth,scale,relax,spray, --params TOOL "k=v ...")
-# Environment: BUILD_DIR (default build-release).
+# Environment: BUILD_DIR (default build-release); SCANCLEAN_DRY_RUN=1 prints the steps and
+# stops before installing or building anything.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+if [ "${SCANCLEAN_DRY_RUN:-0}" = 1 ]; then
+  echo "eval-mls: would install PCL and CGAL when missing, build ${BUILD_DIR:-build-release}" \
+       "(Release) and run mls_eval $* into out/eval/mls.md"
+  exit 0
+fi
 
 # The peers are not build dependencies (CI stays light): installed here when missing.
 install_peers() {

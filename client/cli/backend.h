@@ -14,6 +14,7 @@
 #include "absl/status/statusor.h"
 #include "server/core/brush.h"
 #include "server/core/interrupter.h"
+#include "server/core/io/point_file.h"
 #include "server/core/point_set.h"
 #include "server/tools/registry.h"
 
@@ -28,7 +29,8 @@ struct ImportResult {
   std::size_t points = 0;
   std::uint64_t version = 0;
   std::uint64_t dropped_invalid = 0;
-  std::string format;  // reader's detail, e.g. "ply ascii"
+  std::string format;                 // reader's detail, e.g. "ply ascii"
+  std::vector<std::string> warnings;  // the reader's (ReadReport::warnings)
   double ms = 0.0;
 };
 
@@ -36,7 +38,9 @@ struct ExportResult {
   std::string session;
   std::string file;
   std::size_t points = 0;
+  std::uint64_t version = 0;  // the session version written
   std::uint64_t bytes = 0;
+  WriteReport report;  // format detail, LAS scale and offset
   double ms = 0.0;
 };
 
@@ -84,6 +88,7 @@ struct SelectRequest {
 
 struct SelectResult {
   std::string session;
+  std::uint64_t version = 0;  // the session version the selection was made at
   std::size_t selected = 0;
   double ms = 0.0;
 };
@@ -106,6 +111,7 @@ struct ClassifyResult {
   bool cached = false;           // the session's cached scores were reused
   double ms = 0.0;
   std::string file;                     // where the scored points were written, if anywhere
+  WriteReport file_report;
   std::map<std::string, double> stats;  // what the classification chose (the tool's stats)
   // With `with_points`: the scope's points with every column of the session plus the float
   // attributes outlier_plane, outlier_miniball, outlier_reciprocity, outlier_statistical and

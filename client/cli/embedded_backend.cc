@@ -40,10 +40,18 @@ EditResult ToEditResult(const Session& session, std::string tool, const ApplyRes
   return out;
 }
 
+absl::StatusOr<std::unique_ptr<SessionManager>> OpenManager(const std::string& data_dir) {
+  SessionManager::Options options;
+  options.data_dir = data_dir;
+  return SessionManager::Open(options);
+}
+
 class EmbeddedBackend : public Backend {
  public:
-  explicit EmbeddedBackend(std::unique_ptr<SessionManager> manager)
-      : manager_(std::move(manager)) {}
+  // `manager` over the store in `data_dir`; or, while that directory does not exist, an empty
+  // in-memory one, replaced by the store (and the directory created) on the first import.
+  EmbeddedBackend(std::unique_ptr<SessionManager> manager, std::string data_dir, bool have_store)
+      : manager_(std::move(manager)), data_dir_(std::move(data_dir)), have_store_(have_store) {}
 
   absl::StatusOr<ImportResult> Import(const std::string& file, const std::string& name,
                                       const Interrupter* interrupter) override {
@@ -51,6 +59,7 @@ class EmbeddedBackend : public Backend {
     ReadReport report;
     absl::StatusOr<PointSet> points = ReadPointFile(file, {}, &report, interrupter);
     if (!points.ok()) return points.status();
+    if (absl::Status s = OpenStore(); !s.ok()) return s;
     std::string chosen = name;
     if (chosen.empty()) {
       const std::string stem = std::filesystem::path(file).stem().string();
@@ -67,6 +76,7 @@ class EmbeddedBackend : public Backend {
     out.version = summary.version;
     out.dropped_invalid = report.dropped_invalid;
     out.format = report.format_detail;
+    out.warnings = report.warnings;
     out.ms = watch.ms();
     return out;
   }
@@ -74,15 +84,19 @@ class EmbeddedBackend : public Backend {
   absl::StatusOr<ExportResult> Export(const std::string& session_name, const std::string& file,
                                       bool ascii, const Interrupter* interrupter) override {
     const Stopwatch watch;
+    if (absl::Status s = CheckOutputPath(file); !s.ok()) return s;
     absl::StatusOr<std::shared_ptr<Session>> session = manager_->Get(session_name);
     if (!session.ok()) return session.status();
     auto [points, version] = (*session)->Snapshot();
     WriteOptions options;
     options.binary = !ascii;
-    if (absl::Status s = WritePointFile(points, file, options, interrupter); !s.ok()) return s;
     ExportResult out;
+    if (absl::Status s = WritePointFile(points, file, options, interrupter, &out.report); !s.ok()) {
+      return s;
+    }
     out.session = (*session)->id();
     out.file = file;
+    out.version = version;
     out.points = points.size();
     std::error_code ec;
     out.bytes = std::filesystem::file_size(file, ec);
@@ -145,6 +159,7 @@ class EmbeddedBackend : public Backend {
     if (!session.ok()) return session.status();
     SelectResult out;
     out.session = (*session)->id();
+    out.version = (*session)->version();
     switch (request.op) {
       case SelectRequest::Op::kAdd:
       case SelectRequest::Op::kSubtract: {
@@ -229,6 +244,21 @@ class EmbeddedBackend : public Backend {
   }
 
  private:
+  absl::Status OpenStore() {
+    if (have_store_) return absl::OkStatus();
+    std::error_code ec;
+    std::filesystem::create_directories(data_dir_, ec);
+    if (ec) {
+      return absl::FailedPreconditionError(
+          absl::StrCat("data dir '", data_dir_, "': cannot create it: ", ec.message()));
+    }
+    absl::StatusOr<std::unique_ptr<SessionManager>> manager = OpenManager(data_dir_);
+    if (!manager.ok()) return manager.status();
+    manager_ = *std::move(manager);
+    have_store_ = true;
+    return absl::OkStatus();
+  }
+
   bool NameTaken(const std::string& name) const {
     for (const SessionSummary& s : manager_->List()) {
       if (s.name == name) return true;
@@ -247,24 +277,24 @@ class EmbeddedBackend : public Backend {
   }
 
   std::unique_ptr<SessionManager> manager_;
+  std::string data_dir_;
+  bool have_store_;
 };
 
 }  // namespace
 
 absl::StatusOr<std::unique_ptr<Backend>> OpenEmbeddedBackend(const std::string& data_dir) {
-  if (!data_dir.empty()) {
-    std::error_code ec;
-    std::filesystem::create_directories(data_dir, ec);
-    if (ec) {
-      return absl::FailedPreconditionError(
-          absl::StrCat("data dir '", data_dir, "': cannot create it: ", ec.message()));
-    }
+  std::error_code ec;
+  // Commands that only read (sessions, info, export, ...) leave a missing data dir missing.
+  const bool exists = data_dir.empty() || std::filesystem::exists(data_dir, ec);
+  if (exists && !data_dir.empty() && !std::filesystem::is_directory(data_dir, ec)) {
+    return absl::FailedPreconditionError(
+        absl::StrCat("data dir '", data_dir, "' is not a directory"));
   }
-  SessionManager::Options options;
-  options.data_dir = data_dir;
-  absl::StatusOr<std::unique_ptr<SessionManager>> manager = SessionManager::Open(options);
+  absl::StatusOr<std::unique_ptr<SessionManager>> manager = OpenManager(exists ? data_dir : "");
   if (!manager.ok()) return manager.status();
-  return std::unique_ptr<Backend>(new EmbeddedBackend(*std::move(manager)));
+  return std::unique_ptr<Backend>(
+      new EmbeddedBackend(*std::move(manager), data_dir, /*have_store=*/exists));
 }
 
 }  // namespace scanclean::cli

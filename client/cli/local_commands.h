@@ -47,8 +47,12 @@ struct RenderArgs {
   render::RenderOptions options;      // width/height are per panel
   std::vector<std::string> captions;  // per panel; empty: none for one panel, names for two
 };
-// Renders one input, or several side by side with a shared camera and colour range.
-absl::Status RunRender(const std::vector<RenderInput>& inputs, const RenderArgs& args,
+// Checks that `path` names a .png file that can be written (the errors RunRender would give).
+absl::Status CheckPngPath(const std::string& path);
+
+// Renders one input, or several side by side with a shared camera and colour range, to a
+// .png file. Inputs without normals get estimated ones when the picture needs normals.
+absl::Status RunRender(std::vector<RenderInput> inputs, const RenderArgs& args,
                        const Printer& printer);
 
 }  // namespace scanclean::cli

@@ -7,6 +7,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
+#include "client/cli/progress.h"
 
 namespace scanclean::cli {
 
@@ -17,32 +18,6 @@ std::string DumpLine(const nlohmann::json& object) {
   return object.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
 }
 
-nlohmann::json ToJson(const ImportResult& r) {
-  return {{"session", r.session},
-          {"name", r.name},
-          {"points", r.points},
-          {"version", r.version},
-          {"dropped_invalid", r.dropped_invalid},
-          {"format", r.format},
-          {"ms", RoundMs(r.ms)}};
-}
-
-nlohmann::json ToJson(const ExportResult& r) {
-  return {{"session", r.session},
-          {"file", r.file},
-          {"points", r.points},
-          {"bytes", r.bytes},
-          {"ms", RoundMs(r.ms)}};
-}
-
-nlohmann::json ToJson(const std::vector<SessionEntry>& sessions) {
-  nlohmann::json list = nlohmann::json::array();
-  for (const SessionEntry& s : sessions) {
-    list.push_back({{"id", s.id}, {"name", s.name}, {"points", s.points}, {"version", s.version}});
-  }
-  return {{"sessions", list}};
-}
-
 namespace {
 
 nlohmann::json Vec(const Eigen::Vector3d& v) {
@@ -50,6 +25,75 @@ nlohmann::json Vec(const Eigen::Vector3d& v) {
 }
 
 }  // namespace
+
+void AddWriteReport(const WriteReport& report, nlohmann::json* out) {
+  if (!report.format_detail.empty()) (*out)["format"] = report.format_detail;
+  if (!report.las.has_value()) return;
+  (*out)["las"] = {{"scale", Vec(report.las->scale)},
+                   {"offset", Vec(report.las->offset)},
+                   {"from_source", report.las->from_source},
+                   {"merged_positions", report.las->merged_positions}};
+}
+
+std::string WriteReportHuman(const WriteReport& report) {
+  if (!report.las.has_value()) return "";
+  const LasQuantization& q = *report.las;
+  return absl::StrFormat("; LAS scale %g %g %g, offset %.17g %.17g %.17g (%s)", q.scale.x(),
+                         q.scale.y(), q.scale.z(), q.offset.x(), q.offset.y(), q.offset.z(),
+                         q.from_source ? "from the source" : "chosen from extent and spacing");
+}
+
+std::vector<std::string> WriteWarnings(const std::string& file, const WriteReport& report) {
+  std::vector<std::string> out;
+  if (report.las.has_value() && report.las->merged_positions > 0) {
+    out.push_back(absl::StrFormat(
+        "%s: %d distinct positions share a LAS position with another at scale %g %g %g", file,
+        report.las->merged_positions, report.las->scale.x(), report.las->scale.y(),
+        report.las->scale.z()));
+  }
+  return out;
+}
+
+nlohmann::json StatsJson(const std::map<std::string, double>& stats) {
+  nlohmann::json out = nlohmann::json::object();
+  for (const auto& [key, value] : stats) {
+    // Counts print as integers; measured values (spacing, radius) keep their fraction.
+    if (std::isfinite(value) && value == std::floor(value) && std::abs(value) < 9.0e15) {
+      out[key] = static_cast<std::int64_t>(value);
+    } else {
+      out[key] = value;
+    }
+  }
+  return out;
+}
+
+nlohmann::json ToJson(const ImportResult& r) {
+  nlohmann::json out = {{"session", r.session},
+                        {"name", r.name},
+                        {"points", r.points},
+                        {"version", r.version},
+                        {"dropped_invalid", r.dropped_invalid},
+                        {"format", r.format},
+                        {"ms", RoundMs(r.ms)}};
+  if (!r.warnings.empty()) out["warnings"] = r.warnings;
+  return out;
+}
+
+nlohmann::json ToJson(const ExportResult& r) {
+  nlohmann::json out = {{"session", r.session}, {"file", r.file},   {"points", r.points},
+                        {"version", r.version}, {"bytes", r.bytes}, {"ms", RoundMs(r.ms)}};
+  AddWriteReport(r.report, &out);
+  return out;
+}
+
+nlohmann::json ToJson(const std::vector<SessionEntry>& sessions) {
+  nlohmann::json list = nlohmann::json::array();
+  for (const SessionEntry& s : sessions) {
+    list.push_back(
+        {{"session", s.id}, {"name", s.name}, {"points", s.points}, {"version", s.version}});
+  }
+  return {{"sessions", list}};
+}
 
 nlohmann::json ToJson(const InfoResult& r) {
   nlohmann::json attributes = nlohmann::json::array();
@@ -77,19 +121,25 @@ nlohmann::json ToJson(const EditResult& r) {
   nlohmann::json out = {{"session", r.session}, {"tool", r.tool},       {"version", r.version},
                         {"removed", r.removed}, {"changed", r.changed}, {"added", r.added},
                         {"points", r.points},   {"ms", RoundMs(r.ms)}};
-  if (!r.stats.empty()) out["stats"] = r.stats;
+  if (!r.stats.empty()) out["stats"] = StatsJson(r.stats);
   return out;
 }
 
 nlohmann::json ToJson(const SelectResult& r) {
-  return {{"session", r.session}, {"selected", r.selected}, {"ms", RoundMs(r.ms)}};
+  return {{"session", r.session},
+          {"version", r.version},
+          {"selected", r.selected},
+          {"ms", RoundMs(r.ms)}};
 }
 
 nlohmann::json ToJson(const ClassifyResult& r) {
   nlohmann::json out = {{"session", r.session}, {"version", r.version},
                         {"points", r.points},   {"would_remove", r.would_remove},
                         {"cached", r.cached},   {"ms", RoundMs(r.ms)}};
-  if (!r.file.empty()) out["file"] = r.file;
+  if (!r.file.empty()) {
+    out["file"] = r.file;
+    AddWriteReport(r.file_report, &out);
+  }
   if (!r.stats.empty()) out["stats"] = r.stats;
   return out;
 }
@@ -131,8 +181,8 @@ std::string HumanLine(const ImportResult& r) {
 }
 
 std::string HumanLine(const ExportResult& r) {
-  return absl::StrFormat("wrote %d points to %s (%d bytes, %.1f ms)", r.points, r.file, r.bytes,
-                         r.ms);
+  return absl::StrFormat("wrote %d points of version %d to %s (%d bytes, %.1f ms)%s", r.points,
+                         r.version, r.file, r.bytes, r.ms, WriteReportHuman(r.report));
 }
 
 std::string HumanLine(const std::vector<SessionEntry>& sessions) {
@@ -177,7 +227,7 @@ std::string HumanLine(const EditResult& r) {
 }
 
 std::string HumanLine(const SelectResult& r) {
-  return absl::StrFormat("%d points selected (%.1f ms)", r.selected, r.ms);
+  return absl::StrFormat("%d points selected at version %d (%.1f ms)", r.selected, r.version, r.ms);
 }
 
 std::string HumanLine(const ClassifyResult& r) {
@@ -185,7 +235,7 @@ std::string HumanLine(const ClassifyResult& r) {
       absl::StrFormat("%d points scored at version %d, %d over the cut%s (%.1f ms)", r.points,
                       r.version, r.would_remove, r.cached ? ", cached scores" : "", r.ms);
   for (const auto& [key, value] : r.stats) absl::StrAppend(&line, ", ", key, " ", value);
-  if (!r.file.empty()) absl::StrAppend(&line, " -> ", r.file);
+  if (!r.file.empty()) absl::StrAppend(&line, " -> ", r.file, WriteReportHuman(r.file_report));
   return line;
 }
 
@@ -243,6 +293,7 @@ std::string ToolParamsMarkdown(const ToolInfo& tool) {
 }
 
 void Printer::Result(const nlohmann::json& object, const std::string& human) const {
+  Progress::EraseActive();
   if (json_) {
     std::cout << DumpLine(object) << std::endl;
   } else if (!quiet_) {
@@ -254,7 +305,14 @@ int ExitCodeFor(const absl::Status& status) {
   return status.code() == absl::StatusCode::kInvalidArgument ? 2 : 1;
 }
 
+void Printer::Warning(const std::string& text) const {
+  if (quiet_) return;
+  Progress::EraseActive();
+  std::cerr << "scanclean: warning: " << text << std::endl;
+}
+
 int Printer::Error(const absl::Status& status) const {
+  Progress::EraseActive();
   const std::string code = absl::StatusCodeToString(status.code());
   const std::string message(status.message());
   if (json_) {

@@ -4,6 +4,7 @@
 #ifndef SCANCLEAN_CLIENT_CLI_OUTPUT_H_
 #define SCANCLEAN_CLIENT_CLI_OUTPUT_H_
 
+#include <map>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
@@ -36,6 +37,15 @@ std::string ToolParamsHuman(const ToolInfo& tool);
 // The parameter table of docs/tools/<tool>.md (`scanclean tools --markdown TOOL`).
 std::string ToolParamsMarkdown(const ToolInfo& tool);
 
+// "format" and "las" (scale, offset, from_source, merged_positions) of a written file.
+void AddWriteReport(const WriteReport& report, nlohmann::json* out);
+// The LAS part of a human line ("; LAS scale ..."), empty for other formats.
+std::string WriteReportHuman(const WriteReport& report);
+// Warnings about a written file (distinct positions merged by LAS quantisation).
+std::vector<std::string> WriteWarnings(const std::string& file, const WriteReport& report);
+// A tool's stats: integral values (counts) as JSON integers, others as numbers.
+nlohmann::json StatsJson(const std::map<std::string, double>& stats);
+
 // One line of JSON (invalid UTF-8 replaced).
 std::string DumpLine(const nlohmann::json& object);
 
@@ -48,8 +58,11 @@ class Printer {
   bool json() const { return json_; }
   bool quiet() const { return quiet_; }
 
-  // Prints `object` (with --json) or `human` (unless --quiet).
+  // Prints `object` (with --json) or `human` (unless --quiet). A progress bar on stderr is
+  // erased first.
   void Result(const nlohmann::json& object, const std::string& human) const;
+  // "scanclean: warning: <text>" on stderr, unless --quiet.
+  void Warning(const std::string& text) const;
   // Prints the error as described above; returns the process exit code (1, or 2 for
   // INVALID_ARGUMENT, which includes usage errors).
   int Error(const absl::Status& status) const;

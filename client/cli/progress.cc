@@ -12,6 +12,7 @@ namespace scanclean::cli {
 namespace {
 
 std::atomic<Interrupter*> g_active{nullptr};
+std::atomic<Progress*> g_bar{nullptr};
 
 extern "C" void CancelOnSigint(int) {
   if (Interrupter* i = g_active.load()) i->Cancel();
@@ -29,6 +30,7 @@ Progress::Progress(bool enabled) : enabled_(enabled) {
     interrupter_ = std::make_unique<Interrupter>();
   }
   g_active.store(interrupter_.get());
+  g_bar.store(this);
   std::signal(SIGINT, CancelOnSigint);
 }
 
@@ -36,6 +38,11 @@ Progress::~Progress() {
   Finish();
   std::signal(SIGINT, SIG_DFL);
   g_active.store(nullptr);
+  g_bar.store(nullptr);
+}
+
+void Progress::EraseActive() {
+  if (Progress* bar = g_bar.load()) bar->Finish();
 }
 
 void Progress::Draw(std::string_view stage, double fraction) {

@@ -26,6 +26,9 @@ class Progress {
 
   // True when stderr is a terminal.
   static bool StderrIsTerminal();
+  // Erases the bar of the live Progress, if one is drawn, before a line is printed; a later
+  // update draws it again.
+  static void EraseActive();
 
  private:
   void Draw(std::string_view stage, double fraction);

@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <atomic>
+#include <cerrno>
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
@@ -14,14 +15,13 @@
 #include <thread>
 #include <utility>
 
-#include "absl/strings/ascii.h"
-#include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "client/cli/scored_points.h"
 #include "client/lib/replica.h"
 #include "client/lib/session_handle.h"
 #include "proto/wire/wire_codec.h"
 #include "scanclean/v1/scanclean.grpc.pb.h"
+#include "server/core/io/file_bytes.h"
 #include "server/core/io/point_file.h"
 #include "server/tools/outliers/outliers.h"
 
@@ -104,7 +104,9 @@ class RemoteBackendImpl : public RemoteBackend {
   explicit RemoteBackendImpl(std::string target)
       : target_(std::move(target)),
         channel_(client::Connect(target_)),
-        stub_(v1::ScanClean::NewStub(channel_)) {}
+        stub_(v1::ScanClean::NewStub(channel_)) {
+    WaitForStartingServer(*channel_);
+  }
 
   const std::string& target() const override { return target_; }
 
@@ -176,7 +178,8 @@ class RemoteBackendImpl : public RemoteBackend {
     out.points = response.session().point_count();
     out.version = response.session().version();
     out.dropped_invalid = response.dropped_invalid();
-    out.format = SniffFormatDetail(file);
+    out.format = response.format_detail();
+    out.warnings.assign(response.warnings().begin(), response.warnings().end());
     out.ms = watch.ms();
     return out;
   }
@@ -185,9 +188,7 @@ class RemoteBackendImpl : public RemoteBackend {
                                       bool ascii, const Interrupter* interrupter) override {
     const Stopwatch watch;
     const PointFormat format = FormatFromPath(file);
-    if (format == PointFormat::kUnknown) {
-      return absl::InvalidArgumentError(absl::StrCat(file, ": unknown file extension"));
-    }
+    if (absl::Status s = CheckOutputPath(file); !s.ok()) return s;
     absl::StatusOr<v1::SessionInfo> info = GetInfo(session);
     if (!info.ok()) return info.status();
 
@@ -203,17 +204,23 @@ class RemoteBackendImpl : public RemoteBackend {
     const std::string partial = file + ".part";
     std::ofstream out_file(partial, std::ios::binary | std::ios::trunc);
     if (!out_file) {
+      const int err = errno;
       context.TryCancel();
       (void)reader->Finish();
-      return absl::PermissionDeniedError(absl::StrCat(file, ": cannot write"));
+      return FileSystemError(file, "cannot create", err);
     }
     v1::DownloadChunk chunk;
     std::uint64_t total = 0;
     std::uint64_t received = 0;
     bool first = true;
+    ExportResult out;
     ReportProgress(interrupter, "download", 0.0);
     while (reader->Read(&chunk)) {
-      if (first) total = chunk.total_bytes();
+      if (first) {
+        total = chunk.total_bytes();
+        out.version = chunk.version();
+        out.report = wire::FromProto(chunk.summary());
+      }
       first = false;
       out_file.write(chunk.data().data(), static_cast<std::streamsize>(chunk.data().size()));
       received += chunk.data().size();
@@ -223,22 +230,23 @@ class RemoteBackendImpl : public RemoteBackend {
       }
     }
     const absl::Status status = CallStatus(reader->Finish(), interrupter);
+    const bool written = static_cast<bool>(out_file);
+    const int write_errno = errno;
     out_file.close();
     std::error_code ec;
     if (!status.ok()) {
       std::filesystem::remove(partial, ec);
       return status;
     }
-    if (!out_file) {
+    if (!written || !out_file) {
       std::filesystem::remove(partial, ec);
-      return absl::DataLossError(absl::StrCat(file, ": write failed"));
+      return FileSystemError(file, "write failed", write_errno != 0 ? write_errno : EIO);
     }
     std::filesystem::rename(partial, file, ec);
     if (ec) {
       std::filesystem::remove(partial, ec);
-      return absl::PermissionDeniedError(absl::StrCat(file, ": cannot write: ", ec.message()));
+      return FileSystemError(file, "write failed", ec.value());
     }
-    ExportResult out;
     out.session = info->id();
     out.file = file;
     out.points = info->point_count();
@@ -360,6 +368,7 @@ class RemoteBackendImpl : public RemoteBackend {
       return s;
     SelectResult out;
     out.session = info->id();
+    out.version = response.version();
     out.selected = response.selected();
     out.ms = watch.ms();
     return out;
@@ -562,49 +571,12 @@ class RemoteBackendImpl : public RemoteBackend {
 
 }  // namespace
 
-std::unique_ptr<RemoteBackend> OpenRemoteBackend(const std::string& target) {
-  return std::make_unique<RemoteBackendImpl>(target);
+void WaitForStartingServer(grpc::Channel& channel) {
+  channel.WaitForConnected(std::chrono::system_clock::now() + std::chrono::seconds(3));
 }
 
-std::string SniffFormatDetail(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) return "";
-  std::string head(4096, '\0');
-  in.read(head.data(), static_cast<std::streamsize>(head.size()));
-  head.resize(static_cast<std::size_t>(std::max<std::streamsize>(0, in.gcount())));
-  switch (FormatFromPath(path)) {
-    case PointFormat::kPly: {
-      const std::size_t at = head.find("\nformat ");
-      if (at == std::string::npos) return "ply";
-      const std::size_t begin = at + 8;
-      const std::size_t end = head.find_first_of(" \r\n", begin);
-      return absl::StrCat(
-          "ply ", head.substr(begin, end == std::string::npos ? std::string::npos : end - begin));
-    }
-    case PointFormat::kPcd: {
-      const std::size_t at = head.find("\nDATA ");
-      if (at == std::string::npos) return "pcd";
-      const std::size_t begin = at + 6;
-      const std::size_t end = head.find_first_of(" \r\n", begin);
-      std::string kind =
-          head.substr(begin, end == std::string::npos ? std::string::npos : end - begin);
-      absl::AsciiStrToLower(&kind);
-      return absl::StrCat("pcd ", kind);
-    }
-    case PointFormat::kLas: {
-      if (head.size() < 105 || !absl::StartsWith(head, "LASF")) return "las";
-      const auto byte = [&](std::size_t i) {
-        return static_cast<unsigned>(static_cast<unsigned char>(head[i]));
-      };
-      return absl::StrCat("las ", byte(24), ".", byte(25), " pdf ", byte(104) & 0x3fu);
-    }
-    case PointFormat::kXyz:
-      return "xyz text";
-    case PointFormat::kObj:
-      return "obj vertices";
-    default:
-      return "";
-  }
+std::unique_ptr<RemoteBackend> OpenRemoteBackend(const std::string& target) {
+  return std::make_unique<RemoteBackendImpl>(target);
 }
 
 }  // namespace scanclean::cli

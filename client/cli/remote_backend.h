@@ -13,6 +13,10 @@
 #include "client/cli/backend.h"
 #include "server/tools/registry.h"
 
+namespace grpc {
+class Channel;
+}  // namespace grpc
+
 namespace scanclean::cli {
 
 class RemoteBackend : public Backend {
@@ -23,12 +27,12 @@ class RemoteBackend : public Backend {
   virtual const std::string& target() const = 0;
 };
 
-// Connects lazily: a server that is not there shows up as UNAVAILABLE on the first call.
+// Connects at once, waiting up to 3 s for a server that is still starting (`server & scanclean
+// ...` in a script); a server that is not there shows up as UNAVAILABLE on the first call.
 std::unique_ptr<RemoteBackend> OpenRemoteBackend(const std::string& target);
 
-// What `import` reports as "format" for a file, from its first bytes (the same words the
-// readers report, e.g. "ply binary_little_endian", "las 1.2 pdf 3"); empty when unknown.
-std::string SniffFormatDetail(const std::string& path);
+// The wait OpenRemoteBackend does, for the commands that open their own channel (watch).
+void WaitForStartingServer(grpc::Channel& channel);
 
 }  // namespace scanclean::cli
 

@@ -57,7 +57,7 @@ std::unique_ptr<RemoteBackend> OpenRemoteBackend(const std::string& target) {
   return std::make_unique<UnavailableBackend>(target);
 }
 
-std::string SniffFormatDetail(const std::string&) { return ""; }
+void WaitForStartingServer(grpc::Channel&) {}
 
 absl::Status RunWatch(const std::string&, const WatchArgs&, const Printer&) { return NoRemote(); }
 

@@ -1,5 +1,7 @@
 #include "client/cli/scored_points.h"
 
+#include <algorithm>
+#include <numeric>
 #include <vector>
 
 #include "absl/strings/str_cat.h"
@@ -34,7 +36,13 @@ absl::StatusOr<PointSet> ScoredPoints(const PointSet& points, std::span<const Sl
   std::vector<int> kept_index(kept);
   for (std::size_t a = 0; a < kept; ++a)
     kept_index[a] = out.FindAttribute(points.attributes()[a].name);
-  for (std::size_t i = 0; i < slots.size(); ++i) {
+  // Rows in ascending id order, as `export` writes a session (the scores come in scope order).
+  std::vector<std::size_t> order(slots.size());
+  std::iota(order.begin(), order.end(), std::size_t{0});
+  std::sort(order.begin(), order.end(), [&](std::size_t a, std::size_t b) {
+    return points.id(slots[a]) < points.id(slots[b]);
+  });
+  for (std::size_t i : order) {
     const Slot from = slots[i];
     const Slot to = out.Add(points.positions()[from]);
     if (points.has_normals()) out.mutable_normals()[to] = points.normals()[from];

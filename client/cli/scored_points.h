@@ -18,7 +18,8 @@ inline constexpr std::array<const char*, 5> kOutlierAttributes = {
     "outlier_score"};
 
 // A new set (same origin) with the points at `slots` of `points` and every column they have,
-// plus one float32 attribute per entry of `columns` (each aligned with `slots`).
+// plus one float32 attribute per entry of `columns` (each aligned with `slots`). Its points
+// come in ascending id order, the order `export` writes, whatever the order of `slots`.
 absl::StatusOr<PointSet> ScoredPoints(const PointSet& points, std::span<const Slot> slots,
                                       const std::array<std::span<const float>, 5>& columns);
 

@@ -12,6 +12,11 @@ include(${CMAKE_CURRENT_SOURCE_DIR}/io/tests.cmake)
 # Geometry kernels (smallest enclosing sphere, plane fit), against brute force.
 include(${CMAKE_CURRENT_SOURCE_DIR}/kernels.cmake)
 
+# The synthetic scan generator (known defects, fixed seeds).
+scanclean_test(sample_scan_test
+  SOURCES sample_scan_test.cc
+  LIBS scanclean_core)
+
 # Attribute interpolation for created and moved points (paper §5.5, §5.6).
 scanclean_test(interpolate_test
   SOURCES interpolate_test.cc

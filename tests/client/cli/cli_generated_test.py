@@ -50,7 +50,7 @@ def main():
 
         # Sessions and delete.
         listed = cli.one("sessions")
-        check(any(s["id"] == session for s in listed["sessions"]), "sessions: %r" % listed)
+        check(any(s["session"] == session for s in listed["sessions"]), "sessions: %r" % listed)
         d = cli.one("delete", "torus-again")
         check(d["deleted"] == "torus-again", "delete: %r" % d)
         listed = cli.one("sessions")
