@@ -6,8 +6,8 @@
 #include <string>
 #include <vector>
 
-#include "client/cli/cli_context.h"
 #include "absl/strings/str_cat.h"
+#include "client/cli/cli_context.h"
 #include "client/cli/progress.h"
 #include "server/core/io/point_file.h"
 
@@ -120,26 +120,26 @@ void AddClassify(CommandSet& commands) {
 
 void AddTools(CommandSet& commands) {
   auto markdown_tool = std::make_shared<std::string>();
-  CLI::App* sub = commands.Add(
-      "tools", "list the tools and their parameters", [markdown_tool](Context& ctx) -> absl::Status {
-        std::vector<ToolInfo> tools = ListTools();
-        if (RemoteBackend* remote = ctx.remote(); remote != nullptr) {
-          absl::StatusOr<std::vector<ToolInfo>> listed = remote->Tools();
-          if (!listed.ok()) return listed.status();
-          tools = *std::move(listed);
-        }
-        if (markdown_tool->empty()) {
-          ctx.printer().Result(ToolsToJson(tools), ToolsHuman(tools));
-          return absl::OkStatus();
-        }
-        for (const ToolInfo& t : tools) {
-          if (t.name != *markdown_tool) continue;
-          std::cout << ToolParamsMarkdown(t) << std::endl;
-          return absl::OkStatus();
-        }
-        return absl::InvalidArgumentError(
-            absl::StrCat("tools --markdown: unknown tool '", *markdown_tool, "'"));
-      });
+  CLI::App* sub = commands.Add("tools", "list the tools and their parameters",
+                               [markdown_tool](Context& ctx) -> absl::Status {
+                                 std::vector<ToolInfo> tools = ListTools();
+                                 if (RemoteBackend* remote = ctx.remote(); remote != nullptr) {
+                                   absl::StatusOr<std::vector<ToolInfo>> listed = remote->Tools();
+                                   if (!listed.ok()) return listed.status();
+                                   tools = *std::move(listed);
+                                 }
+                                 if (markdown_tool->empty()) {
+                                   ctx.printer().Result(ToolsToJson(tools), ToolsHuman(tools));
+                                   return absl::OkStatus();
+                                 }
+                                 for (const ToolInfo& t : tools) {
+                                   if (t.name != *markdown_tool) continue;
+                                   std::cout << ToolParamsMarkdown(t) << std::endl;
+                                   return absl::OkStatus();
+                                 }
+                                 return absl::InvalidArgumentError(absl::StrCat(
+                                     "tools --markdown: unknown tool '", *markdown_tool, "'"));
+                               });
   sub->add_option("--markdown", *markdown_tool,
                   "print the parameter table of TOOL as in docs/tools/*.md");
 }

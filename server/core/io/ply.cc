@@ -873,6 +873,8 @@ absl::StatusOr<std::string> WritePly(const PointSet& set, bool binary,
   for (int a : plan.attributes) record += ScalarTypeSize(set.attributes()[a].type);
 
   const std::vector<Slot>& slots = plan.slots;
+  const bool float_local =
+      position_type == ScalarType::kFloat32 && set.origin().isZero() && !plan.las_grid.has_value();
   WriteProgress progress(interrupter, slots.size());
   if (binary) {
     const std::size_t header_size = out.size();
@@ -881,10 +883,15 @@ absl::StatusOr<std::string> WritePly(const PointSet& set, bool binary,
     for (std::size_t i = 0; i < slots.size(); ++i) {
       if (!progress.Update(i)) return absl::CancelledError("write cancelled");
       const Slot s = slots[i];
-      const Eigen::Vector3d w = plan.World(s);
-      for (int k = 0; k < 3; ++k) {
-        StoreScalar(position_type, w[k], dst);
-        dst += pos_size;
+      if (float_local) {
+        std::memcpy(dst, set.positions()[s].data(), 12);  // world == local, float32 already
+        dst += 12;
+      } else {
+        const Eigen::Vector3d w = plan.World(s);
+        for (int k = 0; k < 3; ++k) {
+          StoreScalar(position_type, w[k], dst);
+          dst += pos_size;
+        }
       }
       if (set.has_normals()) {
         std::memcpy(dst, set.normals()[s].data(), 12);
