@@ -79,7 +79,8 @@ def main():
                 session = cli.one("import", scan, "--name", "scan")["session"]
                 out = os.path.join(work, "%s.ply" % mode)
                 line = cli.one("classify", "scan", "k=12", *WEIGHTS, "--out", out)
-                check(sorted(line.keys()) == ["cached", "file", "ms", "points", "session", "stats", "version", "would_remove"],
+                check(sorted(line.keys()) == ["cached", "file", "format", "ms", "points", "session", "stats",
+                                              "version", "would_remove"],
                       "%s: classify keys %r" % (mode, sorted(line)))
                 check(line["session"] == session and line["version"] == 0, "%s: classify %r" % (mode, line))
                 check(line["points"] == len(points) and not line["cached"], "%s: classify %r" % (mode, line))

@@ -71,7 +71,10 @@ def read_ply(path):
         lines = data[end:].decode("ascii").splitlines()[:count]
         table = np.array([[float(v) for v in l.split()[:len(props)]] for l in lines],
                          dtype=np.float64).reshape(count, len(props))
-        return {n: table[:, i] for i, n in enumerate(names)}, {n: t for n, t in props}
+        # A value is what its declared type holds: "0.27159056" in a float column is the
+        # float32 nearest to it, as in a binary file.
+        return ({n: table[:, i].astype(PLY_TYPES[t]).astype(np.float64)
+                 for i, (n, t) in enumerate(props)}, {n: t for n, t in props})
     check(fmt == "binary_little_endian", "%s: format %s" % (path, fmt))
     dtype = np.dtype([(n, PLY_TYPES[t]) for n, t in props])
     rec = np.frombuffer(data, dtype=dtype, count=count, offset=end)
@@ -108,7 +111,10 @@ def read_pcd(path):
             if name in ("rgb", "rgba"):
                 cols[name] = np.array([int(r[i]) for r in rows], dtype=np.uint32)
             else:
-                cols[name] = np.array([float(r[i]) for r in rows], dtype=np.float64)
+                # The value its declared type holds (see read_ply).
+                declared = PCD_TYPES[(types[i], sizes[i])]
+                cols[name] = np.array([float(r[i]) for r in rows],
+                                      dtype=np.float64).astype(declared).astype(np.float64)
         return cols, dict(zip(names, zip(types, sizes)))
     check(head["DATA"][0] == "binary", "%s: DATA %s" % (path, head["DATA"]))
     dtype = np.dtype([(nm, PCD_TYPES[(t, s)] if nm not in ("rgb", "rgba") else "<u4")
@@ -229,6 +235,10 @@ def canonical(path, with_open3d=True):
         c.types = {n: t for n, t in types.items() if n not in BUILTIN}
         if with_open3d:
             xyz, rgb, normals = open3d_cloud(path)
+            if types["x"] in ("float", "float32"):
+                # Open3D parses ascii numbers as doubles; "0.27159056" in a float column is
+                # the float nearest to it (as the numpy reader above reads it).
+                xyz = xyz.astype(np.float32).astype(np.float64)
             check(np.array_equal(xyz, c.xyz.astype(xyz.dtype)), "%s: Open3D reads other positions" % path)
             if rgb is not None:
                 want = c.rgb if c.rgb is not None else c.rgb16
@@ -258,8 +268,12 @@ def canonical(path, with_open3d=True):
         c.attributes = {n: v for n, v in cols.items() if n not in skip}
         c.types = {n: t for n, t in types.items() if n not in skip}
         ascii_data = b"DATA ascii" in open(path, "rb").read(4096)
-        if with_open3d:
+        # Open3D 0.16 reads the positions of a binary PCD with F 8 fields as zeros (its own
+        # limitation; PCL reads them): far-away data written as doubles is checked by numpy alone.
+        if with_open3d and (ascii_data or types["x"] != ("F", 8)):
             xyz, rgb, normals = open3d_cloud(path)
+            if types["x"] == ("F", 4):
+                xyz = xyz.astype(np.float32).astype(np.float64)  # as for PLY above
             check(np.array_equal(xyz, c.xyz.astype(xyz.dtype)), "%s: Open3D reads other positions" % path)
             # Open3D parses an ascii rgb as a float literal; PCL and we write its packed bits
             # as an unsigned integer, so only binary colours are compared.
@@ -396,12 +410,24 @@ def float_offset_bound(xyz):
     return extent * 2.0 ** -23
 
 
+def stores_float32_positions(path):
+    """True when the file's x, y, z are float32 values (a float PLY property, a PCD F 4 field)."""
+    head = open(path, "rb").read(4096)
+    if path.endswith(".ply"):
+        return b"property float x\n" in head or b"property float32 x\n" in head
+    if path.endswith(".pcd"):
+        return read_pcd(path)[1]["x"] == ("F", 4)
+    return False
+
+
 def compare(what, src, out, writer, las, exact):
     """`out` (a written file) against `src` (what it was written from), for what `writer` can
     hold. `las`: the export's "las" report (LAS writer); `exact`: the source's coordinates are
     float32 values or on a LAS grid."""
     if writer == "las":
         bound = 0.0 if las["from_source"] else max(las["scale"]) / 2
+        if not exact:
+            bound += float_offset_bound(src.xyz)  # the session's float32 offsets, then the grid
         check(las["merged_positions"] == 0, "%s: %d positions merged" % (what, las["merged_positions"]))
     elif exact:
         bound = 0.0
@@ -481,7 +507,11 @@ def main():
                 cli("import", out_path, "--name", again)
                 back_path = os.path.join(work, again + "-back.ply")
                 cli("export", again, back_path)
-                compare(what + " -> ours -> ply", out, canonical(back_path), "ply", None, True)
+                # A session holds float32 offsets from a double origin (docs/architecture.md):
+                # what a file stores as float32 comes back exactly, doubles, decimals and LAS
+                # integers to the float32 precision of the offsets.
+                compare(what + " -> ours -> ply", out, canonical(back_path), "ply", None,
+                        stores_float32_positions(out_path))
                 checked += 2
             print("%s: every writer, and our reader of each, agree with the independent readers"
                   % source.name, flush=True)
