@@ -110,7 +110,7 @@ struct ClassifyResult {
   std::size_t would_remove = 0;  // points the cut (threshold or percent) selects
   bool cached = false;           // the session's cached scores were reused
   double ms = 0.0;
-  std::string file;                     // where the scored points were written, if anywhere
+  std::string file;  // where the scored points were written, if anywhere
   WriteReport file_report;
   std::map<std::string, double> stats;  // what the classification chose (the tool's stats)
   // With `with_points`: the scope's points with every column of the session plus the float
