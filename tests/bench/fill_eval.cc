@@ -85,6 +85,7 @@
 #include "server/core/spacing.h"
 #include "server/tools/fill_holes.h"
 #include "server/tools/registry.h"
+#include "tests/bench/dry_run.h"
 #include "tests/bench/eval_family.h"
 #include "tests/bench/fill_eval_peers.h"
 
@@ -1015,6 +1016,7 @@ Args Parse(int argc, char** argv) {
 int Main(int argc, char** argv) {
   KeepFreedMemory();
   const Args args = Parse(argc, argv);
+  StopIfDryRun("fill_eval", "mode " + args.mode);
   if (args.mode == "scan") return Scan(args);
   if (args.mode == "outliers") return Outliers(args);
   if (args.mode == "scale") return Scale(args);

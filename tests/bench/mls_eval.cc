@@ -77,6 +77,7 @@
 #include "server/core/status_util.h"
 #include "server/tools/registry.h"
 #include "server/tools/scope.h"
+#include "tests/bench/dry_run.h"
 #include "tests/bench/eval_family.h"
 #include "tests/bench/mls_eval_peers.h"
 
@@ -1654,6 +1655,14 @@ int Main(int argc, char** argv) {
       return 2;
     }
   }
+  const std::set<std::string> sections = {"family", "bunny", "smooth", "scale", "relax", "spray"};
+  for (const std::string& s : opt.sections) {
+    if (sections.count(s) == 0) {
+      std::fprintf(stderr, "mls_eval: unknown section %s\n", s.c_str());
+      return 2;
+    }
+  }
+  StopIfDryRun("mls_eval", absl::StrCat("sections ", absl::StrJoin(opt.sections, ",")));
   std::string out;
   const std::string pcl = PclVersion();
   const std::string cgal = CgalVersion();

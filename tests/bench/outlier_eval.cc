@@ -73,6 +73,7 @@
 #include "server/core/sample_scan.h"
 #include "server/core/selection.h"
 #include "server/tools/outliers/outliers.h"
+#include "tests/bench/dry_run.h"
 #include "tests/bench/eval_family.h"
 #include "tests/bench/outlier_eval_peers.h"
 
@@ -1450,6 +1451,9 @@ int main(int argc, char** argv) {
   using namespace scanclean::bench;
   scanclean::KeepFreedMemory();  // as the server and the command line, for ours and the peers
   const Args args = ParseArgs(argc, argv);
+  const std::set<std::string> modes = {"synthetic", "real", "speed", "fig15", "clean", "family"};
+  if (modes.count(args.mode) == 0) Die("unknown mode " + args.mode);
+  StopIfDryRun("outlier_eval", "mode " + args.mode);
   if (args.mode == "synthetic") return RunSynthetic(args);
   if (args.mode == "real") return RunReal(args);
   if (args.mode == "speed") return RunSpeed(args);

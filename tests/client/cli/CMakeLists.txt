@@ -48,6 +48,7 @@ if(NOT SCANCLEAN_BUILD_FUZZ)
   add_test(NAME cli_docs
     COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/cli_docs_test.py
             --scanclean $<TARGET_FILE:scanclean> --server $<TARGET_FILE:scanclean-server>
-            --repo ${PROJECT_SOURCE_DIR} --shared ${PROJECT_SOURCE_DIR}/../shared)
+            --repo ${PROJECT_SOURCE_DIR} --shared ${PROJECT_SOURCE_DIR}/../shared
+            --bench $<TARGET_FILE_DIR:outlier_eval>)
   set_tests_properties(cli_docs PROPERTIES TIMEOUT 900)
 endif()

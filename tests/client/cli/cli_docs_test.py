@@ -19,6 +19,10 @@ fresh scratch directory that holds what the documents name:
     steps it would take and stops before installing, building or running for minutes (see
     the head of each script; a script that ignored it would fail here, with no build tree in
     the scratch directory);
+  - the evaluation programs (build-release/tests/bench/outlier_eval, mls_eval, fill_eval, here
+    the ones of the tested build) run with SCANCLEAN_DRY_RUN=1 too: they read and check their
+    arguments (flags, modes, sections, values) and stop before evaluating for hours
+    (tests/bench/dry_run.h);
   - the example port 50051 becomes a free port; a command that starts scanclean-server in the
     foreground runs in the background instead; the test waits for every server it starts to
     listen, and at the end of the file stops every background job (a `watch` writes its
@@ -42,6 +46,8 @@ import tempfile
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from cli_flow import Failure, check  # noqa: E402
 
+BENCH_DIR = "build-release/tests/bench"
+EVALUATIONS = ("outlier_eval", "mls_eval", "fill_eval")
 NOT_COMPARED = {"session", "ms", "read_ms", "total_ms", "render_ms", "bytes", "id"}
 
 
@@ -120,6 +126,8 @@ def shell_line(command, port):
         return "%s\nSERVERS+=\" $!\"\n%s" % (command, "wait_for_port %s" % wait if wait else "")
     if words and words[0] == "bash" and len(words) > 1 and words[1].startswith("scripts/"):
         return "SCANCLEAN_DRY_RUN=1 " + command
+    if words and words[0].startswith(BENCH_DIR + "/"):
+        return "SCANCLEAN_DRY_RUN=1 " + command
     return command
 
 
@@ -152,6 +160,9 @@ def prepare_scratch(work, args, real):
     os.symlink(args.scanclean, os.path.join(work, "build", "client", "cli", "scanclean"))
     os.symlink(args.server, os.path.join(work, "build", "server", "scanclean-server"))
     os.symlink(os.path.join(args.repo, "scripts"), os.path.join(work, "scripts"))
+    os.makedirs(os.path.join(work, BENCH_DIR))
+    for name in EVALUATIONS:
+        os.symlink(os.path.join(args.bench, name), os.path.join(work, BENCH_DIR, name))
     scans = os.path.join(args.shared, "data", "scans")
     if real:
         os.symlink(scans, os.path.join(work, "scans"))
@@ -256,6 +267,7 @@ def main():
     parser.add_argument("--scanclean", required=True)
     parser.add_argument("--server", required=True)
     parser.add_argument("--repo", required=True)
+    parser.add_argument("--bench", required=True, help="the directory of the built evaluations")
     parser.add_argument("--shared", required=True)
     parser.add_argument("--only", help="one markdown file (relative to the repo)")
     parser.add_argument("--show", action="store_true",
