@@ -49,6 +49,6 @@ if(NOT SCANCLEAN_BUILD_FUZZ)
     COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/cli_docs_test.py
             --scanclean $<TARGET_FILE:scanclean> --server $<TARGET_FILE:scanclean-server>
             --repo ${PROJECT_SOURCE_DIR} --shared ${PROJECT_SOURCE_DIR}/../shared
-            --bench $<TARGET_FILE_DIR:outlier_eval>)
+            --bench $<TARGET_FILE_DIR:outlier_eval> --viewer $<TARGET_FILE:scanclean-viewer>)
   set_tests_properties(cli_docs PROPERTIES TIMEOUT 900)
 endif()

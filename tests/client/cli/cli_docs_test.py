@@ -2,7 +2,9 @@
 """Every command shown in README.md and docs/**/*.md runs as written.
 
 What counts as a command (the same rules a reader follows):
-  - in a ```sh block, every line (a trailing backslash continues it; `# ...` is a comment);
+  - in a ```sh block, every line (a trailing backslash continues it; `# ...` is a comment),
+    with the lines that complete it: a here-document to its delimiter, a loop to its `done`,
+    a pipe that ends the line to the next one (what bash needs to parse it whole);
   - in a block without a language, each line that starts with "$ "; the lines after it, up to
     the next "$ ", are its output;
   - ```text, ```json and other languages are not commands.
@@ -23,6 +25,9 @@ fresh scratch directory that holds what the documents name:
     the ones of the tested build) run with SCANCLEAN_DRY_RUN=1 too: they read and check their
     arguments (flags, modes, sections, values) and stop before evaluating for hours
     (tests/bench/dry_run.h);
+  - scanclean-viewer on PATH and as build/client/viewer/scanclean-viewer; an interactive viewer
+    (no --script) opens on the test's own Xvfb display, in the background: it must still run
+    three seconds later, and is closed at the end of the file;
   - the example port 50051 becomes a free port; a command that starts scanclean-server in the
     foreground runs in the background instead; the test waits for every server it starts to
     listen, and at the end of the file stops every background job (a `watch` writes its
@@ -66,14 +71,26 @@ def blocks(path):
     return out
 
 
+def complete(text):
+    """Whether `text` is one whole shell command (bash parses it without running it)."""
+    return subprocess.run(["bash", "-n", "-c", text], capture_output=True).returncode == 0
+
+
 def commands_of(path):
     """[(command, [documented output lines])] in document order."""
     out = []
     for lang, body in blocks(path):
         if lang == "sh":
-            pending = ""
+            pending, heredoc = "", None
             for line in body:
-                text = line.strip()
+                text = line if heredoc is not None else line.strip()
+                if heredoc is not None:  # a here-document's lines, verbatim, to its delimiter
+                    pending += text + "\n"
+                    if text.strip() == heredoc:
+                        heredoc = None
+                        out.append((pending.rstrip("\n"), []))
+                        pending = ""
+                    continue
                 if not text:
                     continue
                 if text.startswith("$ "):
@@ -81,8 +98,18 @@ def commands_of(path):
                 if text.endswith("\\"):
                     pending += text[:-1] + " "
                     continue
-                out.append((pending + text, []))
+                pending += text
+                opened = re.search(r"<<-?\s*'?\"?(\w+)'?\"?", text)
+                if opened:
+                    heredoc = opened.group(1)
+                    pending += "\n"
+                    continue
+                if not complete(pending):  # a loop, a pipe at the line's end, ...
+                    pending += "\n"
+                    continue
+                out.append((pending, []))
                 pending = ""
+            check(not pending, "%s: a ```sh block ends inside a command: %r" % (path, pending))
         elif lang == "":
             pending = None
             first = len(out)  # output lines belong to a command of this block
@@ -128,6 +155,10 @@ def shell_line(command, port):
         return "SCANCLEAN_DRY_RUN=1 " + command
     if words and words[0].startswith(BENCH_DIR + "/"):
         return "SCANCLEAN_DRY_RUN=1 " + command
+    if words and words[0].endswith("scanclean-viewer") and "--script" not in words:
+        # An interactive viewer: its window opens on the test's Xvfb display, it must still be
+        # running a few seconds later (joined or opened), and it is closed at the end.
+        return "%s &\nwait_alive $!" % command.split(" #")[0]
     return command
 
 
@@ -142,6 +173,13 @@ wait_for_port() {
   echo "docs test: no server on port $1" >&2
   return 1
 }
+wait_alive() {
+  sleep 3
+  kill -0 "$1" 2>/dev/null && return 0
+  wait "$1" && status=0 || status=$?
+  echo "docs test: the viewer exited with status $status" >&2
+  return 1
+}
 finish() {
   for job in $(jobs -p); do kill -TERM "$job" 2>/dev/null || true; done
   wait 2>/dev/null || true
@@ -153,13 +191,17 @@ trap finish EXIT
 def prepare_scratch(work, args, real):
     bin_dir = os.path.join(work, "bin")
     os.makedirs(bin_dir)
-    for name, target in (("scanclean", args.scanclean), ("scanclean-server", args.server)):
+    for name, target in (("scanclean", args.scanclean), ("scanclean-server", args.server),
+                         ("scanclean-viewer", args.viewer)):
         os.symlink(target, os.path.join(bin_dir, name))
+    os.makedirs(os.path.join(work, "build", "client", "viewer"))
+    os.symlink(args.viewer, os.path.join(work, "build", "client", "viewer", "scanclean-viewer"))
     os.makedirs(os.path.join(work, "build", "client", "cli"))
     os.makedirs(os.path.join(work, "build", "server"))
     os.symlink(args.scanclean, os.path.join(work, "build", "client", "cli", "scanclean"))
     os.symlink(args.server, os.path.join(work, "build", "server", "scanclean-server"))
     os.symlink(os.path.join(args.repo, "scripts"), os.path.join(work, "scripts"))
+    os.makedirs(os.path.join(work, "docs", "images"))  # pictures the pages show how to remake
     os.makedirs(os.path.join(work, BENCH_DIR))
     for name in EVALUATIONS:
         os.symlink(os.path.join(args.bench, name), os.path.join(work, BENCH_DIR, name))
@@ -216,7 +258,7 @@ def compare_output(command, documented, printed, real):
     return len(shown)
 
 
-def run_file(md, args, real):
+def run_file(md, args, real, display):
     commands = commands_of(md)
     if not commands:
         return 0, 0
@@ -231,6 +273,7 @@ def run_file(md, args, real):
             script.append(shell_line(command, port))
         env = dict(os.environ)
         env["PATH"] = os.path.join(work, "bin") + os.pathsep + env.get("PATH", "")
+        env["DISPLAY"] = display.display
         env.pop("SCANCLEAN_SERVER", None)
         env.pop("SCANCLEAN_DATA_DIR", None)
         proc = subprocess.run(["bash", "-c", "\n".join(script)], cwd=work, env=env,
@@ -268,6 +311,7 @@ def main():
     parser.add_argument("--server", required=True)
     parser.add_argument("--repo", required=True)
     parser.add_argument("--bench", required=True, help="the directory of the built evaluations")
+    parser.add_argument("--viewer", required=True)
     parser.add_argument("--shared", required=True)
     parser.add_argument("--only", help="one markdown file (relative to the repo)")
     parser.add_argument("--show", action="store_true",
@@ -277,21 +321,44 @@ def main():
     args.server = os.path.abspath(args.server)
     args.repo = os.path.abspath(args.repo)
     args.shared = os.path.abspath(args.shared)
+    args.viewer = os.path.abspath(args.viewer)
+    args.bench = os.path.abspath(args.bench)
     real = os.path.exists(os.path.join(args.shared, "data", "scans", "bun000.ply"))
     files = [os.path.join(args.repo, "README.md")] + sorted(
         glob.glob(os.path.join(args.repo, "docs", "**", "*.md"), recursive=True))
     if args.only:
         files = [os.path.join(args.repo, args.only)]
     total = outputs = 0
-    for md in files:
-        n, shown = run_file(md, args, real)
-        if n:
-            print("%s: %d commands ran, %d outputs compared" % (os.path.relpath(md, args.repo), n,
-                                                                 shown))
-        total += n
-        outputs += shown
+    display = start_display()
+    try:
+        for md in files:
+            n, shown = run_file(md, args, real, display)
+            if n:
+                print("%s: %d commands ran, %d outputs compared" %
+                      (os.path.relpath(md, args.repo), n, shown))
+            total += n
+            outputs += shown
+    finally:
+        display.terminate()
+        display.wait()
     print("cli_docs: %d commands in %d files ran as written (%s scans)" %
           (total, len(files), "real" if real else "stand-in"))
+
+
+def start_display():
+    """An Xvfb server for the documented interactive viewers; DISPLAY is set on it."""
+    check(shutil.which("Xvfb") is not None,
+          "Xvfb is needed for the viewer's documented commands (scripts/bootstrap.sh installs it)")
+    read_fd, write_fd = os.pipe()
+    proc = subprocess.Popen(["Xvfb", "-displayfd", str(write_fd), "-screen", "0", "1280x800x24",
+                             "-nolisten", "tcp"], pass_fds=(write_fd,),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    os.close(write_fd)
+    with os.fdopen(read_fd) as r:
+        number = r.readline().strip()
+    check(number.isdigit(), "Xvfb did not start")
+    proc.display = ":" + number
+    return proc
 
 
 if __name__ == "__main__":
