@@ -378,8 +378,12 @@ absl::Status Validate(const SampleScanOptions& o) {
         absl::StrCat("sample scan: ", std::string(field), " must be ", std::string(bound)));
   };
   if (o.points > 100'000'000) return bad("points", "<= 100000000");
-  if (!(std::isfinite(o.size) && o.size > 0.0)) return bad("size", "finite and > 0");
-  if (!o.center.allFinite()) return bad("center", "finite");
+  // Positions are float32 relative to the origin: a size near float's range (3.4e38) would make
+  // them infinite.
+  if (!(o.size > 0.0 && o.size <= kMaxSampleSize)) return bad("size", "in (0, 1e9]");
+  if (!(o.center.array().abs() <= kMaxSampleCenter).all()) {
+    return bad("center", "finite, each |coordinate| <= 1e15");
+  }
   if (!(o.noise >= 0.0 && o.noise <= 1.0)) return bad("noise", "in [0, 1]");
   if (!(o.density_variation >= 1.0 && o.density_variation <= 1000.0)) {
     return bad("density_variation", "in [1, 1000]");

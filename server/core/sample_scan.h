@@ -72,6 +72,10 @@ struct SampleScanOptions {
   std::uint64_t seed = 1;
 };
 
+// Bounds of SampleScanOptions::size and ::center (scan units).
+inline constexpr double kMaxSampleSize = 1e9;
+inline constexpr double kMaxSampleCenter = 1e15;
+
 // InvalidArgument naming the field and bound.
 absl::Status Validate(const SampleScanOptions& options);
 

@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <limits>
 #include <random>
 #include <vector>
 
@@ -238,6 +239,31 @@ TEST(SampleScanTest, InvalidOptionsAreRejected) {
   o.density_variation = 0.5;
   EXPECT_EQ(Validate(o).code(), absl::StatusCode::kInvalidArgument);
   EXPECT_TRUE(Validate(SampleScanOptions{}).ok());
+}
+
+// Positions are float32: a size or centre float cannot hold would make them infinite.
+TEST(SampleScanTest, SizesAndCentresThatOverflowFloatAreRejected) {
+  for (const double size : {1e39, 1e20, -1.0, std::numeric_limits<double>::infinity(),
+                            std::numeric_limits<double>::quiet_NaN()}) {
+    SampleScanOptions o;
+    o.size = size;
+    o.points = 100;
+    EXPECT_EQ(MakeSampleScan(o).status().code(), absl::StatusCode::kInvalidArgument) << size;
+  }
+  SampleScanOptions o;
+  o.center = Eigen::Vector3d(0, 1e39, 0);
+  EXPECT_EQ(Validate(o).code(), absl::StatusCode::kInvalidArgument);
+  // The largest allowed size still gives finite positions.
+  o = {};
+  o.size = kMaxSampleSize;
+  o.points = 1000;
+  o.noise = 0.01;
+  o.uniform_outliers = 0.1;
+  absl::StatusOr<PointSet> big = MakeSampleScan(o);
+  ASSERT_TRUE(big.ok()) << big.status();
+  for (Slot s = 0; s < big->slot_count(); ++s) {
+    ASSERT_TRUE(big->positions()[s].allFinite()) << s;
+  }
 }
 
 TEST(SampleScanTest, ShapeNamesRoundTrip) {
