@@ -15,8 +15,8 @@ packages=(
   libpng-dev libxxhash-dev
   # the viewer (GLFW, OpenGL, Dear ImGui) and its headless tests (Xvfb, Mesa's llvmpipe)
   libglfw3-dev libimgui-dev libgl-dev xvfb xauth libgl1-mesa-dri
-  # tests and benchmarks
-  libgtest-dev libgmock-dev libbenchmark-dev python3 python3-grpcio python3-protobuf
+  # tests and benchmarks (openssl makes the TLS test certificates at test time)
+  libgtest-dev libgmock-dev libbenchmark-dev python3 python3-grpcio python3-protobuf openssl
   # independent readers for the file format round trips (tests/core/io/roundtrip_matrix_test.py)
   python3-numpy python3-open3d
 )

@@ -14,28 +14,15 @@
 #include <memory>
 #include <string>
 
+#include "absl/strings/str_cat.h"
 #include "server/core/memory.h"
+#include "server/core/net_address.h"
+#include "server/service/auth.h"
 #include "server/service/scanclean_service.h"
+#include "server/service/tls.h"
 #include "server/session/session_manager.h"
 
 namespace {
-
-// Host part of "host:port", "[v6]:port" or "unix:..." (returned whole).
-std::string HostOf(const std::string& address) {
-  if (address.rfind("unix:", 0) == 0) return address;
-  if (!address.empty() && address.front() == '[') {
-    const std::size_t close = address.find(']');
-    return close == std::string::npos ? address : address.substr(1, close - 1);
-  }
-  const std::size_t colon = address.rfind(':');
-  return colon == std::string::npos ? address : address.substr(0, colon);
-}
-
-bool IsLoopback(const std::string& address) {
-  const std::string host = HostOf(address);
-  if (host.rfind("unix:", 0) == 0) return true;  // local socket
-  return host == "localhost" || host == "::1" || host.rfind("127.", 0) == 0;
-}
 
 bool WritePortFile(const std::string& path, int port) {
   const std::string tmp = path + ".tmp";
@@ -49,6 +36,20 @@ bool WritePortFile(const std::string& path, int port) {
   return !ec;
 }
 
+// The tokens file, with a warning when every user of the machine may read it.
+absl::StatusOr<std::shared_ptr<const scanclean::service::TokenTable>> LoadTokens(
+    const std::string& path) {
+  absl::StatusOr<scanclean::service::TokenTable> table = scanclean::service::TokenTable::Load(path);
+  if (!table.ok()) return table.status();
+  std::error_code ec;
+  const auto perms = std::filesystem::status(path, ec).permissions();
+  using std::filesystem::perms;
+  if (!ec && (perms & perms::others_read) != perms::none) {
+    spdlog::warn("tokens file {} is readable by every user of this machine (chmod o-r it)", path);
+  }
+  return std::make_shared<const scanclean::service::TokenTable>(*std::move(table));
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -57,6 +58,8 @@ int main(int argc, char** argv) {
   std::string port_file;
   std::string data_dir;
   bool insecure = false;
+  scanclean::service::ServerTlsFiles tls;
+  std::string tokens_file;
   std::string log_level = "info";
   std::uint64_t max_upload_mib = 4096;
   int threads = 0;
@@ -67,8 +70,15 @@ int main(int argc, char** argv) {
   app.add_option("--port-file", port_file, "write the bound port to this file once listening");
   app.add_option("--data-dir", data_dir,
                  "session store directory (SQLite); empty keeps sessions in memory only");
+  app.add_option("--tls-cert", tls.cert_file, "PEM certificate chain: serve TLS (with --tls-key)");
+  app.add_option("--tls-key", tls.key_file, "PEM private key of --tls-cert");
+  app.add_option("--tls-client-ca", tls.client_ca_file,
+                 "PEM roots of client certificates: require mutual TLS");
+  app.add_option("--tokens", tokens_file,
+                 "tokens file (TOKEN ROLE IDENTITY [SESSION-PATTERN] per line): authenticate "
+                 "every call; re-read on SIGHUP");
   app.add_flag("--insecure", insecure,
-               "allow listening on a non-loopback address without TLS or authentication");
+               "allow listening on a non-loopback address without TLS and tokens");
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off")
       ->capture_default_str();
   app.add_option("--max-upload-mib", max_upload_mib, "largest accepted upload, MiB")
@@ -93,19 +103,52 @@ int main(int argc, char** argv) {
   // Before any worker thread allocates.
   scanclean::KeepFreedMemory(keep_free_mib << 20);
 
-  if (!IsLoopback(listen) && !insecure) {
-    std::fprintf(stderr,
-                 "scanclean-server: refusing to listen on non-loopback address '%s' without "
-                 "TLS and authentication; pass --insecure to do it anyway\n",
-                 listen.c_str());
+  absl::StatusOr<std::shared_ptr<grpc::ServerCredentials>> credentials =
+      scanclean::service::MakeServerCredentials(tls);
+  if (!credentials.ok()) {
+    std::fprintf(stderr, "scanclean-server: %s\n",
+                 std::string(credentials.status().message()).c_str());
     return 2;
   }
+  std::shared_ptr<const scanclean::service::TokenTable> tokens;
+  if (!tokens_file.empty()) {
+    absl::StatusOr<std::shared_ptr<const scanclean::service::TokenTable>> loaded =
+        LoadTokens(tokens_file);
+    if (!loaded.ok()) {
+      std::fprintf(stderr, "scanclean-server: %s\n",
+                   std::string(loaded.status().message()).c_str());
+      return 2;
+    }
+    tokens = *std::move(loaded);
+  }
+  const bool secured = !tls.cert_file.empty() && tokens != nullptr;
+  if (!scanclean::IsLoopbackAddress(listen) && !secured) {
+    if (!insecure) {
+      std::fprintf(stderr,
+                   "scanclean-server: refusing to listen on '%s', which is not a loopback "
+                   "address, without TLS (--tls-cert, --tls-key) and tokens (--tokens); pass "
+                   "--insecure to do it anyway\n",
+                   listen.c_str());
+      return 2;
+    }
+    spdlog::warn(
+        "listening on {} without {}: anyone who reaches the port can read and change "
+        "every session",
+        listen, tls.cert_file.empty() ? "TLS" : "tokens");
+  }
+  auto authenticator = std::make_shared<scanclean::service::Authenticator>(tokens);
 
-  // Signals are taken by sigwait below; block them before any thread starts.
+  // Signals are taken by sigwait below; block them before any thread starts. They also get a
+  // handler that does nothing: as process 1 of a container the kernel drops every signal whose
+  // disposition is the default, blocked or not, and SIGTERM / SIGHUP would never arrive.
   sigset_t signals;
   sigemptyset(&signals);
-  sigaddset(&signals, SIGINT);
-  sigaddset(&signals, SIGTERM);
+  struct sigaction ignore {};
+  ignore.sa_handler = [](int) {};
+  for (const int signal_number : {SIGINT, SIGTERM, SIGHUP}) {
+    sigaddset(&signals, signal_number);
+    sigaction(signal_number, &ignore, nullptr);
+  }
   pthread_sigmask(SIG_BLOCK, &signals, nullptr);
 
   scanclean::SessionManager::Options manager_options;
@@ -120,13 +163,14 @@ int main(int argc, char** argv) {
   scanclean::service::ServiceOptions options;
   options.max_upload_bytes = max_upload_mib << 20;
   options.edit_threads = threads;
+  options.authenticator = authenticator;
   scanclean::service::ScanCleanService service(manager->get(), options);
 
   grpc::EnableDefaultHealthCheckService(true);
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
   grpc::ServerBuilder builder;
   int port = 0;
-  builder.AddListeningPort(listen, grpc::InsecureServerCredentials(), &port);
+  builder.AddListeningPort(listen, *credentials, &port);
   builder.SetMaxReceiveMessageSize(16 << 20);
   builder.SetMaxSendMessageSize(64 << 20);
   builder.RegisterService(&service);
@@ -135,7 +179,12 @@ int main(int argc, char** argv) {
     spdlog::error("cannot listen on {}", listen);
     return 1;
   }
-  spdlog::info("scanclean-server listening on {} (port {}), data dir '{}'", listen, port,
+  spdlog::info("scanclean-server listening on {} (port {}, {}{}, {}), data dir '{}'", listen, port,
+               tls.cert_file.empty() ? "plaintext" : "TLS",
+               tls.client_ca_file.empty() ? "" : " with client certificates",
+               tokens == nullptr ? std::string("no authentication")
+                                 : absl::StrCat(tokens->tokens(), " tokens, ",
+                                                tokens->certificate_rules(), " certificate rules"),
                data_dir.empty() ? "(memory)" : data_dir);
   if (!port_file.empty() && !WritePortFile(port_file, port)) {
     spdlog::error("cannot write the port file {}", port_file);
@@ -144,7 +193,24 @@ int main(int argc, char** argv) {
   }
 
   int signal_number = 0;
-  sigwait(&signals, &signal_number);
+  for (;;) {
+    sigwait(&signals, &signal_number);
+    if (signal_number != SIGHUP) break;
+    if (tokens_file.empty()) {
+      spdlog::info("SIGHUP: no tokens file to read again");
+      continue;
+    }
+    absl::StatusOr<std::shared_ptr<const scanclean::service::TokenTable>> reloaded =
+        LoadTokens(tokens_file);
+    if (!reloaded.ok()) {
+      spdlog::error("SIGHUP: keeping the previous tokens: {}",
+                    std::string(reloaded.status().message()));
+      continue;
+    }
+    spdlog::info("SIGHUP: tokens read again from {}: {} tokens, {} certificate rules", tokens_file,
+                 (*reloaded)->tokens(), (*reloaded)->certificate_rules());
+    authenticator->Replace(*std::move(reloaded));
+  }
   spdlog::info("signal {}: shutting down", signal_number);
   service.BeginShutdown();
   if (auto* health = server->GetHealthCheckService()) health->Shutdown();

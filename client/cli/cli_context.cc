@@ -11,9 +11,11 @@ namespace scanclean::cli {
 
 absl::StatusOr<Backend*> Context::backend() {
   if (backend_ == nullptr && !Server().empty()) {
-    std::unique_ptr<RemoteBackend> remote = OpenRemoteBackend(Server());
-    remote_ = remote.get();
-    backend_ = std::move(remote);
+    absl::StatusOr<std::unique_ptr<RemoteBackend>> remote =
+        OpenRemoteBackend(Server(), flags_.remote);
+    if (!remote.ok()) return remote.status();
+    remote_ = remote->get();
+    backend_ = *std::move(remote);
   }
   if (backend_ == nullptr) {
     absl::StatusOr<std::unique_ptr<Backend>> opened = OpenEmbeddedBackend(DataDir());

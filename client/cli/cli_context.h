@@ -24,6 +24,7 @@ namespace scanclean::cli {
 struct GlobalFlags {
   std::string data_dir;
   std::string server;  // HOST:PORT: remote mode
+  RemoteOptions remote;
   bool json = false;
   bool quiet = false;
   int verbose = 0;
@@ -42,6 +43,8 @@ class Context {
   RemoteBackend* remote();
   // --server, else $SCANCLEAN_SERVER; empty: embedded mode.
   std::string Server() const;
+  // --token and the TLS flags (empty fields come from the environment when connecting).
+  const RemoteOptions& remote_options() const { return flags_.remote; }
   // --data-dir, else $SCANCLEAN_DATA_DIR, else ./scanclean-data.
   std::string DataDir() const;
   // A progress bar only for people watching a terminal.

@@ -41,6 +41,19 @@ void AddGlobalFlags(CLI::App& app, GlobalFlags& flags, bool* version) {
                  "where sessions are kept (default: $SCANCLEAN_DATA_DIR, else ./scanclean-data)");
   app.add_option("--server", flags.server,
                  "HOST:PORT of a scanclean-server: remote mode (default: $SCANCLEAN_SERVER)");
+  app.add_option("--token", flags.remote.token,
+                 "bearer token for the server (default: $SCANCLEAN_TOKEN, which, unlike this "
+                 "flag, other users cannot see in the process list)");
+  app.add_option("--tls-ca", flags.remote.tls_ca,
+                 "PEM roots of the server's certificate: connect with TLS (default: "
+                 "$SCANCLEAN_TLS_CA)");
+  app.add_option("--tls-cert", flags.remote.tls_cert,
+                 "PEM client certificate for mutual TLS (default: $SCANCLEAN_TLS_CERT)");
+  app.add_option("--tls-key", flags.remote.tls_key,
+                 "PEM key of --tls-cert (default: $SCANCLEAN_TLS_KEY)");
+  app.add_option("--tls-server-name", flags.remote.tls_server_name,
+                 "name to expect in the server's certificate instead of the --server host "
+                 "(default: $SCANCLEAN_TLS_SERVER_NAME)");
   app.add_flag("--json", flags.json, "print one JSON object per result on stdout");
   app.add_flag("-q,--quiet", flags.quiet, "print nothing but errors (and --json results)");
   app.add_flag("-v,--verbose", flags.verbose, "more log output on stderr (repeat for more)");

@@ -101,9 +101,9 @@ EditResult ToEditResult(const std::string& session, std::string tool, const v1::
 
 class RemoteBackendImpl : public RemoteBackend {
  public:
-  explicit RemoteBackendImpl(std::string target)
+  RemoteBackendImpl(std::string target, std::shared_ptr<grpc::Channel> channel)
       : target_(std::move(target)),
-        channel_(client::Connect(target_)),
+        channel_(std::move(channel)),
         stub_(v1::ScanClean::NewStub(channel_)) {
     WaitForStartingServer(*channel_);
   }
@@ -575,8 +575,22 @@ void WaitForStartingServer(grpc::Channel& channel) {
   channel.WaitForConnected(std::chrono::system_clock::now() + std::chrono::seconds(3));
 }
 
-std::unique_ptr<RemoteBackend> OpenRemoteBackend(const std::string& target) {
-  return std::make_unique<RemoteBackendImpl>(target);
+client::ConnectOptions ToConnectOptions(const RemoteOptions& options) {
+  client::ConnectOptions out;
+  out.token = options.token;
+  out.tls_ca_file = options.tls_ca;
+  out.tls_cert_file = options.tls_cert;
+  out.tls_key_file = options.tls_key;
+  out.tls_server_name = options.tls_server_name;
+  return client::FromEnvironment(std::move(out));
+}
+
+absl::StatusOr<std::unique_ptr<RemoteBackend>> OpenRemoteBackend(const std::string& target,
+                                                                 const RemoteOptions& options) {
+  absl::StatusOr<std::shared_ptr<grpc::Channel>> channel =
+      client::Connect(target, ToConnectOptions(options));
+  if (!channel.ok()) return channel.status();
+  return std::make_unique<RemoteBackendImpl>(target, *std::move(channel));
 }
 
 }  // namespace scanclean::cli

@@ -17,7 +17,22 @@ namespace grpc {
 class Channel;
 }  // namespace grpc
 
+namespace scanclean::client {
+struct ConnectOptions;
+}  // namespace scanclean::client
+
 namespace scanclean::cli {
+
+// How to reach the server: TLS and a bearer token (docs/security.md). Empty fields are taken
+// from SCANCLEAN_TOKEN, SCANCLEAN_TLS_CA, SCANCLEAN_TLS_CERT, SCANCLEAN_TLS_KEY and
+// SCANCLEAN_TLS_SERVER_NAME.
+struct RemoteOptions {
+  std::string token;            // --token
+  std::string tls_ca;           // --tls-ca: PEM roots of the server's certificate; set: TLS
+  std::string tls_cert;         // --tls-cert: PEM client certificate (mutual TLS)
+  std::string tls_key;          // --tls-key
+  std::string tls_server_name;  // --tls-server-name: name expected in the server's certificate
+};
 
 class RemoteBackend : public Backend {
  public:
@@ -27,9 +42,15 @@ class RemoteBackend : public Backend {
   virtual const std::string& target() const = 0;
 };
 
+// The client library's options for `options`, empty fields from the environment.
+client::ConnectOptions ToConnectOptions(const RemoteOptions& options);
+
 // Connects at once, waiting up to 3 s for a server that is still starting (`server & scanclean
 // ...` in a script); a server that is not there shows up as UNAVAILABLE on the first call.
-std::unique_ptr<RemoteBackend> OpenRemoteBackend(const std::string& target);
+// Fails at once for unreadable TLS files or a token that would travel without TLS to a
+// non-loopback server.
+absl::StatusOr<std::unique_ptr<RemoteBackend>> OpenRemoteBackend(const std::string& target,
+                                                                 const RemoteOptions& options);
 
 // The wait OpenRemoteBackend does, for the commands that open their own channel (watch).
 void WaitForStartingServer(grpc::Channel& channel);

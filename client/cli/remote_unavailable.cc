@@ -53,12 +53,15 @@ class UnavailableBackend : public RemoteBackend {
 
 }  // namespace
 
-std::unique_ptr<RemoteBackend> OpenRemoteBackend(const std::string& target) {
+absl::StatusOr<std::unique_ptr<RemoteBackend>> OpenRemoteBackend(const std::string& target,
+                                                                 const RemoteOptions&) {
   return std::make_unique<UnavailableBackend>(target);
 }
 
 void WaitForStartingServer(grpc::Channel&) {}
 
-absl::Status RunWatch(const std::string&, const WatchArgs&, const Printer&) { return NoRemote(); }
+absl::Status RunWatch(const std::string&, const RemoteOptions&, const WatchArgs&, const Printer&) {
+  return NoRemote();
+}
 
 }  // namespace scanclean::cli

@@ -98,7 +98,7 @@ void AddWatch(CommandSet& commands) {
               "watch needs a server: give --server HOST:PORT or set SCANCLEAN_SERVER");
         }
         if (args->until_opt->count() > 0) args->watch.until_version = args->until_version;
-        return RunWatch(ctx.Server(), args->watch, ctx.printer());
+        return RunWatch(ctx.Server(), ctx.remote_options(), args->watch, ctx.printer());
       });
   sub->add_option("session", args->watch.session, "session id or name")->required();
   args->until_opt = sub->add_option("--until-version", args->until_version,

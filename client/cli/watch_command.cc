@@ -243,7 +243,8 @@ class Follower {
 
 }  // namespace
 
-absl::Status RunWatch(const std::string& target, const WatchArgs& args, const Printer& printer) {
+absl::Status RunWatch(const std::string& target, const RemoteOptions& remote, const WatchArgs& args,
+                      const Printer& printer) {
   const auto start = std::chrono::steady_clock::now();
   if (!args.out.empty()) {
     if (args.from_version > 0) {
@@ -255,7 +256,10 @@ absl::Status RunWatch(const std::string& target, const WatchArgs& args, const Pr
 
   grpc::ClientContext context;
   const SignalCanceller signals(&context);  // before any gRPC thread exists
-  std::shared_ptr<grpc::Channel> channel = client::Connect(target);
+  absl::StatusOr<std::shared_ptr<grpc::Channel>> connected =
+      client::Connect(target, ToConnectOptions(remote));
+  if (!connected.ok()) return connected.status();
+  std::shared_ptr<grpc::Channel> channel = *std::move(connected);
   WaitForStartingServer(*channel);
   std::unique_ptr<v1::ScanClean::Stub> stub = v1::ScanClean::NewStub(channel);
   v1::WatchRequest request;

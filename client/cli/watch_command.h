@@ -9,6 +9,7 @@
 
 #include "absl/status/status.h"
 #include "client/cli/output.h"
+#include "client/cli/remote_backend.h"
 
 namespace scanclean::cli {
 
@@ -23,7 +24,8 @@ struct WatchArgs {
 // Runs until --until-version is reached, the stream ends or SIGINT/SIGTERM arrives; the
 // latter two end cleanly (status OK) and still write `out`. Call before anything else in the
 // process starts gRPC threads: it blocks those signals for the threads it creates.
-absl::Status RunWatch(const std::string& target, const WatchArgs& args, const Printer& printer);
+absl::Status RunWatch(const std::string& target, const RemoteOptions& remote, const WatchArgs& args,
+                      const Printer& printer);
 
 }  // namespace scanclean::cli
 

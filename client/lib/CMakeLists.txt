@@ -5,6 +5,7 @@ find_package(gRPC CONFIG REQUIRED)
 
 scanclean_library(scanclean_client
   SOURCES
+    connect.cc
     edit_stream.cc
     replica.cc
     session_handle.cc

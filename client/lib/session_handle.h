@@ -20,6 +20,7 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "client/lib/connect.h"
 #include "client/lib/replica.h"
 #include "scanclean/v1/scanclean.grpc.pb.h"
 #include "server/core/brush.h"
@@ -27,8 +28,6 @@
 
 namespace scanclean::client {
 
-// An insecure channel to "host:port" (the server accepts those on loopback only).
-std::shared_ptr<grpc::Channel> Connect(const std::string& target);
 // The grpc::Status as an absl::Status (same code, same message).
 absl::Status FromGrpcStatus(const grpc::Status& status);
 

@@ -18,6 +18,8 @@ scanclean_library(scanclean_core
     parallel.cc
     radix_sort.cc
     memory.cc
+    net_address.cc
+    log_text.cc
     normals.cc
     splat_radii.cc
     spacing.cc

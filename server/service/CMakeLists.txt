@@ -6,6 +6,9 @@ find_package(gRPC CONFIG REQUIRED)
 scanclean_library(scanclean_service
   SOURCES
     status_map.cc
+    auth.cc
+    tls.cc
+    presence.cc
     deadline.cc
     worker_pool.cc
     watcher_registry.cc

@@ -17,6 +17,8 @@ namespace scanclean::service {
 // session_calls.cc
 // A name for a session created without one: `hint` (or "scan"), the time and a counter.
 std::string NewSessionName(std::string_view hint);
+// PERMISSION_DENIED for a new session named `name` outside the caller's session pattern.
+absl::Status NameOutsidePattern(std::string_view field, std::string_view name);
 grpc::ServerUnaryReactor* CreateSessionCall(ServiceCore* core, grpc::CallbackServerContext* context,
                                             const v1::CreateSessionRequest* request,
                                             v1::SessionInfo* response);
@@ -38,7 +40,7 @@ grpc::ServerUnaryReactor* UndoRedoCall(ServiceCore* core, grpc::CallbackServerCo
 grpc::ServerUnaryReactor* SelectCall(ServiceCore* core, grpc::CallbackServerContext* context,
                                      const v1::SelectRequest* request,
                                      v1::SelectResponse* response);
-grpc::ServerUnaryReactor* ListToolsCall(grpc::CallbackServerContext* context,
+grpc::ServerUnaryReactor* ListToolsCall(ServiceCore* core, grpc::CallbackServerContext* context,
                                         v1::ListToolsResponse* response);
 // Records the caller's presence and relays the session's list to its watchers (no strand:
 // it never waits for the session's edits).
@@ -52,8 +54,8 @@ grpc::ServerUnaryReactor* UpdatePresenceCall(ServiceCore* core,
 grpc::ServerReadReactor<v1::UploadRequest>* NewUploadReactor(ServiceCore* core,
                                                              grpc::CallbackServerContext* context,
                                                              v1::UploadResponse* response);
-grpc::ServerWriteReactor<v1::DownloadChunk>* NewDownloadReactor(ServiceCore* core,
-                                                                const v1::DownloadRequest* request);
+grpc::ServerWriteReactor<v1::DownloadChunk>* NewDownloadReactor(
+    ServiceCore* core, grpc::CallbackServerContext* context, const v1::DownloadRequest* request);
 grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResponse>* NewEditReactor(
     ServiceCore* core, grpc::CallbackServerContext* context);
 grpc::ServerWriteReactor<v1::WatchEvent>* NewWatchReactor(ServiceCore* core,

@@ -14,6 +14,7 @@
 #include <vector>
 
 #include "absl/strings/str_cat.h"
+#include "server/core/log_text.h"
 #include "server/core/status_util.h"
 #include "server/service/calls.h"
 #include "server/service/convert.h"
@@ -52,8 +53,18 @@ class ClassifyReactor : public grpc::ServerWriteReactor<v1::ClassifyOutliersChun
       Finish(ToGrpcStatus(s));
       return;
     }
+    absl::StatusOr<Caller> caller = core_->Authorize(*context, Role::kViewer);
+    if (!caller.ok()) {
+      Finish(ToGrpcStatus(caller.status()));
+      return;
+    }
+    absl::StatusOr<std::string> client = caller->ClientFor(request.client());
+    if (!client.ok()) {
+      Finish(ToGrpcStatus(client.status()));
+      return;
+    }
     absl::StatusOr<std::shared_ptr<Session>> session =
-        core_->FindSession(request.session(), "session");
+        core_->FindSession(*caller, request.session(), "session");
     if (!session.ok()) {
       Finish(ToGrpcStatus(session.status()));
       return;
@@ -76,7 +87,7 @@ class ClassifyReactor : public grpc::ServerWriteReactor<v1::ClassifyOutliersChun
     }
     scope_ = tool->scope;
     options_ = *options;
-    client_ = ClientName(request.client(), context);
+    client_ = *std::move(client);
     core_->strands().Get(session_->id())->Post([this] { Compute(); });
   }
 
@@ -107,7 +118,7 @@ class ClassifyReactor : public grpc::ServerWriteReactor<v1::ClassifyOutliersChun
     }
     if (!result.ok()) {
       const absl::Status status = ExplainCancellation(result.status(), "outliers", deadline_);
-      spdlog::info("session {} tool classify client {}: {}", session_->id(), client_,
+      spdlog::info("session {} tool classify client {}: {}", session_->id(), LogSafe(client_),
                    std::string(status.message()));
       Finish(ToGrpcStatus(status));
       return;
@@ -136,7 +147,7 @@ class ClassifyReactor : public grpc::ServerWriteReactor<v1::ClassifyOutliersChun
     spdlog::info(
         "session {} tool classify client {}: {} points (k {}, skip {}, {}) at version "
         "{}, {} over the cut, {:.1f} ms",
-        session_->id(), client_, ids_.size(), scores.k, scores.skip,
+        session_->id(), LogSafe(client_), ids_.size(), scores.k, scores.skip,
         result->cached ? "cached" : "classified", version, would_remove, ms);
     Next();
   }

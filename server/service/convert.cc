@@ -106,11 +106,6 @@ absl::StatusOr<SampleScanOptions> ToSampleOptions(const v1::SampleScan& sample,
   return o;
 }
 
-std::string ClientName(std::string_view requested, const grpc::CallbackServerContext* context) {
-  if (!requested.empty()) return std::string(requested);
-  return context->peer();
-}
-
 void FillToolResponse(const ApplyResult& result, std::uint64_t request_id,
                       v1::ToolResponse* response) {
   response->set_request_id(request_id);

@@ -30,9 +30,6 @@ absl::StatusOr<ToolRequest> ToToolRequest(const v1::ToolRequest& request);
 absl::StatusOr<SampleScanOptions> ToSampleOptions(const v1::SampleScan& sample,
                                                   std::uint64_t max_points);
 
-// The selection owner of a call: the request's client, else the peer address.
-std::string ClientName(std::string_view requested, const grpc::CallbackServerContext* context);
-
 void FillToolResponse(const ApplyResult& result, std::uint64_t request_id,
                       v1::ToolResponse* response);
 // The response of a failed request inside an Edit stream (code and capped message).

@@ -7,6 +7,7 @@
 #include <utility>
 
 #include "proto/wire/wire_codec.h"
+#include "server/core/log_text.h"
 #include "server/service/calls.h"
 #include "server/service/status_map.h"
 
@@ -17,12 +18,19 @@ using Clock = std::chrono::steady_clock;
 
 class DownloadReactor : public grpc::ServerWriteReactor<v1::DownloadChunk> {
  public:
-  DownloadReactor(ServiceCore* core, const v1::DownloadRequest& request)
+  DownloadReactor(ServiceCore* core, grpc::CallbackServerContext* context,
+                  const v1::DownloadRequest& request)
       : core_(core), request_(request) {
     if (absl::Status s = core_->CheckAccepting(); !s.ok()) {
       Finish(ToGrpcStatus(s));
       return;
     }
+    absl::StatusOr<Caller> caller = core_->Authorize(*context, Role::kViewer);
+    if (!caller.ok()) {
+      Finish(ToGrpcStatus(caller.status()));
+      return;
+    }
+    caller_ = *std::move(caller);
     core_->edit_pool().Post([this] { Prepare(); });
   }
 
@@ -49,7 +57,7 @@ class DownloadReactor : public grpc::ServerWriteReactor<v1::DownloadChunk> {
   absl::Status Encode() {
     const Clock::time_point start = Clock::now();
     absl::StatusOr<std::shared_ptr<Session>> session =
-        core_->FindSession(request_.session(), "session");
+        core_->FindSession(caller_, request_.session(), "session");
     if (!session.ok()) return session.status();
     absl::StatusOr<PointFormat> format = wire::FromProto(request_.format(), "format");
     if (!format.ok()) return format.status();
@@ -70,8 +78,9 @@ class DownloadReactor : public grpc::ServerWriteReactor<v1::DownloadChunk> {
     }
     if (!data.ok()) return data.status();
     data_ = *std::move(data);
-    spdlog::info("session {} tool download: {} points as {} ({} bytes) in {:.1f} ms",
-                 (*session)->id(), points, FormatName(*format), data_.size(),
+    spdlog::info("session {} tool download client {}: {} points as {} ({} bytes) in {:.1f} ms",
+                 (*session)->id(), LogSafe(caller_.LogName()), points, FormatName(*format),
+                 data_.size(),
                  std::chrono::duration<double, std::milli>(Clock::now() - start).count());
     return absl::OkStatus();
   }
@@ -100,6 +109,7 @@ class DownloadReactor : public grpc::ServerWriteReactor<v1::DownloadChunk> {
 
   ServiceCore* core_;
   v1::DownloadRequest request_;
+  Caller caller_;
   std::string data_;
   std::uint64_t version_ = 0;
   WriteReport report_;
@@ -111,8 +121,8 @@ class DownloadReactor : public grpc::ServerWriteReactor<v1::DownloadChunk> {
 }  // namespace
 
 grpc::ServerWriteReactor<v1::DownloadChunk>* NewDownloadReactor(
-    ServiceCore* core, const v1::DownloadRequest* request) {
-  return new DownloadReactor(core, *request);
+    ServiceCore* core, grpc::CallbackServerContext* context, const v1::DownloadRequest* request) {
+  return new DownloadReactor(core, context, *request);
 }
 
 }  // namespace scanclean::service

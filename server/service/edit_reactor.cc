@@ -22,8 +22,11 @@ class EditReactor;
 // Everything the stream's tasks touch; it outlives the reactor when tasks are still queued.
 struct EditState {
   ServiceCore* core = nullptr;
-  std::string peer;
+  grpc::CallbackServerContext* context = nullptr;  // valid in the reactor's callbacks
   Deadline deadline;
+  // Who opened the stream, checked again when the token table was replaced since.
+  Caller caller;
+  std::uint64_t auth_generation = 0;
 
   std::mutex mu;
   EditReactor* reactor = nullptr;  // null once the call is done
@@ -38,6 +41,8 @@ struct EditState {
   std::map<std::uint64_t, std::shared_ptr<Interrupter>> running;
   // Sessions this stream has used, by the name the client gave.
   std::map<std::string, std::shared_ptr<Session>, std::less<>> sessions;
+  // This stream in the presence of each (session id, client) it sent requests for.
+  std::map<std::pair<std::string, std::string>, PresenceTable::Entry> presence;
 };
 
 class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResponse> {
@@ -45,7 +50,7 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
   EditReactor(ServiceCore* core, grpc::CallbackServerContext* context)
       : state_(std::make_shared<EditState>()) {
     state_->core = core;
-    state_->peer = context->peer();
+    state_->context = context;
     state_->deadline = context->deadline();
     state_->reactor = this;
     if (absl::Status s = core->CheckAccepting(); !s.ok()) {
@@ -53,6 +58,16 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
       Finish(ToGrpcStatus(s));
       return;
     }
+    if (core->options().authenticator != nullptr) {
+      state_->auth_generation = core->options().authenticator->generation();
+    }
+    absl::StatusOr<Caller> caller = core->Authorize(*context, Role::kEditor);
+    if (!caller.ok()) {
+      state_->finished = true;
+      Finish(ToGrpcStatus(caller.status()));
+      return;
+    }
+    state_->caller = *std::move(caller);
     state_->read_pending = true;
     StartRead(&request_);
   }
@@ -111,6 +126,7 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
       std::lock_guard<std::mutex> lock(state_->mu);
       state_->reactor = nullptr;
       CancelAllLocked(*state_);
+      state_->presence.clear();
     }
     delete this;
   }
@@ -165,6 +181,23 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
     Pump(st);
   }
 
+  // After the token table was replaced (SIGHUP), authenticates the stream's caller again: a
+  // revoked token or a lowered role stops the next request, and the sessions looked up under
+  // the old rights are looked up again. Runs in OnReadDone (the context is valid).
+  static absl::Status RecheckCaller(const std::shared_ptr<EditState>& st) {
+    const Authenticator* auth = st->core->options().authenticator.get();
+    if (auth == nullptr) return absl::OkStatus();
+    const std::uint64_t generation = auth->generation();
+    if (generation == st->auth_generation) return absl::OkStatus();
+    absl::StatusOr<Caller> caller = st->core->Authorize(*st->context, Role::kEditor);
+    if (!caller.ok()) return caller.status();
+    std::lock_guard<std::mutex> lock(st->mu);
+    st->caller = *std::move(caller);
+    st->auth_generation = generation;
+    st->sessions.clear();
+    return absl::OkStatus();
+  }
+
   // Validates the request here and hands the tool work to the session's strand.
   static void Dispatch(const std::shared_ptr<EditState>& st, std::uint64_t seq,
                        const v1::ToolRequest& request) {
@@ -172,6 +205,15 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
     const std::uint64_t request_id = request.request_id();
     if (absl::Status s = core->CheckAccepting(); !s.ok()) {
       Complete(st, seq, ToolErrorResponse(request_id, s));
+      return;
+    }
+    if (absl::Status s = RecheckCaller(st); !s.ok()) {
+      Complete(st, seq, ToolErrorResponse(request_id, s));
+      return;
+    }
+    absl::StatusOr<std::string> client = st->caller.ClientFor(request.client());
+    if (!client.ok()) {
+      Complete(st, seq, ToolErrorResponse(request_id, client.status()));
       return;
     }
     std::shared_ptr<Session> session;
@@ -182,7 +224,7 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
     }
     if (session == nullptr) {
       absl::StatusOr<std::shared_ptr<Session>> found =
-          core->FindSession(request.session(), "session");
+          core->FindSession(st->caller, request.session(), "session");
       if (!found.ok()) {
         Complete(st, seq, ToolErrorResponse(request_id, found.status()));
         return;
@@ -190,6 +232,14 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
       session = *found;
       std::lock_guard<std::mutex> lock(st->mu);
       if (st->sessions.size() < 64) st->sessions.emplace(request.session(), session);
+    }
+    {
+      std::lock_guard<std::mutex> lock(st->mu);
+      auto key = std::make_pair(session->id(), *client);
+      if (st->presence.size() < 64 && !st->presence.contains(key)) {
+        st->presence.emplace(
+            key, core->streams().Enter(key.first, key.second, PresenceTable::Kind::kEdit));
+      }
     }
     absl::StatusOr<ToolRequest> tool = ToToolRequest(request);
     if (!tool.ok()) {
@@ -202,10 +252,10 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
       std::lock_guard<std::mutex> lock(st->mu);
       st->running.emplace(seq, interrupter);
     }
-    const std::string client = request.client().empty() ? st->peer : request.client();
     core->strands()
         .Get(session->id())
-        ->Post([st, seq, request_id, session, tool = std::move(*tool), client, interrupter] {
+        ->Post([st, seq, request_id, session, tool = std::move(*tool), client = *std::move(client),
+                interrupter] {
           ToolRunInfo info;
           absl::StatusOr<ApplyResult> result =
               RunToolRequest(session.get(), tool, client, interrupter.get(), st->deadline, &info);

@@ -62,4 +62,61 @@ v1::PresenceEvent PresenceBoard::ListLocked(Clients& clients, Clock::time_point 
   return event;
 }
 
+
+PresenceTable::Entry& PresenceTable::Entry::operator=(Entry&& other) noexcept {
+  if (this != &other) {
+    Reset();
+    table_ = other.table_;
+    session_id_ = std::move(other.session_id_);
+    client_ = std::move(other.client_);
+    kind_ = other.kind_;
+    other.table_ = nullptr;
+  }
+  return *this;
+}
+
+void PresenceTable::Entry::Reset() {
+  if (table_ == nullptr) return;
+  table_->Leave(session_id_, client_, kind_);
+  table_ = nullptr;
+}
+
+PresenceTable::Entry PresenceTable::Enter(std::string session_id, std::string client, Kind kind) {
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    auto& counts = sessions_[session_id][client];
+    ++(kind == Kind::kWatch ? counts.first : counts.second);
+  }
+  Entry entry;
+  entry.table_ = this;
+  entry.session_id_ = std::move(session_id);
+  entry.client_ = std::move(client);
+  entry.kind_ = kind;
+  return entry;
+}
+
+void PresenceTable::Leave(const std::string& session_id, const std::string& client, Kind kind) {
+  std::lock_guard<std::mutex> lock(mu_);
+  auto session = sessions_.find(session_id);
+  if (session == sessions_.end()) return;
+  auto it = session->second.find(client);
+  if (it == session->second.end()) return;
+  auto& counts = it->second;
+  std::size_t& n = kind == Kind::kWatch ? counts.first : counts.second;
+  if (n > 0) --n;
+  if (counts.first == 0 && counts.second == 0) session->second.erase(it);
+  if (session->second.empty()) sessions_.erase(session);
+}
+
+std::vector<PresenceCount> PresenceTable::Of(std::string_view session_id) const {
+  std::vector<PresenceCount> out;
+  std::lock_guard<std::mutex> lock(mu_);
+  auto session = sessions_.find(session_id);
+  if (session == sessions_.end()) return out;
+  for (const auto& [client, counts] : session->second) {
+    out.push_back({client, counts.first, counts.second});
+  }
+  return out;
+}
+
 }  // namespace scanclean::service

@@ -52,8 +52,8 @@ grpc::ServerReadReactor<v1::UploadRequest>* ScanCleanService::Upload(
 }
 
 grpc::ServerWriteReactor<v1::DownloadChunk>* ScanCleanService::Download(
-    grpc::CallbackServerContext*, const v1::DownloadRequest* request) {
-  return NewDownloadReactor(core_.get(), request);
+    grpc::CallbackServerContext* context, const v1::DownloadRequest* request) {
+  return NewDownloadReactor(core_.get(), context, request);
 }
 
 grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResponse>* ScanCleanService::Edit(
@@ -70,7 +70,7 @@ grpc::ServerUnaryReactor* ScanCleanService::Apply(grpc::CallbackServerContext* c
 grpc::ServerUnaryReactor* ScanCleanService::ListTools(grpc::CallbackServerContext* context,
                                                       const v1::ListToolsRequest*,
                                                       v1::ListToolsResponse* response) {
-  return ListToolsCall(context, response);
+  return ListToolsCall(core_.get(), context, response);
 }
 
 grpc::ServerUnaryReactor* ScanCleanService::Undo(grpc::CallbackServerContext* context,

@@ -1,9 +1,12 @@
 #include "server/service/service_core.h"
 
+#include <spdlog/spdlog.h>
+
 #include <algorithm>
 #include <thread>
 
 #include "absl/strings/str_cat.h"
+#include "server/core/log_text.h"
 #include "server/core/status_util.h"
 
 namespace scanclean::service {
@@ -49,12 +52,37 @@ void ServiceCore::Stop() {
   io_pool_.Stop();
 }
 
-absl::StatusOr<std::shared_ptr<Session>> ServiceCore::FindSession(std::string_view id_or_name,
+absl::StatusOr<Caller> ServiceCore::Authorize(const grpc::ServerContextBase& context,
+                                              Role needed) const {
+  if (options_.authenticator == nullptr) {
+    Caller caller;
+    caller.peer = context.peer();
+    return caller;
+  }
+  absl::StatusOr<Caller> caller = options_.authenticator->Authenticate(context);
+  if (!caller.ok()) {
+    spdlog::debug("refused {}: unauthenticated", LogSafe(context.peer()));
+    return caller.status();
+  }
+  if (absl::Status s = caller->Require(needed); !s.ok()) {
+    spdlog::debug("refused {} ({}): needs the {} role", LogSafe(caller->LogName()),
+                  LogSafe(context.peer()), RoleName(needed));
+    return s;
+  }
+  return caller;
+}
+
+absl::StatusOr<std::shared_ptr<Session>> ServiceCore::FindSession(const Caller& caller,
+                                                                  std::string_view id_or_name,
                                                                   std::string_view field) const {
   if (id_or_name.empty()) {
     return absl::InvalidArgumentError(absl::StrCat(AbslView(field), ": required"));
   }
-  return manager_->Get(id_or_name);
+  if (caller.SeesEverySession()) return manager_->Get(id_or_name);
+  absl::StatusOr<SessionRef> ref = manager_->Resolve(id_or_name);
+  if (!ref.ok()) return ref.status();
+  if (!caller.CanSee(ref->name)) return SessionNotVisible(id_or_name);
+  return manager_->Get(ref->id);
 }
 
 ServiceStats ServiceCore::Stats() const {

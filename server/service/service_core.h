@@ -10,6 +10,7 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "server/service/auth.h"
 #include "server/service/presence.h"
 #include "server/service/service_options.h"
 #include "server/service/watcher_registry.h"
@@ -50,6 +51,7 @@ class ServiceCore {
   StrandMap& strands() { return strands_; }       // one per session id, over edit_pool
   WatcherRegistry& watchers() { return watchers_; }
   PresenceBoard& presence() { return presence_; }
+  PresenceTable& streams() { return streams_; }  // clients with open Watch / Edit streams
   ServiceCounters& counters() { return counters_; }
 
   // Sets the shutdown flag; true the first time.
@@ -60,9 +62,15 @@ class ServiceCore {
   // Joins the pools after running what they hold.
   void Stop();
 
-  // The session named by `field` (an id or a name): NOT_FOUND, or INVALID_ARGUMENT when
-  // empty.
-  absl::StatusOr<std::shared_ptr<Session>> FindSession(std::string_view id_or_name,
+  // The caller of `context` when its role includes `needed`; UNAUTHENTICATED or
+  // PERMISSION_DENIED otherwise (logged at debug level).
+  absl::StatusOr<Caller> Authorize(const grpc::ServerContextBase& context, Role needed) const;
+
+  // The session named by `field` (an id or a name) when `caller` may see it: NOT_FOUND (unknown
+  // or not the caller's: the same answer), or INVALID_ARGUMENT when empty. The caller's session
+  // pattern is checked on the catalog before the session is loaded.
+  absl::StatusOr<std::shared_ptr<Session>> FindSession(const Caller& caller,
+                                                       std::string_view id_or_name,
                                                        std::string_view field) const;
 
   ServiceStats Stats() const;
@@ -75,6 +83,7 @@ class ServiceCore {
   StrandMap strands_;
   WatcherRegistry watchers_;
   PresenceBoard presence_;
+  PresenceTable streams_;
   ServiceCounters counters_;
   std::atomic<bool> shutting_down_{false};
 };

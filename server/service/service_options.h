@@ -4,8 +4,10 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <memory>
 
 #include "server/core/io/point_file.h"
+#include "server/service/auth.h"
 
 namespace scanclean::service {
 
@@ -23,6 +25,9 @@ struct ServiceOptions {
   double progress_min_step = 0.05;                // ... unless the fraction grew this much
   double presence_min_interval_ms = 50.0;         // UpdatePresence per client at most this often
   double presence_timeout_ms = 30000.0;           // a client without updates this long is gone
+  // Who may call what (docs/security.md); null: no authentication, every caller is an admin
+  // that names itself in `client` fields.
+  std::shared_ptr<const Authenticator> authenticator;
 };
 
 // Counters for tests and monitoring.

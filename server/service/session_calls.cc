@@ -7,6 +7,8 @@
 #include <utility>
 
 #include "absl/strings/str_cat.h"
+#include "server/core/log_text.h"
+#include "server/core/status_util.h"
 #include "server/service/calls.h"
 #include "server/service/convert.h"
 #include "server/service/status_map.h"
@@ -35,6 +37,12 @@ absl::StatusOr<PointSet> PointsOf(const ServiceCore& core, const v1::CreateSessi
 
 }  // namespace
 
+absl::Status NameOutsidePattern(std::string_view field, std::string_view name) {
+  return absl::PermissionDeniedError(
+      absl::StrCat("permission denied: ", AbslView(field), ": '", AbslView(name),
+                   "' is outside the sessions this caller may create"));
+}
+
 std::string NewSessionName(std::string_view hint) {
   static std::atomic<std::uint64_t> counter{0};
   std::string base(hint.empty() ? "scan" : hint);
@@ -44,24 +52,31 @@ std::string NewSessionName(std::string_view hint) {
                       "-", counter.fetch_add(1));
 }
 
-grpc::ServerUnaryReactor* CreateSessionCall(ServiceCore* core, grpc::CallbackServerContext*,
+grpc::ServerUnaryReactor* CreateSessionCall(ServiceCore* core, grpc::CallbackServerContext* context,
                                             const v1::CreateSessionRequest* request,
                                             v1::SessionInfo* response) {
+  absl::StatusOr<Caller> caller = core->Authorize(*context, Role::kEditor);
+  if (!caller.ok()) return FinishNow(context, caller.status());
   return RunUnary(
       core, [core](auto task) { core->edit_pool().Post(std::move(task)); },
-      [core, request, response](const Interrupter*) -> absl::Status {
+      [core, caller = *std::move(caller), request, response](const Interrupter*) -> absl::Status {
         if (request->name().size() > kMaxNameBytes) {
           return FieldError("name", "longer than 256 characters");
+        }
+        if (!request->name().empty() && !caller.CanSee(request->name())) {
+          return NameOutsidePattern("name", request->name());
         }
         std::string what;
         absl::StatusOr<PointSet> points = PointsOf(*core, *request, &what);
         if (!points.ok()) return points.status();
         const std::string name = request->name().empty() ? NewSessionName("scan") : request->name();
+        if (!caller.CanSee(name)) return NameOutsidePattern("name", name);
         absl::StatusOr<std::shared_ptr<Session>> session =
             core->manager()->Create(name, *std::move(points));
         if (!session.ok()) return session.status();
         FillSessionInfo(**session, response);
-        spdlog::info("session {} tool create: '{}', {}", (*session)->id(), name, what);
+        spdlog::info("session {} tool create client {}: '{}', {}", (*session)->id(),
+                     LogSafe(caller.LogName()), LogSafe(name), what);
         return absl::OkStatus();
       });
 }
@@ -70,42 +85,51 @@ grpc::ServerUnaryReactor* ListSessionsCall(ServiceCore* core, grpc::CallbackServ
                                            const v1::ListSessionsRequest*,
                                            v1::ListSessionsResponse* response) {
   if (absl::Status s = core->CheckAccepting(); !s.ok()) return FinishNow(context, s);
+  absl::StatusOr<Caller> caller = core->Authorize(*context, Role::kViewer);
+  if (!caller.ok()) return FinishNow(context, caller.status());
   for (const SessionSummary& summary : core->manager()->List()) {
+    if (!caller->CanSee(summary.name)) continue;
     FillSessionInfo(summary, response->add_sessions());
   }
   return FinishNow(context, absl::OkStatus());
 }
 
-grpc::ServerUnaryReactor* GetSessionCall(ServiceCore* core, grpc::CallbackServerContext*,
+grpc::ServerUnaryReactor* GetSessionCall(ServiceCore* core, grpc::CallbackServerContext* context,
                                          const v1::GetSessionRequest* request,
                                          v1::SessionInfo* response) {
+  absl::StatusOr<Caller> caller = core->Authorize(*context, Role::kViewer);
+  if (!caller.ok()) return FinishNow(context, caller.status());
   return RunUnary(
       core, [core](auto task) { core->edit_pool().Post(std::move(task)); },
-      [core, request, response](const Interrupter*) -> absl::Status {
+      [core, caller = *std::move(caller), request, response](const Interrupter*) -> absl::Status {
         absl::StatusOr<std::shared_ptr<Session>> session =
-            core->FindSession(request->session(), "session");
+            core->FindSession(caller, request->session(), "session");
         if (!session.ok()) return session.status();
         FillSessionInfo(**session, response);
+        for (const PresenceCount& p : core->streams().Of((*session)->id())) {
+          v1::Presence* out = response->add_presence();
+          out->set_client(p.client);
+          out->set_watch_streams(static_cast<std::uint32_t>(p.watch_streams));
+          out->set_edit_streams(static_cast<std::uint32_t>(p.edit_streams));
+        }
         return absl::OkStatus();
       });
 }
 
-grpc::ServerUnaryReactor* DeleteSessionCall(ServiceCore* core, grpc::CallbackServerContext*,
+grpc::ServerUnaryReactor* DeleteSessionCall(ServiceCore* core, grpc::CallbackServerContext* context,
                                             const v1::DeleteSessionRequest* request) {
+  absl::StatusOr<Caller> caller = core->Authorize(*context, Role::kAdmin);
+  if (!caller.ok()) return FinishNow(context, caller.status());
   return RunUnary(
       core, [core](auto task) { core->edit_pool().Post(std::move(task)); },
-      [core, request](const Interrupter*) -> absl::Status {
+      [core, caller = *std::move(caller), request](const Interrupter*) -> absl::Status {
         if (request->session().empty()) return FieldError("session", "required");
-        std::string id;
-        if (auto session = core->manager()->Get(request->session()); session.ok()) {
-          id = (*session)->id();
-        }
-        if (absl::Status s = core->manager()->Delete(request->session()); !s.ok()) return s;
-        if (!id.empty()) {
-          core->strands().Forget(id);
-          core->presence().Forget(id);
-        }
-        spdlog::info("session {} tool delete", id.empty() ? request->session() : id);
+        absl::StatusOr<SessionRef> ref = core->manager()->Resolve(request->session());
+        if (!ref.ok()) return ref.status();
+        if (absl::Status s = core->manager()->Delete(ref->id); !s.ok()) return s;
+        core->strands().Forget(ref->id);
+        core->presence().Forget(ref->id);
+        spdlog::info("session {} tool delete client {}", ref->id, LogSafe(caller.LogName()));
         return absl::OkStatus();
       });
 }

@@ -6,6 +6,7 @@
 #include <utility>
 
 #include "proto/wire/wire_codec.h"
+#include "server/core/log_text.h"
 #include "server/service/calls.h"
 #include "server/service/convert.h"
 #include "server/service/progress.h"
@@ -56,18 +57,21 @@ absl::StatusOr<std::optional<Brush>> SelectBrushOf(const v1::SelectRequest& requ
 
 grpc::ServerUnaryReactor* ApplyCall(ServiceCore* core, grpc::CallbackServerContext* context,
                                     const v1::ToolRequest* request, v1::ToolResponse* response) {
+  absl::StatusOr<Caller> caller = core->Authorize(*context, Role::kEditor);
+  if (!caller.ok()) return FinishNow(context, caller.status());
+  absl::StatusOr<std::string> client = caller->ClientFor(request->client());
+  if (!client.ok()) return FinishNow(context, client.status());
   absl::StatusOr<std::shared_ptr<Session>> session =
-      core->FindSession(request->session(), "session");
+      core->FindSession(*caller, request->session(), "session");
   if (!session.ok()) return FinishNow(context, session.status());
   absl::StatusOr<ToolRequest> tool = ToToolRequest(*request);
   if (!tool.ok()) return FinishNow(context, tool.status());
   std::shared_ptr<Strand> strand = core->strands().Get((*session)->id());
-  const std::string client = ClientName(request->client(), context);
   const Deadline deadline = context->deadline();
   return RunUnary(
       core, [strand](auto task) { strand->Post(std::move(task)); },
-      [core, session = *session, tool = std::move(*tool), client, deadline, request,
-       response](const Interrupter* interrupter) -> absl::Status {
+      [core, session = *session, tool = std::move(*tool), client = *std::move(client), deadline,
+       request, response](const Interrupter* interrupter) -> absl::Status {
         ToolRunInfo info;
         absl::StatusOr<ApplyResult> result =
             RunToolRequest(session.get(), tool, client, interrupter, deadline, &info);
@@ -83,14 +87,18 @@ grpc::ServerUnaryReactor* ApplyCall(ServiceCore* core, grpc::CallbackServerConte
 grpc::ServerUnaryReactor* UndoRedoCall(ServiceCore* core, grpc::CallbackServerContext* context,
                                        const v1::UndoRequest* request, v1::ToolResponse* response,
                                        bool redo) {
+  absl::StatusOr<Caller> caller = core->Authorize(*context, Role::kEditor);
+  if (!caller.ok()) return FinishNow(context, caller.status());
+  absl::StatusOr<std::string> client = caller->ClientFor(request->client());
+  if (!client.ok()) return FinishNow(context, client.status());
   absl::StatusOr<std::shared_ptr<Session>> session =
-      core->FindSession(request->session(), "session");
+      core->FindSession(*caller, request->session(), "session");
   if (!session.ok()) return FinishNow(context, session.status());
   std::shared_ptr<Strand> strand = core->strands().Get((*session)->id());
-  const std::string client = ClientName(request->client(), context);
   return RunUnary(
       core, [strand](auto task) { strand->Post(std::move(task)); },
-      [core, session = *session, client, response, redo](const Interrupter*) -> absl::Status {
+      [core, session = *session, client = *std::move(client), response,
+       redo](const Interrupter*) -> absl::Status {
         absl::StatusOr<ApplyResult> result = redo ? session->Redo(client) : session->Undo(client);
         RecordToolOutcome(core, *session, redo ? "redo" : "undo", client, 0, result);
         if (!result.ok()) return result.status();
@@ -102,29 +110,36 @@ grpc::ServerUnaryReactor* UndoRedoCall(ServiceCore* core, grpc::CallbackServerCo
 grpc::ServerUnaryReactor* SelectCall(ServiceCore* core, grpc::CallbackServerContext* context,
                                      const v1::SelectRequest* request,
                                      v1::SelectResponse* response) {
+  absl::StatusOr<Caller> caller = core->Authorize(*context, Role::kEditor);
+  if (!caller.ok()) return FinishNow(context, caller.status());
+  absl::StatusOr<std::string> client = caller->ClientFor(request->client());
+  if (!client.ok()) return FinishNow(context, client.status());
   absl::StatusOr<std::shared_ptr<Session>> session =
-      core->FindSession(request->session(), "session");
+      core->FindSession(*caller, request->session(), "session");
   if (!session.ok()) return FinishNow(context, session.status());
   absl::StatusOr<std::optional<Brush>> brush = SelectBrushOf(*request);
   if (!brush.ok()) return FinishNow(context, brush.status());
   std::shared_ptr<Strand> strand = core->strands().Get((*session)->id());
-  const std::string client = ClientName(request->client(), context);
   const v1::SelectOp op = request->op();
   return RunUnary(
       core, [strand](auto task) { strand->Post(std::move(task)); },
-      [session = *session, client, brush = *brush, op, response](const Interrupter*) {
+      [session = *session, client = *std::move(client), brush = *brush, op,
+       response](const Interrupter*) {
         absl::StatusOr<std::size_t> selected = ChangeSelection(*session, client, op, brush);
         if (!selected.ok()) return selected.status();
         response->set_selected(*selected);
         response->set_version(session->version());
-        spdlog::debug("session {} tool select client {}: {} selected", session->id(), client,
-                      *selected);
+        spdlog::debug("session {} tool select client {}: {} selected", session->id(),
+                      LogSafe(client), *selected);
         return absl::OkStatus();
       });
 }
 
-grpc::ServerUnaryReactor* ListToolsCall(grpc::CallbackServerContext* context,
+grpc::ServerUnaryReactor* ListToolsCall(ServiceCore* core, grpc::CallbackServerContext* context,
                                         v1::ListToolsResponse* response) {
+  if (absl::StatusOr<Caller> caller = core->Authorize(*context, Role::kViewer); !caller.ok()) {
+    return FinishNow(context, caller.status());
+  }
   for (const ToolInfo& info : scanclean::ListTools()) {
     v1::ToolDescription* tool = response->add_tools();
     tool->set_name(info.name);

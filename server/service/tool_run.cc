@@ -5,6 +5,7 @@
 #include <string>
 
 #include "absl/strings/str_cat.h"
+#include "server/core/log_text.h"
 #include "server/session/outlier_cache.h"
 
 namespace scanclean::service {
@@ -30,8 +31,8 @@ void RecordToolOutcome(ServiceCore* core, const Session& session, std::string_vi
                        std::string_view client, std::uint64_t request_id,
                        const absl::StatusOr<ApplyResult>& result, const ToolRunInfo& info) {
   if (!result.ok()) {
-    spdlog::info("session {} tool {} client {}: request {}: {}", session.id(), tool, client,
-                 request_id, std::string(result.status().message()));
+    spdlog::info("session {} tool {} client {}: request {}: {}", session.id(), tool,
+                 LogSafe(client), request_id, LogSafe(std::string(result.status().message())));
     return;
   }
   core->counters().edits.fetch_add(1);
@@ -40,7 +41,7 @@ void RecordToolOutcome(ServiceCore* core, const Session& session, std::string_vi
     (info.scores_cached ? c.outlier_scores_reused : c.outlier_classifications).fetch_add(1);
   }
   spdlog::info("session {} tool {} client {}: request {}: version {} -{} ~{} +{} in {:.1f} ms",
-               session.id(), tool, client, request_id, result->version, result->removed,
+               session.id(), tool, LogSafe(client), request_id, result->version, result->removed,
                result->changed, result->added, result->milliseconds);
 }
 

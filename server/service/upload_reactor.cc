@@ -9,6 +9,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "proto/wire/wire_codec.h"
+#include "server/core/log_text.h"
 #include "server/service/calls.h"
 #include "server/service/convert.h"
 #include "server/service/status_map.h"
@@ -20,13 +21,18 @@ using Clock = std::chrono::steady_clock;
 
 constexpr std::size_t kMaxNameBytes = 256;
 
-// File name without directories and extension.
+// File name without directories and extension, control characters replaced by '_' (session
+// names may not hold them).
 std::string Stem(std::string_view file_name) {
   const std::size_t slash = file_name.find_last_of("/\\");
   if (slash != std::string_view::npos) file_name.remove_prefix(slash + 1);
   const std::size_t dot = file_name.rfind('.');
   if (dot != std::string_view::npos && dot > 0) file_name = file_name.substr(0, dot);
-  return std::string(file_name);
+  std::string stem(file_name);
+  for (char& c : stem) {
+    if (HasControlCharacters(std::string_view(&c, 1))) c = '_';
+  }
+  return stem;
 }
 
 class UploadReactor : public grpc::ServerReadReactor<v1::UploadRequest> {
@@ -38,6 +44,12 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadRequest> {
       FinishOnce(s);
       return;
     }
+    absl::StatusOr<Caller> caller = core_->Authorize(*context, Role::kEditor);
+    if (!caller.ok()) {
+      FinishOnce(caller.status());
+      return;
+    }
+    caller_ = *std::move(caller);
     StartRead(&request_);
   }
 
@@ -72,6 +84,9 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadRequest> {
     }
     if (header_.name().size() > kMaxNameBytes) {
       return FieldError("header.name", "longer than 256 characters");
+    }
+    if (!header_.name().empty() && !caller_.CanSee(header_.name())) {
+      return NameOutsidePattern("header.name", header_.name());
     }
     absl::StatusOr<PointFormat> format = wire::FromProto(header_.format(), "header.format");
     if (!format.ok()) return format.status();
@@ -132,7 +147,8 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadRequest> {
     const std::size_t received = bytes_.size();
     std::string().swap(bytes_);
     if (!points.ok()) {
-      spdlog::info("upload {}: {}", file_name, std::string(points.status().message()));
+      spdlog::info("upload {} client {}: {}", LogSafe(file_name), LogSafe(caller_.LogName()),
+                   LogSafe(std::string(points.status().message())));
       FinishOnce(points.status());
       return;
     }
@@ -142,6 +158,10 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadRequest> {
     }
     const std::string name =
         header_.name().empty() ? NewSessionName(Stem(file_name)) : header_.name();
+    if (!caller_.CanSee(name)) {
+      FinishOnce(NameOutsidePattern("header.name", name));
+      return;
+    }
     const std::size_t count = points->size();
     absl::StatusOr<std::shared_ptr<Session>> session =
         core_->manager()->Create(name, std::move(*points));
@@ -155,8 +175,9 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadRequest> {
     for (const std::string& warning : report.warnings) response_->add_warnings(warning);
     response_->set_milliseconds(
         std::chrono::duration<double, std::milli>(Clock::now() - start_).count());
-    spdlog::info("session {} tool upload: {} points from {} ({} bytes) in {:.1f} ms",
-                 (*session)->id(), count, file_name, received, response_->milliseconds());
+    spdlog::info("session {} tool upload client {}: {} points from {} ({} bytes) in {:.1f} ms",
+                 (*session)->id(), LogSafe(caller_.LogName()), count, LogSafe(file_name), received,
+                 response_->milliseconds());
     FinishOnce(absl::OkStatus());
   }
 
@@ -168,6 +189,7 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadRequest> {
 
   ServiceCore* core_;
   grpc::CallbackServerContext* context_;
+  Caller caller_;
   v1::UploadResponse* response_;
   Clock::time_point start_;
   v1::UploadRequest request_;

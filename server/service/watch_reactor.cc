@@ -12,6 +12,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "proto/wire/wire_codec.h"
+#include "server/core/log_text.h"
 #include "server/service/calls.h"
 #include "server/service/status_map.h"
 
@@ -26,11 +27,11 @@ class WatchReactor;
 class WatchState : public WatchTarget, public std::enable_shared_from_this<WatchState> {
  public:
   // `snapshot_order`: the order of the points in this watcher's snapshots (WatchRequest.id_order).
-  WatchState(ServiceCore* core, std::shared_ptr<Session> session, std::string peer,
+  WatchState(ServiceCore* core, std::shared_ptr<Session> session, std::string client,
              Session::SnapshotOrder snapshot_order)
       : core_(core),
         session_(std::move(session)),
-        peer_(std::move(peer)),
+        client_(std::move(client)),
         snapshot_order_(snapshot_order) {}
 
   ~WatchState() override { core_->counters().SubQueuedBytes(pending_bytes_); }
@@ -49,6 +50,8 @@ class WatchState : public WatchTarget, public std::enable_shared_from_this<Watch
   void OnPresence(const v1::PresenceEvent& event) override;
   // The list at the stream's start, unless an update came meanwhile.
   void OfferPresence(const v1::PresenceEvent& event);
+  // Counts this watcher on its session until the stream is done.
+  void SetStreamPresence(PresenceTable::Entry entry) { stream_presence_ = std::move(entry); }
 
  private:
   enum class Phase {
@@ -75,8 +78,9 @@ class WatchState : public WatchTarget, public std::enable_shared_from_this<Watch
 
   ServiceCore* const core_;
   const std::shared_ptr<Session> session_;
-  const std::string peer_;
+  const std::string client_;  // for log lines, escaped
   const Session::SnapshotOrder snapshot_order_;
+  PresenceTable::Entry stream_presence_;  // set before Start, reset in OnDone
 
   std::mutex mu_;
   WatchReactor* reactor_ = nullptr;  // null once done
@@ -177,7 +181,7 @@ void WatchState::Start(WatchReactor* reactor, std::uint64_t from_version) {
     SchedulePumpLocked();
   }
   if (unsubscribe) session_->Unsubscribe(id);
-  spdlog::debug("session {} tool watch client {}: from version {}", session_->id(), peer_,
+  spdlog::debug("session {} tool watch client {}: from version {}", session_->id(), client_,
                 from_version);
 }
 
@@ -296,8 +300,8 @@ bool WatchState::NextLiveEventLocked(std::unique_lock<std::mutex>& lock) {
     event_.mutable_resync()->set_version(sent_version_);
     event_.mutable_resync()->set_reason(resync_reason_);
     core_->counters().resyncs.fetch_add(1);
-    spdlog::info("session {} tool watch client {}: resync at version {}: {}", session_->id(), peer_,
-                 sent_version_, resync_reason_);
+    spdlog::info("session {} tool watch client {}: resync at version {}: {}", session_->id(),
+                 client_, sent_version_, resync_reason_);
     phase_ = Phase::kNeedSnapshot;
     return true;
   }
@@ -461,9 +465,10 @@ void WatchState::OnDone() {
     unsubscribe = subscribed_;
     subscribed_ = false;
     id = subscription_;
+    stream_presence_.Reset();
   }
   if (unsubscribe) session_->Unsubscribe(id);
-  spdlog::debug("session {} tool watch client {}: done", session_->id(), peer_);
+  spdlog::debug("session {} tool watch client {}: done", session_->id(), client_);
 }
 
 grpc::ServerWriteReactor<v1::WatchEvent>* NewWatchReactor(ServiceCore* core,
@@ -479,12 +484,18 @@ grpc::ServerWriteReactor<v1::WatchEvent>* NewWatchReactor(ServiceCore* core,
     return new Failed(status);
   };
   if (absl::Status s = core->CheckAccepting(); !s.ok()) return fail(s);
+  absl::StatusOr<Caller> caller = core->Authorize(*context, Role::kViewer);
+  if (!caller.ok()) return fail(caller.status());
+  absl::StatusOr<std::string> client = caller->ClientFor(request->client());
+  if (!client.ok()) return fail(client.status());
   absl::StatusOr<std::shared_ptr<Session>> session =
-      core->FindSession(request->session(), "session");
+      core->FindSession(*caller, request->session(), "session");
   if (!session.ok()) return fail(session.status());
   auto state = std::make_shared<WatchState>(
-      core, *session, context->peer(),
+      core, *session, LogSafe(*client),
       request->id_order() ? Session::SnapshotOrder::kIds : Session::SnapshotOrder::kSlots);
+  state->SetStreamPresence(
+      core->streams().Enter((*session)->id(), *client, PresenceTable::Kind::kWatch));
   auto* reactor = new WatchReactor(state);
   core->watchers().Add((*session)->id(), state);
   // Who is there already (a later update, published to the registered stream, replaces it).

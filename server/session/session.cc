@@ -14,6 +14,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "server/core/cell_size.h"
+#include "server/core/log_text.h"
 #include "server/core/spatial_order.h"
 #include "server/core/status_util.h"
 #include "server/session/delta_codec.h"
@@ -153,7 +154,7 @@ std::shared_ptr<const Selection> Session::Impl::SelectionOf(std::string_view cli
 absl::Status Session::Impl::StoreSelection(std::string_view client, Selection selection) {
   if (store_ != nullptr) {
     if (auto s = store_->SaveSelection(id_, client, selection); !s.ok()) {
-      spdlog::warn("session {} client {}: saving the selection failed: {}", id_, client,
+      spdlog::warn("session {} client {}: saving the selection failed: {}", id_, LogSafe(client),
                    std::string(s.message()));
       return s;
     }
@@ -180,7 +181,7 @@ absl::StatusOr<ApplyResult> Session::Impl::ApplyEditLocked(const Edit& edit, std
   }
   absl::StatusOr<Delta> delta = MakeDelta(points_, edit);
   if (!delta.ok()) {
-    spdlog::debug("session {} tool {} client {}: edit rejected: {}", id_, tool, client,
+    spdlog::debug("session {} tool {} client {}: edit rejected: {}", id_, tool, LogSafe(client),
                   std::string(delta.status().message()));
     return delta.status();
   }
@@ -310,7 +311,7 @@ absl::StatusOr<ApplyResult> Session::Impl::CommitLocked(Delta delta_in, Action a
     bool snapshot_due = false;
     if (auto s = store_->AppendDelta(after, d, tool, client, change, &snapshot_due); !s.ok()) {
       spdlog::warn("session {} tool {} client {}: journaling version {} failed: {}", id_, tool,
-                   client, d.version, std::string(s.message()));
+                   LogSafe(client), d.version, std::string(s.message()));
       return s;
     }
     UpdateGridAndPoints(d);
@@ -394,8 +395,8 @@ absl::StatusOr<ApplyResult> Session::Impl::CommitLocked(Delta delta_in, Action a
   result.points = points_.size();
   result.milliseconds = MillisecondsSince(start);
   spdlog::debug("session {} tool {} client {}: version {} (-{} ~{} +{}) {} points, {:.2f} ms", id_,
-                tool, client, version_, result.removed, result.changed, result.added, result.points,
-                result.milliseconds);
+                tool, LogSafe(client), version_, result.removed, result.changed, result.added,
+                result.points, result.milliseconds);
 
   // Subscribers, in version order (we still hold the writer lock).
   std::lock_guard sub_lock(subscribers_mu_);
@@ -439,8 +440,8 @@ std::unique_ptr<Session> Session::Create(std::string id, std::string name, Point
                                          const Options& options) {
   auto impl = std::make_unique<Impl>(std::move(id), std::move(name), std::move(points), version,
                                      store, options);
-  spdlog::debug("session {}: opened '{}' with {} points at version {}", impl->id_, impl->name_,
-                impl->points_.size(), version);
+  spdlog::debug("session {}: opened '{}' with {} points at version {}", impl->id_,
+                LogSafe(impl->name_), impl->points_.size(), version);
   return std::unique_ptr<Session>(new Session(std::move(impl)));
 }
 
@@ -468,7 +469,7 @@ std::unique_ptr<Session> Session::Create(RecoveredSession state, SessionStore* s
     impl->selections_.emplace(client, std::make_shared<const Selection>(std::move(selection)));
   }
   spdlog::debug("session {}: recovered '{}' at version {} ({} points, undo {}, redo {})", impl->id_,
-                impl->name_, impl->version_, impl->points_.size(), impl->undo_.size(),
+                LogSafe(impl->name_), impl->version_, impl->points_.size(), impl->undo_.size(),
                 impl->redo_.size());
   return std::unique_ptr<Session>(new Session(std::move(impl)));
 }
@@ -503,7 +504,7 @@ absl::StatusOr<ApplyResult> Session::ApplyTool(std::string_view tool, std::strin
   const SessionView view{impl_->points_, impl_->grid_, *selection};
   absl::StatusOr<Edit> edit = tool_fn(view);
   if (!edit.ok()) {
-    spdlog::debug("session {} tool {} client {}: {}", impl_->id_, tool, client,
+    spdlog::debug("session {} tool {} client {}: {}", impl_->id_, tool, LogSafe(client),
                   edit.status().ToString());
     return edit.status();
   }

@@ -6,15 +6,29 @@
 #include <random>
 #include <system_error>
 
+#include "absl/strings/ascii.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "server/core/log_text.h"
 #include "server/core/status_util.h"
 
 namespace scanclean {
 
 namespace {
 constexpr std::size_t kMaxNameLength = 256;
+
+absl::Status NoSession(std::string_view id_or_name) {
+  return absl::NotFoundError(absl::StrCat("no session '", AbslView(id_or_name), "'"));
+}
 }  // namespace
+
+bool LooksLikeSessionId(std::string_view text) {
+  if (text.size() != 14 || !text.starts_with("s-")) return false;
+  for (const char c : text.substr(2)) {
+    if (!absl::ascii_isxdigit(static_cast<unsigned char>(c))) return false;
+  }
+  return true;
+}
 
 absl::StatusOr<std::unique_ptr<SessionManager>> SessionManager::Open(const Options& options) {
   std::unique_ptr<SessionManager> manager(new SessionManager(options));
@@ -52,17 +66,39 @@ std::string SessionManager::NewIdLocked() {
 }
 
 std::shared_ptr<Session> SessionManager::FindLoadedLocked(std::string_view id_or_name) const {
-  if (auto it = sessions_.find(id_or_name); it != sessions_.end()) return it->second;
+  if (LooksLikeSessionId(id_or_name)) {
+    auto it = sessions_.find(id_or_name);
+    return it != sessions_.end() ? it->second : nullptr;
+  }
   for (const auto& [id, session] : sessions_) {
     if (session->name() == id_or_name) return session;
   }
   return nullptr;
 }
 
+absl::StatusOr<SessionSummary> SessionManager::FindStoredLocked(std::string_view id_or_name) const {
+  if (store_ == nullptr) return NoSession(id_or_name);
+  absl::StatusOr<SessionSummary> found = store_->FindSession(id_or_name);
+  if (!found.ok()) return found.status();
+  // The catalog matches ids and names alike; keep only the match the rule allows (a name of
+  // the form of an id, stored before such names were refused, is never taken for an id).
+  const bool by_id = LooksLikeSessionId(id_or_name);
+  if (by_id ? found->id != id_or_name : found->name != id_or_name) return NoSession(id_or_name);
+  return found;
+}
+
 absl::StatusOr<std::shared_ptr<Session>> SessionManager::Create(std::string name, PointSet points) {
   if (name.empty() || name.size() > kMaxNameLength) {
     return absl::InvalidArgumentError(absl::StrCat("session name must have 1..", kMaxNameLength,
                                                    " characters, got ", name.size()));
+  }
+  if (HasControlCharacters(name)) {
+    return absl::InvalidArgumentError(
+        "session name must not contain control characters (U+0000..U+001F, U+007F)");
+  }
+  if (LooksLikeSessionId(name)) {
+    return absl::InvalidArgumentError(
+        "session name must not have the form of a session id (s- and 12 hex digits)");
   }
   std::lock_guard lock(mu_);
   for (const auto& [id, session] : sessions_) {
@@ -92,13 +128,15 @@ absl::StatusOr<std::shared_ptr<Session>> SessionManager::Create(std::string name
                                                  points.origin() + local.max().cast<double>());
     }
     if (auto s = store_->CreateSession(summary, points); !s.ok()) {
-      spdlog::warn("session {}: creating '{}' failed: {}", id, name, std::string(s.message()));
+      spdlog::warn("session {}: creating '{}' failed: {}", id, LogSafe(name),
+                   std::string(s.message()));
       return s;
     }
   }
   std::shared_ptr<Session> session =
       Session::Create(id, name, std::move(points), 0, store_.get(), options_.session);
-  spdlog::info("session {}: created '{}' with {} points", id, name, session->Summary().points);
+  spdlog::info("session {}: created '{}' with {} points", id, LogSafe(name),
+               session->Summary().points);
   sessions_.emplace(id, session);
   creation_order_.push_back(id);
   return session;
@@ -107,13 +145,12 @@ absl::StatusOr<std::shared_ptr<Session>> SessionManager::Create(std::string name
 absl::StatusOr<std::shared_ptr<Session>> SessionManager::Get(std::string_view id_or_name) {
   std::lock_guard lock(mu_);
   if (auto session = FindLoadedLocked(id_or_name)) return session;
-  if (store_ == nullptr) {
-    return absl::NotFoundError(absl::StrCat("no session '", AbslView(id_or_name), "'"));
-  }
-  absl::StatusOr<RecoveredSession> recovered = store_->LoadSession(id_or_name);
+  absl::StatusOr<SessionSummary> stored = FindStoredLocked(id_or_name);
+  if (!stored.ok()) return stored.status();
+  absl::StatusOr<RecoveredSession> recovered = store_->LoadSession(stored->id);
   if (!recovered.ok()) {
     if (!absl::IsNotFound(recovered.status())) {
-      spdlog::error("session {}: recovery failed: {}", std::string(id_or_name),
+      spdlog::error("session {}: recovery failed: {}", stored->id,
                     std::string(recovered.status().message()));
     }
     return recovered.status();
@@ -125,6 +162,15 @@ absl::StatusOr<std::shared_ptr<Session>> SessionManager::Get(std::string_view id
   sessions_.emplace(id, session);
   creation_order_.push_back(id);
   return session;
+}
+
+absl::StatusOr<SessionRef> SessionManager::Resolve(std::string_view id_or_name) {
+  std::lock_guard lock(mu_);
+  if (auto session = FindLoadedLocked(id_or_name))
+    return SessionRef{session->id(), session->name()};
+  absl::StatusOr<SessionSummary> stored = FindStoredLocked(id_or_name);
+  if (!stored.ok()) return stored.status();
+  return SessionRef{stored->id, stored->name};
 }
 
 std::vector<SessionSummary> SessionManager::List() const {
@@ -147,12 +193,10 @@ absl::Status SessionManager::Delete(std::string_view id_or_name) {
   std::string id;
   if (auto session = FindLoadedLocked(id_or_name)) {
     id = session->id();
-  } else if (store_ != nullptr) {
-    absl::StatusOr<SessionSummary> found = store_->FindSession(id_or_name);
+  } else {
+    absl::StatusOr<SessionSummary> found = FindStoredLocked(id_or_name);
     if (!found.ok()) return found.status();
     id = found->id;
-  } else {
-    return absl::NotFoundError(absl::StrCat("no session '", AbslView(id_or_name), "'"));
   }
   if (store_ != nullptr) {
     if (auto s = store_->DeleteSession(id); !s.ok() && !absl::IsNotFound(s)) return s;

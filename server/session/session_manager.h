@@ -16,6 +16,17 @@
 
 namespace scanclean {
 
+// True for strings of the form session ids have: "s-" and 12 hexadecimal digits. Such strings
+// are looked up as ids only, and no session may be named like that (a name must never be
+// mistaken for another session's id, before or after a restart).
+bool LooksLikeSessionId(std::string_view text);
+
+// A session's id and name, without its points.
+struct SessionRef {
+  std::string id;
+  std::string name;
+};
+
 // Owns the store and the loaded sessions. Sessions are loaded lazily on Get (snapshot +
 // journal replay) and stay loaded until Delete or destruction; destroying the manager closes
 // every session it handed out (their later edits fail). Thread-safe.
@@ -32,11 +43,15 @@ class SessionManager {
   SessionManager(const SessionManager&) = delete;
   SessionManager& operator=(const SessionManager&) = delete;
 
-  // A new session called `name` (unique, 1..256 characters) over `points`, at version 0, with
-  // a fresh id "s-" followed by 12 hex digits. AlreadyExists when the name is taken.
+  // A new session called `name` (unique, 1..256 characters, no control characters, not of the
+  // form of an id) over `points`, at version 0, with a fresh id "s-" followed by 12 hex digits.
+  // AlreadyExists when the name is taken.
   absl::StatusOr<std::shared_ptr<Session>> Create(std::string name, PointSet points);
-  // The session with this id, or else this name; NotFound otherwise.
+  // The session with this id (when `id_or_name` looks like an id) or else this name; NotFound
+  // otherwise.
   absl::StatusOr<std::shared_ptr<Session>> Get(std::string_view id_or_name);
+  // The id and name Get would find, from the loaded sessions or the catalog; loads nothing.
+  absl::StatusOr<SessionRef> Resolve(std::string_view id_or_name);
   // Summaries from the catalog (no point data is loaded), in creation order.
   std::vector<SessionSummary> List() const;
   // Removes the session and its stored data; NotFound when unknown.
@@ -48,6 +63,8 @@ class SessionManager {
  private:
   explicit SessionManager(const Options& options) : options_(options) {}
   std::shared_ptr<Session> FindLoadedLocked(std::string_view id_or_name) const;
+  // The catalog entry of `id_or_name` by the same rule as FindLoadedLocked.
+  absl::StatusOr<SessionSummary> FindStoredLocked(std::string_view id_or_name) const;
   std::string NewIdLocked();
 
   const Options options_;

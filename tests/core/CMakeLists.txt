@@ -33,3 +33,8 @@ gtest_discover_tests(mls_test TEST_SUFFIX .eight_lanes DISCOVERY_TIMEOUT 60
   PROPERTIES TIMEOUT 600 ENVIRONMENT SCANCLEAN_MLS_NO_AVX512=1)
 gtest_discover_tests(mls_test TEST_SUFFIX .four_lanes DISCOVERY_TIMEOUT 60
   PROPERTIES TIMEOUT 600 ENVIRONMENT SCANCLEAN_MLS_NARROW_LANES=1)
+
+# Listen addresses (loopback or not) and log-safe text from clients.
+scanclean_test(net_address_test
+  SOURCES net_address_test.cc
+  LIBS scanclean_core)

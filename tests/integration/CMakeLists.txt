@@ -16,6 +16,17 @@ if(TARGET scanclean_proto_python AND TARGET scanclean-server AND EXISTS ${SCANCL
     TIMEOUT 600 SKIP_RETURN_CODE 77 LABELS integration)
 endif()
 
+# TLS, tokens and roles against the real binary (certificates made with openssl at test time),
+# from Python and from the command line.
+if(TARGET scanclean_proto_python AND TARGET scanclean-server AND TARGET scanclean
+   AND EXISTS ${SCANCLEAN_SYSTEM_PYTHON})
+  add_test(NAME integration_security
+    COMMAND ${SCANCLEAN_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_security.py
+      --server $<TARGET_FILE:scanclean-server> --scanclean $<TARGET_FILE:scanclean>
+      --stubs ${SCANCLEAN_PROTO_PYTHON_DIR})
+  set_tests_properties(integration_security PROPERTIES TIMEOUT 600 LABELS integration)
+endif()
+
 # The paper's Fig. 12 (hole filling) and Fig. 13 (bump removal) workflows through the
 # `scanclean` command line on a real range scan (skipped when the shared scans are absent).
 if(TARGET scanclean AND EXISTS ${SCANCLEAN_SYSTEM_PYTHON})

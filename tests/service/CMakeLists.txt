@@ -13,3 +13,9 @@ scanclean_test(presence_service_test
 scanclean_test(outliers_service_test
   SOURCES outliers_service_test.cc
   LIBS scanclean_service scanclean_client scanclean_session scanclean_core)
+
+# Authentication and roles: TLS (certificates made by openssl at test time), bearer tokens,
+# client certificates, every role against every RPC.
+scanclean_test(auth_test
+  SOURCES auth_test.cc
+  LIBS scanclean_service scanclean_client scanclean_session scanclean_core)

@@ -314,5 +314,61 @@ TEST(SessionManagerTest, EmptySessionRoundTrips) {
   std::filesystem::remove_all(dir);
 }
 
+// A name must never be taken for another session's id: names of the form of an id are refused,
+// and a lookup of an id-shaped string matches ids only — also for a store written before the
+// refusal (a catalog row renamed here to the victim's id) and after a restart.
+TEST(SessionManagerTest, NamesCannotImpersonateIds) {
+  const std::string dir = TestDir();
+  std::string victim, impostor;
+  {
+    std::unique_ptr<SessionManager> manager = OpenManager(dir);
+    absl::StatusOr<std::shared_ptr<Session>> v = manager->Create("victim", FullLattice(3));
+    ASSERT_TRUE(v.ok()) << v.status();
+    victim = (*v)->id();
+    EXPECT_EQ(manager->Create(victim, FullLattice(2)).status().code(),
+              absl::StatusCode::kInvalidArgument);
+    EXPECT_EQ(manager->Create("s-ABCDEF012345", FullLattice(2)).status().code(),
+              absl::StatusCode::kInvalidArgument);
+    EXPECT_TRUE(manager->Create("s-abcdef01234", FullLattice(2)).ok());  // 11 digits: a name
+    absl::StatusOr<std::shared_ptr<Session>> i = manager->Create("impostor", FullLattice(2));
+    ASSERT_TRUE(i.ok());
+    impostor = (*i)->id();
+  }
+  CorruptDatabase(dir, "UPDATE sessions SET name='" + victim + "' WHERE id='" + impostor + "'");
+  std::unique_ptr<SessionManager> manager = OpenManager(dir);
+  // The impostor loaded first (by its id), then the victim's id asked for.
+  ASSERT_TRUE(manager->Get(impostor).ok());
+  absl::StatusOr<std::shared_ptr<Session>> found = manager->Get(victim);
+  ASSERT_TRUE(found.ok()) << found.status();
+  EXPECT_EQ((*found)->id(), victim);
+  EXPECT_EQ((*found)->name(), "victim");
+  absl::StatusOr<SessionRef> ref = manager->Resolve(victim);
+  ASSERT_TRUE(ref.ok());
+  EXPECT_EQ(ref->id, victim);
+  ASSERT_TRUE(manager->Delete(victim).ok());
+  // Gone: the id no longer finds anything, neither loaded nor in the catalog.
+  EXPECT_EQ(manager->Get(victim).status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(manager->Delete(victim).code(), absl::StatusCode::kNotFound);
+  EXPECT_TRUE(manager->Get(impostor).ok());
+  // After another restart, with nothing loaded, the catalog lookup keeps to the same rule.
+  manager.reset();
+  manager = OpenManager(dir);
+  EXPECT_EQ(manager->Get(victim).status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(manager->Resolve(victim).status().code(), absl::StatusCode::kNotFound);
+  EXPECT_TRUE(manager->Get(impostor).ok());
+}
+
+TEST(SessionManagerTest, NamesWithControlCharactersAreRefused) {
+  absl::StatusOr<std::unique_ptr<SessionManager>> manager = SessionManager::Open({});
+  ASSERT_TRUE(manager.ok());
+  for (const std::string& name :
+       {std::string("a\nINFO session s-000000000000: deleted"), std::string("tab\tname"),
+        std::string("esc\x1b[2J"), std::string("nul\0x", 5), std::string("del\x7f")}) {
+    EXPECT_EQ((*manager)->Create(name, FullLattice(2)).status().code(),
+              absl::StatusCode::kInvalidArgument);
+  }
+  EXPECT_TRUE((*manager)->Create("caf\xc3\xa9 scan #2", FullLattice(2)).ok());
+}
+
 }  // namespace
 }  // namespace scanclean

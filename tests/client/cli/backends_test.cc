@@ -58,7 +58,10 @@ class BackendsTest : public ::testing::TestWithParam<bool> {
     dir_ = testing::FreshTempDir(GetParam() ? "backends_remote" : "backends_embedded");
     if (GetParam()) {
       server_ = std::make_unique<Server>();
-      backend_ = OpenRemoteBackend(server_->target());
+      absl::StatusOr<std::unique_ptr<RemoteBackend>> remote =
+          OpenRemoteBackend(server_->target(), RemoteOptions{});
+      ASSERT_TRUE(remote.ok()) << remote.status();
+      backend_ = *std::move(remote);
     } else {
       absl::StatusOr<std::unique_ptr<Backend>> opened =
           OpenEmbeddedBackend((dir_ / "data").string());
