@@ -64,6 +64,7 @@ int main(int argc, char** argv) {
   std::uint64_t max_upload_mib = 4096;
   int threads = 0;
   double shutdown_grace = 5.0;
+  double max_tool_seconds = 0.0;
   std::size_t keep_free_mib = scanclean::kDefaultKeptFreeBytes >> 20;
   app.add_option("--listen", listen, "HOST:PORT to listen on (port 0 picks a free port)")
       ->capture_default_str();
@@ -88,6 +89,10 @@ int main(int argc, char** argv) {
   app.add_option("--keep-free-mib", keep_free_mib,
                  "freed memory kept for the next tool call instead of returned to the system, "
                  "MiB (0 = the C library's default)")
+      ->capture_default_str();
+  app.add_option("--max-tool-seconds", max_tool_seconds,
+                 "longest one tool run may take, seconds; a run stopped by it changes nothing "
+                 "(0 = no limit)")
       ->capture_default_str();
   app.add_option("--shutdown-grace", shutdown_grace,
                  "seconds in-flight calls get to finish on SIGINT/SIGTERM")
@@ -164,6 +169,7 @@ int main(int argc, char** argv) {
   options.max_upload_bytes = max_upload_mib << 20;
   options.edit_threads = threads;
   options.authenticator = authenticator;
+  options.max_tool_seconds = max_tool_seconds;
   scanclean::service::ScanCleanService service(manager->get(), options);
 
   grpc::EnableDefaultHealthCheckService(true);

@@ -299,7 +299,11 @@ OptionInfo FromProto(const v1::ToolParam& param) {
   return info;
 }
 
-void FillSchema(const PointSet& set, v1::Schema* out) {
+namespace {
+
+// PointSet or PointSnapshot.
+template <typename Points>
+void FillSchemaOf(const Points& set, v1::Schema* out) {
   out->mutable_origin()->set_x(set.origin().x());
   out->mutable_origin()->set_y(set.origin().y());
   out->mutable_origin()->set_z(set.origin().z());
@@ -313,6 +317,11 @@ void FillSchema(const PointSet& set, v1::Schema* out) {
     a->set_type(ToProto(spec.type));
   }
 }
+
+}  // namespace
+
+void FillSchema(const PointSet& set, v1::Schema* out) { FillSchemaOf(set, out); }
+void FillSchema(const PointSnapshot& set, v1::Schema* out) { FillSchemaOf(set, out); }
 
 absl::StatusOr<PointSet> SetFromSchema(const v1::Schema& schema, std::string_view field) {
   const Eigen::Vector3d origin(schema.origin().x(), schema.origin().y(), schema.origin().z());
@@ -367,26 +376,30 @@ void PackBatch(const PointBatch& batch, bool ids_only, v1::PointChunk* out) {
 
 namespace {
 
-template <typename SlotRange>
-void PackLive(const PointSet& set, const SlotRange& slots, std::size_t reserve,
-              v1::PointChunk* out) {
+// Clears `out` and reserves room for `reserve` points of `set`'s schema.
+template <typename Columns>
+void StartChunk(const Columns& set, std::size_t reserve, v1::PointChunk* out) {
   out->Clear();
+  out->mutable_ids()->reserve(reserve * sizeof(PointId));
+  out->mutable_positions()->reserve(reserve * 3 * sizeof(float));
+  if (set.has_normals()) out->mutable_normals()->reserve(reserve * 3 * sizeof(float));
+  if (set.has_colors()) out->mutable_colors()->reserve(reserve * 4);
+  if (set.has_radii()) out->mutable_radii()->reserve(reserve * sizeof(float));
+  for (std::size_t i = 0; i < set.attributes().size(); ++i) {
+    out->add_attributes()->reserve(reserve * sizeof(double));
+  }
+}
+
+// Appends the live points among `slots` of `set` (a PointSet, or one chunk of a
+// PointSnapshot: the same accessors) to a chunk started by StartChunk.
+template <typename Columns, typename SlotRange>
+void AppendLive(const Columns& set, const SlotRange& slots, v1::PointChunk* out) {
   std::string* ids = out->mutable_ids();
   std::string* positions = out->mutable_positions();
   std::string* normals = out->mutable_normals();
   std::string* colors = out->mutable_colors();
   std::string* radii = out->mutable_radii();
-  std::vector<std::string*> attributes;
-  for (std::size_t i = 0; i < set.attributes().size(); ++i) {
-    attributes.push_back(out->add_attributes());
-  }
-  ids->reserve(reserve * sizeof(PointId));
-  positions->reserve(reserve * 3 * sizeof(float));
-  if (set.has_normals()) normals->reserve(reserve * 3 * sizeof(float));
-  if (set.has_colors()) colors->reserve(reserve * 4);
-  if (set.has_radii()) radii->reserve(reserve * sizeof(float));
-  for (std::string* a : attributes) a->reserve(reserve * sizeof(double));
-  std::uint32_t count = 0;
+  std::uint32_t count = out->count();
   for (Slot slot : slots) {
     if (slot >= set.slot_count() || !set.is_live(slot)) continue;
     const PointId id = set.id(slot);
@@ -395,12 +408,20 @@ void PackLive(const PointSet& set, const SlotRange& slots, std::size_t reserve,
     if (set.has_normals()) AppendRaw(set.normals()[slot].data(), 3, normals);
     if (set.has_colors()) AppendRaw(&set.colors()[slot], 1, colors);
     if (set.has_radii()) AppendRaw(&set.radii()[slot], 1, radii);
-    for (std::size_t i = 0; i < attributes.size(); ++i) {
-      AppendRaw(&set.attribute(static_cast<int>(i))[slot], 1, attributes[i]);
+    for (std::size_t i = 0; i < set.attributes().size(); ++i) {
+      AppendRaw(&set.attribute(static_cast<int>(i))[slot], 1,
+                out->mutable_attributes(static_cast<int>(i)));
     }
     ++count;
   }
   out->set_count(count);
+}
+
+template <typename SlotRange>
+void PackLive(const PointSet& set, const SlotRange& slots, std::size_t reserve,
+              v1::PointChunk* out) {
+  StartChunk(set, reserve, out);
+  AppendLive(set, slots, out);
 }
 
 // Iterates slots [begin, end) without materialising them.
@@ -430,6 +451,20 @@ void PackSlotRange(const PointSet& set, Slot begin, Slot end, v1::PointChunk* ou
   end = std::min<Slot>(end, static_cast<Slot>(set.slot_count()));
   begin = std::min(begin, end);
   PackLive(set, SlotIota{begin, end}, end - begin, out);
+}
+
+void PackSnapshotRange(const PointSnapshot& snapshot, Slot begin, Slot end, v1::PointChunk* out) {
+  end = std::min<Slot>(end, static_cast<Slot>(snapshot.slot_count()));
+  begin = std::min(begin, end);
+  StartChunk(snapshot, end - begin, out);
+  constexpr Slot kChunk = PointSnapshot::kChunkSlots;
+  for (Slot s = begin; s < end;) {
+    const PointSnapshot::ChunkView view = snapshot.chunk(s / kChunk);
+    const Slot local_begin = s - view.first_slot();
+    const Slot local_end = std::min<Slot>(end - view.first_slot(), kChunk);
+    AppendLive(view, SlotIota{local_begin, local_end}, out);
+    s = view.first_slot() + local_end;
+  }
 }
 
 absl::StatusOr<PointBatch> UnpackChunk(const v1::PointChunk& chunk, const ChunkLayout& layout,

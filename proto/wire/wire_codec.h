@@ -15,6 +15,7 @@
 #include "server/core/io/point_file.h"
 #include "server/core/options.h"
 #include "server/core/point_set.h"
+#include "server/core/point_snapshot.h"
 #include "server/core/types.h"
 
 namespace scanclean::wire {
@@ -44,6 +45,7 @@ void ToProto(const OptionInfo& info, v1::ToolParam* out);
 OptionInfo FromProto(const v1::ToolParam& param);
 
 void FillSchema(const PointSet& set, v1::Schema* out);
+void FillSchema(const PointSnapshot& set, v1::Schema* out);
 // An empty set with the schema's origin, columns and attributes.
 absl::StatusOr<PointSet> SetFromSchema(const v1::Schema& schema, std::string_view field);
 
@@ -67,6 +69,8 @@ void PackBatch(const PointBatch& batch, bool ids_only, v1::PointChunk* out);
 void PackSlots(const PointSet& set, std::span<const Slot> slots, v1::PointChunk* out);
 // Packs the live points in slots [begin, end).
 void PackSlotRange(const PointSet& set, Slot begin, Slot end, v1::PointChunk* out);
+// The same over a snapshot's slots [begin, end).
+void PackSnapshotRange(const PointSnapshot& snapshot, Slot begin, Slot end, v1::PointChunk* out);
 
 // Checks every array's length against `count` and `layout` and unpacks. Errors are
 // InvalidArgument naming `field` and the array.

@@ -6,6 +6,7 @@ scanclean_library(scanclean_core
   SOURCES
     types.cc
     point_set.cc
+    point_snapshot.cc
     edit.cc
     brush.cc
     selection.cc

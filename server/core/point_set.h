@@ -113,6 +113,11 @@ class PointSet {
   // Other columns get defaults. Ids at or above next_id() advance next_id(). Returns kNoSlot
   // if `id` is live or invalid.
   Slot Restore(PointId id, const Eigen::Vector3f& position);
+  // Raises next_id() to `id` if it is lower: ids below it are then never issued again (a set
+  // rebuilt from a copy keeps the id counter of its source).
+  void AdvanceNextId(PointId id) {
+    if (id > next_id_) next_id_ = id;
+  }
   // Tombstones the point; returns false if the id is not live.
   bool Erase(PointId id);
   // Removes tombstones, preserving the order of live points. If `old_slot_of_new` is given

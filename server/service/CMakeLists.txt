@@ -9,6 +9,7 @@ scanclean_library(scanclean_service
     auth.cc
     tls.cc
     presence.cc
+    cancel_timer.cc
     deadline.cc
     worker_pool.cc
     watcher_registry.cc

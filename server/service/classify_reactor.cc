@@ -109,6 +109,8 @@ class ClassifyReactor : public grpc::ServerWriteReactor<v1::ClassifyOutliersChun
     absl::StatusOr<CachedOutlierScores> result = absl::CancelledError("outliers: not run");
     if (!startable.ok()) result = startable;
     std::uint64_t version = 0;
+    const ToolTimeLimit limit(&core_->cancel_timer(), core_->options().max_tool_seconds,
+                              &interrupter_);
     if (startable.ok()) {
       session_->ReadAt(client_, [&](const SessionView& view, std::uint64_t at) {
         version = at;
@@ -117,7 +119,8 @@ class ClassifyReactor : public grpc::ServerWriteReactor<v1::ClassifyOutliersChun
       });
     }
     if (!result.ok()) {
-      const absl::Status status = ExplainCancellation(result.status(), "outliers", deadline_);
+      const absl::Status status =
+          limit.Explain(ExplainCancellation(result.status(), "outliers", deadline_), "outliers");
       spdlog::info("session {} tool classify client {}: {}", session_->id(), LogSafe(client_),
                    std::string(status.message()));
       Finish(ToGrpcStatus(status));

@@ -37,13 +37,12 @@ void FillSessionInfo(const SessionSummary& s, v1::SessionInfo* info) {
 }
 
 void FillSessionInfo(const Session& session, v1::SessionInfo* info) {
-  FillSessionInfo(session.Summary(), info);
-  session.Read("", [info](const SessionView& view) {
-    v1::Vec3* origin = info->mutable_schema()->mutable_origin();
-    origin->set_x(view.points.origin().x());
-    origin->set_y(view.points.origin().y());
-    origin->set_z(view.points.origin().z());
-  });
+  const std::shared_ptr<const CommittedState> committed = session.Committed();
+  FillSessionInfo(committed->summary, info);
+  v1::Vec3* origin = info->mutable_schema()->mutable_origin();
+  origin->set_x(committed->origin.x());
+  origin->set_y(committed->origin.y());
+  origin->set_z(committed->origin.z());
 }
 
 absl::StatusOr<ToolRequest> ToToolRequest(const v1::ToolRequest& request) {

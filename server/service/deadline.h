@@ -7,6 +7,7 @@
 
 #include "absl/status/status.h"
 #include "server/core/interrupter.h"
+#include "server/service/cancel_timer.h"
 
 namespace scanclean::service {
 
@@ -23,6 +24,21 @@ absl::Status CheckBeforeStart(std::string_view what, Deadline deadline,
 // After the work: a CANCELLED result of work that ran past its deadline is reported as
 // DEADLINE_EXCEEDED (gRPC cancels a call whose deadline passes); anything else unchanged.
 absl::Status ExplainCancellation(absl::Status status, std::string_view what, Deadline deadline);
+
+// The server's limit on one tool run (--max-tool-seconds): from construction, `interrupter`
+// is cancelled once `seconds` have passed (0 or less: no limit), and Explain reports a run it
+// stopped as DEADLINE_EXCEEDED naming the limit. Lives as long as the run.
+class ToolTimeLimit {
+ public:
+  ToolTimeLimit(CancelTimer* timer, double seconds, Interrupter* interrupter);
+  // `status` of the run named `what`: a CANCELLED the limit caused becomes DEADLINE_EXCEEDED.
+  absl::Status Explain(absl::Status status, std::string_view what) const;
+
+ private:
+  static CancelTimer::Clock::time_point EndOf(double seconds);
+  const double seconds_;
+  CancelTimer::Guard guard_;
+};
 
 }  // namespace scanclean::service
 

@@ -31,7 +31,7 @@ class DownloadReactor : public grpc::ServerWriteReactor<v1::DownloadChunk> {
       return;
     }
     caller_ = *std::move(caller);
-    core_->edit_pool().Post([this] { Prepare(); });
+    core_->edit_pool().Post([this] { Find(); });
   }
 
   void OnWriteDone(bool ok) override {
@@ -45,33 +45,40 @@ class DownloadReactor : public grpc::ServerWriteReactor<v1::DownloadChunk> {
   void OnDone() override { delete this; }
 
  private:
-  void Prepare() {
-    if (absl::Status s = Encode(); !s.ok()) {
-      Finish(ToGrpcStatus(s));
+  // Finds (or loads) the session, then encodes on its reader lane: the downloads of one
+  // session hold a bounded number of threads (ServiceOptions::session_readers).
+  void Find() {
+    absl::StatusOr<std::shared_ptr<Session>> session =
+        core_->FindSession(caller_, request_.session(), "session");
+    if (!session.ok()) {
+      Finish(ToGrpcStatus(session.status()));
       return;
     }
-    Next();
+    core_->strands().Readers((*session)->id())->Post([this, session = *session] {
+      if (absl::Status s = Encode(*session); !s.ok()) {
+        Finish(ToGrpcStatus(s));
+        return;
+      }
+      Next();
+    });
   }
 
   // Encodes the file into data_.
-  absl::Status Encode() {
+  absl::Status Encode(const Session& session) {
     const Clock::time_point start = Clock::now();
-    absl::StatusOr<std::shared_ptr<Session>> session =
-        core_->FindSession(caller_, request_.session(), "session");
-    if (!session.ok()) return session.status();
     absl::StatusOr<PointFormat> format = wire::FromProto(request_.format(), "format");
     if (!format.ok()) return format.status();
     if (*format == PointFormat::kUnknown) return FieldError("format", "required");
     WriteOptions options;
     options.format = *format;
     options.binary = !request_.ascii();
-    // Encode a snapshot: it holds the points in ascending id order (the file order of an
-    // import; the session itself stores them in spatial order), and edits are not held up
-    // while a large or text file is written.
+    // The last committed version, in ascending id order (the file order of an import; the
+    // session itself stores its points in spatial order): neither a running tool nor later
+    // edits hold it up.
     std::size_t points = 0;
     absl::StatusOr<std::string> data = absl::InternalError("not written");
     {
-      auto [copy, version] = (*session)->Snapshot();
+      auto [copy, version] = session.Snapshot();
       points = copy.size();
       version_ = version;
       data = WritePointBuffer(copy, *format, options, &interrupter_, &report_);
@@ -79,7 +86,7 @@ class DownloadReactor : public grpc::ServerWriteReactor<v1::DownloadChunk> {
     if (!data.ok()) return data.status();
     data_ = *std::move(data);
     spdlog::info("session {} tool download client {}: {} points as {} ({} bytes) in {:.1f} ms",
-                 (*session)->id(), LogSafe(caller_.LogName()), points, FormatName(*format),
+                 session.id(), LogSafe(caller_.LogName()), points, FormatName(*format),
                  data_.size(),
                  std::chrono::duration<double, std::milli>(Clock::now() - start).count());
     return absl::OkStatus();

@@ -257,8 +257,8 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
         ->Post([st, seq, request_id, session, tool = std::move(*tool), client = *std::move(client),
                 interrupter] {
           ToolRunInfo info;
-          absl::StatusOr<ApplyResult> result =
-              RunToolRequest(session.get(), tool, client, interrupter.get(), st->deadline, &info);
+          absl::StatusOr<ApplyResult> result = RunLimitedToolRequest(
+              st->core, session.get(), tool, client, interrupter.get(), st->deadline, &info);
           RecordToolOutcome(st->core, *session, tool.tool, client, request_id, result, info);
           if (!result.ok()) {
             Complete(st, seq, ToolErrorResponse(request_id, result.status()));

@@ -32,9 +32,9 @@ void ServiceCounters::SubQueuedBytes(std::size_t bytes) { watch_queued_bytes.fet
 ServiceCore::ServiceCore(SessionManager* manager, const ServiceOptions& options)
     : manager_(manager),
       options_(options),
-      edit_pool_("edit", DefaultThreads(options.edit_threads)),
+      edit_pool_("edit", DefaultThreads(options.edit_threads), options.max_threads),
       io_pool_("io", std::max(1, options.io_threads)),
-      strands_(&edit_pool_),
+      strands_(&edit_pool_, options.session_readers),
       presence_(std::chrono::duration_cast<PresenceBoard::Clock::duration>(
                     std::chrono::duration<double, std::milli>(
                         std::max(0.0, options.presence_min_interval_ms))),

@@ -11,6 +11,7 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "server/service/auth.h"
+#include "server/service/cancel_timer.h"
 #include "server/service/presence.h"
 #include "server/service/service_options.h"
 #include "server/service/watcher_registry.h"
@@ -48,7 +49,8 @@ class ServiceCore {
   const ServiceOptions& options() const { return options_; }
   WorkerPool& edit_pool() { return edit_pool_; }  // tools, uploads, downloads, lookups
   WorkerPool& io_pool() { return io_pool_; }      // watch streams: snapshots, delta packing
-  StrandMap& strands() { return strands_; }       // one per session id, over edit_pool
+  StrandMap& strands() { return strands_; }       // per session id: writer strand, readers
+  CancelTimer& cancel_timer() { return cancel_timer_; }
   WatcherRegistry& watchers() { return watchers_; }
   PresenceBoard& presence() { return presence_; }
   PresenceTable& streams() { return streams_; }  // clients with open Watch / Edit streams
@@ -84,6 +86,7 @@ class ServiceCore {
   WatcherRegistry watchers_;
   PresenceBoard presence_;
   PresenceTable streams_;
+  CancelTimer cancel_timer_;
   ServiceCounters counters_;
   std::atomic<bool> shutting_down_{false};
 };

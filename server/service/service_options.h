@@ -20,11 +20,18 @@ struct ServiceOptions {
   std::size_t download_chunk_bytes = 1u << 20;    // bytes per DownloadChunk
   int edit_max_in_flight = 16;                    // requests per Edit stream not yet answered
   int edit_threads = 0;                           // tool workers; 0 = hardware threads
-  int io_threads = 2;                             // snapshot / delta packing workers
-  double progress_min_interval_ms = 50.0;         // ProgressEvents per stage at most this often
-  double progress_min_step = 0.05;                // ... unless the fraction grew this much
-  double presence_min_interval_ms = 50.0;         // UpdatePresence per client at most this often
-  double presence_timeout_ms = 30000.0;           // a client without updates this long is gone
+  // Threads the worker pool grows to while every thread is busy (a long tool, a load), so
+  // that short calls never wait for a thread; below edit_threads: edit_threads.
+  int max_threads = 64;
+  int session_readers = 2;  // downloads of one session encoded at the same time
+  // Longest one tool run or classification may take on the server, seconds; 0 = no limit.
+  // A run stopped by it fails with DEADLINE_EXCEEDED and changes nothing.
+  double max_tool_seconds = 0.0;
+  int io_threads = 2;                      // snapshot / delta packing workers
+  double progress_min_interval_ms = 50.0;  // ProgressEvents per stage at most this often
+  double progress_min_step = 0.05;         // ... unless the fraction grew this much
+  double presence_min_interval_ms = 50.0;  // UpdatePresence per client at most this often
+  double presence_timeout_ms = 30000.0;    // a client without updates this long is gone
   // Who may call what (docs/security.md); null: no authentication, every caller is an admin
   // that names itself in `client` fields.
   std::shared_ptr<const Authenticator> authenticator;

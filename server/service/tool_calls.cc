@@ -71,10 +71,10 @@ grpc::ServerUnaryReactor* ApplyCall(ServiceCore* core, grpc::CallbackServerConte
   return RunUnary(
       core, [strand](auto task) { strand->Post(std::move(task)); },
       [core, session = *session, tool = std::move(*tool), client = *std::move(client), deadline,
-       request, response](const Interrupter* interrupter) -> absl::Status {
+       request, response](Interrupter* interrupter) -> absl::Status {
         ToolRunInfo info;
         absl::StatusOr<ApplyResult> result =
-            RunToolRequest(session.get(), tool, client, interrupter, deadline, &info);
+            RunLimitedToolRequest(core, session.get(), tool, client, interrupter, deadline, &info);
         RecordToolOutcome(core, *session, tool.tool, client, request->request_id(), result, info);
         if (!result.ok()) return result.status();
         FillToolResponse(*result, request->request_id(), response);

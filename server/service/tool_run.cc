@@ -27,6 +27,17 @@ absl::StatusOr<ApplyResult> RunToolRequest(Session* session, const ToolRequest& 
   return result;
 }
 
+absl::StatusOr<ApplyResult> RunLimitedToolRequest(ServiceCore* core, Session* session,
+                                                  const ToolRequest& request,
+                                                  std::string_view client, Interrupter* interrupter,
+                                                  Deadline deadline, ToolRunInfo* info) {
+  const ToolTimeLimit limit(&core->cancel_timer(), core->options().max_tool_seconds, interrupter);
+  absl::StatusOr<ApplyResult> result =
+      RunToolRequest(session, request, client, interrupter, deadline, info);
+  if (result.ok()) return result;
+  return limit.Explain(result.status(), absl::StrCat("tool '", request.tool, "'"));
+}
+
 void RecordToolOutcome(ServiceCore* core, const Session& session, std::string_view tool,
                        std::string_view client, std::uint64_t request_id,
                        const absl::StatusOr<ApplyResult>& result, const ToolRunInfo& info) {

@@ -21,6 +21,13 @@ absl::StatusOr<ApplyResult> RunToolRequest(Session* session, const ToolRequest& 
                                            std::string_view client, const Interrupter* interrupter,
                                            Deadline deadline, ToolRunInfo* info = nullptr);
 
+// RunToolRequest under the server's time limit (ServiceOptions::max_tool_seconds, see
+// ToolTimeLimit): a run it stops fails with DEADLINE_EXCEEDED and changes nothing.
+absl::StatusOr<ApplyResult> RunLimitedToolRequest(ServiceCore* core, Session* session,
+                                                  const ToolRequest& request,
+                                                  std::string_view client, Interrupter* interrupter,
+                                                  Deadline deadline, ToolRunInfo* info = nullptr);
+
 // Counts and logs the outcome of a tool request, undo or redo (`tool`) from `client`. `info`:
 // whether the run scored points (a classification) and reused cached scores.
 void RecordToolOutcome(ServiceCore* core, const Session& session, std::string_view tool,

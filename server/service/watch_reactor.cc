@@ -105,7 +105,7 @@ class WatchState : public WatchTarget, public std::enable_shared_from_this<Watch
   // The latest unsent presence list: after the deltas waiting, never dropped.
   std::optional<v1::PresenceEvent> presence_;
 
-  std::shared_ptr<const PointSet> snapshot_;
+  std::shared_ptr<const PointSnapshot> snapshot_;  // the committed points being streamed
   std::uint64_t snapshot_version_ = 0;
   Slot snapshot_cursor_ = 0;
   bool snapshot_begun_ = false;
@@ -278,7 +278,7 @@ void WatchState::NextSnapshotMessageLocked(v1::WatchEvent* event) {
       if (snapshot_->is_live(end)) ++live;
       ++end;
     }
-    wire::PackSlotRange(*snapshot_, snapshot_cursor_, end, event->mutable_snapshot_points());
+    wire::PackSnapshotRange(*snapshot_, snapshot_cursor_, end, event->mutable_snapshot_points());
     snapshot_cursor_ = end;
     return;
   }
@@ -359,9 +359,17 @@ void WatchState::Pump() {
     std::lock_guard<std::mutex> lock(mu_);
     need_snapshot = phase_ == Phase::kNeedSnapshot;
   }
-  // Copy the points outside our lock (the session's subscriber callback takes it).
-  std::pair<PointSet, std::uint64_t> snap;
-  if (need_snapshot) snap = session_->Snapshot(snapshot_order_);
+  // The last committed version: shared, not copied, in slot order (taken outside our lock,
+  // which the session's subscriber callback takes).
+  std::shared_ptr<const PointSnapshot> snap;
+  std::uint64_t snap_version = 0;
+  if (need_snapshot) {
+    const std::shared_ptr<const CommittedState> committed = session_->Committed();
+    snap_version = committed->summary.version;
+    snap = snapshot_order_ == Session::SnapshotOrder::kSlots
+               ? committed->points
+               : PointSnapshot::Of(committed->points->ToPointSetInIdOrder());
+  }
 
   std::unique_lock<std::mutex> lock(mu_);
   if (finished_ || reactor_ == nullptr) {
@@ -370,8 +378,8 @@ void WatchState::Pump() {
   }
   bool event_ready = true;
   if (need_snapshot) {
-    snapshot_ = std::make_shared<const PointSet>(std::move(snap.first));
-    snapshot_version_ = snap.second;
+    snapshot_ = std::move(snap);
+    snapshot_version_ = snap_version;
     snapshot_cursor_ = 0;
     snapshot_begun_ = false;
     phase_ = Phase::kSnapshot;

@@ -60,9 +60,10 @@ struct OutlierCacheStats {
 // and classifications whose reach is infinite (fewer than l + k + 1 points), are touched by
 // every edit that adds, removes or moves a point.
 //
-// Thread-safe. Insert must run under one of the session's locks (shared or exclusive) and
-// OnDelta under the exclusive one, so that no edit commits between a classification and its
-// insertion: every entry present is then valid for the session's current state.
+// Thread-safe. Insert must run where no edit can commit (under the session's read lock, or in
+// a Session::ApplyTool tool function, which holds the writer) and OnDelta inside the commit,
+// so that no edit commits between a classification and its insertion: every entry present is
+// then valid for the session's current state.
 class OutlierCache {
  public:
   struct Options {

@@ -76,19 +76,39 @@ class Session::Impl {
     OrderSlotsSpatially(&points_, grid_.cell_size());
     grid_.Build(points_);
     local_bounds_ = points_.LocalBounds();
+    Publish(PointSnapshot::Of(points_));
   }
 
-  // Mutation (callers hold mu_ exclusively).
+  // Mutation (callers hold writer_mu_; the commit takes mu_ exclusively for the store write
+  // and the in-memory apply).
   absl::StatusOr<ApplyResult> ApplyEditLocked(const Edit& edit, std::string_view tool,
                                               std::string_view client, Clock::time_point start);
   absl::StatusOr<ApplyResult> CommitLocked(Delta delta, Action action, std::string_view tool,
                                            std::string_view client, Clock::time_point start);
-  void UpdateGridAndPoints(const Delta& delta);
+  // Plans the history change of committing `bytes` of delta by `action` (see CommitLocked).
+  struct HistoryPlan;
+  HistoryPlan PlanHistory(Action action, std::size_t bytes) const;
+  void ApplyHistoryPlan(const HistoryPlan& plan, Action action, const DeltaPtr& delta,
+                        std::size_t bytes);
+  // Writes the delta to the store; false (and `*status` set) when that failed.
+  absl::Status JournalLocked(const Delta& d, const HistoryPlan& plan, std::string_view tool,
+                             std::string_view client, bool* snapshot_due);
+  // Applies the delta to points and grid; `touched` receives the slots it wrote.
+  void UpdateGridAndPoints(const Delta& delta, std::vector<Slot>* touched);
   void TrimHistoryToBudget();
+  // Publishes the committed version (under writer_mu_): the snapshot made from the live
+  // points, the summary.
+  void Publish(std::shared_ptr<const PointSnapshot> points);
+  void NotifySubscribers(const DeltaPtr& delta);
+  std::shared_ptr<const CommittedState> Committed() const;
+  // Writes the store's snapshot of `state` (journal compaction), under writer_mu_.
+  void WriteStoreSnapshot(const CommittedState& state);
 
+  // Under writer_mu_ or mu_.
   SessionSummary SummaryLocked() const;
   std::shared_ptr<const Selection> SelectionOf(std::string_view client) const;
   absl::Status StoreSelection(std::string_view client, Selection selection);
+  // Under mu_ (shared or exclusive).
   absl::Status CheckOpen() const {
     if (closed_) {
       return absl::FailedPreconditionError(
@@ -96,14 +116,24 @@ class Session::Impl {
     }
     return absl::OkStatus();
   }
+  // Takes mu_ shared for the check (a holder of writer_mu_ before running a tool).
+  absl::Status CheckOpenShared() const {
+    std::shared_lock lock(mu_);
+    return CheckOpen();
+  }
 
   const std::string id_;
   const std::string name_;
   const Options options_;
-  SessionStore* store_;
-  bool closed_ = false;
 
-  mutable std::shared_mutex mu_;  // points_, grid_, version_, history, log
+  // Held by Apply/ApplyTool/Undo/Redo for the whole call: one edit order, and the live state
+  // cannot change under a running tool. Taken before mu_.
+  std::mutex writer_mu_;
+  // The live state below. Written only under writer_mu_ *and* mu_ exclusively (the commit),
+  // so a holder of writer_mu_ may read it without mu_.
+  mutable std::shared_mutex mu_;
+  SessionStore* store_;  // null once closed (or in memory); changed under mu_ exclusively
+  bool closed_ = false;  // under mu_
   PointSet points_;
   HashGrid grid_;
   std::uint64_t version_;
@@ -113,8 +143,13 @@ class Session::Impl {
   std::deque<Entry> redo_;
   std::size_t undo_bytes_ = 0;
   std::size_t redo_bytes_ = 0;
+
+  mutable std::mutex log_mu_;  // the delta log (written inside the commit)
   std::deque<Entry> log_;
   std::size_t log_bytes_ = 0;
+
+  mutable std::mutex committed_mu_;  // guards the pointer only; the state is immutable
+  std::shared_ptr<const CommittedState> committed_;
 
   mutable std::mutex selections_mu_;
   std::map<std::string, std::shared_ptr<const Selection>, std::less<>> selections_;
@@ -195,10 +230,11 @@ absl::StatusOr<ApplyResult> Session::Impl::ApplyEditLocked(const Edit& edit, std
   return CommitLocked(*std::move(delta), Action::kEdit, tool, client, start);
 }
 
-void Session::Impl::UpdateGridAndPoints(const Delta& delta) {
-  std::vector<Slot> removed_slots;
-  removed_slots.reserve(delta.removed.size());
-  for (PointId id : delta.removed.ids) removed_slots.push_back(points_.SlotOf(id));
+void Session::Impl::UpdateGridAndPoints(const Delta& delta, std::vector<Slot>* touched) {
+  touched->clear();
+  touched->reserve(delta.point_count());
+  for (PointId id : delta.removed.ids) touched->push_back(points_.SlotOf(id));
+  const std::size_t removed_end = touched->size();
   absl::Status status = ApplyDelta(delta, &points_);
   if (!status.ok()) {
     // MakeDelta and the history guarantee a matching state; reaching this is a bug. Keep the
@@ -210,35 +246,39 @@ void Session::Impl::UpdateGridAndPoints(const Delta& delta) {
     closed_ = true;
     return;
   }
-  for (Slot slot : removed_slots) grid_.Erase(slot);
+  for (std::size_t i = 0; i < removed_end; ++i) grid_.Erase((*touched)[i]);
   for (std::size_t i = 0; i < delta.changed_after.size(); ++i) {
+    const Slot slot = points_.SlotOf(delta.changed_after.ids[i]);
+    touched->push_back(slot);
     const Eigen::Vector3f& p = delta.changed_after.positions[i];
     if (p != delta.changed_before.positions[i]) {
-      grid_.Move(points_.SlotOf(delta.changed_after.ids[i]), p);
+      grid_.Move(slot, p);
       local_bounds_.extend(p);
     }
   }
   for (std::size_t i = 0; i < delta.added.size(); ++i) {
     // Restored points may return to their old (tombstoned) slot: ask the set.
-    grid_.Insert(points_.SlotOf(delta.added.ids[i]), delta.added.positions[i]);
+    const Slot slot = points_.SlotOf(delta.added.ids[i]);
+    touched->push_back(slot);
+    grid_.Insert(slot, delta.added.positions[i]);
     local_bounds_.extend(delta.added.positions[i]);
   }
   if (points_.empty()) local_bounds_.setEmpty();
 }
 
-absl::StatusOr<ApplyResult> Session::Impl::CommitLocked(Delta delta_in, Action action,
-                                                        std::string_view tool,
-                                                        std::string_view client,
-                                                        Clock::time_point start) {
-  if (auto s = CheckOpen(); !s.ok()) return s;
-  delta_in.version = version_ + 1;
-  const DeltaPtr delta = std::make_shared<const Delta>(std::move(delta_in));
-  const Delta& d = *delta;
-  const std::size_t bytes = DeltaMemoryBytes(d);
-
-  // Plan the history change first, so that the store sees it in the same transaction and a
-  // failed write leaves everything as it was.
+// The history change of one commit, planned before anything is written so that the store
+// sees it in the same transaction and a failed write leaves everything as it was.
+struct Session::Impl::HistoryPlan {
   HistoryChange change;
+  std::size_t evict_undo = 0;  // oldest undo entries dropped for the budget
+  std::size_t evict_redo = 0;
+  std::size_t undo_depth = 0;  // stack depths after the commit
+  std::size_t redo_depth = 0;
+};
+
+Session::Impl::HistoryPlan Session::Impl::PlanHistory(Action action, std::size_t bytes) const {
+  HistoryPlan plan;
+  HistoryChange& change = plan.change;
   std::size_t undo_keep = undo_.size();
   std::size_t redo_keep = redo_.size();
   std::size_t total = undo_bytes_ + redo_bytes_;
@@ -263,81 +303,35 @@ absl::StatusOr<ApplyResult> Session::Impl::CommitLocked(Delta delta_in, Action a
   change.stack = onto_undo ? HistoryStack::kUndo : HistoryStack::kRedo;
   total += bytes;
   // Drop the oldest entries (undo first, then redo) while over budget.
-  std::size_t evict_undo = 0;
-  std::size_t evict_redo = 0;
   const std::size_t undo_len = undo_keep + (onto_undo ? 1 : 0);
   const std::size_t redo_len = redo_keep + (onto_undo ? 0 : 1);
-  while (total > options_.history_budget_bytes && evict_undo < undo_len) {
-    if (evict_undo < undo_keep) {
-      total -= undo_[evict_undo].bytes;
-      change.unstacked.push_back(undo_[evict_undo].delta->version);
+  while (total > options_.history_budget_bytes && plan.evict_undo < undo_len) {
+    if (plan.evict_undo < undo_keep) {
+      total -= undo_[plan.evict_undo].bytes;
+      change.unstacked.push_back(undo_[plan.evict_undo].delta->version);
     } else {
       total -= bytes;
       change.stack = HistoryStack::kNone;
     }
-    ++evict_undo;
+    ++plan.evict_undo;
   }
-  while (total > options_.history_budget_bytes && evict_redo < redo_len) {
-    if (evict_redo < redo_keep) {
-      total -= redo_[evict_redo].bytes;
-      change.unstacked.push_back(redo_[evict_redo].delta->version);
+  while (total > options_.history_budget_bytes && plan.evict_redo < redo_len) {
+    if (plan.evict_redo < redo_keep) {
+      total -= redo_[plan.evict_redo].bytes;
+      change.unstacked.push_back(redo_[plan.evict_redo].delta->version);
     } else {
       total -= bytes;
       change.stack = HistoryStack::kNone;
     }
-    ++evict_redo;
+    ++plan.evict_redo;
   }
+  plan.undo_depth = undo_len - plan.evict_undo;
+  plan.redo_depth = redo_len - plan.evict_redo;
+  return plan;
+}
 
-  const bool has_normals = (points_.has_normals() || (d.add_columns & kNormalColumn)) &&
-                           !(d.drop_columns & kNormalColumn);
-  const bool has_colors =
-      (points_.has_colors() || (d.add_columns & kColorColumn)) && !(d.drop_columns & kColorColumn);
-  const bool has_radii =
-      (points_.has_radii() || (d.add_columns & kRadiusColumn)) && !(d.drop_columns & kRadiusColumn);
-  if (store_ != nullptr) {
-    SessionSummary after = SummaryLocked();
-    after.version = d.version;
-    after.points = points_.size() - d.removed.size() + d.added.size();
-    Eigen::AlignedBox3f bounds = local_bounds_;
-    for (const auto& p : d.changed_after.positions) bounds.extend(p);
-    for (const auto& p : d.added.positions) bounds.extend(p);
-    if (after.points == 0) bounds.setEmpty();
-    after.world_bounds = ToWorld(bounds, points_.origin());
-    after.has_normals = has_normals;
-    after.has_colors = has_colors;
-    after.has_radii = has_radii;
-    after.undo_depth = undo_len - evict_undo;
-    after.redo_depth = redo_len - evict_redo;
-    bool snapshot_due = false;
-    if (auto s = store_->AppendDelta(after, d, tool, client, change, &snapshot_due); !s.ok()) {
-      spdlog::warn("session {} tool {} client {}: journaling version {} failed: {}", id_, tool,
-                   LogSafe(client), d.version, std::string(s.message()));
-      return s;
-    }
-    UpdateGridAndPoints(d);
-    if (snapshot_due && !closed_) {
-      // Written after the in-memory state has the delta; a failure only delays compaction.
-      SessionSummary now = SummaryLocked();
-      now.version = d.version;
-      now.undo_depth = after.undo_depth;
-      now.redo_depth = after.redo_depth;
-      if (auto s = store_->WriteSnapshot(now, points_); !s.ok()) {
-        spdlog::warn("session {}: snapshot at version {} failed: {}", id_, d.version,
-                     std::string(s.message()));
-      } else {
-        spdlog::debug("session {} tool {}: snapshot at version {}", id_, tool, d.version);
-      }
-    }
-  } else {
-    UpdateGridAndPoints(d);
-  }
-  if (closed_)
-    return absl::InternalError(
-        absl::StrCat("session '", id_, "' failed to apply version ", d.version));
-  version_ = d.version;
-  outlier_cache_.OnDelta(d);
-
-  // History.
+void Session::Impl::ApplyHistoryPlan(const HistoryPlan& plan, Action action, const DeltaPtr& delta,
+                                     std::size_t bytes) {
   switch (action) {
     case Action::kEdit:
       redo_.clear();
@@ -352,40 +346,103 @@ absl::StatusOr<ApplyResult> Session::Impl::CommitLocked(Delta delta_in, Action a
       redo_.pop_back();
       break;
   }
-  if (onto_undo) {
+  if (action != Action::kUndo) {
     undo_.push_back({delta, bytes});
     undo_bytes_ += bytes;
   } else {
     redo_.push_back({delta, bytes});
     redo_bytes_ += bytes;
   }
-  for (std::size_t i = 0; i < evict_undo; ++i) {
+  for (std::size_t i = 0; i < plan.evict_undo; ++i) {
     undo_bytes_ -= undo_.front().bytes;
     undo_.pop_front();
   }
-  for (std::size_t i = 0; i < evict_redo; ++i) {
+  for (std::size_t i = 0; i < plan.evict_redo; ++i) {
     redo_bytes_ -= redo_.front().bytes;
     redo_.pop_front();
   }
+}
 
-  // Delta log window.
-  log_.push_back({delta, bytes});
-  log_bytes_ += bytes;
-  while (!log_.empty() && (log_.size() > options_.delta_log_max_deltas ||
-                           log_bytes_ > options_.delta_log_budget_bytes)) {
-    log_bytes_ -= log_.front().bytes;
-    log_.pop_front();
+absl::Status Session::Impl::JournalLocked(const Delta& d, const HistoryPlan& plan,
+                                          std::string_view tool, std::string_view client,
+                                          bool* snapshot_due) {
+  SessionSummary after = SummaryLocked();
+  after.version = d.version;
+  after.points = points_.size() - d.removed.size() + d.added.size();
+  Eigen::AlignedBox3f bounds = local_bounds_;
+  for (const auto& p : d.changed_after.positions) bounds.extend(p);
+  for (const auto& p : d.added.positions) bounds.extend(p);
+  if (after.points == 0) bounds.setEmpty();
+  after.world_bounds = ToWorld(bounds, points_.origin());
+  after.has_normals = (points_.has_normals() || (d.add_columns & kNormalColumn)) &&
+                      !(d.drop_columns & kNormalColumn);
+  after.has_colors =
+      (points_.has_colors() || (d.add_columns & kColorColumn)) && !(d.drop_columns & kColorColumn);
+  after.has_radii =
+      (points_.has_radii() || (d.add_columns & kRadiusColumn)) && !(d.drop_columns & kRadiusColumn);
+  after.undo_depth = plan.undo_depth;
+  after.redo_depth = plan.redo_depth;
+  absl::Status s = store_->AppendDelta(after, d, tool, client, plan.change, snapshot_due);
+  if (!s.ok()) {
+    spdlog::warn("session {} tool {} client {}: journaling version {} failed: {}", id_, tool,
+                 LogSafe(client), d.version, std::string(s.message()));
   }
+  return s;
+}
 
-  // Squeeze tombstones out once they take too large a share (ids stay, slots change).
-  if (points_.tombstone_ratio() > options_.compact_tombstone_ratio) {
-    const std::size_t before = points_.slot_count();
-    points_.Compact();
-    grid_.Build(points_);
-    local_bounds_ = points_.LocalBounds();
-    spdlog::debug("session {} tool {}: compacted {} slots to {}", id_, tool, before,
-                  points_.slot_count());
+absl::StatusOr<ApplyResult> Session::Impl::CommitLocked(Delta delta_in, Action action,
+                                                        std::string_view tool,
+                                                        std::string_view client,
+                                                        Clock::time_point start) {
+  delta_in.version = version_ + 1;
+  const DeltaPtr delta = std::make_shared<const Delta>(std::move(delta_in));
+  const Delta& d = *delta;
+  const std::size_t bytes = DeltaMemoryBytes(d);
+  const HistoryPlan plan = PlanHistory(action, bytes);
+
+  bool snapshot_due = false;
+  bool compacted = false;
+  std::vector<Slot> touched;
+  {
+    std::unique_lock lock(mu_);
+    if (auto s = CheckOpen(); !s.ok()) return s;
+    if (store_ != nullptr) {
+      if (auto s = JournalLocked(d, plan, tool, client, &snapshot_due); !s.ok()) return s;
+    }
+    UpdateGridAndPoints(d, &touched);
+    if (closed_) {
+      return absl::InternalError(
+          absl::StrCat("session '", id_, "' failed to apply version ", d.version));
+    }
+    version_ = d.version;
+    outlier_cache_.OnDelta(d);
+    ApplyHistoryPlan(plan, action, delta, bytes);
+    {
+      std::lock_guard log_lock(log_mu_);
+      log_.push_back({delta, bytes});
+      log_bytes_ += bytes;
+      while (!log_.empty() && (log_.size() > options_.delta_log_max_deltas ||
+                               log_bytes_ > options_.delta_log_budget_bytes)) {
+        log_bytes_ -= log_.front().bytes;
+        log_.pop_front();
+      }
+    }
+    // Squeeze tombstones out once they take too large a share (ids stay, slots change).
+    if (points_.tombstone_ratio() > options_.compact_tombstone_ratio) {
+      const std::size_t before = points_.slot_count();
+      points_.Compact();
+      grid_.Build(points_);
+      local_bounds_ = points_.LocalBounds();
+      compacted = true;
+      spdlog::debug("session {} tool {}: compacted {} slots to {}", id_, tool, before,
+                    points_.slot_count());
+    }
   }
+  // Still the only writer: the live state is stable without mu_.
+  std::shared_ptr<const PointSnapshot> frozen = Committed()->points;
+  frozen = compacted ? PointSnapshot::Of(points_) : frozen->Update(points_, touched);
+  Publish(frozen);
+  if (snapshot_due) WriteStoreSnapshot(*Committed());
 
   ApplyResult result;
   result.version = version_;
@@ -397,17 +454,46 @@ absl::StatusOr<ApplyResult> Session::Impl::CommitLocked(Delta delta_in, Action a
   spdlog::debug("session {} tool {} client {}: version {} (-{} ~{} +{}) {} points, {:.2f} ms", id_,
                 tool, LogSafe(client), version_, result.removed, result.changed, result.added,
                 result.points, result.milliseconds);
-
-  // Subscribers, in version order (we still hold the writer lock).
-  std::lock_guard sub_lock(subscribers_mu_);
-  if (!subscribers_.empty()) {
-    std::vector<std::pair<SubscriberId, std::shared_ptr<DeltaListener>>> listeners(
-        subscribers_.begin(), subscribers_.end());
-    for (const auto& [sid, listener] : listeners) {
-      if (subscribers_.contains(sid)) (*listener)(delta);
-    }
-  }
+  NotifySubscribers(delta);
   return result;
+}
+
+void Session::Impl::Publish(std::shared_ptr<const PointSnapshot> points) {
+  auto state = std::make_shared<CommittedState>();
+  state->summary = SummaryLocked();
+  state->origin = points_.origin();
+  state->points = std::move(points);
+  std::lock_guard lock(committed_mu_);
+  committed_ = std::move(state);
+}
+
+std::shared_ptr<const CommittedState> Session::Impl::Committed() const {
+  std::lock_guard lock(committed_mu_);
+  return committed_;
+}
+
+void Session::Impl::WriteStoreSnapshot(const CommittedState& state) {
+  // Shared: Close() (which detaches the store) waits; readers do not.
+  std::shared_lock lock(mu_);
+  if (closed_ || store_ == nullptr) return;
+  // A failure only delays journal compaction.
+  if (auto s = store_->WriteSnapshot(state.summary, points_); !s.ok()) {
+    spdlog::warn("session {}: snapshot at version {} failed: {}", id_, state.summary.version,
+                 std::string(s.message()));
+  } else {
+    spdlog::debug("session {}: snapshot at version {}", id_, state.summary.version);
+  }
+}
+
+void Session::Impl::NotifySubscribers(const DeltaPtr& delta) {
+  // In version order: we still hold the writer lock.
+  std::lock_guard sub_lock(subscribers_mu_);
+  if (subscribers_.empty()) return;
+  std::vector<std::pair<SubscriberId, std::shared_ptr<DeltaListener>>> listeners(
+      subscribers_.begin(), subscribers_.end());
+  for (const auto& [sid, listener] : listeners) {
+    if (subscribers_.contains(sid)) (*listener)(delta);
+  }
 }
 
 void Session::Impl::TrimHistoryToBudget() {
@@ -468,6 +554,7 @@ std::unique_ptr<Session> Session::Create(RecoveredSession state, SessionStore* s
   for (auto& [client, selection] : state.selections) {
     impl->selections_.emplace(client, std::make_shared<const Selection>(std::move(selection)));
   }
+  impl->Publish(impl->Committed()->points);  // with the recovered history depths
   spdlog::debug("session {}: recovered '{}' at version {} ({} points, undo {}, redo {})", impl->id_,
                 LogSafe(impl->name_), impl->version_, impl->points_.size(), impl->undo_.size(),
                 impl->redo_.size());
@@ -477,29 +564,25 @@ std::unique_ptr<Session> Session::Create(RecoveredSession state, SessionStore* s
 const std::string& Session::id() const { return impl_->id_; }
 const std::string& Session::name() const { return impl_->name_; }
 
-std::uint64_t Session::version() const {
-  std::shared_lock lock(impl_->mu_);
-  return impl_->version_;
-}
+std::shared_ptr<const CommittedState> Session::Committed() const { return impl_->Committed(); }
 
-SessionSummary Session::Summary() const {
-  std::shared_lock lock(impl_->mu_);
-  return impl_->SummaryLocked();
-}
+std::uint64_t Session::version() const { return impl_->Committed()->summary.version; }
+
+SessionSummary Session::Summary() const { return impl_->Committed()->summary; }
 
 absl::StatusOr<ApplyResult> Session::Apply(const Edit& edit, std::string_view tool,
                                            std::string_view client) {
   const auto start = Clock::now();
-  std::unique_lock lock(impl_->mu_);
-  if (auto s = impl_->CheckOpen(); !s.ok()) return s;
+  std::lock_guard lock(impl_->writer_mu_);
+  if (auto s = impl_->CheckOpenShared(); !s.ok()) return s;
   return impl_->ApplyEditLocked(edit, tool, client, start);
 }
 
 absl::StatusOr<ApplyResult> Session::ApplyTool(std::string_view tool, std::string_view client,
                                                const ToolFn& tool_fn) {
   const auto start = Clock::now();
-  std::unique_lock lock(impl_->mu_);
-  if (auto s = impl_->CheckOpen(); !s.ok()) return s;
+  std::lock_guard lock(impl_->writer_mu_);
+  if (auto s = impl_->CheckOpenShared(); !s.ok()) return s;
   const std::shared_ptr<const Selection> selection = impl_->SelectionOf(client);
   const SessionView view{impl_->points_, impl_->grid_, *selection};
   absl::StatusOr<Edit> edit = tool_fn(view);
@@ -515,8 +598,8 @@ absl::StatusOr<ApplyResult> Session::ApplyTool(std::string_view tool, std::strin
 
 absl::StatusOr<ApplyResult> Session::Undo(std::string_view client) {
   const auto start = Clock::now();
-  std::unique_lock lock(impl_->mu_);
-  if (auto s = impl_->CheckOpen(); !s.ok()) return s;
+  std::lock_guard lock(impl_->writer_mu_);
+  if (auto s = impl_->CheckOpenShared(); !s.ok()) return s;
   if (impl_->undo_.empty()) {
     return absl::FailedPreconditionError(
         absl::StrCat("session '", impl_->id_, "': nothing to undo"));
@@ -527,8 +610,8 @@ absl::StatusOr<ApplyResult> Session::Undo(std::string_view client) {
 
 absl::StatusOr<ApplyResult> Session::Redo(std::string_view client) {
   const auto start = Clock::now();
-  std::unique_lock lock(impl_->mu_);
-  if (auto s = impl_->CheckOpen(); !s.ok()) return s;
+  std::lock_guard lock(impl_->writer_mu_);
+  if (auto s = impl_->CheckOpenShared(); !s.ok()) return s;
   if (impl_->redo_.empty()) {
     return absl::FailedPreconditionError(
         absl::StrCat("session '", impl_->id_, "': nothing to redo"));
@@ -555,15 +638,11 @@ void Session::ReadAt(
 OutlierCache& Session::outlier_cache() const { return impl_->outlier_cache_; }
 
 std::pair<PointSet, std::uint64_t> Session::Snapshot(SnapshotOrder order) const {
-  std::shared_lock lock(impl_->mu_);
-  if (order == SnapshotOrder::kIds) {
-    // Ascending ids, not the session's spatial slot order: exports keep the file order.
-    return {impl_->points_.InIdOrder(), impl_->version_};
-  }
-  PointSet copy = impl_->points_;
-  if (copy.slot_count() != copy.size()) copy.Compact();
-  copy.ShrinkToFit();
-  return {std::move(copy), impl_->version_};
+  const std::shared_ptr<const CommittedState> state = impl_->Committed();
+  // Ascending ids, not the session's spatial slot order: exports keep the file order.
+  PointSet points = order == SnapshotOrder::kIds ? state->points->ToPointSetInIdOrder()
+                                                 : state->points->ToPointSet();
+  return {std::move(points), state->summary.version};
 }
 
 absl::StatusOr<std::size_t> Session::SelectBrush(std::string_view client, const Brush& brush,
@@ -619,10 +698,12 @@ Selection Session::GetSelection(std::string_view client) const {
 
 bool Session::DeltasSince(std::uint64_t from_version,
                           std::vector<std::shared_ptr<const Delta>>* out) const {
-  std::shared_lock lock(impl_->mu_);
+  std::lock_guard lock(impl_->log_mu_);
   out->clear();
-  if (from_version >= impl_->version_) return true;
   const auto& log = impl_->log_;
+  const std::uint64_t current =
+      log.empty() ? impl_->Committed()->summary.version : log.back().delta->version;
+  if (from_version >= current) return true;
   if (log.empty() || log.front().delta->version > from_version + 1) return false;
   const std::size_t first = static_cast<std::size_t>(from_version + 1 - log.front().delta->version);
   out->reserve(log.size() - first);
@@ -644,8 +725,10 @@ void Session::Unsubscribe(SubscriberId id) {
 
 std::size_t Session::MemoryBytes() const {
   std::shared_lock lock(impl_->mu_);
+  std::lock_guard log_lock(impl_->log_mu_);
   std::size_t bytes = impl_->points_.MemoryBytes() + impl_->grid_.MemoryBytes() +
-                      impl_->outlier_cache_.MemoryBytes();
+                      impl_->outlier_cache_.MemoryBytes() +
+                      impl_->Committed()->points->MemoryBytes();
   std::unordered_set<const Delta*> counted;
   for (const auto* entries : {&impl_->undo_, &impl_->redo_, &impl_->log_}) {
     for (const Entry& e : *entries) {

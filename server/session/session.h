@@ -15,6 +15,7 @@
 #include "server/core/edit.h"
 #include "server/core/hash_grid.h"
 #include "server/core/point_set.h"
+#include "server/core/point_snapshot.h"
 #include "server/core/point_view.h"
 #include "server/core/selection.h"
 
@@ -56,6 +57,14 @@ struct SessionSummary {
   std::size_t redo_depth = 0;
 };
 
+// The last committed version of a session, immutable: what readers that must not wait for the
+// writer are served from (session info, exports, downloads, viewers' snapshots).
+struct CommittedState {
+  SessionSummary summary;  // summary.version is the version of `points`
+  Eigen::Vector3d origin = Eigen::Vector3d::Zero();
+  std::shared_ptr<const PointSnapshot> points;
+};
+
 // Called after each committed delta, in version order, on the applying thread. Must not block
 // and must not call back into the session's mutating methods.
 using DeltaListener = std::function<void(const std::shared_ptr<const Delta>&)>;
@@ -65,7 +74,13 @@ using SubscriberId = std::uint64_t;
 // session has one edit order. Each non-empty committed edit bumps the version by one, goes to
 // the history (undo/redo, bounded by a byte budget), to the delta log (a bounded window),
 // to the store (durable before the call returns) and then to subscribers. Undo and redo are
-// edits too: they produce new versions. Reads take a shared lock.
+// edits too: they produce new versions.
+//
+// Locks. The writer lock is held for a whole ApplyTool, tool included; the live points and grid
+// are locked exclusively only while a commit writes the store and applies the delta in memory
+// (milliseconds for a brush stroke). Read/ReadAt/SelectBrush take the live state shared, so
+// they wait for a commit but never for a running tool. Committed(), Summary(), version(),
+// Snapshot() and DeltasSince() read the last committed version and wait for neither.
 class Session {
  public:
   struct Options {
@@ -96,6 +111,8 @@ class Session {
 
   const std::string& id() const;
   const std::string& name() const;
+  // The last committed version (never waits for the writer).
+  std::shared_ptr<const CommittedState> Committed() const;
   std::uint64_t version() const;
   SessionSummary Summary() const;
 
@@ -103,7 +120,8 @@ class Session {
   absl::StatusOr<ApplyResult> Apply(const Edit& edit, std::string_view tool = "edit",
                                     std::string_view client = "");
   // Runs `tool_fn` on the current state under the writer lock and commits the Edit it returns,
-  // so that no other edit can interleave between reading and applying.
+  // so that no other edit can interleave between reading and applying. Readers of the
+  // committed version and of the live state are not held up while the tool runs.
   using ToolFn = std::function<absl::StatusOr<Edit>(const SessionView&)>;
   absl::StatusOr<ApplyResult> ApplyTool(std::string_view tool, std::string_view client,
                                         const ToolFn& tool_fn);
@@ -111,7 +129,8 @@ class Session {
   absl::StatusOr<ApplyResult> Undo(std::string_view client = "");
   absl::StatusOr<ApplyResult> Redo(std::string_view client = "");
 
-  // Calls `fn(view)` under a shared lock with the caller's selection.
+  // Calls `fn(view)` on the live state (with its hash grid) under a shared lock, with the
+  // caller's selection; waits for a commit in progress, not for a running tool.
   void Read(std::string_view client, const std::function<void(const SessionView&)>& fn) const;
   // The same, with the version the view is at.
   void ReadAt(std::string_view client,
@@ -124,10 +143,11 @@ class Session {
     kIds,    // ascending ids: a scan not edited yet comes back in the order of its file
     kSlots,  // the session's own slot order (spatial, SpatialSlotOrder): a plain copy
   };
-  // A copy of the points and the version they are at (a consistent snapshot), compacted.
+  // A copy of the committed points and their version (a consistent snapshot), compacted.
   // kIds, for anything that feeds a file (export, download), gathers every column once in id
   // order; kSlots, for viewers that key points by id (Watch), copies the columns as they are,
-  // which for a spatially ordered session avoids reading them at random.
+  // which for a spatially ordered session avoids reading them at random. Made from
+  // Committed().points, without any of the session's locks.
   std::pair<PointSet, std::uint64_t> Snapshot(SnapshotOrder order = SnapshotOrder::kIds) const;
 
   // Per-client selections (not versioned, not journaled).
@@ -144,7 +164,8 @@ class Session {
   SubscriberId Subscribe(DeltaListener listener);
   void Unsubscribe(SubscriberId id);
 
-  // Bytes held by points, grid, history and delta log.
+  // Bytes held by points, grid, history, delta log, selections, outlier scores and the
+  // committed snapshot (its chunks counted in full).
   std::size_t MemoryBytes() const;
 
   // Detaches the session from its store (the session was deleted or its manager closed):

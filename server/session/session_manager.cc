@@ -76,7 +76,7 @@ std::shared_ptr<Session> SessionManager::FindLoadedLocked(std::string_view id_or
   return nullptr;
 }
 
-absl::StatusOr<SessionSummary> SessionManager::FindStoredLocked(std::string_view id_or_name) const {
+absl::StatusOr<SessionSummary> SessionManager::FindStored(std::string_view id_or_name) const {
   if (store_ == nullptr) return NoSession(id_or_name);
   absl::StatusOr<SessionSummary> found = store_->FindSession(id_or_name);
   if (!found.ok()) return found.status();
@@ -143,24 +143,55 @@ absl::StatusOr<std::shared_ptr<Session>> SessionManager::Create(std::string name
 }
 
 absl::StatusOr<std::shared_ptr<Session>> SessionManager::Get(std::string_view id_or_name) {
-  std::lock_guard lock(mu_);
-  if (auto session = FindLoadedLocked(id_or_name)) return session;
-  absl::StatusOr<SessionSummary> stored = FindStoredLocked(id_or_name);
-  if (!stored.ok()) return stored.status();
-  absl::StatusOr<RecoveredSession> recovered = store_->LoadSession(stored->id);
+  {
+    std::lock_guard lock(mu_);
+    if (auto session = FindLoadedLocked(id_or_name)) return session;
+  }
+  // The catalog resolves a name to its id (the store has its own lock).
+  absl::StatusOr<SessionSummary> found = FindStored(id_or_name);
+  if (!found.ok()) return found.status();
+  const std::string& id = found->id;
+  std::shared_future<LoadResult> pending;
+  bool load_here = false;
+  std::promise<LoadResult> promise;
+  {
+    std::lock_guard lock(mu_);
+    if (auto it = sessions_.find(id); it != sessions_.end()) return it->second;
+    if (auto it = loading_.find(id); it != loading_.end()) {
+      pending = it->second;
+    } else {
+      pending = promise.get_future().share();
+      loading_.emplace(id, pending);
+      load_here = true;
+    }
+  }
+  if (!load_here) return pending.get();
+  LoadResult result = Load(id);
+  {
+    std::lock_guard lock(mu_);
+    loading_.erase(id);
+    if (result.ok()) {
+      sessions_.emplace(id, *result);
+      creation_order_.push_back(id);
+    }
+  }
+  promise.set_value(result);
+  return result;
+}
+
+SessionManager::LoadResult SessionManager::Load(const std::string& id) {
+  absl::StatusOr<RecoveredSession> recovered = store_->LoadSession(id);
   if (!recovered.ok()) {
     if (!absl::IsNotFound(recovered.status())) {
-      spdlog::error("session {}: recovery failed: {}", stored->id,
+      spdlog::error("session {}: recovery failed: {}", id,
                     std::string(recovered.status().message()));
     }
     return recovered.status();
   }
-  const std::string id = recovered->summary.id;
   std::shared_ptr<Session> session =
       Session::Create(*std::move(recovered), store_.get(), options_.session);
-  spdlog::debug("session {}: loaded '{}' at version {}", id, session->name(), session->version());
-  sessions_.emplace(id, session);
-  creation_order_.push_back(id);
+  spdlog::debug("session {}: loaded '{}' at version {}", id, LogSafe(session->name()),
+                session->version());
   return session;
 }
 
@@ -168,7 +199,7 @@ absl::StatusOr<SessionRef> SessionManager::Resolve(std::string_view id_or_name) 
   std::lock_guard lock(mu_);
   if (auto session = FindLoadedLocked(id_or_name))
     return SessionRef{session->id(), session->name()};
-  absl::StatusOr<SessionSummary> stored = FindStoredLocked(id_or_name);
+  absl::StatusOr<SessionSummary> stored = FindStored(id_or_name);
   if (!stored.ok()) return stored.status();
   return SessionRef{stored->id, stored->name};
 }
@@ -194,7 +225,7 @@ absl::Status SessionManager::Delete(std::string_view id_or_name) {
   if (auto session = FindLoadedLocked(id_or_name)) {
     id = session->id();
   } else {
-    absl::StatusOr<SessionSummary> found = FindStoredLocked(id_or_name);
+    absl::StatusOr<SessionSummary> found = FindStored(id_or_name);
     if (!found.ok()) return found.status();
     id = found->id;
   }

@@ -2,6 +2,7 @@
 #ifndef SCANCLEAN_SERVER_SESSION_SESSION_MANAGER_H_
 #define SCANCLEAN_SERVER_SESSION_SESSION_MANAGER_H_
 
+#include <future>
 #include <map>
 #include <memory>
 #include <mutex>
@@ -29,7 +30,9 @@ struct SessionRef {
 
 // Owns the store and the loaded sessions. Sessions are loaded lazily on Get (snapshot +
 // journal replay) and stay loaded until Delete or destruction; destroying the manager closes
-// every session it handed out (their later edits fail). Thread-safe.
+// every session it handed out (their later edits fail). Thread-safe: a load runs outside the
+// manager's mutex (other sessions are found, created and listed meanwhile); concurrent Gets
+// of a session being loaded wait for that one load.
 class SessionManager {
  public:
   struct Options {
@@ -62,15 +65,20 @@ class SessionManager {
 
  private:
   explicit SessionManager(const Options& options) : options_(options) {}
+  using LoadResult = absl::StatusOr<std::shared_ptr<Session>>;
   std::shared_ptr<Session> FindLoadedLocked(std::string_view id_or_name) const;
-  // The catalog entry of `id_or_name` by the same rule as FindLoadedLocked.
-  absl::StatusOr<SessionSummary> FindStoredLocked(std::string_view id_or_name) const;
+  // The catalog entry of `id_or_name` by the same rule as FindLoadedLocked (the store has its
+  // own lock: callers need not hold mu_).
+  absl::StatusOr<SessionSummary> FindStored(std::string_view id_or_name) const;
   std::string NewIdLocked();
+  // Loads the session `id` from the store (no lock held) and registers it.
+  LoadResult Load(const std::string& id);
 
   const Options options_;
   std::unique_ptr<SessionStore> store_;
   mutable std::mutex mu_;
-  std::map<std::string, std::shared_ptr<Session>, std::less<>> sessions_;  // by id
+  std::map<std::string, std::shared_ptr<Session>, std::less<>> sessions_;       // by id
+  std::map<std::string, std::shared_future<LoadResult>, std::less<>> loading_;  // by id
   std::vector<std::string> creation_order_;  // ids, for in-memory listings
 };
 

@@ -1,6 +1,6 @@
 # Data model tests.
 scanclean_test(core_model_test
-  SOURCES point_set_test.cc edit_test.cc brush_test.cc selection_test.cc
+  SOURCES point_set_test.cc point_snapshot_test.cc edit_test.cc brush_test.cc selection_test.cc
   LIBS scanclean_core)
 
 # Spatial structures, normals and splat radii, each against a brute-force oracle.

@@ -10,6 +10,12 @@ scanclean_test(presence_service_test
   SOURCES presence_service_test.cc
   LIBS scanclean_service scanclean_client scanclean_session scanclean_core)
 
+# Sessions isolated from each other (a long tool delays no other session; the server's tool
+# time limit).
+scanclean_test(isolation_test
+  SOURCES isolation_test.cc
+  LIBS scanclean_service scanclean_client scanclean_session scanclean_core)
+
 scanclean_test(outliers_service_test
   SOURCES outliers_service_test.cc
   LIBS scanclean_service scanclean_client scanclean_session scanclean_core)
