@@ -16,6 +16,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "server/core/memory.h"
+#include "server/core/memory_budget.h"
 #include "server/core/net_address.h"
 #include "server/service/auth.h"
 #include "server/service/scanclean_service.h"
@@ -66,6 +67,7 @@ int main(int argc, char** argv) {
   double shutdown_grace = 5.0;
   double max_tool_seconds = 0.0;
   std::size_t keep_free_mib = scanclean::kDefaultKeptFreeBytes >> 20;
+  std::uint64_t max_memory_mib = 0;
   app.add_option("--listen", listen, "HOST:PORT to listen on (port 0 picks a free port)")
       ->capture_default_str();
   app.add_option("--port-file", port_file, "write the bound port to this file once listening");
@@ -83,6 +85,12 @@ int main(int argc, char** argv) {
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off")
       ->capture_default_str();
   app.add_option("--max-upload-mib", max_upload_mib, "largest accepted upload, MiB")
+      ->capture_default_str();
+  app.add_option("--max-memory-mib", max_memory_mib,
+                 "memory budget of the process, MiB: uploads, sample scans, tools, downloads, "
+                 "watch snapshots and the sessions reserve from it and are refused with "
+                 "RESOURCE_EXHAUSTED when it is spent (0 = from the machine: the cgroup limit, "
+                 "else the physical memory, less 10 % and at least 256 MiB)")
       ->capture_default_str();
   app.add_option("--threads", threads, "tool worker threads (0 = one per core)")
       ->capture_default_str();
@@ -105,6 +113,15 @@ int main(int argc, char** argv) {
     return 2;
   }
   spdlog::set_level(level);
+
+  const scanclean::MachineMemory machine = scanclean::DetectMachineMemory();
+  const std::size_t budget_bytes = max_memory_mib != 0
+                                       ? scanclean::SaturatingBytes(max_memory_mib, 1u << 20)
+                                       : scanclean::DefaultMemoryBudgetBytes(machine);
+  scanclean::MemoryBudget memory_budget(budget_bytes, "--max-memory-mib");
+  spdlog::info("memory budget {} ({}; the machine: {} of {})", scanclean::FormatMiB(budget_bytes),
+               max_memory_mib != 0 ? "--max-memory-mib" : "from the machine",
+               scanclean::FormatMiB(machine.bytes), machine.source);
   // Before any worker thread allocates.
   scanclean::KeepFreedMemory(keep_free_mib << 20);
 
@@ -170,6 +187,7 @@ int main(int argc, char** argv) {
   options.edit_threads = threads;
   options.authenticator = authenticator;
   options.max_tool_seconds = max_tool_seconds;
+  options.memory_budget = &memory_budget;
   scanclean::service::ScanCleanService service(manager->get(), options);
 
   grpc::EnableDefaultHealthCheckService(true);

@@ -21,6 +21,7 @@ scanclean_library(scanclean_core
     memory.cc
     net_address.cc
     log_text.cc
+    memory_budget.cc
     normals.cc
     splat_radii.cc
     spacing.cc

@@ -9,10 +9,15 @@
 
 namespace scanclean {
 
+class MemoryBudget;  // server/core/memory_budget.h
+
 // Passed by pointer into tools, readers and writers. Work polls `cancelled()` at coarse
 // intervals and returns `absl::CancelledError` when it is set, leaving its inputs unchanged.
 // `Report` forwards a completed fraction in [0, 1] to an optional sink (a progress bar, a
-// Watch progress event). Thread-safe: cancel from any thread; reports may come from workers.
+// Watch progress event). It also carries the memory budget that work reserves from before a
+// large allocation (ReserveMemory in server/core/memory_budget.h), so that a tool reaches the
+// server's budget through what it already receives. Thread-safe: cancel from any thread;
+// reports may come from workers; set the budget before handing the interrupter to work.
 class Interrupter {
  public:
   using ProgressSink = std::function<void(std::string_view stage, double fraction)>;
@@ -29,9 +34,14 @@ class Interrupter {
     if (sink_) sink_(stage, fraction);
   }
 
+  // The budget of the call this interrupter belongs to; null: none (never refuses).
+  void set_memory_budget(MemoryBudget* budget) { budget_ = budget; }
+  MemoryBudget* memory_budget() const { return budget_; }
+
  private:
   std::atomic<bool> cancelled_{false};
   ProgressSink sink_;
+  MemoryBudget* budget_ = nullptr;
 };
 
 // True when `interrupter` is set and cancelled; null means "never cancelled".

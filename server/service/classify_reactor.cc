@@ -49,6 +49,7 @@ class ClassifyReactor : public grpc::ServerWriteReactor<v1::ClassifyOutliersChun
         with_combined_(request.with_combined()),
         chunk_points_(request.chunk_points() == 0 ? kDefaultChunkPoints : request.chunk_points()),
         deadline_(context->deadline()) {
+    interrupter_.set_memory_budget(core_->options().memory_budget);
     if (absl::Status s = core_->CheckAccepting(); !s.ok()) {
       Finish(ToGrpcStatus(s));
       return;

@@ -21,6 +21,7 @@ class DownloadReactor : public grpc::ServerWriteReactor<v1::DownloadChunk> {
   DownloadReactor(ServiceCore* core, grpc::CallbackServerContext* context,
                   const v1::DownloadRequest& request)
       : core_(core), request_(request) {
+    interrupter_.set_memory_budget(core_->options().memory_budget);
     if (absl::Status s = core_->CheckAccepting(); !s.ok()) {
       Finish(ToGrpcStatus(s));
       return;

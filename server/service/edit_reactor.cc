@@ -248,6 +248,7 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
     }
     auto interrupter = std::make_shared<Interrupter>(
         MakeProgressSink(core, session->id(), request_id, request.tool()));
+    interrupter->set_memory_budget(core->options().memory_budget);
     {
       std::lock_guard<std::mutex> lock(st->mu);
       st->running.emplace(seq, interrupter);

@@ -7,6 +7,7 @@
 #include <memory>
 
 #include "server/core/io/point_file.h"
+#include "server/core/memory_budget.h"
 #include "server/service/auth.h"
 
 namespace scanclean::service {
@@ -35,6 +36,9 @@ struct ServiceOptions {
   // Who may call what (docs/security.md); null: no authentication, every caller is an admin
   // that names itself in `client` fields.
   std::shared_ptr<const Authenticator> authenticator;
+  // What requests reserve from before they allocate (docs/security.md, "Limits"); null: no
+  // budget. Not owned; outlives the service.
+  MemoryBudget* memory_budget = nullptr;
 };
 
 // Counters for tests and monitoring.

@@ -30,6 +30,7 @@ template <typename Post, typename Fn>
 grpc::ServerUnaryReactor* RunUnary(ServiceCore* core, Post post, Fn fn,
                                    Interrupter::ProgressSink sink = {}) {
   auto* reactor = new CancellableUnary(std::move(sink));
+  reactor->interrupter->set_memory_budget(core->options().memory_budget);
   if (absl::Status s = core->CheckAccepting(); !s.ok()) {
     reactor->Finish(ToGrpcStatus(s));
     return reactor;

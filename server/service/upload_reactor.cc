@@ -40,6 +40,7 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadRequest> {
   UploadReactor(ServiceCore* core, grpc::CallbackServerContext* context,
                 v1::UploadResponse* response)
       : core_(core), context_(context), response_(response), start_(Clock::now()) {
+    interrupter_.set_memory_budget(core_->options().memory_budget);
     if (absl::Status s = core_->CheckAccepting(); !s.ok()) {
       FinishOnce(s);
       return;

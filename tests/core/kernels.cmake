@@ -9,7 +9,7 @@ scanclean_test(row_fit_test
   LIBS scanclean_core)
 
 # Shared utilities: the radix sort of the kernels' keys, the allocator policy, the Morton
-# order and the mixing hash.
+# order, the mixing hash and the memory budget.
 scanclean_test(core_util_test
-  SOURCES radix_sort_test.cc memory_test.cc morton_test.cc mix_test.cc
+  SOURCES radix_sort_test.cc memory_test.cc morton_test.cc mix_test.cc memory_budget_test.cc
   LIBS scanclean_core)
