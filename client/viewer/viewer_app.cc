@@ -16,6 +16,7 @@
 #include "absl/strings/str_join.h"
 #include "backends/imgui_impl_glfw.h"
 #include "backends/imgui_impl_opengl3.h"
+#include "client/lib/connect.h"
 #include "client/lib/edit_stream.h"
 #include "imgui.h"
 #include "proto/wire/wire_codec.h"
@@ -119,7 +120,11 @@ absl::Status ViewerApp::Init(const ViewerOptions& options) {
 absl::Status ViewerApp::Connect(const std::string& target, const std::string& session) {
   LeaveSession();
   watch_.reset();
-  channel_ = client::Connect(target);
+  // The command line's credentials, from the same environment (docs/security.md).
+  absl::StatusOr<std::shared_ptr<grpc::Channel>> channel =
+      client::Connect(target, client::FromEnvironment({}));
+  if (!channel.ok()) return channel.status();
+  channel_ = *std::move(channel);
   absl::StatusOr<client::SessionHandle> handle = client::SessionHandle::Open(channel_, session);
   if (!handle.ok()) return handle.status();
   session_ = *std::move(handle);
