@@ -62,7 +62,6 @@ v1::PresenceEvent PresenceBoard::ListLocked(Clients& clients, Clock::time_point 
   return event;
 }
 
-
 PresenceTable::Entry& PresenceTable::Entry::operator=(Entry&& other) noexcept {
   if (this != &other) {
     Reset();

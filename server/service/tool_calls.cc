@@ -154,8 +154,14 @@ grpc::ServerUnaryReactor* UpdatePresenceCall(ServiceCore* core,
                                              const v1::PresenceRequest* request,
                                              v1::PresenceResponse* response) {
   if (absl::Status s = core->CheckAccepting(); !s.ok()) return FinishNow(context, s);
+  // Everyone who may watch a session may say that they are there (a viewer's brush is where it
+  // looks); the client is the caller's identity or one of its sub-clients, as in every call.
+  absl::StatusOr<Caller> caller = core->Authorize(*context, Role::kViewer);
+  if (!caller.ok()) return FinishNow(context, caller.status());
+  absl::StatusOr<std::string> client = caller->ClientFor(request->client());
+  if (!client.ok()) return FinishNow(context, client.status());
   absl::StatusOr<std::shared_ptr<Session>> session =
-      core->FindSession(request->session(), "session");
+      core->FindSession(*caller, request->session(), "session");
   if (!session.ok()) return FinishNow(context, session.status());
   if (request->label().size() > kMaxPresenceLabelBytes) {
     return FinishNow(context,
@@ -168,9 +174,8 @@ grpc::ServerUnaryReactor* UpdatePresenceCall(ServiceCore* core,
     if (!parsed.ok()) return FinishNow(context, parsed.status());
     brush = request->brush();
   }
-  const std::string client = ClientName(request->client(), context);
   absl::StatusOr<v1::PresenceEvent> present =
-      core->presence().Update((*session)->id(), client, request->label(), brush, request->leave(),
+      core->presence().Update((*session)->id(), *client, request->label(), brush, request->leave(),
                               PresenceBoard::Clock::now());
   if (!present.ok()) return FinishNow(context, present.status());
   core->counters().presence_updates.fetch_add(1, std::memory_order_relaxed);

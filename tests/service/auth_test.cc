@@ -354,6 +354,20 @@ class Calls {
     if (selected != nullptr) *selected = response.selected();
     return s;
   }
+  // An UpdatePresence as `client`; `leave` passes the rate limit, so calls may follow closely.
+  grpc::Status Presence(const std::string& session, const std::string& client, bool leave = true,
+                        std::uint32_t* clients = nullptr) {
+    grpc::ClientContext c;
+    v1::PresenceRequest request;
+    request.set_session(session);
+    request.set_client(client);
+    request.set_label("tab");
+    request.set_leave(leave);
+    v1::PresenceResponse response;
+    grpc::Status s = stub_->UpdatePresence(WithDeadline(&c), request, &response);
+    if (clients != nullptr) *clients = response.clients();
+    return s;
+  }
   // The stream's status after its first message (OK when one arrived).
   grpc::Status Watch(const std::string& session) {
     grpc::ClientContext c;
@@ -441,6 +455,7 @@ std::map<std::string, grpc::StatusCode> EveryCall(Calls& calls, const std::strin
   out["GetSession"] = calls.Get(session).error_code();
   out["ListTools"] = calls.Tools().error_code();
   out["Watch"] = calls.Watch(session).error_code();
+  out["UpdatePresence"] = calls.Presence(session, "").error_code();
   out["Download"] = calls.Download(session).error_code();
   out["ClassifyOutliers"] = calls.Classify(session).error_code();
   out["Apply"] = calls.Apply(session).error_code();
@@ -455,8 +470,8 @@ std::map<std::string, grpc::StatusCode> EveryCall(Calls& calls, const std::strin
   return out;
 }
 
-const char* const kViewerCalls[] = {"ListSessions", "GetSession", "ListTools",
-                                    "Watch",        "Download",   "ClassifyOutliers"};
+const char* const kViewerCalls[] = {"ListSessions", "GetSession",       "ListTools",     "Watch",
+                                    "Download",     "ClassifyOutliers", "UpdatePresence"};
 const char* const kEditorCalls[] = {"Apply",  "Edit",          "Undo",  "Redo",
                                     "Select", "CreateSession", "Upload"};
 
@@ -537,6 +552,15 @@ TEST(AuthServiceTest, TheTokenIdentityOwnsSelectionsAndClientsAreItsSubClients) 
   EXPECT_EQ(mallory.Select(session, "alice/tab2", v1::SELECT_OP_CLEAR).error_code(),
             grpc::StatusCode::PERMISSION_DENIED);
   EXPECT_EQ(mallory.Apply(session, "alice/tab2").error_code(), grpc::StatusCode::PERMISSION_DENIED);
+  // Presence too: mallory cannot show up as alice's window, only as one of its own.
+  EXPECT_EQ(mallory.Presence(session, "alice/tab2", /*leave=*/false).error_code(),
+            grpc::StatusCode::PERMISSION_DENIED);
+  std::uint32_t present = 0;
+  ASSERT_TRUE(mallory.Presence(session, "alice", /*leave=*/false, &present).ok());
+  EXPECT_EQ(present, 1u);
+  // That entry is "mallory/alice": alice's own one is another (it would replace an "alice").
+  ASSERT_TRUE(alice.Presence(session, "", /*leave=*/false, &present).ok());
+  EXPECT_EQ(present, 2u);
   ASSERT_TRUE(alice.Select(session, "alice/tab2", v1::SELECT_OP_INVERT).ok());
   ASSERT_TRUE(alice.Select(session, "tab3", v1::SELECT_OP_INVERT).ok());
   std::shared_ptr<Session> s = *server.manager().Get(session);
