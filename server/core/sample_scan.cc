@@ -10,57 +10,12 @@
 #include <vector>
 
 #include "absl/strings/str_cat.h"
+#include "server/core/random.h"
 
 namespace scanclean {
 namespace {
 
 constexpr double kPi = std::numbers::pi;
-
-// Variates derived from mt19937_64 by fixed formulas (the std:: distributions differ between
-// standard libraries).
-class Rng {
- public:
-  explicit Rng(std::uint64_t seed) : engine_(seed) {}
-
-  // [0, 1) with 53 random bits.
-  double Uniform() { return static_cast<double>(engine_() >> 11) * 0x1.0p-53; }
-  double Uniform(double lo, double hi) { return lo + (hi - lo) * Uniform(); }
-  // Integer in [lo, hi].
-  int UniformInt(int lo, int hi) {
-    const int n = hi - lo + 1;
-    return lo + std::min(n - 1, static_cast<int>(Uniform() * n));
-  }
-  // Standard normal (Box-Muller, both values used).
-  double Gaussian() {
-    if (has_spare_) {
-      has_spare_ = false;
-      return spare_;
-    }
-    const double u1 = 1.0 - Uniform();  // (0, 1]
-    const double u2 = Uniform();
-    const double r = std::sqrt(-2.0 * std::log(u1));
-    spare_ = r * std::sin(2.0 * kPi * u2);
-    has_spare_ = true;
-    return r * std::cos(2.0 * kPi * u2);
-  }
-  Eigen::Vector3d Gaussian3() {
-    const double x = Gaussian();
-    const double y = Gaussian();
-    const double z = Gaussian();
-    return {x, y, z};
-  }
-  Eigen::Vector3d UnitVector() {
-    const double z = Uniform(-1.0, 1.0);
-    const double phi = Uniform(0.0, 2.0 * kPi);
-    const double r = std::sqrt(std::max(0.0, 1.0 - z * z));
-    return {r * std::cos(phi), r * std::sin(phi), z};
-  }
-
- private:
-  std::mt19937_64 engine_;
-  bool has_spare_ = false;
-  double spare_ = 0.0;
-};
 
 struct SurfaceSample {
   Eigen::Vector3d position;

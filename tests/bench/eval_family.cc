@@ -12,6 +12,8 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
+#include "server/core/mix.h"
+#include "server/core/random.h"
 #include "server/core/sample_scan.h"
 
 namespace scanclean::bench {
@@ -19,65 +21,6 @@ namespace {
 
 constexpr double kPi = std::numbers::pi;
 constexpr double kInf = std::numeric_limits<double>::infinity();
-
-// Variates from mt19937_64 by fixed formulas (the std:: distributions differ between
-// standard libraries).
-class Rng {
- public:
-  explicit Rng(std::uint64_t seed) : engine_(seed) {}
-  double Uniform() { return static_cast<double>(engine_() >> 11) * 0x1.0p-53; }
-  double Uniform(double lo, double hi) { return lo + (hi - lo) * Uniform(); }
-  double LogUniform(double lo, double hi) { return lo * std::pow(hi / lo, Uniform()); }
-  int UniformInt(int lo, int hi) {
-    const int n = hi - lo + 1;
-    return lo + std::min(n - 1, static_cast<int>(Uniform() * n));
-  }
-  double Gaussian() {
-    if (has_spare_) {
-      has_spare_ = false;
-      return spare_;
-    }
-    const double u1 = 1.0 - Uniform();
-    const double u2 = Uniform();
-    const double r = std::sqrt(-2.0 * std::log(u1));
-    spare_ = r * std::sin(2.0 * kPi * u2);
-    has_spare_ = true;
-    return r * std::cos(2.0 * kPi * u2);
-  }
-  Eigen::Vector3d Gaussian3() {
-    const double x = Gaussian();
-    const double y = Gaussian();
-    const double z = Gaussian();
-    return {x, y, z};
-  }
-  Eigen::Vector3d UnitVector() {
-    const double z = Uniform(-1.0, 1.0);
-    const double phi = Uniform(0.0, 2.0 * kPi);
-    const double r = std::sqrt(std::max(0.0, 1.0 - z * z));
-    return {r * std::cos(phi), r * std::sin(phi), z};
-  }
-  // A uniformly random rotation (a unit quaternion from four Gaussians).
-  Eigen::Matrix3d Rotation() {
-    const double w = Gaussian();
-    const double x = Gaussian();
-    const double y = Gaussian();
-    const double z = Gaussian();
-    return Eigen::Quaterniond(w, x, y, z).normalized().toRotationMatrix();
-  }
-
- private:
-  std::mt19937_64 engine_;
-  bool has_spare_ = false;
-  double spare_ = 0.0;
-};
-
-// SplitMix64's finaliser.
-std::uint64_t Mix(std::uint64_t x) {
-  x += 0x9e3779b97f4a7c15ULL;
-  x = (x ^ (x >> 30)) * 0xbf58476d1ce4e5b9ULL;
-  x = (x ^ (x >> 27)) * 0x94d049bb133111ebULL;
-  return x ^ (x >> 31);
-}
 
 Eigen::Vector3d ClosestOnSegment(const Eigen::Vector3d& p, const Eigen::Vector3d& a,
                                  const Eigen::Vector3d& b) {
@@ -1189,11 +1132,12 @@ FamilyMember DrawFamilyMember(std::uint64_t family_seed, int index, const Family
   FamilyMember m;
   m.family_seed = family_seed;
   m.index = index;
-  m.seed = Mix(Mix(family_seed) ^ Mix(0x5eedULL + static_cast<std::uint64_t>(index)));
+  m.seed = SplitMix64(SplitMix64(family_seed) ^
+                      SplitMix64(0x5eedULL + static_cast<std::uint64_t>(index)));
   Rng rng(m.seed);
   // Classes in turn (from an offset of the family seed), so that every run has each about
   // equally often; everything else drawn.
-  m.shape = static_cast<FamilyShape>((static_cast<std::uint64_t>(index) + Mix(family_seed)) %
+  m.shape = static_cast<FamilyShape>((static_cast<std::uint64_t>(index) + SplitMix64(family_seed)) %
                                      kFamilyShapes);
   m.points = static_cast<std::size_t>(std::llround(rng.LogUniform(
       static_cast<double>(options.min_points), static_cast<double>(options.max_points))));
@@ -1211,7 +1155,7 @@ FamilyMember DrawFamilyMember(std::uint64_t family_seed, int index, const Family
 
 absl::StatusOr<FamilyCloud> MakeFamilyCloud(const FamilyMember& member) {
   if (member.points < 100) return absl::InvalidArgumentError("a member needs >= 100 points");
-  Rng rng(Mix(member.seed ^ 0x6e0e7ULL));
+  Rng rng(SplitMix64(member.seed ^ 0x6e0e7ULL));
   Shape shape;
   switch (member.shape) {
     case FamilyShape::kClosedSmooth:

@@ -69,6 +69,44 @@ TEST(EvalFamilyTest, DrawIsDeterministicAndSpansItsRanges) {
   }
 }
 
+// The figures in docs/benchmarks.md name the reporting seeds they were drawn from: a seed must
+// keep drawing the same members and the same points (fingerprints taken when those figures were
+// measured; a change to the generator or its random variates shows here first).
+std::uint64_t Fnv1a(std::uint64_t h, const void* data, std::size_t bytes) {
+  const auto* p = static_cast<const unsigned char*>(data);
+  for (std::size_t i = 0; i < bytes; ++i) h = (h ^ p[i]) * 0x100000001b3ULL;
+  return h;
+}
+
+TEST(EvalFamilyTest, SeedsKeepDrawingWhatTheyDrew) {
+  std::uint64_t members = 0xcbf29ce484222325ULL;
+  for (int i = 0; i < 30; ++i) {
+    const std::string d = DrawFamilyMember(kFamily, i, FamilyOptions()).Describe();
+    members = Fnv1a(members, d.data(), d.size());
+  }
+  EXPECT_EQ(members, 0x06f5dd4d06047ff0ULL) << std::hex << members;
+
+  const std::vector<std::pair<FamilyShape, std::uint64_t>> clouds = {
+      {FamilyShape::kClosedSmooth, 0xef22bd392153813cULL},
+      {FamilyShape::kClosedBumpy, 0x21b4bac6e23b5c42ULL},
+      {FamilyShape::kCad, 0x64d222cabb49dacbULL},
+      {FamilyShape::kUrban, 0x03d103cfa0356e1dULL},
+      {FamilyShape::kTwoSheets, 0xa2a209b568f10475ULL}};
+  ASSERT_EQ(clouds.size(), AllShapes().size());
+  for (const auto& [shape, fingerprint] : clouds) {
+    absl::StatusOr<FamilyCloud> cloud = MakeFamilyCloud(MemberOf(shape, 2000));
+    ASSERT_TRUE(cloud.ok()) << cloud.status();
+    std::uint64_t points = 0xcbf29ce484222325ULL;
+    for (Slot s = 0; s < cloud->points.slot_count(); ++s) {
+      const Eigen::Vector3f& p = cloud->points.positions()[s];
+      points = Fnv1a(points, p.data(), sizeof(float) * 3);
+    }
+    points = Fnv1a(points, cloud->labels.data(), cloud->labels.size());
+    EXPECT_EQ(points, fingerprint)
+        << "shape " << static_cast<int>(shape) << ": 0x" << std::hex << points;
+  }
+}
+
 TEST(EvalFamilyTest, SeedRanges) {
   EXPECT_TRUE(IsTuningSeed(0));
   EXPECT_TRUE(IsTuningSeed(kTuningSeedLimit - 1));
