@@ -1,5 +1,7 @@
 #include "client/lib/edit_stream.h"
 
+#include <random>
+
 #include "absl/strings/str_cat.h"
 
 namespace scanclean::client {
@@ -16,8 +18,21 @@ ToolResult FromToolResponse(const v1::ToolResponse& r) {
   return out;
 }
 
+namespace {
+
+// A random first request id with room for 2^20 requests after it.
+std::uint64_t RandomFirstId() {
+  std::random_device random;
+  const std::uint64_t high = (static_cast<std::uint64_t>(random()) << 32) | random();
+  return (high >> 21 << 20) | 1;
+}
+
+}  // namespace
+
 EditStream::EditStream(const SessionHandle& session, std::uint64_t first_request_id)
-    : session_(session.id()), client_(session.client()), first_id_(first_request_id) {
+    : session_(session.id()),
+      client_(session.client()),
+      first_id_(first_request_id != 0 ? first_request_id : RandomFirstId()) {
   stream_ = session.stub()->Edit(&context_);
   reader_ = std::thread([this] { Read(); });
 }

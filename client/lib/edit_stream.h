@@ -31,13 +31,16 @@ class EditStream {
  public:
   // Request ids count up from `first_request_id` (progress events on the session's watch
   // streams carry them: a client that follows its progress picks ids no other client uses).
-  explicit EditStream(const SessionHandle& session, std::uint64_t first_request_id = 1);
+  // The server answers a request whose id the same client used lately on the session from
+  // its record, or refuses it when it differs (docs/api.md, "Retries"), so ids must not repeat
+  // across a client's streams: 0 (the default) starts at a random id.
+  explicit EditStream(const SessionHandle& session, std::uint64_t first_request_id = 0);
   // Closes the writing side and waits for the server to answer what was sent.
   ~EditStream();
   EditStream(const EditStream&) = delete;
   EditStream& operator=(const EditStream&) = delete;
 
-  // Writes one request; returns its request id (first_request_id, +1, ... in sending order).
+  // Writes one request; returns its request id (the first id, +1, ... in sending order).
   // UNAVAILABLE when the stream has broken.
   absl::StatusOr<std::uint64_t> Send(const std::string& tool, const SessionHandle::Params& params,
                                      const Scope& scope);

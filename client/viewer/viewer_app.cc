@@ -1119,7 +1119,8 @@ absl::Status ViewerApp::Execute(const ScriptLine& line, bool* quit) {
       return absl::FailedPreconditionError("no session (connect or open first)");
     }
     // One request per step over one Edit stream, written without waiting for the answers.
-    client::EditStream edits(*session_);
+    client::EditStream edits(*session_, next_request_id_);
+    next_request_id_ += static_cast<std::uint64_t>(stroke->steps);
     for (int i = 0; i < stroke->steps; ++i) {
       Brush b = brush_;
       b.center = stroke->Center(i);

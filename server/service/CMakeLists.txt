@@ -17,6 +17,7 @@ scanclean_library(scanclean_service
     convert.cc
     progress.cc
     presence.cc
+    request_window.cc
     tool_run.cc
     session_calls.cc
     tool_calls.cc

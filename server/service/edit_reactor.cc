@@ -222,11 +222,23 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
       auto it = st->sessions.find(request.session());
       if (it != st->sessions.end()) session = it->second;
     }
+    // A session deleted since this stream last used it: look the name up again (the answer
+    // names the deletion unless another session has the name now).
+    std::shared_ptr<Session> deleted;
+    if (session != nullptr && session->closed()) {
+      deleted = std::move(session);
+      std::lock_guard<std::mutex> lock(st->mu);
+      st->sessions.erase(request.session());
+    }
     if (session == nullptr) {
       absl::StatusOr<std::shared_ptr<Session>> found =
           core->FindSession(st->caller, request.session(), "session");
       if (!found.ok()) {
-        Complete(st, seq, ToolErrorResponse(request_id, found.status()));
+        const absl::Status status =
+            deleted != nullptr && absl::IsNotFound(found.status())
+                ? ServiceCore::SessionDeleted(deleted->id(), deleted->name())
+                : found.status();
+        Complete(st, seq, ToolErrorResponse(request_id, status));
         return;
       }
       session = *found;
@@ -255,20 +267,23 @@ class EditReactor : public grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResp
     }
     core->strands()
         .Get(session->id())
-        ->Post([st, seq, request_id, session, tool = std::move(*tool), client = *std::move(client),
-                interrupter] {
-          ToolRunInfo info;
-          absl::StatusOr<ApplyResult> result = RunLimitedToolRequest(
-              st->core, session.get(), tool, client, interrupter.get(), st->deadline, &info);
-          RecordToolOutcome(st->core, *session, tool.tool, client, request_id, result, info);
-          if (!result.ok()) {
-            Complete(st, seq, ToolErrorResponse(request_id, result.status()));
-            return;
-          }
+        ->Post([st, seq, request_id, fingerprint = FingerprintOf(request), session,
+                tool = std::move(*tool), client = *std::move(client), interrupter] {
           v1::ToolResponse response;
-          FillToolResponse(*result, request_id, &response);
-          response.set_cached(info.scores_cached);
-          Complete(st, seq, std::move(response));
+          const absl::Status status = RunOncePerRequestId(
+              st->core, *session, client, request_id, fingerprint, &response,
+              [&](v1::ToolResponse* out) -> absl::Status {
+                ToolRunInfo info;
+                absl::StatusOr<ApplyResult> result = RunLimitedToolRequest(
+                    st->core, session.get(), tool, client, interrupter.get(), st->deadline, &info);
+                RecordToolOutcome(st->core, *session, tool.tool, client, request_id, result, info);
+                if (!result.ok()) return result.status();
+                FillToolResponse(*result, request_id, out);
+                out->set_cached(info.scores_cached);
+                return absl::OkStatus();
+              });
+          Complete(st, seq,
+                   status.ok() ? std::move(response) : ToolErrorResponse(request_id, status));
         });
   }
 

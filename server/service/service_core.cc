@@ -40,7 +40,8 @@ ServiceCore::ServiceCore(SessionManager* manager, const ServiceOptions& options)
                         std::max(0.0, options.presence_min_interval_ms))),
                 std::chrono::duration_cast<PresenceBoard::Clock::duration>(
                     std::chrono::duration<double, std::milli>(
-                        std::max(0.0, options.presence_timeout_ms)))) {}
+                        std::max(0.0, options.presence_timeout_ms)))),
+      requests_(options.request_window_per_client, options.request_window_clients) {}
 
 absl::Status ServiceCore::CheckAccepting() const {
   if (shutting_down()) return absl::UnavailableError("the server is shutting down");
@@ -83,6 +84,18 @@ absl::StatusOr<std::shared_ptr<Session>> ServiceCore::FindSession(const Caller& 
   if (!ref.ok()) return ref.status();
   if (!caller.CanSee(ref->name)) return SessionNotVisible(id_or_name);
   return manager_->Get(ref->id);
+}
+
+absl::Status ServiceCore::SessionDeleted(std::string_view id, std::string_view name) {
+  return absl::NotFoundError(
+      absl::StrCat("session ", AbslView(id), " ('", LogSafe(name), "') was deleted"));
+}
+
+void ServiceCore::OnSessionDeleted(std::string_view id, std::string_view name) {
+  FinishWatchersOf(watchers_, id, SessionDeleted(id, name));
+  strands_.Forget(id);
+  presence_.Forget(id);
+  requests_.Forget(id);
 }
 
 ServiceStats ServiceCore::Stats() const {

@@ -13,6 +13,7 @@
 #include "server/service/auth.h"
 #include "server/service/cancel_timer.h"
 #include "server/service/presence.h"
+#include "server/service/request_window.h"
 #include "server/service/service_options.h"
 #include "server/service/watcher_registry.h"
 #include "server/service/worker_pool.h"
@@ -53,7 +54,8 @@ class ServiceCore {
   CancelTimer& cancel_timer() { return cancel_timer_; }
   WatcherRegistry& watchers() { return watchers_; }
   PresenceBoard& presence() { return presence_; }
-  PresenceTable& streams() { return streams_; }  // clients with open Watch / Edit streams
+  PresenceTable& streams() { return streams_; }    // clients with open Watch / Edit streams
+  RequestWindow& requests() { return requests_; }  // recent answers by request_id (retries)
   ServiceCounters& counters() { return counters_; }
 
   // Sets the shutdown flag; true the first time.
@@ -77,6 +79,13 @@ class ServiceCore {
 
   ServiceStats Stats() const;
 
+  // What calls on a session that was deleted meanwhile answer: NOT_FOUND naming the deletion.
+  static absl::Status SessionDeleted(std::string_view id, std::string_view name);
+  // After the session `id` called `name` was deleted: ends its watch streams with SessionDeleted
+  // and forgets its strand, presence and recorded answers. Edit streams that used it drop it at
+  // their next request (answered with SessionDeleted, or by the session now under that name).
+  void OnSessionDeleted(std::string_view id, std::string_view name);
+
  private:
   SessionManager* const manager_;
   const ServiceOptions options_;
@@ -86,6 +95,7 @@ class ServiceCore {
   WatcherRegistry watchers_;
   PresenceBoard presence_;
   PresenceTable streams_;
+  RequestWindow requests_;
   CancelTimer cancel_timer_;
   ServiceCounters counters_;
   std::atomic<bool> shutting_down_{false};

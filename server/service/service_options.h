@@ -33,6 +33,11 @@ struct ServiceOptions {
   double progress_min_step = 0.05;         // ... unless the fraction grew this much
   double presence_min_interval_ms = 50.0;  // UpdatePresence per client at most this often
   double presence_timeout_ms = 30000.0;    // a client without updates this long is gone
+  // Retries (docs/api.md): the answers of each client's last `request_window_per_client`
+  // committed requests with a non-zero request_id on each session are kept, for at most
+  // `request_window_clients` clients per session (least recently heard from forgotten first).
+  std::size_t request_window_per_client = 64;
+  std::size_t request_window_clients = 256;
   // Who may call what (docs/security.md); null: no authentication, every caller is an admin
   // that names itself in `client` fields.
   std::shared_ptr<const Authenticator> authenticator;

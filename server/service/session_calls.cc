@@ -127,8 +127,7 @@ grpc::ServerUnaryReactor* DeleteSessionCall(ServiceCore* core, grpc::CallbackSer
         absl::StatusOr<SessionRef> ref = core->manager()->Resolve(request->session());
         if (!ref.ok()) return ref.status();
         if (absl::Status s = core->manager()->Delete(ref->id); !s.ok()) return s;
-        core->strands().Forget(ref->id);
-        core->presence().Forget(ref->id);
+        core->OnSessionDeleted(ref->id, ref->name);
         spdlog::info("session {} tool delete client {}", ref->id, LogSafe(caller.LogName()));
         return absl::OkStatus();
       });

@@ -68,18 +68,24 @@ grpc::ServerUnaryReactor* ApplyCall(ServiceCore* core, grpc::CallbackServerConte
   if (!tool.ok()) return FinishNow(context, tool.status());
   std::shared_ptr<Strand> strand = core->strands().Get((*session)->id());
   const Deadline deadline = context->deadline();
+  const std::uint64_t fingerprint = FingerprintOf(*request);
   return RunUnary(
       core, [strand](auto task) { strand->Post(std::move(task)); },
       [core, session = *session, tool = std::move(*tool), client = *std::move(client), deadline,
-       request, response](Interrupter* interrupter) -> absl::Status {
-        ToolRunInfo info;
-        absl::StatusOr<ApplyResult> result =
-            RunLimitedToolRequest(core, session.get(), tool, client, interrupter, deadline, &info);
-        RecordToolOutcome(core, *session, tool.tool, client, request->request_id(), result, info);
-        if (!result.ok()) return result.status();
-        FillToolResponse(*result, request->request_id(), response);
-        response->set_cached(info.scores_cached);
-        return absl::OkStatus();
+       fingerprint, request, response](Interrupter* interrupter) -> absl::Status {
+        return RunOncePerRequestId(core, *session, client, request->request_id(), fingerprint,
+                                   response, [&](v1::ToolResponse* out) -> absl::Status {
+                                     ToolRunInfo info;
+                                     absl::StatusOr<ApplyResult> result =
+                                         RunLimitedToolRequest(core, session.get(), tool, client,
+                                                               interrupter, deadline, &info);
+                                     RecordToolOutcome(core, *session, tool.tool, client,
+                                                       request->request_id(), result, info);
+                                     if (!result.ok()) return result.status();
+                                     FillToolResponse(*result, request->request_id(), out);
+                                     out->set_cached(info.scores_cached);
+                                     return absl::OkStatus();
+                                   });
       },
       MakeProgressSink(core, (*session)->id(), request->request_id(), request->tool()));
 }
@@ -97,13 +103,18 @@ grpc::ServerUnaryReactor* UndoRedoCall(ServiceCore* core, grpc::CallbackServerCo
   std::shared_ptr<Strand> strand = core->strands().Get((*session)->id());
   return RunUnary(
       core, [strand](auto task) { strand->Post(std::move(task)); },
-      [core, session = *session, client = *std::move(client), response,
-       redo](const Interrupter*) -> absl::Status {
-        absl::StatusOr<ApplyResult> result = redo ? session->Redo(client) : session->Undo(client);
-        RecordToolOutcome(core, *session, redo ? "redo" : "undo", client, 0, result);
-        if (!result.ok()) return result.status();
-        FillToolResponse(*result, 0, response);
-        return absl::OkStatus();
+      [core, session = *session, client = *std::move(client), request_id = request->request_id(),
+       response, redo](const Interrupter*) -> absl::Status {
+        return RunOncePerRequestId(core, *session, client, request_id, FingerprintOfUndo(redo),
+                                   response, [&](v1::ToolResponse* out) -> absl::Status {
+                                     absl::StatusOr<ApplyResult> result =
+                                         redo ? session->Redo(client) : session->Undo(client);
+                                     RecordToolOutcome(core, *session, redo ? "redo" : "undo",
+                                                       client, request_id, result);
+                                     if (!result.ok()) return result.status();
+                                     FillToolResponse(*result, request_id, out);
+                                     return absl::OkStatus();
+                                   });
       });
 }
 

@@ -2,6 +2,7 @@
 
 #include <spdlog/spdlog.h>
 
+#include <optional>
 #include <string>
 
 #include "absl/strings/str_cat.h"
@@ -54,6 +55,29 @@ void RecordToolOutcome(ServiceCore* core, const Session& session, std::string_vi
   spdlog::info("session {} tool {} client {}: request {}: version {} -{} ~{} +{} in {:.1f} ms",
                session.id(), tool, LogSafe(client), request_id, result->version, result->removed,
                result->changed, result->added, result->milliseconds);
+}
+
+absl::Status RunOncePerRequestId(ServiceCore* core, const Session& session, std::string_view client,
+                                 std::uint64_t request_id, std::uint64_t fingerprint,
+                                 v1::ToolResponse* response,
+                                 const std::function<absl::Status(v1::ToolResponse*)>& run) {
+  absl::StatusOr<std::optional<v1::ToolResponse>> recorded =
+      core->requests().Find(session.id(), client, request_id, fingerprint);
+  if (!recorded.ok()) {
+    spdlog::info("session {} client {}: request {}: {}", session.id(), LogSafe(client), request_id,
+                 LogSafe(std::string(recorded.status().message())));
+    return recorded.status();
+  }
+  if (recorded->has_value()) {
+    *response = **std::move(recorded);
+    spdlog::info("session {} client {}: request {}: answered again (version {}), not applied",
+                 session.id(), LogSafe(client), request_id, response->version());
+    return absl::OkStatus();
+  }
+  absl::Status status = run(response);
+  if (status.ok())
+    core->requests().Record(session.id(), client, request_id, fingerprint, *response);
+  return status;
 }
 
 }  // namespace scanclean::service

@@ -3,9 +3,11 @@
 #define SCANCLEAN_SERVER_SERVICE_TOOL_RUN_H_
 
 #include <cstdint>
+#include <functional>
 #include <string_view>
 
 #include "absl/status/statusor.h"
+#include "scanclean/v1/scanclean.pb.h"
 #include "server/core/interrupter.h"
 #include "server/service/deadline.h"
 #include "server/service/service_core.h"
@@ -33,6 +35,16 @@ absl::StatusOr<ApplyResult> RunLimitedToolRequest(ServiceCore* core, Session* se
 void RecordToolOutcome(ServiceCore* core, const Session& session, std::string_view tool,
                        std::string_view client, std::uint64_t request_id,
                        const absl::StatusOr<ApplyResult>& result, const ToolRunInfo& info = {});
+
+// Runs `run` (which fills `*response` when it commits) once per (session, client, request_id)
+// within the core's RequestWindow: a request whose id is recorded gets the recorded answer
+// (`replayed` set) and `run` is not called; an id recorded for a different request
+// (`fingerprint`) is INVALID_ARGUMENT. Call on the session's strand, so that requests of a
+// session are looked up, run and recorded one at a time.
+absl::Status RunOncePerRequestId(ServiceCore* core, const Session& session, std::string_view client,
+                                 std::uint64_t request_id, std::uint64_t fingerprint,
+                                 v1::ToolResponse* response,
+                                 const std::function<absl::Status(v1::ToolResponse*)>& run);
 
 }  // namespace scanclean::service
 

@@ -510,6 +510,10 @@ grpc::ServerWriteReactor<v1::WatchEvent>* NewWatchReactor(ServiceCore* core,
   v1::PresenceEvent present = core->presence().List((*session)->id(), PresenceBoard::Clock::now());
   if (present.clients_size() > 0) state->OfferPresence(present);
   state->Start(reactor, request->from_version());
+  // Deleted between the lookup and the registration: DeleteSession did not see this stream.
+  if ((*session)->closed()) {
+    state->RequestFinish(ServiceCore::SessionDeleted((*session)->id(), (*session)->name()));
+  }
   return reactor;
 }
 

@@ -59,6 +59,11 @@ void PublishPresence(const WatcherRegistry& registry, std::string_view session_i
   for (const auto& watcher : registry.OfSession(session_id)) watcher->OnPresence(event);
 }
 
+void FinishWatchersOf(const WatcherRegistry& registry, std::string_view session_id,
+                      const absl::Status& status) {
+  for (const auto& watcher : registry.OfSession(session_id)) watcher->RequestFinish(status);
+}
+
 void FinishAllWatchers(const WatcherRegistry& registry, const absl::Status& status) {
   for (const auto& watcher : registry.All()) watcher->RequestFinish(status);
 }

@@ -49,6 +49,9 @@ void PublishProgress(const WatcherRegistry& registry, std::string_view session_i
 // Hands `event` to every live watcher of `session_id`.
 void PublishPresence(const WatcherRegistry& registry, std::string_view session_id,
                      const v1::PresenceEvent& event);
+// Ends every open watch stream of `session_id` with `status`.
+void FinishWatchersOf(const WatcherRegistry& registry, std::string_view session_id,
+                      const absl::Status& status);
 // Ends every open watch stream with `status`.
 void FinishAllWatchers(const WatcherRegistry& registry, const absl::Status& status);
 

@@ -748,4 +748,9 @@ void Session::Close() {
   impl_->store_ = nullptr;
 }
 
+bool Session::closed() const {
+  std::shared_lock lock(impl_->mu_);
+  return impl_->closed_;
+}
+
 }  // namespace scanclean

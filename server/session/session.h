@@ -171,6 +171,8 @@ class Session {
   // Detaches the session from its store (the session was deleted or its manager closed):
   // later edits and selection changes fail with FailedPrecondition; reads still work.
   void Close();
+  // Close() was called (waits for a commit in progress).
+  bool closed() const;
 
   class Impl;
 

@@ -25,3 +25,9 @@ scanclean_test(outliers_service_test
 scanclean_test(auth_test
   SOURCES auth_test.cc
   LIBS scanclean_service scanclean_client scanclean_session scanclean_core)
+
+# Retries by request_id (Apply, Edit, Undo, Redo answered again, not applied again) and
+# deleting a session (its watch streams end, its Edit streams let go of it).
+scanclean_test(retry_delete_test
+  SOURCES retry_delete_test.cc
+  LIBS scanclean_service scanclean_client scanclean_session scanclean_core)
