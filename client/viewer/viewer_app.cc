@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <cstdlib>
 #include <filesystem>
 #include <numbers>
@@ -1045,6 +1046,100 @@ absl::Status ViewerApp::Execute(const ScriptLine& line, bool* quit) {
     absl::PrintF("%s\n", report);
     return absl::OkStatus();
   }
+  if (verb == "latency") {
+    // A stroke sent one request at a time: each time from the send until this viewer has the
+    // answer's version uploaded and drawn (glFinish), on a clock other processes share.
+    std::vector<std::string> words = w;
+    words[0] = "stroke";
+    absl::StatusOr<StrokeSpec> stroke = ParseStroke(words);
+    if (!stroke.ok()) return stroke.status();
+    if (absl::Status s = Sync(); !s.ok()) return s;
+    client::EditStream edits(*session_, next_request_id_);
+    std::vector<double> ms;
+    for (int i = 0; i < stroke->steps; ++i) {
+      Brush b = brush_;
+      b.center = stroke->Center(i);
+      const auto sent = std::chrono::steady_clock::now();
+      absl::StatusOr<std::uint64_t> id =
+          edits.Send(stroke->tool, stroke->params, client::Scope::InBrush(b));
+      if (!id.ok()) return id.status();
+      next_request_id_ = *id + 1;
+      const auto deadline = sent + options_.wait_timeout;
+      for (;;) {
+        bool shown = false;
+        if (edits.answered() > static_cast<std::uint64_t>(i)) {
+          expected_version_ = std::max(expected_version_, edits.latest_version());
+          watch_->WithReplica([&](const client::Replica& r) {
+            shown = r.ready() && r.version() >= expected_version_;
+          });
+        }
+        if (shown) break;
+        if (edits.ended() || std::chrono::steady_clock::now() > deadline) {
+          return absl::DeadlineExceededError(absl::StrCat("latency: step ", i, " not shown"));
+        }
+        std::this_thread::sleep_for(std::chrono::microseconds(200));
+      }
+      if (absl::Status s = Refresh(false); !s.ok()) return s;
+      if (absl::StatusOr<std::vector<double>> f = splats_->TimeFrames(camera_, kBackground, 1);
+          !f.ok()) {
+        return f.status();
+      }
+      const auto shown = std::chrono::steady_clock::now();
+      ms.push_back(std::chrono::duration<double, std::milli>(shown - sent).count());
+      absl::PrintF(
+          "{\"version\":%d,\"sent_ns\":%d,\"own_ms\":%.3f}\n", expected_version_,
+          std::chrono::duration_cast<std::chrono::nanoseconds>(sent.time_since_epoch()).count(),
+          ms.back());
+    }
+    if (absl::StatusOr<std::vector<client::ToolResult>> r = edits.WaitAll(options_.wait_timeout);
+        !r.ok()) {
+      return r.status();
+    }
+    std::sort(ms.begin(), ms.end());
+    absl::PrintF(
+        "{\"latency\":\"own\",\"steps\":%d,\"median_ms\":%.3f,\"p99_ms\":%.3f,"
+        "\"max_ms\":%.3f}\n",
+        ms.size(), ms[ms.size() / 2],
+        ms[std::min(ms.size() - 1, static_cast<std::size_t>(0.99 * ms.size()))], ms.back());
+    return absl::OkStatus();
+  }
+  if (verb == "watch-latency") {
+    // Draws each version as it arrives and prints when it was on screen, for `latency` in
+    // another viewer to compare with its send times.
+    int versions = 0;
+    if (w.size() != 2 || !absl::SimpleAtoi(w[1], &versions) || versions < 1) {
+      return absl::InvalidArgumentError("expected 'watch-latency N' with N >= 1");
+    }
+    if (absl::Status s = Sync(); !s.ok()) return s;
+    std::uint64_t seen = shown_version_;
+    const std::uint64_t last = seen + static_cast<std::uint64_t>(versions);
+    absl::PrintF("{\"watching\":%d}\n", seen);
+    std::fflush(stdout);
+    const auto deadline = std::chrono::steady_clock::now() + options_.wait_timeout;
+    while (seen < last) {
+      std::uint64_t version = 0;
+      watch_->WithReplica([&](const client::Replica& r) { version = r.ready() ? r.version() : 0; });
+      if (version > seen) {
+        if (absl::Status s = Refresh(false); !s.ok()) return s;
+        if (absl::StatusOr<std::vector<double>> f = splats_->TimeFrames(camera_, kBackground, 1);
+            !f.ok()) {
+          return f.status();
+        }
+        const auto now = std::chrono::steady_clock::now().time_since_epoch();
+        for (std::uint64_t v = seen + 1; v <= std::min(shown_version_, last); ++v) {
+          absl::PrintF("{\"version\":%d,\"shown_ns\":%d}\n", v,
+                       std::chrono::duration_cast<std::chrono::nanoseconds>(now).count());
+        }
+        seen = std::max(seen, shown_version_);
+        continue;
+      }
+      if (watch_->ended() || std::chrono::steady_clock::now() > deadline) {
+        return absl::DeadlineExceededError(absl::StrCat("watch-latency: at version ", seen));
+      }
+      std::this_thread::sleep_for(std::chrono::microseconds(200));
+    }
+    return absl::OkStatus();
+  }
   if (verb == "pick") {
     if (absl::Status s = NeedWords(line, 2, "pick X,Y"); !s.ok()) return s;
     absl::StatusOr<Eigen::Vector2d> px = ParsePixel(w[1]);
@@ -1223,7 +1318,8 @@ absl::Status ViewerApp::Execute(const ScriptLine& line, bool* quit) {
       "unknown action '", verb,
       "' (connect, open, size, view, up, color, budget, brush, follow, pointer, stroke, drag, "
       "select, undo, redo, tool, run, wait-progress, cancel, wait-tool, slider, wait-version, "
-      "presence, wait-presence, pick, screenshot, frames, ui-frames, quit)"));
+      "presence, wait-presence, pick, latency, watch-latency, screenshot, frames, ui-frames, "
+      "quit)"));
 }
 
 int ViewerApp::RunScript(const std::vector<ScriptLine>& lines) {
