@@ -1014,6 +1014,9 @@ absl::Status ViewerApp::Execute(const ScriptLine& line, bool* quit) {
     if (w.size() < 2) return absl::InvalidArgumentError("expected 'run TOOL [key=value...]'");
     absl::StatusOr<std::map<std::string, std::string>> params = ParseParams(w, 2);
     if (!params.ok()) return params.status();
+    // The watch must be live first: its progress events are what the run reports, and a
+    // snapshot asked for while a long tool runs may wait for it.
+    if (absl::Status s = Sync(); !s.ok()) return s;
     return StartTool(w[1], *params, client::Scope{});
   }
   if (verb == "wait-progress") {
