@@ -54,6 +54,22 @@ absl::StatusOr<std::shared_ptr<const scanclean::service::TokenTable>> LoadTokens
 }  // namespace
 
 int main(int argc, char** argv) {
+  // Signals are taken by sigwait below. They are blocked first of all, before anything can
+  // start a thread (gRPC's credentials start executor threads): a thread with them unblocked
+  // would take a SIGTERM sent during startup into the handler below and lose it, and the
+  // server would never stop. Blocked everywhere, a signal waits until sigwait. The handler
+  // does nothing: as process 1 of a container the kernel drops every signal whose disposition
+  // is the default, blocked or not, and SIGTERM / SIGHUP would never arrive.
+  sigset_t signals;
+  sigemptyset(&signals);
+  for (const int signal_number : {SIGINT, SIGTERM, SIGHUP}) sigaddset(&signals, signal_number);
+  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+  struct sigaction ignore {};
+  ignore.sa_handler = [](int) {};
+  for (const int signal_number : {SIGINT, SIGTERM, SIGHUP}) {
+    sigaction(signal_number, &ignore, nullptr);
+  }
+
   CLI::App app{"scanclean-server: the scanclean editing service (gRPC, scanclean.v1)"};
   std::string listen = "127.0.0.1:0";
   std::string port_file;
@@ -160,18 +176,6 @@ int main(int argc, char** argv) {
   }
   auto authenticator = std::make_shared<scanclean::service::Authenticator>(tokens);
 
-  // Signals are taken by sigwait below; block them before any thread starts. They also get a
-  // handler that does nothing: as process 1 of a container the kernel drops every signal whose
-  // disposition is the default, blocked or not, and SIGTERM / SIGHUP would never arrive.
-  sigset_t signals;
-  sigemptyset(&signals);
-  struct sigaction ignore {};
-  ignore.sa_handler = [](int) {};
-  for (const int signal_number : {SIGINT, SIGTERM, SIGHUP}) {
-    sigaddset(&signals, signal_number);
-    sigaction(signal_number, &ignore, nullptr);
-  }
-  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
 
   scanclean::SessionManager::Options manager_options;
   manager_options.data_dir = data_dir;
