@@ -7,8 +7,10 @@
 #include <spdlog/spdlog.h>
 
 #include <CLI/CLI.hpp>
+#include <chrono>
 #include <cstdio>
 #include <cstdlib>
+#include <ctime>
 #include <filesystem>
 #include <fstream>
 #include <memory>
@@ -81,6 +83,7 @@ int main(int argc, char** argv) {
   std::uint64_t max_upload_mib = 4096;
   int threads = 0;
   double shutdown_grace = 5.0;
+  double drain_seconds = 0.0;
   double max_tool_seconds = 0.0;
   std::size_t keep_free_mib = scanclean::kDefaultKeptFreeBytes >> 20;
   std::uint64_t max_memory_mib = 0;
@@ -120,6 +123,11 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--shutdown-grace", shutdown_grace,
                  "seconds in-flight calls get to finish on SIGINT/SIGTERM")
+      ->capture_default_str();
+  app.add_option("--drain-seconds", drain_seconds,
+                 "on SIGINT/SIGTERM, seconds of health NOT_SERVING while calls are still served, "
+                 "for a load balancer to stop sending new ones (a second signal ends it)")
+      ->check(CLI::Range(0.0, 3600.0))
       ->capture_default_str();
   CLI11_PARSE(app, argc, argv);
 
@@ -175,7 +183,6 @@ int main(int argc, char** argv) {
         listen, tls.cert_file.empty() ? "TLS" : "tokens");
   }
   auto authenticator = std::make_shared<scanclean::service::Authenticator>(tokens);
-
 
   scanclean::SessionManager::Options manager_options;
   manager_options.data_dir = data_dir;
@@ -239,9 +246,30 @@ int main(int argc, char** argv) {
                  (*reloaded)->tokens(), (*reloaded)->certificate_rules());
     authenticator->Replace(*std::move(reloaded));
   }
+  auto* health = server->GetHealthCheckService();
+  if (drain_seconds > 0.0) {
+    // Draining: health says NOT_SERVING and every call is still served, until the time is up
+    // or a second SIGINT/SIGTERM comes (a SIGHUP now is ignored).
+    spdlog::info("signal {}: draining for {} s (health NOT_SERVING)", signal_number, drain_seconds);
+    if (health != nullptr) health->SetServingStatus(false);
+    const auto until = std::chrono::steady_clock::now() +
+                       std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+                           std::chrono::duration<double>(drain_seconds));
+    for (;;) {
+      const auto left = until - std::chrono::steady_clock::now();
+      if (left <= std::chrono::steady_clock::duration::zero()) break;
+      const auto ns = std::chrono::duration_cast<std::chrono::nanoseconds>(left).count();
+      timespec timeout{static_cast<time_t>(ns / 1000000000), static_cast<long>(ns % 1000000000)};
+      const int got = sigtimedwait(&signals, nullptr, &timeout);
+      if (got == SIGINT || got == SIGTERM) {
+        spdlog::info("signal {}: drain ended early", got);
+        break;
+      }
+    }
+  }
   spdlog::info("signal {}: shutting down", signal_number);
   service.BeginShutdown();
-  if (auto* health = server->GetHealthCheckService()) health->Shutdown();
+  if (health != nullptr) health->Shutdown();
   server->Shutdown(std::chrono::system_clock::now() +
                    std::chrono::milliseconds(static_cast<long>(shutdown_grace * 1000)));
   service.Stop();

@@ -16,11 +16,11 @@ if(TARGET scanclean_proto_python AND TARGET scanclean-server AND EXISTS ${SCANCL
     TIMEOUT 600 SKIP_RETURN_CODE 77 LABELS integration)
 endif()
 
-# A signal stops the server at any moment, startup included.
-if(TARGET scanclean-server AND EXISTS ${SCANCLEAN_SYSTEM_PYTHON})
+# A signal stops the server at any moment, startup included; the drain before it.
+if(TARGET scanclean_proto_python AND TARGET scanclean-server AND EXISTS ${SCANCLEAN_SYSTEM_PYTHON})
   add_test(NAME integration_signals
     COMMAND ${SCANCLEAN_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_signals.py
-      --server $<TARGET_FILE:scanclean-server>)
+      --server $<TARGET_FILE:scanclean-server> --stubs ${SCANCLEAN_PROTO_PYTHON_DIR})
   set_tests_properties(integration_signals PROPERTIES TIMEOUT 600 LABELS integration)
 endif()
 
