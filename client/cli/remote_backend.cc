@@ -257,14 +257,17 @@ class RemoteBackendImpl : public RemoteBackend {
 
   absl::StatusOr<std::vector<SessionEntry>> ListSessions() override {
     v1::ListSessionsRequest request;
-    v1::ListSessionsResponse response;
-    grpc::ClientContext context;
-    if (absl::Status s = FromGrpc(stub_->ListSessions(&context, request, &response)); !s.ok())
-      return s;
     std::vector<SessionEntry> out;
-    for (const v1::SessionInfo& s : response.sessions()) {
-      out.push_back({s.id(), s.name(), static_cast<std::size_t>(s.point_count()), s.version()});
-    }
+    do {  // page by page, until the server gives no next page
+      v1::ListSessionsResponse response;
+      grpc::ClientContext context;
+      if (absl::Status s = FromGrpc(stub_->ListSessions(&context, request, &response)); !s.ok())
+        return s;
+      for (const v1::SessionInfo& s : response.sessions()) {
+        out.push_back({s.id(), s.name(), static_cast<std::size_t>(s.point_count()), s.version()});
+      }
+      request.set_page_token(response.next_page_token());
+    } while (!request.page_token().empty());
     return out;
   }
 

@@ -20,6 +20,7 @@ scanclean_library(scanclean_service
     request_window.cc
     tool_run.cc
     session_calls.cc
+    session_page.cc
     tool_calls.cc
     upload_reactor.cc
     download_reactor.cc

@@ -5,12 +5,14 @@
 #include <chrono>
 #include <string>
 #include <utility>
+#include <vector>
 
 #include "absl/strings/str_cat.h"
 #include "server/core/log_text.h"
 #include "server/core/status_util.h"
 #include "server/service/calls.h"
 #include "server/service/convert.h"
+#include "server/service/session_page.h"
 #include "server/service/status_map.h"
 #include "server/service/unary.h"
 
@@ -82,15 +84,21 @@ grpc::ServerUnaryReactor* CreateSessionCall(ServiceCore* core, grpc::CallbackSer
 }
 
 grpc::ServerUnaryReactor* ListSessionsCall(ServiceCore* core, grpc::CallbackServerContext* context,
-                                           const v1::ListSessionsRequest*,
+                                           const v1::ListSessionsRequest* request,
                                            v1::ListSessionsResponse* response) {
   if (absl::Status s = core->CheckAccepting(); !s.ok()) return FinishNow(context, s);
   absl::StatusOr<Caller> caller = core->Authorize(*context, Role::kViewer);
   if (!caller.ok()) return FinishNow(context, caller.status());
-  for (const SessionSummary& summary : core->manager()->List()) {
-    if (!caller->CanSee(summary.name)) continue;
-    FillSessionInfo(summary, response->add_sessions());
+  std::vector<SessionSummary> visible;
+  for (SessionSummary& summary : core->manager()->List()) {
+    if (caller->CanSee(summary.name)) visible.push_back(std::move(summary));
   }
+  absl::StatusOr<SessionPage> page = PageOf(visible, request->page_size(), request->page_token());
+  if (!page.ok()) return FinishNow(context, page.status());
+  for (std::size_t i = page->begin; i < page->end; ++i) {
+    FillSessionInfo(visible[i], response->add_sessions());
+  }
+  response->set_next_page_token(page->next_token);
   return FinishNow(context, absl::OkStatus());
 }
 

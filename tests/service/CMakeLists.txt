@@ -31,3 +31,8 @@ scanclean_test(auth_test
 scanclean_test(retry_delete_test
   SOURCES retry_delete_test.cc
   LIBS scanclean_service scanclean_client scanclean_session scanclean_core)
+
+# ListSessions in pages (many sessions, deletions between pages, bad tokens).
+scanclean_test(list_sessions_test
+  SOURCES list_sessions_test.cc
+  LIBS scanclean_service scanclean_client scanclean_session scanclean_core)
