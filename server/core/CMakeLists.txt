@@ -27,6 +27,7 @@ scanclean_library(scanclean_core
     spacing.cc
     sample_scan.cc
     miniball.cc
+    boundary.cc
     plane_fit.cc
     row_fit.cc
     scores.cc

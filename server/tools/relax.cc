@@ -2,6 +2,7 @@
 
 #include <Eigen/Geometry>
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <cstdint>
 #include <optional>
@@ -9,6 +10,7 @@
 #include <vector>
 
 #include "absl/strings/str_cat.h"
+#include "server/core/boundary.h"
 #include "server/core/interpolate.h"
 #include "server/core/kd_index.h"
 #include "server/core/mix.h"
@@ -115,6 +117,45 @@ absl::StatusOr<std::vector<float>> RelaxedRadii(const PointSet& points,
   estimate.scale = static_cast<float>(scale);
   return EstimateSplatRadii(after, local, estimate, interrupter);
 }
+
+// How far past a boundary of the original sampling (FrontDepth: a hole's rim, an open
+// border) a particle may go: kMaxUncovered times the local spacing of the nearest original
+// (its distance to the kSpacingRank-th nearest other original), and at least kMaxUncovered r
+// (the nearest original may sit in a clump). In the interior, where the originals surround a
+// particle, it may go anywhere.
+class Coverage {
+ public:
+  static constexpr int kSpacingRank = 6;
+  // Originals around a particle for FrontDepth.
+  static constexpr int kBoundaryK = 12;
+
+  explicit Coverage(std::span<const Slot> vicinity)
+      : vicinity_(vicinity), allowed_(vicinity.size(), 0.0f) {}
+  // The local spacing of every original; false when cancelled.
+  bool Measure(const PointSet& points, const MlsSurface& surface, double fraction, int threads,
+               const Interrupter* interrupter) {
+    return ParallelFor(
+        vicinity_.size(), kBlock, threads, interrupter, [&](std::size_t b, std::size_t e) {
+          std::vector<Neighbor> found;
+          for (std::size_t j = b; j != e; ++j) {
+            surface.index().Knn(points.positions()[vicinity_[j]], kSpacingRank + 1, &found);
+            if (!found.empty()) {
+              allowed_[j] = static_cast<float>(fraction) * std::sqrt(found.back().dist2);
+            }
+          }
+        });
+  }
+  // How far past the boundary a particle whose nearest original is `slot` may be.
+  float AllowedDepth(Slot slot) const {
+    const auto it = std::lower_bound(vicinity_.begin(), vicinity_.end(), slot);
+    if (it == vicinity_.end() || *it != slot) return 0.0f;
+    return allowed_[static_cast<std::size_t>(it - vicinity_.begin())];
+  }
+
+ private:
+  std::span<const Slot> vicinity_;
+  std::vector<float> allowed_;
+};
 
 }  // namespace
 
@@ -241,6 +282,12 @@ absl::StatusOr<Edit> RelaxPoints(const PointView& view, std::span<const Slot> sc
   if (!surface.ok()) return surface.status();
   if (WasCancelled(interrupter)) return Cancelled();
 
+  Coverage coverage(vicinity);
+  if (!coverage.Measure(points, *surface, RelaxOptions::kMaxUncovered, options.threads,
+                        interrupter)) {
+    return Cancelled();
+  }
+
   // Particles: the moving ones first, then the fixed ones (which never change).
   const std::size_t total = m + fixed.size();
   std::vector<Eigen::Vector3f> pos(total);
@@ -264,6 +311,10 @@ absl::StatusOr<Edit> RelaxPoints(const PointView& view, std::span<const Slot> sc
   }
   bool have_hints = points.has_normals();
 
+  // Whether a particle has been projected once: its first projection may move it as far as
+  // its noise (that is the denoising of the re-projection); after it, its steps are tangential
+  // and a long projection is a jump.
+  std::vector<std::uint8_t> settled(m, 0);
   const float step = static_cast<float>(options.step);
   const float coincident = kCoincidentFraction * r;
   std::vector<Eigen::Vector3f> next(m);
@@ -281,6 +332,9 @@ absl::StatusOr<Edit> RelaxPoints(const PointView& view, std::span<const Slot> sc
                                                       (options.iterations - 1))
                          : r;
     const float max_move = static_cast<float>(RelaxOptions::kMaxMoveFraction) * ri;
+    const float max_jump = static_cast<float>(RelaxOptions::kMaxProjectionJump) * r;
+    const float max_jump2 = max_jump * max_jump;
+    const float min_allowed = static_cast<float>(RelaxOptions::kMaxUncovered) * r;
     if (!ParallelFor(m, kBlock, options.threads, interrupter, [&](std::size_t b, std::size_t e) {
           std::vector<Neighbor> found;
           for (std::size_t i = b; i != e; ++i) {
@@ -296,6 +350,13 @@ absl::StatusOr<Edit> RelaxPoints(const PointView& view, std::span<const Slot> sc
               force += (ri - d) * dir;
             }
             Eigen::Vector3f move = step * force;
+            if (have_hints) {
+              // In the tangent plane (as Turk's particles move): the normal part of the push
+              // only moves a particle off the surface for the projection to undo, and near a
+              // crease or a second sheet it carries the particle onto the wrong side.
+              const Eigen::Vector3f n = normals[i].normalized();
+              move -= n * n.dot(move);
+            }
             const float length = move.norm();
             if (length > max_move) move *= max_move / length;
             next[i] = pos[i] + move;
@@ -310,15 +371,54 @@ absl::StatusOr<Edit> RelaxPoints(const PointView& view, std::span<const Slot> sc
         have_hints ? std::span<const Eigen::Vector3f>(normals) : std::span<const Eigen::Vector3f>(),
         options.threads, interrupter, &iteration_stats);
     if (!projected.ok()) return projected.status();
-    for (std::size_t i = 0; i < m; ++i) {
-      const MlsProjection& p = (*projected)[i];
-      if (p.outcome == MlsOutcome::kUnchanged) {
-        pos[i] = next[i];  // no surface here: keep the Euler position
-      } else {
-        pos[i] = p.position;
-        normals[i] = p.normal;
-      }
+    // A step is refused, and the particle stays where it was, when its projection jumped
+    // (the fit reached another sheet or across a sparse gap) or when it would take the
+    // particle past a boundary of the original sampling (an open border or a hole's rim
+    // pushed outwards) by more than its allowance (Coverage).
+    std::atomic<std::size_t> refused_jumps{0}, refused_outside{0};
+    if (!ParallelFor(m, kBlock, options.threads, interrupter, [&](std::size_t b, std::size_t e) {
+          std::vector<Neighbor> nearest;
+          std::vector<Eigen::Vector3f> around;
+          std::vector<float> angles;
+          std::size_t jumps = 0, outside = 0;
+          for (std::size_t i = b; i != e; ++i) {
+            const MlsProjection& p = (*projected)[i];
+            const bool on_surface = p.outcome != MlsOutcome::kUnchanged;
+            const Eigen::Vector3f& to = on_surface ? p.position : next[i];
+            if (on_surface && settled[i] && !((to - next[i]).squaredNorm() <= max_jump2)) {
+              ++jumps;
+              continue;
+            }
+            const Eigen::Vector3f& normal = on_surface ? p.normal : normals[i];
+            if (normal.squaredNorm() > 0.0f) {
+              // The kBoundaryK nearest originals, or all within r where they are closer (a
+              // clump must not pass for the whole neighbourhood).
+              surface->index().Knn(to, Coverage::kBoundaryK, &nearest);
+              const Slot closest = nearest.empty() ? kNoSlot : nearest.front().slot;
+              if (nearest.size() == Coverage::kBoundaryK && nearest.back().dist2 < r * r) {
+                surface->index().Radius(to, r, &nearest);
+              }
+              around.clear();
+              for (const Neighbor& n : nearest) around.push_back(points.positions()[n.slot]);
+              const float allowed = std::max(min_allowed, coverage.AllowedDepth(closest));
+              if (closest != kNoSlot && FrontDepth(to, normal, around, &angles) > allowed) {
+                ++outside;
+                continue;
+              }
+            }
+            pos[i] = to;
+            if (on_surface) {
+              normals[i] = p.normal;
+              settled[i] = 1;
+            }
+          }
+          refused_jumps += jumps;
+          refused_outside += outside;
+        })) {
+      return Cancelled();
     }
+    st.refused_jumps += refused_jumps;
+    st.refused_outside += refused_outside;
     have_hints = true;
     st.mls = iteration_stats;
     if (iteration + 1 == options.iterations && surface->scale_report().from_data) {
@@ -375,6 +475,8 @@ absl::StatusOr<Edit> RelaxPoints(const PointView& view, std::span<const Slot> sc
   edit.stats["not_converged"] = static_cast<double>(st.mls.not_converged);
   edit.stats["plane_fallback"] = static_cast<double>(st.mls.plane_fallback);
   edit.stats["unchanged"] = static_cast<double>(st.mls.unchanged);
+  edit.stats["refused_jumps"] = static_cast<double>(st.refused_jumps);
+  edit.stats["refused_outside"] = static_cast<double>(st.refused_outside);
   st.scale = surface->scale_report();
   if (st.scale.from_data) AddScaleStats(st.scale, st.h_quantiles, &edit.stats);
   ReportProgress(interrupter, "relax", 1.0);

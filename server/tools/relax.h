@@ -56,6 +56,13 @@ struct RelaxOptions {
   static constexpr int kMaxAttributeK = 64;
   // The largest displacement of one Euler step, as a fraction of r.
   static constexpr double kMaxMoveFraction = 0.25;
+  // A step is refused (the particle stays where it was) when its projection, after the
+  // particle's first, lands farther than kMaxProjectionJump r from the Euler position (a fit
+  // reaching another sheet or across a sparse gap), or when it ends past a boundary of the original
+  // sampling (an open border or a hole's rim: the originals around it all on one side) by more than
+  // kMaxUncovered times the larger of r and the local spacing there.
+  static constexpr double kMaxProjectionJump = 0.5;
+  static constexpr double kMaxUncovered = 0.5;
 };
 
 // The options of `relax`, declared once: iterations, radius (auto: from the spacing),
@@ -71,6 +78,8 @@ struct RelaxStats {
   std::size_t moved = 0;            // scope points with a finite position (the Edit's size)
   std::size_t fixed = 0;            // non-selected neighbours that repelled but stayed put
   std::size_t skipped = 0;          // scope points with a non-finite position, left unchanged
+  std::size_t refused_jumps = 0;    // steps refused as jumps (kMaxProjectionJump), all iterations
+  std::size_t refused_outside = 0;  // steps refused past a boundary (kMaxUncovered)
   double radius = 0.0;              // the repulsion radius r used, scan units
   double spacing = 0.0;             // the spacing estimate s of the scope (0 when r was given)
   MlsStats mls;                     // outcomes of the last re-projection
@@ -84,8 +93,12 @@ struct RelaxStats {
 //      (p_i - p) / |p_i - p|, over the particles p within r_t: the other selected particles at
 //      their positions of the previous iteration (Jacobi update) and the fixed points; r_t
 //      goes linearly from radius_start * r at the first iteration to r at the last;
-//   2. explicit Euler: p_i += step * sum f, the displacement clamped to kMaxMoveFraction * r_t;
-//   3. p_i is projected onto the MLS surface of the ORIGINAL points near the scope.
+//   2. explicit Euler: p_i += step * sum f, in the tangent plane of p_i's normal once it has
+//      one, the displacement clamped to kMaxMoveFraction * r_t;
+//   3. p_i is projected onto the MLS surface of the ORIGINAL points near the scope; the step
+//      is refused (p_i stays) when the projection jumped or the new place lies past a
+//      boundary of the original sampling by more than the allowance (kMaxProjectionJump,
+//      kMaxUncovered).
 // Coincident particles are pushed apart along a direction derived from their two ids (eq. 1
 // has no direction for them), so duplicates separate and never yield NaN. Fixed points
 // (§4.3): the non-selected points among the `fixed_k` nearest neighbours of each selected

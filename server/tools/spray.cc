@@ -12,6 +12,7 @@
 #include <vector>
 
 #include "absl/strings/str_cat.h"
+#include "server/core/boundary.h"
 #include "server/core/cell_size.h"
 #include "server/core/hash_grid.h"
 #include "server/core/interpolate.h"
@@ -140,43 +141,6 @@ void PlaceOnSamplePlane(std::span<const Eigen::Vector3f> samples, const BrushVol
     const Eigen::Vector3d x = c.cast<double>();
     c = (x - normal.dot(x - plane.centroid) * normal).cast<float>();
   }
-}
-
-// How far p lies in the open beyond the sampled surface: seen in the tangent plane of
-// `normal`, its neighbours `q` leave an angular gap of at least 180 degrees (all of them in one
-// half plane: p is past a boundary, e.g. a hole's rim), and the result is how far p lies in
-// front of the nearest of them along the middle of that gap (negative: behind some). -inf
-// when the neighbours surround p (no such gap), +inf with fewer than 2. A candidate in a random
-// gap of a complete sampling has neighbours all around; one in a notch of a hole's ragged rim
-// has rim points beside it, level with it along the gap's middle.
-float FrontDepth(const Eigen::Vector3f& p, const Eigen::Vector3f& normal,
-                 std::span<const Eigen::Vector3f> q, std::vector<float>* angles) {
-  if (q.size() < 2) return std::numeric_limits<float>::infinity();
-  const Eigen::Vector3f n =
-      normal.squaredNorm() > 0.0f ? Eigen::Vector3f(normal.normalized()) : Eigen::Vector3f::UnitZ();
-  const Eigen::Vector3f t1 = n.unitOrthogonal();
-  const Eigen::Vector3f t2 = n.cross(t1);
-  angles->clear();
-  for (const Eigen::Vector3f& x : q) {
-    const Eigen::Vector3f d = x - p;
-    angles->push_back(std::atan2(d.dot(t2), d.dot(t1)));
-  }
-  std::sort(angles->begin(), angles->end());
-  constexpr float kTwoPi = 2.0f * std::numbers::pi_v<float>;
-  float gap = angles->front() + kTwoPi - angles->back();
-  float start = angles->back();
-  for (std::size_t a = 1; a < angles->size(); ++a) {
-    if ((*angles)[a] - (*angles)[a - 1] > gap) {
-      gap = (*angles)[a] - (*angles)[a - 1];
-      start = (*angles)[a - 1];
-    }
-  }
-  if (gap < std::numbers::pi_v<float>) return -std::numeric_limits<float>::infinity();
-  const float mid = start + 0.5f * gap;
-  const Eigen::Vector3f u = std::cos(mid) * t1 + std::sin(mid) * t2;
-  float depth = std::numeric_limits<float>::infinity();
-  for (const Eigen::Vector3f& x : q) depth = std::min(depth, -(x - p).dot(u));
-  return depth;
 }
 
 // The guard multiple for a candidate `depth` in front of its nearest original points (see

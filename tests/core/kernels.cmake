@@ -1,6 +1,6 @@
-# Smallest enclosing sphere and least-squares plane kernels.
+# Smallest enclosing sphere, least-squares plane and sampling-boundary kernels.
 scanclean_test(geometry_kernels_test
-  SOURCES miniball_test.cc plane_fit_test.cc
+  SOURCES miniball_test.cc plane_fit_test.cc boundary_test.cc
   LIBS scanclean_core)
 
 # The outlier classifier's robust row fit: the fixed-size kernel against the generic path.

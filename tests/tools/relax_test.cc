@@ -237,6 +237,69 @@ TEST(RelaxTest, RelaxedPointsStayInsideTheRingOfFixedNeighbours) {
   }
 }
 
+// Scope all on an open square: nothing holds the border, and the outermost particles are
+// pushed outwards each step. A step that would leave every original point farther than half
+// its local spacing is refused, so the border stays where it was scanned.
+TEST(RelaxTest, AnOpenBorderIsNotPushedOffTheScannedSurface) {
+  const double spacing = 2.0 / std::sqrt(4000.0);
+  ViewFixture f(UnevenPlane(4000, 0, 0.0, 4));
+  const std::vector<Slot> slots = AllSlots(f);
+  RelaxStats stats;
+  absl::StatusOr<Edit> edit = RelaxPoints(f.view(), slots, RelaxOptions{}, nullptr, &stats);
+  ASSERT_TRUE(edit.ok()) << edit.status();
+  double overshoot = 0.0;
+  for (const Eigen::Vector3f& p : edit->changed.positions) {
+    overshoot = std::max({overshoot, std::abs(p.x()) - 1.0, std::abs(p.y()) - 1.0});
+  }
+  std::printf("open border: overshoot %.3f spacings, %zu steps refused outside\n",
+              overshoot / spacing, stats.refused_outside);
+  EXPECT_GT(stats.refused_outside, 0u);
+  // Half the local spacing of the sparse side (twice the mean spacing there).
+  EXPECT_LE(overshoot, 1.0 * spacing);
+  const PointSet after = Applied(f.points, *edit);
+  const std::vector<PointId> ids = IdsOf(f.points, slots);
+  EXPECT_LE(Spacing(after, ids).cv, 0.5 * Spacing(f.points, ids).cv);
+}
+
+// Two noisy parallel sheets 4 spacings apart, relaxed together: where a sheet is sparse the MLS
+// support reaches the other one. Steps are tangential and a projection that jumps is refused,
+// so every particle ends on its own sheet (away from the open border, within the noise).
+TEST(RelaxTest, TwoCloseSheetsStaySeparate) {
+  const int n = 3000;
+  const double spacing = 2.0 / std::sqrt(static_cast<double>(n));
+  const double gap = 4.0 * spacing;
+  PointSet lower = UnevenPlane(n, 10, 0.15 * spacing, 5);
+  const PointSet upper = UnevenPlane(n, 10, 0.15 * spacing, 6);
+  const std::size_t lower_count = lower.size();
+  for (Slot s = 0; s < upper.slot_count(); ++s) {
+    lower.Add(upper.positions()[s] + Eigen::Vector3f(0.0f, 0.0f, static_cast<float>(gap)));
+  }
+  ViewFixture f(std::move(lower));
+  const std::vector<Slot> slots = AllSlots(f);
+  RelaxStats stats;
+  absl::StatusOr<Edit> edit = RelaxPoints(f.view(), slots, RelaxOptions{}, nullptr, &stats);
+  ASSERT_TRUE(edit.ok()) << edit.status();
+  const PointSet after = Applied(f.points, *edit);
+  double worst = 0.0, worst_border = 0.0;
+  for (Slot s = 0; s < f.points.slot_count(); ++s) {
+    const double sheet = s < lower_count ? 0.0 : gap;
+    const Eigen::Vector3f& q = after.positions()[after.SlotOf(f.points.id(s))];
+    const double off = std::abs(q.z() - sheet);
+    if (std::max(std::abs(q.x()), std::abs(q.y())) > 1.0 - 3.0 * spacing) {
+      worst_border = std::max(worst_border, off);
+    } else {
+      worst = std::max(worst, off);
+    }
+  }
+  std::printf(
+      "two sheets: worst distance from the own sheet %.3f spacings inside, %.3f along "
+      "the open border, %zu jumps refused\n",
+      worst / spacing, worst_border / spacing, stats.refused_jumps);
+  EXPECT_LE(worst, 0.75 * spacing);
+  // Along the open border the one-sided fits tilt, but no particle is thrown off.
+  EXPECT_LE(worst_border, 2.0 * spacing);
+}
+
 TEST(RelaxTest, SplatRadiiFollowTheNewSpacing) {
   const double spacing = 2.0 / std::sqrt(3000.0);
   PointSet set = UnevenPlane(3000, 30, 0.0, 4);
