@@ -47,7 +47,9 @@ void AddSelect(CommandSet& commands) {
             ctx, [&](Backend& b) { return Print(ctx, b.Select(args->session, *request)); });
       });
   sub->add_option("session", args->session, "session id or name")->required();
-  sub->add_option("--add", args->add_brush, "add the points inside this brush");
+  // --brush as every tool command spells it: the points inside are added.
+  sub->add_option("--add,--brush", args->add_brush,
+                  "add the points inside this brush (--brush: the same)");
   sub->add_option("--subtract", args->subtract_brush, "remove the points inside this brush");
   sub->add_flag("--clear", args->clear, "select nothing");
   sub->add_flag("--invert", args->invert, "select exactly the points that were not selected");

@@ -236,6 +236,12 @@ def edit_flow(cli, scan_path, points, name, work_dir, log):
     check(r["selected"] == len(alive) - len(selected), "select --invert: %d vs %d" % (r["selected"], len(alive) - len(selected)))
     r = cli.one("select", session, "--invert")
     check(r["selected"] == len(selected), "select --invert twice: %d vs %d" % (r["selected"], len(selected)))
+    # --brush is --add, as the tool commands spell a brush.
+    r = cli.one("select", session, "--brush", sub.spec())
+    both = selected | set(i for i in alive if sub.inside(points[i]))
+    check(r["selected"] == len(both), "select --brush: %d vs %d" % (r["selected"], len(both)))
+    r = cli.one("select", session, "--subtract", sub.spec())
+    check(r["selected"] == len(selected), "select --subtract again: %d vs %d" % (r["selected"], len(selected)))
     info = cli.one("info", session)
     check(info["selected"] == len(selected), "info: selected %d vs %d" % (info["selected"], len(selected)))
     log("selection: %d points" % len(selected))
