@@ -26,7 +26,9 @@ add_executable(scanclean-viewer
   brush_overlay.cc
   main.cc
   splat_view.cc
+  script_actions.cc
   viewer_app.cc
+  viewer_panels.cc
 )
 target_compile_options(scanclean-viewer PRIVATE ${SCANCLEAN_WARNINGS})
 # GL 3.3 core entry points straight from libGL (Mesa and libglvnd export them).

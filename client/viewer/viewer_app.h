@@ -66,6 +66,37 @@ class ViewerApp {
 
  private:
   absl::Status Execute(const ScriptLine& line, bool* quit);
+  // The script actions (script_actions.cc), one per verb of Execute's table.
+  absl::Status ActionConnect(const ScriptLine& line, bool* quit);
+  absl::Status ActionOpen(const ScriptLine& line, bool* quit);
+  absl::Status ActionSize(const ScriptLine& line, bool* quit);
+  absl::Status ActionView(const ScriptLine& line, bool* quit);
+  absl::Status ActionUp(const ScriptLine& line, bool* quit);
+  absl::Status ActionColor(const ScriptLine& line, bool* quit);
+  absl::Status ActionBudget(const ScriptLine& line, bool* quit);
+  absl::Status ActionBrush(const ScriptLine& line, bool* quit);
+  absl::Status ActionFollow(const ScriptLine& line, bool* quit);
+  absl::Status ActionPointer(const ScriptLine& line, bool* quit);
+  absl::Status ActionDrag(const ScriptLine& line, bool* quit);
+  absl::Status ActionSelect(const ScriptLine& line, bool* quit);
+  absl::Status ActionSlider(const ScriptLine& line, bool* quit);
+  absl::Status ActionRun(const ScriptLine& line, bool* quit);
+  absl::Status ActionWaitProgress(const ScriptLine& line, bool* quit);
+  absl::Status ActionCancel(const ScriptLine& line, bool* quit);
+  absl::Status ActionWaitTool(const ScriptLine& line, bool* quit);
+  absl::Status ActionLatency(const ScriptLine& line, bool* quit);
+  absl::Status ActionWatchLatency(const ScriptLine& line, bool* quit);
+  absl::Status ActionPick(const ScriptLine& line, bool* quit);
+  absl::Status ActionPresence(const ScriptLine& line, bool* quit);
+  absl::Status ActionWaitPresence(const ScriptLine& line, bool* quit);
+  absl::Status ActionUndoOrRedo(const ScriptLine& line, bool* quit);
+  absl::Status ActionStroke(const ScriptLine& line, bool* quit);
+  absl::Status ActionTool(const ScriptLine& line, bool* quit);
+  absl::Status ActionWaitVersion(const ScriptLine& line, bool* quit);
+  absl::Status ActionScreenshot(const ScriptLine& line, bool* quit);
+  absl::Status ActionFrames(const ScriptLine& line, bool* quit);
+  absl::Status ActionUiFrames(const ScriptLine& line, bool* quit);
+  absl::Status ActionQuit(const ScriptLine& line, bool* quit);
   // Waits until the replica has caught up with every version this viewer caused or was told
   // of, then uploads it if it changed.
   absl::Status Sync();

@@ -1,0 +1,41 @@
+// What the viewer's files share beside ViewerApp: its colours, the pace of presence updates,
+// the names of the drag actions that are not tools, and two small helpers.
+#ifndef SCANCLEAN_CLIENT_VIEWER_VIEWER_LOOK_H_
+#define SCANCLEAN_CLIENT_VIEWER_VIEWER_LOOK_H_
+
+#include <chrono>
+#include <string>
+
+#include "absl/strings/str_format.h"
+#include "server/core/brush.h"
+#include "server/core/types.h"
+
+namespace scanclean::viewer {
+
+inline constexpr Rgba kBackground{250, 250, 250, 255};  // as `scanclean render`
+inline constexpr Rgba kBrushColor{20, 110, 220, 255};
+inline constexpr Rgba kBrushOffSurface{150, 150, 150, 255};
+inline constexpr Rgba kOthersBrush{240, 140, 20, 255};
+inline constexpr Rgba kPickedMarker{150, 40, 200, 255};
+
+// Presence updates at most this often (the server's own minimum is 50 ms), and this often
+// while nothing moves, so that the others do not forget this viewer (their timeout is 30 s).
+inline constexpr auto kPresenceInterval = std::chrono::milliseconds(60);
+inline constexpr auto kPresenceHeartbeat = std::chrono::seconds(10);
+
+// The non-tool actions of a drag.
+inline constexpr char kSelectAdd[] = "select-add";
+inline constexpr char kSelectSubtract[] = "select-subtract";
+
+inline bool SameBrush(const Brush& a, const Brush& b) {
+  return a.shape == b.shape && a.center == b.center && a.half_extents == b.half_extents &&
+         a.rotation.coeffs() == b.rotation.coeffs();
+}
+
+inline std::string FormatPoint(const Eigen::Vector3d& p) {
+  return absl::StrFormat("[%.9g,%.9g,%.9g]", p.x(), p.y(), p.z());
+}
+
+}  // namespace scanclean::viewer
+
+#endif  // SCANCLEAN_CLIENT_VIEWER_VIEWER_LOOK_H_
