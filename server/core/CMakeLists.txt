@@ -32,6 +32,11 @@ scanclean_library(scanclean_core
     row_fit.cc
     scores.cc
     mls.cc
+    mls_kernels.cc
+    mls_passes.cc
+    mls_project.cc
+    mls_scales.cc
+    mls_surface.cc
     options.cc
     interpolate.cc
     ${SCANCLEAN_CORE_IO_SOURCES}

@@ -61,10 +61,10 @@ struct MlsOptions {
   bool stop_cycles = true;
   // Beyond the paper: with degree 2, blend the polynomial's height and slope at x_r towards
   // those of the plane fitted with the same weights, by the least-squares estimate of the
-  // blend with the smallest mean squared error (see ShrinkTowardsPlane in mls.cc). Where the
-  // samples cannot tell the quadratic terms from noise, the three extra coefficients only add
-  // variance, and the result moves towards the plane; where curvature dominates, it stays on
-  // the polynomial.
+  // blend with the smallest mean squared error (see ShrinkTowardsPlane in mls_project.cc).
+  // Where the samples cannot tell the quadratic terms from noise, the three extra coefficients
+  // only add variance, and the result moves towards the plane; where curvature dominates, it
+  // stays on the polynomial.
   bool shrink = false;
 
   static constexpr int kMinK = 3;
