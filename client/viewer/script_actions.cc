@@ -462,15 +462,10 @@ absl::Status ViewerApp::ActionStroke(const ScriptLine& line, bool* quit) {
   }
   absl::StatusOr<std::vector<client::ToolResult>> results = edits.WaitAll(options_.wait_timeout);
   if (!results.ok()) return results.status();
-  std::uint64_t removed = 0, changed = 0, added = 0;
-  for (const client::ToolResult& r : *results) {
-    expected_version_ = std::max(expected_version_, r.version);
-    removed += r.removed;
-    changed += r.changed;
-    added += r.added;
-  }
+  const EditTotals totals = SumResults(*results);
+  expected_version_ = std::max(expected_version_, totals.version);
   status_line_ = absl::StrFormat("stroke %s: %d steps, -%d ~%d +%d", stroke->tool, stroke->steps,
-                                 removed, changed, added);
+                                 totals.removed, totals.changed, totals.added);
   brush_.center = stroke->to;
   return absl::OkStatus();
 }

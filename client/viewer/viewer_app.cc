@@ -328,15 +328,11 @@ absl::Status ViewerApp::FinishStroke() {
   absl::StatusOr<std::vector<client::ToolResult>> results =
       stroke->edits->WaitAll(options_.wait_timeout);
   if (!results.ok()) return results.status();
-  std::uint64_t removed = 0, changed = 0, added = 0;
-  for (const client::ToolResult& r : *results) {
-    expected_version_ = std::max(expected_version_, r.version);
-    removed += r.removed;
-    changed += r.changed;
-    added += r.added;
-  }
-  status_line_ = absl::StrFormat("%s: %d brushes, -%d ~%d +%d", stroke->action,
-                                 stroke->centres.size(), removed, changed, added);
+  const EditTotals totals = SumResults(*results);
+  expected_version_ = std::max(expected_version_, totals.version);
+  status_line_ =
+      absl::StrFormat("%s: %d brushes, -%d ~%d +%d", stroke->action, stroke->centres.size(),
+                      totals.removed, totals.changed, totals.added);
   return absl::OkStatus();
 }
 

@@ -1,12 +1,16 @@
 // What the viewer's files share beside ViewerApp: its colours, the pace of presence updates,
-// the names of the drag actions that are not tools, and two small helpers.
+// the names of the drag actions that are not tools, and small helpers.
 #ifndef SCANCLEAN_CLIENT_VIEWER_VIEWER_LOOK_H_
 #define SCANCLEAN_CLIENT_VIEWER_VIEWER_LOOK_H_
 
+#include <algorithm>
 #include <chrono>
+#include <cstdint>
 #include <string>
+#include <vector>
 
 #include "absl/strings/str_format.h"
+#include "client/lib/session_handle.h"
 #include "server/core/brush.h"
 #include "server/core/types.h"
 
@@ -34,6 +38,23 @@ inline bool SameBrush(const Brush& a, const Brush& b) {
 
 inline std::string FormatPoint(const Eigen::Vector3d& p) {
   return absl::StrFormat("[%.9g,%.9g,%.9g]", p.x(), p.y(), p.z());
+}
+
+// What the answers of one stroke's tool requests add up to: the last version and the points
+// removed, changed and added.
+struct EditTotals {
+  std::uint64_t version = 0, removed = 0, changed = 0, added = 0;
+};
+
+inline EditTotals SumResults(const std::vector<client::ToolResult>& results) {
+  EditTotals t;
+  for (const client::ToolResult& r : results) {
+    t.version = std::max(t.version, r.version);
+    t.removed += r.removed;
+    t.changed += r.changed;
+    t.added += r.added;
+  }
+  return t;
 }
 
 }  // namespace scanclean::viewer
