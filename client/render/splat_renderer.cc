@@ -236,7 +236,7 @@ Eigen::AlignedBox3d WorldBounds(const PointSet& set) {
 absl::StatusOr<PointColors> ColorPoints(const PointSet& set, std::span<const Slot> slots,
                                         const ColorBy& color_by, UpAxis up,
                                         std::optional<std::pair<double, double>> scalar_range,
-                                        std::span<const PointId> selected, Rgba selection_color) {
+                                        std::span<const IdMark> marks) {
   ColorBy::Kind kind = color_by.kind;
   if (kind == ColorBy::Kind::kAuto)
     kind = set.has_colors() ? ColorBy::Kind::kRgb : ColorBy::Kind::kHeight;
@@ -303,16 +303,19 @@ absl::StatusOr<PointColors> ColorPoints(const PointSet& set, std::span<const Slo
   }
   const double inv_span = hi > lo ? 1.0 / (hi - lo) : 0.0;
 
-  std::vector<bool> is_selected;
-  if (!selected.empty()) {
-    is_selected.assign(set.next_id(), false);
-    for (PointId id : selected) {
-      if (id < is_selected.size()) is_selected[id] = true;
+  // mark_of[id]: 1 + the index of the first mark that holds id, 0 for none.
+  std::vector<std::uint8_t> mark_of;
+  const std::size_t mark_count = std::min<std::size_t>(marks.size(), 255);
+  for (std::size_t m = mark_count; m-- > 0;) {
+    if (marks[m].ids.empty()) continue;
+    if (mark_of.empty()) mark_of.assign(set.next_id(), 0);
+    for (PointId id : marks[m].ids) {
+      if (id < mark_of.size()) mark_of[id] = static_cast<std::uint8_t>(m + 1);
     }
   }
   const Rgba neutral{185, 185, 190, 255};
   auto base_color = [&](Slot s) -> Rgba {
-    if (!is_selected.empty() && is_selected[set.id(s)]) return selection_color;
+    if (!mark_of.empty() && mark_of[set.id(s)] != 0) return marks[mark_of[set.id(s)] - 1].color;
     switch (kind) {
       case ColorBy::Kind::kRgb:
         return set.colors()[s];
@@ -484,8 +487,9 @@ absl::StatusOr<Image> RenderPoints(const PointSet& set, const RenderOptions& o,
   // --- Colours --------------------------------------------------------------------------
   std::vector<Slot> slots(projected.size());
   for (std::size_t i = 0; i < projected.size(); ++i) slots[i] = projected[i].slot;
-  absl::StatusOr<PointColors> colors =
-      ColorPoints(set, slots, o.color_by, o.up, o.scalar_range, selected, o.selection_color);
+  const IdMark selection{selected, o.selection_color};
+  absl::StatusOr<PointColors> colors = ColorPoints(set, slots, o.color_by, o.up, o.scalar_range,
+                                                   std::span<const IdMark>(&selection, 1));
   if (!colors.ok()) return colors.status();
 
   float dmin = std::numeric_limits<float>::infinity();

@@ -88,8 +88,15 @@ struct RenderStats {
   double milliseconds = 0.0;
 };
 
+// Ids drawn in one colour over a colouring.
+struct IdMark {
+  std::span<const PointId> ids;
+  Rgba color;
+};
+
 // The colour of each of `slots` under `color_by` (kAuto: rgb when the points have colours,
-// else height), with `selected` ids in `selection_color`. Scalars run through ScalarRamp over
+// else height), with the ids of each of `marks` in its colour (an earlier mark wins where
+// they overlap). Scalars run through ScalarRamp over
 // `scalar_range`, or over the range of the finite values at `slots`. InvalidArgument for a
 // colouring the points lack (rgb, normal, an unknown attribute). Shared by RenderPoints and
 // the viewer, so that both colour a point alike.
@@ -102,7 +109,7 @@ struct PointColors {
 absl::StatusOr<PointColors> ColorPoints(const PointSet& set, std::span<const Slot> slots,
                                         const ColorBy& color_by, UpAxis up,
                                         std::optional<std::pair<double, double>> scalar_range,
-                                        std::span<const PointId> selected, Rgba selection_color);
+                                        std::span<const IdMark> marks);
 
 // Renders the live points of `set`; `selected` (ids, any order) are drawn in
 // selection_color. InvalidArgument for an unknown attribute or bad options.

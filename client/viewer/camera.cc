@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <numbers>
 
 namespace scanclean::viewer {
@@ -29,8 +30,10 @@ Eigen::Vector3d OnBall(double x, double y) {
 }  // namespace
 
 Camera Camera::Fit(const render::View& view, render::UpAxis up,
-                   const Eigen::AlignedBox3d& world_box, int width, int height, double margin) {
+                   const Eigen::AlignedBox3d& world_box, int width, int height,
+                   double field_of_view, double margin) {
   Camera cam;
+  cam.SetFieldOfView(field_of_view);
   cam.to_zup_ = ToZUpMatrix(up);
   cam.width_ = std::max(1, width);
   cam.height_ = std::max(1, height);
@@ -72,6 +75,42 @@ void Camera::FitTo(const Eigen::AlignedBox3d& world_box, double margin) {
   const double usable_h = std::max(1.0, height_ * (1.0 - 2.0 * margin));
   scale_ = std::min(usable_w / (2.0 * reach_r), usable_h / (2.0 * reach_u));
   depth_half_ = std::max(4.0 * radius, 1e-6);
+  if (!perspective() || box.isEmpty()) return;
+  // In perspective the eye sits at k / scale from the target (k = height / 2 / tan(fov / 2)),
+  // and a corner at camera offset (x, y, z) shows |x| k s / (k - z s) pixels off the centre:
+  // that stays within half the usable width for s <= (w/2) k / (|x| k + (w/2) z), likewise
+  // for y. The eye also stays out of the box (k / s > z).
+  const double k = 0.5 * height_ / std::tan(0.5 * fov_deg_ * kDegree);
+  for (int c = 0; c < 8; ++c) {
+    const Eigen::Vector3d q =
+        axes_ * (box.corner(static_cast<Eigen::AlignedBox3d::CornerType>(c)) - target_);
+    const double half[2] = {0.5 * usable_w, 0.5 * usable_h};
+    for (int axis = 0; axis < 2; ++axis) {
+      const double denominator = std::abs(q[axis]) * k + half[axis] * q.z();
+      if (denominator > 0.0) scale_ = std::min(scale_, half[axis] * k / denominator);
+    }
+    if (q.z() > 0.0) scale_ = std::min(scale_, k / (1.05 * q.z()));
+  }
+}
+
+void Camera::SetFieldOfView(double degrees) {
+  fov_deg_ = degrees > 0.0 ? std::clamp(degrees, 5.0, 120.0) : 0.0;
+}
+
+double Camera::EyeDistance() const {
+  return 0.5 * height_ / scale_ / std::tan(0.5 * fov_deg_ * kDegree);
+}
+
+void Camera::NearFar(double* near, double* far) const {
+  const double d = EyeDistance();
+  *far = d + depth_half_;
+  *near = std::max(d - depth_half_, 0.01 * d);
+}
+
+double Camera::SizeScale() const { return perspective() ? scale_ * EyeDistance() : scale_; }
+
+Eigen::Vector3d Camera::ToCamera(const Eigen::Vector3d& world) const {
+  return axes_ * (to_zup_ * world - target_);
 }
 
 void Camera::Resize(int width, int height) {
@@ -115,14 +154,30 @@ Eigen::Matrix4f Camera::LocalToClip(const Eigen::Vector3d& origin) const {
   // camera = axes * (to_zup * (origin + local) - target)
   const Eigen::Matrix3d rot = WorldToCamera();
   const Eigen::Vector3d offset = axes_ * (to_zup_ * origin - target_);
-  Eigen::Matrix4d m = Eigen::Matrix4d::Identity();
-  const double sx = scale_ / (0.5 * width_);
-  const double sy = scale_ / (0.5 * height_);
-  const double sz = -1.0 / depth_half_;  // nearer (larger toward) -> smaller depth
-  const Eigen::Vector3d scales(sx, sy, sz);
-  m.topLeftCorner<3, 3>() = scales.asDiagonal() * rot;
-  m.topRightCorner<3, 1>() = scales.asDiagonal() * offset;
-  return m.cast<float>();
+  Eigen::Matrix4d to_camera = Eigen::Matrix4d::Identity();
+  to_camera.topLeftCorner<3, 3>() = rot;
+  to_camera.topRightCorner<3, 1>() = offset;
+  Eigen::Matrix4d projection = Eigen::Matrix4d::Zero();
+  if (!perspective()) {
+    projection(0, 0) = scale_ / (0.5 * width_);
+    projection(1, 1) = scale_ / (0.5 * height_);
+    projection(2, 2) = -1.0 / depth_half_;  // nearer (larger toward) -> smaller depth
+    projection(3, 3) = 1.0;
+  } else {
+    // OpenGL's frustum about the eye at (0, 0, d) in camera coordinates: eye z = z - d.
+    const double d = EyeDistance();
+    double n = 0.0, f = 0.0;
+    NearFar(&n, &f);
+    const double a = -(f + n) / (f - n);
+    const double b = -2.0 * f * n / (f - n);
+    projection(0, 0) = d * scale_ / (0.5 * width_);
+    projection(1, 1) = d * scale_ / (0.5 * height_);
+    projection(2, 2) = a;
+    projection(2, 3) = b - a * d;
+    projection(3, 2) = -1.0;
+    projection(3, 3) = d;
+  }
+  return (projection * to_camera).cast<float>();
 }
 
 Eigen::Vector3d Camera::Unproject(double x, double y) const {
@@ -132,19 +187,44 @@ Eigen::Vector3d Camera::Unproject(double x, double y) const {
 }
 
 Eigen::Vector2d Camera::Project(const Eigen::Vector3d& world) const {
-  const Eigen::Vector3d q = to_zup_ * world - target_;
-  return {0.5 * width_ + axes_.row(0).dot(q) * scale_,
-          0.5 * height_ - axes_.row(1).dot(q) * scale_};
+  const Eigen::Vector3d c = ToCamera(world);
+  double pixels = scale_;
+  if (perspective()) {
+    const double d = EyeDistance();
+    const double w = d - c.z();
+    if (!(w > 0.0)) return Eigen::Vector2d::Constant(std::numeric_limits<double>::quiet_NaN());
+    pixels *= d / w;
+  }
+  return {0.5 * width_ + c.x() * pixels, 0.5 * height_ - c.y() * pixels};
 }
 
 double Camera::DepthOf(const Eigen::Vector3d& world) const {
-  const double toward = axes_.row(2).dot(to_zup_ * world - target_);
-  return 0.5 * (1.0 - toward / depth_half_);
+  const double toward = ToCamera(world).z();
+  if (!perspective()) return 0.5 * (1.0 - toward / depth_half_);
+  const double d = EyeDistance();
+  double n = 0.0, f = 0.0;
+  NearFar(&n, &f);
+  const double eye_z = toward - d;
+  const double ndc = (-(f + n) / (f - n) * eye_z - 2.0 * f * n / (f - n)) / -eye_z;
+  return 0.5 * (ndc + 1.0);
 }
 
 Eigen::Vector3d Camera::UnprojectDepth(double x, double y, double depth) const {
-  const double toward = (1.0 - 2.0 * depth) * depth_half_;
-  return Unproject(x, y) + to_zup_.transpose() * axes_.row(2).transpose() * toward;
+  if (!perspective()) {
+    const double toward = (1.0 - 2.0 * depth) * depth_half_;
+    return Unproject(x, y) + to_zup_.transpose() * axes_.row(2).transpose() * toward;
+  }
+  // The inverse of DepthOf along the ray through the pixel: ndc = (a z_eye + b) / -z_eye.
+  const double d = EyeDistance();
+  double n = 0.0, f = 0.0;
+  NearFar(&n, &f);
+  const double a = -(f + n) / (f - n);
+  const double b = -2.0 * f * n / (f - n);
+  const double eye_z = -b / (2.0 * depth - 1.0 + a);
+  const double w = -eye_z;
+  const Eigen::Vector3d c((x - 0.5 * width_) * w / (d * scale_),
+                          (0.5 * height_ - y) * w / (d * scale_), eye_z + d);
+  return to_zup_.transpose() * (target_ + axes_.transpose() * c);
 }
 
 Eigen::Vector3d Camera::ViewDirection() const {

@@ -65,6 +65,26 @@ absl::Status ViewerApp::ActionView(const ScriptLine& line, bool* quit) {
   return absl::OkStatus();
 }
 
+absl::Status ViewerApp::ActionProjection(const ScriptLine& line, bool* quit) {
+  const std::vector<std::string>& w = line.words;
+  constexpr char kUsage[] = "projection orthographic|perspective [DEGREES]";
+  if (w.size() < 2 || w.size() > 3 || (w[1] != "orthographic" && w[1] != "perspective") ||
+      (w[1] == "orthographic" && w.size() == 3)) {
+    return absl::InvalidArgumentError(absl::StrCat("usage: ", kUsage));
+  }
+  if (w.size() == 3) {
+    double degrees = 0.0;
+    if (!absl::SimpleAtod(w[2], &degrees) || !(degrees >= 5.0 && degrees <= 120.0)) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("projection: the field of view must be 5 to 120 degrees, not '", w[2], "'"));
+    }
+    perspective_fov_ = degrees;
+  }
+  SetPerspective(w[1] == "perspective");
+  if (camera_fitted_) FitCamera();
+  return absl::OkStatus();
+}
+
 absl::Status ViewerApp::ActionUp(const ScriptLine& line, bool* quit) {
   const std::vector<std::string>& w = line.words;
   if (absl::Status s = NeedWords(line, 2, "up z|y"); !s.ok()) return s;
@@ -566,6 +586,7 @@ absl::Status ViewerApp::Execute(const ScriptLine& line, bool* quit) {
       {"size", &ViewerApp::ActionSize},
       {"view", &ViewerApp::ActionView},
       {"up", &ViewerApp::ActionUp},
+      {"projection", &ViewerApp::ActionProjection},
       {"color", &ViewerApp::ActionColor},
       {"budget", &ViewerApp::ActionBudget},
       {"brush", &ViewerApp::ActionBrush},

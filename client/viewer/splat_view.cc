@@ -20,13 +20,14 @@ layout(location = 2) in vec4 a_color;
 layout(location = 3) in float a_radius;
 uniform mat4 u_clip;
 uniform mat3 u_to_camera;
-uniform float u_pixels_per_unit;
+uniform float u_size_scale;
 uniform float u_max_size;
 out vec3 v_normal;
 out vec4 v_color;
 void main() {
   gl_Position = u_clip * vec4(a_position, 1.0);
-  gl_PointSize = clamp(2.0 * a_radius * u_pixels_per_unit, 1.0, u_max_size);
+  // Pixels per world unit at this depth: constant in an orthographic view (w = 1).
+  gl_PointSize = clamp(2.0 * a_radius * u_size_scale / gl_Position.w, 1.0, u_max_size);
   v_normal = u_to_camera * a_normal;
   v_color = a_color;
 }
@@ -119,7 +120,7 @@ absl::Status SplatView::Init() {
   program_ = *program;
   u_clip_ = glGetUniformLocation(program_, "u_clip");
   u_to_camera_ = glGetUniformLocation(program_, "u_to_camera");
-  u_pixels_ = glGetUniformLocation(program_, "u_pixels_per_unit");
+  u_pixels_ = glGetUniformLocation(program_, "u_size_scale");
   u_max_size_ = glGetUniformLocation(program_, "u_max_size");
   u_light_ = glGetUniformLocation(program_, "u_light");
   GLfloat range[2] = {1.0f, 64.0f};
@@ -145,7 +146,7 @@ absl::Status SplatView::Init() {
 }
 
 absl::Status SplatView::Upload(const PointSet& set, const SplatStyle& style,
-                               std::span<const PointId> highlighted, Rgba highlight_color) {
+                               std::span<const render::IdMark> marks) {
   live_ = set.size();
   std::vector<Slot> slots;
   const std::size_t budget = std::max<std::size_t>(1, style.point_budget);
@@ -156,8 +157,8 @@ absl::Status SplatView::Upload(const PointSet& set, const SplatStyle& style,
     if (!set.is_live(s)) continue;
     if (k++ % stride == 0) slots.push_back(s);
   }
-  absl::StatusOr<render::PointColors> colors = render::ColorPoints(
-      set, slots, style.color_by, style.up, std::nullopt, highlighted, highlight_color);
+  absl::StatusOr<render::PointColors> colors =
+      render::ColorPoints(set, slots, style.color_by, style.up, std::nullopt, marks);
   if (!colors.ok()) return colors.status();
   color_note_ = colors->note;
 
@@ -213,7 +214,7 @@ void SplatView::Draw(const Camera& camera) const {
   const Eigen::Matrix3f to_camera = camera.WorldToCamera().cast<float>();
   glUniformMatrix4fv(u_clip_, 1, GL_FALSE, clip.data());  // Eigen is column-major, as GL
   glUniformMatrix3fv(u_to_camera_, 1, GL_FALSE, to_camera.data());
-  glUniform1f(u_pixels_, static_cast<float>(camera.pixels_per_unit()));
+  glUniform1f(u_pixels_, static_cast<float>(camera.SizeScale()));
   glUniform1f(u_max_size_, max_point_size_);
   // A headlight a little above and left of the eye, as the software renderer's.
   const Eigen::Vector3f light = Eigen::Vector3f(-0.25f, 0.35f, 1.0f).normalized();

@@ -46,11 +46,10 @@ class SplatView {
 
   // Compiles the shaders and creates the buffers.
   absl::Status Init();
-  // Rebuilds the vertex buffer from the live points of `set`; `highlighted` ids are drawn in
-  // `highlight_color`. InvalidArgument for a colouring the points lack.
+  // Rebuilds the vertex buffer from the live points of `set`, the ids of `marks` in their
+  // colours (render::ColorPoints). InvalidArgument for a colouring the points lack.
   absl::Status Upload(const PointSet& set, const SplatStyle& style,
-                      std::span<const PointId> highlighted = {},
-                      Rgba highlight_color = Rgba{230, 30, 40, 255});
+                      std::span<const render::IdMark> marks = {});
   // Forgets the disc radius estimated from the points (for a new session). The estimate is
   // made once per session, so that a picture does not change outside the edited region.
   void ResetSpacing() { spacing_ = 0.0f; }

@@ -139,7 +139,6 @@ absl::Status ViewerApp::Joined() {
   camera_fitted_ = false;
   splats_->ResetSpacing();
   selection_.clear();
-  highlighted_.clear();
   // The drag's actions: the eraser and the selection first, then every other tool that
   // takes a brush, as ListTools names them.
   stroke_actions_ = {"erase", kSelectAdd, kSelectSubtract};
@@ -170,7 +169,8 @@ absl::Status ViewerApp::Refresh(bool force) {
   watch_->WithReplica([&](const client::Replica& replica) {
     if (!replica.ready()) return;
     if (!force && !style_dirty_ && shown_any_ && replica.version() == shown_version_) return;
-    status = splats_->Upload(replica.points(), style_, highlighted_);
+    const render::IdMark marks[] = {{preview_ids_, kPreviewColor}, {selection_, kSelectionColor}};
+    status = splats_->Upload(replica.points(), style_, marks);
     shown_version_ = replica.version();
     shown_any_ = true;
     style_dirty_ = false;
@@ -215,9 +215,12 @@ Eigen::AlignedBox3d ViewerApp::ReplicaBounds() const {
 }
 
 void ViewerApp::FitCamera() {
-  camera_ = Camera::Fit(view_, style_.up, ReplicaBounds(), camera_.width(), camera_.height());
+  camera_ = Camera::Fit(view_, style_.up, ReplicaBounds(), camera_.width(), camera_.height(),
+                        camera_.field_of_view());
   camera_fitted_ = true;
 }
+
+void ViewerApp::SetPerspective(bool on) { camera_.SetFieldOfView(on ? perspective_fov_ : 0.0); }
 
 absl::Status ViewerApp::ApplyTool(const std::string& tool,
                                   const client::SessionHandle::Params& params,
@@ -538,12 +541,7 @@ bool ViewerApp::UpdatePreview(bool force) {
   return true;
 }
 
-void ViewerApp::UpdateHighlight() {
-  highlighted_.clear();
-  std::set_union(selection_.begin(), selection_.end(), preview_ids_.begin(), preview_ids_.end(),
-                 std::back_inserter(highlighted_));
-  style_dirty_ = true;
-}
+void ViewerApp::UpdateHighlight() { style_dirty_ = true; }
 
 double ViewerApp::PickRadiusPx() const {
   return splats_->max_radius() * camera_.pixels_per_unit() + 1.0;
@@ -635,6 +633,10 @@ void ViewerApp::HandleInput() {
     if (io.MouseWheel != 0.0f) {
       if (brush_mode_ && io.KeyAlt) {
         brush_ = ResizeBrush(brush_, camera_, std::pow(1.1, io.MouseWheel), false, 1e-9, 1e9);
+      } else if (io.KeyShift && camera_.perspective()) {
+        // As MeshLab: Shift + wheel widens or narrows the field of view.
+        perspective_fov_ = std::clamp(perspective_fov_ - 5.0 * io.MouseWheel, 5.0, 120.0);
+        SetPerspective(true);
       } else {
         camera_.ZoomAt(x, y, std::pow(1.15, io.MouseWheel));
       }
@@ -675,6 +677,7 @@ void ViewerApp::HandleInput() {
   if (io.KeyCtrl && pressed(GLFW_KEY_Y)) QueueUndo(true);
   if (io.KeyCtrl) return;
   if (ImGui::IsKeyPressed(GLFW_KEY_F, false)) FitCamera();
+  if (ImGui::IsKeyPressed(GLFW_KEY_P, false)) SetPerspective(!camera_.perspective());
   if (ImGui::IsKeyPressed(GLFW_KEY_B, false)) brush_mode_ = !brush_mode_;
   if (!brush_mode_) return;
   EnsureBrush();

@@ -28,6 +28,7 @@
 #include "client/viewer/script.h"
 #include "client/viewer/splat_view.h"
 #include "client/viewer/tool_form.h"
+#include "client/viewer/viewer_look.h"
 #include "server/core/brush.h"
 
 namespace scanclean::viewer {
@@ -72,6 +73,7 @@ class ViewerApp {
   absl::Status ActionSize(const ScriptLine& line, bool* quit);
   absl::Status ActionView(const ScriptLine& line, bool* quit);
   absl::Status ActionUp(const ScriptLine& line, bool* quit);
+  absl::Status ActionProjection(const ScriptLine& line, bool* quit);
   absl::Status ActionColor(const ScriptLine& line, bool* quit);
   absl::Status ActionBudget(const ScriptLine& line, bool* quit);
   absl::Status ActionBrush(const ScriptLine& line, bool* quit);
@@ -181,6 +183,9 @@ class ViewerApp {
   void DrawMarkers();
   Eigen::AlignedBox3d ReplicaBounds() const;
   void FitCamera();
+  // Perspective at perspective_fov_ (P, the view panel, the script's `projection`), or
+  // orthographic; the target and the scale on its plane stay.
+  void SetPerspective(bool on);
   void HandleInput();
   void DrawUi();
   void DrawBrushPanel();
@@ -202,6 +207,7 @@ class ViewerApp {
   render::View view_;
   Camera camera_;
   bool camera_fitted_ = false;
+  double perspective_fov_ = kDefaultFieldOfView;  // the field of view when perspective is on
   Brush brush_;
   bool brush_given_ = false;  // by a script or the pointer; else EnsureBrush sizes one
   bool brush_mode_ = false;   // left drag strokes instead of orbiting (B)
@@ -215,8 +221,7 @@ class ViewerApp {
   DepthWindow pointer_depth_;  // read after drawing the splats, used by the next frame
   std::unique_ptr<BrushOverlay> overlay_;
   CallQueue calls_;
-  std::vector<PointId> selection_;    // this client's selection as mirrored here, ascending
-  std::vector<PointId> highlighted_;  // the selection and the outlier preview
+  std::vector<PointId> selection_;  // this client's selection as mirrored here, ascending
 
   std::vector<ToolForm> forms_;
   int panel_scope_ = 0;  // all, selection, brush

@@ -21,6 +21,13 @@ inline constexpr Rgba kBrushColor{20, 110, 220, 255};
 inline constexpr Rgba kBrushOffSurface{150, 150, 150, 255};
 inline constexpr Rgba kOthersBrush{240, 140, 20, 255};
 inline constexpr Rgba kPickedMarker{150, 40, 200, 255};
+// The outlier preview (the points a cut would remove) in red, as the paper's Fig. 5; this
+// viewer's selection in teal, told apart from the red by hue and by lightness (also for red-
+// green colour blindness). A point in both shows the preview.
+inline constexpr Rgba kPreviewColor{230, 30, 40, 255};
+inline constexpr Rgba kSelectionColor{0, 165, 165, 255};
+// Perspective's vertical field of view when it is switched on, in degrees.
+inline constexpr double kDefaultFieldOfView = 40.0;
 
 // Presence updates at most this often (the server's own minimum is 50 ms), and this often
 // while nothing moves, so that the others do not forget this viewer (their timeout is 30 s).

@@ -231,6 +231,17 @@ void ViewerApp::DrawUi() {
     style_.point_budget = static_cast<std::size_t>(budget_k) * 1000;
     style_dirty_ = true;
   }
+  bool perspective = camera_.perspective();
+  if (ImGui::Checkbox("perspective (P)", &perspective)) SetPerspective(perspective);
+  if (perspective) {
+    ImGui::SameLine();
+    float fov = static_cast<float>(perspective_fov_);
+    ImGui::SetNextItemWidth(120);
+    if (ImGui::SliderFloat("field of view", &fov, 5.0f, 120.0f, "%.0f deg")) {
+      perspective_fov_ = fov;
+      SetPerspective(true);
+    }
+  }
   if (ImGui::Button("fit (F)")) FitCamera();
   ImGui::SameLine();
   for (const char* v : {"front", "top", "iso"}) {
@@ -252,7 +263,7 @@ void ViewerApp::DrawUi() {
   DrawToolPanels();
   DrawRunning();
   if (!status_line_.empty()) ImGui::TextWrapped("%s", status_line_.c_str());
-  ImGui::TextDisabled("left: orbit, right/middle: pan, wheel: zoom");
+  ImGui::TextDisabled("left: orbit, right/middle: pan, wheel: zoom, shift+wheel: field of view");
   ImGui::End();
 }
 

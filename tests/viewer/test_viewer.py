@@ -204,8 +204,11 @@ def front_pixel(points, p):
 def case_silhouette(args, tmp):
     import json
     shot = os.path.join(tmp, "viewer.png")
+    wide = os.path.join(tmp, "viewer-perspective.png")
     out = run_viewer(args, f"size {SIZE[0]}x{SIZE[1]}\nup y\nview front\nscreenshot {shot}\n"
-                     "pick 200.5,150.5\npick 3,3\nquit\n", extra=[args.scan]).stdout.decode()
+                     "pick 200.5,150.5\npick 3,3\nprojection perspective\n"
+                     f"screenshot {wide}\npick 200.5,150.5\nquit\n",
+                     extra=[args.scan]).stdout.decode()
     picks = [json.loads(l) for l in out.splitlines() if l.startswith('{"pick"')]
     points = read_ascii_ply_vertices(args.scan)
     hit = picks[0]["point"]
@@ -225,6 +228,13 @@ def case_silhouette(args, tmp):
     print(f"silhouette IoU {score:.3f} ({covered} pixels covered by the viewer)")
     assert covered > 0.05 * SIZE[0] * SIZE[1], "the viewer drew (almost) nothing"
     assert score >= 0.9, f"IoU {score:.3f} < 0.9"
+    # Perspective (40 degrees, the default), fitted again: the same bunny, not the same picture, and a
+    # click still picks a point of it.
+    _, _, c = read_png(wide)
+    alike = iou(mask(a), mask(c))
+    print(f"perspective: IoU {alike:.3f} with the orthographic picture, pick {picks[2]['point']}")
+    assert 0.5 < alike < 0.995, f"perspective silhouette IoU {alike:.3f}"
+    assert picks[2]["point"] is not None
 
 
 def case_stroke(args, tmp, second_viewer):
@@ -347,8 +357,14 @@ def case_drag(args, tmp):
         _, _, erased = read_png(shot + "-erased.png")
         _, _, undone = read_png(shot + "-undone.png")
         _, _, redone = read_png(shot + "-redone.png")
-        # The selection is drawn in red (and stays so after the undo brings it back).
+        # The selection is drawn in teal, not in the outlier preview's red (and stays so after
+        # the undo brings it back). The scan has no normals: its discs are not shaded.
         shown_red = changed_pixels(dragged, selected)
+        teal = lambda rows: sum(px == (0, 165, 165) for row in rows for px in row)
+        red = lambda rows: sum(px == (230, 30, 40) for row in rows for px in row)
+        print(f"selection: {teal(selected)} teal pixels, {red(selected)} red")
+        assert teal(dragged) == 0 and teal(selected) >= 0.8 * shown_red, "selection colour"
+        assert red(selected) == 0, "the selection is drawn in the preview's red"
         erase_change = changed_pixels(selected, erased)
         print(f"selection drawn over {shown_red} pixels, its erase changed {erase_change}; after "
               f"undo {changed_pixels(selected, undone)} differ from before it, after redo "

@@ -14,7 +14,15 @@ namespace {
 Eigen::Vector2d ToPixel(const Camera& cam, const Eigen::Vector3d& world) {
   const Eigen::Vector4f clip = cam.LocalToClip(Eigen::Vector3d::Zero()) *
                                Eigen::Vector4f(world.x(), world.y(), world.z(), 1.0f);
-  return {(clip.x() + 1.0) * 0.5 * cam.width(), (1.0 - clip.y()) * 0.5 * cam.height()};
+  return {(clip.x() / clip.w() + 1.0) * 0.5 * cam.width(),
+          (1.0 - clip.y() / clip.w()) * 0.5 * cam.height()};
+}
+
+// The window depth the GL pipeline gives a world point.
+double ToDepth(const Camera& cam, const Eigen::Vector3d& world) {
+  const Eigen::Vector4f clip = cam.LocalToClip(Eigen::Vector3d::Zero()) *
+                               Eigen::Vector4f(world.x(), world.y(), world.z(), 1.0f);
+  return 0.5 * (clip.z() / clip.w() + 1.0);
 }
 
 TEST(CameraTest, FitFramesTheBoxAsTheRendererDoes) {
@@ -32,6 +40,68 @@ TEST(CameraTest, FitFramesTheBoxAsTheRendererDoes) {
   const Camera ycam = Camera::Fit(render::View{}, render::UpAxis::kY, box, 200, 100);
   EXPECT_NEAR(ToPixel(ycam, {0, 1, 0}).y(), 4.0, 1e-4);
   EXPECT_LT(ycam.ViewDirection().z(), -0.99);
+}
+
+// Perspective: Project, DepthOf and UnprojectDepth agree with the clip matrix the shaders
+// use, near things look larger, and a fit keeps every corner of the box in the image.
+TEST(CameraTest, PerspectiveAgreesWithItsClipMatrix) {
+  const Eigen::AlignedBox3d box(Eigen::Vector3d(-2, -1, 0), Eigen::Vector3d(2, 1, 1.5));
+  const Camera cam = Camera::Fit(*render::ParseView("iso"), render::UpAxis::kZ, box, 640, 480,
+                                 /*field_of_view=*/40.0);
+  ASSERT_TRUE(cam.perspective());
+  EXPECT_DOUBLE_EQ(cam.field_of_view(), 40.0);
+  for (int c = 0; c < 8; ++c) {
+    const Eigen::Vector3d p = box.corner(static_cast<Eigen::AlignedBox3d::CornerType>(c));
+    const Eigen::Vector2d pixel = cam.Project(p);
+    EXPECT_NEAR(pixel.x(), ToPixel(cam, p).x(), 1e-2);
+    EXPECT_NEAR(pixel.y(), ToPixel(cam, p).y(), 1e-2);
+    EXPECT_NEAR(cam.DepthOf(p), ToDepth(cam, p), 1e-5);
+    EXPECT_GT(cam.DepthOf(p), 0.0);
+    EXPECT_LT(cam.DepthOf(p), 1.0);
+    // In the image, with the 4 % margin (within a pixel).
+    EXPECT_GE(pixel.x(), 0.04 * 640 - 1.0);
+    EXPECT_LE(pixel.x(), 0.96 * 640 + 1.0);
+    EXPECT_GE(pixel.y(), 0.04 * 480 - 1.0);
+    EXPECT_LE(pixel.y(), 0.96 * 480 + 1.0);
+    const Eigen::Vector3d back = cam.UnprojectDepth(pixel.x(), pixel.y(), cam.DepthOf(p));
+    EXPECT_LT((back - p).norm(), 1e-9);
+  }
+  // Two equal offsets, one nearer the eye: the nearer one is further from the centre.
+  const Eigen::Vector3d toward = -cam.ViewDirection();
+  const Eigen::Vector3d side = cam.WorldToCamera().row(0).transpose();
+  const Eigen::Vector3d centre = box.center();
+  const Eigen::Vector2d mid = cam.Project(centre);
+  const double near_offset = (cam.Project(centre + toward + 0.5 * side) - mid).norm();
+  const double far_offset = (cam.Project(centre - toward + 0.5 * side) - mid).norm();
+  EXPECT_GT(near_offset, 1.1 * far_offset);
+  // On the target's plane a world length is pixels_per_unit pixels, as the splats size it.
+  const double w = (cam.LocalToClip(Eigen::Vector3d::Zero()) *
+                    Eigen::Vector4f(centre.x(), centre.y(), centre.z(), 1.0f))
+                       .w();
+  EXPECT_NEAR(cam.SizeScale() / w, cam.pixels_per_unit(), 1e-4 * cam.pixels_per_unit());
+  // Behind the eye: no pixel.
+  const Eigen::Vector3d behind = centre + toward * 1e3;
+  EXPECT_TRUE(std::isnan(cam.Project(behind).x()));
+  // Back to orthographic: the same target plane, drawn at the same scale.
+  Camera ortho = cam;
+  ortho.SetFieldOfView(0.0);
+  EXPECT_FALSE(ortho.perspective());
+  EXPECT_LT((ortho.Project(centre) - mid).norm(), 1e-6);
+  EXPECT_DOUBLE_EQ(ortho.SizeScale(), ortho.pixels_per_unit());
+}
+
+TEST(CameraTest, PerspectiveZoomMovesTowardThePointUnderTheCursor) {
+  const Eigen::AlignedBox3d box(Eigen::Vector3d(0, 0, 0), Eigen::Vector3d(3, 1, 2));
+  Camera cam = Camera::Fit(*render::ParseView("iso"), render::UpAxis::kZ, box, 640, 480, 60.0);
+  const Eigen::Vector3d before = cam.Unproject(100.5, 400.25);
+  const Eigen::Vector3d corner(3, 1, 2);
+  const Eigen::Vector2d corner_before = cam.Project(corner);
+  cam.ZoomAt(100.5, 400.25, 2.0);
+  EXPECT_LT((cam.Unproject(100.5, 400.25) - before).norm(), 1e-9);
+  const Eigen::Vector2d p = cam.Project(before);
+  EXPECT_NEAR(p.x(), 100.5, 1e-6);
+  EXPECT_NEAR(p.y(), 400.25, 1e-6);
+  EXPECT_GT((cam.Project(corner) - corner_before).norm(), 1.0);  // the rest moved
 }
 
 TEST(CameraTest, ZoomKeepsThePointUnderTheCursor) {
