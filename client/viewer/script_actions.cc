@@ -4,6 +4,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <iterator>
 #include <string>
 #include <string_view>
 #include <thread>
@@ -254,7 +255,18 @@ absl::Status ViewerApp::ActionRun(const ScriptLine& line, bool* quit) {
   // The watch must be live first: its progress events are what the run reports, and a
   // snapshot asked for while a long tool runs may wait for it.
   if (absl::Status s = Sync(); !s.ok()) return s;
-  return StartTool(w[1], *params, client::Scope{});
+  return StartTool(w[1], *params, PanelScope());
+}
+
+absl::Status ViewerApp::ActionScope(const ScriptLine& line, bool* quit) {
+  const std::vector<std::string>& w = line.words;
+  for (int i = 0; w.size() == 2 && i < static_cast<int>(std::size(kPanelScopes)); ++i) {
+    if (w[1] == kPanelScopes[i]) {
+      panel_scope_ = i;
+      return absl::OkStatus();
+    }
+  }
+  return absl::InvalidArgumentError("expected 'scope all|selection|brush'");
 }
 
 absl::Status ViewerApp::ActionWaitProgress(const ScriptLine& line, bool* quit) {
@@ -596,6 +608,7 @@ absl::Status ViewerApp::Execute(const ScriptLine& line, bool* quit) {
       {"select", &ViewerApp::ActionSelect},
       {"slider", &ViewerApp::ActionSlider},
       {"run", &ViewerApp::ActionRun},
+      {"scope", &ViewerApp::ActionScope},
       {"wait-progress", &ViewerApp::ActionWaitProgress},
       {"cancel", &ViewerApp::ActionCancel},
       {"wait-tool", &ViewerApp::ActionWaitTool},

@@ -74,6 +74,7 @@ class ViewerApp {
   absl::Status ActionView(const ScriptLine& line, bool* quit);
   absl::Status ActionUp(const ScriptLine& line, bool* quit);
   absl::Status ActionProjection(const ScriptLine& line, bool* quit);
+  absl::Status ActionScope(const ScriptLine& line, bool* quit);
   absl::Status ActionColor(const ScriptLine& line, bool* quit);
   absl::Status ActionBudget(const ScriptLine& line, bool* quit);
   absl::Status ActionBrush(const ScriptLine& line, bool* quit);

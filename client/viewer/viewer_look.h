@@ -34,6 +34,10 @@ inline constexpr double kDefaultFieldOfView = 40.0;
 inline constexpr auto kPresenceInterval = std::chrono::milliseconds(60);
 inline constexpr auto kPresenceHeartbeat = std::chrono::seconds(10);
 
+// What the tool panels' "apply" (and the script's `run`) acts on: index 0, 1, 2 of
+// ViewerApp::PanelScope.
+inline constexpr const char* kPanelScopes[] = {"all", "selection", "brush"};
+
 // The non-tool actions of a drag.
 inline constexpr char kSelectAdd[] = "select-add";
 inline constexpr char kSelectSubtract[] = "select-subtract";

@@ -2,6 +2,7 @@
 // Fig. 5, the brush and presence panels, the status bar, and the markers drawn over the splats.
 #include <algorithm>
 #include <cmath>
+#include <iterator>
 #include <string>
 #include <vector>
 
@@ -116,7 +117,7 @@ void ViewerApp::DrawRunning() {
 void ViewerApp::DrawToolPanels() {
   if (open_panels_) ImGui::SetNextItemOpen(true);
   if (!ImGui::CollapsingHeader("tools")) return;
-  ImGui::Combo("scope", &panel_scope_, "all\0selection\0brush\0");
+  ImGui::Combo("scope", &panel_scope_, kPanelScopes, static_cast<int>(std::size(kPanelScopes)));
   for (ToolForm& form : forms_) {
     if (form.name() == "outliers") continue;  // the outlier panel
     if (open_panels_) ImGui::SetNextItemOpen(true);

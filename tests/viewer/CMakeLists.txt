@@ -3,7 +3,7 @@
 set(SCANCLEAN_SYSTEM_PYTHON /usr/bin/python3 CACHE FILEPATH "Python with grpcio and protobuf")
 if(TARGET scanclean-viewer AND TARGET scanclean-server AND TARGET scanclean
    AND EXISTS ${SCANCLEAN_SYSTEM_PYTHON})
-  foreach(_case silhouette stroke two-viewers drag outliers cancel presence)
+  foreach(_case silhouette stroke two-viewers drag outliers cancel fill presence)
     add_test(NAME viewer_${_case}
       COMMAND ${SCANCLEAN_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_viewer.py
         --viewer $<TARGET_FILE:scanclean-viewer> --server $<TARGET_FILE:scanclean-server>

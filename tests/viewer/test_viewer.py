@@ -46,7 +46,8 @@ def parse_args():
     p.add_argument("--server", required=True, help="scanclean-server binary")
     p.add_argument("--scanclean", required=True, help="scanclean command line binary")
     p.add_argument("--scan", required=True, help="ASCII PLY scan (skip when missing)")
-    p.add_argument("--case", required=True, choices=["silhouette", "stroke", "two-viewers", "drag", "outliers", "cancel", "presence"])
+    p.add_argument("--case", required=True, choices=["silhouette", "stroke", "two-viewers", "drag", "outliers", "cancel", "fill",
+                            "presence"])
     return p.parse_args()
 
 
@@ -481,6 +482,42 @@ def case_cancel(args, tmp):
         server.stop()
 
 
+def case_fill(args, tmp):
+    # Hole filling from the tools panel, confined to the brush (paper 5.7, the region above the
+    # reindeer): of two holes cut into a sphere, only the one the brush holds is filled.
+    import json
+    import math
+    sphere, holey = os.path.join(tmp, "sphere.ply"), os.path.join(tmp, "holey.ply")
+    subprocess.run([args.scanclean, "generate", sphere, "--shape", "sphere", "--points", "20000",
+                    "--seed", "5"], check=True, stdout=subprocess.DEVNULL)
+    subprocess.run([args.scanclean, "clean", sphere, holey, "--ascii",
+                    "--step", "erase brush=ellipsoid:0,0,1,0.25,0.25,0.25",
+                    "--step", "erase brush=ellipsoid:0,0,-1,0.25,0.25,0.25"],
+                   check=True, stdout=subprocess.DEVNULL)
+    server = Server(args.server, tmp)
+    try:
+        cli(args, server, "import", holey, "--name", "holey")
+        shot = os.path.join(tmp, "filled.png")
+        script = (f"connect {server.target} holey\nsize {SIZE[0]}x{SIZE[1]}\nview top\n"
+                  "brush ellipsoid:0,0,1,0.4,0.4,0.4\nscope brush\nrun fill-holes\nwait-tool\n"
+                  f"screenshot {shot}\nquit\n")
+        out = run_viewer(args, script).stdout.decode()
+        done = next(json.loads(l) for l in out.splitlines() if l.startswith('{"tool"'))
+        exported = os.path.join(tmp, "filled.ply")
+        cli(args, server, "export", "holey", exported, "--ascii")
+        before = read_ascii_ply_vertices(holey)
+        after = read_ascii_ply_vertices(exported)
+        near = lambda pts, z: sum(math.dist(p, (0, 0, z)) < 0.2 for p in pts)
+        print(f"fill: {done}; {len(after) - len(before)} points added, {near(after, 1)} near the "
+              f"brushed hole (before {near(before, 1)}), {near(after, -1)} near the other")
+        assert done["status"] == "OK" and done["version"] == 1, f"fill-holes: {done}"
+        assert near(before, 1) == 0 and near(before, -1) == 0, "the holes were not cut"
+        assert near(after, 1) > 50, "the hole in the brush was not filled"
+        assert near(after, -1) == 0, "a hole outside the brush was filled"
+    finally:
+        server.stop()
+
+
 def case_presence(args, tmp):
     import json
     server = Server(args.server, tmp)
@@ -544,6 +581,8 @@ def main():
             case_outliers(args, tmp)
         elif args.case == "cancel":
             case_cancel(args, tmp)
+        elif args.case == "fill":
+            case_fill(args, tmp)
         elif args.case == "presence":
             case_presence(args, tmp)
         else:
