@@ -39,6 +39,7 @@ scanclean_library(scanclean_core
     mls_surface.cc
     options.cc
     interpolate.cc
+    simd.cc
     ${SCANCLEAN_CORE_IO_SOURCES}
   PUBLIC
     Eigen3::Eigen absl::status absl::statusor absl::strings absl::str_format absl::span
@@ -46,3 +47,10 @@ scanclean_library(scanclean_core
     TBB::tbb liblzf::liblzf absl::flat_hash_map absl::flat_hash_set
 )
 target_include_directories(scanclean_core PRIVATE ${NANOFLANN_INCLUDE_DIR} ${FAST_FLOAT_INCLUDE_DIR})
+# Whether a multiply and an add may fuse into one rounding is a property of the file
+# (server/core/simd.h): the MLS weight and polynomial passes fuse them on purpose where their
+# vector path has FMA; every other file, whose vector kernels must give their scalar forms'
+# bits, never does (-ffp-contract=off, also GCC's default in ISO C++ mode).
+target_compile_options(scanclean_core PRIVATE -ffp-contract=off)
+set_source_files_properties(mls_passes.cc TARGET_DIRECTORY scanclean_core
+                            PROPERTIES COMPILE_OPTIONS -ffp-contract=fast)

@@ -15,6 +15,8 @@
 #include <immintrin.h>
 #endif
 
+#include "server/core/simd.h"
+
 namespace scanclean {
 namespace {
 
@@ -109,7 +111,7 @@ constexpr std::size_t kWideInsertBlocks = 16;
 // insertion loop's exit, whose place varies from key to key, mispredicts about once per
 // insertion; this costs a fixed few instructions per block instead, which wins for the short
 // lists of the classifiers (up to kWideInsertBlocks blocks; longer lists keep the loop).
-[[gnu::target("avx2")]] inline void InsertWide(float dist2, Slot id, KeyList* list) {
+[[SCANCLEAN_TARGET_AVX2]] inline void InsertWide(float dist2, Slot id, KeyList* list) {
   const std::uint64_t key = Key(dist2, id);
   if (key >= list->worst) return;
   const __m256i k = _mm256_set1_epi64x(static_cast<long long>(key));
@@ -133,9 +135,9 @@ constexpr std::size_t kWideInsertBlocks = 16;
 }
 
 // Eight at a time (AVX2 without FMA, so that nothing contracts: the same bits as above).
-[[gnu::target("avx2")]] void Scan8(const float* xs, const float* ys, const float* zs,
-                                   const Slot* ids, std::uint32_t begin, std::uint32_t end,
-                                   const Eigen::Vector3f& q, KeyList* list) {
+[[SCANCLEAN_TARGET_AVX2]] void Scan8(const float* xs, const float* ys, const float* zs,
+                                     const Slot* ids, std::uint32_t begin, std::uint32_t end,
+                                     const Eigen::Vector3f& q, KeyList* list) {
   const __m256 qx = _mm256_set1_ps(q.x());
   const __m256 qy = _mm256_set1_ps(q.y());
   const __m256 qz = _mm256_set1_ps(q.z());
@@ -163,10 +165,10 @@ constexpr std::size_t kWideInsertBlocks = 16;
   }
 }
 
-const bool kHasAvx2 = __builtin_cpu_supports("avx2");
+const bool kHasAvx2 = ActiveSimdLevel() >= SimdLevel::kAvx2;
 #endif
 
-// Eight lanes where the processor has AVX2 (decided once per process, or by a test).
+// Eight lanes at SimdLevel::kAvx2 (decided once per process, or by a test).
 #if defined(SCANCLEAN_GRID_KNN_WIDE)
 bool wide_scan = kHasAvx2;
 #else

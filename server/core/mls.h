@@ -210,8 +210,9 @@ absl::StatusOr<std::vector<MlsProjection>> ProjectAll(const MlsSurface& surface,
 
 // How many lanes wide the projection's weight and polynomial passes run, decided once per
 // process: 16 where the processor has AVX-512 (foundation and DQ) besides AVX2 and FMA, 8
-// with AVX2 and FMA, else 4. In the environment SCANCLEAN_MLS_NO_AVX512 caps it at 8 and
-// SCANCLEAN_MLS_NARROW_LANES forces 4 (tests). The widths agree to rounding, not bit for bit.
+// with AVX2 and FMA, else 4: ActiveSimdLevel() (server/core/simd.h), so SCANCLEAN_SIMD=avx2
+// caps it at 8 and SCANCLEAN_SIMD=baseline forces 4 (tests). The widths agree to rounding,
+// not bit for bit.
 int MlsPassLanes();
 
 // The live slots of `points` inside `box` (local frame) grown by `margin` on every side,

@@ -21,6 +21,7 @@
 
 #include "absl/container/flat_hash_map.h"
 #include "server/core/mls.h"
+#include "server/core/simd.h"
 
 namespace scanclean {
 namespace mls_internal {
@@ -168,35 +169,30 @@ std::size_t FilterBlockScalar(const Block& block, std::size_t n, const Eigen::Ve
                               const float* d2, std::uint32_t* out_index, float* out_x, float* out_y,
                               float* out_z);
 #if defined(__x86_64__)
-[[gnu::target("avx2")]] std::size_t FilterBlock8(const Block& block, std::size_t n,
-                                                 const Eigen::Vector3f& c, float r2,
-                                                 const float* d2, std::uint32_t* out_index,
-                                                 float* out_x, float* out_y, float* out_z);
+[[SCANCLEAN_TARGET_AVX2]] std::size_t FilterBlock8(const Block& block, std::size_t n,
+                                                   const Eigen::Vector3f& c, float r2,
+                                                   const float* d2, std::uint32_t* out_index,
+                                                   float* out_x, float* out_y, float* out_z);
 
-// AVX-512 kernels whose distances must have Dist2's bits: AVX-512 brings fused multiply-adds,
-// which GCC would contract the separate multiplies and adds into.
-#if defined(__clang__)
-#define SCANCLEAN_EXACT_AVX512 gnu::target("avx512f,avx512dq")
-#else
-#define SCANCLEAN_EXACT_AVX512 gnu::target("avx512f,avx512dq"), gnu::optimize("fp-contract=off")
-#endif
-[[SCANCLEAN_EXACT_AVX512]] std::size_t FilterBlock16(const Block& block, std::size_t n,
-                                                     const Eigen::Vector3f& c, float r2,
-                                                     const float* d2, std::uint32_t* out_index,
-                                                     float* out_x, float* out_y, float* out_z);
-[[SCANCLEAN_EXACT_AVX512]] std::size_t TakeRange16(const float* xs, const float* ys,
-                                                   const float* zs, std::uint32_t begin,
-                                                   std::uint32_t end, const Eigen::Vector3f& c,
-                                                   float r2, std::size_t kept,
-                                                   std::uint32_t* out_index, float* out_x,
-                                                   float* out_y, float* out_z);
-[[gnu::target("avx2")]] std::size_t DistancePass8(const Block& block, std::size_t n,
-                                                  const Eigen::Vector3f& x, float r2, float* d2,
-                                                  float* near);
+// AVX-512 kernels whose distances must have Dist2's bits: mls_kernels.cc is built with
+// -ffp-contract=off, so the separate multiplies and adds are not fused.
+[[SCANCLEAN_TARGET_AVX512]] std::size_t FilterBlock16(const Block& block, std::size_t n,
+                                                      const Eigen::Vector3f& c, float r2,
+                                                      const float* d2, std::uint32_t* out_index,
+                                                      float* out_x, float* out_y, float* out_z);
+[[SCANCLEAN_TARGET_AVX512]] std::size_t TakeRange16(const float* xs, const float* ys,
+                                                    const float* zs, std::uint32_t begin,
+                                                    std::uint32_t end, const Eigen::Vector3f& c,
+                                                    float r2, std::size_t kept,
+                                                    std::uint32_t* out_index, float* out_x,
+                                                    float* out_y, float* out_z);
+[[SCANCLEAN_TARGET_AVX2]] std::size_t DistancePass8(const Block& block, std::size_t n,
+                                                    const Eigen::Vector3f& x, float r2, float* d2,
+                                                    float* near);
 // The most candidates SmallestSorted8 ranks.
 constexpr std::size_t kRankMax = 64;
-[[gnu::target("avx2")]] void SmallestSorted8(const float* d, std::size_t n, std::size_t m,
-                                             float* out);
+[[SCANCLEAN_TARGET_AVX2]] void SmallestSorted8(const float* d, std::size_t n, std::size_t m,
+                                               float* out);
 #endif
 
 // The calling thread's scratch (mls_kernels.cc).

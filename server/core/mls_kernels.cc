@@ -43,17 +43,11 @@ std::size_t FilterBlockScalar(const Block& block, std::size_t n, const Eigen::Ve
   return FilterRange(block, 0, n, c, r2, d2, 0, out_index, out_x, out_y, out_z);
 }
 
-// Eight lanes where the processor has AVX2 and FMA (decided once per process), unless the
-// environment sets SCANCLEAN_MLS_NARROW_LANES (so that tests cover the four-lane path on any
-// machine).
-const bool kWideLanes = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") &&
-                        std::getenv("SCANCLEAN_MLS_NARROW_LANES") == nullptr;
-// Sixteen lanes for the weight and polynomial passes where the processor also has AVX-512
-// (foundation and DQ), unless the environment sets SCANCLEAN_MLS_NARROW_LANES or
-// SCANCLEAN_MLS_NO_AVX512 (so that tests cover the eight-lane passes on such a machine).
-const bool kWidestLanes = kWideLanes && __builtin_cpu_supports("avx512f") &&
-                          __builtin_cpu_supports("avx512dq") &&
-                          std::getenv("SCANCLEAN_MLS_NO_AVX512") == nullptr;
+// Eight lanes at SimdLevel::kAvx2, sixteen for the weight and polynomial passes at kAvx512
+// (decided once per process; SCANCLEAN_SIMD=avx2 or baseline lets tests cover the narrower
+// paths on any machine).
+const bool kWideLanes = ActiveSimdLevel() >= SimdLevel::kAvx2;
+const bool kWidestLanes = ActiveSimdLevel() >= SimdLevel::kAvx512;
 
 std::size_t PassLanes() { return kWidestLanes ? 16 : 8; }
 
@@ -74,10 +68,10 @@ struct CompactTable {
 constexpr CompactTable kCompact;
 
 // FilterBlockScalar eight samples at a time (the same offsets, distances and order).
-[[gnu::target("avx2")]] std::size_t FilterBlock8(const Block& block, std::size_t n,
-                                                 const Eigen::Vector3f& c, float r2,
-                                                 const float* d2, std::uint32_t* out_index,
-                                                 float* out_x, float* out_y, float* out_z) {
+[[SCANCLEAN_TARGET_AVX2]] std::size_t FilterBlock8(const Block& block, std::size_t n,
+                                                   const Eigen::Vector3f& c, float r2,
+                                                   const float* d2, std::uint32_t* out_index,
+                                                   float* out_x, float* out_y, float* out_z) {
   const __m256 cx = _mm256_set1_ps(c.x()), cy = _mm256_set1_ps(c.y()), cz = _mm256_set1_ps(c.z());
   const __m256 radius2 = _mm256_set1_ps(r2);
   const float* px = block.px.data();
@@ -111,8 +105,8 @@ constexpr CompactTable kCompact;
 }
 
 // Dist2 of sixteen offsets at once, with its bits.
-[[SCANCLEAN_EXACT_AVX512, gnu::always_inline]] inline __m512 Dist2x16(__m512 dx, __m512 dy,
-                                                                      __m512 dz) {
+[[SCANCLEAN_TARGET_AVX512, gnu::always_inline]] inline __m512 Dist2x16(__m512 dx, __m512 dy,
+                                                                       __m512 dz) {
   return _mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(dx, dx), _mm512_mul_ps(dy, dy)),
                        _mm512_mul_ps(dz, dz));
 }
@@ -120,7 +114,7 @@ constexpr CompactTable kCompact;
 // Appends the lanes of `mask` of the offsets and indices after the first `kept` outputs (the
 // kept lanes compressed within a register, then stored whole: the outputs have room for
 // kept + 16); returns the new count.
-[[SCANCLEAN_EXACT_AVX512, gnu::always_inline]] inline std::size_t Keep16(
+[[SCANCLEAN_TARGET_AVX512, gnu::always_inline]] inline std::size_t Keep16(
     __mmask16 mask, __m512 dx, __m512 dy, __m512 dz, __m512i ids, std::size_t kept,
     std::uint32_t* out_index, float* out_x, float* out_y, float* out_z) {
   _mm512_storeu_ps(out_x + kept, _mm512_maskz_compress_ps(mask, dx));
@@ -131,10 +125,10 @@ constexpr CompactTable kCompact;
 }
 
 // FilterBlockScalar sixteen samples at a time (AVX-512; out_* have room for n + 16).
-[[SCANCLEAN_EXACT_AVX512]] std::size_t FilterBlock16(const Block& block, std::size_t n,
-                                                     const Eigen::Vector3f& c, float r2,
-                                                     const float* d2, std::uint32_t* out_index,
-                                                     float* out_x, float* out_y, float* out_z) {
+[[SCANCLEAN_TARGET_AVX512]] std::size_t FilterBlock16(const Block& block, std::size_t n,
+                                                      const Eigen::Vector3f& c, float r2,
+                                                      const float* d2, std::uint32_t* out_index,
+                                                      float* out_x, float* out_y, float* out_z) {
   const __m512 cx = _mm512_set1_ps(c.x()), cy = _mm512_set1_ps(c.y()), cz = _mm512_set1_ps(c.z());
   const __m512 radius2 = _mm512_set1_ps(r2);
   const float* px = block.px.data();
@@ -160,12 +154,12 @@ constexpr CompactTable kCompact;
 // order, appended after the first `kept` outputs as their indices and offsets from c (the
 // outputs have room for kept + (end - begin) + 16); returns the new count. The same offsets,
 // distances and order as Gather's scalar loop.
-[[SCANCLEAN_EXACT_AVX512]] std::size_t TakeRange16(const float* xs, const float* ys,
-                                                   const float* zs, std::uint32_t begin,
-                                                   std::uint32_t end, const Eigen::Vector3f& c,
-                                                   float r2, std::size_t kept,
-                                                   std::uint32_t* out_index, float* out_x,
-                                                   float* out_y, float* out_z) {
+[[SCANCLEAN_TARGET_AVX512]] std::size_t TakeRange16(const float* xs, const float* ys,
+                                                    const float* zs, std::uint32_t begin,
+                                                    std::uint32_t end, const Eigen::Vector3f& c,
+                                                    float r2, std::size_t kept,
+                                                    std::uint32_t* out_index, float* out_x,
+                                                    float* out_y, float* out_z) {
   const __m512 cx = _mm512_set1_ps(c.x()), cy = _mm512_set1_ps(c.y()), cz = _mm512_set1_ps(c.z());
   const __m512 radius2 = _mm512_set1_ps(r2);
   const __m512i step = _mm512_set1_epi32(16);
@@ -184,13 +178,12 @@ constexpr CompactTable kCompact;
   }
   return kept;
 }
-#undef SCANCLEAN_EXACT_AVX512
 
 // The block's squared distances to x into d2 (Dist2 of the same offsets), and those within
 // sqrt(r2), in block order, into `near` (room for n + 8); returns how many are near.
-[[gnu::target("avx2")]] std::size_t DistancePass8(const Block& block, std::size_t n,
-                                                  const Eigen::Vector3f& x, float r2, float* d2,
-                                                  float* near) {
+[[SCANCLEAN_TARGET_AVX2]] std::size_t DistancePass8(const Block& block, std::size_t n,
+                                                    const Eigen::Vector3f& x, float r2, float* d2,
+                                                    float* near) {
   const __m256 cx = _mm256_set1_ps(x.x()), cy = _mm256_set1_ps(x.y()), cz = _mm256_set1_ps(x.z());
   const __m256 radius2 = _mm256_set1_ps(r2);
   const float* px = block.px.data();
@@ -226,8 +219,8 @@ constexpr CompactTable kCompact;
 // inserted by moving the whole list up one lane from the first value above it (no
 // data-dependent loop: a fixed few instructions per block). Equal values are
 // interchangeable, so the values are those of any other selection.
-[[gnu::target("avx2")]] void SmallestSorted8(const float* d, std::size_t n, std::size_t m,
-                                             float* out) {
+[[SCANCLEAN_TARGET_AVX2]] void SmallestSorted8(const float* d, std::size_t n, std::size_t m,
+                                               float* out) {
   constexpr std::size_t kBlocks = kRankMax / 8;
   alignas(32) float list[kRankMax];
   const std::size_t blocks = (m + 7) / 8;

@@ -87,8 +87,9 @@ template <typename V, typename M = typename MaskOf<V>::type>
 }
 
 // a * b + c per lane: two roundings in the four-lane passes, one (a fused multiply-add) in
-// the eight-lane ones, which run only where the processor has FMA with AVX2 and are compiled
-// to contract it (SCANCLEAN_WIDE_PASS below).
+// the eight- and sixteen-lane ones, which run only where the processor has FMA and are
+// compiled to contract it (this file is built with -ffp-contract=fast, see
+// server/core/CMakeLists.txt; the four-lane passes have no FMA to contract into).
 template <typename V>
 [[gnu::always_inline]] inline V MulAdd(V a, V b, V c) {
   return a * b + c;
@@ -243,32 +244,21 @@ template <typename V, bool kSpread>
   }
 }
 
-// The attributes of the eight-lane passes: AVX2 with FMA, and MulAdd contracted. GCC
-// contracts only with -ffp-contract=fast, which ISO C++ mode turns off; Clang contracts within
-// an expression by default (and has no optimize attribute).
-#if defined(__clang__)
-#define SCANCLEAN_WIDE_PASS gnu::target("avx2,fma")
-#define SCANCLEAN_WIDEST_PASS gnu::target("avx512f,avx512dq,avx2,fma")
-#else
-#define SCANCLEAN_WIDE_PASS gnu::target("avx2,fma"), gnu::optimize("fp-contract=fast")
-#define SCANCLEAN_WIDEST_PASS \
-  gnu::target("avx512f,avx512dq,avx2,fma"), gnu::optimize("fp-contract=fast")
-#endif
-[[SCANCLEAN_WIDEST_PASS]] PlaneMoments WeighPass16(const Eigen::Vector3f& o, float cutoff2,
-                                                   float neg_inv_h2, Scratch* scratch) {
+[[SCANCLEAN_TARGET_AVX512]] PlaneMoments WeighPass16(const Eigen::Vector3f& o, float cutoff2,
+                                                     float neg_inv_h2, Scratch* scratch) {
   return WeighPassOf<F16>(o, cutoff2, neg_inv_h2, scratch);
 }
 template <bool kSpread>
-[[SCANCLEAN_WIDEST_PASS]] void PolynomialPass16(const Eigen::Vector3f& o,
-                                                const Eigen::Vector3f& euh,
-                                                const Eigen::Vector3f& evh,
-                                                const Eigen::Vector3f& nf, float u0, float v0,
-                                                float f0, const Scratch& scratch, double uv[15],
-                                                double fuv[6], double spread[2]) {
+[[SCANCLEAN_TARGET_AVX512]] void PolynomialPass16(const Eigen::Vector3f& o,
+                                                  const Eigen::Vector3f& euh,
+                                                  const Eigen::Vector3f& evh,
+                                                  const Eigen::Vector3f& nf, float u0, float v0,
+                                                  float f0, const Scratch& scratch, double uv[15],
+                                                  double fuv[6], double spread[2]) {
   PolynomialPassOf<F16, kSpread>(o, euh, evh, nf, u0, v0, f0, scratch, uv, fuv, spread);
 }
-[[SCANCLEAN_WIDE_PASS]] PlaneMoments WeighPass8(const Eigen::Vector3f& o, float cutoff2,
-                                                float neg_inv_h2, Scratch* scratch) {
+[[SCANCLEAN_TARGET_AVX2]] PlaneMoments WeighPass8(const Eigen::Vector3f& o, float cutoff2,
+                                                  float neg_inv_h2, Scratch* scratch) {
   return WeighPassOf<F8>(o, cutoff2, neg_inv_h2, scratch);
 }
 PlaneMoments WeighPass4(const Eigen::Vector3f& o, float cutoff2, float neg_inv_h2,
@@ -276,10 +266,11 @@ PlaneMoments WeighPass4(const Eigen::Vector3f& o, float cutoff2, float neg_inv_h
   return WeighPassOf<F4>(o, cutoff2, neg_inv_h2, scratch);
 }
 template <bool kSpread>
-[[SCANCLEAN_WIDE_PASS]] void PolynomialPass8(const Eigen::Vector3f& o, const Eigen::Vector3f& euh,
-                                             const Eigen::Vector3f& evh, const Eigen::Vector3f& nf,
-                                             float u0, float v0, float f0, const Scratch& scratch,
-                                             double uv[15], double fuv[6], double spread[2]) {
+[[SCANCLEAN_TARGET_AVX2]] void PolynomialPass8(const Eigen::Vector3f& o, const Eigen::Vector3f& euh,
+                                               const Eigen::Vector3f& evh,
+                                               const Eigen::Vector3f& nf, float u0, float v0,
+                                               float f0, const Scratch& scratch, double uv[15],
+                                               double fuv[6], double spread[2]) {
   PolynomialPassOf<F8, kSpread>(o, euh, evh, nf, u0, v0, f0, scratch, uv, fuv, spread);
 }
 template <bool kSpread>
@@ -289,8 +280,6 @@ void PolynomialPass4(const Eigen::Vector3f& o, const Eigen::Vector3f& euh,
                      double spread[2]) {
   PolynomialPassOf<F4, kSpread>(o, euh, evh, nf, u0, v0, f0, scratch, uv, fuv, spread);
 }
-#undef SCANCLEAN_WIDE_PASS
-#undef SCANCLEAN_WIDEST_PASS
 
 // One fused pass over the gathered samples for weights centred at x_r (offset `o` from the
 // gather centre): scratch w receives the Gaussian weights (0 beyond the cutoff and for pads),

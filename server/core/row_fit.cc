@@ -11,6 +11,7 @@
 #include <limits>
 
 #include "server/core/plane_fit.h"
+#include "server/core/simd.h"
 
 namespace scanclean::row_fit {
 namespace {
@@ -368,19 +369,9 @@ struct Lanes<8> {
   using V = double __attribute__((vector_size(64)));
   using M = std::int64_t __attribute__((vector_size(64)));
 };
-// GCC contracts a multiply and an add into a fused multiply-add where the target has FMA
-// (AVX-512 does) unless told not to: every function of the kernel says so, the helpers as
-// well, since GCC inlines only between functions of the same optimisation options. (Clang
-// has no such attribute: there the AVX-512 width is not used, see WidestRowLanes.)
-#if defined(__clang__)
-#define SCANCLEAN_ROWS gnu::always_inline
-#define SCANCLEAN_ROWS_AVX2 gnu::target("avx2")
-#define SCANCLEAN_ROWS_AVX512 gnu::target("avx512f")
-#else
-#define SCANCLEAN_ROWS gnu::always_inline, gnu::optimize("fp-contract=off")
-#define SCANCLEAN_ROWS_AVX2 gnu::target("avx2"), gnu::optimize("fp-contract=off")
-#define SCANCLEAN_ROWS_AVX512 gnu::target("avx512f"), gnu::optimize("fp-contract=off")
-#endif
+// The kernel must give the scalar fit's bits at every width, so no multiply and add may fuse
+// into a fused multiply-add where the target has FMA: this file is built with
+// -ffp-contract=off (server/core/CMakeLists.txt), for GCC and Clang alike.
 // Every helper below is always inlined into an entry point compiled for its vector width, so
 // no vector ever crosses a call: GCC's notes on the vector ABI of a non-inlined call do not
 // apply. (They come at the end of the file, where the templates are instantiated, so the
@@ -388,32 +379,32 @@ struct Lanes<8> {
 #pragma GCC diagnostic ignored "-Wpsabi"
 
 template <typename V>
-[[SCANCLEAN_ROWS]] inline V Splat(double v) {
+[[gnu::always_inline]] inline V Splat(double v) {
   return V{} + v;
 }
 template <typename M, typename V>
-[[SCANCLEAN_ROWS]] inline V Select(M m, V a, V b) {
+[[gnu::always_inline]] inline V Select(M m, V a, V b) {
   return m ? a : b;
 }
 // std::min and std::max of the scalar kernel, lane by lane (the same operand on ties).
 template <typename V>
-[[SCANCLEAN_ROWS]] inline V MinL(V a, V b) {
+[[gnu::always_inline]] inline V MinL(V a, V b) {
   return b < a ? b : a;
 }
 template <typename V>
-[[SCANCLEAN_ROWS]] inline V MaxL(V a, V b) {
+[[gnu::always_inline]] inline V MaxL(V a, V b) {
   return a < b ? b : a;
 }
 template <typename V>
-[[SCANCLEAN_ROWS]] inline V AbsL(V v) {
+[[gnu::always_inline]] inline V AbsL(V v) {
   return v < 0.0 ? -v : v;
 }
 template <typename V>
-[[SCANCLEAN_ROWS]] inline auto FiniteL(V v) {
+[[gnu::always_inline]] inline auto FiniteL(V v) {
   return (v - v) == 0.0;
 }
 template <std::size_t L, typename M>
-[[SCANCLEAN_ROWS]] inline bool AnyL(M m) {
+[[gnu::always_inline]] inline bool AnyL(M m) {
   std::int64_t any = 0;
   for (std::size_t lane = 0; lane < L; ++lane) any |= m[lane];
   return any != 0;
@@ -421,7 +412,7 @@ template <std::size_t L, typename M>
 
 // a x b, as Eigen's cross computes it.
 template <typename V>
-[[SCANCLEAN_ROWS]] inline void CrossL(V ax, V ay, V az, V bx, V by, V bz, V* x, V* y, V* z) {
+[[gnu::always_inline]] inline void CrossL(V ax, V ay, V az, V bx, V by, V bz, V* x, V* y, V* z) {
   *x = ay * bz - az * by;
   *y = az * bx - ax * bz;
   *z = ax * by - ay * bx;
@@ -438,8 +429,8 @@ struct PlaneL {
 
 // FitKernel<16> for the L lanes; lanes it declines get their bit cleared in `ok`.
 template <std::size_t L, typename V = typename Lanes<L>::V, typename M = typename Lanes<L>::M>
-[[SCANCLEAN_ROWS]] inline void FitKernelL(const RowsL<L>& row, const V (&w)[16], bool guessed,
-                                          PlaneL<L>* plane, M* ok) {
+[[gnu::always_inline]] inline void FitKernelL(const RowsL<L>& row, const V (&w)[16], bool guessed,
+                                              PlaneL<L>* plane, M* ok) {
   V st[2] = {}, sx[2] = {}, sy[2] = {}, sz[2] = {}, sn[2] = {};
   for (std::size_t j = 0; j < 16; ++j) {
     const std::size_t l = j & 1;
@@ -552,8 +543,8 @@ template <std::size_t L, typename V = typename Lanes<L>::V, typename M = typenam
 
 // |n . (q - c)| of every entry (entries past the rows included), rounding counted 0.
 template <std::size_t L, typename V = typename Lanes<L>::V>
-[[SCANCLEAN_ROWS]] inline void ResidualsL(const RowsL<L>& row, const PlaneL<L>& p, V tol,
-                                          V (&r)[16]) {
+[[gnu::always_inline]] inline void ResidualsL(const RowsL<L>& row, const PlaneL<L>& p, V tol,
+                                              V (&r)[16]) {
   for (std::size_t j = 0; j < 16; ++j) {
     const V v =
         AbsL(p.nx * (row.x[j] - p.cx) + p.ny * (row.y[j] - p.cy) + p.nz * (row.z[j] - p.cz));
@@ -564,8 +555,8 @@ template <std::size_t L, typename V = typename Lanes<L>::V>
 // MedianOfFinite for each lane (its first count[lane] entries): the sorting network on all
 // sixteen, those past a lane's count set to +inf.
 template <std::size_t L, typename V = typename Lanes<L>::V, typename M = typename Lanes<L>::M>
-[[SCANCLEAN_ROWS]] inline V MedianL(const V (&v)[16], const M (&in_row)[16],
-                                    const std::size_t (&count)[L]) {
+[[gnu::always_inline]] inline V MedianL(const V (&v)[16], const M (&in_row)[16],
+                                        const std::size_t (&count)[L]) {
   V s[16];
   const V inf = Splat<V>(std::numeric_limits<double>::infinity());
   for (std::size_t j = 0; j < 16; ++j) s[j] = Select(in_row[j], v[j], inf);
@@ -586,9 +577,9 @@ template <std::size_t L, typename V = typename Lanes<L>::V, typename M = typenam
 // FitFast<16> on rows[0, n) (n <= L, each of 1..16 points); taken[i] tells whether row i was
 // answered (the rest go to the generic path, as FitFast's false does).
 template <std::size_t L, typename V = typename Lanes<L>::V, typename M = typename Lanes<L>::M>
-[[SCANCLEAN_ROWS]] inline void FitFastL(const std::span<const Eigen::Vector3d>* rows,
-                                        const double* tols, std::size_t n, RobustRowFit* out,
-                                        bool* taken) {
+[[gnu::always_inline]] inline void FitFastL(const std::span<const Eigen::Vector3d>* rows,
+                                            const double* tols, std::size_t n, RobustRowFit* out,
+                                            bool* taken) {
   RowsL<L> row{};
   std::size_t count[L];
   std::fill_n(count, L, std::size_t{1});
@@ -648,30 +639,29 @@ template <std::size_t L, typename V = typename Lanes<L>::V, typename M = typenam
   }
 }
 
-[[SCANCLEAN_ROWS_AVX2]] void FitFast4(const std::span<const Eigen::Vector3d>* rows,
-                                      const double* tols, std::size_t n, RobustRowFit* out,
-                                      bool* taken) {
-  FitFastL<4>(rows, tols, n, out, taken);
-}
-[[SCANCLEAN_ROWS_AVX512]] void FitFast8(const std::span<const Eigen::Vector3d>* rows,
+[[SCANCLEAN_TARGET_AVX2]] void FitFast4(const std::span<const Eigen::Vector3d>* rows,
                                         const double* tols, std::size_t n, RobustRowFit* out,
                                         bool* taken) {
+  FitFastL<4>(rows, tols, n, out, taken);
+}
+[[SCANCLEAN_TARGET_AVX512]] void FitFast8(const std::span<const Eigen::Vector3d>* rows,
+                                          const double* tols, std::size_t n, RobustRowFit* out,
+                                          bool* taken) {
   FitFastL<8>(rows, tols, n, out, taken);
 }
-#undef SCANCLEAN_ROWS
-#undef SCANCLEAN_ROWS_AVX2
-#undef SCANCLEAN_ROWS_AVX512
 
-// Rows per call of the vector kernel: 8 with AVX-512, 4 with AVX2, else 1 (one by one);
-// SCANCLEAN_ROW_FIT_NO_AVX512 in the environment caps it at 4. Set once per process, or by a
-// test.
+// Rows per call of the vector kernel: 8 at SimdLevel::kAvx512, 4 at kAvx2, else 1 (one by
+// one). Set once per process, or by a test.
 std::size_t WidestRowLanes() {
-#if !defined(__clang__)
-  if (__builtin_cpu_supports("avx512f") && std::getenv("SCANCLEAN_ROW_FIT_NO_AVX512") == nullptr) {
-    return 8;
+  switch (ActiveSimdLevel()) {
+    case SimdLevel::kAvx512:
+      return 8;
+    case SimdLevel::kAvx2:
+      return 4;
+    case SimdLevel::kBaseline:
+      break;
   }
-#endif
-  return __builtin_cpu_supports("avx2") ? 4 : 1;
+  return 1;
 }
 std::size_t row_lanes = WidestRowLanes();
 #else

@@ -77,7 +77,7 @@ void FitRowsRobust(std::span<const std::span<const Eigen::Vector3d>> rows,
                    std::span<const float> magnitudes, std::span<RobustRowFit> out);
 
 // Rows per call of FitRowsRobust's kernel: 8, 4 or 1 (one by one), chosen once per process
-// from the processor; SCANCLEAN_ROW_FIT_NO_AVX512 in the environment caps it at 4.
+// from ActiveSimdLevel() (server/core/simd.h; SCANCLEAN_SIMD=avx2 caps it at 4).
 std::size_t RowFitLanes();
 // Tests run every width the processor has: `lanes` is rounded down to 8, 4 or 1 and capped
 // by the processor. Not while fits run.

@@ -28,11 +28,12 @@ scanclean_test(mls_test
   LIBS scanclean_core)
 
 # The MLS tests again on the eight-lane passes (what a processor with AVX2 and FMA but without
-# AVX-512 runs) and on the four-lane passes (a processor without AVX2 and FMA).
+# AVX-512 runs) and on the four-lane passes (a processor without AVX2 and FMA), by capping the
+# vector level (server/core/simd.h).
 gtest_discover_tests(mls_test TEST_SUFFIX .eight_lanes DISCOVERY_TIMEOUT 60
-  PROPERTIES TIMEOUT 600 ENVIRONMENT SCANCLEAN_MLS_NO_AVX512=1)
+  PROPERTIES TIMEOUT 600 ENVIRONMENT SCANCLEAN_SIMD=avx2)
 gtest_discover_tests(mls_test TEST_SUFFIX .four_lanes DISCOVERY_TIMEOUT 60
-  PROPERTIES TIMEOUT 600 ENVIRONMENT SCANCLEAN_MLS_NARROW_LANES=1)
+  PROPERTIES TIMEOUT 600 ENVIRONMENT SCANCLEAN_SIMD=baseline)
 
 # Listen addresses (loopback or not) and log-safe text from clients.
 scanclean_test(net_address_test

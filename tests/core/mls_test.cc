@@ -16,6 +16,8 @@
 #include "server/core/hash_grid.h"
 #include "server/core/interrupter.h"
 #include "server/core/point_set.h"
+#include "server/core/row_fit.h"
+#include "server/core/simd.h"
 
 namespace scanclean {
 namespace {
@@ -149,19 +151,33 @@ TEST(MlsOptionsTest, ValidateNamesFieldAndBound) {
 }
 
 TEST(MlsTest, LaneWidthFollowsTheProcessorAndTheEnvironment) {
-  // The suite runs three times: as is, with SCANCLEAN_MLS_NO_AVX512 set (the eight-lane passes
-  // of a processor with AVX2 and FMA but not AVX-512) and with SCANCLEAN_MLS_NARROW_LANES set
-  // (the four-lane passes of a processor without AVX2 and FMA; tests/core/CMakeLists.txt).
+  // The suite runs three times: as is, with SCANCLEAN_SIMD=avx2 (the eight-lane passes of a
+  // processor with AVX2 and FMA but not AVX-512) and with SCANCLEAN_SIMD=baseline (the
+  // four-lane passes of a processor without AVX2 and FMA; tests/core/CMakeLists.txt).
   const bool wide = __builtin_cpu_supports("avx2") != 0 && __builtin_cpu_supports("fma") != 0;
   const bool widest =
       wide && __builtin_cpu_supports("avx512f") != 0 && __builtin_cpu_supports("avx512dq") != 0;
-  if (std::getenv("SCANCLEAN_MLS_NARROW_LANES") != nullptr) {
+  EXPECT_EQ(DetectedSimdLevel(), widest ? SimdLevel::kAvx512
+                                 : wide ? SimdLevel::kAvx2
+                                        : SimdLevel::kBaseline);
+  const char* cap = std::getenv("SCANCLEAN_SIMD");
+  const std::string capped = cap != nullptr ? cap : "";
+  if (capped == "baseline") {
+    EXPECT_EQ(ActiveSimdLevel(), SimdLevel::kBaseline);
     EXPECT_EQ(MlsPassLanes(), 4);
-  } else if (std::getenv("SCANCLEAN_MLS_NO_AVX512") != nullptr) {
+    EXPECT_EQ(row_fit::RowFitLanes(), 1u);
+  } else if (capped == "avx2") {
+    EXPECT_EQ(ActiveSimdLevel(), wide ? SimdLevel::kAvx2 : SimdLevel::kBaseline);
     EXPECT_EQ(MlsPassLanes(), wide ? 8 : 4);
+    EXPECT_EQ(row_fit::RowFitLanes(), wide ? 4u : 1u);
   } else {
+    EXPECT_EQ(ActiveSimdLevel(), DetectedSimdLevel());
     EXPECT_EQ(MlsPassLanes(), widest ? 16 : wide ? 8 : 4);
+    EXPECT_EQ(row_fit::RowFitLanes(), widest ? 8u : wide ? 4u : 1u);
   }
+  EXPECT_STREQ(SimdLevelName(SimdLevel::kBaseline), "baseline");
+  EXPECT_STREQ(SimdLevelName(SimdLevel::kAvx2), "avx2");
+  EXPECT_STREQ(SimdLevelName(SimdLevel::kAvx512), "avx512");
 }
 
 TEST(MlsTest, PlaneProjectsOrthogonallyOntoThePlane) {

@@ -42,9 +42,9 @@ scanclean_test(spray_test
 # AVX-512) and four-lane passes (no AVX2 and FMA).
 foreach(t smoother_test spray_test)
   gtest_discover_tests(${t} TEST_SUFFIX .eight_lanes DISCOVERY_TIMEOUT 60
-    PROPERTIES TIMEOUT 600 ENVIRONMENT SCANCLEAN_MLS_NO_AVX512=1)
+    PROPERTIES TIMEOUT 600 ENVIRONMENT SCANCLEAN_SIMD=avx2)
   gtest_discover_tests(${t} TEST_SUFFIX .four_lanes DISCOVERY_TIMEOUT 60
-    PROPERTIES TIMEOUT 600 ENVIRONMENT SCANCLEAN_MLS_NARROW_LANES=1)
+    PROPERTIES TIMEOUT 600 ENVIRONMENT SCANCLEAN_SIMD=baseline)
 endforeach()
 
 # Automatic hole filling by volumetric diffusion (paper §5.7); the cancellation test runs it
