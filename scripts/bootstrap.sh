@@ -13,10 +13,14 @@ packages=(
   # storage, logging, formats, command line
   libsqlite3-dev libspdlog-dev liblzf-dev libcli11-dev nlohmann-json3-dev libfast-float-dev
   libpng-dev libxxhash-dev
+  # the metrics endpoint (HTTP)
+  libcpp-httplib-dev
   # the viewer (GLFW, OpenGL, Dear ImGui) and its headless tests (Xvfb, Mesa's llvmpipe)
   libglfw3-dev libimgui-dev libgl-dev xvfb xauth libgl1-mesa-dri
   # tests and benchmarks (openssl makes the TLS test certificates at test time)
   libgtest-dev libgmock-dev libbenchmark-dev python3 python3-grpcio python3-protobuf openssl
+  # the metrics endpoint in the documentation's commands
+  curl
   # independent readers for the file format round trips (tests/core/io/roundtrip_matrix_test.py)
   python3-numpy python3-open3d
 )

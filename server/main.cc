@@ -14,12 +14,14 @@
 #include <filesystem>
 #include <fstream>
 #include <memory>
+#include <optional>
 #include <string>
 
 #include "absl/strings/str_cat.h"
 #include "server/core/memory.h"
 #include "server/core/memory_budget.h"
 #include "server/core/net_address.h"
+#include "server/metrics_http.h"
 #include "server/service/auth.h"
 #include "server/service/scanclean_service.h"
 #include "server/service/tls.h"
@@ -87,6 +89,7 @@ int main(int argc, char** argv) {
   double max_tool_seconds = 0.0;
   std::size_t keep_free_mib = scanclean::kDefaultKeptFreeBytes >> 20;
   std::uint64_t max_memory_mib = 0;
+  std::string metrics_listen;
   app.add_option("--listen", listen, "HOST:PORT to listen on (port 0 picks a free port)")
       ->capture_default_str();
   app.add_option("--port-file", port_file, "write the bound port to this file once listening");
@@ -100,7 +103,11 @@ int main(int argc, char** argv) {
                  "tokens file (TOKEN ROLE IDENTITY [SESSION-PATTERN] per line): authenticate "
                  "every call; re-read on SIGHUP");
   app.add_flag("--insecure", insecure,
-               "allow listening on a non-loopback address without TLS and tokens");
+               "allow listening on a non-loopback address without TLS and tokens (and serving "
+               "--metrics-listen there)");
+  app.add_option("--metrics-listen", metrics_listen,
+                 "HOST:PORT to serve Prometheus metrics on (GET /metrics, plain HTTP, no "
+                 "authentication: a loopback address unless --insecure; port 0 picks one)");
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off")
       ->capture_default_str();
   app.add_option("--max-upload-mib", max_upload_mib, "largest accepted upload, MiB")
@@ -168,6 +175,24 @@ int main(int argc, char** argv) {
     tokens = *std::move(loaded);
   }
   const bool secured = !tls.cert_file.empty() && tokens != nullptr;
+  std::optional<scanclean::HostPort> metrics_address;
+  if (!metrics_listen.empty()) {
+    absl::StatusOr<scanclean::HostPort> parsed = scanclean::SplitHostPort(metrics_listen);
+    if (!parsed.ok()) {
+      std::fprintf(stderr, "scanclean-server: --metrics-listen: %s\n",
+                   std::string(parsed.status().message()).c_str());
+      return 2;
+    }
+    if (!scanclean::IsLoopbackAddress(metrics_listen) && !insecure) {
+      std::fprintf(stderr,
+                   "scanclean-server: refusing to serve metrics on '%s', which is not a loopback "
+                   "address: the endpoint has no TLS and no authentication; pass --insecure to "
+                   "do it anyway\n",
+                   metrics_listen.c_str());
+      return 2;
+    }
+    metrics_address = *std::move(parsed);
+  }
   if (!scanclean::IsLoopbackAddress(listen) && !secured) {
     if (!insecure) {
       std::fprintf(stderr,
@@ -221,6 +246,18 @@ int main(int argc, char** argv) {
                                  : absl::StrCat(tokens->tokens(), " tokens, ",
                                                 tokens->certificate_rules(), " certificate rules"),
                data_dir.empty() ? "(memory)" : data_dir);
+  scanclean::MetricsHttpServer metrics;
+  if (metrics_address.has_value()) {
+    if (absl::Status s =
+            metrics.Start(*metrics_address, [&service] { return service.MetricsText(); });
+        !s.ok()) {
+      spdlog::error("{}", std::string(s.message()));
+      server->Shutdown();
+      return 1;
+    }
+    spdlog::info("metrics on http://{}:{}/metrics",
+                 metrics_address->host.empty() ? "0.0.0.0" : metrics_address->host, metrics.port());
+  }
   if (!port_file.empty() && !WritePortFile(port_file, port)) {
     spdlog::error("cannot write the port file {}", port_file);
     server->Shutdown();
@@ -273,6 +310,7 @@ int main(int argc, char** argv) {
   server->Shutdown(std::chrono::system_clock::now() +
                    std::chrono::milliseconds(static_cast<long>(shutdown_grace * 1000)));
   service.Stop();
+  metrics.Stop();
   spdlog::info("stopped");
   return 0;
 }

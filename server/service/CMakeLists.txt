@@ -16,12 +16,13 @@ scanclean_library(scanclean_service
     service_core.cc
     convert.cc
     progress.cc
-    presence.cc
     request_window.cc
     tool_run.cc
     session_calls.cc
     session_page.cc
     tool_calls.cc
+    latency_window.cc
+    metrics.cc
     upload_reactor.cc
     download_reactor.cc
     edit_reactor.cc

@@ -3,6 +3,7 @@
 #include <spdlog/spdlog.h>
 
 #include "server/service/calls.h"
+#include "server/service/metrics.h"
 #include "server/service/service_core.h"
 
 namespace scanclean::service {
@@ -21,6 +22,8 @@ void ScanCleanService::BeginShutdown() {
 void ScanCleanService::Stop() { core_->Stop(); }
 
 ServiceStats ScanCleanService::stats() const { return core_->Stats(); }
+
+std::string ScanCleanService::MetricsText() const { return RenderMetrics(*core_); }
 
 grpc::ServerUnaryReactor* ScanCleanService::CreateSession(grpc::CallbackServerContext* context,
                                                           const v1::CreateSessionRequest* request,

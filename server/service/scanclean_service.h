@@ -3,6 +3,7 @@
 #define SCANCLEAN_SERVER_SERVICE_SCANCLEAN_SERVICE_H_
 
 #include <memory>
+#include <string>
 
 #include "scanclean/v1/scanclean.grpc.pb.h"
 #include "server/service/service_options.h"
@@ -28,6 +29,8 @@ class ScanCleanService final : public scanclean::v1::ScanClean::CallbackService 
   void Stop();
 
   ServiceStats stats() const;
+  // The metrics endpoint's text (RenderMetrics, server/service/metrics.h).
+  std::string MetricsText() const;
 
   grpc::ServerUnaryReactor* CreateSession(grpc::CallbackServerContext* context,
                                           const v1::CreateSessionRequest* request,

@@ -12,6 +12,7 @@
 #include "absl/status/statusor.h"
 #include "server/service/auth.h"
 #include "server/service/cancel_timer.h"
+#include "server/service/latency_window.h"
 #include "server/service/presence.h"
 #include "server/service/request_window.h"
 #include "server/service/service_options.h"
@@ -31,6 +32,10 @@ struct ServiceCounters {
   std::atomic<std::uint64_t> presence_updates{0};
   std::atomic<std::uint64_t> outlier_classifications{0};
   std::atomic<std::uint64_t> outlier_scores_reused{0};
+  // Edits answered OK (tools, undos, redos): their time in the session (tool, apply, store).
+  LatencyWindow edit_seconds;
+  // Each live delta to each watcher: from its commit until the stream has written it.
+  LatencyWindow watch_delivery_seconds;
 
   void AddQueuedBytes(std::size_t bytes);
   void SubQueuedBytes(std::size_t bytes);

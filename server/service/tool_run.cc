@@ -48,6 +48,7 @@ void RecordToolOutcome(ServiceCore* core, const Session& session, std::string_vi
     return;
   }
   core->counters().edits.fetch_add(1);
+  core->counters().edit_seconds.Add(result->milliseconds / 1000.0);
   if (info.scored) {
     ServiceCounters& c = core->counters();
     (info.scores_cached ? c.outlier_scores_reused : c.outlier_classifications).fetch_add(1);

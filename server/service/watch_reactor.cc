@@ -3,6 +3,7 @@
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
+#include <chrono>
 #include <map>
 #include <memory>
 #include <mutex>
@@ -95,6 +96,11 @@ class WatchState : public WatchTarget, public std::enable_shared_from_this<Watch
 
   std::map<std::uint64_t, std::shared_ptr<const Delta>> pending_;
   std::size_t pending_bytes_ = 0;
+  // When each delta of pending_ that came live from the session (not from its log at the
+  // start) was committed, and the commit time of the delta being written: the watch delivery
+  // latency of the metrics (LatencyWindow).
+  std::map<std::uint64_t, std::chrono::steady_clock::time_point> committed_at_;
+  std::optional<std::chrono::steady_clock::time_point> writing_committed_at_;
   std::uint64_t sent_version_ = 0;  // the version the client holds after what was sent
   bool resync_due_ = false;
   std::string resync_reason_;
@@ -196,6 +202,7 @@ void WatchState::OnDelta(const std::shared_ptr<const Delta>& delta) {
   if (pending_.contains(delta->version)) return;
   const std::size_t bytes = wire::DeltaBytes(*delta);
   pending_.emplace(delta->version, delta);
+  committed_at_.emplace(delta->version, std::chrono::steady_clock::now());
   pending_bytes_ += bytes;
   core_->counters().AddQueuedBytes(bytes);
   if (pending_.size() > core_->options().watch_queue_max_deltas ||
@@ -237,12 +244,14 @@ void WatchState::DropPendingUpToLocked(std::uint64_t version) {
     core_->counters().SubQueuedBytes(bytes);
     it = pending_.erase(it);
   }
+  committed_at_.erase(committed_at_.begin(), committed_at_.upper_bound(version));
 }
 
 void WatchState::ClearPendingLocked() {
   core_->counters().SubQueuedBytes(pending_bytes_);
   pending_.clear();
   pending_bytes_ = 0;
+  committed_at_.clear();
 }
 
 void WatchState::ResyncLocked(std::string reason) {
@@ -313,6 +322,10 @@ bool WatchState::NextLiveEventLocked(std::unique_lock<std::mutex>& lock) {
     core_->counters().SubQueuedBytes(bytes);
     pending_.erase(it);
     sent_version_ = delta->version;
+    if (auto at = committed_at_.find(sent_version_); at != committed_at_.end()) {
+      writing_committed_at_ = at->second;
+      committed_at_.erase(at);
+    }
     lock.unlock();  // we hold the stream (write_in_flight_), so packing can run unlocked
     event_.Clear();
     wire::PackDelta(*delta, event_.mutable_delta());
@@ -420,6 +433,12 @@ void WatchState::OnWriteDone(bool ok) {
   {
     std::lock_guard<std::mutex> lock(mu_);
     write_in_flight_ = false;
+    if (ok && writing_committed_at_.has_value()) {
+      core_->counters().watch_delivery_seconds.Add(
+          std::chrono::duration<double>(std::chrono::steady_clock::now() - *writing_committed_at_)
+              .count());
+    }
+    writing_committed_at_.reset();
     if (finished_) return;
     if (!ok || finish_requested_) {
       finished_ = true;

@@ -15,12 +15,14 @@ import os
 import queue
 import random
 import signal
+import socket
 import struct
 import subprocess
 import sys
 import tempfile
 import threading
 import time
+import urllib.request
 from array import array
 
 
@@ -180,10 +182,21 @@ def main():
                                  capture_output=True, timeout=60)
         check(refused.returncode == 2 and b"--insecure" in refused.stderr,
               f"non-loopback listen refused (exit {refused.returncode})")
+        # So does a metrics endpoint (no TLS, no authentication) on a non-loopback address.
+        refused = subprocess.run([args.server, "--metrics-listen", "0.0.0.0:0"],
+                                 capture_output=True, timeout=60)
+        check(refused.returncode == 2 and b"--insecure" in refused.stderr
+              and b"metrics" in refused.stderr,
+              f"non-loopback metrics listen refused (exit {refused.returncode})")
+        # A free port for the metrics endpoint (the server binds it again at once).
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            metrics_port = s.getsockname()[1]
         port_file = os.path.join(tmp, "port")
         server = subprocess.Popen(
             [args.server, "--listen", "127.0.0.1:0", "--port-file", port_file,
-             "--data-dir", os.path.join(tmp, "data"), "--log-level", "warn"])
+             "--data-dir", os.path.join(tmp, "data"), "--log-level", "warn",
+             "--metrics-listen", f"127.0.0.1:{metrics_port}"])
         try:
             deadline = time.time() + 60
             while not os.path.exists(port_file):
@@ -296,6 +309,34 @@ def main():
                 worst = max(math.dist(replica.points[j], points[j]) for j in alive)
                 check(worst < 1e-4 * max(1.0, scale * 10),
                       f"watch: positions differ from the file by up to {worst}")
+
+            # The metrics endpoint (Prometheus text) counts what happened, the watcher still open.
+            with urllib.request.urlopen(f"http://127.0.0.1:{metrics_port}/metrics",
+                                        timeout=30) as r:
+                check(r.headers.get_content_type() == "text/plain", "metrics: content type")
+                text = r.read().decode()
+            metrics = {}
+            for line in text.splitlines():
+                if line and not line.startswith("#"):
+                    name, value = line.rsplit(" ", 1)
+                    metrics[name] = float(value)
+            print(f"metrics: {len(metrics)} samples; edits {metrics.get('scanclean_edits_total')}"
+                  f", watch deliveries {metrics.get('scanclean_watch_delivery_seconds_count')}")
+            # Every stroke answered OK counts (those that erased nothing too), and the undo.
+            check(metrics.get("scanclean_edits_total") == args.strokes + 1, "metrics: edits_total")
+            check(metrics.get("scanclean_edit_seconds_count") == args.strokes + 1,
+                  "metrics: one edit latency per edit")
+            check(metrics.get("scanclean_watchers") == 1, "metrics: one watcher")
+            delivered = metrics.get("scanclean_watch_delivery_seconds_count", -1)
+            check(1 <= delivered <= version, f"metrics: {delivered} watch deliveries")
+            check(0 < metrics.get('scanclean_watch_delivery_seconds{quantile="0.99"}', 0) < 60,
+                  "metrics: watch delivery p99")
+            check(metrics.get(f'scanclean_session_points{{session="{session}"}}') ==
+                  expected_count, "metrics: the session's points")
+            check(metrics.get("scanclean_memory_budget_limit_bytes", 0) > 0,
+                  "metrics: the memory budget")
+            check(metrics.get("scanclean_process_resident_bytes", 0) > 1 << 20,
+                  "metrics: resident memory")
             watch.cancel()
 
             info = stub.GetSession(pb.GetSessionRequest(session=session), timeout=30)

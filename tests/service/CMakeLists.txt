@@ -36,3 +36,8 @@ scanclean_test(retry_delete_test
 scanclean_test(list_sessions_test
   SOURCES list_sessions_test.cc
   LIBS scanclean_service scanclean_client scanclean_session scanclean_core)
+
+# The metrics endpoint's text (latency windows, the exposition format).
+scanclean_test(metrics_test
+  SOURCES metrics_test.cc
+  LIBS scanclean_service scanclean_session scanclean_core)
