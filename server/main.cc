@@ -90,6 +90,8 @@ int main(int argc, char** argv) {
   std::size_t keep_free_mib = scanclean::kDefaultKeptFreeBytes >> 20;
   std::uint64_t max_memory_mib = 0;
   std::string metrics_listen;
+  std::size_t max_watchers_per_session =
+      scanclean::service::ServiceOptions{}.max_watchers_per_session;
   app.add_option("--listen", listen, "HOST:PORT to listen on (port 0 picks a free port)")
       ->capture_default_str();
   app.add_option("--port-file", port_file, "write the bound port to this file once listening");
@@ -117,6 +119,10 @@ int main(int argc, char** argv) {
                  "watch snapshots and the sessions reserve from it and are refused with "
                  "RESOURCE_EXHAUSTED when it is spent (0 = from the machine: the cgroup limit, "
                  "else the physical memory, less 10 % and at least 256 MiB)")
+      ->capture_default_str();
+  app.add_option("--max-watchers-per-session", max_watchers_per_session,
+                 "open Watch streams one session may have; more are refused with "
+                 "RESOURCE_EXHAUSTED (0 = no limit)")
       ->capture_default_str();
   app.add_option("--threads", threads, "tool worker threads (0 = one per core)")
       ->capture_default_str();
@@ -224,6 +230,7 @@ int main(int argc, char** argv) {
   options.authenticator = authenticator;
   options.max_tool_seconds = max_tool_seconds;
   options.memory_budget = &memory_budget;
+  options.max_watchers_per_session = max_watchers_per_session;
   scanclean::service::ScanCleanService service(manager->get(), options);
 
   grpc::EnableDefaultHealthCheckService(true);

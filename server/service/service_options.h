@@ -17,10 +17,12 @@ struct ServiceOptions {
   ReadLimits read_limits;                         // applied when parsing uploads
   std::size_t watch_queue_max_bytes = 64u << 20;  // unsent delta bytes per watcher
   std::size_t watch_queue_max_deltas = 512;       // unsent deltas per watcher
-  std::size_t snapshot_chunk_points = 65536;      // points per snapshot PointChunk
-  std::size_t download_chunk_bytes = 1u << 20;    // bytes per DownloadChunk
-  int edit_max_in_flight = 16;                    // requests per Edit stream not yet answered
-  int edit_threads = 0;                           // tool workers; 0 = hardware threads
+  // Open Watch streams per session; a Watch past it is RESOURCE_EXHAUSTED (0: no limit).
+  std::size_t max_watchers_per_session = 64;
+  std::size_t snapshot_chunk_points = 65536;    // points per snapshot PointChunk
+  std::size_t download_chunk_bytes = 1u << 20;  // bytes per DownloadChunk
+  int edit_max_in_flight = 16;                  // requests per Edit stream not yet answered
+  int edit_threads = 0;                         // tool workers; 0 = hardware threads
   // Threads the worker pool grows to while every thread is busy (a long tool, a load), so
   // that short calls never wait for a thread; below edit_threads: edit_threads.
   int max_threads = 64;

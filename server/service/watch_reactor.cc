@@ -521,10 +521,18 @@ grpc::ServerWriteReactor<v1::WatchEvent>* NewWatchReactor(ServiceCore* core,
   auto state = std::make_shared<WatchState>(
       core, *session, LogSafe(*client),
       request->id_order() ? Session::SnapshotOrder::kIds : Session::SnapshotOrder::kSlots);
+  const std::size_t limit = core->options().max_watchers_per_session;
+  if (!core->watchers().Add((*session)->id(), state, limit)) {
+    spdlog::info("session {} watch client {}: refused, {} watchers open", (*session)->id(),
+                 LogSafe(*client), limit);
+    return fail(absl::ResourceExhaustedError(
+        absl::StrCat("session '", (*session)->id(), "' has ", limit,
+                     " open watch streams, the most one session may have "
+                     "(--max-watchers-per-session)")));
+  }
   state->SetStreamPresence(
       core->streams().Enter((*session)->id(), *client, PresenceTable::Kind::kWatch));
   auto* reactor = new WatchReactor(state);
-  core->watchers().Add((*session)->id(), state);
   // Who is there already (a later update, published to the registered stream, replaces it).
   v1::PresenceEvent present = core->presence().List((*session)->id(), PresenceBoard::Clock::now());
   if (present.clients_size() > 0) state->OfferPresence(present);

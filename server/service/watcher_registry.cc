@@ -6,15 +6,18 @@
 
 namespace scanclean::service {
 
-void WatcherRegistry::Add(std::string_view session_id, std::weak_ptr<WatchTarget> watcher) {
+bool WatcherRegistry::Add(std::string_view session_id, std::weak_ptr<WatchTarget> watcher,
+                          std::size_t limit) {
   std::lock_guard<std::mutex> lock(mu_);
   for (auto it = by_session_.begin(); it != by_session_.end();) {
     std::erase_if(it->second, [](const std::weak_ptr<WatchTarget>& w) { return w.expired(); });
     it = it->second.empty() ? by_session_.erase(it) : std::next(it);
   }
   auto it = by_session_.find(session_id);
+  if (limit != 0 && it != by_session_.end() && it->second.size() >= limit) return false;
   if (it == by_session_.end()) it = by_session_.emplace(std::string(session_id), 0).first;
   it->second.push_back(std::move(watcher));
+  return true;
 }
 
 std::vector<std::shared_ptr<WatchTarget>> WatcherRegistry::OfSession(

@@ -32,7 +32,10 @@ class WatchTarget {
 // Thread-safe.
 class WatcherRegistry {
  public:
-  void Add(std::string_view session_id, std::weak_ptr<WatchTarget> watcher);
+  // Registers `watcher` unless `session_id` already has `limit` live watchers (0: no limit);
+  // false when refused. Check and registration are one step, so concurrent Watch calls never
+  // pass the limit together.
+  bool Add(std::string_view session_id, std::weak_ptr<WatchTarget> watcher, std::size_t limit = 0);
   // The live watchers of one session / of every session.
   std::vector<std::shared_ptr<WatchTarget>> OfSession(std::string_view session_id) const;
   std::vector<std::shared_ptr<WatchTarget>> All() const;

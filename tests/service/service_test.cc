@@ -354,6 +354,48 @@ std::pair<std::vector<PointId>, std::uint64_t> SnapshotIds(v1::ScanClean::Stub* 
 
 // Watchers get the session's slot order unless they ask for id order; both hold the same
 // points, and the replica built from the slot-order snapshot equals the session.
+// --max-watchers-per-session: past the limit a Watch is RESOURCE_EXHAUSTED naming it, other
+// sessions are not affected, and a stream that ends makes room for another.
+TEST(ServiceTest, WatchersPerSessionAreLimited) {
+  service::ServiceOptions options = TestServer::MakeOptions();
+  options.max_watchers_per_session = 2;
+  TestServer server(options);
+  v1::SampleScan sample = Sample(2000, 3);
+  auto busy = SessionHandle::Create(server.channel(), "busy", &sample);
+  auto other = SessionHandle::Create(server.channel(), "other", &sample);
+  ASSERT_TRUE(busy.ok() && other.ok());
+  auto first = std::make_unique<WatchStream>(server.channel(), busy->id());
+  WatchStream second(server.channel(), busy->id());
+  ASSERT_TRUE(first->WaitForVersion(0, kWait)) << first->status();
+  ASSERT_TRUE(second.WaitForVersion(0, kWait)) << second.status();
+
+  auto stub = server.stub();
+  const auto watch = [&](const std::string& session) {
+    grpc::ClientContext context;
+    context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(30));
+    v1::WatchRequest request;
+    request.set_session(session);
+    auto reader = stub->Watch(&context, request);
+    v1::WatchEvent event;
+    if (!reader->Read(&event)) return reader->Finish();  // refused
+    context.TryCancel();  // the snapshot's first message came: accepted
+    reader->Finish();
+    return grpc::Status::OK;
+  };
+  const grpc::Status refused = watch(busy->id());
+  EXPECT_EQ(refused.error_code(), grpc::StatusCode::RESOURCE_EXHAUSTED);
+  EXPECT_NE(refused.error_message().find("--max-watchers-per-session"), std::string::npos)
+      << refused.error_message();
+  EXPECT_TRUE(watch(other->id()).ok());  // another session has room
+  first.reset();                         // one stream ends: room for one more
+  grpc::Status again = watch(busy->id());
+  for (int i = 0; i < 200 && !again.ok(); ++i) {  // until the server has seen it end
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    again = watch(busy->id());
+  }
+  EXPECT_TRUE(again.ok()) << again.error_message();
+}
+
 TEST(ServiceTest, WatchSnapshotsComeInSlotOrderUnlessIdOrderIsAsked) {
   TestServer server;
   v1::SampleScan sample = Sample(20000, 9);
