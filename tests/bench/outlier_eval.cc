@@ -14,7 +14,10 @@
 //               each peer at the best setting of its grid per member, as ratios of the error
 //               1 - F1; the median and worst ratio and the members where ours loses.
 //               --peer-cache DIR keeps the peers' results per member between runs; --ours
-//               k=v,... replaces our defaults (experiments, tuning seeds < 1000 only).
+//               k=v,... replaces our defaults (experiments, tuning seeds < 1000 only);
+//               --shapes a,b keeps only the members of those shape classes (cad, sheets, ...);
+//               --dump DIR writes each member's criteria as the synthetic mode does;
+//               --no-peers runs ours alone.
 //   real FILE GROUND
 //               an airborne LiDAR tile and its reference ground subset; low outliers are
 //               labelled by the rule in LabelLowOutliers (documented in the output).
@@ -124,6 +127,10 @@ struct Args {
   // family mode: peer results kept per member in this directory between runs (the grids and
   // the family generator are fixed; delete the directory when either changes).
   std::string peer_cache;
+  // family mode: only the members of these shape classes (FamilyShapeName; empty: all).
+  std::set<std::string> shapes;
+  // family mode: ours only (tuning: the criteria's distributions, with --dump).
+  bool peers = true;
 };
 
 // Set by --dump: each classification writes DIR/NAME.lSKIP.bin (uint64 n, n label bytes, then
@@ -304,6 +311,26 @@ double MedianNearestDistance(const PointSet& set) {
   if (d.empty()) return 1.0;
   std::nth_element(d.begin(), d.begin() + d.size() / 2, d.end());
   return d[d.size() / 2];
+}
+
+// With --dump: DIR/STEM.bin as g_dump_dir describes, for `scores` over `points` (`label` per
+// entry of `scores`).
+void WriteScoreDump(const std::string& stem, const OutlierScores& scores,
+                    std::span<const std::uint8_t> label, const PointSet& points) {
+  std::ofstream out(std::filesystem::path(g_dump_dir) / absl::StrCat(stem, ".bin"),
+                    std::ios::binary);
+  const std::uint64_t count = scores.size();
+  out.write(reinterpret_cast<const char*>(&count), sizeof(count));
+  out.write(reinterpret_cast<const char*>(label.data()), static_cast<std::streamsize>(count));
+  for (const std::vector<float>* c :
+       {&scores.plane, &scores.miniball, &scores.reciprocity, &scores.statistical}) {
+    out.write(reinterpret_cast<const char*>(c->data()),
+              static_cast<std::streamsize>(count * sizeof(float)));
+  }
+  for (Slot slot : scores.slots) {
+    out.write(reinterpret_cast<const char*>(points.positions()[slot].data()), 3 * sizeof(float));
+  }
+  if (!out) Die("cannot write the score dump in " + g_dump_dir);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -488,6 +515,13 @@ std::vector<Row> EvaluateOurs(const LabelledSet& set, int cluster_skip,
           std::binary_search(edit.removed.begin(), edit.removed.end(), set.points.id(s)));
       label.push_back(set.label[s]);
     }
+    if (!g_dump_dir.empty()) {
+      const OutlierScores scores =
+          Check(ClassifyOutliers(view, slots, OutlierOptions{}), "ClassifyOutliers");
+      WriteScoreDump(absl::StrCat(set.name, ".defaults"), scores, label, set.points);
+      std::ofstream(std::filesystem::path(g_dump_dir) / absl::StrCat(set.name, ".defaults.json"))
+          << nlohmann::json(edit.stats).dump() << "\n";
+    }
     Row row{"ours, defaults", absl::StrCat("no parameters: ", StatsBrief(edit.stats)),
             ScoreMask(removed, label), Kind::kCombined};
     row.primary = true;
@@ -516,22 +550,7 @@ std::vector<Row> EvaluateOurs(const LabelledSet& set, int cluster_skip,
     std::vector<std::uint8_t> label(scores.size());
     for (std::size_t i = 0; i < scores.size(); ++i) label[i] = set.label[scores.slots[i]];
     if (!g_dump_dir.empty()) {
-      std::ofstream out(
-          std::filesystem::path(g_dump_dir) / absl::StrCat(set.name, ".l", skip, ".bin"),
-          std::ios::binary);
-      const std::uint64_t count = scores.size();
-      out.write(reinterpret_cast<const char*>(&count), sizeof(count));
-      out.write(reinterpret_cast<const char*>(label.data()), static_cast<std::streamsize>(count));
-      for (const std::vector<float>* c :
-           {&scores.plane, &scores.miniball, &scores.reciprocity, &scores.statistical}) {
-        out.write(reinterpret_cast<const char*>(c->data()),
-                  static_cast<std::streamsize>(count * sizeof(float)));
-      }
-      for (Slot slot : scores.slots) {
-        out.write(reinterpret_cast<const char*>(set.points.positions()[slot].data()),
-                  3 * sizeof(float));
-      }
-      if (!out) Die("cannot write the score dump in " + g_dump_dir);
+      WriteScoreDump(absl::StrCat(set.name, ".l", skip), scores, label, set.points);
     }
     const std::string l = absl::StrCat("l = ", skip);
     const std::pair<const char*, const std::vector<float>*> columns[] = {
@@ -1299,6 +1318,9 @@ int RunFamily(const Args& args) {
   for (int i = args.first; i < args.first + args.members; ++i) {
     MemberOutcome m;
     m.member = DrawFamilyMember(family, i, fo);
+    if (!args.shapes.empty() &&
+        args.shapes.count(std::string(FamilyShapeName(m.member.shape))) == 0)
+      continue;
     LabelledSet set = FromFamily(Check(MakeFamilyCloud(m.member), m.member.Describe()));
     const DefaultRun ours = RunDefaults(set, args.ours);
     m.ours_f1 = ours.metrics.f1;
@@ -1317,10 +1339,15 @@ int RunFamily(const Args& args) {
       std::vector<std::uint8_t> label(scores.size());
       for (std::size_t j = 0; j < scores.size(); ++j) label[j] = set.label[scores.slots[j]];
       const Metrics at_best = ScoreAtBestCut(CombineScores(scores, o.combination), label);
+      if (!g_dump_dir.empty()) {
+        WriteScoreDump(absl::StrCat(family, "-", i), scores, label, set.points);
+        std::ofstream(std::filesystem::path(g_dump_dir) / absl::StrCat(family, "-", i, ".json"))
+            << nlohmann::json(ours.stats).dump() << "\n";
+      }
       m.ours_best_cut_f1 = at_best.f1;
       m.ours_auc = at_best.auc;
     }
-    m.peers = CachedPeers(set, m.member, args);
+    if (args.peers) m.peers = CachedPeers(set, m.member, args);
     const Row* best = nullptr;
     for (const Row& r : m.peers) {
       if (best == nullptr || r.metrics.f1 > best->metrics.f1) best = &r;
@@ -1422,6 +1449,11 @@ Args ParseArgs(int argc, char** argv) {
       a.peer_cache = value();
     } else if (s == "--first") {
       a.first = std::stoi(value());
+    } else if (s == "--no-peers") {
+      a.peers = false;
+    } else if (s == "--shapes") {
+      const std::vector<std::string> names = absl::StrSplit(value(), ',');
+      a.shapes.insert(names.begin(), names.end());
     } else if (s.rfind("--", 0) == 0) {
       Die("unknown option " + s);
     } else {
