@@ -246,6 +246,16 @@ int main(int argc, char** argv) {
     spdlog::error("cannot listen on {}", listen);
     return 1;
   }
+  // "scanclean.store": SERVING while every session is served, NOT_SERVING while one is
+  // damaged (ListSessions names it); the empty service name stays SERVING.
+  if (grpc::HealthCheckServiceInterface* health = server->GetHealthCheckService()) {
+    scanclean::SessionManager* sessions = manager->get();
+    auto report = [health, sessions] {
+      health->SetServingStatus("scanclean.store", sessions->Health().damaged.empty());
+    };
+    report();
+    sessions->SetDamageListener(report);
+  }
   spdlog::info("scanclean-server listening on {} (port {}, {}{}, {}), data dir '{}'", listen, port,
                tls.cert_file.empty() ? "plaintext" : "TLS",
                tls.client_ca_file.empty() ? "" : " with client certificates",
@@ -318,6 +328,7 @@ int main(int argc, char** argv) {
                    std::chrono::milliseconds(static_cast<long>(shutdown_grace * 1000)));
   service.Stop();
   metrics.Stop();
+  (*manager)->SetDamageListener(nullptr);  // the health service goes with the server
   spdlog::info("stopped");
   return 0;
 }

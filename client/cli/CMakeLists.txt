@@ -24,7 +24,7 @@ target_compile_definitions(scanclean_cli PRIVATE SCANCLEAN_VERSION="${PROJECT_VE
 if(SCANCLEAN_BUILD_FUZZ)
   target_sources(scanclean_cli PRIVATE remote_unavailable.cc)
 else()
-  target_sources(scanclean_cli PRIVATE remote_backend.cc watch_command.cc)
+  target_sources(scanclean_cli PRIVATE remote_backend.cc watch_command.cc backup_writer.cc)
   target_link_libraries(scanclean_cli PUBLIC scanclean_client)
 endif()
 

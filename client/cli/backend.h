@@ -49,6 +49,16 @@ struct SessionEntry {
   std::string name;
   std::size_t points = 0;
   std::uint64_t version = 0;
+  std::string damage;  // set for a session the store cannot serve
+};
+
+// A copy of the store (`scanclean backup`).
+struct BackupResult {
+  std::string dir;
+  std::size_t files = 0;
+  std::uint64_t bytes = 0;
+  std::vector<std::string> skipped;  // damaged sessions left out: "id: reason"
+  double ms = 0.0;
 };
 
 struct InfoResult {
@@ -130,6 +140,9 @@ class Backend {
                                               bool ascii, const Interrupter* interrupter) = 0;
   virtual absl::StatusOr<std::vector<SessionEntry>> ListSessions() = 0;
   virtual absl::Status DeleteSession(const std::string& session) = 0;
+  // A consistent copy of the whole store written into `dir` (created; empty or absent), a
+  // data directory of its own.
+  virtual absl::StatusOr<BackupResult> Backup(const std::string& dir) = 0;
   virtual absl::StatusOr<InfoResult> Info(const std::string& session) = 0;
   // Runs a registry tool on the session and commits its edit.
   virtual absl::StatusOr<EditResult> ApplyTool(const std::string& session,

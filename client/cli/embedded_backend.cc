@@ -107,13 +107,30 @@ class EmbeddedBackend : public Backend {
   absl::StatusOr<std::vector<SessionEntry>> ListSessions() override {
     std::vector<SessionEntry> out;
     for (const SessionSummary& s : manager_->List()) {
-      out.push_back({s.id, s.name, s.points, s.version});
+      out.push_back({s.id, s.name, s.points, s.version, s.damage});
     }
     return out;
   }
 
   absl::Status DeleteSession(const std::string& session) override {
     return manager_->Delete(session);
+  }
+
+  absl::StatusOr<BackupResult> Backup(const std::string& dir) override {
+    const Stopwatch watch;
+    std::vector<DamagedSession> skipped;
+    if (absl::Status s = manager_->Backup(dir, &skipped); !s.ok()) return s;
+    BackupResult out;
+    out.dir = dir;
+    std::error_code ec;
+    for (const auto& file : std::filesystem::recursive_directory_iterator(dir, ec)) {
+      if (!file.is_regular_file()) continue;
+      ++out.files;
+      out.bytes += file.file_size();
+    }
+    for (const DamagedSession& d : skipped) out.skipped.push_back(d.id + ": " + d.reason);
+    out.ms = watch.ms();
+    return out;
   }
 
   absl::StatusOr<InfoResult> Info(const std::string& session_name) override {

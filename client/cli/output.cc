@@ -89,10 +89,20 @@ nlohmann::json ToJson(const ExportResult& r) {
 nlohmann::json ToJson(const std::vector<SessionEntry>& sessions) {
   nlohmann::json list = nlohmann::json::array();
   for (const SessionEntry& s : sessions) {
-    list.push_back(
-        {{"session", s.id}, {"name", s.name}, {"points", s.points}, {"version", s.version}});
+    nlohmann::json entry = {
+        {"session", s.id}, {"name", s.name}, {"points", s.points}, {"version", s.version}};
+    if (!s.damage.empty()) entry["damage"] = s.damage;
+    list.push_back(std::move(entry));
   }
   return {{"sessions", list}};
+}
+
+nlohmann::json ToJson(const BackupResult& r) {
+  return {{"backup", r.dir},
+          {"files", r.files},
+          {"bytes", r.bytes},
+          {"skipped", r.skipped},
+          {"ms", RoundMs(r.ms)}};
 }
 
 nlohmann::json ToJson(const InfoResult& r) {
@@ -191,8 +201,16 @@ std::string HumanLine(const std::vector<SessionEntry>& sessions) {
   for (const SessionEntry& s : sessions) {
     lines.push_back(
         absl::StrFormat("%s  %-24s %10d points  version %d", s.id, s.name, s.points, s.version));
+    if (!s.damage.empty()) lines.back() += "  DAMAGED: " + s.damage;
   }
   return absl::StrJoin(lines, "\n");
+}
+
+std::string HumanLine(const BackupResult& r) {
+  std::string line = absl::StrFormat("backed up %d files (%d bytes) to %s in %.0f ms", r.files,
+                                     r.bytes, r.dir, r.ms);
+  for (const std::string& s : r.skipped) line += "\nskipped damaged session " + s;
+  return line;
 }
 
 std::string HumanLine(const InfoResult& r) {

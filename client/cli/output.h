@@ -17,6 +17,7 @@ namespace scanclean::cli {
 nlohmann::json ToJson(const ImportResult& r);
 nlohmann::json ToJson(const ExportResult& r);
 nlohmann::json ToJson(const std::vector<SessionEntry>& sessions);
+nlohmann::json ToJson(const BackupResult& r);
 nlohmann::json ToJson(const InfoResult& r);
 nlohmann::json ToJson(const EditResult& r);
 nlohmann::json ToJson(const SelectResult& r);
@@ -26,6 +27,7 @@ nlohmann::json ToolsToJson(const std::vector<ToolInfo>& tools);
 std::string HumanLine(const ImportResult& r);
 std::string HumanLine(const ExportResult& r);
 std::string HumanLine(const std::vector<SessionEntry>& sessions);
+std::string HumanLine(const BackupResult& r);
 std::string HumanLine(const InfoResult& r);
 std::string HumanLine(const EditResult& r);
 std::string HumanLine(const SelectResult& r);

@@ -16,6 +16,7 @@
 #include <utility>
 
 #include "absl/strings/str_cat.h"
+#include "client/cli/backup_writer.h"
 #include "client/cli/scored_points.h"
 #include "client/lib/replica.h"
 #include "client/lib/session_handle.h"
@@ -264,10 +265,35 @@ class RemoteBackendImpl : public RemoteBackend {
       if (absl::Status s = FromGrpc(stub_->ListSessions(&context, request, &response)); !s.ok())
         return s;
       for (const v1::SessionInfo& s : response.sessions()) {
-        out.push_back({s.id(), s.name(), static_cast<std::size_t>(s.point_count()), s.version()});
+        out.push_back(
+            {s.id(), s.name(), static_cast<std::size_t>(s.point_count()), s.version(), s.damage()});
       }
       request.set_page_token(response.next_page_token());
     } while (!request.page_token().empty());
+    return out;
+  }
+
+  absl::StatusOr<BackupResult> Backup(const std::string& dir) override {
+    const Stopwatch watch;
+    grpc::ClientContext context;
+    v1::BackupRequest request;
+    std::unique_ptr<grpc::ClientReader<v1::BackupChunk>> reader = stub_->Backup(&context, request);
+    BackupWriter writer(dir);
+    if (absl::Status s = writer.Begin(); !s.ok()) {
+      context.TryCancel();
+      reader->Finish();
+      return s;
+    }
+    v1::BackupChunk chunk;
+    absl::Status failed = absl::OkStatus();
+    while (failed.ok() && reader->Read(&chunk)) failed = writer.Add(chunk);
+    if (!failed.ok()) context.TryCancel();
+    const absl::Status status = FromGrpc(reader->Finish());
+    if (!failed.ok()) return failed;
+    if (!status.ok()) return status;
+    if (absl::Status s = writer.End(); !s.ok()) return s;
+    BackupResult out = writer.result();
+    out.ms = watch.ms();
     return out;
   }
 

@@ -30,6 +30,7 @@ class UnavailableBackend : public RemoteBackend {
   }
   absl::StatusOr<std::vector<SessionEntry>> ListSessions() override { return NoRemote(); }
   absl::Status DeleteSession(const std::string&) override { return NoRemote(); }
+  absl::StatusOr<BackupResult> Backup(const std::string&) override { return NoRemote(); }
   absl::StatusOr<InfoResult> Info(const std::string&) override { return NoRemote(); }
   absl::StatusOr<EditResult> ApplyTool(const std::string&, const ToolRequest&,
                                        const Interrupter*) override {

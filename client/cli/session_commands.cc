@@ -1,4 +1,4 @@
-// The session commands: import, export, sessions, delete, info and watch (docs/cli.md).
+// The session commands: import, export, sessions, delete, info, backup and watch (docs/cli.md).
 #include <cstdint>
 #include <memory>
 #include <string>
@@ -84,6 +84,18 @@ void AddListDeleteInfo(CommandSet& commands) {
   AddSessionArg(info_cmd, *args);
 }
 
+void AddBackup(CommandSet& commands) {
+  auto dir = std::make_shared<std::string>();
+  CLI::App* sub = commands.Add(
+      "backup",
+      "copy the whole store into a new directory (a data directory of its own); a running "
+      "server keeps serving meanwhile",
+      [dir](Context& ctx) {
+        return WithBackend(ctx, [&](Backend& b) { return Print(ctx, b.Backup(*dir)); });
+      });
+  sub->add_option("dir", *dir, "directory to create (absent or empty)")->required();
+}
+
 void AddWatch(CommandSet& commands) {
   struct WatchCommandArgs {
     WatchArgs watch;
@@ -115,6 +127,7 @@ void AddSessionCommands(CommandSet& commands) {
   AddImport(commands);
   AddExport(commands);
   AddListDeleteInfo(commands);
+  AddBackup(commands);
   AddWatch(commands);
 }
 

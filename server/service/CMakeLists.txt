@@ -28,6 +28,7 @@ scanclean_library(scanclean_service
     edit_reactor.cc
     watch_reactor.cc
     classify_reactor.cc
+    backup_reactor.cc
     scanclean_service.cc
   PUBLIC
     scanclean_session scanclean_tools scanclean_wire scanclean_proto gRPC::grpc++

@@ -61,6 +61,9 @@ grpc::ServerBidiReactor<v1::ToolRequest, v1::ToolResponse>* NewEditReactor(
 grpc::ServerWriteReactor<v1::WatchEvent>* NewWatchReactor(ServiceCore* core,
                                                           grpc::CallbackServerContext* context,
                                                           const v1::WatchRequest* request);
+// backup_reactor.cc
+grpc::ServerWriteReactor<v1::BackupChunk>* NewBackupReactor(ServiceCore* core,
+                                                            grpc::CallbackServerContext* context);
 grpc::ServerWriteReactor<v1::ClassifyOutliersChunk>* NewClassifyReactor(
     ServiceCore* core, grpc::CallbackServerContext* context,
     const v1::ClassifyOutliersRequest* request);

@@ -34,6 +34,7 @@ void FillSessionInfo(const SessionSummary& s, v1::SessionInfo* info) {
   }
   info->set_undo_depth(static_cast<std::uint32_t>(s.undo_depth));
   info->set_redo_depth(static_cast<std::uint32_t>(s.redo_depth));
+  if (!s.damage.empty()) info->set_damage(CapMessage(s.damage));
 }
 
 void FillSessionInfo(const Session& session, v1::SessionInfo* info) {

@@ -110,4 +110,9 @@ grpc::ServerWriteReactor<v1::ClassifyOutliersChunk>* ScanCleanService::ClassifyO
   return NewClassifyReactor(core_.get(), context, request);
 }
 
+grpc::ServerWriteReactor<v1::BackupChunk>* ScanCleanService::Backup(
+    grpc::CallbackServerContext* context, const v1::BackupRequest*) {
+  return NewBackupReactor(core_.get(), context);
+}
+
 }  // namespace scanclean::service

@@ -72,6 +72,8 @@ class ScanCleanService final : public scanclean::v1::ScanClean::CallbackService 
                                            v1::PresenceResponse* response) override;
   grpc::ServerWriteReactor<v1::ClassifyOutliersChunk>* ClassifyOutliers(
       grpc::CallbackServerContext* context, const v1::ClassifyOutliersRequest* request) override;
+  grpc::ServerWriteReactor<v1::BackupChunk>* Backup(grpc::CallbackServerContext* context,
+                                                    const v1::BackupRequest* request) override;
 
  private:
   std::unique_ptr<ServiceCore> core_;

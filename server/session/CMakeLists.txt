@@ -9,7 +9,14 @@ scanclean_library(scanclean_session
     outlier_cache.cc
     session.cc
     session_manager.cc
+    sqlite_db.cc
+    store_format.cc
+    catalog.cc
     session_store.cc
+    session_store_snapshot.cc
+    session_store_load.cc
+    store_maintenance.cc
+    store_migration.cc
   PUBLIC
     scanclean_core scanclean_tools absl::status absl::statusor
   PRIVATE

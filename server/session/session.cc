@@ -20,6 +20,7 @@
 #include "server/session/delta_codec.h"
 #include "server/session/outlier_cache.h"
 #include "server/session/session_store.h"
+#include "server/session/store_maintenance.h"
 #include "server/tools/scope.h"
 
 namespace scanclean {
@@ -65,11 +66,12 @@ void OrderSlotsSpatially(PointSet* points, float cell_size) {
 class Session::Impl {
  public:
   Impl(std::string id, std::string name, PointSet points, std::uint64_t version,
-       SessionStore* store, const Options& options)
+       std::shared_ptr<SessionStore> store, const Options& options, StoreMaintenance* maintenance)
       : id_(std::move(id)),
         name_(std::move(name)),
         options_(options),
-        store_(store),
+        store_(std::move(store)),
+        maintenance_(maintenance),
         points_(std::move(points)),
         grid_(CellSizeFor(points_, options.grid_cell_factor)),
         version_(version) {
@@ -101,8 +103,9 @@ class Session::Impl {
   void Publish(std::shared_ptr<const PointSnapshot> points);
   void NotifySubscribers(const DeltaPtr& delta);
   std::shared_ptr<const CommittedState> Committed() const;
-  // Writes the store's snapshot of `state` (journal compaction), under writer_mu_.
-  void WriteStoreSnapshot(const CommittedState& state);
+  // Hands the store's background work due after a commit (a journal snapshot of the
+  // committed version, a checkpoint) to the maintenance thread.
+  void ScheduleStoreWork(bool snapshot_due);
 
   // Under writer_mu_ or mu_.
   SessionSummary SummaryLocked() const;
@@ -132,8 +135,10 @@ class Session::Impl {
   // The live state below. Written only under writer_mu_ *and* mu_ exclusively (the commit),
   // so a holder of writer_mu_ may read it without mu_.
   mutable std::shared_mutex mu_;
-  SessionStore* store_;  // null once closed (or in memory); changed under mu_ exclusively
-  bool closed_ = false;  // under mu_
+  // Null once closed (or in memory); changed under mu_ exclusively.
+  std::shared_ptr<SessionStore> store_;
+  StoreMaintenance* maintenance_;  // where snapshot writes and checkpoints run; null: inline
+  bool closed_ = false;            // under mu_
   PointSet points_;
   HashGrid grid_;
   std::uint64_t version_;
@@ -188,7 +193,7 @@ std::shared_ptr<const Selection> Session::Impl::SelectionOf(std::string_view cli
 // Caller holds selections_mu_.
 absl::Status Session::Impl::StoreSelection(std::string_view client, Selection selection) {
   if (store_ != nullptr) {
-    if (auto s = store_->SaveSelection(id_, client, selection); !s.ok()) {
+    if (auto s = store_->SaveSelection(client, selection); !s.ok()) {
       spdlog::warn("session {} client {}: saving the selection failed: {}", id_, LogSafe(client),
                    std::string(s.message()));
       return s;
@@ -442,7 +447,7 @@ absl::StatusOr<ApplyResult> Session::Impl::CommitLocked(Delta delta_in, Action a
   std::shared_ptr<const PointSnapshot> frozen = Committed()->points;
   frozen = compacted ? PointSnapshot::Of(points_) : frozen->Update(points_, touched);
   Publish(frozen);
-  if (snapshot_due) WriteStoreSnapshot(*Committed());
+  ScheduleStoreWork(snapshot_due);
 
   ApplyResult result;
   result.version = version_;
@@ -472,16 +477,41 @@ std::shared_ptr<const CommittedState> Session::Impl::Committed() const {
   return committed_;
 }
 
-void Session::Impl::WriteStoreSnapshot(const CommittedState& state) {
-  // Shared: Close() (which detaches the store) waits; readers do not.
-  std::shared_lock lock(mu_);
-  if (closed_ || store_ == nullptr) return;
-  // A failure only delays journal compaction.
-  if (auto s = store_->WriteSnapshot(state.summary, points_); !s.ok()) {
-    spdlog::warn("session {}: snapshot at version {} failed: {}", id_, state.summary.version,
-                 std::string(s.message()));
-  } else {
-    spdlog::debug("session {}: snapshot at version {}", id_, state.summary.version);
+void Session::Impl::ScheduleStoreWork(bool snapshot_due) {
+  std::shared_ptr<SessionStore> store;
+  {
+    std::shared_lock lock(mu_);
+    if (closed_ || store_ == nullptr) return;
+    store = store_;
+  }
+  auto post = [this](std::function<void()> job) {
+    if (maintenance_ != nullptr) {
+      maintenance_->Post(std::move(job));
+    } else {
+      job();
+    }
+  };
+  if (snapshot_due && store->ClaimSnapshot()) {
+    // The committed version: immutable, so the write needs no lock of the session and edits
+    // go on meanwhile. A failure only delays journal compaction.
+    post([store, state = Committed()] {
+      absl::Status s = store->WriteSnapshot(state->summary, *state->points);
+      if (s.ok()) {
+        spdlog::debug("session {}: snapshot at version {}", store->id(), state->summary.version);
+      } else if (!absl::IsFailedPrecondition(s)) {
+        spdlog::warn("session {}: snapshot at version {} failed: {}", store->id(),
+                     state->summary.version, std::string(s.message()));
+      }
+      store->SnapshotDone();
+    });
+  }
+  if (store->ClaimCheckpoint()) {
+    post([store] {
+      if (absl::Status s = store->Checkpoint(); !s.ok()) {
+        spdlog::warn("session {}: checkpoint failed: {}", store->id(), std::string(s.message()));
+      }
+      store->CheckpointDone();
+    });
   }
 }
 
@@ -509,7 +539,7 @@ void Session::Impl::TrimHistoryToBudget() {
     redo_.pop_front();
   }
   if (!dropped.empty() && store_ != nullptr) {
-    if (auto s = store_->UnstackHistory(id_, dropped); !s.ok()) {
+    if (auto s = store_->UnstackHistory(dropped); !s.ok()) {
       spdlog::warn("session {}: trimming the stored history failed: {}", id_,
                    std::string(s.message()));
     }
@@ -522,24 +552,27 @@ Session::Session(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
 Session::~Session() = default;
 
 std::unique_ptr<Session> Session::Create(std::string id, std::string name, PointSet points,
-                                         std::uint64_t version, SessionStore* store,
-                                         const Options& options) {
+                                         std::uint64_t version, std::shared_ptr<SessionStore> store,
+                                         const Options& options, StoreMaintenance* maintenance) {
   auto impl = std::make_unique<Impl>(std::move(id), std::move(name), std::move(points), version,
-                                     store, options);
+                                     std::move(store), options, maintenance);
   spdlog::debug("session {}: opened '{}' with {} points at version {}", impl->id_,
                 LogSafe(impl->name_), impl->points_.size(), version);
   return std::unique_ptr<Session>(new Session(std::move(impl)));
 }
 
 std::unique_ptr<Session> Session::Create(std::string id, std::string name, PointSet points,
-                                         std::uint64_t version, SessionStore* store) {
-  return Create(std::move(id), std::move(name), std::move(points), version, store, Options{});
+                                         std::uint64_t version,
+                                         std::shared_ptr<SessionStore> store) {
+  return Create(std::move(id), std::move(name), std::move(points), version, std::move(store),
+                Options{});
 }
 
-std::unique_ptr<Session> Session::Create(RecoveredSession state, SessionStore* store,
-                                         const Options& options) {
+std::unique_ptr<Session> Session::Create(RecoveredSession state,
+                                         std::shared_ptr<SessionStore> store,
+                                         const Options& options, StoreMaintenance* maintenance) {
   auto impl = std::make_unique<Impl>(state.summary.id, state.summary.name, std::move(state.points),
-                                     state.version, store, options);
+                                     state.version, std::move(store), options, maintenance);
   for (auto& delta : state.undo) {
     const std::size_t bytes = DeltaMemoryBytes(*delta);
     impl->undo_bytes_ += bytes;
@@ -740,6 +773,18 @@ std::size_t Session::MemoryBytes() const {
     bytes += selection->size() * sizeof(PointId);
   }
   return bytes;
+}
+
+void Session::AttachStore(std::shared_ptr<SessionStore> store, StoreMaintenance* maintenance) {
+  std::lock_guard writer(impl_->writer_mu_);
+  std::unique_lock lock(impl_->mu_);
+  impl_->store_ = std::move(store);
+  impl_->maintenance_ = maintenance;
+}
+
+std::shared_ptr<SessionStore> Session::store() const {
+  std::shared_lock lock(impl_->mu_);
+  return impl_->store_;
 }
 
 void Session::Close() {

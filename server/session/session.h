@@ -23,6 +23,7 @@ namespace scanclean {
 
 class OutlierCache;
 class SessionStore;
+class StoreMaintenance;
 struct RecoveredSession;
 
 // Read-only view handed to tools (points, live hash grid, the caller's selection).
@@ -55,6 +56,9 @@ struct SessionSummary {
   bool has_radii = false;
   std::size_t undo_depth = 0;
   std::size_t redo_depth = 0;
+  // Non-empty for a session the store cannot serve: what is damaged and what is lost
+  // (SessionManager::List; such a session answers DATA_LOSS).
+  std::string damage;
 };
 
 // The last committed version of a session, immutable: what readers that must not wait for the
@@ -94,19 +98,24 @@ class Session {
     float grid_cell_factor = 2.0f;
   };
 
-  // Creates a session over `points` at version `version`. `store` may be null (in-memory).
+  // Creates a session over `points` at version `version`. `store` may be null (in memory);
+  // else it already holds the session (SessionManager writes it). Journal snapshots and
+  // checkpoints go to `maintenance` (run inline when null).
   // Both Create overloads store the slots in spatial order (Z-order of the grid cells, see
   // SpatialSlotOrder) before building the grid; ids never change, so the slot of a point in
   // the session is not its index in the input.
   static std::unique_ptr<Session> Create(std::string id, std::string name, PointSet points,
-                                         std::uint64_t version, SessionStore* store,
-                                         const Options& options);
+                                         std::uint64_t version, std::shared_ptr<SessionStore> store,
+                                         const Options& options,
+                                         StoreMaintenance* maintenance = nullptr);
   static std::unique_ptr<Session> Create(std::string id, std::string name, PointSet points,
-                                         std::uint64_t version = 0, SessionStore* store = nullptr);
+                                         std::uint64_t version = 0,
+                                         std::shared_ptr<SessionStore> store = nullptr);
   // Resumes a session recovered from `store` (points, version, history and selections).
-  // A `store` given to Create must already hold the session (SessionManager registers it).
-  static std::unique_ptr<Session> Create(RecoveredSession state, SessionStore* store,
-                                         const Options& options);
+  static std::unique_ptr<Session> Create(RecoveredSession state,
+                                         std::shared_ptr<SessionStore> store,
+                                         const Options& options,
+                                         StoreMaintenance* maintenance = nullptr);
   ~Session();
 
   const std::string& id() const;
@@ -167,6 +176,13 @@ class Session {
   // Bytes held by points, grid, history, delta log, selections, outlier scores and the
   // committed snapshot (its chunks counted in full).
   std::size_t MemoryBytes() const;
+
+  // Journals the session's later edits in `store`, which holds the session as it is now
+  // (SessionManager writes a new session's file from Committed() and then attaches it).
+  // Before the session is shared.
+  void AttachStore(std::shared_ptr<SessionStore> store, StoreMaintenance* maintenance);
+  // The store, or null (in memory, or closed).
+  std::shared_ptr<SessionStore> store() const;
 
   // Detaches the session from its store (the session was deleted or its manager closed):
   // later edits and selection changes fail with FailedPrecondition; reads still work.

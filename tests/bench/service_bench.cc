@@ -7,12 +7,18 @@
 //                    200k- and 2M-point sessions.
 //   edits/second     pipelined erase strokes (~500 points, disjoint regions) on one session
 //                    with 1, 4 and 16 watchers, until every watcher holds every delta.
+//   isolation        GetSession, Apply (erase + undo) and CreateSession on a 200k-point session
+//                    and its watcher's delivery, idle and while `relax iterations=1000` runs
+//                    on another session (--stall-seconds, default 60), as p99 ratios.
+//   fan-out          erase strokes paced at 200/s on one session with 16 watchers: request
+//                    written -> the last watcher read the delta.
 //   upload/download  a binary PLY of ~1.5M points through Upload and Download, and the same
 //                    session's Watch snapshot in slot order (what viewers get) and in id order.
 //                    Wall and process CPU time (server and client share the process).
 //
 // Flags: --quick (fewer strokes, smaller sessions), --store (SQLite store in a temporary
-// directory instead of memory only), --strokes N, --transfer-only (just upload/download).
+// directory instead of memory only), --strokes N, --transfer-only (just upload/download),
+// --stall-only (just the isolation measurement), --stall-seconds S.
 #include <grpcpp/grpcpp.h>
 #include <spdlog/spdlog.h>
 
@@ -707,11 +713,220 @@ TransferResult Transfer(BenchServer& server, std::uint64_t points, int runs) {
   return result;
 }
 
+// --- Fan-out at a paced rate --------------------------------------------------------------------
+
+struct FanoutResult {
+  int watchers = 0;
+  int edits = 0;
+  double target_rate = 0;
+  double achieved_rate = 0;  // edits committed per second while they were sent
+  Percentiles latency;       // request written -> the last watcher read its delta
+};
+
+// Erase strokes (~500 points, disjoint regions) sent at `rate` per second on one Edit stream
+// to a session with `watchers` watchers; per stroke, the time from writing the request to the
+// moment the last watcher has read the delta.
+FanoutResult PacedFanout(BenchServer& server, std::uint64_t points, int watchers, double rate,
+                         int edits) {
+  auto editor_channel = server.Connection();
+  const v1::SampleScan sample = Sample(points, 300 + watchers);
+  SessionHandle session =
+      Check(SessionHandle::Create(editor_channel, "fanout-" + std::to_string(watchers), &sample),
+            "create the session");
+  std::vector<std::unique_ptr<Watcher>> ws;
+  for (int i = 0; i < watchers; ++i) {
+    ws.push_back(std::make_unique<Watcher>(server.Connection(), session.id(), /*apply=*/false));
+  }
+  for (auto& w : ws) {
+    if (!w->WaitReady(std::chrono::seconds(120))) Die("a watcher got no snapshot");
+  }
+  const std::vector<Eigen::Vector3d> dirs = SpreadDirections(edits);
+  const double r = 0.45 * std::sqrt(4.0 * M_PI / edits);
+  std::vector<v1::ToolRequest> requests(edits);
+  for (int i = 0; i < edits; ++i) {
+    client::FillToolRequest(session.id(), i + 1, "erase", {},
+                            Scope::InBrush(BallOnSphere(dirs[i], r)), "editor", &requests[i]);
+  }
+  auto stub = v1::ScanClean::NewStub(editor_channel);
+  grpc::ClientContext context;
+  auto stream = stub->Edit(&context);
+  std::vector<Clock::time_point> sent(edits);
+  const Clock::time_point t0 = Clock::now();
+  std::thread writer([&] {
+    for (int i = 0; i < edits; ++i) {
+      std::this_thread::sleep_until(t0 + std::chrono::duration_cast<Clock::duration>(
+                                             std::chrono::duration<double>(i / rate)));
+      sent[i] = Clock::now();
+      if (!stream->Write(requests[i])) break;
+    }
+    stream->WritesDone();
+  });
+  int answered = 0;
+  v1::ToolResponse response;
+  while (stream->Read(&response)) {
+    if (response.error_code() != 0) Die("erase: " + response.error_message());
+    if (response.version() != static_cast<std::uint64_t>(answered + 1)) {
+      Die("a paced stroke removed nothing");
+    }
+    ++answered;
+  }
+  writer.join();
+  stream->Finish();
+  std::vector<double> latency;
+  Clock::time_point last_commit = t0;
+  for (int i = 0; i < edits; ++i) {
+    Clock::time_point latest = sent[i];
+    for (auto& w : ws) {
+      Clock::time_point at;
+      if (!w->WaitVersion(i + 1, &at)) Die("a watcher missed a delta");
+      latest = std::max(latest, at);
+    }
+    latency.push_back(Ms(latest - sent[i]));
+    last_commit = std::max(last_commit, latest);
+  }
+  FanoutResult result;
+  result.watchers = watchers;
+  result.edits = edits;
+  result.target_rate = rate;
+  result.achieved_rate = edits / std::chrono::duration<double>(last_commit - t0).count();
+  result.latency = Summarise(latency);
+  std::printf(
+      "  %d watchers, %d strokes at %.0f/s: %.0f/s delivered; request -> all watchers p50 "
+      "%.2f ms, p90 %.2f, p99 %.2f, max %.2f\n",
+      watchers, edits, rate, result.achieved_rate, result.latency.p50, result.latency.p90,
+      result.latency.p99, result.latency.max);
+  std::fflush(stdout);
+  ws.clear();
+  session.Delete().IgnoreError();
+  return result;
+}
+
+// --- Isolation: calls on one session while a long tool runs on another -----------------------
+
+struct CallTimes {
+  std::vector<double> get, apply, create, watch;
+};
+
+struct StallResult {
+  Percentiles idle_get, busy_get, idle_apply, busy_apply, idle_create, busy_create, idle_watch,
+      busy_watch;
+  double tool_seconds = 0;
+  int calls = 0;
+};
+
+// One round of calls on `other` (with its watcher): GetSession; an erase, timed to its reply
+// and to the watcher's delta, and its undo; CreateSession of a small sample and its deletion.
+void OtherSessionRound(BenchServer& server, SessionHandle& other, Watcher& watcher,
+                       std::uint64_t* version, std::mt19937_64& rng, CallTimes* t) {
+  std::normal_distribution<double> g(0.0, 1.0);
+  Clock::time_point t0 = Clock::now();
+  if (!other.Info().ok()) Die("GetSession failed");
+  t->get.push_back(Ms(Clock::now() - t0));
+  const Brush brush = BallOnSphere(Eigen::Vector3d(g(rng), g(rng), g(rng)), 0.02);
+  t0 = Clock::now();
+  absl::StatusOr<client::ToolResult> erased = other.Apply("erase", {}, Scope::InBrush(brush));
+  if (!erased.ok()) Die("Apply failed: " + std::string(erased.status().message()));
+  t->apply.push_back(Ms(Clock::now() - t0));
+  if (erased->version != *version) {
+    *version = erased->version;
+    Clock::time_point at;
+    if (!watcher.WaitVersion(*version, &at)) Die("the watcher missed a delta");
+    t->watch.push_back(Ms(at - t0));
+    absl::StatusOr<client::ToolResult> undone = other.Undo();
+    if (!undone.ok()) Die("undo failed");
+    *version = undone->version;
+  }
+  static int created = 0;
+  const v1::SampleScan sample = Sample(2000, 900 + created);
+  t0 = Clock::now();
+  absl::StatusOr<SessionHandle> fresh = SessionHandle::Create(
+      server.Connection(), "stall-create-" + std::to_string(created++), &sample);
+  if (!fresh.ok()) Die("CreateSession failed");
+  t->create.push_back(Ms(Clock::now() - t0));
+  fresh->Delete().IgnoreError();
+}
+
+// `seconds` of calls on a 200k-point session with nothing else running (half before, half
+// after), and as long with `relax iterations=1000` running on another `busy_points`-point
+// session; the tool is cancelled afterwards (it would run for many minutes).
+StallResult Stall(BenchServer& server, std::uint64_t busy_points, double seconds) {
+  auto channel = server.Connection();
+  const v1::SampleScan busy_sample = Sample(busy_points, 501);
+  const v1::SampleScan other_sample = Sample(200000, 502);
+  SessionHandle busy = Check(SessionHandle::Create(channel, "stall-busy", &busy_sample), "busy");
+  SessionHandle other =
+      Check(SessionHandle::Create(server.Connection(), "stall-other", &other_sample), "other");
+  Watcher watcher(server.Connection(), other.id(), /*apply=*/false);
+  Watcher busy_watcher(server.Connection(), busy.id(), /*apply=*/false);
+  if (!watcher.WaitReady(std::chrono::seconds(120)) ||
+      !busy_watcher.WaitReady(std::chrono::seconds(120))) {
+    Die("a watcher got no snapshot");
+  }
+  std::uint64_t version = 0;
+  std::mt19937_64 rng(77);
+  CallTimes idle, loaded;
+  auto run_for = [&](double s, CallTimes* t) {
+    const Clock::time_point end = Clock::now() + std::chrono::duration_cast<Clock::duration>(
+                                                     std::chrono::duration<double>(s));
+    while (Clock::now() < end) OtherSessionRound(server, other, watcher, &version, rng, t);
+  };
+  run_for(seconds / 2, &idle);
+  grpc::ClientContext relax_context;
+  std::atomic<bool> relax_done{false};
+  const Clock::time_point t_tool = Clock::now();
+  std::thread relax([&] {
+    v1::ToolRequest request;
+    client::FillToolRequest(busy.id(), 1, "relax", {{"iterations", "1000"}}, Scope::All(), "",
+                            &request);
+    v1::ToolResponse response;
+    auto stub = v1::ScanClean::NewStub(channel);
+    stub->Apply(&relax_context, request, &response);
+    relax_done = true;
+  });
+  while (busy_watcher.progress_events() == 0)
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  run_for(seconds, &loaded);
+  const bool still_running = !relax_done.load();
+  relax_context.TryCancel();
+  relax.join();
+  StallResult result;
+  result.tool_seconds = std::chrono::duration<double>(Clock::now() - t_tool).count();
+  if (!still_running) Die("the long tool ended before the measurement did");
+  run_for(seconds / 2, &idle);
+  result.idle_get = Summarise(idle.get);
+  result.busy_get = Summarise(loaded.get);
+  result.idle_apply = Summarise(idle.apply);
+  result.busy_apply = Summarise(loaded.apply);
+  result.idle_create = Summarise(idle.create);
+  result.busy_create = Summarise(loaded.create);
+  result.idle_watch = Summarise(idle.watch);
+  result.busy_watch = Summarise(loaded.watch);
+  result.calls = static_cast<int>(loaded.get.size());
+  std::printf(
+      "\nisolation: calls on a 200k-point session, idle and while relax iterations=1000 runs "
+      "on a %llu-point session (%.0f s; %d rounds while it ran)\n",
+      static_cast<unsigned long long>(busy_points), result.tool_seconds, result.calls);
+  std::printf("  %-34s %8s %8s %8s %8s %8s\n", "milliseconds", "p50", "p90", "p99", "max", "mean");
+  PrintRow("GetSession, idle", result.idle_get);
+  PrintRow("GetSession, tool running", result.busy_get);
+  PrintRow("Apply erase, idle", result.idle_apply);
+  PrintRow("Apply erase, tool running", result.busy_apply);
+  PrintRow("CreateSession 2k, idle", result.idle_create);
+  PrintRow("CreateSession 2k, tool running", result.busy_create);
+  PrintRow("erase -> watcher delta, idle", result.idle_watch);
+  PrintRow("erase -> watcher delta, tool running", result.busy_watch);
+  std::fflush(stdout);
+  busy.Delete().IgnoreError();
+  other.Delete().IgnoreError();
+  return result;
+}
+
 const char* Verdict(bool ok) { return ok ? "ok" : "MISSED"; }
 
 int Main(int argc, char** argv) {
-  bool quick = false, store = false, transfer_only = false;
+  bool quick = false, store = false, transfer_only = false, stall_only = false;
   int strokes = 200;
+  double stall_seconds = 60.0;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     if (a == "--quick") {
@@ -723,9 +938,14 @@ int Main(int argc, char** argv) {
       transfer_only = true;
     } else if (a == "--strokes" && i + 1 < argc) {
       strokes = std::max(1, std::atoi(argv[++i]));
+    } else if (a == "--stall-only") {
+      stall_only = true;
+    } else if (a == "--stall-seconds" && i + 1 < argc) {
+      stall_seconds = std::max(1.0, std::atof(argv[++i]));
     } else {
       std::fprintf(stderr,
-                   "usage: service_bench [--quick] [--store] [--strokes N] [--transfer-only]\n");
+                   "usage: service_bench [--quick] [--store] [--strokes N] [--transfer-only] "
+                   "[--stall-only] [--stall-seconds S]\n");
       return 2;
     }
   }
@@ -748,10 +968,17 @@ int Main(int argc, char** argv) {
   StrokeResult small, large;
   ThroughputResult rate[3];
   TransferResult transfer;
+  FanoutResult fanout;
+  StallResult stall;
+  const bool streams = !transfer_only && !stall_only;
   {
     BenchServer server(data_dir);
     const std::uint64_t small_n = 200000, large_n = quick ? 1000000 : 2000000;
     if (!transfer_only) {
+      stall = Stall(server, quick ? 100000 : 200000,
+                    quick ? std::min(stall_seconds, 10.0) : stall_seconds);
+    }
+    if (streams) {
       // Both sessions live side by side and their strokes alternate, so that load from
       // elsewhere on the machine affects both alike.
       StrokeRig small_rig(server, small_n);
@@ -764,14 +991,14 @@ int Main(int argc, char** argv) {
       small = small_rig.Report(warmup);
       large = large_rig.Report(warmup);
     }
-    if (!transfer_only) {
+    if (streams) {
       std::printf(
           "\nedits per second, one %llu-point session, pipelined erase strokes (median "
           "of the rounds is used):\n",
           static_cast<unsigned long long>(small_n));
     }
     const int counts[3] = {1, 4, 16};
-    const int rounds = transfer_only ? 0 : quick ? 1 : 7;
+    const int rounds = !streams ? 0 : quick ? 1 : 7;
     // Rounds interleave the watcher counts (1, 4, 16, 1, 4, 16, ...) for the same reason.
     std::vector<ThroughputResult> runs[3];
     for (int k = 0; k < rounds; ++k) {
@@ -788,7 +1015,12 @@ int Main(int argc, char** argv) {
         rate[i].all_delivered = rate[i].all_delivered && r.all_delivered;
       }
     }
-    transfer = Transfer(server, quick ? 1000000 : 1500000, 5);
+    if (streams) {
+      std::printf("\nfan-out: paced erase strokes on one %llu-point session:\n",
+                  static_cast<unsigned long long>(small_n));
+      fanout = PacedFanout(server, small_n, 16, 200.0, quick ? 200 : 1000);
+    }
+    if (!stall_only) transfer = Transfer(server, quick ? 1000000 : 1500000, 5);
   }
   if (store) std::filesystem::remove_all(data_dir);
 
@@ -797,14 +1029,39 @@ int Main(int argc, char** argv) {
   std::printf("\n==== summary (%.0f s) ====\n",
               std::chrono::duration<double>(Clock::now() - start).count());
   if (!transfer_only) {
+    auto ratio_of = [](const Percentiles& busy, const Percentiles& idle) {
+      return busy.p99 / std::max(1e-9, idle.p99);
+    };
+    const double worst_ratio = std::max({ratio_of(stall.busy_get, stall.idle_get),
+                                         ratio_of(stall.busy_apply, stall.idle_apply),
+                                         ratio_of(stall.busy_create, stall.idle_create),
+                                         ratio_of(stall.busy_watch, stall.idle_watch)});
     std::printf(
-        "  stroke 200k  p50 %6.2f ms  p90 %6.2f  p99 %6.2f   target p50 < 10, p99 < 25: %s\n",
-        small.erase.p50, small.erase.p90, small.erase.p99,
-        Verdict(small.erase.p50 < 10 && small.erase.p99 < 25));
+        "  isolation: p99 with a %.0f s tool on another session / idle: GetSession %.2f, "
+        "Apply %.2f, CreateSession %.2f, watcher %.2f   target <= 2: %s\n",
+        stall.tool_seconds, ratio_of(stall.busy_get, stall.idle_get),
+        ratio_of(stall.busy_apply, stall.idle_apply),
+        ratio_of(stall.busy_create, stall.idle_create),
+        ratio_of(stall.busy_watch, stall.idle_watch), Verdict(worst_ratio <= 2.0));
+  }
+  if (streams) {
+    const char* store_note = store ? " (store on: worst < 50)" : "";
     std::printf(
-        "  stroke %s   p50 %6.2f ms  p90 %6.2f  p99 %6.2f   target p50 < 10, p99 < 25: %s\n",
-        quick ? "1M " : "2M ", large.erase.p50, large.erase.p90, large.erase.p99,
-        Verdict(large.erase.p50 < 10 && large.erase.p99 < 25));
+        "  stroke 200k  p50 %6.2f ms  p90 %6.2f  p99 %6.2f  worst %6.2f   target p50 < 10, "
+        "p99 < 25%s: %s\n",
+        small.erase.p50, small.erase.p90, small.erase.p99, small.erase.max, store_note,
+        Verdict(small.erase.p50 < 10 && small.erase.p99 < 25 && (!store || small.erase.max < 50)));
+    std::printf(
+        "  stroke %s   p50 %6.2f ms  p90 %6.2f  p99 %6.2f  worst %6.2f   target p50 < 10, "
+        "p99 < 25%s: %s\n",
+        quick ? "1M " : "2M ", large.erase.p50, large.erase.p90, large.erase.p99, large.erase.max,
+        store_note,
+        Verdict(large.erase.p50 < 10 && large.erase.p99 < 25 && (!store || large.erase.max < 50)));
+    std::printf(
+        "  fan-out 16 watchers at %.0f/s: %.0f/s delivered, request -> all watchers p99 %.2f ms"
+        "   target >= 200/s, p99 < 50: %s\n",
+        fanout.target_rate, fanout.achieved_rate, fanout.latency.p99,
+        Verdict(fanout.achieved_rate >= 0.98 * fanout.target_rate && fanout.latency.p99 < 50));
     std::printf("  stroke large/200k p50 ratio %.2f                      target <= 1.5: %s\n",
                 ratio, Verdict(ratio <= 1.5));
     std::printf(
@@ -816,6 +1073,7 @@ int Main(int argc, char** argv) {
             ? ""
             : "  (a watcher missed deltas!)");
   }
+  if (stall_only) return 0;
   std::printf(
       "  upload (wire) %.0f MB/s, download %.0f MB/s (%.1f MB PLY, medians)  target >= 200: "
       "%s / %s\n",

@@ -4,12 +4,15 @@
 //  - BM_EraseStroke/<points>/<store>: one eraser stroke (brush scope resolution, tool and
 //    Session::Apply, plus the SQLite journal when store = 1) on a brush holding ~10k points of
 //    a noisy unit sphere with 200k or 2M points. Each stroke is undone outside the timed
-//    region, so every iteration erases from the same full surface. Counters: median_ms and
-//    worst_ms (wall), stroke_cpu_ms (thread CPU time of the stroke, mean, including the
+//    region, so every iteration erases from the same full surface. Counters: median_ms, p99_ms
+//    and worst_ms (wall), stroke_cpu_ms (thread CPU time of the stroke, mean, including the
 //    amortised tombstone compaction), tool_ms (scope resolution + eraser only);
 //  - BM_CreateSession/<points>: Session::Create (in memory) over a noisy unit sphere in random
 //    order, i.e. the cell-size estimate, the spatial slot order and the grid build; counter
 //    estimate_ms is EstimateCellSize alone on the same points.
+// Environment: SCANCLEAN_BENCH_CELL_FACTOR (the grid's cell factor), SCANCLEAN_BENCH_SNAPSHOT_EVERY
+// (deltas between journal snapshots, default 512), SCANCLEAN_BENCH_CHECKPOINT_PAGES (write-ahead
+// log pages before a checkpoint, default 4096).
 #include <benchmark/benchmark.h>
 #include <time.h>
 #include <unistd.h>
@@ -135,6 +138,13 @@ Fixture* GetFixture(std::size_t n, bool store) {
   if (const char* factor = std::getenv("SCANCLEAN_BENCH_CELL_FACTOR")) {
     options.session.grid_cell_factor = std::strtof(factor, nullptr);
   }
+  // To tell the journal snapshots and checkpoints apart from the delta's own write.
+  if (const char* every = std::getenv("SCANCLEAN_BENCH_SNAPSHOT_EVERY")) {
+    options.store.snapshot_every_deltas = std::strtoul(every, nullptr, 10);
+  }
+  if (const char* pages = std::getenv("SCANCLEAN_BENCH_CHECKPOINT_PAGES")) {
+    options.store.checkpoint_pages = std::atoi(pages);
+  }
   if (store) {
     fixture->dir = (std::filesystem::temp_directory_path() /
                     ("scanclean_session_bench_" + std::to_string(getpid())))
@@ -211,8 +221,9 @@ void BM_EraseStroke(benchmark::State& state) {
       static_cast<double>(std::max<std::int64_t>(1, state.iterations()));
   state.counters["worst_ms"] = worst_ms;
   if (!stroke_ms.empty()) {
-    std::nth_element(stroke_ms.begin(), stroke_ms.begin() + stroke_ms.size() / 2, stroke_ms.end());
+    std::sort(stroke_ms.begin(), stroke_ms.end());
     state.counters["median_ms"] = stroke_ms[stroke_ms.size() / 2];
+    state.counters["p99_ms"] = stroke_ms[stroke_ms.size() * 99 / 100];
   }
   state.counters["stroke_cpu_ms"] =
       stroke_cpu_seconds * 1e3 / static_cast<double>(std::max<std::int64_t>(1, state.iterations()));
@@ -225,6 +236,9 @@ BENCHMARK(BM_EraseStroke)
     ->Args({2000000, 0})
     ->Args({200000, 1})
     ->Args({2000000, 1})
+    // 1500 strokes and their undos: 3000 journaled deltas, so that the store writes about six
+    // journal snapshots (every 512 deltas) while strokes go on.
+    ->Iterations(1500)
     ->UseManualTime()
     ->Unit(benchmark::kMillisecond);
 

@@ -14,6 +14,12 @@ if(TARGET scanclean_proto_python AND TARGET scanclean-server AND EXISTS ${SCANCL
       --scan ${PROJECT_SOURCE_DIR}/../shared/data/scans/bun000.ply)
   set_tests_properties(integration_service_generated integration_service_bunny PROPERTIES
     TIMEOUT 600 SKIP_RETURN_CODE 77 LABELS integration)
+  # Ten SIGKILL rounds with several clients: no acknowledged edit lost.
+  add_test(NAME integration_crash_recovery
+    COMMAND ${SCANCLEAN_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_crash_recovery.py
+      --server $<TARGET_FILE:scanclean-server> --stubs ${SCANCLEAN_PROTO_PYTHON_DIR}
+      --rounds 10)
+  set_tests_properties(integration_crash_recovery PROPERTIES TIMEOUT 300 LABELS integration)
 endif()
 
 # A signal stops the server at any moment, startup included; the drain before it.
@@ -33,6 +39,16 @@ if(TARGET scanclean_proto_python AND TARGET scanclean-server AND TARGET scanclea
       --server $<TARGET_FILE:scanclean-server> --scanclean $<TARGET_FILE:scanclean>
       --stubs ${SCANCLEAN_PROTO_PYTHON_DIR})
   set_tests_properties(integration_security PROPERTIES TIMEOUT 600 LABELS integration)
+endif()
+
+# The store fails per session: damaged files, a lost write-ahead log, a backup while editing.
+if(TARGET scanclean_proto_python AND TARGET scanclean-server AND TARGET scanclean
+   AND EXISTS ${SCANCLEAN_SYSTEM_PYTHON})
+  add_test(NAME integration_store
+    COMMAND ${SCANCLEAN_SYSTEM_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/test_store.py
+      --server $<TARGET_FILE:scanclean-server> --scanclean $<TARGET_FILE:scanclean>
+      --stubs ${SCANCLEAN_PROTO_PYTHON_DIR})
+  set_tests_properties(integration_store PROPERTIES TIMEOUT 300 LABELS integration)
 endif()
 
 # The paper's Fig. 12 (hole filling) and Fig. 13 (bump removal) workflows through the

@@ -16,6 +16,11 @@ scanclean_test(isolation_test
   SOURCES isolation_test.cc
   LIBS scanclean_service scanclean_client scanclean_session scanclean_core)
 
+# 16 editors and 16 watchers on one session, late joiners and a stalled watcher among them.
+scanclean_test(concurrency_test
+  SOURCES concurrency_test.cc
+  LIBS scanclean_service scanclean_client scanclean_session scanclean_core)
+
 scanclean_test(outliers_service_test
   SOURCES outliers_service_test.cc
   LIBS scanclean_service scanclean_client scanclean_session scanclean_core)

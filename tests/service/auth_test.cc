@@ -393,6 +393,14 @@ class Calls {
     }
     return reader->Finish();
   }
+  grpc::Status Backup() {
+    grpc::ClientContext c;
+    auto reader = stub_->Backup(WithDeadline(&c), v1::BackupRequest());
+    v1::BackupChunk chunk;
+    while (reader->Read(&chunk)) {
+    }
+    return reader->Finish();
+  }
   grpc::Status Upload(const std::string& name) {
     grpc::ClientContext c;
     v1::UploadResponse response;
@@ -466,6 +474,7 @@ std::map<std::string, grpc::StatusCode> EveryCall(Calls& calls, const std::strin
   static int counter = 0;
   out["CreateSession"] = calls.Create(absl::StrCat("created-", ++counter)).error_code();
   out["Upload"] = calls.Upload(absl::StrCat("uploaded-", ++counter)).error_code();
+  out["Backup"] = calls.Backup().error_code();
   out["DeleteSession"] = calls.Delete(session).error_code();
   return out;
 }
@@ -513,6 +522,7 @@ TEST(AuthServiceTest, ViewerReadsButCannotChangeAnything) {
     EXPECT_EQ(codes.at(rpc), grpc::StatusCode::PERMISSION_DENIED) << rpc;
   }
   EXPECT_EQ(codes.at("DeleteSession"), grpc::StatusCode::PERMISSION_DENIED);
+  EXPECT_EQ(codes.at("Backup"), grpc::StatusCode::PERMISSION_DENIED);
   EXPECT_EQ(server.manager().List().size(), 1u);
   EXPECT_EQ((*server.manager().Get(session))->version(), 0u);
 }
@@ -525,6 +535,7 @@ TEST(AuthServiceTest, EditorEditsButCannotDelete) {
   for (const char* rpc : kViewerCalls) EXPECT_EQ(codes.at(rpc), grpc::StatusCode::OK) << rpc;
   for (const char* rpc : kEditorCalls) EXPECT_EQ(codes.at(rpc), grpc::StatusCode::OK) << rpc;
   EXPECT_EQ(codes.at("DeleteSession"), grpc::StatusCode::PERMISSION_DENIED);
+  EXPECT_EQ(codes.at("Backup"), grpc::StatusCode::PERMISSION_DENIED);
   EXPECT_TRUE(server.manager().Get(session).ok());
 }
 
@@ -533,7 +544,10 @@ TEST(AuthServiceTest, AdminMayDoEverything) {
   const std::string session = MakeSession(server, "s");
   Calls admin(server.Channel(kAdminToken));
   for (const auto& [rpc, code] : EveryCall(admin, session)) {
-    EXPECT_EQ(code, grpc::StatusCode::OK) << rpc;
+    // Backup passes the role check; this server keeps its sessions in memory, with no store
+    // to copy.
+    EXPECT_EQ(code, rpc == "Backup" ? grpc::StatusCode::FAILED_PRECONDITION : grpc::StatusCode::OK)
+        << rpc;
   }
   EXPECT_EQ(server.manager().Get(session).status().code(), absl::StatusCode::kNotFound);
 }

@@ -4,6 +4,7 @@ scanclean_test(session_test
   SOURCES
     session_test.cc
     isolation_test.cc
+    store_test.cc
     manager_test.cc
     codec_test.cc
     outlier_cache_test.cc

@@ -36,14 +36,19 @@ absl::StatusOr<ApplyResult> RunStep(Session& session, std::string_view step,
                            [&](const SessionView& view) { return RunTool(*request, view); });
 }
 
-// Corrupts the first snapshot chunk of `column` (or a journal row when column is empty).
-void CorruptDatabase(const std::string& dir, const std::string& sql) {
+// Runs `sql` (which must change something) on the SQLite file `path`.
+void RunSql(const std::filesystem::path& path, const std::string& sql) {
   sqlite3* db = nullptr;
-  ASSERT_EQ(sqlite3_open((std::filesystem::path(dir) / "scanclean.db").c_str(), &db), SQLITE_OK);
+  ASSERT_EQ(sqlite3_open(path.c_str(), &db), SQLITE_OK);
   char* error = nullptr;
   ASSERT_EQ(sqlite3_exec(db, sql.c_str(), nullptr, nullptr, &error), SQLITE_OK) << error;
   EXPECT_GT(sqlite3_changes(db), 0);
   sqlite3_close(db);
+}
+
+// Runs `sql` (which must change something) on the file of session `id` under `dir`.
+void CorruptSession(const std::string& dir, const std::string& id, const std::string& sql) {
+  RunSql(std::filesystem::path(dir) / "sessions" / (id + ".db"), sql);
 }
 
 TEST(SessionManagerTest, InMemoryCreateGetListDelete) {
@@ -154,13 +159,21 @@ TEST(SessionManagerTest, JournalCompactionKeepsStateAndHistory) {
     auto s = manager->Create("c", FullLattice(8));
     ASSERT_TRUE(s.ok());
     id = (*s)->id();
-    for (PointId p = 0; p < 10; ++p) ASSERT_TRUE((*s)->Apply(RemoveEdit({p * 7})).ok());
+    // Each edit's snapshot (written in the background) is waited for, so that the journal
+    // is compacted at exactly versions 3, 6, 9 and 12.
+    for (PointId p = 0; p < 10; ++p) {
+      ASSERT_TRUE((*s)->Apply(RemoveEdit({p * 7})).ok());
+      manager->DrainMaintenance();
+    }
     // Added points that get undone: their ids must stay issued after a snapshot.
     ASSERT_TRUE((*s)->Apply(AddEdit(initial, 3, {1, 1, 1})).ok());
+    manager->DrainMaintenance();
     ASSERT_TRUE((*s)->Undo().ok());
+    manager->DrainMaintenance();
     ASSERT_TRUE((*s)->Apply(RemoveEdit({1})).ok());  // clears redo; 13 versions
+    manager->DrainMaintenance();
     expected = (*s)->Snapshot().first;
-    absl::StatusOr<std::size_t> rows = manager->store()->JournalRows(id);
+    absl::StatusOr<std::size_t> rows = manager->StoreOf(id)->JournalRows();
     ASSERT_TRUE(rows.ok());
     // Snapshots at versions 3, 6, 9 and 12; the add (v11, undone) left the history before
     // the snapshot at 12 and was dropped; the other 12 rows are on the undo stack (11) or
@@ -250,13 +263,16 @@ TEST(SessionManagerTest, RecoveryAfterSpatialReorderGivesIdenticalPoints) {
 
 TEST(SessionManagerTest, SnapshotCorruptionIsDetected) {
   const std::string dir = TestDir();
+  std::string id;
   {
     auto manager = OpenManager(dir);
-    ASSERT_TRUE(manager->Create("scan", FullLattice(4)).ok());
+    auto s = manager->Create("scan", FullLattice(4));
+    ASSERT_TRUE(s.ok());
+    id = (*s)->id();
   }
-  CorruptDatabase(dir,
-                  "UPDATE snapshots SET data = CAST(zeroblob(length(data)) AS BLOB) "
-                  "WHERE column_name = 'positions'");
+  CorruptSession(dir, id,
+                 "UPDATE snapshots SET data = CAST(zeroblob(length(data)) AS BLOB) "
+                 "WHERE column_name = 'positions'");
   auto manager = OpenManager(dir);
   ASSERT_EQ(manager->List().size(), 1u);  // the catalog is intact
   absl::StatusOr<std::shared_ptr<Session>> s = manager->Get("scan");
@@ -268,13 +284,15 @@ TEST(SessionManagerTest, SnapshotCorruptionIsDetected) {
 
 TEST(SessionManagerTest, JournalCorruptionIsDetected) {
   const std::string dir = TestDir();
+  std::string id;
   {
     auto manager = OpenManager(dir);
     auto s = manager->Create("scan", FullLattice(4));
     ASSERT_TRUE(s.ok());
+    id = (*s)->id();
     ASSERT_TRUE((*s)->Apply(RemoveEdit({1, 2})).ok());
   }
-  CorruptDatabase(dir, "UPDATE journal SET checksum = checksum + 1 WHERE version = 1");
+  CorruptSession(dir, id, "UPDATE journal SET checksum = checksum + 1 WHERE version = 1");
   auto manager = OpenManager(dir);
   absl::StatusOr<std::shared_ptr<Session>> s = manager->Get("scan");
   EXPECT_EQ(s.status().code(), absl::StatusCode::kDataLoss);
@@ -334,7 +352,10 @@ TEST(SessionManagerTest, NamesCannotImpersonateIds) {
     ASSERT_TRUE(i.ok());
     impostor = (*i)->id();
   }
-  CorruptDatabase(dir, "UPDATE sessions SET name='" + victim + "' WHERE id='" + impostor + "'");
+  // The session file names its session, and the catalog is repaired from it: rename both.
+  RunSql(std::filesystem::path(dir) / "catalog.db",
+         "UPDATE sessions SET name='" + victim + "' WHERE id='" + impostor + "'");
+  CorruptSession(dir, impostor, "UPDATE meta SET name='" + victim + "'");
   std::unique_ptr<SessionManager> manager = OpenManager(dir);
   // The impostor loaded first (by its id), then the victim's id asked for.
   ASSERT_TRUE(manager->Get(impostor).ok());
