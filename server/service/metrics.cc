@@ -121,6 +121,11 @@ std::string RenderMetrics(ServiceCore& core) {
     const std::vector<SessionSummary> sessions = core.manager()->List();
     w.Scalar("scanclean_sessions", "gauge", "Sessions in the store.",
              static_cast<double>(sessions.size()));
+    std::size_t damaged = 0;
+    for (const SessionSummary& s : sessions) damaged += s.damage.empty() ? 0 : 1;
+    w.Scalar("scanclean_sessions_damaged", "gauge",
+             "Sessions the store cannot serve (they answer DATA_LOSS; ListSessions says why).",
+             static_cast<double>(damaged));
     w.Family("scanclean_session_points", "gauge", "Live points of a session, by id.");
     for (const SessionSummary& s : sessions) {
       w.Sample("scanclean_session_points", static_cast<double>(s.points),

@@ -19,8 +19,6 @@
 namespace scanclean::service {
 namespace {
 
-constexpr std::size_t kMaxNameBytes = 256;
-
 // The points of a CreateSession request (none, or a generated sample) and what they are.
 absl::StatusOr<PointSet> PointsOf(const ServiceCore& core, const v1::CreateSessionRequest& request,
                                   std::string* what) {
@@ -62,8 +60,9 @@ grpc::ServerUnaryReactor* CreateSessionCall(ServiceCore* core, grpc::CallbackSer
   return RunUnary(
       core, [core](auto task) { core->edit_pool().Post(std::move(task)); },
       [core, caller = *std::move(caller), request, response](const Interrupter*) -> absl::Status {
-        if (request->name().size() > kMaxNameBytes) {
-          return FieldError("name", "longer than 256 characters");
+        if (request->name().size() > SessionManager::kMaxNameBytes) {
+          return FieldError("name",
+                            absl::StrCat("longer than ", SessionManager::kMaxNameBytes, " bytes"));
         }
         if (!request->name().empty() && !caller.CanSee(request->name())) {
           return NameOutsidePattern("name", request->name());

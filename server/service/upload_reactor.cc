@@ -19,8 +19,6 @@ namespace {
 
 using Clock = std::chrono::steady_clock;
 
-constexpr std::size_t kMaxNameBytes = 256;
-
 // File name without directories and extension, control characters replaced by '_' (session
 // names may not hold them).
 std::string Stem(std::string_view file_name) {
@@ -83,8 +81,9 @@ class UploadReactor : public grpc::ServerReadReactor<v1::UploadRequest> {
           absl::StrCat("header.total_bytes: ", header_.total_bytes(),
                        " bytes exceed the upload limit of ", limit));
     }
-    if (header_.name().size() > kMaxNameBytes) {
-      return FieldError("header.name", "longer than 256 characters");
+    if (header_.name().size() > SessionManager::kMaxNameBytes) {
+      return FieldError("header.name",
+                        absl::StrCat("longer than ", SessionManager::kMaxNameBytes, " bytes"));
     }
     if (!header_.name().empty() && !caller_.CanSee(header_.name())) {
       return NameOutsidePattern("header.name", header_.name());

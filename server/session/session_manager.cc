@@ -23,7 +23,6 @@ namespace {
 
 namespace fs = std::filesystem;
 
-constexpr std::size_t kMaxNameLength = 256;
 constexpr char kDeletedSuffix[] = ".deleted";
 
 absl::Status NoSession(std::string_view id_or_name) {
@@ -234,8 +233,8 @@ void SessionManager::MarkDamagedLocked(Entry* entry, std::string reason) {
 }
 
 absl::StatusOr<std::shared_ptr<Session>> SessionManager::Create(std::string name, PointSet points) {
-  if (name.empty() || name.size() > kMaxNameLength) {
-    return absl::InvalidArgumentError(absl::StrCat("session name must have 1..", kMaxNameLength,
+  if (name.empty() || name.size() > kMaxNameBytes) {
+    return absl::InvalidArgumentError(absl::StrCat("session name must have 1..", kMaxNameBytes,
                                                    " characters, got ", name.size()));
   }
   if (HasControlCharacters(name)) {

@@ -78,6 +78,9 @@ class SessionManager {
   SessionManager(const SessionManager&) = delete;
   SessionManager& operator=(const SessionManager&) = delete;
 
+  // The longest session name, in bytes (the service checks it before it reads any points).
+  static constexpr std::size_t kMaxNameBytes = 256;
+
   // A new session called `name` (unique, 1..256 characters, no control characters, not of the
   // form of an id) over `points`, at version 0, with a fresh id "s-" followed by 12 hex digits.
   // AlreadyExists when the name is taken.

@@ -25,13 +25,13 @@ import math
 import os
 import random
 import signal
-import subprocess
 import sys
 import tempfile
 import threading
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from server_process import ServerProcess  # noqa: E402
 from test_service import Replica, in_brush  # noqa: E402
 
 
@@ -42,27 +42,6 @@ def parse_args():
     p.add_argument("--rounds", type=int, default=10)
     p.add_argument("--seed", type=int, default=None)
     return p.parse_args()
-
-
-class Server:
-    def __init__(self, binary, data_dir, tmp):
-        self.port_file = os.path.join(tmp, "port")
-        if os.path.exists(self.port_file):
-            os.remove(self.port_file)
-        self.process = subprocess.Popen(
-            [binary, "--listen", "127.0.0.1:0", "--port-file", self.port_file,
-             "--data-dir", data_dir, "--log-level", "warn"])
-        deadline = time.time() + 60
-        while not os.path.exists(self.port_file):
-            if self.process.poll() is not None or time.time() > deadline:
-                raise RuntimeError("the server did not start")
-            time.sleep(0.02)
-        with open(self.port_file) as f:
-            self.port = int(f.read().strip())
-
-    def kill(self):
-        self.process.send_signal(signal.SIGKILL)
-        self.process.wait(timeout=30)
 
 
 def brush_message(pb, center, half):
@@ -98,7 +77,7 @@ def main():
         ids = {}
         rounds = 0
         for round_index in range(args.rounds):
-            server = Server(args.server, data_dir, tmp)
+            server = ServerProcess(args.server, data_dir, tmp)
             channel = grpc.insecure_channel(
                 f"127.0.0.1:{server.port}",
                 options=[("grpc.max_receive_message_length", 64 << 20)])
@@ -199,7 +178,7 @@ def main():
                 history_state.setdefault("flights", {})[name] = in_flight[name]
             rounds += 1
         # A last start checks the last round.
-        server = Server(args.server, data_dir, tmp)
+        server = ServerProcess(args.server, data_dir, tmp)
         channel = grpc.insecure_channel(f"127.0.0.1:{server.port}")
         grpc.channel_ready_future(channel).result(timeout=30)
         verify(pb, pb_grpc.ScanCleanStub(channel), ids, acked, emptied, history_state, check,

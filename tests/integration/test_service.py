@@ -15,15 +15,16 @@ import os
 import queue
 import random
 import signal
-import socket
 import struct
 import subprocess
 import sys
 import tempfile
 import threading
 import time
-import urllib.request
 from array import array
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from server_process import free_port, scrape  # noqa: E402
 
 
 def parse_args():
@@ -188,10 +189,7 @@ def main():
         check(refused.returncode == 2 and b"--insecure" in refused.stderr
               and b"metrics" in refused.stderr,
               f"non-loopback metrics listen refused (exit {refused.returncode})")
-        # A free port for the metrics endpoint (the server binds it again at once).
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            metrics_port = s.getsockname()[1]
+        metrics_port = free_port()  # for the metrics endpoint
         port_file = os.path.join(tmp, "port")
         server = subprocess.Popen(
             [args.server, "--listen", "127.0.0.1:0", "--port-file", port_file,
@@ -311,15 +309,7 @@ def main():
                       f"watch: positions differ from the file by up to {worst}")
 
             # The metrics endpoint (Prometheus text) counts what happened, the watcher still open.
-            with urllib.request.urlopen(f"http://127.0.0.1:{metrics_port}/metrics",
-                                        timeout=30) as r:
-                check(r.headers.get_content_type() == "text/plain", "metrics: content type")
-                text = r.read().decode()
-            metrics = {}
-            for line in text.splitlines():
-                if line and not line.startswith("#"):
-                    name, value = line.rsplit(" ", 1)
-                    metrics[name] = float(value)
+            metrics = scrape(metrics_port)
             print(f"metrics: {len(metrics)} samples; edits {metrics.get('scanclean_edits_total')}"
                   f", watch deliveries {metrics.get('scanclean_watch_delivery_seconds_count')}")
             # Every stroke answered OK counts (those that erased nothing too), and the undo.

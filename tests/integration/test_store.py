@@ -21,13 +21,15 @@ import argparse
 import json
 import os
 import random
-import signal
 import sqlite3
 import subprocess
 import sys
 import tempfile
 import threading
 import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from server_process import ServerProcess, free_port, scrape  # noqa: E402
 
 # grpc.health.v1.HealthCheckResponse as raw protobuf: field 1, varint; SERVING = 1,
 # NOT_SERVING = 2.
@@ -40,31 +42,6 @@ def parse_args():
     p.add_argument("--scanclean", required=True, help="path of the scanclean command line")
     p.add_argument("--stubs", required=True, help="directory with the generated Python stubs")
     return p.parse_args()
-
-
-class Server:
-    def __init__(self, binary, data_dir, tmp, name):
-        self.port_file = os.path.join(tmp, f"port-{name}")
-        if os.path.exists(self.port_file):
-            os.remove(self.port_file)
-        self.process = subprocess.Popen(
-            [binary, "--listen", "127.0.0.1:0", "--port-file", self.port_file,
-             "--data-dir", data_dir, "--log-level", "off"])
-        deadline = time.time() + 60
-        while not os.path.exists(self.port_file):
-            if self.process.poll() is not None or time.time() > deadline:
-                raise RuntimeError("the server did not start")
-            time.sleep(0.02)
-        with open(self.port_file) as f:
-            self.port = int(f.read().strip())
-
-    def stop(self):
-        self.process.send_signal(signal.SIGTERM)
-        self.process.wait(timeout=60)
-
-    def kill(self):
-        self.process.send_signal(signal.SIGKILL)
-        self.process.wait(timeout=30)
 
 
 class Client:
@@ -115,7 +92,7 @@ def session_file(data_dir, session_id):
 def check_damage_at_start(env, tmp, check):
     grpc, pb = env["grpc"], env["pb"]
     data_dir = os.path.join(tmp, "damage")
-    server = Server(env["server"], data_dir, tmp, "damage")
+    server = ServerProcess(env["server"], data_dir, tmp, "damage", log_level="off")
     client = Client(grpc, pb, env["pb_grpc"], server.port)
     ids = {}
     for i, name in enumerate(("intact", "empty", "garbage", "half")):
@@ -139,9 +116,15 @@ def check_damage_at_start(env, tmp, check):
     catalog.commit()
     catalog.close()
 
-    server = Server(env["server"], data_dir, tmp, "damage")
+    metrics_port = free_port()
+    server = ServerProcess(env["server"], data_dir, tmp, "damage", log_level="off",
+                           extra=("--metrics-listen", f"127.0.0.1:{metrics_port}"))
     client = Client(grpc, pb, env["pb_grpc"], server.port)
     check(client.health("") == SERVING, "damage: health '' not SERVING")
+    samples = scrape(metrics_port)
+    check(samples.get("scanclean_sessions") == 4 and samples.get("scanclean_sessions_damaged") == 3,
+          f"damage: metrics count {samples.get('scanclean_sessions_damaged')} damaged of "
+          f"{samples.get('scanclean_sessions')}")
     check(client.health("scanclean.store") == NOT_SERVING,
           "damage: health 'scanclean.store' not NOT_SERVING with three damaged sessions")
     listed = {s.name: s for s in client.stub.ListSessions(pb.ListSessionsRequest(),
@@ -171,6 +154,8 @@ def check_damage_at_start(env, tmp, check):
         check(code == grpc.StatusCode.OK, f"damage: DeleteSession({name}): {code} {details}")
     check(client.health("scanclean.store") == SERVING,
           "damage: health 'scanclean.store' not SERVING once the damaged sessions are deleted")
+    check(scrape(metrics_port).get("scanclean_sessions_damaged") == 0,
+          "damage: metrics still count damaged sessions after their deletion")
     client.close()
     server.stop()
 
@@ -178,7 +163,7 @@ def check_damage_at_start(env, tmp, check):
 def check_lost_wal(env, tmp, check):
     grpc, pb = env["grpc"], env["pb"]
     data_dir = os.path.join(tmp, "wal")
-    server = Server(env["server"], data_dir, tmp, "wal")
+    server = ServerProcess(env["server"], data_dir, tmp, "wal", log_level="off")
     client = Client(grpc, pb, env["pb_grpc"], server.port)
     a = client.create("a", seed=1)
     b = client.create("b", seed=2)
@@ -192,7 +177,7 @@ def check_lost_wal(env, tmp, check):
     for suffix in ("-wal", "-shm"):
         if os.path.exists(session_file(data_dir, a) + suffix):
             os.remove(session_file(data_dir, a) + suffix)
-    server = Server(env["server"], data_dir, tmp, "wal")
+    server = ServerProcess(env["server"], data_dir, tmp, "wal", log_level="off")
     client = Client(grpc, pb, env["pb_grpc"], server.port)
     code, details = client.code_of(lambda: client.get(a))
     check(code == grpc.StatusCode.DATA_LOSS and "write-ahead log" in details,
@@ -210,7 +195,7 @@ def check_backup_while_editing(env, tmp, check):
     grpc, pb = env["grpc"], env["pb"]
     data_dir = os.path.join(tmp, "live")
     backup_dir = os.path.join(tmp, "backup")
-    server = Server(env["server"], data_dir, tmp, "live")
+    server = ServerProcess(env["server"], data_dir, tmp, "live", log_level="off")
     client = Client(grpc, pb, env["pb_grpc"], server.port)
     live = client.create("live", points=20000, seed=3)
     points_at = {0: client.get(live).point_count}
@@ -248,7 +233,7 @@ def check_backup_while_editing(env, tmp, check):
     report = json.loads(result.stdout)
     check(report["files"] == 2 and report["skipped"] == [], f"backup: report {report}")
     check(len(points_at) > during, "backup: no edit committed after the backup")
-    restored = Server(env["server"], backup_dir, tmp, "restored")
+    restored = ServerProcess(env["server"], backup_dir, tmp, "restored", log_level="off")
     other = Client(grpc, pb, env["pb_grpc"], restored.port)
     check(other.health("scanclean.store") == SERVING, "backup: restored store not SERVING")
     info = other.get("live")

@@ -93,6 +93,7 @@ TEST(MetricsTest, TheTextHoldsTheCountersTheBudgetAndEverySession) {
   EXPECT_EQ(m.at("scanclean_memory_budget_limit_bytes"), double{64u << 20});
   EXPECT_GE(m.at("scanclean_memory_budget_used_bytes"), double{1u << 20});
   EXPECT_EQ(m.at("scanclean_sessions"), 1.0);
+  EXPECT_EQ(m.at("scanclean_sessions_damaged"), 0.0);
   const std::string label = "{session=\"" + (*session)->id() + "\"}";
   EXPECT_EQ(m.at("scanclean_session_points" + label), 5.0);
   EXPECT_EQ(m.at("scanclean_session_version" + label), 0.0);
