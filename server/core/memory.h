@@ -29,6 +29,9 @@ bool KeepFreedMemory(std::size_t bytes = kDefaultKeptFreeBytes);
 // buffers below 4 MiB are left alone. Returns whether the advice was given.
 bool AdviseHugePages(const void* data, std::size_t bytes);
 
+// Resident memory of this process, bytes (Linux /proc/self/statm; 0 where it cannot be read).
+std::size_t ResidentMemoryBytes();
+
 }  // namespace scanclean
 
 #endif  // SCANCLEAN_SERVER_CORE_MEMORY_H_

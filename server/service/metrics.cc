@@ -1,14 +1,12 @@
 #include "server/service/metrics.h"
 
-#include <unistd.h>
-
 #include <cstdint>
-#include <fstream>
 #include <string>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/string_view.h"
+#include "server/core/memory.h"
 #include "server/service/service_core.h"
 
 namespace scanclean::service {
@@ -55,14 +53,6 @@ std::string LabelValue(absl::string_view v) {
     out.push_back(c);
   }
   return out;
-}
-
-// Resident set size from /proc/self/statm (0 where there is none).
-double ResidentBytes() {
-  std::ifstream statm("/proc/self/statm");
-  std::uint64_t size = 0, resident = 0;
-  if (!(statm >> size >> resident)) return 0.0;
-  return static_cast<double>(resident) * static_cast<double>(sysconf(_SC_PAGESIZE));
 }
 
 }  // namespace
@@ -115,7 +105,7 @@ std::string RenderMetrics(ServiceCore& core) {
            "Reservations refused (answered RESOURCE_EXHAUSTED).",
            budget != nullptr ? static_cast<double>(budget->refusals()) : 0.0);
   w.Scalar("scanclean_process_resident_bytes", "gauge", "Resident memory of the process.",
-           ResidentBytes());
+           static_cast<double>(ResidentMemoryBytes()));
 
   if (core.manager() != nullptr) {
     const std::vector<SessionSummary> sessions = core.manager()->List();

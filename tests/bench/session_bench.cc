@@ -30,6 +30,7 @@
 
 #include "server/core/cell_size.h"
 #include "server/core/hash_grid.h"
+#include "server/core/memory.h"
 #include "server/core/point_set.h"
 #include "server/session/session.h"
 #include "server/session/session_manager.h"
@@ -39,16 +40,6 @@ namespace scanclean {
 namespace {
 
 constexpr int kBrushPoints = 10000;
-
-std::size_t ResidentBytes() {
-  std::FILE* f = std::fopen("/proc/self/statm", "r");
-  if (f == nullptr) return 0;
-  unsigned long size = 0;
-  unsigned long resident = 0;
-  const int read = std::fscanf(f, "%lu %lu", &size, &resident);
-  std::fclose(f);
-  return read == 2 ? resident * static_cast<std::size_t>(sysconf(_SC_PAGESIZE)) : 0;
-}
 
 // CPU time of the calling thread (robust against other processes sharing the cores).
 double ThreadCpuSeconds() {
@@ -82,9 +73,9 @@ PointSet NoisySphere(std::size_t n) {
 void BM_SessionResidentMemory(benchmark::State& state) {
   const std::size_t n = static_cast<std::size_t>(state.range(0));
   for (auto _ : state) {
-    const std::size_t before = ResidentBytes();
+    const std::size_t before = ResidentMemoryBytes();
     std::unique_ptr<Session> session = Session::Create("s-bench", "bench", NoisySphere(n));
-    const std::size_t after = ResidentBytes();
+    const std::size_t after = ResidentMemoryBytes();
     state.counters["rss_bytes_per_point"] =
         static_cast<double>(after - before) / static_cast<double>(n);
     state.counters["accounted_bytes_per_point"] =

@@ -6,6 +6,7 @@
 #include <fstream>
 #include <sstream>
 #include <string>
+#include <vector>
 
 #if defined(__GLIBC__)
 #include <malloc.h>
@@ -77,6 +78,16 @@ TEST(MemoryTest, LargeBuffersAreAdvisedHugePages) {
   std::free(block);
 }
 #endif
+
+// Resident memory grows by what a buffer written in full holds.
+TEST(MemoryTest, ResidentMemoryCountsWrittenPages) {
+  const std::size_t before = ResidentMemoryBytes();
+  ASSERT_GT(before, std::size_t{1} << 20);  // a running test binary holds more than 1 MiB
+  std::vector<char> buffer(std::size_t{64} << 20);
+  for (std::size_t i = 0; i < buffer.size(); i += 4096) buffer[i] = static_cast<char>(i);
+  EXPECT_GE(ResidentMemoryBytes(), before + (std::size_t{48} << 20));
+  EXPECT_NE(buffer[4096], 1);  // the buffer stays live
+}
 
 }  // namespace
 }  // namespace scanclean
